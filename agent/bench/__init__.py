@@ -1,0 +1,9 @@
+"""`envid bench`: one JSON object, one key per benchmark group.
+
+GROUPS maps each key to "module:function"; the function takes no argument and returns a
+JSON-serialisable value. Groups are imported only when run.
+"""
+
+GROUPS: dict[str, str] = {
+    "identify_ms": "agent.bench.identify:run",
+}

@@ -1,0 +1,1 @@
+"""Subcommands of the `envid` command line, one module each."""

@@ -1,0 +1,141 @@
+"""YAML loading and small validators whose errors name the file, the key and what was expected.
+
+A `Section` wraps one mapping read from `source` at dotted path `prefix`; its getters
+check type and range and record which keys were read, so `done()` can reject unknown keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agent.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+_MISSING = object()
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Parse one YAML file; any failure is a ConfigError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(path), "", f"cannot read file ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), "", "expected UTF-8 text") from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(str(path), "", f"malformed YAML{at}: {getattr(exc, 'problem', exc)}") from exc
+
+
+class Section:
+    """Typed, range-checked access to one mapping of a config file."""
+
+    def __init__(self, data: Any, source: str, prefix: str = ""):
+        if not isinstance(data, Mapping):
+            raise ConfigError(source, prefix or "(top level)", f"expected a mapping, got {_kind(data)}")
+        self.data = data
+        self.source = source
+        self.prefix = prefix
+        self._read: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def error(self, name: str, expected: str) -> ConfigError:
+        return ConfigError(self.source, self.key(name), expected)
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = _MISSING) -> Any:
+        self._read.add(name)
+        if name in self.data:
+            return self.data[name]
+        if default is _MISSING:
+            raise self.error(name, "missing; this key is required")
+        return default
+
+    def section(self, name: str, default: Any = _MISSING) -> Section:
+        return Section(self.raw(name, default), self.source, self.key(name))
+
+    def sections(self, name: str) -> list[Section]:
+        items = self.raw(name)
+        if not isinstance(items, list):
+            raise self.error(name, f"expected a list, got {_kind(items)}")
+        return [Section(item, self.source, f"{self.key(name)}[{i}]") for i, item in enumerate(items)]
+
+    def float(
+        self, name: str, default: Any = _MISSING, *, min: float | None = None,
+        max: float | None = None, positive: bool = False,
+    ) -> float:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(name, f"expected a number, got {_kind(value)}")
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise self.error(name, "expected a finite number")
+        if positive and value <= 0:
+            raise self.error(name, f"expected a number > 0, got {value:g}")
+        if min is not None and value < min:
+            raise self.error(name, f"expected a number >= {min:g}, got {value:g}")
+        if max is not None and value > max:
+            raise self.error(name, f"expected a number <= {max:g}, got {value:g}")
+        return value
+
+    def int(self, name: str, default: Any = _MISSING, *, min: int | None = None,
+            max: int | None = None) -> int:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(name, f"expected a whole number, got {_kind(value)}")
+        if min is not None and value < min:
+            raise self.error(name, f"expected a whole number >= {min}, got {value}")
+        if max is not None and value > max:
+            raise self.error(name, f"expected a whole number <= {max}, got {value}")
+        return value
+
+    def str(self, name: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None) -> str:
+        value = self.raw(name, default)
+        if not isinstance(value, str):
+            raise self.error(name, f"expected text, got {_kind(value)}")
+        if choices is not None and value not in choices:
+            raise self.error(name, f"expected one of {', '.join(choices)}; got {value!r}")
+        return value
+
+    def bool(self, name: str, default: Any = _MISSING) -> bool:
+        value = self.raw(name, default)
+        if not isinstance(value, bool):
+            raise self.error(name, f"expected true or false, got {_kind(value)}")
+        return value
+
+    def floats(self, name: str, length: int | None = None, default: Any = _MISSING) -> list[float]:
+        value = self.raw(name, default)
+        if not isinstance(value, list) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v == v for v in value
+        ):
+            raise self.error(name, f"expected a list of numbers, got {_kind(value)}")
+        if length is not None and len(value) != length:
+            raise self.error(name, f"expected a list of {length} numbers, got {len(value)}")
+        return [float(v) for v in value]
+
+    def done(self) -> None:
+        """Reject keys that no getter read (a typo must not be silently ignored)."""
+        unknown = sorted(str(k) for k in self.data if k not in self._read)
+        if unknown:
+            raise ConfigError(self.source, self.key(unknown[0]), "unknown key")
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing"
+    return {dict: "a mapping", list: "a list", str: f"text {value!r}", bool: f"{value}"}.get(
+        type(value), f"{type(value).__name__} {value!r}"
+    )

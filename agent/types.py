@@ -1,0 +1,80 @@
+"""Typed messages that cross module boundaries (frozen, with units in names).
+
+Frames follow ROS REP-103: x forward, y left, angles counter-clockwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+EnvState = Literal["undefined", "unknown", "identified"]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One landmark seen from the robot, in the robot's 2-D frame.
+
+    `cov_rb` is the 2×2 covariance of (range_m, bearing_rad) in (m², m·rad, rad²).
+    `box_px` is (x, y, width, height) in the frame, when the observation came from an image.
+    """
+
+    landmark_id: str
+    range_m: float
+    bearing_rad: float
+    cov_rb: np.ndarray
+    stamp_us: int
+    box_px: tuple[int, int, int, int] | None = None
+
+
+@dataclass(frozen=True)
+class OdometryDelta:
+    """Relative motion since the previous odometry sample, in the previous robot frame.
+
+    dx_m forward, dy_m left, dtheta_rad counter-clockwise; `stamp_us` is the end of the
+    interval and `dt_s` its length.
+    """
+
+    stamp_us: int
+    dx_m: float
+    dy_m: float
+    dtheta_rad: float
+    dt_s: float
+
+
+@dataclass(frozen=True)
+class MatchScore:
+    """How one stored map fits the current map (one row of the ranking)."""
+
+    env_id: int
+    env_name: str
+    score: float
+    residual_m: float
+    n_matched: int
+
+
+@dataclass(frozen=True)
+class EnvEstimate:
+    """The answer of environment identification.
+
+    state: `undefined` (too few associated landmarks in every stored map), `unknown` (the
+    best candidate fails the thresholds, or the database is empty) or `identified`.
+    confidence: in [0, 1], see `agent.identify.confidence`.
+    score / second_score: the matching error of the best and second-best stored map
+    (`inf` where there is none). `reason` says in a word why the state was chosen.
+    """
+
+    state: EnvState
+    env_id: int | None
+    env_name: str | None
+    confidence: float
+    score: float
+    second_env_id: int | None
+    second_env_name: str | None
+    second_score: float
+    n_matched: int
+    n_landmarks: int
+    reason: str
+    ranking: tuple[MatchScore, ...] = field(default=())

@@ -1,0 +1,93 @@
+"""Worlds: where landmarks stand in an environment (the emulator's world and a predefined map).
+
+A world file (YAML, see configs/README.md) names the room's floor rectangle, the default
+robot profile, a start pose, optional exploration waypoints, and the landmarks: id (the
+colour code read left to right), position, the direction the landmark's face points, and
+its mounting height.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agent.config import Section, load_yaml
+from agent.errors import ConfigError
+from agent.landmark_map import LandmarkMap
+
+
+@dataclass(frozen=True)
+class WorldLandmark:
+    """One landmark: id, centre position (m), facing direction (rad, CCW from +x), centre height (m)."""
+
+    landmark_id: str
+    x_m: float
+    y_m: float
+    facing_rad: float
+    height_m: float
+
+
+@dataclass(frozen=True)
+class World:
+    """An environment. bounds_m = (x_min, y_min, x_max, y_max) of the floor; walls stand on it."""
+
+    name: str
+    robot: str
+    bounds_m: tuple[float, float, float, float]
+    start_pose: tuple[float, float, float]
+    landmarks: tuple[WorldLandmark, ...]
+    waypoints_m: tuple[tuple[float, float], ...] = ()
+    description: str = ""
+
+    def positions_m(self) -> np.ndarray:
+        """(n, 2) landmark positions, metres."""
+        return np.array([[lm.x_m, lm.y_m] for lm in self.landmarks], dtype=float).reshape(-1, 2)
+
+    def ids(self) -> tuple[str, ...]:
+        return tuple(lm.landmark_id for lm in self.landmarks)
+
+    def as_map(self, sigma_m: float, name: str | None = None) -> LandmarkMap:
+        """The layout as a predefined map whose landmarks have covariance sigma_m² I."""
+        return LandmarkMap.isotropic(
+            self.ids(), self.positions_m(), sigma_m, name or self.name,
+            {"source": "world", "world": self.name, "sigma_m": sigma_m},
+        )
+
+
+def load_world(path: str | Path) -> World:
+    """Read and validate one world file; ConfigError names the file and key on any fault."""
+    source = str(path)
+    top = Section(load_yaml(path), source)
+    name = top.str("name")
+    robot = top.str("robot", "aibo")
+    description = top.str("description", "")
+    bounds = top.floats("bounds_m", 4)
+    if bounds[0] >= bounds[2] or bounds[1] >= bounds[3]:
+        raise top.error("bounds_m", "expected [x_min, y_min, x_max, y_max] with min < max")
+    start = top.section("start_pose", {"x_m": 0.0, "y_m": 0.0, "theta_deg": 0.0})
+    start_pose = (start.float("x_m"), start.float("y_m"), math.radians(start.float("theta_deg")))
+    start.done()
+    landmarks = []
+    seen: set[str] = set()
+    for item in top.sections("landmarks"):
+        lid = item.str("id")
+        if not lid or lid in seen:
+            raise item.error("id", f"expected a unique, non-empty id; {lid!r} repeats or is empty")
+        seen.add(lid)
+        landmarks.append(WorldLandmark(
+            lid, item.float("x_m"), item.float("y_m"),
+            math.radians(item.float("facing_deg")), item.float("height_m", 0.1, min=0.0),
+        ))
+        item.done()
+    waypoints = []
+    for i, wp in enumerate(top.raw("waypoints_m", [])):
+        if not (isinstance(wp, list) and len(wp) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in wp)):
+            raise ConfigError(source, f"waypoints_m[{i}]", "expected [x_m, y_m]")
+        waypoints.append((float(wp[0]), float(wp[1])))
+    top.done()
+    return World(name, robot, tuple(bounds), start_pose, tuple(landmarks), tuple(waypoints),
+                 description)

@@ -1,0 +1,1 @@
+"""Everything that touches the outside: the MAVLink link, cameras, the console port, the emulator."""

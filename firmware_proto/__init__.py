@@ -1,0 +1,1 @@
+"""The wire protocol shared with robot firmware (MAVLink dialect, generated bindings)."""
