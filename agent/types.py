@@ -78,3 +78,61 @@ class EnvEstimate:
     n_landmarks: int
     reason: str
     ranking: tuple[MatchScore, ...] = field(default=())
+
+
+@dataclass(frozen=True)
+class OdometrySample:
+    """The robot's odometric pose as its firmware integrates it (odometry frame, drifts).
+
+    The agent differences consecutive samples into OdometryDelta; only increments are trusted.
+    """
+
+    stamp_us: int
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+
+@dataclass(frozen=True)
+class HeadState:
+    """Head joint angles at `stamp_us`: pan CCW about +z, tilt positive looking down (rad)."""
+
+    stamp_us: int
+    pan_rad: float
+    tilt_rad: float
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrame:
+    """One camera frame: `image` (H, W, 3) uint8 BGR, or still-encoded bytes in `encoded`.
+
+    `stamp_us` is the source's capture time, else the arrival time.
+    """
+
+    stamp_us: int
+    image: np.ndarray | None = None
+    encoded: bytes | None = None
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class ExplorationStatus:
+    """The exploration controller's state (paper Fig. 1: the "finished" signal)."""
+
+    stamp_us: int
+    finished: bool
+    landmarks_seen: int = 0
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """State and counters of a link to the robot."""
+
+    peer_alive: bool
+    messages_in: int = 0
+    messages_out: int = 0
+    bad_crc: int = 0
+    unknown_ids: int = 0
+    seq_gaps: int = 0
+    rejected_signature: int = 0
+    reconnects: int = 0

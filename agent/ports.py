@@ -1,0 +1,57 @@
+"""The small interfaces the agent loop depends on. Drivers and the emulator implement them.
+
+Inbound messages are the typed records of agent.types; nothing else crosses into the agent.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from agent.types import (
+    CameraFrame,
+    EnvEstimate,
+    ExplorationStatus,
+    HeadState,
+    LinkHealth,
+    Observation,
+    OdometrySample,
+)
+
+Inbound = OdometrySample | HeadState | CameraFrame | Observation | ExplorationStatus
+
+
+class RobotLink(Protocol):
+    """The link to the robot's firmware (or the emulator)."""
+
+    def receive(self, timeout_s: float = 0.0) -> list[Inbound]:
+        """Every typed message that arrived since the last call; waits at most timeout_s for one."""
+        ...
+
+    def send_estimate(self, estimate: EnvEstimate, stamp_us: int, n_mapped: int,
+                      db_revision: int) -> None:
+        """Publish the identification result (ENV_IDENTIFICATION)."""
+        ...
+
+    def send_status(self, severity: int, text: str) -> None:
+        """Publish a STATUSTEXT line (MAVLink severity, 0 emergency .. 7 debug)."""
+        ...
+
+    def health(self) -> LinkHealth: ...
+
+    def close(self) -> None: ...
+
+
+class FrameSource(Protocol):
+    """A camera: the newest frame, or None when nothing new arrived."""
+
+    def latest(self) -> CameraFrame | None: ...
+
+    def close(self) -> None: ...
+
+
+class Clock(Protocol):
+    """Injected time: real (monotonic) or simulated."""
+
+    def now_us(self) -> int: ...
+
+    def sleep_until_us(self, stamp_us: int) -> None: ...
