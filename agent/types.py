@@ -46,13 +46,18 @@ class OdometryDelta:
 
 @dataclass(frozen=True)
 class MatchScore:
-    """How one stored map fits the current map (one row of the ranking)."""
+    """How one stored map fits the current map (one row of the ranking).
+
+    exact: False where the map was screened out (it cannot be among the best two) and `score`
+    is a lower bound of its error, `residual_m` taken at the closed-form alignment.
+    """
 
     env_id: int
     env_name: str
     score: float
     residual_m: float
     n_matched: int
+    exact: bool = True
 
 
 @dataclass(frozen=True)

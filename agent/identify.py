@@ -1,0 +1,293 @@
+"""Environment identification (paper §3, §5): compare the current map with every stored map.
+
+`MapIndex` packs the stored maps for vectorised matching, with an index by landmark id so that
+maps sharing fewer than n_min ids are never touched. `identify` ranks the candidates and decides.
+
+Decision:
+- `undefined`: no stored map shares at least `min_landmarks` associated landmarks.
+- `unknown`: the best map's error W exceeds `max_score`, or the second best is not at least
+  `min_ratio` times worse (ambiguous).
+- `identified`: otherwise.
+
+Confidence (in [0, 1]): the posterior probability of the answer among the hypotheses "stored map
+j is the right one" (likelihood exp(−n_j W_j / 2), as W is a mean squared Mahalanobis distance)
+and "this is a new environment" (a fit exactly at the threshold, exp(−n_best max_score / 2)).
+For an identified map it is the posterior of that map, so it decreases monotonically with its W
+and falls as the second best comes closer; for `unknown` it is the posterior of "new"; for
+`undefined` it is 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from agent.config import CONFIG_DIR, Section, load_yaml
+from agent.landmark_map import LandmarkMap
+from agent.matching import (
+    PairBatch,
+    bound_weights,
+    closed_form_alignment,
+    cov_triples,
+    largest_eigenvalue,
+    refine,
+    rotate_points,
+    weighted_procrustes,
+)
+from agent.types import EnvEstimate, MatchScore
+
+METHODS = ("closed-form", "mahalanobis")
+
+
+@dataclass(frozen=True)
+class IdentifyParams:
+    """Thresholds of the decision (configs/agent.yaml, section `identify`).
+
+    n_min: pairs needed to match a stored map at all (paper: 2).
+    min_landmarks: associated landmarks needed for a decision (paper advises 3).
+    max_score: largest W (eq. 1, dimensionless) of an acceptable fit.
+    min_ratio: the second-best W must be at least this many times the best.
+    closed_form_sigma_m: σ of the paper's isotropic model (eq. 5), closed-form method only.
+    exact_below: with at most this many candidates every score is refined; above it, maps whose
+    lower bound shows they cannot be among the best two report that bound (MatchScore.exact).
+    ranking_size: how many of the best candidates the estimate lists.
+    """
+
+    method: str = "mahalanobis"
+    n_min: int = 2
+    min_landmarks: int = 3
+    max_score: float = 6.0
+    min_ratio: float = 2.0
+    closed_form_sigma_m: float = 0.1
+    exact_below: int = 32
+    ranking_size: int = 16
+
+
+def params_from_section(s: Section) -> IdentifyParams:
+    d = IdentifyParams()
+    p = IdentifyParams(
+        method=s.str("method", d.method, choices=METHODS),
+        n_min=s.int("n_min", d.n_min, min=1),
+        min_landmarks=s.int("min_landmarks", d.min_landmarks, min=1),
+        max_score=s.float("max_score", d.max_score, positive=True),
+        min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
+        closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
+        exact_below=s.int("exact_below", d.exact_below, min=0),
+        ranking_size=s.int("ranking_size", d.ranking_size, min=2),
+    )
+    s.done()
+    if p.min_landmarks < p.n_min:
+        raise s.error("min_landmarks", f"expected a value >= n_min ({p.n_min})")
+    return p
+
+
+def load_identify_params(path: str | Path | None = None, **overrides) -> IdentifyParams:
+    """The `identify` section of an agent config (default configs/agent.yaml), then overrides.
+
+    Overrides whose value is None are ignored, so CLI options can be passed straight through.
+    """
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    top = Section(load_yaml(path) or {}, str(path))
+    params = params_from_section(Section(top.data.get("identify", {}), str(path), "identify"))
+    chosen = {k: v for k, v in overrides.items() if v is not None}
+    if chosen.get("method", params.method) not in METHODS:
+        raise ValueError(f"unknown method {chosen['method']!r}; expected one of {', '.join(METHODS)}")
+    return replace(params, **chosen)
+
+
+class MapIndex:
+    """The stored maps packed for matching, with postings by landmark id.
+
+    Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
+    padded slots (index −1) point at: x_m, y_m (N+1,) m, covs (N+1, 3) triples m², and
+    lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
+    """
+
+    def __init__(self, entries: Sequence[tuple[int, LandmarkMap]]):
+        self.env_ids = np.array([env_id for env_id, _ in entries], dtype=np.int64)
+        self.names = tuple(m.name for _, m in entries)
+        maps = [m for _, m in entries]
+        means = np.concatenate([m.means_m for m in maps] + [np.zeros((1, 2))])
+        self.x_m, self.y_m = means[:, 0].copy(), means[:, 1].copy()
+        self.covs = np.concatenate([cov_triples(m.covs_m2) for m in maps] + [np.zeros((1, 3))])
+        self.lam_max = largest_eigenvalue(self.covs)
+        owner = np.repeat(np.arange(len(maps)), [len(m) for m in maps])
+        by_id: dict[str, list[int]] = {}
+        for landmark_row, lid in enumerate(lid for m in maps for lid in m.ids):
+            by_id.setdefault(lid, []).append(landmark_row)
+        self.postings = {
+            lid: (owner[rows], np.asarray(rows, dtype=np.int64)) for lid, rows in by_id.items()
+        }
+
+    @classmethod
+    def from_maps(cls, entries: Sequence[tuple[int, LandmarkMap]]) -> MapIndex:
+        return cls(entries)
+
+    def __len__(self) -> int:
+        return len(self.env_ids)
+
+    def candidate_slots(self, current: LandmarkMap, n_min: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of the maps sharing at least n_min ids with `current`, and the (k, B) landmark rows
+        of the partner of each current landmark in each of them (−1: none, the zero sentinel)."""
+        slots = np.full((len(current), len(self)), -1, dtype=np.int64)
+        for j, lid in enumerate(current.ids):
+            posting = self.postings.get(lid)
+            if posting is not None:
+                slots[j, posting[0]] = posting[1]
+        rows = np.flatnonzero((slots >= 0).sum(axis=0) >= max(n_min, 1))
+        return rows, np.ascontiguousarray(slots[:, rows])
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """The candidate maps of one query, pairs-first (k, B) as the vectorised screen wants them."""
+
+    current: LandmarkMap
+    index: MapIndex
+    rows: np.ndarray  # (B,) map rows
+    slots: np.ndarray  # (k, B) partner landmark rows, −1 where none
+
+    def pair_batch(self, sub: np.ndarray) -> PairBatch:
+        """The problem-first PairBatch of candidates `sub`, for exact refinement."""
+        slots = self.slots[:, sub].T
+        mask = slots >= 0
+        keep = mask[..., None]
+        l_m = np.where(keep, self.current.means_m[None], 0.0)
+        lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
+        cov_l = np.where(keep, cov_triples(self.current.covs_m2)[None], 0.0)
+        return PairBatch(l_m, lp_m, cov_l, self.index.covs[slots], mask)
+
+
+@dataclass(frozen=True)
+class Scores:
+    """How every candidate map fits: per candidate b (all arrays (B,) except T (B, 2)).
+
+    rows: map rows in the index; W: error of eq. 1 (exact=False: a lower bound, the map was
+    screened out); n: associated pairs; theta, T: the alignment (NaN where not computed).
+    """
+
+    candidates: _Candidates
+    W: np.ndarray
+    n: np.ndarray
+    exact: np.ndarray
+    theta: np.ndarray
+    T: np.ndarray
+
+    def residuals_m(self, sub: np.ndarray) -> np.ndarray:
+        """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
+        batch = self.candidates.pair_batch(sub)
+        theta, T = self.theta[sub].copy(), self.T[sub].copy()
+        missing = np.isnan(theta)
+        if missing.any():
+            theta[missing], T[missing], _ = closed_form_alignment(batch.take(np.flatnonzero(missing)))
+        x = rotate_points(batch.l_m, theta) + T[:, None, :] - batch.lp_m
+        return np.hypot(x[..., 0], x[..., 1]).sum(axis=1) / np.maximum(batch.n_pairs, 1)
+
+
+def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyParams) -> Scores:
+    """Score every stored map sharing at least n_min landmark ids with `current`.
+
+    closed-form: one vectorised pass of eq. 6–7 over all candidates. mahalanobis: one vectorised
+    pass of a lower bound of each map's minimum W (matching.error_lower_bound), then branch and
+    bound: maps are refined exactly, lowest bound first, until no unrefined map can still be among
+    the best two eligible ones (all are refined when there are at most `exact_below`).
+    """
+    rows, slots = index.candidate_slots(current, params.n_min)
+    cand = _Candidates(current, index, rows, slots)
+    mask = slots >= 0
+    n = mask.sum(axis=0)
+    lx, ly = current.means_m[:, :1], current.means_m[:, 1:]
+    lpx, lpy = index.x_m[slots], index.y_m[slots]
+    if params.method == "closed-form":
+        theta, T, minimum, _ = weighted_procrustes(mask.astype(float), lx, ly, lpx, lpy, axis=0)
+        # W of eq. 1 under Σ_i = σ² I, i.e. the paper's least-squares error (eq. 5) over σ².
+        W = minimum / (n * params.closed_form_sigma_m**2)
+        return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T)
+    lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
+    weights = bound_weights(mask, lam_cur, index.lam_max[slots])
+    W = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)[2] / n
+    theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
+    exact = np.zeros(rows.size, dtype=bool)
+    eligible = n >= params.min_landmarks
+    todo = np.arange(rows.size) if rows.size <= params.exact_below else _lowest(W, eligible, 2)
+    while todo.size:
+        sub = cand.pair_batch(todo)
+        theta[todo], T[todo], W[todo] = refine(sub, closed_form_alignment(sub)[0])
+        exact[todo] = True
+        best_two = np.sort(W[eligible & exact])[:2]
+        cutoff = best_two[1] if best_two.size == 2 else np.inf
+        todo = _lowest(W, ~exact & eligible & (cutoff >= W), 16)
+    return Scores(cand, W, n, exact, theta, T)
+
+
+def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the `count` lowest values where `where` holds."""
+    among = np.flatnonzero(where)
+    return among[np.argsort(values[among])[:count]]
+
+
+def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | None = None) -> EnvEstimate:
+    """Rank every stored map against `current` and decide (see the module docstring).
+
+    The estimate's ranking lists the best `ranking_size` candidates (lowest W first, more pairs
+    first among equals) and always the best two eligible ones.
+    """
+    params = params or IdentifyParams()
+    s = score_candidates(current, index, params)
+    order = np.lexsort((-s.n, s.W))
+    eligible = order[s.n[order] >= params.min_landmarks]
+    shown = np.concatenate([order[: params.ranking_size], eligible[:2]])
+    shown = shown[np.sort(np.unique(shown, return_index=True)[1])]
+    residuals = s.residuals_m(shown) if shown.size else np.zeros(0)
+    rows = s.candidates.rows
+    ranking = tuple(
+        MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
+                   int(s.n[i]), bool(s.exact[i]))
+        for i, r in zip(shown, residuals, strict=True)
+    )
+    by_index = dict(zip(shown.tolist(), ranking, strict=True))
+    best = by_index[int(eligible[0])] if eligible.size else (ranking[0] if ranking else None)
+    second = by_index[int(eligible[1])] if eligible.size > 1 else None
+    if not eligible.size:
+        reason = "empty-database" if len(index) == 0 else "too-few-landmarks"
+        return _estimate("undefined", 0.0, best, None, len(current), reason, ranking)
+    p_best, p_new = posteriors(s.n[eligible] * s.W[eligible] / 2, best.n_matched * params.max_score / 2)
+    if best.score > params.max_score:
+        return _estimate("unknown", p_new, best, second, len(current), "poor-fit", ranking)
+    if second is not None and second.score <= params.min_ratio * best.score:
+        return _estimate("unknown", p_new, best, second, len(current), "ambiguous", ranking)
+    return _estimate("identified", p_best, best, second, len(current), "match", ranking)
+
+
+def posteriors(energies: np.ndarray, energy_new: float) -> tuple[float, float]:
+    """Posteriors of the first hypothesis and of "new environment" from their energies.
+
+    energies: (m,) −log likelihoods of the eligible maps, best first (n_j W_j / 2); energy_new
+    that of a new environment. Computed relative to the lowest energy, so nothing overflows.
+    """
+    all_energy = np.append(energies, energy_new)
+    weights = np.exp(-(all_energy - all_energy.min()))
+    total = weights.sum()
+    return float(weights[0] / total), float(weights[-1] / total)
+
+
+def _estimate(state: str, confidence: float, best: MatchScore | None, second: MatchScore | None,
+              n_landmarks: int, reason: str, ranking: tuple[MatchScore, ...]) -> EnvEstimate:
+    answer = best if state == "identified" else None
+    return EnvEstimate(
+        state=state,  # type: ignore[arg-type]
+        env_id=answer.env_id if answer else None,
+        env_name=answer.env_name if answer else None,
+        confidence=float(np.clip(confidence, 0.0, 1.0)),
+        score=best.score if best else float("inf"),
+        second_env_id=second.env_id if second else None,
+        second_env_name=second.env_name if second else None,
+        second_score=second.score if second else float("inf"),
+        n_matched=best.n_matched if best else 0,
+        n_landmarks=n_landmarks,
+        reason=reason,
+        ranking=ranking,
+    )

@@ -1,0 +1,320 @@
+"""Matching two landmark maps (paper §4): association, closed-form alignment, true Mahalanobis error.
+
+Everything here works on a batch of B matching problems at once, so that one current map is
+compared with a whole database in a few numpy passes (and a single match is a batch of one).
+
+A batch holds, for each problem b, up to k associated pairs (l_i in the current map, l'_i in the
+stored map), padded to a rectangle and marked by `mask`. Covariances are stored compactly as
+(xx, xy, yy) triples, which makes rotating them (eq. 3) and inverting them cheap.
+
+The error W(θ, T) of eq. 1–3 is minimised in two steps: for a fixed θ the optimal T is a
+weighted least-squares solution in closed form, so W is "profiled" down to a function of θ
+alone, W*(θ) = min_T W(θ, T); W* is then minimised by safeguarded Newton steps seeded with the
+closed-form θ of eq. 6. Every accepted step lowers W*, so the result is never worse than the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.landmark_map import LandmarkMap
+
+_DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and θ is not observable
+_NEWTON_H_RAD = 1e-5  # finite-difference step for the derivatives of W*(θ)
+_NEWTON_MAX_STEP_RAD = 0.5
+_NEWTON_TOL_RAD = 1e-10
+_NEWTON_MAX_ITER = 30
+_BACKTRACK_HALVINGS = 12
+
+
+@dataclass(frozen=True)
+class PairBatch:
+    """B matching problems with up to k associated landmark pairs each.
+
+    l_m, lp_m: (B, k, 2) positions in the current map and in the stored map (m).
+    cov_l, cov_lp: (B, k, 3) their covariances as (xx, xy, yy) (m²).
+    mask: (B, k) True where a pair exists. Padded entries hold zeros.
+    """
+
+    l_m: np.ndarray
+    lp_m: np.ndarray
+    cov_l: np.ndarray
+    cov_lp: np.ndarray
+    mask: np.ndarray
+
+    @property
+    def n_pairs(self) -> np.ndarray:
+        """(B,) number of associated pairs per problem."""
+        return self.mask.sum(axis=1)
+
+    def take(self, rows: np.ndarray) -> PairBatch:
+        """The sub-batch of problems `rows`."""
+        return PairBatch(self.l_m[rows], self.lp_m[rows], self.cov_l[rows], self.cov_lp[rows],
+                         self.mask[rows])
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """The alignment of the current map onto one stored map and how well it fits.
+
+    theta_rad, T_m: rotation and translation taking current-map coordinates into the stored
+    map's frame (eq. 2). score: W of eq. 1 (dimensionless mean squared Mahalanobis distance).
+    residual_m: mean Euclidean distance of the aligned pairs. pair_ids: the associated landmark
+    ids; residuals_m and mahalanobis2: per pair. degenerate: θ was not observable (coincident
+    points) and was set to 0.
+    """
+
+    theta_rad: float
+    T_m: np.ndarray
+    score: float
+    residual_m: float
+    n_pairs: int
+    pair_ids: tuple[str, ...]
+    residuals_m: np.ndarray
+    mahalanobis2: np.ndarray
+    degenerate: bool
+    method: str
+
+
+def cov_triples(covs_m2: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) covariances → (..., 3) triples (xx, xy, yy)."""
+    return np.stack([covs_m2[..., 0, 0], covs_m2[..., 0, 1], covs_m2[..., 1, 1]], axis=-1)
+
+
+def rotation(theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos θ and sin θ with a trailing axis, ready to broadcast over pairs."""
+    theta = np.asarray(theta_rad, dtype=float)[..., None]
+    return np.cos(theta), np.sin(theta)
+
+
+def rotate_points(points_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
+    """R(θ) p for (B, k, 2) points and (B,) angles."""
+    c, s = rotation(theta_rad)
+    x, y = points_m[..., 0], points_m[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
+
+
+def rotate_covs(cov: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
+    """R(θ) Σ R(θ)ᵀ for (B, k, 3) triples, via the double-angle form of a 2×2 rotation."""
+    c2, s2 = rotation(2.0 * np.asarray(theta_rad, dtype=float))
+    a, b, d = cov[..., 0], cov[..., 1], cov[..., 2]
+    mean, half = 0.5 * (a + d), 0.5 * (a - d)
+    xx = mean + half * c2 - b * s2
+    xy = half * s2 + b * c2
+    return np.stack([xx, xy, 2.0 * mean - xx], axis=-1)
+
+
+def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.ndarray, lpy: np.ndarray,
+                        axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Minimiser of Σ w_i |R(θ) l_i + T − l'_i|² (eq. 6–11; the paper's case is w_i = 1).
+
+    Pairs run along `axis` of every array: w (weights, zero on padded entries), lx, ly
+    (current-map coordinates, m; size 1 on the problem axis when all problems share them) and
+    lpx, lpy (stored-map coordinates, m). For a database screen, pairs-first (k, B) arrays with
+    axis=0 are the fast layout: each reduction is then k contiguous vector adds.
+    Returns θ (B,), T (B, 2), the minimum value (B,) in m² × weight, and a (B,) flag that is
+    True where the points coincide, θ is unobservable and is set to 0.
+    """
+    def total(a: np.ndarray) -> np.ndarray:
+        return a.sum(axis=axis)
+
+    def spread(a: np.ndarray) -> np.ndarray:
+        return np.expand_dims(a, axis)
+
+    scale = np.maximum(total(w), 1e-300)
+    l_bar = (total(w * lx) / scale, total(w * ly) / scale)  # eq. 9
+    lp_bar = (total(w * lpx) / scale, total(w * lpy) / scale)
+    # Centre first (eq. 10): sums of products of raw coordinates would cancel badly far from 0.
+    px, py = lx - spread(l_bar[0]), ly - spread(l_bar[1])
+    qx, qy = lpx - spread(lp_bar[0]), lpy - spread(lp_bar[1])
+    wpx, wpy = w * px, w * py
+    s_xx, s_yy = total(wpx * qx), total(wpy * qy)  # eq. 8, 11
+    s_xy, s_yx = total(wpx * qy), total(wpy * qx)
+    spread_p = total(wpx * px + wpy * py)
+    spread_q = total(w * (qx * qx + qy * qy))
+    degenerate = np.minimum(spread_p, spread_q) <= _DEGENERATE_SPREAD_M2 * scale
+    along, across = s_xx + s_yy, s_xy - s_yx
+    theta = np.where(degenerate, 0.0, np.arctan2(across, along))  # eq. 6
+    c, s = np.cos(theta), np.sin(theta)
+    T = np.stack([lp_bar[0] - (c * l_bar[0] - s * l_bar[1]),
+                  lp_bar[1] - (s * l_bar[0] + c * l_bar[1])], axis=-1)  # eq. 7
+    minimum = np.maximum(spread_p + spread_q - 2.0 * (c * along + s * across), 0.0)
+    return theta, T, minimum, degenerate
+
+
+def weighted_alignment(batch: PairBatch, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """θ, T and the degenerate flag of `weighted_procrustes` for a PairBatch."""
+    cur, lp = batch.l_m, batch.lp_m
+    theta, T, _, degenerate = weighted_procrustes(weights, cur[..., 0], cur[..., 1], lp[..., 0], lp[..., 1])
+    return theta, T, degenerate
+
+
+def closed_form_alignment(batch: PairBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's closed form (eq. 6–7): unweighted least squares, exact without noise."""
+    return weighted_alignment(batch, batch.mask.astype(float))
+
+
+def _inverse_combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
+    """Λ_i = Σ_i⁻¹ with Σ_i = R Σ_li Rᵀ + Σ'_li (eq. 3), as (B, k, 3); zero on padding."""
+    cov = rotate_covs(batch.cov_l, theta_rad) + batch.cov_lp
+    xx, xy, yy = cov[..., 0], cov[..., 1], cov[..., 2]
+    det = xx * yy - xy * xy
+    inv_det = np.divide(batch.mask, det, out=np.zeros_like(det), where=batch.mask)
+    return np.stack([yy * inv_det, -xy * inv_det, xx * inv_det], axis=-1)
+
+
+def _quad(lam: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """xᵀ Λ x per pair, for (…, 3) triples Λ and (…, 2) vectors x."""
+    x0, x1 = x[..., 0], x[..., 1]
+    return lam[..., 0] * x0 * x0 + 2.0 * lam[..., 1] * x0 * x1 + lam[..., 2] * x1 * x1
+
+
+def pair_mahalanobis2(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+    """x_iᵀ Σ_i⁻¹ x_i per pair (B, k), with x_i of eq. 2; zero on padding."""
+    x = rotate_points(batch.l_m, theta_rad) + T_m[:, None, :] - batch.lp_m
+    return _quad(_inverse_combined_covs(batch, theta_rad), x)
+
+
+def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+    """W(θ, T) of eq. 1, per problem (B,)."""
+    return pair_mahalanobis2(batch, theta_rad, T_m).sum(axis=1) / np.maximum(batch.n_pairs, 1)
+
+
+def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """W*(θ) = min_T W(θ, T) and the minimising T, per problem.
+
+    With u_i = R l_i − l'_i, n·W = Σ (u_i + T)ᵀ Λ_i (u_i + T) is quadratic in T; its minimum is at
+    T* = −H⁻¹ g with H = Σ Λ_i, g = Σ Λ_i u_i, where n·W* = Σ u_iᵀ Λ_i u_i − gᵀ H⁻¹ g.
+    """
+    lam = _inverse_combined_covs(batch, theta_rad)
+    u = rotate_points(batch.l_m, theta_rad) - batch.lp_m
+    g_x = (lam[..., 0] * u[..., 0] + lam[..., 1] * u[..., 1]).sum(axis=1)
+    g_y = (lam[..., 1] * u[..., 0] + lam[..., 2] * u[..., 1]).sum(axis=1)
+    h_xx, h_xy, h_yy = (lam[..., j].sum(axis=1) for j in range(3))
+    det = h_xx * h_yy - h_xy * h_xy
+    t_x = -(h_yy * g_x - h_xy * g_y) / det
+    t_y = -(h_xx * g_y - h_xy * g_x) / det
+    n_w = _quad(lam, u).sum(axis=1) + g_x * t_x + g_y * t_y
+    return np.maximum(n_w, 0.0) / np.maximum(batch.n_pairs, 1), np.stack([t_x, t_y], axis=-1)
+
+
+def error_lower_bound(batch: PairBatch) -> np.ndarray:
+    """A lower bound of min over (θ, T) of W, per problem, at the cost of one closed form.
+
+    λ_max(R Σ_l Rᵀ + Σ') ≤ λ_max(Σ_l) + λ_max(Σ') for every θ, so with w_i = 1 / that bound,
+    x_iᵀ Σ_i⁻¹ x_i ≥ w_i |x_i|², and the weighted closed form minimises the right-hand side.
+    Used to skip refining stored maps that cannot be among the best two.
+    """
+    w = bound_weights(batch.mask, largest_eigenvalue(batch.cov_l), largest_eigenvalue(batch.cov_lp))
+    cur, lp = batch.l_m, batch.lp_m
+    minimum = weighted_procrustes(w, cur[..., 0], cur[..., 1], lp[..., 0], lp[..., 1])[2]
+    return minimum / np.maximum(batch.n_pairs, 1)
+
+
+def bound_weights(mask: np.ndarray, lam_l: np.ndarray, lam_lp: np.ndarray) -> np.ndarray:
+    """w_i = 1 / (λ_max(Σ_li) + λ_max(Σ'_li)) on real pairs, 0 on padding (see error_lower_bound)."""
+    return np.divide(mask, lam_l + lam_lp, out=np.zeros(mask.shape), where=mask)
+
+
+def largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
+    """λ_max of (..., 3) covariance triples."""
+    xx, xy, yy = cov[..., 0], cov[..., 1], cov[..., 2]
+    return 0.5 * (xx + yy) + np.sqrt((0.5 * (xx - yy)) ** 2 + xy * xy)
+
+
+def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise W*(θ) from θ0 by Newton steps with backtracking; returns θ, T, W (per problem).
+
+    Derivatives are central differences of W*. A step is taken only where it lowers W*, so the
+    result is never above W*(θ0) ≤ W(θ0, T0) for any T0.
+    """
+    theta = np.array(theta0_rad, dtype=float)
+    f, T = profiled_error(batch, theta)
+    active = np.ones(theta.shape, dtype=bool)
+    h = _NEWTON_H_RAD
+    for _ in range(_NEWTON_MAX_ITER):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            break
+        sub = batch.take(rows)
+        th, f0 = theta[rows], f[rows]
+        f_minus, _ = profiled_error(sub, th - h)
+        f_plus, _ = profiled_error(sub, th + h)
+        grad = (f_plus - f_minus) / (2 * h)
+        curv = (f_plus - 2 * f0 + f_minus) / (h * h)
+        # Newton where W* is convex here; otherwise a gradient-direction step of the maximum size.
+        newton = -grad / np.where(curv > 0, curv, 1.0)
+        step = np.where(curv > 0, newton, -np.sign(grad) * _NEWTON_MAX_STEP_RAD)
+        step = np.clip(step, -_NEWTON_MAX_STEP_RAD, _NEWTON_MAX_STEP_RAD)
+        accepted = np.zeros(rows.size, dtype=bool)
+        for _ in range(_BACKTRACK_HALVINGS):
+            trial = ~accepted
+            if not trial.any() or np.all(np.abs(step[trial]) < _NEWTON_TOL_RAD):
+                break
+            idx = np.flatnonzero(trial)
+            f_new, T_new = profiled_error(sub.take(idx), th[idx] + step[idx])
+            better = f_new < f0[idx]
+            good = idx[better]
+            theta[rows[good]] = th[good] + step[good]
+            f[rows[good]], T[rows[good]] = f_new[better], T_new[better]
+            accepted[good] = True
+            step[idx[~better]] *= 0.5
+        converged = ~accepted | (np.abs(step) < _NEWTON_TOL_RAD)
+        active[rows[converged]] = False
+    return theta, T, f
+
+
+def batch_from_maps(current: LandmarkMap, stored: LandmarkMap) -> tuple[PairBatch, tuple[str, ...]]:
+    """Associate by id (zero or one partner each) and pack the pairs as a batch of one."""
+    stored_index = {lid: j for j, lid in enumerate(stored.ids)}
+    pairs = [(i, stored_index[lid]) for i, lid in enumerate(current.ids) if lid in stored_index]
+    i_cur = np.array([i for i, _ in pairs], dtype=int)
+    i_sto = np.array([j for _, j in pairs], dtype=int)
+    batch = PairBatch(
+        current.means_m[i_cur][None], stored.means_m[i_sto][None],
+        cov_triples(current.covs_m2[i_cur])[None], cov_triples(stored.covs_m2[i_sto])[None],
+        np.ones((1, len(pairs)), dtype=bool),
+    )
+    return batch, tuple(current.ids[i] for i in i_cur)
+
+
+def isotropic(batch: PairBatch, sigma_m: float) -> PairBatch:
+    """The same pairs with Σ_i = σ² I split evenly over both maps (the paper's eq. 5 model)."""
+    cov = np.zeros_like(batch.cov_l)
+    cov[..., 0] = cov[..., 2] = 0.5 * sigma_m**2
+    cov *= batch.mask[..., None]
+    return PairBatch(batch.l_m, batch.lp_m, cov, cov, batch.mask)
+
+
+def solve(batch: PairBatch, method: str, sigma_m: float
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Align every problem of the batch; returns θ, T, W and the degenerate flags.
+
+    method "closed-form": the paper's closed form, W of eq. 1 under Σ_i = σ² I (i.e. eq. 5 / σ²).
+    method "mahalanobis": the true W of eq. 1–3, minimised from the closed-form seed.
+    """
+    theta, T, degenerate = closed_form_alignment(batch)
+    if method == "closed-form":
+        return theta, T, mahalanobis_error(isotropic(batch, sigma_m), theta, T), degenerate
+    if method == "mahalanobis":
+        theta, T, W = refine(batch, theta)
+        return theta, T, W, degenerate
+    raise ValueError(f"unknown matching method {method!r}; expected closed-form or mahalanobis")
+
+
+def match_maps(current: LandmarkMap, stored: LandmarkMap, method: str = "mahalanobis",
+               n_min: int = 2, sigma_m: float = 0.1) -> MatchResult | None:
+    """Match two maps (paper §4). None when fewer than n_min landmarks are associated."""
+    batch, pair_ids = batch_from_maps(current, stored)
+    if len(pair_ids) < max(n_min, 1):
+        return None
+    theta, T, W, degenerate = solve(batch, method, sigma_m)
+    model = isotropic(batch, sigma_m) if method == "closed-form" else batch
+    x = rotate_points(batch.l_m, theta) + T[:, None, :] - batch.lp_m
+    residuals = np.hypot(x[0, :, 0], x[0, :, 1])
+    return MatchResult(
+        float(theta[0]), T[0].copy(), float(W[0]), float(residuals.mean()), len(pair_ids), pair_ids,
+        residuals, pair_mahalanobis2(model, theta, T)[0], bool(degenerate[0]), method,
+    )
