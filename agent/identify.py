@@ -219,7 +219,8 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         exact[todo] = True
         best_two = np.sort(W[eligible & exact])[:2]
         cutoff = best_two[1] if best_two.size == 2 else np.inf
-        todo = _lowest(W, ~exact & eligible & (cutoff >= W), 16)
+        # The cutoff only falls as maps are refined, so this ends after a round or two.
+        todo = np.flatnonzero(~exact & eligible & (cutoff >= W))
     return Scores(cand, W, n, exact, theta, T)
 
 

@@ -190,6 +190,10 @@ def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray,
     """
     lam = _inverse_combined_covs(batch, theta_rad)
     u = rotate_points(batch.l_m, theta_rad) - batch.lp_m
+    # W* is unchanged when every u_i moves by the same vector (T absorbs it); centring u first
+    # keeps the difference of the two large sums below from cancelling far from the origin.
+    u_bar = (u * batch.mask[..., None]).sum(axis=1) / np.maximum(batch.n_pairs, 1)[:, None]
+    u = (u - u_bar[:, None, :]) * batch.mask[..., None]
     g_x = (lam[..., 0] * u[..., 0] + lam[..., 1] * u[..., 1]).sum(axis=1)
     g_y = (lam[..., 1] * u[..., 0] + lam[..., 2] * u[..., 1]).sum(axis=1)
     h_xx, h_xy, h_yy = (lam[..., j].sum(axis=1) for j in range(3))
@@ -197,7 +201,8 @@ def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray,
     t_x = -(h_yy * g_x - h_xy * g_y) / det
     t_y = -(h_xx * g_y - h_xy * g_x) / det
     n_w = _quad(lam, u).sum(axis=1) + g_x * t_x + g_y * t_y
-    return np.maximum(n_w, 0.0) / np.maximum(batch.n_pairs, 1), np.stack([t_x, t_y], axis=-1)
+    T = np.stack([t_x, t_y], axis=-1) - u_bar
+    return np.maximum(n_w, 0.0) / np.maximum(batch.n_pairs, 1), T
 
 
 def error_lower_bound(batch: PairBatch) -> np.ndarray:

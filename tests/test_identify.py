@@ -1,0 +1,139 @@
+"""Deciding which stored map the current map is (paper §3, §5)."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from agent.config import CONFIG_DIR
+from agent.errors import ConfigError
+from agent.identify import IdentifyParams, MapIndex, identify, load_identify_params, score_candidates
+from agent.landmark_map import LandmarkMap
+from agent.world import load_world
+from tests.maps_strategies import transformed
+
+WORLDS = CONFIG_DIR / "worlds"
+SDR4X = [load_world(WORLDS / f"sdr4x_{c}.yaml") for c in "abcdefghij"]
+AIBO = [load_world(WORLDS / f"aibo_place_{c}.yaml") for c in "abc"]
+
+
+def index_of(worlds, sigma_m=0.05):
+    return MapIndex.from_maps([(i + 1, w.as_map(sigma_m)) for i, w in enumerate(worlds)])
+
+
+def seen(world, rng, noise_m=0.03, sigma_m=0.05, keep=None):
+    """The world's layout as a robot would map it: noisy, in its own frame, maybe partial."""
+    m = world.as_map(sigma_m)
+    keep = range(len(m)) if keep is None else keep
+    ids = [m.ids[i] for i in keep]
+    means = m.means_m[list(keep)] + rng.normal(scale=noise_m, size=(len(ids), 2))
+    local = LandmarkMap.isotropic(ids, means, sigma_m)
+    return transformed(local, rng.uniform(-np.pi, np.pi), rng.uniform(-3, 3, 2))
+
+
+@pytest.mark.parametrize("method", ["closed-form", "mahalanobis"])
+def test_every_sdr4x_map_is_identified_with_a_clear_gap(method):
+    rng = np.random.default_rng(11)
+    index = index_of(SDR4X)
+    params = IdentifyParams(method=method)
+    for j, world in enumerate(SDR4X):
+        est = identify(seen(world, rng), index, params)
+        assert est.state == "identified", (world.name, est)
+        assert est.env_id == j + 1 and est.env_name == world.name
+        assert est.second_score >= 3 * est.score
+        assert 0.9 < est.confidence <= 1.0
+        assert est.n_matched == 6 and est.n_landmarks == 6
+
+
+def test_aibo_places_undefined_then_ambiguous_then_right():
+    """Paper Fig. 4: undefined below two landmarks, unsure with two, right from the third on."""
+    rng = np.random.default_rng(5)
+    index = index_of(AIBO)
+    params = IdentifyParams()
+    for j, world in enumerate(AIBO):
+        one = identify(seen(world, rng, keep=[0]), index, params)
+        assert one.state == "undefined" and one.confidence == 0.0 and one.ranking == ()
+        two = identify(seen(world, rng, keep=[0, 1]), index, params)
+        assert two.state == "undefined" and two.reason == "too-few-landmarks"
+        assert len(two.ranking) == 3  # scores are reported for the plot, no decision yet
+        for keep in ([0, 1, 2], [0, 1, 2, 3]):
+            est = identify(seen(world, rng, keep=keep), index, params)
+            assert est.state == "identified" and est.env_id == j + 1, (world.name, keep, est)
+
+
+def test_unknown_world_is_rejected_and_ambiguity_is_unknown():
+    rng = np.random.default_rng(2)
+    index = index_of(SDR4X[1:])  # map a held out: b differs from it by two exchanged landmarks
+    est = identify(seen(SDR4X[0], rng), index, IdentifyParams())
+    assert est.state == "unknown" and est.reason == "poor-fit"
+    assert est.env_id is None and est.score > 6.0
+    assert est.ranking[0].env_name != "sdr4x-a"
+    # Two identical stored layouts: the best is not clearly better than the second.
+    twins = MapIndex.from_maps([(1, SDR4X[0].as_map(0.05, "one")), (2, SDR4X[0].as_map(0.05, "two"))])
+    est = identify(seen(SDR4X[0], rng), twins, IdentifyParams())
+    assert est.state == "unknown" and est.reason == "ambiguous"
+    assert est.confidence < 0.5
+
+
+def test_empty_database_and_no_shared_ids_are_undefined():
+    m = LandmarkMap.isotropic(["A", "B", "C"], [[0, 0], [1, 0], [0, 1]], 0.05)
+    est = identify(m, MapIndex.from_maps([]), IdentifyParams())
+    assert (est.state, est.reason, est.score) == ("undefined", "empty-database", float("inf"))
+    other = MapIndex.from_maps([(1, LandmarkMap.isotropic(["X", "Y", "Z"], [[0, 0], [1, 0], [0, 1]], 0.05))])
+    est = identify(m, other, IdentifyParams())
+    assert est.state == "undefined" and est.ranking == ()
+
+
+def test_confidence_decreases_monotonically_with_the_error():
+    ids = ["A", "B", "C", "D"]
+    pos = np.array([[0, 0], [2, 0], [2, 2], [0, 3]], float)
+    index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, pos, 0.05)),
+                                (2, LandmarkMap.isotropic(ids, pos[[1, 0, 2, 3]], 0.05))])
+    confidences, scores = [], []
+    for shift in np.linspace(0.0, 0.12, 13):
+        moved = pos.copy()
+        moved[3, 0] += shift
+        est = identify(LandmarkMap.isotropic(ids, moved, 0.05), index, IdentifyParams())
+        assert est.ranking[0].env_id == 1
+        confidences.append(est.confidence if est.state == "identified" else None)
+        scores.append(est.score)
+    assert all(b > a for a, b in itertools.pairwise(scores))
+    shown = [c for c in confidences if c is not None]
+    assert len(shown) >= 5
+    assert all(b < a for a, b in itertools.pairwise(shown))
+    assert all(0.0 <= c <= 1.0 for c in shown)
+
+
+def test_large_database_screen_agrees_with_exhaustive_refinement():
+    rng = np.random.default_rng(8)
+    ids = [f"L{i}" for i in range(8)]
+    covs = np.broadcast_to(np.diag([0.01, 0.04]), (8, 2, 2))
+    maps = [(j, LandmarkMap(ids, rng.uniform(-3, 3, (8, 2)), covs)) for j in range(300)]
+    index = MapIndex.from_maps(maps)
+    current = transformed(maps[123][1], 0.7, np.array([1.0, -2.0]))
+    current = LandmarkMap(ids, current.means_m + rng.normal(scale=0.05, size=(8, 2)), current.covs_m2)
+    screened = score_candidates(current, index, IdentifyParams(exact_below=0))
+    full = score_candidates(current, index, IdentifyParams(exact_below=10_000))
+    assert full.exact.all() and screened.exact.sum() < 20
+    best_two = np.argsort(full.W)[:2]
+    np.testing.assert_allclose(screened.W[best_two], full.W[best_two], rtol=1e-9)
+    assert np.all(screened.W <= full.W + 1e-9)  # unrefined ones report a lower bound
+    est = identify(current, index, IdentifyParams(exact_below=0))
+    assert est.state == "identified" and est.env_id == 123
+    assert len(est.ranking) == 16
+
+
+def test_params_from_config_and_overrides(tmp_path):
+    default = load_identify_params()
+    assert default == IdentifyParams()
+    assert load_identify_params(method="closed-form", max_score=None).method == "closed-form"
+    bad = tmp_path / "agent.yaml"
+    bad.write_text("identify:\n  min_ratio: 0.5\n")
+    with pytest.raises(ConfigError, match=r"agent.yaml: identify.min_ratio: expected a number >= 1"):
+        load_identify_params(bad)
+    bad.write_text("identify:\n  methd: closed-form\n")
+    with pytest.raises(ConfigError, match=r"identify\.methd: unknown key"):
+        load_identify_params(bad)
+    bad.write_text("identify: [1, 2\n")
+    with pytest.raises(ConfigError, match="malformed YAML at line"):
+        load_identify_params(bad)
