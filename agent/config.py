@@ -28,12 +28,17 @@ def load_yaml(path: str | Path) -> Any:
         raise ConfigError(str(path), "", f"cannot read file ({exc.strerror or exc})") from exc
     except UnicodeDecodeError as exc:
         raise ConfigError(str(path), "", "expected UTF-8 text") from exc
+    return parse_yaml(text, str(path))
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """Parse YAML text read from `source`; malformed YAML is a ConfigError naming the source."""
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(path), "", f"malformed YAML{at}: {getattr(exc, 'problem', exc)}") from exc
+        raise ConfigError(source, "", f"malformed YAML{at}: {getattr(exc, 'problem', exc)}") from exc
 
 
 class Section:

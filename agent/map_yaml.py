@@ -1,0 +1,196 @@
+"""Landmark maps as YAML files (format version 1), exact in both directions.
+
+    envid_map: 1          # format version
+    name: sdr4x-a
+    metadata: {source: world, robot: aibo, created: "2026-01-01T00:00:00Z"}
+    landmarks:
+      - {id: RGB, mean_m: [x, y], cov_m2: [[sxx, sxy], [sxy, syy]]}
+
+Floats are written with Python's shortest exact representation, so a map read back is
+bit-identical to the one written. Metadata values are plain data (text, numbers, true/false,
+null, lists and mappings of those) so that they survive YAML and the database's JSON alike.
+Reading rejects anything else with a ConfigError naming the file, the key (such as
+`landmarks[2].cov_m2`) and what was expected; writing replaces the file atomically.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from agent.config import Section, load_yaml, parse_yaml
+from agent.errors import ConfigError, MapError
+from agent.landmark_map import LandmarkMap
+
+FORMAT_VERSION = 1
+
+
+def map_to_data(landmark_map: LandmarkMap) -> dict[str, Any]:
+    """The map as plain data (the YAML document's structure; also the CLI's JSON)."""
+    try:
+        metadata = _plain(dict(landmark_map.metadata), "metadata")
+    except _NotPlain as exc:
+        raise MapError(f"map {landmark_map.name!r}: {exc}") from exc
+    return {
+        "envid_map": FORMAT_VERSION,
+        "name": landmark_map.name,
+        "metadata": metadata,
+        "landmarks": [
+            {"id": lid, "mean_m": mean.tolist(), "cov_m2": cov.tolist()}
+            for lid, mean, cov in zip(landmark_map.ids, landmark_map.means_m, landmark_map.covs_m2,
+                                      strict=True)
+        ],
+    }
+
+
+def map_to_yaml_text(landmark_map: LandmarkMap) -> str:
+    """The YAML text of a map: one line per landmark, floats in exact shortest form."""
+    data = map_to_data(landmark_map)
+    header = {k: data[k] for k in ("envid_map", "name")}
+    lines = [
+        yaml.safe_dump(header, sort_keys=False, allow_unicode=True).rstrip("\n"),
+        "metadata: " + _flow(data["metadata"]),
+        "landmarks:" + ("" if data["landmarks"] else " []"),
+    ]
+    lines += [f"  - {_flow(item)}" for item in data["landmarks"]]
+    return "\n".join(lines) + "\n"
+
+
+def map_from_yaml_text(text: str, source: str = "<text>") -> LandmarkMap:
+    """Parse YAML text (read from `source`, used in error messages) into a LandmarkMap."""
+    return map_from_data(parse_yaml(text, source), source)
+
+
+def save_map_yaml(landmark_map: LandmarkMap, path: str | Path) -> None:
+    """Write the map to `path` atomically: a temporary file in the same folder, fsync, rename."""
+    text = map_to_yaml_text(landmark_map)
+    path = Path(path)
+    folder = path.parent
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise ConfigError(str(path), "", f"cannot write file ({exc.strerror or exc})") from exc
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as out:
+            out.write(text)
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise ConfigError(str(path), "", f"cannot write file ({exc.strerror or exc})") from exc
+    fsync_folder(folder)
+
+
+def load_map_yaml(path: str | Path) -> LandmarkMap:
+    """Read and validate one map file; any fault is a ConfigError naming the file and key."""
+    return map_from_data(load_yaml(path), str(path))
+
+
+def map_from_data(data: Any, source: str) -> LandmarkMap:
+    """Validate parsed YAML data (see the module docstring) and build the map."""
+    top = Section(data, source)
+    version = top.int("envid_map")
+    if version != FORMAT_VERSION:
+        raise top.error("envid_map", f"expected format version {FORMAT_VERSION}, got {version}"
+                        + (" (written by a newer envid)" if version > FORMAT_VERSION else ""))
+    name = top.str("name", "")
+    try:
+        metadata = _plain(top.section("metadata", {}).data, "metadata")
+    except _NotPlain as exc:
+        raise ConfigError(source, exc.key, exc.expected) from exc
+    ids: list[str] = []
+    means: list[list[float]] = []
+    covs: list[list[list[float]]] = []
+    first_index: dict[str, int] = {}
+    for i, item in enumerate(top.sections("landmarks")):
+        lid = item.str("id")
+        if not lid:
+            raise item.error("id", "expected a non-empty id")
+        if lid in first_index:
+            raise item.error("id", f"expected a unique id; {lid!r} is also landmarks[{first_index[lid]}]")
+        first_index[lid] = i
+        mean = _numbers(item, "mean_m", (2,), "[x, y]")
+        cov = _numbers(item, "cov_m2", (2, 2), "[[sxx, sxy], [sxy, syy]]")
+        try:  # the map's own invariants (symmetric positive-definite), checked where the key is known
+            LandmarkMap((lid,), [mean], [cov])
+        except MapError as exc:
+            raise item.error("cov_m2", f"expected a symmetric positive-definite matrix ({exc})") from exc
+        item.done()
+        ids.append(lid)
+        means.append(mean)
+        covs.append(cov)
+    top.done()
+    return LandmarkMap(tuple(ids), np.array(means, float).reshape(-1, 2),
+                       np.array(covs, float).reshape(-1, 2, 2), name, metadata)
+
+
+def _numbers(item: Section, name: str, shape: tuple[int, ...], form: str) -> Any:
+    """A nested list of finite numbers of the given shape, as Python floats."""
+    value = item.raw(name)
+
+    def convert(v: Any, dims: tuple[int, ...]) -> Any:
+        if not dims:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise item.error(name, f"expected {form} of finite numbers, got {v!r} inside")
+            return float(v)
+        if not isinstance(v, list) or len(v) != dims[0]:
+            raise item.error(name, f"expected {form} of finite numbers (shape {shape}), got {v!r}")
+        return [convert(x, dims[1:]) for x in v]
+
+    return convert(value, shape)
+
+
+class _NotPlain(Exception):
+    def __init__(self, key: str, expected: str):
+        super().__init__(f"{key}: {expected}")
+        self.key = key
+        self.expected = expected
+
+
+def _plain(value: Any, key: str) -> Any:
+    """`value` as plain data (dict, list, str, int, finite float, bool, None); else _NotPlain."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        if not math.isfinite(value):
+            raise _NotPlain(key, "expected a finite number")
+        return float(value)
+    if isinstance(value, Mapping):
+        if not all(isinstance(k, str) for k in value):
+            raise _NotPlain(key, "expected a mapping with text keys")
+        return {k: _plain(v, f"{key}.{k}") for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{key}[{i}]") for i, v in enumerate(value)]
+    raise _NotPlain(key, "expected text, a number, true/false, null, a list or a mapping; got "
+                         f"{type(value).__name__} {value!r} (quote dates and times)")
+
+
+def _flow(data: Any) -> str:
+    """One-line YAML flow form of plain data."""
+    return yaml.safe_dump(data, default_flow_style=True, sort_keys=False, width=math.inf,
+                          allow_unicode=True).rstrip("\n")
+
+
+def fsync_folder(folder: Path) -> None:
+    """Make the rename itself durable (POSIX folders can be fsynced; elsewhere skip)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
