@@ -7,8 +7,10 @@
       - {id: RGB, mean_m: [x, y], cov_m2: [[sxx, sxy], [sxy, syy]]}
 
 Floats are written with Python's shortest exact representation, so a map read back is
-bit-identical to the one written. Metadata values are plain data (text, numbers, true/false,
-null, lists and mappings of those) so that they survive YAML and the database's JSON alike.
+bit-identical to the one written; text outside ASCII is written escaped, because the YAML
+parser folds some raw line-break characters (U+0085) inside quoted text. Metadata values are
+plain data (text, numbers, true/false, null, lists and mappings of those) so that they survive
+YAML and the database's JSON alike.
 Reading rejects anything else with a ConfigError naming the file, the key (such as
 `landmarks[2].cov_m2`) and what was expected; writing replaces the file atomically.
 """
@@ -56,7 +58,7 @@ def map_to_yaml_text(landmark_map: LandmarkMap) -> str:
     data = map_to_data(landmark_map)
     header = {k: data[k] for k in ("envid_map", "name")}
     lines = [
-        yaml.safe_dump(header, sort_keys=False, allow_unicode=True).rstrip("\n"),
+        yaml.safe_dump(header, sort_keys=False, width=math.inf).rstrip("\n"),
         "metadata: " + _flow(data["metadata"]),
         "landmarks:" + ("" if data["landmarks"] else " []"),
     ]
@@ -178,8 +180,7 @@ def _plain(value: Any, key: str) -> Any:
 
 def _flow(data: Any) -> str:
     """One-line YAML flow form of plain data."""
-    return yaml.safe_dump(data, default_flow_style=True, sort_keys=False, width=math.inf,
-                          allow_unicode=True).rstrip("\n")
+    return yaml.safe_dump(data, default_flow_style=True, sort_keys=False, width=math.inf).rstrip("\n")
 
 
 def fsync_folder(folder: Path) -> None:

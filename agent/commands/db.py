@@ -1,0 +1,140 @@
+"""`envid db list|show|import|export|rm|rename|import-world`: manage the environment database.
+
+An environment is selected by its id (a number) or its name (names are never numbers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+
+from agent.envdb import EnvDatabase, EnvKey
+from agent.map_yaml import load_map_yaml, map_to_data, save_map_yaml
+from agent.world import load_world
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("db", help="manage the environment database", description=__doc__)
+    verbs = p.add_subparsers(dest="db_command", metavar="VERB", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--db", required=True, metavar="DB", help="the environment database file (SQLite)")
+
+    def verb(name: str, run, help: str) -> argparse.ArgumentParser:
+        v = verbs.add_parser(name, parents=[common], help=help, description=help)
+        v.set_defaults(run=run)
+        return v
+
+    v = verb("list", run_list, "list the stored environments")
+    v.add_argument("--json", action="store_true", help="print a JSON list of records")
+    v = verb("show", run_show, "print one environment's landmarks")
+    v.add_argument("env", metavar="ID|NAME")
+    v.add_argument("--json", action="store_true", help="print the map as JSON (the YAML file's structure)")
+    v = verb("import", run_import, "store a map file (YAML) as a new environment")
+    v.add_argument("map", metavar="MAP.yaml")
+    v.add_argument("--name", help="the environment's name (default: the map's name, else env-<id>)")
+    v = verb("export", run_export, "write one environment's map to a YAML file")
+    v.add_argument("env", metavar="ID|NAME")
+    v.add_argument("out", metavar="OUT.yaml")
+    v = verb("rm", run_rm, "remove one environment")
+    v.add_argument("env", metavar="ID|NAME")
+    v = verb("rename", run_rename, "give one environment a new name")
+    v.add_argument("env", metavar="ID|NAME")
+    v.add_argument("new_name", metavar="NEW")
+    v = verb("import-world", run_import_world,
+             "store a world file's landmark layout as a predefined map with isotropic covariance")
+    v.add_argument("world", metavar="WORLD.yaml")
+    v.add_argument("--name", help="the environment's name (default: the world's name)")
+    v.add_argument("--sigma-m", type=_positive_m, default=0.05, metavar="M",
+                   help="stated standard deviation of every landmark position, metres (default 0.05)")
+
+
+def run_list(args: argparse.Namespace) -> int:
+    with EnvDatabase(args.db, create=False) as db:
+        records = db.records()
+    if args.json:
+        print(json.dumps([dataclasses.asdict(r) for r in records]))
+        return 0
+    rows = [("ID", "NAME", "LANDMARKS", "SOURCE", "ROBOT", "CREATED")]
+    rows += [(str(r.env_id), r.name, str(r.n_landmarks), r.source, r.robot, r.created) for r in records]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    for row in rows:
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip())
+    return 0
+
+
+def run_show(args: argparse.Namespace) -> int:
+    with EnvDatabase(args.db, create=False) as db:
+        landmark_map = db.get(_key(args.env))
+    data = map_to_data(landmark_map)
+    if args.json:
+        print(json.dumps(data))
+        return 0
+    meta = landmark_map.metadata
+    print(f"environment {meta['env_id']} {landmark_map.name!r}: {len(landmark_map)} landmarks, "
+          f"source {meta['source'] or '-'}, robot {meta['robot'] or '-'}, created {meta['created']}")
+    print(f"{'ID':<8} {'X_M':>9} {'Y_M':>9} {'SXX_M2':>11} {'SXY_M2':>11} {'SYY_M2':>11}")
+    for item in data["landmarks"]:
+        (x, y), ((sxx, sxy), (_, syy)) = item["mean_m"], item["cov_m2"]
+        print(f"{item['id']:<8} {x:>9.4f} {y:>9.4f} {sxx:>11.3e} {sxy:>11.3e} {syy:>11.3e}")
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    landmark_map = load_map_yaml(args.map)  # validated completely before the database is touched
+    with EnvDatabase(args.db) as db:
+        env_id = db.store(landmark_map, name=args.name)
+        _report_stored(db, env_id)
+    return 0
+
+
+def run_import_world(args: argparse.Namespace) -> int:
+    world = load_world(args.world)
+    landmark_map = world.as_map(args.sigma_m, args.name)
+    with EnvDatabase(args.db) as db:
+        env_id = db.store(landmark_map, source="world", robot=world.robot)
+        _report_stored(db, env_id)
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    with EnvDatabase(args.db, create=False) as db:
+        landmark_map = db.get(_key(args.env))
+    save_map_yaml(landmark_map, args.out)
+    print(f"wrote environment {landmark_map.metadata['env_id']} {landmark_map.name!r} to {args.out}")
+    return 0
+
+
+def run_rm(args: argparse.Namespace) -> int:
+    with EnvDatabase(args.db, create=False) as db:
+        db.delete(_key(args.env))
+    print(f"removed environment {args.env}")
+    return 0
+
+
+def run_rename(args: argparse.Namespace) -> int:
+    with EnvDatabase(args.db, create=False) as db:
+        db.rename(_key(args.env), args.new_name)
+    print(f"renamed environment {args.env} to {args.new_name!r}")
+    return 0
+
+
+def _report_stored(db: EnvDatabase, env_id: int) -> None:
+    landmark_map = db.get(env_id)
+    print(f"stored environment {env_id} {landmark_map.name!r} ({len(landmark_map)} landmarks)")
+
+
+def _key(text: str) -> EnvKey:
+    """A number selects by id, anything else by name."""
+    return int(text) if text.isdigit() else text
+
+
+def _positive_m(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of metres, got {text!r}")
+    return value
