@@ -10,7 +10,9 @@ marks the file as envid's):
               landmark_id, mean_x_m, mean_y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2)
     db_state(revision INTEGER)  -- increases with every change; survives restarts
 
-The file runs in WAL mode with synchronous=FULL, so a store() that returned survives a crash.
+Numbers are stored as SQLite REALs and read back bit for bit, except that a zero loses its sign
+(SQLite keeps an integral REAL as an integer). The file runs in WAL mode with
+synchronous=FULL, so a store() that returned survives a crash.
 Every change is one `BEGIN IMMEDIATE` transaction (one writer at a time). Before anything is
 written, an existing file is inspected read-only; a file that is not an envid database (not
 SQLite, another application's SQLite, a newer schema, truncated or damaged) raises
@@ -350,6 +352,7 @@ def _inspect(path: Path) -> None:
     except OSError as exc:
         raise DatabaseError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     not_ours = "it was left untouched; use another path"
+    restore = "it was left untouched; restore it from a backup"
     if size == 0:
         raise DatabaseError(f"{path}: the file is empty, not an envid database; {not_ours}")
     if len(header) < 100 or not header.startswith(b"SQLite format 3\x00"):
@@ -363,26 +366,30 @@ def _inspect(path: Path) -> None:
     # With frames in the WAL the main file may legitimately lag its header until recovery.
     if valid_for == change_counter and not wal_frames and size < n_pages * page_size:
         raise DatabaseError(f"{path}: the file is truncated ({size} bytes; its header says "
-                            f"{n_pages * page_size}); restore it from a backup; {not_ours}")
-    conn = _connect(path, "ro")
+                            f"{n_pages * page_size}); {restore}")
+    # Without a WAL there is nothing to recover, so open it immutable: no side files appear.
+    conn = _connect(path, "ro" if wal.exists() else "ro&immutable=1")
+    ours = False
     try:
         (app_id,) = conn.execute("PRAGMA application_id").fetchone()
         tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         if app_id != APPLICATION_ID or "schema_version" not in tables:
             raise DatabaseError(f"{path}: an SQLite database of another application, not an envid "
                                 f"database; {not_ours}")
+        ours = True
         rows = conn.execute("SELECT version FROM schema_version").fetchall()
         if len(rows) != 1 or not isinstance(rows[0][0], int) or rows[0][0] < 1:
             raise DatabaseError(f"{path}: damaged envid database (schema_version holds {rows!r}); "
-                                f"restore it from a backup")
+                                f"{restore}")
         if rows[0][0] > SCHEMA_VERSION:
             raise DatabaseError(f"{path}: envid database schema version {rows[0][0]} is newer than this "
                                 f"envid supports ({SCHEMA_VERSION}); upgrade envid. {not_ours}")
         problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
         if problems != ["ok"]:
-            raise DatabaseError(f"{path}: damaged envid database ({'; '.join(problems[:3])}); "
-                                f"restore it from a backup")
+            raise DatabaseError(f"{path}: damaged envid database ({'; '.join(problems[:3])}); {restore}")
     except sqlite3.Error as exc:
+        if ours:
+            raise DatabaseError(f"{path}: damaged envid database ({exc}); {restore}") from exc
         raise DatabaseError(f"{path}: not a readable envid database ({exc}); {not_ours}") from exc
     finally:
         conn.close()

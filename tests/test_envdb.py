@@ -1,0 +1,270 @@
+"""The environment database: exact storage, revisions, names, and refusing files that are not ours."""
+
+from __future__ import annotations
+
+import sqlite3
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+
+from agent.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
+from agent.errors import DatabaseError
+from agent.landmark_map import LandmarkMap
+from agent.world import load_world
+from tests.map_strategies import landmark_maps
+
+OWNED = ("env_id", "created", "source", "robot")
+
+
+def sample(name: str = "room", n: int = 4, seed: int = 0, **metadata) -> LandmarkMap:
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n, 2, 2)) * 0.1
+    covs = a @ a.transpose(0, 2, 1) + np.eye(2) * 1e-3
+    return LandmarkMap(tuple(f"L{i}" for i in range(n)), rng.uniform(-3, 3, (n, 2)), covs, name, metadata)
+
+
+def same_landmarks(a: LandmarkMap, b: LandmarkMap) -> bool:
+    """Same ids and bit-identical numbers, except that -0.0 and 0.0 count as one (SQLite stores an
+    integral REAL as an integer, which drops the sign of zero; adding 0.0 maps -0.0 to 0.0)."""
+    return (a.ids == b.ids and (a.means_m + 0.0).tobytes() == (b.means_m + 0.0).tobytes()
+            and (a.covs_m2 + 0.0).tobytes() == (b.covs_m2 + 0.0).tobytes())
+
+
+@pytest.fixture
+def db(tmp_path):
+    with EnvDatabase(tmp_path / "env.db") as database:
+        yield database
+
+
+@settings(max_examples=40, derandomize=True, deadline=None)
+@given(landmark_maps(reserved_keys=OWNED))
+def test_store_then_get_is_exact(landmark_map: LandmarkMap) -> None:
+    with tempfile.TemporaryDirectory() as folder, EnvDatabase(Path(folder) / "env.db") as db:
+        env_id = db.store(landmark_map, name="stored", source="test", robot="aibo")
+        back = db.get(env_id)
+        assert same_landmarks(back, landmark_map) and back.name == "stored"
+        created = back.metadata["created"]
+        assert dict(back.metadata) == {**landmark_map.metadata, "env_id": env_id, "created": created,
+                                       "source": "test", "robot": "aibo"}
+        assert db.maps() == [(env_id, back)] and db.get("stored") == back
+
+
+def test_maps_and_records_list_everything_in_id_order(db) -> None:
+    maps = [sample(f"m{i}", n=i, seed=i) for i in range(5)]  # includes a map without landmarks
+    ids = [db.store(m) for m in maps]
+    listed = db.maps()
+    assert [env_id for env_id, _ in listed] == ids
+    assert all(same_landmarks(got, want) and got.name == want.name
+               for (_, got), want in zip(listed, maps, strict=True))
+    records = db.records()
+    assert [(r.env_id, r.name, r.n_landmarks) for r in records] == [(i, m.name, len(m))
+                                                                     for i, m in zip(ids, maps, strict=True)]
+    assert all(isinstance(r, EnvRecord) for r in records) and len(db) == 5
+
+
+def test_created_source_and_robot_come_from_arguments_then_metadata(db) -> None:
+    meta = {"created": "2026-01-02T03:04:05Z", "source": "mapping", "robot": "sdr4x", "note": "x"}
+    a = db.get(db.store(sample("a", **meta)))
+    assert {k: a.metadata[k] for k in meta} == meta
+    b = db.get(db.store(sample("b", **meta), source="import", robot="aibo"))
+    assert (b.metadata["source"], b.metadata["robot"]) == ("import", "aibo")
+    c = db.get(db.store(sample("c")))
+    assert (c.metadata["source"], c.metadata["robot"]) == ("", "")
+    assert c.metadata["created"].endswith("Z") and c.metadata["created"][:4].isdigit()
+    with pytest.raises(DatabaseError, match="created"):
+        db.store(sample("d", created=20260101))
+
+
+def test_names_default_generated_unique_and_never_numbers(db) -> None:
+    first = db.store(sample(""))
+    assert db.get(first).name == f"env-{first}"
+    db.store(sample("env-3"))  # a user took the name the next generated one would get
+    third = db.store(sample(""))
+    assert db.get(third).name not in ("env-3", f"env-{first}")
+    before = (db.revision, db.records())
+    for bad in ("env-3", "42", " ", ""):
+        with pytest.raises(DatabaseError):
+            db.store(sample("x"), name=bad) if bad else db.rename(first, bad)
+    assert (db.revision, db.records()) == before
+
+
+def test_ids_are_never_reused(db) -> None:
+    a = db.store(sample("a"))
+    b = db.store(sample("b"))
+    db.delete(b)
+    c = db.store(sample("c"))
+    assert c > b > a
+
+
+def test_revision_rises_with_every_change_and_survives_reopening(tmp_path) -> None:
+    path = tmp_path / "env.db"
+    with EnvDatabase(path) as db:
+        seen = [db.revision]
+        env_id = db.store(sample("a"))
+        seen.append(db.revision)
+        db.rename(env_id, "b")
+        seen.append(db.revision)
+        db.replace("b", sample("b", n=2, seed=7))
+        seen.append(db.revision)
+        db.store(sample("c"))
+        seen.append(db.revision)
+        db.delete("c")
+        seen.append(db.revision)
+    assert seen == sorted(set(seen)) and seen[0] == 0
+    with EnvDatabase(path, create=False) as db:
+        assert db.revision == seen[-1]
+        assert [r.name for r in db.records()] == ["b"]
+
+
+def test_rename_replace_delete(db) -> None:
+    a = db.store(sample("a", n=3, seed=1, note="kept"))
+    db.store(sample("b"))
+    with pytest.raises(DatabaseError, match="already exists"):
+        db.rename(a, "b")
+    db.rename(a, "a")  # to its own name: allowed
+    db.rename("a", "hall")
+    new = sample("ignored", n=5, seed=9)
+    db.replace("hall", new)
+    got = db.get(a)
+    assert same_landmarks(got, new) and got.name == "hall" and got.metadata["note"] == "kept"
+    db.delete("hall")
+    with pytest.raises(DatabaseError, match="no environment"):
+        db.get(a)
+    rows = db._conn.execute("SELECT COUNT(*) FROM landmarks WHERE env_id = ?", (a,)).fetchone()
+    assert rows == (0,)  # ON DELETE CASCADE removed the landmarks
+    for action in (lambda: db.delete(a), lambda: db.rename("nope", "x"), lambda: db.replace(99, new)):
+        with pytest.raises(DatabaseError, match="no environment"):
+            action()
+    for key in (True, 1.0, None):
+        with pytest.raises(DatabaseError, match="expected an environment id or name"):
+            db.get(key)
+
+
+def test_store_many_is_all_or_nothing(db) -> None:
+    db.store(sample("taken"))
+    before = (db.revision, db.maps())
+    with pytest.raises(DatabaseError, match="already exists"):
+        db.store_many([sample("new1"), sample("taken"), sample("new2")])
+    assert (db.revision, db.maps()) == before
+    assert len(db.store_many([sample("n1"), sample("n2")])) == 2
+
+
+def test_metadata_that_is_not_plain_data_is_refused(db) -> None:
+    with pytest.raises(DatabaseError, match="metadata"):
+        db.store(sample("bad", when=object()))
+    assert len(db) == 0 and db.revision == 0
+
+
+def test_file_settings_and_schema(tmp_path) -> None:
+    path = tmp_path / "env.db"
+    with EnvDatabase(path) as db:
+        conn = db._conn
+        assert conn.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+        assert conn.execute("PRAGMA synchronous").fetchone() == (2,)  # FULL
+        assert conn.execute("PRAGMA foreign_keys").fetchone() == (1,)
+        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(SCHEMA_VERSION,)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["env.db"]  # no temporary left behind
+
+
+def test_closed_database_and_missing_file(tmp_path) -> None:
+    db = EnvDatabase(tmp_path / "env.db")
+    db.close()
+    db.close()
+    with pytest.raises(DatabaseError, match="closed"):
+        db.records()
+    with pytest.raises(DatabaseError, match="no such environment database"):
+        EnvDatabase(tmp_path / "missing.db", create=False)
+    assert not (tmp_path / "missing.db").exists()
+
+
+def test_maps_of_ten_thousand_is_one_query(tmp_path) -> None:
+    world = load_world("configs/worlds/sdr4x_a.yaml")
+    rng = np.random.default_rng(3)
+    base = world.as_map(0.05)
+    with EnvDatabase(tmp_path / "big.db") as db:
+        db.store_many(LandmarkMap(base.ids, base.means_m + rng.normal(0, 0.1, (len(base), 2)),
+                                  base.covs_m2, f"m{i}") for i in range(10_000))
+        statements: list[str] = []
+        db._conn.set_trace_callback(statements.append)
+        maps = db.maps()
+        db._conn.set_trace_callback(None)
+        assert len(statements) == 1 and statements[0].startswith("SELECT")
+        assert len(maps) == 10_000 and all(len(m) == len(base) for _, m in maps)
+        assert maps[1234][1] == db.get(maps[1234][0])
+
+
+# ---- files that are not envid databases: refused, and left byte for byte as they were ----
+
+def _random_bytes(path: Path) -> None:
+    path.write_bytes(np.random.default_rng(5).integers(0, 256, 8192, dtype=np.uint8).tobytes())
+
+
+def _other_app(path: Path) -> None:
+    conn = sqlite3.connect(path)
+    conn.executescript("CREATE TABLE notes (body TEXT); INSERT INTO notes VALUES ('hello');")
+    conn.close()
+
+
+def _other_app_with_schema_table(path: Path) -> None:
+    conn = sqlite3.connect(path)
+    conn.executescript("CREATE TABLE schema_version (version INTEGER);"
+                       "INSERT INTO schema_version VALUES (1);")
+    conn.close()
+
+
+def _envid_db(path: Path, n_maps: int = 300) -> None:
+    with EnvDatabase(path) as db:
+        db.store_many(sample(f"m{i}", n=8, seed=i) for i in range(n_maps))
+
+
+def _newer_schema(path: Path) -> None:
+    _envid_db(path, 2)
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION + 1,))
+    conn.commit()
+    conn.close()
+
+
+def _truncated(path: Path) -> None:
+    _envid_db(path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _damaged_page(path: Path) -> None:
+    _envid_db(path)
+    data = bytearray(path.read_bytes())
+    page = 4096
+    data[5 * page: 6 * page] = np.random.default_rng(1).integers(0, 256, page, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+
+
+NOT_OURS = [
+    ("empty", lambda p: p.write_bytes(b""), "empty"),
+    ("text", lambda p: p.write_text("landmarks: []\n" * 20), "not an SQLite file"),
+    ("random", _random_bytes, "not an SQLite file"),
+    ("sqlite-header-only", lambda p: p.write_bytes(b"SQLite format 3\x00" + bytes(84)), "not a readable"),
+    ("other-app", _other_app, "another application"),
+    ("other-app-schema-table", _other_app_with_schema_table, "another application"),
+    ("newer-schema", _newer_schema, "newer"),
+    ("truncated", _truncated, "truncated"),
+    ("damaged-page", _damaged_page, "damaged"),
+]
+
+
+@pytest.mark.parametrize(("make", "expected"), [(m, e) for _, m, e in NOT_OURS],
+                         ids=[n for n, _, _ in NOT_OURS])
+@pytest.mark.parametrize("create", [True, False])
+def test_files_that_are_not_envid_databases_are_refused_untouched(tmp_path, make, expected, create) -> None:
+    path = tmp_path / "file.db"
+    make(path)
+    before = path.read_bytes()
+    listing = sorted(p.name for p in tmp_path.iterdir())
+    with pytest.raises(DatabaseError) as info:
+        EnvDatabase(path, create=create)
+    assert expected in str(info.value) and str(path) in str(info.value)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == listing
