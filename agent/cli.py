@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from agent import __version__
@@ -16,6 +17,7 @@ from agent.errors import EnvidError
 COMMANDS = (
     "agent.commands.bench",
     "agent.commands.db",
+    "agent.commands.identify",
 )
 
 
@@ -41,3 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # The reader went away (`envid ... | head`): stop quietly, as command-line tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141

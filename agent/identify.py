@@ -292,3 +292,29 @@ def _estimate(state: str, confidence: float, best: MatchScore | None, second: Ma
         reason=reason,
         ranking=ranking,
     )
+
+
+def estimate_as_dict(estimate: EnvEstimate) -> dict:
+    """The estimate as JSON-ready data (infinite scores become null)."""
+
+    def finite(x: float) -> float | None:
+        return x if np.isfinite(x) else None
+
+    return {
+        "state": estimate.state,
+        "env_id": estimate.env_id,
+        "env": estimate.env_name,
+        "confidence": estimate.confidence,
+        "score": finite(estimate.score),
+        "second_env_id": estimate.second_env_id,
+        "second_env": estimate.second_env_name,
+        "second_score": finite(estimate.second_score),
+        "n_matched": estimate.n_matched,
+        "n_landmarks": estimate.n_landmarks,
+        "reason": estimate.reason,
+        "ranking": [
+            {"env_id": r.env_id, "env": r.env_name, "score": r.score, "residual_m": r.residual_m,
+             "n_matched": r.n_matched, "exact": r.exact}
+            for r in estimate.ranking
+        ],
+    }

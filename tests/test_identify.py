@@ -10,7 +10,7 @@ from agent.errors import ConfigError
 from agent.identify import IdentifyParams, MapIndex, identify, load_identify_params, score_candidates
 from agent.landmark_map import LandmarkMap
 from agent.world import load_world
-from tests.maps_strategies import transformed
+from tests.map_generators import transformed
 
 WORLDS = CONFIG_DIR / "worlds"
 SDR4X = [load_world(WORLDS / f"sdr4x_{c}.yaml") for c in "abcdefghij"]

@@ -10,7 +10,7 @@ import numpy as np
 from agent.config import CONFIG_DIR
 from agent.identify import IdentifyParams, MapIndex, identify
 from agent.world import load_world
-from tests.maps_strategies import range_bearing_map, transformed
+from tests.map_generators import range_bearing_map, transformed
 
 WORLDS = [load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml") for c in "abcdefghij"]
 TRIALS = 40

@@ -14,7 +14,7 @@ from agent.matching import (
     match_maps,
     profiled_error,
 )
-from tests.maps_strategies import random_covs, transformed
+from tests.map_generators import random_covs, transformed
 
 PROPERTY = settings(max_examples=60, deadline=None, derandomize=True)
 

@@ -1,0 +1,46 @@
+"""`envid identify MAP.yaml --db DB`: which stored environment is this map, and how sure is it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from agent.envdb import EnvDatabase
+from agent.identify import METHODS, MapIndex, estimate_as_dict, identify, load_identify_params
+from agent.map_yaml import load_map_yaml
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="identify a map against the environment database",
+                       description=__doc__)
+    p.add_argument("map", metavar="MAP.yaml", help="the current map (envid map YAML)")
+    p.add_argument("--db", required=True, help="the environment database file")
+    p.add_argument("--config", help="agent config with an `identify` section (default configs/agent.yaml)")
+    p.add_argument("--method", choices=METHODS, help="matching method (default from the config)")
+    p.add_argument("--min-landmarks", type=int, help="associated landmarks needed for a decision")
+    p.add_argument("--max-score", type=float, help="largest acceptable matching error W")
+    p.add_argument("--min-ratio", type=float, help="second-best W must be this many times the best")
+    p.add_argument("--json", action="store_true", help="print the estimate as one JSON object")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    params = load_identify_params(args.config, method=args.method, min_landmarks=args.min_landmarks,
+                                  max_score=args.max_score, min_ratio=args.min_ratio)
+    current = load_map_yaml(args.map)
+    with EnvDatabase(args.db, create=False) as db:
+        index = MapIndex.from_maps(db.maps())
+    estimate = identify(current, index, params)
+    if args.json:
+        print(json.dumps({"map": args.map, "method": params.method, **estimate_as_dict(estimate)}))
+        return 0
+    answer = estimate.env_name if estimate.state == "identified" else "-"
+    print(f"{estimate.state}: {answer}  confidence {estimate.confidence:.3f}  ({estimate.reason}, "
+          f"{estimate.n_matched} of {estimate.n_landmarks} landmarks matched, method {params.method})")
+    if estimate.ranking:
+        print(f"{'RANK':>4}  {'ENV':<24} {'W':>12} {'RESIDUAL_M':>11} {'PAIRS':>5}")
+        for rank, r in enumerate(estimate.ranking, 1):
+            bound = "" if r.exact else " (lower bound)"
+            print(f"{rank:>4}  {r.env_name:<24} {r.score:>12.4g} {r.residual_m:>11.3f} "
+                  f"{r.n_matched:>5}{bound}")
+    return 0
