@@ -1,0 +1,64 @@
+"""A small seeded simulator for the stochastic-map tests: a robot circling among landmarks.
+
+True odometry increments get noise drawn from the motion model's own covariance; observations
+are range-bearing with Gaussian noise of covariance `cov_rb`. Everything is seeded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.motion_model import increment_covariance
+from agent.robot_profile import MotionNoise
+from agent.types import Observation, OdometryDelta
+
+NOISE = MotionNoise(trans_per_m=0.05, rot_per_rad=0.05, rot_per_m=0.05, slip_per_m=0.02,
+                    floor_m=0.001, floor_rad=0.001)
+COV_RB = np.diag([0.05**2, math.radians(2.0) ** 2])
+
+
+@dataclass
+class Step:
+    """One simulated step: the noisy odometry, what was seen after it, and the true pose after it."""
+
+    delta: OdometryDelta
+    observations: list[Observation]
+    true_pose: np.ndarray
+
+
+def landmarks(rng: np.random.Generator, n: int = 12) -> np.ndarray:
+    """(n, 2) landmark positions around the circle the robot drives, metres."""
+    a = rng.uniform(0.0, 2.0 * math.pi, n)
+    rad = rng.uniform(1.0, 5.0, n)
+    return np.column_stack([rad * np.cos(a), 2.0 + rad * np.sin(a)])
+
+
+def run(rng: np.random.Generator, lm: np.ndarray, steps: int = 150, dt_s: float = 0.2,
+        max_range_m: float = 4.0, noise: MotionNoise = NOISE, cov_rb: np.ndarray = COV_RB) -> list[Step]:
+    """Drive a circle of radius 2 m (0.3 m/s) starting at the origin facing +x."""
+    pose = np.zeros(3)
+    v, w = 0.3, 0.15
+    chol_r = np.linalg.cholesky(cov_rb)
+    out = []
+    for k in range(steps):
+        th = w * dt_s
+        u_true = np.array([v / w * math.sin(th), v / w * (1.0 - math.cos(th)), th])
+        true_delta = OdometryDelta(k, *u_true, dt_s)
+        Q = increment_covariance(true_delta, noise)
+        u = u_true + np.linalg.cholesky(Q) @ rng.standard_normal(3)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        pose = pose + np.array([c * u_true[0] - s * u_true[1], s * u_true[0] + c * u_true[1], th])
+        obs = []
+        for i, (lx, ly) in enumerate(lm):
+            dx, dy = lx - pose[0], ly - pose[1]
+            r = math.hypot(dx, dy)
+            b = math.atan2(dy, dx) - pose[2]
+            b = (b + math.pi) % (2 * math.pi) - math.pi
+            if r < max_range_m and abs(b) < math.radians(80):
+                zr, zb = np.array([r, b]) + chol_r @ rng.standard_normal(2)
+                obs.append(Observation(f"L{i}", float(zr), float(zb), cov_rb, k))
+        out.append(Step(OdometryDelta(k, *map(float, u), dt_s), obs, pose.copy()))
+    return out

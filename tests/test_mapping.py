@@ -1,0 +1,169 @@
+"""The stochastic map against a dense textbook EKF, and its bookkeeping (gate, growth, export)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.mapping import MappingParams, StochasticMap, load_mapping_params, wrap_angle
+from agent.motion_model import increment_covariance
+from agent.types import Observation, OdometryDelta
+from tests import mapping_sim as sim
+
+
+class DenseEKF:
+    """Straightforward EKF SLAM: full Jacobians, dense products, Joseph-form covariance update."""
+
+    def __init__(self, relinearisations: int):
+        self.x = np.zeros(3)
+        self.P = np.zeros((3, 3))
+        self.slots: dict[str, int] = {}
+        self.iters = relinearisations + 1
+
+    def predict(self, d: OdometryDelta) -> None:
+        N = self.x.size
+        th = self.x[2]
+        c, s = math.cos(th), math.sin(th)
+        F = np.eye(N)
+        F[0, 2] = -s * d.dx_m - c * d.dy_m
+        F[1, 2] = c * d.dx_m - s * d.dy_m
+        G = np.zeros((N, 3))
+        G[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+        self.x[:3] += [c * d.dx_m - s * d.dy_m, s * d.dx_m + c * d.dy_m, d.dtheta_rad]
+        self.x[2] = wrap_angle(self.x[2])
+        self.P = F @ self.P @ F.T + G @ increment_covariance(d, sim.NOISE) @ G.T
+
+    def h(self, x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+        dx, dy = x[j] - x[0], x[j + 1] - x[1]
+        q = dx * dx + dy * dy
+        r = math.sqrt(q)
+        H = np.zeros((2, x.size))
+        H[:, :3] = [[-dx / r, -dy / r, 0], [dy / q, -dx / q, -1]]
+        H[:, j:j + 2] = [[dx / r, dy / r], [-dy / q, dx / q]]
+        return np.array([r, wrap_angle(math.atan2(dy, dx) - x[2])]), H
+
+    def update(self, obs: Observation, gate: float) -> None:
+        if obs.landmark_id not in self.slots:
+            self.add(obs)
+            return
+        j, R = self.slots[obs.landmark_id], obs.cov_rb
+        z = np.array([obs.range_m, obs.bearing_rad])
+        x0 = self.x.copy()
+        xi = x0
+        for i in range(self.iters):
+            hx, H = self.h(xi, j)
+            S = H @ self.P @ H.T + R
+            K = self.P @ H.T @ np.linalg.inv(S)
+            dz = z - hx
+            dz[1] = wrap_angle(dz[1])
+            if i == 0 and dz @ np.linalg.inv(S) @ dz > gate:
+                return
+            dx = x0 - xi
+            dx[2] = wrap_angle(dx[2])
+            xi = x0 + K @ (dz - H @ dx)
+            xi[2] = wrap_angle(xi[2])
+        IKH = np.eye(x0.size) - K @ H
+        self.x = xi
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+
+    def add(self, obs: Observation) -> None:
+        N = self.x.size
+        r, a = obs.range_m, self.x[2] + obs.bearing_rad
+        J = np.zeros((N + 2, N))
+        J[:N, :N] = np.eye(N)
+        J[N:, :3] = [[1, 0, -r * math.sin(a)], [0, 1, r * math.cos(a)]]
+        Jz = np.zeros((N + 2, 2))
+        Jz[N:] = [[math.cos(a), -r * math.sin(a)], [math.sin(a), r * math.cos(a)]]
+        self.x = np.concatenate([self.x, [self.x[0] + r * math.cos(a), self.x[1] + r * math.sin(a)]])
+        self.P = J @ self.P @ J.T + Jz @ obs.cov_rb @ Jz.T
+        self.slots[obs.landmark_id] = N
+
+
+@pytest.mark.parametrize("relinearisations", [0, 1, 3])
+def test_sparse_filter_equals_dense_textbook_ekf(relinearisations: int) -> None:
+    rng = np.random.default_rng(7 + relinearisations)
+    lm = sim.landmarks(rng, 6)
+    params = MappingParams(relinearisations=relinearisations, initial_landmarks=1)  # forces growth
+    sparse, dense = StochasticMap(sim.NOISE, params), DenseEKF(relinearisations)
+    for step in sim.run(rng, lm, steps=60):
+        sparse.predict(step.delta)
+        dense.predict(step.delta)
+        sparse.update(step.observations)
+        for obs in step.observations:
+            dense.update(obs, params.gate_chi2)
+    order = np.concatenate([[0, 1, 2], *[[dense.slots[k], dense.slots[k] + 1] for k in sparse.landmark_ids]])
+    assert len(sparse.landmark_ids) == len(dense.slots) >= 4
+    np.testing.assert_allclose(sparse.x, dense.x[order], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sparse.P, dense.P[np.ix_(order, order)], rtol=0, atol=1e-9)
+
+
+def test_gate_counts_and_never_applies_an_outlier() -> None:
+    m = StochasticMap(sim.NOISE)
+    R = sim.COV_RB
+    m.update([Observation("A", 2.0, 0.0, R, 0)])
+    for k in range(5):
+        m.update([Observation("A", 2.0 + 0.01 * (k % 2), 0.0, R, k)])
+    x_before, P_before = m.x.copy(), m.P.copy()
+    m.update([Observation("A", 3.0, 0.0, R, 9)])  # 1 m off with σ_r = 5 cm
+    np.testing.assert_array_equal(m.x, x_before)
+    np.testing.assert_array_equal(m.P, P_before)
+    h = m.health()
+    assert (h.landmarks, h.updates, h.rejected) == (1, 5, 1)
+    assert h.rejected_by_landmark == {"A": 1}
+    assert h.rejection_rate == pytest.approx(1 / 6)
+
+
+def test_invalid_observations_and_odometry_are_counted_and_skipped() -> None:
+    m = StochasticMap(sim.NOISE)
+    R = sim.COV_RB
+    m.update([Observation("A", float("nan"), 0.0, R, 0), Observation("B", -1.0, 0.0, R, 0),
+              Observation("C", 1.0, 0.0, np.array([[1.0, 0.0], [0.0, -1.0]]), 0)])
+    m.predict(OdometryDelta(1, float("inf"), 0.0, 0.0, 0.1))
+    h = m.health()
+    assert (h.landmarks, h.invalid) == (0, 4)
+    assert m.robot_pose() == (0.0, 0.0, 0.0)
+
+
+def test_new_landmark_is_correlated_with_the_robot() -> None:
+    m = StochasticMap(sim.NOISE)
+    for _ in range(10):
+        m.predict(OdometryDelta(0, 0.1, 0.0, 0.05, 0.1))
+    m.update([Observation("A", 2.0, 0.5, sim.COV_RB, 0)])
+    x, y, th = m.robot_pose()
+    np.testing.assert_allclose(m.x[3:5], [x + 2 * math.cos(th + 0.5), y + 2 * math.sin(th + 0.5)], atol=1e-12)
+    cross = m.P[3:5, :3]
+    assert np.abs(cross).max() > 1e-4  # robot uncertainty carries into the landmark
+    assert np.linalg.eigvalsh(m.P).min() > -1e-12
+
+
+def test_landmark_map_exports_means_and_symmetric_pd_marginals() -> None:
+    rng = np.random.default_rng(3)
+    lm = sim.landmarks(rng, 8)
+    m = StochasticMap(sim.NOISE)
+    for step in sim.run(rng, lm, steps=80):
+        m.predict(step.delta)
+        m.update(step.observations)
+    out = m.landmark_map("sim", {"robot": "test"})
+    assert out.name == "sim" and out.metadata["robot"] == "test"
+    assert out.ids == m.landmark_ids
+    for k, lid in enumerate(out.ids):
+        j = 3 + 2 * k
+        np.testing.assert_array_equal(out.means_m[k], m.x[j:j + 2])
+        np.testing.assert_allclose(out.covs_m2[k], m.P[j:j + 2, j:j + 2], atol=1e-15)
+        assert np.linalg.eigvalsh(out.covs_m2[k]).min() > 0
+    m.reset()
+    assert len(m.landmark_map()) == 0 and m.health().updates == 0
+
+
+def test_mapping_params_load_from_yaml(tmp_path) -> None:
+    assert load_mapping_params(tmp_path / "absent.yaml") == MappingParams()
+    p = tmp_path / "agent.yaml"
+    p.write_text("mapping:\n  relinearisations: 2\n  gate_probability: 0.99\n")
+    params = load_mapping_params(p)
+    assert (params.relinearisations, params.gate_probability) == (2, 0.99)
+    assert params.gate_chi2 == pytest.approx(9.2103, abs=1e-4)  # χ²(2) 99 % quantile
+    p.write_text("mapping:\n  relinearisation: 2\n")
+    with pytest.raises(Exception, match="mapping.relinearisation"):
+        load_mapping_params(p)
