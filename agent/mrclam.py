@@ -23,6 +23,7 @@ import numpy as np
 
 from agent.errors import EnvidError
 from agent.landmark_map import LandmarkMap
+from agent.matching import weighted_procrustes
 from agent.mapping import StochasticMap
 from agent.types import Observation, OdometryDelta
 
@@ -309,6 +310,26 @@ def increments(poses: np.ndarray, time_s: np.ndarray) -> list[OdometryDelta]:
 
 # -- replay --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
+class SightingNoise:
+    """Range-bearing noise of a barcode sighting: σ_r = range_floor_m + range_per_m · r, σ_b = bearing_rad.
+
+    Defaults measured on Dataset6 against the motion-capture poses (15 383 landmark sightings, robots
+    1–5): the range error's robust σ grows with range, about 4.5 % of it (6.5 cm at 1.5 m, 17 cm at
+    5 m); the bearing error's robust σ is 0.008 rad with heavy tails (95 % within 0.027 rad). The
+    defaults round both up (5 % and 0.015 rad) so the tails do not look like outliers to the gate.
+    """
+
+    range_floor_m: float = 0.0
+    range_per_m: float = 0.05
+    bearing_rad: float = 0.015
+
+    def cov_rb(self, range_m: float) -> np.ndarray:
+        """Covariance (2, 2) of (range_m, bearing_rad) for a sighting at `range_m`."""
+        sr = self.range_floor_m + self.range_per_m * range_m
+        return np.diag([sr * sr, self.bearing_rad**2])
+
+
+@dataclass(frozen=True)
 class SightingCounts:
     """What the replay does with the sightings in its span: used, robots' barcodes and unknown codes ignored."""
 
@@ -330,13 +351,13 @@ class ReplayPlan:
     counts: SightingCounts
 
 
-def plan_replay(run: RobotRun, dataset: Dataset, cov_rb: np.ndarray, minutes: float | None = None,
+def plan_replay(run: RobotRun, dataset: Dataset, noise: SightingNoise, minutes: float | None = None,
                 step_s: float = 0.02) -> ReplayPlan:
     """Cut one robot's run into odometry increments and camera frames.
 
     The map frame is the robot's odometric pose at its first odometry sample (no ground truth is
     used). Odometry is cut every `step_s` and at every camera frame, so each frame's sightings are
-    applied at their own stamp. cov_rb (2, 2): covariance of (range_m, bearing_rad) of a sighting.
+    applied at their own stamp. Landmark ids are the barcode numbers as text.
     """
     odo, meas = run.odometry, run.measurements
     if odo.time_s.size == 0:
@@ -354,14 +375,15 @@ def plan_replay(run: RobotRun, dataset: Dataset, cov_rb: np.ndarray, minutes: fl
     observations: dict[int, list[Observation]] = {}
     # Step k ends at cuts[k + 1]; a sighting at that stamp belongs to step k.
     for k, step in zip(sel, np.searchsorted(cuts, meas.time_s[sel]) - 1, strict=True):
+        r = float(meas.range_m[k])
         observations.setdefault(int(step), []).append(Observation(
-            str(int(meas.barcode[k])), float(meas.range_m[k]), float(meas.bearing_rad[k]), cov_rb,
+            str(int(meas.barcode[k])), r, float(meas.bearing_rad[k]), noise.cov_rb(r),
             int(round(meas.time_s[k] * 1e6))))
     return ReplayPlan(deltas, observations, cuts[1:] - t0, counts)
 
 
-def replay(plan: ReplayPlan, smap: StochasticMap, every_s: float = 15.0) -> Iterator[float]:
-    """Feed a plan into `smap`; yield the seconds of data every `every_s` and, last, at the end."""
+def replay(plan: ReplayPlan, smap: StochasticMap, every_s: float = 15.0) -> Iterator[tuple[float, bool]]:
+    """Feed a plan into `smap`; yield (seconds of data, False) every `every_s`, then (end, True)."""
     next_check = every_s
     last = len(plan.deltas) - 1
     for k, delta in enumerate(plan.deltas):
@@ -370,6 +392,51 @@ def replay(plan: ReplayPlan, smap: StochasticMap, every_s: float = 15.0) -> Iter
         if obs:
             smap.update(obs)
         if plan.t_s[k] >= next_check and k < last:
-            yield float(plan.t_s[k])
+            yield float(plan.t_s[k]), False
             next_check += every_s
-    yield float(plan.t_s[-1]) if last >= 0 else 0.0
+    yield (float(plan.t_s[-1]) if last >= 0 else 0.0), True
+
+
+# -- evaluation against the surveyed layout ------------------------------------------------------------
+@dataclass(frozen=True)
+class TruthComparison:
+    """A built map aligned onto the surveyed layout (2-D rigid, least squares over the inliers).
+
+    errors_m: id → distance after alignment; far: ids more than `outlier_m` off (excluded from
+    the alignment and from mean_error_m); theta_rad, T_m: the alignment (built → truth frame).
+    """
+
+    mean_error_m: float
+    errors_m: dict[str, float]
+    far: tuple[str, ...]
+    theta_rad: float
+    T_m: tuple[float, float]
+
+
+def compare_with_truth(built: LandmarkMap, truth: LandmarkMap, outlier_m: float = 1.0) -> TruthComparison | None:
+    """Align `built` onto `truth` (shared ids), dropping the worst pair while it is over `outlier_m`.
+
+    Removing one pair at a time keeps a few grossly wrong landmarks from dragging the alignment
+    (which would make good landmarks look wrong too). None with fewer than 3 shared ids.
+    """
+    index = {lid: j for j, lid in enumerate(truth.ids)}
+    ids = [lid for lid in built.ids if lid in index]
+    if len(ids) < 3:
+        return None
+    cur = np.array([built.means_m[built.index_of(lid)] for lid in ids])
+    ref = truth.means_m[[index[lid] for lid in ids]]
+    inlier = np.ones(len(ids), dtype=bool)
+    while True:
+        theta, T, _, _ = weighted_procrustes(inlier.astype(float), cur[:, 0], cur[:, 1], ref[:, 0], ref[:, 1])
+        c, s = math.cos(float(theta)), math.sin(float(theta))
+        aligned = cur @ np.array([[c, s], [-s, c]]) + T
+        err = np.hypot(*(aligned - ref).T)
+        worst = int(np.argmax(np.where(inlier, err, -1.0)))
+        if err[worst] <= outlier_m or inlier.sum() <= 3:
+            break
+        inlier[worst] = False
+    far = tuple(lid for lid, e in zip(ids, err, strict=True) if e > outlier_m)
+    good = err[err <= outlier_m]
+    return TruthComparison(float(good.mean()) if good.size else math.inf,
+                           {lid: float(e) for lid, e in zip(ids, err, strict=True)}, far,
+                           float(theta), (float(T[0]), float(T[1])))

@@ -1,0 +1,205 @@
+"""`envid dataset`: replay recorded datasets (UTIAS MRCLAM) into maps, store them, identify them.
+
+  envid dataset mrclam DIR --robot K [--minutes M] --export MAP.yaml
+  envid dataset mrclam DIR --robot K --learn NAME --db DB
+  envid dataset mrclam DIR --robot K --identify --db DB [--json]
+  envid dataset mrclam-truth DIR --name NAME --db DB
+
+The map frame is the robot's start pose: no ground truth is used to build a map. Skipped input
+lines are reported once per file and kind, on stderr, with the first line number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from agent import mrclam
+from agent.landmark_map import LandmarkMap
+from agent.mapping import StochasticMap, load_mapping_params
+from agent.robot_profile import load_robot_profile
+from agent.types import EnvEstimate
+
+_FAR_M = 1.0  # a landmark this far from its stored position (after alignment) is reported
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dataset", help="replay recorded datasets into maps", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
+
+    m = kinds.add_parser("mrclam", help="build a map from one robot's MRCLAM run")
+    m.add_argument("dir", metavar="DIR", help="dataset folder (with Barcodes.dat, RobotK_*.dat)")
+    m.add_argument("--robot", type=int, required=True, choices=list(mrclam.ROBOT_SUBJECTS), metavar="K")
+    m.add_argument("--minutes", type=float, metavar="M", help="replay only the first M minutes of data")
+    m.add_argument("--export", metavar="MAP.yaml", help="write the built map as YAML")
+    m.add_argument("--learn", metavar="NAME", help="store the built map in the database as NAME")
+    m.add_argument("--identify", action="store_true",
+                   help="identify the environment as the map grows (every 15 s of data and at the end)")
+    m.add_argument("--db", metavar="DB", help="environment database (SQLite file)")
+    m.add_argument("--json", action="store_true", help="with --identify: print one JSON object")
+    m.add_argument("--profile", default="mrclam", help="robot profile with the odometry noise (default mrclam)")
+    m.add_argument("--config", metavar="AGENT.yaml", help="agent config (mapping and identify sections)")
+    m.add_argument("--range-noise", type=float, default=mrclam.SightingNoise().range_per_m, metavar="FRACTION",
+                   help="range σ as a fraction of the range (default %(default)g)")
+    m.add_argument("--bearing-noise-deg", type=float, metavar="DEG",
+                   default=math.degrees(mrclam.SightingNoise().bearing_rad),
+                   help="bearing σ in degrees (default %(default).3g)")
+    m.set_defaults(run=run_mrclam)
+
+    t = kinds.add_parser("mrclam-truth", help="store a dataset's surveyed landmark layout as a map")
+    t.add_argument("dir", metavar="DIR")
+    t.add_argument("--name", required=True, help="environment name in the database")
+    t.add_argument("--db", required=True, metavar="DB")
+    t.set_defaults(run=run_truth)
+
+
+def _report_input(notes: tuple[str, ...], bad: tuple[mrclam.BadLine, ...]) -> None:
+    for line in (*notes, *mrclam.summarise_bad_lines(bad)):
+        print(f"envid: warning: {line}", file=sys.stderr)
+
+
+def _progress(label: str, t_s: float, smap: StochasticMap, final: bool) -> None:
+    h = smap.health()
+    end = "\n" if final else ""
+    print(f"\r{label}: {t_s:7.1f} s of data, {h.landmarks:2d} landmarks, {h.updates} updates, "
+          f"{100 * h.rejection_rate:.1f} % gated", end=end, file=sys.stderr, flush=True)
+
+
+def run_mrclam(args: argparse.Namespace) -> int:
+    if not (args.export or args.learn or args.identify):
+        raise mrclam.DatasetError("nothing to do: give --export, --learn or --identify")
+    if (args.learn or args.identify) and not args.db:
+        raise mrclam.DatasetError("--learn and --identify need --db DB")
+    if args.minutes is not None and not args.minutes > 0:
+        raise mrclam.DatasetError(f"--minutes must be > 0, got {args.minutes:g}")
+    if not (args.range_noise > 0 and args.bearing_noise_deg > 0):
+        raise mrclam.DatasetError("--range-noise and --bearing-noise-deg must be > 0")
+    dataset = mrclam.read_dataset(args.dir)
+    run = mrclam.read_robot_run(args.dir, args.robot)
+    _report_input(dataset.notes + run.notes, dataset.bad_lines + run.bad_lines)
+    profile = load_robot_profile(args.profile)
+    smap = StochasticMap(profile.motion_noise, load_mapping_params(args.config))
+    noise = mrclam.SightingNoise(0.0, args.range_noise, math.radians(args.bearing_noise_deg))
+    plan = mrclam.plan_replay(run, dataset, noise, args.minutes, 1.0 / profile.locomotion.odometry_rate_hz)
+    label = f"{dataset.name} robot {args.robot}"
+    counts = plan.counts
+    if counts.robots or counts.unknown:
+        print(f"envid: note: {label}: ignored {counts.robots} sightings of robots and {counts.unknown} "
+              "of unknown barcodes", file=sys.stderr)
+
+    timeline: list[dict[str, Any]] = []
+    estimate: EnvEstimate | None = None
+    identifier = _Identifier(args.db, args.config) if args.identify else None
+    for t_s, final in mrclam.replay(plan, smap):
+        _progress(label, t_s, smap, final)
+        if identifier is not None:
+            estimate = identifier(smap.landmark_map())
+            timeline.append({"t_s": round(t_s, 3), "state": estimate.state, "env": estimate.env_name,
+                             "confidence": estimate.confidence, "n_landmarks": estimate.n_landmarks})
+
+    built = smap.landmark_map(
+        args.learn or f"{dataset.name.lower()}-robot{args.robot}",
+        {"source": "mrclam", "dataset": dataset.name, "robot": args.robot,
+         "minutes": round(float(plan.t_s[-1]) / 60.0, 3) if plan.t_s.size else 0.0},
+    )
+    if args.export:
+        from agent.map_yaml import save_map_yaml
+
+        save_map_yaml(built, args.export)
+    if args.learn:
+        from agent.envdb import EnvDatabase
+
+        with EnvDatabase(args.db, create=True) as db:
+            env_id = db.store(built, name=args.learn)
+        if not args.json:
+            print(f"stored {args.learn!r} as environment {env_id}")
+    if identifier is not None and estimate is not None:
+        if args.json:
+            print(json.dumps(_identify_json(dataset.name, args.robot, estimate, timeline)))
+        else:
+            _print_identification(timeline, estimate, identifier.disagreeing(built, estimate))
+    if not args.json:
+        _print_map_summary(built, smap, dataset)
+    return 0
+
+
+class _Identifier:
+    """The stored maps of a database, indexed once, and the identify thresholds."""
+
+    def __init__(self, db_path: str, config: str | None):
+        from agent.envdb import EnvDatabase
+        from agent.identify import MapIndex, load_identify_params
+
+        with EnvDatabase(db_path, create=False) as db:
+            self.maps = dict(db.maps())
+        self.index = MapIndex.from_maps(list(self.maps.items()))
+        self.params = load_identify_params(config)
+
+    def __call__(self, current: LandmarkMap) -> EnvEstimate:
+        from agent.identify import identify
+
+        return identify(current, self.index, self.params)
+
+    def disagreeing(self, built: LandmarkMap, estimate: EnvEstimate) -> dict[str, float]:
+        """Landmarks of the best stored map that sit more than _FAR_M from where this map puts them."""
+        best = estimate.env_id if estimate.env_id is not None else (
+            estimate.ranking[0].env_id if estimate.ranking else None)
+        if best is None:
+            return {}
+        cmp = mrclam.compare_with_truth(built, self.maps[best], _FAR_M)
+        return {lid: cmp.errors_m[lid] for lid in cmp.far} if cmp else {}
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "dataset": dataset, "robot": robot,
+        "final": {"state": e.state, "env": e.env_name, "confidence": e.confidence, "score": _finite(e.score),
+                  "second_env": e.second_env_name, "second_score": _finite(e.second_score),
+                  "n_matched": e.n_matched},
+        "timeline": timeline,
+    }
+
+
+def _print_identification(timeline: list[dict[str, Any]], e: EnvEstimate, far: dict[str, float]) -> None:
+    print("    t_s  state       env                   confidence  landmarks")
+    for row in timeline:
+        print(f"{row['t_s']:7.1f}  {row['state']:<10}  {row['env'] or '-':<20}  {row['confidence']:10.3f}  "
+              f"{row['n_landmarks']:9d}")
+    print(f"final: {e.state} {e.env_name or '-'} (confidence {e.confidence:.3f}, score {e.score:.3g}, "
+          f"second {e.second_env_name or '-'} {e.second_score:.3g}, {e.n_matched} matched, {e.reason})")
+    if far:
+        listed = ", ".join(f"{lid} ({err:.2f} m)" for lid, err in sorted(far.items()))
+        print(f"landmarks that disagree with the best stored map by more than {_FAR_M:g} m: {listed}")
+
+
+def _print_map_summary(built: LandmarkMap, smap: StochasticMap, dataset: mrclam.Dataset) -> None:
+    h = smap.health()
+    print(f"map: {h.landmarks} landmarks, {h.updates} updates, {h.rejected} gated "
+          f"({100 * h.rejection_rate:.2f} %), {h.invalid} invalid")
+    if dataset.landmark_truth:
+        cmp = mrclam.compare_with_truth(built, dataset.truth_map(), _FAR_M)
+        if cmp is not None:
+            far = ", ".join(f"{lid} ({cmp.errors_m[lid]:.2f} m)" for lid in cmp.far) or "none"
+            print(f"against Landmark_Groundtruth.dat: mean error {cmp.mean_error_m:.3f} m over "
+                  f"{len(cmp.errors_m) - len(cmp.far)} landmarks; more than {_FAR_M:g} m off: {far}")
+
+
+def run_truth(args: argparse.Namespace) -> int:
+    from agent.envdb import EnvDatabase
+
+    dataset = mrclam.read_dataset(args.dir)
+    _report_input(dataset.notes, dataset.bad_lines)
+    if not dataset.landmark_truth:
+        raise mrclam.DatasetError(f"{args.dir}: no landmark ground truth to store")
+    with EnvDatabase(args.db, create=True) as db:
+        env_id = db.store(dataset.truth_map(args.name), name=args.name)
+    print(f"stored {args.name!r} ({len(dataset.truth_map())} landmarks) as environment {env_id}")
+    return 0
