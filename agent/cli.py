@@ -18,6 +18,7 @@ COMMANDS = (
     "agent.commands.bench",
     "agent.commands.db",
     "agent.commands.identify",
+    "agent.commands.dataset",
 )
 
 
