@@ -39,6 +39,8 @@ class HeadKinematics:
     neck_height_m: height of the tilt axis above the floor.
     camera_offset_m: optical centre from the tilt axis, (forward, left, up), in the head frame.
     Angles: pan CCW about +z, tilt positive looking DOWN (as head joints usually report).
+    angle_sigma_rad: standard deviation of the reported pan and tilt angles (encoder error,
+    body sway), used by the vision's covariance and its ground-plane range weight.
     """
 
     neck_xy_m: tuple[float, float]
@@ -46,6 +48,7 @@ class HeadKinematics:
     camera_offset_m: tuple[float, float, float]
     pan_limits_rad: tuple[float, float]
     tilt_limits_rad: tuple[float, float]
+    angle_sigma_rad: float = math.radians(0.2)
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,7 @@ def _head(s: Section) -> HeadKinematics:
         s.float("neck_height_m", positive=True),
         tuple(s.floats("camera_offset_m", 3, [0.0, 0.0, 0.0])),  # type: ignore[arg-type]
         limits("pan_limits_deg"), limits("tilt_limits_deg"),
+        math.radians(s.float("angle_sigma_deg", 0.2, min=0.0, max=10.0)),
     )
     s.done()
     return head

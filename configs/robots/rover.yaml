@@ -15,6 +15,7 @@ head:
   camera_offset_m: [0.03, 0.0, 0.03]
   pan_limits_deg: [-120.0, 120.0]
   tilt_limits_deg: [-30.0, 45.0]
+  angle_sigma_deg: 0.2   # reported pan/tilt error (1 sigma)
 motion_noise:
   trans_per_m: 0.03
   rot_per_rad: 0.03

@@ -15,6 +15,7 @@ head:
   camera_offset_m: [0.05, 0.0, 0.04]
   pan_limits_deg: [-80.0, 80.0]
   tilt_limits_deg: [-20.0, 50.0]
+  angle_sigma_deg: 0.2   # reported pan/tilt error (1 sigma)
 motion_noise:
   trans_per_m: 0.06
   rot_per_rad: 0.05

@@ -25,6 +25,7 @@ from agent.world import World, WorldLandmark
 WALL_HEIGHT_M = 0.8
 NEAR_M = 0.02          # near clipping plane, metres along the optical axis
 _SHIFT = 4             # sub-pixel bits for cv2.fillConvexPoly (1/16 px)
+SUPERSAMPLE = 4        # landmarks are drawn at 4× and averaged down (see _draw_exact)
 _SKY_BGR = (170, 168, 165)
 _WALL_BGR = ((196, 200, 204), (186, 192, 198), (200, 198, 192), (180, 186, 190))
 _FLOOR_BGR = (118, 128, 140)
@@ -77,6 +78,19 @@ def _clip_near(poly: np.ndarray) -> np.ndarray:
             t = (NEAR_M - a[2]) / (b[2] - a[2])
             out.append(a + t * (b - a))
     return np.array(out).reshape(-1, 3)
+
+
+def _inset(poly: np.ndarray, by: float) -> np.ndarray:
+    """(n, 2) convex polygon with every edge moved `by` inwards (vertices along the bisectors)."""
+    edges = np.roll(poly, -1, axis=0) - poly
+    lengths = np.linalg.norm(edges, axis=1, keepdims=True)
+    if np.any(lengths < 1e-9):
+        return poly
+    twice_area = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    sign = 1.0 if twice_area > 0 else -1.0
+    inward = sign * np.stack([-edges[:, 1], edges[:, 0]], axis=1) / lengths  # normal of edge i → i+1
+    before = np.roll(inward, 1, axis=0)  # normal of the edge ending at each vertex
+    return poly + by * (inward + before) / (1.0 + np.sum(inward * before, axis=1, keepdims=True))
 
 
 class EmulatedCamera:
@@ -135,6 +149,30 @@ class EmulatedCamera:
         return self.model.normalised_to_pixels(clipped[:, :2] / clipped[:, 2:3])
 
     @staticmethod
+    def _draw_exact(img: np.ndarray, polys: list[tuple[np.ndarray, tuple[int, int, int]]]) -> None:
+        """Fill pixel polygons with area-weighted edges: SUPERSAMPLE× inside their box, then averaged.
+
+        cv2.fillConvexPoly covers every pixel whose centre lies on or inside the polygon, which
+        makes a filled shape one pixel wider and taller than its outline; drawn supersampled,
+        with the outline moved half a fine pixel inwards, a landmark has its true size to
+        ~1/(2·SUPERSAMPLE) px, which the detector's range-from-size needs.
+        """
+        height, width = img.shape[:2]
+        corners = np.concatenate([p for p, _ in polys])
+        x0, y0 = np.maximum(np.floor(corners.min(axis=0)).astype(int) - 2, 0)
+        x1, y1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + 3, [width, height])
+        if x1 <= x0 or y1 <= y0:
+            return
+        s = SUPERSAMPLE
+        fine = cv2.resize(img[y0:y1, x0:x1], None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)
+        for poly, colour in polys:
+            # A coarse pixel centre u is the centre of fine pixels s·u … s·u + s − 1.
+            fine_poly = _inset((poly - [x0, y0]) * s + (s - 1) / 2.0, 0.5)
+            pts = np.round(fine_poly * (1 << _SHIFT)).astype(np.int32)
+            cv2.fillConvexPoly(fine, pts, tuple(int(v) for v in colour), cv2.LINE_8, _SHIFT)
+        img[y0:y1, x0:x1] = cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+
+    @staticmethod
     def _fill(img: np.ndarray, poly_px: np.ndarray, colour) -> None:
         pts = np.round(poly_px * (1 << _SHIFT)).astype(np.int64)
         pts = np.clip(pts, -(1 << 28), 1 << 28).astype(np.int32)  # keep far-off vertices in int range
@@ -170,8 +208,7 @@ class EmulatedCamera:
 
         truths = []
         for lm, polys, box, corners in drawn:  # far to near: nearer landmarks paint over farther ones
-            for poly, colour in polys:
-                self._fill(img, poly, colour)
+            self._draw_exact(img, polys)
             occluded = bool(fx.occlusion_prob > 0 and rng.random() < fx.occlusion_prob)
             if occluded:
                 self._draw_occluder(img, rng, corners)
