@@ -8,3 +8,12 @@ identify:
   closed_form_sigma_m: 0.1   # sigma of the isotropic model (eq. 5) that scales the closed-form W
   exact_below: 32            # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
+loop:
+  rate_hz: 30.0              # ticks per second of the fixed-rate loop
+  identify_rate_hz: 5.0      # most identifications per second (only when the map changed)
+  publish_rate_hz: 2.0       # ENV_IDENTIFICATION per second, plus one at once on every change
+  hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
+  measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
+  robot: aibo                # robot profile (configs/robots/NAME.yaml)
+console:
+  token: null                # when set, `auth TOKEN` must precede state-changing console commands

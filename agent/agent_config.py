@@ -1,0 +1,130 @@
+"""The agent's whole configuration (configs/agent.yaml): identify, mapping, loop and console.
+
+The raw YAML data is kept beside the parsed sections so that `get KEY` and `set KEY VALUE` on
+the console address keys by their dotted path (`identify.max_score`) and every change is
+validated by the very parser that reads the file.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agent.config import CONFIG_DIR, Section, load_yaml
+from agent.errors import ConfigError
+from agent.identify import IdentifyParams, params_from_section
+from agent.mapping import MappingParams, mapping_params_from
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """The fixed-rate loop (`loop:` section).
+
+    rate_hz: ticks per second. identify_rate_hz: most identifications per second (run only when
+    the map changed). publish_rate_hz: ENV_IDENTIFICATION messages per second (plus one at once on
+    every change of state or environment). hold_ms: how far the filter stays behind the newest
+    odometry so that late measurements (frames in transit) can still be placed at their own
+    time. measurement_wait_ms: how long a measurement waits for odometry to cover its stamp
+    before it is applied at the filter's time. robot: the robot profile to use.
+    """
+
+    rate_hz: float = 30.0
+    identify_rate_hz: float = 5.0
+    publish_rate_hz: float = 2.0
+    hold_ms: float = 150.0
+    measurement_wait_ms: float = 500.0
+    robot: str = "aibo"
+
+
+@dataclass(frozen=True)
+class ConsoleParams:
+    """The console (`console:` section). token: needed by `auth` before state-changing commands."""
+
+    token: str | None = None
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    identify: IdentifyParams
+    mapping: MappingParams
+    loop: LoopParams
+    console: ConsoleParams
+    data: dict
+    source: str
+
+
+def _loop(s: Section) -> LoopParams:
+    d = LoopParams()
+    p = LoopParams(
+        rate_hz=s.float("rate_hz", d.rate_hz, positive=True, max=1000.0),
+        identify_rate_hz=s.float("identify_rate_hz", d.identify_rate_hz, positive=True),
+        publish_rate_hz=s.float("publish_rate_hz", d.publish_rate_hz, positive=True),
+        hold_ms=s.float("hold_ms", d.hold_ms, min=0.0, max=5000.0),
+        measurement_wait_ms=s.float("measurement_wait_ms", d.measurement_wait_ms, min=0.0, max=60000.0),
+        robot=s.str("robot", d.robot),
+    )
+    s.done()
+    return p
+
+
+def _console(s: Section) -> ConsoleParams:
+    token = s.raw("token", None)
+    if token is not None and (not isinstance(token, str) or not token):
+        raise s.error("token", "expected a non-empty text token or nothing")
+    s.done()
+    return ConsoleParams(token)
+
+
+def config_from_data(data: Any, source: str) -> AgentConfig:
+    """Parse and validate a whole agent config; ConfigError names the file and key."""
+    top = Section(data if data is not None else {}, source)
+    config = AgentConfig(
+        identify=params_from_section(top.section("identify", {})),
+        mapping=mapping_params_from(top.section("mapping", {})),
+        loop=_loop(top.section("loop", {})),
+        console=_console(top.section("console", {})),
+        data=copy.deepcopy(dict(top.data)),
+        source=source,
+    )
+    top.done()
+    return config
+
+
+def load_agent_config(path: str | Path | None = None) -> AgentConfig:
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    return config_from_data(load_yaml(path), str(path))
+
+
+def _split(key: str, source: str) -> tuple[str, str]:
+    section, _, name = key.partition(".")
+    if not section or not name or "." in name:
+        raise ConfigError(source, key, "expected SECTION.KEY, e.g. identify.max_score")
+    return section, name
+
+
+def get_setting(config: AgentConfig, key: str) -> Any:
+    """The effective value of `section.key` (defaults included)."""
+    section, name = _split(key, config.source)
+    params = getattr(config, section, None)
+    if section in ("data", "source") or params is None or not hasattr(params, name):
+        raise ConfigError(config.source, key, "no such setting")
+    return getattr(params, name)
+
+
+def with_setting(config: AgentConfig, key: str, value_text: str) -> AgentConfig:
+    """A new config with `section.key` set to the YAML value `value_text`, fully re-validated."""
+    section, name = _split(key, config.source)
+    get_setting(config, key)
+    try:
+        value = yaml.safe_load(value_text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(config.source, key, f"value {value_text!r} is not valid YAML") from exc
+    data = copy.deepcopy(config.data)
+    if not isinstance(data.get(section), dict):
+        data[section] = {}
+    data[section][name] = value
+    return config_from_data(data, config.source)

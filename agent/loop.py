@@ -1,0 +1,240 @@
+"""The agent's fixed-rate loop: drain the link, run the pipeline, publish, learn, serve the console.
+
+It depends only on the small interfaces of agent.ports (link, frame source, clock) and on the
+environment database; the `envid run` command builds the real drivers and hands them in, tests
+hand in the emulator or fakes. Time comes from the injected clock; a separate `stopwatch`
+(seconds, monotonic) measures how long each tick's work took, for the deadline accounting.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent import __version__
+from agent.agent_config import AgentConfig
+from agent.envdb import EnvDatabase
+from agent.errors import DatabaseError, EnvidError
+from agent.identify import MapIndex
+from agent.pipeline import Pipeline
+from agent.ports import Clock, FrameSource, RobotLink
+from agent.robot_profile import RobotProfile
+from agent.types import EnvEstimate
+from agent.vision import LandmarkDetector
+
+# MAVLink STATUSTEXT severities
+WARNING, NOTICE, INFO = 4, 5, 6
+
+_DURATION_WINDOW = 8192
+
+
+@dataclass
+class TickStats:
+    """Deadline accounting over the last ticks: work durations (ms) and overruns."""
+
+    period_ms: float
+    ticks: int = 0
+    overruns: int = 0
+    max_ms: float = 0.0
+    _durations: np.ndarray = field(default_factory=lambda: np.zeros(_DURATION_WINDOW))
+
+    def add(self, duration_ms: float) -> None:
+        self._durations[self.ticks % _DURATION_WINDOW] = duration_ms
+        self.ticks += 1
+        self.max_ms = max(self.max_ms, duration_ms)
+        if duration_ms > self.period_ms:
+            self.overruns += 1
+
+    def summary(self) -> dict[str, float]:
+        recent = self._durations[: min(self.ticks, _DURATION_WINDOW)]
+        p50, p99 = (np.percentile(recent, [50, 99]) if recent.size else (0.0, 0.0))
+        return {
+            "ticks": self.ticks, "p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3),
+            "max_ms": round(self.max_ms, 3), "overruns": self.overruns,
+            "overruns_pct": round(100.0 * self.overruns / max(self.ticks, 1), 3),
+        }
+
+
+@dataclass
+class LoopEvents:
+    """Faults and decisions the loop reported (kept for `stats` and the tests)."""
+
+    link_outages: int = 0
+    link_restored: int = 0
+    learned: list[tuple[int, str]] = field(default_factory=list)
+    database_errors: int = 0
+    published: int = 0
+
+
+class AgentLoop:
+    """See the module docstring. `tick()` does one step; `run()` ticks at the configured rate."""
+
+    def __init__(self, config: AgentConfig, profile: RobotProfile, link: RobotLink, clock: Clock,
+                 db: EnvDatabase, *, frames: FrameSource | None = None,
+                 detector: LandmarkDetector | None = None,
+                 stopwatch: Callable[[], float] = time.perf_counter,
+                 notify: Callable[[str], None] | None = None):
+        self.config = config
+        self.profile = profile
+        self.link = link
+        self.clock = clock
+        self.db = db
+        self.frames = frames
+        self.stopwatch = stopwatch
+        self.notify = notify
+        self.pipeline = Pipeline(config, profile, detector, MapIndex.from_maps(db.maps()))
+        self.stats = TickStats(1e3 / config.loop.rate_hz)
+        self.events = LoopEvents()
+        self.console_handlers: list[Callable[[], None]] = []
+        self.pending_name: str | None = None
+        self._learned_this_map = False
+        self._next_publish_us = 0
+        self._peer_alive: bool | None = None
+        self._stop = False
+
+    # -- running -------------------------------------------------------------------------------
+    def run(self, until_us: int | None = None, stop: Callable[[], bool] | None = None) -> None:
+        """Tick at `loop.rate_hz` until `until_us` (clock time), `stop()` is true, or `request_stop`."""
+        period_us = int(1e6 / self.config.loop.rate_hz)
+        deadline = self.clock.now_us()
+        if self.notify:
+            self.notify("READY=1")
+        while not self._stop and not (stop and stop()):
+            if until_us is not None and self.clock.now_us() >= until_us:
+                break
+            self.tick()
+            deadline += period_us
+            now = self.clock.now_us()
+            if now > deadline:
+                deadline = now  # behind schedule: do not burst to catch up
+            self.clock.sleep_until_us(deadline)
+
+    def request_stop(self) -> None:
+        self._stop = True
+
+    def tick(self) -> None:
+        """One step of the loop; never raises for bad input or a faulty link."""
+        started = self.stopwatch()
+        now = self.clock.now_us()
+        messages = self._receive()
+        if self.frames is not None:
+            frame = self.frames.latest()
+            if frame is not None:
+                messages.append(frame)
+        result = self.pipeline.step(messages, now)
+        if (result.exploration_finished and not self._learned_this_map
+                and result.estimate.state != "identified"
+                and len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks):
+            self.learn(self.pending_name)
+            result = self.pipeline.step([], now)
+        if result.decision_changed:
+            self._announce(result.estimate)
+        if result.decision_changed or now >= self._next_publish_us:
+            self._publish(now)
+        self._watch_link()
+        for handle in self.console_handlers:
+            handle()
+        self.stats.add((self.stopwatch() - started) * 1e3)
+        if self.notify and self.stats.ticks % max(int(self.config.loop.rate_hz), 1) == 0:
+            self.notify("WATCHDOG=1")
+
+    def _receive(self) -> list:
+        try:
+            return self.link.receive(0.0)
+        except EnvidError as exc:
+            # The link driver reconnects by itself; a failed read is a fault to report, not a crash.
+            self._status(WARNING, f"link read failed: {exc}")
+            return []
+
+    def _publish(self, now_us: int) -> None:
+        period_us = int(1e6 / self.config.loop.publish_rate_hz)
+        self._next_publish_us = now_us + period_us
+        try:
+            self.link.send_estimate(self.estimate, now_us, len(self.pipeline.mapper.landmark_ids),
+                                    self.db.revision)
+            self.events.published += 1
+        except EnvidError as exc:
+            self._status(WARNING, f"publish failed: {exc}")
+
+    def _announce(self, estimate: EnvEstimate) -> None:
+        if estimate.state == "identified":
+            text = f"identified {estimate.env_name} (confidence {estimate.confidence:.2f})"
+        else:
+            text = f"{estimate.state} ({estimate.reason})"
+        self._status(INFO, text)
+
+    def _watch_link(self) -> None:
+        alive = self.link.health().peer_alive
+        if alive == self._peer_alive:
+            return
+        if self._peer_alive is not None:
+            if alive:
+                self.events.link_restored += 1
+                self._status(NOTICE, "link to the robot restored")
+            else:
+                self.events.link_outages += 1
+                self._status(WARNING, "link to the robot lost")
+        self._peer_alive = alive
+
+    def _status(self, severity: int, text: str) -> None:
+        # A link that is down cannot carry it; the fault already shows in the link's health.
+        with contextlib.suppress(EnvidError):
+            self.link.send_status(severity, f"envid: {text}"[:50])
+
+    # -- what the console and the command line can do --------------------------------------------
+    @property
+    def estimate(self) -> EnvEstimate:
+        return self.pipeline.estimate
+
+    def learn(self, name: str | None = None) -> tuple[int, str]:
+        """Store the current map as a new environment; returns (env id, name)."""
+        current = self.pipeline.current_map(name or "")
+        if len(current) < self.config.identify.min_landmarks:
+            raise EnvidError(f"the current map has {len(current)} landmarks; "
+                             f"{self.config.identify.min_landmarks} are needed to learn it")
+        try:
+            env_id = self.db.store(current, name=name, source="learned", robot=self.profile.name)
+        except DatabaseError as exc:
+            self.events.database_errors += 1
+            self._status(WARNING, f"could not store the map: {exc}")
+            raise
+        stored_name = self.db.get(env_id).name
+        self.events.learned.append((env_id, stored_name))
+        self._learned_this_map = True
+        self.pending_name = None
+        self.refresh_database()
+        self._status(NOTICE, f"learned new environment {env_id} {stored_name}")
+        return env_id, stored_name
+
+    def forget(self, key: int | str) -> None:
+        self.db.delete(key)
+        self.refresh_database()
+
+    def refresh_database(self) -> None:
+        self.pipeline.set_stored(MapIndex.from_maps(self.db.maps()))
+
+    def reset(self) -> None:
+        """Start a new map: the robot was carried somewhere else."""
+        self.pipeline.reset()
+        self._learned_this_map = False
+        self._status(NOTICE, "map reset")
+
+    def set_config(self, config: AgentConfig) -> None:
+        self.config = config
+        self.pipeline.set_config(config)
+        self.stats.period_ms = 1e3 / config.loop.rate_hz
+
+    def status(self) -> dict:
+        e = self.estimate
+        return {
+            "state": e.state, "env_id": e.env_id, "env": e.env_name, "confidence": round(e.confidence, 4),
+            "score": e.score, "second_env": e.second_env_name, "second_score": e.second_score,
+            "n_matched": e.n_matched, "landmarks": len(self.pipeline.mapper.landmark_ids),
+            "reason": e.reason, "exploration_finished": self.pipeline.exploration_finished,
+            "db_revision": self.db.revision, "peer_alive": bool(self._peer_alive),
+            "version": __version__,
+        }

@@ -1,0 +1,250 @@
+"""What the agent does with the typed messages from the robot, without ports, clocks or files.
+
+Per step: odometry samples are buffered; the newest camera frame is detected (older frames of
+the same step are dropped and counted); landmark observations from frames and from the link
+are placed at their own timestamps: the stochastic map is predicted to the odometric pose
+INTERPOLATED at each measurement's stamp, then updated. The filter stays `hold_ms` behind the
+newest odometry so that frames still in transit keep their time. When the map changed, the
+current map is identified against the stored maps (at most `identify_rate_hz`).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from agent.agent_config import AgentConfig
+from agent.errors import FrameError
+from agent.identify import MapIndex, identify
+from agent.landmark_map import LandmarkMap
+from agent.mapping import StochasticMap, wrap_angle
+from agent.ports import Inbound
+from agent.robot_profile import RobotProfile
+from agent.types import (
+    CameraFrame,
+    EnvEstimate,
+    ExplorationStatus,
+    HeadState,
+    Observation,
+    OdometryDelta,
+    OdometrySample,
+)
+from agent.vision import LandmarkDetector
+
+_HEAD_HISTORY = 256
+_ODOMETRY_HISTORY = 4096
+
+
+@dataclass
+class PipelineCounters:
+    """What the pipeline has seen and skipped since start (never reset by `reset`)."""
+
+    odometry: int = 0
+    odometry_out_of_order: int = 0
+    frames: int = 0
+    frames_detected: int = 0
+    frames_dropped: int = 0
+    frames_bad: int = 0
+    observations: int = 0
+    observations_late: int = 0
+    observations_unaligned: int = 0
+    identifications: int = 0
+    last_frame_error: str = ""
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step changed. `decision_changed`: the state or the environment differs from before."""
+
+    estimate: EnvEstimate
+    identified: bool
+    decision_changed: bool
+    exploration_finished: bool
+    frame_errors: tuple[str, ...] = field(default=())
+
+
+class Pipeline:
+    """Map building and identification from a stream of typed messages (see module docstring)."""
+
+    def __init__(self, config: AgentConfig, profile: RobotProfile, detector: LandmarkDetector | None,
+                 stored: MapIndex):
+        self.config = config
+        self.profile = profile
+        self.detector = detector
+        self.index = stored
+        self.counters = PipelineCounters()
+        self.mapper = StochasticMap(profile.motion_noise, config.mapping)
+        self._odometry: deque[OdometrySample] = deque(maxlen=_ODOMETRY_HISTORY)
+        self._heads: deque[HeadState] = deque(maxlen=_HEAD_HISTORY)
+        self._pending: list[tuple[int, int, list[Observation]]] = []  # (stamp, arrival, observations)
+        self._arrivals = 0
+        self.reset()
+
+    # -- state changes from outside ------------------------------------------------------------
+    def reset(self) -> None:
+        """Start a new map (the robot was carried elsewhere); the stored maps stay."""
+        self.mapper.reset()
+        self._pending.clear()
+        self._filter_pose: OdometrySample | None = None
+        self.estimate: EnvEstimate = identify(self.current_map(), self.index, self.config.identify)
+        self.exploration_finished = False
+        self._map_changed = False
+        self._last_identify_us: int | None = None
+        self.map_started_us: int | None = None
+
+    def set_stored(self, stored: MapIndex) -> None:
+        """Replace the stored maps (after learn or forget); the next step identifies again."""
+        self.index = stored
+        self._map_changed = True
+        self._last_identify_us = None
+
+    def set_config(self, config: AgentConfig) -> None:
+        self.config = config
+        self.mapper.params = config.mapping
+        self._map_changed = True
+
+    def current_map(self, name: str = "") -> LandmarkMap:
+        return self.mapper.landmark_map(name)
+
+    # -- the step ------------------------------------------------------------------------------
+    def step(self, messages: list[Inbound], now_us: int) -> StepResult:
+        """Consume the messages that arrived since the last step; identify when due."""
+        frames: list[CameraFrame] = []
+        errors: list[str] = []
+        for message in messages:
+            if isinstance(message, OdometrySample):
+                self._add_odometry(message)
+            elif isinstance(message, HeadState):
+                self._heads.append(message)
+            elif isinstance(message, CameraFrame):
+                frames.append(message)
+            elif isinstance(message, Observation):
+                self.counters.observations += 1
+                self._queue(message.stamp_us, [message])
+            elif isinstance(message, ExplorationStatus):
+                self.exploration_finished = self.exploration_finished or message.finished
+        if frames:
+            self.counters.frames += len(frames)
+            # One frame per step: a frame that came while the previous one waited is dropped.
+            self.counters.frames_dropped += len(frames) - 1
+            error = self._detect(max(frames, key=lambda f: f.stamp_us))
+            if error:
+                errors.append(error)
+        self._apply_due(now_us)
+        before = self.estimate
+        identified = self._identify_if_due(now_us)
+        changed = identified and _decision(before) != _decision(self.estimate)
+        return StepResult(self.estimate, identified, changed, self.exploration_finished, tuple(errors))
+
+    def _add_odometry(self, sample: OdometrySample) -> None:
+        if not all(math.isfinite(v) for v in (sample.x_m, sample.y_m, sample.theta_rad)):
+            self.counters.odometry_out_of_order += 1
+            return
+        if self._odometry and sample.stamp_us <= self._odometry[-1].stamp_us:
+            self.counters.odometry_out_of_order += 1
+            return
+        self.counters.odometry += 1
+        self._odometry.append(sample)
+        if self._filter_pose is None:
+            self._filter_pose = sample
+            self.map_started_us = sample.stamp_us
+
+    def _detect(self, frame: CameraFrame) -> str:
+        if self.detector is None:
+            return ""
+        try:
+            observations = self.detector.detect_frame(frame, self._head_at(frame.stamp_us))
+        except FrameError as exc:
+            self.counters.frames_bad += 1
+            self.counters.last_frame_error = str(exc)
+            return str(exc)
+        self.counters.frames_detected += 1
+        self.counters.observations += len(observations)
+        if observations:
+            self._queue(frame.stamp_us, observations)
+        return ""
+
+    def _head_at(self, stamp_us: int) -> HeadState:
+        """The head state nearest in time to `stamp_us` (head joints move slowly against a frame)."""
+        if not self._heads:
+            return HeadState(stamp_us, 0.0, 0.0)
+        return min(self._heads, key=lambda h: abs(h.stamp_us - stamp_us))
+
+    def _queue(self, stamp_us: int, observations: list[Observation]) -> None:
+        self._arrivals += 1
+        bisect.insort(self._pending, (stamp_us, self._arrivals, observations), key=lambda p: p[:2])
+
+    def _apply_due(self, now_us: int) -> None:
+        """Apply measurements whose time odometry covers, or that waited too long; then predict on."""
+        newest = self._odometry[-1].stamp_us if self._odometry else None
+        wait_us = int(self.config.loop.measurement_wait_ms * 1000)
+        while self._pending:
+            stamp, _, observations = self._pending[0]
+            covered = newest is not None and stamp <= newest
+            if not covered and now_us - stamp < wait_us:
+                break
+            self._pending.pop(0)
+            if self._filter_pose is not None and stamp < self._filter_pose.stamp_us:
+                self.counters.observations_late += len(observations)
+            elif not covered:
+                self.counters.observations_unaligned += len(observations)
+            else:
+                self._predict_to(stamp)
+            self.mapper.update(observations)
+            self._map_changed = True
+        if newest is not None:
+            horizon = newest - int(self.config.loop.hold_ms * 1000)
+            if self._pending:
+                horizon = min(horizon, self._pending[0][0])
+            self._predict_to(horizon)
+
+    def _predict_to(self, stamp_us: int) -> None:
+        """Predict the map to the odometric pose interpolated at `stamp_us`."""
+        start = self._filter_pose
+        if start is None or stamp_us <= start.stamp_us:
+            return
+        pose = _interpolate(self._odometry, stamp_us)
+        c, s = math.cos(start.theta_rad), math.sin(start.theta_rad)
+        dx, dy = pose.x_m - start.x_m, pose.y_m - start.y_m
+        self.mapper.predict(OdometryDelta(
+            stamp_us, c * dx + s * dy, -s * dx + c * dy, wrap_angle(pose.theta_rad - start.theta_rad),
+            (stamp_us - start.stamp_us) * 1e-6,
+        ))
+        self._filter_pose = pose
+        while len(self._odometry) > 1 and self._odometry[1].stamp_us <= stamp_us:
+            self._odometry.popleft()
+
+    def _identify_if_due(self, now_us: int) -> bool:
+        if not self._map_changed:
+            return False
+        period_us = 1e6 / self.config.loop.identify_rate_hz
+        if self._last_identify_us is not None and now_us - self._last_identify_us < period_us:
+            return False
+        self._last_identify_us = now_us
+        self._map_changed = False
+        self.estimate = identify(self.current_map(), self.index, self.config.identify)
+        self.counters.identifications += 1
+        return True
+
+
+def _decision(estimate: EnvEstimate) -> tuple[str, int | None]:
+    return estimate.state, estimate.env_id
+
+
+def _interpolate(samples: deque[OdometrySample], stamp_us: int) -> OdometrySample:
+    """The odometric pose at `stamp_us`, linear between the samples around it (held past the ends)."""
+    after = next((s for s in samples if s.stamp_us >= stamp_us), samples[-1])
+    before = next((s for s in reversed(samples) if s.stamp_us <= stamp_us), samples[0])
+    if after.stamp_us == before.stamp_us or stamp_us >= after.stamp_us:
+        return OdometrySample(stamp_us, after.x_m, after.y_m, after.theta_rad)
+    if stamp_us <= before.stamp_us:
+        return OdometrySample(stamp_us, before.x_m, before.y_m, before.theta_rad)
+    f = (stamp_us - before.stamp_us) / (after.stamp_us - before.stamp_us)
+    return OdometrySample(
+        stamp_us,
+        before.x_m + f * (after.x_m - before.x_m),
+        before.y_m + f * (after.y_m - before.y_m),
+        wrap_angle(before.theta_rad + f * wrap_angle(after.theta_rad - before.theta_rad)),
+    )

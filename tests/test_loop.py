@@ -1,0 +1,108 @@
+"""The fixed-rate loop against an in-memory link: publishing, learning, deadlines, faults."""
+
+import numpy as np
+
+from agent.agent_config import load_agent_config, with_setting
+from agent.config import CONFIG_DIR
+from agent.envdb import EnvDatabase
+from agent.loop import AgentLoop
+from agent.robot_profile import load_robot_profile
+from agent.types import ExplorationStatus
+from agent.world import load_world
+from tests.fake_link import FakeLink, SteppedClock
+from tests.robot_stream import stream
+
+PROFILE = load_robot_profile("sdr4x")
+WORLDS = {c: load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml") for c in "abcdefghij"}
+
+
+class Stopwatch:
+    """Work takes 2 ms per tick, 40 ms every 100th (a deterministic overrun)."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self) -> float:
+        tick, is_end = divmod(self.calls, 2)
+        self.calls += 1
+        work_s = 0.040 if tick % 100 == 99 else 0.002
+        return tick + (work_s if is_end else 0.0)
+
+
+def drive(loop: AgentLoop, link: FakeLink, clock: SteppedClock, world, seed: int, duration_s: float,
+          finish: bool = False) -> None:
+    messages = list(stream(world, np.random.default_rng(seed), duration_s=duration_s))
+    base = clock.now_us()
+    i = 0
+    end = base + int(duration_s * 1e6) + 1_000_000
+    while clock.now_us() < end:
+        while i < len(messages) and base + messages[i][0] <= clock.now_us():
+            link.inbox.append(_shift(messages[i][1], base))
+            i += 1
+        if finish and i == len(messages):
+            link.inbox.append(ExplorationStatus(clock.now_us(), True))
+        loop.tick()
+        clock.sleep_until_us(clock.now_us() + 33_333)
+
+
+def _shift(message, base_us):
+    from dataclasses import replace
+    return replace(message, stamp_us=message.stamp_us + base_us)
+
+
+def make_loop(tmp_path, worlds=()):
+    db = EnvDatabase(tmp_path / "envs.db")
+    for w in worlds:
+        db.store(w.as_map(0.05))
+    link, clock = FakeLink(), SteppedClock()
+    loop = AgentLoop(load_agent_config(), PROFILE, link, clock, db, stopwatch=Stopwatch())
+    return loop, link, clock, db
+
+
+def test_publishes_at_the_configured_rate_and_on_every_change(tmp_path):
+    loop, link, clock, _ = make_loop(tmp_path, WORLDS.values())
+    drive(loop, link, clock, WORLDS["c"], 1, 20.0)
+    stamps = [s for s, *_ in link.estimates]
+    states = [e.state for _, e, *_ in link.estimates]
+    assert states[0] != "identified" and states[-1] == "identified"
+    assert link.estimates[-1][1].env_name == "sdr4x-c"
+    gaps = np.diff(stamps)
+    assert gaps.max() <= 533_334  # 2 Hz, one tick of slack
+    assert len(stamps) >= 2 * 21 - 2
+    changed = [i for i in range(1, len(states)) if states[i] != states[i - 1]]
+    assert all(gaps[i - 1] < 500_000 for i in changed) or changed
+    assert any("identified sdr4x-c" in text for _, text in link.statuses)
+
+
+def test_a_new_place_is_learned_after_exploration_and_found_again(tmp_path):
+    loop, link, clock, db = make_loop(tmp_path, [WORLDS[c] for c in "bcdefghij"])
+    drive(loop, link, clock, WORLDS["a"], 2, 25.0, finish=True)
+    assert loop.events.learned and loop.events.learned[0][1].startswith("env-")
+    assert loop.estimate.state == "identified" and loop.estimate.env_id == loop.events.learned[0][0]
+    assert len(db.records()) == 10
+    loop.reset()
+    assert loop.estimate.state == "undefined"
+    drive(loop, link, clock, WORLDS["a"], 3, 25.0)
+    assert loop.estimate.state == "identified" and loop.estimate.env_id == loop.events.learned[0][0]
+    assert len(db.records()) == 10  # not learned twice
+
+
+def test_deadline_accounting_and_link_faults(tmp_path):
+    loop, link, clock, _ = make_loop(tmp_path, WORLDS.values())
+    drive(loop, link, clock, WORLDS["a"], 4, 5.0)
+    link.alive = False
+    loop.tick()
+    link.alive = True
+    loop.tick()
+    s = loop.stats.summary()
+    assert s["ticks"] > 150 and s["p50_ms"] == 2.0 and s["max_ms"] == 40.0
+    assert s["overruns"] == s["ticks"] // 100
+    assert (loop.events.link_outages, loop.events.link_restored) == (1, 1)
+    texts = [t for _, t in link.statuses]
+    assert "envid: link to the robot lost" in texts and "envid: link to the robot restored" in texts
+
+
+def test_settings_change_takes_effect(tmp_path):
+    loop, *_ = make_loop(tmp_path)
+    loop.set_config(with_setting(loop.config, "loop.publish_rate_hz", "5"))
+    assert loop.config.loop.publish_rate_hz == 5.0

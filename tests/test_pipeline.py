@@ -1,0 +1,98 @@
+"""The pipeline: time alignment of odometry and measurements, frame handling, identification."""
+
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from agent.agent_config import load_agent_config
+from agent.config import CONFIG_DIR
+from agent.identify import MapIndex
+from agent.pipeline import Pipeline, _interpolate
+from agent.robot_profile import load_robot_profile
+from agent.types import CameraFrame, ExplorationStatus, Observation, OdometrySample
+from agent.world import load_world
+from tests.robot_stream import stream
+
+CONFIG = load_agent_config()
+PROFILE = load_robot_profile("sdr4x")
+WORLDS = [load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml") for c in "abcdefghij"]
+
+
+def stored():
+    return MapIndex.from_maps([(i + 1, w.as_map(0.05)) for i, w in enumerate(WORLDS)])
+
+
+def test_interpolation_is_linear_and_wraps_the_angle():
+    samples = deque([OdometrySample(0, 0.0, 0.0, math.pi - 0.1),
+                     OdometrySample(100, 1.0, 2.0, -math.pi + 0.1)])
+    mid = _interpolate(samples, 50)
+    assert (mid.x_m, mid.y_m) == pytest.approx((0.5, 1.0))
+    assert abs(abs(mid.theta_rad) - math.pi) < 1e-9  # through ±π, not through 0
+    assert _interpolate(samples, 500).x_m == 1.0 and _interpolate(samples, -5).x_m == 0.0
+
+
+@pytest.mark.parametrize("world_index", [0, 3, 7])
+def test_identifies_the_world_from_a_stream(world_index):
+    rng = np.random.default_rng(world_index)
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    assert pipe.estimate.state == "undefined"
+    batch, last = [], 0
+    for t_us, message in stream(WORLDS[world_index], rng, duration_s=40.0):
+        batch.append(message)
+        if t_us - last >= 33_000:  # a 30 Hz loop
+            pipe.step(batch, t_us)
+            batch, last = [], t_us
+    pipe.step(batch, last + 1_000_000)
+    est = pipe.estimate
+    assert est.state == "identified" and est.env_name == WORLDS[world_index].name
+    assert est.n_matched == 6
+    assert pipe.counters.observations_late == 0
+    assert pipe.counters.odometry > 1900
+
+
+def test_a_measurement_is_placed_at_its_own_time():
+    """An observation stamped between two odometry samples sees the interpolated pose."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    cov = np.diag([1e-4, 1e-6])
+    odo = [OdometrySample(t, t * 1e-6, 0.0, 0.0) for t in range(0, 2_000_001, 20_000)]  # 1 m/s along x
+    seen = Observation("RGB", 2.0, 0.0, cov, 500_000)  # at t = 0.5 s the robot is at x = 0.5
+    pipe.step(odo[:10], 180_000)
+    pipe.step([seen, *odo[10:]], 2_000_000)
+    pipe.step([], 3_000_000)
+    lm = pipe.current_map()
+    assert lm.ids == ("RGB",)
+    assert lm.means_m[0, 0] == pytest.approx(2.5, abs=0.01)
+
+
+def test_late_and_unaligned_measurements_are_counted_not_lost():
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    cov = np.diag([1e-4, 1e-6])
+    pipe.step([OdometrySample(t, 0.0, 0.0, 0.0) for t in range(0, 1_000_001, 20_000)], 1_000_000)
+    pipe.step([Observation("RGB", 2.0, 0.0, cov, 100_000)], 1_000_000)  # behind the filter
+    pipe.step([Observation("GBY", 2.0, 0.5, cov, 5_000_000)], 6_000_000)  # no odometry covers it
+    assert pipe.counters.observations_late == 1
+    assert pipe.counters.observations_unaligned == 1
+    assert set(pipe.current_map().ids) == {"RGB", "GBY"}
+
+
+def test_only_the_newest_frame_of_a_step_is_detected_and_bad_frames_are_counted():
+    class CountingDetector:
+        def __init__(self):
+            self.stamps = []
+
+        def detect_frame(self, frame, head):
+            from agent.vision import decode_frame
+            self.stamps.append(frame.stamp_us)
+            decode_frame(frame.encoded, 320, 240)
+            return []
+
+    detector = CountingDetector()
+    pipe = Pipeline(CONFIG, PROFILE, detector, stored())
+    frames = [CameraFrame(t, encoded=b"\xff\xd8garbage") for t in (10, 30, 20)]
+    result = pipe.step(frames, 40)
+    assert detector.stamps == [30]
+    assert pipe.counters.frames == 3 and pipe.counters.frames_dropped == 2
+    assert pipe.counters.frames_bad == 1 and result.frame_errors
+    assert pipe.step([ExplorationStatus(50, True)], 60).exploration_finished
