@@ -1,0 +1,25 @@
+"""The figures are drawn (not blank), sized as asked, and survive missing values."""
+
+import numpy as np
+
+from agent.landmark_map import LandmarkMap
+from agent.plots import map_figure, series_figure
+
+
+def test_map_figure_draws_every_landmark_and_the_reference():
+    m = LandmarkMap(("A", "B"), np.array([[0.0, 0.0], [2.0, 1.0]]),
+                    np.array([np.diag([0.04, 0.01]), np.diag([0.01, 0.01])]), "cur")
+    ref = LandmarkMap.isotropic(("A", "B"), [[0.1, 0.0], [2.0, 1.2]], 0.05, "truth")
+    img = map_figure(m, "map", reference=ref, path_m=np.array([[0.0, 0.0], [1.0, 0.5]]), size=(400, 300))
+    assert img.shape == (300, 400, 3) and img.dtype == np.uint8
+    blue = (img[..., 0] > 150) & (img[..., 2] < 60)
+    red = (img[..., 2] > 150) & (img[..., 0] < 60)
+    assert blue.sum() > 50 and red.sum() > 20
+
+
+def test_series_figure_handles_gaps_and_empty_input():
+    t = np.linspace(0, 10, 50)
+    y = np.where(t > 3, 1 + t, np.nan)
+    img = series_figure(t, {"a": y, "b": np.full(50, np.nan)}, "W over time", "W", threshold=6.0)
+    assert img.shape == (420, 720, 3) and (img < 250).any()
+    assert series_figure(np.zeros(0), {}, "empty", "W").shape == (420, 720, 3)
