@@ -223,8 +223,8 @@ class EnvDatabase:
         row = (conn or self._connection()).execute(
             f"SELECT id FROM environments WHERE {column} = ?", (key,)).fetchone()
         if row is None:
-            what = f"id {key}" if isinstance(key, int) else f"named {key!r}"
-            raise DatabaseError(f"{self.path}: no environment with {what} (see `envid db list`)")
+            what = f"with id {key}" if isinstance(key, int) else f"named {key!r}"
+            raise DatabaseError(f"{self.path}: no environment {what} (see `envid db list`)")
         return int(row[0])
 
 

@@ -1,0 +1,111 @@
+"""`envid db ...` through the real command line (a subprocess per call)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agent.cli import main
+from agent.map_yaml import load_map_yaml, map_to_yaml_text
+from agent.world import load_world
+
+REPO = Path(__file__).resolve().parent.parent
+WORLD_A = REPO / "configs" / "worlds" / "sdr4x_a.yaml"
+WORLD_B = REPO / "configs" / "worlds" / "sdr4x_b.yaml"
+VERBS = ("list", "show", "import", "export", "rm", "rename", "import-world")
+
+
+def envid(*args: str | Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "agent", *map(str, args)], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+
+
+def ok(*args: str | Path) -> str:
+    done = envid(*args)
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def fails(*args: str | Path, match: str) -> str:
+    """Exit status 2 and ONE line on stderr that contains `match`."""
+    done = envid(*args)
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("envid: error:") and match in lines[0], done.stderr
+    return lines[0]
+
+
+def test_every_verb_has_help(capsys) -> None:
+    assert all(verb in ok("db", "--help") for verb in VERBS)
+    for verb in VERBS:  # in-process: the same parser, without a process start per verb
+        with pytest.raises(SystemExit) as info:
+            main(["db", verb, "--help"])
+        assert info.value.code == 0 and "--db DB" in capsys.readouterr().out
+
+
+def test_world_import_list_show_export_import_rename_rm(tmp_path) -> None:
+    db = tmp_path / "env.db"
+    assert "stored environment 1 'sdr4x-a' (6 landmarks)" in ok("db", "import-world", WORLD_A, "--db", db)
+    ok("db", "import-world", WORLD_B, "--db", db, "--name", "other", "--sigma-m", "0.1")
+    records = json.loads(ok("db", "list", "--db", db, "--json"))
+    assert [(r["env_id"], r["name"], r["n_landmarks"], r["source"], r["robot"]) for r in records] == [
+        (1, "sdr4x-a", 6, "world", "sdr4x"), (2, "other", 6, "world", "sdr4x")]
+    table = ok("db", "list", "--db", db).splitlines()
+    assert table[0].split()[:3] == ["ID", "NAME", "LANDMARKS"] and table[2].split()[:3] == ["2", "other", "6"]
+
+    shown = json.loads(ok("db", "show", "other", "--db", db, "--json"))
+    world_b = load_world(WORLD_B)
+    assert [lm["id"] for lm in shown["landmarks"]] == list(world_b.ids())
+    assert [lm["mean_m"] for lm in shown["landmarks"]] == world_b.positions_m().tolist()
+    assert all(lm["cov_m2"] == [[0.1**2, 0.0], [0.0, 0.1**2]] for lm in shown["landmarks"])
+    assert "sdr4x-a" in ok("db", "show", "1", "--db", db).splitlines()[0]
+
+    out = tmp_path / "a.yaml"
+    ok("db", "export", "sdr4x-a", out, "--db", db)
+    exported = load_map_yaml(out)
+    assert exported.ids == load_world(WORLD_A).ids() and exported.metadata["env_id"] == 1
+    ok("db", "import", out, "--db", db, "--name", "copy")
+    copy = json.loads(ok("db", "show", "copy", "--db", db, "--json"))
+    original = json.loads(ok("db", "show", "1", "--db", db, "--json"))
+    assert copy["landmarks"] == original["landmarks"]  # exact through YAML and back
+
+    ok("db", "rename", "copy", "hall", "--db", db)
+    ok("db", "rm", "1", "--db", db)
+    names = [r["name"] for r in json.loads(ok("db", "list", "--db", db, "--json"))]
+    assert names == ["other", "hall"]
+
+
+def test_errors_are_one_line_and_change_nothing(tmp_path) -> None:
+    db = tmp_path / "env.db"
+    ok("db", "import-world", WORLD_A, "--db", db)
+    before = ok("db", "list", "--db", db, "--json")
+    good = load_world(WORLD_A).as_map(0.05, "good")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(map_to_yaml_text(good).replace("0.0025000000000000005, 0.0]", "0.0025, 9.0]", 1))
+    fails("db", "import", bad, "--db", db, match=f"{bad}: landmarks[0].cov_m2")
+    fails("db", "import-world", WORLD_A, "--db", db, match="already exists")
+    fails("db", "show", "7", "--db", db, match="no environment with id 7")
+    fails("db", "rename", "sdr4x-a", "12", "--db", db, match="not a number")
+    fails("db", "rm", "nowhere", "--db", db, match="no environment named 'nowhere'")
+    fails("db", "import", tmp_path / "missing.yaml", "--db", db, match="cannot read")
+    assert ok("db", "list", "--db", db, "--json") == before
+    fails("db", "list", "--db", tmp_path / "missing.db", match="no such environment database")
+    assert not (tmp_path / "missing.db").exists()
+
+
+@pytest.mark.parametrize("verb", [["list"], ["import-world", str(WORLD_A)]])
+def test_a_file_that_is_not_a_database_is_refused_untouched(tmp_path, verb) -> None:
+    path = tmp_path / "notes.txt"
+    path.write_text("my notes\n" * 100)
+    before = path.read_bytes()
+    fails("db", *verb, "--db", path, match="not an envid database")
+    assert path.read_bytes() == before
+
+
+def test_bad_arguments_exit_2() -> None:
+    assert envid("db", "import-world", WORLD_A, "--db", "x.db", "--sigma-m", "nan").returncode == 2
+    assert envid("db", "list").returncode == 2  # --db is required
