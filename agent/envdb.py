@@ -301,7 +301,7 @@ def _bump(conn: sqlite3.Connection) -> int:
 def _check_name(name: Any) -> None:
     if not isinstance(name, str) or not name.strip():
         raise DatabaseError(f"environment name {name!r}: expected non-empty text")
-    if name.isdigit():
+    if name.isdecimal():
         raise DatabaseError(f"environment name {name!r}: expected a name that is not a number "
                             "(numbers select environments by id)")
 

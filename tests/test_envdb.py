@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sqlite3
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -42,14 +43,15 @@ def db(tmp_path):
 @settings(max_examples=40, derandomize=True, deadline=None)
 @given(landmark_maps(reserved_keys=OWNED))
 def test_store_then_get_is_exact(landmark_map: LandmarkMap) -> None:
+    name = landmark_map.name if landmark_map.name.strip() and not landmark_map.name.isdecimal() else "x"
     with tempfile.TemporaryDirectory() as folder, EnvDatabase(Path(folder) / "env.db") as db:
-        env_id = db.store(landmark_map, name="stored", source="test", robot="aibo")
+        env_id = db.store(landmark_map, name=name, source="test", robot="aibo")
         back = db.get(env_id)
-        assert same_landmarks(back, landmark_map) and back.name == "stored"
+        assert same_landmarks(back, landmark_map) and back.name == name
         created = back.metadata["created"]
         assert dict(back.metadata) == {**landmark_map.metadata, "env_id": env_id, "created": created,
                                        "source": "test", "robot": "aibo"}
-        assert db.maps() == [(env_id, back)] and db.get("stored") == back
+        assert db.maps() == [(env_id, back)] and db.get(name) == back
 
 
 def test_maps_and_records_list_everything_in_id_order(db) -> None:
@@ -141,6 +143,22 @@ def test_rename_replace_delete(db) -> None:
     for key in (True, 1.0, None):
         with pytest.raises(DatabaseError, match="expected an environment id or name"):
             db.get(key)
+
+
+def test_two_writers_at_once_both_get_everything_stored(tmp_path) -> None:
+    path = tmp_path / "env.db"
+    EnvDatabase(path).close()
+
+    def write(prefix: str) -> list[int]:
+        with EnvDatabase(path) as db:  # its own connection: BEGIN IMMEDIATE serialises the writers
+            return [db.store(sample(f"{prefix}{i}", seed=i)) for i in range(40)]
+
+    with ThreadPoolExecutor(2) as pool:
+        ids_a, ids_b = pool.map(write, ["a", "b"])
+    with EnvDatabase(path) as db:
+        assert sorted(ids_a + ids_b) == [r.env_id for r in db.records()] and len(set(ids_a + ids_b)) == 80
+        assert db.revision == 80
+        assert all(same_landmarks(db.get(f"b{i}"), sample(seed=i)) for i in range(40))
 
 
 def test_store_many_is_all_or_nothing(db) -> None:

@@ -127,7 +127,7 @@ def _report_stored(db: EnvDatabase, env_id: int) -> None:
 
 def _key(text: str) -> EnvKey:
     """A number selects by id, anything else by name."""
-    return int(text) if text.isdigit() else text
+    return int(text) if text.isdecimal() else text
 
 
 def _positive_m(text: str) -> float:
