@@ -11,7 +11,8 @@ marks the file as envid's):
     db_state(revision INTEGER)  -- increases with every change; survives restarts
 
 Numbers are stored as SQLite REALs and read back bit for bit, except that a zero loses its sign
-(SQLite keeps an integral REAL as an integer). The file runs in WAL mode with
+(SQLite keeps an integral REAL as an integer), and a covariance is stored as its upper triangle
+(xx, xy, yy), so it reads back exactly symmetric. The file runs in WAL mode with
 synchronous=FULL, so a store() that returned survives a crash.
 Every change is one `BEGIN IMMEDIATE` transaction (one writer at a time). Before anything is
 written, an existing file is inspected read-only; a file that is not an envid database (not
@@ -42,6 +43,7 @@ from agent.map_yaml import fsync_folder
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x656E7669  # "envi": marks the SQLite header as an envid database
 BUSY_TIMEOUT_MS = 10_000
+_SQLITE_MAGIC = b"SQLite format 3\x00"
 # Metadata keys the database owns: stored as columns (or derived), not in the JSON column.
 _COLUMN_KEYS = ("env_id", "created", "source", "robot")
 
@@ -136,7 +138,8 @@ class EnvDatabase:
               robot: str | None = None) -> int:
         """Store a new environment and return its id.
 
-        name defaults to the map's name, else `env-<id>`; source, robot and created default to
+        name defaults to the map's name when that is usable (non-empty, not a number), else
+        `env-<id>`; source, robot and created default to
         the map's metadata (created to the current UTC time). A name in use raises DatabaseError.
         """
         with self._write() as conn:
@@ -274,7 +277,9 @@ def _insert(conn: sqlite3.Connection, landmark_map: LandmarkMap, name: str | Non
     revision = _bump(conn)
     (next_id,) = conn.execute(
         "SELECT COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'environments'), 0) + 1").fetchone()
-    name = name or landmark_map.name or _free_generated_name(conn, next_id)
+    if name is None:  # the map's own name when it can be one, else a generated one
+        name = landmark_map.name if _name_problem(landmark_map.name) is None else \
+            _free_generated_name(conn, next_id)
     _check_name(name)
     _require_free(conn, name, None)
     conn.execute("INSERT INTO environments VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -298,12 +303,19 @@ def _bump(conn: sqlite3.Connection) -> int:
     return int(conn.execute("SELECT revision FROM db_state").fetchone()[0])
 
 
-def _check_name(name: Any) -> None:
+def _name_problem(name: Any) -> str | None:
+    """Why `name` cannot name an environment, or None when it can."""
     if not isinstance(name, str) or not name.strip():
-        raise DatabaseError(f"environment name {name!r}: expected non-empty text")
+        return "expected non-empty text"
     if name.isdecimal():
-        raise DatabaseError(f"environment name {name!r}: expected a name that is not a number "
-                            "(numbers select environments by id)")
+        return "expected a name that is not a number (numbers select environments by id)"
+    return None
+
+
+def _check_name(name: Any) -> None:
+    problem = _name_problem(name)
+    if problem:
+        raise DatabaseError(f"environment name {name!r}: {problem}")
 
 
 def _require_free(conn: sqlite3.Connection, name: str, own_id: int | None) -> None:
@@ -355,7 +367,10 @@ def _inspect(path: Path) -> None:
     restore = "it was left untouched; restore it from a backup"
     if size == 0:
         raise DatabaseError(f"{path}: the file is empty, not an envid database; {not_ours}")
-    if len(header) < 100 or not header.startswith(b"SQLite format 3\x00"):
+    if len(header) < 100 and _SQLITE_MAGIC.startswith(header[:16]):
+        raise DatabaseError(f"{path}: the file is truncated ({size} bytes, shorter than an SQLite "
+                            f"header); {restore}")
+    if not header.startswith(_SQLITE_MAGIC):
         raise DatabaseError(f"{path}: not an envid database (not an SQLite file); {not_ours}")
     page_size, = struct.unpack(">H", header[16:18])
     page_size = 65536 if page_size == 1 else page_size

@@ -86,6 +86,7 @@ def test_names_default_generated_unique_and_never_numbers(db) -> None:
     db.store(sample("env-3"))  # a user took the name the next generated one would get
     third = db.store(sample(""))
     assert db.get(third).name not in ("env-3", f"env-{first}")
+    assert db.get(db.store(sample("17"))).name.startswith("env-")  # a number cannot be a name
     before = (db.revision, db.records())
     for bad in ("env-3", "42", " ", ""):
         with pytest.raises(DatabaseError):
@@ -269,6 +270,7 @@ NOT_OURS = [
     ("other-app-schema-table", _other_app_with_schema_table, "another application"),
     ("newer-schema", _newer_schema, "newer"),
     ("truncated", _truncated, "truncated"),
+    ("truncated-header", lambda p: p.write_bytes(b"SQLite format 3\x00\x10\x00"), "truncated"),
     ("damaged-page", _damaged_page, "damaged"),
 ]
 
