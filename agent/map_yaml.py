@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import stat
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -81,6 +82,8 @@ def save_map_yaml(landmark_map: LandmarkMap, path: str | Path) -> None:
     except OSError as exc:
         raise ConfigError(str(path), "", f"cannot write file ({exc.strerror or exc})") from exc
     try:
+        # mkstemp makes the file private (0600); give it the mode of the file it replaces.
+        os.chmod(tmp, stat.S_IMODE(path.stat().st_mode) if path.exists() else 0o644)
         with os.fdopen(fd, "w", encoding="utf-8") as out:
             out.write(text)
             out.flush()

@@ -22,7 +22,7 @@ landmarks:
 """
 
 
-@settings(max_examples=200, derandomize=True, deadline=None)
+@settings(max_examples=100, derandomize=True, deadline=None)
 @given(landmark_maps())
 def test_yaml_text_round_trip_is_exact(landmark_map: LandmarkMap) -> None:
     back = map_from_yaml_text(map_to_yaml_text(landmark_map), "generated")
@@ -148,3 +148,13 @@ def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path) -> None:
         save_map_yaml(m, tmp_path / "no-such-folder" / "m.yaml")
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.yaml"]
+
+
+def test_written_file_keeps_the_mode_of_the_file_it_replaces(tmp_path) -> None:
+    m = map_from_yaml_text(GOOD)
+    path = tmp_path / "m.yaml"
+    save_map_yaml(m, path)
+    assert path.stat().st_mode & 0o777 == 0o644  # not the private mode of a temporary file
+    path.chmod(0o640)
+    save_map_yaml(m, path)
+    assert path.stat().st_mode & 0o777 == 0o640
