@@ -34,6 +34,8 @@ from agent.types import Observation, OdometryDelta
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
 _MIN_EIG_M2 = 1e-10
+# Elements of one block of the rank-2 covariance update (32768 doubles = 256 KiB, a typical L2).
+_BLOCK_ELEMENTS = 32768
 
 
 @dataclass(frozen=True)
@@ -111,8 +113,14 @@ class StochasticMap:
         """Forget every landmark; the robot is at the origin, known exactly (the map frame)."""
         cap = 3 + 2 * self.params.initial_landmarks
         self._x = np.zeros(cap)
-        self._P = np.zeros((cap, cap))
+        # P is kept contiguous as an (N, N) view of a flat buffer: in-place O(N²) updates on a
+        # contiguous block run about twice as fast as on a strided window of a larger matrix.
+        # Adding a landmark re-lays P into the spare buffer (ping-pong), so nothing is allocated per
+        # step and each buffer doubles when full (amortised O(1) growth per landmark).
+        self._buf = np.zeros(cap * cap)
+        self._spare = np.zeros(cap * cap)
         self._n = 3
+        self._Pv = self._buf[:9].reshape(3, 3)
         self._slots: dict[str, int] = {}
         self._updates = 0
         self._invalid = 0
@@ -126,9 +134,9 @@ class StochasticMap:
         return v
 
     @property
-    def P(self) -> np.ndarray:
+    def P(self) -> np.ndarray:  # noqa: N802 (the textbook name)
         """State covariance (N, N), a read-only view."""
-        v = self._P[: self._n, : self._n]
+        v = self._Pv.view()
         v.flags.writeable = False
         return v
 
@@ -142,7 +150,7 @@ class StochasticMap:
 
     def robot_cov(self) -> np.ndarray:
         """Covariance (3, 3) of the robot pose."""
-        return self._P[:3, :3].copy()
+        return self._Pv[:3, :3].copy()
 
     # -- predict ---------------------------------------------------------------------------------
     def predict(self, delta: OdometryDelta) -> None:
@@ -155,20 +163,21 @@ class StochasticMap:
             self._invalid += 1
             return
         Q = increment_covariance(delta, self.motion_noise)
-        x, N = self._x, self._n
+        x, P = self._x, self._Pv
         c, s = math.cos(x[2]), math.sin(x[2])
         dxw = c * u[0] - s * u[1]
         dyw = s * u[0] + c * u[1]
-        F = np.array([[1.0, 0.0, -dyw], [0.0, 1.0, dxw], [0.0, 0.0, 1.0]])
+        # F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ: apply it to the rows (F P), then to the columns
+        # ((F P) Fᵀ) — four axpys of length N instead of two (3, N) products.
+        P[0] -= dyw * P[2]
+        P[1] += dxw * P[2]
+        P[:, 0] -= dyw * P[:, 2]
+        P[:, 1] += dxw * P[:, 2]
         G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        P[:3, :3] += G @ Q @ G.T
         x[0] += dxw
         x[1] += dyw
         x[2] = wrap_angle(x[2] + u[2])
-        P = self._P
-        # Rows then columns: the robot block gets F P_rr Fᵀ, the cross blocks F P_rl and P_lr Fᵀ.
-        P[:3, :N] = F @ P[:3, :N]
-        P[:N, :3] = P[:N, :3] @ F.T
-        P[:3, :3] += G @ Q @ G.T
 
     # -- update ----------------------------------------------------------------------------------
     def update(self, observations: Iterable[Observation]) -> None:
@@ -182,57 +191,58 @@ class StochasticMap:
             else:
                 self._add_landmark(obs, R)
 
-    def _measure(self, x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """h(x) = (range, bearing) of landmark slot j, and its Jacobians wrt robot (2, 3) and landmark (2, 2)."""
-        dx, dy = x[j] - x[0], x[j + 1] - x[1]
-        q = dx * dx + dy * dy
-        r = math.sqrt(q)
-        h = np.array([r, wrap_angle(math.atan2(dy, dx) - x[2])])
-        Hl = np.array([[dx / r, dy / r], [-dy / q, dx / q]])
-        Hr = np.array([[-Hl[0, 0], -Hl[0, 1], 0.0], [-Hl[1, 0], -Hl[1, 1], -1.0]])
-        return h, Hr, Hl
-
     def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
         """Iterated EKF update with the sparse H = [Hr 0 … Hl … 0]: O(n²).
 
         Iteration i linearises at x_i (x_0 = prior mean):
-            K_i = P H_iᵀ S_i⁻¹,  S_i = H_i P H_iᵀ + R,
+            S_i = H_i P H_iᵀ + R,  K_i = P H_iᵀ S_i⁻¹,
             x_{i+1} = x_0 + K_i (z − h(x_i) − H_i (x_0 − x_i)).
-        P H_iᵀ only needs the robot and landmark columns of P.
+        H P needs only the robot rows and the landmark's rows of P (P is symmetric, so rows are
+        read instead of strided columns). With S = C Cᵀ (Cholesky), Lᵀ = C⁻¹ H P gives
+        K ν = L (C⁻¹ ν) and K S Kᵀ = L Lᵀ.
         """
         N = self._n
-        P = self._P[:N, :N]
-        x0 = self._x[:N].copy()
+        P, x = self._Pv, self._x
+        idx = [0, 1, 2, j, j + 1]
+        rows = P[idx]  # (5, N): the only rows of P that H touches
+        x0 = x[:N].copy()
         xi = x0
         z = np.array([obs.range_m, obs.bearing_rad])
         for i in range(self.params.relinearisations + 1):
-            h, Hr, Hl = self._measure(xi, j)
-            PHt = P[:, :3] @ Hr.T + P[:, j : j + 2] @ Hl.T  # (N, 2)
-            S = Hr @ PHt[:3] + Hl @ PHt[j : j + 2] + R
-            nu = z - h
+            px, py, th, lx, ly = xi[idx].tolist()
+            dx, dy = lx - px, ly - py
+            q = dx * dx + dy * dy
+            r = math.sqrt(q)
+            a, b, e, f = dx / r, dy / r, dy / q, dx / q
+            H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])  # over (x, y, θ, lx, ly)
+            HP = H @ rows  # (2, N)
+            S = HP[:, idx] @ H.T + R
+            nu = z - (r, math.atan2(dy, dx) - th)
             nu[1] = wrap_angle(nu[1])
             if i == 0:
-                d2 = float(nu @ np.linalg.solve(S, nu))
+                d2 = float(nu @ _solve2(S, nu))
                 if not d2 <= self.params.gate_chi2:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return
             else:
-                dr = x0[:3] - xi[:3]
-                dr[2] = wrap_angle(dr[2])
-                nu -= Hr @ dr + Hl @ (x0[j : j + 2] - xi[j : j + 2])
-            # L = P Hᵀ C⁻ᵀ with S = C Cᵀ (Cholesky): K = L C⁻¹ and K S Kᵀ = L Lᵀ.
-            C = np.linalg.cholesky(S)
-            L = np.linalg.solve(C, PHt.T).T  # (N, 2)
-            xi = x0 + L @ np.linalg.solve(C, nu)
+                dxi = x0[idx] - xi[idx]
+                dxi[2] = wrap_angle(dxi[2])
+                nu -= H @ dxi
+            Cinv = _inverse_cholesky2(S)
+            LT = Cinv @ HP  # (2, N)
+            xi = x0 + (Cinv @ nu) @ LT
             xi[2] = wrap_angle(xi[2])
-        self._x[:N] = xi
+        x[:N] = xi
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
         # this equals (I − KH)P and the Joseph form algebraically; the Joseph form keeps its PSD
         # guarantee only when evaluated as dense products (O(N³)) — expanded with a sparse H it is
-        # the same sum of rank-2 terms. L Lᵀ is exactly symmetric (products of two columns commute),
-        # so P stays symmetric; S is factored by Cholesky, so an indefinite S raises instead of
-        # silently corrupting P; landmark_map() guards exported marginals against round-off.
-        P -= L @ L.T
+        # the same sum of rank-2 terms. L Lᵀ is symmetric by construction (each entry is the same
+        # two products), so P stays symmetric; the scalar Cholesky of S fails loudly (NaN gate) rather
+        # than corrupting P; landmark_map() guards exported marginals against round-off.
+        L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
+        step = max(1, _BLOCK_ELEMENTS // N)
+        for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
+            P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
 
     def _add_landmark(self, obs: Observation, R: np.ndarray) -> None:
@@ -242,29 +252,31 @@ class StochasticMap:
         with Gx = ∂l/∂(x, y, θ) and Gz = ∂l/∂(r, b).
         """
         N = self._n
-        if N + 2 > self._x.size:
-            self._grow()
-        x, P = self._x, self._P
+        M = N + 2
+        if self._x.size < M:
+            cap = 2 * self._x.size - 3
+            x = np.zeros(cap)
+            x[:N] = self._x[:N]
+            self._x, self._spare = x, np.zeros(cap * cap)
+        elif self._spare.size < M * M:
+            self._spare = np.zeros(self._x.size ** 2)
+        x, old = self._x, self._Pv
+        P = self._spare[: M * M].reshape(M, M)
+        P[:N, :N] = old
         r, a = obs.range_m, x[2] + obs.bearing_rad
         c, s = math.cos(a), math.sin(a)
         Gx = np.array([[1.0, 0.0, -r * s], [0.0, 1.0, r * c]])
         Gz = np.array([[c, -r * s], [s, r * c]])
         x[N] = x[0] + r * c
         x[N + 1] = x[1] + r * s
-        cross = Gx @ P[:3, :N]  # (2, N)
-        P[N : N + 2, :N] = cross
-        P[:N, N : N + 2] = cross.T
-        P[N : N + 2, N : N + 2] = Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+        cross = Gx @ old[:3]  # (2, N)
+        P[N:, :N] = cross
+        P[:N, N:] = cross.T
+        P[N:, N:] = Gx @ old[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+        self._buf, self._spare = self._spare, self._buf
+        self._Pv = P
         self._slots[obs.landmark_id] = N
-        self._n = N + 2
-
-    def _grow(self) -> None:
-        """Double the buffer (amortised O(1) per landmark)."""
-        N, cap = self._n, 2 * self._x.size - 3
-        x, P = np.zeros(cap), np.zeros((cap, cap))
-        x[:N] = self._x[:N]
-        P[:N, :N] = self._P[:N, :N]
-        self._x, self._P = x, P
+        self._n = M
 
     # -- outputs ---------------------------------------------------------------------------------
     def landmark_map(self, name: str = "", metadata: Mapping[str, Any] | None = None) -> LandmarkMap:
@@ -273,7 +285,7 @@ class StochasticMap:
         rows = np.fromiter(self._slots.values(), dtype=int, count=len(ids))
         means = np.column_stack([self._x[rows], self._x[rows + 1]]) if len(ids) else np.zeros((0, 2))
         covs = np.empty((len(ids), 2, 2))
-        P = self._P
+        P = self._Pv
         covs[:, 0, 0] = P[rows, rows]
         covs[:, 1, 1] = P[rows + 1, rows + 1]
         covs[:, 0, 1] = covs[:, 1, 0] = 0.5 * (P[rows, rows + 1] + P[rows + 1, rows])
@@ -293,6 +305,23 @@ class StochasticMap:
             rejection_rate=rejected / tried if tried else 0.0,
             rejected_by_landmark=MappingProxyType(dict(self._rejected)),
         )
+
+
+def _solve2(S: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """S⁻¹ v for a 2×2 S (closed form: np.linalg's per-call overhead dwarfs the arithmetic)."""
+    (s00, s01), (s10, s11) = S.tolist()
+    det = s00 * s11 - s01 * s10
+    return np.array([s11 * v[0] - s01 * v[1], s00 * v[1] - s10 * v[0]]) / det
+
+
+def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:
+    """C⁻¹ (2, 2, lower triangular) with S = C Cᵀ; NaN if S is not positive definite."""
+    (s00, s01), (_, s11) = S.tolist()
+    c00 = math.sqrt(s00) if s00 > 0.0 else math.nan
+    c10 = s01 / c00
+    d = s11 - c10 * c10
+    c11 = math.sqrt(d) if d > 0.0 else math.nan
+    return np.array([[1.0 / c00, 0.0], [-c10 / (c00 * c11), 1.0 / c11]])
 
 
 def _valid_observation(obs: Observation, R: np.ndarray) -> bool:

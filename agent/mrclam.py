@@ -23,8 +23,8 @@ import numpy as np
 
 from agent.errors import EnvidError
 from agent.landmark_map import LandmarkMap
-from agent.matching import weighted_procrustes
 from agent.mapping import StochasticMap
+from agent.matching import weighted_procrustes
 from agent.types import Observation, OdometryDelta
 
 ROBOT_SUBJECTS = range(1, 6)
@@ -142,7 +142,8 @@ def parse_table(text: str, file: str, columns: int) -> tuple[np.ndarray, np.ndar
     return np.array(rows, dtype=float).reshape(-1, columns), np.array(numbers, dtype=int), bad
 
 
-def _keep_increasing(time_s: np.ndarray, lines: np.ndarray, file: str, strict: bool) -> tuple[np.ndarray, list[BadLine]]:
+def _keep_increasing(time_s: np.ndarray, lines: np.ndarray, file: str, strict: bool
+                     ) -> tuple[np.ndarray, list[BadLine]]:
     """Mask of rows whose stamp continues the time order; earlier (and, if strict, equal) stamps are bad."""
     keep = np.ones(time_s.size, dtype=bool)
     bad = []
@@ -194,13 +195,13 @@ def parse_groundtruth(text: str, file: str = "Groundtruth.dat") -> tuple[PoseLog
 
 
 def parse_barcodes(text: str, file: str = "Barcodes.dat") -> tuple[dict[int, int], list[BadLine]]:
-    rows, lines, bad = parse_table(text, file, 2)
+    rows, _, bad = parse_table(text, file, 2)
     return {int(s): int(b) for s, b in rows}, bad
 
 
 def parse_landmark_truth(text: str, file: str = "Landmark_Groundtruth.dat"
                          ) -> tuple[dict[int, tuple[float, float, float, float]], list[BadLine]]:
-    rows, lines, bad = parse_table(text, file, 5)
+    rows, _, bad = parse_table(text, file, 5)
     return {int(r[0]): (r[1], r[2], r[3], r[4]) for r in rows}, bad
 
 
@@ -237,7 +238,8 @@ def read_robot_run(folder: str | Path, robot: int) -> RobotRun:
     """RobotK_Odometry.dat (required), RobotK_Measurement.dat and RobotK_Groundtruth.dat (optional)."""
     path = _folder(folder)
     stem = f"Robot{robot}"
-    odo_name, meas_name, gt_name = f"{stem}_Odometry.dat", f"{stem}_Measurement.dat", f"{stem}_Groundtruth.dat"
+    odo_name, meas_name = f"{stem}_Odometry.dat", f"{stem}_Measurement.dat"
+    gt_name = f"{stem}_Groundtruth.dat"
     odometry, bad = parse_odometry(_read(path / odo_name, True) or "", odo_name)
     notes = []
     meas_text = _read(path / meas_name, False)
@@ -331,7 +333,7 @@ class SightingNoise:
 
 @dataclass(frozen=True)
 class SightingCounts:
-    """What the replay does with the sightings in its span: used, robots' barcodes and unknown codes ignored."""
+    """The sightings in a replayed span: used, and ignored (robots' barcodes, unknown codes)."""
 
     used: int
     robots: int
@@ -378,7 +380,7 @@ def plan_replay(run: RobotRun, dataset: Dataset, noise: SightingNoise, minutes: 
         r = float(meas.range_m[k])
         observations.setdefault(int(step), []).append(Observation(
             str(int(meas.barcode[k])), r, float(meas.bearing_rad[k]), noise.cov_rb(r),
-            int(round(meas.time_s[k] * 1e6))))
+            round(meas.time_s[k] * 1e6)))
     return ReplayPlan(deltas, observations, cuts[1:] - t0, counts)
 
 
@@ -413,7 +415,8 @@ class TruthComparison:
     T_m: tuple[float, float]
 
 
-def compare_with_truth(built: LandmarkMap, truth: LandmarkMap, outlier_m: float = 1.0) -> TruthComparison | None:
+def compare_with_truth(built: LandmarkMap, truth: LandmarkMap, outlier_m: float = 1.0
+                       ) -> TruthComparison | None:
     """Align `built` onto `truth` (shared ids), dropping the worst pair while it is over `outlier_m`.
 
     Removing one pair at a time keeps a few grossly wrong landmarks from dragging the alignment

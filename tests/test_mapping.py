@@ -148,7 +148,7 @@ def test_landmark_map_exports_means_and_symmetric_pd_marginals() -> None:
     out = m.landmark_map("sim", {"robot": "test"})
     assert out.name == "sim" and out.metadata["robot"] == "test"
     assert out.ids == m.landmark_ids
-    for k, lid in enumerate(out.ids):
+    for k in range(len(out)):
         j = 3 + 2 * k
         np.testing.assert_array_equal(out.means_m[k], m.x[j:j + 2])
         np.testing.assert_allclose(out.covs_m2[k], m.P[j:j + 2, j:j + 2], atol=1e-15)
@@ -165,5 +165,5 @@ def test_mapping_params_load_from_yaml(tmp_path) -> None:
     assert (params.relinearisations, params.gate_probability) == (2, 0.99)
     assert params.gate_chi2 == pytest.approx(9.2103, abs=1e-4)  # χ²(2) 99 % quantile
     p.write_text("mapping:\n  relinearisation: 2\n")
-    with pytest.raises(Exception, match="mapping.relinearisation"):
+    with pytest.raises(Exception, match=r"mapping\.relinearisation"):
         load_mapping_params(p)

@@ -21,7 +21,7 @@ def chi2_quantile(p: float, dof: int) -> float:
 
 
 def simulate():
-    """Per run and step: robot-pose NEES (RUNS, STEPS); per run: landmark errors at first sight and at the end."""
+    """Robot-pose NEES per run and step (RUNS, STEPS); landmark errors at first sight and at the end."""
     nees = np.zeros((RUNS, STEPS))
     first_err, final_err = [], []
     for run in range(RUNS):

@@ -41,9 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="identify the environment as the map grows (every 15 s of data and at the end)")
     m.add_argument("--db", metavar="DB", help="environment database (SQLite file)")
     m.add_argument("--json", action="store_true", help="with --identify: print one JSON object")
-    m.add_argument("--profile", default="mrclam", help="robot profile with the odometry noise (default mrclam)")
+    m.add_argument("--profile", default="mrclam", help="robot profile (odometry noise)")
     m.add_argument("--config", metavar="AGENT.yaml", help="agent config (mapping and identify sections)")
-    m.add_argument("--range-noise", type=float, default=mrclam.SightingNoise().range_per_m, metavar="FRACTION",
+    m.add_argument("--range-noise", type=float, metavar="FRACTION",
+                   default=mrclam.SightingNoise().range_per_m,
                    help="range σ as a fraction of the range (default %(default)g)")
     m.add_argument("--bearing-noise-deg", type=float, metavar="DEG",
                    default=math.degrees(mrclam.SightingNoise().bearing_rad),
@@ -158,7 +159,8 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]]) -> dict[str, Any]:
+def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]]
+                   ) -> dict[str, Any]:
     return {
         "dataset": dataset, "robot": robot,
         "final": {"state": e.state, "env": e.env_name, "confidence": e.confidence, "score": _finite(e.score),

@@ -1,0 +1,59 @@
+"""Benchmark `ekf_step_ms`: median ms of one predict plus one update of a known landmark.
+
+With n landmarks in the state, n in {10, 50, 100, 200}. BLAS must run on one thread, which can
+only be chosen before numpy loads, so `run` measures in a child interpreter with
+OPENBLAS_NUM_THREADS=1 (and its siblings) set.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+SIZES = (10, 50, 100, 200)
+REPEATS = 400
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def run() -> dict[str, float]:
+    env = {**os.environ, **dict.fromkeys(_THREAD_VARS, "1")}
+    out = subprocess.run([sys.executable, "-m", "agent.bench.ekf"], env=env, capture_output=True,
+                         text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def measure(n: int, repeats: int = REPEATS) -> float:
+    """Median wall time (ms) of predict + update with n landmarks mapped."""
+    import numpy as np
+
+    from agent.mapping import StochasticMap
+    from agent.robot_profile import load_robot_profile
+    from agent.types import Observation, OdometryDelta
+
+    smap = StochasticMap(load_robot_profile("rover").motion_noise)
+    R = np.diag([0.05**2, math.radians(2.0) ** 2])
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        smap.update([Observation(f"L{i}", float(rng.uniform(1.0, 5.0)), float(rng.uniform(-3.0, 3.0)), R, 0)])
+    delta = OdometryDelta(0, 0.01, 0.0, 0.005, 0.02)
+    lid = f"L{n // 2}"
+    times = []
+    for _ in range(repeats):
+        j = 3 + 2 * (n // 2)
+        x = smap.x
+        dx, dy = x[j] - x[0], x[j + 1] - x[1]
+        obs = Observation(lid, math.hypot(dx, dy), math.atan2(dy, dx) - x[2], R, 0)  # always passes the gate
+        t0 = time.perf_counter()
+        smap.predict(delta)
+        smap.update([obs])
+        times.append(time.perf_counter() - t0)
+    assert smap.health().rejected == 0
+    return float(np.median(times) * 1e3)
+
+
+if __name__ == "__main__":
+    print(json.dumps({str(n): round(measure(n), 4) for n in SIZES}))
