@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from agent import __version__
@@ -15,6 +16,8 @@ from agent.errors import EnvidError
 
 COMMANDS = (
     "agent.commands.bench",
+    "agent.commands.db",
+    "agent.commands.identify",
     "agent.commands.dataset",
 )
 
@@ -41,3 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # The reader went away (`envid ... | head`): stop quietly, as command-line tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
