@@ -18,7 +18,10 @@ import sys
 from typing import Any
 
 from agent import mrclam
+from agent.envdb import EnvDatabase
+from agent.identify import MapIndex, identify, load_identify_params
 from agent.landmark_map import LandmarkMap
+from agent.map_yaml import save_map_yaml
 from agent.mapping import StochasticMap, load_mapping_params
 from agent.robot_profile import load_robot_profile
 from agent.types import EnvEstimate
@@ -104,16 +107,12 @@ def run_mrclam(args: argparse.Namespace) -> int:
 
     built = smap.landmark_map(
         args.learn or f"{dataset.name.lower()}-robot{args.robot}",
-        {"source": "mrclam", "dataset": dataset.name, "robot": args.robot,
+        {"source": "mrclam", "dataset": dataset.name, "robot": f"Robot{args.robot}",
          "minutes": round(float(plan.t_s[-1]) / 60.0, 3) if plan.t_s.size else 0.0},
     )
     if args.export:
-        from agent.map_yaml import save_map_yaml
-
         save_map_yaml(built, args.export)
     if args.learn:
-        from agent.envdb import EnvDatabase
-
         with EnvDatabase(args.db, create=True) as db:
             env_id = db.store(built, name=args.learn)
         if not args.json:
@@ -132,17 +131,12 @@ class _Identifier:
     """The stored maps of a database, indexed once, and the identify thresholds."""
 
     def __init__(self, db_path: str, config: str | None):
-        from agent.envdb import EnvDatabase
-        from agent.identify import MapIndex, load_identify_params
-
         with EnvDatabase(db_path, create=False) as db:
             self.maps = dict(db.maps())
         self.index = MapIndex.from_maps(list(self.maps.items()))
         self.params = load_identify_params(config)
 
     def __call__(self, current: LandmarkMap) -> EnvEstimate:
-        from agent.identify import identify
-
         return identify(current, self.index, self.params)
 
     def disagreeing(self, built: LandmarkMap, estimate: EnvEstimate) -> dict[str, float]:
@@ -195,8 +189,6 @@ def _print_map_summary(built: LandmarkMap, smap: StochasticMap, dataset: mrclam.
 
 
 def run_truth(args: argparse.Namespace) -> int:
-    from agent.envdb import EnvDatabase
-
     dataset = mrclam.read_dataset(args.dir)
     _report_input(dataset.notes, dataset.bad_lines)
     if not dataset.landmark_truth:

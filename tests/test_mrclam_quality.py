@@ -1,0 +1,50 @@
+"""The stochastic map on real MRCLAM data (short slices of one robot per dataset).
+
+Whole-run figures (all ten runs) are in configs/README.md, "Stochastic map"; these slices keep
+the same properties checkable in a few seconds: map error after alignment to the surveyed
+layout, gate rejections, the two landmarks whose published Dataset1 positions disagree with every
+robot's map, and identification within two minutes of data.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from agent import mrclam
+from agent.identify import MapIndex, identify
+from agent.mapping import StochasticMap
+from agent.robot_profile import load_robot_profile
+
+NOISE = load_robot_profile("mrclam").motion_noise
+
+
+def build(folder, robot: int, minutes: float):
+    dataset = mrclam.read_dataset(folder)
+    plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), dataset, mrclam.SightingNoise(), minutes)
+    smap = StochasticMap(NOISE)
+    checkpoints = [(t_s, smap.landmark_map()) for t_s, _ in mrclam.replay(plan, smap)]
+    return dataset, smap, checkpoints
+
+
+@pytest.mark.parametrize(("name", "far"), [("Dataset1", ("18", "61")), ("Dataset6", ())])
+def test_four_minute_map_matches_the_survey_and_the_gate_stays_quiet(shared_data, name, far) -> None:
+    dataset, smap, _ = build(shared_data / "mrclam" / name, 3, 4.0)
+    cmp = mrclam.compare_with_truth(smap.landmark_map(), dataset.truth_map())
+    assert len(cmp.errors_m) == 15
+    assert 0.03 < cmp.mean_error_m < 0.15
+    assert sorted(cmp.far) == list(far)  # Dataset1's survey swaps barcodes 18 and 61 (about 6 m apart)
+    assert all(cmp.errors_m[lid] > 5.0 for lid in far)
+    assert smap.health().rejection_rate < 0.05
+    assert smap.health().updates > 500
+
+
+def test_dataset6_run_is_identified_within_two_minutes(shared_data) -> None:
+    d1, _, learned = build(shared_data / "mrclam" / "Dataset1", 3, 4.0)
+    d6 = mrclam.read_dataset(shared_data / "mrclam" / "Dataset6")
+    index = MapIndex.from_maps([(1, d1.truth_map("truth-d1")), (2, d6.truth_map("truth-d6")),
+                                (3, learned[-1][1].with_name("d1-r3"))])
+    _, _, checkpoints = build(shared_data / "mrclam" / "Dataset6", 3, 2.0)
+    answers = [(t_s, identify(current, index)) for t_s, current in checkpoints]
+    assert answers[-1][0] == pytest.approx(120.0, abs=0.1)
+    assert [e.env_name for _, e in answers if e.state == "identified"][-1:] == ["truth-d6"]
+    assert all(e.env_name in (None, "truth-d6") for _, e in answers)
