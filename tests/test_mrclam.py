@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -85,7 +84,7 @@ def test_increments_compose_back_to_the_dead_reckoned_pose(cuts: list[float], v:
     pose = np.zeros(3)
     for d in mrclam.increments(mrclam.dead_reckoning(log, times), times):
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        pose = pose + [c * d.dx_m - s * d.dy_m, s * d.dx_m + c * d.dy_m, d.dtheta_rad]
+        pose = pose + np.array([c * d.dx_m - s * d.dy_m, s * d.dx_m + c * d.dy_m, d.dtheta_rad])
     np.testing.assert_allclose(pose, mrclam.dead_reckoning(log, np.array([5.0]))[0], atol=1e-9)
 
 
@@ -100,10 +99,11 @@ def _envid(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_missing_folder_or_required_file_is_one_clear_error(tmp_path) -> None:
-    out = _envid("dataset", "mrclam", str(tmp_path / "nope"), "--robot", "1", "--export", str(tmp_path / "m.yaml"))
+    export = ("--export", str(tmp_path / "m.yaml"))
+    out = _envid("dataset", "mrclam", str(tmp_path / "nope"), "--robot", "1", *export)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"envid: error: {tmp_path / 'nope'}: no such dataset folder"]
-    out = _envid("dataset", "mrclam", str(tmp_path), "--robot", "1", "--export", str(tmp_path / "m.yaml"))
+    out = _envid("dataset", "mrclam", str(tmp_path), "--robot", "1", *export)
     assert out.returncode == 2 and "Barcodes.dat: missing file" in out.stderr
     (tmp_path / "Barcodes.dat").write_bytes(b"\xff\xfe\x00garbage")
     out = _envid("dataset", "mrclam-truth", str(tmp_path), "--name", "x", "--db", str(tmp_path / "e.db"))
