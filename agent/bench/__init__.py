@@ -7,4 +7,5 @@ JSON-serialisable value. Groups are imported only when run.
 GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
     "envdb_ms": "agent.bench.envdb:run",
+    "ekf_step_ms": "agent.bench.ekf:run",
 }

@@ -18,7 +18,10 @@ import sys
 from typing import Any
 
 from agent import mrclam
+from agent.envdb import EnvDatabase
+from agent.identify import MapIndex, identify, load_identify_params
 from agent.landmark_map import LandmarkMap
+from agent.map_yaml import save_map_yaml
 from agent.mapping import StochasticMap, load_mapping_params
 from agent.robot_profile import load_robot_profile
 from agent.types import EnvEstimate
@@ -41,9 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="identify the environment as the map grows (every 15 s of data and at the end)")
     m.add_argument("--db", metavar="DB", help="environment database (SQLite file)")
     m.add_argument("--json", action="store_true", help="with --identify: print one JSON object")
-    m.add_argument("--profile", default="mrclam", help="robot profile with the odometry noise (default mrclam)")
+    m.add_argument("--profile", default="mrclam", help="robot profile (odometry noise)")
     m.add_argument("--config", metavar="AGENT.yaml", help="agent config (mapping and identify sections)")
-    m.add_argument("--range-noise", type=float, default=mrclam.SightingNoise().range_per_m, metavar="FRACTION",
+    m.add_argument("--range-noise", type=float, metavar="FRACTION",
+                   default=mrclam.SightingNoise().range_per_m,
                    help="range σ as a fraction of the range (default %(default)g)")
     m.add_argument("--bearing-noise-deg", type=float, metavar="DEG",
                    default=math.degrees(mrclam.SightingNoise().bearing_rad),
@@ -103,16 +107,12 @@ def run_mrclam(args: argparse.Namespace) -> int:
 
     built = smap.landmark_map(
         args.learn or f"{dataset.name.lower()}-robot{args.robot}",
-        {"source": "mrclam", "dataset": dataset.name, "robot": args.robot,
+        {"source": "mrclam", "dataset": dataset.name, "robot": f"Robot{args.robot}",
          "minutes": round(float(plan.t_s[-1]) / 60.0, 3) if plan.t_s.size else 0.0},
     )
     if args.export:
-        from agent.map_yaml import save_map_yaml
-
         save_map_yaml(built, args.export)
     if args.learn:
-        from agent.envdb import EnvDatabase
-
         with EnvDatabase(args.db, create=True) as db:
             env_id = db.store(built, name=args.learn)
         if not args.json:
@@ -131,17 +131,12 @@ class _Identifier:
     """The stored maps of a database, indexed once, and the identify thresholds."""
 
     def __init__(self, db_path: str, config: str | None):
-        from agent.envdb import EnvDatabase
-        from agent.identify import MapIndex, load_identify_params
-
         with EnvDatabase(db_path, create=False) as db:
             self.maps = dict(db.maps())
         self.index = MapIndex.from_maps(list(self.maps.items()))
         self.params = load_identify_params(config)
 
     def __call__(self, current: LandmarkMap) -> EnvEstimate:
-        from agent.identify import identify
-
         return identify(current, self.index, self.params)
 
     def disagreeing(self, built: LandmarkMap, estimate: EnvEstimate) -> dict[str, float]:
@@ -158,7 +153,8 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]]) -> dict[str, Any]:
+def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]]
+                   ) -> dict[str, Any]:
     return {
         "dataset": dataset, "robot": robot,
         "final": {"state": e.state, "env": e.env_name, "confidence": e.confidence, "score": _finite(e.score),
@@ -193,8 +189,6 @@ def _print_map_summary(built: LandmarkMap, smap: StochasticMap, dataset: mrclam.
 
 
 def run_truth(args: argparse.Namespace) -> int:
-    from agent.envdb import EnvDatabase
-
     dataset = mrclam.read_dataset(args.dir)
     _report_input(dataset.notes, dataset.bad_lines)
     if not dataset.landmark_truth:
