@@ -134,7 +134,7 @@ class StochasticMap:
         return v
 
     @property
-    def P(self) -> np.ndarray:  # noqa: N802 (the textbook name)
+    def P(self) -> np.ndarray:
         """State covariance (N, N), a read-only view."""
         v = self._Pv.view()
         v.flags.writeable = False
