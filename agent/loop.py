@@ -89,7 +89,7 @@ class AgentLoop:
         self.pipeline = Pipeline(config, profile, detector, MapIndex.from_maps(db.maps()))
         self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.events = LoopEvents()
-        self.console_handlers: list[Callable[[], None]] = []
+        self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
         self._learned_this_map = False
         self._next_publish_us = 0
@@ -136,7 +136,7 @@ class AgentLoop:
         if result.decision_changed or now >= self._next_publish_us:
             self._publish(now)
         self._watch_link()
-        for handle in self.console_handlers:
+        for handle in self.tick_hooks:
             handle()
         self.stats.add((self.stopwatch() - started) * 1e3)
         if self.notify and self.stats.ticks % max(int(self.config.loop.rate_hz), 1) == 0:
