@@ -74,8 +74,10 @@ class RobotTimeLink:
         while True:
             if self._newest_us is not None and (until_us is None or self._newest_us >= until_us):
                 return True
-            self._take(self.link.receive(self.poll_s))
-            if self.wall_s() - started >= limit_s:
+            messages = self.link.receive(self.poll_s)
+            self._take(messages)
+            # Silence is a read that brought nothing after the limit; a busy link is never silent.
+            if not messages and self.wall_s() - started >= limit_s:
                 return self._newest_us is not None and (until_us is None or self._newest_us >= until_us)
 
     def _take(self, messages: list[Inbound]) -> None:
@@ -84,6 +86,11 @@ class RobotTimeLink:
             stamp = getattr(message, "stamp_us", None)
             if stamp is not None and (self._newest_us is None or stamp > self._newest_us):
                 self._newest_us = stamp
+
+    @property
+    def pending(self) -> int:
+        """Messages received but not yet handed out (stamped after the current time)."""
+        return len(self._held)
 
     # -- RobotLink --------------------------------------------------------------------------------
     def receive(self, timeout_s: float = 0.0) -> list[Inbound]:
