@@ -1,0 +1,192 @@
+"""`envid demo`: the paper's AIBO experiment, end to end, on embedded defaults.
+
+For each of three places with the SAME four landmarks in different arrangements, the emulator
+(the software robot, AIBO-like: 176×144 camera, slipping legs) and the agent run as two
+processes joined by a pty, in simulated time. First visits: the database does not know the
+place, exploration finishes, the agent learns it. Second visits: the agent must tell which place
+it is in. A live line per second, a summary table per place, and PNG plots in --out: the learned
+maps with error ellipses against the true layouts (paper Fig. 3) and the matching error of every
+stored map over time (paper Fig. 4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from agent.config import CONFIG_DIR
+from agent.errors import EnvidError
+from agent.map_yaml import load_map_yaml
+from agent.matching import match_maps, rotate_points
+from agent.plots import map_figure, series_figure
+from agent.world import load_world
+
+PLACES = ("a", "b", "c")
+
+
+@dataclass(frozen=True)
+class Visit:
+    place: str
+    phase: str  # "learn" or "identify"
+    seed: int
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the AIBO scenario: emulator and agent over a pty, with plots",
+                       description=__doc__)
+    p.add_argument("--out", default="envid-demo", metavar="DIR", help="folder for plots and logs (default envid-demo)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the emulator runs (default 1)")
+    p.add_argument("--duration-s", type=float, default=150.0,
+                   help="simulated seconds per visit (default 150)")
+    p.add_argument("--mode", choices=("frames", "observations"), default="frames",
+                   help="the emulator sends camera frames (default) or smart-camera observations")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "demo.db"
+    for stale in (db, Path(f"{db}-wal"), Path(f"{db}-shm")):
+        stale.unlink(missing_ok=True)
+    visits = [Visit(p, "learn", args.seed + i) for i, p in enumerate(PLACES)]
+    visits += [Visit(p, "identify", args.seed + 10 + i) for i, p in enumerate(PLACES)]
+    results = [run_visit(v, db, out, args) for v in visits]
+    summary = summarise(results)
+    draw_figures(results, out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print_table(summary)
+        print(f"plots and logs in {out}/")
+    return 0 if all(r["correct"] for r in summary) else 1
+
+
+def run_visit(visit: Visit, db: Path, out: Path, args: argparse.Namespace) -> dict:
+    world_path = CONFIG_DIR / "worlds" / f"aibo_place_{visit.place}.yaml"
+    stem = out / f"{visit.phase}-{visit.place}"
+    with tempfile.TemporaryDirectory() as tmp:
+        emulator = subprocess.Popen(
+            [sys.executable, "-m", "agent", "emulator", "--world", str(world_path), "--link", "pty",
+             "--seed", str(visit.seed), "--mode", args.mode, "--duration-s", str(args.duration_s), "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        try:
+            pty_path = _read_pty_path(emulator)
+            agent_cmd = [sys.executable, "-m", "agent", "run", "--link", pty_path, "--robot-time", "--db", str(db),
+                         "--duration-s", str(args.duration_s), "--trace", f"{stem}.trace.jsonl",
+                         "--save-map", f"{stem}.map.yaml", "--live", "--json"]
+            if visit.phase == "learn":
+                agent_cmd += ["--learn-name", f"place-{visit.place}"]
+            agent = subprocess.Popen(agent_cmd, stdout=subprocess.PIPE, stderr=Path(tmp, "agent.log").open("w"),
+                                     text=True)
+            final = None
+            for line in agent.stdout:
+                if line.startswith("{"):
+                    final = json.loads(line)
+                elif not args.json:
+                    print(f"[{visit.phase} place {visit.place}] {line.rstrip()}", flush=True)
+            agent.wait()
+        finally:
+            emulator.wait(timeout=60)
+        if final is None:
+            raise EnvidError(f"the agent of the {visit.phase} visit of place {visit.place} ended without a "
+                             f"result: {Path(tmp, 'agent.log').read_text()[-400:]}")
+    return {"visit": visit, "final": final, "trace": f"{stem}.trace.jsonl", "map": f"{stem}.map.yaml",
+            "world": load_world(world_path)}
+
+
+def _read_pty_path(emulator: subprocess.Popen) -> str:
+    for line in emulator.stdout:
+        if line.startswith("pty: "):
+            return line[5:].strip()
+    raise EnvidError("the emulator did not open a pty")
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    rows = []
+    for r in results:
+        v, final = r["visit"], r["final"]
+        expected = f"place-{v.place}"
+        trace = [json.loads(line) for line in Path(r["trace"]).read_text().splitlines()]
+        if v.phase == "learn":
+            learned = [name for _, name in final["learned"]]
+            correct = learned == [expected]
+            answer = ", ".join(learned) or "-"
+        else:
+            answer = final["env"] or final["state"]
+            correct = final["state"] == "identified" and final["env"] == expected
+        right = [t for t in trace if t["state"] == "identified" and t["env"] == expected]
+        stays = _first_lasting(trace, expected)
+        rows.append({"place": v.place, "phase": v.phase, "answer": answer, "correct": correct,
+                     "state": final["state"], "confidence": round(final["confidence"], 3),
+                     "landmarks": final["landmarks"],
+                     "time_to_correct_s": round(stays["t_s"], 1) if stays else None,
+                     "landmarks_at_correct": stays["n_landmarks"] if stays else None,
+                     "first_correct_s": round(right[0]["t_s"], 1) if right else None,
+                     "p99_ms": final["loop"]["p99_ms"], "frames_dropped": final["pipeline"]["frames_dropped"]})
+    return rows
+
+
+def _first_lasting(trace: list[dict], expected: str) -> dict | None:
+    """The first trace entry from which the answer is `expected` and stays so."""
+    lasting = None
+    for entry in trace:
+        ok = entry["state"] == "identified" and entry["env"] == expected
+        if ok and lasting is None:
+            lasting = entry
+        elif not ok:
+            lasting = None
+    return lasting
+
+
+def print_table(rows: list[dict]) -> None:
+    print(f"\n{'PLACE':<6} {'VISIT':<9} {'ANSWER':<12} {'OK':<4} {'CONF':>5} {'LMKS':>5} "
+          f"{'RIGHT FROM':>11} {'AT LMKS':>8} {'P99 MS':>7}")
+    for r in rows:
+        right = f"{r['time_to_correct_s']} s" if r["time_to_correct_s"] is not None else "-"
+        print(f"{r['place']:<6} {r['phase']:<9} {r['answer']:<12} {'yes' if r['correct'] else 'NO':<4} "
+              f"{r['confidence']:>5.2f} {r['landmarks']:>5} {right:>11} {r['landmarks_at_correct'] or '-':>8} "
+              f"{r['p99_ms']:>7.2f}")
+
+
+def draw_figures(results: list[dict], out: Path) -> None:
+    maps = []
+    for r in results:
+        if r["visit"].phase != "learn" or not Path(r["map"]).exists():
+            continue
+        learned = load_map_yaml(r["map"])
+        truth = r["world"].as_map(0.01, f"true layout of place {r['visit'].place}")
+        maps.append(_aligned_figure(learned, truth, f"place {r['visit'].place}: learned map vs true layout"))
+    if maps:
+        cv2.imwrite(str(out / "fig3_maps.png"), np.concatenate(maps, axis=1))
+    for r in results:
+        if r["visit"].phase != "identify":
+            continue
+        trace = [json.loads(line) for line in Path(r["trace"]).read_text().splitlines()]
+        times = np.array([t["t_s"] for t in trace])
+        names = sorted({row["env"] for t in trace for row in t["ranking"]})
+        series = {n: np.array([next((row["residual_m"] for row in t["ranking"] if row["env"] == n), np.nan)
+                               for t in trace]) for n in names}
+        image = series_figure(times, series, f"place {r['visit'].place}: mean residual of every stored map",
+                              "residual [m]")
+        cv2.imwrite(str(out / f"fig4_residuals_place_{r['visit'].place}.png"), image)
+
+
+def _aligned_figure(learned, truth, title: str) -> np.ndarray:
+    """The learned map moved into the true layout's frame by the matching transform."""
+    match = match_maps(learned, truth)
+    if match is not None:
+        R = np.array([[np.cos(match.theta_rad), -np.sin(match.theta_rad)],
+                      [np.sin(match.theta_rad), np.cos(match.theta_rad)]])
+        moved = rotate_points(learned.means_m[None], np.array([match.theta_rad]))[0] + match.T_m
+        learned = type(learned)(learned.ids, moved, R @ learned.covs_m2 @ R.T, learned.name)
+    return map_figure(learned, title, reference=truth, size=(480, 420))

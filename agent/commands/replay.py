@@ -1,0 +1,59 @@
+"""`envid replay LOG.tlog`: play a recorded MAVLink telemetry log through the agent, as fast as possible.
+
+The log's messages go through the same link codec and the same pipeline as live data, on the
+robot's message time, so a replay reaches the decision the live run reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from drivers.link import open_link_on
+
+from agent.commands.run import RunObserver, add_agent_options, build_loop, finish
+from drivers.robot_time import RobotTimeLink, StampClock
+from drivers.tlog import TlogTransport
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="replay a recorded MAVLink log (tlog) through the agent",
+                       description=__doc__)
+    p.add_argument("log", metavar="LOG.tlog")
+    add_agent_options(p)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    transport = TlogTransport(args.log)
+    stamps = StampClock()
+    link = RobotTimeLink(open_link_on(transport, stamps), stamps, time.monotonic, silence_s=0.0)
+    loop = build_loop(args, link, link)
+    started = time.monotonic()
+    progress = Progress(transport, link)
+    loop.tick_hooks.append(progress)
+    observer = RunObserver(loop, link, args.trace, live=False)
+    loop.tick_hooks.append(observer)
+    try:
+        loop.run(stop=lambda: transport.exhausted and not link.pending)
+    finally:
+        observer.close()
+    print(f"\rreplay: {transport.messages} messages in {time.monotonic() - started:.1f} s", file=sys.stderr)
+    return finish(args, loop, loop.stats.ticks)
+
+
+class Progress:
+    """A progress line on stderr, at most twice a second of wall time."""
+
+    def __init__(self, transport: TlogTransport, clock: RobotTimeLink):
+        self.transport = transport
+        self.clock = clock
+        self._last = 0.0
+
+    def __call__(self) -> None:
+        now = time.monotonic()
+        if now - self._last >= 0.5:
+            self._last = now
+            print(f"\rreplay: {self.transport.messages} messages, robot time "
+                  f"{self.clock.now_us() / 1e6:.1f} s", end="", file=sys.stderr, flush=True)

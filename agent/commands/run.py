@@ -1,0 +1,162 @@
+"""`envid run`: the agent on the robot's companion computer.
+
+Builds the drivers (link, camera, console, systemd notification), hands them to the fixed-rate
+loop and runs until interrupted (SIGINT/SIGTERM stop it cleanly; stored maps are never at risk:
+every store is one database transaction).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+from drivers.camera_sources import open_camera
+from drivers.clock import MonotonicClock
+from drivers.link import open_link
+
+from agent.agent_config import load_agent_config
+from agent.console import ConsoleCommands
+from agent.envdb import EnvDatabase
+from agent.identify import estimate_as_dict
+from agent.loop import AgentLoop
+from agent.map_yaml import save_map_yaml
+from agent.palette import load_palette
+from agent.robot_profile import load_robot_profile
+from agent.vision import LandmarkDetector
+from drivers.console import ConsolePort
+from drivers.robot_time import RobotTimeLink, StampClock
+from drivers.systemd import SystemdNotifier
+from drivers.tlog import TlogRecorder
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the agent (on the robot, or against the emulator)", description=__doc__)
+    add_agent_options(p)
+    p.add_argument("--link", required=True, metavar="ADDR",
+                   help="link to the firmware: /dev/ttyUSB0:921600, pty, udpin:HOST:PORT, tcp:HOST:PORT, loop://")
+    p.add_argument("--camera", metavar="SPEC",
+                   help="camera source when frames do not come over the link: device index, video file, "
+                        "stream URL or a folder of images")
+    p.add_argument("--console", metavar="ADDR", help="serve the line console here (e.g. tcpin:127.0.0.1:5770, pty)")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
+    p.add_argument("--record", metavar="LOG.tlog", help="record every received MAVLink message (tlog format)")
+    p.add_argument("--robot-time", action="store_true",
+                   help="tick on the robot's message time instead of the wall clock (emulator in simulated time)")
+    p.add_argument("--duration-s", type=float, help="stop after this many seconds (of the loop's clock)")
+    p.add_argument("--live", action="store_true", help="print a status line every second")
+    p.set_defaults(run=run)
+
+
+def add_agent_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that runs the agent pipeline (run, replay)."""
+    p.add_argument("--config", metavar="C", help="agent config (default configs/agent.yaml)")
+    p.add_argument("--db", default="envid.db", metavar="DB", help="environment database (default envid.db)")
+    p.add_argument("--robot", metavar="PROFILE", help="robot profile (default: the config's loop.robot)")
+    p.add_argument("--learn-name", metavar="NAME", help="name for the environment learned when exploration ends")
+    p.add_argument("--trace", metavar="FILE.jsonl", help="write every identification as one JSON line")
+    p.add_argument("--save-map", metavar="MAP.yaml", help="write the final map here at the end")
+    p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
+
+
+def build_loop(args: argparse.Namespace, link, clock, frames=None) -> AgentLoop:
+    config = load_agent_config(args.config)
+    profile = load_robot_profile(args.robot or config.loop.robot)
+    detector = LandmarkDetector(profile, load_palette(robot=profile.name))
+    db = EnvDatabase(args.db)
+    loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
+                     stopwatch=time.perf_counter, notify=SystemdNotifier())
+    loop.pending_name = args.learn_name
+    return loop
+
+
+def run(args: argparse.Namespace) -> int:
+    recorder = TlogRecorder(args.record) if args.record else None
+    if args.robot_time:
+        stamps = StampClock()
+        link = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder),
+                             stamps, time.monotonic)
+        clock = link
+    else:
+        clock = MonotonicClock()
+        link = open_link(args.link, clock, signing_key=args.signing_key, recorder=recorder)
+    if link_path := getattr(link, "peer_path", None):
+        print(f"link on pty {link_path}", flush=True)
+    frames = open_camera(args.camera) if args.camera else None
+    loop = build_loop(args, link, clock, frames)
+    if args.console:
+        console = ConsolePort(args.console, ConsoleCommands(loop).handle)
+        loop.tick_hooks.append(console.poll)
+        if console.peer_path:
+            print(f"console on pty {console.peer_path}", flush=True)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: loop.request_stop())
+    return finish(args, loop, drive(args, loop, clock))
+
+
+class RunObserver:
+    """Per tick: one trace line per new identification, and a live line every second."""
+
+    def __init__(self, loop: AgentLoop, clock, trace_path: str | None, live: bool):
+        self.loop = loop
+        self.clock = clock
+        self.start_us = clock.now_us()
+        self.trace = Path(trace_path).open("w", encoding="utf-8") if trace_path else None
+        self.live = live
+        self._identifications = -1
+        self._last_line_us = self.start_us
+
+    def __call__(self) -> None:
+        now = self.clock.now_us()
+        t_s = (now - self.start_us) / 1e6
+        count = self.loop.pipeline.counters.identifications
+        if self.trace is not None and count != self._identifications:
+            self._identifications = count
+            self.trace.write(json.dumps({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
+        if self.live and now - self._last_line_us >= 1_000_000:
+            self._last_line_us = now
+            print(live_line(t_s, self.loop), flush=True)
+
+    def close(self) -> None:
+        if self.trace is not None:
+            self.trace.close()
+
+
+def drive(args: argparse.Namespace, loop: AgentLoop, clock) -> int:
+    """Run the loop with the tracing and live-line hooks the options ask for; returns ticks run."""
+    observer = RunObserver(loop, clock, args.trace, getattr(args, "live", False))
+    until = observer.start_us + int(args.duration_s * 1e6) if args.duration_s else None
+    loop.tick_hooks.append(observer)
+    try:
+        loop.run(until_us=until)
+    finally:
+        observer.close()
+    return loop.stats.ticks
+
+
+def live_line(t_s: float, loop: AgentLoop) -> str:
+    e = loop.estimate
+    env = e.env_name if e.state == "identified" else "-"
+    return (f"t={t_s:7.1f}s  landmarks={len(loop.pipeline.mapper.landmark_ids):2d}  state={e.state:<10} "
+            f"env={env:<16} confidence={e.confidence:.2f}")
+
+
+def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
+    if args.save_map:
+        save_map_yaml(loop.pipeline.current_map("final"), args.save_map)
+    status = {**loop.status(), "ticks": ticks, "learned": loop.events.learned,
+              "loop": loop.stats.summary(), "pipeline": vars(loop.pipeline.counters),
+              "link": vars(loop.link.health())}
+    if args.json:
+        print(json.dumps(status, default=str))
+    else:
+        e = loop.estimate
+        print(f"final: {e.state} {e.env_name or '-'} confidence {e.confidence:.3f}; "
+              f"{len(loop.pipeline.mapper.landmark_ids)} landmarks; {ticks} ticks", file=sys.stderr)
+    loop.link.close()
+    loop.db.close()
+    return 0
+
