@@ -1,0 +1,356 @@
+"""MAVLink 2 codec of the envid dialect: bytes in → messages out, typed records ↔ messages.
+
+Pure: no port, no clock, no file. `MavlinkCodec` finds frames in a byte stream and hands each
+candidate to pymavlink's decoder (CRC, signature, unpacking); the typed translators below turn
+decoded messages into `agent.types` records (agent side) or `IdentificationReport` /
+`StatusReport` (firmware side), and typed records back into messages. Both ends of the link are
+built on this one module.
+
+Why our own frame search: pymavlink's parser consumes a whole declared frame length after a bad
+candidate, so a stray 0xFD in line noise swallows the genuine frame that follows. Here a failed
+candidate costs one byte and the search resumes right after its start byte.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import firmware_proto
+from agent.types import (
+    EnvEstimate,
+    EnvState,
+    ExplorationStatus,
+    HeadState,
+    Observation,
+    OdometrySample,
+)
+
+MARKER_V2 = 0xFD
+HEADER_LEN = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+
+STATE_TO_WIRE: dict[EnvState, str] = {
+    "undefined": "ENV_ID_STATE_UNDEFINED",
+    "unknown": "ENV_ID_STATE_UNKNOWN",
+    "identified": "ENV_ID_STATE_IDENTIFIED",
+}
+
+
+def _wire_constants() -> tuple[dict[EnvState, int], dict[int, EnvState]]:
+    d = firmware_proto.dialect()
+    to_wire = {state: getattr(d, name) for state, name in STATE_TO_WIRE.items()}
+    return to_wire, {v: k for k, v in to_wire.items()}
+
+
+@dataclass
+class CodecCounters:
+    """What the codec saw. bad_crc counts candidate frames that failed the checksum or framing."""
+
+    messages_in: int = 0
+    messages_out: int = 0
+    bad_crc: int = 0
+    unknown_ids: int = 0
+    seq_gaps: int = 0
+    rejected_signature: int = 0
+    malformed: int = 0
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing. `initial_timestamp` is in 10 µs units since 2015-01-01 (the spec's)."""
+
+    key: bytes
+    link_id: int = 0
+    initial_timestamp: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.key) != 32:
+            raise ValueError("a MAVLink 2 signing key is 32 bytes")
+
+
+@dataclass(frozen=True)
+class IdentificationReport:
+    """ENV_IDENTIFICATION as the firmware receives it (scores `inf` where there is none)."""
+
+    stamp_us: int
+    state: EnvState
+    env_id: int | None
+    env_name: str
+    confidence: float
+    score: float
+    second_score: float
+    n_matched: int
+    n_mapped: int
+    db_revision: int
+
+
+@dataclass(frozen=True)
+class StatusReport:
+    """STATUSTEXT: MAVLink severity (0 emergency .. 7 debug) and at most 50 ASCII characters."""
+
+    severity: int
+    text: str
+
+
+def _guarded_mavlink(dialect: Any) -> type:
+    """The dialect's MAVLink class, with a signature check that cannot be poisoned."""
+
+    class GuardedMAVLink(dialect.MAVLink):
+        def check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+            # pymavlink records a stream's timestamp before it verifies the signature: a forged
+            # frame with a far-future timestamp would lock the genuine stream out. Roll it back.
+            stamps = dict(self.signing.stream_timestamps)
+            timestamp = self.signing.timestamp
+            if super().check_signature(msgbuf, src_system, src_component):
+                return True
+            self.signing.stream_timestamps = stamps
+            self.signing.timestamp = timestamp
+            return False
+
+    return GuardedMAVLink
+
+
+class MavlinkCodec:
+    """Frames, checks and counts MAVLink 2 traffic of the envid dialect.
+
+    With `signing` set, outgoing frames are signed and incoming frames must carry a valid
+    signature. Frames of ids the dialect does not know are counted and dropped; since their
+    checksum cannot be verified, one counts as a frame only when the next frame starts right
+    after it (otherwise it is treated as noise and the search continues inside it).
+    """
+
+    def __init__(self, system_id: int, component_id: int, signing: SigningConfig | None = None):
+        self.dialect = firmware_proto.dialect()
+        self.mav = _guarded_mavlink(self.dialect)(None, system_id, component_id)
+        self.counters = CodecCounters()
+        self._buf = bytearray()
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self._signature_refused = False
+        if signing is not None:
+            self.mav.signing.secret_key = signing.key
+            self.mav.signing.link_id = signing.link_id
+            self.mav.signing.timestamp = signing.initial_timestamp
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.allow_unsigned_callback = self._refuse_unsigned
+
+    def _refuse_unsigned(self, _mav: Any, _msg_id: int) -> bool:
+        # called by pymavlink for every frame whose signature it did not accept
+        self._signature_refused = True
+        return False
+
+    def encode(self, msg: Any) -> bytes:
+        """Pack one message (signed if signing is on); advances the sequence number."""
+        buf = bytes(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.counters.messages_out += 1
+        return buf
+
+    def decode(self, data: bytes) -> list[Any]:
+        """Feed received bytes; return every complete, valid message (in order).
+
+        Partial frames are kept for the next call; at most one frame (≤ 280 bytes) is buffered
+        beyond what a call consumes.
+        """
+        buf = self._buf
+        buf.extend(data)
+        out: list[Any] = []
+        known = self.dialect.mavlink_map
+        i = 0
+        n = len(buf)
+        while True:
+            start = buf.find(MARKER_V2, i)
+            if start < 0:
+                i = n
+                break
+            if n - start < HEADER_LEN:
+                i = start
+                break
+            length, incompat = buf[start + 1], buf[start + 2]
+            if incompat & ~IFLAG_SIGNED:
+                self.counters.bad_crc += 1
+                i = start + 1
+                continue
+            end = start + HEADER_LEN + length + CRC_LEN + (SIGNATURE_LEN if incompat & IFLAG_SIGNED else 0)
+            if end > n:
+                i = start
+                break
+            msg_id = buf[start + 7] | (buf[start + 8] << 8) | (buf[start + 9] << 16)
+            if msg_id not in known:
+                if end == n:
+                    i = start  # wait for one more byte to see whether a frame follows
+                    break
+                if buf[end] == MARKER_V2:
+                    self.counters.unknown_ids += 1
+                    i = end
+                else:
+                    i = start + 1
+                continue
+            msg = self._decode_frame(buf[start:end])
+            if msg is None:
+                i = end if self._signature_refused else start + 1
+                continue
+            self._count_sequence(msg)
+            out.append(msg)
+            i = end
+        del buf[:i]
+        return out
+
+    def _decode_frame(self, frame: bytearray) -> Any | None:
+        self._signature_refused = False
+        try:
+            msg = self.mav.decode(frame)
+        except Exception:
+            # the generated decoder raises MAVError, struct.error or ValueError on hostile input
+            if self._signature_refused:
+                self.counters.rejected_signature += 1
+            else:
+                self.counters.bad_crc += 1
+            return None
+        self.counters.messages_in += 1
+        return msg
+
+    def _count_sequence(self, msg: Any) -> None:
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        last = self._last_seq.get(key)
+        if last is not None:
+            self.counters.seq_gaps += (seq - last - 1) % 256
+        self._last_seq[key] = seq
+
+
+# ---------------------------------------------------------------- geometry on the wire
+
+def _quaternion_from_yaw_pitch(yaw_rad: float, pitch_rad: float) -> list[float]:
+    """[w, x, y, z] of the Z-Y rotation (roll 0), as MAVLink quaternions are ordered."""
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    return [cp * cy, -sp * sy, sp * cy, cp * sy]
+
+
+def _yaw_pitch_from_quaternion(q: list[float]) -> tuple[float, float]:
+    w, x, y, z = q
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return yaw, pitch
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+# ---------------------------------------------------------------- firmware → agent
+
+def encode_odometry(mav: Any, sample: OdometrySample) -> Any:
+    """ODOMETRY in MAV_FRAME_LOCAL_FLU (x forward, y left, yaw CCW: REP-103 as is); no twist."""
+    d = firmware_proto.dialect()
+    nan21 = [math.nan] * 21
+    return mav.odometry_encode(
+        sample.stamp_us, d.MAV_FRAME_LOCAL_FLU, d.MAV_FRAME_BODY_FRD,
+        sample.x_m, sample.y_m, 0.0, _quaternion_from_yaw_pitch(sample.theta_rad, 0.0),
+        0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nan21, nan21,
+    )
+
+
+def decode_odometry(msg: Any) -> OdometrySample | None:
+    """Pose from ODOMETRY; z-down frames (NED, FRD) are mirrored into REP-103."""
+    d = firmware_proto.dialect()
+    yaw, _ = _yaw_pitch_from_quaternion(msg.q)
+    x, y = float(msg.x), float(msg.y)
+    if msg.frame_id in (d.MAV_FRAME_LOCAL_NED, d.MAV_FRAME_LOCAL_FRD):
+        y, yaw = -y, -yaw
+    if not _finite(x, y, yaw):
+        return None
+    return OdometrySample(stamp_us=int(msg.time_usec), x_m=x, y_m=y, theta_rad=yaw)
+
+
+def encode_head(mav: Any, head: HeadState) -> Any:
+    """GIMBAL_DEVICE_ATTITUDE_STATUS in the vehicle frame (FRD: yaw right, pitch up positive).
+
+    HeadState pans CCW and tilts positive looking down, so yaw = -pan and pitch = -tilt.
+    time_boot_ms carries the stamp in milliseconds.
+    """
+    d = firmware_proto.dialect()
+    q = _quaternion_from_yaw_pitch(-head.pan_rad, -head.tilt_rad)
+    return mav.gimbal_device_attitude_status_encode(
+        0, 0, (head.stamp_us // 1000) & 0xFFFFFFFF, d.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME, q,
+        math.nan, math.nan, math.nan, 0, math.nan, math.nan, 0,
+    )
+
+
+def decode_head(msg: Any) -> HeadState | None:
+    yaw, pitch = _yaw_pitch_from_quaternion(msg.q)
+    if not _finite(yaw, pitch):
+        return None
+    return HeadState(stamp_us=int(msg.time_boot_ms) * 1000, pan_rad=-yaw, tilt_rad=-pitch)
+
+
+def encode_observation(mav: Any, obs: Observation) -> Any:
+    cov = np.asarray(obs.cov_rb, dtype=float)
+    return mav.env_landmark_observation_encode(
+        obs.stamp_us, obs.range_m, obs.bearing_rad, cov[0, 0], cov[1, 1], cov[0, 1],
+        obs.landmark_id.encode("ascii", "replace")[:16],
+    )
+
+
+def decode_observation(msg: Any) -> Observation | None:
+    """None unless range ≥ 0 and the covariance is finite and positive definite."""
+    vr, vb, c = float(msg.var_range), float(msg.var_bearing), float(msg.cov_range_bearing)
+    r, b = float(msg.range), float(msg.bearing)
+    if not (_finite(r, b, vr, vb, c) and r >= 0 and vr > 0 and vb > 0 and vr * vb > c * c) or not msg.id_code:
+        return None
+    return Observation(landmark_id=msg.id_code, range_m=r, bearing_rad=b,
+                       cov_rb=np.array([[vr, c], [c, vb]]), stamp_us=int(msg.time_usec))
+
+
+def encode_exploration(mav: Any, status: ExplorationStatus) -> Any:
+    return mav.env_exploration_status_encode(status.stamp_us, int(status.finished), status.landmarks_seen)
+
+
+def decode_exploration(msg: Any) -> ExplorationStatus:
+    return ExplorationStatus(stamp_us=int(msg.time_usec), finished=bool(msg.finished),
+                             landmarks_seen=int(msg.landmarks_seen))
+
+
+# ---------------------------------------------------------------- agent → firmware
+
+def encode_estimate(mav: Any, estimate: EnvEstimate, stamp_us: int, n_mapped: int, db_revision: int) -> Any:
+    to_wire, _ = _wire_constants()
+    name = (estimate.env_name or "").encode("ascii", "replace")[:32]
+    return mav.env_identification_encode(
+        stamp_us, to_wire[estimate.state], -1 if estimate.env_id is None else estimate.env_id,
+        estimate.confidence, estimate.score, estimate.second_score,
+        min(estimate.n_matched, 0xFFFF), min(n_mapped, 0xFFFF), db_revision & 0xFFFFFFFF, name,
+    )
+
+
+def decode_estimate(msg: Any) -> IdentificationReport | None:
+    _, from_wire = _wire_constants()
+    state = from_wire.get(msg.state)
+    if state is None or not math.isfinite(msg.confidence):
+        return None
+    return IdentificationReport(
+        stamp_us=int(msg.time_usec), state=state, env_id=None if msg.env_index < 0 else int(msg.env_index),
+        env_name=msg.env_name, confidence=float(msg.confidence), score=float(msg.best_score),
+        second_score=float(msg.second_score), n_matched=int(msg.n_matched), n_mapped=int(msg.n_mapped),
+        db_revision=int(msg.db_revision),
+    )
+
+
+def encode_status(mav: Any, severity: int, text: str) -> Any:
+    """STATUSTEXT; text beyond the field's 50 characters is cut."""
+    return mav.statustext_encode(max(0, min(7, severity)), text.encode("ascii", "replace")[:50])
+
+
+def decode_status(msg: Any) -> StatusReport:
+    return StatusReport(severity=int(msg.severity), text=msg.text)
+
+
+def encode_heartbeat(mav: Any, mav_type: int, autopilot: int) -> Any:
+    d = firmware_proto.dialect()
+    return mav.heartbeat_encode(mav_type, autopilot, 0, 0, d.MAV_STATE_ACTIVE)

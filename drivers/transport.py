@@ -1,0 +1,233 @@
+"""Byte streams the link runs over: serial ports and pyserial URLs, a pty, UDP, TCP.
+
+Every transport reads with a timeout (b"" when nothing came) and raises `LinkLost` when the
+stream broke (EOF, unplugged device, socket error); the link then reopens it. Opening a
+transport raises `EnvidError` with a message a user can act on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import socket
+import time
+import tty
+from typing import Protocol
+
+import serial
+
+from agent.errors import EnvidError, LinkLost
+
+READ_CHUNK = 65536
+#: How long a write may wait for a full output buffer (a peer that does not read) before the
+#: rest is dropped, as bytes on a serial line are lost when nobody listens: the loop never stalls.
+WRITE_WAIT_S = 0.25
+
+
+class Transport(Protocol):
+    description: str
+
+    def read(self, timeout_s: float) -> bytes: ...
+
+    def write(self, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class SerialTransport:
+    """A pyserial port: a device path with baud rate, or a URL (`loop://`, `socket://…`)."""
+
+    def __init__(self, port: serial.SerialBase, description: str):
+        self.port = port
+        self.port.write_timeout = WRITE_WAIT_S
+        self.description = description
+        self.dropped_bytes = 0
+
+    def read(self, timeout_s: float) -> bytes:
+        try:
+            self.port.timeout = max(0.0, timeout_s)
+            first = self.port.read(1)
+            if not first:
+                return b""
+            waiting = self.port.in_waiting
+            return first + (self.port.read(waiting) if waiting else b"")
+        except (serial.SerialException, OSError) as exc:
+            raise LinkLost(f"{self.description}: read failed: {exc}") from exc
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.port.write(data)
+        except serial.SerialTimeoutException:
+            self.dropped_bytes += len(data)
+        except (serial.SerialException, OSError) as exc:
+            raise LinkLost(f"{self.description}: write failed: {exc}") from exc
+
+    def close(self) -> None:
+        with contextlib.suppress(serial.SerialException, OSError):
+            self.port.close()
+
+
+class PtyTransport:
+    """The master side of a new pseudo-terminal; the peer opens `peer_path` as a serial port.
+
+    We keep a descriptor of the slave open ourselves so that the peer may close and reopen
+    the slave without the master reading EIO; peer loss shows as missing heartbeats instead.
+    """
+
+    def __init__(self) -> None:
+        self.master_fd, self._slave_fd = os.openpty()
+        tty.setraw(self._slave_fd)
+        os.set_blocking(self.master_fd, False)
+        self.peer_path = os.ttyname(self._slave_fd)
+        self.description = f"pty {self.peer_path}"
+        self.dropped_bytes = 0
+
+    def read(self, timeout_s: float) -> bytes:
+        try:
+            ready, _, _ = select.select([self.master_fd], [], [], max(0.0, timeout_s))
+            return os.read(self.master_fd, READ_CHUNK) if ready else b""
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise LinkLost(f"{self.description}: read failed: {exc}") from exc
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        deadline = time.monotonic() + WRITE_WAIT_S
+        try:
+            while view:
+                left_s = deadline - time.monotonic()
+                _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
+                if not ready:
+                    self.dropped_bytes += len(view)
+                    return
+                with contextlib.suppress(BlockingIOError):
+                    view = view[os.write(self.master_fd, view):]
+        except OSError as exc:
+            raise LinkLost(f"{self.description}: write failed: {exc}") from exc
+
+    def close(self) -> None:
+        for fd in (self.master_fd, self._slave_fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+class UdpTransport:
+    """UDP: `udpin` binds and answers whoever wrote last; `udpout` sends to a fixed peer.
+
+    Datagrams are read as a byte stream. UDP has no EOF: a silent peer is found by heartbeats.
+    """
+
+    def __init__(self, host: str, port: int, listen: bool):
+        kind = "udpin" if listen else "udpout"
+        self.description = f"{kind}:{host}:{port}"
+        try:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            if listen:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self.sock.bind((host, port))
+                self.peer: tuple[str, int] | None = None
+            else:
+                self.peer = (socket.gethostbyname(host), port)
+        except OSError as exc:
+            raise EnvidError(f"cannot open {self.description}: {exc.strerror or exc}") from exc
+        self.sock.setblocking(False)
+
+    def read(self, timeout_s: float) -> bytes:
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+            if not ready:
+                return b""
+            data, sender = self.sock.recvfrom(READ_CHUNK)
+        except (BlockingIOError, ConnectionRefusedError):
+            return b""
+        except OSError as exc:
+            raise LinkLost(f"{self.description}: read failed: {exc}") from exc
+        if self.description.startswith("udpin"):
+            self.peer = sender
+        return data
+
+    def write(self, data: bytes) -> None:
+        if self.peer is None:
+            return  # nobody wrote to us yet: like a radio, bytes go nowhere
+        try:
+            for start in range(0, len(data), 1400):
+                self.sock.sendto(data[start:start + 1400], self.peer)
+        except (BlockingIOError, ConnectionRefusedError):
+            pass  # a full buffer or an absent peer loses datagrams, as UDP does
+        except OSError as exc:
+            raise LinkLost(f"{self.description}: write failed: {exc}") from exc
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class TcpTransport:
+    """TCP: `tcp` connects to a server; `tcpin` listens and serves one client at a time."""
+
+    def __init__(self, host: str, port: int, listen: bool):
+        self.description = f"{'tcpin' if listen else 'tcp'}:{host}:{port}"
+        self.server: socket.socket | None = None
+        self.sock: socket.socket | None = None
+        try:
+            if listen:
+                self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self.server.bind((host, port))
+                self.server.listen(1)
+                self.server.setblocking(False)
+            else:
+                self.sock = socket.create_connection((host, port), timeout=2.0)
+                self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self.sock.setblocking(False)
+        except OSError as exc:
+            self.close()
+            raise EnvidError(f"cannot open {self.description}: {exc.strerror or exc}") from exc
+
+    def _accept(self, timeout_s: float) -> bool:
+        if self.sock is None and self.server is not None:
+            ready, _, _ = select.select([self.server], [], [], max(0.0, timeout_s))
+            if ready:
+                with contextlib.suppress(BlockingIOError):
+                    self.sock, _ = self.server.accept()
+                    self.sock.setblocking(False)
+        return self.sock is not None
+
+    def _drop(self, why: str) -> LinkLost:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+        return LinkLost(f"{self.description}: {why}")
+
+    def read(self, timeout_s: float) -> bytes:
+        try:
+            if not self._accept(timeout_s):
+                return b""
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+            if not ready:
+                return b""
+            data = self.sock.recv(READ_CHUNK)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise self._drop(f"read failed: {exc}") from exc
+        if not data:
+            raise self._drop("peer closed the connection")
+        return data
+
+    def write(self, data: bytes) -> None:
+        if self.sock is None:
+            return
+        try:
+            self.sock.setblocking(True)
+            self.sock.sendall(data)
+            self.sock.setblocking(False)
+        except OSError as exc:
+            raise self._drop(f"write failed: {exc}") from exc
+
+    def close(self) -> None:
+        for s in (self.sock, self.server):
+            if s is not None:
+                s.close()
+        self.sock = self.server = None
