@@ -1,0 +1,147 @@
+"""Exploration control of the emulated robot (paper Fig. 1: it ends with "finished").
+
+Two behaviours give a velocity command (v_m_s, w_rad_s) from the robot's TRUE pose (the
+emulator plays a robot that knows where to walk; the agent never sees this pose):
+
+- `WaypointExplorer`: walk the world's scripted `waypoints_m` in order; finished at the last.
+- `LandmarkExplorer`: "visit each landmark until all have been seen": walk to a viewpoint
+  in front of the nearest landmark not yet seen `min_sightings` times, turn to face it and
+  wait there until it has been; finished when every landmark has.
+
+Sightings are counted by the caller (`record(visible_mask)`, once per camera frame) from the
+emulator's own visibility geometry (`drivers.emulator.sensors.Visibility`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.robot_profile import Locomotion
+from agent.world import World
+from drivers.emulator.robot import Pose, wrap_angle
+
+_ARRIVED_M = 0.08
+_TURN_IN_PLACE_RAD = math.radians(35.0)
+_HEADING_GAIN = 2.0
+
+
+def drive_towards(pose: Pose, target_xy: tuple[float, float], loco: Locomotion) -> tuple[float, float]:
+    """Turn-then-go controller: rotate in place while the heading error is large, else walk
+    with speed scaled by cos(error) and a proportional heading correction."""
+    dx, dy = target_xy[0] - pose[0], target_xy[1] - pose[1]
+    dist_m = math.hypot(dx, dy)
+    error = wrap_angle(math.atan2(dy, dx) - pose[2])
+    w = float(np.clip(_HEADING_GAIN * error, -loco.max_turn_rad_s, loco.max_turn_rad_s))
+    if abs(error) > _TURN_IN_PLACE_RAD:
+        return 0.0, w
+    # Slow down on arrival so the last step does not overshoot the target.
+    v = min(loco.max_speed_m_s, 1.5 * dist_m) * math.cos(error)
+    return v, w
+
+
+def turn_towards(pose: Pose, target_xy: tuple[float, float], loco: Locomotion) -> tuple[float, float]:
+    error = wrap_angle(math.atan2(target_xy[1] - pose[1], target_xy[0] - pose[0]) - pose[2])
+    return 0.0, float(np.clip(_HEADING_GAIN * error, -loco.max_turn_rad_s, loco.max_turn_rad_s))
+
+
+class _Explorer:
+    """Sighting bookkeeping shared by both behaviours."""
+
+    def __init__(self, world: World, loco: Locomotion, min_sightings: int):
+        self.world = world
+        self.loco = loco
+        self.min_sightings = min_sightings
+        self.sightings = np.zeros(len(world.landmarks), dtype=int)
+        self.finished = False
+
+    def record(self, visible: np.ndarray) -> None:
+        """Count one camera frame's visibility mask, shape (n_landmarks,) bool."""
+        self.sightings += visible.astype(int)
+
+    @property
+    def landmarks_seen(self) -> int:
+        return int(np.count_nonzero(self.sightings >= self.min_sightings))
+
+
+class WaypointExplorer(_Explorer):
+    """Walk the scripted waypoints in order, then stop (finished)."""
+
+    def __init__(self, world: World, loco: Locomotion, min_sightings: int = 3):
+        super().__init__(world, loco, min_sightings)
+        self.next_index = 0
+        self.finished = not world.waypoints_m
+
+    def command(self, pose: Pose) -> tuple[float, float]:
+        while not self.finished:
+            target = self.world.waypoints_m[self.next_index]
+            if math.hypot(target[0] - pose[0], target[1] - pose[1]) > _ARRIVED_M:
+                return drive_towards(pose, target, self.loco)
+            self.next_index += 1
+            self.finished = self.next_index >= len(self.world.waypoints_m)
+        return 0.0, 0.0
+
+
+class LandmarkExplorer(_Explorer):
+    """Visit each landmark until all have been seen (the paper's autonomous exploration).
+
+    Like a robot that knows only what it has seen, it targets the nearest landmark that was
+    seen but not yet visited; with none pending it searches (walks the world's waypoints in
+    a loop, or turns on the spot if there are none). A landmark is visited when the robot
+    stood at its viewpoint, standoff_m in front of its face and margin_m inside the floor
+    rectangle, and saw it there `min_sightings` more times. Finished when all are visited.
+    """
+
+    def __init__(self, world: World, loco: Locomotion, min_sightings: int = 5,
+                 standoff_m: float = 0.7, margin_m: float = 0.25):
+        super().__init__(world, loco, min_sightings)
+        x_min, y_min, x_max, y_max = world.bounds_m
+        mx = min(margin_m, (x_max - x_min) / 2.0)
+        my = min(margin_m, (y_max - y_min) / 2.0)
+        xy = world.positions_m()
+        facing = np.array([lm.facing_rad for lm in world.landmarks], dtype=float).reshape(-1)
+        front = xy + standoff_m * np.column_stack([np.cos(facing), np.sin(facing)])
+        self.viewpoints_m = np.column_stack([np.clip(front[:, 0], x_min + mx, x_max - mx),
+                                             np.clip(front[:, 1], y_min + my, y_max - my)])
+        self.visited = np.zeros(len(world.landmarks), dtype=bool)
+        self.target: int | None = None
+        self._arrival_sightings: int | None = None
+        self._search_index = 0
+        self.finished = len(world.landmarks) == 0
+
+    @property
+    def landmarks_seen(self) -> int:
+        return int(np.count_nonzero(self.sightings > 0))
+
+    def command(self, pose: Pose) -> tuple[float, float]:
+        if self.finished:
+            return 0.0, 0.0
+        if self.target is None:
+            pending = np.flatnonzero((self.sightings > 0) & ~self.visited)
+            if pending.size == 0:
+                return self._search(pose)
+            dist = np.hypot(*(self.viewpoints_m[pending] - pose[:2]).T)
+            self.target = int(pending[np.argmin(dist)])
+            self._arrival_sightings = None
+        view = tuple(self.viewpoints_m[self.target])
+        if self._arrival_sightings is None:
+            if math.hypot(view[0] - pose[0], view[1] - pose[1]) > _ARRIVED_M:
+                return drive_towards(pose, view, self.loco)
+            self._arrival_sightings = int(self.sightings[self.target])
+        if self.sightings[self.target] - self._arrival_sightings >= self.min_sightings:
+            self.visited[self.target] = True
+            self.target = None
+            self.finished = bool(self.visited.all())
+            return 0.0, 0.0
+        lm = self.world.landmarks[self.target]
+        return turn_towards(pose, (lm.x_m, lm.y_m), self.loco)
+
+    def _search(self, pose: Pose) -> tuple[float, float]:
+        waypoints = self.world.waypoints_m
+        if not waypoints:
+            return 0.0, self.loco.max_turn_rad_s / 2.0
+        target = waypoints[self._search_index % len(waypoints)]
+        if math.hypot(target[0] - pose[0], target[1] - pose[1]) <= _ARRIVED_M:
+            self._search_index += 1
+        return drive_towards(pose, target, self.loco)
