@@ -1,11 +1,11 @@
 """What the emulated camera can see, and the "smart camera" that reports it as observations.
 
 Visibility is the emulator's own geometry (it plays the robot and never asks the agent's
-vision): a landmark is visible when its centre lies inside the camera's field of view
-(with `fov_margin` of the half-angles kept free so the whole landmark is in the image),
-within [min_range_m, max_range_m] of the camera, and its face is turned towards the camera
-by at most `max_view_angle_rad`. Walls are assumed free of occluders (nothing blocks a line
-of sight inside the floor rectangle).
+vision), through the shared camera model (`agent.camera_model`, the one the renderer uses):
+a landmark is visible when the four corners of its rectangle (the palette's layout) project
+in front of the camera and inside the image, `border_px` clear of its edges; its centre is
+within [min_range_m, max_range_m] of the robot; and its face is turned towards the camera by
+at most `max_view_angle_rad`. Walls are assumed free of occluders.
 
 The smart camera (observation mode, for fast evaluation) reports every visible landmark as
 an `agent.types.Observation`: range and bearing from the robot origin in the robot's 2-D
@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.camera_model import CameraModel, robot_from_world
+from agent.palette import LandmarkLayout
 from agent.robot_profile import RobotProfile
 from agent.types import Observation
 from agent.world import World
@@ -33,54 +35,58 @@ class SensorModel:
     min_range_m: float = 0.15
     max_range_m: float = 3.0
     max_view_angle_rad: float = math.radians(70.0)
-    fov_margin: float = 0.1
+    border_px: float = 2.0
     range_sigma_frac: float = 0.05
     range_sigma_floor_m: float = 0.01
     bearing_sigma_rad: float = math.radians(2.0)
 
 
+def landmark_corners_m(world: World, layout: LandmarkLayout) -> np.ndarray:
+    """(n, 4, 3) world corners of each landmark's whole rectangle (all K primitives)."""
+    span = layout.offsets_m()
+    pitch_extent = (span.max() - span.min()) / 2.0 if span.size else 0.0
+    half_w = pitch_extent + layout.width_m / 2.0
+    half_h = layout.height_m / 2.0
+    if layout.stacked:
+        half_w, half_h = layout.width_m / 2.0, pitch_extent + layout.height_m / 2.0
+    out = np.empty((len(world.landmarks), 4, 3))
+    for i, lm in enumerate(world.landmarks):
+        right = np.array([-math.sin(lm.facing_rad), math.cos(lm.facing_rad), 0.0])
+        centre = np.array([lm.x_m, lm.y_m, lm.height_m])
+        for j, (a, b) in enumerate(((-1, -1), (1, -1), (1, 1), (-1, 1))):
+            out[i, j] = centre + a * half_w * right + (0.0, 0.0, b * half_h)
+    return out
+
+
 class Visibility:
-    """Vectorised visibility of all landmarks of a world from one camera pose."""
+    """Vectorised visibility of all landmarks of a world from one body pose and head state."""
 
-    def __init__(self, world: World, profile: RobotProfile, model: SensorModel):
+    def __init__(self, world: World, profile: RobotProfile, layout: LandmarkLayout,
+                 model: SensorModel):
         self.world = world
-        self.profile = profile
         self.model = model
+        self.camera = CameraModel.from_profile(profile)
         self.xy_m = world.positions_m()
-        self.height_m = np.array([lm.height_m for lm in world.landmarks], dtype=float)
         self.facing_rad = np.array([lm.facing_rad for lm in world.landmarks], dtype=float)
-        cam = profile.camera
-        self.half_hfov_rad = math.atan2(cam.width_px / 2.0, cam.fx_px) * (1.0 - model.fov_margin)
-        self.half_vfov_rad = math.atan2(cam.height_px / 2.0, cam.fy_px) * (1.0 - model.fov_margin)
-
-    def camera_position(self, pose: Pose, pan_rad: float, tilt_rad: float) -> np.ndarray:
-        """(x, y, z) of the optical centre in the world, metres."""
-        head = self.profile.head
-        x, y, th = pose
-        c, s = math.cos(th), math.sin(th)
-        nx, ny = head.neck_xy_m
-        neck = np.array([x + c * nx - s * ny, y + s * nx + c * ny, head.neck_height_m])
-        fwd, left, up = head.camera_offset_m
-        ct, st = math.cos(tilt_rad), math.sin(tilt_rad)
-        # Tilt pitches the head down about its left axis, then pan yaws it with the body.
-        f_h, u_h = fwd * ct + up * st, -fwd * st + up * ct
-        yaw = th + pan_rad
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        return neck + np.array([cy * f_h - sy * left, sy * f_h + cy * left, u_h])
+        self.corners_m = landmark_corners_m(world, layout).reshape(-1, 3)
 
     def visible(self, pose: Pose, pan_rad: float, tilt_rad: float) -> np.ndarray:
         """(n,) bool: which landmarks the camera sees from this body pose and head state."""
-        cam = self.camera_position(pose, pan_rad, tilt_rad)
-        rel = self.xy_m - cam[:2]
-        dist_m = np.hypot(rel[:, 0], rel[:, 1])
-        yaw = pose[2] + pan_rad
-        azimuth = np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - yaw)))
-        elevation = np.arctan2(self.height_m - cam[2], dist_m) + tilt_rad
-        # The face must be turned to the camera: the landmark's normal vs. landmark→camera.
-        view = np.angle(np.exp(1j * (np.arctan2(-rel[:, 1], -rel[:, 0]) - self.facing_rad)))
+        n = len(self.xy_m)
+        if n == 0:
+            return np.zeros(0, dtype=bool)
         m = self.model
-        return ((dist_m >= m.min_range_m) & (dist_m <= m.max_range_m)
-                & (np.abs(azimuth) <= self.half_hfov_rad) & (np.abs(elevation) <= self.half_vfov_rad)
+        uv, depth = self.camera.project(robot_from_world(self.corners_m, pose), pan_rad, tilt_rad)
+        width, height = self.camera.size_px
+        with np.errstate(invalid="ignore"):
+            inside = ((depth > 0) & (uv[:, 0] >= m.border_px) & (uv[:, 0] <= width - m.border_px)
+                      & (uv[:, 1] >= m.border_px) & (uv[:, 1] <= height - m.border_px))
+        in_image = inside.reshape(n, 4).all(axis=1)
+        rel = self.xy_m - pose[:2]
+        dist_m = np.hypot(rel[:, 0], rel[:, 1])
+        # The face must be turned to the robot: the landmark's normal vs. landmark→robot.
+        view = np.angle(np.exp(1j * (np.arctan2(-rel[:, 1], -rel[:, 0]) - self.facing_rad)))
+        return (in_image & (dist_m >= m.min_range_m) & (dist_m <= m.max_range_m)
                 & (np.abs(view) <= m.max_view_angle_rad))
 
 
