@@ -1,0 +1,147 @@
+"""`envid emulator`: run the software robot on a link, as firmware would.
+
+It starts at once and keeps sending (odometry, head state, frames or observations,
+exploration status, heartbeats) whether or not an agent listens, and logs the agent's
+identification results. With `--link pty` it opens a new pseudo-terminal and prints its
+path (`pty: /dev/pts/N`) for the agent to open; `--pty-symlink PATH` also links that
+path to a fixed name. Time is simulated (as fast as the link takes the bytes) unless
+`--realtime` paces it to the wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import sys
+from dataclasses import asdict, replace
+from pathlib import Path
+
+from agent.config import CONFIG_DIR
+from agent.errors import ConfigError, EnvidError
+from agent.robot_profile import load_robot_profile
+from agent.world import load_world
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulator", help="run the software robot on a link",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--world", required=True, metavar="W",
+                   help="world file, or the name of one in configs/worlds (e.g. aibo_place_a)")
+    p.add_argument("--link", default="pty", metavar="ADDRESS",
+                   help="link address: pty (default), /dev/DEVICE[:BAUD], udpin:/udpout:HOST:PORT, "
+                        "tcp:/tcpin:HOST:PORT or a pyserial URL")
+    p.add_argument("--robot", metavar="P", help="robot profile name or file (default: the world's, else aibo)")
+    p.add_argument("--config", metavar="FILE", help="emulator settings (YAML, see configs/README.md)")
+    p.add_argument("--realtime", action="store_true", help="pace to the wall clock (default: simulated)")
+    p.add_argument("--seed", type=int, metavar="N", help="seed of every random source")
+    p.add_argument("--mode", choices=("frames", "observations"),
+                   help="send camera frames (default) or smart-camera landmark observations")
+    p.add_argument("--exploration", choices=("landmarks", "waypoints"),
+                   help="visit each landmark until all are seen (default), or walk the world's waypoints")
+    p.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds of emulator time")
+    p.add_argument("--pty-symlink", metavar="PATH", help="with --link pty: symlink PATH to the pty")
+    p.add_argument("--json", action="store_true", help="print one JSON object of run statistics at the end")
+    p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
+    faults = p.add_argument_group("fault injection")
+    faults.add_argument("--byte-loss", type=float, metavar="PCT", help="percent of bytes lost")
+    faults.add_argument("--corrupt-bytes", type=float, metavar="PCT", help="percent of bytes corrupted")
+    faults.add_argument("--latency-ms", type=float, metavar="MS", help="link latency")
+    faults.add_argument("--jitter-ms", type=float, metavar="MS", help="extra latency, uniform in [0, MS]")
+    faults.add_argument("--outage", action="append", metavar="START:END",
+                        help="link outage from START to END seconds (repeatable)")
+    faults.add_argument("--drop-frames", type=float, metavar="PCT", help="percent of camera frames dropped")
+    faults.add_argument("--corrupt-frames", type=float, metavar="PCT", help="percent of camera frames corrupted")
+    p.set_defaults(run=run)
+
+
+def _world_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix or path.exists():
+        return path
+    return CONFIG_DIR / "worlds" / f"{text}.yaml"
+
+
+def _outage(text: str) -> tuple[float, float]:
+    start, sep, end = text.partition(":")
+    try:
+        window = (float(start), float(end))
+    except ValueError:
+        window = (-1.0, -1.0)
+    if not sep or not 0.0 <= window[0] < window[1]:
+        raise ConfigError("--outage", text, "expected START:END seconds with 0 <= START < END")
+    return window
+
+
+def _percent(flag: str, value: float | None) -> float | None:
+    if value is not None and not 0.0 <= value <= 100.0:
+        raise ConfigError(flag, str(value), "expected a percentage in [0, 100]")
+    return value
+
+
+def build_config(args: argparse.Namespace):
+    """The emulator config: the --config file (or defaults), then the flags given."""
+    from drivers.emulator.scenario import EmulatorConfig, load_emulator_config
+
+    config = load_emulator_config(args.config) if args.config else EmulatorConfig()
+    top = {k: v for k, v in (("seed", args.seed), ("mode", args.mode),
+                             ("exploration", args.exploration)) if v is not None}
+    link = {k: v for k, v in (
+        ("loss_pct", _percent("--byte-loss", args.byte_loss)),
+        ("corrupt_pct", _percent("--corrupt-bytes", args.corrupt_bytes)),
+        ("latency_s", None if args.latency_ms is None else max(0.0, args.latency_ms) / 1e3),
+        ("jitter_s", None if args.jitter_ms is None else max(0.0, args.jitter_ms) / 1e3),
+        ("outages_s", None if not args.outage else tuple(_outage(o) for o in args.outage)),
+    ) if v is not None}
+    frames = {k: v for k, v in (("drop_pct", _percent("--drop-frames", args.drop_frames)),
+                                ("corrupt_pct", _percent("--corrupt-frames", args.corrupt_frames)))
+              if v is not None}
+    return replace(config, **top, link_faults=replace(config.link_faults, **link),
+                   frame_faults=replace(config.frame_faults, **frames))
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.emulator.clock import RealClock, SimClock
+    from drivers.emulator.runner import Emulator, fault_seed, link_options
+    from drivers.faults import FaultSpec
+    from drivers.link import open_firmware_link
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(name)s: %(message)s")
+    if args.duration_s is not None and args.duration_s <= 0:
+        raise ConfigError("--duration-s", str(args.duration_s), "expected a positive number of seconds")
+    world = load_world(_world_path(args.world))
+    profile = load_robot_profile(args.robot or world.robot or "aibo")
+    config = build_config(args)
+    clock = RealClock() if args.realtime else SimClock()
+    faults = None if config.link_faults == FaultSpec() else config.link_faults
+    link = open_firmware_link(args.link, clock, options=link_options(config), faults=faults,
+                              fault_seed=fault_seed(config))
+    symlink = None
+    try:
+        peer = getattr(link, "peer_path", None)
+        if peer:
+            print(f"pty: {peer}", flush=True)
+            if args.pty_symlink:
+                symlink = Path(args.pty_symlink)
+                with contextlib.suppress(FileNotFoundError):
+                    symlink.unlink()
+                try:
+                    os.symlink(peer, symlink)
+                except OSError as exc:
+                    raise EnvidError(f"cannot create symlink {symlink}: {exc.strerror or exc}") from exc
+        emulator = Emulator(world, profile, config, link, clock)
+        try:
+            emulator.run(args.duration_s)
+        finally:
+            if args.json:
+                print(json.dumps({"world": world.name, "robot": profile.name, "mode": config.mode,
+                                  "seed": config.seed, **asdict(emulator.stats())}), flush=True)
+    finally:
+        link.close()
+        if symlink is not None:
+            with contextlib.suppress(OSError):
+                symlink.unlink()
+    return 0
