@@ -6,4 +6,5 @@ JSON-serialisable value. Groups are imported only when run.
 
 GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
+    "emulator": "agent.bench.emulator:run",
 }

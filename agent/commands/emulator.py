@@ -33,7 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--link", default="pty", metavar="ADDRESS",
                    help="link address: pty (default), /dev/DEVICE[:BAUD], udpin:/udpout:HOST:PORT, "
                         "tcp:/tcpin:HOST:PORT or a pyserial URL")
-    p.add_argument("--robot", metavar="P", help="robot profile name or file (default: the world's, else aibo)")
+    p.add_argument("--robot", metavar="P",
+                   help="robot profile name or file (default: the world's, else aibo)")
     p.add_argument("--config", metavar="FILE", help="emulator settings (YAML, see configs/README.md)")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock (default: simulated)")
     p.add_argument("--seed", type=int, metavar="N", help="seed of every random source")
@@ -53,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     faults.add_argument("--outage", action="append", metavar="START:END",
                         help="link outage from START to END seconds (repeatable)")
     faults.add_argument("--drop-frames", type=float, metavar="PCT", help="percent of camera frames dropped")
-    faults.add_argument("--corrupt-frames", type=float, metavar="PCT", help="percent of camera frames corrupted")
+    faults.add_argument("--corrupt-frames", type=float, metavar="PCT",
+                        help="percent of camera frames corrupted")
     p.set_defaults(run=run)
 
 

@@ -1,0 +1,219 @@
+"""The emulator's main loop: one software robot, stepped on a clock, talking on one link.
+
+In process (tests, simulated runs of the agent loop)::
+
+    clock = SimClock()
+    emu, agent_end = Emulator.on_wire(world, profile, EmulatorConfig(seed=1, mode="observations"),
+                                      clock)
+    emu.step(2_000_000)          # run the robot to t = 2 s; its bytes wait on the wire
+    data = agent_end.read()      # what the firmware sent (agent_end is a Transport)
+    agent_end.write(reply)       # the agent's ENV_IDENTIFICATION etc.; read at the next step
+
+Over a real link (`envid emulator`): `Emulator(world, profile, config,
+drivers.link.open_firmware_link(address, clock, ...), clock).run(duration_s)`; with a
+`RealClock` the loop paces to the wall clock, with a `SimClock` it runs as fast as the
+link takes the bytes.
+
+Every `tick_us` (the odometry period) the robot: takes its exploration command from its
+TRUE pose, moves (`robot.RobotBody`), sends ODOMETRY and (at `head_rate_hz`) the head state.
+At the camera rate it decides what is visible (`sensors.Visibility`), counts sightings for
+exploration, and sends a JPEG frame (rendered by `camera.EmulatedCamera`, then frame faults)
+or, in observation mode, the smart camera's observations. The exploration status goes out at
+`status_hz` and whenever it changes. HEARTBEAT is the link's (1 Hz). Everything random draws
+from streams spawned from `config.seed`, and time is the clock's, so a seed fixes the bytes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from agent.palette import load_palette
+from agent.ports import Clock
+from agent.robot_profile import RobotProfile
+from agent.types import CameraFrame, ExplorationStatus, HeadState
+from agent.world import World
+from drivers.emulator.camera import EmulatedCamera
+from drivers.emulator.exploration import LandmarkExplorer, WaypointExplorer
+from drivers.emulator.firmware import IdentificationLog, firmware_link_on
+from drivers.emulator.frame_faults import FrameFaultInjector
+from drivers.emulator.head import HeadScanner, look_tilt_rad
+from drivers.emulator.robot import RobotBody
+from drivers.emulator.scenario import EmulatorConfig
+from drivers.emulator.sensors import SmartCamera, Visibility
+from drivers.emulator.wire import WireEnd, wire_pair
+from drivers.faults import FaultSpec
+from drivers.link import FirmwareLink, LinkOptions
+
+log = logging.getLogger("envid.emulator")
+
+
+@dataclass(frozen=True)
+class EmulatorStats:
+    """What a run did so far. finished_at_us: when exploration finished (None: not yet)."""
+
+    now_us: int
+    ticks: int
+    frames_rendered: int
+    frames_dropped: int
+    frames_corrupted: int
+    observations_sent: int
+    landmarks_seen: int
+    finished_at_us: int | None
+    identifications: int
+
+
+class _Every:
+    """A periodic event at rate_hz on the tick grid: `due(t_us)` says whether it fires now.
+
+    When ticks are coarser than the period it fires once per tick instead of in bursts.
+    """
+
+    def __init__(self, rate_hz: float, start_us: int):
+        self.period_us = 1e6 / rate_hz
+        self.next_us = float(start_us)
+
+    def due(self, t_us: int) -> bool:
+        if t_us < self.next_us:
+            return False
+        self.next_us += self.period_us
+        if self.next_us <= t_us:
+            self.next_us = t_us + self.period_us
+        return True
+
+
+class Emulator:
+    """The software robot (see the module docstring). `link` and `clock` are shared with the
+    caller; `step(until_us)` and `run(duration_s)` advance it."""
+
+    def __init__(self, world: World, profile: RobotProfile, config: EmulatorConfig,
+                 link: FirmwareLink, clock: Clock):
+        self.world = world
+        self.profile = profile
+        self.config = config
+        self.link = link
+        self.clock = clock
+        body_ss, sensor_ss, frame_ss = np.random.SeedSequence(config.seed).spawn(3)
+        self.body = RobotBody(profile, world, np.random.default_rng(body_ss), config.body_radius_m)
+        heights = [lm.height_m for lm in world.landmarks] or [profile.head.neck_height_m]
+        self.head = HeadScanner(profile.head, look_tilt_rad(profile.head, float(np.mean(heights)),
+                                                            config.view_range_m), config.pan_speed_rad_s)
+        palette = load_palette(robot=profile.name)
+        self.visibility = Visibility(world, profile, palette.layout, config.sensor)
+        self.smart_camera = SmartCamera(self.visibility, np.random.default_rng(sensor_ss))
+        self.camera = (EmulatedCamera(world, profile, palette, config.render, seed=config.seed)
+                       if config.mode == "frames" else None)
+        self.frame_faults = FrameFaultInjector(config.frame_faults, np.random.default_rng(frame_ss))
+        explorer = LandmarkExplorer if config.exploration == "landmarks" else WaypointExplorer
+        self.explorer = explorer(world, profile.locomotion, config.min_sightings)
+        self.agent_log = IdentificationLog()
+        loco = profile.locomotion
+        odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
+        self.tick_us = round(1e6 / odometry_hz)
+        self._start_us = clock.now_us()
+        self._next_tick_us = self._start_us
+        self._head_due = _Every(config.head_rate_hz or odometry_hz, self._start_us)
+        self._camera_due = _Every(profile.camera.rate_hz, self._start_us)
+        self._status_due = _Every(config.status_hz, self._start_us)
+        self._ticks = self._frames = self._observations = 0
+        self._finished_at_us: int | None = None
+        self._reported_finished = False
+
+    @classmethod
+    def on_wire(cls, world: World, profile: RobotProfile, config: EmulatorConfig,
+                clock: Clock) -> tuple[Emulator, WireEnd]:
+        """An emulator on an in-memory wire (with config.link_faults applied to its outgoing
+        and incoming bytes); returns it and the agent's end of the wire."""
+        robot_end, agent_end = wire_pair(f"emulator {world.name}")
+        faults = None if config.link_faults == FaultSpec() else config.link_faults
+        link = firmware_link_on(robot_end, clock, link_options(config), faults, fault_seed(config))
+        return cls(world, profile, config, link, clock), agent_end
+
+    # ------------------------------------------------------------------ running
+
+    def step(self, until_us: int) -> None:
+        """Run every tick due up to until_us (the clock is slept to each), then read the agent."""
+        while self._next_tick_us <= until_us:
+            self.clock.sleep_until_us(self._next_tick_us)
+            self._tick(self._next_tick_us)
+            self._next_tick_us += self.tick_us
+        self.agent_log.poll(self.link)
+
+    def run(self, duration_s: float | None = None, slice_us: int = 20_000) -> None:
+        """Step in slices of slice_us until duration_s of emulator time passed (None: forever)."""
+        end_us = math.inf if duration_s is None else self._start_us + duration_s * 1e6
+        t = self._next_tick_us
+        while t <= end_us:
+            self.step(int(min(t, end_us)))
+            t += slice_us
+
+    def stats(self) -> EmulatorStats:
+        return EmulatorStats(self.clock.now_us(), self._ticks, self._frames, self.frame_faults.dropped,
+                             self.frame_faults.corrupted, self._observations,
+                             self.explorer.landmarks_seen, self._finished_at_us,
+                             len(self.agent_log.identifications))
+
+    # ------------------------------------------------------------------ one tick
+
+    def _tick(self, t_us: int) -> None:
+        self._ticks += 1
+        dt_s = self.tick_us / 1e6
+        if t_us > self._start_us:
+            v, w = self._command(t_us)
+            sample = self.body.step(v, w, dt_s, t_us)
+        else:
+            sample = self.body.step(0.0, 0.0, 0.0, t_us)
+        self.link.send_odometry(sample)
+        head = self.head.state(t_us)
+        if self._head_due.due(t_us):
+            self.link.send_head(head)
+        if self._camera_due.due(t_us):
+            self._capture(head, t_us)
+        finished = self._finished_at_us is not None
+        if self._status_due.due(t_us) or finished != self._reported_finished:
+            self._reported_finished = finished
+            self.link.send_exploration(ExplorationStatus(t_us, finished, self.explorer.landmarks_seen))
+
+    def _command(self, t_us: int) -> tuple[float, float]:
+        if self._finished_at_us is None:
+            timed_out = t_us - self._start_us >= self.config.exploration_timeout_s * 1e6
+            if self.explorer.finished or timed_out:
+                self._finished_at_us = t_us
+                log.info("exploration finished at %.2f s: %d of %d landmarks seen%s",
+                         (t_us - self._start_us) / 1e6, self.explorer.landmarks_seen,
+                         len(self.world.landmarks), " (timed out)" if timed_out else "")
+                return 0.0, 0.0
+            return self.explorer.command(self.body.true_pose)
+        return 0.0, 0.0
+
+    def _capture(self, head: HeadState, t_us: int) -> None:
+        pose = self.body.true_pose
+        visible = self.visibility.visible(pose, head.pan_rad, head.tilt_rad)
+        self.explorer.record(visible)
+        if self.camera is None:
+            observations = self.smart_camera.observe(pose, head.pan_rad, head.tilt_rad, t_us, visible)
+            for obs in observations:
+                self.link.send_observation(obs)
+            self._observations += len(observations)
+            return
+        image = self.camera.render(pose, head.pan_rad, head.tilt_rad, frame_index=self._frames)
+        index = self._frames
+        self._frames += 1
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.config.jpeg_quality])
+        encoded = self.frame_faults.apply(buf.tobytes()) if ok else None
+        if encoded is not None:
+            self.link.send_frame(CameraFrame(t_us, image=image, encoded=encoded, source="emulator"),
+                                 index, self.config.jpeg_quality)
+
+
+def link_options(config: EmulatorConfig) -> LinkOptions:
+    return LinkOptions(heartbeat_period_s=1.0 / config.heartbeat_hz, system_id=config.system_id)
+
+
+def fault_seed(config: EmulatorConfig) -> int:
+    """The byte-fault injector's seed, a stream of its own derived from config.seed."""
+    return int(np.random.SeedSequence([config.seed, 0xFA17]).generate_state(1)[0])

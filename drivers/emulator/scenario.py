@@ -1,0 +1,126 @@
+"""What an emulator run is made of: the settings of every part, read from YAML or flags.
+
+An `EmulatorConfig` is plain, frozen data. `load_emulator_config(path)` reads the YAML
+format described in configs/README.md ("Emulator"); every key is optional and validated
+(errors name the file and the key). The command line overrides single fields with
+`dataclasses.replace`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from agent.config import Section, load_yaml
+from drivers.emulator.camera import RenderEffects
+from drivers.emulator.frame_faults import FrameFaults
+from drivers.emulator.sensors import SensorModel
+from drivers.faults import FaultSpec
+
+Mode = Literal["frames", "observations"]
+ExplorationKind = Literal["landmarks", "waypoints"]
+MODES = ("frames", "observations")
+EXPLORATIONS = ("landmarks", "waypoints")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """Every setting of one emulator run (defaults give a clean, autonomous run).
+
+    mode: "frames" sends JPEG camera frames, "observations" sends smart-camera landmark
+    observations. exploration: "landmarks" (visit each landmark until all are seen) or
+    "waypoints" (the world's script). Rates in Hz; odometry_rate_hz 0 means the profile's
+    (it is also the tick of the main loop), head_rate_hz 0 the odometry rate.
+    """
+
+    seed: int = 0
+    mode: Mode = "frames"
+    exploration: ExplorationKind = "landmarks"
+    min_sightings: int = 5
+    heartbeat_hz: float = 1.0
+    status_hz: float = 1.0
+    odometry_rate_hz: float = 0.0
+    head_rate_hz: float = 0.0
+    jpeg_quality: int = 85
+    pan_speed_rad_s: float = 0.8
+    view_range_m: float = 1.0
+    body_radius_m: float = 0.15
+    exploration_timeout_s: float = 600.0
+    system_id: int = 1
+    sensor: SensorModel = field(default_factory=SensorModel)
+    frame_faults: FrameFaults = field(default_factory=FrameFaults)
+    link_faults: FaultSpec = field(default_factory=FaultSpec)
+    render: RenderEffects = field(default_factory=RenderEffects)
+
+
+def _outages(s: Section) -> tuple[tuple[float, float], ...]:
+    windows = []
+    for i, item in enumerate(s.raw("outages_s", [])):
+        ok = (isinstance(item, list) and len(item) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in item))
+        if not ok or not 0.0 <= item[0] < item[1]:
+            raise s.error(f"outages_s[{i}]", "expected [start_s, end_s] with 0 <= start < end")
+        windows.append((float(item[0]), float(item[1])))
+    return tuple(windows)
+
+
+def load_emulator_config(path: str | Path) -> EmulatorConfig:
+    """Read an emulator config file; every key optional, unknown keys rejected."""
+    top = Section(load_yaml(path) or {}, str(path))
+    base = EmulatorConfig()
+    sensor_s = top.section("sensor", {})
+    d_sensor = base.sensor
+    sensor = SensorModel(
+        sensor_s.float("min_range_m", d_sensor.min_range_m, min=0.0),
+        sensor_s.float("max_range_m", d_sensor.max_range_m, positive=True),
+        math.radians(sensor_s.float("max_view_angle_deg", math.degrees(d_sensor.max_view_angle_rad),
+                                    min=0.0, max=90.0)),
+        sensor_s.float("border_px", d_sensor.border_px, min=0.0),
+        sensor_s.float("range_sigma_frac", d_sensor.range_sigma_frac, min=0.0),
+        sensor_s.float("range_sigma_floor_m", d_sensor.range_sigma_floor_m, positive=True),
+        math.radians(sensor_s.float("bearing_sigma_deg", math.degrees(d_sensor.bearing_sigma_rad),
+                                    positive=True)),
+    )
+    sensor_s.done()
+    if sensor.min_range_m >= sensor.max_range_m:
+        raise sensor_s.error("min_range_m", "expected less than max_range_m")
+    ff_s = top.section("frame_faults", {})
+    frame_faults = FrameFaults(ff_s.float("drop_pct", 0.0, min=0.0, max=100.0),
+                               ff_s.float("corrupt_pct", 0.0, min=0.0, max=100.0),
+                               ff_s.float("corrupt_span", 0.2, positive=True, max=1.0))
+    ff_s.done()
+    lf_s = top.section("link_faults", {})
+    link_faults = FaultSpec(lf_s.float("byte_loss_pct", 0.0, min=0.0, max=100.0),
+                            lf_s.float("corrupt_pct", 0.0, min=0.0, max=100.0),
+                            lf_s.float("latency_ms", 0.0, min=0.0) / 1e3,
+                            lf_s.float("jitter_ms", 0.0, min=0.0) / 1e3, _outages(lf_s))
+    lf_s.done()
+    r_s = top.section("render", {})
+    render = RenderEffects(noise_sigma=r_s.float("noise_sigma", 0.0, min=0.0),
+                           blur_sigma_px=r_s.float("blur_sigma_px", 0.0, min=0.0),
+                           gain=r_s.float("gain", 1.0, positive=True),
+                           occlusion_prob=r_s.float("occlusion_prob", 0.0, min=0.0, max=1.0),
+                           distractors=r_s.int("distractors", 0, min=0, max=100))
+    r_s.done()
+    config = EmulatorConfig(
+        seed=top.int("seed", base.seed, min=0),
+        mode=top.str("mode", base.mode, choices=MODES),  # type: ignore[arg-type]
+        exploration=top.str("exploration", base.exploration, choices=EXPLORATIONS),  # type: ignore[arg-type]
+        min_sightings=top.int("min_sightings", base.min_sightings, min=1),
+        heartbeat_hz=top.float("heartbeat_hz", base.heartbeat_hz, positive=True),
+        status_hz=top.float("status_hz", base.status_hz, positive=True),
+        odometry_rate_hz=top.float("odometry_rate_hz", base.odometry_rate_hz, min=0.0, max=1000.0),
+        head_rate_hz=top.float("head_rate_hz", base.head_rate_hz, min=0.0),
+        jpeg_quality=top.int("jpeg_quality", base.jpeg_quality, min=1, max=100),
+        pan_speed_rad_s=math.radians(top.float("pan_speed_deg_s", math.degrees(base.pan_speed_rad_s),
+                                               min=0.0)),
+        view_range_m=top.float("view_range_m", base.view_range_m, positive=True),
+        body_radius_m=top.float("body_radius_m", base.body_radius_m, min=0.0),
+        exploration_timeout_s=top.float("exploration_timeout_s", base.exploration_timeout_s, positive=True),
+        system_id=top.int("system_id", base.system_id, min=1, max=255),
+        sensor=sensor, frame_faults=frame_faults, link_faults=link_faults, render=render,
+    )
+    top.done()
+    return config

@@ -1,0 +1,118 @@
+"""The emulator on an in-memory wire: valid MAVLink at the promised rates, deterministic for a
+seed, exploration that finishes in every paper world, identification messages received."""
+
+from collections import Counter
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from agent.robot_profile import load_robot_profile
+from agent.types import EnvEstimate
+from agent.world import load_world
+from drivers import mavlink_codec as mc
+from drivers.emulator.clock import SimClock
+from drivers.emulator.runner import Emulator
+from drivers.emulator.scenario import EmulatorConfig
+from drivers.image_transfer import FrameReassembler
+from tests.conftest import REPO
+
+WORLDS = sorted(p.stem for p in (REPO / "configs" / "worlds").glob("*.yaml"))
+# Coarse ticks keep the exploration sweep fast; the robot's motion is the same.
+FAST = EmulatorConfig(mode="observations", odometry_rate_hz=10.0, head_rate_hz=5.0)
+
+
+def emulator(world_name: str, config: EmulatorConfig):
+    world = load_world(REPO / "configs" / "worlds" / f"{world_name}.yaml")
+    return Emulator.on_wire(world, load_robot_profile(world.robot), config, SimClock())
+
+
+def stream(world_name: str, config: EmulatorConfig, seconds: float) -> bytes:
+    emu, agent_end = emulator(world_name, config)
+    emu.run(seconds)
+    return agent_end.read()
+
+
+def decode(data: bytes) -> tuple[list, mc.MavlinkCodec]:
+    codec = mc.MavlinkCodec(255, 191)
+    return codec.decode(data), codec
+
+
+def test_frames_stream_is_valid_mavlink_at_the_promised_rates():
+    msgs, codec = decode(stream("aibo_place_a", EmulatorConfig(seed=3), 4.0))
+    assert codec.counters.bad_crc == 0 and codec.counters.unknown_ids == 0 and codec.counters.seq_gaps == 0
+    kinds = Counter(m.get_type() for m in msgs)
+    # t = 0 .. 4 s inclusive: ODOMETRY and head at 50 Hz, frames at 25 Hz, heartbeat and status at 1 Hz
+    assert kinds["ODOMETRY"] == 201 and kinds["GIMBAL_DEVICE_ATTITUDE_STATUS"] == 201
+    assert kinds["HEARTBEAT"] == 5 and kinds["ENV_EXPLORATION_STATUS"] == 5
+    assert kinds["DATA_TRANSMISSION_HANDSHAKE"] == 101
+    odometry = [mc.decode_odometry(m) for m in msgs if m.get_type() == "ODOMETRY"]
+    assert np.all(np.diff([o.stamp_us for o in odometry]) == 20_000)
+    assert odometry[-1].x_m > 0.05  # it walked
+    profile = load_robot_profile("aibo")
+    heads = [mc.decode_head(m) for m in msgs if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
+    pans = np.array([h.pan_rad for h in heads])
+    lo, hi = profile.head.pan_limits_rad
+    assert pans.min() >= lo - 1e-6 and pans.max() <= hi + 1e-6 and np.ptp(pans) > 1.0
+    reassembler = FrameReassembler()
+    frames = [f for m in msgs if (f := reassembler.accept(m, 0)) is not None]
+    assert len(frames) == 101
+    assert [f.stamp_us for f in frames[:3]] == [0, 40_000, 80_000]
+    image = cv2.imdecode(np.frombuffer(frames[50].encoded, np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (profile.camera.height_px, profile.camera.width_px, 3)
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes():
+    config = replace(FAST, seed=5)
+    first = stream("sdr4x_c", config, 20.0)
+    assert first == stream("sdr4x_c", config, 20.0)
+    assert first != stream("sdr4x_c", replace(config, seed=6), 20.0)
+    frames = EmulatorConfig(seed=2, mode="frames")
+    assert stream("aibo_place_b", frames, 1.0) == stream("aibo_place_b", frames, 1.0)
+
+
+@pytest.mark.parametrize("world_name", WORLDS)
+def test_exploration_sees_every_landmark_and_signals_finished(world_name):
+    emu, agent_end = emulator(world_name, FAST)
+    t_us = 0
+    while emu.stats().finished_at_us is None and t_us < 300_000_000:
+        t_us += 5_000_000
+        emu.step(t_us)
+    emu.step(t_us + 1_000_000)
+    msgs, _ = decode(agent_end.read())
+    status = [mc.decode_exploration(m) for m in msgs if m.get_type() == "ENV_EXPLORATION_STATUS"]
+    n = len(emu.world.landmarks)
+    assert not status[0].finished
+    finished = [s for s in status if s.finished]
+    assert finished and finished[0].landmarks_seen == n
+    assert finished[0].stamp_us == emu.stats().finished_at_us
+    assert 5_000_000 < finished[0].stamp_us < 150_000_000
+    observed = {m.id_code for m in msgs if m.get_type() == "ENV_LANDMARK_OBSERVATION"}
+    assert observed == set(emu.world.ids())
+    assert emu.explorer.visited.all()
+
+
+def test_waypoint_exploration_finishes_at_the_last_waypoint():
+    emu, _ = emulator("aibo_place_a", replace(FAST, exploration="waypoints"))
+    emu.step(120_000_000)
+    finished_us = emu.stats().finished_at_us
+    assert finished_us is not None
+    x, y, _ = emu.body.true_pose
+    assert np.hypot(x - emu.world.waypoints_m[-1][0], y - emu.world.waypoints_m[-1][1]) < 0.1
+
+
+def test_identification_messages_from_the_agent_are_received():
+    emu, agent_end = emulator("aibo_place_c", FAST)
+    emu.step(1_000_000)
+    codec = mc.MavlinkCodec(1, 191)
+    estimate = EnvEstimate("identified", 2, "aibo-place-c", 0.9, 0.004, 1, "aibo-place-a", 0.03, 4, 4, "ok")
+    agent_end.write(b"\x00garbage\xfd" + codec.encode(mc.encode_estimate(codec.mav, estimate, 900_000, 4, 7))
+                    + codec.encode(mc.encode_status(codec.mav, 6, "hello robot")))
+    emu.step(1_100_000)
+    [report] = emu.agent_log.identifications
+    assert (report.state, report.env_id, report.env_name, report.n_mapped, report.db_revision) == (
+        "identified", 2, "aibo-place-c", 4, 7)
+    assert report.confidence == pytest.approx(0.9)
+    assert [s.text for s in emu.agent_log.status_texts] == ["hello robot"]
+    assert emu.stats().identifications == 1
