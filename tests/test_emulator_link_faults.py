@@ -87,3 +87,15 @@ def test_dropped_frames_do_not_arrive():
     assert abs(len(frames) / captured - p) <= 3 * np.sqrt(p * (1 - p) / captured)
     indices = [m.frame_index for _, m in msgs if m.get_type() == "ENV_FRAME_STAMP"]
     assert indices == sorted(indices) and len(indices) == len(frames) and indices[-1] >= 90
+
+
+def test_dropped_captures_lose_their_observations():
+    clean = clean_run(20.0)
+    dropped, _ = run(replace(CLEAN, frame_faults=FrameFaults(drop_pct=50.0)), 20.0)
+
+    def captures(msgs):
+        return {m.time_usec for _, m in msgs if m.get_type() == "ENV_LANDMARK_OBSERVATION"}
+
+    sent, got = captures(clean), captures(dropped)
+    assert got <= sent and len(sent) > 100
+    assert abs(len(got) / len(sent) - 0.5) <= 3 * np.sqrt(0.25 / len(sent))

@@ -1,5 +1,7 @@
 """Frame-level faults of the emulated camera: frames lost before sending, or sent corrupt.
 
+In observation mode a dropped capture loses all the smart camera's observations of it.
+
 Byte-level faults of the link itself (byte loss, corruption, latency, outages) live in
 `drivers.faults`; these act on whole encoded frames, the way a camera or its DMA fails.
 A corrupt frame keeps its JPEG header but a random span of its entropy-coded data is
@@ -32,10 +34,6 @@ class FrameFaults:
         if not 0.0 < self.corrupt_span <= 1.0:
             raise ValueError(f"corrupt_span must be in (0, 1], got {self.corrupt_span}")
 
-    @property
-    def active(self) -> bool:
-        return self.drop_pct > 0.0 or self.corrupt_pct > 0.0
-
 
 class FrameFaultInjector:
     """Applies FrameFaults to each encoded frame with its own seeded random stream.
@@ -49,15 +47,20 @@ class FrameFaultInjector:
         self.dropped = 0
         self.corrupted = 0
 
+    def drop(self) -> bool:
+        """Whether this capture is lost (counted); also used for smart-camera observation batches."""
+        if self.faults.drop_pct <= 0.0 or self.rng.random() * 100.0 >= self.faults.drop_pct:
+            return False
+        self.dropped += 1
+        return True
+
     def apply(self, encoded: bytes) -> bytes | None:
         """The frame to send, possibly corrupted, or None when it is dropped."""
-        if not self.faults.active:
-            return encoded
-        u_drop, u_corrupt = self.rng.random(2)
-        if u_drop * 100.0 < self.faults.drop_pct:
-            self.dropped += 1
+        if self.drop():
             return None
-        if u_corrupt * 100.0 >= self.faults.corrupt_pct or len(encoded) <= _HEADER_BYTES + 1:
+        if self.faults.corrupt_pct <= 0.0 or len(encoded) <= _HEADER_BYTES + 1:
+            return encoded
+        if self.rng.random() * 100.0 >= self.faults.corrupt_pct:
             return encoded
         self.corrupted += 1
         body = len(encoded) - _HEADER_BYTES

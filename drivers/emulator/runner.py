@@ -195,6 +195,8 @@ class Emulator:
         visible = self.visibility.visible(pose, head.pan_rad, head.tilt_rad)
         self.explorer.record(visible)
         if self.camera is None:
+            if self.frame_faults.drop():
+                return
             observations = self.smart_camera.observe(pose, head.pan_rad, head.tilt_rad, t_us, visible)
             for obs in observations:
                 self.link.send_observation(obs)
