@@ -1,6 +1,7 @@
 """The emulator on an in-memory wire: valid MAVLink at the promised rates, deterministic for a
 seed, exploration that finishes in every paper world, identification messages received."""
 
+import time
 from collections import Counter
 from dataclasses import replace
 
@@ -12,7 +13,7 @@ from agent.robot_profile import load_robot_profile
 from agent.types import EnvEstimate
 from agent.world import load_world
 from drivers import mavlink_codec as mc
-from drivers.emulator.clock import SimClock
+from drivers.emulator.clock import RealClock, SimClock
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.image_transfer import FrameReassembler
@@ -116,3 +117,16 @@ def test_identification_messages_from_the_agent_are_received():
     assert report.confidence == pytest.approx(0.9)
     assert [s.text for s in emu.agent_log.status_texts] == ["hello robot"]
     assert emu.stats().identifications == 1
+
+
+def test_realtime_clock_paces_the_run():
+    world = load_world(REPO / "configs" / "worlds" / "sdr4x_a.yaml")
+    clock = RealClock()
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, clock)
+    start = time.monotonic()
+    emu.run(0.5)
+    elapsed_s = time.monotonic() - start
+    assert 0.45 <= elapsed_s < 5.0
+    odometry = [m for m in decode(agent_end.read())[0] if m.get_type() == "ODOMETRY"]
+    # ticks of 100 ms from the clock's start: 0.0, 0.1, ... 0.5 s of emulator time
+    assert len(odometry) == 6 and clock.now_us() >= odometry[-1].time_usec

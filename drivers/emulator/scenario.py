@@ -66,6 +66,13 @@ def _outages(s: Section) -> tuple[tuple[float, float], ...]:
     return tuple(windows)
 
 
+def _radians(s: Section, key_deg: str, default_rad: float, **limits: float) -> float:
+    """An angle given in degrees under key_deg, in radians (the default exactly when absent)."""
+    if not s.has(key_deg):
+        return default_rad
+    return math.radians(s.float(key_deg, **limits))
+
+
 def load_emulator_config(path: str | Path) -> EmulatorConfig:
     """Read an emulator config file; every key optional, unknown keys rejected."""
     top = Section(load_yaml(path) or {}, str(path))
@@ -75,13 +82,11 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
     sensor = SensorModel(
         sensor_s.float("min_range_m", d_sensor.min_range_m, min=0.0),
         sensor_s.float("max_range_m", d_sensor.max_range_m, positive=True),
-        math.radians(sensor_s.float("max_view_angle_deg", math.degrees(d_sensor.max_view_angle_rad),
-                                    min=0.0, max=90.0)),
+        _radians(sensor_s, "max_view_angle_deg", d_sensor.max_view_angle_rad, min=0.0, max=90.0),
         sensor_s.float("border_px", d_sensor.border_px, min=0.0),
         sensor_s.float("range_sigma_frac", d_sensor.range_sigma_frac, min=0.0),
         sensor_s.float("range_sigma_floor_m", d_sensor.range_sigma_floor_m, positive=True),
-        math.radians(sensor_s.float("bearing_sigma_deg", math.degrees(d_sensor.bearing_sigma_rad),
-                                    positive=True)),
+        _radians(sensor_s, "bearing_sigma_deg", d_sensor.bearing_sigma_rad, positive=True),
     )
     sensor_s.done()
     if sensor.min_range_m >= sensor.max_range_m:
@@ -114,8 +119,7 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
         odometry_rate_hz=top.float("odometry_rate_hz", base.odometry_rate_hz, min=0.0, max=1000.0),
         head_rate_hz=top.float("head_rate_hz", base.head_rate_hz, min=0.0),
         jpeg_quality=top.int("jpeg_quality", base.jpeg_quality, min=1, max=100),
-        pan_speed_rad_s=math.radians(top.float("pan_speed_deg_s", math.degrees(base.pan_speed_rad_s),
-                                               min=0.0)),
+        pan_speed_rad_s=_radians(top, "pan_speed_deg_s", base.pan_speed_rad_s, min=0.0),
         view_range_m=top.float("view_range_m", base.view_range_m, positive=True),
         body_radius_m=top.float("body_radius_m", base.body_radius_m, min=0.0),
         exploration_timeout_s=top.float("exploration_timeout_s", base.exploration_timeout_s, positive=True),
