@@ -51,6 +51,8 @@ class IdentifyParams:
     max_score: largest W (eq. 1, dimensionless) of an acceptable fit.
     min_ratio: the second-best W must be at least this many times the best.
     closed_form_sigma_m: σ of the paper's isotropic model (eq. 5), closed-form method only.
+    model_sigma_m: unmodelled error of a landmark position (mounting, calibration, a filter that
+    is a little overconfident): σ² I is added to every combined covariance Σ_i of eq. 3.
     exact_below: with at most this many candidates every score is refined; above it, maps whose
     lower bound shows they cannot be among the best two report that bound (MatchScore.exact).
     ranking_size: how many of the best candidates the estimate lists.
@@ -62,6 +64,7 @@ class IdentifyParams:
     max_score: float = 6.0
     min_ratio: float = 2.0
     closed_form_sigma_m: float = 0.1
+    model_sigma_m: float = 0.05
     exact_below: int = 32
     ranking_size: int = 16
 
@@ -75,6 +78,7 @@ def params_from_section(s: Section) -> IdentifyParams:
         max_score=s.float("max_score", d.max_score, positive=True),
         min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
         closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
+        model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
         exact_below=s.int("exact_below", d.exact_below, min=0),
         ranking_size=s.int("ranking_size", d.ranking_size, min=2),
     )
@@ -195,6 +199,10 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     bound: maps are refined exactly, lowest bound first, until no unrefined map can still be among
     the best two eligible ones (all are refined when there are at most `exact_below`).
     """
+    if params.model_sigma_m > 0 and len(current):
+        # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
+        covs = current.covs_m2 + params.model_sigma_m**2 * np.eye(2)
+        current = LandmarkMap(current.ids, current.means_m, covs, current.name, current.metadata)
     rows, slots = index.candidate_slots(current, params.n_min)
     cand = _Candidates(current, index, rows, slots)
     mask = slots >= 0

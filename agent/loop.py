@@ -9,6 +9,7 @@ hand in the emulator or fakes. Time comes from the injected clock; a separate `s
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -229,12 +230,18 @@ class AgentLoop:
         self.stats.period_ms = 1e3 / config.loop.rate_hz
 
     def status(self) -> dict:
+        """The current decision and health, JSON-ready (an absent score is null)."""
         e = self.estimate
         return {
             "state": e.state, "env_id": e.env_id, "env": e.env_name, "confidence": round(e.confidence, 4),
-            "score": e.score, "second_env": e.second_env_name, "second_score": e.second_score,
+            "score": _finite_or_none(e.score), "second_env": e.second_env_name,
+            "second_score": _finite_or_none(e.second_score),
             "n_matched": e.n_matched, "landmarks": len(self.pipeline.mapper.landmark_ids),
             "reason": e.reason, "exploration_finished": self.pipeline.exploration_finished,
             "db_revision": self.db.revision, "peer_alive": bool(self._peer_alive),
             "version": __version__,
         }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None

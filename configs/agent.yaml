@@ -6,6 +6,7 @@ identify:
   max_score: 6.0             # largest acceptable W of eq. 1 (mean squared Mahalanobis distance)
   min_ratio: 2.0             # second-best W must be at least this many times the best W
   closed_form_sigma_m: 0.1   # sigma of the isotropic model (eq. 5) that scales the closed-form W
+  model_sigma_m: 0.05        # unmodelled landmark error: sigma^2 I added to every combined covariance
   exact_below: 32            # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
 loop:

@@ -253,13 +253,17 @@ _IMAGE_TRANSFER = frozenset({"ENV_FRAME_STAMP", "DATA_TRANSMISSION_HANDSHAKE", "
 class AgentLink(_LinkSide):
     """The agent's end (`agent.ports.RobotLink`): typed robot data in, estimates and status out."""
 
-    def __init__(self, endpoint: MavlinkEndpoint, transfer: TransferLimits):
+    def __init__(self, endpoint: MavlinkEndpoint, transfer: TransferLimits,
+                 recorder: Callable[[bytes], None] | None = None):
         super().__init__(endpoint)
         self.frames = FrameReassembler(transfer)
+        self.recorder = recorder  # gets the raw bytes of every accepted message (e.g. a tlog)
 
     def receive(self, timeout_s: float = 0.0) -> list[Inbound]:
         out: list[Inbound] = []
         for msg in self.endpoint.poll(timeout_s):
+            if self.recorder is not None:
+                self.recorder(msg.get_msgbuf())
             kind = msg.get_type()
             if kind in _IMAGE_TRANSFER:
                 frame = self.frames.accept(msg, self.endpoint.clock.now_us())
@@ -349,12 +353,21 @@ def _open_endpoint(address: str, clock: Clock | None, signing_key: str | Path | 
 
 def open_link(address: str, clock: Clock | None = None, *, signing_key: str | Path | None = None,
               options: LinkOptions | None = None, faults: FaultSpec | None = None,
-              fault_seed: int = 0) -> AgentLink:
+              fault_seed: int = 0, recorder: Callable[[bytes], None] | None = None) -> AgentLink:
     """Open the agent's end of the link at `address` (see drivers.address); raises EnvidError."""
     options = options or LinkOptions()
     endpoint = _open_endpoint(address, clock, signing_key, options, AGENT_COMPONENT_ID,
                               ("MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_INVALID"), faults, fault_seed)
-    return AgentLink(endpoint, options.transfer)
+    return AgentLink(endpoint, options.transfer, recorder)
+
+
+def agent_link_on(transport: Transport, clock: Clock) -> AgentLink:
+    """The agent's end on a transport that is already open (a replayed log); never reopened."""
+    options = LinkOptions()
+    codec = mc.MavlinkCodec(options.system_id, AGENT_COMPONENT_ID, None)
+    d = firmware_proto.dialect()
+    heartbeat = mc.encode_heartbeat(codec.mav, d.MAV_TYPE_ONBOARD_CONTROLLER, d.MAV_AUTOPILOT_INVALID)
+    return AgentLink(MavlinkEndpoint(lambda: transport, codec, clock, lambda: heartbeat, options), options.transfer)
 
 
 def open_firmware_link(address: str, clock: Clock | None = None, *, signing_key: str | Path | None = None,

@@ -44,8 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__)
     p.add_argument("--out", default="envid-demo", metavar="DIR", help="folder for plots and logs (default envid-demo)")
     p.add_argument("--seed", type=int, default=1, help="seed of the emulator runs (default 1)")
-    p.add_argument("--duration-s", type=float, default=150.0,
-                   help="simulated seconds per visit (default 150)")
+    p.add_argument("--duration-s", type=float, default=60.0,
+                   help="simulated seconds per visit (default 60)")
     p.add_argument("--mode", choices=("frames", "observations"), default="frames",
                    help="the emulator sends camera frames (default) or smart-camera observations")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

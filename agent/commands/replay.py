@@ -10,9 +10,8 @@ import argparse
 import sys
 import time
 
-from drivers.link import open_link_on
-
 from agent.commands.run import RunObserver, add_agent_options, build_loop, finish
+from drivers.link import agent_link_on
 from drivers.robot_time import RobotTimeLink, StampClock
 from drivers.tlog import TlogTransport
 
@@ -28,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     transport = TlogTransport(args.log)
     stamps = StampClock()
-    link = RobotTimeLink(open_link_on(transport, stamps), stamps, time.monotonic, silence_s=0.0)
+    link = RobotTimeLink(agent_link_on(transport, stamps), stamps, time.monotonic, silence_s=0.0)
     loop = build_loop(args, link, link)
     started = time.monotonic()
     progress = Progress(transport, link)

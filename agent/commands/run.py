@@ -14,10 +14,6 @@ import sys
 import time
 from pathlib import Path
 
-from drivers.camera_sources import open_camera
-from drivers.clock import MonotonicClock
-from drivers.link import open_link
-
 from agent.agent_config import load_agent_config
 from agent.console import ConsoleCommands
 from agent.envdb import EnvDatabase
@@ -27,7 +23,9 @@ from agent.map_yaml import save_map_yaml
 from agent.palette import load_palette
 from agent.robot_profile import load_robot_profile
 from agent.vision import LandmarkDetector
+from drivers.clock import MonotonicClock
 from drivers.console import ConsolePort
+from drivers.link import open_link
 from drivers.robot_time import RobotTimeLink, StampClock
 from drivers.systemd import SystemdNotifier
 from drivers.tlog import TlogRecorder
@@ -85,7 +83,11 @@ def run(args: argparse.Namespace) -> int:
         link = open_link(args.link, clock, signing_key=args.signing_key, recorder=recorder)
     if link_path := getattr(link, "peer_path", None):
         print(f"link on pty {link_path}", flush=True)
-    frames = open_camera(args.camera) if args.camera else None
+    frames = None
+    if args.camera:
+        from drivers.camera_sources import open_camera  # OpenCV capture only when asked for
+
+        frames = open_camera(args.camera)
     loop = build_loop(args, link, clock, frames)
     if args.console:
         console = ConsolePort(args.console, ConsoleCommands(loop).handle)
