@@ -44,6 +44,7 @@ log = logging.getLogger("envid.link")
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink 2 signing epoch
 AGENT_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 FIRMWARE_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
+MAX_READ_BYTES = 1 << 20  # one poll decodes at most this much, so a flood cannot starve the loop
 
 
 @dataclass(frozen=True)
@@ -126,29 +127,31 @@ class MavlinkEndpoint:
     # --------------------------------------------------------------- I/O
 
     def poll(self, timeout_s: float) -> list[Any]:
-        """Decoded messages that arrived within timeout_s (returns as soon as there are some)."""
-        deadline_us = self.clock.now_us() + int(max(0.0, timeout_s) * 1e6)
-        while True:
-            self._service()
-            now_us = self.clock.now_us()
-            remaining_s = max(0.0, (deadline_us - now_us) / 1e6)
-            if self.transport is None:
-                if remaining_s > 0:
-                    self.clock.sleep_until_us(min(deadline_us, max(self._retry_at_us, now_us)))
-                    continue
-                return []
-            try:
-                data = self.transport.read(remaining_s)
-            except LinkLost as exc:
-                self._lost(exc)
-                continue
-            msgs = self.codec.decode(data) if data else []
-            for msg in msgs:
-                if msg.get_type() == "HEARTBEAT":
-                    self._peer_heartbeat_us = self.clock.now_us()
-            self._report_peer()
-            if msgs or self.clock.now_us() >= deadline_us:
-                return msgs
+        """Decoded messages that arrived; waits at most timeout_s for the first bytes.
+
+        The transport waits in real time; with a simulated clock, pass 0 and advance the clock.
+        """
+        self._service()
+        if self.transport is None:
+            if timeout_s > 0:
+                now_us = self.clock.now_us()
+                self.clock.sleep_until_us(min(now_us + int(timeout_s * 1e6), max(self._retry_at_us, now_us)))
+                self._service()
+            return []
+        chunks = []
+        try:
+            data = self.transport.read(timeout_s)
+            while data and sum(map(len, chunks)) < MAX_READ_BYTES:
+                chunks.append(data)
+                data = self.transport.read(0.0)
+        except LinkLost as exc:
+            self._lost(exc)
+        msgs = self.codec.decode(b"".join(chunks)) if chunks else []
+        for msg in msgs:
+            if msg.get_type() == "HEARTBEAT":
+                self._peer_heartbeat_us = self.clock.now_us()
+        self._report_peer()
+        return msgs
 
     def send(self, msg: Any) -> None:
         """Encode and write one message; dropped (not queued) while the transport is down."""
@@ -330,15 +333,24 @@ class FirmwareLink(_LinkSide):
             self.endpoint.send(msg)
 
 
-def _open_endpoint(address: str, clock: Clock | None, signing_key: str | Path | None, options: LinkOptions,
-                   component_id: int, heartbeat_type: tuple[str, str], faults: FaultSpec | None,
-                   fault_seed: int) -> MavlinkEndpoint:
-    parsed = parse_address(address)
+Opener = Callable[[], Transport]
+
+
+def _open_endpoint(address: str | Opener, clock: Clock | None, signing_key: str | Path | None,
+                   options: LinkOptions, component_id: int, heartbeat_type: tuple[str, str],
+                   faults: FaultSpec | None, fault_seed: int) -> MavlinkEndpoint:
     clock = clock or MonotonicClock()
     codec = mc.MavlinkCodec(options.system_id, component_id, signing_config(signing_key))
+    if isinstance(address, str):
+        parsed = parse_address(address)
+
+        def base() -> Transport:
+            return open_address_transport(parsed)
+    else:
+        base = address
 
     def opener() -> Transport:
-        transport = open_address_transport(parsed)
+        transport = base()
         return transport if faults is None else FaultyTransport(transport, faults, clock, fault_seed)
 
     d = firmware_proto.dialect()
@@ -347,20 +359,25 @@ def _open_endpoint(address: str, clock: Clock | None, signing_key: str | Path | 
                            options)
 
 
-def open_link(address: str, clock: Clock | None = None, *, signing_key: str | Path | None = None,
+def open_link(address: str | Opener, clock: Clock | None = None, *, signing_key: str | Path | None = None,
               options: LinkOptions | None = None, faults: FaultSpec | None = None,
               fault_seed: int = 0) -> AgentLink:
-    """Open the agent's end of the link at `address` (see drivers.address); raises EnvidError."""
+    """Open the agent's end of the link; raises EnvidError.
+
+    `address` is an address string (see drivers.address) or a function that opens a transport
+    (called again on every reconnect). `signing_key` is the path of a key file; `faults`
+    wraps the transport in seeded byte-level fault injection.
+    """
     options = options or LinkOptions()
     endpoint = _open_endpoint(address, clock, signing_key, options, AGENT_COMPONENT_ID,
                               ("MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_INVALID"), faults, fault_seed)
     return AgentLink(endpoint, options.transfer)
 
 
-def open_firmware_link(address: str, clock: Clock | None = None, *, signing_key: str | Path | None = None,
-                       options: LinkOptions | None = None, faults: FaultSpec | None = None,
-                       fault_seed: int = 0) -> FirmwareLink:
-    """Open the robot's end of the link at `address`; raises EnvidError."""
+def open_firmware_link(address: str | Opener, clock: Clock | None = None, *,
+                       signing_key: str | Path | None = None, options: LinkOptions | None = None,
+                       faults: FaultSpec | None = None, fault_seed: int = 0) -> FirmwareLink:
+    """Open the robot's end of the link (arguments as `open_link`); raises EnvidError."""
     endpoint = _open_endpoint(address, clock, signing_key, options or LinkOptions(), FIRMWARE_COMPONENT_ID,
                               ("MAV_TYPE_GROUND_ROVER", "MAV_AUTOPILOT_GENERIC"), faults, fault_seed)
     return FirmwareLink(endpoint)

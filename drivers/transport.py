@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
 import select
 import socket
 import time
@@ -58,7 +59,8 @@ class SerialTransport:
     def write(self, data: bytes) -> None:
         try:
             self.port.write(data)
-        except serial.SerialTimeoutException:
+        except (serial.SerialTimeoutException, queue.Full):
+            # queue.Full: pyserial's loop:// buffer overflowed, its way of timing out
             self.dropped_bytes += len(data)
         except (serial.SerialException, OSError) as exc:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
@@ -231,3 +233,25 @@ class TcpTransport:
             if s is not None:
                 s.close()
         self.sock = self.server = None
+
+
+class CrossoverTransport:
+    """Two one-way streams as one duplex stream: read from `rx`, write to `tx`.
+
+    Two `loop://` ports crossed this way make an in-process null-modem cable: each end writes
+    into the port the other end reads.
+    """
+
+    def __init__(self, rx: Transport, tx: Transport):
+        self.rx, self.tx = rx, tx
+        self.description = f"crossover({rx.description} / {tx.description})"
+
+    def read(self, timeout_s: float) -> bytes:
+        return self.rx.read(timeout_s)
+
+    def write(self, data: bytes) -> None:
+        self.tx.write(data)
+
+    def close(self) -> None:
+        self.rx.close()
+        self.tx.close()
