@@ -25,7 +25,7 @@ from types import ModuleType
 XML_PATH = Path(__file__).with_name("envid.xml")
 MODULE_NAME = "firmware_proto.envid"
 #: MAVLink message ids reserved for envid's own messages (inclusive).
-PRIVATE_ID_RANGE = (42000, 42099)
+PRIVATE_ID_RANGE = (44000, 44099)
 
 
 def _pymavlink_dialects_dir() -> Path:
@@ -79,15 +79,12 @@ def _run_mavgen(language: str, output: Path) -> None:
 def generate_python(output_py: Path) -> Path:
     """Generate the Python dialect module from the XML into `output_py` (atomic write)."""
     output_py.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".py", dir=output_py.parent)
-    os.close(fd)
-    try:
-        _run_mavgen("Python3", Path(tmp))
+    with tempfile.TemporaryDirectory(dir=output_py.parent) as tmp:
+        # the generator names the dialect after the output file: keep it "envid"
+        staged = Path(tmp) / "envid.py"
+        _run_mavgen("Python3", staged)
         # several processes may generate at once: the rename makes the result all-or-nothing
-        os.replace(tmp, output_py)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        os.replace(staged, output_py)
     return output_py
 
 

@@ -1,7 +1,8 @@
 <?xml version="1.0"?>
 <!--
   envid MAVLink dialect: only what common.xml lacks.
-  Private message ids: 42000-42099 are reserved for envid (42000-42003 used).
+  Private message ids: 44000-44099 are reserved for envid (44000-44003 used);
+  no dialect shipped with pymavlink uses them (42000+ is taken by icarous).
   Reused from common.xml: HEARTBEAT, STATUSTEXT, ODOMETRY (robot pose),
   GIMBAL_DEVICE_ATTITUDE_STATUS (head pan/tilt), DATA_TRANSMISSION_HANDSHAKE and
   ENCAPSULATED_DATA (camera frames). See PROTOCOL.md for rates, units and senders.
@@ -25,7 +26,7 @@
     </enum>
   </enums>
   <messages>
-    <message id="42000" name="ENV_IDENTIFICATION">
+    <message id="44000" name="ENV_IDENTIFICATION">
       <description>Result of environment identification, sent by the agent to the firmware after every identification step (about 1 Hz).</description>
       <field type="uint64_t" name="time_usec" units="us">Time of the map the result is based on (time since boot of the robot).</field>
       <field type="uint8_t" name="state" enum="ENV_ID_STATE">Identification state.</field>
@@ -38,7 +39,7 @@
       <field type="uint32_t" name="db_revision">Revision of the environment database the result was computed against.</field>
       <field type="char[32]" name="env_name">Name of the best stored environment, empty if none (UTF-8, truncated to 32 bytes).</field>
     </message>
-    <message id="42001" name="ENV_LANDMARK_OBSERVATION">
+    <message id="44001" name="ENV_LANDMARK_OBSERVATION">
       <description>One landmark detected on board (firmware or smart camera), in the robot frame (x forward, y left). Sent at the detector's rate.</description>
       <field type="uint64_t" name="time_usec" units="us">Capture time of the detection (time since boot).</field>
       <field type="float" name="range" units="m">Distance from the robot centre to the landmark.</field>
@@ -48,13 +49,13 @@
       <field type="float" name="cov_range_bearing" units="m*rad">Covariance of range and bearing.</field>
       <field type="char[16]" name="id_code">Landmark identity code, e.g. colour letters "RGB" (ASCII).</field>
     </message>
-    <message id="42002" name="ENV_EXPLORATION_STATUS">
+    <message id="44002" name="ENV_EXPLORATION_STATUS">
       <description>State of the robot's exploration behaviour; finished=1 is the "exploration finished" signal. Sent at 1 Hz and once on every change.</description>
       <field type="uint64_t" name="time_usec" units="us">Time of the status (time since boot).</field>
       <field type="uint8_t" name="finished">1 when exploration has finished, else 0.</field>
       <field type="uint16_t" name="landmarks_seen">Distinct landmarks seen so far by the behaviour.</field>
     </message>
-    <message id="42003" name="ENV_FRAME_STAMP">
+    <message id="44003" name="ENV_FRAME_STAMP">
       <description>Capture time of the camera frame whose DATA_TRANSMISSION_HANDSHAKE follows immediately (image transfer has no time field). Sent once per frame, before the handshake.</description>
       <field type="uint64_t" name="time_usec" units="us">Capture time of the frame (time since boot).</field>
       <field type="uint32_t" name="frame_index">Frame counter of the camera, increments by one per captured frame.</field>

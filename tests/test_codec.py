@@ -1,0 +1,207 @@
+"""The pure codec: framing in fragmented streams, typed round trips, counters, signing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import firmware_proto
+from agent.types import EnvEstimate, ExplorationStatus, HeadState, Observation, OdometrySample
+from drivers import mavlink_codec as mc
+
+KEY = bytes(range(32))
+HYPOTHESIS = settings(derandomize=True, max_examples=200, deadline=None)
+
+
+def robot_codec(**kw) -> mc.MavlinkCodec:
+    return mc.MavlinkCodec(1, 1, **kw)
+
+
+def agent_codec(**kw) -> mc.MavlinkCodec:
+    return mc.MavlinkCodec(1, 191, **kw)
+
+
+def odometry_bytes(codec: mc.MavlinkCodec, stamps) -> bytes:
+    return b"".join(codec.encode(mc.encode_odometry(codec.mav, OdometrySample(s, 0.5, 0.25, 0.1)))
+                    for s in stamps)
+
+
+def test_frames_split_at_every_byte_boundary_decode_once():
+    tx = robot_codec()
+    stream = odometry_bytes(tx, range(3))
+    for cut in range(1, len(stream)):
+        rx = agent_codec()
+        msgs = rx.decode(stream[:cut]) + rx.decode(stream[cut:])
+        assert [m.time_usec for m in msgs] == [0, 1, 2]
+        assert rx.counters.bad_crc == 0 and rx.counters.messages_in == 3
+
+
+def test_byte_by_byte_feeding_recovers_everything():
+    tx, rx = robot_codec(), agent_codec()
+    stream = odometry_bytes(tx, range(4))
+    msgs = [m for b in stream for m in rx.decode(bytes([b]))]
+    assert [m.time_usec for m in msgs] == [0, 1, 2, 3]
+
+
+@HYPOTHESIS
+@given(x=st.floats(-1e3, 1e3), y=st.floats(-1e3, 1e3), theta=st.floats(-math.pi + 1e-6, math.pi - 1e-6),
+       stamp=st.integers(0, 2**63 - 1))
+def test_odometry_round_trip(x, y, theta, stamp):
+    tx, rx = robot_codec(), agent_codec()
+    (msg,) = rx.decode(tx.encode(mc.encode_odometry(tx.mav, OdometrySample(stamp, x, y, theta))))
+    got = mc.decode_odometry(msg)
+    assert got.stamp_us == stamp
+    # floats travel as float32: relative error ~6e-8, quaternion → yaw loses a little more
+    assert got.x_m == pytest.approx(x, rel=1e-6, abs=1e-6)
+    assert got.y_m == pytest.approx(y, rel=1e-6, abs=1e-6)
+    assert math.remainder(got.theta_rad - theta, 2 * math.pi) == pytest.approx(0.0, abs=2e-6)
+
+
+def test_odometry_in_a_z_down_frame_is_mirrored_into_rep103():
+    d = firmware_proto.dialect()
+    tx = robot_codec()
+    q = [math.cos(0.25), 0.0, 0.0, math.sin(0.25)]  # yaw 0.5 rad clockwise seen from above (FRD)
+    msg = tx.mav.odometry_encode(7, d.MAV_FRAME_LOCAL_FRD, d.MAV_FRAME_BODY_FRD, 1.0, 2.0, 0.0, q,
+                                 0, 0, 0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21)
+    got = mc.decode_odometry(msg)
+    assert (got.x_m, got.y_m) == (1.0, -2.0)
+    assert got.theta_rad == pytest.approx(-0.5, abs=1e-9)
+
+
+@HYPOTHESIS
+@given(pan=st.floats(-2.5, 2.5), tilt=st.floats(-1.2, 1.2), stamp_ms=st.integers(0, 2**32 - 1))
+def test_head_round_trip_through_gimbal_attitude(pan, tilt, stamp_ms):
+    tx, rx = robot_codec(), agent_codec()
+    (msg,) = rx.decode(tx.encode(mc.encode_head(tx.mav, HeadState(stamp_ms * 1000, pan, tilt))))
+    assert msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"
+    got = mc.decode_head(msg)
+    assert got.stamp_us == stamp_ms * 1000
+    assert got.pan_rad == pytest.approx(pan, abs=1e-5)
+    assert got.tilt_rad == pytest.approx(tilt, abs=1e-5)
+
+
+def test_observation_round_trip_and_invalid_covariances_rejected():
+    tx, rx = robot_codec(), agent_codec()
+    cov = np.array([[0.04, -0.002], [-0.002, 0.01]])
+    obs = Observation("GYR", 2.5, 1.25, cov, 99)
+    (msg,) = rx.decode(tx.encode(mc.encode_observation(tx.mav, obs)))
+    got = mc.decode_observation(msg)
+    assert (got.landmark_id, got.stamp_us, got.range_m, got.bearing_rad) == ("GYR", 99, 2.5, 1.25)
+    np.testing.assert_allclose(got.cov_rb, cov, rtol=1e-6)
+    for bad in ([[0.04, 0.1], [0.1, 0.01]], [[-1.0, 0], [0, 1.0]], [[math.nan, 0], [0, 1.0]]):
+        m = mc.encode_observation(tx.mav, Observation("GYR", 2.5, 1.25, np.array(bad), 99))
+        (decoded,) = rx.decode(tx.encode(m))
+        assert mc.decode_observation(decoded) is None
+    (decoded,) = rx.decode(tx.encode(mc.encode_observation(tx.mav, Observation("GYR", -1.0, 0, cov, 1))))
+    assert mc.decode_observation(decoded) is None
+
+
+def test_exploration_and_status_round_trip():
+    tx, rx = robot_codec(), agent_codec()
+    (m1, m2) = rx.decode(tx.encode(mc.encode_exploration(tx.mav, ExplorationStatus(5, True, 6)))
+                         + tx.encode(mc.encode_status(tx.mav, 9, "x" * 80)))
+    assert mc.decode_exploration(m1) == ExplorationStatus(5, True, 6)
+    assert mc.decode_status(m2) == mc.StatusReport(7, "x" * 50)  # severity clamped, text cut
+
+
+@pytest.mark.parametrize("state", ["undefined", "unknown", "identified"])
+def test_estimate_round_trip(state):
+    tx, rx = agent_codec(), robot_codec()
+    env_id = None if state != "identified" else 17
+    est = EnvEstimate(state, env_id, "living-room" if env_id else None, 0.5, 1.5 if env_id else math.inf,
+                      None, None, math.inf, 3, 8, "why")
+    (msg,) = rx.decode(tx.encode(mc.encode_estimate(tx.mav, est, 123, 8, 4)))
+    report = mc.decode_estimate(msg)
+    assert report == mc.IdentificationReport(123, state, env_id, est.env_name or "", 0.5, est.score,
+                                             math.inf, 3, 8, 4)
+
+
+def test_unknown_ids_are_counted_only_when_framing_confirms_them():
+    tx, rx = robot_codec(), agent_codec()
+    frame = bytearray(tx.encode(tx.mav.heartbeat_encode(0, 0, 0, 0, 0)))
+    frame[7:10] = (4_000_000).to_bytes(3, "little")
+    tail = odometry_bytes(tx, [1])
+    assert [m.time_usec for m in rx.decode(bytes(frame) + tail)] == [1]
+    assert rx.counters.unknown_ids == 1
+    # an unknown frame is not trusted until the next byte shows a frame follows it
+    rx2 = agent_codec()
+    assert rx2.decode(bytes(frame)) == [] and rx2.counters.unknown_ids == 0
+    assert [m.time_usec for m in rx2.decode(tail)] == [1] and rx2.counters.unknown_ids == 1
+
+
+def test_sequence_gaps_are_counted_per_sender():
+    tx, other, rx = robot_codec(), mc.MavlinkCodec(2, 1), agent_codec()
+    data = odometry_bytes(tx, [0])
+    tx.mav.seq = (tx.mav.seq + 4) % 256
+    data += odometry_bytes(other, [5]) + odometry_bytes(tx, [1])
+    assert len(rx.decode(data)) == 3
+    assert rx.counters.seq_gaps == 4
+
+
+def test_sequence_wraps_without_a_gap():
+    tx, rx = robot_codec(), agent_codec()
+    tx.mav.seq = 254
+    assert len(rx.decode(odometry_bytes(tx, range(4)))) == 4
+    assert rx.counters.seq_gaps == 0
+
+
+def test_bad_crc_is_counted_and_the_next_frame_survives():
+    tx, rx = robot_codec(), agent_codec()
+    good = odometry_bytes(tx, [1, 2])
+    first_len = len(good) // 2
+    broken = bytearray(good)
+    broken[first_len - 3] ^= 0x40  # inside the first frame's payload
+    assert [m.time_usec for m in rx.decode(bytes(broken))] == [2]
+    assert rx.counters.bad_crc >= 1
+
+
+# ---------------------------------------------------------------- signing
+
+def signed(**kw) -> mc.SigningConfig:
+    return mc.SigningConfig(KEY, **kw)
+
+
+def test_signed_stream_is_accepted_and_unsigned_rejected():
+    tx_signed = robot_codec(signing=signed(initial_timestamp=1000))
+    tx_plain = robot_codec()
+    rx = agent_codec(signing=signed())
+    assert len(rx.decode(odometry_bytes(tx_signed, [1, 2]))) == 2
+    assert rx.decode(odometry_bytes(tx_plain, [3])) == []
+    assert rx.counters.rejected_signature == 1 and rx.counters.bad_crc == 0
+
+
+def test_forged_signature_rejected():
+    rx = agent_codec(signing=signed())
+    forger = robot_codec(signing=mc.SigningConfig(bytes(32), initial_timestamp=5000))
+    assert rx.decode(odometry_bytes(forger, [1])) == []
+    assert rx.counters.rejected_signature == 1
+
+
+def test_far_future_forgery_does_not_lock_out_the_genuine_stream():
+    genuine = robot_codec(signing=signed(initial_timestamp=10_000))
+    rx = agent_codec(signing=signed())
+    assert len(rx.decode(odometry_bytes(genuine, [1]))) == 1
+    # same sender ids and link id, wrong key, timestamp years ahead
+    forger = robot_codec(signing=mc.SigningConfig(bytes(32), initial_timestamp=2**47))
+    assert rx.decode(odometry_bytes(forger, [666])) == []
+    assert [m.time_usec for m in rx.decode(odometry_bytes(genuine, [2, 3]))] == [2, 3]
+    assert rx.mav.signing.timestamp < 2**40
+    assert rx.counters.rejected_signature == 1
+
+
+def test_replayed_signed_frame_rejected():
+    genuine = robot_codec(signing=signed(initial_timestamp=10_000))
+    rx = agent_codec(signing=signed())
+    frame = odometry_bytes(genuine, [1])
+    assert len(rx.decode(frame)) == 1
+    assert rx.decode(frame) == []
+    assert rx.counters.rejected_signature == 1
+
+
+def test_signing_key_must_be_32_bytes():
+    with pytest.raises(ValueError, match="32 bytes"):
+        mc.SigningConfig(b"short")

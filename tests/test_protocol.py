@@ -1,0 +1,75 @@
+"""The dialect: private ids, reuse of common, generated bindings never stale, documentation."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import firmware_proto
+
+REUSED_FROM_COMMON = ("HEARTBEAT", "STATUSTEXT", "ODOMETRY", "GIMBAL_DEVICE_ATTITUDE_STATUS",
+                      "DATA_TRANSMISSION_HANDSHAKE", "ENCAPSULATED_DATA")
+
+
+def own_messages() -> list[ET.Element]:
+    return ET.parse(firmware_proto.XML_PATH).getroot().findall("./messages/message")
+
+
+def test_own_messages_use_the_private_id_range_and_include_common():
+    root = ET.parse(firmware_proto.XML_PATH).getroot()
+    assert [e.text for e in root.findall("include")] == ["common.xml"]
+    lo, hi = firmware_proto.PRIVATE_ID_RANGE
+    ids = [int(m.get("id")) for m in own_messages()]
+    assert ids and all(lo <= i <= hi for i in ids)
+    names = {m.get("name") for m in own_messages()}
+    assert {"ENV_IDENTIFICATION", "ENV_LANDMARK_OBSERVATION", "ENV_EXPLORATION_STATUS"} <= names
+
+
+def test_private_ids_collide_with_no_dialect_shipped_with_pymavlink():
+    import pymavlink
+
+    ours = {int(m.get("id")) for m in own_messages()}
+    for xml in (Path(pymavlink.__file__).parent / "dialects" / "v20").glob("*.xml"):
+        theirs = {int(m.get("id")) for m in ET.parse(xml).getroot().iter("message")}
+        assert not ours & theirs, xml.name
+
+
+def test_reused_common_messages_exist_in_the_bindings():
+    d = firmware_proto.dialect()
+    for name in REUSED_FROM_COMMON:
+        assert hasattr(d, f"MAVLINK_MSG_ID_{name}"), name
+    assert d.MAVLINK_MSG_ID_ENV_IDENTIFICATION == 44000
+
+
+def test_generated_bindings_match_the_xml(tmp_path):
+    """Fails when the cached bindings are stale or were edited: regenerate and compare."""
+    cached = firmware_proto.generated_path()
+    firmware_proto.dialect()
+    fresh = firmware_proto.generate_python(tmp_path / "envid.py")
+    assert cached.read_text() == fresh.read_text()
+    assert firmware_proto.dialect().__file__ == str(cached)
+
+
+def test_the_cache_key_follows_the_xml(tmp_path, monkeypatch):
+    changed = tmp_path / "envid.xml"
+    changed.write_text(firmware_proto.XML_PATH.read_text().replace("<version>3</version>",
+                                                                   "<version>4</version>"))
+    before = firmware_proto.xml_hash()
+    monkeypatch.setattr(firmware_proto, "XML_PATH", changed)
+    assert firmware_proto.xml_hash() != before
+
+
+def test_generated_code_is_not_in_the_checkout():
+    repo = Path(firmware_proto.__file__).parent
+    assert not list(repo.glob("*.py"))[1:], "only __init__.py belongs in firmware_proto/"
+    assert not firmware_proto.generated_path().is_relative_to(repo.parent)
+
+
+def test_protocol_doc_names_every_message_and_field():
+    doc = (Path(firmware_proto.__file__).parent / "PROTOCOL.md").read_text()
+    for message in own_messages():
+        assert message.get("name") in doc and message.get("id") in doc
+        for f in message.findall("field"):
+            assert f"`{f.get('name')}`" in doc, f"{message.get('name')}.{f.get('name')}"
+    for name in REUSED_FROM_COMMON:
+        assert name in doc
