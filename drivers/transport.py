@@ -172,6 +172,7 @@ class TcpTransport:
         self.description = f"{'tcpin' if listen else 'tcp'}:{host}:{port}"
         self.server: socket.socket | None = None
         self.sock: socket.socket | None = None
+        self.dropped_bytes = 0
         try:
             if listen:
                 self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -196,11 +197,14 @@ class TcpTransport:
                     self.sock.setblocking(False)
         return self.sock is not None
 
-    def _drop(self, why: str) -> LinkLost:
+    def _drop(self, why: str) -> bytes:
+        """Forget the client. A server keeps listening for the next one; a client has lost the link."""
         if self.sock is not None:
             self.sock.close()
             self.sock = None
-        return LinkLost(f"{self.description}: {why}")
+        if self.server is None:
+            raise LinkLost(f"{self.description}: {why}")
+        return b""
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -213,20 +217,22 @@ class TcpTransport:
         except BlockingIOError:
             return b""
         except OSError as exc:
-            raise self._drop(f"read failed: {exc}") from exc
-        if not data:
-            raise self._drop("peer closed the connection")
-        return data
+            return self._drop(f"read failed: {exc}")
+        return data or self._drop("peer closed the connection")
 
     def write(self, data: bytes) -> None:
         if self.sock is None:
             return
         try:
-            self.sock.setblocking(True)
+            self.sock.settimeout(WRITE_WAIT_S)
             self.sock.sendall(data)
-            self.sock.setblocking(False)
+        except TimeoutError:
+            self.dropped_bytes += len(data)  # a peer that does not read: see WRITE_WAIT_S
         except OSError as exc:
-            raise self._drop(f"write failed: {exc}") from exc
+            self._drop(f"write failed: {exc}")
+        finally:
+            if self.sock is not None:
+                self.sock.setblocking(False)
 
     def close(self) -> None:
         for s in (self.sock, self.server):

@@ -1,0 +1,69 @@
+"""Opening links: address forms, and one clear EnvidError for every bad input."""
+
+from __future__ import annotations
+
+import pytest
+
+from agent.errors import EnvidError
+from drivers.address import Address, AddressError, parse_address
+from drivers.link import load_signing_key, open_link
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("/dev/ttyUSB0:115200", Address("serial", "/dev/ttyUSB0", baud=115200)),
+    ("/dev/ttyACM1:921600", Address("serial", "/dev/ttyACM1", baud=921600)),
+    ("/dev/ttyS0", Address("serial", "/dev/ttyS0", baud=115200)),
+    ("COM3:57600", Address("serial", "COM3", baud=57600)),
+    ("pty", Address("pty")),
+    ("udpin:0.0.0.0:14550", Address("udpin", "0.0.0.0", 14550)),
+    ("udpout:127.0.0.1:14551", Address("udpout", "127.0.0.1", 14551)),
+    ("tcp:localhost:5760", Address("tcp", "localhost", 5760)),
+    ("tcpin:127.0.0.1:5761", Address("tcpin", "127.0.0.1", 5761)),
+    ("loop://", Address("url", "loop://")),
+    ("socket://localhost:7777", Address("url", "socket://localhost:7777")),
+])
+def test_address_forms(text, expected):
+    assert parse_address(text) == expected
+
+
+@pytest.mark.parametrize("text, says", [
+    ("bluetooth", "unknown link address"),
+    ("ttyUSB0:115200", "unknown link address"),
+    ("udpin:14550", "udpin:HOST:PORT"),
+    ("tcp:host:99999", "PORT in 1..65535"),
+    ("tcpin:host:", "tcpin:HOST:PORT"),
+    ("/dev/ttyUSB0:fast", "bad baud rate"),
+    ("/dev/ttyUSB0:123456", "bad baud rate"),
+])
+def test_bad_addresses_name_the_problem(text, says):
+    with pytest.raises(AddressError, match=says):
+        parse_address(text)
+
+
+@pytest.mark.parametrize("text, says", [
+    ("/dev/no-such-device-here:115200", "cannot open link /dev/no-such-device-here:115200"),
+    ("nosuchscheme://x", "cannot open link nosuchscheme://x"),
+    ("tcp:127.0.0.1:1", "cannot open tcp:127.0.0.1:1"),
+    ("udpin:256.1.1.1:5000", "cannot open udpin:256.1.1.1:5000"),
+])
+def test_opening_fails_with_one_envid_error(text, says):
+    with pytest.raises(EnvidError, match=says):
+        open_link(text)
+
+
+def test_signing_key_files(tmp_path):
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(bytes(range(32)))
+    hexed = tmp_path / "hex.key"
+    hexed.write_text(bytes(range(32)).hex() + "\n")
+    assert load_signing_key(raw) == load_signing_key(hexed) == bytes(range(32))
+    short = tmp_path / "short.key"
+    short.write_text("secret")
+    with pytest.raises(EnvidError, match="expected 32 raw bytes or 64 hex digits"):
+        load_signing_key(short)
+    with pytest.raises(EnvidError, match="cannot read signing key file"):
+        open_link("loop://", signing_key=tmp_path / "missing.key")
+    unreadable = tmp_path / "dir.key"
+    unreadable.mkdir()
+    with pytest.raises(EnvidError, match="cannot read signing key file"):
+        load_signing_key(unreadable)
