@@ -18,7 +18,11 @@ from drivers.transport import Transport
 
 @dataclass(frozen=True)
 class FaultSpec:
-    """loss_pct / corrupt_pct: chance per byte (0..100) of being dropped / replaced.
+    """loss_pct / corrupt_pct: share of bytes (0..100) dropped / replaced.
+
+    burst_bytes: bytes are lost in runs of this length (a UART FIFO overrun drops a run, not
+    single bytes); a run starts at a byte with chance loss_pct / burst_bytes, so the share of
+    lost bytes stays loss_pct. 1 loses single bytes independently.
 
     latency_s + U(0, jitter_s) delays each write (order is kept, as on a serial line);
     outages_s: (start_s, end_s) windows, from the injector's creation, in which every byte is lost.
@@ -29,8 +33,11 @@ class FaultSpec:
     latency_s: float = 0.0
     jitter_s: float = 0.0
     outages_s: tuple[tuple[float, float], ...] = ()
+    burst_bytes: int = 1
 
     def __post_init__(self) -> None:
+        if self.burst_bytes < 1:
+            raise ValueError("burst_bytes must be at least 1")
         if not (0 <= self.loss_pct <= 100 and 0 <= self.corrupt_pct <= 100):
             raise ValueError("loss_pct and corrupt_pct are percentages in 0..100")
         if self.latency_s < 0 or self.jitter_s < 0 or any(end < start for start, end in self.outages_s):
@@ -74,13 +81,22 @@ class ByteFaults:
             buf[hit] ^= self._rng.integers(1, 256, size=int(hit.sum()), dtype=np.uint8)
             self.counters.bytes_corrupted += int(hit.sum())
         if self.spec.loss_pct > 0:
-            keep = self._rng.random(n) >= self.spec.loss_pct / 100
+            keep = ~self._lost_runs(n)
             self.counters.bytes_lost += n - int(keep.sum())
             buf = buf[keep]
         delay_us = int((self.spec.latency_s + self._rng.uniform(0, self.spec.jitter_s)) * 1e6)
         release_us = max(now_us + delay_us, self._last_release_us)
         self._last_release_us = release_us
         self._queue.append((release_us, buf.tobytes()))
+
+    def _lost_runs(self, n: int) -> np.ndarray:
+        """(n,) True for bytes inside a lost run (runs of burst_bytes, cut at the end of the data)."""
+        burst = self.spec.burst_bytes
+        starts = np.flatnonzero(self._rng.random(n) < self.spec.loss_pct / 100 / burst)
+        edges = np.zeros(n + burst + 1, dtype=np.int32)
+        np.add.at(edges, starts, 1)
+        np.add.at(edges, starts + burst, -1)
+        return np.cumsum(edges[:n]) > 0
 
     def pull(self, now_us: int) -> bytes:
         out = []

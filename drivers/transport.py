@@ -84,6 +84,7 @@ class PtyTransport:
         self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
+        self._stalled = False
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -95,12 +96,16 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
+        """Write, waiting up to WRITE_WAIT_S for a slow reader; bytes nobody drains are dropped
+        (a serial line sends whether or not anyone listens). After one such wait, writes drop at
+        once until the reader drains the pty again, so a robot with nobody listening runs on."""
         view = memoryview(data)
-        deadline = time.monotonic() + WRITE_WAIT_S
+        deadline = time.monotonic() + (0.0 if self._stalled else WRITE_WAIT_S)
         try:
             while view:
                 left_s = deadline - time.monotonic()
                 _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
+                self._stalled = not ready
                 if not ready:
                     self.dropped_bytes += len(view)
                     return

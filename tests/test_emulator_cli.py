@@ -42,8 +42,9 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
 
 
 def test_short_run_over_a_pty_talks_both_ways():
+    # Real time: in simulated time a robot nobody listens to finishes before the test opens the pty.
     proc = subprocess.Popen([sys.executable, "-m", "agent", "emulator", "--world", "aibo_place_a",
-                             "--mode", "observations", "--duration-s", "6", "--json", "-v"],
+                             "--mode", "observations", "--duration-s", "3", "--realtime", "--json", "-v"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         first = proc.stdout.readline()
@@ -64,6 +65,8 @@ def test_short_run_over_a_pty_talks_both_ways():
                 data = os.read(fd, 65536)
             except OSError:  # the emulator closed the pty
                 break
+            if not data:  # end of file: the emulator closed the pty
+                break
             msgs += codec.decode(data)
         os.close(fd)
         out, err = proc.communicate(timeout=30)
@@ -71,11 +74,11 @@ def test_short_run_over_a_pty_talks_both_ways():
         proc.kill()
     assert proc.returncode == 0, err
     stats = json.loads(out.strip().splitlines()[-1])
-    assert stats["world"] == "aibo-place-a" and stats["now_us"] >= 6_000_000
+    assert stats["world"] == "aibo-place-a" and stats["now_us"] >= 3_000_000
     kinds = {m.get_type() for m in msgs}
     assert {"HEARTBEAT", "ODOMETRY", "GIMBAL_DEVICE_ATTITUDE_STATUS", "ENV_EXPLORATION_STATUS"} <= kinds
     stamps = [m.time_usec for m in msgs if m.get_type() == "ODOMETRY"]
-    assert len(stamps) >= 250 and stamps == sorted(stamps)
+    assert len(stamps) >= 100 and stamps == sorted(stamps)  # 50 Hz over the part of 3 s we listened to
     assert stats["identifications"] == 1 and "identification: state=unknown" in err
 
 

@@ -120,3 +120,14 @@ def test_faulty_transport_delays_writes_until_the_clock_passes():
     assert inner.written == b"hello"
     clock.t = 1_000_000
     assert t.read(0) == b"in"
+
+
+
+def test_burst_loss_keeps_the_lost_share_and_loses_runs():
+    faults = ByteFaults(FaultSpec(loss_pct=5.0, burst_bytes=64), seed=3)
+    lost = faults._lost_runs(400_000)
+    assert 0.04 < lost.mean() < 0.06
+    steps = np.diff(np.concatenate([[0], lost.astype(np.int8), [0]]))
+    runs = np.flatnonzero(steps == -1) - np.flatnonzero(steps == 1)
+    assert runs.min() >= 64 or runs.argmin() == len(runs) - 1  # runs merge, only the last may be cut
+    assert np.median(runs) >= 64

@@ -48,6 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
     faults = p.add_argument_group("fault injection")
     faults.add_argument("--byte-loss", type=float, metavar="PCT", help="percent of bytes lost")
+    faults.add_argument("--loss-burst", type=int, metavar="BYTES",
+                        help="bytes are lost in runs of this length (default 1: single bytes)")
     faults.add_argument("--corrupt-bytes", type=float, metavar="PCT", help="percent of bytes corrupted")
     faults.add_argument("--latency-ms", type=float, metavar="MS", help="link latency")
     faults.add_argument("--jitter-ms", type=float, metavar="MS", help="extra latency, uniform in [0, MS]")
@@ -92,6 +94,7 @@ def build_config(args: argparse.Namespace):
                              ("exploration", args.exploration)) if v is not None}
     link = {k: v for k, v in (
         ("loss_pct", _percent("--byte-loss", args.byte_loss)),
+        ("burst_bytes", None if args.loss_burst is None else max(1, args.loss_burst)),
         ("corrupt_pct", _percent("--corrupt-bytes", args.corrupt_bytes)),
         ("latency_s", None if args.latency_ms is None else max(0.0, args.latency_ms) / 1e3),
         ("jitter_s", None if args.jitter_ms is None else max(0.0, args.jitter_ms) / 1e3),

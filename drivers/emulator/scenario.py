@@ -100,7 +100,8 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
     link_faults = FaultSpec(lf_s.float("byte_loss_pct", 0.0, min=0.0, max=100.0),
                             lf_s.float("corrupt_pct", 0.0, min=0.0, max=100.0),
                             lf_s.float("latency_ms", 0.0, min=0.0) / 1e3,
-                            lf_s.float("jitter_ms", 0.0, min=0.0) / 1e3, _outages(lf_s))
+                            lf_s.float("jitter_ms", 0.0, min=0.0) / 1e3, _outages(lf_s),
+                            lf_s.int("loss_burst_bytes", 1, min=1, max=65536))
     lf_s.done()
     r_s = top.section("render", {})
     render = RenderEffects(noise_sigma=r_s.float("noise_sigma", 0.0, min=0.0),
