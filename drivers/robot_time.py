@@ -54,8 +54,9 @@ class RobotTimeLink:
     def now_us(self) -> int:
         if not self._started:
             self._started = True
-            if self._wait_for(None, self.silence_s) and self._newest_us is not None:
-                self.clock.t_us = self._newest_us
+            if self._wait_for(None, self.silence_s):
+                # Time starts at the OLDEST message: a log may arrive in one piece.
+                self.clock.t_us = min(m.stamp_us for m in self._held if hasattr(m, "stamp_us"))
         return self.clock.now_us()
 
     def sleep_until_us(self, stamp_us: int) -> None:

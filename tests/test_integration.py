@@ -1,0 +1,141 @@
+"""Agent and emulator over a real pty, in simulated time (the paper's experiments, faults, console, replay)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import select
+import shutil
+import subprocess
+import sys
+import tty
+
+import pytest
+
+from agent.envdb import EnvDatabase
+from agent.world import load_world
+from drivers.tlog import TlogRecorder
+from tests.conftest import REPO
+from tests.pair import run_pair, world_path
+
+AIBO = ("aibo_place_a", "aibo_place_b", "aibo_place_c")
+SDR4X = tuple(f"sdr4x_{c}" for c in "abcdefghij")
+
+
+def truth_db(path, worlds) -> None:
+    with EnvDatabase(path) as db:
+        for w in worlds:
+            db.store(load_world(world_path(w)).as_map(0.05))
+
+
+@pytest.mark.parametrize("world", AIBO)
+def test_aibo_places_are_identified_from_the_third_landmark(tmp_path, world):
+    """(a) Camera frames at 176×144 from a slipping quadruped: undefined before two landmarks,
+    right once three are mapped, and right to the end."""
+    truth_db(tmp_path / "envs.db", AIBO)
+    run = run_pair(world, tmp_path / "envs.db", seed=AIBO.index(world) + 1, duration_s=30.0)
+    name = load_world(world_path(world)).name
+    entries = run.timeline.entries
+    assert all(e.state == "undefined" for _, n, e in entries if n < 2)
+    third = next(t for t, n, _ in entries if n >= 3)
+    lasting = run.timeline.first_lasting(name)
+    assert lasting is not None, run.emulator_output[-500:]
+    assert lasting[0] <= third + 1.0  # within one identification after the third landmark
+    assert run.loop.estimate.confidence > 0.9
+    assert run.loop.pipeline.counters.frames_detected > 500
+
+
+def test_all_ten_sdr4x_maps_are_identified(tmp_path):
+    """(b) The paper's second experiment with the smart-camera (observation) stream."""
+    truth_db(tmp_path / "envs.db", SDR4X)
+    for i, world in enumerate(SDR4X):
+        run = run_pair(world, tmp_path / "envs.db", seed=20 + i, duration_s=30.0, mode="observations")
+        e = run.loop.estimate
+        assert e.state == "identified" and e.env_name == load_world(world_path(world)).name, (world, e)
+        assert e.second_score >= 3 * e.score
+
+
+def test_a_new_world_is_unknown_then_learned_then_found_again(tmp_path):
+    """(c) sdr4x-a is not stored (b, which differs by two exchanged landmarks, is)."""
+    truth_db(tmp_path / "envs.db", SDR4X[1:])
+    first = run_pair("sdr4x_a", tmp_path / "envs.db", seed=5, duration_s=90.0, mode="observations",
+                     learn_name="new-room")
+    states = [e.state for _, n, e in first.timeline.entries if n >= 3]
+    assert "unknown" in states and first.loop.pipeline.exploration_finished
+    assert [name for _, name in first.loop.events.learned] == ["new-room"]
+    second = run_pair("sdr4x_a", tmp_path / "envs.db", seed=6, duration_s=40.0, mode="observations")
+    assert second.loop.estimate.state == "identified" and second.loop.estimate.env_name == "new-room"
+    assert not second.loop.events.learned
+
+
+def test_faults_are_survived_and_reported(tmp_path):
+    """(d) 5% of bytes lost (in 256-byte runs, as a UART overrun loses them), a 5 s outage mid-run
+    and 10% corrupt frames: the answer is still right, the loop never stops, the outage is reported."""
+    truth_db(tmp_path / "envs.db", AIBO)
+    run = run_pair("aibo_place_b", tmp_path / "envs.db", seed=3, duration_s=45.0,
+                   emulator_args=("--byte-loss", "5", "--loss-burst", "256", "--corrupt-frames", "10",
+                                  "--outage", "20:25"))
+    loop = run.loop
+    assert loop.estimate.state == "identified" and loop.estimate.env_name == "aibo-place-b"
+    assert loop.events.link_outages >= 1 and loop.events.link_restored >= 1
+    assert loop.pipeline.counters.frames_bad > 0
+    times = [t for t, _, _ in run.timeline.entries]
+    assert times[-1] >= 44.0 and max(b - a for a, b in itertools.pairwise(times)) < 1.5
+    assert loop.link.health().bad_crc > 0
+
+
+def test_console_session_over_a_pty(tmp_path):
+    """(e) A scripted console session, garbage included, while the agent runs."""
+    from agent.console import ConsoleCommands
+    from drivers.console import ConsolePort
+
+    truth_db(tmp_path / "envs.db", SDR4X)
+    script = [b"help\n", b"\xff\xfe\x00garbage\n", b"fly away\n", b"x" * 400 + b"\n", b"status\n",
+              b"set identify.min_ratio 2.5\n", b"get identify.min_ratio\n", b"learn\n", b"version\n"]
+    replies: list[str] = []
+    state = {"fd": None, "port": None, "buffer": b""}
+
+    def console(loop, t_s):
+        if state["port"] is None:
+            state["port"] = ConsolePort("pty", ConsoleCommands(loop).handle)
+            loop.tick_hooks.insert(0, state["port"].poll)
+            state["fd"] = os.open(state["port"].peer_path, os.O_RDWR | os.O_NOCTTY)
+            tty.setraw(state["fd"])
+        fd = state["fd"]
+        while select.select([fd], [], [], 0)[0]:
+            state["buffer"] += os.read(fd, 4096)
+        if script and t_s > 2.0 * (10 - len(script)):
+            os.write(fd, script.pop(0))
+
+    run = run_pair("sdr4x_d", tmp_path / "envs.db", seed=8, duration_s=24.0, mode="observations",
+                   before_tick=console)
+    replies = state["buffer"].decode().split("\r\n")
+    state["port"].close()
+    os.close(state["fd"])
+    verdicts = [r for r in replies if r == "OK" or r.startswith("ERR")]
+    assert verdicts[:4] == ["OK", "ERR not a text command", "ERR unknown command 'fly'; try help",
+                            "ERR line longer than 256 characters"]
+    assert verdicts[4:] == ["OK", "OK", "OK", "OK", "OK"]
+    status = json.loads(next(r for r in replies if r.startswith("{")))
+    assert status["state"] == "identified" and status["env"] == "sdr4x-d"
+    assert "2.5" in replies and any(r.startswith("learned 11 ") for r in replies)
+    assert run.loop.config.identify.min_ratio == 2.5
+
+
+def test_record_and_replay_reach_the_same_decision(tmp_path):
+    """(f) A run recorded to a tlog, replayed through `envid replay`: the same final decision."""
+    truth_db(tmp_path / "envs.db", AIBO)
+    shutil.copy(tmp_path / "envs.db", tmp_path / "replay.db")
+    recorder = TlogRecorder(tmp_path / "run.tlog")
+    live = run_pair("aibo_place_c", tmp_path / "envs.db", seed=9, duration_s=20.0, record=recorder)
+    recorder.close()
+    out = subprocess.run([sys.executable, "-m", "agent", "replay", str(tmp_path / "run.tlog"), "--db",
+                          str(tmp_path / "replay.db"), "--robot", "aibo", "--json"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    replayed = json.loads(out.stdout)
+    assert (replayed["state"], replayed["env"]) == (live.loop.estimate.state, live.loop.estimate.env_name)
+    assert replayed["state"] == "identified" and replayed["env"] == "aibo-place-c"
+    assert replayed["landmarks"] == len(live.loop.pipeline.mapper.landmark_ids)
+    assert "replay:" in out.stderr
