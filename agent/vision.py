@@ -50,7 +50,9 @@ class DetectorParams:
     long side / short side of one primitive. max_gap_frac: free space between neighbours, as
     a fraction of their size across the reading axis. max_misalign_frac: offset across the
     reading axis, same unit. max_size_ratio: between neighbours. max_mid_deviation: inner
-    member's size vs the mean of its neighbours', relative. gate_sigma: consistency gate of
+    member's size vs the mean of its neighbours', relative. size_tol_px: added to both size
+    tests (each colour's mask edge sits at its own blend level, so small regions differ by
+    up to a pixel whatever their true size). gate_sigma: consistency gate of
     the two range estimates. lut_bins: cells per BGR axis of the classification table.
     """
 
@@ -62,6 +64,7 @@ class DetectorParams:
     max_misalign_frac: float = 0.3
     max_size_ratio: float = 1.35
     max_mid_deviation: float = 0.12
+    size_tol_px: float = 1.0
     gate_sigma: float = 3.0
     lut_bins: int = 32
 
@@ -180,11 +183,11 @@ class LandmarkDetector:
         d = c_al[None, :] - c_al[:, None]
         mean_ac = 0.5 * (s_ac[:, None] + s_ac[None, :])
         gap = d - 0.5 * (s_al[:, None] + s_al[None, :]) - gap_expected * mean_ac
-        small = np.maximum(np.minimum(s_ac[:, None], s_ac[None, :]), 1e-9)
-        ratio = np.maximum(s_ac[:, None], s_ac[None, :]) / small
+        small = np.minimum(s_ac[:, None], s_ac[None, :])
+        size_ok = np.abs(s_ac[:, None] - s_ac[None, :]) <= (p.max_size_ratio - 1.0) * small + p.size_tol_px
         ok = ((d > 0) & (gap >= -0.25 * mean_ac - 1.0) & (gap <= p.max_gap_frac * mean_ac + 1.5)
               & (np.abs(c_ac[None, :] - c_ac[:, None]) <= p.max_misalign_frac * mean_ac)
-              & (ratio <= p.max_size_ratio))
+              & size_ok)
         d = np.where(ok, d, np.inf)
         nxt = np.argmin(d, axis=1)
         has_next = np.isfinite(d[np.arange(len(d)), nxt])
@@ -209,7 +212,7 @@ class LandmarkDetector:
                 continue  # cut by the frame border: its size and centre are not trustworthy
             sizes = s_ac[members]
             if k >= 3 and np.any(np.abs(sizes[1:-1] - 0.5 * (sizes[:-2] + sizes[2:]))
-                                 > p.max_mid_deviation * sizes[1:-1]):
+                                 > p.max_mid_deviation * sizes[1:-1] + p.size_tol_px):
                 continue  # mixed primitive sizes
             code = "".join(self.palette.classes[c - 1].letter for c in regions.cls[members])
             if len(set(code)) != k or not self.palette.is_valid_id(code):

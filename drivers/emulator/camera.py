@@ -56,7 +56,7 @@ class RenderEffects:
 @dataclass(frozen=True)
 class LandmarkTruth:
     """What the renderer drew of one landmark: projected box (x, y, w, h) px and whether it is
-    fully visible (inside the frame, facing the camera, neither occluded nor overlapped)."""
+    fully visible (inside the frame, facing the camera, not occluded, clear of other landmarks)."""
 
     landmark: WorldLandmark
     box_px: tuple[int, int, int, int]
@@ -256,13 +256,17 @@ class EmulatedCamera:
 
     @staticmethod
     def _mark_overlaps(truths: list[LandmarkTruth]) -> list[LandmarkTruth]:
-        """A landmark whose box meets a nearer one's (drawn later) is not fully visible."""
+        """Landmarks whose boxes overlap or nearly touch (closer than half the larger box height)
+        are not fully visible: neither can be told apart from the other's primitives."""
         out = []
         for i, t in enumerate(truths):
             x, y, w, h = t.box_px
-            hidden = any(x < u + a and u < x + w and y < v + b and v < y + h
-                         for (u, v, a, b) in (o.box_px for o in truths[i + 1:]))
-            out.append(LandmarkTruth(t.landmark, t.box_px, t.fully_visible and not hidden, t.occluded,
+            crowded = False
+            for j, (u, v, a, b) in enumerate(o.box_px for o in truths):
+                m = 0.5 * max(h, b)
+                if j != i and x - m < u + a and u < x + w + m and y - m < v + b and v < y + h + m:
+                    crowded = True
+            out.append(LandmarkTruth(t.landmark, t.box_px, t.fully_visible and not crowded, t.occluded,
                                      t.corners_px))
         return out
 
