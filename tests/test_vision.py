@@ -1,0 +1,161 @@
+"""The detector on hand-made scenes: ids, geometry in the robot frame, and every rejection rule."""
+
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from agent.palette import load_palette
+from agent.robot_profile import load_robot_profile
+from agent.vision import LandmarkDetector
+from agent.world import World, WorldLandmark
+from drivers.emulator.camera import EmulatedCamera, RenderEffects
+
+PROFILE = load_robot_profile("sdr4x")
+PALETTE = load_palette(robot="sdr4x")
+WALL = (196, 200, 204)
+
+
+def world_of(*landmarks: WorldLandmark) -> World:
+    return World("t", "sdr4x", (-5.0, -5.0, 5.0, 5.0), (0.0, 0.0, 0.0), tuple(landmarks))
+
+
+def facing_robot(lid: str, range_m: float, bearing_deg: float, height_m: float = 0.3,
+                 slant_deg: float = 0.0) -> WorldLandmark:
+    b = math.radians(bearing_deg)
+    facing = b + math.pi + math.radians(slant_deg)
+    return WorldLandmark(lid, range_m * math.cos(b), range_m * math.sin(b), facing, height_m)
+
+
+def see(world: World, pan_deg: float = 0.0, tilt_deg: float = 5.0, palette=PALETTE, effects=None, stamp_us=0):
+    pan, tilt = math.radians(pan_deg), math.radians(tilt_deg)
+    img = EmulatedCamera(world, PROFILE, palette, effects).render((0.0, 0.0, 0.0), pan, tilt)
+    return LandmarkDetector(PROFILE, palette).detect(img, pan, tilt, stamp_us)
+
+
+def test_one_landmark_id_range_bearing_stamp_and_box():
+    (o,) = see(world_of(facing_robot("RGB", 1.5, 10.0)), pan_deg=10.0, stamp_us=123)
+    assert o.landmark_id == "RGB" and o.stamp_us == 123
+    assert o.range_m == pytest.approx(1.5, rel=0.02)
+    assert o.bearing_rad == pytest.approx(math.radians(10.0), abs=math.radians(0.3))
+    _, _, w, h = o.box_px
+    assert w == pytest.approx(3 * h, rel=0.15)
+    assert o.cov_rb.shape == (2, 2) and np.all(np.linalg.eigvalsh(o.cov_rb) > 0)
+
+
+@pytest.mark.parametrize("pan_deg, tilt_deg", [(0.0, 0.0), (10.0, 8.0), (25.0, 12.0), (40.0, -5.0)])
+def test_observation_does_not_depend_on_where_the_head_points(pan_deg, tilt_deg):
+    """The pan/tilt chain is undone: the landmark stays put in the robot frame."""
+    (o,) = see(world_of(facing_robot("GBY", 2.0, 20.0)), pan_deg=pan_deg, tilt_deg=tilt_deg)
+    assert o.range_m == pytest.approx(2.0, rel=0.03)
+    assert o.bearing_rad == pytest.approx(math.radians(20.0), abs=math.radians(0.4))
+
+
+def test_uncertainty_grows_with_distance():
+    near = see(world_of(facing_robot("RGB", 0.8, 0.0)), tilt_deg=10.0)[0]
+    far = see(world_of(facing_robot("RGB", 3.5, 0.0)), tilt_deg=3.0)[0]
+    assert far.cov_rb[0, 0] > 4 * near.cov_rb[0, 0]
+    assert far.cov_rb[0, 0] < (0.1 * 3.5) ** 2  # still useful
+
+
+def test_ground_plane_and_size_agree_and_a_wrong_mount_height_is_gated_out():
+    world = world_of(facing_robot("RGB", 2.5, 0.0, height_m=0.3))
+    fused = see(world, tilt_deg=4.0)[0]
+    size_only = see(world, tilt_deg=4.0, palette=replace(PALETTE, layout=replace(PALETTE.layout,
+                                                                                   mount_height_m=None)))[0]
+    wrong = see(world, tilt_deg=4.0, palette=replace(PALETTE, layout=replace(PALETTE.layout,
+                                                                              mount_height_m=0.05)))[0]
+    for o in (fused, size_only, wrong):
+        assert o.range_m == pytest.approx(2.5, rel=0.03)
+    assert fused.cov_rb[0, 0] < size_only.cov_rb[0, 0]
+    assert wrong.cov_rb[0, 0] == pytest.approx(size_only.cov_rb[0, 0])
+
+
+def test_slanted_landmark_is_still_read_left_to_right():
+    (o,) = see(world_of(facing_robot("MCY", 1.2, 0.0, slant_deg=50.0)), tilt_deg=10.0)
+    assert o.landmark_id == "MCY"
+    assert o.range_m == pytest.approx(1.2, rel=0.04)
+
+
+def test_several_landmarks_in_one_frame():
+    obs = see(world_of(facing_robot("RGB", 2.0, 15.0), facing_robot("YMC", 2.5, -5.0),
+                       facing_robot("BRG", 3.0, -20.0)), tilt_deg=4.0)
+    assert sorted(o.landmark_id for o in obs) == ["BRG", "RGB", "YMC"]
+
+
+def test_landmark_cut_by_the_border_is_rejected():
+    world = world_of(facing_robot("RGB", 1.5, 0.0))
+    hfov_half = math.degrees(math.atan(PROFILE.camera.width_px / 2 / PROFILE.camera.fx_px))
+    assert see(world, pan_deg=hfov_half - 1.0, tilt_deg=8.0) == []   # half of it off the left edge
+    assert see(world, pan_deg=-hfov_half + 3.0, tilt_deg=8.0) == []  # cut on the right
+    assert len(see(world, pan_deg=hfov_half - 10.0, tilt_deg=8.0)) == 1
+
+
+def test_repeated_colours_and_unknown_codes_are_rejected():
+    assert see(world_of(facing_robot("RGR", 1.5, 0.0)), tilt_deg=8.0) == []
+    listed = replace(PALETTE, known_ids=("RGB", "GBY"))
+    assert see(world_of(facing_robot("MCY", 1.5, 0.0)), tilt_deg=8.0, palette=listed) == []
+    assert [o.landmark_id for o in see(world_of(facing_robot("GBY", 1.5, 0.0)), tilt_deg=8.0,
+                                       palette=listed)] == ["GBY"]
+
+
+def painted(sizes_px, letters="RGB", gap_px=0, shape=(240, 320)) -> np.ndarray:
+    """Primitives painted straight into an image: (width, height) each, side by side, centred."""
+    img = np.empty((*shape, 3), np.uint8)
+    img[:] = WALL
+    x = (shape[1] - sum(w for w, _ in sizes_px) - gap_px * (len(sizes_px) - 1)) // 2
+    for (w, h), letter in zip(sizes_px, letters, strict=True):
+        y = shape[0] // 2 - h // 2
+        cv2.rectangle(img, (x, y), (x + w - 1, y + h - 1), PALETTE.colour(letter).bgr, -1)
+        x += w + gap_px
+    return img
+
+
+def test_mixed_primitive_sizes_are_rejected():
+    det = LandmarkDetector(PROFILE, PALETTE)
+    assert [o.landmark_id for o in det.detect(painted([(20, 20)] * 3))] == ["RGB"]
+    assert det.detect(painted([(20, 20), (30, 30), (20, 20)])) == []   # big middle
+    assert det.detect(painted([(20, 20), (20, 20), (32, 32)])) == []   # big end
+    assert det.detect(painted([(20, 20), (20, 12), (20, 20)])) == []   # short middle
+
+
+def test_far_apart_or_misaligned_primitives_are_not_a_landmark():
+    det = LandmarkDetector(PROFILE, PALETTE)
+    assert det.detect(painted([(20, 20)] * 3, gap_px=14)) == []
+    img = painted([(20, 20)] * 2, letters="RG")
+    cv2.rectangle(img, (200, 70), (219, 89), PALETTE.colour("B").bgr, -1)  # third one raised and apart
+    assert det.detect(img) == []
+
+
+def test_four_in_a_row_is_ambiguous():
+    det = LandmarkDetector(PROFILE, PALETTE)
+    assert det.detect(painted([(20, 20)] * 4, letters="RGBY")) == []
+
+
+def test_stacked_layout_reads_top_to_bottom():
+    stacked = replace(PALETTE, layout=replace(PALETTE.layout, arrangement="stacked"))
+    obs = see(world_of(facing_robot("CRY", 1.5, 0.0)), tilt_deg=5.0, palette=stacked)
+    assert [o.landmark_id for o in obs] == ["CRY"]
+    assert obs[0].range_m == pytest.approx(1.5, rel=0.03)
+    img = EmulatedCamera(world_of(facing_robot("CRY", 1.5, 0.0)), PROFILE, stacked).render(
+        (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
+    assert LandmarkDetector(PROFILE, PALETTE).detect(img, 0.0, math.radians(5.0)) == []  # not side by side
+
+
+def test_noise_blur_and_gain_do_not_change_the_answer():
+    world = world_of(facing_robot("BYR", 2.0, -10.0))
+    for gain in (0.6, 1.4):
+        fx = RenderEffects(noise_sigma=6.0, blur_sigma_px=1.0, gain=gain)
+        (o,) = see(world, pan_deg=-5.0, tilt_deg=6.0, effects=fx)
+        assert o.landmark_id == "BYR" and o.range_m == pytest.approx(2.0, rel=0.05)
+
+
+def test_frames_of_another_size_use_scaled_intrinsics():
+    world = world_of(facing_robot("RGB", 1.5, 5.0))
+    img = EmulatedCamera(world, PROFILE, PALETTE).render((0.0, 0.0, 0.0), 0.0, math.radians(8.0))
+    big = cv2.resize(img, (640, 480), interpolation=cv2.INTER_LINEAR)
+    (o,) = LandmarkDetector(PROFILE, PALETTE).detect(big, 0.0, math.radians(8.0))
+    assert o.range_m == pytest.approx(1.5, rel=0.04)
+    assert o.bearing_rad == pytest.approx(math.radians(5.0), abs=math.radians(0.4))
