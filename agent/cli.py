@@ -15,6 +15,7 @@ from agent.errors import EnvidError
 
 COMMANDS = (
     "agent.commands.bench",
+    "agent.commands.detect",
 )
 
 

@@ -281,17 +281,22 @@ class LandmarkDetector:
 
     # -- the whole pipeline ---------------------------------------------------------------
 
-    def detect(self, image: np.ndarray, pan_rad: float = 0.0, tilt_rad: float = 0.0,
-               stamp_us: int = 0) -> list[Observation]:
-        """Observations of the landmarks in an (H, W, 3) uint8 BGR image; FrameError if it is none."""
+    def analyse(self, image: np.ndarray, pan_rad: float = 0.0, tilt_rad: float = 0.0, stamp_us: int = 0
+                ) -> tuple[Regions, list[Candidate], list[Observation]]:
+        """Every stage's result for one image: regions, landmark candidates, observations."""
         image = check_image(image)
         if not (math.isfinite(pan_rad) and math.isfinite(tilt_rad)):
             raise FrameError(f"head angles must be finite, got pan={pan_rad!r} tilt={tilt_rad!r}")
         regions = self.regions(self.classify(image))
+        candidates = self.group(regions, image.shape[:2])
         model = self.model_for(image.shape[1], image.shape[0])
-        found = (self.measure(c, regions, model, pan_rad, tilt_rad, stamp_us)
-                 for c in self.group(regions, image.shape[:2]))
-        return [o for o in found if o is not None]
+        found = (self.measure(c, regions, model, pan_rad, tilt_rad, stamp_us) for c in candidates)
+        return regions, candidates, [o for o in found if o is not None]
+
+    def detect(self, image: np.ndarray, pan_rad: float = 0.0, tilt_rad: float = 0.0,
+               stamp_us: int = 0) -> list[Observation]:
+        """Observations of the landmarks in an (H, W, 3) uint8 BGR image; FrameError if it is none."""
+        return self.analyse(image, pan_rad, tilt_rad, stamp_us)[2]
 
     def detect_frame(self, frame: CameraFrame, head: HeadState) -> list[Observation]:
         """Observations in a camera frame (decoded first if it arrived encoded)."""

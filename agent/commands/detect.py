@@ -1,0 +1,99 @@
+"""`envid detect IMAGE… [--robot PROFILE] [--palette FILE] [--json] [--draw OUT_DIR]`.
+
+Prints the landmarks found in each image (range, bearing and box); with --draw, writes each
+image with its colour regions (thin boxes in the region's colour), its landmarks (thick
+boxes) and their ids, to check and calibrate a palette on a new robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from agent.errors import ConfigError, FrameError
+from agent.palette import Palette, load_palette
+from agent.robot_profile import load_robot_profile
+from agent.types import Observation
+from agent.vision import Candidate, LandmarkDetector, Regions, decode_frame
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("detect", help="find colour landmarks in images", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("images", nargs="+", metavar="IMAGE", help="JPEG or PNG files")
+    p.add_argument("--robot", default="rover", metavar="PROFILE",
+                   help="robot profile name or file (camera and head model); default: rover")
+    p.add_argument("--palette", metavar="FILE", help="palette file; default: configs/landmarks.yaml")
+    p.add_argument("--pan-deg", type=float, default=0.0, help="head pan when the image was taken")
+    p.add_argument("--tilt-deg", type=float, default=0.0, help="head tilt (positive down)")
+    p.add_argument("--json", action="store_true", help="print one JSON list, one entry per image")
+    p.add_argument("--draw", metavar="OUT_DIR", help="write annotated copies of the images here")
+    p.set_defaults(run=run)
+
+
+def observation_json(o: Observation) -> dict:
+    return {"id": o.landmark_id, "range_m": round(o.range_m, 4), "bearing_rad": round(o.bearing_rad, 5),
+            "box": list(o.box_px) if o.box_px else None,
+            "cov_rb": [[float(f"{v:.6g}") for v in row] for row in o.cov_rb.tolist()]}
+
+
+def draw(image: np.ndarray, palette: Palette, regions: Regions, candidates: list[Candidate],
+         observations: list[Observation]) -> np.ndarray:
+    """A copy of `image` with regions, landmark boxes and ids drawn on it."""
+    out = image.copy()
+    for cls, (x, y, w, h) in zip(regions.cls, regions.box, strict=True):
+        colour = palette.classes[cls - 1].bgr
+        cv2.rectangle(out, (int(x), int(y)), (int(x + w - 1), int(y + h - 1)), colour, 1)
+    measured = {o.box_px: o for o in observations}
+    for c in candidates:
+        x, y, w, h = c.box_px
+        cv2.rectangle(out, (x - 2, y - 2), (x + w + 1, y + h + 1), (255, 255, 255), 2)
+        o = measured.get(c.box_px)
+        label = c.landmark_id + (f" {o.range_m:.2f}m {math.degrees(o.bearing_rad):+.1f}deg" if o else "")
+        cv2.putText(out, label, (x, max(y - 5, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    profile = load_robot_profile(args.robot)
+    palette = load_palette(args.palette, robot=profile.name)
+    detector = LandmarkDetector(profile, palette)
+    out_dir = Path(args.draw) if args.draw else None
+    if out_dir is not None:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(str(out_dir), "", f"cannot create the output folder ({exc.strerror})") from exc
+    results = []
+    for index, name in enumerate(args.images):
+        path = Path(name)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise FrameError(f"{name}: cannot read ({exc.strerror or exc})") from exc
+        try:
+            image = decode_frame(data, profile.camera.width_px, profile.camera.height_px)
+        except FrameError as exc:
+            raise FrameError(f"{name}: {exc}") from exc
+        regions, candidates, observations = detector.analyse(
+            image, math.radians(args.pan_deg), math.radians(args.tilt_deg))
+        results.append({"image": name, "observations": [observation_json(o) for o in observations]})
+        if not args.json:
+            print(f"{name}: {len(observations)} landmark(s), {len(regions)} colour region(s)")
+            for o in observations:
+                bearing_deg = math.degrees(o.bearing_rad)
+                print(f"  {o.landmark_id:<6} range {o.range_m:6.2f} m  bearing {bearing_deg:+6.1f} deg"
+                      f"  box {o.box_px}")
+        if out_dir is not None:
+            target = out_dir / f"{index:03d}_{path.parent.name}_{path.stem}.png"
+            if not cv2.imwrite(str(target), draw(image, palette, regions, candidates, observations)):
+                raise ConfigError(str(target), "", "cannot write the annotated image")
+    if args.json:
+        print(json.dumps(results))
+    return 0
