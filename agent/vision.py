@@ -5,17 +5,17 @@ Pipeline (pure; no clock, no file):
    table (32³ cells of 8 grey levels) that holds each cell's colour class, built once from
    the palette's HSV boxes. HSV thresholds at the cost of a table read: no per-pixel colour
    conversion, no per-class thresholding pass.
-2. Regions: per colour class present (a histogram of the label image says which), the outer
-   contours of its mask; each region keeps its box and its binary-image moments (area,
-   centroid, second moments → width and height of the equivalent rectangle, sub-pixel).
-   Filters: area, fill of the box, aspect.
+2. Regions: per colour class present in the frame, the outer contours of its mask, each
+   kept as its box and pixel count. Filters: area, fill of the box, aspect.
 3. Grouping: along the palette's reading axis (left to right, or top to bottom when stacked),
    each region's nearest neighbour that is aligned, of consistent size and close enough;
    neighbour links form chains. A chain is a landmark when it has exactly K members, none
    touches the frame border, the inner members' sizes follow their neighbours' (perspective
    changes sizes smoothly; a mixed-size set does not), colours do not repeat and the code
    is a valid id of the palette.
-4. Geometry (`agent.camera_model`): the rays through the landmark centre and through the
+4. Geometry (`agent.camera_model`): one binary-moments call over each landmark's box gives
+   its centre and primitive height to a fraction of a pixel; then the rays through the
+   centre and through the
    top and bottom of its primitives. Range from the known size: the two edge rays must be
    `height_m` apart along the vertical (a 3×2 least-squares solve). Range from the ground
    plane, when the palette knows the mounting height: where the centre ray meets the
@@ -60,11 +60,11 @@ class DetectorParams:
     min_area_px: int = 6
     min_fill: float = 0.6
     max_aspect: float = 5.0
-    max_gap_frac: float = 0.4
+    max_gap_frac: float = 0.2
     max_misalign_frac: float = 0.3
     max_size_ratio: float = 1.35
     max_mid_deviation: float = 0.12
-    size_tol_px: float = 1.0
+    size_tol_px: float = 1.5
     gate_sigma: float = 3.0
     lut_bins: int = 32
 
@@ -73,46 +73,39 @@ class DetectorParams:
 class Regions:
     """n single-colour regions of one frame.
 
-    cls (n,) class index (palette.classes[cls - 1]); box (n, 4) int x, y, w, h px;
-    area (n,) px²; centre (n, 2) px; size (n, 2) moment-based width, height px.
+    cls (n,) class index (palette.classes[cls - 1]); box (n, 4) int x, y, w, h px (the
+    pixels x … x+w−1, y … y+h−1); area (n,) pixel count.
     """
 
     cls: np.ndarray
     box: np.ndarray
     area: np.ndarray
-    centre: np.ndarray
-    size: np.ndarray
 
     def __len__(self) -> int:
         return len(self.cls)
 
     @staticmethod
-    def from_rows(rows: list[tuple]) -> Regions:
-        """From rows (cls, x, y, w, h, m00, m10, m01, mu20, mu02), binary-image moments."""
-        a = np.array(rows, dtype=float).reshape(-1, 10)
-        m00 = a[:, 5]
-        centre = a[:, 1:3] + a[:, 6:8] / np.maximum(m00, 1.0)[:, None]
-        # A uniform rectangle of side s has second central moment s²/12 per unit area.
-        size = np.sqrt(12.0 * a[:, 8:10] / np.maximum(m00, 1.0)[:, None])
-        return Regions(a[:, 0].astype(np.int64), a[:, 1:5].astype(np.int64), m00, centre, size)
+    def from_rows(rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
+        """From rows (cls, x, y, w, h, area)."""
+        a = np.array(rows, dtype=np.int64).reshape(-1, 6)
+        return Regions(a[:, 0], a[:, 1:5], a[:, 5])
+
+    @property
+    def centre(self) -> np.ndarray:
+        """(n, 2) box centres, px (pixel centres are at whole coordinates)."""
+        return self.box[:, :2] + 0.5 * (self.box[:, 2:] - 1)
 
     def subset(self, keep: np.ndarray) -> Regions:
-        return Regions(self.cls[keep], self.box[keep], self.area[keep], self.centre[keep], self.size[keep])
+        return Regions(self.cls[keep], self.box[keep], self.area[keep])
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """A landmark found in the image: its id and its member regions in reading order."""
+    """A landmark found in the image: its id, its member regions in reading order, its box."""
 
     landmark_id: str
     members: tuple[int, ...]
     box_px: tuple[int, int, int, int]
-
-
-def moments_row(cls: int, mask: np.ndarray, x: int, y: int, w: int, h: int) -> tuple:
-    """One `Regions.from_rows` row from the binary mask's box (x, y, w, h)."""
-    m = cv2.moments(mask[y:y + h, x:x + w], binaryImage=True)
-    return cls, x, y, w, h, m["m00"], m["m10"], m["m01"], m["mu20"], m["mu02"]
 
 
 class LandmarkDetector:
@@ -144,19 +137,21 @@ class LandmarkDetector:
 
     # -- 2. regions -----------------------------------------------------------------------
 
-    def regions(self, label: np.ndarray) -> Regions:
-        """The filtered single-colour regions of a label image."""
-        counts = cv2.calcHist([label], [0], None, [self._n_classes + 1], [0, self._n_classes + 1]).ravel()
+    def segment(self, image: np.ndarray) -> tuple[Regions, np.ndarray]:
+        """The filtered single-colour regions of an image, and its label image (0 = no class)."""
+        label = self.classify(image)
         min_area = self.params.min_area_px
         rows = []
-        for cls in np.flatnonzero(counts[1:] >= min_area) + 1:
-            mask = cv2.compare(label, int(cls), cv2.CMP_EQ)
+        for cls in range(1, self._n_classes + 1):
+            mask = cv2.compare(label, cls, cv2.CMP_EQ)
+            if cv2.countNonZero(mask) < min_area:
+                continue  # colour absent: skip the contour scan
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             for contour in contours:
                 x, y, w, h = cv2.boundingRect(contour)
                 if w * h >= min_area and w > 1 and h > 1:
-                    rows.append(moments_row(int(cls), mask, x, y, w, h))
-        return self.filter_regions(Regions.from_rows(rows))
+                    rows.append((cls, x, y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w])))
+        return self.filter_regions(Regions.from_rows(rows)), label
 
     def filter_regions(self, regions: Regions) -> Regions:
         """Keep regions of primitive-like area, fill and aspect."""
@@ -175,52 +170,50 @@ class LandmarkDetector:
             return []
         p = self.params
         along, across = (1, 0) if self.palette.layout.stacked else (0, 1)
-        c_al, c_ac = regions.centre[:, along], regions.centre[:, across]
-        s_al, s_ac = regions.size[:, along], regions.size[:, across]
+        centre = regions.centre
+        c_al, c_ac = centre[:, along], centre[:, across]
+        s_al, s_ac = regions.box[:, 2 + along].astype(float), regions.box[:, 2 + across].astype(float)
         layout = self.palette.layout
         gap_expected = layout.gap_m / layout.height_m  # in units of the size across (≈ height)
-        # Pairwise link i → j: j follows i along the reading axis.
+        # Pairwise link i → j: j follows i along the reading axis, aligned, of like size, close.
         d = c_al[None, :] - c_al[:, None]
         mean_ac = 0.5 * (s_ac[:, None] + s_ac[None, :])
         gap = d - 0.5 * (s_al[:, None] + s_al[None, :]) - gap_expected * mean_ac
         small = np.minimum(s_ac[:, None], s_ac[None, :])
-        size_ok = np.abs(s_ac[:, None] - s_ac[None, :]) <= (p.max_size_ratio - 1.0) * small + p.size_tol_px
-        ok = ((d > 0) & (gap >= -0.25 * mean_ac - 1.0) & (gap <= p.max_gap_frac * mean_ac + 1.5)
+        ok = ((d > 0) & (gap >= -0.25 * mean_ac - 1.0) & (gap <= p.max_gap_frac * mean_ac + 1.0)
               & (np.abs(c_ac[None, :] - c_ac[:, None]) <= p.max_misalign_frac * mean_ac)
-              & size_ok)
+              & (np.abs(s_ac[:, None] - s_ac[None, :]) <= (p.max_size_ratio - 1.0) * small + p.size_tol_px))
         d = np.where(ok, d, np.inf)
-        nxt = np.argmin(d, axis=1)
-        has_next = np.isfinite(d[np.arange(len(d)), nxt])
-        # A region claimed by two predecessors keeps the nearer one (ties are ambiguous: none).
-        prev = np.full(len(d), -1)
-        for i in np.flatnonzero(has_next):
-            j = nxt[i]
-            if prev[j] == -1 or d[i, j] < d[prev[j], j]:
+        nxt = np.argmin(d, axis=1).tolist()
+        dist = d[np.arange(len(d)), nxt].tolist()
+        # A region claimed by two predecessors keeps the nearer one.
+        prev = [-1] * len(d)
+        for i, (j, dij) in enumerate(zip(nxt, dist, strict=True)):
+            if dij != math.inf and (prev[j] == -1 or dij < dist[prev[j]]):
                 prev[j] = i
         height, width = shape
+        box, sizes, cls = regions.box.tolist(), s_ac.tolist(), regions.cls.tolist()
+        letters = self.palette.letters
         candidates = []
-        for start in np.flatnonzero(prev == -1):
+        for start in (i for i, q in enumerate(prev) if q == -1):
             chain = [start]
-            while has_next[chain[-1]] and prev[nxt[chain[-1]]] == chain[-1] and len(chain) <= k:
+            while len(chain) <= k and dist[chain[-1]] != math.inf and prev[nxt[chain[-1]]] == chain[-1]:
                 chain.append(nxt[chain[-1]])
             if len(chain) != k:
-                continue
-            members = np.array(chain)
-            box = regions.box[members]
-            if (np.any(box[:, 0] <= 0) or np.any(box[:, 1] <= 0) or np.any(box[:, 0] + box[:, 2] >= width)
-                    or np.any(box[:, 1] + box[:, 3] >= height)):
+                continue  # a lone region, a pair, or more in a row than a landmark has
+            boxes = [box[m] for m in chain]
+            if any(x <= 0 or y <= 0 or x + w >= width or y + h >= height for x, y, w, h in boxes):
                 continue  # cut by the frame border: its size and centre are not trustworthy
-            sizes = s_ac[members]
-            if k >= 3 and np.any(np.abs(sizes[1:-1] - 0.5 * (sizes[:-2] + sizes[2:]))
-                                 > p.max_mid_deviation * sizes[1:-1] + p.size_tol_px):
-                continue  # mixed primitive sizes
-            code = "".join(self.palette.classes[c - 1].letter for c in regions.cls[members])
+            sz = [sizes[m] for m in chain]
+            if any(abs(sz[i] - 0.5 * (sz[i - 1] + sz[i + 1])) > p.max_mid_deviation * sz[i] + p.size_tol_px
+                   for i in range(1, k - 1)):
+                continue  # mixed primitive sizes (perspective changes them smoothly, this does not)
+            code = "".join(letters[cls[m] - 1] for m in chain)
             if len(set(code)) != k or not self.palette.is_valid_id(code):
                 continue  # repeated colours or an unknown code
-            x0, y0 = box[:, 0].min(), box[:, 1].min()
-            x1, y1 = (box[:, 0] + box[:, 2]).max(), (box[:, 1] + box[:, 3]).max()
-            candidates.append(Candidate(code, tuple(int(m) for m in members),
-                                        (int(x0), int(y0), int(x1 - x0), int(y1 - y0))))
+            x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+            x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
+            candidates.append(Candidate(code, tuple(chain), (x0, y0, x1 - x0, y1 - y0)))
         return candidates
 
     # -- 4. geometry ----------------------------------------------------------------------
@@ -236,48 +229,86 @@ class LandmarkDetector:
             self._models[key] = CameraModel(scaled, self.profile.head)
         return self._models[key]
 
-    def measure(self, candidate: Candidate, regions: Regions, model: CameraModel,
-                pan_rad: float, tilt_rad: float, stamp_us: int) -> Observation | None:
-        """Range, bearing and their covariance of one candidate (None if the geometry fails)."""
+    def measure(self, candidates: list[Candidate], regions: Regions, label: np.ndarray,
+                model: CameraModel, pan_rad: float, tilt_rad: float, stamp_us: int) -> list[Observation]:
+        """Range, bearing and covariance of each candidate (dropped where the geometry fails).
+
+        One binary-moments call over each landmark's box (all classified pixels, seams
+        included) gives its centre row and primitive height to a fraction of a pixel.
+        """
+        if not candidates:
+            return []
         p = self.params
         layout = self.palette.layout
-        members = np.array(candidate.members)
-        centre_px = regions.centre[members].mean(axis=0)
-        height_px = float(regions.size[members, 1].mean())
-        half = np.array([0.0, height_px / 2])
-        uv = np.array([centre_px, centre_px - half, centre_px + half])
-        rays, origin = model.rays(uv, pan_rad, tilt_rad)
-        d_c, d_top, d_bot = rays
-        # Size: a·d_top − b·d_bot = height_m·ẑ (the primitive's edges stand vertically above each other).
-        a_mat = np.stack([d_top, -d_bot], axis=1)
-        (a, b), *_ = np.linalg.lstsq(a_mat, np.array([0.0, 0.0, layout.height_m]), rcond=None)
-        if not (a > 0 and b > 0):
-            return None
-        t = float(0.5 * (a * d_top + b * d_bot) @ d_c)
-        fy = model.camera.fy_px
-        # Relative error of the size estimate is that of the measured height (two edges, K members).
-        var_t = (t * p.pixel_sigma_px * math.sqrt(2.0 / len(members)) / height_px) ** 2
-        if layout.mount_height_m is not None and abs(d_c[2]) > 1e-3:
-            t_g = (layout.mount_height_m - origin[2]) / d_c[2]
-            if t_g > 0:
-                # t_g = Δh / sin(e): dt/de = Δh·cos(e)/sin²(e) = t_g / tan(e), e = elevation of the ray.
-                sin_e = abs(d_c[2])
-                cot_e = math.sqrt(max(1.0 - sin_e * sin_e, 0.0)) / sin_e
-                var_e = (p.pixel_sigma_px / fy) ** 2 + self.profile.head.angle_sigma_rad ** 2
-                var_g = (t_g * cot_e) ** 2 * var_e
-                if (t - t_g) ** 2 <= p.gate_sigma ** 2 * (var_t + var_g):
-                    w_g = var_t / (var_t + var_g)
-                    t, var_t = t + w_g * (t_g - t), var_t * var_g / (var_t + var_g)
-        point = origin + t * d_c
-        range_m = math.hypot(point[0], point[1])
-        if not range_m > 0:
-            return None
-        bearing = math.atan2(point[1], point[0])
-        horizontal = math.hypot(d_c[0], d_c[1])
-        var_r = var_t * horizontal ** 2
+        k = layout.primitives
+        # Variance of the rows of K bands of height h at pitch ρ·h: h²(1 + ρ²(K²−1))/12 (stacked).
+        pitch = 1.0 + layout.gap_m / layout.height_m
+        spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
+        boxes = regions.box.tolist()
+        pixels, heights = [], []
+        for c in candidates:
+            x, y, w, h = c.box_px
+            m = cv2.moments(label[y:y + h, x:x + w], binaryImage=True)
+            # Column: the mean of the members' box centres (the area centroid would lean towards
+            # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
+            u = sum(boxes[j][0] + 0.5 * (boxes[j][2] - 1) for j in c.members) / k
+            u0, v0 = x + m["m10"] / m["m00"], y + m["m01"] / m["m00"]
+            slope = m["mu11"] / max(m["mu20"], 1e-9)
+            v = v0 + slope * (u - u0)
+            # Row variance about that line: a slanted landmark off the eye level shears its
+            # columns, and the shear is not height.
+            height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * m["mu11"]) / m["m00"] / spread, 1e-12))
+            pixels += [(u, v), (u, v - height_px / 2), (u, v + height_px / 2)]
+            heights.append(height_px)
+        rays, origin = model.rays(np.array(pixels), pan_rad, tilt_rad)
+        rays_l, (ox, oy, oz) = rays.tolist(), origin.tolist()
+        size_m = layout.height_m
+        rel_sigma = p.pixel_sigma_px * math.sqrt(2.0 / k)  # two edges, averaged over the K members
         var_b = (p.pixel_sigma_px / model.camera.fx_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
-        return Observation(candidate.landmark_id, range_m, bearing, np.diag([var_r, var_b]), int(stamp_us),
-                           candidate.box_px)
+        var_e = (p.pixel_sigma_px / model.camera.fy_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
+        out = []
+        for i, c in enumerate(candidates):
+            d_c, d_t, d_b = rays_l[3 * i:3 * i + 3]
+            # Size: a·d_t − b·d_b = size_m·ẑ, least squares with unit rays (2×2 normal equations).
+            cos_tb = d_t[0] * d_b[0] + d_t[1] * d_b[1] + d_t[2] * d_b[2]
+            det = max(1.0 - cos_tb * cos_tb, 1e-12)
+            a = size_m * (d_t[2] - cos_tb * d_b[2]) / det
+            b = size_m * (cos_tb * d_t[2] - d_b[2]) / det
+            if not (a > 0 and b > 0):
+                continue
+            t = 0.5 * sum((a * d_t[j] + b * d_b[j]) * d_c[j] for j in range(3))
+            var_t = (t * rel_sigma / heights[i]) ** 2
+            if layout.mount_height_m is not None:
+                t, var_t = self._fuse_ground_plane(t, var_t, d_c[2], layout.mount_height_m - oz, var_e)
+            px, py = ox + t * d_c[0], oy + t * d_c[1]
+            range_m = math.hypot(px, py)
+            if not (range_m > 0 and math.isfinite(range_m)):
+                continue
+            var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
+            out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
+                                   np.array([[var_r, 0.0], [0.0, var_b]]), int(stamp_us), c.box_px))
+        return out
+
+    def _fuse_ground_plane(self, t: float, var_t: float, dz: float, rise_m: float, var_e: float
+                           ) -> tuple[float, float]:
+        """Fuse the size distance t with where the centre ray (z component dz) meets the plane
+        `rise_m` above the camera.
+
+        t_g = rise / dz = Δh / sin(e), e the ray's elevation, so dt_g/de = t_g / tan(e); the
+        elevation variance var_e is pixel noise plus the head angle error. Inverse-variance
+        weighting where the two agree within gate_sigma; otherwise the mounting height does not
+        hold for this landmark and the size estimate stands alone.
+        """
+        sin_e = abs(dz)
+        if sin_e <= 1e-3:
+            return t, var_t
+        t_g = rise_m / dz
+        if t_g <= 0:
+            return t, var_t
+        var_g = (t_g * math.sqrt(max(1.0 - sin_e * sin_e, 0.0)) / sin_e) ** 2 * var_e
+        if (t - t_g) ** 2 > self.params.gate_sigma ** 2 * (var_t + var_g):
+            return t, var_t
+        return (t * var_g + t_g * var_t) / (var_t + var_g), var_t * var_g / (var_t + var_g)
 
     # -- the whole pipeline ---------------------------------------------------------------
 
@@ -287,11 +318,11 @@ class LandmarkDetector:
         image = check_image(image)
         if not (math.isfinite(pan_rad) and math.isfinite(tilt_rad)):
             raise FrameError(f"head angles must be finite, got pan={pan_rad!r} tilt={tilt_rad!r}")
-        regions = self.regions(self.classify(image))
+        regions, label = self.segment(image)
         candidates = self.group(regions, image.shape[:2])
         model = self.model_for(image.shape[1], image.shape[0])
-        found = (self.measure(c, regions, model, pan_rad, tilt_rad, stamp_us) for c in candidates)
-        return regions, candidates, [o for o in found if o is not None]
+        observations = self.measure(candidates, regions, label, model, pan_rad, tilt_rad, stamp_us)
+        return regions, candidates, observations
 
     def detect(self, image: np.ndarray, pan_rad: float = 0.0, tilt_rad: float = 0.0,
                stamp_us: int = 0) -> list[Observation]:

@@ -6,4 +6,6 @@ JSON-serialisable value. Groups are imported only when run.
 
 GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
+    "detect_ms": "agent.bench.detect:run",
+    "detect_plain_ms": "agent.bench.detect_plain:run",
 }
