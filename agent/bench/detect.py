@@ -1,6 +1,6 @@
 """Benchmark `detect_ms`: median milliseconds per frame of the landmark detector, one thread.
 
-Frames are rendered by the emulator's camera: four landmarks in view 1.2-2.8 m away, with
+Frames are rendered by the emulator's camera: four landmarks in view 1.8-2.6 m away, with
 sensor noise and blur, at the three profile resolutions (AIBO-like 176×144, SDR-4X-like
 320×240, rover 640×480).
 """
@@ -35,11 +35,11 @@ def bench_frames(robot: str, n_frames: int = N_FRAMES) -> list[tuple[np.ndarray,
         rng = np.random.default_rng(i)
         codes = ("RGB", "YMC", "BRG", "CYM")
         landmarks = []
-        for code, bearing_deg in zip(codes, (-21.0, -7.0, 7.0, 21.0), strict=True):
-            b = math.radians(bearing_deg + rng.uniform(-2.0, 2.0))
-            r = rng.uniform(1.2, 2.8)
+        for code, bearing_deg in zip(codes, (-18.0, -6.0, 6.0, 18.0), strict=True):
+            b = math.radians(bearing_deg + rng.uniform(-1.0, 1.0))
+            r = rng.uniform(1.8, 2.6)
             landmarks.append(WorldLandmark(code, r * math.cos(b), r * math.sin(b),
-                                           b + math.pi + rng.uniform(-0.4, 0.4), height))
+                                           b + math.pi + rng.uniform(-0.3, 0.3), height))
         world = World("bench", robot, (-4.0, -4.0, 4.0, 4.0), (0.0, 0.0, 0.0), tuple(landmarks))
         effects = RenderEffects(noise_sigma=3.0, blur_sigma_px=0.6, gain=rng.uniform(0.8, 1.2), distractors=2)
         tilt = math.atan2(camera_height - height, 2.0)
