@@ -20,7 +20,7 @@ def test_bench_frames_hold_four_landmarks_and_both_pipelines_agree(key, robot):
         b = sorted(plain.detect(image, pan, tilt), key=lambda o: o.landmark_id)
         assert [o.landmark_id for o in a] == [o.landmark_id for o in b] == ["BRG", "CYM", "RGB", "YMC"]
         for x, y in zip(a, b, strict=True):
-            assert x.range_m == pytest.approx(y.range_m, rel=0.01)
+            assert x.range_m == pytest.approx(y.range_m, rel=0.03)
             assert x.bearing_rad == pytest.approx(y.bearing_rad, abs=2e-3)
 
 

@@ -66,9 +66,14 @@ def median_ms(detect: Callable[[np.ndarray, float, float], list],
     return round(float(np.median(times)) * 1e3, 4)
 
 
-def run() -> dict[str, float]:
+def timings(detector_class: type[LandmarkDetector]) -> dict[str, float]:
+    """Median ms per frame of `detector_class` at each benchmark resolution."""
     out = {}
     for key, robot in RESOLUTIONS.items():
-        detector = LandmarkDetector(load_robot_profile(robot), load_palette(robot=robot))
+        detector = detector_class(load_robot_profile(robot), load_palette(robot=robot))
         out[key] = median_ms(detector.detect, bench_frames(robot))
     return out
+
+
+def run() -> dict[str, float]:
+    return timings(LandmarkDetector)

@@ -11,9 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from agent.bench.detect import RESOLUTIONS, bench_frames, median_ms
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
+from agent.bench.detect import timings
 from agent.vision import LandmarkDetector, Regions
 
 _HUE_SCALE = 256.0 / 360.0  # OpenCV's full-range hue: 0..255 for 0..360°
@@ -41,8 +39,4 @@ class PlainDetector(LandmarkDetector):
 
 
 def run() -> dict[str, float]:
-    out = {}
-    for key, robot in RESOLUTIONS.items():
-        detector = PlainDetector(load_robot_profile(robot), load_palette(robot=robot))
-        out[key] = median_ms(detector.detect, bench_frames(robot))
-    return out
+    return timings(PlainDetector)

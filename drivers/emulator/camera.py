@@ -223,7 +223,7 @@ class EmulatedCamera:
         if fx.blur_sigma_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), fx.blur_sigma_px)
         if fx.noise_sigma > 0:
-            out += rng.normal(0.0, fx.noise_sigma, out.shape).astype(np.float32)
+            out += fx.noise_sigma * rng.standard_normal(out.shape, dtype=np.float32)
         return np.clip(out + 0.5, 0, 255).astype(np.uint8), truths
 
     def _visible_landmarks(self, pose, pan_rad: float, tilt_rad: float):
