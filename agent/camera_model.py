@@ -18,19 +18,12 @@ import numpy as np
 
 from agent.robot_profile import CameraIntrinsics, HeadKinematics, RobotProfile
 
-# Columns are the optical axes (x right, y down, z forward) expressed in the head frame.
-_HEAD_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 _UNDISTORT_ITERATIONS = 20  # fixed-point iterations; converges to <1e-9 for |k| < 0.5 inside the frame
 
 
 def _rot_z(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 class CameraModel:
@@ -53,10 +46,17 @@ class CameraModel:
 
     def camera_pose(self, pan_rad: float, tilt_rad: float) -> tuple[np.ndarray, np.ndarray]:
         """(R, c): R (3, 3) rotates optical-frame vectors into the robot frame; c (3,) optical centre, m."""
-        head_rot = _rot_z(pan_rad) @ _rot_y(tilt_rad)
-        neck = np.array([self.head.neck_xy_m[0], self.head.neck_xy_m[1], self.head.neck_height_m])
-        centre = neck + head_rot @ np.asarray(self.head.camera_offset_m, dtype=float)
-        return head_rot @ _HEAD_FROM_OPTICAL, centre
+        cp, sp, ct, st = math.cos(pan_rad), math.sin(pan_rad), math.cos(tilt_rad), math.sin(tilt_rad)
+        # Columns of Rz(pan)·Ry(tilt): the head's forward, left and up axes in the robot frame.
+        fwd, left, up = (cp * ct, sp * ct, -st), (-sp, cp, 0.0), (cp * st, sp * st, ct)
+        ox, oy, oz = self.head.camera_offset_m
+        nx, ny = self.head.neck_xy_m
+        centre = np.array([nx + fwd[0] * ox + left[0] * oy + up[0] * oz,
+                           ny + fwd[1] * ox + left[1] * oy + up[1] * oz,
+                           self.head.neck_height_m + fwd[2] * ox + left[2] * oy + up[2] * oz])
+        # Optical x = −left (right), y = −up (down), z = forward.
+        rot = np.array([[-left[i], -up[i], fwd[i]] for i in range(3)])
+        return rot, centre
 
     # -- optical frame <-> pixels -------------------------------------------------------------
 
@@ -108,8 +108,9 @@ class CameraModel:
     def rays(self, uv_px: np.ndarray, pan_rad: float, tilt_rad: float) -> tuple[np.ndarray, np.ndarray]:
         """(n, 2) pixels → ((n, 3) unit ray directions in the robot frame, (3,) their origin), m."""
         xy = self.pixels_to_normalised(uv_px)
-        d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = np.ones((len(xy), 3))
+        d[:, :2] = xy
+        d /= np.sqrt(np.sum(d * d, axis=1))[:, None]
         rot, centre = self.camera_pose(pan_rad, tilt_rad)
         return d @ rot.T, centre
 
