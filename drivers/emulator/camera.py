@@ -241,8 +241,8 @@ class EmulatedCamera:
             polys = []
             for quad, colour in self._quads[lm.landmark_id]:
                 poly = self._project_quad(quad, pose, pan_rad, tilt_rad)
-                if poly is None or len(poly) != 4:
-                    break  # (partly) behind the camera: not drawn
+                if poly is None:
+                    break  # a primitive wholly behind the camera: the landmark is not in view
                 polys.append((poly, colour))
             else:
                 corners = np.concatenate([p for p, _ in polys])
