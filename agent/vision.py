@@ -45,7 +45,8 @@ from agent.types import CameraFrame, HeadState, Observation
 class DetectorParams:
     """Tuning of the detector (sizes in px unless named otherwise).
 
-    pixel_sigma_px: noise of a measured edge or centre. min_area_px: smallest region.
+    pixel_sigma_px: noise of a measured edge or centre. edge_sigma_px: uncertainty of where
+    a colour's mask edge sits against the background (its blend level). min_area_px: smallest region.
     min_fill: region area / box area (a tilted patch or a ring fills less). max_aspect: box
     long side / short side of one primitive. max_gap_frac: free space between neighbours, as
     a fraction of their size across the reading axis. max_misalign_frac: offset across the
@@ -57,6 +58,7 @@ class DetectorParams:
     """
 
     pixel_sigma_px: float = 0.5
+    edge_sigma_px: float = 0.5
     min_area_px: int = 6
     min_fill: float = 0.6
     max_aspect: float = 5.0
@@ -263,7 +265,9 @@ class LandmarkDetector:
         rays, origin = model.rays(np.array(pixels), pan_rad, tilt_rad)
         rays_l, (ox, oy, oz) = rays.tolist(), origin.tolist()
         size_m = layout.height_m
-        rel_sigma = p.pixel_sigma_px * math.sqrt(2.0 / k)  # two edges, averaged over the K members
+        # Height noise: two edges, averaged over the K members, plus where the mask edges sit
+        # (each colour's blend level against the background), which does not average out.
+        height_sigma_px = math.sqrt(2.0 * p.pixel_sigma_px ** 2 / k + p.edge_sigma_px ** 2)
         var_b = (p.pixel_sigma_px / model.camera.fx_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
         var_e = (p.pixel_sigma_px / model.camera.fy_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
         out = []
@@ -277,7 +281,7 @@ class LandmarkDetector:
             if not (a > 0 and b > 0):
                 continue
             t = 0.5 * sum((a * d_t[j] + b * d_b[j]) * d_c[j] for j in range(3))
-            var_t = (t * rel_sigma / heights[i]) ** 2
+            var_t = (t * height_sigma_px / heights[i]) ** 2
             if layout.mount_height_m is not None:
                 t, var_t = self._fuse_ground_plane(t, var_t, d_c[2], layout.mount_height_m - oz, var_e)
             px, py = ox + t * d_c[0], oy + t * d_c[1]

@@ -78,4 +78,4 @@ def test_reported_covariance_matches_the_errors():
             z.append((o.range_m - r) / math.sqrt(o.cov_rb[0, 0]))
     z = np.array(z)
     assert len(z) > 80
-    assert 0.2 < np.sqrt(np.median(z ** 2)) < 3.0
+    assert 0.5 < np.sqrt(np.mean(z ** 2)) < 2.0
