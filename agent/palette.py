@@ -9,6 +9,7 @@ class thresholds and the mounting height for one robot's camera and world.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -82,8 +83,9 @@ class Palette:
     layout: LandmarkLayout
     known_ids: tuple[str, ...] = ()
 
-    @property
+    @cached_property
     def letters(self) -> str:
+        """The class letters in class order (index i ↔ class i + 1)."""
         return "".join(c.letter for c in self.classes)
 
     def colour(self, letter: str) -> ColourClass:
