@@ -8,6 +8,7 @@ GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
+    "emulator": "agent.bench.emulator:run",
     "detect_ms": "agent.bench.detect:run",
     "detect_plain_ms": "agent.bench.detect_plain:run",
 }
