@@ -176,7 +176,8 @@ class LandmarkDetector:
         c_al, c_ac = centre[:, along], centre[:, across]
         s_al, s_ac = regions.box[:, 2 + along].astype(float), regions.box[:, 2 + across].astype(float)
         layout = self.palette.layout
-        gap_expected = layout.gap_m / layout.height_m  # in units of the size across (≈ height)
+        # The designed gap in units of the size across the reading axis (height, or width when stacked).
+        gap_expected = layout.gap_m / (layout.width_m if layout.stacked else layout.height_m)
         # Pairwise link i → j: j follows i along the reading axis, aligned, of like size, close.
         d = c_al[None, :] - c_al[:, None]
         mean_ac = 0.5 * (s_ac[:, None] + s_ac[None, :])

@@ -159,3 +159,12 @@ def test_frames_of_another_size_use_scaled_intrinsics():
     (o,) = LandmarkDetector(PROFILE, PALETTE).detect(big, 0.0, math.radians(8.0))
     assert o.range_m == pytest.approx(1.5, rel=0.04)
     assert o.bearing_rad == pytest.approx(math.radians(5.0), abs=math.radians(0.4))
+
+
+def test_designed_gaps_between_primitives_are_expected():
+    gapped = replace(PALETTE, layout=replace(PALETTE.layout, gap_m=0.03))
+    world = world_of(facing_robot("YGB", 1.2, 0.0))
+    img = EmulatedCamera(world, PROFILE, gapped).render((0.0, 0.0, 0.0), 0.0, math.radians(10.0))
+    (o,) = LandmarkDetector(PROFILE, gapped).detect(img, 0.0, math.radians(10.0))
+    assert o.landmark_id == "YGB" and o.range_m == pytest.approx(1.2, rel=0.04)
+    assert LandmarkDetector(PROFILE, PALETTE).detect(img, 0.0, math.radians(10.0)) == []
