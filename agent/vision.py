@@ -45,16 +45,17 @@ from agent.types import CameraFrame, HeadState, Observation
 class DetectorParams:
     """Tuning of the detector (sizes in px unless named otherwise).
 
-    pixel_sigma_px: noise of a measured edge or centre. edge_sigma_px: uncertainty of where
-    a colour's mask edge sits against the background (its blend level). min_area_px: smallest region.
-    min_fill: region area / box area (a tilted patch or a ring fills less). max_aspect: box
-    long side / short side of one primitive. max_gap_frac: free space between neighbours, as
-    a fraction of their size across the reading axis. max_misalign_frac: offset across the
-    reading axis, same unit. max_size_ratio: between neighbours. max_mid_deviation: inner
-    member's size vs the mean of its neighbours', relative. size_tol_px: added to both size
-    tests (each colour's mask edge sits at its own blend level, so small regions differ by
-    up to a pixel whatever their true size). gate_sigma: consistency gate of
-    the two range estimates. lut_bins: cells per BGR axis of the classification table.
+    pixel_sigma_px: noise of a measured edge or centre. edge_sigma_px: uncertainty of where a
+    colour's mask edge sits against the background (its blend level); it does not average
+    out over the primitives. min_area_px: smallest region. min_fill: region area / box area
+    (a tilted patch or a ring fills less). max_aspect: box long side / short side of one
+    primitive. max_gap_frac: free space between neighbours, as a fraction of their size
+    across the reading axis (plus 1 px). max_misalign_frac: offset across the reading axis,
+    same unit. max_size_ratio: between neighbours. max_mid_deviation: an inner member's size
+    vs the mean of its neighbours', relative. size_tol_px: added to both size tests (each
+    colour's mask edge sits at its own blend level, so small regions differ by up to a pixel
+    whatever their true size). gate_sigma: consistency gate of the two range estimates.
+    lut_bins: cells per BGR axis of the classification table.
     """
 
     pixel_sigma_px: float = 0.5
