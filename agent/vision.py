@@ -172,36 +172,45 @@ class LandmarkDetector:
         if len(regions) < k:
             return []
         p = self.params
-        along, across = (1, 0) if self.palette.layout.stacked else (0, 1)
-        centre = regions.centre
-        c_al, c_ac = centre[:, along], centre[:, across]
-        s_al, s_ac = regions.box[:, 2 + along].astype(float), regions.box[:, 2 + across].astype(float)
         layout = self.palette.layout
+        along, across = (1, 0) if layout.stacked else (0, 1)
+        box = regions.box.tolist()
+        c_al = [b[along] + 0.5 * (b[2 + along] - 1) for b in box]
+        c_ac = [b[across] + 0.5 * (b[2 + across] - 1) for b in box]
+        s_al = [float(b[2 + along]) for b in box]
+        sizes = [float(b[2 + across]) for b in box]
         # The designed gap in units of the size across the reading axis (height, or width when stacked).
         gap_expected = layout.gap_m / (layout.width_m if layout.stacked else layout.height_m)
-        # Pairwise link i → j: j follows i along the reading axis, aligned, of like size, close.
-        d = c_al[None, :] - c_al[:, None]
-        mean_ac = 0.5 * (s_ac[:, None] + s_ac[None, :])
-        gap = d - 0.5 * (s_al[:, None] + s_al[None, :]) - gap_expected * mean_ac
-        small = np.minimum(s_ac[:, None], s_ac[None, :])
-        ok = ((d > 0) & (gap >= -0.25 * mean_ac - 1.0) & (gap <= p.max_gap_frac * mean_ac + 1.0)
-              & (np.abs(c_ac[None, :] - c_ac[:, None]) <= p.max_misalign_frac * mean_ac)
-              & (np.abs(s_ac[:, None] - s_ac[None, :]) <= (p.max_size_ratio - 1.0) * small + p.size_tol_px))
-        d = np.where(ok, d, np.inf)
-        nxt = np.argmin(d, axis=1).tolist()
-        dist = d[np.arange(len(d)), nxt].tolist()
+        # Link i → j: j follows i along the reading axis, aligned, of like size, close. A sweep in
+        # reading order: a few regions per frame, most pairs ended by the distance bound.
+        order = sorted(range(len(box)), key=c_al.__getitem__)
+        reach = 0.5 * max(s_al) + (p.max_gap_frac + gap_expected) * max(sizes) + 1.0
+        nxt, dist = [-1] * len(box), [math.inf] * len(box)
+        for rank, i in enumerate(order):
+            limit = c_al[i] + 0.5 * s_al[i] + reach
+            for j in order[rank + 1:]:
+                d = c_al[j] - c_al[i]
+                if c_al[j] > limit:
+                    break
+                mean_ac = 0.5 * (sizes[i] + sizes[j])
+                gap = d - 0.5 * (s_al[i] + s_al[j]) - gap_expected * mean_ac
+                if (d > 0 and d < dist[i] and -0.25 * mean_ac - 1.0 <= gap <= p.max_gap_frac * mean_ac + 1.0
+                        and abs(c_ac[j] - c_ac[i]) <= p.max_misalign_frac * mean_ac
+                        and abs(sizes[i] - sizes[j]) <= (p.max_size_ratio - 1.0) * min(sizes[i], sizes[j])
+                        + p.size_tol_px):
+                    nxt[i], dist[i] = j, d
         # A region claimed by two predecessors keeps the nearer one.
-        prev = [-1] * len(d)
+        prev = [-1] * len(box)
         for i, (j, dij) in enumerate(zip(nxt, dist, strict=True)):
-            if dij != math.inf and (prev[j] == -1 or dij < dist[prev[j]]):
+            if j >= 0 and (prev[j] == -1 or dij < dist[prev[j]]):
                 prev[j] = i
         height, width = shape
-        box, sizes, cls = regions.box.tolist(), s_ac.tolist(), regions.cls.tolist()
+        cls = regions.cls.tolist()
         letters = self.palette.letters
         candidates = []
         for start in (i for i, q in enumerate(prev) if q == -1):
             chain = [start]
-            while len(chain) <= k and dist[chain[-1]] != math.inf and prev[nxt[chain[-1]]] == chain[-1]:
+            while len(chain) <= k and nxt[chain[-1]] >= 0 and prev[nxt[chain[-1]]] == chain[-1]:
                 chain.append(nxt[chain[-1]])
             if len(chain) != k:
                 continue  # a lone region, a pair, or more in a row than a landmark has
