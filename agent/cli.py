@@ -23,6 +23,7 @@ COMMANDS = (
     "agent.commands.run",
     "agent.commands.replay",
     "agent.commands.demo",
+    "agent.commands.detect",
 )
 
 
