@@ -127,9 +127,7 @@ class AgentLoop:
             if frame is not None:
                 messages.append(frame)
         result = self.pipeline.step(messages, now)
-        if (result.exploration_finished and not self._learned_this_map
-                and result.estimate.state != "identified"
-                and len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks):
+        if result.exploration_finished and not self._learned_this_map and self._is_new_place(result.estimate):
             self.learn(self.pending_name)
             result = self.pipeline.step([], now)
         if result.decision_changed:
@@ -142,6 +140,12 @@ class AgentLoop:
         self.stats.add((self.stopwatch() - started) * 1e3)
         if self.notify and self.stats.ticks % max(int(self.config.loop.rate_hz), 1) == 0:
             self.notify("WATCHDOG=1")
+
+    def _is_new_place(self, estimate: EnvEstimate) -> bool:
+        """Paper §3: exploration done and no stored map fits. An AMBIGUOUS fit (several stored maps
+        fit equally well) is a known place not yet told apart, never a new one."""
+        enough = len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks
+        return enough and estimate.reason in ("poor-fit", "too-few-landmarks", "empty-database")
 
     def _receive(self) -> list:
         try:

@@ -167,10 +167,18 @@ class Pipeline:
         return ""
 
     def _head_at(self, stamp_us: int) -> HeadState:
-        """The head state nearest in time to `stamp_us` (head joints move slowly against a frame)."""
+        """The head state nearest in time to `stamp_us` (head joints move slowly against a frame).
+
+        Head states arrive in time order and a frame is recent, so the search runs from the end.
+        """
         if not self._heads:
             return HeadState(stamp_us, 0.0, 0.0)
-        return min(self._heads, key=lambda h: abs(h.stamp_us - stamp_us))
+        best = self._heads[-1]
+        for head in reversed(self._heads):
+            if abs(head.stamp_us - stamp_us) > abs(best.stamp_us - stamp_us):
+                break
+            best = head
+        return best
 
     def _queue(self, stamp_us: int, observations: list[Observation]) -> None:
         self._arrivals += 1

@@ -106,3 +106,13 @@ def test_settings_change_takes_effect(tmp_path):
     loop, *_ = make_loop(tmp_path)
     loop.set_config(with_setting(loop.config, "loop.publish_rate_hz", "5"))
     assert loop.config.loop.publish_rate_hz == 5.0
+
+
+def test_an_ambiguous_place_is_never_learned_as_new(tmp_path):
+    loop, link, clock, db = make_loop(tmp_path)
+    db.store(WORLDS["a"].as_map(0.05, "twin-1"))
+    db.store(WORLDS["a"].as_map(0.05, "twin-2"))
+    loop.refresh_database()
+    drive(loop, link, clock, WORLDS["a"], 7, 20.0, finish=True)
+    assert loop.estimate.state == "unknown" and loop.estimate.reason == "ambiguous"
+    assert not loop.events.learned and len(db.records()) == 2
