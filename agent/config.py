@@ -14,7 +14,10 @@ import yaml
 
 from agent.errors import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+_PACKAGE = Path(__file__).resolve().parent
+# In a checkout the configs live beside the package; an installed envid carries them inside it.
+CONFIG_DIR = _PACKAGE.parent / "configs" if (_PACKAGE.parent / "configs" / "agent.yaml").exists() \
+    else _PACKAGE / "configs"
 
 _MISSING = object()
 
