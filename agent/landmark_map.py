@@ -47,14 +47,19 @@ class LandmarkMap:
             raise MapError(
                 f"map {self.name!r}: covs_m2 has shape {covs.shape}, expected ({n}, 2, 2)"
             )
-        seen: set[str] = set()
-        for i, lid in enumerate(ids):
-            if not isinstance(lid, str) or not lid:
-                raise MapError(f"map {self.name!r}: landmark {i} has id {lid!r}, expected text")
-            if lid in seen:
-                raise MapError(f"map {self.name!r}: landmark id {lid!r} appears twice")
-            seen.add(lid)
-            _check_landmark(self.name, lid, means[i], covs[i])
+        if not all(isinstance(lid, str) and lid for lid in ids):
+            i = next(i for i, lid in enumerate(ids) if not (isinstance(lid, str) and lid))
+            raise MapError(f"map {self.name!r}: landmark {i} has id {ids[i]!r}, expected text")
+        if len(set(ids)) != n:
+            seen: set[str] = set()
+            for lid in ids:
+                if lid in seen:
+                    raise MapError(f"map {self.name!r}: landmark id {lid!r} appears twice")
+                seen.add(lid)
+        # Checked for all landmarks at once; the first offender is named (maps come by the 10,000).
+        bad = _invalid_rows(means, covs)
+        if bad.size:
+            _check_landmark(self.name, ids[bad[0]], means[bad[0]], covs[bad[0]])
         object.__setattr__(self, "ids", ids)
         object.__setattr__(self, "means_m", means)
         object.__setattr__(self, "covs_m2", covs)
@@ -99,7 +104,19 @@ class LandmarkMap:
         return cls(tuple(ids), np.asarray(means_m, float).reshape(n, 2), covs, name, metadata or {})
 
 
+def _invalid_rows(means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """Indices of landmarks whose position or covariance breaks the rules of _check_landmark."""
+    finite = np.isfinite(means).all(axis=1) & np.isfinite(covs).all(axis=(1, 2))
+    with np.errstate(invalid="ignore", over="ignore"):
+        scale = np.maximum(1.0, np.abs(covs).max(axis=(1, 2), initial=0.0))
+        symmetric = np.abs(covs[:, 0, 1] - covs[:, 1, 0]) <= _SYMMETRY_TOL * scale
+        det = covs[:, 0, 0] * covs[:, 1, 1] - covs[:, 0, 1] * covs[:, 1, 0]
+        definite = (covs[:, 0, 0] > 0) & (det > 0)
+    return np.flatnonzero(~(finite & symmetric & definite))
+
+
 def _check_landmark(name: str, lid: str, mean: np.ndarray, cov: np.ndarray) -> None:
+    """Raise the MapError that says what is wrong with one landmark."""
     where = f"map {name!r}: landmark {lid!r}"
     if not np.all(np.isfinite(mean)):
         raise MapError(f"{where}: position {mean.tolist()} is not finite")
