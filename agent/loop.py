@@ -92,6 +92,7 @@ class AgentLoop:
         self.events = LoopEvents()
         self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
+        self.auto_learn = True  # store a new place when exploration ends (paper §3)
         self._learned_this_map = False
         self._next_publish_us = 0
         self._peer_alive: bool | None = None
@@ -127,7 +128,8 @@ class AgentLoop:
             if frame is not None:
                 messages.append(frame)
         result = self.pipeline.step(messages, now)
-        if result.exploration_finished and not self._learned_this_map and self._is_new_place(result.estimate):
+        if (self.auto_learn and result.exploration_finished and not self._learned_this_map
+                and self._is_new_place(result.estimate)):
             self.learn(self.pending_name)
             result = self.pipeline.step([], now)
         if result.decision_changed:

@@ -239,14 +239,19 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
     f, T = profiled_error(batch, theta)
     active = np.ones(theta.shape, dtype=bool)
     h = _NEWTON_H_RAD
+    rows = np.arange(theta.size)
+    sub, both = batch, batch.take(np.concatenate([rows, rows]))
     for _ in range(_NEWTON_MAX_ITER):
-        rows = np.flatnonzero(active)
-        if rows.size == 0:
+        still = rows[active[rows]]
+        if still.size == 0:
             break
-        sub = batch.take(rows)
+        if still.size < rows.size:
+            # Problems drop out as they converge; re-pack only then.
+            rows = still
+            sub, both = batch.take(rows), batch.take(np.concatenate([rows, rows]))
         th, f0 = theta[rows], f[rows]
-        f_minus, _ = profiled_error(sub, th - h)
-        f_plus, _ = profiled_error(sub, th + h)
+        # Both sides of the central difference in one evaluation (fewer, larger numpy calls).
+        f_minus, f_plus = np.split(profiled_error(both, np.concatenate([th - h, th + h]))[0], 2)
         grad = (f_plus - f_minus) / (2 * h)
         curv = (f_plus - 2 * f0 + f_minus) / (h * h)
         # Newton where W* is convex here; otherwise a gradient-direction step of the maximum size.
