@@ -33,7 +33,7 @@ from agent.matching import (
     closed_form_alignment,
     cov_triples,
     largest_eigenvalue,
-    refine,
+    robust_refine,
     rotate_points,
     weighted_procrustes,
 )
@@ -53,6 +53,11 @@ class IdentifyParams:
     closed_form_sigma_m: σ of the paper's isotropic model (eq. 5), closed-form method only.
     model_sigma_m: unmodelled error of a landmark position (mounting, calibration, a filter that
     is a little overconfident): σ² I is added to every combined covariance Σ_i of eq. 3.
+    outlier_chi2, max_outlier_fraction: pairs whose d² exceeds outlier_chi2 (χ²(2) at 0.999 by
+    default) are left out, up to that fraction, and cost outlier_chi2 each (matching.robust_refine);
+    0 turns it off. Mahalanobis method only, and only on the maps refined exactly: the screen's
+    lower bound is of the untrimmed W (above exact_below candidates, a map whose trimmed score
+    would beat its untrimmed bound can be screened out).
     exact_below: with at most this many candidates every score is refined; above it, maps whose
     lower bound shows they cannot be among the best two report that bound (MatchScore.exact).
     ranking_size: how many of the best candidates the estimate lists.
@@ -65,6 +70,8 @@ class IdentifyParams:
     min_ratio: float = 2.0
     closed_form_sigma_m: float = 0.1
     model_sigma_m: float = 0.05
+    outlier_chi2: float = 13.8
+    max_outlier_fraction: float = 0.25
     exact_below: int = 32
     ranking_size: int = 16
 
@@ -79,6 +86,8 @@ def params_from_section(s: Section) -> IdentifyParams:
         min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
         closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
         model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
+        outlier_chi2=s.float("outlier_chi2", d.outlier_chi2, min=0.0),
+        max_outlier_fraction=s.float("max_outlier_fraction", d.max_outlier_fraction, min=0.0, max=0.5),
         exact_below=s.int("exact_below", d.exact_below, min=0),
         ranking_size=s.int("ranking_size", d.ranking_size, min=2),
     )
@@ -170,7 +179,8 @@ class Scores:
     """How every candidate map fits: per candidate b (all arrays (B,) except T (B, 2)).
 
     rows: map rows in the index; W: error of eq. 1 (exact=False: a lower bound, the map was
-    screened out); n: associated pairs; theta, T: the alignment (NaN where not computed).
+    screened out); n: associated pairs; theta, T: the alignment (NaN where not computed);
+    outliers: (B, k) pairs left out as disagreeing (k = landmarks of the current map).
     """
 
     candidates: _Candidates
@@ -179,6 +189,11 @@ class Scores:
     exact: np.ndarray
     theta: np.ndarray
     T: np.ndarray
+    outliers: np.ndarray
+
+    def outlier_ids(self, b: int) -> tuple[str, ...]:
+        """Ids of the current map's landmarks that disagree with candidate b."""
+        return tuple(lid for lid, out in zip(self.candidates.current.ids, self.outliers[b], strict=True) if out)
 
     def residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
@@ -187,8 +202,9 @@ class Scores:
         missing = np.isnan(theta)
         if missing.any():
             theta[missing], T[missing], _ = closed_form_alignment(batch.take(np.flatnonzero(missing)))
+        inliers = batch.mask & ~self.outliers[sub]
         x = rotate_points(batch.l_m, theta) + T[:, None, :] - batch.lp_m
-        return np.hypot(x[..., 0], x[..., 1]).sum(axis=1) / np.maximum(batch.n_pairs, 1)
+        return (np.hypot(x[..., 0], x[..., 1]) * inliers).sum(axis=1) / np.maximum(inliers.sum(axis=1), 1)
 
 
 def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyParams) -> Scores:
@@ -213,23 +229,27 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         theta, T, minimum, _ = weighted_procrustes(mask.astype(float), lx, ly, lpx, lpy, axis=0)
         # W of eq. 1 under Σ_i = σ² I, i.e. the paper's least-squares error (eq. 5) over σ².
         W = minimum / (n * params.closed_form_sigma_m**2)
-        return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T)
+        return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T,
+                      np.zeros((rows.size, len(current)), dtype=bool))
     lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
     W = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)[2] / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
     exact = np.zeros(rows.size, dtype=bool)
+    outliers = np.zeros((rows.size, len(current)), dtype=bool)
     eligible = n >= params.min_landmarks
     todo = np.arange(rows.size) if rows.size <= params.exact_below else _lowest(W, eligible, 2)
     while todo.size:
         sub = cand.pair_batch(todo)
-        theta[todo], T[todo], W[todo] = refine(sub, closed_form_alignment(sub)[0])
+        theta[todo], T[todo], W[todo], outliers[todo] = robust_refine(
+            sub, closed_form_alignment(sub)[0], params.outlier_chi2, params.max_outlier_fraction,
+            params.min_landmarks)
         exact[todo] = True
         best_two = np.sort(W[eligible & exact])[:2]
         cutoff = best_two[1] if best_two.size == 2 else np.inf
         # The cutoff only falls as maps are refined, so this ends after a round or two.
         todo = np.flatnonzero(~exact & eligible & (cutoff >= W))
-    return Scores(cand, W, n, exact, theta, T)
+    return Scores(cand, W, n, exact, theta, T, outliers)
 
 
 def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
@@ -254,7 +274,7 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     rows = s.candidates.rows
     ranking = tuple(
         MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
-                   int(s.n[i]), bool(s.exact[i]))
+                   int(s.n[i]), bool(s.exact[i]), s.outlier_ids(i))
         for i, r in zip(shown, residuals, strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
@@ -322,7 +342,7 @@ def estimate_as_dict(estimate: EnvEstimate) -> dict:
         "reason": estimate.reason,
         "ranking": [
             {"env_id": r.env_id, "env": r.env_name, "score": r.score, "residual_m": r.residual_m,
-             "n_matched": r.n_matched, "exact": r.exact}
+             "n_matched": r.n_matched, "exact": r.exact, "outliers": list(r.outliers)}
             for r in estimate.ranking
         ],
     }

@@ -276,6 +276,41 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
     return theta, T, f
 
 
+def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, max_fraction: float,
+                  min_inliers: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`refine`, then drop the worst pair while its Mahalanobis distance d² exceeds outlier_d2.
+
+    A stored map may disagree with the world in a landmark or two (moved since, or surveyed
+    wrong); one such pair would dominate W and reject the right map. Up to max_fraction of the
+    pairs (keeping min_inliers) are dropped, one per round, each round re-aligned without them.
+    The score is the truncated quadratic W = (Σ_inliers d² + n_dropped · outlier_d2) / n, so a
+    dropped pair still costs as much as the worst acceptable one: a map that differs by a moved
+    landmark never fits as well as the map without the difference.
+    Returns θ, T, W and the (B, k) mask of dropped pairs. outlier_d2 <= 0 drops nothing.
+    """
+    theta, T, _ = refine(batch, theta0_rad)
+    n = batch.n_pairs
+    budget = np.minimum(np.floor(n * max_fraction), np.maximum(n - min_inliers, 0)).astype(int)
+    mask = batch.mask.copy()
+    dropped = np.zeros_like(mask)
+    for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
+        d2 = np.where(mask, pair_mahalanobis2(_with_mask(batch, mask), theta, T), -np.inf)
+        worst = d2.argmax(axis=1)
+        rows = np.flatnonzero((d2[np.arange(len(worst)), worst] > outlier_d2) & (dropped.sum(axis=1) < budget))
+        if rows.size == 0:
+            break
+        mask[rows, worst[rows]] = False
+        dropped[rows, worst[rows]] = True
+        theta[rows], T[rows], _ = refine(_with_mask(batch, mask).take(rows), theta[rows])
+    d2 = pair_mahalanobis2(_with_mask(batch, mask), theta, T)
+    W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
+    return theta, T, W, dropped
+
+
+def _with_mask(batch: PairBatch, mask: np.ndarray) -> PairBatch:
+    return PairBatch(batch.l_m, batch.lp_m, batch.cov_l, batch.cov_lp, mask)
+
+
 def batch_from_maps(current: LandmarkMap, stored: LandmarkMap) -> tuple[PairBatch, tuple[str, ...]]:
     """Associate by id (zero or one partner each) and pack the pairs as a batch of one."""
     stored_index = {lid: j for j, lid in enumerate(stored.ids)}

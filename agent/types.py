@@ -50,6 +50,7 @@ class MatchScore:
 
     exact: False where the map was screened out (it cannot be among the best two) and `score`
     is a lower bound of its error, `residual_m` taken at the closed-form alignment.
+    outliers: ids of current-map landmarks that disagree with this stored map and were left out.
     """
 
     env_id: int
@@ -58,6 +59,7 @@ class MatchScore:
     residual_m: float
     n_matched: int
     exact: bool = True
+    outliers: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

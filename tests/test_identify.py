@@ -112,8 +112,9 @@ def test_large_database_screen_agrees_with_exhaustive_refinement():
     index = MapIndex.from_maps(maps)
     current = transformed(maps[123][1], 0.7, np.array([1.0, -2.0]))
     current = LandmarkMap(ids, current.means_m + rng.normal(scale=0.05, size=(8, 2)), current.covs_m2)
-    screened = score_candidates(current, index, IdentifyParams(exact_below=0))
-    full = score_candidates(current, index, IdentifyParams(exact_below=10_000))
+    # The bound is of the plain W; outlier trimming (on by default) only rescores refined maps.
+    screened = score_candidates(current, index, IdentifyParams(exact_below=0, outlier_chi2=0))
+    full = score_candidates(current, index, IdentifyParams(exact_below=10_000, outlier_chi2=0))
     assert full.exact.all() and screened.exact.sum() < 20
     best_two = np.argsort(full.W)[:2]
     np.testing.assert_allclose(screened.W[best_two], full.W[best_two], rtol=1e-9)
@@ -137,3 +138,37 @@ def test_params_from_config_and_overrides(tmp_path):
     bad.write_text("identify: [1, 2\n")
     with pytest.raises(ConfigError, match="malformed YAML at line"):
         load_identify_params(bad)
+
+
+def test_a_stored_map_with_a_wrong_landmark_is_still_found_and_the_landmark_named():
+    """A surveyed layout with two landmarks swapped (as in one of the real datasets)."""
+    rng = np.random.default_rng(12)
+    ids = [f"L{i:02d}" for i in range(15)]
+    truth = rng.uniform(-4, 4, (15, 2))
+    wrong = truth.copy()
+    wrong[[3, 9]] = wrong[[9, 3]]
+    other = rng.uniform(-4, 4, (15, 2))
+    index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, wrong, 0.05, "survey")),
+                                (2, LandmarkMap.isotropic(ids, other, 0.05, "elsewhere"))])
+    seen = transformed(LandmarkMap.isotropic(ids, truth + rng.normal(scale=0.03, size=(15, 2)), 0.05), 1.0,
+                       np.array([2.0, 1.0]))
+    est = identify(seen, index, IdentifyParams())
+    assert est.state == "identified" and est.env_name == "survey"
+    assert set(est.ranking[0].outliers) == {"L03", "L09"}
+    plain = identify(seen, index, IdentifyParams(outlier_chi2=0))
+    assert plain.state == "unknown" and plain.reason == "poor-fit"
+
+
+def test_a_moved_landmark_still_tells_near_duplicates_apart():
+    """Trimming must not make a map that differs by one moved landmark fit as well as the right one."""
+    rng = np.random.default_rng(13)
+    ids = [f"L{i}" for i in range(6)]
+    a = rng.uniform(-2, 2, (6, 2))
+    b = a.copy()
+    b[2] += [0.8, 0.0]
+    index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, a, 0.05, "a")),
+                                (2, LandmarkMap.isotropic(ids, b, 0.05, "b"))])
+    for truth, name in ((a, "a"), (b, "b")):
+        seen = LandmarkMap.isotropic(ids, truth + rng.normal(scale=0.02, size=(6, 2)), 0.05)
+        est = identify(seen, index, IdentifyParams())
+        assert est.state == "identified" and est.env_name == name

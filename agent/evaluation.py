@@ -1,0 +1,164 @@
+"""Evaluation suites and their scoring (pure: worlds in, numbers out).
+
+Suites: `paper-aibo` (three places, the same four landmarks), `paper-sdr4x` (the ten maps a–j),
+`random` (generated worlds drawn from a shared pool of landmark ids, with near-duplicates that
+differ by two exchanged or one moved landmark), or any folder of world files.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from itertools import permutations
+from pathlib import Path
+
+import numpy as np
+
+from agent.config import CONFIG_DIR
+from agent.errors import ConfigError
+from agent.world import World, WorldLandmark, load_world
+
+PAPER_SUITES = {
+    "paper-aibo": [f"aibo_place_{c}" for c in "abc"],
+    "paper-sdr4x": [f"sdr4x_{c}" for c in "abcdefghij"],
+}
+COLOURS = "RGBYMC"
+POOL_SIZE = 30
+
+
+def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0) -> list[World]:
+    """The worlds of a suite (see the module docstring); ConfigError for an unknown suite."""
+    if suite in PAPER_SUITES:
+        return [load_world(CONFIG_DIR / "worlds" / f"{name}.yaml") for name in PAPER_SUITES[suite]]
+    if suite == "random":
+        return random_worlds(n_worlds, seed)
+    folder = Path(suite)
+    if folder.is_dir():
+        files = sorted(folder.glob("*.yaml"))
+        if not files:
+            raise ConfigError(suite, "", "no world files (*.yaml) in this folder")
+        return [load_world(f) for f in files]
+    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random or a folder of world files")
+
+
+def id_pool(rng: np.random.Generator, size: int = POOL_SIZE) -> list[str]:
+    """`size` landmark ids of three different colours."""
+    codes = ["".join(p) for p in permutations(COLOURS, 3)]
+    return [codes[i] for i in rng.choice(len(codes), size, replace=False)]
+
+
+def random_worlds(n: int, seed: int = 0) -> list[World]:
+    """n rooms with 6–12 landmarks on their walls; about a third are near-duplicates of an
+    earlier room: two landmarks exchanged, or one moved along its wall."""
+    rng = np.random.default_rng(seed)
+    pool = id_pool(rng)
+    worlds: list[World] = []
+    for i in range(n):
+        if worlds and rng.random() < 0.35:
+            base = worlds[int(rng.integers(len(worlds)))]
+            worlds.append(_near_duplicate(base, f"random-{i:04d}", rng))
+        else:
+            worlds.append(_random_room(f"random-{i:04d}", pool, rng))
+    return worlds
+
+
+def _random_room(name: str, pool: list[str], rng: np.random.Generator) -> World:
+    w, h = float(rng.uniform(3.0, 6.0)), float(rng.uniform(3.0, 5.0))
+    bounds = (-w / 2, -h / 2, w / 2, h / 2)
+    n = int(rng.integers(6, 13))
+    ids = [pool[j] for j in rng.choice(len(pool), n, replace=False)]
+    perimeter = 2 * (w + h)
+    # Spread positions along the walls with at least 0.4 m between neighbours.
+    gaps = rng.uniform(0.4, 1.0, n)
+    gaps *= perimeter / gaps.sum()
+    along = (np.cumsum(gaps) + rng.uniform(0, perimeter)) % perimeter
+    landmarks = tuple(_on_wall(lid, s, bounds) for lid, s in zip(ids, along, strict=True))
+    return World(name, "sdr4x", bounds, (0.0, 0.0, 0.0), landmarks, (), "random room")
+
+
+def _on_wall(lid: str, s: float, bounds: tuple[float, float, float, float]) -> WorldLandmark:
+    """The landmark at arc length s along the walls (counter-clockwise from the lower left
+    corner), facing into the room."""
+    x0, y0, x1, y1 = bounds
+    w, h = x1 - x0, y1 - y0
+    if s < w:
+        return WorldLandmark(lid, x0 + s, y0, math.pi / 2, 0.3)
+    if s < w + h:
+        return WorldLandmark(lid, x1, y0 + (s - w), math.pi, 0.3)
+    if s < 2 * w + h:
+        return WorldLandmark(lid, x1 - (s - w - h), y1, -math.pi / 2, 0.3)
+    return WorldLandmark(lid, x0, y1 - (s - 2 * w - h), 0.0, 0.3)
+
+
+def _near_duplicate(base: World, name: str, rng: np.random.Generator) -> World:
+    landmarks = list(base.landmarks)
+    if rng.random() < 0.5:
+        i, j = rng.choice(len(landmarks), 2, replace=False)
+        a, b = landmarks[i], landmarks[j]
+        landmarks[i] = WorldLandmark(b.landmark_id, a.x_m, a.y_m, a.facing_rad, a.height_m)
+        landmarks[j] = WorldLandmark(a.landmark_id, b.x_m, b.y_m, b.facing_rad, b.height_m)
+        how = f"{base.name} with two landmarks exchanged"
+    else:
+        i = int(rng.integers(len(landmarks)))
+        lm = landmarks[i]
+        shift = float(rng.choice([-1, 1]) * rng.uniform(0.6, 1.0))
+        dx, dy = -math.sin(lm.facing_rad) * shift, math.cos(lm.facing_rad) * shift  # along the wall
+        x0, y0, x1, y1 = base.bounds_m
+        landmarks[i] = WorldLandmark(lm.landmark_id, float(np.clip(lm.x_m + dx, x0, x1)),
+                                     float(np.clip(lm.y_m + dy, y0, y1)), lm.facing_rad, lm.height_m)
+        how = f"{base.name} with one landmark moved"
+    return World(name, base.robot, base.bounds_m, base.start_pose, tuple(landmarks), (), how)
+
+
+@dataclass(frozen=True)
+class RunScore:
+    """One visit, scored. answer: the identified environment's name, or the state."""
+
+    world: str
+    seed: int
+    holdout: bool
+    state: str
+    answer: str
+    confidence: float
+    correct: bool
+    landmarks_at_correct: int | None
+    time_to_correct_s: float | None
+    score: float | None
+    second_score: float | None
+
+
+def summary(runs: list[RunScore]) -> dict:
+    """Accuracy, unknown-detection rates and the confusion matrix of a list of scored runs.
+
+    false_accept: held-out runs (the right answer is "unknown") that named an environment;
+    false_reject: runs of a stored world that did not name one.
+    """
+    known = [r for r in runs if not r.holdout]
+    held = [r for r in runs if r.holdout]
+    confusion: dict[str, Counter] = {}
+    for r in known:
+        confusion.setdefault(r.world, Counter())[r.answer] += 1
+    times = [r.time_to_correct_s for r in known if r.time_to_correct_s is not None]
+    lms = [r.landmarks_at_correct for r in known if r.landmarks_at_correct is not None]
+    return {
+        "accuracy": _rate([r.correct for r in runs]),
+        "accuracy_known": _rate([r.correct for r in known]),
+        "false_accept": _rate([r.state == "identified" for r in held]),
+        "false_reject": _rate([r.state != "identified" for r in known]),
+        "confusion": {world: dict(c) for world, c in sorted(confusion.items())},
+        "median_time_to_correct_s": float(np.median(times)) if times else None,
+        "median_landmarks_at_correct": float(np.median(lms)) if lms else None,
+        "min_gap": _min_gap(known),
+    }
+
+
+def _rate(flags: list[bool]) -> float | None:
+    return round(sum(flags) / len(flags), 4) if flags else None
+
+
+def _min_gap(known: list[RunScore]) -> float | None:
+    """Smallest second-best / best error ratio over the correct runs (paper Fig. 7's gap)."""
+    gaps = [r.second_score / max(r.score, 1e-12) for r in known
+            if r.correct and r.score is not None and r.second_score is not None]
+    return round(min(gaps), 2) if gaps else None

@@ -1,0 +1,97 @@
+"""One visit of the agent to an emulated world, in one process, on simulated time.
+
+The emulator writes its bytes onto an in-memory wire; the agent's link reads them through the
+same codec as over a serial port. Both step on one simulated clock in lock-step (the emulator
+up to t, then one agent tick at t), so a visit is deterministic for its seed and runs as fast
+as the CPU allows. This is the composition the evaluation uses; tests that need a real pty use
+the `envid emulator` process instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from agent.agent_config import AgentConfig
+from agent.envdb import EnvDatabase
+from agent.landmark_map import LandmarkMap
+from agent.loop import AgentLoop
+from agent.palette import load_palette
+from agent.robot_profile import RobotProfile
+from agent.types import EnvEstimate
+from agent.vision import LandmarkDetector
+from agent.world import World
+from drivers.emulator.clock import SimClock
+from drivers.emulator.runner import Emulator
+from drivers.emulator.scenario import EmulatorConfig
+from drivers.link import open_link
+
+
+@dataclass(frozen=True)
+class TimelineEntry:
+    """The agent's estimate after one identification, with the robot time and landmarks mapped."""
+
+    t_s: float
+    n_landmarks: int
+    estimate: EnvEstimate
+
+
+@dataclass
+class VisitResult:
+    world: str
+    seed: int
+    final: EnvEstimate
+    final_map: LandmarkMap
+    timeline: list[TimelineEntry] = field(default_factory=list)
+    exploration_finished_s: float | None = None
+    learned: list[tuple[int, str]] = field(default_factory=list)
+
+    def first_lasting(self, env_name: str) -> TimelineEntry | None:
+        """The entry from which the answer is `env_name` and stays so to the end."""
+        found = None
+        for entry in self.timeline:
+            ok = entry.estimate.state == "identified" and entry.estimate.env_name == env_name
+            found = (found or entry) if ok else None
+        return found
+
+
+def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatabase, seed: int,
+          duration_s: float, emulator: EmulatorConfig, *, learn: bool = False,
+          stop_after_finish_s: float | None = None) -> VisitResult:
+    """Run the agent in `world` for `duration_s` simulated seconds.
+
+    learn: let the agent store the map as a new environment when exploration ends (else the
+    database is left as it is). stop_after_finish_s: end the visit that long after the
+    emulator's exploration finished (None: run the whole duration).
+    """
+    clock = SimClock()
+    emu, agent_end = Emulator.on_wire(world, profile, replace(emulator, seed=seed), clock)
+    link = open_link(lambda: agent_end, clock)
+    detector = LandmarkDetector(profile, load_palette(robot=profile.name)) if emulator.mode == "frames" else None
+    loop = AgentLoop(config, profile, link, clock, db, detector=detector, stopwatch=lambda: 0.0)
+    loop.auto_learn = learn
+    result = VisitResult(world.name, seed, loop.estimate, loop.pipeline.current_map())
+    period_us = int(1e6 / config.loop.rate_hz)
+    start = clock.now_us()
+    end = start + int(duration_s * 1e6)
+    seen = -1
+    t = start
+    while t <= end:
+        emu.step(t)
+        loop.tick()
+        count = loop.pipeline.counters.identifications
+        if count != seen:
+            seen = count
+            result.timeline.append(TimelineEntry((t - start) / 1e6, len(loop.pipeline.mapper.landmark_ids),
+                                                 loop.estimate))
+        finished = emu.stats().finished_at_us
+        if finished is not None and result.exploration_finished_s is None:
+            result.exploration_finished_s = (finished - start) / 1e6
+        if (stop_after_finish_s is not None and finished is not None
+                and t - finished >= stop_after_finish_s * 1e6):
+            break
+        t += period_us
+    result.final = loop.estimate
+    result.final_map = loop.pipeline.current_map(world.name)
+    result.learned = list(loop.events.learned)
+    link.close()
+    return result
