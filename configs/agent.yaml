@@ -8,3 +8,7 @@ identify:
   closed_form_sigma_m: 0.1   # sigma of the isotropic model (eq. 5) that scales the closed-form W
   exact_below: 32            # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
+mapping:
+  relinearisations: 1        # iterated-EKF re-linearisations per observation (0 = plain EKF; the paper iterated)
+  gate_probability: 0.999    # chi-square (2 dof) innovation gate; rejected observations are counted, never applied
+  initial_landmarks: 16      # landmark capacity of the first covariance buffer (doubles when full)
