@@ -136,3 +136,15 @@ def test_corrupted_copy_of_a_real_run_is_reported_once_and_still_mapped(tmp_path
 
     built = load_map_yaml(tmp_path / "m.yaml")
     assert len(built) >= 3 and built.metadata["dataset"] == tmp_path.name
+
+
+def test_missing_optional_files_are_reported_and_the_run_goes_on(tmp_path, shared_data) -> None:
+    src = shared_data / "mrclam" / "Dataset6"
+    (tmp_path / "Barcodes.dat").write_bytes((src / "Barcodes.dat").read_bytes())
+    odo = (src / "Robot1_Odometry.dat").read_bytes().split(b"\r\n")[:1500]
+    (tmp_path / "Robot1_Odometry.dat").write_bytes(b"\r\n".join(odo))
+    out = _envid("dataset", "mrclam", str(tmp_path), "--robot", "1", "--export", str(tmp_path / "m.yaml"))
+    assert out.returncode == 0, out.stderr
+    assert "Robot1_Measurement.dat: missing file, replaying odometry only" in out.stderr
+    assert "Landmark_Groundtruth.dat: missing file" in out.stderr
+    assert "map: 0 landmarks" in out.stdout
