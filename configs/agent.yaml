@@ -12,3 +12,12 @@ mapping:
   relinearisations: 1        # iterated-EKF re-linearisations per observation (0 = plain EKF; the paper iterated)
   gate_probability: 0.999    # chi-square (2 dof) innovation gate; rejected observations are counted, never applied
   initial_landmarks: 16      # landmark capacity of the first covariance buffer (doubles when full)
+loop:
+  rate_hz: 30.0              # ticks per second of the fixed-rate loop
+  identify_rate_hz: 5.0      # most identifications per second (only when the map changed)
+  publish_rate_hz: 2.0       # ENV_IDENTIFICATION per second, plus one at once on every change
+  hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
+  measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
+  robot: aibo                # robot profile (configs/robots/NAME.yaml)
+console:
+  token: null                # when set, `auth TOKEN` must precede state-changing console commands
