@@ -34,6 +34,12 @@ from agent.types import Observation, OdometryDelta
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
 _MIN_EIG_M2 = 1e-10
+# Plausibility limits: an odometry increment (m or rad) or a range (m) beyond these is garbage,
+# counted as invalid, never applied (squares of absurd values overflow the covariance).
+_MAX_STEP = 100.0
+_MAX_RANGE_M = 1000.0
+# Below this range (m) an observation of a known landmark is refused: its Jacobian is singular.
+_MIN_RANGE_M = 1e-6
 # Elements of one block of the rank-2 covariance update (32768 doubles = 256 KiB, a typical L2).
 _BLOCK_ELEMENTS = 32768
 
@@ -159,7 +165,7 @@ class StochasticMap:
         x' = x ⊕ u;  P_rr' = F P_rr Fᵀ + G Q Gᵀ;  P_rl' = F P_rl, with F = ∂x'/∂x, G = ∂x'/∂u.
         """
         u = (delta.dx_m, delta.dy_m, delta.dtheta_rad)
-        if not all(math.isfinite(v) for v in u):
+        if not all(abs(v) <= _MAX_STEP for v in u):  # also False for NaN
             self._invalid += 1
             return
         Q = increment_covariance(delta, self.motion_noise)
@@ -212,6 +218,9 @@ class StochasticMap:
             px, py, th, lx, ly = xi[idx].tolist()
             dx, dy = lx - px, ly - py
             q = dx * dx + dy * dy
+            if not q > _MIN_RANGE_M**2:  # robot on the landmark: bearing undefined, h not differentiable
+                self._invalid += 1
+                return
             r = math.sqrt(q)
             a, b, e, f = dx / r, dy / r, dy / q, dx / q
             H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])  # over (x, y, θ, lx, ly)
@@ -219,26 +228,28 @@ class StochasticMap:
             S = HP[:, idx] @ H.T + R
             nu = z - (r, math.atan2(dy, dx) - th)
             nu[1] = wrap_angle(nu[1])
-            if i == 0:
-                d2 = float(nu @ _solve2(S, nu))
-                if not d2 <= self.params.gate_chi2:
-                    self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
-                    return
-            else:
+            if i > 0:
                 dxi = x0[idx] - xi[idx]
                 dxi[2] = wrap_angle(dxi[2])
                 nu -= H @ dxi
             Cinv = _inverse_cholesky2(S)
+            w = Cinv @ nu  # νᵀ S⁻¹ ν = |C⁻¹ ν|²
+            if not np.isfinite(Cinv[1, 0]):  # S not positive definite: P lost it to round-off
+                self._invalid += 1
+                return
+            if i == 0 and not float(w @ w) <= self.params.gate_chi2:
+                self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
+                return
             LT = Cinv @ HP  # (2, N)
-            xi = x0 + (Cinv @ nu) @ LT
+            xi = x0 + w @ LT
             xi[2] = wrap_angle(xi[2])
         x[:N] = xi
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
         # this equals (I − KH)P and the Joseph form algebraically; the Joseph form keeps its PSD
         # guarantee only when evaluated as dense products (O(N³)) — expanded with a sparse H it is
         # the same sum of rank-2 terms. L Lᵀ is symmetric by construction (each entry is the same
-        # two products), so P stays symmetric; the scalar Cholesky of S fails loudly (NaN gate) rather
-        # than corrupting P; landmark_map() guards exported marginals against round-off.
+        # two products), so P stays symmetric; an S that is not positive definite is refused before
+        # anything is written; landmark_map() guards exported marginals against round-off.
         L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
         step = max(1, _BLOCK_ELEMENTS // N)
         for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
@@ -307,13 +318,6 @@ class StochasticMap:
         )
 
 
-def _solve2(S: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """S⁻¹ v for a 2×2 S (closed form: np.linalg's per-call overhead dwarfs the arithmetic)."""
-    (s00, s01), (s10, s11) = S.tolist()
-    det = s00 * s11 - s01 * s10
-    return np.array([s11 * v[0] - s01 * v[1], s00 * v[1] - s10 * v[0]]) / det
-
-
 def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:
     """C⁻¹ (2, 2, lower triangular) with S = C Cᵀ; NaN if S is not positive definite."""
     (s00, s01), (_, s11) = S.tolist()
@@ -325,8 +329,8 @@ def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:
 
 
 def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
-    """Finite, positive range, and a symmetric positive-definite 2×2 covariance."""
-    if not (math.isfinite(obs.range_m) and math.isfinite(obs.bearing_rad) and obs.range_m > 0.0):
+    """A plausible positive range, a finite bearing, and a symmetric positive-definite 2×2 covariance."""
+    if not (0.0 < obs.range_m <= _MAX_RANGE_M and math.isfinite(obs.bearing_rad)):
         return False
     if R.shape != (2, 2) or not np.all(np.isfinite(R)) or abs(R[0, 1] - R[1, 0]) > 1e-12 * abs(R).max():
         return False

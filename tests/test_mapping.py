@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agent.mapping import MappingParams, StochasticMap, load_mapping_params, wrap_angle
 from agent.motion_model import increment_covariance
@@ -121,8 +123,10 @@ def test_invalid_observations_and_odometry_are_counted_and_skipped() -> None:
     m.update([Observation("A", float("nan"), 0.0, R, 0), Observation("B", -1.0, 0.0, R, 0),
               Observation("C", 1.0, 0.0, np.array([[1.0, 0.0], [0.0, -1.0]]), 0)])
     m.predict(OdometryDelta(1, float("inf"), 0.0, 0.0, 0.1))
+    m.predict(OdometryDelta(2, 1e6, 0.0, 0.0, 0.1))
+    m.update([Observation("D", 1e6, 0.0, R, 0)])
     h = m.health()
-    assert (h.landmarks, h.invalid) == (0, 4)
+    assert (h.landmarks, h.invalid) == (0, 6)
     assert m.robot_pose() == (0.0, 0.0, 0.0)
 
 
@@ -167,3 +171,40 @@ def test_mapping_params_load_from_yaml(tmp_path) -> None:
     p.write_text("mapping:\n  relinearisation: 2\n")
     with pytest.raises(Exception, match=r"mapping\.relinearisation"):
         load_mapping_params(p)
+
+
+def test_observation_of_a_landmark_under_the_robot_is_refused() -> None:
+    m = StochasticMap(sim.NOISE)
+    m.update([Observation("A", 1.0, 0.0, sim.COV_RB, 0)])
+    m.predict(OdometryDelta(1, 1.0, 0.0, 0.0, 1.0))  # drive onto the landmark's estimate
+    x, P = m.x.copy(), m.P.copy()
+    m.update([Observation("A", 0.5, 0.0, sim.COV_RB, 1)])
+    np.testing.assert_array_equal(m.x, x)
+    np.testing.assert_array_equal(m.P, P)
+    assert m.health().invalid == 1
+
+
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+ops = st.one_of(
+    st.tuples(st.just("odo"), st.floats(-0.3, 0.3) | floats, st.floats(-0.1, 0.1), st.floats(-0.5, 0.5)),
+    st.tuples(st.sampled_from("ABCD"), st.floats(-1.0, 6.0) | floats, st.floats(-4.0, 4.0),
+              st.floats(1e-4, 0.5)),
+)
+
+
+@settings(max_examples=150, derandomize=True, deadline=None)
+@given(st.lists(ops, max_size=40))
+def test_any_input_sequence_keeps_the_state_finite_and_counted(sequence) -> None:
+    m = StochasticMap(sim.NOISE, MappingParams(initial_landmarks=1))
+    seen = 0
+    for op in sequence:
+        if op[0] == "odo":
+            m.predict(OdometryDelta(0, op[1], op[2], op[3], 0.1))
+        else:
+            m.update([Observation(op[0], op[1], op[2], np.diag([op[3] ** 2, 0.01]), 0)])
+            seen += 1
+    h = m.health()
+    assert np.all(np.isfinite(m.x)) and np.all(np.isfinite(m.P))
+    np.testing.assert_allclose(m.P, m.P.T, rtol=0, atol=1e-12 * max(1.0, np.abs(m.P).max()))
+    bad_odometry = sum(1 for op in sequence if op[0] == "odo" and not abs(op[1]) <= 100.0)
+    assert h.landmarks + h.updates + h.rejected + h.invalid == seen + bad_odometry
