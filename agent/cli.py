@@ -19,6 +19,10 @@ COMMANDS = (
     "agent.commands.db",
     "agent.commands.identify",
     "agent.commands.dataset",
+    "agent.commands.emulator",
+    "agent.commands.run",
+    "agent.commands.replay",
+    "agent.commands.demo",
 )
 
 

@@ -8,4 +8,5 @@ GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
+    "emulator": "agent.bench.emulator:run",
 }
