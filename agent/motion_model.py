@@ -2,14 +2,15 @@
 
 The increment u = (dx_m, dy_m, dθ_rad) is measured in the previous robot frame. Its error is
 modelled as independent noise along the direction of travel, across it (slip) and in heading,
-each with a standard deviation proportional to the motion plus a floor (`MotionNoise`):
+whose VARIANCE grows with the motion (a random walk), as the emulator draws it
+(drivers/emulator/robot.py), with d = |(dx, dy)|:
 
-    σ_along = trans_per_m · d                      (+ floor_m)
-    σ_across = slip_per_m · d                      (+ floor_m)
-    σ_θ = rot_per_rad · |dθ| + rot_per_m · d       (+ floor_rad)
+    σ_along² = trans_per_m² · d + floor_m²
+    σ_across² = slip_per_m² · d + floor_m²
+    σ_θ² = rot_per_rad² · |dθ| + rot_per_m² · d + floor_rad²
 
-with d = |(dx, dy)|. Floors are added in quadrature so a standing robot still has a small,
-positive-definite increment covariance.
+So the error after one metre has standard deviation `trans_per_m` whatever the odometry rate.
+The floors apply to moving increments only: a robot standing still does not drift.
 """
 
 from __future__ import annotations
@@ -25,9 +26,12 @@ from agent.types import OdometryDelta
 def increment_covariance(delta: OdometryDelta, noise: MotionNoise) -> np.ndarray:
     """Covariance Q (3, 3) of (dx_m, dy_m, dθ_rad) in the previous robot frame (m², m·rad, rad²)."""
     d = math.hypot(delta.dx_m, delta.dy_m)
-    var_along = (noise.trans_per_m * d) ** 2 + noise.floor_m**2
-    var_across = (noise.slip_per_m * d) ** 2 + noise.floor_m**2
-    var_rot = (noise.rot_per_rad * abs(delta.dtheta_rad) + noise.rot_per_m * d) ** 2 + noise.floor_rad**2
+    turn = abs(delta.dtheta_rad)
+    if d == 0.0 and turn == 0.0:
+        return np.zeros((3, 3))
+    var_along = noise.trans_per_m**2 * d + noise.floor_m**2
+    var_across = noise.slip_per_m**2 * d + noise.floor_m**2
+    var_rot = noise.rot_per_rad**2 * turn + noise.rot_per_m**2 * d + noise.floor_rad**2
     # Rotate the (along, across) variances into the robot frame: direction of travel φ.
     c, s = (delta.dx_m / d, delta.dy_m / d) if d > 0.0 else (1.0, 0.0)
     diff = var_along - var_across

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +94,7 @@ class Dataset:
     barcodes: dict[int, int]
     landmark_truth: dict[int, tuple[float, float, float, float]]
     bad_lines: tuple[BadLine, ...] = ()
-    notes: tuple[str, ...] = field(default=())
+    notes: tuple[str, ...] = ()
 
     @property
     def landmark_barcodes(self) -> dict[int, int]:

@@ -15,8 +15,8 @@ from agent.motion_model import increment_covariance
 from agent.robot_profile import MotionNoise
 from agent.types import Observation, OdometryDelta
 
-NOISE = MotionNoise(trans_per_m=0.05, rot_per_rad=0.05, rot_per_m=0.05, slip_per_m=0.02,
-                    floor_m=0.001, floor_rad=0.001)
+NOISE = MotionNoise(trans_per_m=0.02, rot_per_rad=0.02, rot_per_m=0.02, slip_per_m=0.01,
+                    floor_m=0.0005, floor_rad=0.0005)
 COV_RB = np.diag([0.05**2, math.radians(2.0) ** 2])
 
 

@@ -27,7 +27,8 @@ def delta(dx: float, dy: float, dth: float) -> OdometryDelta:
 def test_covariance_is_spd_and_rotates_with_the_direction_of_travel(dx, dy, dth, phi) -> None:
     Q = increment_covariance(delta(dx, dy, dth), NOISE)
     np.testing.assert_array_equal(Q, Q.T)
-    assert np.linalg.eigvalsh(Q).min() >= NOISE.floor_m**2 * (1 - 1e-9)
+    moving = dx != 0.0 or dy != 0.0 or dth != 0.0
+    assert np.linalg.eigvalsh(Q).min() >= (NOISE.floor_m**2 * (1 - 1e-9) if moving else 0.0)
     c, s = math.cos(phi), math.sin(phi)
     Qr = increment_covariance(delta(c * dx - s * dy, s * dx + c * dy, dth), NOISE)
     R = np.array([[c, -s], [s, c]])
@@ -35,15 +36,18 @@ def test_covariance_is_spd_and_rotates_with_the_direction_of_travel(dx, dy, dth,
     assert Qr[2, 2] == pytest.approx(Q[2, 2], rel=1e-12)
 
 
-def test_standard_deviations_are_proportional_to_motion_plus_floor() -> None:
+def test_variances_grow_with_motion_so_the_error_does_not_depend_on_the_rate() -> None:
     for d in (0.1, 0.2, 0.4):
         Q = increment_covariance(delta(d, 0.0, 0.3), NOISE)
-        sigma = np.sqrt(np.diag(Q) - [NOISE.floor_m**2, NOISE.floor_m**2, NOISE.floor_rad**2])
-        rot = NOISE.rot_per_rad * 0.3 + NOISE.rot_per_m * d
-        expected = [NOISE.trans_per_m * d, NOISE.slip_per_m * d, rot]
-        np.testing.assert_allclose(sigma, expected, rtol=1e-12)
-    still = increment_covariance(delta(0.0, 0.0, 0.0), NOISE)
-    np.testing.assert_allclose(np.diag(still), [1e-6, 1e-6, 4e-6])
+        rot = NOISE.rot_per_rad**2 * 0.3 + NOISE.rot_per_m**2 * d
+        expected = [NOISE.trans_per_m**2 * d, NOISE.slip_per_m**2 * d, rot]
+        floors = [NOISE.floor_m**2, NOISE.floor_m**2, NOISE.floor_rad**2]
+        np.testing.assert_allclose(np.diag(Q) - floors, expected, rtol=1e-12)
+    # One metre in ten or in a hundred increments: the same variance once the floors are removed.
+    for steps in (10, 100):
+        Q = steps * increment_covariance(delta(1.0 / steps, 0.0, 0.0), NOISE)
+        assert Q[0, 0] - steps * NOISE.floor_m**2 == pytest.approx(NOISE.trans_per_m**2, rel=1e-12)
+    np.testing.assert_array_equal(increment_covariance(delta(0.0, 0.0, 0.0), NOISE), np.zeros((3, 3)))
 
 
 def test_every_shipped_profile_has_a_usable_motion_noise() -> None:

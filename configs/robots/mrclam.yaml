@@ -18,18 +18,20 @@ head:
   camera_offset_m: [0.0, 0.0, 0.0]
   pan_limits_deg: [0.0, 0.0]
   tilt_limits_deg: [0.0, 0.0]
-# Per odometry increment of 1/odometry_rate_hz (20 ms). Measured on Dataset6 against motion
-# capture: the odometry's error is strongly correlated in time (about 11 % of the distance over
-# 5 s windows, heading 0.055 rad per 5 s of turning, and heading drift while the log says the
-# robot stands still). Independent per-increment noise must be inflated to cover that over a
-# few seconds: σ over m steps grows as √m, the true error nearly as m.
+# The model of agent/motion_model.py: variances grow with the motion (σ after 1 m of travel =
+# trans_per_m, whatever the rate); the floors are per moving increment of 1/odometry_rate_hz
+# (20 ms). Measured on Dataset6 against motion capture, the odometry error is strongly correlated
+# in time (about 11 % of the distance over 5 s windows, 3 % over 1 s; heading 0.055 rad per 5 s
+# of turning, and heading drift while the log says the robot stands still), which a random walk
+# cannot follow, so the values are inflated and the heading floor (a random walk of 0.035 rad/√s
+# while moving) carries most of the heading error. Chosen on the ten runs (configs/README.md).
 motion_noise:
-  trans_per_m: 1.8
-  rot_per_rad: 1.5
-  rot_per_m: 1.5
-  slip_per_m: 0.7
+  trans_per_m: 0.06
+  rot_per_rad: 0.1
+  rot_per_m: 0.1
+  slip_per_m: 0.05
   floor_m: 0.0005
-  floor_rad: 0.004
+  floor_rad: 0.005
 locomotion:
   kind: wheeled
   max_speed_m_s: 0.3
