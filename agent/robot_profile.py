@@ -53,11 +53,12 @@ class HeadKinematics:
 
 @dataclass(frozen=True)
 class MotionNoise:
-    """Odometry error model: standard deviations proportional to the motion.
+    """Odometry error model: variances grow with the motion (a random walk, agent/motion_model.py).
 
-    trans_per_m: translation error per metre travelled; rot_per_rad: heading error per radian
-    turned; rot_per_m: heading error per metre travelled; slip_per_m: sideways slip per metre
-    (legged robots); floor_m / floor_rad: noise floors per increment.
+    trans_per_m: translation error (σ) after one metre travelled; rot_per_rad: heading error
+    after one radian turned; rot_per_m: heading error after one metre travelled; slip_per_m:
+    sideways slip after one metre (legged robots); floor_m / floor_rad: noise floors per moving
+    increment.
     """
 
     trans_per_m: float
