@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -136,3 +137,37 @@ def test_corrupted_copy_of_a_real_run_is_reported_once_and_still_mapped(tmp_path
 
     built = load_map_yaml(tmp_path / "m.yaml")
     assert len(built) >= 3 and built.metadata["dataset"] == tmp_path.name
+
+
+def test_missing_optional_files_are_reported_and_the_run_goes_on(tmp_path, shared_data) -> None:
+    src = shared_data / "mrclam" / "Dataset6"
+    (tmp_path / "Barcodes.dat").write_bytes((src / "Barcodes.dat").read_bytes())
+    odo = (src / "Robot1_Odometry.dat").read_bytes().split(b"\r\n")[:1500]
+    (tmp_path / "Robot1_Odometry.dat").write_bytes(b"\r\n".join(odo))
+    out = _envid("dataset", "mrclam", str(tmp_path), "--robot", "1", "--export", str(tmp_path / "m.yaml"))
+    assert out.returncode == 0, out.stderr
+    assert "Robot1_Measurement.dat: missing file, replaying odometry only" in out.stderr
+    assert "Landmark_Groundtruth.dat: missing file" in out.stderr
+    assert "map: 0 landmarks" in out.stdout
+
+
+def test_learn_then_identify_prints_the_documented_json(tmp_path, shared_data) -> None:
+    data, db = shared_data / "mrclam", str(tmp_path / "envs.db")
+    for name, folder in (("truth-d1", "Dataset1"), ("truth-d6", "Dataset6")):
+        out = _envid("dataset", "mrclam-truth", str(data / folder), "--name", name, "--db", db)
+        assert out.returncode == 0, out.stderr
+    out = _envid("dataset", "mrclam", str(data / "Dataset1"), "--robot", "3", "--minutes", "2",
+                 "--learn", "d1-r3", "--db", db)
+    assert out.returncode == 0 and "stored 'd1-r3' as environment 3" in out.stdout
+    out = _envid("dataset", "mrclam", str(data / "Dataset6"), "--robot", "3", "--minutes", "1",
+                 "--identify", "--db", db, "--json")
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert set(report) == {"dataset", "robot", "final", "timeline"}
+    assert (report["dataset"], report["robot"]) == ("Dataset6", 3)
+    assert set(report["final"]) == {"state", "env", "confidence", "score", "second_env", "second_score",
+                                    "n_matched"}
+    assert [round(row["t_s"]) for row in report["timeline"]] == [15, 30, 45, 60]
+    assert all(set(row) == {"t_s", "state", "env", "confidence", "n_landmarks"} for row in report["timeline"])
+    assert report["final"]["state"] == "identified" and report["final"]["env"] == "truth-d6"
+    assert "of data" in out.stderr  # the progress line
