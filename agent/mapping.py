@@ -1,0 +1,333 @@
+"""The stochastic map (Smith, Self & Cheeseman): one Gaussian over the robot pose and all landmarks.
+
+State x = [x_m, y_m, θ_rad, l1x_m, l1y_m, l2x_m, ...] (N = 3 + 2n), full covariance P (N, N),
+map frame = the robot's pose when the map was started. Landmarks are keyed by id.
+
+Costs: predict touches the 3×3 robot block and the 3×2n robot–landmark rows, O(n); the update
+of one observed landmark uses the sparse measurement Jacobian (robot and that landmark's columns
+only), so it costs O(n²) — no dense (N, N) Jacobian product anywhere. P lives in a preallocated
+buffer that doubles when full, so steps do not reallocate the state.
+
+Update: iterated EKF (Bell & Cathey's Gauss–Newton form), re-linearising the range-bearing
+measurement around the updated estimate `relinearisations` times (the paper used an iterated
+filter; 0 gives the plain EKF). A χ² innovation gate (2 dof) rejects outliers before anything is
+applied; rejections are counted per landmark.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from agent.config import CONFIG_DIR, Section, load_yaml
+from agent.landmark_map import LandmarkMap
+from agent.motion_model import increment_covariance
+from agent.robot_profile import MotionNoise
+from agent.types import Observation, OdometryDelta
+
+# Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
+# a marginal slightly indefinite; LandmarkMap requires positive definite.
+_MIN_EIG_M2 = 1e-10
+# Elements of one block of the rank-2 covariance update (32768 doubles = 256 KiB, a typical L2).
+_BLOCK_ELEMENTS = 32768
+
+
+@dataclass(frozen=True)
+class MappingParams:
+    """Parameters of the stochastic map (`mapping:` section of configs/agent.yaml).
+
+    relinearisations: extra iterated-EKF linearisations per observation (0 = plain EKF).
+    gate_probability: probability mass of the χ² (2 dof) innovation gate; larger accepts more.
+    initial_landmarks: landmark capacity of the first covariance buffer (it doubles when full).
+    """
+
+    relinearisations: int = 1
+    gate_probability: float = 0.999
+    initial_landmarks: int = 16
+
+    @property
+    def gate_chi2(self) -> float:
+        """Gate threshold on the squared Mahalanobis innovation: the χ²(2) quantile, −2 ln(1 − p)."""
+        return -2.0 * math.log1p(-self.gate_probability)
+
+
+def mapping_params_from(section: Section) -> MappingParams:
+    """Read a `mapping:` section; absent keys keep their defaults."""
+    d = MappingParams()
+    params = MappingParams(
+        section.int("relinearisations", d.relinearisations, min=0, max=10),
+        section.float("gate_probability", d.gate_probability, min=0.5, max=1.0 - 1e-12),
+        section.int("initial_landmarks", d.initial_landmarks, min=1, max=100_000),
+    )
+    section.done()
+    return params
+
+
+def load_mapping_params(path: str | Path | None = None) -> MappingParams:
+    """The `mapping:` section of configs/agent.yaml (or `path`); defaults when file or section is absent."""
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    if not path.exists():
+        return MappingParams()
+    top = Section(load_yaml(path) or {}, str(path))
+    return mapping_params_from(top.section("mapping", {}))
+
+
+@dataclass(frozen=True)
+class MapHealth:
+    """Figures that tell whether the filter is healthy.
+
+    updates: observations applied to known landmarks; rejected: observations the gate refused;
+    invalid: observations with non-finite or impossible values (never applied);
+    rejection_rate: rejected / (updates + rejected); rejected_by_landmark: id → count.
+    """
+
+    landmarks: int
+    updates: int
+    rejected: int
+    invalid: int
+    rejection_rate: float
+    rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in [−π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class StochasticMap:
+    """EKF SLAM over a 2-D robot pose and point landmarks observed by range and bearing."""
+
+    def __init__(self, motion_noise: MotionNoise, params: MappingParams | None = None):
+        self.motion_noise = motion_noise
+        self.params = params or MappingParams()
+        self.reset()
+
+    # -- state -----------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget every landmark; the robot is at the origin, known exactly (the map frame)."""
+        cap = 3 + 2 * self.params.initial_landmarks
+        self._x = np.zeros(cap)
+        # P is kept contiguous as an (N, N) view of a flat buffer: in-place O(N²) updates on a
+        # contiguous block run about twice as fast as on a strided window of a larger matrix.
+        # Adding a landmark re-lays P into the spare buffer (ping-pong), so nothing is allocated per
+        # step and each buffer doubles when full (amortised O(1) growth per landmark).
+        self._buf = np.zeros(cap * cap)
+        self._spare = np.zeros(cap * cap)
+        self._n = 3
+        self._Pv = self._buf[:9].reshape(3, 3)
+        self._slots: dict[str, int] = {}
+        self._updates = 0
+        self._invalid = 0
+        self._rejected: dict[str, int] = {}
+
+    @property
+    def x(self) -> np.ndarray:
+        """State mean (N,), a read-only view."""
+        v = self._x[: self._n]
+        v.flags.writeable = False
+        return v
+
+    @property
+    def P(self) -> np.ndarray:
+        """State covariance (N, N), a read-only view."""
+        v = self._Pv.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def landmark_ids(self) -> tuple[str, ...]:
+        return tuple(self._slots)
+
+    def robot_pose(self) -> tuple[float, float, float]:
+        """(x_m, y_m, θ_rad) of the robot in the map frame."""
+        return float(self._x[0]), float(self._x[1]), float(self._x[2])
+
+    def robot_cov(self) -> np.ndarray:
+        """Covariance (3, 3) of the robot pose."""
+        return self._Pv[:3, :3].copy()
+
+    # -- predict ---------------------------------------------------------------------------------
+    def predict(self, delta: OdometryDelta) -> None:
+        """Move the robot by an odometry increment (previous robot frame); O(n).
+
+        x' = x ⊕ u;  P_rr' = F P_rr Fᵀ + G Q Gᵀ;  P_rl' = F P_rl, with F = ∂x'/∂x, G = ∂x'/∂u.
+        """
+        u = (delta.dx_m, delta.dy_m, delta.dtheta_rad)
+        if not all(math.isfinite(v) for v in u):
+            self._invalid += 1
+            return
+        Q = increment_covariance(delta, self.motion_noise)
+        x, P = self._x, self._Pv
+        c, s = math.cos(x[2]), math.sin(x[2])
+        dxw = c * u[0] - s * u[1]
+        dyw = s * u[0] + c * u[1]
+        # F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ: apply it to the rows (F P), then to the columns
+        # ((F P) Fᵀ) — four axpys of length N instead of two (3, N) products.
+        P[0] -= dyw * P[2]
+        P[1] += dxw * P[2]
+        P[:, 0] -= dyw * P[:, 2]
+        P[:, 1] += dxw * P[:, 2]
+        G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        P[:3, :3] += G @ Q @ G.T
+        x[0] += dxw
+        x[1] += dyw
+        x[2] = wrap_angle(x[2] + u[2])
+
+    # -- update ----------------------------------------------------------------------------------
+    def update(self, observations: Iterable[Observation]) -> None:
+        """Apply range-bearing observations one after another (known landmarks) or add them (new)."""
+        for obs in observations:
+            R = np.asarray(obs.cov_rb, dtype=float)
+            if not _valid_observation(obs, R):
+                self._invalid += 1
+            elif obs.landmark_id in self._slots:
+                self._update_known(self._slots[obs.landmark_id], obs, R)
+            else:
+                self._add_landmark(obs, R)
+
+    def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
+        """Iterated EKF update with the sparse H = [Hr 0 … Hl … 0]: O(n²).
+
+        Iteration i linearises at x_i (x_0 = prior mean):
+            S_i = H_i P H_iᵀ + R,  K_i = P H_iᵀ S_i⁻¹,
+            x_{i+1} = x_0 + K_i (z − h(x_i) − H_i (x_0 − x_i)).
+        H P needs only the robot rows and the landmark's rows of P (P is symmetric, so rows are
+        read instead of strided columns). With S = C Cᵀ (Cholesky), Lᵀ = C⁻¹ H P gives
+        K ν = L (C⁻¹ ν) and K S Kᵀ = L Lᵀ.
+        """
+        N = self._n
+        P, x = self._Pv, self._x
+        idx = [0, 1, 2, j, j + 1]
+        rows = P[idx]  # (5, N): the only rows of P that H touches
+        x0 = x[:N].copy()
+        xi = x0
+        z = np.array([obs.range_m, obs.bearing_rad])
+        for i in range(self.params.relinearisations + 1):
+            px, py, th, lx, ly = xi[idx].tolist()
+            dx, dy = lx - px, ly - py
+            q = dx * dx + dy * dy
+            r = math.sqrt(q)
+            a, b, e, f = dx / r, dy / r, dy / q, dx / q
+            H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])  # over (x, y, θ, lx, ly)
+            HP = H @ rows  # (2, N)
+            S = HP[:, idx] @ H.T + R
+            nu = z - (r, math.atan2(dy, dx) - th)
+            nu[1] = wrap_angle(nu[1])
+            if i == 0:
+                d2 = float(nu @ _solve2(S, nu))
+                if not d2 <= self.params.gate_chi2:
+                    self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
+                    return
+            else:
+                dxi = x0[idx] - xi[idx]
+                dxi[2] = wrap_angle(dxi[2])
+                nu -= H @ dxi
+            Cinv = _inverse_cholesky2(S)
+            LT = Cinv @ HP  # (2, N)
+            xi = x0 + (Cinv @ nu) @ LT
+            xi[2] = wrap_angle(xi[2])
+        x[:N] = xi
+        # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
+        # this equals (I − KH)P and the Joseph form algebraically; the Joseph form keeps its PSD
+        # guarantee only when evaluated as dense products (O(N³)) — expanded with a sparse H it is
+        # the same sum of rank-2 terms. L Lᵀ is symmetric by construction (each entry is the same
+        # two products), so P stays symmetric; the scalar Cholesky of S fails loudly (NaN gate) rather
+        # than corrupting P; landmark_map() guards exported marginals against round-off.
+        L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
+        step = max(1, _BLOCK_ELEMENTS // N)
+        for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
+            P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
+        self._updates += 1
+
+    def _add_landmark(self, obs: Observation, R: np.ndarray) -> None:
+        """Initialise a landmark from its first range-bearing sighting, with cross-covariances.
+
+        l = (x + r cos(θ + b), y + r sin(θ + b));  P_ll = Gx P_rr Gxᵀ + Gz R Gzᵀ;  P_l· = Gx P_r·,
+        with Gx = ∂l/∂(x, y, θ) and Gz = ∂l/∂(r, b).
+        """
+        N = self._n
+        M = N + 2
+        if self._x.size < M:
+            cap = 2 * self._x.size - 3
+            x = np.zeros(cap)
+            x[:N] = self._x[:N]
+            self._x, self._spare = x, np.zeros(cap * cap)
+        elif self._spare.size < M * M:
+            self._spare = np.zeros(self._x.size ** 2)
+        x, old = self._x, self._Pv
+        P = self._spare[: M * M].reshape(M, M)
+        P[:N, :N] = old
+        r, a = obs.range_m, x[2] + obs.bearing_rad
+        c, s = math.cos(a), math.sin(a)
+        Gx = np.array([[1.0, 0.0, -r * s], [0.0, 1.0, r * c]])
+        Gz = np.array([[c, -r * s], [s, r * c]])
+        x[N] = x[0] + r * c
+        x[N + 1] = x[1] + r * s
+        cross = Gx @ old[:3]  # (2, N)
+        P[N:, :N] = cross
+        P[:N, N:] = cross.T
+        P[N:, N:] = Gx @ old[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+        self._buf, self._spare = self._spare, self._buf
+        self._Pv = P
+        self._slots[obs.landmark_id] = N
+        self._n = M
+
+    # -- outputs ---------------------------------------------------------------------------------
+    def landmark_map(self, name: str = "", metadata: Mapping[str, Any] | None = None) -> LandmarkMap:
+        """The current map: landmark means (n, 2) and marginal covariances (n, 2, 2)."""
+        ids = tuple(self._slots)
+        rows = np.fromiter(self._slots.values(), dtype=int, count=len(ids))
+        means = np.column_stack([self._x[rows], self._x[rows + 1]]) if len(ids) else np.zeros((0, 2))
+        covs = np.empty((len(ids), 2, 2))
+        P = self._Pv
+        covs[:, 0, 0] = P[rows, rows]
+        covs[:, 1, 1] = P[rows + 1, rows + 1]
+        covs[:, 0, 1] = covs[:, 1, 0] = 0.5 * (P[rows, rows + 1] + P[rows + 1, rows])
+        if len(ids):
+            w, V = np.linalg.eigh(covs)
+            if w.min() < _MIN_EIG_M2:
+                w = np.maximum(w, _MIN_EIG_M2)
+                covs = np.einsum("nij,nj,nkj->nik", V, w, V)
+                covs = 0.5 * (covs + covs.transpose(0, 2, 1))
+        return LandmarkMap(ids, means, covs, name, metadata or {})
+
+    def health(self) -> MapHealth:
+        rejected = sum(self._rejected.values())
+        tried = self._updates + rejected
+        return MapHealth(
+            landmarks=len(self._slots), updates=self._updates, rejected=rejected, invalid=self._invalid,
+            rejection_rate=rejected / tried if tried else 0.0,
+            rejected_by_landmark=MappingProxyType(dict(self._rejected)),
+        )
+
+
+def _solve2(S: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """S⁻¹ v for a 2×2 S (closed form: np.linalg's per-call overhead dwarfs the arithmetic)."""
+    (s00, s01), (s10, s11) = S.tolist()
+    det = s00 * s11 - s01 * s10
+    return np.array([s11 * v[0] - s01 * v[1], s00 * v[1] - s10 * v[0]]) / det
+
+
+def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:
+    """C⁻¹ (2, 2, lower triangular) with S = C Cᵀ; NaN if S is not positive definite."""
+    (s00, s01), (_, s11) = S.tolist()
+    c00 = math.sqrt(s00) if s00 > 0.0 else math.nan
+    c10 = s01 / c00
+    d = s11 - c10 * c10
+    c11 = math.sqrt(d) if d > 0.0 else math.nan
+    return np.array([[1.0 / c00, 0.0], [-c10 / (c00 * c11), 1.0 / c11]])
+
+
+def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
+    """Finite, positive range, and a symmetric positive-definite 2×2 covariance."""
+    if not (math.isfinite(obs.range_m) and math.isfinite(obs.bearing_rad) and obs.range_m > 0.0):
+        return False
+    if R.shape != (2, 2) or not np.all(np.isfinite(R)) or abs(R[0, 1] - R[1, 0]) > 1e-12 * abs(R).max():
+        return False
+    return bool(R[0, 0] > 0.0 and R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0] > 0.0)

@@ -1,0 +1,20 @@
+# envid agent parameters. Every key is optional; the values below are the defaults.
+identify:
+  method: mahalanobis        # closed-form (the paper's eq. 6-7) or mahalanobis (true eq. 1-3, refined)
+  n_min: 2                   # associated landmarks needed to match a stored map at all (paper: 2)
+  min_landmarks: 3           # associated landmarks needed for a decision (the paper advises 3)
+  max_score: 6.0             # largest acceptable W of eq. 1 (mean squared Mahalanobis distance)
+  min_ratio: 2.0             # second-best W must be at least this many times the best W
+  closed_form_sigma_m: 0.1   # sigma of the isotropic model (eq. 5) that scales the closed-form W
+  model_sigma_m: 0.05        # unmodelled landmark error: sigma^2 I added to every combined covariance
+  exact_below: 32            # up to this many candidates, every candidate's W is fully refined
+  ranking_size: 16           # how many of the best candidate maps an estimate lists
+loop:
+  rate_hz: 30.0              # ticks per second of the fixed-rate loop
+  identify_rate_hz: 5.0      # most identifications per second (only when the map changed)
+  publish_rate_hz: 2.0       # ENV_IDENTIFICATION per second, plus one at once on every change
+  hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
+  measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
+  robot: aibo                # robot profile (configs/robots/NAME.yaml)
+console:
+  token: null                # when set, `auth TOKEN` must precede state-changing console commands
