@@ -138,11 +138,15 @@ class MavlinkEndpoint:
                 self.clock.sleep_until_us(min(now_us + int(timeout_s * 1e6), max(self._retry_at_us, now_us)))
                 self._service()
             return []
-        chunks = []
+        chunks: list[bytes] = []
+        total = 0
         try:
             data = self.transport.read(timeout_s)
-            while data and sum(map(len, chunks)) < MAX_READ_BYTES:
+            while data:
                 chunks.append(data)
+                total += len(data)
+                if total >= MAX_READ_BYTES:
+                    break
                 data = self.transport.read(0.0)
         except LinkLost as exc:
             self._lost(exc)
@@ -198,7 +202,8 @@ class MavlinkEndpoint:
     def _report_peer(self) -> None:
         alive = self.peer_alive
         if alive != self._peer_was_alive:
-            log.warning("link %s: peer %s", self.description, "alive" if alive else "lost")
+            log.log(logging.INFO if alive else logging.WARNING, "link %s: peer %s", self.description,
+                    "alive" if alive else "lost")
             self._peer_was_alive = alive
 
     def close(self) -> None:

@@ -19,6 +19,7 @@ from typing import Protocol
 import serial
 
 from agent.errors import EnvidError, LinkLost
+from agent.ports import Clock
 
 READ_CHUNK = 65536
 #: How long a write may wait for a full output buffer (a peer that does not read) before the
@@ -261,3 +262,34 @@ class CrossoverTransport:
     def close(self) -> None:
         self.rx.close()
         self.tx.close()
+
+
+class PacedTransport:
+    """Writes no faster than a serial line of `baud` carries them (10 bits per byte, 8N1).
+
+    A write blocks, on the injected clock, until the line would have sent the bytes: the
+    back-pressure of a real UART, for running a pty or socket at a serial link's speed.
+    """
+
+    def __init__(self, inner: Transport, baud: int, clock: Clock):
+        self.inner = inner
+        self.baud = baud
+        self.clock = clock
+        self.description = f"{inner.description} paced at {baud} baud"
+        self._line_free_us = clock.now_us()
+
+    @property
+    def peer_path(self) -> str | None:
+        return getattr(self.inner, "peer_path", None)
+
+    def read(self, timeout_s: float) -> bytes:
+        return self.inner.read(timeout_s)
+
+    def write(self, data: bytes) -> None:
+        start_us = max(self._line_free_us, self.clock.now_us())
+        self._line_free_us = start_us + len(data) * 10 * 1_000_000 // self.baud
+        self.inner.write(data)
+        self.clock.sleep_until_us(self._line_free_us)
+
+    def close(self) -> None:
+        self.inner.close()

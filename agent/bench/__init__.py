@@ -9,4 +9,5 @@ GROUPS: dict[str, str] = {
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
     "emulator": "agent.bench.emulator:run",
+    "link": "agent.bench.link:run",
 }

@@ -1,0 +1,116 @@
+"""Bench group `link`: the receive path's decode rate, and camera frames over a serial-speed pty.
+
+decode_msgs_per_s: mixed robot messages (odometry, head, observations, heartbeats) through
+    AgentLink.receive (framing, CRC, typed translation), fed in 4 KiB reads.
+image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene) sent by image
+    transfer over a real pty whose writer is paced at 921600 baud, reassembled by the agent.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from agent.types import CameraFrame, HeadState, Observation, OdometrySample
+from drivers import mavlink_codec as mc
+from drivers.address import open_transport, parse_address
+from drivers.clock import MonotonicClock
+from drivers.link import open_firmware_link, open_link
+from drivers.transport import PacedTransport
+
+N_DECODE_MESSAGES = 20_000
+N_FRAMES = 40
+BAUD = 921600
+
+
+class _Replay:
+    """A transport that hands out prepared bytes, READ_BYTES at a time."""
+
+    description = "bench replay"
+    READ_BYTES = 4096
+
+    def __init__(self, data: bytes):
+        self.data, self.offset = data, 0
+
+    def read(self, timeout_s: float) -> bytes:
+        chunk = self.data[self.offset:self.offset + self.READ_BYTES]
+        self.offset += len(chunk)
+        return chunk
+
+    def write(self, data: bytes) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def decode_rate() -> float:
+    tx = mc.MavlinkCodec(1, 1)
+    cov = np.diag([0.01, 0.002])
+    msgs = []
+    for i in range(N_DECODE_MESSAGES):
+        kind = i % 4
+        if kind == 0:
+            msgs.append(mc.encode_odometry(tx.mav, OdometrySample(i, 0.01 * i, 0.0, 0.001 * i)))
+        elif kind == 1:
+            msgs.append(mc.encode_head(tx.mav, HeadState(i * 1000, 0.3, 0.1)))
+        elif kind == 2:
+            msgs.append(mc.encode_observation(tx.mav, Observation("RGB", 1.5, 0.2, cov, i)))
+        else:
+            msgs.append(tx.mav.heartbeat_encode(10, 0, 0, 0, 4))
+    replay = _Replay(b"".join(tx.encode(m) for m in msgs))
+    link = open_link(lambda: replay)
+    t0 = time.perf_counter()
+    n = 0
+    while replay.offset < len(replay.data):
+        n += len(link.receive(0.0))
+    elapsed = time.perf_counter() - t0
+    heartbeats = N_DECODE_MESSAGES // 4
+    if n != N_DECODE_MESSAGES - heartbeats:
+        raise RuntimeError(f"the bench stream decoded {n} of {N_DECODE_MESSAGES - heartbeats} messages")
+    return N_DECODE_MESSAGES / elapsed
+
+
+def scene_176x144(seed: int = 0) -> np.ndarray:
+    """A camera-like test image: lit floor gradient, coloured landmarks, sensor noise."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:144, 0:176].astype(np.float32)
+    img = np.dstack([90 + 0.3 * yy, 100 + 0.2 * xx, 110 + 0.25 * yy]).astype(np.float32)
+    for colour, (x, y) in zip([(0, 0, 255), (0, 255, 0), (255, 0, 0)], [(30, 40), (90, 60), (140, 30)],
+                              strict=True):
+        img[y:y + 24, x:x + 16] = colour
+    img += rng.normal(0, 3, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def image_fps() -> float:
+    clock = MonotonicClock()
+    agent = open_link("pty", clock)
+    slave = parse_address(f"{agent.peer_path}:{BAUD}")
+    robot = open_firmware_link(lambda: PacedTransport(open_transport(slave), BAUD, clock), clock)
+    image = scene_176x144()
+
+    def send_frames() -> None:
+        for i in range(N_FRAMES):
+            robot.send_frame(CameraFrame(clock.now_us(), image=image), frame_index=i, jpeg_quality=80)
+
+    sender = threading.Thread(target=send_frames, daemon=True)
+    arrivals: list[float] = []
+    sender.start()
+    deadline = time.monotonic() + 60.0
+    while len(arrivals) < N_FRAMES and time.monotonic() < deadline:
+        for m in agent.receive(0.05):
+            if isinstance(m, CameraFrame):
+                arrivals.append(time.perf_counter())
+    sender.join(timeout=5.0)
+    robot.close()
+    agent.close()
+    if len(arrivals) < 2:
+        return 0.0
+    return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+
+
+def run() -> dict[str, float]:
+    return {"decode_msgs_per_s": round(decode_rate(), 1), "image_fps_176x144": round(image_fps(), 2)}
