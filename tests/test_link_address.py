@@ -67,3 +67,22 @@ def test_signing_key_files(tmp_path):
     unreadable.mkdir()
     with pytest.raises(EnvidError, match="cannot read signing key file"):
         load_signing_key(unreadable)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--link", "bogus"], "unknown link address 'bogus'"),
+    (["--link", "/dev/no-such-device-here:115200"], "cannot open link /dev/no-such-device-here"),
+    (["--link", "/dev/ttyUSB0:12"], "bad baud rate '12'"),
+    (["--link", "loop://", "--signing-key", "no-such.key"], "cannot read signing key file no-such.key"),
+])
+def test_the_command_line_prints_one_line_and_exits_2(args, says, tmp_path):
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    result = subprocess.run([sys.executable, "-m", "agent", "run", "--db", str(tmp_path / "e.db"), *args],
+                            cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0]
