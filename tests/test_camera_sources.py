@@ -9,17 +9,7 @@ import pytest
 from agent.errors import EnvidError
 from agent.types import CameraFrame
 from drivers.camera_sources import ImageFolder, MavlinkFrames, OpenCvCapture, open_camera
-
-
-class Clock:
-    def __init__(self, t_us=5_000_000):
-        self.t_us = t_us
-
-    def now_us(self):
-        return self.t_us
-
-    def sleep_until_us(self, t):
-        self.t_us = max(self.t_us, t)
+from tests.link_fakes import ManualClock
 
 
 def image(value: int) -> np.ndarray:
@@ -35,7 +25,7 @@ def test_video_file_frames_carry_the_file_position(tmp_path):
     for v in (40, 120, 200):
         writer.write(image(v))
     writer.release()
-    clock = Clock()
+    clock = ManualClock(5_000_000)
     cam = open_camera(str(path), clock)
     assert isinstance(cam, OpenCvCapture)
     frames = []
@@ -55,7 +45,7 @@ def test_image_folder_in_name_order_with_stamps_from_names(tmp_path):
     cv2.imwrite(str(tmp_path / "later.jpg"), image(30))
     (tmp_path / "broken.png").write_bytes(b"not an image")
     (tmp_path / "notes.txt").write_text("ignored")
-    cam = open_camera(str(tmp_path), Clock(7))
+    cam = open_camera(str(tmp_path), ManualClock(7))
     assert isinstance(cam, ImageFolder)
     frames = []
     while (f := cam.latest()) is not None:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from drivers.faults import ByteFaults, FaultSpec, FaultyTransport
+from tests.link_fakes import ManualClock, Replay
 
 DATA = np.random.default_rng(3).integers(0, 256, 200_000, dtype=np.uint8).tobytes()
 
@@ -80,43 +81,14 @@ def test_bad_specs_are_refused(bad):
         FaultSpec(**bad)
 
 
-class Recorder:
-    description = "recorder"
-
-    def __init__(self):
-        self.written = b""
-        self.to_read = b""
-
-    def read(self, timeout_s):
-        data, self.to_read = self.to_read, b""
-        return data
-
-    def write(self, data):
-        self.written += data
-
-    def close(self):
-        pass
-
-
-class Clock:
-    def __init__(self):
-        self.t = 0
-
-    def now_us(self):
-        return self.t
-
-    def sleep_until_us(self, t):
-        self.t = max(self.t, t)
-
-
 def test_faulty_transport_delays_writes_until_the_clock_passes():
-    inner, clock = Recorder(), Clock()
+    inner, clock = Replay(), ManualClock()
     t = FaultyTransport(inner, FaultSpec(latency_s=0.5), clock, seed=0)
     t.write(b"hello")
     assert inner.written == b""
-    clock.t = 500_000
-    inner.to_read = b"in"
+    clock.t_us = 500_000
+    inner.feed(b"in")
     assert t.read(0) == b""  # incoming bytes are delayed too
     assert inner.written == b"hello"
-    clock.t = 1_000_000
+    clock.t_us = 1_000_000
     assert t.read(0) == b"in"

@@ -17,6 +17,7 @@ from agent.types import CameraFrame, ExplorationStatus, HeadState, Observation, 
 from drivers import mavlink_codec as mc
 from drivers.image_transfer import frame_messages
 from drivers.link import SIGNING_EPOCH_S, open_link
+from tests.link_fakes import ManualClock, Replay
 
 N_DEFAULT = 10_000
 N_SLOW = 1_000_000
@@ -24,35 +25,8 @@ KEY = bytes(range(100, 132))
 SIZES = [pytest.param(N_DEFAULT, id="1e4"), pytest.param(N_SLOW, id="1e6", marks=pytest.mark.slow)]
 
 
-class Replay:
-    description = "replay"
-
-    def __init__(self):
-        self.pending: list[bytes] = []
-
-    def read(self, timeout_s):
-        return self.pending.pop(0) if self.pending else b""
-
-    def write(self, data):
-        pass
-
-    def close(self):
-        pass
-
-
-class Clock:
-    def __init__(self):
-        self.t_us = 0
-
-    def now_us(self):
-        return self.t_us
-
-    def sleep_until_us(self, t):
-        self.t_us = max(self.t_us, t)
-
-
 def agent(signing_key=None, tmp_path=None):
-    replay, clock = Replay(), Clock()
+    replay, clock = Replay(step=1 << 20), ManualClock()
     key_path = None
     if signing_key is not None:
         key_path = tmp_path / "link.key"
@@ -65,7 +39,7 @@ def feed(link, replay, data: bytes, rng) -> list:
     got, i = [], 0
     while i < len(data):
         step = int(rng.integers(1, 512))
-        replay.pending.append(data[i:i + step])
+        replay.feed(data[i:i + step])
         i += step
         got += link.receive(0.0)
     return got
@@ -156,7 +130,7 @@ def test_bit_flipped_frames_are_rejected(n):
         framing = any(p // 8 in (1, 2) for p in positions)  # length or flags: another candidate
         before = link.health().messages_in
         # a trailing marker byte closes the frame, so an unknown-id mutation is decided now
-        replay.pending.append(bytes(frame) + b"\xfd")
+        replay.feed(bytes(frame) + b"\xfd")
         got = link.receive(0.0)
         link.endpoint.codec.decode(b"\x00" * 300)  # flush the marker and any partial candidate
         accepted = link.health().messages_in - before

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-import serial
 
 from agent.types import (
     CameraFrame,
@@ -25,21 +24,7 @@ from agent.types import (
 )
 from drivers.link import AgentLink, FirmwareLink, open_firmware_link, open_link
 from drivers.mavlink_codec import IdentificationReport, StatusReport
-from drivers.transport import CrossoverTransport, SerialTransport
-
-
-class ManualClock:
-    def __init__(self, start_us: int = 1_000_000):
-        self.t_us = start_us
-
-    def now_us(self) -> int:
-        return self.t_us
-
-    def sleep_until_us(self, stamp_us: int) -> None:
-        self.t_us = max(self.t_us, stamp_us)
-
-    def advance_s(self, dt_s: float) -> None:
-        self.t_us += int(dt_s * 1e6)
+from tests.link_fakes import LoopCable, ManualClock
 
 
 @dataclass
@@ -60,17 +45,9 @@ def _join_pty(clock: ManualClock) -> Pair:
     return Pair(agent, open_firmware_link(f"{agent.peer_path}:921600", clock), clock)
 
 
-def _loop_port(name: str) -> SerialTransport:
-    port = serial.serial_for_url("loop://", baudrate=921600, timeout=0, do_not_open=True)
-    port.buffer_size = 1 << 20  # room for a whole frame: both ends run in this one thread
-    port.open()
-    return SerialTransport(port, name)
-
-
 def _join_loop(clock: ManualClock) -> Pair:
-    a_to_r, r_to_a = _loop_port("loop://a"), _loop_port("loop://b")
-    agent = open_link(lambda: CrossoverTransport(rx=r_to_a, tx=a_to_r), clock)
-    return Pair(agent, open_firmware_link(lambda: CrossoverTransport(rx=a_to_r, tx=r_to_a), clock), clock)
+    cable = LoopCable()
+    return Pair(open_link(cable.agent_end, clock), open_firmware_link(cable.robot_end, clock), clock)
 
 
 def _join_udp(clock: ManualClock) -> Pair:
@@ -84,7 +61,7 @@ JOINS = {"pty": _join_pty, "loop": _join_loop, "udp": _join_udp}
 
 @pytest.fixture(params=sorted(JOINS))
 def pair(request):
-    p = JOINS[request.param](ManualClock())
+    p = JOINS[request.param](ManualClock(1_000_000))
     # first heartbeats both ways (over UDP the robot's tells the listening agent where it is)
     p.robot.receive(0.0)
     collect(p.agent, lambda got: p.agent.health().peer_alive)

@@ -5,36 +5,7 @@ from __future__ import annotations
 from agent.types import OdometrySample
 from drivers import mavlink_codec as mc
 from drivers.link import MAX_READ_BYTES, open_link
-
-
-class Replay:
-    description = "replay"
-
-    def __init__(self, data: bytes, step: int = 4096):
-        self.data, self.offset, self.step = data, 0, step
-        self.written = b""
-
-    def read(self, timeout_s):
-        chunk = self.data[self.offset:self.offset + self.step]
-        self.offset += len(chunk)
-        return chunk
-
-    def write(self, data):
-        self.written += data
-
-    def close(self):
-        pass
-
-
-class Clock:
-    def __init__(self):
-        self.t_us = 0
-
-    def now_us(self):
-        return self.t_us
-
-    def sleep_until_us(self, t):
-        self.t_us = max(self.t_us, t)
+from tests.link_fakes import ManualClock, Replay
 
 
 def odometry_stream(n: int) -> bytes:
@@ -46,7 +17,7 @@ def test_a_flood_larger_than_one_poll_loses_nothing():
     data = odometry_stream(12_000)
     assert len(data) > 2 * MAX_READ_BYTES
     replay = Replay(data)
-    link = open_link(lambda: replay, Clock())
+    link = open_link(lambda: replay, ManualClock())
     stamps, polls = [], 0
     while replay.offset < len(data) or polls == 0:
         got = link.receive(0.0)
@@ -58,12 +29,12 @@ def test_a_flood_larger_than_one_poll_loses_nothing():
 
 def test_only_heartbeats_keep_the_peer_alive():
     tx = mc.MavlinkCodec(1, 1)
-    clock = Clock()
+    clock = ManualClock()
     replay = Replay(odometry_stream(5))
     link = open_link(lambda: replay, clock)
     link.receive(0.0)
     assert not link.health().peer_alive and link.state == "peer-lost"
-    replay.data += tx.encode(tx.mav.heartbeat_encode(10, 0, 0, 0, 4))
+    replay.feed(tx.encode(tx.mav.heartbeat_encode(10, 0, 0, 0, 4)))
     link.receive(0.0)
     assert link.health().peer_alive
     clock.t_us += 3_000_001
@@ -71,7 +42,7 @@ def test_only_heartbeats_keep_the_peer_alive():
 
 
 def test_heartbeat_goes_out_at_once_and_then_every_second():
-    clock = Clock()
+    clock = ManualClock()
     replay = Replay(b"")
     link = open_link(lambda: replay, clock)
     rx = mc.MavlinkCodec(1, 1)

@@ -5,27 +5,11 @@ from __future__ import annotations
 import itertools
 import time
 
-import serial
-
 from agent.errors import EnvidError, LinkLost
 from agent.types import OdometrySample
 from drivers.link import open_firmware_link, open_link
-from drivers.transport import CrossoverTransport, SerialTransport
-
-
-class ManualClock:
-    def __init__(self):
-        self.t_us = 0
-
-    def now_us(self):
-        return self.t_us
-
-    def sleep_until_us(self, stamp_us):
-        self.t_us = max(self.t_us, stamp_us)
-
-
-def loop_port(name: str) -> SerialTransport:
-    return SerialTransport(serial.serial_for_url("loop://", baudrate=921600, timeout=0), name)
+from drivers.transport import CrossoverTransport
+from tests.link_fakes import ManualClock, loop_port
 
 
 class Unplug:

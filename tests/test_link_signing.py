@@ -3,28 +3,10 @@ and a forger's far-future frame does not silence the genuine robot."""
 
 from __future__ import annotations
 
-import serial
-
 from agent.types import OdometrySample
 from drivers import mavlink_codec as mc
 from drivers.link import open_firmware_link, open_link
-from drivers.transport import CrossoverTransport, SerialTransport
-
-
-class Clock:
-    def __init__(self):
-        self.t_us = 0
-
-    def now_us(self):
-        return self.t_us
-
-    def sleep_until_us(self, t):
-        self.t_us = max(self.t_us, t)
-
-
-def cable():
-    a, b = (SerialTransport(serial.serial_for_url("loop://", baudrate=921600, timeout=0), n) for n in "ab")
-    return (lambda: CrossoverTransport(rx=b, tx=a)), (lambda: CrossoverTransport(rx=a, tx=b)), b
+from tests.link_fakes import LoopCable, ManualClock
 
 
 def key_file(tmp_path, name, key: bytes):
@@ -37,10 +19,9 @@ def test_signed_pair_talks_and_strangers_are_rejected(tmp_path):
     key = key_file(tmp_path, "good.key", bytes(range(32)))
     wrong = key_file(tmp_path, "wrong.key", bytes(32))
     for robot_key, heard, hears_agent in ((key, True, True), (None, False, True), (wrong, False, False)):
-        agent_end, robot_end, _ = cable()
-        clock = Clock()
-        agent = open_link(agent_end, clock, signing_key=key)
-        robot = open_firmware_link(robot_end, clock, signing_key=robot_key)
+        cable, clock = LoopCable(), ManualClock()
+        agent = open_link(cable.agent_end, clock, signing_key=key)
+        robot = open_firmware_link(cable.robot_end, clock, signing_key=robot_key)
         robot.send_odometry(OdometrySample(5, 1.0, 2.0, 0.0))
         got = agent.receive(0.05)
         assert bool(got) == heard and agent.health().peer_alive == heard
@@ -53,14 +34,13 @@ def test_signed_pair_talks_and_strangers_are_rejected(tmp_path):
 
 def test_far_future_forgery_on_the_wire_does_not_lock_out_the_robot(tmp_path):
     key = key_file(tmp_path, "good.key", bytes(range(32)))
-    agent_end, robot_end, to_agent = cable()
-    clock = Clock()
-    agent = open_link(agent_end, clock, signing_key=key)
-    robot = open_firmware_link(robot_end, clock, signing_key=key)
+    cable, clock = LoopCable(), ManualClock()
+    agent = open_link(cable.agent_end, clock, signing_key=key)
+    robot = open_firmware_link(cable.robot_end, clock, signing_key=key)
     robot.send_odometry(OdometrySample(1, 0.0, 0.0, 0.0))
     assert [m.stamp_us for m in agent.receive(0.05)] == [1]
     forger = mc.MavlinkCodec(1, 1, mc.SigningConfig(bytes(32), initial_timestamp=2**47))
-    to_agent.write(forger.encode(mc.encode_odometry(forger.mav, OdometrySample(666, 0.0, 0.0, 0.0))))
+    cable.to_agent.write(forger.encode(mc.encode_odometry(forger.mav, OdometrySample(666, 0.0, 0.0, 0.0))))
     assert agent.receive(0.05) == []
     robot.send_odometry(OdometrySample(2, 0.0, 0.0, 0.0))
     assert [m.stamp_us for m in agent.receive(0.05)] == [2]
