@@ -227,13 +227,20 @@ class MavlinkCodec:
 # ---------------------------------------------------------------- geometry on the wire
 
 def _quaternion_from_yaw_pitch(yaw_rad: float, pitch_rad: float) -> list[float]:
-    """[w, x, y, z] of the Z-Y rotation (roll 0), as MAVLink quaternions are ordered."""
+    """[w, x, y, z] of the Z-Y rotation (roll 0), as MAVLink quaternions are ordered.
+
+    Non-finite angles give a NaN quaternion, MAVLink's "invalid", which receivers drop."""
+    if not _finite(yaw_rad, pitch_rad):
+        return [math.nan] * 4
     cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
     cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
     return [cp * cy, -sp * sy, sp * cy, cp * sy]
 
 
 def _yaw_pitch_from_quaternion(q: list[float]) -> tuple[float, float]:
+    """(yaw, pitch) in rad; NaN for a quaternion that is not finite."""
+    if not _finite(*q):
+        return math.nan, math.nan
     w, x, y, z = q
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))

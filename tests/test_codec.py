@@ -205,3 +205,18 @@ def test_replayed_signed_frame_rejected():
 def test_signing_key_must_be_32_bytes():
     with pytest.raises(ValueError, match="32 bytes"):
         mc.SigningConfig(b"short")
+
+
+def test_non_finite_robot_values_are_dropped_and_counted_by_the_link():
+    from drivers.link import open_link
+    from tests.link_fakes import ManualClock, Replay
+
+    tx = robot_codec()
+    data = b"".join(tx.encode(m) for m in (
+        mc.encode_odometry(tx.mav, OdometrySample(1, math.nan, 0.0, 0.0)),
+        mc.encode_head(tx.mav, HeadState(2000, math.inf, 0.0)),
+        mc.encode_odometry(tx.mav, OdometrySample(3, 1.0, 0.0, 0.0)),
+    ))
+    link = open_link(lambda: Replay(data), ManualClock())
+    assert [m.stamp_us for m in link.receive(0.0)] == [3]
+    assert link.counters.malformed == 2

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers import mavlink_codec as mc
 from drivers.image_transfer import CHUNK_BYTES, FrameReassembler, TransferLimits, frame_messages
@@ -105,3 +107,14 @@ def test_inconsistent_handshakes_are_rejected():
 def test_a_frame_too_large_for_the_sequence_field_is_refused():
     with pytest.raises(ValueError, match="packets"):
         frame_messages(mc.MavlinkCodec(1, 1).mav, bytes(CHUNK_BYTES * 0x10000), 0, 0)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(n=st.integers(1, 4000), seed=st.integers(0, 2**31 - 1))
+def test_any_size_in_any_chunk_order_comes_back_whole(n, seed):
+    data, msgs = make(n, seed=seed)
+    rng = np.random.default_rng(seed)
+    chunks = [msgs[2 + i] for i in rng.permutation(len(msgs) - 2)]
+    r = FrameReassembler()
+    frames = [f for m in msgs[:2] + chunks if (f := r.accept(m, 0)) is not None]
+    assert [f.encoded for f in frames] == [data]
