@@ -127,7 +127,9 @@ def test_bit_flipped_frames_are_rejected(n):
         positions = rng.choice(len(frame) * 8, size=int(rng.integers(1, 3)), replace=False)
         for p in positions:
             frame[p // 8] ^= 1 << (p % 8)
-        framing = any(p // 8 in (1, 2) for p in positions)  # length or flags: another candidate
+        # a flip in the length, flags or message id makes another candidate (other bytes, other
+        # CRC extra), which a 16-bit CRC only catches with probability 1 - 2⁻¹⁶
+        framing = any(p // 8 in (1, 2, 7, 8, 9) for p in positions)
         before = link.health().messages_in
         # a trailing marker byte closes the frame, so an unknown-id mutation is decided now
         replay.feed(bytes(frame) + b"\xfd")
@@ -139,7 +141,7 @@ def test_bit_flipped_frames_are_rejected(n):
             accepted_framing_flips += accepted
         else:
             accepted_payload_flips += accepted
-    # CRC-16 detects every 1- and 2-bit error of a frame of fixed length
+    # CRC-16 (x25) detects every 1- and 2-bit error of a frame of fixed length and type
     assert accepted_payload_flips == 0
     assert accepted_framing_flips <= max(1, n // 2000)
 

@@ -197,3 +197,39 @@ def test_garbage_and_unknown_ids_are_counted_and_skipped(pair):
     health = pair.agent.health()
     assert health.unknown_ids == 6
     assert health.bad_crc >= 1
+
+
+def test_the_emulator_as_the_robot(pair):
+    """The software robot on the robot's end of each transport: its stream arrives typed and
+    at its rates, and it hears the agent's identification."""
+    from agent.robot_profile import load_robot_profile
+    from agent.world import load_world
+    from drivers.emulator.runner import Emulator
+    from drivers.emulator.scenario import EmulatorConfig
+    from tests.conftest import REPO
+
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_a.yaml")
+    emu = Emulator(world, load_robot_profile(world.robot), EmulatorConfig(seed=3), pair.robot, pair.clock)
+    start_us = pair.clock.now_us()
+    got: list = []
+    for k in range(1, 51):  # one second in 20 ms slices, the agent reading in between
+        emu.step(start_us + k * 20_000)
+        got += pair.agent.receive(0.0)
+    got += collect(pair.agent, lambda g: False, limit_s=0.2)
+    odometry = _of(OdometrySample, got)
+    assert len(odometry) == 51  # t = 0 .. 1 s at 50 Hz
+    assert set(np.diff([o.stamp_us for o in odometry])) == {20_000}
+    assert len(_of(HeadState, got)) == 51
+    frames = _of(CameraFrame, got)
+    assert 24 <= len(frames) <= 26  # 25 Hz
+    import cv2
+
+    assert cv2.imdecode(np.frombuffer(frames[-1].encoded, np.uint8), cv2.IMREAD_COLOR).shape[:2] == (144, 176)
+    assert _of(ExplorationStatus, got) and pair.agent.health().bad_crc == 0
+    estimate = EnvEstimate("identified", 1, "aibo-place-a", 0.9, 0.01, 2, "aibo-place-b", 0.5, 4, 4, "ok")
+    pair.agent.send_estimate(estimate, stamp_us=pair.clock.now_us(), n_mapped=4, db_revision=1)
+    end = time.monotonic() + 2.0
+    while not emu.agent_log.identifications and time.monotonic() < end:
+        emu.step(pair.clock.now_us() + 20_000)
+    (report,) = emu.agent_log.identifications
+    assert (report.state, report.env_id, report.env_name) == ("identified", 1, "aibo-place-a")
