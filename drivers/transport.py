@@ -123,8 +123,8 @@ class UdpTransport:
     """
 
     def __init__(self, host: str, port: int, listen: bool):
-        kind = "udpin" if listen else "udpout"
-        self.description = f"{kind}:{host}:{port}"
+        self.listen = listen
+        self.description = f"{'udpin' if listen else 'udpout'}:{host}:{port}"
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             if listen:
@@ -147,7 +147,7 @@ class UdpTransport:
             return b""
         except OSError as exc:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
-        if self.description.startswith("udpin"):
+        if self.listen:
             self.peer = sender
         return data
 
