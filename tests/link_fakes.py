@@ -21,15 +21,16 @@ class Replay:
     description = "replay"
 
     def __init__(self, data: bytes = b"", step: int = 4096):
-        self.data, self.offset, self.step = data, 0, step
+        self.unread = bytearray(data)  # deleting from the front of a bytearray is cheap
+        self.step = step
         self.written = b""
 
     def feed(self, data: bytes) -> None:
-        self.data += data
+        self.unread += data
 
     def read(self, timeout_s: float) -> bytes:
-        chunk = self.data[self.offset:self.offset + self.step]
-        self.offset += len(chunk)
+        chunk = bytes(self.unread[:self.step])
+        del self.unread[:self.step]
         return chunk
 
     def write(self, data: bytes) -> None:

@@ -19,7 +19,7 @@ def test_a_flood_larger_than_one_poll_loses_nothing():
     replay = Replay(data)
     link = open_link(lambda: replay, ManualClock())
     stamps, polls = [], 0
-    while replay.offset < len(data) or polls == 0:
+    while replay.unread or polls == 0:
         got = link.receive(0.0)
         polls += 1
         stamps += [m.stamp_us for m in got]
