@@ -2,8 +2,10 @@
 
 decode_msgs_per_s: mixed robot messages (odometry, head, observations, heartbeats) through
     AgentLink.receive (framing, CRC, typed translation), fed in 4 KiB reads.
-image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene) sent by image
-    transfer over a real pty whose writer is paced at 921600 baud, reassembled by the agent.
+image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene of ≈ 2.6 kB, a
+    little larger than the emulator's renders) sent by image transfer over a real pty whose
+    writer is paced at 921600 baud, reassembled by the agent. The line, not the code, is the
+    limit: ≈ 92 kB/s over ≈ 3 kB of MAVLink per frame.
 """
 
 from __future__ import annotations
