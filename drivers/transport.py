@@ -14,6 +14,7 @@ import select
 import socket
 import time
 import tty
+from collections.abc import Callable
 from typing import Protocol
 
 import serial
@@ -25,6 +26,35 @@ READ_CHUNK = 65536
 #: How long a write may wait for a full output buffer (a peer that does not read) before the
 #: rest is dropped, as bytes on a serial line are lost when nobody listens: the loop never stalls.
 WRITE_WAIT_S = 0.25
+#: Without a descriptor to poll, how long writes are dropped unwaited after a stall.
+STALL_MEMORY_S = 1.0
+
+
+class StallMemory:
+    """After a write waited WRITE_WAIT_S in vain, later writes are dropped without waiting until
+    the output is writable again. A peer that is gone costs one stall, not one per message,
+    while a slow reader that is there keeps its back-pressure (a simulated-time emulator runs
+    exactly as fast as its reader takes the bytes)."""
+
+    def __init__(self, fileno: Callable[[], int] | None):
+        self._fileno = fileno
+        self._since: float | None = None
+
+    def stalled(self) -> bool:
+        """True while the peer still does not read: drop this write at once."""
+        if self._since is None:
+            return False
+        if self._fileno is not None:
+            _, ready, _ = select.select([], [self._fileno()], [], 0)
+            still = not ready
+        else:
+            still = time.monotonic() - self._since < STALL_MEMORY_S
+        if not still:
+            self._since = None
+        return still
+
+    def timed_out(self) -> None:
+        self._since = time.monotonic()
 
 
 class Transport(Protocol):
@@ -45,6 +75,11 @@ class SerialTransport:
         self.port.write_timeout = WRITE_WAIT_S
         self.description = description
         self.dropped_bytes = 0
+        try:
+            port.fileno()
+            self._stall = StallMemory(port.fileno)
+        except (AttributeError, NotImplementedError, OSError, serial.SerialException):
+            self._stall = StallMemory(None)  # URL handlers (loop://, socket://) have no descriptor
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -58,11 +93,15 @@ class SerialTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
+        if self._stall.stalled():
+            self.dropped_bytes += len(data)
+            return
         try:
             self.port.write(data)
         except (serial.SerialTimeoutException, queue.Full):
             # queue.Full: pyserial's loop:// buffer overflowed, its way of timing out
             self.dropped_bytes += len(data)
+            self._stall.timed_out()
         except (serial.SerialException, OSError) as exc:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
 
@@ -85,6 +124,7 @@ class PtyTransport:
         self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
+        self._stall = StallMemory(lambda: self.master_fd)
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -96,6 +136,9 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
+        if self._stall.stalled():
+            self.dropped_bytes += len(data)
+            return
         view = memoryview(data)
         deadline = time.monotonic() + WRITE_WAIT_S
         try:
@@ -104,6 +147,7 @@ class PtyTransport:
                 _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
                 if not ready:
                     self.dropped_bytes += len(view)
+                    self._stall.timed_out()
                     return
                 with contextlib.suppress(BlockingIOError):
                     view = view[os.write(self.master_fd, view):]
@@ -174,6 +218,7 @@ class TcpTransport:
         self.server: socket.socket | None = None
         self.sock: socket.socket | None = None
         self.dropped_bytes = 0
+        self._stall = StallMemory(lambda: self.sock.fileno())
         try:
             if listen:
                 self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -222,13 +267,15 @@ class TcpTransport:
         return data or self._drop("peer closed the connection")
 
     def write(self, data: bytes) -> None:
-        if self.sock is None:
+        if self.sock is None or self._stall.stalled():
+            self.dropped_bytes += len(data)
             return
         try:
             self.sock.settimeout(WRITE_WAIT_S)
             self.sock.sendall(data)
         except TimeoutError:
             self.dropped_bytes += len(data)  # a peer that does not read: see WRITE_WAIT_S
+            self._stall.timed_out()
         except OSError as exc:
             self._drop(f"write failed: {exc}")
         finally:
