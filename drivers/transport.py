@@ -39,6 +39,7 @@ class StallMemory:
     def __init__(self, fileno: Callable[[], int] | None):
         self._fileno = fileno
         self._since: float | None = None
+        self.count = 0  # writes that waited WRITE_WAIT_S in vain
 
     def stalled(self) -> bool:
         """True while the peer still does not read: drop this write at once."""
@@ -55,6 +56,7 @@ class StallMemory:
 
     def timed_out(self) -> None:
         self._since = time.monotonic()
+        self.count += 1
 
 
 class Transport(Protocol):
@@ -77,9 +79,9 @@ class SerialTransport:
         self.dropped_bytes = 0
         try:
             port.fileno()
-            self._stall = StallMemory(port.fileno)
+            self.stall = StallMemory(port.fileno)
         except (AttributeError, NotImplementedError, OSError, serial.SerialException):
-            self._stall = StallMemory(None)  # URL handlers (loop://, socket://) have no descriptor
+            self.stall = StallMemory(None)  # URL handlers (loop://, socket://) have no descriptor
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -93,7 +95,7 @@ class SerialTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
-        if self._stall.stalled():
+        if self.stall.stalled():
             self.dropped_bytes += len(data)
             return
         try:
@@ -101,7 +103,7 @@ class SerialTransport:
         except (serial.SerialTimeoutException, queue.Full):
             # queue.Full: pyserial's loop:// buffer overflowed, its way of timing out
             self.dropped_bytes += len(data)
-            self._stall.timed_out()
+            self.stall.timed_out()
         except (serial.SerialException, OSError) as exc:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
 
@@ -124,7 +126,7 @@ class PtyTransport:
         self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
-        self._stall = StallMemory(lambda: self.master_fd)
+        self.stall = StallMemory(lambda: self.master_fd)
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -136,7 +138,7 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
-        if self._stall.stalled():
+        if self.stall.stalled():
             self.dropped_bytes += len(data)
             return
         view = memoryview(data)
@@ -147,7 +149,7 @@ class PtyTransport:
                 _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
                 if not ready:
                     self.dropped_bytes += len(view)
-                    self._stall.timed_out()
+                    self.stall.timed_out()
                     return
                 with contextlib.suppress(BlockingIOError):
                     view = view[os.write(self.master_fd, view):]
@@ -218,7 +220,7 @@ class TcpTransport:
         self.server: socket.socket | None = None
         self.sock: socket.socket | None = None
         self.dropped_bytes = 0
-        self._stall = StallMemory(lambda: self.sock.fileno())
+        self.stall = StallMemory(lambda: self.sock.fileno())
         try:
             if listen:
                 self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -267,7 +269,7 @@ class TcpTransport:
         return data or self._drop("peer closed the connection")
 
     def write(self, data: bytes) -> None:
-        if self.sock is None or self._stall.stalled():
+        if self.sock is None or self.stall.stalled():
             self.dropped_bytes += len(data)
             return
         try:
@@ -275,7 +277,7 @@ class TcpTransport:
             self.sock.sendall(data)
         except TimeoutError:
             self.dropped_bytes += len(data)  # a peer that does not read: see WRITE_WAIT_S
-            self._stall.timed_out()
+            self.stall.timed_out()
         except OSError as exc:
             self._drop(f"write failed: {exc}")
         finally:

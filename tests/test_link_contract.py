@@ -68,9 +68,11 @@ def pair(request):
     p.clock.advance_s(1.0)
     p.agent.receive(0.0)
     p.robot.receive(0.0)  # both ends' next heartbeats are now due one second from here
-    collect(p.agent, lambda got: False, limit_s=0.1)
-    collect(p.robot, lambda got: False, limit_s=0.1)
-    collect(p.robot, lambda got: p.robot.health().peer_alive)
+    # wait for both heartbeats of each end (over UDP the agent's first went nowhere); a loaded
+    # machine may hand pty bytes over late, so wait for counts, not for a time
+    collect(p.agent, lambda got: p.agent.health().messages_in >= 2)
+    robot_expects = 1 if request.param == "udp" else 2
+    collect(p.robot, lambda got: p.robot.health().messages_in >= robot_expects)
     assert p.agent.health().peer_alive and p.robot.health().peer_alive
     yield p
     p.robot.close()
@@ -139,12 +141,13 @@ def test_estimate_and_status_reach_the_robot(pair):
 def test_heartbeats_once_per_second_and_peer_lost_after_three(pair):
     for _ in range(5):  # the robot's last heartbeat goes out at the last step
         pair.clock.advance_s(1.0)
+        heard = pair.agent.health().messages_in
         pair.robot.receive(0.0)
-        collect(pair.agent, lambda g: False, limit_s=0.03)
+        collect(pair.agent, lambda g, heard=heard: pair.agent.health().messages_in > heard)
     assert pair.agent.health().peer_alive
     before = pair.agent.health().messages_in
     pair.clock.advance_s(2.9)
-    collect(pair.agent, lambda g: False, limit_s=0.05)
+    pair.agent.receive(0.0)
     assert pair.agent.health().peer_alive and pair.agent.state == "alive"
     pair.clock.advance_s(0.2)
     pair.agent.receive(0.0)
@@ -161,7 +164,8 @@ def test_heartbeat_rate_is_one_hertz(pair):
     for _ in range(40):  # 4 s in 0.1 s steps
         pair.clock.advance_s(0.1)
         pair.robot.receive(0.0)
-    collect(pair.agent, lambda g: pair.agent.health().messages_in - start >= 4, limit_s=1.0)
+    collect(pair.agent, lambda g: pair.agent.health().messages_in - start >= 4)
+    collect(pair.agent, lambda g: False, limit_s=0.05)  # and nothing more
     assert pair.agent.health().messages_in - start == 4
 
 
@@ -215,7 +219,9 @@ def test_the_emulator_as_the_robot(pair):
     for k in range(1, 51):  # one second in 20 ms slices, the agent reading in between
         emu.step(start_us + k * 20_000)
         got += pair.agent.receive(0.0)
-    got += collect(pair.agent, lambda g: False, limit_s=0.2)
+    got += collect(pair.agent, lambda g: len(_of(OdometrySample, got + g)) >= 51
+                   and len(_of(CameraFrame, got + g)) >= 24)
+    got += collect(pair.agent, lambda g: False, limit_s=0.05)
     odometry = _of(OdometrySample, got)
     assert len(odometry) == 51  # t = 0 .. 1 s at 50 Hz
     assert set(np.diff([o.stamp_us for o in odometry])) == {20_000}
