@@ -92,6 +92,7 @@ class AgentLoop:
         self.events = LoopEvents()
         self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
+        self.auto_learn = True  # store a new place when exploration ends (paper §3)
         self._learned_this_map = False
         self._next_publish_us = 0
         self._peer_alive: bool | None = None
@@ -127,9 +128,8 @@ class AgentLoop:
             if frame is not None:
                 messages.append(frame)
         result = self.pipeline.step(messages, now)
-        if (result.exploration_finished and not self._learned_this_map
-                and result.estimate.state != "identified"
-                and len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks):
+        if (self.auto_learn and result.exploration_finished and not self._learned_this_map
+                and self._is_new_place(result.estimate)):
             self.learn(self.pending_name)
             result = self.pipeline.step([], now)
         if result.decision_changed:
@@ -142,6 +142,12 @@ class AgentLoop:
         self.stats.add((self.stopwatch() - started) * 1e3)
         if self.notify and self.stats.ticks % max(int(self.config.loop.rate_hz), 1) == 0:
             self.notify("WATCHDOG=1")
+
+    def _is_new_place(self, estimate: EnvEstimate) -> bool:
+        """Paper §3: exploration done and no stored map fits. An AMBIGUOUS fit (several stored maps
+        fit equally well) is a known place not yet told apart, never a new one."""
+        enough = len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks
+        return enough and estimate.reason in ("poor-fit", "too-few-landmarks", "empty-database")
 
     def _receive(self) -> list:
         try:

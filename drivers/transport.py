@@ -138,6 +138,10 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
+        """Write, waiting up to WRITE_WAIT_S for a slow reader; bytes nobody drains are dropped
+        (a serial line sends whether or not anyone listens). After one such wait, writes drop at
+        once until the reader drains the pty again (StallMemory), so a robot with nobody
+        listening runs on."""
         if self.stall.stalled():
             self.dropped_bytes += len(data)
             return
