@@ -14,16 +14,49 @@ import select
 import socket
 import time
 import tty
+from collections.abc import Callable
 from typing import Protocol
 
 import serial
 
 from agent.errors import EnvidError, LinkLost
+from agent.ports import Clock
 
 READ_CHUNK = 65536
 #: How long a write may wait for a full output buffer (a peer that does not read) before the
 #: rest is dropped, as bytes on a serial line are lost when nobody listens: the loop never stalls.
 WRITE_WAIT_S = 0.25
+#: Without a descriptor to poll, how long writes are dropped unwaited after a stall.
+STALL_MEMORY_S = 1.0
+
+
+class StallMemory:
+    """After a write waited WRITE_WAIT_S in vain, later writes are dropped without waiting until
+    the output is writable again. A peer that is gone costs one stall, not one per message,
+    while a slow reader that is there keeps its back-pressure (a simulated-time emulator runs
+    exactly as fast as its reader takes the bytes)."""
+
+    def __init__(self, fileno: Callable[[], int] | None):
+        self._fileno = fileno
+        self._since: float | None = None
+        self.count = 0  # writes that waited WRITE_WAIT_S in vain
+
+    def stalled(self) -> bool:
+        """True while the peer still does not read: drop this write at once."""
+        if self._since is None:
+            return False
+        if self._fileno is not None:
+            _, ready, _ = select.select([], [self._fileno()], [], 0)
+            still = not ready
+        else:
+            still = time.monotonic() - self._since < STALL_MEMORY_S
+        if not still:
+            self._since = None
+        return still
+
+    def timed_out(self) -> None:
+        self._since = time.monotonic()
+        self.count += 1
 
 
 class Transport(Protocol):
@@ -44,6 +77,11 @@ class SerialTransport:
         self.port.write_timeout = WRITE_WAIT_S
         self.description = description
         self.dropped_bytes = 0
+        try:
+            port.fileno()
+            self.stall = StallMemory(port.fileno)
+        except (AttributeError, NotImplementedError, OSError, serial.SerialException):
+            self.stall = StallMemory(None)  # URL handlers (loop://, socket://) have no descriptor
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -57,11 +95,15 @@ class SerialTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
+        if self.stall.stalled():
+            self.dropped_bytes += len(data)
+            return
         try:
             self.port.write(data)
         except (serial.SerialTimeoutException, queue.Full):
             # queue.Full: pyserial's loop:// buffer overflowed, its way of timing out
             self.dropped_bytes += len(data)
+            self.stall.timed_out()
         except (serial.SerialException, OSError) as exc:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
 
@@ -84,7 +126,7 @@ class PtyTransport:
         self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
-        self._stalled = False
+        self.stall = StallMemory(lambda: self.master_fd)
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -98,16 +140,20 @@ class PtyTransport:
     def write(self, data: bytes) -> None:
         """Write, waiting up to WRITE_WAIT_S for a slow reader; bytes nobody drains are dropped
         (a serial line sends whether or not anyone listens). After one such wait, writes drop at
-        once until the reader drains the pty again, so a robot with nobody listening runs on."""
+        once until the reader drains the pty again (StallMemory), so a robot with nobody
+        listening runs on."""
+        if self.stall.stalled():
+            self.dropped_bytes += len(data)
+            return
         view = memoryview(data)
-        deadline = time.monotonic() + (0.0 if self._stalled else WRITE_WAIT_S)
+        deadline = time.monotonic() + WRITE_WAIT_S
         try:
             while view:
                 left_s = deadline - time.monotonic()
                 _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
-                self._stalled = not ready
                 if not ready:
                     self.dropped_bytes += len(view)
+                    self.stall.timed_out()
                     return
                 with contextlib.suppress(BlockingIOError):
                     view = view[os.write(self.master_fd, view):]
@@ -127,8 +173,8 @@ class UdpTransport:
     """
 
     def __init__(self, host: str, port: int, listen: bool):
-        kind = "udpin" if listen else "udpout"
-        self.description = f"{kind}:{host}:{port}"
+        self.listen = listen
+        self.description = f"{'udpin' if listen else 'udpout'}:{host}:{port}"
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             if listen:
@@ -151,7 +197,7 @@ class UdpTransport:
             return b""
         except OSError as exc:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
-        if self.description.startswith("udpin"):
+        if self.listen:
             self.peer = sender
         return data
 
@@ -178,6 +224,7 @@ class TcpTransport:
         self.server: socket.socket | None = None
         self.sock: socket.socket | None = None
         self.dropped_bytes = 0
+        self.stall = StallMemory(lambda: self.sock.fileno())
         try:
             if listen:
                 self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -226,13 +273,15 @@ class TcpTransport:
         return data or self._drop("peer closed the connection")
 
     def write(self, data: bytes) -> None:
-        if self.sock is None:
+        if self.sock is None or self.stall.stalled():
+            self.dropped_bytes += len(data)
             return
         try:
             self.sock.settimeout(WRITE_WAIT_S)
             self.sock.sendall(data)
         except TimeoutError:
             self.dropped_bytes += len(data)  # a peer that does not read: see WRITE_WAIT_S
+            self.stall.timed_out()
         except OSError as exc:
             self._drop(f"write failed: {exc}")
         finally:
@@ -266,3 +315,34 @@ class CrossoverTransport:
     def close(self) -> None:
         self.rx.close()
         self.tx.close()
+
+
+class PacedTransport:
+    """Writes no faster than a serial line of `baud` carries them (10 bits per byte, 8N1).
+
+    A write blocks, on the injected clock, until the line would have sent the bytes: the
+    back-pressure of a real UART, for running a pty or socket at a serial link's speed.
+    """
+
+    def __init__(self, inner: Transport, baud: int, clock: Clock):
+        self.inner = inner
+        self.baud = baud
+        self.clock = clock
+        self.description = f"{inner.description} paced at {baud} baud"
+        self._line_free_us = clock.now_us()
+
+    @property
+    def peer_path(self) -> str | None:
+        return getattr(self.inner, "peer_path", None)
+
+    def read(self, timeout_s: float) -> bytes:
+        return self.inner.read(timeout_s)
+
+    def write(self, data: bytes) -> None:
+        start_us = max(self._line_free_us, self.clock.now_us())
+        self._line_free_us = start_us + len(data) * 10 * 1_000_000 // self.baud
+        self.inner.write(data)
+        self.clock.sleep_until_us(self._line_free_us)
+
+    def close(self) -> None:
+        self.inner.close()
