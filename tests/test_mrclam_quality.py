@@ -48,3 +48,16 @@ def test_dataset6_run_is_identified_within_two_minutes(shared_data) -> None:
     assert answers[-1][0] == pytest.approx(120.0, abs=0.1)
     assert [e.env_name for _, e in answers if e.state == "identified"][-1:] == ["truth-d6"]
     assert all(e.env_name in (None, "truth-d6") for _, e in answers)
+
+
+def test_dataset1_run_is_identified_within_two_minutes_despite_its_swapped_survey(shared_data) -> None:
+    """The trimmed score leaves the two misplaced landmarks out, names them, and finds the survey."""
+    d6, _, learned = build(shared_data / "mrclam" / "Dataset6", 3, 4.0)
+    d1 = mrclam.read_dataset(shared_data / "mrclam" / "Dataset1")
+    index = MapIndex.from_maps([(1, d1.truth_map("truth-d1")), (2, d6.truth_map("truth-d6")),
+                                (3, learned[-1][1].with_name("d6-r3"))])
+    _, _, checkpoints = build(shared_data / "mrclam" / "Dataset1", 2, 2.0)
+    answers = [identify(current, index) for _, current in checkpoints]
+    assert answers[-1].state == "identified" and answers[-1].env_name == "truth-d1"
+    assert set(answers[-1].ranking[0].outliers) <= {"18", "61"} and answers[-1].ranking[0].outliers
+    assert all(e.env_name in (None, "truth-d1") for e in answers)
