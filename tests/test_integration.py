@@ -105,11 +105,15 @@ def test_console_session_over_a_pty(tmp_path):
         fd = state["fd"]
         while select.select([fd], [], [], 0)[0]:
             state["buffer"] += os.read(fd, 4096)
-        if script and t_s > 2.0 * (10 - len(script)):
+        # The script starts once the place is identified, then one line every half second.
+        if loop.estimate.state == "identified" and "start" not in state:
+            state["start"] = t_s
+        if script and "start" in state and t_s - state["start"] > 0.5 * (9 - len(script)):
             os.write(fd, script.pop(0))
 
-    run = run_pair("sdr4x_d", tmp_path / "envs.db", seed=8, duration_s=24.0, mode="observations",
+    run = run_pair("sdr4x_d", tmp_path / "envs.db", seed=8, duration_s=40.0, mode="observations",
                    before_tick=console)
+    assert not script, "the place was not identified in time to run the whole script"
     replies = state["buffer"].decode().split("\r\n")
     state["port"].close()
     os.close(state["fd"])
