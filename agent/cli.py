@@ -24,6 +24,7 @@ COMMANDS = (
     "agent.commands.replay",
     "agent.commands.demo",
     "agent.commands.detect",
+    "agent.commands.eval",
 )
 
 

@@ -68,6 +68,10 @@ class LandmarkMap:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def __reduce__(self):
+        # Pickled through the constructor (read-only metadata views cannot be pickled themselves).
+        return (LandmarkMap, (self.ids, self.means_m, self.covs_m2, self.name, dict(self.metadata)))
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, LandmarkMap):
             return NotImplemented

@@ -139,8 +139,8 @@ def map_figure(current: LandmarkMap, title: str, reference: LandmarkMap | None =
 
 def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: str, y_label: str,
                   threshold: float | None = None, log_y: bool = True,
-                  size: tuple[int, int] = (720, 420)) -> np.ndarray:
-    """One curve per entry of `series` (NaN: no value at that time) against `times_s`."""
+                  size: tuple[int, int] = (720, 420), x_label: str = "time [s]") -> np.ndarray:
+    """One curve per entry of `series` (NaN: no value at that x) against `times_s`."""
     times_s = np.asarray(times_s, float)
     values = np.concatenate([np.asarray(v, float) for v in series.values()]) if series else np.zeros(0)
     finite = values[np.isfinite(values) & ((values > 0) if log_y else True)]
@@ -156,7 +156,7 @@ def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: 
         x_range = (x_range[0], x_range[0] + 1.0)
     axes = _Axes(size, x_range, y_range, log_y=log_y)
     image = np.full((size[1], size[0], 3), 255, np.uint8)
-    axes.frame(image, title, "time [s]", y_label)
+    axes.frame(image, title, x_label, y_label)
     if threshold is not None:
         v = axes.px(np.array(x_range), np.array([threshold, threshold]))
         cv2.line(image, tuple(int(c) for c in v[0]), tuple(int(c) for c in v[1]), (0, 0, 0), 1, cv2.LINE_4)

@@ -1,0 +1,210 @@
+"""`envid eval SUITE`: the agent against the emulator over a suite of worlds and seeds.
+
+Every visit runs in one process on simulated time (agent.simulated_run); visits are spread over
+`--jobs` processes. The stored maps are the worlds' true layouts with a stated covariance
+(`--db-from truth`), or maps the agent learned on a first emulated visit of each world
+(`--db-from learned`, as in the paper's AIBO experiment). With `--holdout`, each world is also
+visited with its own map removed from the database, where the right answer is `unknown`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from agent.agent_config import load_agent_config
+from agent.envdb import EnvDatabase
+from agent.evaluation import RunScore, suite_worlds, summary
+from agent.identify import METHODS
+from agent.landmark_map import LandmarkMap
+from agent.plots import series_figure
+from agent.robot_profile import load_robot_profile
+from agent.world import World
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate identification against the emulator", description=__doc__)
+    p.add_argument("suite", metavar="SUITE", help="paper-aibo, paper-sdr4x, random, or a folder of world files")
+    p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
+    p.add_argument("--seeds", type=int, default=3, metavar="K", help="visits per world (default 3)")
+    p.add_argument("--holdout", action="store_true",
+                   help="also visit each world with its own map removed (the right answer is unknown)")
+    p.add_argument("--method", choices=METHODS, help="matching method (default from the config)")
+    p.add_argument("--db-from", choices=("truth", "learned"), default="truth",
+                   help="stored maps: the true layouts (sigma 0.05 m) or maps learned on a first visit")
+    p.add_argument("--mode", choices=("observations", "frames"), default="observations",
+                   help="the emulator's smart camera (default, fast) or rendered camera frames")
+    p.add_argument("--duration-s", type=float, default=30.0, help="simulated seconds per visit (default 30)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    p.add_argument("--config", help="agent config (default configs/agent.yaml)")
+    p.add_argument("--out", default="envid-eval", metavar="DIR", help="folder for the plots (default envid-eval)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.set_defaults(run=run)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One visit: world index, seed, whether its own map is held out, and where the maps are."""
+
+    world: int
+    seed: int
+    holdout: bool
+    keep_timeline: bool
+
+
+def run(args: argparse.Namespace) -> int:
+    worlds = suite_worlds(args.suite, args.worlds)
+    config = load_agent_config(args.config)
+    if args.method:
+        config = replace(config, identify=replace(config.identify, method=args.method))
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        stored = learned_maps(worlds, args, config) if args.db_from == "learned" else \
+            [w.as_map(0.05) for w in worlds]
+        jobs = [Job(i, s, False, s == 0) for i in range(len(worlds)) for s in range(args.seeds)]
+        if args.holdout:
+            jobs += [Job(i, s, True, False) for i in range(len(worlds)) for s in range(args.seeds)]
+        context = (worlds, stored, config, args.mode, args.duration_s, tmp)
+        results = _map(_visit_job, jobs, context, args.jobs, "eval")
+    runs = [r for r, _ in results]
+    report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
+              "seeds": args.seeds, "worlds": len(worlds), "runs": [asdict(r) for r in runs], **summary(runs),
+              "wall_s": round(time.monotonic() - started, 1)}
+    draw(results, worlds, Path(args.out), args.suite)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print_report(report)
+    return 0
+
+
+def learned_maps(worlds: list[World], args: argparse.Namespace, config) -> list[LandmarkMap]:
+    """One first visit per world (seeds of their own) whose final map becomes the stored map."""
+    jobs = [Job(i, 1000 + i, False, False) for i in range(len(worlds))]
+    maps = _map(_learn_job, jobs, (worlds, config, args.mode, args.duration_s), args.jobs, "learning")
+    return [m.with_name(w.name) for m, w in zip(maps, worlds, strict=True)]
+
+
+def _map(fn, jobs: list[Job], context: tuple, n_jobs: int, what: str) -> list:
+    """fn(job, context) over jobs in `n_jobs` processes, in order, with a progress bar on stderr."""
+    out = []
+    if n_jobs <= 1:
+        for i, job in enumerate(jobs):
+            out.append(fn(job, context))
+            _progress(what, i + 1, len(jobs))
+        return out
+    with ProcessPoolExecutor(n_jobs, initializer=_quiet) as pool:
+        for i, result in enumerate(pool.map(fn, jobs, [context] * len(jobs), chunksize=1)):
+            out.append(result)
+            _progress(what, i + 1, len(jobs))
+    return out
+
+
+def _quiet() -> None:
+    import logging
+
+    logging.disable(logging.WARNING)
+
+
+def _progress(what: str, done: int, total: int) -> None:
+    width = 30
+    filled = width * done // total
+    end = "\n" if done == total else ""
+    print(f"\r{what}: [{'#' * filled}{'.' * (width - filled)}] {done}/{total}", end=end, file=sys.stderr,
+          flush=True)
+
+
+def _learn_job(job: Job, context: tuple) -> LandmarkMap:
+    from agent.simulated_run import visit
+    from drivers.emulator.scenario import EmulatorConfig
+
+    worlds, config, mode, duration_s = context
+    world = worlds[job.world]
+    with tempfile.TemporaryDirectory() as tmp, EnvDatabase(Path(tmp) / "empty.db") as db:
+        result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
+                       EmulatorConfig(mode=mode), stop_after_finish_s=2.0)
+    return result.final_map
+
+
+def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
+    from agent.simulated_run import visit
+    from drivers.emulator.scenario import EmulatorConfig
+
+    worlds, stored, config, mode, duration_s, tmp = context
+    world = worlds[job.world]
+    path = Path(tmp) / f"visit-{os.getpid()}-{job.world}-{job.seed}-{job.holdout}.db"
+    with EnvDatabase(path) as db:
+        db.store_many([m for i, m in enumerate(stored) if not (job.holdout and i == job.world)])
+        result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
+                       EmulatorConfig(mode=mode))
+    for suffix in ("", "-wal", "-shm"):
+        Path(f"{path}{suffix}").unlink(missing_ok=True)
+    final = result.final
+    lasting = None if job.holdout else result.first_lasting(world.name)
+    answer = final.env_name if final.state == "identified" else final.state
+    correct = final.state != "identified" if job.holdout else answer == world.name
+    score = RunScore(world.name, job.seed, job.holdout, final.state, answer, round(final.confidence, 4), correct,
+                     lasting.n_landmarks if lasting else None, round(lasting.t_s, 2) if lasting else None,
+                     _finite(final.score), _finite(final.second_score))
+    timeline = None
+    if job.keep_timeline:
+        names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})
+        timeline = {"t_s": [e.t_s for e in result.timeline],
+                    "residual_m": {n: [next((r.residual_m for r in e.estimate.ranking if r.env_name == n), None)
+                                       for e in result.timeline] for n in names}}
+    return score, timeline
+
+
+def _finite(x: float) -> float | None:
+    return round(float(x), 4) if np.isfinite(x) else None
+
+
+def draw(results: list[tuple[RunScore, dict | None]], worlds: list[World], out: Path, suite: str) -> None:
+    """Fig. 7 (best and second-best error per world) and Fig. 4 (residual of every stored map over
+    time) for the first seed of up to six worlds."""
+    out.mkdir(parents=True, exist_ok=True)
+    known = [r for r, _ in results if not r.holdout]
+    names = [w.name for w in worlds]
+    best = np.array([np.median([r.score for r in known if r.world == n and r.score is not None] or [np.nan])
+                     for n in names])
+    second = np.array([np.median([r.second_score for r in known if r.world == n and r.second_score is not None]
+                                 or [np.nan]) for n in names])
+    image = series_figure(np.arange(len(names), dtype=float), {"best": best, "second best": second},
+                          f"{suite}: best and second-best error W per world (median over seeds)", "W",
+                          x_label="world index")
+    cv2.imwrite(str(out / "fig7_scores.png"), image)
+    shown = [(r, t) for r, t in results if t is not None][:6]
+    for r, t in shown:
+        series = {n: np.array([np.nan if v is None else v for v in vals], float)
+                  for n, vals in t["residual_m"].items()}
+        if len(series) > 8:  # the stored maps that came closest
+            series = dict(sorted(series.items(), key=lambda kv: np.nanmin(kv[1]))[:8])
+        image = series_figure(np.array(t["t_s"]), series, f"{r.world}: mean residual of every stored map",
+                              "residual [m]")
+        cv2.imwrite(str(out / f"fig4_{r.world}.png"), image)
+
+
+def print_report(report: dict) -> None:
+    def pct(x):
+        return "-" if x is None else f"{100 * x:.1f}%"
+
+    print(f"suite {report['suite']}, method {report['method']}, maps from {report['db_from']}, "
+          f"{report['worlds']} worlds x {report['seeds']} seeds, {report['wall_s']} s")
+    print(f"accuracy {pct(report['accuracy'])} (known worlds {pct(report['accuracy_known'])}), "
+          f"false accept {pct(report['false_accept'])}, false reject {pct(report['false_reject'])}")
+    print(f"median time to a lasting right answer {report['median_time_to_correct_s']} s, at "
+          f"{report['median_landmarks_at_correct']} landmarks; smallest second/best gap {report['min_gap']}")
+    wrong = [r for r in report["runs"] if not r["correct"]]
+    for r in wrong[:20]:
+        print(f"  wrong: {r['world']} seed {r['seed']}{' (held out)' if r['holdout'] else ''}: "
+              f"{r['answer']} (confidence {r['confidence']})")
