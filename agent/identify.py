@@ -72,7 +72,7 @@ class IdentifyParams:
     model_sigma_m: float = 0.05
     outlier_chi2: float = 13.8
     max_outlier_fraction: float = 0.25
-    exact_below: int = 32
+    exact_below: int = 8
     ranking_size: int = 16
 
 

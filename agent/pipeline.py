@@ -1,7 +1,7 @@
 """What the agent does with the typed messages from the robot, without ports, clocks or files.
 
-Per step: odometry samples are buffered; the newest camera frame is detected (older frames of
-the same step are dropped and counted); landmark observations from frames and from the link
+Per step: odometry samples are buffered; one camera frame is detected (one more may wait for the
+next step, others are dropped and counted); landmark observations from frames and from the link
 are placed at their own timestamps: the stochastic map is predicted to the odometric pose
 INTERPOLATED at each measurement's stamp, then updated. The filter stays `hold_ms` behind the
 newest odometry so that frames still in transit keep their time. When the map changed, the
@@ -79,6 +79,7 @@ class Pipeline:
         self._odometry: deque[OdometrySample] = deque(maxlen=_ODOMETRY_HISTORY)
         self._heads: deque[HeadState] = deque(maxlen=_HEAD_HISTORY)
         self._pending: list[tuple[int, int, list[Observation]]] = []  # (stamp, arrival, observations)
+        self._waiting: CameraFrame | None = None
         self._arrivals = 0
         self.reset()
 
@@ -125,11 +126,10 @@ class Pipeline:
                 self._queue(message.stamp_us, [message])
             elif isinstance(message, ExplorationStatus):
                 self.exploration_finished = self.exploration_finished or message.finished
-        if frames:
-            self.counters.frames += len(frames)
-            # One frame per step: a frame that came while the previous one waited is dropped.
-            self.counters.frames_dropped += len(frames) - 1
-            error = self._detect(max(frames, key=lambda f: f.stamp_us))
+        self.counters.frames += len(frames)
+        frame = self._next_frame(frames)
+        if frame is not None:
+            error = self._detect(frame)
             if error:
                 errors.append(error)
         self._apply_due(now_us)
@@ -137,6 +137,21 @@ class Pipeline:
         identified = self._identify_if_due(now_us)
         changed = identified and _decision(before) != _decision(self.estimate)
         return StepResult(self.estimate, identified, changed, self.exploration_finished, tuple(errors))
+
+    def _next_frame(self, frames: list[CameraFrame]) -> CameraFrame | None:
+        """The frame to detect in this step: one per step, the oldest of those waiting.
+
+        At most one frame waits for the next step (a camera as fast as the loop delivers two
+        frames in one step now and then); any other frame that came meanwhile is dropped and
+        counted, so nothing queues without bound and the map never lags more than a frame.
+        """
+        waiting = sorted(([self._waiting] if self._waiting is not None else []) + frames,
+                         key=lambda f: f.stamp_us)
+        if not waiting:
+            return None
+        self.counters.frames_dropped += max(len(waiting) - 2, 0)
+        self._waiting = waiting[-1] if len(waiting) > 1 else None
+        return waiting[0] if len(waiting) <= 2 else waiting[-2]
 
     def _add_odometry(self, sample: OdometrySample) -> None:
         if not all(math.isfinite(v) for v in (sample.x_m, sample.y_m, sample.theta_rad)):

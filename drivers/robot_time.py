@@ -96,8 +96,10 @@ class RobotTimeLink:
     # -- RobotLink --------------------------------------------------------------------------------
     def receive(self, timeout_s: float = 0.0) -> list[Inbound]:
         """Held messages stamped up to now, in arrival order (a later one waits behind an earlier)."""
-        self._take(self.link.receive(0.0))
         now = self.now_us()
+        if self._newest_us is None or self._newest_us <= now:
+            # Read on only when nothing ahead of now is held: a log is never read far ahead.
+            self._take(self.link.receive(0.0))
         out = []
         while self._held and getattr(self._held[0], "stamp_us", now) <= now:
             out.append(self._held.popleft())

@@ -77,7 +77,7 @@ def test_late_and_unaligned_measurements_are_counted_not_lost():
     assert set(pipe.current_map().ids) == {"RGB", "GBY"}
 
 
-def test_only_the_newest_frame_of_a_step_is_detected_and_bad_frames_are_counted():
+def test_one_frame_per_step_at_most_one_waits_and_bad_frames_are_counted():
     class CountingDetector:
         def __init__(self):
             self.stamps = []
@@ -92,7 +92,12 @@ def test_only_the_newest_frame_of_a_step_is_detected_and_bad_frames_are_counted(
     pipe = Pipeline(CONFIG, PROFILE, detector, stored())
     frames = [CameraFrame(t, encoded=b"\xff\xd8garbage") for t in (10, 30, 20)]
     result = pipe.step(frames, 40)
-    assert detector.stamps == [30]
-    assert pipe.counters.frames == 3 and pipe.counters.frames_dropped == 2
+    assert detector.stamps == [20]  # the oldest is dropped, 20 is detected, 30 waits
+    assert pipe.counters.frames == 3 and pipe.counters.frames_dropped == 1
     assert pipe.counters.frames_bad == 1 and result.frame_errors
+    pipe.step([], 45)
+    assert detector.stamps == [20, 30] and pipe.counters.frames_dropped == 1
+    pipe.step([CameraFrame(50, encoded=b"x")], 55)
+    pipe.step([], 60)
+    assert detector.stamps == [20, 30, 50]
     assert pipe.step([ExplorationStatus(50, True)], 60).exploration_finished

@@ -1,9 +1,10 @@
 """Benchmark `loop`: the agent's tick times and memory in a 60 s simulated run.
 
 The emulator (a wheeled rover with a 640×480 camera in the SDR-4X-like world a, sending JPEG
-frames) runs as its own process on a pty; the agent runs at 30 Hz on the robot's time with the
-ten SDR-4X maps stored. Tick times are the agent's work only. The measuring process is a fresh
-one, so its peak RSS is the agent's alone (not the other benchmark groups').
+frames) first records its run to a tlog, in a process of its own; then a fresh process plays
+the log through the agent loop at 30 Hz on the robot's time, with the ten SDR-4X maps stored.
+So the emulator's rendering never competes with the agent for the CPU, tick times are the
+agent's whole work (link decoding included), and the peak RSS is the agent's alone.
 """
 
 from __future__ import annotations
@@ -20,13 +21,39 @@ DURATION_S = 60.0
 
 
 def run() -> dict[str, float]:
-    out = subprocess.run([sys.executable, "-m", "agent.bench.loop"], capture_output=True, text=True, timeout=900)
-    if out.returncode != 0:
-        raise RuntimeError(f"loop benchmark failed: {out.stderr[-500:]}")
+    with tempfile.TemporaryDirectory() as tmp:
+        log = str(Path(tmp) / "run.tlog")
+        for step in ("record", "replay"):
+            out = subprocess.run([sys.executable, "-m", "agent.bench.loop", step, log], capture_output=True,
+                                 text=True, timeout=900)
+            if out.returncode != 0:
+                raise RuntimeError(f"loop benchmark ({step}) failed: {out.stderr[-500:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def measure() -> dict[str, float]:
+def record(log: str) -> None:
+    """The emulator's 60 s run, recorded as the agent's link receives it."""
+    from agent.config import CONFIG_DIR
+    from agent.robot_profile import load_robot_profile
+    from agent.world import load_world
+    from drivers.emulator.clock import SimClock
+    from drivers.emulator.runner import Emulator
+    from drivers.emulator.scenario import EmulatorConfig
+    from drivers.link import open_link
+    from drivers.tlog import TlogRecorder
+
+    clock = SimClock()
+    world = load_world(CONFIG_DIR / "worlds" / "sdr4x_a.yaml")
+    emulator, agent_end = Emulator.on_wire(world, load_robot_profile("rover"), EmulatorConfig(seed=1), clock)
+    recorder = TlogRecorder(log)
+    link = open_link(lambda: agent_end, clock, recorder=recorder)
+    for t_us in range(0, int(DURATION_S * 1e6) + 1, 20_000):
+        emulator.step(t_us)
+        link.receive(0.0)
+    recorder.close()
+
+
+def measure(log: str) -> dict[str, float]:
     from agent.agent_config import load_agent_config
     from agent.config import CONFIG_DIR
     from agent.envdb import EnvDatabase
@@ -37,26 +64,18 @@ def measure() -> dict[str, float]:
     from agent.world import load_world
     from drivers.link import open_link
     from drivers.robot_time import RobotTimeLink, StampClock
+    from drivers.tlog import TlogTransport
 
     with tempfile.TemporaryDirectory() as tmp:
         db = EnvDatabase(Path(tmp) / "envs.db")
         db.store_many([load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml").as_map(0.05) for c in "abcdefghij"])
-        emulator = subprocess.Popen(
-            [sys.executable, "-m", "agent", "emulator", "--world", str(CONFIG_DIR / "worlds" / "sdr4x_a.yaml"),
-             "--robot", "rover", "--link", "pty", "--seed", "1", "--duration-s", str(DURATION_S)],
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        try:
-            pty = emulator.stdout.readline().removeprefix("pty: ").strip()
-            stamps = StampClock()
-            link = RobotTimeLink(open_link(pty, stamps), stamps, time.monotonic)
-            profile = load_robot_profile("rover")
-            loop = AgentLoop(load_agent_config(), profile, link, link, db,
-                             detector=LandmarkDetector(profile, load_palette(robot=profile.name)))
-            start = link.now_us()
-            loop.run(until_us=start + int(DURATION_S * 1e6))
-            link.close()
-        finally:
-            emulator.wait(timeout=120)
+        transport = TlogTransport(log)
+        stamps = StampClock()
+        link = RobotTimeLink(open_link(lambda: transport, stamps), stamps, time.monotonic, silence_s=0.0)
+        profile = load_robot_profile("rover")
+        loop = AgentLoop(load_agent_config(), profile, link, link, db,
+                         detector=LandmarkDetector(profile, load_palette(robot=profile.name)))
+        loop.run(stop=lambda: transport.exhausted and not link.pending)
         stats = loop.stats.summary()
         counters = loop.pipeline.counters
     return {
@@ -69,4 +88,7 @@ def measure() -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    print(json.dumps(measure()))
+    if sys.argv[1] == "record":
+        record(sys.argv[2])
+    else:
+        print(json.dumps(measure(sys.argv[2])))
