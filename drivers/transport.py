@@ -84,6 +84,7 @@ class PtyTransport:
         self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
+        self._stalled = False
 
     def read(self, timeout_s: float) -> bytes:
         try:
@@ -96,16 +97,20 @@ class PtyTransport:
 
     def write(self, data: bytes) -> None:
         view = memoryview(data)
-        deadline = time.monotonic() + WRITE_WAIT_S
+        # After a write timed out nobody is reading: drop at once until the buffer drains,
+        # so a pty without a reader costs one wait, not one per write.
+        deadline = time.monotonic() + (0.0 if self._stalled else WRITE_WAIT_S)
         try:
             while view:
                 left_s = deadline - time.monotonic()
                 _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
                 if not ready:
                     self.dropped_bytes += len(view)
+                    self._stalled = True
                     return
                 with contextlib.suppress(BlockingIOError):
                     view = view[os.write(self.master_fd, view):]
+            self._stalled = False
         except OSError as exc:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
 

@@ -16,8 +16,9 @@ from tests.conftest import REPO
 
 
 def envid(*args: str, **kw) -> subprocess.CompletedProcess:
+    kw.setdefault("timeout", 60)
     return subprocess.run([sys.executable, "-m", "agent", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=60, **kw)
+                          text=True, **kw)
 
 
 def test_help_names_the_options():
@@ -34,6 +35,7 @@ def test_help_names_the_options():
     (["--world", "aibo_place_a", "--link", "bogus"], "unknown link address"),
     (["--world", "aibo_place_a", "--byte-loss", "150"], "percentage"),
     (["--world", "aibo_place_a", "--outage", "5:3"], "START:END"),
+    (["--world", "aibo_place_a", "--wait-for-agent", "0.3"], "no agent heartbeat"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, message):
     out = envid("emulator", *args, "--duration-s", "1")
@@ -43,7 +45,8 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
 
 def test_short_run_over_a_pty_talks_both_ways():
     proc = subprocess.Popen([sys.executable, "-m", "agent", "emulator", "--world", "aibo_place_a",
-                             "--mode", "observations", "--duration-s", "6", "--json", "-v"],
+                             "--mode", "observations", "--duration-s", "6", "--json", "-v",
+                             "--wait-for-agent", "20"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         first = proc.stdout.readline()
@@ -52,7 +55,10 @@ def test_short_run_over_a_pty_talks_both_ways():
         tty.setraw(fd)
         codec = mc.MavlinkCodec(255, 191)
         estimate = EnvEstimate("unknown", None, None, 0.1, 0.2, None, None, float("inf"), 2, 3, "poor")
-        os.write(fd, codec.encode(mc.encode_estimate(codec.mav, estimate, 1, 3, 1)))
+        d = codec.dialect
+        os.write(fd, codec.encode(mc.encode_heartbeat(codec.mav, d.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                      d.MAV_AUTOPILOT_INVALID))
+                 + codec.encode(mc.encode_estimate(codec.mav, estimate, 1, 3, 1)))
         msgs, deadline = [], time.monotonic() + 30
         while time.monotonic() < deadline:
             ready, _, _ = select.select([fd], [], [], 0.5)
@@ -63,6 +69,8 @@ def test_short_run_over_a_pty_talks_both_ways():
             try:
                 data = os.read(fd, 65536)
             except OSError:  # the emulator closed the pty
+                break
+            if not data:
                 break
             msgs += codec.decode(data)
         os.close(fd)
@@ -80,6 +88,7 @@ def test_short_run_over_a_pty_talks_both_ways():
 
 
 def test_runs_to_the_end_with_nobody_listening():
-    out = envid("emulator", "--world", "sdr4x_b", "--mode", "observations", "--duration-s", "60", "--json")
+    out = envid("emulator", "--world", "sdr4x_b", "--mode", "observations", "--duration-s", "60", "--json",
+                timeout=30)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["now_us"] >= 60_000_000

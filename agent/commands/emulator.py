@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--exploration", choices=("landmarks", "waypoints"),
                    help="visit each landmark until all are seen (default), or walk the world's waypoints")
     p.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds of emulator time")
+    p.add_argument("--wait-for-agent", type=float, metavar="S",
+                   help="start only once the agent's first heartbeat arrives (waiting at most S real "
+                        "seconds), so a simulated run does not race ahead of an agent still starting")
     p.add_argument("--pty-symlink", metavar="PATH", help="with --link pty: symlink PATH to the pty")
     p.add_argument("--json", action="store_true", help="print one JSON object of run statistics at the end")
     p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
@@ -106,9 +109,8 @@ def build_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from drivers.emulator.clock import RealClock, SimClock
-    from drivers.emulator.runner import Emulator, fault_seed, link_options
-    from drivers.faults import FaultSpec
-    from drivers.link import open_firmware_link
+    from drivers.emulator.firmware import open_robot_link
+    from drivers.emulator.runner import Emulator
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s: %(message)s")
@@ -118,9 +120,7 @@ def run(args: argparse.Namespace) -> int:
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
     clock = RealClock() if args.realtime else SimClock()
-    faults = None if config.link_faults == FaultSpec() else config.link_faults
-    link = open_firmware_link(args.link, clock, options=link_options(config), faults=faults,
-                              fault_seed=fault_seed(config))
+    link = open_robot_link(args.link, clock, config)
     symlink = None
     try:
         peer = getattr(link, "peer_path", None)
@@ -135,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
                 except OSError as exc:
                     raise EnvidError(f"cannot create symlink {symlink}: {exc.strerror or exc}") from exc
         emulator = Emulator(world, profile, config, link, clock)
+        if args.wait_for_agent is not None and not emulator.wait_for_agent(args.wait_for_agent):
+            raise EnvidError(f"no agent heartbeat on {args.link} within {args.wait_for_agent:g} s")
         try:
             emulator.run(args.duration_s)
         finally:

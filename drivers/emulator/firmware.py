@@ -3,12 +3,12 @@
 The messages themselves (HEARTBEAT at 1 Hz, ODOMETRY, head state, frames by image transfer,
 landmark observations, exploration status; see firmware_proto/PROTOCOL.md) are encoded by
 `drivers.link.FirmwareLink`, the same driver real robot-side code uses, so the emulator can
-only send what a firmware could. On an address (serial, pty, UDP, TCP,
-pyserial URL) the link is `drivers.link.open_firmware_link`; `firmware_link_on` opens it on
-any already open `drivers.transport.Transport`, such as an in-memory wire.
+only send what a firmware could. `open_robot_link` opens it for an emulator config: on a
+link address (serial, pty, UDP, TCP, pyserial URL) or a function returning a transport (an
+in-memory wire), with the config's heartbeat rate, system id and byte faults.
 `IdentificationLog.poll(link)` reads what the agent sends back (ENV_IDENTIFICATION and
-STATUSTEXT), logs it and keeps the last `keep` of each.
-Nothing the agent sends changes what the robot does.
+STATUSTEXT), logs it and keeps the last `keep` of each. Nothing the agent sends changes
+what the robot does.
 """
 
 from __future__ import annotations
@@ -16,30 +16,24 @@ from __future__ import annotations
 import logging
 from collections import deque
 
+import numpy as np
+
 from agent.ports import Clock
 from drivers import mavlink_codec as mc
-from drivers.faults import FaultSpec, FaultyTransport
-from drivers.link import (
-    FIRMWARE_COMPONENT_ID,
-    FirmwareLink,
-    LinkOptions,
-    MavlinkEndpoint,
-)
-from drivers.transport import Transport
+from drivers.emulator.scenario import EmulatorConfig
+from drivers.faults import FaultSpec
+from drivers.link import FirmwareLink, LinkOptions, Opener, open_firmware_link
 
 log = logging.getLogger("envid.emulator")
 
 
-def firmware_link_on(transport: Transport, clock: Clock, options: LinkOptions,
-                     faults: FaultSpec | None = None, fault_seed: int = 0) -> FirmwareLink:
-    """A FirmwareLink over an already open transport (byte faults optional)."""
-    codec = mc.MavlinkCodec(options.system_id, FIRMWARE_COMPONENT_ID)
-    d = codec.dialect
-    inner = transport if faults is None else FaultyTransport(transport, faults, clock, fault_seed)
-    endpoint = MavlinkEndpoint(
-        lambda: inner, codec, clock,
-        lambda: mc.encode_heartbeat(codec.mav, d.MAV_TYPE_GROUND_ROVER, d.MAV_AUTOPILOT_GENERIC), options)
-    return FirmwareLink(endpoint)
+def open_robot_link(address: str | Opener, clock: Clock, config: EmulatorConfig) -> FirmwareLink:
+    """The robot's end of the link for this config; raises EnvidError on a bad address."""
+    faults = None if config.link_faults == FaultSpec() else config.link_faults
+    # the byte faults draw from their own stream, so they never shift the robot's randomness
+    fault_seed = int(np.random.SeedSequence([config.seed, 0xFA17]).generate_state(1)[0])
+    options = LinkOptions(heartbeat_period_s=1.0 / config.heartbeat_hz, system_id=config.system_id)
+    return open_firmware_link(address, clock, options=options, faults=faults, fault_seed=fault_seed)
 
 
 class IdentificationLog:
@@ -50,6 +44,7 @@ class IdentificationLog:
         self.status_texts: deque[mc.StatusReport] = deque(maxlen=keep)
 
     def poll(self, link: FirmwareLink) -> None:
+        """Take in whatever the agent sent; never waits."""
         for report in link.receive(0.0):
             if isinstance(report, mc.IdentificationReport):
                 self.identifications.append(report)

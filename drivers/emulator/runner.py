@@ -10,7 +10,7 @@ In process (tests, simulated runs of the agent loop)::
     agent_end.write(reply)       # the agent's ENV_IDENTIFICATION etc.; read at the next step
 
 Over a real link (`envid emulator`): `Emulator(world, profile, config,
-drivers.link.open_firmware_link(address, clock, ...), clock).run(duration_s)`; with a
+firmware.open_robot_link(address, clock, config), clock).run(duration_s)`; with a
 `RealClock` the loop paces to the wall clock, with a `SimClock` it runs as fast as the
 link takes the bytes.
 
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -39,15 +40,14 @@ from agent.types import CameraFrame, ExplorationStatus, HeadState
 from agent.world import World
 from drivers.emulator.camera import EmulatedCamera
 from drivers.emulator.exploration import LandmarkExplorer, WaypointExplorer
-from drivers.emulator.firmware import IdentificationLog, firmware_link_on
+from drivers.emulator.firmware import IdentificationLog, open_robot_link
 from drivers.emulator.frame_faults import FrameFaultInjector
 from drivers.emulator.head import HeadScanner, look_tilt_rad
 from drivers.emulator.robot import RobotBody
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.emulator.sensors import SmartCamera, Visibility
 from drivers.emulator.wire import WireEnd, wire_pair
-from drivers.faults import FaultSpec
-from drivers.link import FirmwareLink, LinkOptions
+from drivers.link import FirmwareLink
 
 log = logging.getLogger("envid.emulator")
 
@@ -129,8 +129,7 @@ class Emulator:
         """An emulator on an in-memory wire (with config.link_faults applied to its outgoing
         and incoming bytes); returns it and the agent's end of the wire."""
         robot_end, agent_end = wire_pair(f"emulator {world.name}")
-        faults = None if config.link_faults == FaultSpec() else config.link_faults
-        link = firmware_link_on(robot_end, clock, link_options(config), faults, fault_seed(config))
+        link = open_robot_link(lambda: robot_end, clock, config)
         return cls(world, profile, config, link, clock), agent_end
 
     # ------------------------------------------------------------------ running
@@ -150,6 +149,18 @@ class Emulator:
         while t <= end_us:
             self.step(int(min(t, end_us)))
             t += slice_us
+
+    def wait_for_agent(self, limit_s: float) -> bool:
+        """Before the run: wait up to limit_s of REAL time for the agent's first heartbeat (the
+        robot's own heartbeats keep going out). For simulated runs against an agent in another
+        process, which would otherwise miss the start. True when the agent is there."""
+        end = time.monotonic() + limit_s
+        while not self.link.health().peer_alive:
+            if time.monotonic() >= end:
+                return False
+            self.agent_log.poll(self.link)
+            time.sleep(0.02)
+        return True
 
     def stats(self) -> EmulatorStats:
         return EmulatorStats(self.clock.now_us(), self._ticks, self._frames, self.frame_faults.dropped,
@@ -211,11 +222,3 @@ class Emulator:
             self.link.send_frame(CameraFrame(t_us, image=image, encoded=encoded, source="emulator"),
                                  index, self.config.jpeg_quality)
 
-
-def link_options(config: EmulatorConfig) -> LinkOptions:
-    return LinkOptions(heartbeat_period_s=1.0 / config.heartbeat_hz, system_id=config.system_id)
-
-
-def fault_seed(config: EmulatorConfig) -> int:
-    """The byte-fault injector's seed, a stream of its own derived from config.seed."""
-    return int(np.random.SeedSequence([config.seed, 0xFA17]).generate_state(1)[0])
