@@ -5,8 +5,9 @@ emulator plays a robot that knows where to walk; the agent never sees this pose)
 
 - `WaypointExplorer`: walk the world's scripted `waypoints_m` in order; finished at the last.
 - `LandmarkExplorer`: "visit each landmark until all have been seen": walk to a viewpoint
-  in front of the nearest landmark not yet seen `min_sightings` times, turn to face it and
-  wait there until it has been; finished when every landmark has.
+  in front of the nearest landmark seen but not yet visited, face it until it has been seen
+  `min_sightings` more times from there, and search (walk the waypoints) while none is
+  pending; finished when every landmark has been visited.
 
 Sightings are counted by the caller (`record(visible_mask)`, once per camera frame) from the
 emulator's own visibility geometry (`drivers.emulator.sensors.Visibility`).
@@ -49,10 +50,9 @@ def turn_towards(pose: Pose, target_xy: tuple[float, float], loco: Locomotion) -
 class _Explorer:
     """Sighting bookkeeping shared by both behaviours."""
 
-    def __init__(self, world: World, loco: Locomotion, min_sightings: int):
+    def __init__(self, world: World, loco: Locomotion):
         self.world = world
         self.loco = loco
-        self.min_sightings = min_sightings
         self.sightings = np.zeros(len(world.landmarks), dtype=int)
         self.finished = False
 
@@ -62,14 +62,15 @@ class _Explorer:
 
     @property
     def landmarks_seen(self) -> int:
-        return int(np.count_nonzero(self.sightings >= self.min_sightings))
+        """Distinct landmarks seen at least once."""
+        return int(np.count_nonzero(self.sightings))
 
 
 class WaypointExplorer(_Explorer):
     """Walk the scripted waypoints in order, then stop (finished)."""
 
-    def __init__(self, world: World, loco: Locomotion, min_sightings: int = 3):
-        super().__init__(world, loco, min_sightings)
+    def __init__(self, world: World, loco: Locomotion):
+        super().__init__(world, loco)
         self.next_index = 0
         self.finished = not world.waypoints_m
 
@@ -95,7 +96,8 @@ class LandmarkExplorer(_Explorer):
 
     def __init__(self, world: World, loco: Locomotion, min_sightings: int = 5,
                  standoff_m: float = 0.7, margin_m: float = 0.25):
-        super().__init__(world, loco, min_sightings)
+        super().__init__(world, loco)
+        self.min_sightings = min_sightings
         x_min, y_min, x_max, y_max = world.bounds_m
         mx = min(margin_m, (x_max - x_min) / 2.0)
         my = min(margin_m, (y_max - y_min) / 2.0)
@@ -109,10 +111,6 @@ class LandmarkExplorer(_Explorer):
         self._arrival_sightings: int | None = None
         self._search_index = 0
         self.finished = len(world.landmarks) == 0
-
-    @property
-    def landmarks_seen(self) -> int:
-        return int(np.count_nonzero(self.sightings > 0))
 
     def command(self, pose: Pose) -> tuple[float, float]:
         if self.finished:

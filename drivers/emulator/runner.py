@@ -36,7 +36,7 @@ import numpy as np
 from agent.palette import load_palette
 from agent.ports import Clock
 from agent.robot_profile import RobotProfile
-from agent.types import CameraFrame, ExplorationStatus, HeadState
+from agent.types import CameraFrame, ExplorationStatus, HeadState, OdometrySample
 from agent.world import World
 from drivers.emulator.camera import EmulatedCamera
 from drivers.emulator.exploration import LandmarkExplorer, WaypointExplorer
@@ -108,10 +108,10 @@ class Emulator:
         self.camera = (EmulatedCamera(world, profile, palette, config.render, seed=config.seed)
                        if config.mode == "frames" else None)
         self.frame_faults = FrameFaultInjector(config.frame_faults, np.random.default_rng(frame_ss))
-        explorer = LandmarkExplorer if config.exploration == "landmarks" else WaypointExplorer
-        self.explorer = explorer(world, profile.locomotion, config.min_sightings)
-        self.agent_log = IdentificationLog()
         loco = profile.locomotion
+        self.explorer = (LandmarkExplorer(world, loco, config.min_sightings)
+                         if config.exploration == "landmarks" else WaypointExplorer(world, loco))
+        self.agent_log = IdentificationLog()
         odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
         self.tick_us = round(1e6 / odometry_hz)
         self._start_us = clock.now_us()
@@ -172,12 +172,10 @@ class Emulator:
 
     def _tick(self, t_us: int) -> None:
         self._ticks += 1
-        dt_s = self.tick_us / 1e6
         if t_us > self._start_us:
-            v, w = self._command(t_us)
-            sample = self.body.step(v, w, dt_s, t_us)
+            sample = self.body.step(*self._command(t_us), self.tick_us / 1e6, t_us)
         else:
-            sample = self.body.step(0.0, 0.0, 0.0, t_us)
+            sample = OdometrySample(t_us, *self.body.odom_pose)
         self.link.send_odometry(sample)
         head = self.head.state(t_us)
         if self._head_due.due(t_us):
@@ -213,12 +211,13 @@ class Emulator:
                 self.link.send_observation(obs)
             self._observations += len(observations)
             return
-        image = self.camera.render(pose, head.pan_rad, head.tilt_rad, frame_index=self._frames)
         index = self._frames
         self._frames += 1
+        image = self.camera.render(pose, head.pan_rad, head.tilt_rad, frame_index=index)
         ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.config.jpeg_quality])
         encoded = self.frame_faults.apply(buf.tobytes()) if ok else None
         if encoded is not None:
+            # the image rides along only for its size in the handshake; `encoded` is what is sent
             self.link.send_frame(CameraFrame(t_us, image=image, encoded=encoded, source="emulator"),
                                  index, self.config.jpeg_quality)
 
