@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from agent.robot_profile import load_robot_profile
-from agent.types import EnvEstimate
+from agent.types import EnvEstimate, Observation, OdometrySample
 from agent.world import load_world
 from drivers import mavlink_codec as mc
 from drivers.emulator.clock import RealClock, SimClock
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.image_transfer import FrameReassembler
+from drivers.link import open_link
 from tests.conftest import REPO
 
 WORLDS = sorted(p.stem for p in (REPO / "configs" / "worlds").glob("*.yaml"))
@@ -130,3 +131,23 @@ def test_realtime_clock_paces_the_run():
     odometry = [m for m in decode(agent_end.read())[0] if m.get_type() == "ODOMETRY"]
     # ticks of 100 ms from the clock's start: 0.0, 0.1, ... 0.5 s of emulator time
     assert len(odometry) == 6 and clock.now_us() >= odometry[-1].time_usec
+
+
+def test_agent_link_on_the_wire_in_simulated_time():
+    clock = SimClock()
+    world = load_world(REPO / "configs" / "worlds" / "sdr4x_e.yaml")
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, clock)
+    agent = open_link(lambda: agent_end, clock)
+    inbound = []
+    for k in range(1, 31):
+        emu.step(k * 100_000)
+        inbound += agent.receive(0.0)
+    assert clock.now_us() == 3_000_000 and agent.health().peer_alive
+    odometry = [m for m in inbound if isinstance(m, OdometrySample)]
+    assert [o.stamp_us for o in odometry] == list(range(0, 3_000_001, 100_000))
+    assert any(isinstance(m, Observation) for m in inbound)
+    estimate = EnvEstimate("unknown", None, None, 0.2, 0.1, None, None, float("inf"), 3, 3, "poor")
+    agent.send_estimate(estimate, clock.now_us(), 3, 0)
+    emu.step(3_100_000)
+    assert [r.state for r in emu.agent_log.identifications] == ["unknown"]
+    assert emu.link.health().peer_alive

@@ -5,9 +5,12 @@ In process (tests, simulated runs of the agent loop)::
     clock = SimClock()
     emu, agent_end = Emulator.on_wire(world, profile, EmulatorConfig(seed=1, mode="observations"),
                                       clock)
+    agent = drivers.link.open_link(lambda: agent_end, clock)   # the agent's AgentLink
     emu.step(2_000_000)          # run the robot to t = 2 s; its bytes wait on the wire
-    data = agent_end.read()      # what the firmware sent (agent_end is a Transport)
-    agent_end.write(reply)       # the agent's ENV_IDENTIFICATION etc.; read at the next step
+    inbound = agent.receive()    # typed: OdometrySample, HeadState, Observation, ...
+    agent.send_estimate(...)     # reaches the robot at its next step (emu.agent_log)
+
+`agent_end` is a plain `drivers.transport.Transport`, so raw bytes can be read from it too.
 
 Over a real link (`envid emulator`): `Emulator(world, profile, config,
 firmware.open_robot_link(address, clock, config), clock).run(duration_s)`; with a
