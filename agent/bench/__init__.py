@@ -6,5 +6,7 @@ JSON-serialisable value. Groups are imported only when run.
 
 GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
+    "envdb_ms": "agent.bench.envdb:run",
+    "ekf_step_ms": "agent.bench.ekf:run",
     "emulator": "agent.bench.emulator:run",
 }
