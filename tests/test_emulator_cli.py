@@ -35,7 +35,6 @@ def test_help_names_the_options():
     (["--world", "aibo_place_a", "--link", "bogus"], "unknown link address"),
     (["--world", "aibo_place_a", "--byte-loss", "150"], "percentage"),
     (["--world", "aibo_place_a", "--outage", "5:3"], "START:END"),
-    (["--world", "aibo_place_a", "--wait-for-agent", "0.3"], "no agent heartbeat"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, message):
     out = envid("emulator", *args, "--duration-s", "1")
@@ -89,6 +88,7 @@ def test_short_run_over_a_pty_talks_both_ways():
 
 def test_runs_to_the_end_with_nobody_listening():
     out = envid("emulator", "--world", "sdr4x_b", "--mode", "observations", "--duration-s", "60", "--json",
-                timeout=30)
+                "--wait-for-agent", "0.3", timeout=30)
     assert out.returncode == 0, out.stderr
+    assert "no agent heartbeat" in out.stderr and "running anyway" in out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["now_us"] >= 60_000_000

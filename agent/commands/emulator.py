@@ -5,7 +5,10 @@ exploration status, heartbeats) whether or not an agent listens, and logs the ag
 identification results. With `--link pty` it opens a new pseudo-terminal and prints its
 path (`pty: /dev/pts/N`) for the agent to open; `--pty-symlink PATH` also links that
 path to a fixed name. Time is simulated (as fast as the link takes the bytes) unless
-`--realtime` paces it to the wall clock.
+`--realtime` paces it to the wall clock. A simulated run first waits (up to
+`--wait-for-agent` real seconds) for the agent's first heartbeat, so that it does not race
+through the run before an agent in another process has opened the link; a real-time run
+starts at once, as firmware does.
 """
 
 from __future__ import annotations
@@ -44,8 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="visit each landmark until all are seen (default), or walk the world's waypoints")
     p.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds of emulator time")
     p.add_argument("--wait-for-agent", type=float, metavar="S",
-                   help="start only once the agent's first heartbeat arrives (waiting at most S real "
-                        "seconds), so a simulated run does not race ahead of an agent still starting")
+                   help="wait up to S real seconds for the agent's first heartbeat before the clock "
+                        "starts, then run anyway (default: 30 when simulated, 0 with --realtime)")
     p.add_argument("--pty-symlink", metavar="PATH", help="with --link pty: symlink PATH to the pty")
     p.add_argument("--json", action="store_true", help="print one JSON object of run statistics at the end")
     p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
@@ -135,8 +138,10 @@ def run(args: argparse.Namespace) -> int:
                 except OSError as exc:
                     raise EnvidError(f"cannot create symlink {symlink}: {exc.strerror or exc}") from exc
         emulator = Emulator(world, profile, config, link, clock)
-        if args.wait_for_agent is not None and not emulator.wait_for_agent(args.wait_for_agent):
-            raise EnvidError(f"no agent heartbeat on {args.link} within {args.wait_for_agent:g} s")
+        wait_s = args.wait_for_agent if args.wait_for_agent is not None else (0.0 if args.realtime else 30.0)
+        if wait_s > 0 and not emulator.wait_for_agent(wait_s):
+            logging.getLogger("envid.emulator").warning(
+                "no agent heartbeat on %s within %g s; running anyway", args.link, wait_s)
         try:
             emulator.run(args.duration_s)
         finally:
