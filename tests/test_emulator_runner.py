@@ -151,3 +151,24 @@ def test_agent_link_on_the_wire_in_simulated_time():
     emu.step(3_100_000)
     assert [r.state for r in emu.agent_log.identifications] == ["unknown"]
     assert emu.link.health().peer_alive
+
+
+def test_unseeable_landmark_ends_exploration_at_the_timeout():
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_a.yaml")
+    hidden = replace(world.landmarks[0], facing_rad=0.0)  # on the +x wall, facing out of the room
+    world = replace(world, landmarks=(hidden, *world.landmarks[1:]))
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("aibo"),
+                                      replace(FAST, exploration_timeout_s=40.0), SimClock())
+    emu.step(45_000_000)
+    assert emu.stats().finished_at_us == 40_000_000
+    assert emu.explorer.sightings[0] == 0 and emu.explorer.visited[1:].all()
+    status = [mc.decode_exploration(m) for m in decode(agent_end.read())[0]
+              if m.get_type() == "ENV_EXPLORATION_STATUS"]
+    assert [s.landmarks_seen for s in status if s.finished][:1] == [3]
+
+
+def test_world_without_landmarks_finishes_at_once():
+    world = replace(load_world(REPO / "configs" / "worlds" / "sdr4x_a.yaml"), landmarks=())
+    emu, _ = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, SimClock())
+    emu.step(1_000_000)
+    assert emu.stats().finished_at_us == 100_000 and emu.stats().observations_sent == 0

@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agent.palette import load_palette
 from agent.robot_profile import load_robot_profile
@@ -102,3 +104,13 @@ def test_look_tilt_is_clipped_to_the_joint_limits():
     assert look_tilt_rad(AIBO.head, -10.0, 0.1) == pytest.approx(hi)
     assert look_tilt_rad(AIBO.head, 10.0, 0.1) == pytest.approx(lo)
     assert 0.0 < TILT < hi
+
+
+@settings(derandomize=True, max_examples=300)
+@given(st.integers(0, 10**12), st.integers(0, 10**7), st.floats(0.05, 3.0))
+def test_head_pan_stays_in_range_and_moves_no_faster_than_its_speed(t_us, dt_us, speed):
+    scanner = HeadScanner(AIBO.head, TILT, pan_speed_rad_s=speed)
+    lo, hi = AIBO.head.pan_limits_rad
+    a, b = scanner.state(t_us).pan_rad, scanner.state(t_us + dt_us).pan_rad
+    assert lo - 1e-9 <= a <= hi + 1e-9 and lo - 1e-9 <= b <= hi + 1e-9
+    assert abs(b - a) <= speed * dt_us / 1e6 + 1e-6
