@@ -35,6 +35,9 @@ def test_help_names_the_options():
     (["--world", "aibo_place_a", "--link", "bogus"], "unknown link address"),
     (["--world", "aibo_place_a", "--byte-loss", "150"], "percentage"),
     (["--world", "aibo_place_a", "--outage", "5:3"], "START:END"),
+    (["--world", "aibo_place_a", "--seed", "-4"], ">= 0"),
+    (["--world", "aibo_place_a", "--latency-ms", "-1"], "milliseconds"),
+    (["--world", "aibo_place_a", "--config", "/nonexistent/emu.yaml"], "cannot read"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, message):
     out = envid("emulator", *args, "--duration-s", "1")

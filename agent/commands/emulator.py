@@ -89,18 +89,26 @@ def _percent(flag: str, value: float | None) -> float | None:
     return value
 
 
+def _seconds(flag: str, value_ms: float | None) -> float | None:
+    if value_ms is not None and not 0.0 <= value_ms < 1e9:
+        raise ConfigError(flag, str(value_ms), "expected a non-negative number of milliseconds")
+    return None if value_ms is None else value_ms / 1e3
+
+
 def build_config(args: argparse.Namespace):
     """The emulator config: the --config file (or defaults), then the flags given."""
     from drivers.emulator.scenario import EmulatorConfig, load_emulator_config
 
     config = load_emulator_config(args.config) if args.config else EmulatorConfig()
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError("--seed", str(args.seed), "expected a whole number >= 0")
     top = {k: v for k, v in (("seed", args.seed), ("mode", args.mode),
                              ("exploration", args.exploration)) if v is not None}
     link = {k: v for k, v in (
         ("loss_pct", _percent("--byte-loss", args.byte_loss)),
         ("corrupt_pct", _percent("--corrupt-bytes", args.corrupt_bytes)),
-        ("latency_s", None if args.latency_ms is None else max(0.0, args.latency_ms) / 1e3),
-        ("jitter_s", None if args.jitter_ms is None else max(0.0, args.jitter_ms) / 1e3),
+        ("latency_s", _seconds("--latency-ms", args.latency_ms)),
+        ("jitter_s", _seconds("--jitter-ms", args.jitter_ms)),
         ("outages_s", None if not args.outage else tuple(_outage(o) for o in args.outage)),
     ) if v is not None}
     frames = {k: v for k, v in (("drop_pct", _percent("--drop-frames", args.drop_frames)),
@@ -117,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s: %(message)s")
-    if args.duration_s is not None and args.duration_s <= 0:
+    if args.duration_s is not None and not 0 < args.duration_s < 1e9:
         raise ConfigError("--duration-s", str(args.duration_s), "expected a positive number of seconds")
     world = load_world(_world_path(args.world))
     profile = load_robot_profile(args.robot or world.robot or "aibo")
