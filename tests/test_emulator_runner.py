@@ -172,3 +172,18 @@ def test_world_without_landmarks_finishes_at_once():
     emu, _ = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, SimClock())
     emu.step(1_000_000)
     assert emu.stats().finished_at_us == 100_000 and emu.stats().observations_sent == 0
+
+
+def test_wait_for_agent_starts_the_run_when_it_ends():
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_b.yaml")
+    clock = RealClock()
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("aibo"), FAST, clock)
+    assert not emu.wait_for_agent(0.2)  # nobody there: gives up after the limit
+    begun_us = clock.now_us()
+    emu.run(0.3)
+    odometry = [m.time_usec for m in decode(agent_end.read())[0] if m.get_type() == "ODOMETRY"]
+    assert odometry[0] >= 200_000 and odometry[0] <= begun_us
+    assert len(odometry) == 4  # 0, 0.1, 0.2 and 0.3 s into the run, not a burst of the wait
+    agent = open_link(lambda: agent_end, clock)
+    agent.receive(0.0)  # its first heartbeat goes out
+    assert emu.wait_for_agent(2.0)

@@ -115,16 +115,19 @@ class Emulator:
         self.explorer = (LandmarkExplorer(world, loco, config.min_sightings)
                          if config.exploration == "landmarks" else WaypointExplorer(world, loco))
         self.agent_log = IdentificationLog()
-        odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
-        self.tick_us = round(1e6 / odometry_hz)
-        self._start_us = clock.now_us()
-        self._next_tick_us = self._start_us
-        self._head_due = _Every(config.head_rate_hz or odometry_hz, self._start_us)
-        self._camera_due = _Every(profile.camera.rate_hz, self._start_us)
-        self._status_due = _Every(config.status_hz, self._start_us)
+        self._odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
+        self.tick_us = round(1e6 / self._odometry_hz)
+        self._start_at(clock.now_us())
         self._ticks = self._frames = self._observations = 0
         self._finished_at_us: int | None = None
         self._reported_finished = False
+
+    def _start_at(self, t_us: int) -> None:
+        """The run (its first tick and every periodic message) begins at t_us."""
+        self._start_us = self._next_tick_us = t_us
+        self._head_due = _Every(self.config.head_rate_hz or self._odometry_hz, t_us)
+        self._camera_due = _Every(self.profile.camera.rate_hz, t_us)
+        self._status_due = _Every(self.config.status_hz, t_us)
 
     @classmethod
     def on_wire(cls, world: World, profile: RobotProfile, config: EmulatorConfig,
@@ -156,14 +159,15 @@ class Emulator:
     def wait_for_agent(self, limit_s: float) -> bool:
         """Before the run: wait up to limit_s of REAL time for the agent's first heartbeat (the
         robot's own heartbeats keep going out). For simulated runs against an agent in another
-        process, which would otherwise miss the start. True when the agent is there."""
+        process, which would otherwise miss the start. The run then begins at the clock's
+        present (a real clock kept running while waiting). True when the agent is there."""
         end = time.monotonic() + limit_s
-        while not self.link.health().peer_alive:
-            if time.monotonic() >= end:
-                return False
+        while not self.link.health().peer_alive and time.monotonic() < end:
             self.agent_log.poll(self.link)
             time.sleep(0.02)
-        return True
+        if self._ticks == 0:
+            self._start_at(self.clock.now_us())
+        return self.link.health().peer_alive
 
     def stats(self) -> EmulatorStats:
         return EmulatorStats(self.clock.now_us(), self._ticks, self._frames, self.frame_faults.dropped,
