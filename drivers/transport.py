@@ -96,21 +96,21 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
+        """Write, waiting up to WRITE_WAIT_S for a slow reader; bytes nobody drains are dropped
+        (a serial line sends whether or not anyone listens). After one such wait, writes drop at
+        once until the reader drains the pty again, so a robot with nobody listening runs on."""
         view = memoryview(data)
-        # After a write timed out nobody is reading: drop at once until the buffer drains,
-        # so a pty without a reader costs one wait, not one per write.
         deadline = time.monotonic() + (0.0 if self._stalled else WRITE_WAIT_S)
         try:
             while view:
                 left_s = deadline - time.monotonic()
                 _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
+                self._stalled = not ready
                 if not ready:
                     self.dropped_bytes += len(view)
-                    self._stalled = True
                     return
                 with contextlib.suppress(BlockingIOError):
                     view = view[os.write(self.master_fd, view):]
-            self._stalled = False
         except OSError as exc:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
 

@@ -8,6 +8,7 @@ import sys
 import time
 import tty
 
+import numpy as np
 import pytest
 
 from agent.types import EnvEstimate
@@ -46,8 +47,10 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
 
 
 def test_short_run_over_a_pty_talks_both_ways():
+    # Real time, so that this reader keeps up even on a loaded machine; the emulator waits for its
+    # heartbeat, so the whole run is heard.
     proc = subprocess.Popen([sys.executable, "-m", "agent", "emulator", "--world", "aibo_place_a",
-                             "--mode", "observations", "--duration-s", "6", "--json", "-v",
+                             "--mode", "observations", "--duration-s", "3", "--realtime", "--json", "-v",
                              "--wait-for-agent", "20"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -72,7 +75,7 @@ def test_short_run_over_a_pty_talks_both_ways():
                 data = os.read(fd, 65536)
             except OSError:  # the emulator closed the pty
                 break
-            if not data:
+            if not data:  # end of file: the emulator closed the pty
                 break
             msgs += codec.decode(data)
         os.close(fd)
@@ -81,11 +84,12 @@ def test_short_run_over_a_pty_talks_both_ways():
         proc.kill()
     assert proc.returncode == 0, err
     stats = json.loads(out.strip().splitlines()[-1])
-    assert stats["world"] == "aibo-place-a" and stats["now_us"] >= 6_000_000
+    assert stats["world"] == "aibo-place-a" and stats["now_us"] >= 3_000_000
     kinds = {m.get_type() for m in msgs}
     assert {"HEARTBEAT", "ODOMETRY", "GIMBAL_DEVICE_ATTITUDE_STATUS", "ENV_EXPLORATION_STATUS"} <= kinds
     stamps = [m.time_usec for m in msgs if m.get_type() == "ODOMETRY"]
-    assert len(stamps) >= 250 and stamps == sorted(stamps)
+    # 50 Hz from the start of the run, none lost (bytes still in the pty when it closes may be)
+    assert len(stamps) >= 120 and set(np.diff(stamps)) == {20_000}
     assert stats["identifications"] == 1 and "identification: state=unknown" in err
 
 

@@ -54,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
     faults = p.add_argument_group("fault injection")
     faults.add_argument("--byte-loss", type=float, metavar="PCT", help="percent of bytes lost")
+    faults.add_argument("--loss-burst", type=int, metavar="BYTES",
+                        help="bytes are lost in runs of this length (default 1: single bytes)")
     faults.add_argument("--corrupt-bytes", type=float, metavar="PCT", help="percent of bytes corrupted")
     faults.add_argument("--latency-ms", type=float, metavar="MS", help="link latency")
     faults.add_argument("--jitter-ms", type=float, metavar="MS", help="extra latency, uniform in [0, MS]")
@@ -106,6 +108,7 @@ def build_config(args: argparse.Namespace):
                              ("exploration", args.exploration)) if v is not None}
     link = {k: v for k, v in (
         ("loss_pct", _percent("--byte-loss", args.byte_loss)),
+        ("burst_bytes", None if args.loss_burst is None else max(1, args.loss_burst)),
         ("corrupt_pct", _percent("--corrupt-bytes", args.corrupt_bytes)),
         ("latency_s", _seconds("--latency-ms", args.latency_ms)),
         ("jitter_s", _seconds("--jitter-ms", args.jitter_ms)),
