@@ -51,7 +51,8 @@ def test_frames_stream_is_valid_mavlink_at_the_promised_rates():
     assert kinds["DATA_TRANSMISSION_HANDSHAKE"] == 101
     odometry = [mc.decode_odometry(m) for m in msgs if m.get_type() == "ODOMETRY"]
     assert np.all(np.diff([o.stamp_us for o in odometry]) == 20_000)
-    assert odometry[-1].x_m > 0.05  # it walked
+    # it starts by looking around: 4 s of turning at the AIBO's 0.6 rad/s, as commanded
+    assert odometry[-1].theta_rad == pytest.approx(2.4, abs=0.05)
     profile = load_robot_profile("aibo")
     heads = [mc.decode_head(m) for m in msgs if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
     pans = np.array([h.pan_rad for h in heads])

@@ -87,17 +87,21 @@ class WaypointExplorer(_Explorer):
 class LandmarkExplorer(_Explorer):
     """Visit each landmark until all have been seen (the paper's autonomous exploration).
 
-    Like a robot that knows only what it has seen, it targets the nearest landmark that was
-    seen but not yet visited; with none pending it searches (walks the world's waypoints in
+    It starts by turning once on the spot (look_around_rad, at the profile's turn rate) so
+    the scanning head sweeps the whole room. Then, like a robot that knows only what it has
+    seen, it targets the nearest landmark that was seen but not yet visited; with none
+    pending it searches (walks the world's waypoints in
     a loop, or turns on the spot if there are none). A landmark is visited when the robot
     stood at its viewpoint, standoff_m in front of its face and margin_m inside the floor
     rectangle, and saw it there `min_sightings` more times. Finished when all are visited.
     """
 
     def __init__(self, world: World, loco: Locomotion, min_sightings: int = 5,
-                 standoff_m: float = 0.7, margin_m: float = 0.25):
+                 standoff_m: float = 0.7, margin_m: float = 0.25, look_around_rad: float = 2.0 * math.pi):
         super().__init__(world, loco)
         self.min_sightings = min_sightings
+        self._look_left_rad = look_around_rad
+        self._last_heading: float | None = None
         x_min, y_min, x_max, y_max = world.bounds_m
         mx = min(margin_m, (x_max - x_min) / 2.0)
         my = min(margin_m, (y_max - y_min) / 2.0)
@@ -115,6 +119,12 @@ class LandmarkExplorer(_Explorer):
     def command(self, pose: Pose) -> tuple[float, float]:
         if self.finished:
             return 0.0, 0.0
+        if self._look_left_rad > 0.0:
+            if self._last_heading is not None:
+                self._look_left_rad -= abs(wrap_angle(pose[2] - self._last_heading))
+            self._last_heading = pose[2]
+            if self._look_left_rad > 0.0:
+                return 0.0, self.loco.max_turn_rad_s
         if self.target is None:
             pending = np.flatnonzero((self.sightings > 0) & ~self.visited)
             if pending.size == 0:
