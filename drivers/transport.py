@@ -84,6 +84,7 @@ class PtyTransport:
         self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
+        self.write_wait_s = WRITE_WAIT_S  # the owner may allow a slow reader longer
         self._stalled = False
 
     def read(self, timeout_s: float) -> bytes:
@@ -96,11 +97,11 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
-        """Write, waiting up to WRITE_WAIT_S for a slow reader; bytes nobody drains are dropped
+        """Write, waiting up to `write_wait_s` for a slow reader; bytes nobody drains are dropped
         (a serial line sends whether or not anyone listens). After one such wait, writes drop at
         once until the reader drains the pty again, so a robot with nobody listening runs on."""
         view = memoryview(data)
-        deadline = time.monotonic() + (0.0 if self._stalled else WRITE_WAIT_S)
+        deadline = time.monotonic() + (0.0 if self._stalled else self.write_wait_s)
         try:
             while view:
                 left_s = deadline - time.monotonic()

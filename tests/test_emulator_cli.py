@@ -66,18 +66,16 @@ def test_short_run_over_a_pty_talks_both_ways():
                  + codec.encode(mc.encode_estimate(codec.mav, estimate, 1, 3, 1)))
         msgs, deadline = [], time.monotonic() + 30
         while time.monotonic() < deadline:
-            ready, _, _ = select.select([fd], [], [], 0.5)
-            if not ready:
-                if proc.poll() is not None:
-                    break
-                continue
+            ready, _, _ = select.select([fd], [], [], 0.2)
             try:
-                data = os.read(fd, 65536)
-            except OSError:  # the emulator closed the pty
-                break
-            if not data:  # end of file: the emulator closed the pty
-                break
+                data = os.read(fd, 65536) if ready else b""
+            except OSError:  # a hangup: the emulator closed the pty
+                data = b""
             msgs += codec.decode(data)
+            if not data and proc.poll() is not None:
+                break
+            if ready and not data:
+                time.sleep(0.05)
         os.close(fd)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -86,7 +84,8 @@ def test_short_run_over_a_pty_talks_both_ways():
     stats = json.loads(out.strip().splitlines()[-1])
     assert stats["world"] == "aibo-place-a" and stats["now_us"] >= 3_000_000
     kinds = {m.get_type() for m in msgs}
-    assert {"HEARTBEAT", "ODOMETRY", "GIMBAL_DEVICE_ATTITUDE_STATUS", "ENV_EXPLORATION_STATUS"} <= kinds
+    assert {"HEARTBEAT", "ODOMETRY", "GIMBAL_DEVICE_ATTITUDE_STATUS", "ENV_EXPLORATION_STATUS"} <= kinds, (
+        len(msgs), kinds, codec.counters, err[-300:])
     stamps = [m.time_usec for m in msgs if m.get_type() == "ODOMETRY"]
     # 50 Hz from the start of the run, none lost (bytes still in the pty when it closes may be)
     assert len(stamps) >= 120 and set(np.diff(stamps)) == {20_000}

@@ -27,6 +27,10 @@ from agent.errors import ConfigError, EnvidError
 from agent.robot_profile import load_robot_profile
 from agent.world import load_world
 
+#: In a simulated run the robot waits this long for a busy agent to read before it drops bytes
+#: (real time keeps the link's own short wait: a serial line waits for nobody).
+SIM_WRITE_WAIT_S = 3.0
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulator", help="run the software robot on a link",
@@ -134,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
     clock = RealClock() if args.realtime else SimClock()
-    link = open_robot_link(args.link, clock, config)
+    link = open_robot_link(args.link, clock, config, write_wait_s=None if args.realtime else SIM_WRITE_WAIT_S)
     symlink = None
     try:
         peer = getattr(link, "peer_path", None)

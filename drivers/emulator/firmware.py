@@ -20,20 +20,39 @@ import numpy as np
 
 from agent.ports import Clock
 from drivers import mavlink_codec as mc
+from drivers.address import open_transport, parse_address
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.faults import FaultSpec
 from drivers.link import FirmwareLink, LinkOptions, Opener, open_firmware_link
+from drivers.transport import Transport
 
 log = logging.getLogger("envid.emulator")
 
 
-def open_robot_link(address: str | Opener, clock: Clock, config: EmulatorConfig) -> FirmwareLink:
-    """The robot's end of the link for this config; raises EnvidError on a bad address."""
+def open_robot_link(address: str | Opener, clock: Clock, config: EmulatorConfig,
+                    write_wait_s: float | None = None) -> FirmwareLink:
+    """The robot's end of the link for this config; raises EnvidError on a bad address.
+
+    write_wait_s: how long a write to an address's transport may wait for a slow reader
+    before bytes are dropped (transports that have the setting; None keeps theirs). A
+    simulated run allows a live agent long pauses, so that it loses nothing to a busy
+    machine; in real time a serial line waits for nobody.
+    """
+    opener = address
+    if isinstance(address, str) and write_wait_s is not None:
+        parsed = parse_address(address)
+
+        def opener() -> Transport:
+            transport = open_transport(parsed)
+            if hasattr(transport, "write_wait_s"):
+                transport.write_wait_s = write_wait_s
+            return transport
+
     faults = None if config.link_faults == FaultSpec() else config.link_faults
     # the byte faults draw from their own stream, so they never shift the robot's randomness
     fault_seed = int(np.random.SeedSequence([config.seed, 0xFA17]).generate_state(1)[0])
     options = LinkOptions(heartbeat_period_s=1.0 / config.heartbeat_hz, system_id=config.system_id)
-    return open_firmware_link(address, clock, options=options, faults=faults, fault_seed=fault_seed)
+    return open_firmware_link(opener, clock, options=options, faults=faults, fault_seed=fault_seed)
 
 
 class IdentificationLog:
