@@ -9,8 +9,8 @@ emulator plays a robot that knows where to walk; the agent never sees this pose)
   `min_sightings` more times from there, and search (walk the waypoints) while none is
   pending; finished when every landmark has been visited.
 
-Sightings are counted by the caller (`record(visible_mask)`, once per camera frame) from the
-emulator's own visibility geometry (`drivers.emulator.sensors.Visibility`).
+Sightings are counted by the caller (`record(visible_mask, pose)`, once per camera frame) from
+the emulator's own visibility geometry (`drivers.emulator.sensors.Visibility`).
 """
 
 from __future__ import annotations
@@ -56,8 +56,8 @@ class _Explorer:
         self.sightings = np.zeros(len(world.landmarks), dtype=int)
         self.finished = False
 
-    def record(self, visible: np.ndarray) -> None:
-        """Count one camera frame's visibility mask, shape (n_landmarks,) bool."""
+    def record(self, visible: np.ndarray, pose: Pose) -> None:
+        """Count one camera frame's visibility mask, shape (n_landmarks,) bool, seen from pose."""
         self.sightings += visible.astype(int)
 
     @property
@@ -93,19 +93,23 @@ class LandmarkExplorer(_Explorer):
     pending it searches (walks the world's waypoints in
     a loop, or turns on the spot if there are none). A landmark is visited when the robot
     stood at its viewpoint, standoff_m in front of its face and margin_m inside the floor
-    rectangle, and saw it there `min_sightings` more times. Finished when all are visited.
+    rectangle, and saw it there `min_sightings` more times; seeing it that often from within
+    near_m of it on the way counts as a visit too. Finished when all are visited.
     """
 
     def __init__(self, world: World, loco: Locomotion, min_sightings: int = 5,
-                 standoff_m: float = 0.7, margin_m: float = 0.25, look_around_rad: float = 2.0 * math.pi):
+                 standoff_m: float = 0.7, margin_m: float = 0.25, look_around_rad: float = 2.0 * math.pi,
+                 near_m: float = 0.9):
         super().__init__(world, loco)
         self.min_sightings = min_sightings
+        self.near_m = near_m
+        self.near_sightings = np.zeros(len(world.landmarks), dtype=int)
         self._look_left_rad = look_around_rad
         self._last_heading: float | None = None
         x_min, y_min, x_max, y_max = world.bounds_m
         mx = min(margin_m, (x_max - x_min) / 2.0)
         my = min(margin_m, (y_max - y_min) / 2.0)
-        xy = world.positions_m()
+        xy = self._xy_m = world.positions_m()
         facing = np.array([lm.facing_rad for lm in world.landmarks], dtype=float).reshape(-1)
         front = xy + standoff_m * np.column_stack([np.cos(facing), np.sin(facing)])
         self.viewpoints_m = np.column_stack([np.clip(front[:, 0], x_min + mx, x_max - mx),
@@ -116,7 +120,16 @@ class LandmarkExplorer(_Explorer):
         self._search_index = 0
         self.finished = len(world.landmarks) == 0
 
+    def record(self, visible: np.ndarray, pose: Pose) -> None:
+        super().record(visible, pose)
+        near = np.hypot(*(self._xy_m - pose[:2]).T) <= self.near_m
+        self.near_sightings += (visible & near).astype(int)
+        self.visited |= self.near_sightings >= self.min_sightings
+
     def command(self, pose: Pose) -> tuple[float, float]:
+        if self.target is not None and self.visited[self.target]:
+            self.target = None  # visited on the way
+        self.finished = self.finished or bool(self.visited.all())
         if self.finished:
             return 0.0, 0.0
         if self._look_left_rad > 0.0:

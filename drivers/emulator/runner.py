@@ -209,7 +209,7 @@ class Emulator:
     def _capture(self, head: HeadState, t_us: int) -> None:
         pose = self.body.true_pose
         visible = self.visibility.visible(pose, head.pan_rad, head.tilt_rad)
-        self.explorer.record(visible)
+        self.explorer.record(visible, pose)
         if self.camera is None:
             if self.frame_faults.drop():
                 return
