@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-import serial
 
 from agent.types import (
     CameraFrame,
@@ -25,21 +24,7 @@ from agent.types import (
 )
 from drivers.link import AgentLink, FirmwareLink, open_firmware_link, open_link
 from drivers.mavlink_codec import IdentificationReport, StatusReport
-from drivers.transport import CrossoverTransport, SerialTransport
-
-
-class ManualClock:
-    def __init__(self, start_us: int = 1_000_000):
-        self.t_us = start_us
-
-    def now_us(self) -> int:
-        return self.t_us
-
-    def sleep_until_us(self, stamp_us: int) -> None:
-        self.t_us = max(self.t_us, stamp_us)
-
-    def advance_s(self, dt_s: float) -> None:
-        self.t_us += int(dt_s * 1e6)
+from tests.link_fakes import LoopCable, ManualClock
 
 
 @dataclass
@@ -60,17 +45,9 @@ def _join_pty(clock: ManualClock) -> Pair:
     return Pair(agent, open_firmware_link(f"{agent.peer_path}:921600", clock), clock)
 
 
-def _loop_port(name: str) -> SerialTransport:
-    port = serial.serial_for_url("loop://", baudrate=921600, timeout=0, do_not_open=True)
-    port.buffer_size = 1 << 20  # room for a whole frame: both ends run in this one thread
-    port.open()
-    return SerialTransport(port, name)
-
-
 def _join_loop(clock: ManualClock) -> Pair:
-    a_to_r, r_to_a = _loop_port("loop://a"), _loop_port("loop://b")
-    agent = open_link(lambda: CrossoverTransport(rx=r_to_a, tx=a_to_r), clock)
-    return Pair(agent, open_firmware_link(lambda: CrossoverTransport(rx=a_to_r, tx=r_to_a), clock), clock)
+    cable = LoopCable()
+    return Pair(open_link(cable.agent_end, clock), open_firmware_link(cable.robot_end, clock), clock)
 
 
 def _join_udp(clock: ManualClock) -> Pair:
@@ -84,16 +61,18 @@ JOINS = {"pty": _join_pty, "loop": _join_loop, "udp": _join_udp}
 
 @pytest.fixture(params=sorted(JOINS))
 def pair(request):
-    p = JOINS[request.param](ManualClock())
+    p = JOINS[request.param](ManualClock(1_000_000))
     # first heartbeats both ways (over UDP the robot's tells the listening agent where it is)
     p.robot.receive(0.0)
     collect(p.agent, lambda got: p.agent.health().peer_alive)
     p.clock.advance_s(1.0)
     p.agent.receive(0.0)
     p.robot.receive(0.0)  # both ends' next heartbeats are now due one second from here
-    collect(p.agent, lambda got: False, limit_s=0.1)
-    collect(p.robot, lambda got: False, limit_s=0.1)
-    collect(p.robot, lambda got: p.robot.health().peer_alive)
+    # wait for both heartbeats of each end (over UDP the agent's first went nowhere); a loaded
+    # machine may hand pty bytes over late, so wait for counts, not for a time
+    collect(p.agent, lambda got: p.agent.health().messages_in >= 2)
+    robot_expects = 1 if request.param == "udp" else 2
+    collect(p.robot, lambda got: p.robot.health().messages_in >= robot_expects)
     assert p.agent.health().peer_alive and p.robot.health().peer_alive
     yield p
     p.robot.close()
@@ -162,12 +141,13 @@ def test_estimate_and_status_reach_the_robot(pair):
 def test_heartbeats_once_per_second_and_peer_lost_after_three(pair):
     for _ in range(5):  # the robot's last heartbeat goes out at the last step
         pair.clock.advance_s(1.0)
+        heard = pair.agent.health().messages_in
         pair.robot.receive(0.0)
-        collect(pair.agent, lambda g: False, limit_s=0.03)
+        collect(pair.agent, lambda g, heard=heard: pair.agent.health().messages_in > heard)
     assert pair.agent.health().peer_alive
     before = pair.agent.health().messages_in
     pair.clock.advance_s(2.9)
-    collect(pair.agent, lambda g: False, limit_s=0.05)
+    pair.agent.receive(0.0)
     assert pair.agent.health().peer_alive and pair.agent.state == "alive"
     pair.clock.advance_s(0.2)
     pair.agent.receive(0.0)
@@ -184,7 +164,8 @@ def test_heartbeat_rate_is_one_hertz(pair):
     for _ in range(40):  # 4 s in 0.1 s steps
         pair.clock.advance_s(0.1)
         pair.robot.receive(0.0)
-    collect(pair.agent, lambda g: pair.agent.health().messages_in - start >= 4, limit_s=1.0)
+    collect(pair.agent, lambda g: pair.agent.health().messages_in - start >= 4)
+    collect(pair.agent, lambda g: False, limit_s=0.05)  # and nothing more
     assert pair.agent.health().messages_in - start == 4
 
 
@@ -220,3 +201,41 @@ def test_garbage_and_unknown_ids_are_counted_and_skipped(pair):
     health = pair.agent.health()
     assert health.unknown_ids == 6
     assert health.bad_crc >= 1
+
+
+def test_the_emulator_as_the_robot(pair):
+    """The software robot on the robot's end of each transport: its stream arrives typed and
+    at its rates, and it hears the agent's identification."""
+    from agent.robot_profile import load_robot_profile
+    from agent.world import load_world
+    from drivers.emulator.runner import Emulator
+    from drivers.emulator.scenario import EmulatorConfig
+    from tests.conftest import REPO
+
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_a.yaml")
+    emu = Emulator(world, load_robot_profile(world.robot), EmulatorConfig(seed=3), pair.robot, pair.clock)
+    start_us = pair.clock.now_us()
+    got: list = []
+    for k in range(1, 51):  # one second in 20 ms slices, the agent reading in between
+        emu.step(start_us + k * 20_000)
+        got += pair.agent.receive(0.0)
+    got += collect(pair.agent, lambda g: len(_of(OdometrySample, got + g)) >= 51
+                   and len(_of(CameraFrame, got + g)) >= 24)
+    got += collect(pair.agent, lambda g: False, limit_s=0.05)
+    odometry = _of(OdometrySample, got)
+    assert len(odometry) == 51  # t = 0 .. 1 s at 50 Hz
+    assert set(np.diff([o.stamp_us for o in odometry])) == {20_000}
+    assert len(_of(HeadState, got)) == 51
+    frames = _of(CameraFrame, got)
+    assert 24 <= len(frames) <= 26  # 25 Hz
+    import cv2
+
+    assert cv2.imdecode(np.frombuffer(frames[-1].encoded, np.uint8), cv2.IMREAD_COLOR).shape[:2] == (144, 176)
+    assert _of(ExplorationStatus, got) and pair.agent.health().bad_crc == 0
+    estimate = EnvEstimate("identified", 1, "aibo-place-a", 0.9, 0.01, 2, "aibo-place-b", 0.5, 4, 4, "ok")
+    pair.agent.send_estimate(estimate, stamp_us=pair.clock.now_us(), n_mapped=4, db_revision=1)
+    end = time.monotonic() + 2.0
+    while not emu.agent_log.identifications and time.monotonic() < end:
+        emu.step(pair.clock.now_us() + 20_000)
+    (report,) = emu.agent_log.identifications
+    assert (report.state, report.env_id, report.env_name) == ("identified", 1, "aibo-place-a")

@@ -9,6 +9,7 @@ GROUPS: dict[str, str] = {
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
     "emulator": "agent.bench.emulator:run",
+    "link": "agent.bench.link:run",
     "loop": "agent.bench.loop:run",
     "detect_ms": "agent.bench.detect:run",
     "detect_plain_ms": "agent.bench.detect_plain:run",
