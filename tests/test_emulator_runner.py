@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from agent.robot_profile import load_robot_profile
-from agent.types import EnvEstimate
+from agent.types import EnvEstimate, Observation, OdometrySample
 from agent.world import load_world
 from drivers import mavlink_codec as mc
 from drivers.emulator.clock import RealClock, SimClock
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.image_transfer import FrameReassembler
+from drivers.link import open_link
 from tests.conftest import REPO
 
 WORLDS = sorted(p.stem for p in (REPO / "configs" / "worlds").glob("*.yaml"))
@@ -50,7 +51,8 @@ def test_frames_stream_is_valid_mavlink_at_the_promised_rates():
     assert kinds["DATA_TRANSMISSION_HANDSHAKE"] == 101
     odometry = [mc.decode_odometry(m) for m in msgs if m.get_type() == "ODOMETRY"]
     assert np.all(np.diff([o.stamp_us for o in odometry]) == 20_000)
-    assert odometry[-1].x_m > 0.05  # it walked
+    # it starts by looking around: 4 s of turning at the AIBO's 0.6 rad/s, as commanded
+    assert odometry[-1].theta_rad == pytest.approx(2.4, abs=0.05)
     profile = load_robot_profile("aibo")
     heads = [mc.decode_head(m) for m in msgs if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
     pans = np.array([h.pan_rad for h in heads])
@@ -130,3 +132,59 @@ def test_realtime_clock_paces_the_run():
     odometry = [m for m in decode(agent_end.read())[0] if m.get_type() == "ODOMETRY"]
     # ticks of 100 ms from the clock's start: 0.0, 0.1, ... 0.5 s of emulator time
     assert len(odometry) == 6 and clock.now_us() >= odometry[-1].time_usec
+
+
+def test_agent_link_on_the_wire_in_simulated_time():
+    clock = SimClock()
+    world = load_world(REPO / "configs" / "worlds" / "sdr4x_e.yaml")
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, clock)
+    agent = open_link(lambda: agent_end, clock)
+    inbound = []
+    for k in range(1, 31):
+        emu.step(k * 100_000)
+        inbound += agent.receive(0.0)
+    assert clock.now_us() == 3_000_000 and agent.health().peer_alive
+    odometry = [m for m in inbound if isinstance(m, OdometrySample)]
+    assert [o.stamp_us for o in odometry] == list(range(0, 3_000_001, 100_000))
+    assert any(isinstance(m, Observation) for m in inbound)
+    estimate = EnvEstimate("unknown", None, None, 0.2, 0.1, None, None, float("inf"), 3, 3, "poor")
+    agent.send_estimate(estimate, clock.now_us(), 3, 0)
+    emu.step(3_100_000)
+    assert [r.state for r in emu.agent_log.identifications] == ["unknown"]
+    assert emu.link.health().peer_alive
+
+
+def test_unseeable_landmark_ends_exploration_at_the_timeout():
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_a.yaml")
+    hidden = replace(world.landmarks[0], facing_rad=0.0)  # on the +x wall, facing out of the room
+    world = replace(world, landmarks=(hidden, *world.landmarks[1:]))
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("aibo"),
+                                      replace(FAST, exploration_timeout_s=40.0), SimClock())
+    emu.step(45_000_000)
+    assert emu.stats().finished_at_us == 40_000_000
+    assert emu.explorer.sightings[0] == 0 and emu.explorer.visited[1:].all()
+    status = [mc.decode_exploration(m) for m in decode(agent_end.read())[0]
+              if m.get_type() == "ENV_EXPLORATION_STATUS"]
+    assert [s.landmarks_seen for s in status if s.finished][:1] == [3]
+
+
+def test_world_without_landmarks_finishes_at_once():
+    world = replace(load_world(REPO / "configs" / "worlds" / "sdr4x_a.yaml"), landmarks=())
+    emu, _ = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, SimClock())
+    emu.step(1_000_000)
+    assert emu.stats().finished_at_us == 100_000 and emu.stats().observations_sent == 0
+
+
+def test_wait_for_agent_starts_the_run_when_it_ends():
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_b.yaml")
+    clock = RealClock()
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("aibo"), FAST, clock)
+    assert not emu.wait_for_agent(0.2)  # nobody there: gives up after the limit
+    begun_us = clock.now_us()
+    emu.run(0.3)
+    odometry = [m.time_usec for m in decode(agent_end.read())[0] if m.get_type() == "ODOMETRY"]
+    assert odometry[0] >= 200_000 and odometry[0] <= begun_us
+    assert len(odometry) == 4  # 0, 0.1, 0.2 and 0.3 s into the run, not a burst of the wait
+    agent = open_link(lambda: agent_end, clock)
+    agent.receive(0.0)  # its first heartbeat goes out
+    assert emu.wait_for_agent(2.0)

@@ -5,7 +5,10 @@ exploration status, heartbeats) whether or not an agent listens, and logs the ag
 identification results. With `--link pty` it opens a new pseudo-terminal and prints its
 path (`pty: /dev/pts/N`) for the agent to open; `--pty-symlink PATH` also links that
 path to a fixed name. Time is simulated (as fast as the link takes the bytes) unless
-`--realtime` paces it to the wall clock.
+`--realtime` paces it to the wall clock. A simulated run first waits (up to
+`--wait-for-agent` real seconds) for the agent's first heartbeat, so that it does not race
+through the run before an agent in another process has opened the link; a real-time run
+starts at once, as firmware does.
 """
 
 from __future__ import annotations
@@ -23,6 +26,10 @@ from agent.config import CONFIG_DIR
 from agent.errors import ConfigError, EnvidError
 from agent.robot_profile import load_robot_profile
 from agent.world import load_world
+
+#: In a simulated run the robot waits this long for a busy agent to read before it drops bytes
+#: (real time keeps the link's own short wait: a serial line waits for nobody).
+SIM_WRITE_WAIT_S = 3.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--exploration", choices=("landmarks", "waypoints"),
                    help="visit each landmark until all are seen (default), or walk the world's waypoints")
     p.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds of emulator time")
+    p.add_argument("--wait-for-agent", type=float, metavar="S",
+                   help="wait up to S real seconds for the agent's first heartbeat before the clock "
+                        "starts, then run anyway (default: 30 when simulated, 0 with --realtime)")
     p.add_argument("--pty-symlink", metavar="PATH", help="with --link pty: symlink PATH to the pty")
     p.add_argument("--json", action="store_true", help="print one JSON object of run statistics at the end")
     p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
@@ -85,19 +95,27 @@ def _percent(flag: str, value: float | None) -> float | None:
     return value
 
 
+def _seconds(flag: str, value_ms: float | None) -> float | None:
+    if value_ms is not None and not 0.0 <= value_ms < 1e9:
+        raise ConfigError(flag, str(value_ms), "expected a non-negative number of milliseconds")
+    return None if value_ms is None else value_ms / 1e3
+
+
 def build_config(args: argparse.Namespace):
     """The emulator config: the --config file (or defaults), then the flags given."""
     from drivers.emulator.scenario import EmulatorConfig, load_emulator_config
 
     config = load_emulator_config(args.config) if args.config else EmulatorConfig()
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError("--seed", str(args.seed), "expected a whole number >= 0")
     top = {k: v for k, v in (("seed", args.seed), ("mode", args.mode),
                              ("exploration", args.exploration)) if v is not None}
     link = {k: v for k, v in (
         ("loss_pct", _percent("--byte-loss", args.byte_loss)),
         ("burst_bytes", None if args.loss_burst is None else max(1, args.loss_burst)),
         ("corrupt_pct", _percent("--corrupt-bytes", args.corrupt_bytes)),
-        ("latency_s", None if args.latency_ms is None else max(0.0, args.latency_ms) / 1e3),
-        ("jitter_s", None if args.jitter_ms is None else max(0.0, args.jitter_ms) / 1e3),
+        ("latency_s", _seconds("--latency-ms", args.latency_ms)),
+        ("jitter_s", _seconds("--jitter-ms", args.jitter_ms)),
         ("outages_s", None if not args.outage else tuple(_outage(o) for o in args.outage)),
     ) if v is not None}
     frames = {k: v for k, v in (("drop_pct", _percent("--drop-frames", args.drop_frames)),
@@ -109,21 +127,18 @@ def build_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from drivers.emulator.clock import RealClock, SimClock
-    from drivers.emulator.runner import Emulator, fault_seed, link_options
-    from drivers.faults import FaultSpec
-    from drivers.link import open_firmware_link
+    from drivers.emulator.firmware import open_robot_link
+    from drivers.emulator.runner import Emulator
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s: %(message)s")
-    if args.duration_s is not None and args.duration_s <= 0:
+    if args.duration_s is not None and not 0 < args.duration_s < 1e9:
         raise ConfigError("--duration-s", str(args.duration_s), "expected a positive number of seconds")
     world = load_world(_world_path(args.world))
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
     clock = RealClock() if args.realtime else SimClock()
-    faults = None if config.link_faults == FaultSpec() else config.link_faults
-    link = open_firmware_link(args.link, clock, options=link_options(config), faults=faults,
-                              fault_seed=fault_seed(config))
+    link = open_robot_link(args.link, clock, config, write_wait_s=None if args.realtime else SIM_WRITE_WAIT_S)
     symlink = None
     try:
         peer = getattr(link, "peer_path", None)
@@ -138,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
                 except OSError as exc:
                     raise EnvidError(f"cannot create symlink {symlink}: {exc.strerror or exc}") from exc
         emulator = Emulator(world, profile, config, link, clock)
+        wait_s = args.wait_for_agent if args.wait_for_agent is not None else (0.0 if args.realtime else 30.0)
+        if wait_s > 0 and not emulator.wait_for_agent(wait_s):
+            logging.getLogger("envid.emulator").warning(
+                "no agent heartbeat on %s within %g s; running anyway", args.link, wait_s)
         try:
             emulator.run(args.duration_s)
         finally:

@@ -5,12 +5,15 @@ In process (tests, simulated runs of the agent loop)::
     clock = SimClock()
     emu, agent_end = Emulator.on_wire(world, profile, EmulatorConfig(seed=1, mode="observations"),
                                       clock)
+    agent = drivers.link.open_link(lambda: agent_end, clock)   # the agent's AgentLink
     emu.step(2_000_000)          # run the robot to t = 2 s; its bytes wait on the wire
-    data = agent_end.read()      # what the firmware sent (agent_end is a Transport)
-    agent_end.write(reply)       # the agent's ENV_IDENTIFICATION etc.; read at the next step
+    inbound = agent.receive()    # typed: OdometrySample, HeadState, Observation, ...
+    agent.send_estimate(...)     # reaches the robot at its next step (emu.agent_log)
+
+`agent_end` is a plain `drivers.transport.Transport`, so raw bytes can be read from it too.
 
 Over a real link (`envid emulator`): `Emulator(world, profile, config,
-drivers.link.open_firmware_link(address, clock, ...), clock).run(duration_s)`; with a
+firmware.open_robot_link(address, clock, config), clock).run(duration_s)`; with a
 `RealClock` the loop paces to the wall clock, with a `SimClock` it runs as fast as the
 link takes the bytes.
 
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -35,19 +39,18 @@ import numpy as np
 from agent.palette import load_palette
 from agent.ports import Clock
 from agent.robot_profile import RobotProfile
-from agent.types import CameraFrame, ExplorationStatus, HeadState
+from agent.types import CameraFrame, ExplorationStatus, HeadState, OdometrySample
 from agent.world import World
 from drivers.emulator.camera import EmulatedCamera
 from drivers.emulator.exploration import LandmarkExplorer, WaypointExplorer
-from drivers.emulator.firmware import IdentificationLog, firmware_link_on
+from drivers.emulator.firmware import IdentificationLog, open_robot_link
 from drivers.emulator.frame_faults import FrameFaultInjector
 from drivers.emulator.head import HeadScanner, look_tilt_rad
 from drivers.emulator.robot import RobotBody
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.emulator.sensors import SmartCamera, Visibility
 from drivers.emulator.wire import WireEnd, wire_pair
-from drivers.faults import FaultSpec
-from drivers.link import FirmwareLink, LinkOptions
+from drivers.link import FirmwareLink
 
 log = logging.getLogger("envid.emulator")
 
@@ -108,20 +111,23 @@ class Emulator:
         self.camera = (EmulatedCamera(world, profile, palette, config.render, seed=config.seed)
                        if config.mode == "frames" else None)
         self.frame_faults = FrameFaultInjector(config.frame_faults, np.random.default_rng(frame_ss))
-        explorer = LandmarkExplorer if config.exploration == "landmarks" else WaypointExplorer
-        self.explorer = explorer(world, profile.locomotion, config.min_sightings)
-        self.agent_log = IdentificationLog()
         loco = profile.locomotion
-        odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
-        self.tick_us = round(1e6 / odometry_hz)
-        self._start_us = clock.now_us()
-        self._next_tick_us = self._start_us
-        self._head_due = _Every(config.head_rate_hz or odometry_hz, self._start_us)
-        self._camera_due = _Every(profile.camera.rate_hz, self._start_us)
-        self._status_due = _Every(config.status_hz, self._start_us)
+        self.explorer = (LandmarkExplorer(world, loco, config.min_sightings)
+                         if config.exploration == "landmarks" else WaypointExplorer(world, loco))
+        self.agent_log = IdentificationLog()
+        self._odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
+        self.tick_us = round(1e6 / self._odometry_hz)
+        self._start_at(clock.now_us())
         self._ticks = self._frames = self._observations = 0
         self._finished_at_us: int | None = None
         self._reported_finished = False
+
+    def _start_at(self, t_us: int) -> None:
+        """The run (its first tick and every periodic message) begins at t_us."""
+        self._start_us = self._next_tick_us = t_us
+        self._head_due = _Every(self.config.head_rate_hz or self._odometry_hz, t_us)
+        self._camera_due = _Every(self.profile.camera.rate_hz, t_us)
+        self._status_due = _Every(self.config.status_hz, t_us)
 
     @classmethod
     def on_wire(cls, world: World, profile: RobotProfile, config: EmulatorConfig,
@@ -129,8 +135,7 @@ class Emulator:
         """An emulator on an in-memory wire (with config.link_faults applied to its outgoing
         and incoming bytes); returns it and the agent's end of the wire."""
         robot_end, agent_end = wire_pair(f"emulator {world.name}")
-        faults = None if config.link_faults == FaultSpec() else config.link_faults
-        link = firmware_link_on(robot_end, clock, link_options(config), faults, fault_seed(config))
+        link = open_robot_link(lambda: robot_end, clock, config)
         return cls(world, profile, config, link, clock), agent_end
 
     # ------------------------------------------------------------------ running
@@ -151,6 +156,19 @@ class Emulator:
             self.step(int(min(t, end_us)))
             t += slice_us
 
+    def wait_for_agent(self, limit_s: float) -> bool:
+        """Before the run: wait up to limit_s of REAL time for the agent's first heartbeat (the
+        robot's own heartbeats keep going out). For simulated runs against an agent in another
+        process, which would otherwise miss the start. The run then begins at the clock's
+        present (a real clock kept running while waiting). True when the agent is there."""
+        end = time.monotonic() + limit_s
+        while not self.link.health().peer_alive and time.monotonic() < end:
+            self.agent_log.poll(self.link)
+            time.sleep(0.02)
+        if self._ticks == 0:
+            self._start_at(self.clock.now_us())
+        return self.link.health().peer_alive
+
     def stats(self) -> EmulatorStats:
         return EmulatorStats(self.clock.now_us(), self._ticks, self._frames, self.frame_faults.dropped,
                              self.frame_faults.corrupted, self._observations,
@@ -161,12 +179,10 @@ class Emulator:
 
     def _tick(self, t_us: int) -> None:
         self._ticks += 1
-        dt_s = self.tick_us / 1e6
         if t_us > self._start_us:
-            v, w = self._command(t_us)
-            sample = self.body.step(v, w, dt_s, t_us)
+            sample = self.body.step(*self._command(t_us), self.tick_us / 1e6, t_us)
         else:
-            sample = self.body.step(0.0, 0.0, 0.0, t_us)
+            sample = OdometrySample(t_us, *self.body.odom_pose)
         self.link.send_odometry(sample)
         head = self.head.state(t_us)
         if self._head_due.due(t_us):
@@ -193,7 +209,7 @@ class Emulator:
     def _capture(self, head: HeadState, t_us: int) -> None:
         pose = self.body.true_pose
         visible = self.visibility.visible(pose, head.pan_rad, head.tilt_rad)
-        self.explorer.record(visible)
+        self.explorer.record(visible, pose)
         if self.camera is None:
             if self.frame_faults.drop():
                 return
@@ -202,20 +218,13 @@ class Emulator:
                 self.link.send_observation(obs)
             self._observations += len(observations)
             return
-        image = self.camera.render(pose, head.pan_rad, head.tilt_rad, frame_index=self._frames)
         index = self._frames
         self._frames += 1
+        image = self.camera.render(pose, head.pan_rad, head.tilt_rad, frame_index=index)
         ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.config.jpeg_quality])
         encoded = self.frame_faults.apply(buf.tobytes()) if ok else None
         if encoded is not None:
+            # the image rides along only for its size in the handshake; `encoded` is what is sent
             self.link.send_frame(CameraFrame(t_us, image=image, encoded=encoded, source="emulator"),
                                  index, self.config.jpeg_quality)
 
-
-def link_options(config: EmulatorConfig) -> LinkOptions:
-    return LinkOptions(heartbeat_period_s=1.0 / config.heartbeat_hz, system_id=config.system_id)
-
-
-def fault_seed(config: EmulatorConfig) -> int:
-    """The byte-fault injector's seed, a stream of its own derived from config.seed."""
-    return int(np.random.SeedSequence([config.seed, 0xFA17]).generate_state(1)[0])
