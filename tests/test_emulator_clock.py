@@ -2,7 +2,8 @@
 
 import time
 
-from drivers.emulator.clock import RealClock, SimClock
+from drivers.clock import MonotonicClock
+from drivers.emulator.clock import SimClock
 
 
 def test_sim_clock_jumps_forward_only():
@@ -18,7 +19,7 @@ def test_sim_clock_jumps_forward_only():
 
 
 def test_real_clock_sleeps_until_the_stamp():
-    clock = RealClock()
+    clock = MonotonicClock(from_zero=True)
     t0 = clock.now_us()
     assert 0 <= t0 < 1_000_000
     clock.sleep_until_us(t0 + 20_000)

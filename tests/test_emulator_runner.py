@@ -13,7 +13,8 @@ from agent.robot_profile import load_robot_profile
 from agent.types import EnvEstimate, Observation, OdometrySample
 from agent.world import load_world
 from drivers import mavlink_codec as mc
-from drivers.emulator.clock import RealClock, SimClock
+from drivers.clock import MonotonicClock
+from drivers.emulator.clock import SimClock
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig
 from drivers.image_transfer import FrameReassembler
@@ -123,7 +124,7 @@ def test_identification_messages_from_the_agent_are_received():
 
 def test_realtime_clock_paces_the_run():
     world = load_world(REPO / "configs" / "worlds" / "sdr4x_a.yaml")
-    clock = RealClock()
+    clock = MonotonicClock(from_zero=True)
     emu, agent_end = Emulator.on_wire(world, load_robot_profile("sdr4x"), FAST, clock)
     start = time.monotonic()
     emu.run(0.5)
@@ -177,7 +178,7 @@ def test_world_without_landmarks_finishes_at_once():
 
 def test_wait_for_agent_starts_the_run_when_it_ends():
     world = load_world(REPO / "configs" / "worlds" / "aibo_place_b.yaml")
-    clock = RealClock()
+    clock = MonotonicClock(from_zero=True)
     emu, agent_end = Emulator.on_wire(world, load_robot_profile("aibo"), FAST, clock)
     assert not emu.wait_for_agent(0.2)  # nobody there: gives up after the limit
     begun_us = clock.now_us()

@@ -126,7 +126,8 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.emulator.clock import RealClock, SimClock
+    from drivers.clock import MonotonicClock
+    from drivers.emulator.clock import SimClock
     from drivers.emulator.firmware import open_robot_link
     from drivers.emulator.runner import Emulator
 
@@ -137,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     world = load_world(_world_path(args.world))
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
-    clock = RealClock() if args.realtime else SimClock()
+    clock = MonotonicClock(from_zero=True) if args.realtime else SimClock()
     link = open_robot_link(args.link, clock, config, write_wait_s=None if args.realtime else SIM_WRITE_WAIT_S)
     symlink = None
     try:

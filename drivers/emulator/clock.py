@@ -1,13 +1,11 @@
 """Clocks for the emulator; both implement `agent.ports.Clock` (time in integer microseconds).
 
 `SimClock` is simulated time: `sleep_until_us` jumps the clock forward at once, so a run goes
-as fast as the CPU allows and is reproducible. `RealClock` paces to the host's monotonic
-clock, starting at 0 µs when it is created (the firmware's "time since boot").
+as fast as the CPU allows and is reproducible. Real time is `drivers.clock.MonotonicClock`
+(with `from_zero=True`, the firmware's "time since boot").
 """
 
 from __future__ import annotations
-
-import time
 
 
 class SimClock:
@@ -25,18 +23,3 @@ class SimClock:
     def advance_to_us(self, stamp_us: int) -> None:
         """Move the clock to stamp_us; time never runs backwards (an earlier stamp is a no-op)."""
         self._now_us = max(self._now_us, int(stamp_us))
-
-
-class RealClock:
-    """Wall-clock time since construction, from the monotonic clock (immune to clock steps)."""
-
-    def __init__(self) -> None:
-        self._origin_ns = time.monotonic_ns()
-
-    def now_us(self) -> int:
-        return (time.monotonic_ns() - self._origin_ns) // 1000
-
-    def sleep_until_us(self, stamp_us: int) -> None:
-        delay_s = (stamp_us - self.now_us()) / 1e6
-        if delay_s > 0:
-            time.sleep(delay_s)

@@ -14,7 +14,7 @@ In process (tests, simulated runs of the agent loop)::
 
 Over a real link (`envid emulator`): `Emulator(world, profile, config,
 firmware.open_robot_link(address, clock, config), clock).run(duration_s)`; with a
-`RealClock` the loop paces to the wall clock, with a `SimClock` it runs as fast as the
+`MonotonicClock` the loop paces to the wall clock, with a `SimClock` it runs as fast as the
 link takes the bytes.
 
 Every `tick_us` (the odometry period) the robot: takes its exploration command from its
