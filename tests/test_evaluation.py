@@ -73,3 +73,12 @@ def test_eval_end_to_end(tmp_path, args):
     assert report["accuracy"] >= 0.75
     assert (tmp_path / "fig7_scores.png").exists() and list(tmp_path.glob("fig4_*.png"))
     assert "eval: [" in out.stderr
+
+
+@pytest.mark.slow
+def test_eval_on_the_real_mrclam_runs(shared_data, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", "mrclam", "--data", str(shared_data / "mrclam"),
+                          "--json"], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-800:]
+    report = json.loads(out.stdout)
+    assert len(report["runs"]) == 10 and report["accuracy"] == 1.0

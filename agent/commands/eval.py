@@ -5,6 +5,10 @@ Every visit runs in one process on simulated time (agent.simulated_run); visits 
 (`--db-from truth`), or maps the agent learned on a first emulated visit of each world
 (`--db-from learned`, as in the paper's AIBO experiment). With `--holdout`, each world is also
 visited with its own map removed from the database, where the right answer is `unknown`.
+
+Suite `mrclam` runs on real data instead: every robot's run of every UTIAS MRCLAM dataset in
+`--data`, identified from its first `--minutes` against the datasets' surveyed layouts plus the
+maps every robot learned (whole runs) of the OTHER datasets.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import numpy as np
 
 from agent.agent_config import load_agent_config
 from agent.envdb import EnvDatabase
+from agent.errors import ConfigError
 from agent.evaluation import RunScore, suite_worlds, summary
 from agent.identify import METHODS
 from agent.landmark_map import LandmarkMap
@@ -34,7 +39,8 @@ from agent.world import World
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate identification against the emulator", description=__doc__)
-    p.add_argument("suite", metavar="SUITE", help="paper-aibo, paper-sdr4x, random, or a folder of world files")
+    p.add_argument("suite", metavar="SUITE",
+                   help="paper-aibo, paper-sdr4x, random, a folder of world files, or mrclam (real data)")
     p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
     p.add_argument("--seeds", type=int, default=3, metavar="K", help="visits per world (default 3)")
     p.add_argument("--holdout", action="store_true",
@@ -49,6 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="agent config (default configs/agent.yaml)")
     p.add_argument("--out", default="envid-eval", metavar="DIR", help="folder for the plots (default envid-eval)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--data", default="../shared/data/mrclam", metavar="DIR",
+                   help="suite mrclam: the folder of the UTIAS MRCLAM datasets (Dataset1, Dataset6, ...)")
+    p.add_argument("--minutes", type=float, default=2.0, help="suite mrclam: minutes of each run to identify from")
     p.set_defaults(run=run)
 
 
@@ -63,10 +72,12 @@ class Job:
 
 
 def run(args: argparse.Namespace) -> int:
-    worlds = suite_worlds(args.suite, args.worlds)
     config = load_agent_config(args.config)
     if args.method:
         config = replace(config, identify=replace(config.identify, method=args.method))
+    if args.suite == "mrclam":
+        return run_mrclam(args, config)
+    worlds = suite_worlds(args.suite, args.worlds)
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
         stored = learned_maps(worlds, args, config) if args.db_from == "learned" else \
@@ -208,3 +219,66 @@ def print_report(report: dict) -> None:
     for r in wrong[:20]:
         print(f"  wrong: {r['world']} seed {r['seed']}{' (held out)' if r['holdout'] else ''}: "
               f"{r['answer']} (confidence {r['confidence']})")
+
+
+def run_mrclam(args: argparse.Namespace, config) -> int:
+    """The report of `run` over real MRCLAM runs (see the module docstring)."""
+    from agent import mrclam
+
+    started = time.monotonic()
+    folders = sorted(p for p in Path(args.data).glob("Dataset*") if p.is_dir())
+    if not folders:
+        raise ConfigError(args.data, "", "no MRCLAM Dataset* folders here")
+    datasets = {f.name: mrclam.read_dataset(f) for f in folders}
+    jobs = [(str(f), k) for f in folders for k in range(1, 6)]
+    learned = dict(zip(jobs, _map(_mrclam_learn_job, jobs, (), args.jobs, "learning"), strict=True))
+    context = (datasets, learned, config, args.minutes)
+    runs = _map(_mrclam_identify_job, jobs, context, args.jobs, "eval")
+    report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
+              "minutes": args.minutes, "runs": [asdict(r) for r in runs], **summary(runs),
+              "wall_s": round(time.monotonic() - started, 1)}
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print_report({**report, "worlds": len(folders), "seeds": 5})
+    return 0
+
+
+def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
+    from agent import mrclam
+    from agent.mapping import StochasticMap
+
+    folder, robot = job
+    plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), mrclam.read_dataset(folder),
+                              mrclam.SightingNoise())
+    smap = StochasticMap(load_robot_profile("mrclam").motion_noise)
+    for _ in mrclam.replay(plan, smap):
+        pass
+    return smap.landmark_map(f"learned-{Path(folder).name}-r{robot}")
+
+
+def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
+    from agent import mrclam
+    from agent.identify import MapIndex, identify
+    from agent.mapping import StochasticMap
+
+    datasets, learned, config, minutes = context
+    folder, robot = job
+    name = Path(folder).name
+    stored = [d.truth_map(f"truth-{n}") for n, d in datasets.items()]
+    stored += [m for (f, _), m in learned.items() if Path(f).name != name]
+    index = MapIndex.from_maps(list(enumerate(stored)))
+    plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), datasets[name], mrclam.SightingNoise(), minutes)
+    smap = StochasticMap(load_robot_profile("mrclam").motion_noise)
+    timeline = [(t_s, smap.landmark_ids, identify(smap.landmark_map(), index, config.identify))
+                for t_s, _ in mrclam.replay(plan, smap)]
+    right = f"truth-{name}"
+    lasting = None
+    for t_s, ids, e in timeline:
+        ok = e.state == "identified" and e.env_name == right
+        lasting = (lasting or (t_s, len(ids))) if ok else None
+    final = timeline[-1][2]
+    answer = final.env_name if final.state == "identified" else final.state
+    return RunScore(name, robot, False, final.state, answer, round(final.confidence, 4), answer == right,
+                    lasting[1] if lasting else None, round(lasting[0], 2) if lasting else None,
+                    _finite(final.score), _finite(final.second_score))
