@@ -57,6 +57,8 @@ def test_identify_errors_are_one_line_and_exit_2(tmp_path):
 def test_every_subcommand_has_help():
     top = envid("--help")
     assert top.returncode == 0
-    for command in ("identify", "db", "bench"):
+    from agent.cli import COMMANDS
+
+    for command in (name.rsplit(".", 1)[1] for name in COMMANDS):
         out = envid(command, "--help")
         assert out.returncode == 0 and "usage: envid " + command in out.stdout
