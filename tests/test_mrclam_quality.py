@@ -38,26 +38,27 @@ def test_four_minute_map_matches_the_survey_and_the_gate_stays_quiet(shared_data
     assert smap.health().updates > 500
 
 
+def identify_run(shared_data, name: str, other: str, robot: int):
+    """Estimates every 15 s over two minutes of `robot` in dataset `name`, against both surveys
+    and robot 3's four-minute map of the `other` dataset."""
+    theirs, _, learned = build(shared_data / "mrclam" / other, 3, 4.0)
+    ours = mrclam.read_dataset(shared_data / "mrclam" / name)
+    index = MapIndex.from_maps([(1, ours.truth_map(f"truth-{name}")), (2, theirs.truth_map(f"truth-{other}")),
+                                (3, learned[-1][1].with_name(f"{other}-r3"))])
+    _, _, checkpoints = build(shared_data / "mrclam" / name, robot, 2.0)
+    return [(t_s, identify(current, index)) for t_s, current in checkpoints]
+
+
 def test_dataset6_run_is_identified_within_two_minutes(shared_data) -> None:
-    d1, _, learned = build(shared_data / "mrclam" / "Dataset1", 3, 4.0)
-    d6 = mrclam.read_dataset(shared_data / "mrclam" / "Dataset6")
-    index = MapIndex.from_maps([(1, d1.truth_map("truth-d1")), (2, d6.truth_map("truth-d6")),
-                                (3, learned[-1][1].with_name("d1-r3"))])
-    _, _, checkpoints = build(shared_data / "mrclam" / "Dataset6", 3, 2.0)
-    answers = [(t_s, identify(current, index)) for t_s, current in checkpoints]
+    answers = identify_run(shared_data, "Dataset6", "Dataset1", 3)
     assert answers[-1][0] == pytest.approx(120.0, abs=0.1)
-    assert [e.env_name for _, e in answers if e.state == "identified"][-1:] == ["truth-d6"]
-    assert all(e.env_name in (None, "truth-d6") for _, e in answers)
+    assert [e.env_name for _, e in answers if e.state == "identified"][-1:] == ["truth-Dataset6"]
+    assert all(e.env_name in (None, "truth-Dataset6") for _, e in answers)
 
 
 def test_dataset1_run_is_identified_within_two_minutes_despite_its_swapped_survey(shared_data) -> None:
     """The trimmed score leaves the two misplaced landmarks out, names them, and finds the survey."""
-    d6, _, learned = build(shared_data / "mrclam" / "Dataset6", 3, 4.0)
-    d1 = mrclam.read_dataset(shared_data / "mrclam" / "Dataset1")
-    index = MapIndex.from_maps([(1, d1.truth_map("truth-d1")), (2, d6.truth_map("truth-d6")),
-                                (3, learned[-1][1].with_name("d6-r3"))])
-    _, _, checkpoints = build(shared_data / "mrclam" / "Dataset1", 2, 2.0)
-    answers = [identify(current, index) for _, current in checkpoints]
-    assert answers[-1].state == "identified" and answers[-1].env_name == "truth-d1"
+    answers = [e for _, e in identify_run(shared_data, "Dataset1", "Dataset6", 2)]
+    assert answers[-1].state == "identified" and answers[-1].env_name == "truth-Dataset1"
     assert set(answers[-1].ranking[0].outliers) <= {"18", "61"} and answers[-1].ranking[0].outliers
-    assert all(e.env_name in (None, "truth-d1") for e in answers)
+    assert all(e.env_name in (None, "truth-Dataset1") for e in answers)
