@@ -50,7 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stored maps: the true layouts (sigma 0.05 m) or maps learned on a first visit")
     p.add_argument("--mode", choices=("observations", "frames"), default="observations",
                    help="the emulator's smart camera (default, fast) or rendered camera frames")
-    p.add_argument("--duration-s", type=float, default=30.0, help="simulated seconds per visit (default 30)")
+    p.add_argument("--duration-s", type=float, default=90.0,
+                   help="longest visit in simulated seconds (default 90); a visit ends 2 s after the "
+                        "emulator's exploration finished, as the paper's robot walked until all were seen")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     p.add_argument("--config", help="agent config (default configs/agent.yaml)")
     p.add_argument("--out", default="envid-eval", metavar="DIR", help="folder for the plots (default envid-eval)")
@@ -157,7 +159,7 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
     with EnvDatabase(path) as db:
         db.store_many([m for i, m in enumerate(stored) if not (job.holdout and i == job.world)])
         result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
-                       EmulatorConfig(mode=mode))
+                       EmulatorConfig(mode=mode), stop_after_finish_s=2.0)
     for suffix in ("", "-wal", "-shm"):
         Path(f"{path}{suffix}").unlink(missing_ok=True)
     final = result.final
