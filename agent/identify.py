@@ -55,7 +55,9 @@ class IdentifyParams:
     is a little overconfident): σ² I is added to every combined covariance Σ_i of eq. 3.
     outlier_chi2, max_outlier_fraction: pairs whose d² exceeds outlier_chi2 (χ²(2) at 0.999 by
     default) are left out, up to that fraction, and cost outlier_chi2 each (matching.robust_refine);
-    0 turns it off. Mahalanobis method only, and only on the maps refined exactly: the screen's
+    0 turns it off. A map keeps at least outlier_min_inliers agreeing pairs: with fewer, a room
+    that differs by a moved landmark is as likely as the same room changed, so nothing is left
+    out. Mahalanobis method only, and only on the maps refined exactly: the screen's
     lower bound is of the untrimmed W (above exact_below candidates, a map whose trimmed score
     would beat its untrimmed bound can be screened out).
     exact_below: with at most this many candidates every score is refined; above it, maps whose
@@ -72,6 +74,7 @@ class IdentifyParams:
     model_sigma_m: float = 0.05
     outlier_chi2: float = 13.8
     max_outlier_fraction: float = 0.25
+    outlier_min_inliers: int = 12
     exact_below: int = 8
     ranking_size: int = 16
 
@@ -88,6 +91,7 @@ def params_from_section(s: Section) -> IdentifyParams:
         model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
         outlier_chi2=s.float("outlier_chi2", d.outlier_chi2, min=0.0),
         max_outlier_fraction=s.float("max_outlier_fraction", d.max_outlier_fraction, min=0.0, max=0.5),
+        outlier_min_inliers=s.int("outlier_min_inliers", d.outlier_min_inliers, min=1),
         exact_below=s.int("exact_below", d.exact_below, min=0),
         ranking_size=s.int("ranking_size", d.ranking_size, min=2),
     )
@@ -243,7 +247,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         sub = cand.pair_batch(todo)
         theta[todo], T[todo], W[todo], outliers[todo] = robust_refine(
             sub, closed_form_alignment(sub)[0], params.outlier_chi2, params.max_outlier_fraction,
-            params.min_landmarks)
+            max(params.min_landmarks, params.outlier_min_inliers))
         exact[todo] = True
         best_two = np.sort(W[eligible & exact])[:2]
         cutoff = best_two[1] if best_two.size == 2 else np.inf

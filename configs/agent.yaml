@@ -9,6 +9,7 @@ identify:
   model_sigma_m: 0.05        # unmodelled landmark error: sigma^2 I added to every combined covariance
   outlier_chi2: 13.8         # a pair with d^2 above this (chi2(2) at 0.999) is left out and costs this much
   max_outlier_fraction: 0.25 # at most this share of a map's pairs is left out
+  outlier_min_inliers: 12    # ...and only from maps that keep this many agreeing pairs
   exact_below: 8             # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
 mapping:

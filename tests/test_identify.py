@@ -172,3 +172,17 @@ def test_a_moved_landmark_still_tells_near_duplicates_apart():
         seen = LandmarkMap.isotropic(ids, truth + rng.normal(scale=0.02, size=(6, 2)), 0.05)
         est = identify(seen, index, IdentifyParams())
         assert est.state == "identified" and est.env_name == name
+
+
+def test_a_room_that_differs_by_a_moved_landmark_is_not_taken_for_it():
+    """Held out: only the near-duplicate is stored. With 8 landmarks nothing may be left out,
+    so the moved landmark keeps its full cost and the room is unknown."""
+    rng = np.random.default_rng(14)
+    ids = [f"L{i}" for i in range(8)]
+    room = rng.uniform(-2.5, 2.5, (8, 2))
+    near = room.copy()
+    near[5] += [0.0, 0.7]
+    index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, near, 0.05, "near-duplicate"))])
+    seen = LandmarkMap.isotropic(ids, room + rng.normal(scale=0.02, size=(8, 2)), 0.05)
+    est = identify(seen, index, IdentifyParams())
+    assert est.state == "unknown" and est.reason == "poor-fit" and est.ranking[0].outliers == ()
