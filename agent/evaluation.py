@@ -150,7 +150,27 @@ def summary(runs: list[RunScore]) -> dict:
         "median_time_to_correct_s": float(np.median(times)) if times else None,
         "median_landmarks_at_correct": float(np.median(lms)) if lms else None,
         "min_gap": _min_gap(known),
+        "operating_points": operating_points(runs),
     }
+
+
+def operating_points(runs: list[RunScore], min_ratio: float = 2.0,
+                     thresholds: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 6.0, 10.0)) -> list[dict]:
+    """False accept and false reject had the absolute threshold (max_score) been each of
+    `thresholds`, from every run's final best and second-best W (the decision replayed: a run
+    names its best map when W ≤ threshold and the second best is at least min_ratio times W)."""
+    known = [r for r in runs if not r.holdout]
+    held = [r for r in runs if r.holdout]
+
+    def names(r: RunScore, threshold: float) -> bool:
+        if r.score is None or r.score > threshold:
+            return False
+        return r.second_score is None or r.second_score > min_ratio * r.score
+
+    return [{"max_score": th,
+             "false_accept": _rate([names(r, th) for r in held]),
+             "false_reject": _rate([not (names(r, th) and r.correct) for r in known])}
+            for th in thresholds]
 
 
 def _rate(flags: list[bool]) -> float | None:

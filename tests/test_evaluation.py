@@ -54,6 +54,9 @@ def test_summary_rates_and_confusion():
     assert s["false_accept"] == 0.5 and s["false_reject"] == pytest.approx(1 / 3, abs=1e-4)
     assert s["confusion"] == {"a": {"a": 1, "unknown": 1}, "b": {"a": 1}}
     assert s["min_gap"] == 10.0
+    points = {p["max_score"]: p for p in s["operating_points"]}
+    assert points[0.5]["false_accept"] == 0.0 and points[0.5]["false_reject"] == 1.0
+    assert points[2.0]["false_accept"] == 1.0 and points[2.0]["false_reject"] == pytest.approx(2 / 3, abs=1e-4)
 
 
 @pytest.mark.parametrize("args", [

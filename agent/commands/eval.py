@@ -217,6 +217,10 @@ def print_report(report: dict) -> None:
           f"false accept {pct(report['false_accept'])}, false reject {pct(report['false_reject'])}")
     print(f"median time to a lasting right answer {report['median_time_to_correct_s']} s, at "
           f"{report['median_landmarks_at_correct']} landmarks; smallest second/best gap {report['min_gap']}")
+    if report["false_accept"] is not None:
+        print("operating points: " + ", ".join(
+            f"max_score {p['max_score']:g}: FA {pct(p['false_accept'])} FR {pct(p['false_reject'])}"
+            for p in report["operating_points"]))
     wrong = [r for r in report["runs"] if not r["correct"]]
     for r in wrong[:20]:
         print(f"  wrong: {r['world']} seed {r['seed']}{' (held out)' if r['holdout'] else ''}: "
