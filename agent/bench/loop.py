@@ -81,10 +81,22 @@ def measure(log: str) -> dict[str, float]:
     return {
         "p50_ms": stats["p50_ms"], "p99_ms": stats["p99_ms"], "max_ms": stats["max_ms"],
         "overruns_pct": stats["overruns_pct"],
-        "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "rss_mb": peak_rss_mb(),
         "ticks": stats["ticks"], "frames_detected": counters.frames_detected,
         "frames_dropped": counters.frames_dropped, "state": loop.estimate.state, "env": loop.estimate.env_name,
     }
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process (MB). VmHWM, where Linux has it: getrusage's maxrss of a
+    process started from a big parent can carry the parent's peak over."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
 
 
 if __name__ == "__main__":
