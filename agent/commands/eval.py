@@ -1,6 +1,6 @@
 """`envid eval SUITE`: the agent against the emulator over a suite of worlds and seeds.
 
-Every visit runs in one process on simulated time (agent.simulated_run); visits are spread over
+Every visit runs in one process on simulated time (agent.commands.simulated_run); visits are spread over
 `--jobs` processes. The stored maps are the worlds' true layouts with a stated covariance
 (`--db-from truth`), or maps the agent learned on a first emulated visit of each world
 (`--db-from learned`, as in the paper's AIBO experiment). With `--holdout`, each world is also
@@ -138,7 +138,7 @@ def _progress(what: str, done: int, total: int) -> None:
 
 
 def _learn_job(job: Job, context: tuple) -> LandmarkMap:
-    from agent.simulated_run import visit
+    from agent.commands.simulated_run import visit
     from drivers.emulator.scenario import EmulatorConfig
 
     worlds, config, mode, duration_s = context
@@ -150,7 +150,7 @@ def _learn_job(job: Job, context: tuple) -> LandmarkMap:
 
 
 def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
-    from agent.simulated_run import visit
+    from agent.commands.simulated_run import visit
     from drivers.emulator.scenario import EmulatorConfig
 
     worlds, stored, config, mode, duration_s, tmp = context

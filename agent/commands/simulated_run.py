@@ -1,4 +1,4 @@
-"""One visit of the agent to an emulated world, in one process, on simulated time.
+"""One visit of the agent to an emulated world, in one process, on simulated time (for `envid eval`).
 
 The emulator writes its bytes onto an in-memory wire; the agent's link reads them through the
 same codec as over a serial port. Both step on one simulated clock in lock-step (the emulator
