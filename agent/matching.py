@@ -144,16 +144,19 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
     return theta, T, minimum, degenerate
 
 
-def weighted_alignment(batch: PairBatch, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """θ, T and the degenerate flag of `weighted_procrustes` for a PairBatch."""
+def batch_procrustes(batch: PairBatch, weights: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`weighted_procrustes` over the pairs of a (problem-first) PairBatch."""
     cur, lp = batch.l_m, batch.lp_m
-    theta, T, _, degenerate = weighted_procrustes(weights, cur[..., 0], cur[..., 1], lp[..., 0], lp[..., 1])
-    return theta, T, degenerate
+    return weighted_procrustes(weights, cur[..., 0], cur[..., 1], lp[..., 0], lp[..., 1])
 
 
 def closed_form_alignment(batch: PairBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's closed form (eq. 6–7): unweighted least squares, exact without noise."""
-    return weighted_alignment(batch, batch.mask.astype(float))
+    """The paper's closed form (eq. 6–7): unweighted least squares, exact without noise.
+
+    Returns θ, T and the degenerate flag (coincident points)."""
+    theta, T, _, degenerate = batch_procrustes(batch, batch.mask.astype(float))
+    return theta, T, degenerate
 
 
 def _inverse_combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
@@ -213,9 +216,7 @@ def error_lower_bound(batch: PairBatch) -> np.ndarray:
     Used to skip refining stored maps that cannot be among the best two.
     """
     w = bound_weights(batch.mask, largest_eigenvalue(batch.cov_l), largest_eigenvalue(batch.cov_lp))
-    cur, lp = batch.l_m, batch.lp_m
-    minimum = weighted_procrustes(w, cur[..., 0], cur[..., 1], lp[..., 0], lp[..., 1])[2]
-    return minimum / np.maximum(batch.n_pairs, 1)
+    return batch_procrustes(batch, w)[2] / np.maximum(batch.n_pairs, 1)
 
 
 def bound_weights(mask: np.ndarray, lam_l: np.ndarray, lam_lp: np.ndarray) -> np.ndarray:

@@ -24,8 +24,9 @@ import numpy as np
 
 from agent.config import CONFIG_DIR
 from agent.errors import EnvidError
+from agent.landmark_map import LandmarkMap
 from agent.map_yaml import load_map_yaml
-from agent.matching import match_maps, rotate_points
+from agent.matching import match_maps
 from agent.plots import map_figure, series_figure
 from agent.world import load_world
 
@@ -185,8 +186,8 @@ def _aligned_figure(learned, truth, title: str) -> np.ndarray:
     """The learned map moved into the true layout's frame by the matching transform."""
     match = match_maps(learned, truth)
     if match is not None:
-        R = np.array([[np.cos(match.theta_rad), -np.sin(match.theta_rad)],
-                      [np.sin(match.theta_rad), np.cos(match.theta_rad)]])
-        moved = rotate_points(learned.means_m[None], np.array([match.theta_rad]))[0] + match.T_m
-        learned = type(learned)(learned.ids, moved, R @ learned.covs_m2 @ R.T, learned.name)
+        c, s = np.cos(match.theta_rad), np.sin(match.theta_rad)
+        R = np.array([[c, -s], [s, c]])
+        learned = LandmarkMap(learned.ids, learned.means_m @ R.T + match.T_m, R @ learned.covs_m2 @ R.T,
+                              learned.name)
     return map_figure(learned, title, reference=truth, size=(480, 420))
