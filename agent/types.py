@@ -142,4 +142,5 @@ class LinkHealth:
     unknown_ids: int = 0
     seq_gaps: int = 0
     rejected_signature: int = 0
+    malformed: int = 0
     reconnects: int = 0

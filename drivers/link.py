@@ -122,7 +122,8 @@ class MavlinkEndpoint:
         c = self.codec.counters
         return LinkHealth(peer_alive=self.peer_alive, messages_in=c.messages_in, messages_out=c.messages_out,
                           bad_crc=c.bad_crc, unknown_ids=c.unknown_ids, seq_gaps=c.seq_gaps,
-                          rejected_signature=c.rejected_signature, reconnects=self.reconnects)
+                          rejected_signature=c.rejected_signature, malformed=c.malformed,
+                          reconnects=self.reconnects)
 
     # --------------------------------------------------------------- I/O
 
