@@ -68,7 +68,7 @@ class EnvEstimate:
 
     state: `undefined` (too few associated landmarks in every stored map), `unknown` (the
     best candidate fails the thresholds, or the database is empty) or `identified`.
-    confidence: in [0, 1], see `agent.identify.confidence`.
+    confidence: in [0, 1], see `agent.method.identify.confidence`.
     score / second_score: the matching error of the best and second-best stored map
     (`inf` where there is none). `reason` says in a word why the state was chosen.
     """

@@ -24,7 +24,7 @@ layout:
 # ids: [RGB, GBY]           # optional: only these codes are landmarks (default: any K distinct colours)
 robots:
   # Per-robot calibration overrides: class thresholds and the landmarks' mounting height
-  # (centre above the floor; enables the ground-plane range, see agent/vision.py).
+  # (centre above the floor; enables the ground-plane range, see agent/method/vision.py).
   aibo:
     layout: {mount_height_m: 0.10}
   sdr4x:

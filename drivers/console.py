@@ -12,8 +12,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from agent.console import MAX_LINE_CHARS, ConsoleSession
 from agent.errors import EnvidError, LinkLost
+from agent.runtime.console_commands import MAX_LINE_CHARS, ConsoleSession
 from drivers.address import open_transport, parse_address
 from drivers.transport import Transport
 

@@ -13,8 +13,8 @@ import zlib
 
 import numpy as np
 
-from agent.envdb import EnvDatabase
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
+from agent.runtime.envdb import EnvDatabase
 
 LANDMARK_IDS = tuple(a + b + c for a in "RGBY" for b in "RGBY" for c in "MC")
 MAX_LIVE = 40  # keep the database small so that checking it after every kill stays cheap

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 
 def rotation(theta_rad: float) -> np.ndarray:

@@ -6,7 +6,7 @@ import math
 
 from hypothesis import strategies as st
 
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 plain_scalars = st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | finite | st.text(max_size=8)

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.motion_model import increment_covariance
-from agent.robot_profile import MotionNoise
+from agent.models.motion_model import increment_covariance
+from agent.models.robot_profile import MotionNoise
 from agent.types import Observation, OdometryDelta
 
 NOISE = MotionNoise(trans_per_m=0.02, rot_per_rad=0.02, rot_per_m=0.02, slip_per_m=0.01,

@@ -9,15 +9,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agent.agent_config import load_agent_config
-from agent.config import CONFIG_DIR
-from agent.envdb import EnvDatabase
-from agent.loop import AgentLoop
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
+from agent.config_files import CONFIG_DIR
+from agent.method.vision import LandmarkDetector
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.loop import AgentLoop
+from agent.runtime.settings import load_agent_config
 from agent.types import EnvEstimate
-from agent.vision import LandmarkDetector
-from agent.world import load_world
 from drivers.link import open_link
 from drivers.robot_time import RobotTimeLink, StampClock
 from tests.conftest import REPO

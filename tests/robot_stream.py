@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
+from agent.models.world import World
 from agent.types import Observation, OdometrySample
-from agent.world import World
 
 
 def stream(world: World, rng: np.random.Generator, duration_s: float = 30.0, odo_hz: float = 50.0,

@@ -7,8 +7,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.camera_model import CameraModel, robot_from_world
-from agent.robot_profile import load_robot_profile
+from agent.models.camera_model import CameraModel, robot_from_world
+from agent.models.robot_profile import load_robot_profile
 
 PROFILES = {name: load_robot_profile(name) for name in ("aibo", "sdr4x", "rover")}
 

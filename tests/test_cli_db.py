@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from agent.cli import main
-from agent.map_yaml import load_map_yaml, map_to_yaml_text
-from agent.world import load_world
+from agent.models.world import load_world
+from agent.runtime.map_yaml import load_map_yaml, map_to_yaml_text
 
 REPO = Path(__file__).resolve().parent.parent
 WORLD_A = REPO / "configs" / "worlds" / "sdr4x_a.yaml"

@@ -6,11 +6,11 @@ import sys
 
 import numpy as np
 
-from agent.config import CONFIG_DIR
-from agent.envdb import EnvDatabase
-from agent.landmark_map import LandmarkMap
-from agent.map_yaml import save_map_yaml
-from agent.world import load_world
+from agent.config_files import CONFIG_DIR
+from agent.models.landmark_map import LandmarkMap
+from agent.models.world import load_world
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.map_yaml import save_map_yaml
 from tests.conftest import REPO
 from tests.map_generators import transformed
 

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from agent.agent_config import with_setting
-from agent.console import ConsoleCommands, ConsoleSession
+from agent.runtime.console_commands import ConsoleCommands, ConsoleSession
+from agent.runtime.settings import with_setting
 from tests.test_loop import WORLDS, drive, make_loop
 
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import cv2
 import pytest
 
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.world import World, WorldLandmark
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark
 from drivers.emulator.camera import EmulatedCamera
 
 REPO = Path(__file__).resolve().parent.parent

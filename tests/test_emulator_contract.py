@@ -7,9 +7,9 @@ from collections import Counter
 import cv2
 import numpy as np
 
-from agent.robot_profile import load_robot_profile
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
 from agent.types import CameraFrame, EnvEstimate, ExplorationStatus, HeadState, Observation, OdometrySample
-from agent.world import load_world
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig
 from tests.conftest import REPO

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.robot_profile import load_robot_profile
-from agent.world import World
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World
 from drivers.emulator.robot import (
     RobotBody,
     between,

@@ -6,9 +6,9 @@ from functools import cache
 import numpy as np
 import pytest
 
-from agent.robot_profile import load_robot_profile
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
 from agent.types import OdometrySample
-from agent.world import load_world
 from drivers import mavlink_codec as mc
 from drivers.emulator.clock import SimClock
 from drivers.emulator.frame_faults import FrameFaults

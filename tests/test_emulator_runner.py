@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from agent.robot_profile import load_robot_profile
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
 from agent.types import EnvEstimate, Observation, OdometrySample
-from agent.world import load_world
 from drivers import mavlink_codec as mc
 from drivers.clock import MonotonicClock
 from drivers.emulator.clock import SimClock

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.world import World, WorldLandmark, load_world
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark, load_world
 from drivers.emulator.camera import EmulatedCamera
 from drivers.emulator.head import HeadScanner, look_tilt_rad
 from drivers.emulator.sensors import SensorModel, SmartCamera, Visibility

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 
-from agent.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
 from agent.errors import DatabaseError
-from agent.landmark_map import LandmarkMap
-from agent.world import load_world
+from agent.models.landmark_map import LandmarkMap
+from agent.models.world import load_world
+from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
 from tests.map_strategies import landmark_maps
 
 OWNED = ("env_id", "created", "source", "robot")

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.envdb import EnvDatabase
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
+from agent.runtime.envdb import EnvDatabase
 from tests.envdb_crash_writer import writer_map
 
 REPO = Path(__file__).resolve().parent.parent

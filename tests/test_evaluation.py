@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agent.errors import ConfigError
-from agent.evaluation import RunScore, random_worlds, suite_worlds, summary
+from agent.offline.evaluation import RunScore, random_worlds, suite_worlds, summary
 from tests.conftest import REPO
 
 

@@ -5,11 +5,11 @@ import itertools
 import numpy as np
 import pytest
 
-from agent.config import CONFIG_DIR
+from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError
-from agent.identify import IdentifyParams, MapIndex, identify, load_identify_params, score_candidates
-from agent.landmark_map import LandmarkMap
-from agent.world import load_world
+from agent.method.identify import IdentifyParams, MapIndex, identify, load_identify_params, score_candidates
+from agent.models.landmark_map import LandmarkMap
+from agent.models.world import load_world
 from tests.map_generators import transformed
 
 WORLDS = CONFIG_DIR / "worlds"

@@ -7,9 +7,9 @@ then put in a random frame; the stored maps are the ten true layouts.
 
 import numpy as np
 
-from agent.config import CONFIG_DIR
-from agent.identify import IdentifyParams, MapIndex, identify
-from agent.world import load_world
+from agent.config_files import CONFIG_DIR
+from agent.method.identify import IdentifyParams, MapIndex, identify
+from agent.models.world import load_world
 from tests.map_generators import range_bearing_map, transformed
 
 WORLDS = [load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml") for c in "abcdefghij"]

@@ -13,8 +13,8 @@ import tty
 
 import pytest
 
-from agent.envdb import EnvDatabase
-from agent.world import load_world
+from agent.models.world import load_world
+from agent.runtime.envdb import EnvDatabase
 from drivers.tlog import TlogRecorder
 from tests.conftest import REPO
 from tests.pair import run_pair, world_path
@@ -87,7 +87,7 @@ def test_faults_are_survived_and_reported(tmp_path):
 
 def test_console_session_over_a_pty(tmp_path):
     """(e) A scripted console session, garbage included, while the agent runs."""
-    from agent.console import ConsoleCommands
+    from agent.runtime.console_commands import ConsoleCommands
     from drivers.console import ConsolePort
 
     truth_db(tmp_path / "envs.db", SDR4X)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from agent.errors import MapError
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 
 def test_map_is_immutable_and_validated_copy():

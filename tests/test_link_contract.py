@@ -206,8 +206,8 @@ def test_garbage_and_unknown_ids_are_counted_and_skipped(pair):
 def test_the_emulator_as_the_robot(pair):
     """The software robot on the robot's end of each transport: its stream arrives typed and
     at its rates, and it hears the agent's identification."""
-    from agent.robot_profile import load_robot_profile
-    from agent.world import load_world
+    from agent.models.robot_profile import load_robot_profile
+    from agent.models.world import load_world
     from drivers.emulator.runner import Emulator
     from drivers.emulator.scenario import EmulatorConfig
     from tests.conftest import REPO

@@ -2,13 +2,13 @@
 
 import numpy as np
 
-from agent.agent_config import load_agent_config, with_setting
-from agent.config import CONFIG_DIR
-from agent.envdb import EnvDatabase
-from agent.loop import AgentLoop
-from agent.robot_profile import load_robot_profile
+from agent.config_files import CONFIG_DIR
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.loop import AgentLoop
+from agent.runtime.settings import load_agent_config, with_setting
 from agent.types import ExplorationStatus
-from agent.world import load_world
 from tests.fake_link import FakeLink, SteppedClock
 from tests.robot_stream import stream
 

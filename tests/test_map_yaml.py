@@ -7,9 +7,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 from agent.errors import ConfigError, MapError
-from agent.landmark_map import LandmarkMap
-from agent.map_yaml import load_map_yaml, map_from_yaml_text, map_to_data, map_to_yaml_text, save_map_yaml
-from agent.world import load_world
+from agent.models.landmark_map import LandmarkMap
+from agent.models.world import load_world
+from agent.runtime.map_yaml import load_map_yaml, map_from_yaml_text, map_to_data, map_to_yaml_text, save_map_yaml
 from tests.map_strategies import landmark_maps
 
 GOOD = """\

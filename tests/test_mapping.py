@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.mapping import MappingParams, StochasticMap, load_mapping_params, wrap_angle
-from agent.motion_model import increment_covariance
+from agent.method.stochastic_map import MappingParams, StochasticMap, load_mapping_params, wrap_angle
+from agent.models.motion_model import increment_covariance
 from agent.types import Observation, OdometryDelta
 from tests import mapping_sim as sim
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from agent.mapping import StochasticMap
+from agent.method.stochastic_map import StochasticMap
 from tests import mapping_sim as sim
 
 RUNS = 100

@@ -5,8 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.landmark_map import LandmarkMap
-from agent.matching import (
+from agent.method.matching import (
     batch_from_maps,
     closed_form_alignment,
     error_lower_bound,
@@ -14,6 +13,7 @@ from agent.matching import (
     match_maps,
     profiled_error,
 )
+from agent.models.landmark_map import LandmarkMap
 from tests.map_generators import random_covs, transformed
 
 PROPERTY = settings(max_examples=60, deadline=None, derandomize=True)

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.motion_model import increment_covariance
-from agent.robot_profile import MotionNoise, load_robot_profile
+from agent.models.motion_model import increment_covariance
+from agent.models.robot_profile import MotionNoise, load_robot_profile
 from agent.types import OdometryDelta
 
 NOISE = MotionNoise(trans_per_m=0.1, rot_per_rad=0.05, rot_per_m=0.02, slip_per_m=0.03,

@@ -11,7 +11,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent import mrclam
+from agent.offline import mrclam
 from tests.conftest import REPO
 
 HEADER = "# UTIAS Multi-Robot Cooperative Localization and Mapping Dataset\r\n# Time [s] ...\r\n"
@@ -133,7 +133,7 @@ def test_corrupted_copy_of_a_real_run_is_reported_once_and_still_mapped(tmp_path
     assert any("Robot2_Measurement.dat:51: NaN" in w for w in warnings)
     assert any("Robot2_Measurement.dat:61: range -2 m is not positive" in w for w in warnings)
     assert len(warnings) == 4
-    from agent.map_yaml import load_map_yaml
+    from agent.runtime.map_yaml import load_map_yaml
 
     built = load_map_yaml(tmp_path / "m.yaml")
     assert len(built) >= 3 and built.metadata["dataset"] == tmp_path.name

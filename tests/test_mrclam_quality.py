@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import pytest
 
-from agent import mrclam
-from agent.identify import MapIndex, identify
-from agent.mapping import StochasticMap
-from agent.robot_profile import load_robot_profile
+from agent.method.identify import MapIndex, identify
+from agent.method.stochastic_map import StochasticMap
+from agent.models.robot_profile import load_robot_profile
+from agent.offline import mrclam
 
 NOISE = load_robot_profile("mrclam").motion_noise
 

@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from agent.errors import ConfigError
-from agent.palette import DEFAULT_PALETTE, load_palette
+from agent.models.palette import DEFAULT_PALETTE, load_palette
 
 
 def test_default_palette_has_six_colours_and_three_primitives():

@@ -6,13 +6,13 @@ from collections import deque
 import numpy as np
 import pytest
 
-from agent.agent_config import load_agent_config
-from agent.config import CONFIG_DIR
-from agent.identify import MapIndex
-from agent.pipeline import Pipeline, _interpolate
-from agent.robot_profile import load_robot_profile
+from agent.config_files import CONFIG_DIR
+from agent.method.identify import MapIndex
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
+from agent.runtime.pipeline import Pipeline, _interpolate
+from agent.runtime.settings import load_agent_config
 from agent.types import CameraFrame, ExplorationStatus, Observation, OdometrySample
-from agent.world import load_world
 from tests.robot_stream import stream
 
 CONFIG = load_agent_config()
@@ -83,7 +83,7 @@ def test_one_frame_per_step_at_most_one_waits_and_bad_frames_are_counted():
             self.stamps = []
 
         def detect_frame(self, frame, head):
-            from agent.vision import decode_frame
+            from agent.method.vision import decode_frame
             self.stamps.append(frame.stamp_us)
             decode_frame(frame.encoded, 320, 240)
             return []

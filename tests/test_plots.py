@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from agent.landmark_map import LandmarkMap
-from agent.plots import map_figure, series_figure
+from agent.models.landmark_map import LandmarkMap
+from agent.offline.plots import map_figure, series_figure
 
 
 def test_map_figure_draws_every_landmark_and_the_reference():

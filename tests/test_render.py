@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from agent.camera_model import CameraModel
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.world import World, WorldLandmark, load_world
+from agent.models.camera_model import CameraModel
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark, load_world
 from drivers.emulator.camera import EmulatedCamera, RenderEffects
 
 PROFILE = load_robot_profile("sdr4x")

@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.vision import LandmarkDetector
-from agent.world import World, WorldLandmark
+from agent.method.vision import LandmarkDetector
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark
 from drivers.emulator.camera import EmulatedCamera, RenderEffects
 
 PROFILE = load_robot_profile("sdr4x")

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.vision import LandmarkDetector
+from agent.method.vision import LandmarkDetector
 from tests.vision_scenes import PALETTES, PROFILES, ROBOTS, distractor_scene, landmark_scene
 
 DETECTORS = {robot: LandmarkDetector(PROFILES[robot], PALETTES[robot]) for robot in ROBOTS}

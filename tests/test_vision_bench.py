@@ -5,9 +5,9 @@ import pytest
 from agent.bench import GROUPS
 from agent.bench.detect import RESOLUTIONS, bench_frames, median_ms
 from agent.bench.detect_plain import PlainDetector
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.vision import LandmarkDetector
+from agent.method.vision import LandmarkDetector
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
 
 
 @pytest.mark.parametrize("key, robot", sorted(RESOLUTIONS.items()))

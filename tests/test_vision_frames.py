@@ -12,11 +12,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agent.errors import FrameError
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
+from agent.method.vision import LandmarkDetector, decode_frame, encoded_size
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark
 from agent.types import CameraFrame, HeadState
-from agent.vision import LandmarkDetector, decode_frame, encoded_size
-from agent.world import World, WorldLandmark
 from drivers.emulator.camera import EmulatedCamera
 
 PROFILE = load_robot_profile("sdr4x")

@@ -4,10 +4,10 @@ from pathlib import Path
 
 import pytest
 
-from agent.config import CONFIG_DIR
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.vision import LandmarkDetector, decode_frame
+from agent.config_files import CONFIG_DIR
+from agent.method.vision import LandmarkDetector, decode_frame
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
 
 PROFILE = load_robot_profile("rover")  # 640×480, about the Nao's 61° field of view
 

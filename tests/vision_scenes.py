@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.world import World, WorldLandmark
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark
 from drivers.emulator.camera import EmulatedCamera, LandmarkTruth, RenderEffects
 
 ROBOTS = ("aibo", "sdr4x", "rover")

@@ -14,10 +14,10 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.vision import LandmarkDetector
-from agent.world import World, WorldLandmark
+from agent.method.vision import LandmarkDetector
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World, WorldLandmark
 from drivers.emulator.camera import EmulatedCamera, RenderEffects
 
 RESOLUTIONS = {"176x144": "aibo", "320x240": "sdr4x", "640x480": "rover"}

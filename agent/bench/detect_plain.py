@@ -2,7 +2,7 @@
 
 HSV conversion, then per colour one inRange (two for a hue range through 0) and one
 connected-components pass; the same region filters, grouping and geometry as
-`agent.vision` follow, so both pipelines give the same observations and only the pixel
+`agent.method.vision` follow, so both pipelines give the same observations and only the pixel
 work differs. Same frames and timing as `detect_ms`.
 """
 
@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from agent.bench.detect import timings
-from agent.vision import LandmarkDetector, Regions
+from agent.method.vision import LandmarkDetector, Regions
 
 _HUE_SCALE = 256.0 / 360.0  # OpenCV's full-range hue: 0..255 for 0..360°
 

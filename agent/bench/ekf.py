@@ -30,8 +30,8 @@ def measure(n: int, repeats: int = REPEATS) -> float:
     """Median wall time (ms) of predict + update with n landmarks mapped."""
     import numpy as np
 
-    from agent.mapping import StochasticMap
-    from agent.robot_profile import load_robot_profile
+    from agent.method.stochastic_map import StochasticMap
+    from agent.models.robot_profile import load_robot_profile
     from agent.types import Observation, OdometryDelta
 
     smap = StochasticMap(load_robot_profile("rover").motion_noise)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import time
 
-from agent.config import CONFIG_DIR
-from agent.robot_profile import load_robot_profile
-from agent.world import load_world
+from agent.config_files import CONFIG_DIR
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
 from drivers.emulator.clock import SimClock
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from agent.bench.timing import median_ms
-from agent.envdb import EnvDatabase
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
+from agent.runtime.envdb import EnvDatabase
 
 N_MAPS = 10_000
 

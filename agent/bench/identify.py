@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from agent.bench.timing import median_ms
-from agent.identify import IdentifyParams, MapIndex, identify
-from agent.landmark_map import LandmarkMap
+from agent.method.identify import IdentifyParams, MapIndex, identify
+from agent.models.landmark_map import LandmarkMap
 
 SIZES = (10, 1000, 10000)
 POOL = [f"L{i:02d}" for i in range(12)]

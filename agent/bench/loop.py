@@ -33,9 +33,9 @@ def run() -> dict[str, float]:
 
 def record(log: str) -> None:
     """The emulator's 60 s run, recorded as the agent's link receives it."""
-    from agent.config import CONFIG_DIR
-    from agent.robot_profile import load_robot_profile
-    from agent.world import load_world
+    from agent.config_files import CONFIG_DIR
+    from agent.models.robot_profile import load_robot_profile
+    from agent.models.world import load_world
     from drivers.emulator.clock import SimClock
     from drivers.emulator.runner import Emulator
     from drivers.emulator.scenario import EmulatorConfig
@@ -54,14 +54,14 @@ def record(log: str) -> None:
 
 
 def measure(log: str) -> dict[str, float]:
-    from agent.agent_config import load_agent_config
-    from agent.config import CONFIG_DIR
-    from agent.envdb import EnvDatabase
-    from agent.loop import AgentLoop
-    from agent.palette import load_palette
-    from agent.robot_profile import load_robot_profile
-    from agent.vision import LandmarkDetector
-    from agent.world import load_world
+    from agent.config_files import CONFIG_DIR
+    from agent.method.vision import LandmarkDetector
+    from agent.models.palette import load_palette
+    from agent.models.robot_profile import load_robot_profile
+    from agent.models.world import load_world
+    from agent.runtime.envdb import EnvDatabase
+    from agent.runtime.loop import AgentLoop
+    from agent.runtime.settings import load_agent_config
     from drivers.link import open_link
     from drivers.robot_time import RobotTimeLink, StampClock
     from drivers.tlog import TlogTransport

@@ -17,13 +17,13 @@ import math
 import sys
 from typing import Any
 
-from agent import mrclam
-from agent.envdb import EnvDatabase
-from agent.identify import MapIndex, identify, load_identify_params
-from agent.landmark_map import LandmarkMap
-from agent.map_yaml import save_map_yaml
-from agent.mapping import StochasticMap, load_mapping_params
-from agent.robot_profile import load_robot_profile
+from agent.method.identify import MapIndex, identify, load_identify_params
+from agent.method.stochastic_map import StochasticMap, load_mapping_params
+from agent.models.landmark_map import LandmarkMap
+from agent.models.robot_profile import load_robot_profile
+from agent.offline import mrclam
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.map_yaml import save_map_yaml
 from agent.types import EnvEstimate
 
 _FAR_M = 1.0  # a landmark this far from its stored position (after alignment) is reported

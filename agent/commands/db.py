@@ -10,9 +10,9 @@ import dataclasses
 import json
 import math
 
-from agent.envdb import EnvDatabase, EnvKey
-from agent.map_yaml import load_map_yaml, map_to_data, save_map_yaml
-from agent.world import load_world
+from agent.models.world import load_world
+from agent.runtime.envdb import EnvDatabase, EnvKey
+from agent.runtime.map_yaml import load_map_yaml, map_to_data, save_map_yaml
 
 
 def register(sub: argparse._SubParsersAction) -> None:

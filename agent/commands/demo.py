@@ -22,13 +22,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from agent.config import CONFIG_DIR
+from agent.config_files import CONFIG_DIR
 from agent.errors import EnvidError
-from agent.landmark_map import LandmarkMap
-from agent.map_yaml import load_map_yaml
-from agent.matching import match_maps
-from agent.plots import map_figure, series_figure
-from agent.world import load_world
+from agent.method.matching import match_maps
+from agent.models.landmark_map import LandmarkMap
+from agent.models.world import load_world
+from agent.offline.plots import map_figure, series_figure
+from agent.runtime.map_yaml import load_map_yaml
 
 PLACES = ("a", "b", "c")
 

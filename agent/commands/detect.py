@@ -16,10 +16,10 @@ import cv2
 import numpy as np
 
 from agent.errors import ConfigError, FrameError
-from agent.palette import Palette, load_palette
-from agent.robot_profile import load_robot_profile
+from agent.method.vision import Candidate, LandmarkDetector, Regions, decode_frame
+from agent.models.palette import Palette, load_palette
+from agent.models.robot_profile import load_robot_profile
 from agent.types import Observation
-from agent.vision import Candidate, LandmarkDetector, Regions, decode_frame
 
 
 def register(sub: argparse._SubParsersAction) -> None:

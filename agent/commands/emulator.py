@@ -22,10 +22,10 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from agent.config import CONFIG_DIR
+from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError, EnvidError
-from agent.robot_profile import load_robot_profile
-from agent.world import load_world
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import load_world
 
 #: In a simulated run the robot waits this long for a busy agent to read before it drops bytes
 #: (real time keeps the link's own short wait: a serial line waits for nobody).

@@ -26,15 +26,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from agent.agent_config import load_agent_config
-from agent.envdb import EnvDatabase
 from agent.errors import ConfigError
-from agent.evaluation import RunScore, suite_worlds, summary
-from agent.identify import METHODS
-from agent.landmark_map import LandmarkMap
-from agent.plots import series_figure
-from agent.robot_profile import load_robot_profile
-from agent.world import World
+from agent.method.identify import METHODS
+from agent.models.landmark_map import LandmarkMap
+from agent.models.robot_profile import load_robot_profile
+from agent.models.world import World
+from agent.offline.evaluation import RunScore, suite_worlds, summary
+from agent.offline.plots import series_figure
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.settings import load_agent_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -229,7 +229,7 @@ def print_report(report: dict) -> None:
 
 def run_mrclam(args: argparse.Namespace, config) -> int:
     """The report of `run` over real MRCLAM runs (see the module docstring)."""
-    from agent import mrclam
+    from agent.offline import mrclam
 
     started = time.monotonic()
     folders = sorted(p for p in Path(args.data).glob("Dataset*") if p.is_dir())
@@ -251,8 +251,8 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
 
 
 def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
-    from agent import mrclam
-    from agent.mapping import StochasticMap
+    from agent.method.stochastic_map import StochasticMap
+    from agent.offline import mrclam
 
     folder, robot = job
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), mrclam.read_dataset(folder),
@@ -264,9 +264,9 @@ def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
 
 
 def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
-    from agent import mrclam
-    from agent.identify import MapIndex, identify
-    from agent.mapping import StochasticMap
+    from agent.method.identify import MapIndex, identify
+    from agent.method.stochastic_map import StochasticMap
+    from agent.offline import mrclam
 
     datasets, learned, config, minutes = context
     folder, robot = job

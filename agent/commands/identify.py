@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from agent.envdb import EnvDatabase
-from agent.identify import METHODS, MapIndex, estimate_as_dict, identify, load_identify_params
-from agent.map_yaml import load_map_yaml
+from agent.method.identify import METHODS, MapIndex, estimate_as_dict, identify, load_identify_params
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.map_yaml import load_map_yaml
 
 
 def register(sub: argparse._SubParsersAction) -> None:

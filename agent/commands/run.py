@@ -14,15 +14,15 @@ import sys
 import time
 from pathlib import Path
 
-from agent.agent_config import load_agent_config
-from agent.console import ConsoleCommands
-from agent.envdb import EnvDatabase
-from agent.identify import estimate_as_dict
-from agent.loop import AgentLoop
-from agent.map_yaml import save_map_yaml
-from agent.palette import load_palette
-from agent.robot_profile import load_robot_profile
-from agent.vision import LandmarkDetector
+from agent.method.identify import estimate_as_dict
+from agent.method.vision import LandmarkDetector
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.runtime.console_commands import ConsoleCommands
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.loop import AgentLoop
+from agent.runtime.map_yaml import save_map_yaml
+from agent.runtime.settings import load_agent_config
 from drivers.clock import MonotonicClock
 from drivers.console import ConsolePort
 from drivers.link import open_link

@@ -11,15 +11,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from agent.agent_config import AgentConfig
-from agent.envdb import EnvDatabase
-from agent.landmark_map import LandmarkMap
-from agent.loop import AgentLoop
-from agent.palette import load_palette
-from agent.robot_profile import RobotProfile
+from agent.method.vision import LandmarkDetector
+from agent.models.landmark_map import LandmarkMap
+from agent.models.palette import load_palette
+from agent.models.robot_profile import RobotProfile
+from agent.models.world import World
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.loop import AgentLoop
+from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
-from agent.vision import LandmarkDetector
-from agent.world import World
 from drivers.emulator.clock import SimClock
 from drivers.emulator.runner import Emulator
 from drivers.emulator.scenario import EmulatorConfig

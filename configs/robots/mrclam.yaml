@@ -18,7 +18,7 @@ head:
   camera_offset_m: [0.0, 0.0, 0.0]
   pan_limits_deg: [0.0, 0.0]
   tilt_limits_deg: [0.0, 0.0]
-# The model of agent/motion_model.py: variances grow with the motion (σ after 1 m of travel =
+# The model of agent/models/motion_model.py: variances grow with the motion (σ after 1 m of travel =
 # trans_per_m, whatever the rate); the floors are per moving increment of 1/odometry_rate_hz
 # (20 ms). Measured on Dataset6 against motion capture, the odometry error is strongly correlated
 # in time (about 11 % of the distance over 5 s windows, 3 % over 1 s; heading 0.055 rad per 5 s

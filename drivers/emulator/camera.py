@@ -2,7 +2,7 @@
 
 `EmulatedCamera.render(pose, pan_rad, tilt_rad)` is a pure, seeded function of the world, the
 robot pose, the head angles and the camera model: each landmark primitive is a planar quad in
-3-D whose corners are projected through `agent.camera_model` (the same model the detector
+3-D whose corners are projected through `agent.models.camera_model` (the same model the detector
 inverts), clipped at a near plane and filled with sub-pixel, anti-aliased edges, so a landmark
 seen at a slant is foreshortened. The room is a floor rectangle (the world's `bounds_m`) with
 walls standing on its edges. `RenderEffects` adds sensor noise, blur, a lighting gain, partial
@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from agent.camera_model import CameraModel, robot_from_world
-from agent.palette import Palette
-from agent.robot_profile import RobotProfile
-from agent.world import World, WorldLandmark
+from agent.models.camera_model import CameraModel, robot_from_world
+from agent.models.palette import Palette
+from agent.models.robot_profile import RobotProfile
+from agent.models.world import World, WorldLandmark
 
 WALL_HEIGHT_M = 0.8
 NEAR_M = 0.02          # near clipping plane, metres along the optical axis

@@ -19,8 +19,8 @@ import math
 
 import numpy as np
 
-from agent.robot_profile import Locomotion
-from agent.world import World
+from agent.models.robot_profile import Locomotion
+from agent.models.world import World
 from drivers.emulator.robot import Pose, wrap_angle
 
 _ARRIVED_M = 0.08

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from agent.robot_profile import HeadKinematics
+from agent.models.robot_profile import HeadKinematics
 from agent.types import HeadState
 
 

@@ -31,9 +31,9 @@ import math
 
 import numpy as np
 
-from agent.robot_profile import MotionNoise, RobotProfile
+from agent.models.robot_profile import MotionNoise, RobotProfile
+from agent.models.world import World
 from agent.types import OdometrySample
-from agent.world import World
 
 Pose = tuple[float, float, float]
 Increment = tuple[float, float, float]

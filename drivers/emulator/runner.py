@@ -36,11 +36,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from agent.palette import load_palette
+from agent.models.palette import load_palette
+from agent.models.robot_profile import RobotProfile
+from agent.models.world import World
 from agent.ports import Clock
-from agent.robot_profile import RobotProfile
 from agent.types import CameraFrame, ExplorationStatus, HeadState, OdometrySample
-from agent.world import World
 from drivers.emulator.camera import EmulatedCamera
 from drivers.emulator.exploration import LandmarkExplorer, WaypointExplorer
 from drivers.emulator.firmware import IdentificationLog, open_robot_link

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from agent.config import Section, load_yaml
+from agent.config_files import Section, load_yaml
 from drivers.emulator.camera import RenderEffects
 from drivers.emulator.frame_faults import FrameFaults
 from drivers.emulator.sensors import SensorModel

@@ -1,7 +1,7 @@
 """What the emulated camera can see, and the "smart camera" that reports it as observations.
 
 Visibility is the emulator's own geometry (it plays the robot and never asks the agent's
-vision), through the shared camera model (`agent.camera_model`, the one the renderer uses):
+vision), through the shared camera model (`agent.models.camera_model`, the one the renderer uses):
 a landmark is visible when the four corners of its rectangle (the palette's layout) project
 in front of the camera and inside the image, `border_px` clear of its edges; its centre is
 within [min_range_m, max_range_m] of the robot; and its face is turned towards the camera by
@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.camera_model import CameraModel, robot_from_world
-from agent.palette import LandmarkLayout
-from agent.robot_profile import RobotProfile
+from agent.models.camera_model import CameraModel, robot_from_world
+from agent.models.palette import LandmarkLayout
+from agent.models.robot_profile import RobotProfile
+from agent.models.world import World
 from agent.types import Observation
-from agent.world import World
 from drivers.emulator.robot import Pose
 
 

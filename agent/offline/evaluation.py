@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import CONFIG_DIR
+from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError
-from agent.world import World, WorldLandmark, load_world
+from agent.models.world import World, WorldLandmark, load_world
 
 PAPER_SUITES = {
     "paper-aibo": [f"aibo_place_{c}" for c in "abc"],

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import Section, load_yaml
+from agent.config_files import Section, load_yaml
 from agent.errors import ConfigError
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 
 @dataclass(frozen=True)

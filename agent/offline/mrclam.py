@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from agent.errors import EnvidError
-from agent.landmark_map import LandmarkMap
-from agent.mapping import StochasticMap
-from agent.matching import weighted_procrustes
+from agent.method.matching import weighted_procrustes
+from agent.method.stochastic_map import StochasticMap
+from agent.models.landmark_map import LandmarkMap
 from agent.types import Observation, OdometryDelta
 
 ROBOT_SUBJECTS = range(1, 6)

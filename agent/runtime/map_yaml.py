@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agent.config import Section, load_yaml, parse_yaml
+from agent.config_files import Section, load_yaml, parse_yaml
 from agent.errors import ConfigError, MapError
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 FORMAT_VERSION = 1
 

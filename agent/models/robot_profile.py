@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from agent.config import CONFIG_DIR, Section, load_yaml
+from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
 
 
@@ -53,7 +53,7 @@ class HeadKinematics:
 
 @dataclass(frozen=True)
 class MotionNoise:
-    """Odometry error model: variances grow with the motion (a random walk, agent/motion_model.py).
+    """Odometry error model: variances grow with the motion (a random walk, agent/models/motion_model.py).
 
     trans_per_m: translation error (σ) after one metre travelled; rot_per_rad: heading error
     after one radian turned; rot_per_m: heading error after one metre travelled; slip_per_m:

@@ -17,15 +17,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent import __version__
-from agent.agent_config import AgentConfig
-from agent.envdb import EnvDatabase
 from agent.errors import DatabaseError, EnvidError
-from agent.identify import MapIndex
-from agent.pipeline import Pipeline
+from agent.method.identify import MapIndex
+from agent.method.vision import LandmarkDetector
+from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
-from agent.robot_profile import RobotProfile
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.pipeline import Pipeline
+from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
-from agent.vision import LandmarkDetector
 
 # MAVLink STATUSTEXT severities
 WARNING, NOTICE, INFO = 4, 5, 6

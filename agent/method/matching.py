@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 _DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and θ is not observable
 _NEWTON_H_RAD = 1e-5  # finite-difference step for the derivatives of W*(θ)

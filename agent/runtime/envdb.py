@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from agent.errors import DatabaseError
-from agent.landmark_map import LandmarkMap
-from agent.map_yaml import fsync_folder
+from agent.models.landmark_map import LandmarkMap
+from agent.runtime.map_yaml import fsync_folder
 
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x656E7669  # "envi": marks the SQLite header as an envid database

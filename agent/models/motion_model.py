@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from agent.robot_profile import MotionNoise
+from agent.models.robot_profile import MotionNoise
 from agent.types import OdometryDelta
 
 

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from agent.robot_profile import CameraIntrinsics, HeadKinematics, RobotProfile
+from agent.models.robot_profile import CameraIntrinsics, HeadKinematics, RobotProfile
 
 _UNDISTORT_ITERATIONS = 20  # fixed-point iterations; converges to <1e-9 for |k| < 0.5 inside the frame
 

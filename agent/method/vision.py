@@ -13,7 +13,7 @@ Pipeline (pure; no clock, no file):
    touches the frame border, the inner members' sizes follow their neighbours' (perspective
    changes sizes smoothly; a mixed-size set does not), colours do not repeat and the code
    is a valid id of the palette.
-4. Geometry (`agent.camera_model`): one binary-moments call over each landmark's box gives
+4. Geometry (`agent.models.camera_model`): one binary-moments call over each landmark's box gives
    its centre and primitive height to a fraction of a pixel; then the rays through the
    centre and through the
    top and bottom of its primitives. Range from the known size: the two edge rays must be
@@ -34,10 +34,10 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from agent.camera_model import CameraModel
 from agent.errors import FrameError
-from agent.palette import Palette
-from agent.robot_profile import RobotProfile
+from agent.models.camera_model import CameraModel
+from agent.models.palette import Palette
+from agent.models.robot_profile import RobotProfile
 from agent.types import CameraFrame, HeadState, Observation
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.config import CONFIG_DIR, Section, load_yaml
+from agent.config_files import CONFIG_DIR, Section, load_yaml
 
 DEFAULT_PALETTE = CONFIG_DIR / "landmarks.yaml"
 ARRANGEMENTS = ("side_by_side", "stacked")

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 import cv2
 import numpy as np
 
-from agent.landmark_map import LandmarkMap
+from agent.models.landmark_map import LandmarkMap
 
 WHITE = (255, 255, 255)
 BLACK = (0, 0, 0)

@@ -14,10 +14,10 @@ from typing import Any
 
 import yaml
 
-from agent.config import CONFIG_DIR, Section, load_yaml
+from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
-from agent.identify import IdentifyParams, params_from_section
-from agent.mapping import MappingParams, mapping_params_from
+from agent.method.identify import IdentifyParams, params_from_section
+from agent.method.stochastic_map import MappingParams, mapping_params_from
 
 
 @dataclass(frozen=True)

@@ -25,9 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import CONFIG_DIR, Section, load_yaml
-from agent.landmark_map import LandmarkMap
-from agent.matching import (
+from agent.config_files import CONFIG_DIR, Section, load_yaml
+from agent.method.matching import (
     PairBatch,
     bound_weights,
     closed_form_alignment,
@@ -37,6 +36,7 @@ from agent.matching import (
     rotate_points,
     weighted_procrustes,
 )
+from agent.models.landmark_map import LandmarkMap
 from agent.types import EnvEstimate, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")

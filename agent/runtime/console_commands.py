@@ -13,10 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from agent import __version__
-from agent.agent_config import get_setting, with_setting
 from agent.errors import EnvidError
-from agent.loop import AgentLoop
-from agent.map_yaml import save_map_yaml
+from agent.runtime.loop import AgentLoop
+from agent.runtime.map_yaml import save_map_yaml
+from agent.runtime.settings import get_setting, with_setting
 
 MAX_LINE_CHARS = 256
 

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from agent.config import CONFIG_DIR, Section, load_yaml
-from agent.landmark_map import LandmarkMap
-from agent.motion_model import increment_covariance
-from agent.robot_profile import MotionNoise
+from agent.config_files import CONFIG_DIR, Section, load_yaml
+from agent.models.landmark_map import LandmarkMap
+from agent.models.motion_model import increment_covariance
+from agent.models.robot_profile import MotionNoise
 from agent.types import Observation, OdometryDelta
 
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make

@@ -15,13 +15,14 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from agent.agent_config import AgentConfig
 from agent.errors import FrameError
-from agent.identify import MapIndex, identify
-from agent.landmark_map import LandmarkMap
-from agent.mapping import StochasticMap, wrap_angle
+from agent.method.identify import MapIndex, identify
+from agent.method.stochastic_map import StochasticMap, wrap_angle
+from agent.method.vision import LandmarkDetector
+from agent.models.landmark_map import LandmarkMap
+from agent.models.robot_profile import RobotProfile
 from agent.ports import Inbound
-from agent.robot_profile import RobotProfile
+from agent.runtime.settings import AgentConfig
 from agent.types import (
     CameraFrame,
     EnvEstimate,
@@ -31,7 +32,6 @@ from agent.types import (
     OdometryDelta,
     OdometrySample,
 )
-from agent.vision import LandmarkDetector
 
 _HEAD_HISTORY = 256
 _ODOMETRY_HISTORY = 4096
