@@ -7,9 +7,10 @@ import pytest
 
 from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError
-from agent.method.identify import IdentifyParams, MapIndex, identify, load_identify_params, score_candidates
+from agent.method.identify import IdentifyParams, MapIndex, identify, score_candidates
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
+from agent.runtime.settings import load_identify_params
 from tests.map_generators import transformed
 
 WORLDS = CONFIG_DIR / "worlds"

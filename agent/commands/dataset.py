@@ -17,13 +17,14 @@ import math
 import sys
 from typing import Any
 
-from agent.method.identify import MapIndex, identify, load_identify_params
-from agent.method.stochastic_map import StochasticMap, load_mapping_params
+from agent.method.identify import MapIndex, identify
+from agent.method.stochastic_map import StochasticMap
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.offline import mrclam
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
+from agent.runtime.settings import load_identify_params, load_mapping_params
 from agent.types import EnvEstimate
 
 _FAR_M = 1.0  # a landmark this far from its stored position (after alignment) is reported

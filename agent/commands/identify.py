@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 
-from agent.method.identify import METHODS, MapIndex, estimate_as_dict, identify, load_identify_params
+from agent.method.identify import METHODS, MapIndex, estimate_as_dict, identify
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import load_map_yaml
+from agent.runtime.settings import load_identify_params
 
 
 def register(sub: argparse._SubParsersAction) -> None:

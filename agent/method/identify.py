@@ -20,12 +20,10 @@ and falls as the second best comes closer; for `unknown` it is the posterior of 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
-from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.method.matching import (
     PairBatch,
     bound_weights,
@@ -77,42 +75,6 @@ class IdentifyParams:
     outlier_min_inliers: int = 12
     exact_below: int = 8
     ranking_size: int = 16
-
-
-def params_from_section(s: Section) -> IdentifyParams:
-    d = IdentifyParams()
-    p = IdentifyParams(
-        method=s.str("method", d.method, choices=METHODS),
-        n_min=s.int("n_min", d.n_min, min=1),
-        min_landmarks=s.int("min_landmarks", d.min_landmarks, min=1),
-        max_score=s.float("max_score", d.max_score, positive=True),
-        min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
-        closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
-        model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
-        outlier_chi2=s.float("outlier_chi2", d.outlier_chi2, min=0.0),
-        max_outlier_fraction=s.float("max_outlier_fraction", d.max_outlier_fraction, min=0.0, max=0.5),
-        outlier_min_inliers=s.int("outlier_min_inliers", d.outlier_min_inliers, min=1),
-        exact_below=s.int("exact_below", d.exact_below, min=0),
-        ranking_size=s.int("ranking_size", d.ranking_size, min=2),
-    )
-    s.done()
-    if p.min_landmarks < p.n_min:
-        raise s.error("min_landmarks", f"expected a value >= n_min ({p.n_min})")
-    return p
-
-
-def load_identify_params(path: str | Path | None = None, **overrides) -> IdentifyParams:
-    """The `identify` section of an agent config (default configs/agent.yaml), then overrides.
-
-    Overrides whose value is None are ignored, so CLI options can be passed straight through.
-    """
-    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
-    top = Section(load_yaml(path) or {}, str(path))
-    params = params_from_section(Section(top.data.get("identify", {}), str(path), "identify"))
-    chosen = {k: v for k, v in overrides.items() if v is not None}
-    if chosen.get("method", params.method) not in METHODS:
-        raise ValueError(f"unknown method {chosen['method']!r}; expected one of {', '.join(METHODS)}")
-    return replace(params, **chosen)
 
 
 class MapIndex:

@@ -19,13 +19,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_covariance
 from agent.models.robot_profile import MotionNoise
@@ -61,27 +59,6 @@ class MappingParams:
     def gate_chi2(self) -> float:
         """Gate threshold on the squared Mahalanobis innovation: the χ²(2) quantile, −2 ln(1 − p)."""
         return -2.0 * math.log1p(-self.gate_probability)
-
-
-def mapping_params_from(section: Section) -> MappingParams:
-    """Read a `mapping:` section; absent keys keep their defaults."""
-    d = MappingParams()
-    params = MappingParams(
-        section.int("relinearisations", d.relinearisations, min=0, max=10),
-        section.float("gate_probability", d.gate_probability, min=0.5, max=1.0 - 1e-12),
-        section.int("initial_landmarks", d.initial_landmarks, min=1, max=100_000),
-    )
-    section.done()
-    return params
-
-
-def load_mapping_params(path: str | Path | None = None) -> MappingParams:
-    """The `mapping:` section of configs/agent.yaml (or `path`); defaults when file or section is absent."""
-    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
-    if not path.exists():
-        return MappingParams()
-    top = Section(load_yaml(path) or {}, str(path))
-    return mapping_params_from(top.section("mapping", {}))
 
 
 @dataclass(frozen=True)

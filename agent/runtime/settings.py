@@ -1,4 +1,4 @@
-"""The agent's whole configuration (configs/agent.yaml): identify, mapping, loop and console.
+"""The agent's settings (configs/agent.yaml): the identify, mapping, loop and console sections.
 
 The raw YAML data is kept beside the parsed sections so that `get KEY` and `set KEY VALUE` on
 the console address keys by their dotted path (`identify.max_score`) and every change is
@@ -8,7 +8,7 @@ validated by the very parser that reads the file.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,8 +16,65 @@ import yaml
 
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
-from agent.method.identify import IdentifyParams, params_from_section
-from agent.method.stochastic_map import MappingParams, mapping_params_from
+from agent.method.identify import METHODS, IdentifyParams
+from agent.method.stochastic_map import MappingParams
+
+
+def identify_params_from(s: Section) -> IdentifyParams:
+    d = IdentifyParams()
+    p = IdentifyParams(
+        method=s.str("method", d.method, choices=METHODS),
+        n_min=s.int("n_min", d.n_min, min=1),
+        min_landmarks=s.int("min_landmarks", d.min_landmarks, min=1),
+        max_score=s.float("max_score", d.max_score, positive=True),
+        min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
+        closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
+        model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
+        outlier_chi2=s.float("outlier_chi2", d.outlier_chi2, min=0.0),
+        max_outlier_fraction=s.float("max_outlier_fraction", d.max_outlier_fraction, min=0.0, max=0.5),
+        outlier_min_inliers=s.int("outlier_min_inliers", d.outlier_min_inliers, min=1),
+        exact_below=s.int("exact_below", d.exact_below, min=0),
+        ranking_size=s.int("ranking_size", d.ranking_size, min=2),
+    )
+    s.done()
+    if p.min_landmarks < p.n_min:
+        raise s.error("min_landmarks", f"expected a value >= n_min ({p.n_min})")
+    return p
+
+
+def load_identify_params(path: str | Path | None = None, **overrides) -> IdentifyParams:
+    """The `identify` section of an agent config (default configs/agent.yaml), then overrides.
+
+    Overrides whose value is None are ignored, so CLI options can be passed straight through.
+    """
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    top = Section(load_yaml(path) or {}, str(path))
+    params = identify_params_from(Section(top.data.get("identify", {}), str(path), "identify"))
+    chosen = {k: v for k, v in overrides.items() if v is not None}
+    if chosen.get("method", params.method) not in METHODS:
+        raise ValueError(f"unknown method {chosen['method']!r}; expected one of {', '.join(METHODS)}")
+    return replace(params, **chosen)
+
+
+def mapping_params_from(section: Section) -> MappingParams:
+    """Read a `mapping:` section; absent keys keep their defaults."""
+    d = MappingParams()
+    params = MappingParams(
+        section.int("relinearisations", d.relinearisations, min=0, max=10),
+        section.float("gate_probability", d.gate_probability, min=0.5, max=1.0 - 1e-12),
+        section.int("initial_landmarks", d.initial_landmarks, min=1, max=100_000),
+    )
+    section.done()
+    return params
+
+
+def load_mapping_params(path: str | Path | None = None) -> MappingParams:
+    """The `mapping:` section of configs/agent.yaml (or `path`); defaults when file or section is absent."""
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    if not path.exists():
+        return MappingParams()
+    top = Section(load_yaml(path) or {}, str(path))
+    return mapping_params_from(top.section("mapping", {}))
 
 
 @dataclass(frozen=True)
@@ -83,7 +140,7 @@ def config_from_data(data: Any, source: str) -> AgentConfig:
     """Parse and validate a whole agent config; ConfigError names the file and key."""
     top = Section(data if data is not None else {}, source)
     config = AgentConfig(
-        identify=params_from_section(top.section("identify", {})),
+        identify=identify_params_from(top.section("identify", {})),
         mapping=mapping_params_from(top.section("mapping", {})),
         loop=_loop(top.section("loop", {})),
         console=_console(top.section("console", {})),
