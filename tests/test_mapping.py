@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.method.stochastic_map import MappingParams, StochasticMap, wrap_angle
+from agent.method.stochastic_map import MappingParams, StochasticMap
+from agent.models.angles import wrap_angle
 from agent.models.motion_model import increment_covariance
 from agent.runtime.settings import load_mapping_params
 from agent.types import Observation, OdometryDelta

@@ -24,10 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_covariance
 from agent.models.robot_profile import MotionNoise
-from agent.types import Observation, OdometryDelta
+from agent.types import Observation, OdometryDelta, is_covariance
 
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
@@ -76,11 +77,6 @@ class MapHealth:
     invalid: int
     rejection_rate: float
     rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
-
-
-def wrap_angle(a: float) -> float:
-    """Angle in [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class StochasticMap:
@@ -309,6 +305,4 @@ def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
     """A plausible positive range, a finite bearing, and a symmetric positive-definite 2×2 covariance."""
     if not (0.0 < obs.range_m <= _MAX_RANGE_M and math.isfinite(obs.bearing_rad)):
         return False
-    if R.shape != (2, 2) or not np.all(np.isfinite(R)) or abs(R[0, 1] - R[1, 0]) > 1e-12 * abs(R).max():
-        return False
-    return bool(R[0, 0] > 0.0 and R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0] > 0.0)
+    return is_covariance(R)

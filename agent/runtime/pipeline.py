@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 
 from agent.errors import FrameError
 from agent.method.identify import MapIndex, identify
-from agent.method.stochastic_map import StochasticMap, wrap_angle
+from agent.method.stochastic_map import StochasticMap
 from agent.method.vision import LandmarkDetector
+from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Inbound

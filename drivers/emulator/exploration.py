@@ -19,9 +19,10 @@ import math
 
 import numpy as np
 
+from agent.models.angles import wrap_angle
 from agent.models.robot_profile import Locomotion
 from agent.models.world import World
-from drivers.emulator.robot import Pose, wrap_angle
+from drivers.emulator.robot import Pose
 
 _ARRIVED_M = 0.08
 _TURN_IN_PLACE_RAD = math.radians(35.0)

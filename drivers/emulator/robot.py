@@ -31,6 +31,7 @@ import math
 
 import numpy as np
 
+from agent.models.angles import wrap_angle
 from agent.models.robot_profile import MotionNoise, RobotProfile
 from agent.models.world import World
 from agent.types import OdometrySample
@@ -39,11 +40,6 @@ Pose = tuple[float, float, float]
 Increment = tuple[float, float, float]
 
 _REPORTS_COMMAND = {"legged": True, "humanoid": True, "wheeled": False}
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Angle folded into [-π, π)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def compose(pose: Pose, inc: Increment) -> Pose:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.models.angles import wrap_angle
 from agent.models.camera_model import CameraModel, robot_from_world
 from agent.models.palette import LandmarkLayout
 from agent.models.robot_profile import RobotProfile
@@ -85,7 +86,7 @@ class Visibility:
         rel = self.xy_m - pose[:2]
         dist_m = np.hypot(rel[:, 0], rel[:, 1])
         # The face must be turned to the robot: the landmark's normal vs. landmark→robot.
-        view = np.angle(np.exp(1j * (np.arctan2(-rel[:, 1], -rel[:, 0]) - self.facing_rad)))
+        view = wrap_angle(np.arctan2(-rel[:, 1], -rel[:, 0]) - self.facing_rad)
         return (in_image & (dist_m >= m.min_range_m) & (dist_m <= m.max_range_m)
                 & (np.abs(view) <= m.max_view_angle_rad))
 
@@ -113,7 +114,7 @@ class SmartCamera:
         sigma_r = m.range_sigma_frac * range_m + m.range_sigma_floor_m
         noise = self.rng.standard_normal((idx.size, 2))
         range_m = np.maximum(range_m + noise[:, 0] * sigma_r, 0.0)
-        bearing_rad = np.angle(np.exp(1j * (bearing_rad + noise[:, 1] * m.bearing_sigma_rad)))
+        bearing_rad = wrap_angle(bearing_rad + noise[:, 1] * m.bearing_sigma_rad)
         ids = vis.world.ids()
         return [
             Observation(ids[i], float(r), float(b),
