@@ -9,8 +9,36 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 EnvState = Literal["undefined", "unknown", "identified"]
+
+#: Why a 2×2 covariance is refused, indexed by the code `covariance_flaws` gives (0: valid).
+COVARIANCE_FLAWS = ("", "is not finite", "is not symmetric", "is not positive definite")
+# Asymmetry allowed, relative to the largest entry (at least 1): round-off of a symmetric product.
+_SYMMETRY_TOL = 1e-9
+
+
+def covariance_flaws(covs: ArrayLike) -> NDArray[np.int8]:
+    """The one rule of a valid 2×2 covariance, for a stack of shape (..., 2, 2).
+
+    Per matrix: 0 when it is finite, symmetric and positive definite, else the index in
+    COVARIANCE_FLAWS of its first flaw. Shape (...); a single matrix gives a 0-d array.
+    """
+    c = np.asarray(covs, dtype=np.float64)
+    finite = np.isfinite(c).all(axis=(-2, -1))
+    # Non-finite entries zeroed and the rest scaled to at most 1: no test below warns or overflows.
+    c = np.where(finite[..., None, None], c, 0.0)
+    u = c / np.maximum(1.0, np.abs(c).max(axis=(-2, -1)))[..., None, None]
+    symmetric = np.abs(u[..., 0, 1] - u[..., 1, 0]) <= _SYMMETRY_TOL
+    definite = (u[..., 0, 0] > 0) & (u[..., 0, 0] * u[..., 1, 1] - u[..., 0, 1] * u[..., 1, 0] > 0)
+    return np.where(finite, np.where(symmetric, np.where(definite, 0, 3), 2), 1).astype(np.int8)
+
+
+def is_covariance(cov: ArrayLike) -> bool:
+    """True for one valid 2×2 covariance (the rule of `covariance_flaws`)."""
+    c = np.asarray(cov)
+    return c.shape == (2, 2) and not covariance_flaws(c)
 
 
 @dataclass(frozen=True)

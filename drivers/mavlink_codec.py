@@ -27,6 +27,7 @@ from agent.types import (
     HeadState,
     Observation,
     OdometrySample,
+    is_covariance,
 )
 
 MARKER_V2 = 0xFD
@@ -309,10 +310,10 @@ def decode_observation(msg: Any) -> Observation | None:
     """None unless range ≥ 0 and the covariance is finite and positive definite."""
     vr, vb, c = float(msg.var_range), float(msg.var_bearing), float(msg.cov_range_bearing)
     r, b = float(msg.range), float(msg.bearing)
-    if not (_finite(r, b, vr, vb, c) and r >= 0 and vr > 0 and vb > 0 and vr * vb > c * c) or not msg.id_code:
+    cov_rb = np.array([[vr, c], [c, vb]])
+    if not (_finite(r, b) and r >= 0 and is_covariance(cov_rb)) or not msg.id_code:
         return None
-    return Observation(landmark_id=msg.id_code, range_m=r, bearing_rad=b,
-                       cov_rb=np.array([[vr, c], [c, vb]]), stamp_us=int(msg.time_usec))
+    return Observation(landmark_id=msg.id_code, range_m=r, bearing_rad=b, cov_rb=cov_rb, stamp_us=int(msg.time_usec))
 
 
 def encode_exploration(mav: Any, status: ExplorationStatus) -> Any:

@@ -10,8 +10,7 @@ from typing import Any
 import numpy as np
 
 from agent.errors import MapError
-
-_SYMMETRY_TOL = 1e-9
+from agent.types import COVARIANCE_FLAWS, covariance_flaws
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -109,14 +108,8 @@ class LandmarkMap:
 
 
 def _invalid_rows(means: np.ndarray, covs: np.ndarray) -> np.ndarray:
-    """Indices of landmarks whose position or covariance breaks the rules of _check_landmark."""
-    finite = np.isfinite(means).all(axis=1) & np.isfinite(covs).all(axis=(1, 2))
-    with np.errstate(invalid="ignore", over="ignore"):
-        scale = np.maximum(1.0, np.abs(covs).max(axis=(1, 2), initial=0.0))
-        symmetric = np.abs(covs[:, 0, 1] - covs[:, 1, 0]) <= _SYMMETRY_TOL * scale
-        det = covs[:, 0, 0] * covs[:, 1, 1] - covs[:, 0, 1] * covs[:, 1, 0]
-        definite = (covs[:, 0, 0] > 0) & (det > 0)
-    return np.flatnonzero(~(finite & symmetric & definite))
+    """Indices of landmarks whose position is not finite or whose covariance breaks the rule."""
+    return np.flatnonzero(~np.isfinite(means).all(axis=1) | (covariance_flaws(covs) != 0))
 
 
 def _check_landmark(name: str, lid: str, mean: np.ndarray, cov: np.ndarray) -> None:
@@ -124,9 +117,6 @@ def _check_landmark(name: str, lid: str, mean: np.ndarray, cov: np.ndarray) -> N
     where = f"map {name!r}: landmark {lid!r}"
     if not np.all(np.isfinite(mean)):
         raise MapError(f"{where}: position {mean.tolist()} is not finite")
-    if not np.all(np.isfinite(cov)):
-        raise MapError(f"{where}: covariance {cov.tolist()} is not finite")
-    if abs(cov[0, 1] - cov[1, 0]) > _SYMMETRY_TOL * max(1.0, abs(cov).max()):
-        raise MapError(f"{where}: covariance {cov.tolist()} is not symmetric")
-    if cov[0, 0] <= 0 or cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[1, 0] <= 0:
-        raise MapError(f"{where}: covariance {cov.tolist()} is not positive definite")
+    flaw = int(covariance_flaws(cov))
+    if flaw:
+        raise MapError(f"{where}: covariance {cov.tolist()} {COVARIANCE_FLAWS[flaw]}")
