@@ -5,6 +5,8 @@ Inbound messages are the typed records of agent.types; nothing else crosses into
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 from agent.types import (
@@ -18,6 +20,21 @@ from agent.types import (
 )
 
 Inbound = OdometrySample | HeadState | CameraFrame | Observation | ExplorationStatus
+
+#: Longest console line, in characters; the port answers a longer one with ERR itself.
+MAX_LINE_CHARS = 256
+
+
+@dataclass
+class ConsoleSession:
+    """One console connection's state: a new connection starts unauthenticated."""
+
+    authenticated: bool = False
+
+
+#: The console's command set as the port sees it: one line and its session in, reply lines out
+#: (the last one `OK` or `ERR <reason>`).
+ConsoleHandler = Callable[[str, ConsoleSession], list[str]]
 
 
 class RobotLink(Protocol):

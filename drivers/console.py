@@ -13,20 +13,19 @@ import logging
 from collections.abc import Callable
 
 from agent.errors import EnvidError, LinkLost
-from agent.runtime.console_commands import MAX_LINE_CHARS, ConsoleSession
+from agent.ports import MAX_LINE_CHARS, ConsoleHandler, ConsoleSession
 from drivers.address import open_transport, parse_address
 from drivers.transport import Transport
 
 log = logging.getLogger("envid.console")
 
-Handler = Callable[[str, ConsoleSession], list[str]]
 REOPEN_EVERY_POLLS = 30  # about once a second from a 30 Hz loop
 
 
 class ConsolePort:
     """Serves console lines on one transport; call `poll()` from the loop (never blocks)."""
 
-    def __init__(self, address: str, handler: Handler, max_line: int = MAX_LINE_CHARS,
+    def __init__(self, address: str, handler: ConsoleHandler, max_line: int = MAX_LINE_CHARS,
                  opener: Callable[[], Transport] | None = None):
         parsed = parse_address(address)
         self.address = address

@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from agent.runtime.console_commands import ConsoleCommands, ConsoleSession
+from agent.ports import ConsoleSession
+from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.settings import with_setting
 from tests.test_loop import WORLDS, drive, make_loop
 

@@ -14,18 +14,10 @@ from dataclasses import dataclass
 
 from agent import __version__
 from agent.errors import EnvidError
+from agent.ports import MAX_LINE_CHARS, ConsoleSession
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import get_setting, with_setting
-
-MAX_LINE_CHARS = 256
-
-
-@dataclass
-class ConsoleSession:
-    """One connection's state."""
-
-    authenticated: bool = False
 
 
 @dataclass(frozen=True)
