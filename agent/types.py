@@ -159,11 +159,10 @@ class ExplorationStatus:
     landmarks_seen: int = 0
 
 
-@dataclass(frozen=True)
-class LinkHealth:
-    """State and counters of a link to the robot."""
+@dataclass
+class LinkCounters:
+    """What a link's codec saw. bad_crc counts candidate frames that failed the checksum or framing."""
 
-    peer_alive: bool
     messages_in: int = 0
     messages_out: int = 0
     bad_crc: int = 0
@@ -171,4 +170,11 @@ class LinkHealth:
     seq_gaps: int = 0
     rejected_signature: int = 0
     malformed: int = 0
+
+
+@dataclass
+class LinkHealth(LinkCounters):
+    """A snapshot of a link to the robot: the codec's counters, peer state and reconnections."""
+
+    peer_alive: bool = False
     reconnects: int = 0

@@ -27,6 +27,7 @@ from agent.types import (
     EnvEstimate,
     ExplorationStatus,
     HeadState,
+    LinkCounters,
     LinkHealth,
     Observation,
     OdometrySample,
@@ -119,11 +120,7 @@ class MavlinkEndpoint:
         return "alive" if self.peer_alive else "peer-lost"
 
     def health(self) -> LinkHealth:
-        c = self.codec.counters
-        return LinkHealth(peer_alive=self.peer_alive, messages_in=c.messages_in, messages_out=c.messages_out,
-                          bad_crc=c.bad_crc, unknown_ids=c.unknown_ids, seq_gaps=c.seq_gaps,
-                          rejected_signature=c.rejected_signature, malformed=c.malformed,
-                          reconnects=self.reconnects)
+        return LinkHealth(**vars(self.codec.counters), peer_alive=self.peer_alive, reconnects=self.reconnects)
 
     # --------------------------------------------------------------- I/O
 
@@ -231,7 +228,7 @@ class _LinkSide:
         return self.endpoint.state
 
     @property
-    def counters(self) -> mc.CodecCounters:
+    def counters(self) -> LinkCounters:
         return self.endpoint.codec.counters
 
     def health(self) -> LinkHealth:

@@ -25,6 +25,7 @@ from agent.types import (
     EnvState,
     ExplorationStatus,
     HeadState,
+    LinkCounters,
     Observation,
     OdometrySample,
     is_covariance,
@@ -47,19 +48,6 @@ def _wire_constants() -> tuple[dict[EnvState, int], dict[int, EnvState]]:
     d = firmware_proto.dialect()
     to_wire = {state: getattr(d, name) for state, name in STATE_TO_WIRE.items()}
     return to_wire, {v: k for k, v in to_wire.items()}
-
-
-@dataclass
-class CodecCounters:
-    """What the codec saw. bad_crc counts candidate frames that failed the checksum or framing."""
-
-    messages_in: int = 0
-    messages_out: int = 0
-    bad_crc: int = 0
-    unknown_ids: int = 0
-    seq_gaps: int = 0
-    rejected_signature: int = 0
-    malformed: int = 0
 
 
 @dataclass(frozen=True)
@@ -129,7 +117,7 @@ class MavlinkCodec:
     def __init__(self, system_id: int, component_id: int, signing: SigningConfig | None = None):
         self.dialect = firmware_proto.dialect()
         self.mav = _guarded_mavlink(self.dialect)(None, system_id, component_id)
-        self.counters = CodecCounters()
+        self.counters = LinkCounters()
         self._buf = bytearray()
         self._last_seq: dict[tuple[int, int], int] = {}
         self._signature_refused = False
