@@ -113,7 +113,14 @@ def dialect() -> ModuleType:
     if not path.exists():
         generate_python(path)
     spec = importlib.util.spec_from_file_location(MODULE_NAME, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load the generated bindings {path}")
     module = importlib.util.module_from_spec(spec)
     sys.modules[MODULE_NAME] = module
     spec.loader.exec_module(module)
     return module
+
+
+def severity(name: str) -> int:
+    """The MAV_SEVERITY value of `name` (EMERGENCY, ALERT, …, INFO, DEBUG), from the generated enum."""
+    return int(getattr(dialect(), f"MAV_SEVERITY_{name}"))

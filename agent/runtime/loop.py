@@ -13,9 +13,11 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
+import firmware_proto
 from agent import __version__
 from agent.errors import DatabaseError, EnvidError
 from agent.method.identify import MapIndex
@@ -27,8 +29,11 @@ from agent.runtime.pipeline import Pipeline
 from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
 
-# MAVLink STATUSTEXT severities
-WARNING, NOTICE, INFO = 4, 5, 6
+# STATUSTEXT severities the loop uses, by their MAV_SEVERITY names.
+Severity = Literal["WARNING", "NOTICE", "INFO"]
+WARNING: Severity = "WARNING"
+NOTICE: Severity = "NOTICE"
+INFO: Severity = "INFO"
 
 _DURATION_WINDOW = 8192
 
@@ -187,10 +192,10 @@ class AgentLoop:
                 self._status(WARNING, "link to the robot lost")
         self._peer_alive = alive
 
-    def _status(self, severity: int, text: str) -> None:
+    def _status(self, severity: Severity, text: str) -> None:
         # A link that is down cannot carry it; the fault already shows in the link's health.
         with contextlib.suppress(EnvidError):
-            self.link.send_status(severity, f"envid: {text}"[:50])
+            self.link.send_status(firmware_proto.severity(severity), f"envid: {text}"[:50])
 
     # -- what the console and the command line can do --------------------------------------------
     @property
