@@ -6,9 +6,10 @@ check type and range and record which keys were read, so `done()` can reject unk
 
 from __future__ import annotations
 
+import builtins
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
 
@@ -20,6 +21,8 @@ CONFIG_DIR = _PACKAGE.parent / "configs" if (_PACKAGE.parent / "configs" / "agen
     else _PACKAGE / "configs"
 
 _MISSING = object()
+# A text type narrower than str, such as a Literal of the allowed values.
+_Text = TypeVar("_Text", bound=str)
 
 
 def load_yaml(path: str | Path) -> Any:
@@ -110,21 +113,28 @@ class Section:
             raise self.error(name, f"expected a whole number <= {max}, got {value}")
         return value
 
-    def str(self, name: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None) -> str:
+    def str(self, name: builtins.str, default: Any = _MISSING) -> builtins.str:
         value = self.raw(name, default)
-        if not isinstance(value, str):
+        if not isinstance(value, builtins.str):
             raise self.error(name, f"expected text, got {_kind(value)}")
-        if choices is not None and value not in choices:
-            raise self.error(name, f"expected one of {', '.join(choices)}; got {value!r}")
         return value
 
-    def bool(self, name: str, default: Any = _MISSING) -> bool:
+    def choice(self, name: builtins.str, choices: Sequence[_Text], default: Any = _MISSING) -> _Text:
+        """One of `choices`, typed as they are (a Literal of the allowed values stays one)."""
+        value = self.str(name, default)
+        for allowed in choices:
+            if value == allowed:
+                return allowed
+        raise self.error(name, f"expected one of {', '.join(choices)}; got {value!r}")
+
+    def bool(self, name: builtins.str, default: Any = _MISSING) -> builtins.bool:
         value = self.raw(name, default)
         if not isinstance(value, bool):
             raise self.error(name, f"expected true or false, got {_kind(value)}")
         return value
 
-    def floats(self, name: str, length: int | None = None, default: Any = _MISSING) -> list[float]:
+    def floats(self, name: builtins.str, length: builtins.int | None = None, default: Any = _MISSING
+               ) -> list[builtins.float]:
         value = self.raw(name, default)
         if not isinstance(value, list) or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and v == v for v in value

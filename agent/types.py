@@ -26,7 +26,7 @@ def covariance_flaws(covs: ArrayLike) -> NDArray[np.int8]:
     COVARIANCE_FLAWS of its first flaw. Shape (...); a single matrix gives a 0-d array.
     """
     c = np.asarray(covs, dtype=np.float64)
-    finite = np.isfinite(c).all(axis=(-2, -1))
+    finite = np.asarray(np.isfinite(c).all(axis=(-2, -1)))
     # Non-finite entries zeroed and the rest scaled to at most 1: no test below warns or overflows.
     c = np.where(finite[..., None, None], c, 0.0)
     u = c / np.maximum(1.0, np.abs(c).max(axis=(-2, -1)))[..., None, None]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ from agent.method.matching import (
     weighted_procrustes,
 )
 from agent.models.landmark_map import LandmarkMap
-from agent.types import EnvEstimate, MatchScore
+from agent.types import EnvEstimate, EnvState, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")
 
@@ -170,7 +171,9 @@ class Scores:
             theta[missing], T[missing], _ = closed_form_alignment(batch.take(np.flatnonzero(missing)))
         inliers = batch.mask & ~self.outliers[sub]
         x = rotate_points(batch.l_m, theta) + T[:, None, :] - batch.lp_m
-        return (np.hypot(x[..., 0], x[..., 1]) * inliers).sum(axis=1) / np.maximum(inliers.sum(axis=1), 1)
+        distance_m = np.hypot(x[..., 0], x[..., 1]) * inliers
+        mean_m: np.ndarray = distance_m.sum(axis=1) / np.maximum(inliers.sum(axis=1), 1)
+        return mean_m
 
 
 def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyParams) -> Scores:
@@ -244,11 +247,11 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
         for i, r in zip(shown, residuals, strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
-    best = by_index[int(eligible[0])] if eligible.size else (ranking[0] if ranking else None)
-    second = by_index[int(eligible[1])] if eligible.size > 1 else None
     if not eligible.size:
         reason = "empty-database" if len(index) == 0 else "too-few-landmarks"
-        return _estimate("undefined", 0.0, best, None, len(current), reason, ranking)
+        return _estimate("undefined", 0.0, ranking[0] if ranking else None, None, len(current), reason, ranking)
+    best = by_index[int(eligible[0])]
+    second = by_index[int(eligible[1])] if eligible.size > 1 else None
     p_best, p_new = posteriors(s.n[eligible] * s.W[eligible] / 2, best.n_matched * params.max_score / 2)
     if best.score > params.max_score:
         return _estimate("unknown", p_new, best, second, len(current), "poor-fit", ranking)
@@ -269,11 +272,11 @@ def posteriors(energies: np.ndarray, energy_new: float) -> tuple[float, float]:
     return float(weights[0] / total), float(weights[-1] / total)
 
 
-def _estimate(state: str, confidence: float, best: MatchScore | None, second: MatchScore | None,
+def _estimate(state: EnvState, confidence: float, best: MatchScore | None, second: MatchScore | None,
               n_landmarks: int, reason: str, ranking: tuple[MatchScore, ...]) -> EnvEstimate:
     answer = best if state == "identified" else None
     return EnvEstimate(
-        state=state,  # type: ignore[arg-type]
+        state=state,
         env_id=answer.env_id if answer else None,
         env_name=answer.env_name if answer else None,
         confidence=float(np.clip(confidence, 0.0, 1.0)),
@@ -288,7 +291,7 @@ def _estimate(state: str, confidence: float, best: MatchScore | None, second: Ma
     )
 
 
-def estimate_as_dict(estimate: EnvEstimate) -> dict:
+def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
     """The estimate as JSON-ready data (infinite scores become null)."""
 
     def finite(x: float) -> float | None:

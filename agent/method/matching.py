@@ -47,7 +47,8 @@ class PairBatch:
     @property
     def n_pairs(self) -> np.ndarray:
         """(B,) number of associated pairs per problem."""
-        return self.mask.sum(axis=1)
+        n: np.ndarray = self.mask.sum(axis=1)
+        return n
 
     def take(self, rows: np.ndarray) -> PairBatch:
         """The sub-batch of problems `rows`."""
@@ -118,7 +119,8 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
     True where the points coincide, θ is unobservable and is set to 0.
     """
     def total(a: np.ndarray) -> np.ndarray:
-        return a.sum(axis=axis)
+        summed: np.ndarray = a.sum(axis=axis)
+        return summed
 
     def spread(a: np.ndarray) -> np.ndarray:
         return np.expand_dims(a, axis)
@@ -171,7 +173,8 @@ def _inverse_combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarra
 def _quad(lam: np.ndarray, x: np.ndarray) -> np.ndarray:
     """xᵀ Λ x per pair, for (…, 3) triples Λ and (…, 2) vectors x."""
     x0, x1 = x[..., 0], x[..., 1]
-    return lam[..., 0] * x0 * x0 + 2.0 * lam[..., 1] * x0 * x1 + lam[..., 2] * x1 * x1
+    d2: np.ndarray = lam[..., 0] * x0 * x0 + 2.0 * lam[..., 1] * x0 * x1 + lam[..., 2] * x1 * x1
+    return d2
 
 
 def pair_mahalanobis2(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
@@ -182,7 +185,8 @@ def pair_mahalanobis2(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
 
 def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
     """W(θ, T) of eq. 1, per problem (B,)."""
-    return pair_mahalanobis2(batch, theta_rad, T_m).sum(axis=1) / np.maximum(batch.n_pairs, 1)
+    W: np.ndarray = pair_mahalanobis2(batch, theta_rad, T_m).sum(axis=1) / np.maximum(batch.n_pairs, 1)
+    return W
 
 
 def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -216,18 +220,21 @@ def error_lower_bound(batch: PairBatch) -> np.ndarray:
     Used to skip refining stored maps that cannot be among the best two.
     """
     w = bound_weights(batch.mask, largest_eigenvalue(batch.cov_l), largest_eigenvalue(batch.cov_lp))
-    return batch_procrustes(batch, w)[2] / np.maximum(batch.n_pairs, 1)
+    bound: np.ndarray = batch_procrustes(batch, w)[2] / np.maximum(batch.n_pairs, 1)
+    return bound
 
 
 def bound_weights(mask: np.ndarray, lam_l: np.ndarray, lam_lp: np.ndarray) -> np.ndarray:
     """w_i = 1 / (λ_max(Σ_li) + λ_max(Σ'_li)) on real pairs, 0 on padding (see error_lower_bound)."""
-    return np.divide(mask, lam_l + lam_lp, out=np.zeros(mask.shape), where=mask)
+    w: np.ndarray = np.divide(mask, lam_l + lam_lp, out=np.zeros(mask.shape), where=mask)
+    return w
 
 
 def largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
     """λ_max of (..., 3) covariance triples."""
     xx, xy, yy = cov[..., 0], cov[..., 1], cov[..., 2]
-    return 0.5 * (xx + yy) + np.sqrt((0.5 * (xx - yy)) ** 2 + xy * xy)
+    lam: np.ndarray = 0.5 * (xx + yy) + np.sqrt((0.5 * (xx - yy)) ** 2 + xy * xy)
+    return lam
 
 
 def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -94,7 +94,8 @@ class CameraModel:
     def to_optical(self, points_robot_m: np.ndarray, pan_rad: float, tilt_rad: float) -> np.ndarray:
         """(n, 3) robot-frame points → (n, 3) optical-frame points (z = depth along the axis), m."""
         rot, centre = self.camera_pose(pan_rad, tilt_rad)
-        return (np.asarray(points_robot_m, dtype=float).reshape(-1, 3) - centre) @ rot
+        optical_m: np.ndarray = (np.asarray(points_robot_m, dtype=float).reshape(-1, 3) - centre) @ rot
+        return optical_m
 
     def project(self, points_robot_m: np.ndarray, pan_rad: float, tilt_rad: float
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -119,4 +120,5 @@ def robot_from_world(points_world_m: np.ndarray, pose: tuple[float, float, float
     """(n, 3) world points → (n, 3) points in the frame of a robot at pose (x_m, y_m, theta_rad)."""
     x, y, theta = pose
     p = np.asarray(points_world_m, dtype=float).reshape(-1, 3) - np.array([x, y, 0.0])
-    return p @ _rot_z(theta)
+    robot_m: np.ndarray = p @ _rot_z(theta)
+    return robot_m

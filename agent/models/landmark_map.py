@@ -67,7 +67,7 @@ class LandmarkMap:
     def __len__(self) -> int:
         return len(self.ids)
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type[LandmarkMap], tuple[Any, ...]]:
         # Pickled through the constructor (read-only metadata views cannot be pickled themselves).
         return (LandmarkMap, (self.ids, self.means_m, self.covs_m2, self.name, dict(self.metadata)))
 
@@ -81,8 +81,6 @@ class LandmarkMap:
             and np.array_equal(self.means_m, other.means_m)
             and np.array_equal(self.covs_m2, other.covs_m2)
         )
-
-    __hash__ = None  # type: ignore[assignment]
 
     def index_of(self, landmark_id: str) -> int:
         """Position of `landmark_id` in `ids`; KeyError when absent."""

@@ -120,7 +120,7 @@ def _colour(letter: str, s: Section, base: ColourClass | None) -> ColourClass:
     if any(not 0 <= v <= 360 for v in hue):
         raise s.error("hue_deg", "expected [start, end] in degrees 0..360")
     colour = ColourClass(
-        letter, get("name", lambda: s.str("name")), tuple(round(v) for v in bgr),  # type: ignore[arg-type]
+        letter, get("name", lambda: s.str("name")), tuple(round(v) for v in bgr),
         (float(hue[0]), float(hue[1])),
         get("sat_min", lambda: s.int("sat_min", min=0, max=255)),
         get("val_min", lambda: s.int("val_min", min=0, max=255)),
@@ -138,7 +138,7 @@ def _layout(s: Section, base: LandmarkLayout | None) -> LandmarkLayout:
         mount = s.float("mount_height_m", min=0.0)
     layout = LandmarkLayout(
         get("primitives", lambda: s.int("primitives", 3, min=2, max=6)),
-        get("arrangement", lambda: s.str("arrangement", "side_by_side", choices=ARRANGEMENTS)),
+        get("arrangement", lambda: s.choice("arrangement", ARRANGEMENTS, "side_by_side")),
         get("width_m", lambda: s.float("width_m", positive=True)),
         get("height_m", lambda: s.float("height_m", positive=True)),
         get("gap_m", lambda: s.float("gap_m", 0.0, min=0.0)),
@@ -181,7 +181,7 @@ def load_palette(path: str | Path | None = None, robot: str | None = None) -> Pa
     path = Path(path) if path is not None else DEFAULT_PALETTE
     top = Section(load_yaml(path), str(path))
     name = top.str("name", path.stem)
-    top.str("colour_space", "hsv", choices=("hsv",))
+    top.choice("colour_space", ("hsv",), "hsv")
     classes = _classes(top.section("classes"), None)
     layout = _layout(top.section("layout"), None)
     ids_raw = top.raw("ids", [])

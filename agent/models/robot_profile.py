@@ -89,11 +89,12 @@ class RobotProfile:
 
 
 def _camera(s: Section) -> CameraIntrinsics:
+    k1, k2, p1, p2, k3 = s.floats("distortion", 5, [0.0] * 5)
     cam = CameraIntrinsics(
         s.int("width_px", min=16, max=8192), s.int("height_px", min=16, max=8192),
         s.float("fx_px", positive=True), s.float("fy_px", positive=True),
         s.float("cx_px"), s.float("cy_px"),
-        tuple(s.floats("distortion", 5, [0.0] * 5)),  # type: ignore[arg-type]
+        (k1, k2, p1, p2, k3),
         s.float("rate_hz", 30.0, positive=True),
     )
     s.done()
@@ -107,10 +108,12 @@ def _head(s: Section) -> HeadKinematics:
             raise s.error(key, "expected [min_deg, max_deg] with min <= max")
         return math.radians(lo), math.radians(hi)
 
+    neck_x, neck_y = s.floats("neck_xy_m", 2, [0.0, 0.0])
+    offset_x, offset_y, offset_z = s.floats("camera_offset_m", 3, [0.0, 0.0, 0.0])
     head = HeadKinematics(
-        tuple(s.floats("neck_xy_m", 2, [0.0, 0.0])),  # type: ignore[arg-type]
+        (neck_x, neck_y),
         s.float("neck_height_m", positive=True),
-        tuple(s.floats("camera_offset_m", 3, [0.0, 0.0, 0.0])),  # type: ignore[arg-type]
+        (offset_x, offset_y, offset_z),
         limits("pan_limits_deg"), limits("tilt_limits_deg"),
         math.radians(s.float("angle_sigma_deg", 0.2, min=0.0, max=10.0)),
     )
@@ -130,7 +133,7 @@ def _motion_noise(s: Section) -> MotionNoise:
 
 def _locomotion(s: Section) -> Locomotion:
     loco = Locomotion(
-        s.str("kind", choices=("legged", "humanoid", "wheeled")),
+        s.choice("kind", ("legged", "humanoid", "wheeled")),
         s.float("max_speed_m_s", positive=True), s.float("max_turn_rad_s", positive=True),
         s.float("odometry_rate_hz", 50.0, positive=True),
     )

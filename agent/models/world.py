@@ -64,8 +64,8 @@ def load_world(path: str | Path) -> World:
     name = top.str("name")
     robot = top.str("robot", "aibo")
     description = top.str("description", "")
-    bounds = top.floats("bounds_m", 4)
-    if bounds[0] >= bounds[2] or bounds[1] >= bounds[3]:
+    x_min, y_min, x_max, y_max = top.floats("bounds_m", 4)
+    if x_min >= x_max or y_min >= y_max:
         raise top.error("bounds_m", "expected [x_min, y_min, x_max, y_max] with min < max")
     start = top.section("start_pose", {"x_m": 0.0, "y_m": 0.0, "theta_deg": 0.0})
     start_pose = (start.float("x_m"), start.float("y_m"), math.radians(start.float("theta_deg")))
@@ -89,5 +89,5 @@ def load_world(path: str | Path) -> World:
             raise ConfigError(source, f"waypoints_m[{i}]", "expected [x_m, y_m]")
         waypoints.append((float(wp[0]), float(wp[1])))
     top.done()
-    return World(name, robot, tuple(bounds), start_pose, tuple(landmarks), tuple(waypoints),
+    return World(name, robot, (x_min, y_min, x_max, y_max), start_pose, tuple(landmarks), tuple(waypoints),
                  description)

@@ -23,7 +23,7 @@ from agent.method.stochastic_map import MappingParams
 def identify_params_from(s: Section) -> IdentifyParams:
     d = IdentifyParams()
     p = IdentifyParams(
-        method=s.str("method", d.method, choices=METHODS),
+        method=s.choice("method", METHODS, d.method),
         n_min=s.int("n_min", d.n_min, min=1),
         min_landmarks=s.int("min_landmarks", d.min_landmarks, min=1),
         max_score=s.float("max_score", d.max_score, positive=True),

@@ -21,8 +21,8 @@ from drivers.faults import FaultSpec
 
 Mode = Literal["frames", "observations"]
 ExplorationKind = Literal["landmarks", "waypoints"]
-MODES = ("frames", "observations")
-EXPLORATIONS = ("landmarks", "waypoints")
+MODES: tuple[Mode, ...] = ("frames", "observations")
+EXPLORATIONS: tuple[ExplorationKind, ...] = ("landmarks", "waypoints")
 
 
 @dataclass(frozen=True)
@@ -66,11 +66,12 @@ def _outages(s: Section) -> tuple[tuple[float, float], ...]:
     return tuple(windows)
 
 
-def _radians(s: Section, key_deg: str, default_rad: float, **limits: float) -> float:
+def _radians(s: Section, key_deg: str, default_rad: float, *, min: float | None = None,
+             max: float | None = None, positive: bool = False) -> float:
     """An angle given in degrees under key_deg, in radians (the default exactly when absent)."""
     if not s.has(key_deg):
         return default_rad
-    return math.radians(s.float(key_deg, **limits))
+    return math.radians(s.float(key_deg, min=min, max=max, positive=positive))
 
 
 def load_emulator_config(path: str | Path) -> EmulatorConfig:
@@ -112,8 +113,8 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
     r_s.done()
     config = EmulatorConfig(
         seed=top.int("seed", base.seed, min=0),
-        mode=top.str("mode", base.mode, choices=MODES),  # type: ignore[arg-type]
-        exploration=top.str("exploration", base.exploration, choices=EXPLORATIONS),  # type: ignore[arg-type]
+        mode=top.choice("mode", MODES, base.mode),
+        exploration=top.choice("exploration", EXPLORATIONS, base.exploration),
         min_sightings=top.int("min_sightings", base.min_sightings, min=1),
         heartbeat_hz=top.float("heartbeat_hz", base.heartbeat_hz, positive=True),
         status_hz=top.float("status_hz", base.status_hz, positive=True),
