@@ -225,7 +225,8 @@ class TcpTransport:
         self.server: socket.socket | None = None
         self.sock: socket.socket | None = None
         self.dropped_bytes = 0
-        self.stall = StallMemory(lambda: self.sock.fileno())
+        # Asked only while a client is connected (write checks self.sock first).
+        self.stall = StallMemory(lambda: self.sock.fileno() if self.sock is not None else -1)
         try:
             if listen:
                 self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -241,14 +242,15 @@ class TcpTransport:
             self.close()
             raise EnvidError(f"cannot open {self.description}: {exc.strerror or exc}") from exc
 
-    def _accept(self, timeout_s: float) -> bool:
+    def _client(self, timeout_s: float) -> socket.socket | None:
+        """The connected socket; a listening server accepts a waiting client first."""
         if self.sock is None and self.server is not None:
             ready, _, _ = select.select([self.server], [], [], max(0.0, timeout_s))
             if ready:
                 with contextlib.suppress(BlockingIOError):
                     self.sock, _ = self.server.accept()
                     self.sock.setblocking(False)
-        return self.sock is not None
+        return self.sock
 
     def _drop(self, why: str) -> bytes:
         """Forget the client. A server keeps listening for the next one; a client has lost the link."""
@@ -261,12 +263,13 @@ class TcpTransport:
 
     def read(self, timeout_s: float) -> bytes:
         try:
-            if not self._accept(timeout_s):
+            sock = self._client(timeout_s)
+            if sock is None:
                 return b""
-            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+            ready, _, _ = select.select([sock], [], [], max(0.0, timeout_s))
             if not ready:
                 return b""
-            data = self.sock.recv(READ_CHUNK)
+            data = sock.recv(READ_CHUNK)
         except BlockingIOError:
             return b""
         except OSError as exc:

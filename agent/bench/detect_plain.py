@@ -22,7 +22,7 @@ class PlainDetector(LandmarkDetector):
 
     def segment(self, image: np.ndarray) -> tuple[Regions, np.ndarray]:
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL)
-        rows = []
+        rows: list[tuple[int, int, int, int, int, int]] = []
         foreground = np.zeros(image.shape[:2], np.uint8)
         for cls, colour in enumerate(self.palette.classes, start=1):
             lo, hi = (round(h * _HUE_SCALE) for h in colour.hue_deg)
@@ -30,8 +30,9 @@ class PlainDetector(LandmarkDetector):
             if lo <= hi:
                 mask = cv2.inRange(hsv, (lo, *sv_lo), (hi, *top))
             else:
-                mask = cv2.inRange(hsv, (lo, *sv_lo), (255, *top)) | cv2.inRange(hsv, (0, *sv_lo), (hi, *top))
-            foreground |= mask
+                mask = cv2.bitwise_or(cv2.inRange(hsv, (lo, *sv_lo), (255, *top)),
+                                      cv2.inRange(hsv, (0, *sv_lo), (hi, *top)))
+            cv2.bitwise_or(foreground, mask, dst=foreground)
             n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
             rows.extend((cls, x, y, w, h, area) for x, y, w, h, area in stats[1:n].tolist()
                         if area >= self.params.min_area_px and w > 1 and h > 1)

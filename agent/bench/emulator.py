@@ -13,9 +13,10 @@ from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
 from drivers.emulator.clock import SimClock
 from drivers.emulator.runner import Emulator
-from drivers.emulator.scenario import EmulatorConfig
+from drivers.emulator.scenario import EmulatorConfig, Mode
 
-RUNS = (("observations", "sdr4x_a", 60.0), ("frames", "aibo_place_a", 20.0), ("frames", "sdr4x_a", 20.0))
+RUNS: tuple[tuple[Mode, str, float], ...] = (
+    ("observations", "sdr4x_a", 60.0), ("frames", "aibo_place_a", 20.0), ("frames", "sdr4x_a", 20.0))
 
 
 def run() -> dict[str, float]:

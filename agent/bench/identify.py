@@ -6,6 +6,8 @@ worst case for the id index); the current map is a noisy, moved copy of one of t
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from agent.bench.timing import median_ms
@@ -21,7 +23,7 @@ def _database(rng: np.random.Generator, size: int) -> list[tuple[int, LandmarkMa
     for env_id in range(size):
         ids = [POOL[i] for i in rng.choice(len(POOL), 10, replace=False)]
         covs = np.einsum("nij,nkj->nik", a := rng.normal(scale=0.08, size=(10, 2, 2)), a) + 1e-4 * np.eye(2)
-        maps.append((env_id, LandmarkMap(ids, rng.uniform(-4, 4, (10, 2)), covs, f"env-{env_id}")))
+        maps.append((env_id, LandmarkMap(tuple(ids), rng.uniform(-4, 4, (10, 2)), covs, f"env-{env_id}")))
     return maps
 
 
@@ -35,5 +37,5 @@ def run() -> dict[str, float]:
         target = maps[size // 2][1]
         noisy = target.means_m + rng.normal(scale=0.03, size=(10, 2))
         current = LandmarkMap(target.ids, noisy, target.covs_m2)
-        out[str(size)] = round(median_ms(lambda c=current, i=index: identify(c, i, params), repeats=21), 3)
+        out[str(size)] = round(median_ms(functools.partial(identify, current, index, params), repeats=21), 3)
     return out

@@ -20,7 +20,7 @@ from pathlib import Path
 DURATION_S = 60.0
 
 
-def run() -> dict[str, float]:
+def run() -> dict[str, float | str | None]:
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "run.tlog")
         for step in ("record", "replay"):
@@ -53,7 +53,7 @@ def record(log: str) -> None:
     recorder.close()
 
 
-def measure(log: str) -> dict[str, float]:
+def measure(log: str) -> dict[str, float | str | None]:
     from agent.config_files import CONFIG_DIR
     from agent.method.vision import LandmarkDetector
     from agent.models.palette import load_palette

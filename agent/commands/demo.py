@@ -90,7 +90,7 @@ def run_visit(visit: Visit, db: Path, out: Path, args: argparse.Namespace) -> di
             agent = subprocess.Popen(agent_cmd, stdout=subprocess.PIPE, stderr=Path(tmp, "agent.log").open("w"),
                                      text=True)
             final = None
-            for line in agent.stdout:
+            for line in agent.stdout or ():
                 if line.startswith("{"):
                     final = json.loads(line)
                 elif not args.json:
@@ -106,7 +106,7 @@ def run_visit(visit: Visit, db: Path, out: Path, args: argparse.Namespace) -> di
 
 
 def _read_pty_path(emulator: subprocess.Popen) -> str:
-    for line in emulator.stdout:
+    for line in emulator.stdout or ():
         if line.startswith("pty: "):
             return line[5:].strip()
     raise EnvidError("the emulator did not open a pty")

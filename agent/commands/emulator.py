@@ -21,6 +21,7 @@ import os
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any
 
 from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError, EnvidError
@@ -110,7 +111,7 @@ def build_config(args: argparse.Namespace):
         raise ConfigError("--seed", str(args.seed), "expected a whole number >= 0")
     top = {k: v for k, v in (("seed", args.seed), ("mode", args.mode),
                              ("exploration", args.exploration)) if v is not None}
-    link = {k: v for k, v in (
+    link: dict[str, Any] = {k: v for k, v in (
         ("loss_pct", _percent("--byte-loss", args.byte_loss)),
         ("burst_bytes", None if args.loss_burst is None else max(1, args.loss_burst)),
         ("corrupt_pct", _percent("--corrupt-bytes", args.corrupt_bytes)),
@@ -118,7 +119,7 @@ def build_config(args: argparse.Namespace):
         ("jitter_s", _seconds("--jitter-ms", args.jitter_ms)),
         ("outages_s", None if not args.outage else tuple(_outage(o) for o in args.outage)),
     ) if v is not None}
-    frames = {k: v for k, v in (("drop_pct", _percent("--drop-frames", args.drop_frames)),
+    frames: dict[str, Any] = {k: v for k, v in (("drop_pct", _percent("--drop-frames", args.drop_frames)),
                                 ("corrupt_pct", _percent("--corrupt-frames", args.corrupt_frames)))
               if v is not None}
     return replace(config, **top, link_faults=replace(config.link_faults, **link),

@@ -19,9 +19,11 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -35,6 +37,10 @@ from agent.offline.evaluation import RunScore, suite_worlds, summary
 from agent.offline.plots import series_figure
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.settings import load_agent_config
+from agent.types import EnvEstimate
+
+_Job = TypeVar("_Job")
+_Result = TypeVar("_Result")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -108,9 +114,10 @@ def learned_maps(worlds: list[World], args: argparse.Namespace, config) -> list[
     return [m.with_name(w.name) for m, w in zip(maps, worlds, strict=True)]
 
 
-def _map(fn, jobs: list[Job], context: tuple, n_jobs: int, what: str) -> list:
+def _map(fn: Callable[[_Job, Any], _Result], jobs: list[_Job], context: Any, n_jobs: int, what: str
+         ) -> list[_Result]:
     """fn(job, context) over jobs in `n_jobs` processes, in order, with a progress bar on stderr."""
-    out = []
+    out: list[_Result] = []
     if n_jobs <= 1:
         for i, job in enumerate(jobs):
             out.append(fn(job, context))
@@ -121,6 +128,13 @@ def _map(fn, jobs: list[Job], context: tuple, n_jobs: int, what: str) -> list:
             out.append(result)
             _progress(what, i + 1, len(jobs))
     return out
+
+
+def _answer(estimate: EnvEstimate) -> str:
+    """What a run answered: the environment's name when identified, else the state."""
+    if estimate.state == "identified" and estimate.env_name is not None:
+        return estimate.env_name
+    return estimate.state
 
 
 def _quiet() -> None:
@@ -164,7 +178,7 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
         Path(f"{path}{suffix}").unlink(missing_ok=True)
     final = result.final
     lasting = None if job.holdout else result.first_lasting(world.name)
-    answer = final.env_name if final.state == "identified" else final.state
+    answer = _answer(final)
     correct = final.state != "identified" if job.holdout else answer == world.name
     score = RunScore(world.name, job.seed, job.holdout, final.state, answer, round(final.confidence, 4), correct,
                      lasting.n_landmarks if lasting else None, round(lasting.t_s, 2) if lasting else None,
@@ -284,7 +298,7 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
         ok = e.state == "identified" and e.env_name == right
         lasting = (lasting or (t_s, len(ids))) if ok else None
     final = timeline[-1][2]
-    answer = final.env_name if final.state == "identified" else final.state
+    answer = _answer(final)
     return RunScore(name, robot, False, final.state, answer, round(final.confidence, 4), answer == right,
                     lasting[1] if lasting else None, round(lasting[0], 2) if lasting else None,
                     _finite(final.score), _finite(final.second_score))

@@ -18,6 +18,7 @@ from agent.method.identify import estimate_as_dict
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
+from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.loop import AgentLoop
@@ -73,6 +74,8 @@ def build_loop(args: argparse.Namespace, link, clock, frames=None) -> AgentLoop:
 
 def run(args: argparse.Namespace) -> int:
     recorder = TlogRecorder(args.record) if args.record else None
+    link: RobotLink
+    clock: Clock
     if args.robot_time:
         stamps = StampClock()
         link = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder),

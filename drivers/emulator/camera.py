@@ -217,7 +217,7 @@ class EmulatedCamera:
             truths.append(LandmarkTruth(lm, box, inside and not occluded, occluded, corners))
         truths = self._mark_overlaps(truths)
 
-        out = img.astype(np.float32)
+        out: np.ndarray = img.astype(np.float32)
         if fx.gain != 1.0:
             out *= fx.gain
         if fx.blur_sigma_px > 0:
