@@ -105,7 +105,7 @@ def test_garbage_and_truncated_bytes_are_frame_errors(data):
 
 def test_encoded_frame_must_be_bytes():
     with pytest.raises(FrameError):
-        decode_frame("not bytes", W, H)  # type: ignore[arg-type]
+        decode_frame("not bytes", W, H)  # type: ignore[arg-type]  # wrong on purpose: the run-time check
     with pytest.raises(FrameError):
         DETECTOR.detect_frame(CameraFrame(stamp_us=0), HeadState(0, 0.0, 0.0))
 
