@@ -1,8 +1,8 @@
 """The software robot: world, kinematics, camera, exploration, faults, and the firmware side of the link.
 
-It stands behind the same link as real firmware and imports only shared models from
-`agent` (world, robot profile, camera model, palette, typed messages), never the agent's
-decision code. Modules, one job each:
+It stands behind the same link as real firmware and imports from `agent` only the contracts
+and `agent.models` (world, robot profile, camera model, palette, angles), never the method or
+the runtime. Modules, one job each:
 
 - `robot`: true pose and reported odometry (the profile's error model, slip, walls).
 - `head`: the pan/tilt scanning pattern.
