@@ -30,9 +30,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple, cast
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from agent.errors import FrameError
 from agent.models.camera_model import CameraModel
@@ -80,9 +82,9 @@ class Regions:
     pixels x … x+w−1, y … y+h−1); area (n,) pixel count.
     """
 
-    cls: np.ndarray
-    box: np.ndarray
-    area: np.ndarray
+    cls: NDArray[np.int64]
+    box: NDArray[np.int64]
+    area: NDArray[np.int64]
 
     def __len__(self) -> int:
         return len(self.cls)
@@ -94,11 +96,11 @@ class Regions:
         return Regions(a[:, 0], a[:, 1:5], a[:, 5])
 
     @property
-    def centre(self) -> np.ndarray:
+    def centre(self) -> NDArray[np.float64]:
         """(n, 2) box centres, px (pixel centres are at whole coordinates)."""
         return self.box[:, :2] + 0.5 * (self.box[:, 2:] - 1)
 
-    def subset(self, keep: np.ndarray) -> Regions:
+    def subset(self, keep: NDArray[np.bool_]) -> Regions:
         return Regions(self.cls[keep], self.box[keep], self.area[keep])
 
 
@@ -124,29 +126,34 @@ class LandmarkDetector:
 
     # -- 1. classification ----------------------------------------------------------------
 
-    def _class_table(self, bins: int) -> np.ndarray:
+    def _class_table(self, bins: int) -> cv2.Mat:
         """(bins, bins, bins) float32 class index of each BGR cell, from the cell centre's HSV."""
         levels = (np.arange(bins) + 0.5) * (256.0 / bins)
         b, g, r = np.meshgrid(levels, levels, levels, indexing="ij")
         bgr = np.stack([b, g, r], axis=-1).reshape(bins * bins, bins, 3).astype(np.float32) / 255.0
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)  # float input: H in degrees, S and V in 0..1
         cls = self.palette.classify_hsv(hsv[..., 0], hsv[..., 1] * 255.0, hsv[..., 2] * 255.0)
-        # wrap_channels=False: hand OpenCV a 3-D table, not a 2-D one with `bins` channels.
-        return cv2.Mat(cls.reshape(bins, bins, bins).astype(np.float32), wrap_channels=False)
+        # wrap_channels=False: hand OpenCV a 3-D table, not a 2-D one with `bins` channels. cv2.Mat is the
+        # only way to say so, and OpenCV ships its wrapper unannotated.
+        table = cls.reshape(bins, bins, bins).astype(np.float32)
+        return cv2.Mat(table, wrap_channels=False)  # type: ignore[no-untyped-call]
 
-    def classify(self, image: np.ndarray) -> np.ndarray:
+    def classify(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image."""
-        return cv2.calcBackProject([image], [0, 1, 2], self._table, [0, 256, 0, 256, 0, 256], 1.0)
+        # OpenCV's stubs give every result as MatLike; a back projection has the depth of its image.
+        return cast("NDArray[np.uint8]",
+                    cv2.calcBackProject([image], [0, 1, 2], self._table, [0, 256, 0, 256, 0, 256], 1.0))
 
     # -- 2. regions -----------------------------------------------------------------------
 
-    def segment(self, image: np.ndarray) -> tuple[Regions, np.ndarray]:
+    def segment(self, image: NDArray[np.uint8]) -> tuple[Regions, NDArray[np.uint8]]:
         """The filtered single-colour regions of an image, and its label image (0 = no class)."""
         label = self.classify(image)
         min_area = self.params.min_area_px
         rows = []
         for cls in range(1, self._n_classes + 1):
-            mask = cv2.compare(label, cls, cv2.CMP_EQ)
+            # 0/1 bytes: OpenCV takes any non-zero pixel of a mask as set.
+            mask = np.equal(label, cls).view(np.uint8)
             if cv2.countNonZero(mask) < min_area:
                 continue  # colour absent: skip the contour scan
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -171,63 +178,66 @@ class LandmarkDetector:
         k = self.palette.layout.primitives
         if len(regions) < k:
             return []
-        p = self.params
-        layout = self.palette.layout
-        along, across = (1, 0) if layout.stacked else (0, 1)
-        box = regions.box.tolist()
-        c_al = [b[along] + 0.5 * (b[2 + along] - 1) for b in box]
-        c_ac = [b[across] + 0.5 * (b[2 + across] - 1) for b in box]
-        s_al = [float(b[2 + along]) for b in box]
-        sizes = [float(b[2 + across]) for b in box]
+        boxes: list[list[int]] = regions.box.tolist()
+        axes = _AxisBoxes.of(boxes, self.palette.layout.stacked)
+        follower, distance = self._nearest_followers(axes)
+        cls: list[int] = regions.cls.tolist()
+        letters = self.palette.letters
+        candidates = []
+        for chain in _chains(follower, distance, k):
+            code = "".join(letters[cls[m] - 1] for m in chain)
+            chain_boxes = [boxes[m] for m in chain]
+            if self._is_landmark(chain_boxes, [axes.size_across[m] for m in chain], code, shape):
+                candidates.append(Candidate(code, tuple(chain), _union_box(chain_boxes)))
+        return candidates
+
+    def _nearest_followers(self, axes: _AxisBoxes) -> tuple[list[int], list[float]]:
+        """Each region's nearest follower along the reading axis and how far ahead it is, px (-1 and inf if none).
+
+        A follower is aligned, of like size and close enough to be the next member of a landmark.
+        A sweep in reading order: a few regions per frame, most pairs ended by the distance bound.
+        """
+        p, layout = self.params, self.palette.layout
+        c_al, c_ac, s_al, sizes = axes
         # The designed gap in units of the size across the reading axis (height, or width when stacked).
         gap_expected = layout.gap_m / (layout.width_m if layout.stacked else layout.height_m)
-        # Link i → j: j follows i along the reading axis, aligned, of like size, close. A sweep in
-        # reading order: a few regions per frame, most pairs ended by the distance bound.
-        order = sorted(range(len(box)), key=c_al.__getitem__)
+        order = sorted(range(len(c_al)), key=c_al.__getitem__)
         reach = 0.5 * max(s_al) + (p.max_gap_frac + gap_expected) * max(sizes) + 1.0
-        nxt, dist = [-1] * len(box), [math.inf] * len(box)
+        follower, distance = [-1] * len(c_al), [math.inf] * len(c_al)
         for rank, i in enumerate(order):
             limit = c_al[i] + 0.5 * s_al[i] + reach
             for j in order[rank + 1:]:
-                d = c_al[j] - c_al[i]
                 if c_al[j] > limit:
                     break
+                d = c_al[j] - c_al[i]
+                if not 0 < d < distance[i]:
+                    continue  # level with i, or no nearer than the follower found so far
                 mean_ac = 0.5 * (sizes[i] + sizes[j])
                 gap = d - 0.5 * (s_al[i] + s_al[j]) - gap_expected * mean_ac
-                if (d > 0 and d < dist[i] and -0.25 * mean_ac - 1.0 <= gap <= p.max_gap_frac * mean_ac + 1.0
-                        and abs(c_ac[j] - c_ac[i]) <= p.max_misalign_frac * mean_ac
-                        and abs(sizes[i] - sizes[j]) <= (p.max_size_ratio - 1.0) * min(sizes[i], sizes[j])
-                        + p.size_tol_px):
-                    nxt[i], dist[i] = j, d
-        # A region claimed by two predecessors keeps the nearer one.
-        prev = [-1] * len(box)
-        for i, (j, dij) in enumerate(zip(nxt, dist, strict=True)):
-            if j >= 0 and (prev[j] == -1 or dij < dist[prev[j]]):
-                prev[j] = i
+                if not -0.25 * mean_ac - 1.0 <= gap <= p.max_gap_frac * mean_ac + 1.0:
+                    continue  # overlapping, or further apart than the designed gap
+                if abs(c_ac[j] - c_ac[i]) > p.max_misalign_frac * mean_ac:
+                    continue  # not in line across the reading axis
+                if abs(sizes[i] - sizes[j]) > (p.max_size_ratio - 1.0) * min(sizes[i], sizes[j]) + p.size_tol_px:
+                    continue  # too different in size for neighbours on one landmark
+                follower[i], distance[i] = j, d
+        return follower, distance
+
+    def _is_landmark(self, boxes: list[list[int]], sizes: list[float], code: str, shape: tuple[int, int]) -> bool:
+        """Whether a chain of K regions is a landmark in a frame of `shape` (H, W).
+
+        boxes: the members' (x, y, w, h) px in reading order; sizes: their sizes across the reading
+        axis, px; code: the colour letters they read.
+        """
+        p = self.params
         height, width = shape
-        cls = regions.cls.tolist()
-        letters = self.palette.letters
-        candidates = []
-        for start in (i for i, q in enumerate(prev) if q == -1):
-            chain = [start]
-            while len(chain) <= k and nxt[chain[-1]] >= 0 and prev[nxt[chain[-1]]] == chain[-1]:
-                chain.append(nxt[chain[-1]])
-            if len(chain) != k:
-                continue  # a lone region, a pair, or more in a row than a landmark has
-            boxes = [box[m] for m in chain]
-            if any(x <= 0 or y <= 0 or x + w >= width or y + h >= height for x, y, w, h in boxes):
-                continue  # cut by the frame border: its size and centre are not trustworthy
-            sz = [sizes[m] for m in chain]
-            if any(abs(sz[i] - 0.5 * (sz[i - 1] + sz[i + 1])) > p.max_mid_deviation * sz[i] + p.size_tol_px
-                   for i in range(1, k - 1)):
-                continue  # mixed primitive sizes (perspective changes them smoothly, this does not)
-            code = "".join(letters[cls[m] - 1] for m in chain)
-            if len(set(code)) != k or not self.palette.is_valid_id(code):
-                continue  # repeated colours or an unknown code
-            x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
-            x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
-            candidates.append(Candidate(code, tuple(chain), (x0, y0, x1 - x0, y1 - y0)))
-        return candidates
+        # One cut by the frame border has an untrustworthy size and centre.
+        inside = all(x > 0 and y > 0 and x + w < width and y + h < height for x, y, w, h in boxes)
+        # Perspective changes the primitives' sizes smoothly along a landmark; a mixed-size set does not.
+        smooth = all(abs(mid - 0.5 * (before + after)) <= p.max_mid_deviation * mid + p.size_tol_px
+                     for before, mid, after in zip(sizes[:-2], sizes[1:-1], sizes[2:], strict=True))
+        distinct_colours = len(set(code)) == len(code)
+        return inside and smooth and distinct_colours and self.palette.is_valid_id(code)
 
     # -- 4. geometry ----------------------------------------------------------------------
 
@@ -242,23 +252,55 @@ class LandmarkDetector:
             self._models[key] = CameraModel(scaled, self.profile.head)
         return self._models[key]
 
-    def measure(self, candidates: list[Candidate], regions: Regions, label: np.ndarray,
+    def measure(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8],
                 model: CameraModel, pan_rad: float, tilt_rad: float, stamp_us: int) -> list[Observation]:
-        """Range, bearing and covariance of each candidate (dropped where the geometry fails).
-
-        One binary-moments call over each landmark's box (all classified pixels, seams
-        included) gives its centre row and primitive height to a fraction of a pixel.
-        """
+        """Range, bearing and covariance of each candidate (dropped where the geometry fails)."""
         if not candidates:
             return []
-        p = self.params
+        p, layout = self.params, self.palette.layout
+        pixels, heights = self._image_points(candidates, regions, label)
+        rays, origin = model.rays(np.array(pixels), pan_rad, tilt_rad)
+        rays_l: list[list[float]] = rays.tolist()
+        ox, oy, oz = origin.tolist()
+        # Height noise: two edges, averaged over the K members, plus where the mask edges sit
+        # (each colour's blend level against the background), which does not average out.
+        height_sigma_px = math.sqrt(2.0 * p.pixel_sigma_px ** 2 / layout.primitives + p.edge_sigma_px ** 2)
+        var_b = (p.pixel_sigma_px / model.camera.fx_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
+        var_e = (p.pixel_sigma_px / model.camera.fy_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
+        out = []
+        for i, c in enumerate(candidates):
+            d_c, d_t, d_b = rays_l[3 * i:3 * i + 3]
+            t = _size_distance(d_c, d_t, d_b, layout.height_m)
+            if t is None:
+                continue
+            var_t = (t * height_sigma_px / heights[i]) ** 2
+            if layout.mount_height_m is not None:
+                t, var_t = self._fuse_ground_plane(t, var_t, d_c[2], layout.mount_height_m - oz, var_e)
+            px, py = ox + t * d_c[0], oy + t * d_c[1]
+            range_m = math.hypot(px, py)
+            if not (range_m > 0 and math.isfinite(range_m)):
+                continue
+            var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
+            out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
+                                   np.array([[var_r, 0.0], [0.0, var_b]]), int(stamp_us), c.box_px))
+        return out
+
+    def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]
+                      ) -> tuple[list[tuple[float, float]], list[float]]:
+        """The centre, top and bottom (u, v) of each candidate's primitives (three rows per
+        candidate, px) and each candidate's primitive height, px, to a fraction of a pixel.
+
+        One binary-moments call over each candidate's box (all classified pixels, seams included)
+        gives its centre row and its primitive height.
+        """
         layout = self.palette.layout
         k = layout.primitives
         # Variance of the rows of K bands of height h at pitch ρ·h: h²(1 + ρ²(K²−1))/12 (stacked).
         pitch = 1.0 + layout.gap_m / layout.height_m
         spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
-        boxes = regions.box.tolist()
-        pixels, heights = [], []
+        boxes: list[list[int]] = regions.box.tolist()
+        pixels: list[tuple[float, float]] = []
+        heights = []
         for c in candidates:
             x, y, w, h = c.box_px
             m = cv2.moments(label[y:y + h, x:x + w], binaryImage=True)
@@ -273,36 +315,7 @@ class LandmarkDetector:
             height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * m["mu11"]) / m["m00"] / spread, 1e-12))
             pixels += [(u, v), (u, v - height_px / 2), (u, v + height_px / 2)]
             heights.append(height_px)
-        rays, origin = model.rays(np.array(pixels), pan_rad, tilt_rad)
-        rays_l, (ox, oy, oz) = rays.tolist(), origin.tolist()
-        size_m = layout.height_m
-        # Height noise: two edges, averaged over the K members, plus where the mask edges sit
-        # (each colour's blend level against the background), which does not average out.
-        height_sigma_px = math.sqrt(2.0 * p.pixel_sigma_px ** 2 / k + p.edge_sigma_px ** 2)
-        var_b = (p.pixel_sigma_px / model.camera.fx_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
-        var_e = (p.pixel_sigma_px / model.camera.fy_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
-        out = []
-        for i, c in enumerate(candidates):
-            d_c, d_t, d_b = rays_l[3 * i:3 * i + 3]
-            # Size: a·d_t − b·d_b = size_m·ẑ, least squares with unit rays (2×2 normal equations).
-            cos_tb = d_t[0] * d_b[0] + d_t[1] * d_b[1] + d_t[2] * d_b[2]
-            det = max(1.0 - cos_tb * cos_tb, 1e-12)
-            a = size_m * (d_t[2] - cos_tb * d_b[2]) / det
-            b = size_m * (cos_tb * d_t[2] - d_b[2]) / det
-            if not (a > 0 and b > 0):
-                continue
-            t = 0.5 * sum((a * d_t[j] + b * d_b[j]) * d_c[j] for j in range(3))
-            var_t = (t * height_sigma_px / heights[i]) ** 2
-            if layout.mount_height_m is not None:
-                t, var_t = self._fuse_ground_plane(t, var_t, d_c[2], layout.mount_height_m - oz, var_e)
-            px, py = ox + t * d_c[0], oy + t * d_c[1]
-            range_m = math.hypot(px, py)
-            if not (range_m > 0 and math.isfinite(range_m)):
-                continue
-            var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
-            out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
-                                   np.array([[var_r, 0.0], [0.0, var_b]]), int(stamp_us), c.box_px))
-        return out
+        return pixels, heights
 
     def _fuse_ground_plane(self, t: float, var_t: float, dz: float, rise_m: float, var_e: float
                            ) -> tuple[float, float]:
@@ -327,7 +340,7 @@ class LandmarkDetector:
 
     # -- the whole pipeline ---------------------------------------------------------------
 
-    def analyse(self, image: np.ndarray, pan_rad: float = 0.0, tilt_rad: float = 0.0, stamp_us: int = 0
+    def analyse(self, image: NDArray[np.uint8], pan_rad: float = 0.0, tilt_rad: float = 0.0, stamp_us: int = 0
                 ) -> tuple[Regions, list[Candidate], list[Observation]]:
         """Every stage's result for one image: regions, landmark candidates, observations."""
         image = check_image(image)
@@ -339,7 +352,7 @@ class LandmarkDetector:
         observations = self.measure(candidates, regions, label, model, pan_rad, tilt_rad, stamp_us)
         return regions, candidates, observations
 
-    def detect(self, image: np.ndarray, pan_rad: float = 0.0, tilt_rad: float = 0.0,
+    def detect(self, image: NDArray[np.uint8], pan_rad: float = 0.0, tilt_rad: float = 0.0,
                stamp_us: int = 0) -> list[Observation]:
         """Observations of the landmarks in an (H, W, 3) uint8 BGR image; FrameError if it is none."""
         return self.analyse(image, pan_rad, tilt_rad, stamp_us)[2]
@@ -355,7 +368,7 @@ class LandmarkDetector:
         return self.detect(image, head.pan_rad, head.tilt_rad, frame.stamp_us)
 
 
-def check_image(image: object) -> np.ndarray:
+def check_image(image: object) -> NDArray[np.uint8]:
     """The image as a C-contiguous (H, W, 3) uint8 array, or FrameError saying what it is instead."""
     if not isinstance(image, np.ndarray):
         raise FrameError(f"expected an image array, got {type(image).__name__}")
@@ -366,6 +379,68 @@ def check_image(image: object) -> np.ndarray:
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise FrameError(f"empty image of shape {image.shape}")
     return np.ascontiguousarray(image)
+
+
+# -- grouping and geometry helpers -----------------------------------------------------------
+
+class _AxisBoxes(NamedTuple):
+    """The regions' boxes along and across the palette's reading axis, px, one entry per region."""
+
+    centre_along: list[float]
+    centre_across: list[float]
+    size_along: list[float]
+    size_across: list[float]
+
+    @staticmethod
+    def of(boxes: list[list[int]], stacked: bool) -> _AxisBoxes:
+        """From (x, y, w, h) boxes; the reading axis is x, or y when the layout is stacked."""
+        along, across = (1, 0) if stacked else (0, 1)
+        return _AxisBoxes([b[along] + 0.5 * (b[2 + along] - 1) for b in boxes],
+                          [b[across] + 0.5 * (b[2 + across] - 1) for b in boxes],
+                          [float(b[2 + along]) for b in boxes],
+                          [float(b[2 + across]) for b in boxes])
+
+
+def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int]]:
+    """The runs of exactly k regions that follow one another, each in reading order.
+
+    follower, distance: each region's nearest follower (-1 if none) and how far ahead it is.
+    A region claimed by two predecessors keeps the nearer one.
+    """
+    leader = [-1] * len(follower)
+    for i, (j, dij) in enumerate(zip(follower, distance, strict=True)):
+        if j >= 0 and (leader[j] == -1 or dij < distance[leader[j]]):
+            leader[j] = i
+    chains = []
+    for start in (i for i, q in enumerate(leader) if q == -1):
+        chain = [start]
+        while len(chain) <= k and follower[chain[-1]] >= 0 and leader[follower[chain[-1]]] == chain[-1]:
+            chain.append(follower[chain[-1]])
+        if len(chain) == k:  # not a lone region, a pair, or more in a row than a landmark has
+            chains.append(chain)
+    return chains
+
+
+def _union_box(boxes: list[list[int]]) -> tuple[int, int, int, int]:
+    """(x, y, w, h) px of the smallest box that holds all (x, y, w, h) `boxes`."""
+    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m: float) -> float | None:
+    """Distance along the unit centre ray d_c at which the unit rays d_t and d_b through the top and
+    bottom of a landmark's primitives are `size_m` apart along the vertical, m; None where they
+    do not meet the landmark in front of the camera.
+    """
+    # a·d_t − b·d_b = size_m·ẑ, least squares with unit rays (2×2 normal equations).
+    cos_tb = d_t[0] * d_b[0] + d_t[1] * d_b[1] + d_t[2] * d_b[2]
+    det = max(1.0 - cos_tb * cos_tb, 1e-12)
+    a = size_m * (d_t[2] - cos_tb * d_b[2]) / det
+    b = size_m * (cos_tb * d_t[2] - d_b[2]) / det
+    if not (a > 0 and b > 0):
+        return None
+    return 0.5 * sum((a * d_t[j] + b * d_b[j]) * d_c[j] for j in range(3))
 
 
 # -- encoded frames --------------------------------------------------------------------------
@@ -407,7 +482,7 @@ def encoded_size(data: bytes) -> tuple[int, int]:
     raise FrameError("not a JPEG or PNG image")
 
 
-def decode_frame(encoded: bytes, max_width: int, max_height: int) -> np.ndarray:
+def decode_frame(encoded: bytes, max_width: int, max_height: int) -> NDArray[np.uint8]:
     """Decode a JPEG or PNG into (H, W, 3) uint8 BGR.
 
     The declared size is checked against (max_width, max_height) BEFORE decoding, so a forged
@@ -432,4 +507,4 @@ def decode_frame(encoded: bytes, max_width: int, max_height: int) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if image is None or image.shape[:2] != (height, width):
         raise FrameError("corrupt encoded frame: the decoder rejected it")
-    return image
+    return cast("NDArray[np.uint8]", image)  # IMREAD_COLOR decodes to 8 bits whatever the file's depth
