@@ -75,37 +75,12 @@ def _progress(label: str, t_s: float, smap: StochasticMap, final: bool) -> None:
 
 
 def run_mrclam(args: argparse.Namespace) -> int:
-    if not (args.export or args.learn or args.identify):
-        raise mrclam.DatasetError("nothing to do: give --export, --learn or --identify")
-    if (args.learn or args.identify) and not args.db:
-        raise mrclam.DatasetError("--learn and --identify need --db DB")
-    if args.minutes is not None and not args.minutes > 0:
-        raise mrclam.DatasetError(f"--minutes must be > 0, got {args.minutes:g}")
-    if not (args.range_noise > 0 and args.bearing_noise_deg > 0):
-        raise mrclam.DatasetError("--range-noise and --bearing-noise-deg must be > 0")
-    dataset = mrclam.read_dataset(args.dir)
-    run = mrclam.read_robot_run(args.dir, args.robot)
-    _report_input(dataset.notes + run.notes, dataset.bad_lines + run.bad_lines)
-    profile = load_robot_profile(args.profile)
-    smap = StochasticMap(profile.motion_noise, load_mapping_params(args.config))
-    noise = mrclam.SightingNoise(0.0, args.range_noise, math.radians(args.bearing_noise_deg))
-    plan = mrclam.plan_replay(run, dataset, noise, args.minutes, 1.0 / profile.locomotion.odometry_rate_hz)
+    _check_mrclam_args(args)
+    dataset, plan, smap = _plan_replay(args)
     label = f"{dataset.name} robot {args.robot}"
-    counts = plan.counts
-    if counts.robots or counts.unknown:
-        print(f"envid: note: {label}: ignored {counts.robots} sightings of robots and {counts.unknown} "
-              "of unknown barcodes", file=sys.stderr)
-
-    timeline: list[dict[str, Any]] = []
-    estimate: EnvEstimate | None = None
+    _report_ignored_sightings(label, plan.counts)
     identifier = _Identifier(args.db, args.config) if args.identify else None
-    for t_s, final in mrclam.replay(plan, smap):
-        _progress(label, t_s, smap, final)
-        if identifier is not None:
-            estimate = identifier(smap.landmark_map())
-            timeline.append({"t_s": round(t_s, 3), "state": estimate.state, "env": estimate.env_name,
-                             "confidence": estimate.confidence, "n_landmarks": estimate.n_landmarks})
-
+    timeline, estimate = _replay(plan, smap, label, identifier)
     built = smap.landmark_map(
         args.learn or f"{dataset.name.lower()}-robot{args.robot}",
         {"source": "mrclam", "dataset": dataset.name, "robot": f"Robot{args.robot}",
@@ -114,10 +89,7 @@ def run_mrclam(args: argparse.Namespace) -> int:
     if args.export:
         save_map_yaml(built, args.export)
     if args.learn:
-        with EnvDatabase(args.db, create=True) as db:
-            env_id = db.store(built, name=args.learn)
-        if not args.json:
-            print(f"stored {args.learn!r} as environment {env_id}")
+        _learn(built, args.db, args.learn, quiet=args.json)
     if identifier is not None and estimate is not None:
         if args.json:
             print(json.dumps(_identify_json(dataset.name, args.robot, estimate, timeline)))
@@ -126,6 +98,61 @@ def run_mrclam(args: argparse.Namespace) -> int:
     if not args.json:
         _print_map_summary(built, smap, dataset)
     return 0
+
+
+def _check_mrclam_args(args: argparse.Namespace) -> None:
+    """DatasetError unless the options ask for something and their values make sense."""
+    if not (args.export or args.learn or args.identify):
+        raise mrclam.DatasetError("nothing to do: give --export, --learn or --identify")
+    if (args.learn or args.identify) and not args.db:
+        raise mrclam.DatasetError("--learn and --identify need --db DB")
+    if args.minutes is not None and not args.minutes > 0:
+        raise mrclam.DatasetError(f"--minutes must be > 0, got {args.minutes:g}")
+    if not (args.range_noise > 0 and args.bearing_noise_deg > 0):
+        raise mrclam.DatasetError("--range-noise and --bearing-noise-deg must be > 0")
+
+
+def _plan_replay(args: argparse.Namespace) -> tuple[mrclam.Dataset, mrclam.ReplayPlan, StochasticMap]:
+    """The dataset, the plan of the robot's run (skipped input reported on stderr), and an empty map."""
+    dataset = mrclam.read_dataset(args.dir)
+    run = mrclam.read_robot_run(args.dir, args.robot)
+    _report_input(dataset.notes + run.notes, dataset.bad_lines + run.bad_lines)
+    profile = load_robot_profile(args.profile)
+    smap = StochasticMap(profile.motion_noise, load_mapping_params(args.config))
+    noise = mrclam.SightingNoise(0.0, args.range_noise, math.radians(args.bearing_noise_deg))
+    plan = mrclam.plan_replay(run, dataset, noise, args.minutes, 1.0 / profile.locomotion.odometry_rate_hz)
+    return dataset, plan, smap
+
+
+def _report_ignored_sightings(label: str, counts: mrclam.SightingCounts) -> None:
+    if counts.robots or counts.unknown:
+        print(f"envid: note: {label}: ignored {counts.robots} sightings of robots and {counts.unknown} "
+              "of unknown barcodes", file=sys.stderr)
+
+
+def _replay(plan: mrclam.ReplayPlan, smap: StochasticMap, label: str, identifier: _Identifier | None
+            ) -> tuple[list[dict[str, Any]], EnvEstimate | None]:
+    """Build the map, reporting progress on stderr; with an identifier, identify it as it grows.
+
+    Returns the identification timeline (one row per progress report) and the last estimate.
+    """
+    timeline: list[dict[str, Any]] = []
+    estimate: EnvEstimate | None = None
+    for t_s, final in mrclam.replay(plan, smap):
+        _progress(label, t_s, smap, final)
+        if identifier is not None:
+            estimate = identifier(smap.landmark_map())
+            timeline.append({"t_s": round(t_s, 3), "state": estimate.state, "env": estimate.env_name,
+                             "confidence": estimate.confidence, "n_landmarks": estimate.n_landmarks})
+    return timeline, estimate
+
+
+def _learn(built: LandmarkMap, db_path: str, name: str, quiet: bool) -> None:
+    """Store the built map in the database as `name`; say so unless quiet."""
+    with EnvDatabase(db_path, create=True) as db:
+        env_id = db.store(built, name=name)
+    if not quiet:
+        print(f"stored {name!r} as environment {env_id}")
 
 
 class _Identifier:
