@@ -355,59 +355,94 @@ def _connect(path: Path, uri_mode: str | None = None) -> sqlite3.Connection:
         raise DatabaseError(f"{path}: cannot open the database ({exc})") from exc
 
 
+# How _inspect's errors end: a file that is not envid's (or too new) is someone else's to keep; an
+# envid database that is damaged needs its backup.
+_NOT_OURS = "it was left untouched; use another path"
+_RESTORE = "it was left untouched; restore it from a backup"
+
+
 def _inspect(path: Path) -> None:
     """Raise DatabaseError unless `path` is a sound envid database; reads only, writes nothing."""
+    header, size = _read_header(path)
+    _check_sqlite_header(path, header, size)
+    wal = Path(f"{path}-wal")
+    _check_length(path, header, size, wal)
+    # Without a WAL there is nothing to recover, so open it immutable: no side files appear.
+    conn = _connect(path, "ro" if wal.exists() else "ro&immutable=1")
+    try:
+        _check_contents(path, conn)
+    finally:
+        conn.close()
+
+
+def _read_header(path: Path) -> tuple[bytes, int]:
+    """The file's first 100 bytes (the SQLite header, if it is one) and its size in bytes."""
     try:
         with open(path, "rb") as f:
             header = f.read(100)
         size = path.stat().st_size
     except OSError as exc:
         raise DatabaseError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    not_ours = "it was left untouched; use another path"
-    restore = "it was left untouched; restore it from a backup"
+    return header, size
+
+
+def _check_sqlite_header(path: Path, header: bytes, size: int) -> None:
+    """DatabaseError unless the file starts with a whole SQLite header."""
     if size == 0:
-        raise DatabaseError(f"{path}: the file is empty, not an envid database; {not_ours}")
+        raise DatabaseError(f"{path}: the file is empty, not an envid database; {_NOT_OURS}")
     if len(header) < 100 and _SQLITE_MAGIC.startswith(header[:16]):
         raise DatabaseError(f"{path}: the file is truncated ({size} bytes, shorter than an SQLite "
-                            f"header); {restore}")
+                            f"header); {_RESTORE}")
     if not header.startswith(_SQLITE_MAGIC):
-        raise DatabaseError(f"{path}: not an envid database (not an SQLite file); {not_ours}")
-    page_size, = struct.unpack(">H", header[16:18])
+        raise DatabaseError(f"{path}: not an envid database (not an SQLite file); {_NOT_OURS}")
+
+
+def _check_length(path: Path, header: bytes, size: int, wal: Path) -> None:
+    """DatabaseError if the file is shorter than its SQLite header says and its WAL cannot explain it."""
+    (page_size,) = struct.unpack_from(">H", header, 16)
     page_size = 65536 if page_size == 1 else page_size
-    change_counter, n_pages, valid_for = struct.unpack(">I", header[24:28]) + struct.unpack(
-        ">I", header[28:32]) + struct.unpack(">I", header[92:96])
-    wal = Path(f"{path}-wal")
+    change_counter, n_pages = struct.unpack_from(">II", header, 24)
+    (valid_for,) = struct.unpack_from(">I", header, 92)  # the change counter n_pages is valid for
     wal_frames = wal.exists() and wal.stat().st_size > 0
     # With frames in the WAL the main file may legitimately lag its header until recovery.
     if valid_for == change_counter and not wal_frames and size < n_pages * page_size:
         raise DatabaseError(f"{path}: the file is truncated ({size} bytes; its header says "
-                            f"{n_pages * page_size}); {restore}")
-    # Without a WAL there is nothing to recover, so open it immutable: no side files appear.
-    conn = _connect(path, "ro" if wal.exists() else "ro&immutable=1")
-    ours = False
+                            f"{n_pages * page_size}); {_RESTORE}")
+
+
+def _check_contents(path: Path, conn: sqlite3.Connection) -> None:
+    """DatabaseError unless the open SQLite file is envid's, of a schema this envid reads, and sound."""
     try:
-        (app_id,) = conn.execute("PRAGMA application_id").fetchone()
-        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        if app_id != APPLICATION_ID or "schema_version" not in tables:
-            raise DatabaseError(f"{path}: an SQLite database of another application, not an envid "
-                                f"database; {not_ours}")
-        ours = True
-        rows = conn.execute("SELECT version FROM schema_version").fetchall()
-        if len(rows) != 1 or not isinstance(rows[0][0], int) or rows[0][0] < 1:
-            raise DatabaseError(f"{path}: damaged envid database (schema_version holds {rows!r}); "
-                                f"{restore}")
-        if rows[0][0] > SCHEMA_VERSION:
-            raise DatabaseError(f"{path}: envid database schema version {rows[0][0]} is newer than this "
-                                f"envid supports ({SCHEMA_VERSION}); upgrade envid. {not_ours}")
-        problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
-        if problems != ["ok"]:
-            raise DatabaseError(f"{path}: damaged envid database ({'; '.join(problems[:3])}); {restore}")
+        ours = _marked_as_envid(conn)
     except sqlite3.Error as exc:
-        if ours:
-            raise DatabaseError(f"{path}: damaged envid database ({exc}); {restore}") from exc
-        raise DatabaseError(f"{path}: not a readable envid database ({exc}); {not_ours}") from exc
-    finally:
-        conn.close()
+        raise DatabaseError(f"{path}: not a readable envid database ({exc}); {_NOT_OURS}") from exc
+    if not ours:
+        raise DatabaseError(f"{path}: an SQLite database of another application, not an envid "
+                            f"database; {_NOT_OURS}")
+    try:
+        _check_schema_version(path, conn)
+        problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
+    except sqlite3.Error as exc:
+        raise DatabaseError(f"{path}: damaged envid database ({exc}); {_RESTORE}") from exc
+    if problems != ["ok"]:
+        raise DatabaseError(f"{path}: damaged envid database ({'; '.join(problems[:3])}); {_RESTORE}")
+
+
+def _marked_as_envid(conn: sqlite3.Connection) -> bool:
+    """Whether the file carries envid's application id and its schema_version table."""
+    (app_id,) = conn.execute("PRAGMA application_id").fetchone()
+    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    return app_id == APPLICATION_ID and "schema_version" in tables
+
+
+def _check_schema_version(path: Path, conn: sqlite3.Connection) -> None:
+    """DatabaseError unless schema_version holds one version, and one this envid can read."""
+    rows = conn.execute("SELECT version FROM schema_version").fetchall()
+    if len(rows) != 1 or not isinstance(rows[0][0], int) or rows[0][0] < 1:
+        raise DatabaseError(f"{path}: damaged envid database (schema_version holds {rows!r}); {_RESTORE}")
+    if rows[0][0] > SCHEMA_VERSION:
+        raise DatabaseError(f"{path}: envid database schema version {rows[0][0]} is newer than this "
+                            f"envid supports ({SCHEMA_VERSION}); upgrade envid. {_NOT_OURS}")
 
 
 def _create(path: Path) -> None:
