@@ -1,4 +1,5 @@
-"""Typed messages that cross module boundaries (frozen, with units in names).
+"""Typed messages that cross module boundaries (frozen, with units in names), and the one rule of
+a valid 2×2 covariance that observations and maps carry (`covariance_flaws`).
 
 Frames follow ROS REP-103: x forward, y left, angles counter-clockwise.
 """

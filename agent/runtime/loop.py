@@ -31,9 +31,6 @@ from agent.types import EnvEstimate
 
 # STATUSTEXT severities the loop uses, by their MAV_SEVERITY names.
 Severity = Literal["WARNING", "NOTICE", "INFO"]
-WARNING: Severity = "WARNING"
-NOTICE: Severity = "NOTICE"
-INFO: Severity = "INFO"
 
 _DURATION_WINDOW = 8192
 
@@ -159,7 +156,7 @@ class AgentLoop:
             return self.link.receive(0.0)
         except EnvidError as exc:
             # The link driver reconnects by itself; a failed read is a fault to report, not a crash.
-            self._status(WARNING, f"link read failed: {exc}")
+            self._status("WARNING", f"link read failed: {exc}")
             return []
 
     def _publish(self, now_us: int) -> None:
@@ -170,14 +167,14 @@ class AgentLoop:
                                     self.db.revision)
             self.events.published += 1
         except EnvidError as exc:
-            self._status(WARNING, f"publish failed: {exc}")
+            self._status("WARNING", f"publish failed: {exc}")
 
     def _announce(self, estimate: EnvEstimate) -> None:
         if estimate.state == "identified":
             text = f"identified {estimate.env_name} (confidence {estimate.confidence:.2f})"
         else:
             text = f"{estimate.state} ({estimate.reason})"
-        self._status(INFO, text)
+        self._status("INFO", text)
 
     def _watch_link(self) -> None:
         alive = self.link.health().peer_alive
@@ -186,10 +183,10 @@ class AgentLoop:
         if self._peer_alive is not None:
             if alive:
                 self.events.link_restored += 1
-                self._status(NOTICE, "link to the robot restored")
+                self._status("NOTICE", "link to the robot restored")
             else:
                 self.events.link_outages += 1
-                self._status(WARNING, "link to the robot lost")
+                self._status("WARNING", "link to the robot lost")
         self._peer_alive = alive
 
     def _status(self, severity: Severity, text: str) -> None:
@@ -212,14 +209,14 @@ class AgentLoop:
             env_id = self.db.store(current, name=name, source="learned", robot=self.profile.name)
         except DatabaseError as exc:
             self.events.database_errors += 1
-            self._status(WARNING, f"could not store the map: {exc}")
+            self._status("WARNING", f"could not store the map: {exc}")
             raise
         stored_name = self.db.get(env_id).name
         self.events.learned.append((env_id, stored_name))
         self._learned_this_map = True
         self.pending_name = None
         self.refresh_database()
-        self._status(NOTICE, f"learned new environment {env_id} {stored_name}")
+        self._status("NOTICE", f"learned new environment {env_id} {stored_name}")
         return env_id, stored_name
 
     def forget(self, key: int | str) -> None:
@@ -233,7 +230,7 @@ class AgentLoop:
         """Start a new map: the robot was carried somewhere else."""
         self.pipeline.reset()
         self._learned_this_map = False
-        self._status(NOTICE, "map reset")
+        self._status("NOTICE", "map reset")
 
     def set_config(self, config: AgentConfig) -> None:
         self.config = config
