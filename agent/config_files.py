@@ -102,6 +102,12 @@ class Section:
             raise self.error(name, f"expected a number <= {max:g}, got {value:g}")
         return value
 
+    def optional_float(self, name: str, default: float | None = None, **bounds: Any) -> float | None:
+        """`float`, or None where the value is null (a limit switched off)."""
+        if self.raw(name, default) is None:
+            return None
+        return self.float(name, default, **bounds)
+
     def int(self, name: str, default: Any = _MISSING, *, min: int | None = None,
             max: int | None = None) -> int:
         value = self.raw(name, default)

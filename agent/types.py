@@ -79,7 +79,9 @@ class MatchScore:
 
     exact: False where the map was screened out (it cannot be among the best two) and `score`
     is a lower bound of its error, `residual_m` taken at the closed-form alignment.
-    outliers: ids of current-map landmarks that disagree with this stored map and were left out.
+    outliers: ids of current-map landmarks more likely changed than agreeing with this stored map.
+    log_lr: log-likelihood ratio of this map against a new place (agent/method/evidence.py; −inf
+    where not judged); posterior: its posterior probability of being the place visited.
     """
 
     env_id: int
@@ -89,15 +91,19 @@ class MatchScore:
     n_matched: int
     exact: bool = True
     outliers: tuple[str, ...] = ()
+    log_lr: float = float("-inf")
+    posterior: float = 0.0
 
 
 @dataclass(frozen=True)
 class EnvEstimate:
     """The answer of environment identification.
 
-    state: `undefined` (too few associated landmarks in every stored map), `unknown` (the
-    best candidate fails the thresholds, or the database is empty) or `identified`.
-    confidence: in [0, 1], see `agent.method.identify.confidence`.
+    state: `undefined` (too few associated landmarks in every stored map, or the database is
+    empty), `unknown` (no stored map is likely enough) or `identified`.
+    confidence: the probability that the answer is right (agent/method/identify.py): for
+    `identified` the posterior of the environment named, for `unknown` that of a new place, 0
+    for `undefined` (no answer yet). p_new: the posterior that the place is not in the database.
     score / second_score: the matching error of the best and second-best stored map
     (`inf` where there is none). `reason` says in a word why the state was chosen.
     """
@@ -114,6 +120,7 @@ class EnvEstimate:
     n_landmarks: int
     reason: str
     ranking: tuple[MatchScore, ...] = field(default=())
+    p_new: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -3,15 +3,26 @@ identify:
   method: mahalanobis        # closed-form (the paper's eq. 6-7) or mahalanobis (true eq. 1-3, refined)
   n_min: 2                   # associated landmarks needed to match a stored map at all (paper: 2)
   min_landmarks: 3           # associated landmarks needed for a decision (the paper advises 3)
-  max_score: 6.0             # largest acceptable W of eq. 1 (mean squared Mahalanobis distance)
-  min_ratio: 2.0             # second-best W must be at least this many times the best W
+  max_score: null            # optional ceiling on W of eq. 1 (mean squared Mahalanobis distance); null: none
+  min_ratio: 1.0             # optional: second-best W at least this many times the best W; 1: no such guard
   closed_form_sigma_m: 0.1   # sigma of the isotropic model (eq. 5) that scales the closed-form W
   model_sigma_m: 0.05        # unmodelled landmark error: sigma^2 I added to every combined covariance
-  outlier_chi2: 13.8         # a pair with d^2 above this (chi2(2) at 0.999) is left out and costs this much
+  outlier_chi2: 13.8         # a pair with d^2 above this (chi2(2) at 0.999) is left out of the alignment
   max_outlier_fraction: 0.25 # at most this share of a map's pairs is left out
-  outlier_min_inliers: 12    # ...and only from maps that keep this many agreeing pairs
+  outlier_min_inliers: 3     # ...keeping at least this many (three fix an alignment)
   exact_below: 8             # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
+  # The visit model of the decision (agent/method/evidence.py); `envid calibrate` stores fitted
+  # values of twin_prior, twin_difference, temperature and accept_posterior in the database.
+  change_probability: 0.05   # epsilon: prior that a landmark of a stored room has changed since
+  twin_difference: 0.3       # delta: share of landmarks in which a room laid out alike differs
+  twin_prior: 0.1            # rho: a new place is a twin of a stored room, relative to unlike any
+  miss_probability: 0.1      # a landmark in view of the path is never detected in a whole visit
+  view_range_m: 1.5          # a stored landmark this close to the path counts as in view
+  area_margin_m: 1.0         # a changed landmark lies in the stored map's bounding box grown by this
+  new_place_prior: 0.5       # prior that the place is not in the database
+  temperature: 1.0           # tempering of the log-likelihood ratios (landmarks are not independent)
+  accept_posterior: 0.95     # answer `identified` when the best map's posterior is at least this
 mapping:
   relinearisations: 1        # iterated-EKF re-linearisations per observation (0 = plain EKF; the paper iterated)
   gate_probability: 0.999    # chi-square (2 dof) innovation gate; rejected observations are counted, never applied

@@ -29,7 +29,8 @@ def test_read_only_commands(console):
     assert status["state"] == "identified" and status["env"] == "sdr4x-e" and status["landmarks"] == 6
     assert len(ask(commands, "envs")) == 11
     assert ask(commands, "env show sdr4x-a")[0].startswith("RGB ")
-    assert ask(commands, "get identify.max_score") == ["6.0", "OK"]
+    assert ask(commands, "get identify.max_score") == ["null", "OK"]
+    assert ask(commands, "get identify.accept_posterior") == ["0.95", "OK"]
     assert ask(commands, "version")[0].startswith("envid ")
     assert json.loads(ask(commands, "stats")[0])["loop"]["ticks"] > 0
     assert any(line.startswith("learn [NAME]") for line in ask(commands, "help"))

@@ -66,9 +66,10 @@ def test_unknown_world_is_rejected_and_ambiguity_is_unknown():
     rng = np.random.default_rng(2)
     index = index_of(SDR4X[1:])  # map a held out: b differs from it by two exchanged landmarks
     est = identify(seen(SDR4X[0], rng), index, IdentifyParams())
-    assert est.state == "unknown" and est.reason == "poor-fit"
-    assert est.env_id is None and est.score > 6.0
-    assert est.ranking[0].env_name != "sdr4x-a"
+    # The nearest stored room fits but for a landmark: that room changed, or a twin of it.
+    assert est.state == "unknown" and est.reason == "changed" and est.env_id is None
+    assert est.ranking[0].env_name != "sdr4x-a" and len(est.ranking[0].outliers) >= 1
+    assert est.confidence == est.p_new and 0.0 < est.p_new < 0.5
     # Two identical stored layouts: the best is not clearly better than the second.
     twins = MapIndex.from_maps([(1, SDR4X[0].as_map(0.05, "one")), (2, SDR4X[0].as_map(0.05, "two"))])
     est = identify(seen(SDR4X[0], rng), twins, IdentifyParams())
@@ -153,11 +154,17 @@ def test_a_stored_map_with_a_wrong_landmark_is_still_found_and_the_landmark_name
                                 (2, LandmarkMap.isotropic(ids, other, 0.05, "elsewhere"))])
     seen = transformed(LandmarkMap.isotropic(ids, truth + rng.normal(scale=0.03, size=(15, 2)), 0.05), 1.0,
                        np.array([2.0, 1.0]))
-    est = identify(seen, index, IdentifyParams())
+    # In a database whose rooms are not alike (calibrated: few twins) the changed room is found.
+    est = identify(seen, index, IdentifyParams(twin_prior=0.01))
     assert est.state == "identified" and est.env_name == "survey"
     assert set(est.ranking[0].outliers) == {"L03", "L09"}
-    plain = identify(seen, index, IdentifyParams(outlier_chi2=0))
-    assert plain.state == "unknown" and plain.reason == "poor-fit"
+    # At the uncalibrated prior (one new place in ten is a twin of a stored room) it is only named.
+    est = identify(seen, index, IdentifyParams())
+    assert est.state == "unknown" and est.reason == "changed" and est.ranking[0].env_name == "survey"
+    assert set(est.ranking[0].outliers) == {"L03", "L09"}
+    # Without trimming the swapped pairs drag the alignment and W, but not the robust evidence.
+    plain = identify(seen, index, IdentifyParams(outlier_chi2=0, twin_prior=0.01))
+    assert plain.score > 6.0 and plain.state == "identified" and plain.env_name == "survey"
 
 
 def test_a_moved_landmark_still_tells_near_duplicates_apart():
@@ -176,8 +183,8 @@ def test_a_moved_landmark_still_tells_near_duplicates_apart():
 
 
 def test_a_room_that_differs_by_a_moved_landmark_is_not_taken_for_it():
-    """Held out: only the near-duplicate is stored. With 8 landmarks nothing may be left out,
-    so the moved landmark keeps its full cost and the room is unknown."""
+    """Held out: only the near-duplicate is stored. It fits but for the moved landmark: the
+    answer is unknown (that room changed, or a twin of it), and the landmark is named."""
     rng = np.random.default_rng(14)
     ids = [f"L{i}" for i in range(8)]
     room = rng.uniform(-2.5, 2.5, (8, 2))
@@ -186,4 +193,4 @@ def test_a_room_that_differs_by_a_moved_landmark_is_not_taken_for_it():
     index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, near, 0.05, "near-duplicate"))])
     seen = LandmarkMap.isotropic(ids, room + rng.normal(scale=0.02, size=(8, 2)), 0.05)
     est = identify(seen, index, IdentifyParams())
-    assert est.state == "unknown" and est.reason == "poor-fit" and est.ranking[0].outliers == ()
+    assert est.state == "unknown" and est.reason == "changed" and est.ranking[0].outliers == ("L5",)

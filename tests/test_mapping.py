@@ -89,7 +89,9 @@ class DenseEKF:
 def test_sparse_filter_equals_dense_textbook_ekf(relinearisations: int) -> None:
     rng = np.random.default_rng(7 + relinearisations)
     lm = sim.landmarks(rng, 6)
-    params = MappingParams(relinearisations=relinearisations, initial_landmarks=1)  # forces growth
+    # initial_landmarks=1 forces growth; the textbook filter has neither adaptation nor inflation.
+    params = MappingParams(relinearisations=relinearisations, initial_landmarks=1, adapt_noise=False,
+                           max_inflation=0.0)
     sparse, dense = StochasticMap(sim.NOISE, params), DenseEKF(relinearisations)
     for step in sim.run(rng, lm, steps=60):
         sparse.predict(step.delta)

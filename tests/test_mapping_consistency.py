@@ -6,18 +6,12 @@ import math
 
 import numpy as np
 
+from agent.method.consistency import chi2_quantile
 from agent.method.stochastic_map import StochasticMap
 from tests import mapping_sim as sim
 
 RUNS = 100
 STEPS = 120
-
-
-def chi2_quantile(p: float, dof: int) -> float:
-    """Wilson–Hilferty approximation of the χ² quantile (error < 0.1 % at the dof used here)."""
-    z = {0.025: -1.959964, 0.975: 1.959964}[p]
-    a = 2.0 / (9.0 * dof)
-    return dof * (1.0 - a + z * math.sqrt(a)) ** 3
 
 
 def simulate():
@@ -48,8 +42,8 @@ def simulate():
 
 def test_robot_pose_nees_inside_the_95_percent_band_and_landmarks_converge() -> None:
     nees, first_err, final_err = simulate()
-    lo = chi2_quantile(0.025, 3 * RUNS) / RUNS
-    hi = chi2_quantile(0.975, 3 * RUNS) / RUNS
+    lo = chi2_quantile(3 * RUNS, -1.959964) / RUNS
+    hi = chi2_quantile(3 * RUNS, 1.959964) / RUNS
     mean_nees = nees.mean(axis=0)  # average over runs, per step (Bar-Shalom's ANEES)
     inside = (lo <= mean_nees) & (mean_nees <= hi)
     # A consistent filter keeps ~95 % of the steps inside the 95 % band; the steps are correlated in

@@ -71,7 +71,7 @@ def _progress(label: str, t_s: float, smap: StochasticMap, final: bool) -> None:
     h = smap.health()
     end = "\n" if final else ""
     print(f"\r{label}: {t_s:7.1f} s of data, {h.landmarks:2d} landmarks, {h.updates} updates, "
-          f"{100 * h.rejection_rate:.1f} % gated", end=end, file=sys.stderr, flush=True)
+          f"{h.consistency.summary()}", end=end, file=sys.stderr, flush=True)
 
 
 def run_mrclam(args: argparse.Namespace) -> int:
@@ -92,7 +92,7 @@ def run_mrclam(args: argparse.Namespace) -> int:
         _learn(built, args.db, args.learn, quiet=args.json)
     if identifier is not None and estimate is not None:
         if args.json:
-            print(json.dumps(_identify_json(dataset.name, args.robot, estimate, timeline)))
+            print(json.dumps(_identify_json(dataset.name, args.robot, estimate, timeline, smap)))
         else:
             _print_identification(timeline, estimate, identifier.disagreeing(built, estimate))
     if not args.json:
@@ -143,7 +143,8 @@ def _replay(plan: mrclam.ReplayPlan, smap: StochasticMap, label: str, identifier
         if identifier is not None:
             estimate = identifier(smap.landmark_map())
             timeline.append({"t_s": round(t_s, 3), "state": estimate.state, "env": estimate.env_name,
-                             "confidence": estimate.confidence, "n_landmarks": estimate.n_landmarks})
+                             "confidence": estimate.confidence, "n_landmarks": estimate.n_landmarks,
+                             "consistency": smap.health().consistency.as_dict()})
     return timeline, estimate
 
 
@@ -181,10 +182,14 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]]
-                   ) -> dict[str, Any]:
+def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]],
+                   smap: StochasticMap) -> dict[str, Any]:
+    h = smap.health()
     return {
         "dataset": dataset, "robot": robot,
+        "map": {"landmarks": h.landmarks, "updates": h.updates, "rejected": h.rejected,
+                "rejection_rate": h.rejection_rate, "inflated": h.inflated, "invalid": h.invalid,
+                "consistency": h.consistency.as_dict()},
         "final": {"state": e.state, "env": e.env_name, "confidence": e.confidence, "score": _finite(e.score),
                   "second_env": e.second_env_name, "second_score": _finite(e.second_score),
                   "n_matched": e.n_matched},
@@ -207,7 +212,8 @@ def _print_identification(timeline: list[dict[str, Any]], e: EnvEstimate, far: d
 def _print_map_summary(built: LandmarkMap, smap: StochasticMap, dataset: mrclam.Dataset) -> None:
     h = smap.health()
     print(f"map: {h.landmarks} landmarks, {h.updates} updates, {h.rejected} gated "
-          f"({100 * h.rejection_rate:.2f} %), {h.invalid} invalid")
+          f"({100 * h.rejection_rate:.2f} %), {h.inflated} after inflating the pose, {h.invalid} invalid; "
+          f"last window: {h.consistency.summary()}")
     if dataset.landmark_truth:
         cmp = mrclam.compare_with_truth(built, dataset.truth_map(), _FAR_M)
         if cmp is not None:

@@ -3,34 +3,52 @@
 `MapIndex` packs the stored maps for vectorised matching, with an index by landmark id so that
 maps sharing fewer than n_min ids are never touched. `identify` ranks the candidates and decides.
 
-Decision:
-- `undefined`: no stored map shares at least `min_landmarks` associated landmarks.
-- `unknown`: the best map's error W exceeds `max_score`, or the second best is not at least
-  `min_ratio` times worse (ambiguous).
-- `identified`: otherwise.
-
-Confidence (in [0, 1]): the posterior probability of the answer among the hypotheses "stored map
-j is the right one" (likelihood exp(−n_j W_j / 2), as W is a mean squared Mahalanobis distance)
-and "this is a new environment" (a fit exactly at the threshold, exp(−n_best max_score / 2)).
-For an identified map it is the posterior of that map, so it decreases monotonically with its W
-and falls as the second best comes closer; for `unknown` it is the posterior of "new"; for
-`undefined` it is 0.
+Decision (agent/method/evidence.py gives the model):
+- `undefined`: no stored map shares at least `min_landmarks` associated landmarks (or the
+  database is empty): no answer yet; confidence 0.
+- Otherwise every candidate map gets its log-likelihood ratio against "a new place" — the
+  associated pairs (a robust mixture: agreeing or changed), the current landmarks the map lacks,
+  and the stored landmarks the robot should have seen and did not — and the posterior over
+  {new place} ∪ {stored maps} follows.
+- `identified`: the most likely map's posterior is at least `accept_posterior`; the confidence is
+  that posterior: the probability that the environment named is the one the robot is in.
+- `unknown`: otherwise; the reason says where the doubt lies (`poor-fit`: a new place is at least
+  as likely as the best map; `ambiguous`: another stored map; `changed`: the best map fits but
+  for some landmarks — a changed room, or a twin of it; `uncertain`: too little evidence yet).
+  The confidence is the posterior of a new place: the probability that the place is not in the
+  database.
+`max_score` (an absolute ceiling on W) and `min_ratio` (second-best W over best W) remain as
+optional extra guards; their defaults (null, 1) leave them off. The acceptance posterior and the
+temperature of the evidence are chosen per database by `envid calibrate` for a target false-accept
+rate.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from agent.method.evidence import (
+    EvidenceParams,
+    changed_pairs,
+    log_area_m2,
+    log_likelihood_ratio,
+    pair_log_density,
+    posteriors,
+)
 from agent.method.matching import (
     PairBatch,
     bound_weights,
     closed_form_alignment,
+    combined_log_det,
     cov_triples,
+    isotropic,
     largest_eigenvalue,
+    pair_mahalanobis2,
     robust_refine,
     rotate_points,
     weighted_procrustes,
@@ -47,35 +65,53 @@ class IdentifyParams:
 
     n_min: pairs needed to match a stored map at all (paper: 2).
     min_landmarks: associated landmarks needed for a decision (paper advises 3).
-    max_score: largest W (eq. 1, dimensionless) of an acceptable fit.
-    min_ratio: the second-best W must be at least this many times the best.
+    max_score: largest W (eq. 1, dimensionless) of an acceptable fit (None: no ceiling).
+    min_ratio: the second-best W must be at least this many times the best (1: no such guard).
     closed_form_sigma_m: σ of the paper's isotropic model (eq. 5), closed-form method only.
     model_sigma_m: unmodelled error of a landmark position (mounting, calibration, a filter that
     is a little overconfident): σ² I is added to every combined covariance Σ_i of eq. 3.
     outlier_chi2, max_outlier_fraction: pairs whose d² exceeds outlier_chi2 (χ²(2) at 0.999 by
     default) are left out, up to that fraction, and cost outlier_chi2 each (matching.robust_refine);
-    0 turns it off. A map keeps at least outlier_min_inliers agreeing pairs: with fewer, a room
-    that differs by a moved landmark is as likely as the same room changed, so nothing is left
-    out. Mahalanobis method only, and only on the maps refined exactly: the screen's
+    0 turns it off. A map keeps at least outlier_min_inliers agreeing pairs (the three that fix an
+    alignment); what a left-out pair means for the decision is the evidence's business (a changed
+    landmark costs log ε). Mahalanobis method only, and only on the maps refined exactly: the screen's
     lower bound is of the untrimmed W (above exact_below candidates, a map whose trimmed score
     would beat its untrimmed bound can be screened out).
     exact_below: with at most this many candidates every score is refined; above it, maps whose
     lower bound shows they cannot be among the best two report that bound (MatchScore.exact).
     ranking_size: how many of the best candidates the estimate lists.
+    change_probability, twin_difference, twin_prior, miss_probability, view_range_m,
+    area_margin_m, new_place_prior, temperature: the visit model of agent/method/evidence.py (EvidenceParams).
+    accept_posterior: smallest posterior of the best map to answer `identified`.
     """
 
     method: str = "mahalanobis"
     n_min: int = 2
     min_landmarks: int = 3
-    max_score: float = 6.0
-    min_ratio: float = 2.0
+    max_score: float | None = None
+    min_ratio: float = 1.0
     closed_form_sigma_m: float = 0.1
     model_sigma_m: float = 0.05
     outlier_chi2: float = 13.8
     max_outlier_fraction: float = 0.25
-    outlier_min_inliers: int = 12
+    outlier_min_inliers: int = 3
     exact_below: int = 8
     ranking_size: int = 16
+    change_probability: float = 0.05
+    twin_difference: float = 0.3
+    twin_prior: float = 0.1
+    miss_probability: float = 0.1
+    view_range_m: float = 1.5
+    area_margin_m: float = 1.0
+    new_place_prior: float = 0.5
+    temperature: float = 1.0
+    accept_posterior: float = 0.95
+
+    @property
+    def evidence(self) -> EvidenceParams:
+        return EvidenceParams(self.change_probability, self.twin_difference, self.twin_prior,
+                              self.miss_probability, self.view_range_m, self.area_margin_m,
+                              self.new_place_prior, self.temperature)
 
 
 class MapIndex:
@@ -84,6 +120,8 @@ class MapIndex:
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
     padded slots (index −1) point at: x_m, y_m (N+1,) m, covs (N+1, 3) triples m², and
     lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
+    Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
+    of its landmarks' bounding box.
     """
 
     def __init__(self, entries: Sequence[tuple[int, LandmarkMap]]):
@@ -94,7 +132,11 @@ class MapIndex:
         self.x_m, self.y_m = means[:, 0].copy(), means[:, 1].copy()
         self.covs = np.concatenate([cov_triples(m.covs_m2) for m in maps] + [np.zeros((1, 3))])
         self.lam_max = largest_eigenvalue(self.covs)
-        owner = np.repeat(np.arange(len(maps)), [len(m) for m in maps])
+        sizes = [len(m) for m in maps]
+        self.starts = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])
+        self.extent_m = np.array([np.ptp(m.means_m, axis=0) if len(m) else (0.0, 0.0) for m in maps]
+                                 ).reshape(-1, 2)
+        owner = np.repeat(np.arange(len(maps)), sizes)
         by_id: dict[str, list[int]] = {}
         for landmark_row, lid in enumerate(lid for m in maps for lid in m.ids):
             by_id.setdefault(lid, []).append(landmark_row)
@@ -227,53 +269,111 @@ def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
     return among[np.argsort(values[among])[:count]]
 
 
-def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | None = None) -> EnvEstimate:
+def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | None = None,
+             path_m: np.ndarray | None = None) -> EnvEstimate:
     """Rank every stored map against `current` and decide (see the module docstring).
 
-    The estimate's ranking lists the best `ranking_size` candidates (lowest W first, more pairs
-    first among equals) and always the best two eligible ones.
+    path_m: (P, 2) positions (m) of the robot in the current map's frame during the visit, for the
+    evidence of stored landmarks it should have seen; None leaves that evidence out. The ranking
+    lists the best `ranking_size` candidates (most likely first) and always the best two judged.
     """
     params = params or IdentifyParams()
     s = score_candidates(current, index, params)
-    order = np.lexsort((-s.n, s.W))
-    eligible = order[s.n[order] >= params.min_landmarks]
+    judged = np.flatnonzero((s.n >= params.min_landmarks) & s.exact)
+    llr, llr_twin = np.full(s.W.size, -np.inf), np.full(s.W.size, -np.inf)
+    changed = np.zeros((s.W.size, len(current)), dtype=bool)
+    if judged.size:
+        llr[judged], llr_twin[judged], changed[judged] = _evidence(s, judged, params, path_m)
+    order = np.lexsort((-s.n, s.W, -llr))
+    eligible = order[np.isfinite(llr[order])]
     shown = np.concatenate([order[: params.ranking_size], eligible[:2]])
     shown = shown[np.sort(np.unique(shown, return_index=True)[1])]
     residuals = s.residuals_m(shown) if shown.size else np.zeros(0)
     rows = s.candidates.rows
+    post, p_new = posteriors(llr[eligible], llr_twin[eligible], len(index), params.evidence)
+    post_of = dict(zip(eligible.tolist(), post.tolist(), strict=True))
     ranking = tuple(
         MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
-                   int(s.n[i]), bool(s.exact[i]), s.outlier_ids(i))
+                   int(s.n[i]), bool(s.exact[i]), _ids(current, changed[i]),
+                   float(llr[i]), post_of.get(int(i), 0.0))
         for i, r in zip(shown, residuals, strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
     if not eligible.size:
         reason = "empty-database" if len(index) == 0 else "too-few-landmarks"
-        return _estimate("undefined", 0.0, ranking[0] if ranking else None, None, len(current), reason, ranking)
+        return _estimate("undefined", 0.0, ranking[0] if ranking else None, None, len(current), reason,
+                         ranking, p_new)
     best = by_index[int(eligible[0])]
     second = by_index[int(eligible[1])] if eligible.size > 1 else None
-    p_best, p_new = posteriors(s.n[eligible] * s.W[eligible] / 2, best.n_matched * params.max_score / 2)
-    if best.score > params.max_score:
-        return _estimate("unknown", p_new, best, second, len(current), "poor-fit", ranking)
-    if second is not None and second.score <= params.min_ratio * best.score:
-        return _estimate("unknown", p_new, best, second, len(current), "ambiguous", ranking)
-    return _estimate("identified", p_best, best, second, len(current), "match", ranking)
+    ratio_guard = params.min_ratio > 1.0 and second is not None and second.score <= params.min_ratio * best.score
+    too_poor = params.max_score is not None and best.score > params.max_score
+    if best.posterior < params.accept_posterior or too_poor or ratio_guard:
+        return _estimate("unknown", p_new, best, second, len(current), _doubt(best, second, p_new), ranking,
+                         p_new)
+    return _estimate("identified", best.posterior, best, second, len(current), "match", ranking, p_new)
 
 
-def posteriors(energies: np.ndarray, energy_new: float) -> tuple[float, float]:
-    """Posteriors of the first hypothesis and of "new environment" from their energies.
+def _doubt(best: MatchScore, second: MatchScore | None, p_new: float) -> str:
+    """Why the best map is not answered: a new place is as likely (`poor-fit`), another stored map
+    takes more of the doubt than a new place (`ambiguous`), the best map fits but for landmarks
+    that changed — or a twin room (`changed`), or the evidence is not yet strong enough (`uncertain`)."""
+    if p_new >= best.posterior:
+        return "poor-fit"
+    if second is not None and second.posterior >= p_new:
+        return "ambiguous"
+    return "changed" if best.outliers else "uncertain"
 
-    energies: (m,) −log likelihoods of the eligible maps, best first (n_j W_j / 2); energy_new
-    that of a new environment. Computed relative to the lowest energy, so nothing overflows.
-    """
-    all_energy = np.append(energies, energy_new)
-    weights = np.exp(-(all_energy - all_energy.min()))
-    total = weights.sum()
-    return float(weights[0] / total), float(weights[-1] / total)
+
+def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, path_m: np.ndarray | None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Log-likelihood ratios against a place unlike any stored one (J,), as the room itself and as
+    its twin, and the changed pairs (J, k), of candidates `judged`."""
+    cand = s.candidates
+    batch = cand.pair_batch(judged)
+    if params.method == "closed-form":
+        batch = isotropic(batch, params.closed_form_sigma_m)
+    theta, T = s.theta[judged], s.T[judged]
+    log_density = pair_log_density(pair_mahalanobis2(batch, theta, T), combined_log_det(batch, theta))
+    log_area = log_area_m2(cand.index.extent_m[cand.rows[judged]], params.area_margin_m)
+    n_added = len(cand.current) - s.n[judged]
+    if path_m is None or len(path_m) == 0:
+        n_unseen = np.zeros(judged.size)
+    else:
+        n_unseen = _unseen_in_view(cand, judged, theta, T, np.asarray(path_m, dtype=float), params.view_range_m)
+    ev = params.evidence
+    def ratio(difference: float) -> np.ndarray:
+        return log_likelihood_ratio(log_density, batch.mask, log_area, n_added, n_unseen, difference,
+                                    ev.miss_probability)
+    return (ratio(ev.change_probability), ratio(ev.twin_difference),
+            changed_pairs(log_density, batch.mask, log_area, ev))
+
+
+def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T: np.ndarray,
+                    path_m: np.ndarray, view_range_m: float) -> np.ndarray:
+    """Per candidate (J,): how many of its landmarks the current map lacks lie within view_range_m
+    of the path, once brought into the current map's frame (l = R(θ)ᵀ (l' − T))."""
+    index = cand.index
+    counts = np.zeros(judged.size)
+    for j, b in enumerate(judged):
+        m = cand.rows[b]
+        rows = np.arange(index.starts[m], index.starts[m + 1])
+        missing = rows[~np.isin(rows, cand.slots[:, b])]
+        if missing.size == 0:
+            continue
+        c, sn = math.cos(theta[j]), math.sin(theta[j])
+        dx, dy = index.x_m[missing] - T[j, 0], index.y_m[missing] - T[j, 1]
+        local = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
+        gap2 = ((local[:, None, :] - path_m[None, :, :]) ** 2).sum(axis=-1).min(axis=1)
+        counts[j] = np.count_nonzero(gap2 <= view_range_m**2)
+    return counts
+
+
+def _ids(current: LandmarkMap, flags: np.ndarray) -> tuple[str, ...]:
+    return tuple(lid for lid, flag in zip(current.ids, flags, strict=True) if flag)
 
 
 def _estimate(state: EnvState, confidence: float, best: MatchScore | None, second: MatchScore | None,
-              n_landmarks: int, reason: str, ranking: tuple[MatchScore, ...]) -> EnvEstimate:
+              n_landmarks: int, reason: str, ranking: tuple[MatchScore, ...], p_new: float) -> EnvEstimate:
     answer = best if state == "identified" else None
     return EnvEstimate(
         state=state,
@@ -288,6 +388,7 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         n_landmarks=n_landmarks,
         reason=reason,
         ranking=ranking,
+        p_new=float(np.clip(p_new, 0.0, 1.0)),
     )
 
 
@@ -309,9 +410,11 @@ def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
         "n_matched": estimate.n_matched,
         "n_landmarks": estimate.n_landmarks,
         "reason": estimate.reason,
+        "p_new": estimate.p_new,
         "ranking": [
             {"env_id": r.env_id, "env": r.env_name, "score": r.score, "residual_m": r.residual_m,
-             "n_matched": r.n_matched, "exact": r.exact, "outliers": list(r.outliers)}
+             "n_matched": r.n_matched, "exact": r.exact, "outliers": list(r.outliers),
+             "log_lr": r.log_lr if np.isfinite(r.log_lr) else None, "posterior": r.posterior}
             for r in estimate.ranking
         ],
     }

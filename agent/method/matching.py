@@ -183,6 +183,14 @@ def pair_mahalanobis2(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
     return _quad(_inverse_combined_covs(batch, theta_rad), x)
 
 
+def combined_log_det(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
+    """log det Σ_i (m⁴) of eq. 3 per pair (B, k); zero on padding."""
+    cov = rotate_covs(batch.cov_l, theta_rad) + batch.cov_lp
+    det = cov[..., 0] * cov[..., 2] - cov[..., 1] ** 2
+    log_det: np.ndarray = np.log(np.where(batch.mask, det, 1.0))
+    return log_det
+
+
 def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
     """W(θ, T) of eq. 1, per problem (B,)."""
     W: np.ndarray = pair_mahalanobis2(batch, theta_rad, T_m).sum(axis=1) / np.maximum(batch.n_pairs, 1)

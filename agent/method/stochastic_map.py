@@ -10,8 +10,29 @@ buffer that doubles when full, so steps do not reallocate the state.
 
 Update: iterated EKF (Bell & Cathey's Gauss–Newton form), re-linearising the range-bearing
 measurement around the updated estimate `relinearisations` times (the paper used an iterated
-filter; 0 gives the plain EKF). A χ² innovation gate (2 dof) rejects outliers before anything is
-applied; rejections are counted per landmark.
+filter; 0 gives the plain EKF).
+
+Staying consistent when the odometry is worse than its model. The robot profile's random walk
+does not describe real odometry: its error is larger than modelled on one robot, correlated in
+time (a scale error, a heading-rate bias, slip) on another. An overconfident filter then refuses
+the very observations that would correct it, and its map's covariances are too small for the
+matching that follows. Two mechanisms, both driven by the innovations and neither by a number
+chosen for one dataset:
+- Online noise adaptation (agent/method/consistency.py): the process noise Q of every prediction
+  is scaled by λ, estimated by covariance matching so that the windowed NIS stays at its
+  expectation. It follows a noise level 0.5×–4× the profile's and the mean effect of correlated
+  errors, and publishes the consistency monitor (windowed NIS, its band, the gated share).
+- Inflate before rejecting: an innovation beyond the χ² gate (2 dof) first asks how much more
+  uncertain the robot's pose must be for it to pass — the β ≥ 0 with νᵀ(S + β H_r P_rr H_rᵀ)⁻¹ν =
+  gate, a quadratic in β. If β ≤ `max_inflation` the pose block is inflated, P_rr ← (1 + β) P_rr
+  (extra process noise β P_rr just before this measurement, so P stays positive semi-definite),
+  and the observation is applied: a drift that built up since the last sighting is absorbed
+  where it shows, as robust filters do with a pose error the model missed (cf. the fading-memory
+  filter, Sorenson & Sacks 1971, applied here to the pose block only, so the map is not
+  forgotten). Beyond it, no plausible pose error explains the observation: it is rejected and
+  counted per landmark. State augmentation with an odometry scale and a heading-rate bias was
+  the alternative; it models only the error shapes it names and changes the state layout, while
+  the two mechanisms above keep the state (3 + 2n) and the O(n²) update.
 """
 
 from __future__ import annotations
@@ -24,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.method.consistency import Consistency, NoiseAdaptation
 from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_covariance
@@ -50,11 +72,21 @@ class MappingParams:
     relinearisations: extra iterated-EKF linearisations per observation (0 = plain EKF).
     gate_probability: probability mass of the χ² (2 dof) innovation gate; larger accepts more.
     initial_landmarks: landmark capacity of the first covariance buffer (it doubles when full).
+    nis_window: innovations in the consistency monitor's window (and the adaptation's memory).
+    adapt_noise: scale the process noise online to keep the NIS consistent (False: monitor only).
+    noise_scale_limits: (λ_min, λ_max) of that scale of the variances; (0.25, 16) covers an
+    odometry σ of 0.5×–4× the profile's.
+    max_inflation: largest β of the inflate-before-reject update (P_rr ← (1 + β) P_rr); 15 lets
+    the pose σ grow 4× at one observation, as large as the adaptation's range; 0 turns it off.
     """
 
     relinearisations: int = 1
     gate_probability: float = 0.999
     initial_landmarks: int = 16
+    nis_window: int = 100
+    adapt_noise: bool = True
+    noise_scale_limits: tuple[float, float] = (0.25, 16.0)
+    max_inflation: float = 15.0
 
     @property
     def gate_chi2(self) -> float:
@@ -68,7 +100,9 @@ class MapHealth:
 
     updates: observations applied to known landmarks; rejected: observations the gate refused;
     invalid: observations with non-finite or impossible values (never applied);
-    rejection_rate: rejected / (updates + rejected); rejected_by_landmark: id → count.
+    rejection_rate: rejected / (updates + rejected); inflated: updates applied after inflating the
+    pose covariance; rejected_by_landmark: id → count; consistency: the NIS monitor
+    (agent/method/consistency.Consistency).
     """
 
     landmarks: int
@@ -76,6 +110,8 @@ class MapHealth:
     rejected: int
     invalid: int
     rejection_rate: float
+    inflated: int
+    consistency: Consistency
     rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
 
 
@@ -103,7 +139,10 @@ class StochasticMap:
         self._slots: dict[str, int] = {}
         self._updates = 0
         self._invalid = 0
+        self._inflated = 0
         self._rejected: dict[str, int] = {}
+        p = self.params
+        self._monitor = NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise)
 
     @property
     def x(self) -> np.ndarray:
@@ -141,7 +180,7 @@ class StochasticMap:
         if not all(abs(v) <= _MAX_STEP for v in u):  # also False for NaN
             self._invalid += 1
             return
-        Q = increment_covariance(delta, self.motion_noise)
+        Q = increment_covariance(delta, self.motion_noise) * self._monitor.noise_scale
         x, P = self._x, self._Pv
         c, s = math.cos(x[2]), math.sin(x[2])
         dxw = c * u[0] - s * u[1]
@@ -178,41 +217,38 @@ class StochasticMap:
             x_{i+1} = x_0 + K_i (z − h(x_i) − H_i (x_0 − x_i)).
         H P needs only the robot rows and the landmark's rows of P (P is symmetric, so rows are
         read instead of strided columns). With S = C Cᵀ (Cholesky), Lᵀ = C⁻¹ H P gives
-        K ν = L (C⁻¹ ν) and K S Kᵀ = L Lᵀ.
+        K ν = L (C⁻¹ ν) and K S Kᵀ = L Lᵀ. The first linearisation is gated (module docstring).
         """
         N = self._n
         P, x = self._Pv, self._x
         idx = [0, 1, 2, j, j + 1]
-        rows = P[idx]  # (5, N): the only rows of P that H touches
         x0 = x[:N].copy()
         xi = x0
         z = np.array([obs.range_m, obs.bearing_rad])
+        rows = P[idx]  # (5, N): the only rows of P that H touches
         for i in range(self.params.relinearisations + 1):
-            px, py, th, lx, ly = xi[idx].tolist()
-            dx, dy = lx - px, ly - py
-            q = dx * dx + dy * dy
-            if not q > _MIN_RANGE_M**2:  # robot on the landmark: bearing undefined, h not differentiable
+            lin = _linearise(rows, xi, x0, idx, z, R, i)
+            if lin is None:  # robot on the landmark, or S not positive definite (round-off)
                 self._invalid += 1
                 return
-            r = math.sqrt(q)
-            a, b, e, f = dx / r, dy / r, dy / q, dx / q
-            H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])  # over (x, y, θ, lx, ly)
-            HP = H @ rows  # (2, N)
-            S = HP[:, idx] @ H.T + R
-            nu = z - (r, math.atan2(dy, dx) - th)
-            nu[1] = wrap_angle(nu[1])
-            if i > 0:
-                dxi = x0[idx] - xi[idx]
-                dxi[2] = wrap_angle(dxi[2])
-                nu -= H @ dxi
-            Cinv = _inverse_cholesky2(S)
-            w = Cinv @ nu  # νᵀ S⁻¹ ν = |C⁻¹ ν|²
-            if not np.isfinite(Cinv[1, 0]):  # S not positive definite: P lost it to round-off
-                self._invalid += 1
-                return
-            if i == 0 and not float(w @ w) <= self.params.gate_chi2:
-                self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
-                return
+            H, HP, Cinv, w = lin
+            if i == 0:
+                nis = float(w @ w)
+                beta = 0.0 if nis <= self.params.gate_chi2 else self._inflation(H, Cinv, w, nis)
+                refused = not beta <= self.params.max_inflation
+                self._monitor.add(nis, refused)
+                if refused:
+                    self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
+                    return
+                if beta > 0.0:
+                    P[:3, :3] *= 1.0 + beta
+                    self._inflated += 1
+                    rows = P[idx]
+                    lin = _linearise(rows, xi, x0, idx, z, R, i)
+                    if lin is None:
+                        self._invalid += 1
+                        return
+                    H, HP, Cinv, w = lin
             LT = Cinv @ HP  # (2, N)
             xi = x0 + w @ LT
             xi[2] = wrap_angle(xi[2])
@@ -228,6 +264,26 @@ class StochasticMap:
         for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
             P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
+
+    def _inflation(self, H: np.ndarray, Cinv: np.ndarray, w: np.ndarray, nis: float) -> float:
+        """Smallest β ≥ 0 with νᵀ (S + β A)⁻¹ ν = gate, A = H_r P_rr H_rᵀ; inf when no β reaches it.
+
+        In the whitened frame (S = C Cᵀ, w = C⁻¹ ν), C⁻¹ A C⁻ᵀ = V diag(μ) Vᵀ and y = Vᵀ w give
+        NIS(β) = Σ y_k² / (1 + β μ_k), decreasing in β; NIS(β) = g is the quadratic
+        g μ₁μ₂ β² + (g (μ₁ + μ₂) − y₁² μ₂ − y₂² μ₁) β + (g − NIS(0)) = 0, whose positive root is
+        β = −2c / (b + √(b² − 4ac)) (c < 0 ≤ a, so it is the only one).
+        """
+        if self.params.max_inflation <= 0.0 or not np.isfinite(nis):
+            return math.inf
+        Hr = Cinv @ H[:, :3]
+        mu, V = np.linalg.eigh(Hr @ self._Pv[:3, :3] @ Hr.T)
+        y2 = (V.T @ w) ** 2
+        g = self.params.gate_chi2
+        a = g * mu[0] * mu[1]
+        b = g * (mu[0] + mu[1]) - y2[0] * mu[1] - y2[1] * mu[0]
+        c = g - nis
+        denominator = b + math.sqrt(max(b * b - 4.0 * a * c, 0.0))
+        return -2.0 * c / denominator if denominator > 0.0 else math.inf
 
     def _add_landmark(self, obs: Observation, R: np.ndarray) -> None:
         """Initialise a landmark from its first range-bearing sighting, with cross-covariances.
@@ -286,9 +342,39 @@ class StochasticMap:
         tried = self._updates + rejected
         return MapHealth(
             landmarks=len(self._slots), updates=self._updates, rejected=rejected, invalid=self._invalid,
-            rejection_rate=rejected / tried if tried else 0.0,
+            rejection_rate=rejected / tried if tried else 0.0, inflated=self._inflated,
+            consistency=self._monitor.report(),
             rejected_by_landmark=MappingProxyType(dict(self._rejected)),
         )
+
+
+def _linearise(rows: np.ndarray, xi: np.ndarray, x0: np.ndarray, idx: list[int], z: np.ndarray,
+               R: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The range-bearing measurement linearised at xi: H (2, 5) over (x, y, θ, lx, ly), H P (2, N),
+    C⁻¹ (2, 2) with S = C Cᵀ, and the whitened innovation w = C⁻¹ ν (2,), ν including the
+    iterated filter's correction −H (x0 − xi) for i > 0. rows: P[idx] (5, N). None when the robot
+    is on the landmark (bearing undefined) or S is not positive definite.
+    """
+    px, py, th, lx, ly = xi[idx].tolist()
+    dx, dy = lx - px, ly - py
+    q = dx * dx + dy * dy
+    if not q > _MIN_RANGE_M**2:
+        return None
+    r = math.sqrt(q)
+    a, b, e, f = dx / r, dy / r, dy / q, dx / q
+    H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])
+    HP = H @ rows
+    S = HP[:, idx] @ H.T + R
+    nu = z - (r, math.atan2(dy, dx) - th)
+    nu[1] = wrap_angle(nu[1])
+    if i > 0:
+        dxi = x0[idx] - xi[idx]
+        dxi[2] = wrap_angle(dxi[2])
+        nu -= H @ dxi
+    Cinv = _inverse_cholesky2(S)
+    if not np.isfinite(Cinv[1, 0]):
+        return None
+    return H, HP, Cinv, Cinv @ nu
 
 
 def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:

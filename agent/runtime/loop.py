@@ -146,10 +146,11 @@ class AgentLoop:
             self.notify("WATCHDOG=1")
 
     def _is_new_place(self, estimate: EnvEstimate) -> bool:
-        """Paper §3: exploration done and no stored map fits. An AMBIGUOUS fit (several stored maps
-        fit equally well) is a known place not yet told apart, never a new one."""
+        """Paper §3: exploration done and no stored map fits: the place is more likely new than
+        stored (p_new ≥ 1/2, the even-odds decision). An ambiguous fit (several stored maps share
+        the probability) is a known place not yet told apart, never a new one."""
         enough = len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks
-        return enough and estimate.reason in ("poor-fit", "too-few-landmarks", "empty-database")
+        return enough and estimate.state != "identified" and estimate.p_new >= 0.5
 
     def _receive(self) -> list:
         try:

@@ -26,7 +26,7 @@ def identify_params_from(s: Section) -> IdentifyParams:
         method=s.choice("method", METHODS, d.method),
         n_min=s.int("n_min", d.n_min, min=1),
         min_landmarks=s.int("min_landmarks", d.min_landmarks, min=1),
-        max_score=s.float("max_score", d.max_score, positive=True),
+        max_score=s.optional_float("max_score", d.max_score, positive=True),
         min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
         closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
         model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
@@ -35,6 +35,15 @@ def identify_params_from(s: Section) -> IdentifyParams:
         outlier_min_inliers=s.int("outlier_min_inliers", d.outlier_min_inliers, min=1),
         exact_below=s.int("exact_below", d.exact_below, min=0),
         ranking_size=s.int("ranking_size", d.ranking_size, min=2),
+        change_probability=s.float("change_probability", d.change_probability, positive=True, max=0.5),
+        twin_difference=s.float("twin_difference", d.twin_difference, positive=True, max=0.9),
+        twin_prior=s.float("twin_prior", d.twin_prior, min=0.0),
+        miss_probability=s.float("miss_probability", d.miss_probability, min=0.0, max=1.0),
+        view_range_m=s.float("view_range_m", d.view_range_m, min=0.0),
+        area_margin_m=s.float("area_margin_m", d.area_margin_m, min=0.0),
+        new_place_prior=s.float("new_place_prior", d.new_place_prior, positive=True, max=0.999),
+        temperature=s.float("temperature", d.temperature, positive=True, max=1.0),
+        accept_posterior=s.float("accept_posterior", d.accept_posterior, min=0.5, max=1.0),
     )
     s.done()
     if p.min_landmarks < p.n_min:

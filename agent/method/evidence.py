@@ -1,0 +1,128 @@
+"""How strongly the current map says "I am stored environment j" rather than "I am a new place".
+
+W of eq. 1 averages the associated pairs only, so it cannot tell a map that explains all the
+current landmarks from one that explains a few of them, and its absolute threshold is a number
+per site. Here each candidate gets a log-likelihood ratio against a new place, from a generative
+model of what a visit of environment j looks like (Bayesian model comparison: MacKay,
+"Information Theory, Inference, and Learning Algorithms", 2003, ch. 28):
+
+- An associated pair either still agrees with the stored landmark (probability 1 − ε): its
+  aligned residual x_i is Gaussian, N(0, Σ_i) of eq. 3; or the landmark has changed since it was
+  mapped (moved, exchanged; probability ε): it lies anywhere in the room, density 1/A. Under a
+  new place every landmark lies anywhere: 1/A. Each pair adds
+      log[(1 − ε) N(x_i; 0, Σ_i) A + ε]
+  — a robust, mixture score (a moved landmark costs log ε, never more), so a room that differs
+  by a few landmarks is still recognised, and named as changed.
+- A current landmark whose id the stored map lacks was added since (ε · 1/A against 1/A): log ε.
+- A stored landmark that the robot should have seen — inside `view_range_m` of the path it
+  drove (given by the caller, in the current map's frame) — but did not, was taken down (ε) or
+  missed all along the path (1 − ε) · p_miss: log[ε + (1 − ε) p_miss]. Without a path this term
+  is left out (a map file identified offline).
+A is the area of the stored map's bounding box grown by `area_margin_m` on every side.
+
+Rooms that are twins. A new place is not always unlike every stored one: a site may have rooms
+laid out alike (the same beacon plan, a copied layout), and one visit cannot tell "stored room j,
+changed since" from "another room laid out like j". So a new place has two forms: unlike every
+stored map (landmarks anywhere, the reference of the ratios), or a twin of stored map j — the
+same model with a much larger difference rate δ (twins differ in a good share of their
+landmarks, a room changes in few), with prior ρ (`twin_prior`) relative to the new place.
+A visit that matches j in every landmark favours j over its twin by log((1 − ε)/(1 − δ)) per
+landmark; each differing landmark favours the twin by log(δ/ε).
+
+The posterior over {stored maps} ∪ {new place (unlike, or any twin)} uses the prior
+`new_place_prior` for a new place, shared by the stored maps otherwise; `temperature` (τ ≤ 1)
+tempers the log-likelihood ratios, which treat the landmarks of one map as independent although
+they share the robot's pose errors. `envid calibrate` estimates ρ and δ from the database itself
+(leave-one-out visits show how alike its rooms are), then τ and the acceptance posterior.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class EvidenceParams:
+    """The visit model (module docstring). change_probability: ε; twin_difference: δ; twin_prior:
+    ρ; miss_probability: p_miss of a landmark in view for a whole visit; view_range_m: how far
+    from the path a stored landmark counts as in view; area_margin_m: margin of A;
+    new_place_prior: prior of a new place; temperature: τ on the log-likelihood ratios."""
+
+    change_probability: float = 0.05
+    twin_difference: float = 0.3
+    twin_prior: float = 0.1
+    miss_probability: float = 0.1
+    view_range_m: float = 1.5
+    area_margin_m: float = 1.0
+    new_place_prior: float = 0.5
+    temperature: float = 1.0
+
+
+def pair_log_density(d2: np.ndarray, log_det: np.ndarray) -> np.ndarray:
+    """log N(x; 0, Σ) of 2-D residuals from their d² = xᵀ Σ⁻¹ x and log det Σ (same shapes)."""
+    return -0.5 * d2 - 0.5 * log_det - _LOG_2PI
+
+
+def log_area_m2(extent_m: np.ndarray, margin_m: float) -> np.ndarray:
+    """log A (m²) for bounding-box extents (B, 2) (width, height in m) grown by margin_m each side."""
+    grown = np.maximum(extent_m + 2.0 * margin_m, 1e-3)
+    area: np.ndarray = np.log(grown[:, 0]) + np.log(grown[:, 1])
+    return area
+
+
+def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray,
+                         n_added: np.ndarray, n_unseen: np.ndarray, difference: float,
+                         miss_probability: float) -> np.ndarray:
+    """log p(current map | stored map b, landmarks differing at rate `difference`) − log p(current
+    map | a place unlike every stored one), per candidate (B,).
+
+    log_density, mask: (B, k) per pair log N(x_i; 0, Σ_i) at the alignment, and where a pair
+    exists; log_area: (B,); n_added: (B,) current landmarks the stored map lacks; n_unseen: (B,)
+    stored landmarks in view of the path that the current map lacks. `difference` is ε for the
+    room itself, δ for its twin.
+    """
+    agree = math.log1p(-difference) + log_density + log_area[:, None]
+    per_pair = np.logaddexp(agree, math.log(difference))
+    pairs = np.where(mask, per_pair, 0.0).sum(axis=1)
+    unseen = math.log(difference + (1.0 - difference) * miss_probability)
+    llr: np.ndarray = pairs + n_added * math.log(difference) + n_unseen * unseen
+    return llr
+
+
+def changed_pairs(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray,
+                  params: EvidenceParams) -> np.ndarray:
+    """(B, k) pairs more likely changed than agreeing: ε > (1 − ε) N(x_i) A."""
+    eps = params.change_probability
+    agree = math.log1p(-eps) + log_density + log_area[:, None]
+    changed: np.ndarray = mask & (agree < math.log(eps))
+    return changed
+
+
+def posteriors(llr: np.ndarray, llr_twin: np.ndarray, n_stored: int, params: EvidenceParams
+               ) -> tuple[np.ndarray, float]:
+    """Posterior of each candidate map (m,) and of a new place (unlike any, or a twin), from the
+    candidates' log-likelihood ratios (m,) as themselves and as twins.
+
+    The maps' prior is shared by all `n_stored` maps of the database; the maps that are not
+    candidates share too few landmarks to carry weight (their likelihood holds ε per landmark)
+    and are left out of the sums. No candidate: ((), 1.0).
+    """
+    if llr.size == 0:
+        return np.zeros(0), 1.0
+    tau, prior = params.temperature, params.new_place_prior
+    log_prior_map = math.log1p(-prior) - math.log(max(n_stored, llr.size))
+    # A twin of map j: a new place (prior share ρ / (1 + ρ)) laid out like j (1 / n_stored).
+    rho = params.twin_prior
+    log_prior_twin = (math.log(prior) + math.log(rho / (1.0 + rho)) - math.log(max(n_stored, llr.size))
+                      if rho > 0.0 else -math.inf)
+    log_prior_unlike = math.log(prior) - math.log1p(rho)
+    logits = np.concatenate([tau * llr + log_prior_map, tau * llr_twin + log_prior_twin, [log_prior_unlike]])
+    weights = np.exp(logits - logits.max())
+    weights /= weights.sum()
+    m = llr.size
+    return weights[:m], float(weights[m:].sum())
