@@ -6,7 +6,7 @@ Inbound messages are the typed records of agent.types; nothing else crosses into
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 from agent.types import (
@@ -26,10 +26,35 @@ MAX_LINE_CHARS = 256
 
 
 @dataclass
+class AuthBackoff:
+    """Failed `auth` tries in a row and the lock they earned (one connection's, or all together)."""
+
+    failures: int = 0
+    locked_until_us: int = 0  # console clock time before which `auth` is refused unexamined
+
+
+@dataclass
 class ConsoleSession:
-    """One console connection's state: a new connection starts unauthenticated."""
+    """One console connection's state: a new connection starts unauthenticated, with no failures."""
 
     authenticated: bool = False
+    backoff: AuthBackoff = field(default_factory=AuthBackoff)
+
+
+@dataclass
+class ConsoleCounters:
+    """What the console served, refused and ended, shown by `stats` (the port and the command
+    set both count into the one instance)."""
+
+    connections: int = 0      # TCP clients accepted, or pty/serial streams (re)opened
+    refused_clients: int = 0  # TCP clients turned away because max_clients were connected
+    idle_closed: int = 0      # connections closed (TCP) or sessions ended (pty, serial) when idle
+    lines: int = 0            # command lines answered
+    bad_lines: int = 0        # lines refused before parsing: too long or not UTF-8 text
+    auth_ok: int = 0
+    auth_failed: int = 0      # wrong tokens
+    auth_locked: int = 0      # `auth` tries refused unexamined during a back-off
+    unauthorised: int = 0     # state-changing commands refused for want of `auth`
 
 
 #: The console's command set as the port sees it: one line and its session in, reply lines out

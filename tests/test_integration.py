@@ -98,7 +98,8 @@ def test_console_session_over_a_pty(tmp_path):
 
     def console(loop, t_s):
         if state["port"] is None:
-            state["port"] = ConsolePort("pty", ConsoleCommands(loop).handle)
+            state["port"] = ConsolePort("pty", ConsoleCommands(loop).handle, loop.clock, max_clients=1,
+                                        idle_timeout_s=60.0, guarded=False)
             loop.tick_hooks.insert(0, state["port"].poll)
             state["fd"] = os.open(state["port"].peer_path, os.O_RDWR | os.O_NOCTTY)
             tty.setraw(state["fd"])

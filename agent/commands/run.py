@@ -14,13 +14,14 @@ import sys
 import time
 from pathlib import Path
 
+from agent.errors import EnvidError
 from agent.method.identify import estimate_as_dict
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
-from agent.runtime.envdb import EnvDatabase
+from agent.runtime.envdb import EnvDatabase, name_problem
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
@@ -63,6 +64,8 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
 
 def build_loop(args: argparse.Namespace, link, clock, frames=None) -> AgentLoop:
     config = load_agent_config(args.config)
+    if args.learn_name is not None and (problem := name_problem(args.learn_name)):
+        raise EnvidError(f"--learn-name {args.learn_name!r}: {problem}")
     profile = load_robot_profile(args.robot or config.loop.robot)
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
     db = EnvDatabase(args.db)
@@ -93,7 +96,12 @@ def run(args: argparse.Namespace) -> int:
         frames = open_camera(args.camera)
     loop = build_loop(args, link, clock, frames)
     if args.console:
-        console = ConsolePort(args.console, ConsoleCommands(loop).handle)
+        console_clock = MonotonicClock()  # clients wait in real time, also when the loop follows the robot's
+        params = loop.config.console
+        commands = ConsoleCommands(loop, console_clock)
+        console = ConsolePort(args.console, commands.handle, console_clock, max_clients=params.max_clients,
+                              idle_timeout_s=params.idle_timeout_s, guarded=params.token is not None,
+                              counters=commands.counters)
         loop.tick_hooks.append(console.poll)
         if console.peer_path:
             print(f"console on pty {console.peer_path}", flush=True)

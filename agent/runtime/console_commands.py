@@ -2,22 +2,31 @@
 
 The port (serial, pty, TCP) lives in drivers/console.py; this module only interprets lines and
 acts on the agent loop. A malformed or unknown command changes nothing. When a console token is
-configured, state-changing commands need `auth TOKEN` first on that connection.
+configured, state-changing commands need `auth TOKEN` first on that connection; the token is
+compared in constant time, and failed tries earn a back-off, per connection and for all
+connections together (see ConsoleParams). Secrets are never shown, the console's own settings
+are never changed from the console, and `save-map` writes only into `console.map_folder`.
 """
 
 from __future__ import annotations
 
+import hmac
 import json
 import shlex
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path, PurePath
 
 from agent import __version__
 from agent.errors import EnvidError
-from agent.ports import MAX_LINE_CHARS, ConsoleSession
+from agent.ports import MAX_LINE_CHARS, AuthBackoff, Clock, ConsoleCounters, ConsoleSession
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
-from agent.runtime.settings import get_setting, with_setting
+from agent.runtime.settings import SECRET_SETTINGS, ConsoleParams, get_setting, with_setting
+
+#: The first bytes of every SQLite database file: `save-map` never writes over one.
+SQLITE_HEADER = b"SQLite format 3\x00"
+MAP_SUFFIXES = (".yaml", ".yml")
 
 
 @dataclass(frozen=True)
@@ -30,10 +39,17 @@ class _Command:
 
 
 class ConsoleCommands:
-    """Interprets console lines for one agent loop."""
+    """Interprets console lines for one agent loop.
 
-    def __init__(self, loop: AgentLoop):
+    clock: times the auth back-off (default the loop's clock); counters: shared with the port.
+    """
+
+    def __init__(self, loop: AgentLoop, clock: Clock | None = None,
+                 counters: ConsoleCounters | None = None):
         self.loop = loop
+        self.clock = clock if clock is not None else loop.clock
+        self.counters = counters if counters is not None else ConsoleCounters()
+        self.backoff = AuthBackoff()  # all connections' failures together
         self.commands: dict[str, _Command] = {
             "help": _Command("help", "list the commands", False, self._help, (0, 0)),
             "status": _Command("status", "the current decision, as JSON", False, _status, (0, 0)),
@@ -46,9 +62,10 @@ class ConsoleCommands:
                               (0, 0)),
             "get": _Command("get SECTION.KEY", "a setting's value", False, _get, (1, 1)),
             "set": _Command("set SECTION.KEY VALUE", "change a setting (validated)", True, _set, (2, 2)),
-            "stats": _Command("stats", "loop timing, link and pipeline counters, as JSON", False, _stats,
-                              (0, 0)),
-            "save-map": _Command("save-map FILE", "write the current map as YAML", True, _save_map, (1, 1)),
+            "stats": _Command("stats", "loop timing, link, pipeline and console counters, as JSON", False,
+                              self._stats, (0, 0)),
+            "save-map": _Command("save-map FILE", "write the current map as YAML into the map folder", True,
+                                 _save_map, (1, 1)),
             "version": _Command("version", "envid's version", False, _version, (0, 0)),
             "auth": _Command("auth TOKEN", "unlock state-changing commands on this connection", False,
                              _no_op, (1, 1)),
@@ -75,9 +92,9 @@ class ConsoleCommands:
             return [f"ERR usage: {command.usage}"]
         token = self.loop.config.console.token
         if name == "auth":
-            session.authenticated = token is None or args[0] == token
-            return ["OK"] if session.authenticated else ["ERR wrong token"]
+            return self._auth(args[0], token, session)
         if command.changes_state and token is not None and not session.authenticated:
+            self.counters.unauthorised += 1
             return ["ERR authentication needed: auth TOKEN"]
         try:
             return [*command.run(self.loop, args), "OK"]
@@ -86,8 +103,49 @@ class ConsoleCommands:
         except (KeyError, ValueError, OSError) as exc:
             return [f"ERR {_one_line(str(exc))}"]
 
+    def _auth(self, offered: str, token: str | None, session: ConsoleSession) -> list[str]:
+        if token is None:
+            session.authenticated = True
+            return ["OK"]
+        now_us = self.clock.now_us()
+        wait_us = max(session.backoff.locked_until_us, self.backoff.locked_until_us) - now_us
+        if wait_us > 0:
+            self.counters.auth_locked += 1
+            return [f"ERR too many failed tries; try again in {wait_us / 1e6:.1f} s"]
+        if hmac.compare_digest(offered.encode("utf-8"), token.encode("utf-8")):
+            session.authenticated = True
+            session.backoff = AuthBackoff()
+            self.backoff = AuthBackoff()
+            self.counters.auth_ok += 1
+            return ["OK"]
+        session.authenticated = False
+        self.counters.auth_failed += 1
+        params = self.loop.config.console
+        _fail(session.backoff, now_us, params.auth_free_tries, params)
+        _fail(self.backoff, now_us, params.auth_free_tries * params.max_clients, params)
+        return ["ERR wrong token"]
+
     def _help(self, loop: AgentLoop, args: list[str]) -> list[str]:
         return [f"{c.usage:<24} {c.help}" for c in self.commands.values()]
+
+    def _stats(self, loop: AgentLoop, args: list[str]) -> list[str]:
+        health = loop.link.health()
+        counters = vars(loop.pipeline.counters)
+        events = {"link_outages": loop.events.link_outages, "link_restored": loop.events.link_restored,
+                  "learned": len(loop.events.learned), "published": loop.events.published,
+                  "database_errors": loop.events.database_errors}
+        return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
+                            "events": events, "map": vars(loop.pipeline.mapper.health()),
+                            "console": vars(self.counters)}, default=str)]
+
+
+def _fail(backoff: AuthBackoff, now_us: int, free_tries: int, params: ConsoleParams) -> None:
+    """Count one failed try; from the `free_tries`-th on, lock for a time doubling with each."""
+    backoff.failures += 1
+    beyond = backoff.failures - free_tries
+    if beyond >= 0:
+        lock_s = min(params.auth_lockout_s * 2.0 ** min(beyond, 64), params.auth_lockout_max_s)
+        backoff.locked_until_us = now_us + int(lock_s * 1e6)
 
 
 def _one_line(text: str) -> str:
@@ -127,28 +185,57 @@ def _reset(loop: AgentLoop, args: list[str]) -> list[str]:
 
 
 def _get(loop: AgentLoop, args: list[str]) -> list[str]:
-    return [json.dumps(get_setting(loop.config, args[0]))]
+    value = get_setting(loop.config, args[0])
+    if args[0] in SECRET_SETTINGS:
+        raise EnvidError(f"{args[0]} is a secret and is never shown")
+    return [json.dumps(value)]
 
 
 def _set(loop: AgentLoop, args: list[str]) -> list[str]:
+    if args[0].partition(".")[0] == "console":
+        # The token and the limits that guard the console itself: an attacker must not lift them.
+        raise EnvidError(f"{args[0]} is read at start only; change it in the config file")
     loop.set_config(with_setting(loop.config, args[0], args[1]))
     return [json.dumps(get_setting(loop.config, args[0]))]
 
 
-def _stats(loop: AgentLoop, args: list[str]) -> list[str]:
-    health = loop.link.health()
-    counters = vars(loop.pipeline.counters)
-    events = {"link_outages": loop.events.link_outages, "link_restored": loop.events.link_restored,
-              "learned": len(loop.events.learned), "published": loop.events.published,
-              "database_errors": loop.events.database_errors}
-    return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
-                        "events": events, "map": vars(loop.pipeline.mapper.health())}, default=str)]
-
-
 def _save_map(loop: AgentLoop, args: list[str]) -> list[str]:
+    target = map_file_in(loop.config.console.map_folder, args[0], loop.db.path)
     current = loop.pipeline.current_map("current")
-    save_map_yaml(current, args[0])
+    save_map_yaml(current, target)
     return [f"wrote {len(current)} landmarks to {args[0]}"]
+
+
+def map_file_in(folder: str | None, requested: str, db_path: Path) -> Path:
+    """Where `save-map REQUESTED` may write: a .yaml file inside `folder`, reached without a
+    symbolic link, that is neither the live database nor any SQLite file. Raises EnvidError."""
+    if folder is None:
+        raise EnvidError("save-map is off: set console.map_folder in the config")
+    relative = PurePath(requested)
+    if relative.anchor or ".." in relative.parts:
+        raise EnvidError(f"{requested!r}: expected a path inside the map folder (not absolute, no ..)")
+    if relative.suffix.lower() not in MAP_SUFFIXES:
+        raise EnvidError(f"{requested!r}: expected a {' or '.join(MAP_SUFFIXES)} file name")
+    root = Path(folder)
+    root.mkdir(parents=True, exist_ok=True)
+    root = root.resolve()
+    target = root
+    for part in relative.parts:
+        target = target / part
+        if target.is_symlink():
+            raise EnvidError(f"{requested!r}: {part!r} is a symbolic link; save-map never follows one")
+    if target == db_path.resolve() or (target.exists() and _is_sqlite(target)):
+        raise EnvidError(f"{requested!r} is a database; save-map never writes over one")
+    if target.exists() and not target.is_file():
+        raise EnvidError(f"{requested!r}: exists and is not a regular file")
+    return target
+
+
+def _is_sqlite(path: Path) -> bool:
+    if not path.is_file():
+        return False  # a folder or a device: refused as not a regular file, never opened
+    with path.open("rb") as f:
+        return f.read(len(SQLITE_HEADER)) == SQLITE_HEADER
 
 
 def _version(loop: AgentLoop, args: list[str]) -> list[str]:

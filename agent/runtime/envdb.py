@@ -278,7 +278,7 @@ def _insert(conn: sqlite3.Connection, landmark_map: LandmarkMap, name: str | Non
     (next_id,) = conn.execute(
         "SELECT COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'environments'), 0) + 1").fetchone()
     if name is None:  # the map's own name when it can be one, else a generated one
-        name = landmark_map.name if _name_problem(landmark_map.name) is None else \
+        name = landmark_map.name if name_problem(landmark_map.name) is None else \
             _free_generated_name(conn, next_id)
     _check_name(name)
     _require_free(conn, name, None)
@@ -303,17 +303,21 @@ def _bump(conn: sqlite3.Connection) -> int:
     return int(conn.execute("SELECT revision FROM db_state").fetchone()[0])
 
 
-def _name_problem(name: Any) -> str | None:
-    """Why `name` cannot name an environment, or None when it can."""
+def name_problem(name: Any) -> str | None:
+    """Why `name` cannot name an environment, or None when it can: the one rule for every way a
+    name comes in (learn, rename, import). A name is one printable line, so that it can never
+    break a listing or the console's line protocol."""
     if not isinstance(name, str) or not name.strip():
         return "expected non-empty text"
+    if not name.isprintable():
+        return "expected printable text (no line breaks, tabs or other control characters)"
     if name.isdecimal():
         return "expected a name that is not a number (numbers select environments by id)"
     return None
 
 
 def _check_name(name: Any) -> None:
-    problem = _name_problem(name)
+    problem = name_problem(name)
     if problem:
         raise DatabaseError(f"environment name {name!r}: {problem}")
 

@@ -8,7 +8,7 @@ validated by the very parser that reads the file.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -99,9 +99,27 @@ class LoopParams:
 
 @dataclass(frozen=True)
 class ConsoleParams:
-    """The console (`console:` section). token: needed by `auth` before state-changing commands."""
+    """The console (`console:` section), read once at start: `set` refuses these keys.
+
+    token: needed by `auth` before state-changing commands; a secret, never shown by `get`.
+    max_clients: TCP clients served at once (more are turned away). idle_timeout_s: a client
+    silent this long is closed (on a pty or serial line, its session ends). auth_free_tries:
+    failed `auth` tries before the back-off, per connection; all connections together get
+    max_clients times as many. auth_lockout_s: the first back-off, doubled at every further
+    failure up to auth_lockout_max_s. map_folder: the folder `save-map` writes into (None: off).
+    """
 
     token: str | None = None
+    max_clients: int = 4
+    idle_timeout_s: float = 300.0
+    auth_free_tries: int = 3
+    auth_lockout_s: float = 1.0
+    auth_lockout_max_s: float = 60.0
+    map_folder: str | None = None
+
+
+#: Settings whose value `get` never shows.
+SECRET_SETTINGS = frozenset({"console.token"})
 
 
 @dataclass(frozen=True)
@@ -129,11 +147,27 @@ def _loop(s: Section) -> LoopParams:
 
 
 def _console(s: Section) -> ConsoleParams:
-    token = s.raw("token", None)
-    if token is not None and (not isinstance(token, str) or not token):
-        raise s.error("token", "expected a non-empty text token or nothing")
+    d = ConsoleParams()
+    p = ConsoleParams(
+        token=_optional_text(s, "token"),
+        max_clients=s.int("max_clients", d.max_clients, min=1, max=1000),
+        idle_timeout_s=s.float("idle_timeout_s", d.idle_timeout_s, positive=True),
+        auth_free_tries=s.int("auth_free_tries", d.auth_free_tries, min=1),
+        auth_lockout_s=s.float("auth_lockout_s", d.auth_lockout_s, positive=True),
+        auth_lockout_max_s=s.float("auth_lockout_max_s", d.auth_lockout_max_s, positive=True),
+        map_folder=_optional_text(s, "map_folder"),
+    )
     s.done()
-    return ConsoleParams(token)
+    if p.auth_lockout_max_s < p.auth_lockout_s:
+        raise s.error("auth_lockout_max_s", f"expected a value >= auth_lockout_s ({p.auth_lockout_s})")
+    return p
+
+
+def _optional_text(s: Section, name: str) -> str | None:
+    value = s.raw(name, None)
+    if value is not None and (not isinstance(value, str) or not value):
+        raise s.error(name, "expected non-empty text or nothing")
+    return value
 
 
 def config_from_data(data: Any, source: str) -> AgentConfig:
@@ -167,7 +201,8 @@ def get_setting(config: AgentConfig, key: str) -> Any:
     """The effective value of `section.key` (defaults included)."""
     section, name = _split(key, config.source)
     params = getattr(config, section, None)
-    if section in ("data", "source") or params is None or not hasattr(params, name):
+    if section in ("data", "source") or not is_dataclass(params) \
+            or name not in {f.name for f in fields(params)}:
         raise ConfigError(config.source, key, "no such setting")
     return getattr(params, name)
 
