@@ -23,5 +23,11 @@ loop:
   hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
   measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
   robot: aibo                # robot profile (configs/robots/NAME.yaml)
-console:
-  token: null                # when set, `auth TOKEN` must precede state-changing console commands
+console:                     # read at start only: `set` refuses these keys
+  token: null                # when set, `auth TOKEN` must precede state-changing console commands (never shown)
+  max_clients: 4             # TCP console clients served at once; one more is told so and closed
+  idle_timeout_s: 300.0      # a client sending no command this long is closed (pty/serial: its session ends)
+  auth_free_tries: 3         # failed `auth` tries per connection before the back-off (all connections: x max_clients)
+  auth_lockout_s: 1.0        # the first back-off; doubles with every further failed try
+  auth_lockout_max_s: 60.0   # the longest back-off
+  map_folder: null           # the folder `save-map FILE` writes into (null: save-map is off)

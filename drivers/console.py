@@ -1,5 +1,5 @@
-"""The line console's port: `tcpin:HOST:PORT` for several TCP clients at once, or any other link
-address (a serial device, a pty, …) for one peer.
+"""The line console's port: `tcpin:HOST:PORT` for several TCP clients at once, or a serial
+device, a pty or another stream address for one peer (UDP, which has no connections, is refused).
 
 Bytes in, text lines out to a handler, reply lines back. Lines end with LF (a CR before it is
 dropped); replies end with CRLF, as serial terminals expect, and a reply line stays one line
@@ -63,6 +63,9 @@ class ConsolePort:
                  idle_timeout_s: float, guarded: bool, counters: ConsoleCounters | None = None,
                  max_line: int = MAX_LINE_CHARS, opener: Callable[[], Transport] | None = None):
         parsed = parse_address(address)
+        if parsed.kind in ("udpin", "udpout"):
+            raise AddressError(f"console {address}: UDP has no connections to give each client its own "
+                               "session; use tcpin:HOST:PORT, a pty or a serial port")
         if not guarded and reachable_over_network(parsed):
             raise AddressError(f"console {address} is reachable over the network: set console.token "
                                "in the config first, or serve it on 127.0.0.1, a pty or a serial port")
@@ -184,10 +187,11 @@ class ConsolePort:
         log.info("console connection lost: %s", exc)
         conn.stream.close()
         self.connections.remove(conn)
-        self._wait_polls = REOPEN_EVERY_POLLS
+        if self._open is not None:
+            self._wait_polls = REOPEN_EVERY_POLLS
 
     def _reopen(self) -> None:
-        if self._open is None:
+        if self._open is None:  # a TCP server takes clients instead
             return
         if self._wait_polls > 0:
             self._wait_polls -= 1

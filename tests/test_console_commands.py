@@ -1,16 +1,17 @@
 """The console command set: every reply ends with OK or ERR, bad input changes nothing."""
 
 import json
+import re
 import shutil
 
 import pytest
 
-from agent.errors import DatabaseError
+from agent.errors import ConfigError, DatabaseError
 from agent.ports import ConsoleSession
 from agent.runtime import console_commands
 from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.envdb import name_problem
-from agent.runtime.settings import with_setting
+from agent.runtime.settings import ConsoleParams, config_from_data, load_agent_config, with_setting
 from tests.test_loop import WORLDS, drive, make_loop
 
 
@@ -188,3 +189,18 @@ def test_a_name_is_one_printable_line_everywhere_it_enters(console):
             loop.db.rename(1, bad)
     assert name_problem("kitchen 2") is None and name_problem("küche") is None
     assert ask(commands, "learn 'kit\\nchen'")[0].startswith("learned ")  # shlex keeps the backslash
+
+
+def test_the_shipped_console_section_holds_the_defaults():
+    assert load_agent_config().console == ConsoleParams()
+
+
+@pytest.mark.parametrize(("section", "key"), [
+    ({"token": ""}, "console.token"), ({"max_clients": 0}, "console.max_clients"),
+    ({"idle_timeout_s": 0}, "console.idle_timeout_s"), ({"auth_free_tries": 0}, "console.auth_free_tries"),
+    ({"auth_lockout_s": 10, "auth_lockout_max_s": 5}, "console.auth_lockout_max_s"),
+    ({"map_folder": 3}, "console.map_folder"), ({"tokn": "x"}, "console.tokn"),
+])
+def test_console_settings_are_validated(section, key):
+    with pytest.raises(ConfigError, match=re.escape(key)):
+        config_from_data({"console": section}, "agent.yaml")

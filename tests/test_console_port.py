@@ -206,6 +206,14 @@ def test_a_network_console_needs_a_token(agent):
                 guarded=False).close()
 
 
+@pytest.mark.parametrize("address", ["udpin:127.0.0.1:5770", "udpout:127.0.0.1:5770"])
+def test_a_console_needs_connections(agent, address):
+    """UDP would share one session among every sender."""
+    _, commands, clock = agent
+    with pytest.raises(AddressError, match="UDP has no connections"):
+        ConsolePort(address, commands.handle, clock, max_clients=1, idle_timeout_s=1.0, guarded=True)
+
+
 def envid(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "agent", *args], cwd=REPO, capture_output=True, text=True,
                           timeout=60)
