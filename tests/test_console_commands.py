@@ -114,8 +114,8 @@ def test_the_token_is_compared_in_constant_time(console, monkeypatch):
     configure(loop, "console.token", "s3cret")
     seen = []
     monkeypatch.setattr(console_commands.hmac, "compare_digest", lambda a, b: seen.append((a, b)) or a == b)
-    assert ask(commands, "auth s3cret") == ["OK"]
-    assert seen == [(b"s3cret", b"s3cret")]
+    assert ask(commands, "auth s3cret") == ["OK"] and ask(commands, "auth s3") == ["ERR wrong token"]
+    assert len(seen) == 2 and {len(x) for pair in seen for x in pair} == {32}  # lengths tell nothing
 
 
 def test_failed_tries_back_off_per_connection_doubling(console):

@@ -10,6 +10,7 @@ are never changed from the console, and `save-map` writes only into `console.map
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 import shlex
@@ -112,7 +113,7 @@ class ConsoleCommands:
         if wait_us > 0:
             self.counters.auth_locked += 1
             return [f"ERR too many failed tries; try again in {wait_us / 1e6:.1f} s"]
-        if hmac.compare_digest(offered.encode("utf-8"), token.encode("utf-8")):
+        if hmac.compare_digest(_digest(offered), _digest(token)):
             session.authenticated = True
             session.backoff = AuthBackoff()
             self.backoff = AuthBackoff()
@@ -137,6 +138,11 @@ class ConsoleCommands:
         return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
                             "events": events, "map": vars(loop.pipeline.mapper.health()),
                             "console": vars(self.counters)}, default=str)]
+
+
+def _digest(text: str) -> bytes:
+    """Equal-length stand-ins for the compare, so that its time tells not even the token's length."""
+    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 def _fail(backoff: AuthBackoff, now_us: int, free_tries: int, params: ConsoleParams) -> None:
