@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from agent.errors import DatabaseError
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
-from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
+from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord, name_problem
 from tests.map_strategies import landmark_maps
 
 OWNED = ("env_id", "created", "source", "robot")
@@ -43,7 +43,7 @@ def db(tmp_path):
 @settings(max_examples=40, derandomize=True, deadline=None)
 @given(landmark_maps(reserved_keys=OWNED))
 def test_store_then_get_is_exact(landmark_map: LandmarkMap) -> None:
-    name = landmark_map.name if landmark_map.name.strip() and not landmark_map.name.isdecimal() else "x"
+    name = landmark_map.name if name_problem(landmark_map.name) is None else "x"
     with tempfile.TemporaryDirectory() as folder, EnvDatabase(Path(folder) / "env.db") as db:
         env_id = db.store(landmark_map, name=name, source="test", robot="aibo")
         back = db.get(env_id)
