@@ -100,6 +100,11 @@ class EnvEstimate:
     confidence: in [0, 1], see `agent.method.identify.confidence`.
     score / second_score: the matching error of the best and second-best stored map
     (`inf` where there is none). `reason` says in a word why the state was chosen.
+    changed_landmarks: ids of the landmarks in which the identified environment differs from its
+    stored map, so that a user can decide to update it (`envid db update`): pairs that disagree
+    and were left out of the score (moved, or exchanged with another); landmarks of the stored
+    map missing from the current map belong here too once they are scored. Empty unless
+    `identified`.
     """
 
     state: EnvState
@@ -114,6 +119,12 @@ class EnvEstimate:
     n_landmarks: int
     reason: str
     ranking: tuple[MatchScore, ...] = field(default=())
+    changed_landmarks: tuple[str, ...] = ()
+
+    @property
+    def changed(self) -> bool:
+        """True when the identified environment fits its stored map except for some landmarks."""
+        return bool(self.changed_landmarks)
 
 
 @dataclass(frozen=True)

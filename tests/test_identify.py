@@ -7,7 +7,7 @@ import pytest
 
 from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError
-from agent.method.identify import IdentifyParams, MapIndex, identify, score_candidates
+from agent.method.identify import IdentifyParams, MapIndex, estimate_as_dict, identify, score_candidates
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
 from agent.runtime.settings import load_identify_params
@@ -187,3 +187,44 @@ def test_a_room_that_differs_by_a_moved_landmark_is_not_taken_for_it():
     seen = LandmarkMap.isotropic(ids, room + rng.normal(scale=0.02, size=(8, 2)), 0.05)
     est = identify(seen, index, IdentifyParams())
     assert est.state == "unknown" and est.reason == "poor-fit" and est.ranking[0].outliers == ()
+
+
+def test_a_changed_room_is_identified_and_the_moved_landmark_named():
+    """One landmark of a 16-landmark room moved by 1 m since it was stored: the room is still
+    identified, and the estimate says that it changed and where. (The default trimming leaves
+    pairs out only of maps that keep `outlier_min_inliers` = 12 agreeing pairs, so a changed
+    12-landmark room stays `unknown` with nothing named.)"""
+    rng = np.random.default_rng(15)
+    ids = [f"L{i:02d}" for i in range(16)]
+    stored = rng.uniform(-4, 4, (16, 2))
+    now = stored.copy()
+    now[7] += [0.6, -0.8]  # 1 m
+    index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, stored, 0.05, "lab")),
+                                (2, LandmarkMap.isotropic(ids, rng.uniform(-4, 4, (16, 2)), 0.05, "hall"))])
+    seen = transformed(LandmarkMap.isotropic(ids, now + rng.normal(scale=0.02, size=(16, 2)), 0.05), 0.5,
+                       np.array([1.0, -2.0]))
+    est = identify(seen, index, IdentifyParams())
+    assert est.state == "identified" and est.env_name == "lab"
+    assert est.changed and est.changed_landmarks == ("L07",)
+    data = estimate_as_dict(est)
+    assert (data["changed"], data["n_changed"], data["changed_landmarks"]) == (True, 1, ["L07"])
+
+    unchanged = identify(transformed(LandmarkMap.isotropic(ids, stored, 0.05), 0.5, np.array([1.0, -2.0])),
+                         index, IdentifyParams())
+    assert unchanged.state == "identified" and not unchanged.changed
+    assert estimate_as_dict(unchanged)["n_changed"] == 0
+
+
+def test_only_an_identified_answer_is_named_changed():
+    """A poor fit or an ambiguous answer names no environment, so none of its landmarks changed."""
+    rng = np.random.default_rng(16)
+    ids = [f"L{i:02d}" for i in range(16)]
+    room = rng.uniform(-4, 4, (16, 2))
+    twin = room.copy()
+    twin[3] += [1.0, 0.0]  # the same room with L03 moved: as good as the original once trimmed
+    index = MapIndex.from_maps([(1, LandmarkMap.isotropic(ids, room, 0.05, "a")),
+                                (2, LandmarkMap.isotropic(ids, twin, 0.05, "b"))])
+    between = room.copy()
+    between[3] += [0.5, 0.0]
+    est = identify(LandmarkMap.isotropic(ids, between, 0.05), index, IdentifyParams())
+    assert est.state == "unknown" and est.ranking[0].outliers and not est.changed

@@ -288,11 +288,14 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         n_landmarks=n_landmarks,
         reason=reason,
         ranking=ranking,
+        # The answer fits except for the pairs its score left out: the room changed there.
+        changed_landmarks=answer.outliers if answer else (),
     )
 
 
 def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
-    """The estimate as JSON-ready data (infinite scores become null)."""
+    """The estimate as JSON-ready data (infinite scores become null). `changed`, `n_changed` and
+    `changed_landmarks` say where the identified environment differs from its stored map."""
 
     def finite(x: float) -> float | None:
         return x if np.isfinite(x) else None
@@ -309,6 +312,9 @@ def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
         "n_matched": estimate.n_matched,
         "n_landmarks": estimate.n_landmarks,
         "reason": estimate.reason,
+        "changed": estimate.changed,
+        "n_changed": len(estimate.changed_landmarks),
+        "changed_landmarks": list(estimate.changed_landmarks),
         "ranking": [
             {"env_id": r.env_id, "env": r.env_name, "score": r.score, "residual_m": r.residual_m,
              "n_matched": r.n_matched, "exact": r.exact, "outliers": list(r.outliers)}
