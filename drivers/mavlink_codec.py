@@ -65,7 +65,11 @@ class SigningConfig:
 
 @dataclass(frozen=True)
 class IdentificationReport:
-    """ENV_IDENTIFICATION as the firmware receives it (scores `inf` where there is none)."""
+    """ENV_IDENTIFICATION as the firmware receives it (scores `inf` where there is none).
+
+    changed / n_changed: the identified environment fits its stored map except for n_changed
+    landmarks (the MAVLink 2 extension fields; False and 0 from a sender that predates them).
+    """
 
     stamp_us: int
     state: EnvState
@@ -77,6 +81,8 @@ class IdentificationReport:
     n_matched: int
     n_mapped: int
     db_revision: int
+    changed: bool = False
+    n_changed: int = 0
 
 
 @dataclass(frozen=True)
@@ -318,10 +324,12 @@ def decode_exploration(msg: Any) -> ExplorationStatus:
 def encode_estimate(mav: Any, estimate: EnvEstimate, stamp_us: int, n_mapped: int, db_revision: int) -> Any:
     to_wire, _ = _wire_constants()
     name = (estimate.env_name or "").encode("ascii", "replace")[:32]
+    flags = firmware_proto.dialect().ENV_ID_FLAGS_CHANGED if estimate.changed else 0
     return mav.env_identification_encode(
         stamp_us, to_wire[estimate.state], -1 if estimate.env_id is None else estimate.env_id,
         estimate.confidence, estimate.score, estimate.second_score,
         min(estimate.n_matched, 0xFFFF), min(n_mapped, 0xFFFF), db_revision & 0xFFFFFFFF, name,
+        flags, min(len(estimate.changed_landmarks), 0xFFFF),
     )
 
 
@@ -335,6 +343,7 @@ def decode_estimate(msg: Any) -> IdentificationReport | None:
         env_name=msg.env_name, confidence=float(msg.confidence), score=float(msg.best_score),
         second_score=float(msg.second_score), n_matched=int(msg.n_matched), n_mapped=int(msg.n_mapped),
         db_revision=int(msg.db_revision),
+        changed=bool(msg.flags & firmware_proto.dialect().ENV_ID_FLAGS_CHANGED), n_changed=int(msg.n_changed),
     )
 
 

@@ -24,6 +24,12 @@
         <description>The robot is in the stored environment named in the message.</description>
       </entry>
     </enum>
+    <enum name="ENV_ID_FLAGS" bitmask="true">
+      <description>Remarks on an identification result.</description>
+      <entry value="1" name="ENV_ID_FLAGS_CHANGED">
+        <description>The identified environment fits its stored map except for n_changed landmarks (moved or exchanged): the stored map may need an update.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="44000" name="ENV_IDENTIFICATION">
@@ -38,6 +44,9 @@
       <field type="uint16_t" name="n_mapped">Landmarks in the current map.</field>
       <field type="uint32_t" name="db_revision">Revision of the environment database the result was computed against.</field>
       <field type="char[32]" name="env_name">Name of the best stored environment, empty if none (UTF-8, truncated to 32 bytes).</field>
+      <extensions/>
+      <field type="uint8_t" name="flags" enum="ENV_ID_FLAGS" display="bitmask">Remarks on the result (0 from a sender that predates the field).</field>
+      <field type="uint16_t" name="n_changed">Landmarks in which the identified environment differs from its stored map (0 unless ENV_ID_FLAGS_CHANGED).</field>
     </message>
     <message id="44001" name="ENV_LANDMARK_OBSERVATION">
       <description>One landmark detected on board (firmware or smart camera), in the robot frame (x forward, y left). Sent at the detector's rate.</description>

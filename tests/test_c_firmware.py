@@ -1,5 +1,6 @@
 """A C firmware compiled from headers generated from envid.xml talks to the Python link over a
-pty: its odometry stream and frame arrive typed, and it decodes our ENV_IDENTIFICATION."""
+pty: its odometry stream and frame arrive typed, and it decodes our ENV_IDENTIFICATION (with its
+MAVLink 2 extension fields)."""
 
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ def test_c_firmware_round_trip(firmware):
         assert frame.encoded == bytes((i * 7) % 256 for i in range(600))
         assert link.health().peer_alive and link.health().bad_crc == 0
 
-        estimate = EnvEstimate("identified", 5, "kitchen", 0.75, 0.5, 2, "hall", 1.5, 4, 6, "ok")
+        estimate = EnvEstimate("identified", 5, "kitchen", 0.75, 0.5, 2, "hall", 1.5, 4, 6, "ok",
+                               changed_landmarks=("L2",))
         link.send_estimate(estimate, stamp_us=1_000_000, n_mapped=6, db_revision=9)
         out, err = proc.communicate(timeout=10)
     finally:
@@ -61,4 +63,5 @@ def test_c_firmware_round_trip(firmware):
             proc.wait()
         link.close()
     assert proc.returncode == 0, err
-    assert out.strip() == "IDENT state=2 env=5 name=kitchen confidence=0.750 matched=4 mapped=6 revision=9"
+    assert out.strip() == ("IDENT state=2 env=5 name=kitchen confidence=0.750 matched=4 mapped=6 revision=9 "
+                           "changed=1 n_changed=1")

@@ -120,6 +120,49 @@ def test_estimate_round_trip(state):
                                              math.inf, 3, 8, 4)
 
 
+def test_a_changed_room_travels_as_a_flag_and_a_count():
+    tx, rx = agent_codec(), robot_codec()
+    est = EnvEstimate("identified", 3, "lab", 0.75, 1.5, 4, "hall", 40.0, 15, 16, "match",
+                      changed_landmarks=("L07", "L11"))
+    (msg,) = rx.decode(tx.encode(mc.encode_estimate(tx.mav, est, 5, 16, 2)))
+    assert msg.flags == firmware_proto.dialect().ENV_ID_FLAGS_CHANGED
+    report = mc.decode_estimate(msg)
+    assert report == mc.IdentificationReport(5, "identified", 3, "lab", 0.75, 1.5, 40.0, 15, 16, 2,
+                                             changed=True, n_changed=2)
+
+
+# ENV_IDENTIFICATION's payload before <extensions/>: time_usec 8, env_index, confidence, best_score,
+# second_score, db_revision 4 each, n_matched, n_mapped 2 each, state 1, env_name 32 (bytes).
+BASE_PAYLOAD_LEN = 8 + 5 * 4 + 2 * 2 + 1 + 32
+
+
+def without_extensions(frame: bytes, payload_len: int) -> bytes:
+    """The frame as a sender built from the dialect before its extensions would send it:
+    payload cut to `payload_len`, length and checksum (over header and payload, then CRC_EXTRA,
+    which covers only the fields before the extensions) recomputed."""
+    from pymavlink.generator.mavcrc import x25crc
+
+    header = bytearray(frame[:mc.HEADER_LEN])
+    header[1] = payload_len
+    crc = x25crc(bytes(header[1:]) + frame[mc.HEADER_LEN:mc.HEADER_LEN + payload_len])
+    crc.accumulate(bytes([firmware_proto.dialect().MAVLink_env_identification_message.crc_extra]))
+    return bytes(header) + frame[mc.HEADER_LEN:mc.HEADER_LEN + payload_len] + crc.crc.to_bytes(2, "little")
+
+
+def test_an_identification_without_the_extension_fields_decodes_with_defaults():
+    """Firmware (or an agent) built before the extensions: nothing changed, and it still decodes."""
+    tx, rx = agent_codec(), robot_codec()
+    est = EnvEstimate("identified", 3, "lab", 0.9, 1.2, 4, "hall", 40.0, 15, 16, "match",
+                      changed_landmarks=("L07",))
+    frame = tx.encode(mc.encode_estimate(tx.mav, est, 5, 16, 2))
+    assert frame[1] > BASE_PAYLOAD_LEN  # the extension fields are on the wire
+    (msg,) = rx.decode(without_extensions(frame, BASE_PAYLOAD_LEN))
+    assert rx.counters.bad_crc == 0
+    report = mc.decode_estimate(msg)
+    assert (report.state, report.env_id, report.env_name, report.n_matched) == ("identified", 3, "lab", 15)
+    assert (report.changed, report.n_changed) == (False, 0)
+
+
 def test_unknown_ids_are_counted_only_when_framing_confirms_them():
     tx, rx = robot_codec(), agent_codec()
     frame = bytearray(tx.encode(tx.mav.heartbeat_encode(0, 0, 0, 0, 0)))

@@ -7,7 +7,8 @@
  *   ODOMETRY messages (default 50) along a straight line at 50 Hz stamps, and one camera frame
  *   by image transfer (ENV_FRAME_STAMP, DATA_TRANSMISSION_HANDSHAKE, ENCAPSULATED_DATA) whose
  *   600 bytes are i * 7 mod 256. It then waits up to 5 s for ENV_IDENTIFICATION and prints it:
- *   "IDENT state=S env=E name=N confidence=C matched=M mapped=P revision=R".
+ *   "IDENT state=S env=E name=N confidence=C matched=M mapped=P revision=R changed=F n_changed=K"
+ *   (F: 1 when the ENV_ID_FLAGS_CHANGED bit of the extension field `flags` is set).
  *   Exit status: 0 after printing, 1 on timeout, 2 on a bad argument or device.
  */
 #include <errno.h>
@@ -116,8 +117,10 @@ static int wait_for_identification(double timeout_s)
                 char name[33] = {0};
                 mavlink_msg_env_identification_decode(&msg, &id);
                 memcpy(name, id.env_name, 32);
-                printf("IDENT state=%u env=%d name=%s confidence=%.3f matched=%u mapped=%u revision=%u\n",
-                       id.state, id.env_index, name, id.confidence, id.n_matched, id.n_mapped, id.db_revision);
+                printf("IDENT state=%u env=%d name=%s confidence=%.3f matched=%u mapped=%u revision=%u "
+                       "changed=%d n_changed=%u\n",
+                       id.state, id.env_index, name, id.confidence, id.n_matched, id.n_mapped, id.db_revision,
+                       (id.flags & ENV_ID_FLAGS_CHANGED) != 0, id.n_changed);
                 fflush(stdout);
                 return 0;
             }
