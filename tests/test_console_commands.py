@@ -1,13 +1,18 @@
 """The console command set: every reply ends with OK or ERR, bad input changes nothing."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
+from agent.commands.run import live_line
 from agent.ports import ConsoleSession
 from agent.runtime.console_commands import ConsoleCommands
-from agent.runtime.settings import with_setting
-from tests.test_loop import WORLDS, drive, make_loop
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.loop import AgentLoop
+from agent.runtime.settings import load_agent_config, with_setting
+from tests.fake_link import FakeLink, SteppedClock
+from tests.test_loop import PROFILE, WORLDS, Stopwatch, drive, make_loop
 
 
 @pytest.fixture
@@ -71,3 +76,22 @@ def test_a_token_guards_state_changes(console):
     assert ask(commands, "auth s3cret", session) == ["OK"]
     assert ask(commands, "reset", session) == ["OK"]
     assert ask(commands, "reset", ConsoleSession())[0].startswith("ERR")
+
+
+def test_status_and_live_line_name_the_landmarks_of_a_changed_room(tmp_path):
+    """The stored map of sdr4x-e has GBY 1 m from where the robot finds it. Six landmarks are too
+    few for the default trimming (outlier_min_inliers), so this room's agent allows it."""
+    room = WORLDS["e"]
+    moved = tuple(replace(lm, y_m=lm.y_m - 1.0) if lm.landmark_id == "GBY" else lm for lm in room.landmarks)
+    db = EnvDatabase(tmp_path / "envs.db")
+    db.store(replace(room, landmarks=moved).as_map(0.05))
+    db.store(WORLDS["a"].as_map(0.05))
+    config = with_setting(load_agent_config(), "identify.outlier_min_inliers", "3")
+    link, clock = FakeLink(), SteppedClock()
+    loop = AgentLoop(config, PROFILE, link, clock, db, stopwatch=Stopwatch())
+    drive(loop, link, clock, room, 9, 15.0)
+    status = json.loads(ask(ConsoleCommands(loop), "status")[0])
+    assert status["state"] == "identified" and status["env"] == "sdr4x-e"
+    assert (status["changed"], status["n_changed"], status["changed_landmarks"]) == (True, 1, ["GBY"])
+    assert live_line(15.0, loop).endswith("changed=1 (GBY)")
+    assert link.estimates[-1][1].changed_landmarks == ("GBY",)  # what the ENV message is built from

@@ -143,10 +143,12 @@ def drive(args: argparse.Namespace, loop: AgentLoop, clock) -> int:
 
 
 def live_line(t_s: float, loop: AgentLoop) -> str:
+    """One line of `--live`; an identified room that differs from its stored map says where."""
     e = loop.estimate
     env = e.env_name if e.state == "identified" else "-"
+    changed = f"  changed={len(e.changed_landmarks)} ({' '.join(e.changed_landmarks)})" if e.changed else ""
     return (f"t={t_s:7.1f}s  landmarks={len(loop.pipeline.mapper.landmark_ids):2d}  state={e.state:<10} "
-            f"env={env:<16} confidence={e.confidence:.2f}")
+            f"env={env:<16} confidence={e.confidence:.2f}{changed}")
 
 
 def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:

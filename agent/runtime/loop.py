@@ -245,7 +245,9 @@ class AgentLoop:
             "score": _finite_or_none(e.score), "second_env": e.second_env_name,
             "second_score": _finite_or_none(e.second_score),
             "n_matched": e.n_matched, "landmarks": len(self.pipeline.mapper.landmark_ids),
-            "reason": e.reason, "exploration_finished": self.pipeline.exploration_finished,
+            "reason": e.reason, "changed": e.changed, "n_changed": len(e.changed_landmarks),
+            "changed_landmarks": list(e.changed_landmarks),
+            "exploration_finished": self.pipeline.exploration_finished,
             "db_revision": self.db.revision, "peer_alive": bool(self._peer_alive),
             "version": __version__,
         }
