@@ -7,16 +7,19 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agent.cli import main
+from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
-from agent.runtime.map_yaml import load_map_yaml, map_to_yaml_text
+from agent.runtime.map_yaml import load_map_yaml, map_to_yaml_text, save_map_yaml
+from tests.map_generators import transformed
 
 REPO = Path(__file__).resolve().parent.parent
 WORLD_A = REPO / "configs" / "worlds" / "sdr4x_a.yaml"
 WORLD_B = REPO / "configs" / "worlds" / "sdr4x_b.yaml"
-VERBS = ("list", "show", "import", "export", "rm", "rename", "import-world")
+VERBS = ("list", "show", "import", "export", "update", "rm", "rename", "import-world")
 
 
 def envid(*args: str | Path) -> subprocess.CompletedProcess:
@@ -109,3 +112,48 @@ def test_a_file_that_is_not_a_database_is_refused_untouched(tmp_path, verb) -> N
 def test_bad_arguments_exit_2() -> None:
     assert envid("db", "import-world", WORLD_A, "--db", "x.db", "--sigma-m", "nan").returncode == 2
     assert envid("db", "list").returncode == 2  # --db is required
+
+
+def test_a_changed_room_is_named_then_updated_in_place(tmp_path) -> None:
+    """The lab's L07 was moved by 1 m: identify names it; `db update` stores the room as it is now,
+    under the same id and name, and the next visit fits it closely and names nothing."""
+    rng = np.random.default_rng(21)
+    ids = [f"L{i:02d}" for i in range(16)]
+    stored = rng.uniform(-4, 4, (16, 2))
+    now = stored.copy()
+    now[7] += [0.0, 1.0]
+
+    def visit(name: str) -> Path:  # the room as the robot maps it now, in its own frame
+        seen = LandmarkMap.isotropic(ids, now + rng.normal(scale=0.02, size=(16, 2)), 0.05, name)
+        path = tmp_path / f"{name}.yaml"
+        save_map_yaml(transformed(seen, rng.uniform(-3, 3), rng.uniform(-2, 2, 2), name), path)
+        return path
+
+    db = tmp_path / "env.db"
+    for name, layout in (("lab", stored), ("hall", rng.uniform(-4, 4, (16, 2)))):
+        save_map_yaml(LandmarkMap.isotropic(ids, layout, 0.05, name), tmp_path / f"{name}-stored.yaml")
+        ok("db", "import", tmp_path / f"{name}-stored.yaml", "--db", db)
+    first = json.loads(ok("identify", visit("first"), "--db", db, "--json"))
+    assert (first["state"], first["env_id"], first["changed"], first["n_changed"], first["changed_landmarks"]) \
+        == ("identified", 1, True, 1, ["L07"])
+
+    assert ok("db", "update", "lab", tmp_path / "first.yaml", "--db", db).strip() == \
+        "updated environment 1 'lab': 16 landmarks (was 16)"
+    records = json.loads(ok("db", "list", "--db", db, "--json"))
+    assert [(r["env_id"], r["name"]) for r in records] == [(1, "lab"), (2, "hall")]
+    second = json.loads(ok("identify", visit("second"), "--db", db, "--json"))
+    assert (second["state"], second["env_id"], second["env"], second["changed"]) == ("identified", 1, "lab", False)
+    # W: the moved landmark no longer costs, and the fit is within what the covariances allow (E χ²(2) = 2)
+    assert second["score"] < first["score"] / 2 and second["score"] < 2.0
+
+    before = ok("db", "show", "1", "--db", db, "--json")
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("envid_map: 1\nname: empty\nlandmarks: []\n")
+    fails("db", "update", "nowhere", tmp_path / "second.yaml", "--db", db, match="no environment named 'nowhere'")
+    fails("db", "update", "7", tmp_path / "second.yaml", "--db", db, match="no environment with id 7")
+    fails("db", "update", "1", tmp_path / "missing.yaml", "--db", db, match="cannot read")
+    fails("db", "update", "1", empty, "--db", db, match="has no landmarks")
+    fails("db", "update", "1", WORLD_A, "--db", db, match="envid_map")  # a world file, not a map
+    fails("db", "update", "1", tmp_path / "second.yaml", "--db", tmp_path / "missing.db",
+          match="no such environment database")
+    assert ok("db", "show", "1", "--db", db, "--json") == before

@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from agent.errors import DatabaseError
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
+from agent.runtime import envdb
 from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
 from tests.map_strategies import landmark_maps
 
@@ -144,6 +145,22 @@ def test_rename_replace_delete(db) -> None:
     for key in (True, 1.0, None):
         with pytest.raises(DatabaseError, match="expected an environment id or name"):
             db.get(key)
+
+
+def test_replace_is_all_or_nothing_and_refuses_an_empty_map(db, monkeypatch) -> None:
+    a = db.store(sample("a", n=6, seed=2))
+    before, revision = db.get(a), db.revision
+    with pytest.raises(DatabaseError, match="has no landmarks"):
+        db.replace(a, sample("empty", n=0))
+
+    def half_then_fail(conn, env_id, landmark_map):  # a write that fails after some rows went in
+        conn.execute("INSERT INTO landmarks VALUES (?, 0, 'X', 0, 0, 1, 0, 1)", (env_id,))
+        raise sqlite3.OperationalError("disk I/O error")
+
+    monkeypatch.setattr(envdb, "_insert_landmarks", half_then_fail)
+    with pytest.raises(DatabaseError, match="nothing was stored"):
+        db.replace(a, sample("new", n=3, seed=3))
+    assert same_landmarks(db.get(a), before) and db.revision == revision
 
 
 def test_two_writers_at_once_both_get_everything_stored(tmp_path) -> None:

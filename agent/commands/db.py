@@ -1,4 +1,4 @@
-"""`envid db list|show|import|export|rm|rename|import-world`: manage the environment database.
+"""`envid db list|show|import|export|update|rm|rename|import-world`: manage the environment database.
 
 An environment is selected by its id (a number) or its name (names are never numbers).
 """
@@ -37,6 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     v = verb("export", run_export, "write one environment's map to a YAML file")
     v.add_argument("env", metavar="ID|NAME")
     v.add_argument("out", metavar="OUT.yaml")
+    v = verb("update", run_update,
+             "replace one environment's landmarks with those of a map file (YAML), keeping its id and name")
+    v.add_argument("env", metavar="ID|NAME")
+    v.add_argument("map", metavar="MAP.yaml")
     v = verb("rm", run_rm, "remove one environment")
     v.add_argument("env", metavar="ID|NAME")
     v = verb("rename", run_rename, "give one environment a new name")
@@ -103,6 +107,19 @@ def run_export(args: argparse.Namespace) -> int:
         landmark_map = db.get(_key(args.env))
     save_map_yaml(landmark_map, args.out)
     print(f"wrote environment {landmark_map.metadata['env_id']} {landmark_map.name!r} to {args.out}")
+    return 0
+
+
+def run_update(args: argparse.Namespace) -> int:
+    """The room changed (landmarks moved, exchanged, added or taken down): store what it is now."""
+    landmark_map = load_map_yaml(args.map)  # validated completely before the database is touched
+    with EnvDatabase(args.db, create=False) as db:
+        key = _key(args.env)
+        before = len(db.get(key))
+        db.replace(key, landmark_map)
+        updated = db.get(key)
+    print(f"updated environment {updated.metadata['env_id']} {updated.name!r}: {len(updated)} landmarks "
+          f"(was {before})")
     return 0
 
 

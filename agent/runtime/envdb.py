@@ -165,9 +165,16 @@ class EnvDatabase:
             conn.execute("DELETE FROM environments WHERE id = ?", (env_id,))
 
     def replace(self, key: EnvKey, landmark_map: LandmarkMap) -> None:
-        """Replace the landmarks of an existing environment (name and metadata stay)."""
+        """Replace the landmarks of an existing environment in one transaction: all or none.
+
+        Id, name and metadata stay. A map without landmarks is refused (to drop an environment,
+        delete it).
+        """
         with self._write() as conn:
             env_id = self._env_id(key, conn)
+            if not len(landmark_map):
+                raise DatabaseError(f"{self.path}: map {landmark_map.name!r} has no landmarks; environment "
+                                    f"{env_id} keeps its own (to drop the environment, remove it)")
             conn.execute("UPDATE environments SET revision = ? WHERE id = ?", (_bump(conn), env_id))
             conn.execute("DELETE FROM landmarks WHERE env_id = ?", (env_id,))
             _insert_landmarks(conn, env_id, landmark_map)
