@@ -102,7 +102,8 @@ class Section:
             raise self.error(name, f"expected a number <= {max:g}, got {value:g}")
         return value
 
-    def optional_float(self, name: str, default: float | None = None, **bounds: Any) -> float | None:
+    def optional_float(self, name: str, default: builtins.float | None = None, **bounds: Any
+                       ) -> builtins.float | None:
         """`float`, or None where the value is null (a limit switched off)."""
         if self.raw(name, default) is None:
             return None

@@ -106,6 +106,11 @@ class EnvEstimate:
     for `undefined` (no answer yet). p_new: the posterior that the place is not in the database.
     score / second_score: the matching error of the best and second-best stored map
     (`inf` where there is none). `reason` says in a word why the state was chosen.
+    changed_landmarks: ids of the landmarks in which the identified environment differs from its
+    stored map, so that a user can decide to update it (`envid db update`): pairs that disagree
+    and were left out of the score (moved, or exchanged with another); landmarks of the stored
+    map missing from the current map belong here too once they are scored. Empty unless
+    `identified`.
     """
 
     state: EnvState
@@ -121,6 +126,12 @@ class EnvEstimate:
     reason: str
     ranking: tuple[MatchScore, ...] = field(default=())
     p_new: float = 1.0
+    changed_landmarks: tuple[str, ...] = ()
+
+    @property
+    def changed(self) -> bool:
+        """True when the identified environment fits its stored map except for some landmarks."""
+        return bool(self.changed_landmarks)
 
 
 @dataclass(frozen=True)

@@ -3,16 +3,20 @@
 import json
 import re
 import shutil
+from dataclasses import replace
 
 import pytest
 
+from agent.commands.run import live_line
 from agent.errors import ConfigError, DatabaseError
 from agent.ports import ConsoleSession
 from agent.runtime import console_commands
 from agent.runtime.console_commands import ConsoleCommands
-from agent.runtime.envdb import name_problem
+from agent.runtime.envdb import EnvDatabase, name_problem
+from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import ConsoleParams, config_from_data, load_agent_config, with_setting
-from tests.test_loop import WORLDS, drive, make_loop
+from tests.fake_link import FakeLink, SteppedClock
+from tests.test_loop import PROFILE, WORLDS, Stopwatch, drive, make_loop
 
 
 @pytest.fixture
@@ -205,3 +209,23 @@ def test_the_shipped_console_section_holds_the_defaults():
 def test_console_settings_are_validated(section, key):
     with pytest.raises(ConfigError, match=re.escape(key)):
         config_from_data({"console": section}, "agent.yaml")
+
+
+def test_status_and_live_line_name_the_landmarks_of_a_changed_room(tmp_path):
+    """The stored map of sdr4x-e has GBY 1 m from where the robot finds it. With six landmarks one
+    changed one is only told from a twin room where twins are rare (a calibrated database of
+    rooms that are not alike: a small identify.twin_prior)."""
+    room = WORLDS["e"]
+    moved = tuple(replace(lm, y_m=lm.y_m - 1.0) if lm.landmark_id == "GBY" else lm for lm in room.landmarks)
+    db = EnvDatabase(tmp_path / "envs.db")
+    db.store(replace(room, landmarks=moved).as_map(0.05))
+    db.store(WORLDS["a"].as_map(0.05))
+    config = with_setting(load_agent_config(), "identify.twin_prior", "0.001")
+    link, clock = FakeLink(), SteppedClock()
+    loop = AgentLoop(config, PROFILE, link, clock, db, stopwatch=Stopwatch())
+    drive(loop, link, clock, room, 9, 15.0)
+    status = json.loads(ask(ConsoleCommands(loop), "status")[0])
+    assert status["state"] == "identified" and status["env"] == "sdr4x-e"
+    assert (status["changed"], status["n_changed"], status["changed_landmarks"]) == (True, 1, ["GBY"])
+    assert live_line(15.0, loop).endswith("changed=1 (GBY)")
+    assert link.estimates[-1][1].changed_landmarks == ("GBY",)  # what the ENV message is built from

@@ -46,9 +46,9 @@ class Consistency:
     nis_low, nis_high: its 95 % band when the filter is consistent; nis_samples: innovations seen so
     far (the band only applies once the window is full); in_band_share: share of the innovations,
     since the window first filled, after which the windowed mean was inside the band (a consistent
-    filter: about 0.95); gated_share: share of the window's innovations the gate refused; noise_scale: the current scale λ of the process noise;
-    state: "consistent", "overconfident" (mean above the band), "conservative" (below it), or
-    "warming-up" (window not full yet).
+    filter: about 0.95); gated_share: share of the window's innovations the gate refused;
+    noise_scale: the current scale λ of the process noise; state: "consistent", "overconfident"
+    (mean above the band), "conservative" (below it), or "warming-up" (window not full yet).
     """
 
     nis_mean: float
@@ -60,7 +60,7 @@ class Consistency:
     noise_scale: float
     state: str
 
-    def as_dict(self) -> dict[str, float | int | str | None]:
+    def as_dict(self) -> dict[str, object]:
         """JSON-ready (a mean not yet defined is null)."""
         return {"nis_mean": _finite_or_none(self.nis_mean),
                 "nis_band": [self.nis_low, self.nis_high], "nis_samples": self.nis_samples,

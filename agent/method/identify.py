@@ -389,11 +389,14 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         reason=reason,
         ranking=ranking,
         p_new=float(np.clip(p_new, 0.0, 1.0)),
+        # The answer fits except for the pairs its score left out: the room changed there.
+        changed_landmarks=answer.outliers if answer else (),
     )
 
 
 def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
-    """The estimate as JSON-ready data (infinite scores become null)."""
+    """The estimate as JSON-ready data (infinite scores become null). `changed`, `n_changed` and
+    `changed_landmarks` say where the identified environment differs from its stored map."""
 
     def finite(x: float) -> float | None:
         return x if np.isfinite(x) else None
@@ -411,6 +414,9 @@ def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
         "n_landmarks": estimate.n_landmarks,
         "reason": estimate.reason,
         "p_new": estimate.p_new,
+        "changed": estimate.changed,
+        "n_changed": len(estimate.changed_landmarks),
+        "changed_landmarks": list(estimate.changed_landmarks),
         "ranking": [
             {"env_id": r.env_id, "env": r.env_name, "score": r.score, "residual_m": r.residual_m,
              "n_matched": r.n_matched, "exact": r.exact, "outliers": list(r.outliers),
