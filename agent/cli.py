@@ -25,6 +25,7 @@ COMMANDS = (
     "agent.commands.demo",
     "agent.commands.detect",
     "agent.commands.eval",
+    "agent.commands.calibrate",
 )
 
 

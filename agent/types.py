@@ -81,7 +81,8 @@ class MatchScore:
     is a lower bound of its error, `residual_m` taken at the closed-form alignment.
     outliers: ids of current-map landmarks more likely changed than agreeing with this stored map.
     log_lr: log-likelihood ratio of this map against a new place (agent/method/evidence.py; −inf
-    where not judged); posterior: its posterior probability of being the place visited.
+    where not judged); log_lr_twin: the same for a twin room laid out like it; posterior: its
+    posterior probability of being the place visited.
     """
 
     env_id: int
@@ -92,6 +93,7 @@ class MatchScore:
     exact: bool = True
     outliers: tuple[str, ...] = ()
     log_lr: float = float("-inf")
+    log_lr_twin: float = float("-inf")
     posterior: float = 0.0
 
 

@@ -12,17 +12,18 @@ identify:
   outlier_min_inliers: 3     # ...keeping at least this many (three fix an alignment)
   exact_below: 8             # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
-  # The visit model of the decision (agent/method/evidence.py); `envid calibrate` stores fitted
-  # values of twin_prior, twin_difference, temperature and accept_posterior in the database.
+  # The visit model of the decision (agent/method/evidence.py).
   change_probability: 0.05   # epsilon: prior that a landmark of a stored room has changed since
-  twin_difference: 0.3       # delta: share of landmarks in which a room laid out alike differs
-  twin_prior: 0.1            # rho: a new place is a twin of a stored room, relative to unlike any
   miss_probability: 0.1      # a landmark in view of the path is never detected in a whole visit
   view_range_m: 1.5          # a stored landmark this close to the path counts as in view
   area_margin_m: 1.0         # a changed landmark lies in the stored map's bounding box grown by this
   new_place_prior: 0.5       # prior that the place is not in the database
-  temperature: 1.0           # tempering of the log-likelihood ratios (landmarks are not independent)
-  accept_posterior: 0.95     # answer `identified` when the best map's posterior is at least this
+  # `envid calibrate` fits these four per database and stores them there; the agent uses the
+  # stored values. Set one here to override the database (the override is reported in status).
+  # twin_difference: 0.3     # delta: share of landmarks in which a room laid out alike differs
+  # twin_prior: 0.1          # rho: a new place is a twin of a stored room, relative to unlike any
+  # temperature: 1.0         # tempering of the log-likelihood ratios (landmarks are not independent)
+  # accept_posterior: 0.95   # answer `identified` when the best map's posterior is at least this
 mapping:
   relinearisations: 1        # iterated-EKF re-linearisations per observation (0 = plain EKF; the paper iterated)
   gate_probability: 0.999    # chi-square (2 dof) innovation gate; rejected observations are counted, never applied

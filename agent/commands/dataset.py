@@ -24,7 +24,8 @@ from agent.models.robot_profile import load_robot_profile
 from agent.offline import mrclam
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
-from agent.runtime.settings import load_identify_params, load_mapping_params
+from agent.runtime.operating_point import with_operating_point
+from agent.runtime.settings import config_identify_keys, load_identify_params, load_mapping_params
 from agent.types import EnvEstimate
 
 _FAR_M = 1.0  # a landmark this far from its stored position (after alignment) is reported
@@ -162,8 +163,9 @@ class _Identifier:
     def __init__(self, db_path: str, config: str | None):
         with EnvDatabase(db_path, create=False) as db:
             self.maps = dict(db.maps())
+            self.params, self.calibration = with_operating_point(
+                load_identify_params(config), config_identify_keys(config), db.operating_point(), db.revision)
         self.index = MapIndex.from_maps(list(self.maps.items()))
-        self.params = load_identify_params(config)
 
     def __call__(self, current: LandmarkMap) -> EnvEstimate:
         return identify(current, self.index, self.params)

@@ -8,7 +8,8 @@ import json
 from agent.method.identify import METHODS, MapIndex, estimate_as_dict, identify
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import load_map_yaml
-from agent.runtime.settings import load_identify_params
+from agent.runtime.operating_point import with_operating_point
+from agent.runtime.settings import config_identify_keys, load_identify_params
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,18 +27,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = load_identify_params(args.config, method=args.method, min_landmarks=args.min_landmarks,
-                                  max_score=args.max_score, min_ratio=args.min_ratio)
+    overrides = {"method": args.method, "min_landmarks": args.min_landmarks, "max_score": args.max_score,
+                 "min_ratio": args.min_ratio}
+    params = load_identify_params(args.config, **overrides)
+    given = {*config_identify_keys(args.config), *(k for k, v in overrides.items() if v is not None)}
     current = load_map_yaml(args.map)
     with EnvDatabase(args.db, create=False) as db:
         index = MapIndex.from_maps(db.maps())
+        params, calibration = with_operating_point(params, given, db.operating_point(), db.revision)
     estimate = identify(current, index, params)
     if args.json:
-        print(json.dumps({"map": args.map, "method": params.method, **estimate_as_dict(estimate)}))
+        print(json.dumps({"map": args.map, "method": params.method, **estimate_as_dict(estimate),
+                          "calibration": calibration.as_dict()}))
         return 0
     answer = estimate.env_name if estimate.state == "identified" else "-"
     print(f"{estimate.state}: {answer}  confidence {estimate.confidence:.3f}  ({estimate.reason}, "
           f"{estimate.n_matched} of {estimate.n_landmarks} landmarks matched, method {params.method})")
+    print(f"P(new place) {estimate.p_new:.3f}; {calibration.summary()}")
     if estimate.ranking:
         print(f"{'RANK':>4}  {'ENV':<24} {'W':>12} {'RESIDUAL_M':>11} {'PAIRS':>5}")
         for rank, r in enumerate(estimate.ranking, 1):

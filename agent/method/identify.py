@@ -295,7 +295,7 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     ranking = tuple(
         MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
                    int(s.n[i]), bool(s.exact[i]), _ids(current, changed[i]),
-                   float(llr[i]), post_of.get(int(i), 0.0))
+                   float(llr[i]), float(llr_twin[i]), post_of.get(int(i), 0.0))
         for i, r in zip(shown, residuals, strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))

@@ -39,6 +39,7 @@ import numpy as np
 from agent.errors import DatabaseError
 from agent.models.landmark_map import LandmarkMap
 from agent.runtime.map_yaml import fsync_folder
+from agent.runtime.operating_point import OperatingPoint
 
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x656E7669  # "envi": marks the SQLite header as an envid database
@@ -131,6 +132,29 @@ class EnvDatabase:
 
     def __len__(self) -> int:
         return int(self._query("SELECT COUNT(*) FROM environments")[0][0])
+
+    def operating_point(self) -> OperatingPoint | None:
+        """The stored operating point (`envid calibrate`), or None; DatabaseError when unreadable."""
+        if not self._query("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'calibration'"):
+            return None
+        rows = self._query("SELECT value FROM calibration WHERE id = 1")
+        if not rows:
+            return None
+        try:
+            return OperatingPoint.from_dict(json.loads(rows[0][0]))
+        except (ValueError, TypeError) as exc:
+            raise DatabaseError(f"{self.path}: the stored operating point is damaged ({exc}); "
+                                "run envid calibrate again") from exc
+
+    def store_operating_point(self, point: OperatingPoint) -> None:
+        """Store (or replace) the operating point; the maps and the revision are untouched (the
+        point records the revision it was fitted on). The table is made on first use, so
+        databases of earlier envid versions stay readable by them."""
+        with self._write() as conn:
+            conn.execute("CREATE TABLE IF NOT EXISTS calibration (id INTEGER PRIMARY KEY CHECK (id = 1), "
+                         "value TEXT NOT NULL)")
+            conn.execute("INSERT OR REPLACE INTO calibration VALUES (1, ?)",
+                         (json.dumps(point.as_dict(), allow_nan=False),))
 
     # ---- writing -------------------------------------------------------------------------
 

@@ -12,7 +12,7 @@ import contextlib
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -25,6 +25,7 @@ from agent.method.vision import LandmarkDetector
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.operating_point import Calibration, with_operating_point
 from agent.runtime.pipeline import Pipeline
 from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
@@ -81,7 +82,6 @@ class AgentLoop:
                  detector: LandmarkDetector | None = None,
                  stopwatch: Callable[[], float] = time.perf_counter,
                  notify: Callable[[str], None] | None = None):
-        self.config = config
         self.profile = profile
         self.link = link
         self.clock = clock
@@ -89,9 +89,11 @@ class AgentLoop:
         self.frames = frames
         self.stopwatch = stopwatch
         self.notify = notify
-        self.pipeline = Pipeline(config, profile, detector, MapIndex.from_maps(db.maps()))
-        self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.events = LoopEvents()
+        self.base_config = config  # as configured; `config` adds the database's operating point
+        self.config, self.calibration = self._with_operating_point(config)
+        self.pipeline = Pipeline(self.config, profile, detector, MapIndex.from_maps(db.maps()))
+        self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
         self.auto_learn = True  # store a new place when exploration ends (paper §3)
@@ -226,6 +228,7 @@ class AgentLoop:
 
     def refresh_database(self) -> None:
         self.pipeline.set_stored(MapIndex.from_maps(self.db.maps()))
+        self.set_config(self.base_config)
 
     def reset(self) -> None:
         """Start a new map: the robot was carried somewhere else."""
@@ -234,9 +237,22 @@ class AgentLoop:
         self._status("NOTICE", "map reset")
 
     def set_config(self, config: AgentConfig) -> None:
-        self.config = config
-        self.pipeline.set_config(config)
+        self.base_config = config
+        self.config, self.calibration = self._with_operating_point(config)
+        self.pipeline.set_config(self.config)
         self.stats.period_ms = 1e3 / config.loop.rate_hz
+
+    def _with_operating_point(self, config: AgentConfig) -> tuple[AgentConfig, Calibration]:
+        """`config` with the database's operating point (keys the config file sets win)."""
+        try:
+            point = self.db.operating_point()
+        except DatabaseError as exc:
+            self.events.database_errors += 1
+            self._status("WARNING", f"operating point ignored: {exc}")
+            point = None
+        params, calibration = with_operating_point(config.identify, config.data.get("identify") or {}, point,
+                                                   self.db.revision)
+        return replace(config, identify=params), calibration
 
     def status(self) -> dict:
         """The current decision and health, JSON-ready (an absent score is null)."""
@@ -249,7 +265,8 @@ class AgentLoop:
             "reason": e.reason, "changed": e.changed, "n_changed": len(e.changed_landmarks),
             "changed_landmarks": list(e.changed_landmarks),
             "exploration_finished": self.pipeline.exploration_finished,
-            "db_revision": self.db.revision, "peer_alive": bool(self._peer_alive),
+            "db_revision": self.db.revision, "calibration": self.calibration.as_dict(),
+            "peer_alive": bool(self._peer_alive),
             "version": __version__,
         }
 

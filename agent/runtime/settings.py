@@ -65,6 +65,13 @@ def load_identify_params(path: str | Path | None = None, **overrides) -> Identif
     return replace(params, **chosen)
 
 
+def config_identify_keys(path: str | Path | None = None) -> tuple[str, ...]:
+    """The keys an agent config file's `identify` section sets itself (default configs/agent.yaml)."""
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    section = (load_yaml(path) or {}).get("identify") if path.exists() else None
+    return tuple(section) if isinstance(section, dict) else ()
+
+
 def mapping_params_from(section: Section) -> MappingParams:
     """Read a `mapping:` section; absent keys keep their defaults."""
     d = MappingParams()

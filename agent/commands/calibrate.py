@@ -1,0 +1,95 @@
+"""`envid calibrate --db DB`: fit the decision's operating point to a database's own maps.
+
+Simulates visits of every stored environment with the robot's noise model, and leave-one-out
+visits of environments the database lacks; learns how alike the rooms are (twin prior and
+difference), the temperature of the evidence and the acceptance posterior for `--target-fa`;
+stores them in the database with the false-accept and false-reject rates they reached
+(agent/offline/calibration.py). The agent uses them by default from then on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import replace
+
+from agent.commands.parallel import map_jobs
+from agent.errors import EnvidError
+from agent.models.robot_profile import load_robot_profile
+from agent.offline.calibration import VisitModel, calibrate, simulate_environment
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.settings import load_agent_config
+
+_VISITS_PER_JOB = 10
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="fit the decision thresholds to a database (stored in it)",
+                       description=__doc__)
+    p.add_argument("--db", required=True, help="the environment database (the result is stored in it)")
+    p.add_argument("--target-fa", type=float, default=0.01, metavar="F",
+                   help="false-accept rate to reach on visits of places the database lacks (default 0.01)")
+    p.add_argument("--robot", metavar="P", help="robot profile whose noise the visits have (default: the config's)")
+    p.add_argument("--config", help="agent config (default configs/agent.yaml)")
+    p.add_argument("--visits", type=int, metavar="K",
+                   help="simulated visits per environment (default: enough for 3/F leave-one-out visits, >= 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated visits (default 0)")
+    p.add_argument("--max-range-m", type=float, default=VisitModel.max_range_m,
+                   help="how far the robot sees landmarks on a simulated visit (default %(default)g m)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="local processes (default 1)")
+    p.add_argument("--dry-run", action="store_true", help="report the operating point without storing it")
+    p.add_argument("--json", action="store_true", help="print the operating point as one JSON object")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0.0 < args.target_fa < 1.0:
+        raise EnvidError(f"--target-fa must be between 0 and 1, got {args.target_fa:g}")
+    if args.visits is not None and args.visits < 1:
+        raise EnvidError(f"--visits must be at least 1, got {args.visits}")
+    if not (args.max_range_m > 0 and math.isfinite(args.max_range_m)):
+        raise EnvidError(f"--max-range-m must be a positive number, got {args.max_range_m:g}")
+    config = load_agent_config(args.config)
+    profile = load_robot_profile(args.robot or config.loop.robot)
+    with EnvDatabase(args.db, create=False) as db:
+        entries, revision = db.maps(), db.revision
+    if len(entries) < 2:
+        raise EnvidError(f"{args.db}: calibration needs at least two stored environments, found {len(entries)}")
+    visits = args.visits or max(10, math.ceil(3.0 / args.target_fa / len(entries)))
+    model = replace(VisitModel(), max_range_m=args.max_range_m)
+    maps = dict(entries)
+    context = (maps, args.seed, profile, config.mapping, model)
+
+    def simulate_all(ids: list[int]) -> list:
+        # Jobs of a few visits each, so that progress moves and processes share the work evenly.
+        jobs = [(k, range(i, min(i + _VISITS_PER_JOB, visits))) for k in ids for i in range(0, visits, _VISITS_PER_JOB)]
+        done = map_jobs(_simulate_job, jobs, context, args.jobs, "calibrate: simulated visits (jobs)")
+        return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
+
+    point = calibrate(entries, profile, config.mapping, config.identify, visits, args.target_fa, args.seed,
+                      revision, model, simulate_all)
+    if not args.dry_run:
+        with EnvDatabase(args.db, create=False) as db:
+            if db.revision != revision:
+                raise EnvidError(f"{args.db}: the maps changed during calibration; nothing was stored, run it again")
+            db.store_operating_point(point)
+    if args.json:
+        print(json.dumps({"db": args.db, "stored": not args.dry_run, **point.as_dict()}, allow_nan=False))
+        return 0
+    print(f"{'dry run, not stored' if args.dry_run else 'stored in ' + args.db}: "
+          f"twin prior {point.twin_prior:.3g}, twin difference {point.twin_difference:.2f}, "
+          f"temperature {point.temperature:g}, accept posterior {point.accept_posterior:.4g}")
+    print(f"on {point.visits_own} visits of stored and {point.visits_new} of held-out environments "
+          f"(robot {point.robot}): false accept {100 * point.false_accept:.2f} % (target "
+          f"{100 * point.target_fa:g} %), false reject {100 * point.false_reject:.2f} %")
+    if point.visits_new < 3.0 / point.target_fa:
+        print(f"note: {point.visits_new} held-out visits resolve a false-accept rate of about "
+              f"{100 / max(point.visits_new, 1):.2g} % only; give --visits for a finer one")
+    return 0
+
+
+def _simulate_job(job: tuple[int, range], context: tuple) -> list:
+    env_id, numbers = job
+    maps, seed, profile, mapping, model = context
+    return simulate_environment(maps[env_id], env_id, numbers, seed, profile, mapping, model)
