@@ -162,7 +162,14 @@ class ExplorationStatus:
 
 @dataclass
 class LinkCounters:
-    """What a link's codec saw. bad_crc counts candidate frames that failed the checksum or framing."""
+    """What a link's codec saw. bad_crc counts candidate frames that failed the checksum or framing.
+
+    Per sender, seq_gaps counts sequence numbers never received (a late frame takes its gap
+    back and counts as seq_reordered; a number received twice counts as seq_duplicates).
+    foreign_messages: valid frames from another system id, or echoes of the link's own id,
+    dropped. ignored_heartbeats: heartbeats that do not keep the peer alive (not the peer's
+    system and component id).
+    """
 
     messages_in: int = 0
     messages_out: int = 0
@@ -171,11 +178,19 @@ class LinkCounters:
     seq_gaps: int = 0
     rejected_signature: int = 0
     malformed: int = 0
+    seq_duplicates: int = 0
+    seq_reordered: int = 0
+    foreign_messages: int = 0
+    ignored_heartbeats: int = 0
 
 
 @dataclass
 class LinkHealth(LinkCounters):
-    """A snapshot of a link to the robot: the codec's counters, peer state and reconnections."""
+    """A snapshot of a link to the robot: the codec's counters, peer state and reconnections.
+
+    transport_losses: how often the transport broke (EOF, hang-up, read or write error).
+    """
 
     peer_alive: bool = False
     reconnects: int = 0
+    transport_losses: int = 0

@@ -5,6 +5,8 @@
 costs the transport: it is closed, reported, and reopened with exponential backoff while the
 parser state and counters live on. No threads: heartbeats (1 Hz), peer-lost detection and
 reconnects happen inside the owner's calls to `receive`/`send_*`, against the injected clock.
+The peer is one system and component id (the protocol's for the other end): only its
+heartbeats keep it alive, and frames of other systems never get past the codec.
 """
 
 from __future__ import annotations
@@ -77,28 +79,42 @@ def load_signing_key(path: str | Path) -> bytes:
     raise EnvidError(f"signing key file {path}: expected 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
 
 
+def signing_clock_stamp() -> int:
+    """The wall clock in signing units (10 µs since 2015-01-01); negative on a clock before 2015."""
+    return int((time.time() - SIGNING_EPOCH_S) * 1e5)
+
+
 def signing_config(key_path: str | Path | None, link_id: int = 0) -> mc.SigningConfig | None:
     if key_path is None:
         return None
-    # the spec starts the outgoing timestamp at wall-clock time so that a restarted sender
-    # is not taken for a replay
-    stamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
-    return mc.SigningConfig(load_signing_key(key_path), link_id=link_id, initial_timestamp=stamp)
+    # the spec keeps the outgoing timestamp on wall-clock time so that a restarted sender
+    # is not taken for a replay; the codec keeps it increasing and never negative
+    return mc.SigningConfig(load_signing_key(key_path), link_id=link_id,
+                            initial_timestamp=signing_clock_stamp(), clock_stamp=signing_clock_stamp)
 
 
 class MavlinkEndpoint:
-    """A transport that comes back after failures, a codec, heartbeats and peer liveness."""
+    """A transport that comes back after failures, a codec, heartbeats and peer liveness.
+
+    `peer` is the (system id, component id) whose heartbeats keep the peer alive; `recorder`
+    gets the raw bytes of every message received and every message written (a tlog holds
+    both directions, as a ground station's does).
+    """
 
     def __init__(self, opener: Callable[[], Transport], codec: mc.MavlinkCodec, clock: Clock,
-                 heartbeat: Callable[[], Any], options: LinkOptions):
+                 heartbeat: Callable[[], Any], options: LinkOptions, peer: tuple[int, int],
+                 recorder: Callable[[bytes], None] | None = None):
         self.codec = codec
         self.clock = clock
         self.options = options
+        self.peer = peer
+        self.recorder = recorder
         self._opener = opener
         self._heartbeat = heartbeat
         self.transport: Transport | None = opener()  # a bad address fails here, loudly
         self.description = self.transport.description
         self.reconnects = 0
+        self.transport_losses = 0
         self._backoff_s = options.backoff_min_s
         self._retry_at_us = 0
         self._next_heartbeat_us = clock.now_us()
@@ -120,7 +136,8 @@ class MavlinkEndpoint:
         return "alive" if self.peer_alive else "peer-lost"
 
     def health(self) -> LinkHealth:
-        return LinkHealth(**vars(self.codec.counters), peer_alive=self.peer_alive, reconnects=self.reconnects)
+        return LinkHealth(**vars(self.codec.counters), peer_alive=self.peer_alive, reconnects=self.reconnects,
+                          transport_losses=self.transport_losses)
 
     # --------------------------------------------------------------- I/O
 
@@ -150,8 +167,14 @@ class MavlinkEndpoint:
             self._lost(exc)
         msgs = self.codec.decode(b"".join(chunks)) if chunks else []
         for msg in msgs:
-            if msg.get_type() == "HEARTBEAT":
+            if self.recorder is not None:
+                self.recorder(msg.get_msgbuf())
+            if msg.get_type() != "HEARTBEAT":
+                continue
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == self.peer:
                 self._peer_heartbeat_us = self.clock.now_us()
+            else:
+                self.codec.counters.ignored_heartbeats += 1
         self._report_peer()
         return msgs
 
@@ -163,10 +186,14 @@ class MavlinkEndpoint:
     def _write(self, msg: Any) -> None:
         if self.transport is None:
             return
+        data = self.codec.encode(msg)
         try:
-            self.transport.write(self.codec.encode(msg))
+            self.transport.write(data)
         except LinkLost as exc:
             self._lost(exc)
+            return
+        if self.recorder is not None:
+            self.recorder(data)
 
     def _service(self) -> None:
         now_us = self.clock.now_us()
@@ -178,6 +205,7 @@ class MavlinkEndpoint:
 
     def _lost(self, exc: Exception) -> None:
         log.warning("link %s lost (%s); reconnecting", self.description, exc)
+        self.transport_losses += 1
         if self.transport is not None:
             self.transport.close()
         self.transport = None
@@ -259,17 +287,13 @@ _IMAGE_TRANSFER = frozenset({"ENV_FRAME_STAMP", "DATA_TRANSMISSION_HANDSHAKE", "
 class AgentLink(_LinkSide):
     """The agent's end (`agent.ports.RobotLink`): typed robot data in, estimates and status out."""
 
-    def __init__(self, endpoint: MavlinkEndpoint, transfer: TransferLimits,
-                 recorder: Callable[[bytes], None] | None = None):
+    def __init__(self, endpoint: MavlinkEndpoint, transfer: TransferLimits):
         super().__init__(endpoint)
         self.frames = FrameReassembler(transfer)
-        self.recorder = recorder  # gets the raw bytes of every accepted message (e.g. a tlog)
 
     def receive(self, timeout_s: float = 0.0) -> list[Inbound]:
         out: list[Inbound] = []
         for msg in self.endpoint.poll(timeout_s):
-            if self.recorder is not None:
-                self.recorder(msg.get_msgbuf())
             kind = msg.get_type()
             if kind in _IMAGE_TRANSFER:
                 frame = self.frames.accept(msg, self.endpoint.clock.now_us())
@@ -344,10 +368,14 @@ Opener = Callable[[], Transport]
 
 
 def _open_endpoint(address: str | Opener, clock: Clock | None, signing_key: str | Path | None,
-                   options: LinkOptions, component_id: int, heartbeat_type: tuple[str, str],
-                   faults: FaultSpec | None, fault_seed: int) -> MavlinkEndpoint:
+                   options: LinkOptions, ids: tuple[int, int], heartbeat_type: tuple[str, str],
+                   faults: FaultSpec | None, fault_seed: int,
+                   recorder: Callable[[bytes], None] | None = None) -> MavlinkEndpoint:
+    """`ids`: (our component id, the peer's); both ends are system `options.system_id`."""
     clock = clock or MonotonicClock()
-    codec = mc.MavlinkCodec(options.system_id, component_id, signing_config(signing_key))
+    component_id, peer_component_id = ids
+    codec = mc.MavlinkCodec(options.system_id, component_id, signing_config(signing_key),
+                            peer_system_id=options.system_id)
     if isinstance(address, str):
         parsed = parse_address(address)
 
@@ -363,7 +391,7 @@ def _open_endpoint(address: str | Opener, clock: Clock | None, signing_key: str 
     d = firmware_proto.dialect()
     mav_type, autopilot = (getattr(d, name) for name in heartbeat_type)
     return MavlinkEndpoint(opener, codec, clock, lambda: mc.encode_heartbeat(codec.mav, mav_type, autopilot),
-                           options)
+                           options, (options.system_id, peer_component_id), recorder)
 
 
 def open_link(address: str | Opener, clock: Clock | None = None, *, signing_key: str | Path | None = None,
@@ -374,18 +402,20 @@ def open_link(address: str | Opener, clock: Clock | None = None, *, signing_key:
     `address` is an address string (see drivers.address) or a function that opens a transport
     (called again on every reconnect). `signing_key` is the path of a key file; `faults`
     wraps the transport in seeded byte-level fault injection; `recorder` gets the raw bytes of
-    every accepted message (a tlog recorder).
+    every message received from the robot and every message sent (a tlog recorder).
     """
     options = options or LinkOptions()
-    endpoint = _open_endpoint(address, clock, signing_key, options, AGENT_COMPONENT_ID,
-                              ("MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_INVALID"), faults, fault_seed)
-    return AgentLink(endpoint, options.transfer, recorder)
+    endpoint = _open_endpoint(address, clock, signing_key, options, (AGENT_COMPONENT_ID, FIRMWARE_COMPONENT_ID),
+                              ("MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_INVALID"), faults, fault_seed,
+                              recorder)
+    return AgentLink(endpoint, options.transfer)
 
 
 def open_firmware_link(address: str | Opener, clock: Clock | None = None, *,
                        signing_key: str | Path | None = None, options: LinkOptions | None = None,
                        faults: FaultSpec | None = None, fault_seed: int = 0) -> FirmwareLink:
     """Open the robot's end of the link (arguments as `open_link`); raises EnvidError."""
-    endpoint = _open_endpoint(address, clock, signing_key, options or LinkOptions(), FIRMWARE_COMPONENT_ID,
+    endpoint = _open_endpoint(address, clock, signing_key, options or LinkOptions(),
+                              (FIRMWARE_COMPONENT_ID, AGENT_COMPONENT_ID),
                               ("MAV_TYPE_GROUND_ROVER", "MAV_AUTOPILOT_GENERIC"), faults, fault_seed)
     return FirmwareLink(endpoint)

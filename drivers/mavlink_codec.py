@@ -14,6 +14,7 @@ candidate costs one byte and the search resumes right after its start byte.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,6 +37,9 @@ HEADER_LEN = 10
 CRC_LEN = 2
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
+#: Sequence numbers are 8 bits: a frame up to half the space behind a sender's newest is late
+#: (reordered or duplicated), one ahead of it is new and what lies between was lost.
+SEQ_WINDOW = 128
 
 STATE_TO_WIRE: dict[EnvState, str] = {
     "undefined": "ENV_ID_STATE_UNDEFINED",
@@ -52,11 +56,18 @@ def _wire_constants() -> tuple[dict[EnvState, int], dict[int, EnvState]]:
 
 @dataclass(frozen=True)
 class SigningConfig:
-    """MAVLink 2 signing. `initial_timestamp` is in 10 µs units since 2015-01-01 (the spec's)."""
+    """MAVLink 2 signing. Timestamps are in 10 µs units since 2015-01-01 (the spec's).
+
+    `clock_stamp` gives the sender's clock in those units (negative before 2015, as on a
+    computer without a real-time clock that booted in 1970). Every signed frame carries
+    max(previous + 1, clock_stamp(), newest valid timestamp received, 0): strictly increasing,
+    never negative, and on time whenever the clock is right.
+    """
 
     key: bytes
     link_id: int = 0
     initial_timestamp: int = 0
+    clock_stamp: Callable[[], int] | None = None
 
     def __post_init__(self) -> None:
         if len(self.key) != 32:
@@ -112,19 +123,25 @@ class MavlinkCodec:
     signature. Frames of ids the dialect does not know are counted and dropped; since their
     checksum cannot be verified, one counts as a frame only when the next frame starts right
     after it (otherwise it is treated as noise and the search continues inside it).
+    With `peer_system_id` set (a link to one system), valid frames from any other system id,
+    and echoes of our own system and component id, are counted as foreign and dropped;
+    without it (a listener) every valid frame is returned.
     """
 
-    def __init__(self, system_id: int, component_id: int, signing: SigningConfig | None = None):
+    def __init__(self, system_id: int, component_id: int, signing: SigningConfig | None = None,
+                 peer_system_id: int | None = None):
         self.dialect = firmware_proto.dialect()
         self.mav = _guarded_mavlink(self.dialect)(None, system_id, component_id)
         self.counters = LinkCounters()
         self._buf = bytearray()
-        self._last_seq: dict[tuple[int, int], int] = {}
+        self._streams: dict[tuple[int, int], SequenceTracker] = {}
         self._signature_refused = False
+        self._peer_system_id = peer_system_id
+        self._signing_clock = None if signing is None else signing.clock_stamp
         if signing is not None:
             self.mav.signing.secret_key = signing.key
             self.mav.signing.link_id = signing.link_id
-            self.mav.signing.timestamp = signing.initial_timestamp
+            self.mav.signing.timestamp = max(0, signing.initial_timestamp)
             self.mav.signing.sign_outgoing = True
             self.mav.signing.allow_unsigned_callback = self._refuse_unsigned
 
@@ -135,6 +152,9 @@ class MavlinkCodec:
 
     def encode(self, msg: Any) -> bytes:
         """Pack one message (signed if signing is on); advances the sequence number."""
+        if self._signing_clock is not None:
+            # pymavlink signs with signing.timestamp and then adds 1 (see SigningConfig)
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, self._signing_clock())
         buf = bytes(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         self.counters.messages_out += 1
@@ -184,9 +204,12 @@ class MavlinkCodec:
             if msg is None:
                 i = end if self._signature_refused else start + 1
                 continue
+            i = end
+            if self._is_foreign(msg):
+                self.counters.foreign_messages += 1
+                continue
             self._count_sequence(msg)
             out.append(msg)
-            i = end
         del buf[:i]
         return out
 
@@ -204,13 +227,53 @@ class MavlinkCodec:
         self.counters.messages_in += 1
         return msg
 
+    def _is_foreign(self, msg: Any) -> bool:
+        if self._peer_system_id is None:
+            return False
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        return source[0] != self._peer_system_id or source == (self.mav.srcSystem, self.mav.srcComponent)
+
     def _count_sequence(self, msg: Any) -> None:
         key = (msg.get_srcSystem(), msg.get_srcComponent())
-        seq = msg.get_seq()
-        last = self._last_seq.get(key)
-        if last is not None:
-            self.counters.seq_gaps += (seq - last - 1) % 256
-        self._last_seq[key] = seq
+        stream = self._streams.get(key)
+        if stream is None:
+            self._streams[key] = SequenceTracker(msg.get_seq())
+        else:
+            stream.count(msg.get_seq(), self.counters)
+
+
+class SequenceTracker:
+    """One sender's 8-bit sequence numbers: losses, duplicates and reorders (into LinkCounters).
+
+    A frame d ahead of the newest (1 ≤ d < SEQ_WINDOW) is new and the d − 1 numbers skipped are
+    missing (seq_gaps); a frame behind it that fills a missing number arrived late (seq_reordered,
+    and its gap is taken back); any other frame at or behind the newest is a duplicate. A number
+    missing for SEQ_WINDOW frames is lost for good. So for an in-order stream seq_gaps is the
+    number of frames dropped, as long as no SEQ_WINDOW or more are dropped in a row (8-bit
+    numbers cannot tell such a run from a short one).
+    """
+
+    __slots__ = ("missing", "newest")
+
+    def __init__(self, first: int):
+        self.newest = first
+        self.missing: set[int] = set()
+
+    def count(self, seq: int, counters: LinkCounters) -> None:
+        ahead = (seq - self.newest) % 256
+        if 0 < ahead < SEQ_WINDOW:
+            if ahead > 1:
+                counters.seq_gaps += ahead - 1
+                self.missing.update((self.newest + k) % 256 for k in range(1, ahead))
+            self.newest = seq
+            if self.missing:
+                self.missing = {s for s in self.missing if (seq - s) % 256 < SEQ_WINDOW}
+        elif seq in self.missing:
+            self.missing.discard(seq)
+            counters.seq_gaps -= 1
+            counters.seq_reordered += 1
+        else:
+            counters.seq_duplicates += 1
 
 
 # ---------------------------------------------------------------- geometry on the wire

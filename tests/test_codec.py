@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import firmware_proto
-from agent.types import EnvEstimate, ExplorationStatus, HeadState, Observation, OdometrySample
+from agent.types import EnvEstimate, ExplorationStatus, HeadState, LinkCounters, Observation, OdometrySample
 from drivers import mavlink_codec as mc
 
 KEY = bytes(range(32))
@@ -149,6 +149,66 @@ def test_sequence_wraps_without_a_gap():
     assert rx.counters.seq_gaps == 0
 
 
+def frames_in_order(codec: mc.MavlinkCodec, n: int) -> list[bytes]:
+    return [codec.encode(mc.encode_odometry(codec.mav, OdometrySample(i, 0.0, 0.0, 0.0))) for i in range(n)]
+
+
+def test_one_reordered_frame_or_one_duplicate_is_not_a_loss():
+    frames = frames_in_order(robot_codec(), 6)
+    swapped, doubled = agent_codec(), agent_codec()
+    assert len(swapped.decode(b"".join(frames[i] for i in (0, 1, 3, 2, 4, 5)))) == 6
+    assert len(doubled.decode(b"".join(frames[i] for i in (0, 1, 2, 2, 3, 4, 5)))) == 7
+    assert (swapped.counters.seq_gaps, swapped.counters.seq_reordered, swapped.counters.seq_duplicates) == (0, 1, 0)
+    assert (doubled.counters.seq_gaps, doubled.counters.seq_reordered, doubled.counters.seq_duplicates) == (0, 0, 1)
+
+
+def test_one_percent_adjacent_swaps_over_ten_thousand_frames_lose_nothing():
+    frames = frames_in_order(robot_codec(), 10_000)
+    rng = np.random.default_rng(12)
+    order = list(range(len(frames)))
+    swaps = 0
+    for i in range(0, len(order) - 1, 2):  # disjoint neighbour pairs, each swapped with p = 2 %
+        if rng.random() < 0.02:
+            order[i], order[i + 1] = order[i + 1], order[i]
+            swaps += 1
+    assert 60 <= swaps <= 140  # about 1 % of the frames arrive out of order
+    rx = agent_codec()
+    assert len(rx.decode(b"".join(frames[i] for i in order))) == len(frames)
+    assert rx.counters.seq_gaps == 0 and rx.counters.seq_reordered == swaps and rx.counters.seq_duplicates == 0
+
+
+@st.composite
+def lossy_shuffled_streams(draw):
+    """(frames as they arrive, numbered as sent 0, 1, 2 …; frames dropped; neighbour swaps).
+    Frame 0 opens the stream and the last one closes it; runs of drops stay below the window;
+    swaps are of disjoint neighbours in arrival order."""
+    n = draw(st.integers(3, 1200))
+    dropped = draw(st.sets(st.integers(1, n - 2), max_size=n // 3))
+    run = 0
+    for i in range(n):
+        run = run + 1 if i in dropped else 0
+        if run >= mc.SEQ_WINDOW - 2:
+            dropped.discard(i)
+            run = 0
+    arrival = [i for i in range(n) if i not in dropped]
+    last_pair = (len(arrival) - 3) // 2  # pair k swaps arrivals 2k + 1 and 2k + 2
+    pairs = draw(st.sets(st.integers(0, last_pair), max_size=len(arrival) // 4)) if last_pair >= 0 else set()
+    for k in pairs:
+        arrival[2 * k + 1], arrival[2 * k + 2] = arrival[2 * k + 2], arrival[2 * k + 1]
+    return arrival, len(dropped), len(pairs)
+
+
+@HYPOTHESIS
+@given(lossy_shuffled_streams(), st.integers(0, 255))
+def test_gaps_count_the_frames_dropped_and_swaps_count_as_reorders(stream, first_seq):
+    arrival, dropped, swaps = stream
+    counters = LinkCounters()
+    tracker = mc.SequenceTracker(first_seq)
+    for i in arrival[1:]:
+        tracker.count((first_seq + i) % 256, counters)
+    assert (counters.seq_gaps, counters.seq_reordered, counters.seq_duplicates) == (dropped, swaps, 0)
+
+
 def test_bad_crc_is_counted_and_the_next_frame_survives():
     tx, rx = robot_codec(), agent_codec()
     good = odometry_bytes(tx, [1, 2])
@@ -200,6 +260,27 @@ def test_replayed_signed_frame_rejected():
     assert len(rx.decode(frame)) == 1
     assert rx.decode(frame) == []
     assert rx.counters.rejected_signature == 1
+
+
+def signing_timestamp(frame: bytes) -> int:
+    """The 48-bit timestamp of a signed MAVLink 2 frame (link id, timestamp, signature at its end)."""
+    return int.from_bytes(frame[-12:-6], "little")
+
+
+@HYPOTHESIS
+@given(st.integers(-2**47, 2**40), st.lists(st.integers(-2**47, 2**40), min_size=1, max_size=30))
+def test_signing_timestamps_increase_and_follow_the_clock_never_below_zero(initial, clock_stamps):
+    """Any clock, even one before 2015 or one that steps back: what is sent is
+    max(previous + 1, clock, 0), and the receiver accepts every frame."""
+    clock = iter(clock_stamps)
+    tx = robot_codec(signing=signed(initial_timestamp=initial, clock_stamp=lambda: next(clock)))
+    rx = agent_codec(signing=signed())
+    previous = max(initial, 0) - 1
+    for reading in clock_stamps:
+        frame = tx.encode(tx.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        assert signing_timestamp(frame) == max(previous + 1, reading, 0)
+        previous = signing_timestamp(frame)
+        assert len(rx.decode(frame)) == 1
 
 
 def test_signing_key_must_be_32_bytes():

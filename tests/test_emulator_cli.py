@@ -58,7 +58,7 @@ def test_short_run_over_a_pty_talks_both_ways():
         assert first.startswith("pty: "), first
         fd = os.open(first.split(":", 1)[1].strip(), os.O_RDWR | os.O_NOCTTY)
         tty.setraw(fd)
-        codec = mc.MavlinkCodec(255, 191)
+        codec = mc.MavlinkCodec(1, 191)  # the agent's ids (PROTOCOL.md): the emulator hears only those
         estimate = EnvEstimate("unknown", None, None, 0.1, 0.2, None, None, float("inf"), 2, 3, "poor")
         d = codec.dialect
         os.write(fd, codec.encode(mc.encode_heartbeat(codec.mav, d.MAV_TYPE_ONBOARD_CONTROLLER,

@@ -53,3 +53,40 @@ def test_heartbeat_goes_out_at_once_and_then_every_second():
         replay.written = b""
         clock.t_us += 100_000
     assert beats == [0, 1_000_000, 2_000_000, 3_000_000]
+
+
+def heartbeat_from(system_id: int, component_id: int) -> bytes:
+    codec = mc.MavlinkCodec(system_id, component_id)
+    return codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))
+
+
+def test_only_the_robots_heartbeat_keeps_it_alive():
+    replay = Replay()
+    link = open_link(lambda: replay, ManualClock())
+    replay.feed(heartbeat_from(255, 190) + heartbeat_from(1, 100))  # a ground station; a camera of the robot
+    link.receive(0.0)
+    health = link.health()
+    assert not health.peer_alive
+    assert health.foreign_messages == 1 and health.ignored_heartbeats == 1
+    replay.feed(heartbeat_from(1, 1))
+    link.receive(0.0)
+    assert link.health().peer_alive
+
+
+def test_another_systems_data_is_dropped_and_counted():
+    stranger = mc.MavlinkCodec(255, 1)
+    replay = Replay(stranger.encode(mc.encode_odometry(stranger.mav, OdometrySample(7, 1.0, 0.0, 0.0))))
+    link = open_link(lambda: replay, ManualClock())
+    assert link.receive(0.0) == []
+    assert link.health().foreign_messages == 1 and link.health().seq_gaps == 0
+
+
+def test_on_loop_the_agent_does_not_hear_itself():
+    clock = ManualClock()
+    link = open_link("loop://", clock)
+    for _ in range(5):
+        link.receive(0.0)  # the first call sends a heartbeat; loop:// hands it back
+        clock.advance_s(1.0)
+    health = link.health()
+    assert health.messages_out >= 5 and health.foreign_messages >= 4
+    assert not health.peer_alive and link.state == "peer-lost"

@@ -3,6 +3,7 @@ and a forger's far-future frame does not silence the genuine robot."""
 
 from __future__ import annotations
 
+import drivers.link as link_module
 from agent.types import OdometrySample
 from drivers import mavlink_codec as mc
 from drivers.link import open_firmware_link, open_link
@@ -45,3 +46,17 @@ def test_far_future_forgery_on_the_wire_does_not_lock_out_the_robot(tmp_path):
     robot.send_odometry(OdometrySample(2, 0.0, 0.0, 0.0))
     assert [m.stamp_us for m in agent.receive(0.05)] == [2]
     assert agent.health().rejected_signature == 1
+
+
+def test_a_clock_before_2015_still_signs(tmp_path, monkeypatch):
+    """A computer without a real-time clock boots in 1970: signing starts from timestamp 0."""
+    monkeypatch.setattr(link_module.time, "time", lambda: 86_400.0)  # 1970-01-02
+    key = key_file(tmp_path, "good.key", bytes(range(32)))
+    cable, clock = LoopCable(), ManualClock()
+    agent = open_link(cable.agent_end, clock, signing_key=key)
+    robot = open_firmware_link(cable.robot_end, clock, signing_key=key)
+    robot.send_odometry(OdometrySample(5, 1.0, 2.0, 0.0))
+    assert [m.stamp_us for m in agent.receive(0.05)] == [5]  # and the agent's first heartbeat went out
+    agent.send_status(6, "hello")
+    assert [r.text for r in robot.receive(0.05)] == ["hello"]
+    assert agent.health().peer_alive and robot.health().peer_alive
