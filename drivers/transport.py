@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import Protocol
 
 import serial
+from serial.urlhandler import protocol_loop
 
 from agent.errors import EnvidError, LinkLost
 from agent.ports import Clock
@@ -70,11 +71,17 @@ class Transport(Protocol):
 
 
 class SerialTransport:
-    """A pyserial port: a device path with baud rate, or a URL (`loop://`, `socket://…`)."""
+    """A pyserial port: a device path with baud rate, or a URL (`loop://`, `socket://…`).
+
+    `loop://` is a queue inside this process, so nobody can drain it while a write waits: a
+    write that does not fit is dropped whole at once (a partial frame would only be noise),
+    and one that fits never waits.
+    """
 
     def __init__(self, port: serial.SerialBase, description: str):
         self.port = port
-        self.port.write_timeout = WRITE_WAIT_S
+        self._loop = port if isinstance(port, protocol_loop.Serial) else None
+        self.port.write_timeout = None if self._loop is not None else WRITE_WAIT_S
         self.description = description
         self.dropped_bytes = 0
         try:
@@ -95,7 +102,8 @@ class SerialTransport:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
 
     def write(self, data: bytes) -> None:
-        if self.stall.stalled():
+        if self.stall.stalled() or (self._loop is not None and
+                                    len(data) > self._loop.buffer_size - self._loop.out_waiting):
             self.dropped_bytes += len(data)
             return
         try:

@@ -44,11 +44,13 @@ def test_pty_with_nobody_reading_stalls_once_then_drops_at_once():
         pty.close()
 
 
-def test_loop_port_overflow_is_dropped_not_raised():
-    port = serial.serial_for_url("loop://", baudrate=921600, timeout=0)
+def test_a_full_loop_port_drops_whole_writes_without_waiting():
+    port = serial.serial_for_url("loop://", baudrate=9600, timeout=0)
     t = SerialTransport(port, "loop://")
-    for _ in range(20):
-        t.write(bytes(1000))  # the loop buffer holds 4096 bytes
-    assert t.stall.count == 1
-    assert t.dropped_bytes >= 15_000
-    assert len(t.read(0.0)) == 4096
+    for _ in range(200):
+        t.write(bytes(1000))  # the loop buffer holds 4096 bytes; nobody reads
+    assert t.stall.count == 0  # no write waited (a wait would be a tick lost every time)
+    assert t.dropped_bytes == 196_000  # whole writes: what is in the queue are whole frames
+    assert len(t.read(0.0)) == 4000
+    t.write(bytes(1000))
+    assert t.dropped_bytes == 196_000 and len(t.read(0.0)) == 1000
