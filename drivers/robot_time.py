@@ -6,14 +6,23 @@ stamp seen; `sleep_until_us(t)` reads the link until a message stamped at or aft
 rate in the ROBOT's time, as fast as the robot (an emulator in simulated time, a recorded log)
 produces data, and sees the same messages per tick it would see live.
 
-When the link stays silent for `silence_s` of wall time, robot time goes on at wall-clock pace
-until data comes again, so the loop still notices and reports the outage and keeps publishing.
+Robot time never runs away from the robot:
+- When the link brings no new time for `silence_s` of wall time (silent, or only old stamps),
+  robot time goes on at wall-clock pace until data comes again, so the loop still notices and
+  reports the outage and keeps publishing.
+- A stamp more than `max_jump_s` away from robot time (either way) does not move it: the
+  message is handed out at once and counted (`stamp_jumps`). Only when the next such stamp
+  lies within `max_jump_s` of it has the robot's clock really jumped (a reboot, a gap in a
+  log): robot time then goes on from where it was, on the new stamps (`rebases`).
+- When the wrapped link's transport hangs up (EOF, hang-up: the robot is gone), robot time has
+  no source any more: `ended` says why, and from then on robot time goes at wall pace.
 The wrapped link should run on the same time: give it `StampClock` (shared with this wrapper)
 so its heartbeats and peer-lost detection count robot seconds too.
 """
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Callable
 
@@ -22,33 +31,49 @@ from agent.types import EnvEstimate, LinkHealth
 
 
 class StampClock:
-    """The current robot time, advanced by RobotTimeLink; a Clock that never blocks."""
+    """The current robot time, moved only by RobotTimeLink (`advance_to_us`).
 
-    def __init__(self) -> None:
+    A wait on it (the wrapped link's, e.g. while its transport is down) lasts as long in wall
+    time and does not move robot time: only the robot's stamps make robot time.
+    """
+
+    def __init__(self, sleep_s: Callable[[float], None] = time.sleep) -> None:
         self.t_us = 0
+        self._sleep_s = sleep_s
 
     def now_us(self) -> int:
         return self.t_us
 
     def sleep_until_us(self, stamp_us: int) -> None:
+        if stamp_us > self.t_us:
+            self._sleep_s((stamp_us - self.t_us) * 1e-6)
+
+    def advance_to_us(self, stamp_us: int) -> None:
         self.t_us = max(self.t_us, stamp_us)
 
 
 class RobotTimeLink:
-    """A RobotLink and Clock in one (see the module docstring)."""
+    """A RobotLink and Clock in one (see the module docstring). Times in seconds are wall time."""
 
     def __init__(self, link: RobotLink, clock: StampClock, wall_s: Callable[[], float],
-                 silence_s: float = 1.0, poll_s: float = 0.05):
+                 silence_s: float = 1.0, poll_s: float = 0.05, max_jump_s: float = 3.0):
         self.link = link
         self.clock = clock
         self.wall_s = wall_s
         self.silence_s = silence_s
         self.poll_s = poll_s
+        self.max_jump_us = int(max_jump_s * 1e6)
         self._started = False
-        self._newest_us: int | None = None
-        self._held: deque[Inbound] = deque()
+        self._newest_us: int | None = None  # robot time of the newest stamp that followed it
+        self._offset_us = 0  # stamp + offset = robot time; changes when the robot's clock jumps
+        self._jumped_stamp_us: int | None = None  # the last stamp that did not follow robot time
+        self._held: deque[tuple[int | None, Inbound]] = deque()  # (robot time or None: at once, message)
         self._silent = False
+        self._losses_at_start = link.health().transport_losses
+        self.ended: str | None = None
         self.silences = 0
+        self.stamp_jumps = 0
+        self.rebases = 0
 
     # -- Clock ------------------------------------------------------------------------------------
     def now_us(self) -> int:
@@ -56,37 +81,61 @@ class RobotTimeLink:
             self._started = True
             if self._wait_for(None, self.silence_s):
                 # Time starts at the OLDEST message: a log may arrive in one piece.
-                self.clock.t_us = min(m.stamp_us for m in self._held if hasattr(m, "stamp_us"))
+                self.clock.advance_to_us(min(t for t, _ in self._held if t is not None))
         return self.clock.now_us()
 
     def sleep_until_us(self, stamp_us: int) -> None:
         now = self.now_us()
-        # Silent link: robot time goes at wall pace (wait as long as the step), else up to silence_s.
-        limit_s = max(0.0, (stamp_us - now) * 1e-6) if self._silent else self.silence_s
-        heard = self._wait_for(stamp_us, limit_s)
-        if heard == self._silent:
-            self._silent = not heard
-            self.silences += int(self._silent)
-        self.clock.sleep_until_us(stamp_us)
+        step_s = max(0.0, (stamp_us - now) * 1e-6)
+        if self.ended is not None:
+            self.clock.sleep_until_us(stamp_us)  # no robot: wall pace
+        else:
+            # Silent link: robot time goes at wall pace (wait as long as the step), else up to silence_s.
+            heard = self._wait_for(stamp_us, step_s if self._silent else self.silence_s)
+            if heard == self._silent:
+                self._silent = not heard
+                self.silences += int(self._silent)
+        self.clock.advance_to_us(stamp_us)
 
     def _wait_for(self, until_us: int | None, limit_s: float) -> bool:
-        """Read until a message stamped at or after `until_us` came (any, when None); False on timeout."""
+        """Read until robot time reached `until_us` (any message, when None); False on timeout."""
         started = self.wall_s()
         while True:
             if self._newest_us is not None and (until_us is None or self._newest_us >= until_us):
                 return True
-            messages = self.link.receive(self.poll_s)
-            self._take(messages)
-            # Silence is a read that brought nothing after the limit; a busy link is never silent.
-            if not messages and self.wall_s() - started >= limit_s:
+            if self.ended is not None:
+                return False
+            before = self._newest_us
+            self._take(self.link.receive(self.poll_s))
+            # Silence is a read that brought no new time after the limit; a link that brings
+            # time forward is never silent (a fast replay), one that brings none always is.
+            if self._newest_us == before and self.wall_s() - started >= limit_s:
                 return self._newest_us is not None and (until_us is None or self._newest_us >= until_us)
 
     def _take(self, messages: list[Inbound]) -> None:
         for message in messages:
-            self._held.append(message)
-            stamp = getattr(message, "stamp_us", None)
-            if stamp is not None and (self._newest_us is None or stamp > self._newest_us):
-                self._newest_us = stamp
+            self._held.append((self._place(message.stamp_us), message))
+        if self.ended is None and self.link.health().transport_losses > self._losses_at_start:
+            self.ended = (f"the link to the robot hung up at robot time {self.clock.now_us() / 1e6:.1f} s; "
+                          "robot time has no source")
+
+    def _place(self, stamp_us: int) -> int | None:
+        """The robot time of a message stamp, or None for a stamp that jumped (hand it out at once)."""
+        t_us = stamp_us + self._offset_us
+        if self._newest_us is None or abs(t_us - self._newest_us) <= self.max_jump_us:
+            self._newest_us = t_us if self._newest_us is None else max(self._newest_us, t_us)
+            self._jumped_stamp_us = None
+            return t_us
+        jumped = self._jumped_stamp_us
+        if jumped is not None and abs(stamp_us - jumped) <= self.max_jump_us:
+            # two stamps agree on a new clock: go on from the current robot time on it
+            self._offset_us = self._newest_us - jumped
+            self._jumped_stamp_us = None
+            self.rebases += 1
+            return self._place(stamp_us)
+        self._jumped_stamp_us = stamp_us
+        self.stamp_jumps += 1
+        return None
 
     @property
     def pending(self) -> int:
@@ -97,12 +146,12 @@ class RobotTimeLink:
     def receive(self, timeout_s: float = 0.0) -> list[Inbound]:
         """Held messages stamped up to now, in arrival order (a later one waits behind an earlier)."""
         now = self.now_us()
-        if self._newest_us is None or self._newest_us <= now:
+        if self.ended is None and (self._newest_us is None or self._newest_us <= now):
             # Read on only when nothing ahead of now is held: a log is never read far ahead.
             self._take(self.link.receive(0.0))
         out = []
-        while self._held and getattr(self._held[0], "stamp_us", now) <= now:
-            out.append(self._held.popleft())
+        while self._held and (self._held[0][0] is None or self._held[0][0] <= now):
+            out.append(self._held.popleft()[1])
         return out
 
     def send_estimate(self, estimate: EnvEstimate, stamp_us: int, n_mapped: int, db_revision: int) -> None:

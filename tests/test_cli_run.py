@@ -1,10 +1,12 @@
 """`envid run` at start-up: a bad config, database, camera or link is one line and exit code 2."""
 
+import json
 import subprocess
 import sys
 
 import pytest
 
+from agent.runtime.settings import load_agent_config
 from tests.conftest import REPO
 
 
@@ -39,3 +41,24 @@ def test_a_silent_link_runs_to_the_end(tmp_path):
     out = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--duration-s", "1.5", "--json")
     assert out.returncode == 0, out.stderr
     assert '"state": "undefined"' in out.stdout and '"ticks": ' in out.stdout
+
+
+def test_robot_time_ends_when_the_emulator_has_gone(tmp_path):
+    """`run --robot-time` on the pty of an emulator that exits: the run ends with a clear line,
+    robot time stops near the emulator's last stamp (no running away), rc 0."""
+    duration_s = 3.0
+    emulator = subprocess.Popen([sys.executable, "-m", "agent", "emulator", "--world", "sdr4x_a", "--link", "pty",
+                                 "--mode", "observations", "--duration-s", str(duration_s)],
+                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = emulator.stdout.readline()
+        assert line.startswith("pty: "), line
+        out = envid("run", "--robot-time", "--link", line[5:].strip(), "--db", str(tmp_path / "envs.db"), "--json")
+    finally:
+        emulator.wait(timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "run ended: the link to the robot hung up" in out.stderr
+    final = json.loads(out.stdout.strip().splitlines()[-1])
+    assert final["robot_time"]["ended"] and final["link"]["transport_losses"] == 1
+    rate_hz = load_agent_config().loop.rate_hz
+    assert final["ticks"] <= 2 * duration_s * rate_hz  # robot time ended with the robot's stream

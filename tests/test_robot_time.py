@@ -1,6 +1,8 @@
 """Robot time: the loop's clock follows the message stamps."""
 
-from agent.types import OdometrySample
+import pytest
+
+from agent.types import LinkHealth, OdometrySample
 from drivers.robot_time import RobotTimeLink, StampClock
 from tests.fake_link import FakeLink
 
@@ -59,3 +61,87 @@ def test_silence_advances_time_so_the_loop_goes_on():
     link.batches.append([odo(1_300_000)])
     clock.sleep_until_us(1_300_000)
     assert not clock._silent and [m.stamp_us for m in clock.receive()] == [5_000, 1_300_000]
+
+
+class EndlessLink(ScriptedLink):
+    """After its script, delivers `forever()` on every read; fails the test after `limit` reads
+    (a wait that never ends would otherwise hang it)."""
+
+    def __init__(self, batches, forever, limit=10_000):
+        super().__init__(batches)
+        self.forever = forever
+        self.reads = 0
+        self.limit = limit
+
+    def receive(self, timeout_s: float = 0.0) -> list:
+        self.reads += 1
+        assert self.reads < self.limit, "robot time kept reading and never went on"
+        return self.batches.pop(0) if self.batches else self.forever()
+
+
+def test_one_far_future_stamp_does_not_move_robot_time():
+    year_us = 365 * 86_400 * 1_000_000
+    link = ScriptedLink([[odo(1_000)], [odo(year_us)], [odo(20_000)], [odo(40_000)]])
+    clock = RobotTimeLink(link, StampClock(), FakeWall(), max_jump_s=3.0)
+    assert clock.now_us() == 1_000
+    clock.sleep_until_us(34_000)
+    assert clock.now_us() == 34_000 and clock.stamp_jumps == 1 and clock.rebases == 0
+    # the outlier is handed out at once (the pipeline judges it), in arrival order
+    assert [m.stamp_us for m in clock.receive()] == [1_000, year_us, 20_000]
+
+
+def test_a_robot_reboot_goes_on_from_the_current_robot_time():
+    link = EndlessLink([[odo(50_000_000)], [odo(50_020_000)], [odo(0)], [odo(20_000)], [odo(40_000)]],
+                       forever=list)
+    clock = RobotTimeLink(link, StampClock(), FakeWall(), max_jump_s=3.0)
+    assert clock.now_us() == 50_000_000
+    clock.sleep_until_us(50_030_000)
+    assert clock.now_us() == 50_030_000
+    assert (clock.stamp_jumps, clock.rebases) == (1, 1)  # 0 jumped; 20 ms confirmed the new clock
+    clock.sleep_until_us(50_050_000)  # the new stamps go on from there: 40 ms is robot time 50.06 s
+    assert [m.stamp_us for m in clock.receive()] == [50_000_000, 50_020_000, 0, 20_000]
+
+
+def test_a_link_that_brings_no_new_time_is_silent_even_when_busy():
+    """A robot that stamps every message with the same old time (a frozen clock) must not hold
+    robot time: after silence_s it goes on at wall pace."""
+    link = EndlessLink([[odo(5_000)]], forever=lambda: [odo(5_000)])
+    clock = RobotTimeLink(link, StampClock(), FakeWall(), silence_s=0.5)
+    assert clock.now_us() == 5_000
+    clock.sleep_until_us(100_000)
+    assert clock.now_us() == 100_000 and clock.silences == 1
+
+
+class HangingUpLink(ScriptedLink):
+    """Its transport hangs up (the robot is gone) after the script; then reads bring nothing."""
+
+    def __init__(self, batches):
+        super().__init__(batches)
+        self.losses = 0
+        self.reads = 0
+
+    def receive(self, timeout_s: float = 0.0) -> list:
+        self.reads += 1
+        if not self.batches:
+            self.losses = 1
+        return super().receive(timeout_s)
+
+    def health(self) -> LinkHealth:
+        return LinkHealth(transport_losses=self.losses)
+
+
+def test_a_hang_up_ends_robot_time_and_it_then_goes_at_wall_pace():
+    link = HangingUpLink([[odo(60_000_000)], [odo(60_020_000)]])
+    waits: list[float] = []
+    stamps = StampClock(sleep_s=waits.append)
+    clock = RobotTimeLink(link, stamps, FakeWall(), silence_s=0.5)
+    assert clock.now_us() == 60_000_000 and clock.ended is None
+    clock.sleep_until_us(60_100_000)  # reads the last message, then the hang-up
+    assert clock.ended is not None and "hung up" in clock.ended
+    reads = link.reads
+    for k in range(1, 11):
+        clock.sleep_until_us(60_100_000 + k * 100_000)
+        clock.receive()
+    assert clock.now_us() == 61_100_000
+    assert waits == pytest.approx([0.1] * 10)  # each step waited for in wall time: no running away
+    assert link.reads == reads  # a hung-up link is not read on

@@ -26,7 +26,7 @@ from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
 from drivers.clock import MonotonicClock
 from drivers.console import ConsolePort
-from drivers.link import open_link
+from drivers.link import LinkOptions, open_link
 from drivers.robot_time import RobotTimeLink, StampClock
 from drivers.systemd import SystemdNotifier
 from drivers.tlog import TlogRecorder
@@ -42,9 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "stream URL or a folder of images")
     p.add_argument("--console", metavar="ADDR", help="serve the line console here (e.g. tcpin:127.0.0.1:5770, pty)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
-    p.add_argument("--record", metavar="LOG.tlog", help="record every received MAVLink message (tlog format)")
+    p.add_argument("--record", metavar="LOG.tlog",
+                   help="record every MAVLink message received and sent (tlog format)")
     p.add_argument("--robot-time", action="store_true",
-                   help="tick on the robot's message time instead of the wall clock (emulator in simulated time)")
+                   help="tick on the robot's message time instead of the wall clock (emulator in simulated "
+                        "time); the run ends when the link hangs up")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds (of the loop's clock)")
     p.add_argument("--live", action="store_true", help="print a status line every second")
     p.set_defaults(run=run)
@@ -76,11 +78,13 @@ def run(args: argparse.Namespace) -> int:
     recorder = TlogRecorder(args.record) if args.record else None
     link: RobotLink
     clock: Clock
+    robot_time: RobotTimeLink | None = None
     if args.robot_time:
-        stamps = StampClock()
-        link = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder),
-                             stamps, time.monotonic)
-        clock = link
+        stamps, options = StampClock(), LinkOptions()
+        robot_time = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder,
+                                             options=options),
+                                   stamps, time.monotonic, max_jump_s=options.peer_timeout_s)
+        link = clock = robot_time
     else:
         clock = MonotonicClock()
         link = open_link(args.link, clock, signing_key=args.signing_key, recorder=recorder)
@@ -99,7 +103,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"console on pty {console.peer_path}", flush=True)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: loop.request_stop())
-    return finish(args, loop, drive(args, loop, clock))
+    ended = None if robot_time is None else (lambda: robot_time.ended is not None)
+    ticks = drive(args, loop, clock, stop=ended)
+    if robot_time is not None and robot_time.ended is not None:
+        print(f"run ended: {robot_time.ended}", file=sys.stderr, flush=True)
+    return finish(args, loop, ticks)
 
 
 class RunObserver:
@@ -130,13 +138,14 @@ class RunObserver:
             self.trace.close()
 
 
-def drive(args: argparse.Namespace, loop: AgentLoop, clock) -> int:
-    """Run the loop with the tracing and live-line hooks the options ask for; returns ticks run."""
+def drive(args: argparse.Namespace, loop: AgentLoop, clock, stop=None) -> int:
+    """Run the loop with the tracing and live-line hooks the options ask for, until the duration,
+    a signal or `stop()`; returns ticks run."""
     observer = RunObserver(loop, clock, args.trace, getattr(args, "live", False))
     until = observer.start_us + int(args.duration_s * 1e6) if args.duration_s else None
     loop.tick_hooks.append(observer)
     try:
-        loop.run(until_us=until)
+        loop.run(until_us=until, stop=stop)
     finally:
         observer.close()
     return loop.stats.ticks
@@ -155,6 +164,9 @@ def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
     status = {**loop.status(), "ticks": ticks, "learned": loop.events.learned,
               "loop": loop.stats.summary(), "pipeline": vars(loop.pipeline.counters),
               "link": vars(loop.link.health())}
+    if isinstance(loop.link, RobotTimeLink):
+        status["robot_time"] = {"silences": loop.link.silences, "stamp_jumps": loop.link.stamp_jumps,
+                                "rebases": loop.link.rebases, "ended": loop.link.ended}
     if args.json:
         print(json.dumps(status, default=str))
     else:
