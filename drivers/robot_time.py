@@ -12,8 +12,9 @@ Robot time never runs away from the robot:
   reports the outage and keeps publishing.
 - A stamp more than `max_jump_s` away from robot time (either way) does not move it: the
   message is handed out at once and counted (`stamp_jumps`). Only when the next such stamp
-  lies within `max_jump_s` of it has the robot's clock really jumped (a reboot, a gap in a
-  log): robot time then goes on from where it was, on the new stamps (`rebases`).
+  lies within `max_jump_s` of it has the robot's clock really jumped: ahead (an outage in
+  simulated time, a gap in a log) robot time follows it; behind (a reboot) it goes on from
+  where it was, on the new stamps (`rebases`).
 - When the wrapped link's transport hangs up (EOF, hang-up: the robot is gone), robot time has
   no source any more: `ended` says why, and from then on robot time goes at wall pace.
 The wrapped link should run on the same time: give it `StampClock` (shared with this wrapper)
@@ -128,10 +129,14 @@ class RobotTimeLink:
             return t_us
         jumped = self._jumped_stamp_us
         if jumped is not None and abs(stamp_us - jumped) <= self.max_jump_us:
-            # two stamps agree on a new clock: go on from the current robot time on it
-            self._offset_us = self._newest_us - jumped
+            # Two stamps agree: the robot's clock did jump. Ahead, time passed while nothing got
+            # through (an outage in simulated time, a gap in a log): follow it. Behind (a reboot):
+            # robot time cannot go back, so it goes on from where it is, on the new stamps.
+            if jumped + self._offset_us < self._newest_us:
+                self._offset_us = self._newest_us - jumped
+                self.rebases += 1
+            self._newest_us = jumped + self._offset_us
             self._jumped_stamp_us = None
-            self.rebases += 1
             return self._place(stamp_us)
         self._jumped_stamp_us = stamp_us
         self.stamp_jumps += 1

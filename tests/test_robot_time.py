@@ -102,6 +102,16 @@ def test_a_robot_reboot_goes_on_from_the_current_robot_time():
     assert [m.stamp_us for m in clock.receive()] == [50_000_000, 50_020_000, 0, 20_000]
 
 
+def test_a_gap_that_two_stamps_confirm_is_followed():
+    """An outage in simulated time: nothing got through for 5 s of the robot's clock."""
+    link = ScriptedLink([[odo(1_000_000)], [odo(6_000_000)], [odo(6_020_000)]])
+    clock = RobotTimeLink(link, StampClock(), FakeWall(), max_jump_s=3.0)
+    assert clock.now_us() == 1_000_000
+    clock.sleep_until_us(6_010_000)
+    assert clock.now_us() == 6_010_000 and (clock.stamp_jumps, clock.rebases) == (1, 0)
+    assert [m.stamp_us for m in clock.receive()] == [1_000_000, 6_000_000]
+
+
 def test_a_link_that_brings_no_new_time_is_silent_even_when_busy():
     """A robot that stamps every message with the same old time (a frozen clock) must not hold
     robot time: after silence_s it goes on at wall pace."""
