@@ -7,6 +7,7 @@ check type and range and record which keys were read, so `done()` can reject unk
 from __future__ import annotations
 
 import builtins
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -25,13 +26,49 @@ _MISSING = object()
 _Text = TypeVar("_Text", bound=str)
 
 
-def load_yaml(path: str | Path) -> Any:
-    """Parse one YAML file; any failure is a ConfigError naming the file."""
+_BaseLoader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _Loader(_BaseLoader):  # type: ignore[valid-type,misc]
+    """PyYAML's safe loader (libyaml's when present), reading floats as YAML 1.2 does.
+
+    YAML 1.1 needs a dot in a float, so `1e-4` would be text; YAML 1.2 (and every other
+    reader) takes it as the number people mean when they write a covariance.
+    """
+
+
+class _Dumper(yaml.SafeDumper):
+    """PyYAML's safe dumper that quotes text such as `1e-4`, which `_Loader` reads as a number."""
+
+
+for _resolving in (_Loader, _Dumper):
+    _resolving.add_implicit_resolver(
+        "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+        list("-+0123456789."))
+
+
+def dump_yaml(data: Any, **options: Any) -> str:
+    """YAML text of plain data that `parse_yaml` reads back as the same data (yaml.safe_dump's options)."""
+    return yaml.dump(data, Dumper=_Dumper, **options)
+
+
+def load_yaml(path: str | Path, max_bytes: int | None = None) -> Any:
+    """Parse one YAML file; any failure is a ConfigError naming the file.
+
+    max_bytes: refuse a longer file before parsing it (at most max_bytes + 1 bytes are read,
+    so neither a huge file nor an endless device is ever held in memory).
+    """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            data = f.read() if max_bytes is None else f.read(max_bytes + 1)
     except OSError as exc:
         raise ConfigError(str(path), "", f"cannot read file ({exc.strerror or exc})") from exc
+    if max_bytes is not None and len(data) > max_bytes:
+        raise ConfigError(str(path), "", f"the file is larger than {max_bytes} bytes, the limit; refused "
+                                         "before parsing (limits are described in configs/README.md)")
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(str(path), "", "expected UTF-8 text") from exc
     return parse_yaml(text, str(path))
@@ -40,7 +77,7 @@ def load_yaml(path: str | Path) -> Any:
 def parse_yaml(text: str, source: str) -> Any:
     """Parse YAML text read from `source`; malformed YAML is a ConfigError naming the source."""
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

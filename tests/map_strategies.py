@@ -1,4 +1,9 @@
-"""Hypothesis strategies for landmark maps with arbitrary (but valid) ids, numbers and metadata."""
+"""Hypothesis strategies for landmark maps with arbitrary (but valid) ids, numbers and metadata.
+
+Numbers stay within the default input limits (agent.models.bounds), which every file and
+database path enforces: positions up to the largest extent, variances from 1e-6 to 1e6 m² with
+correlations |r| <= 0.99 (eigenvalues between 2e-8 and 2e6 m²).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,10 @@ import math
 
 from hypothesis import strategies as st
 
+from agent.models.bounds import DEFAULT_LIMITS
 from agent.models.landmark_map import LandmarkMap
+
+extent_m = DEFAULT_LIMITS.max_extent_m
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 plain_scalars = st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | finite | st.text(max_size=8)
@@ -32,7 +40,7 @@ def landmark_maps(draw, max_landmarks: int = 8, reserved_keys: tuple[str, ...] =
     """A valid map; metadata avoids `reserved_keys` (keys a store owns)."""
     ids = draw(st.lists(st.text(min_size=1, max_size=6), max_size=max_landmarks, unique=True))
     n = len(ids)
-    means = draw(st.lists(st.lists(st.floats(-1e9, 1e9), min_size=2, max_size=2), min_size=n, max_size=n))
+    means = draw(st.lists(st.lists(st.floats(-extent_m, extent_m), min_size=2, max_size=2), min_size=n, max_size=n))
     covs = draw(st.lists(covariances(), min_size=n, max_size=n))
     keys = st.text(max_size=8).filter(lambda k: k not in reserved_keys)
     metadata = draw(st.dictionaries(keys, plain_values, max_size=4))

@@ -19,6 +19,12 @@ written, an existing file is inspected read-only; a file that is not an envid da
 SQLite, another application's SQLite, a newer schema, truncated or damaged) raises
 DatabaseError and is left byte-for-byte untouched. A new database is built in a temporary file
 and linked into place, so a crash while creating leaves either nothing or a complete database.
+A database opened read-only is never written (nor created).
+
+Every map stored and every map read back is checked against the database's `InputLimits`
+(agent.models.bounds): a map outside them is refused by `store`, and one found in the file
+(stored by an older envid or under wider limits) is left out of `maps()`, listed in `refused`,
+and refused by `get`, so that it never reaches an identification; `envid db rm` removes it.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from agent.errors import DatabaseError
+from agent.models.bounds import DEFAULT_LIMITS, InputLimits
 from agent.models.landmark_map import LandmarkMap
 from agent.runtime.map_yaml import fsync_folder
 
@@ -92,19 +99,28 @@ EnvKey = int | str  # an environment id (int) or name (str)
 class EnvDatabase:
     """The environment database at `path` (see the module docstring).
 
-    create=True makes a new database when the file is missing; create=False raises
-    DatabaseError instead. Use as a context manager or call close().
+    create=True makes a new database when the file is missing (`created` then tells);
+    create=False raises DatabaseError instead. read_only=True never writes (nor creates) the
+    file: every change raises DatabaseError. limits: what a stored map must respect.
+    Use as a context manager or call close().
     """
 
-    def __init__(self, path: str | Path, create: bool = True):
+    def __init__(self, path: str | Path, create: bool = True, *, read_only: bool = False,
+                 limits: InputLimits = DEFAULT_LIMITS):
         self.path = Path(path)
+        self.limits = limits
+        self.read_only = read_only
+        #: Maps the last maps() left out for breaking the limits: (env_id, name, what is wrong).
+        self.refused: list[tuple[int, str, str]] = []
+        self.created = False
         if self.path.exists():
             _inspect(self.path)
-        elif create:
+        elif create and not read_only:
             _create(self.path)
+            self.created = True
         else:
             raise DatabaseError(f"{self.path}: no such environment database (import a map to create one)")
-        self._conn: sqlite3.Connection | None = _connect(self.path)
+        self._conn: sqlite3.Connection | None = _connect(self.path, "ro" if read_only else None)
 
     # ---- reading -------------------------------------------------------------------------
 
@@ -114,13 +130,27 @@ class EnvDatabase:
         return int(self._query("SELECT revision FROM db_state")[0][0])
 
     def get(self, key: EnvKey) -> LandmarkMap:
-        """The stored map; metadata holds env_id, created, source and robot besides its own."""
+        """The stored map; metadata holds env_id, created, source and robot besides its own.
+
+        A stored map outside the limits raises DatabaseError saying why."""
         env_id = self._env_id(key)
-        return _maps_from_rows(self._query(_MAPS_SQL.format(where="WHERE e.id = ?"), (env_id,)))[0][1]
+        maps, refused = self._read_maps("WHERE e.id = ?", (env_id,))
+        if refused:
+            _, name, problem = refused[0]
+            raise DatabaseError(f"{self.path}: environment {env_id} {name!r} is outside the limits "
+                                f"({problem}); remove it with `envid db rm {env_id}`")
+        return maps[0][1]
 
     def maps(self) -> list[tuple[int, LandmarkMap]]:
-        """Every stored map with its env_id, in id order (one query)."""
-        return _maps_from_rows(self._query(_MAPS_SQL.format(where="")))
+        """Every stored map within the limits with its env_id, in id order (one query); the
+        others are left out and listed in `refused`."""
+        maps, self.refused = self._read_maps("", ())
+        return maps
+
+    def _read_maps(self, where: str, params: tuple) -> tuple[list[tuple[int, LandmarkMap]],
+                                                             list[tuple[int, str, str]]]:
+        rows = self._query(_MAPS_SQL.format(where=where), (self.limits.max_landmarks_per_map, *params))
+        return _maps_from_rows(rows, self.limits, self.path)
 
     def records(self) -> list[EnvRecord]:
         """A small record per environment, in id order."""
@@ -143,12 +173,12 @@ class EnvDatabase:
         the map's metadata (created to the current UTC time). A name in use raises DatabaseError.
         """
         with self._write() as conn:
-            return _insert(conn, landmark_map, name, source, robot)
+            return _insert(conn, self._within_limits(landmark_map), name, source, robot)
 
     def store_many(self, maps: Iterable[LandmarkMap]) -> list[int]:
         """Store several maps (named by their names) in ONE transaction: all or none."""
         with self._write() as conn:
-            return [_insert(conn, m, None, None, None) for m in maps]
+            return [_insert(conn, self._within_limits(m), None, None, None) for m in maps]
 
     def rename(self, key: EnvKey, new_name: str) -> None:
         _check_name(new_name)
@@ -170,7 +200,7 @@ class EnvDatabase:
             env_id = self._env_id(key, conn)
             conn.execute("UPDATE environments SET revision = ? WHERE id = ?", (_bump(conn), env_id))
             conn.execute("DELETE FROM landmarks WHERE env_id = ?", (env_id,))
-            _insert_landmarks(conn, env_id, landmark_map)
+            _insert_landmarks(conn, env_id, self._within_limits(landmark_map))
 
     # ---- lifetime ------------------------------------------------------------------------
 
@@ -198,9 +228,17 @@ class EnvDatabase:
         except sqlite3.Error as exc:
             raise DatabaseError(f"{self.path}: cannot read the database ({exc})") from exc
 
+    def _within_limits(self, landmark_map: LandmarkMap) -> LandmarkMap:
+        problem = self.limits.map_problem(landmark_map.ids, landmark_map.means_m, landmark_map.covs_m2)
+        if problem:
+            raise DatabaseError(f"map {landmark_map.name!r}: {problem}; nothing was stored")
+        return landmark_map
+
     @contextlib.contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
         """One write transaction: BEGIN IMMEDIATE takes the write lock before anything is read."""
+        if self.read_only:
+            raise DatabaseError(f"{self.path}: opened read-only; nothing was stored")
         conn = self._connection()
         try:
             conn.execute("BEGIN IMMEDIATE")
@@ -231,34 +269,53 @@ class EnvDatabase:
         return int(row[0])
 
 
-# One query for every map: environments joined with their landmarks in (id, seq) order.
+# One query for every map: environments joined with their landmarks in (id, seq) order, with each
+# environment's landmark count; the landmarks of one with more than the limit (the first
+# parameter) are not read at all: it comes as one row whose landmark columns are NULL. (A count
+# by the primary key's index; a join with a grouped count would be planned as a scan per row.)
+_COUNT_SQL = "(SELECT COUNT(*) FROM landmarks c WHERE c.env_id = e.id)"
 _MAPS_SQL = (
-    "SELECT e.id, e.name, e.created, e.source, e.robot, e.metadata, l.landmark_id, "
-    "l.mean_x_m, l.mean_y_m, l.cov_xx_m2, l.cov_xy_m2, l.cov_yy_m2 "
-    "FROM environments e LEFT JOIN landmarks l ON l.env_id = e.id {where} ORDER BY e.id, l.seq"
+    "SELECT e.id, e.name, e.created, e.source, e.robot, e.metadata, " + _COUNT_SQL + ", l.landmark_id, "
+    "l.mean_x_m, l.mean_y_m, l.cov_xx_m2, l.cov_xy_m2, l.cov_yy_m2 FROM environments e "
+    "LEFT JOIN landmarks l ON l.env_id = e.id AND " + _COUNT_SQL + " <= ? {where} ORDER BY e.id, l.seq"
 )
 
 
-def _maps_from_rows(rows: list[tuple]) -> list[tuple[int, LandmarkMap]]:
-    """Group joined rows (id order) into maps; numbers are reshaped in one numpy pass."""
+def _maps_from_rows(rows: list[tuple], limits: InputLimits, path: Path
+                    ) -> tuple[list[tuple[int, LandmarkMap]], list[tuple[int, str, str]]]:
+    """Group joined rows (id order) into maps, numbers reshaped and checked against `limits` in
+    one numpy pass; returns the maps within the limits and (env_id, name, problem) of the others."""
     if not rows:
-        return []
+        return [], []
     env_ids = np.fromiter((r[0] for r in rows), np.int64, len(rows))
-    numbers = np.array([r[7:12] if r[6] is not None else (0.0,) * 5 for r in rows], dtype=np.float64)
+    try:
+        numbers = np.array([r[8:13] if r[7] is not None else (1.0, 1.0, 0.0, 0.0, 1.0) for r in rows],
+                           dtype=np.float64)
+    except (TypeError, ValueError) as exc:  # only a file edited by hand holds text among the numbers
+        raise DatabaseError(f"{path}: damaged envid database (a landmark holds {exc}); {_RESTORE}") from exc
     means = numbers[:, 0:2]
     covs = numbers[:, [2, 3, 3, 4]].reshape(-1, 2, 2)
+    # Within the limits also means a valid covariance: symmetric as stored, variances >= a floor > 0.
+    flawed = limits.landmark_flaws(means, covs) != 0
     starts = np.flatnonzero(np.r_[True, env_ids[1:] != env_ids[:-1]])
     ends = np.r_[starts[1:], len(rows)]
-    out = []
+    out, refused = [], []
     for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
-        env_id, name, created, source, robot, metadata = rows[start][:6]
-        if rows[start][6] is None:  # LEFT JOIN of an environment without landmarks
+        env_id, name, created, source, robot, metadata, n_landmarks = rows[start][:7]
+        if rows[start][7] is None:  # LEFT JOIN of an environment without landmarks (or too many)
             end = start
-        ids = tuple(r[6] for r in rows[start:end])
+        if n_landmarks > limits.max_landmarks_per_map:
+            refused.append((env_id, name, f"{n_landmarks} landmarks, more than "
+                                          f"limits.max_landmarks_per_map ({limits.max_landmarks_per_map})"))
+            continue
+        ids = tuple(r[7] for r in rows[start:end])
+        if flawed[start:end].any():
+            refused.append((env_id, name, str(limits.map_problem(ids, means[start:end], covs[start:end]))))
+            continue
         meta = {**json.loads(metadata), "env_id": env_id, "created": created, "source": source,
                 "robot": robot}
         out.append((env_id, LandmarkMap(ids, means[start:end], covs[start:end], name, meta)))
-    return out
+    return out, refused
 
 
 def _insert(conn: sqlite3.Connection, landmark_map: LandmarkMap, name: str | None,

@@ -12,7 +12,9 @@ parser folds some raw line-break characters (U+0085) inside quoted text. Metadat
 plain data (text, numbers, true/false, null, lists and mappings of those) so that they survive
 YAML and the database's JSON alike.
 Reading rejects anything else with a ConfigError naming the file, the key (such as
-`landmarks[2].cov_m2`) and what was expected; writing replaces the file atomically.
+`landmarks[2].cov_m2`) and what was expected, and so it does a file, a landmark count, a
+position or a covariance outside the `InputLimits` (agent.models.bounds) it is given; writing
+replaces the file atomically.
 """
 
 from __future__ import annotations
@@ -27,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from agent.config_files import Section, load_yaml, parse_yaml
+from agent.config_files import Section, dump_yaml, load_yaml, parse_yaml
 from agent.errors import ConfigError, MapError
+from agent.models.bounds import DEFAULT_LIMITS, InputLimits
 from agent.models.landmark_map import LandmarkMap
 
 FORMAT_VERSION = 1
@@ -59,7 +61,7 @@ def map_to_yaml_text(landmark_map: LandmarkMap) -> str:
     data = map_to_data(landmark_map)
     header = {k: data[k] for k in ("envid_map", "name")}
     lines = [
-        yaml.safe_dump(header, sort_keys=False, width=math.inf).rstrip("\n"),
+        dump_yaml(header, sort_keys=False, width=math.inf).rstrip("\n"),
         "metadata: " + _flow(data["metadata"]),
         "landmarks:" + ("" if data["landmarks"] else " []"),
     ]
@@ -67,9 +69,9 @@ def map_to_yaml_text(landmark_map: LandmarkMap) -> str:
     return "\n".join(lines) + "\n"
 
 
-def map_from_yaml_text(text: str, source: str = "<text>") -> LandmarkMap:
+def map_from_yaml_text(text: str, source: str = "<text>", limits: InputLimits = DEFAULT_LIMITS) -> LandmarkMap:
     """Parse YAML text (read from `source`, used in error messages) into a LandmarkMap."""
-    return map_from_data(parse_yaml(text, source), source)
+    return map_from_data(parse_yaml(text, source), source, limits)
 
 
 def save_map_yaml(landmark_map: LandmarkMap, path: str | Path) -> None:
@@ -95,13 +97,15 @@ def save_map_yaml(landmark_map: LandmarkMap, path: str | Path) -> None:
     fsync_folder(folder)
 
 
-def load_map_yaml(path: str | Path) -> LandmarkMap:
-    """Read and validate one map file; any fault is a ConfigError naming the file and key."""
-    return map_from_data(load_yaml(path), str(path))
+def load_map_yaml(path: str | Path, limits: InputLimits = DEFAULT_LIMITS) -> LandmarkMap:
+    """Read and validate one map file; any fault is a ConfigError naming the file and key.
+
+    A file longer than `limits.max_map_file_bytes` is refused before it is parsed."""
+    return map_from_data(load_yaml(path, max_bytes=limits.max_map_file_bytes), str(path), limits)
 
 
-def map_from_data(data: Any, source: str) -> LandmarkMap:
-    """Validate parsed YAML data (see the module docstring) and build the map."""
+def map_from_data(data: Any, source: str, limits: InputLimits = DEFAULT_LIMITS) -> LandmarkMap:
+    """Validate parsed YAML data (see the module docstring) against `limits` and build the map."""
     top = Section(data, source)
     version = top.int("envid_map")
     if version != FORMAT_VERSION:
@@ -116,7 +120,11 @@ def map_from_data(data: Any, source: str) -> LandmarkMap:
     means: list[list[float]] = []
     covs: list[list[list[float]]] = []
     first_index: dict[str, int] = {}
-    for i, item in enumerate(top.sections("landmarks")):
+    items = top.sections("landmarks")
+    if len(items) > limits.max_landmarks_per_map:
+        raise top.error("landmarks", f"expected at most {limits.max_landmarks_per_map} landmarks "
+                                     f"(limits.max_landmarks_per_map), got {len(items)}")
+    for i, item in enumerate(items):
         lid = item.str("id")
         if not lid:
             raise item.error("id", "expected a non-empty id")
@@ -134,8 +142,12 @@ def map_from_data(data: Any, source: str) -> LandmarkMap:
         means.append(mean)
         covs.append(cov)
     top.done()
-    return LandmarkMap(tuple(ids), np.array(means, float).reshape(-1, 2),
-                       np.array(covs, float).reshape(-1, 2, 2), name, metadata)
+    means_m, covs_m2 = np.array(means, float).reshape(-1, 2), np.array(covs, float).reshape(-1, 2, 2)
+    problem = limits.first_problem(means_m, covs_m2)
+    if problem is not None:
+        i, field, text = problem
+        raise ConfigError(source, f"landmarks[{i}].{field}", text)
+    return LandmarkMap(tuple(ids), means_m, covs_m2, name, metadata)
 
 
 def _numbers(item: Section, name: str, shape: tuple[int, ...], form: str) -> Any:
@@ -183,7 +195,7 @@ def _plain(value: Any, key: str) -> Any:
 
 def _flow(data: Any) -> str:
     """One-line YAML flow form of plain data."""
-    return yaml.safe_dump(data, default_flow_style=True, sort_keys=False, width=math.inf).rstrip("\n")
+    return dump_yaml(data, default_flow_style=True, sort_keys=False, width=math.inf).rstrip("\n")
 
 
 def fsync_folder(folder: Path) -> None:
