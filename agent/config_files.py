@@ -49,7 +49,8 @@ for _resolving in (_Loader, _Dumper):
 
 def dump_yaml(data: Any, **options: Any) -> str:
     """YAML text of plain data that `parse_yaml` reads back as the same data (yaml.safe_dump's options)."""
-    return yaml.dump(data, Dumper=_Dumper, **options)
+    text: str = yaml.dump(data, Dumper=_Dumper, **options)
+    return text
 
 
 def load_yaml(path: str | Path, max_bytes: int | None = None) -> Any:

@@ -23,5 +23,12 @@ loop:
   hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
   measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
   robot: aibo                # robot profile (configs/robots/NAME.yaml)
+  learn_retry_s: 30.0        # after a failed store of a learned map, wait this long before trying again
 console:
   token: null                # when set, `auth TOKEN` must precede state-changing console commands
+limits:                      # bounds of every map read from outside (files, database); see configs/README.md
+  max_extent_m: 10000.0      # largest |x|, |y| of a landmark position, metres
+  min_variance_m2: 1.0e-12   # smallest variance of a position covariance along any direction
+  max_variance_m2: 1.0e+8    # largest variance along any direction (sigma = max_extent_m)
+  max_map_file_bytes: 8388608  # a longer map file is refused before parsing (8 MiB)
+  max_landmarks_per_map: 10000 # most landmarks in one map file or stored map

@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 
+from agent.models.bounds import InputLimits
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase, EnvKey
+from agent.runtime.json_text import json_text
 from agent.runtime.map_yaml import load_map_yaml, map_to_data, save_map_yaml
+from agent.runtime.settings import load_agent_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     verbs = p.add_subparsers(dest="db_command", metavar="VERB", required=True)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--db", required=True, metavar="DB", help="the environment database file (SQLite)")
+    common.add_argument("--config", metavar="C",
+                        help="agent config whose `limits` section bounds the maps (default configs/agent.yaml)")
 
     def verb(name: str, run, help: str) -> argparse.ArgumentParser:
         v = verbs.add_parser(name, parents=[common], help=help, description=help)
@@ -51,10 +55,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_list(args: argparse.Namespace) -> int:
-    with EnvDatabase(args.db, create=False) as db:
+    with EnvDatabase(args.db, create=False, read_only=True) as db:
         records = db.records()
     if args.json:
-        print(json.dumps([dataclasses.asdict(r) for r in records]))
+        print(json_text([dataclasses.asdict(r) for r in records]))
         return 0
     rows = [("ID", "NAME", "LANDMARKS", "SOURCE", "ROBOT", "CREATED")]
     rows += [(str(r.env_id), r.name, str(r.n_landmarks), r.source, r.robot, r.created) for r in records]
@@ -65,11 +69,11 @@ def run_list(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    with EnvDatabase(args.db, create=False) as db:
+    with EnvDatabase(args.db, create=False, read_only=True, limits=_limits(args)) as db:
         landmark_map = db.get(_key(args.env))
     data = map_to_data(landmark_map)
     if args.json:
-        print(json.dumps(data))
+        print(json_text(data))
         return 0
     meta = landmark_map.metadata
     print(f"environment {meta['env_id']} {landmark_map.name!r}: {len(landmark_map)} landmarks, "
@@ -82,8 +86,9 @@ def run_show(args: argparse.Namespace) -> int:
 
 
 def run_import(args: argparse.Namespace) -> int:
-    landmark_map = load_map_yaml(args.map)  # validated completely before the database is touched
-    with EnvDatabase(args.db) as db:
+    limits = _limits(args)
+    landmark_map = load_map_yaml(args.map, limits)  # validated completely before the database is touched
+    with EnvDatabase(args.db, limits=limits) as db:
         env_id = db.store(landmark_map, name=args.name)
         _report_stored(db, env_id)
     return 0
@@ -92,14 +97,14 @@ def run_import(args: argparse.Namespace) -> int:
 def run_import_world(args: argparse.Namespace) -> int:
     world = load_world(args.world)
     landmark_map = world.as_map(args.sigma_m, args.name)
-    with EnvDatabase(args.db) as db:
+    with EnvDatabase(args.db, limits=_limits(args)) as db:
         env_id = db.store(landmark_map, source="world", robot=world.robot)
         _report_stored(db, env_id)
     return 0
 
 
 def run_export(args: argparse.Namespace) -> int:
-    with EnvDatabase(args.db, create=False) as db:
+    with EnvDatabase(args.db, create=False, read_only=True, limits=_limits(args)) as db:
         landmark_map = db.get(_key(args.env))
     save_map_yaml(landmark_map, args.out)
     print(f"wrote environment {landmark_map.metadata['env_id']} {landmark_map.name!r} to {args.out}")
@@ -123,6 +128,10 @@ def run_rename(args: argparse.Namespace) -> int:
 def _report_stored(db: EnvDatabase, env_id: int) -> None:
     landmark_map = db.get(env_id)
     print(f"stored environment {env_id} {landmark_map.name!r} ({len(landmark_map)} landmarks)")
+
+
+def _limits(args: argparse.Namespace) -> InputLimits:
+    return load_agent_config(args.config).limits
 
 
 def _key(text: str) -> EnvKey:

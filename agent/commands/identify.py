@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 
 from agent.method.identify import METHODS, MapIndex, estimate_as_dict, identify
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.json_text import json_text
 from agent.runtime.map_yaml import load_map_yaml
-from agent.runtime.settings import load_identify_params
+from agent.runtime.settings import load_agent_config, load_identify_params
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,12 +29,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     params = load_identify_params(args.config, method=args.method, min_landmarks=args.min_landmarks,
                                   max_score=args.max_score, min_ratio=args.min_ratio)
-    current = load_map_yaml(args.map)
-    with EnvDatabase(args.db, create=False) as db:
+    limits = load_agent_config(args.config).limits
+    current = load_map_yaml(args.map, limits)
+    with EnvDatabase(args.db, create=False, read_only=True, limits=limits) as db:
         index = MapIndex.from_maps(db.maps())
+    for env_id, name, problem in db.refused:
+        print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
     estimate = identify(current, index, params)
     if args.json:
-        print(json.dumps({"map": args.map, "method": params.method, **estimate_as_dict(estimate)}))
+        print(json_text({"map": args.map, "method": params.method, **estimate_as_dict(estimate)}))
         return 0
     answer = estimate.env_name if estimate.state == "identified" else "-"
     print(f"{estimate.state}: {answer}  confidence {estimate.confidence:.3f}  ({estimate.reason}, "

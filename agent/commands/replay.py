@@ -1,7 +1,9 @@
 """`envid replay LOG.tlog`: play a recorded MAVLink telemetry log through the agent, as fast as possible.
 
 The log's messages go through the same link codec and the same pipeline as live data, on the
-robot's message time, so a replay reaches the decision the live run reached.
+robot's message time, so a replay reaches the decision the live run reached. A replay only
+reads the database (which must exist) unless `--learn` is given: then a new place is stored
+in it as in a live run, and a missing database is created.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__)
     p.add_argument("log", metavar="LOG.tlog")
     add_agent_options(p)
+    p.add_argument("--learn", action="store_true",
+                   help="store a new place in the database when exploration ends, creating the database "
+                        "if missing (default: only read it)")
     p.set_defaults(run=run)
 
 
@@ -28,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     transport = TlogTransport(args.log)
     stamps = StampClock()
     link = RobotTimeLink(open_link(lambda: transport, stamps), stamps, time.monotonic, silence_s=0.0)
-    loop = build_loop(args, link, link)
+    loop = build_loop(args, link, link, learn=args.learn)
     started = time.monotonic()
     progress = Progress(transport, link)
     loop.tick_hooks.append(progress)

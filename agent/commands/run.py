@@ -2,13 +2,13 @@
 
 Builds the drivers (link, camera, console, systemd notification), hands them to the fixed-rate
 loop and runs until interrupted (SIGINT/SIGTERM stop it cleanly; stored maps are never at risk:
-every store is one database transaction).
+every store is one database transaction). Every port is opened before the database, so a run
+that cannot start leaves no new database behind; a database it creates is announced on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
@@ -21,6 +21,7 @@ from agent.models.robot_profile import load_robot_profile
 from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
@@ -61,14 +62,21 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
 
 
-def build_loop(args: argparse.Namespace, link, clock, frames=None) -> AgentLoop:
+def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: bool = True) -> AgentLoop:
+    """The loop on the database `args.db`: created if missing and learned into when `learn`,
+    else opened read-only (it must exist) and never written."""
     config = load_agent_config(args.config)
     profile = load_robot_profile(args.robot or config.loop.robot)
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
-    db = EnvDatabase(args.db)
+    db = EnvDatabase(args.db, create=learn, read_only=not learn, limits=config.limits)
+    if db.created:
+        print(f"envid: created a new environment database {args.db}", file=sys.stderr, flush=True)
+    for env_id, name, problem in db.refused:
+        print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
     loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
                      stopwatch=time.perf_counter, notify=SystemdNotifier())
     loop.pending_name = args.learn_name
+    loop.auto_learn = learn
     return loop
 
 
@@ -91,15 +99,22 @@ def run(args: argparse.Namespace) -> int:
         from drivers.camera_sources import open_camera  # OpenCV capture only when asked for
 
         frames = open_camera(args.camera)
+    # The console's port is bound first (it may be taken); its commands need the loop, built after.
+    console = ConsolePort(args.console, _not_started) if args.console else None
     loop = build_loop(args, link, clock, frames)
-    if args.console:
-        console = ConsolePort(args.console, ConsoleCommands(loop).handle)
+    if console:
+        console.handler = ConsoleCommands(loop).handle
         loop.tick_hooks.append(console.poll)
         if console.peer_path:
             print(f"console on pty {console.peer_path}", flush=True)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: loop.request_stop())
     return finish(args, loop, drive(args, loop, clock))
+
+
+def _not_started(line: str, session) -> list[str]:
+    """The console's handler until the loop exists (never called: the loop polls the port)."""
+    return ["ERR the agent is starting"]
 
 
 class RunObserver:
@@ -120,7 +135,7 @@ class RunObserver:
         count = self.loop.pipeline.counters.identifications
         if self.trace is not None and count != self._identifications:
             self._identifications = count
-            self.trace.write(json.dumps({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
+            self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
         if self.live and now - self._last_line_us >= 1_000_000:
             self._last_line_us = now
             print(live_line(t_s, self.loop), flush=True)
@@ -156,7 +171,7 @@ def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
               "loop": loop.stats.summary(), "pipeline": vars(loop.pipeline.counters),
               "link": vars(loop.link.health())}
     if args.json:
-        print(json.dumps(status, default=str))
+        print(json_text(status, default=str))
     else:
         e = loop.estimate
         print(f"final: {e.state} {e.env_name or '-'} confidence {e.confidence:.3f}; "

@@ -140,7 +140,8 @@ def _stats(loop: AgentLoop, args: list[str]) -> list[str]:
     counters = vars(loop.pipeline.counters)
     events = {"link_outages": loop.events.link_outages, "link_restored": loop.events.link_restored,
               "learned": len(loop.events.learned), "published": loop.events.published,
-              "database_errors": loop.events.database_errors}
+              "database_errors": loop.events.database_errors,
+              "last_database_error": loop.events.last_database_error}
     return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
                         "events": events, "map": vars(loop.pipeline.mapper.health())}, default=str)]
 

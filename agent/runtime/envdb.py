@@ -120,7 +120,8 @@ class EnvDatabase:
             self.created = True
         else:
             raise DatabaseError(f"{self.path}: no such environment database (import a map to create one)")
-        self._conn: sqlite3.Connection | None = _connect(self.path, "ro" if read_only else None)
+        self._conn: sqlite3.Connection | None = _connect(self.path, _read_only_mode(self.path) if read_only
+                                                         else None)
 
     # ---- reading -------------------------------------------------------------------------
 
@@ -424,12 +425,18 @@ def _inspect(path: Path) -> None:
     _check_sqlite_header(path, header, size)
     wal = Path(f"{path}-wal")
     _check_length(path, header, size, wal)
-    # Without a WAL there is nothing to recover, so open it immutable: no side files appear.
-    conn = _connect(path, "ro" if wal.exists() else "ro&immutable=1")
+    conn = _connect(path, _read_only_mode(path))
     try:
         _check_contents(path, conn)
     finally:
         conn.close()
+
+
+def _read_only_mode(path: Path) -> str:
+    """How to open `path` read-only: while a WAL exists (a writer has it open, or crashed) through
+    it, sharing the writer's locks; without one there is nothing to recover or lock against, so
+    immutable, which creates no side files (and works in a folder that cannot be written)."""
+    return "ro" if Path(f"{path}-wal").exists() else "ro&immutable=1"
 
 
 def _read_header(path: Path) -> tuple[bytes, int]:

@@ -9,6 +9,7 @@ hand in the emulator or fakes. Time comes from the injected clock; a separate `s
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -33,6 +34,8 @@ from agent.types import EnvEstimate
 Severity = Literal["WARNING", "NOTICE", "INFO"]
 
 _DURATION_WINDOW = 8192
+
+log = logging.getLogger("envid.loop")
 
 
 @dataclass
@@ -70,6 +73,7 @@ class LoopEvents:
     link_restored: int = 0
     learned: list[tuple[int, str]] = field(default_factory=list)
     database_errors: int = 0
+    last_database_error: str = ""
     published: int = 0
 
 
@@ -96,6 +100,7 @@ class AgentLoop:
         self.pending_name: str | None = None
         self.auto_learn = True  # store a new place when exploration ends (paper §3)
         self._learned_this_map = False
+        self._learn_retry_us = 0  # after a failed store, auto-learn waits until then
         self._next_publish_us = 0
         self._peer_alive: bool | None = None
         self._stop = False
@@ -131,9 +136,12 @@ class AgentLoop:
                 messages.append(frame)
         result = self.pipeline.step(messages, now)
         if (self.auto_learn and result.exploration_finished and not self._learned_this_map
-                and self._is_new_place(result.estimate)):
-            self.learn(self.pending_name)
-            result = self.pipeline.step([], now)
+                and now >= self._learn_retry_us and self._is_new_place(result.estimate)):
+            try:
+                self.learn(self.pending_name)
+                result = self.pipeline.step([], now)
+            except EnvidError:  # reported by learn(); the map stays and is offered again later
+                self._learn_retry_us = now + int(self.config.loop.learn_retry_s * 1e6)
         if result.decision_changed:
             self._announce(result.estimate)
         if result.decision_changed or now >= self._next_publish_us:
@@ -209,6 +217,8 @@ class AgentLoop:
             env_id = self.db.store(current, name=name, source="learned", robot=self.profile.name)
         except DatabaseError as exc:
             self.events.database_errors += 1
+            self.events.last_database_error = str(exc)
+            log.warning("could not store the map: %s", exc)
             self._status("WARNING", f"could not store the map: {exc}")
             raise
         stored_name = self.db.get(env_id).name

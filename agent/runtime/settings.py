@@ -1,4 +1,4 @@
-"""The agent's settings (configs/agent.yaml): the identify, mapping, loop and console sections.
+"""The agent's settings (configs/agent.yaml): the identify, mapping, loop, console and limits sections.
 
 The raw YAML data is kept beside the parsed sections so that `get KEY` and `set KEY VALUE` on
 the console address keys by their dotted path (`identify.max_score`) and every change is
@@ -12,12 +12,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from agent.config_files import CONFIG_DIR, Section, load_yaml
+from agent.config_files import CONFIG_DIR, Section, load_yaml, parse_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS, IdentifyParams
 from agent.method.stochastic_map import MappingParams
+from agent.models.bounds import InputLimits, limits_from
 
 
 def identify_params_from(s: Section) -> IdentifyParams:
@@ -87,6 +86,8 @@ class LoopParams:
     odometry so that late measurements (frames in transit) can still be placed at their own
     time. measurement_wait_ms: how long a measurement waits for odometry to cover its stamp
     before it is applied at the filter's time. robot: the robot profile to use.
+    learn_retry_s: after a failed store of a learned map (a full disk, a read-only database), how
+    long the loop waits before it tries again.
     """
 
     rate_hz: float = 30.0
@@ -95,6 +96,7 @@ class LoopParams:
     hold_ms: float = 150.0
     measurement_wait_ms: float = 500.0
     robot: str = "aibo"
+    learn_retry_s: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,7 @@ class AgentConfig:
     mapping: MappingParams
     loop: LoopParams
     console: ConsoleParams
+    limits: InputLimits
     data: dict
     source: str
 
@@ -123,6 +126,7 @@ def _loop(s: Section) -> LoopParams:
         hold_ms=s.float("hold_ms", d.hold_ms, min=0.0, max=5000.0),
         measurement_wait_ms=s.float("measurement_wait_ms", d.measurement_wait_ms, min=0.0, max=60000.0),
         robot=s.str("robot", d.robot),
+        learn_retry_s=s.float("learn_retry_s", d.learn_retry_s, positive=True),
     )
     s.done()
     return p
@@ -144,6 +148,7 @@ def config_from_data(data: Any, source: str) -> AgentConfig:
         mapping=mapping_params_from(top.section("mapping", {})),
         loop=_loop(top.section("loop", {})),
         console=_console(top.section("console", {})),
+        limits=limits_from(top.section("limits", {})),
         data=copy.deepcopy(dict(top.data)),
         source=source,
     )
@@ -177,8 +182,8 @@ def with_setting(config: AgentConfig, key: str, value_text: str) -> AgentConfig:
     section, name = _split(key, config.source)
     get_setting(config, key)
     try:
-        value = yaml.safe_load(value_text)
-    except yaml.YAMLError as exc:
+        value = parse_yaml(value_text, config.source)
+    except ConfigError as exc:
         raise ConfigError(config.source, key, f"value {value_text!r} is not valid YAML") from exc
     data = copy.deepcopy(config.data)
     if not isinstance(data.get(section), dict):
