@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 from agent.errors import ConfigError, MapError
+from agent.models.bounds import InputLimits
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
 from agent.runtime.map_yaml import load_map_yaml, map_from_yaml_text, map_to_data, map_to_yaml_text, save_map_yaml
@@ -101,6 +102,12 @@ LANDMARK_BAD = [
     ("{id: A, mean_m: [0, 0], cov_m2: [[1, 0.5], [0, 1]]}", "landmarks[1].cov_m2", "symmetric"),
     ("{id: A, mean_m: [0, 0], cov_m2: [[-1, 0], [0, -1]]}", "landmarks[1].cov_m2", "positive-definite"),
     ("{id: A, mean_m: [0, 0], cov_m2: [[1, 0], [0, .nan]]}", "landmarks[1].cov_m2", "finite"),
+    # Finite but outside the physical bounds (agent.models.bounds), as the issue's poisoned map:
+    ("{id: A, mean_m: [1.0e+300, 0], cov_m2: [[1, 0], [0, 1]]}", "landmarks[1].mean_m", "limits.max_extent_m"),
+    ("{id: A, mean_m: [0, -10001], cov_m2: [[1, 0], [0, 1]]}", "landmarks[1].mean_m", "at most 10000 m"),
+    ("{id: A, mean_m: [0, 0], cov_m2: [[1.0e+308, 0], [0, 1.0e+308]]}", "landmarks[1].cov_m2",
+     "limits.max_variance_m2"),
+    ("{id: A, mean_m: [0, 0], cov_m2: [[1.0e-20, 0], [0, 1]]}", "landmarks[1].cov_m2", "limits.min_variance_m2"),
 ]
 BAD += [
     ("envid_map: 1\nlandmarks:\n  - {id: RGB, mean_m: [1, 2], cov_m2: [[1, 0], [0, 1]]}\n  - " + item + "\n",
@@ -158,3 +165,31 @@ def test_written_file_keeps_the_mode_of_the_file_it_replaces(tmp_path) -> None:
     path.chmod(0o640)
     save_map_yaml(m, path)
     assert path.stat().st_mode & 0o777 == 0o640
+
+
+def test_exponents_without_a_dot_are_numbers() -> None:
+    """`1e-4` is how people write a covariance; YAML 1.1 read it as text and the file was refused."""
+    m = map_from_yaml_text("envid_map: 1\nlandmarks:\n"
+                           "  - {id: A, mean_m: [1e0, -2E-1], cov_m2: [[1e-4, 0], [0, 2.5e-3]]}\n")
+    assert m.means_m.tolist() == [[1.0, -0.2]] and m.covs_m2.tolist() == [[[1e-4, 0.0], [0.0, 2.5e-3]]]
+    named = LandmarkMap(("1e-4",), np.zeros((1, 2)), np.eye(2)[None], "1e5", {"note": "2E3"})
+    assert map_from_yaml_text(map_to_yaml_text(named)) == named  # such text is written quoted
+
+
+def test_size_limits_are_clear_errors(tmp_path) -> None:
+    path = tmp_path / "big.yaml"
+    path.write_text(GOOD, encoding="utf-8")
+    size = path.stat().st_size
+    assert len(load_map_yaml(path, InputLimits(max_map_file_bytes=size))) == 2
+    with pytest.raises(ConfigError, match=rf"big.yaml: the file is larger than {size - 1} bytes"):
+        load_map_yaml(path, InputLimits(max_map_file_bytes=size - 1))
+    with pytest.raises(ConfigError, match=r"big.yaml: landmarks: expected at most 1 landmarks "
+                                          r"\(limits.max_landmarks_per_map\), got 2"):
+        load_map_yaml(path, InputLimits(max_landmarks_per_map=1))
+
+
+def test_the_limits_given_are_the_bounds_applied() -> None:
+    far = "envid_map: 1\nlandmarks:\n  - {id: A, mean_m: [50, 0], cov_m2: [[1, 0], [0, 1]]}\n"
+    assert len(map_from_yaml_text(far)) == 1
+    with pytest.raises(ConfigError, match=r"landmarks\[0\].mean_m: expected \|x\| and \|y\| at most 20 m"):
+        map_from_yaml_text(far, "s", InputLimits(max_extent_m=20.0))
