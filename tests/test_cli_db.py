@@ -109,3 +109,37 @@ def test_a_file_that_is_not_a_database_is_refused_untouched(tmp_path, verb) -> N
 def test_bad_arguments_exit_2() -> None:
     assert envid("db", "import-world", WORLD_A, "--db", "x.db", "--sigma-m", "nan").returncode == 2
     assert envid("db", "list").returncode == 2  # --db is required
+
+
+def test_maps_outside_the_limits_are_refused_before_the_database_is_touched(tmp_path) -> None:
+    """The issue's import of a 1e300 mean and a 1e308 covariance was stored, with rc 0."""
+    db = tmp_path / "env.db"
+    ok("db", "import-world", WORLD_A, "--db", db)
+    before = ok("db", "list", "--db", db, "--json")
+    text = map_to_yaml_text(load_world(WORLD_A).as_map(0.05, "extreme"))
+    extreme = tmp_path / "extreme.yaml"
+    extreme.write_text(text.replace("mean_m: [2.0, -0.8]", "mean_m: [1.0e+300, -0.8]", 1))
+    fails("db", "import", extreme, "--db", db, match=f"{extreme}: landmarks[0].mean_m: expected |x| and |y|")
+    extreme.write_text(text.replace("0.0025000000000000005, 0.0]", "1.0e+308, 0.0]", 1))
+    fails("db", "import", extreme, "--db", db, match="landmarks[0].cov_m2: expected variances between")
+    fails("db", "import-world", WORLD_B, "--db", db, "--sigma-m", "1e-9", match="limits.min_variance_m2")
+    assert ok("db", "list", "--db", db, "--json") == before
+    fails("db", "import-world", WORLD_B, "--db", tmp_path / "new.db", "--sigma-m", "1e5",
+          match="with --sigma-m 100000: landmark 'GBY': cov_m2: expected variances")
+    assert not (tmp_path / "new.db").exists()
+
+
+def test_size_limits_come_from_the_config(tmp_path) -> None:
+    db = tmp_path / "env.db"
+    seen = tmp_path / "seen.yaml"
+    seen.write_text(map_to_yaml_text(load_world(WORLD_A).as_map(0.05, "seen")).replace("0.0025000000000000005",
+                                                                                         "2.5e-3"))
+    small = tmp_path / "small.yaml"
+    small.write_text("limits: {max_map_file_bytes: 200}\n")
+    few = tmp_path / "few.yaml"
+    few.write_text("limits: {max_landmarks_per_map: 5}\n")
+    fails("db", "import", seen, "--db", db, "--config", small, match="the file is larger than 200 bytes")
+    fails("db", "import", seen, "--db", db, "--config", few, match="landmarks: expected at most 5 landmarks")
+    fails("db", "import-world", WORLD_B, "--db", db, "--config", few, match="limits.max_landmarks_per_map (5)")
+    assert "stored environment 1 'seen' (6 landmarks)" in ok("db", "import", seen, "--db", db)  # `2.5e-3` read
+    fails("db", "show", "seen", "--db", db, "--config", few, match="is outside the limits")

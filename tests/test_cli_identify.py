@@ -1,6 +1,7 @@
 """`envid identify` end to end through the command line."""
 
 import json
+import sqlite3
 import subprocess
 import sys
 
@@ -62,3 +63,42 @@ def test_every_subcommand_has_help():
     for command in (name.rsplit(".", 1)[1] for name in COMMANDS):
         out = envid(command, "--help")
         assert out.returncode == 0 and "usage: envid " + command in out.stdout
+
+
+def _strict_json(text: str):
+    """Parse JSON refusing NaN and Infinity (which Python's json writes and reads by default)."""
+    def refuse(constant: str):
+        raise AssertionError(f"{constant} in the output")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_a_poisoned_stored_map_never_makes_an_answer_nan(tmp_path):
+    """The issue: a stored map with a 1e300 mean made `identify` print `confidence nan` with rc 0."""
+    db_path = tmp_path / "envs.db"
+    a = load_world(CONFIG_DIR / "worlds" / "aibo_place_a.yaml").as_map(0.05)
+    with EnvDatabase(db_path) as db:
+        db.store_many([a, a.with_name("poisoned")])
+    conn = sqlite3.connect(db_path)  # as an older envid, without input limits, stored it
+    conn.execute("UPDATE landmarks SET mean_x_m = 1e300, cov_xx_m2 = 1e308, cov_yy_m2 = 1e308 WHERE env_id = 2")
+    conn.commit()
+    conn.close()
+    save_map_yaml(a.with_name("seen"), tmp_path / "seen.yaml")
+    out = envid("identify", str(tmp_path / "seen.yaml"), "--db", str(db_path), "--json")
+    assert out.returncode == 0, out.stderr
+    result = _strict_json(out.stdout)
+    assert (result["state"], result["env"]) == ("identified", "aibo-place-a") and 0 < result["confidence"] <= 1
+    assert [r["env"] for r in result["ranking"]] == ["aibo-place-a"]
+    assert "environment 2 'poisoned' left out" in out.stderr and "limits.max_extent_m" in out.stderr
+    text = envid("identify", str(tmp_path / "seen.yaml"), "--db", str(db_path))
+    assert text.returncode == 0 and "nan" not in text.stdout.lower()
+
+
+def test_identify_reads_the_database_without_writing_it(tmp_path):
+    db_path = tmp_path / "envs.db"
+    with EnvDatabase(db_path) as db:
+        db.store(load_world(CONFIG_DIR / "worlds" / "aibo_place_a.yaml").as_map(0.05))
+        save_map_yaml(db.get(1), tmp_path / "seen.yaml")
+    before = db_path.read_bytes()
+    assert envid("identify", str(tmp_path / "seen.yaml"), "--db", str(db_path)).returncode == 0
+    assert db_path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["envs.db", "seen.yaml"]

@@ -1,5 +1,6 @@
 """`envid run` at start-up: a bad config, database, camera or link is one line and exit code 2."""
 
+import socket
 import subprocess
 import sys
 
@@ -39,3 +40,36 @@ def test_a_silent_link_runs_to_the_end(tmp_path):
     out = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--duration-s", "1.5", "--json")
     assert out.returncode == 0, out.stderr
     assert '"state": "undefined"' in out.stdout and '"ticks": ' in out.stdout
+
+
+def test_a_taken_console_port_leaves_no_new_database(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        out = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--console",
+                    f"tcpin:127.0.0.1:{port}", "--duration-s", "1")
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_new_database_is_announced_never_silent(tmp_path):
+    out = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--duration-s", "0.2")
+    assert out.returncode == 0, out.stderr
+    assert f"created a new environment database {tmp_path / 'envs.db'}" in out.stderr
+    again = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--duration-s", "0.2")
+    assert again.returncode == 0 and "created" not in again.stderr
+
+
+def test_replay_reads_the_database_and_creates_none_unless_told_to_learn(tmp_path):
+    log = tmp_path / "empty.tlog"
+    log.write_bytes(b"")
+    out = envid("replay", str(log), "--db", str(tmp_path / "envs.db"), "--json")
+    assert out.returncode == 2 and "no such environment database" in out.stderr, out.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.tlog"]
+    learned = envid("replay", str(log), "--db", str(tmp_path / "envs.db"), "--learn", "--json")
+    assert learned.returncode == 0 and "created a new environment database" in learned.stderr, learned.stderr
+    before = (tmp_path / "envs.db").read_bytes()
+    assert envid("replay", str(log), "--db", str(tmp_path / "envs.db")).returncode == 0
+    assert (tmp_path / "envs.db").read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.tlog", "envs.db"]

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 
 from agent.errors import DatabaseError
+from agent.models.bounds import InputLimits
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
 from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
@@ -288,3 +289,77 @@ def test_files_that_are_not_envid_databases_are_refused_untouched(tmp_path, make
     assert expected in str(info.value) and str(path) in str(info.value)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == listing
+
+
+# ---- the input limits (agent.models.bounds) on the way in and on the way out ----
+
+def _poison(path: Path, env_id: int, **values: float) -> None:
+    """Write numbers into a stored landmark behind the database's back (an older envid, a hand edit)."""
+    conn = sqlite3.connect(path)
+    assignments = ", ".join(f"{column} = ?" for column in values)
+    conn.execute(f"UPDATE landmarks SET {assignments} WHERE env_id = ? AND seq = 0", (*values.values(), env_id))
+    conn.commit()
+    conn.close()
+
+
+def test_a_map_outside_the_limits_is_never_stored(db) -> None:
+    far = LandmarkMap(("A", "B"), [[0.0, 0.0], [1e300, 0.0]], np.stack([np.eye(2)] * 2), "far")
+    with pytest.raises(DatabaseError, match=r"map 'far': landmark 'B': mean_m: .*limits.max_extent_m.*nothing"):
+        db.store(far)
+    vague = LandmarkMap(("A",), [[0.0, 0.0]], [np.eye(2) * 1e308], "vague")
+    with pytest.raises(DatabaseError, match=r"limits.max_variance_m2"):
+        db.store_many([sample("fine"), vague])
+    db.store(sample("kept"))
+    with pytest.raises(DatabaseError, match=r"limits.min_variance_m2"):
+        db.replace("kept", LandmarkMap(("A",), [[0.0, 0.0]], [np.eye(2) * 1e-20]))
+    assert [r.name for r in db.records()] == ["kept"] and len(db.get("kept")) == 4
+
+
+@pytest.mark.parametrize("values", [{"mean_x_m": 1e300}, {"cov_xx_m2": 1e308, "cov_yy_m2": 1e308},
+                                    {"cov_xy_m2": 5.0}, {"cov_xx_m2": 0.0}])
+def test_a_stored_map_outside_the_limits_never_reaches_an_identification(tmp_path, values) -> None:
+    """The issue's poisoned map (1e300 mean, 1e308 covariance) made every identification NaN."""
+    path = tmp_path / "env.db"
+    with EnvDatabase(path) as db:
+        ids = db.store_many([sample("a"), sample("poisoned", seed=1), sample("c", seed=2)])
+    _poison(path, ids[1], **values)
+    with EnvDatabase(path) as db:
+        assert [env_id for env_id, _ in db.maps()] == [ids[0], ids[2]]
+        assert [(env_id, name) for env_id, name, _ in db.refused] == [(ids[1], "poisoned")]
+        assert "landmark 'L0'" in db.refused[0][2]
+        with pytest.raises(DatabaseError, match=rf"environment {ids[1]} 'poisoned' is outside the limits.*db rm"):
+            db.get(ids[1])
+        db.delete(ids[1])  # and it can be removed
+        assert len(db.maps()) == 2 and db.refused == []
+
+
+def test_a_stored_map_above_the_landmark_limit_is_left_out_unread(tmp_path) -> None:
+    path = tmp_path / "env.db"
+    with EnvDatabase(path) as db:
+        db.store_many([sample("small", n=3), sample("big", n=6), sample("empty", n=0)])
+    with EnvDatabase(path, limits=InputLimits(max_landmarks_per_map=5)) as db:
+        statements: list[str] = []
+        assert db._conn is not None
+        db._conn.set_trace_callback(statements.append)
+        assert [m.name for _, m in db.maps()] == ["small", "empty"]
+        assert len(statements) == 1
+        assert db.refused == [(2, "big", "6 landmarks, more than limits.max_landmarks_per_map (5)")]
+
+
+def test_read_only_never_creates_never_writes_and_leaves_no_side_files(tmp_path) -> None:
+    path = tmp_path / "env.db"
+    with pytest.raises(DatabaseError, match="no such environment database"):
+        EnvDatabase(path, read_only=True)
+    assert list(tmp_path.iterdir()) == []
+    with EnvDatabase(path) as db:
+        assert db.created
+        db.store(sample("a"))
+    with EnvDatabase(path) as db:
+        assert not db.created
+    before = path.read_bytes()
+    with EnvDatabase(path, read_only=True) as db:
+        assert [m.name for _, m in db.maps()] == ["a"] and db.revision == 1
+        for change in (lambda: db.store(sample("b")), lambda: db.delete("a"), lambda: db.rename("a", "z")):
+            with pytest.raises(DatabaseError, match="opened read-only; nothing was stored"):
+                change()
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["env.db"]

@@ -3,6 +3,7 @@
 import numpy as np
 
 from agent.config_files import CONFIG_DIR
+from agent.errors import DatabaseError
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
@@ -116,3 +117,43 @@ def test_an_ambiguous_place_is_never_learned_as_new(tmp_path):
     drive(loop, link, clock, WORLDS["a"], 7, 20.0, finish=True)
     assert loop.estimate.state == "unknown" and loop.estimate.reason == "ambiguous"
     assert not loop.events.learned and len(db.records()) == 2
+
+
+def _idle(loop: AgentLoop, link: FakeLink, clock: SteppedClock, seconds: float) -> None:
+    """Tick on with exploration finished and nothing new seen."""
+    for _ in range(int(seconds * 30)):
+        link.inbox.append(ExplorationStatus(clock.now_us(), True))
+        loop.tick()
+        clock.sleep_until_us(clock.now_us() + 33_333)
+
+
+def test_a_read_only_database_never_stops_the_loop(tmp_path):
+    """Learning into a read-only database raised out of tick() (`envid run` exited with rc 2)."""
+    make_loop(tmp_path, [WORLDS[c] for c in "bc"])[3].close()
+    db = EnvDatabase(tmp_path / "envs.db", read_only=True)
+    link, clock = FakeLink(), SteppedClock()
+    config = with_setting(load_agent_config(), "loop.learn_retry_s", "5")
+    loop = AgentLoop(config, PROFILE, link, clock, db, stopwatch=Stopwatch())
+    drive(loop, link, clock, WORLDS["a"], 2, 25.0, finish=True)
+    assert loop.events.database_errors == 1 and "read-only" in loop.events.last_database_error
+    assert any("could not store the map" in text for _, text in link.statuses)
+    _idle(loop, link, clock, 12.0)  # retried every 5 s, never faster
+    assert loop.events.database_errors == 3 and not loop.events.learned
+    assert loop.estimate.state == "unknown" and len(db.records()) == 2
+
+
+def test_a_failed_store_is_retried_and_then_learned(tmp_path, monkeypatch):
+    loop, link, clock, db = make_loop(tmp_path, [WORLDS[c] for c in "bc"])
+    store, failures = db.store, iter([True, False])
+
+    def disk_full_once(*args, **kwargs):
+        if next(failures, False):
+            raise DatabaseError(f"{db.path}: cannot write (database or disk is full); nothing was stored")
+        return store(*args, **kwargs)
+
+    monkeypatch.setattr(db, "store", disk_full_once)
+    drive(loop, link, clock, WORLDS["a"], 2, 25.0, finish=True)
+    assert loop.events.database_errors == 1 and not loop.events.learned
+    _idle(loop, link, clock, load_agent_config().loop.learn_retry_s + 1.0)
+    assert loop.events.learned and loop.estimate.state == "identified"
+    assert loop.estimate.env_id == loop.events.learned[0][0] and len(db.records()) == 3

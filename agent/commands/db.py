@@ -9,6 +9,7 @@ import argparse
 import dataclasses
 import math
 
+from agent.errors import ConfigError
 from agent.models.bounds import InputLimits
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase, EnvKey
@@ -97,7 +98,12 @@ def run_import(args: argparse.Namespace) -> int:
 def run_import_world(args: argparse.Namespace) -> int:
     world = load_world(args.world)
     landmark_map = world.as_map(args.sigma_m, args.name)
-    with EnvDatabase(args.db, limits=_limits(args)) as db:
+    limits = _limits(args)
+    # Checked before the database is opened, so that a refused layout creates no database.
+    problem = limits.map_problem(landmark_map.ids, landmark_map.means_m, landmark_map.covs_m2)
+    if problem:
+        raise ConfigError(args.world, "landmarks", f"with --sigma-m {args.sigma_m:g}: {problem}")
+    with EnvDatabase(args.db, limits=limits) as db:
         env_id = db.store(landmark_map, source="world", robot=world.robot)
         _report_stored(db, env_id)
     return 0
