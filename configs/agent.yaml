@@ -30,5 +30,5 @@ limits:                      # bounds of every map read from outside (files, dat
   max_extent_m: 10000.0      # largest |x|, |y| of a landmark position, metres
   min_variance_m2: 1.0e-12   # smallest variance of a position covariance along any direction
   max_variance_m2: 1.0e+8    # largest variance along any direction (sigma = max_extent_m)
-  max_map_file_bytes: 8388608  # a longer map file is refused before parsing (8 MiB)
+  max_map_file_bytes: 4194304  # a longer map file is refused before parsing (4 MiB)
   max_landmarks_per_map: 10000 # most landmarks in one map file or stored map

@@ -37,7 +37,7 @@ class InputLimits:
     max_extent_m: float = 10_000.0
     min_variance_m2: float = 1e-12
     max_variance_m2: float = 1e8
-    max_map_file_bytes: int = 8 * 1024 * 1024
+    max_map_file_bytes: int = 4 * 1024 * 1024
     max_landmarks_per_map: int = 10_000
 
     def landmark_flaws(self, means_m: ArrayLike, covs_m2: ArrayLike) -> NDArray[np.int8]:

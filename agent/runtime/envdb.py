@@ -272,13 +272,14 @@ class EnvDatabase:
 
 # One query for every map: environments joined with their landmarks in (id, seq) order, with each
 # environment's landmark count; the landmarks of one with more than the limit (the first
-# parameter) are not read at all: it comes as one row whose landmark columns are NULL. (A count
-# by the primary key's index; a join with a grouped count would be planned as a scan per row.)
-_COUNT_SQL = "(SELECT COUNT(*) FROM landmarks c WHERE c.env_id = e.id)"
+# parameter) are not read at all: it comes as one row whose landmark columns are NULL. The
+# counts are taken once per environment, by the primary key's index, in a subquery that LIMIT
+# keeps from being flattened into the join (flattened, each count would run once per landmark).
 _MAPS_SQL = (
-    "SELECT e.id, e.name, e.created, e.source, e.robot, e.metadata, " + _COUNT_SQL + ", l.landmark_id, "
-    "l.mean_x_m, l.mean_y_m, l.cov_xx_m2, l.cov_xy_m2, l.cov_yy_m2 FROM environments e "
-    "LEFT JOIN landmarks l ON l.env_id = e.id AND " + _COUNT_SQL + " <= ? {where} ORDER BY e.id, l.seq"
+    "SELECT e.id, e.name, e.created, e.source, e.robot, e.metadata, e.n, l.landmark_id, "
+    "l.mean_x_m, l.mean_y_m, l.cov_xx_m2, l.cov_xy_m2, l.cov_yy_m2 FROM "
+    "(SELECT *, (SELECT COUNT(*) FROM landmarks c WHERE c.env_id = x.id) AS n FROM environments x "
+    "LIMIT -1) e LEFT JOIN landmarks l ON l.env_id = e.id AND e.n <= ? {where} ORDER BY e.id, l.seq"
 )
 
 
