@@ -15,7 +15,7 @@ from agent.errors import DatabaseError
 from agent.models.bounds import InputLimits
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
-from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord
+from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord, name_problem
 from tests.map_strategies import landmark_maps
 
 OWNED = ("env_id", "created", "source", "robot")
@@ -44,7 +44,7 @@ def db(tmp_path):
 @settings(max_examples=40, derandomize=True, deadline=None)
 @given(landmark_maps(reserved_keys=OWNED))
 def test_store_then_get_is_exact(landmark_map: LandmarkMap) -> None:
-    name = landmark_map.name if landmark_map.name.strip() and not landmark_map.name.isdecimal() else "x"
+    name = landmark_map.name if name_problem(landmark_map.name) is None else "x"
     with tempfile.TemporaryDirectory() as folder, EnvDatabase(Path(folder) / "env.db") as db:
         env_id = db.store(landmark_map, name=name, source="test", robot="aibo")
         back = db.get(env_id)
@@ -363,3 +363,16 @@ def test_read_only_never_creates_never_writes_and_leaves_no_side_files(tmp_path)
             with pytest.raises(DatabaseError, match="opened read-only; nothing was stored"):
                 change()
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["env.db"]
+
+
+def test_only_a_new_empty_database_is_discarded(tmp_path) -> None:
+    new = EnvDatabase(tmp_path / "new.db")
+    new.discard_if_new()
+    assert list(tmp_path.iterdir()) == []
+    used = EnvDatabase(tmp_path / "used.db")
+    used.store(sample("kept"))
+    used.discard_if_new()
+    with EnvDatabase(tmp_path / "used.db") as old:
+        old.discard_if_new()  # not created by this one
+    with EnvDatabase(tmp_path / "used.db") as db:
+        assert [r.name for r in db.records()] == ["kept"]

@@ -12,7 +12,7 @@ import argparse
 import sys
 import time
 
-from agent.commands.run import RunObserver, add_agent_options, build_loop, finish
+from agent.commands.run import RunObserver, add_agent_options, build_loop, finish, report_database
 from drivers.link import open_link
 from drivers.robot_time import RobotTimeLink, StampClock
 from drivers.tlog import TlogTransport
@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     stamps = StampClock()
     link = RobotTimeLink(open_link(lambda: transport, stamps), stamps, time.monotonic, silence_s=0.0)
     loop = build_loop(args, link, link, learn=args.learn)
+    report_database(loop)
     started = time.monotonic()
     progress = Progress(transport, link)
     loop.tick_hooks.append(progress)

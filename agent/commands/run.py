@@ -2,8 +2,8 @@
 
 Builds the drivers (link, camera, console, systemd notification), hands them to the fixed-rate
 loop and runs until interrupted (SIGINT/SIGTERM stop it cleanly; stored maps are never at risk:
-every store is one database transaction). Every port is opened before the database, so a run
-that cannot start leaves no new database behind; a database it creates is announced on stderr.
+every store is one database transaction). A database it creates is announced on stderr, and
+removed again when the run cannot start (a console port in use).
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ import sys
 import time
 from pathlib import Path
 
+from agent.errors import EnvidError
 from agent.method.identify import estimate_as_dict
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
-from agent.runtime.envdb import EnvDatabase
+from agent.runtime.envdb import EnvDatabase, name_problem
 from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
@@ -66,18 +67,24 @@ def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: boo
     """The loop on the database `args.db`: created if missing and learned into when `learn`,
     else opened read-only (it must exist) and never written."""
     config = load_agent_config(args.config)
+    if args.learn_name is not None and (problem := name_problem(args.learn_name)):
+        raise EnvidError(f"--learn-name {args.learn_name!r}: {problem}")
     profile = load_robot_profile(args.robot or config.loop.robot)
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
     db = EnvDatabase(args.db, create=learn, read_only=not learn, limits=config.limits)
-    if db.created:
-        print(f"envid: created a new environment database {args.db}", file=sys.stderr, flush=True)
-    for env_id, name, problem in db.refused:
-        print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
     loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
                      stopwatch=time.perf_counter, notify=SystemdNotifier())
     loop.pending_name = args.learn_name
     loop.auto_learn = learn
     return loop
+
+
+def report_database(loop: AgentLoop) -> None:
+    """Once the run has started: say that the database is new, and which stored maps are left out."""
+    if loop.db.created:
+        print(f"envid: created a new environment database {loop.db.path}", file=sys.stderr, flush=True)
+    for env_id, name, problem in loop.db.refused:
+        print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,11 +106,14 @@ def run(args: argparse.Namespace) -> int:
         from drivers.camera_sources import open_camera  # OpenCV capture only when asked for
 
         frames = open_camera(args.camera)
-    # The console's port is bound first (it may be taken); its commands need the loop, built after.
-    console = ConsolePort(args.console, _not_started) if args.console else None
     loop = build_loop(args, link, clock, frames)
+    try:
+        console = _open_console(args.console, loop) if args.console else None
+    except BaseException:
+        loop.db.discard_if_new()  # a run that cannot start leaves no new database behind
+        raise
+    report_database(loop)
     if console:
-        console.handler = ConsoleCommands(loop).handle
         loop.tick_hooks.append(console.poll)
         if console.peer_path:
             print(f"console on pty {console.peer_path}", flush=True)
@@ -112,9 +122,13 @@ def run(args: argparse.Namespace) -> int:
     return finish(args, loop, drive(args, loop, clock))
 
 
-def _not_started(line: str, session) -> list[str]:
-    """The console's handler until the loop exists (never called: the loop polls the port)."""
-    return ["ERR the agent is starting"]
+def _open_console(address: str, loop: AgentLoop) -> ConsolePort:
+    console_clock = MonotonicClock()  # clients wait in real time, also when the loop follows the robot's
+    params = loop.config.console
+    commands = ConsoleCommands(loop, console_clock)
+    return ConsolePort(address, commands.handle, console_clock, max_clients=params.max_clients,
+                       idle_timeout_s=params.idle_timeout_s, guarded=params.token is not None,
+                       counters=commands.counters)
 
 
 class RunObserver:
