@@ -35,6 +35,7 @@ loop:
   hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
   measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
   robot: aibo                # robot profile (configs/robots/NAME.yaml)
+  learn_retry_s: 30.0        # after a failed store of a learned map, wait this long before trying again
 console:                     # read at start only: `set` refuses these keys
   token: null                # when set, `auth TOKEN` must precede state-changing console commands (never shown)
   max_clients: 4             # TCP console clients served at once; one more is told so and closed
@@ -43,3 +44,9 @@ console:                     # read at start only: `set` refuses these keys
   auth_lockout_s: 1.0        # the first back-off; doubles with every further failed try
   auth_lockout_max_s: 60.0   # the longest back-off
   map_folder: null           # the folder `save-map FILE` writes into (null: save-map is off)
+limits:                      # bounds of every map read from outside (files, database); see configs/README.md
+  max_extent_m: 10000.0      # largest |x|, |y| of a landmark position, metres
+  min_variance_m2: 1.0e-12   # smallest variance of a position covariance along any direction
+  max_variance_m2: 1.0e+8    # largest variance along any direction (sigma = max_extent_m)
+  max_map_file_bytes: 4194304  # a longer map file is refused before parsing (4 MiB)
+  max_landmarks_per_map: 10000 # most landmarks in one map file or stored map

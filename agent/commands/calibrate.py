@@ -10,7 +10,6 @@ stores them in the database with the false-accept and false-reject rates they re
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from dataclasses import replace
 
@@ -19,6 +18,7 @@ from agent.errors import EnvidError
 from agent.models.robot_profile import load_robot_profile
 from agent.offline.calibration import VisitModel, calibrate, simulate_environment
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.json_text import json_text
 from agent.runtime.settings import load_agent_config
 
 _VISITS_PER_JOB = 10
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                 raise EnvidError(f"{args.db}: the maps changed during calibration; nothing was stored, run it again")
             db.store_operating_point(point)
     if args.json:
-        print(json.dumps({"db": args.db, "stored": not args.dry_run, **point.as_dict()}, allow_nan=False))
+        print(json_text({"db": args.db, "stored": not args.dry_run, **point.as_dict()}))
         return 0
     print(f"{'dry run, not stored' if args.dry_run else 'stored in ' + args.db}: "
           f"twin prior {point.twin_prior:.3g}, twin difference {point.twin_difference:.2f}, "

@@ -2,13 +2,13 @@
 
 Builds the drivers (link, camera, console, systemd notification), hands them to the fixed-rate
 loop and runs until interrupted (SIGINT/SIGTERM stop it cleanly; stored maps are never at risk:
-every store is one database transaction).
+every store is one database transaction). A database it creates is announced on stderr, and
+removed again when the run cannot start (a console port in use).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
@@ -22,6 +22,7 @@ from agent.models.robot_profile import load_robot_profile
 from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.envdb import EnvDatabase, name_problem
+from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
@@ -64,17 +65,28 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
 
 
-def build_loop(args: argparse.Namespace, link, clock, frames=None) -> AgentLoop:
+def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: bool = True) -> AgentLoop:
+    """The loop on the database `args.db`: created if missing and learned into when `learn`,
+    else opened read-only (it must exist) and never written."""
     config = load_agent_config(args.config)
     if args.learn_name is not None and (problem := name_problem(args.learn_name)):
         raise EnvidError(f"--learn-name {args.learn_name!r}: {problem}")
     profile = load_robot_profile(args.robot or config.loop.robot)
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
-    db = EnvDatabase(args.db)
+    db = EnvDatabase(args.db, create=learn, read_only=not learn, limits=config.limits)
     loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
                      stopwatch=time.perf_counter, notify=SystemdNotifier())
     loop.pending_name = args.learn_name
+    loop.auto_learn = learn
     return loop
+
+
+def report_database(loop: AgentLoop) -> None:
+    """Once the run has started: say that the database is new, and which stored maps are left out."""
+    if loop.db.created:
+        print(f"envid: created a new environment database {loop.db.path}", file=sys.stderr, flush=True)
+    for env_id, name, problem in loop.db.refused:
+        print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,13 +111,13 @@ def run(args: argparse.Namespace) -> int:
 
         frames = open_camera(args.camera)
     loop = build_loop(args, link, clock, frames)
-    if args.console:
-        console_clock = MonotonicClock()  # clients wait in real time, also when the loop follows the robot's
-        params = loop.config.console
-        commands = ConsoleCommands(loop, console_clock)
-        console = ConsolePort(args.console, commands.handle, console_clock, max_clients=params.max_clients,
-                              idle_timeout_s=params.idle_timeout_s, guarded=params.token is not None,
-                              counters=commands.counters)
+    try:
+        console = _open_console(args.console, loop) if args.console else None
+    except BaseException:
+        loop.db.discard_if_new()  # a run that cannot start leaves no new database behind
+        raise
+    report_database(loop)
+    if console:
         loop.tick_hooks.append(console.poll)
         if console.peer_path:
             print(f"console on pty {console.peer_path}", flush=True)
@@ -116,6 +128,15 @@ def run(args: argparse.Namespace) -> int:
     if robot_time is not None and robot_time.ended is not None:
         print(f"run ended: {robot_time.ended}", file=sys.stderr, flush=True)
     return finish(args, loop, ticks)
+
+
+def _open_console(address: str, loop: AgentLoop) -> ConsolePort:
+    console_clock = MonotonicClock()  # clients wait in real time, also when the loop follows the robot's
+    params = loop.config.console
+    commands = ConsoleCommands(loop, console_clock)
+    return ConsolePort(address, commands.handle, console_clock, max_clients=params.max_clients,
+                       idle_timeout_s=params.idle_timeout_s, guarded=params.token is not None,
+                       counters=commands.counters)
 
 
 class RunObserver:
@@ -136,7 +157,7 @@ class RunObserver:
         count = self.loop.pipeline.counters.identifications
         if self.trace is not None and count != self._identifications:
             self._identifications = count
-            self.trace.write(json.dumps({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
+            self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
         if self.live and now - self._last_line_us >= 1_000_000:
             self._last_line_us = now
             print(live_line(t_s, self.loop), flush=True)
@@ -178,7 +199,7 @@ def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
         status["robot_time"] = {"silences": loop.link.silences, "stamp_jumps": loop.link.stamp_jumps,
                                 "rebases": loop.link.rebases, "ended": loop.link.ended}
     if args.json:
-        print(json.dumps(status, default=str))
+        print(json_text(status, default=str))
     else:
         e = loop.estimate
         print(f"final: {e.state} {e.env_name or '-'} confidence {e.confidence:.3f}; "
