@@ -7,13 +7,17 @@ Applications to Tracking and Navigation", 2001, §5.4). A mean above the band sa
 overconfident — in practice, the odometry error is larger or more correlated than the robot
 profile's random walk (the profile is a model, the floor is not).
 
-`NoiseAdaptation` estimates, online, the scale λ of the process noise Q that brings E[NIS] back
-to 2 — covariance matching (Mehra, "Approaches to adaptive filtering", IEEE TAC 1972; Mohamed &
-Schwarz, "Adaptive Kalman filtering for INS/GPS", J. Geodesy 1999) in its stochastic-approximation
-form (Robbins & Monro 1951): log λ ← log λ + γ (NIS/2 − 1), γ = 2 / window, so λ follows a change
-of the odometry within about one window. NIS values are capped at the gate threshold first, so
-that an outlier moves λ no more than a bounded step (the cap cuts off 0.1 % of a χ²(2) at the
-default gate, so the mean of a consistent filter is not biased measurably).
+`NoiseAdaptation` estimates, online, the scale λ of the process noise Q that makes the robot's
+pose covariance as large as the innovations say it is — covariance matching (Mehra, "Approaches
+to adaptive filtering", IEEE TAC 1972; Mohamed & Schwarz, "Adaptive Kalman filtering for
+INS/GPS", J. Geodesy 1999). If the pose covariance is too small by a factor κ, an innovation's
+covariance is S + (κ − 1) A, A = H_r P_rr H_rᵀ (the pose's share of S), so
+E[NIS] = 2 + (κ − 1) tr(S⁻¹ A): over the window, κ̂ = 1 + Σ(NIS − 2) / Σ tr(S⁻¹ A) (a moment
+estimate that weighs each innovation by how much the pose could have shown in it: NIS alone is
+blind to the pose when the measurement noise dominates). λ follows κ̂ multiplicatively,
+log λ ← log λ + log κ̂ / window per innovation, so it settles within about a window and stops
+where κ̂ = 1. NIS values are capped at the gate threshold first, so an outlier moves λ a bounded
+step (the cap cuts 0.1 % of a χ²(2) at the default gate: no measurable bias when consistent).
 """
 
 from __future__ import annotations
@@ -94,8 +98,10 @@ class NoiseAdaptation:
 
     def reset(self) -> None:
         self._nis: deque[float] = deque(maxlen=self.window)
+        self._share: deque[float] = deque(maxlen=self.window)
         self._gated: deque[bool] = deque(maxlen=self.window)
         self._sum = 0.0
+        self._share_sum = 0.0
         self._seen = 0
         self._in_band = 0
         self._judged = 0
@@ -106,20 +112,27 @@ class NoiseAdaptation:
         """λ: the factor on the profile's process noise covariance Q."""
         return math.exp(self._log_scale)
 
-    def add(self, nis: float, gated: bool) -> None:
-        """Record one innovation's NIS (at the prior, before any update) and whether it was refused."""
+    def add(self, nis: float, pose_share: float, gated: bool) -> None:
+        """Record one innovation: its NIS at the prior (before any update), tr(S⁻¹ A) — how much
+        of it the robot's pose uncertainty makes up — and whether the gate refused it."""
         value = min(nis, self.cap) if nis == nis else self.cap  # NaN counts as the worst case
+        share = pose_share if pose_share == pose_share and pose_share > 0.0 else 0.0
         if len(self._nis) == self.window:
             self._sum -= self._nis[0]
+            self._share_sum -= self._share[0]
         self._nis.append(value)
+        self._share.append(share)
         self._gated.append(gated)
         self._sum += value
+        self._share_sum += share
         self._seen += 1
         if len(self._nis) == self.window:
             self._judged += 1
             self._in_band += self.band[0] <= self._sum / self.window <= self.band[1]
-        if self.adapt:
-            step = (2.0 / self.window) * (value / _NIS_DOF - 1.0)
+        if self.adapt and self._share_sum > 0.0:
+            excess = (self._sum - _NIS_DOF * len(self._nis)) / self._share_sum
+            kappa = min(max(1.0 + excess, math.exp(self.log_limits[0])), math.exp(self.log_limits[1]))
+            step = math.log(kappa) / self.window
             self._log_scale = min(max(self._log_scale + step, self.log_limits[0]), self.log_limits[1])
 
     def report(self) -> Consistency:

@@ -74,8 +74,10 @@ class MappingParams:
     initial_landmarks: landmark capacity of the first covariance buffer (it doubles when full).
     nis_window: innovations in the consistency monitor's window (and the adaptation's memory).
     adapt_noise: scale the process noise online to keep the NIS consistent (False: monitor only).
-    noise_scale_limits: (λ_min, λ_max) of that scale of the variances; (0.25, 16) covers an
-    odometry σ of 0.5×–4× the profile's.
+    noise_scale_limits: (λ_min, λ_max) of that scale of the variances. λ_max = 16 covers an
+    odometry σ up to 4× the profile's; λ_min = 0.5 lets it fall less far, because a Q too large
+    costs a little precision and one too small costs consistency (in simulation a floor of 0.25
+    let the noise of the estimate make a right model overconfident at times).
     max_inflation: largest β of the inflate-before-reject update (P_rr ← (1 + β) P_rr); 15 lets
     the pose σ grow 4× at one observation, as large as the adaptation's range; 0 turns it off.
     """
@@ -85,7 +87,7 @@ class MappingParams:
     initial_landmarks: int = 16
     nis_window: int = 100
     adapt_noise: bool = True
-    noise_scale_limits: tuple[float, float] = (0.25, 16.0)
+    noise_scale_limits: tuple[float, float] = (0.5, 16.0)
     max_inflation: float = 15.0
 
     @property
@@ -234,9 +236,11 @@ class StochasticMap:
             H, HP, Cinv, w = lin
             if i == 0:
                 nis = float(w @ w)
-                beta = 0.0 if nis <= self.params.gate_chi2 else self._inflation(H, Cinv, w, nis)
+                Hr = Cinv @ H[:, :3]
+                pose_part = Hr @ P[:3, :3] @ Hr.T  # C⁻¹ A C⁻ᵀ: the pose's share of S, whitened
+                beta = 0.0 if nis <= self.params.gate_chi2 else self._inflation(pose_part, w, nis)
                 refused = not beta <= self.params.max_inflation
-                self._monitor.add(nis, refused)
+                self._monitor.add(nis, float(np.trace(pose_part)), refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return
@@ -265,18 +269,17 @@ class StochasticMap:
             P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
 
-    def _inflation(self, H: np.ndarray, Cinv: np.ndarray, w: np.ndarray, nis: float) -> float:
+    def _inflation(self, pose_part: np.ndarray, w: np.ndarray, nis: float) -> float:
         """Smallest β ≥ 0 with νᵀ (S + β A)⁻¹ ν = gate, A = H_r P_rr H_rᵀ; inf when no β reaches it.
 
-        In the whitened frame (S = C Cᵀ, w = C⁻¹ ν), C⁻¹ A C⁻ᵀ = V diag(μ) Vᵀ and y = Vᵀ w give
+        In the whitened frame (S = C Cᵀ, w = C⁻¹ ν), pose_part = C⁻¹ A C⁻ᵀ = V diag(μ) Vᵀ and y = Vᵀ w give
         NIS(β) = Σ y_k² / (1 + β μ_k), decreasing in β; NIS(β) = g is the quadratic
         g μ₁μ₂ β² + (g (μ₁ + μ₂) − y₁² μ₂ − y₂² μ₁) β + (g − NIS(0)) = 0, whose positive root is
         β = −2c / (b + √(b² − 4ac)) (c < 0 ≤ a, so it is the only one).
         """
         if self.params.max_inflation <= 0.0 or not np.isfinite(nis):
             return math.inf
-        Hr = Cinv @ H[:, :3]
-        mu, V = np.linalg.eigh(Hr @ self._Pv[:3, :3] @ Hr.T)
+        mu, V = np.linalg.eigh(pose_part)
         y2 = (V.T @ w) ** 2
         g = self.params.gate_chi2
         a = g * mu[0] * mu[1]
