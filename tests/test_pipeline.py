@@ -11,7 +11,7 @@ from agent.method.identify import MapIndex
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
 from agent.runtime.pipeline import Pipeline, _interpolate
-from agent.runtime.settings import load_agent_config
+from agent.runtime.settings import load_agent_config, with_setting
 from agent.types import CameraFrame, ExplorationStatus, Observation, OdometrySample
 from tests.robot_stream import stream
 
@@ -53,25 +53,30 @@ def test_identifies_the_world_from_a_stream(world_index):
 
 
 def test_a_measurement_is_placed_at_its_own_time():
-    """An observation stamped between two odometry samples sees the interpolated pose."""
+    """Observations stamped between two odometry samples see the interpolated pose."""
     pipe = Pipeline(CONFIG, PROFILE, None, stored())
     cov = np.diag([1e-4, 1e-6])
-    odo = [OdometrySample(t, t * 1e-6, 0.0, 0.0) for t in range(0, 2_000_001, 20_000)]  # 1 m/s along x
-    seen = Observation("RGB", 2.0, 0.0, cov, 500_000)  # at t = 0.5 s the robot is at x = 0.5
+    odo = [OdometrySample(t, t * 2e-7, 0.0, 0.0) for t in range(0, 2_000_001, 20_000)]  # 0.2 m/s along x
+    # The landmark is at x = 2.1: seen from x = 0.06, 0.08 and 0.1 (t = 0.3, 0.4, 0.5 s) it is
+    # admitted at its third sighting.
+    seen = [Observation("RGB", 2.1 - t * 2e-7, 0.0, cov, t) for t in (300_010, 400_010, 500_010)]
     pipe.step(odo[:10], 180_000)
-    pipe.step([seen, *odo[10:]], 2_000_000)
+    pipe.step([*seen, *odo[10:]], 2_000_000)
     pipe.step([], 3_000_000)
     lm = pipe.current_map()
     assert lm.ids == ("RGB",)
-    assert lm.means_m[0, 0] == pytest.approx(2.5, abs=0.01)
+    assert lm.means_m[0, 0] == pytest.approx(2.1, abs=0.005)
 
 
 def test_late_and_unaligned_measurements_are_counted_not_lost():
-    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    config = with_setting(CONFIG, "admission.min_sightings", "1")
+    pipe = Pipeline(config, PROFILE, None, stored())
     cov = np.diag([1e-4, 1e-6])
     pipe.step([OdometrySample(t, 0.0, 0.0, 0.0) for t in range(0, 1_000_001, 20_000)], 1_000_000)
     pipe.step([Observation("RGB", 2.0, 0.0, cov, 100_000)], 1_000_000)  # behind the filter
-    pipe.step([Observation("GBY", 2.0, 0.5, cov, 5_000_000)], 6_000_000)  # no odometry covers it
+    pipe.step([Observation("GBY", 2.0, 0.5, cov, 5_000_000)], 1_100_000)  # no odometry covers it
+    assert pipe.counters.observations_unaligned == 0  # it waits measurement_wait_ms after arrival
+    pipe.step([], 1_600_000)
     assert pipe.counters.observations_late == 1
     assert pipe.counters.observations_unaligned == 1
     assert set(pipe.current_map().ids) == {"RGB", "GBY"}
@@ -79,6 +84,8 @@ def test_late_and_unaligned_measurements_are_counted_not_lost():
 
 def test_one_frame_per_step_at_most_one_waits_and_bad_frames_are_counted():
     class CountingDetector:
+        palette = None
+
         def __init__(self):
             self.stamps = []
 
@@ -100,4 +107,3 @@ def test_one_frame_per_step_at_most_one_waits_and_bad_frames_are_counted():
     pipe.step([CameraFrame(50, encoded=b"x")], 55)
     pipe.step([], 60)
     assert detector.stamps == [20, 30, 50]
-    assert pipe.step([ExplorationStatus(50, True)], 60).exploration_finished

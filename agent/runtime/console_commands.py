@@ -140,9 +140,12 @@ def _stats(loop: AgentLoop, args: list[str]) -> list[str]:
     counters = vars(loop.pipeline.counters)
     events = {"link_outages": loop.events.link_outages, "link_restored": loop.events.link_restored,
               "learned": len(loop.events.learned), "published": loop.events.published,
-              "database_errors": loop.events.database_errors}
+              "database_errors": loop.events.database_errors, "step_errors": loop.events.step_errors,
+              "last_step_error": loop.events.last_step_error}
+    admission = {"tentative": loop.pipeline.admission.tentative, **vars(loop.pipeline.admission.counters)}
     return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
-                        "events": events, "map": vars(loop.pipeline.mapper.health())}, default=str)]
+                        "events": events, "map": vars(loop.pipeline.mapper.health()), "admission": admission},
+                       default=str)]
 
 
 def _save_map(loop: AgentLoop, args: list[str]) -> list[str]:

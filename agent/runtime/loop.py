@@ -25,7 +25,7 @@ from agent.method.vision import LandmarkDetector
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
 from agent.runtime.envdb import EnvDatabase
-from agent.runtime.pipeline import Pipeline
+from agent.runtime.pipeline import Pipeline, StepResult
 from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
 
@@ -33,6 +33,9 @@ from agent.types import EnvEstimate
 Severity = Literal["WARNING", "NOTICE", "INFO"]
 
 _DURATION_WINDOW = 8192
+# What the STATUSTEXT says about a new map session, by the pipeline's reason.
+_SESSION_CAUSES = {"reboot": "robot rebooted", "time_jump": "robot time jumped",
+                   "odometry_jump": "odometry jumped"}
 
 
 @dataclass
@@ -71,6 +74,8 @@ class LoopEvents:
     learned: list[tuple[int, str]] = field(default_factory=list)
     database_errors: int = 0
     published: int = 0
+    step_errors: int = 0  # faults raised while processing the robot's messages, caught and counted
+    last_step_error: str = ""
 
 
 class AgentLoop:
@@ -129,11 +134,17 @@ class AgentLoop:
             frame = self.frames.latest()
             if frame is not None:
                 messages.append(frame)
-        result = self.pipeline.step(messages, now)
+        result = self._step(messages, now)
+        if result is None:
+            result = StepResult(self.estimate, False, False, self.pipeline.exploration_finished)
+        if result.new_session:
+            self._learned_this_map = False
+            self._status("WARNING", f"{_SESSION_CAUSES[result.new_session]}: new map, "
+                                    f"session {self.pipeline.session}")
         if (self.auto_learn and result.exploration_finished and not self._learned_this_map
                 and self._is_new_place(result.estimate)):
             self.learn(self.pending_name)
-            result = self.pipeline.step([], now)
+            result = self._step([], now) or result
         if result.decision_changed:
             self._announce(result.estimate)
         if result.decision_changed or now >= self._next_publish_us:
@@ -144,6 +155,18 @@ class AgentLoop:
         self.stats.add((self.stopwatch() - started) * 1e3)
         if self.notify and self.stats.ticks % max(int(self.config.loop.rate_hz), 1) == 0:
             self.notify("WATCHDOG=1")
+
+    def _step(self, messages: list, now_us: int) -> StepResult | None:
+        """One pipeline step; a fault it raises is counted and reported, and the loop goes on."""
+        try:
+            return self.pipeline.step(messages, now_us)
+        except Exception as exc:  # a message must never stop the loop, whatever it breaks
+            text = f"{type(exc).__name__}: {exc}"
+            self.events.step_errors += 1
+            if text != self.events.last_step_error:  # one STATUSTEXT per kind of fault, not per tick
+                self._status("WARNING", f"step failed: {text}")
+            self.events.last_step_error = text
+            return None
 
     def _is_new_place(self, estimate: EnvEstimate) -> bool:
         """Paper §3: exploration done and no stored map fits. An AMBIGUOUS fit (several stored maps
@@ -247,6 +270,7 @@ class AgentLoop:
             "n_matched": e.n_matched, "landmarks": len(self.pipeline.mapper.landmark_ids),
             "reason": e.reason, "exploration_finished": self.pipeline.exploration_finished,
             "db_revision": self.db.revision, "peer_alive": bool(self._peer_alive),
+            "session": self.pipeline.session, "reboots": self.pipeline.counters.reboots,
             "version": __version__,
         }
 

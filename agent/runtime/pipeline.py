@@ -1,11 +1,19 @@
 """What the agent does with the typed messages from the robot, without ports, clocks or files.
 
-Per step: odometry samples are buffered; one camera frame is detected (one more may wait for the
-next step, others are dropped and counted); landmark observations from frames and from the link
-are placed at their own timestamps: the stochastic map is predicted to the odometric pose
-INTERPOLATED at each measurement's stamp, then updated. The filter stays `hold_ms` behind the
-newest odometry so that frames still in transit keep their time. When the map changed, the
-current map is identified against the stored maps (at most `identify_rate_hz`).
+Per step: every message is checked against physical bounds first (agent.runtime.intake); what
+fails is dropped and counted by reason in `counters.dropped`. Odometry samples that continue the
+robot's stream are buffered; a confirmed discontinuity of robot time (a firmware reboot, a jump
+beyond the limit) starts a new map session. One camera frame is detected per step (one more may
+wait for the next step, others are dropped and counted). Landmark observations from frames and
+from the link are placed at their own timestamps: the stochastic map is predicted to the
+odometric pose INTERPOLATED at each measurement's stamp, then updated; ids the map does not hold
+go through admission (agent.method.landmark_admission) first. The filter stays `hold_ms` behind
+the newest odometry so that frames still in transit keep their time; a measurement that odometry
+does not cover waits at most `measurement_wait_ms` after its arrival (loop time, so that a robot
+clock that differs from the loop's does not matter). When the map changed, the current map is
+identified against the stored maps (at most `identify_rate_hz`). Exploration counts as finished
+once `finished_confirmations` consecutive statuses say so and the map has been built for
+`min_exploration_s` of robot time, so one stray "finished" never ends it.
 """
 
 from __future__ import annotations
@@ -17,12 +25,15 @@ from dataclasses import dataclass, field
 
 from agent.errors import FrameError
 from agent.method.identify import MapIndex, identify
+from agent.method.landmark_admission import LandmarkAdmission, sighting_in_map
 from agent.method.stochastic_map import StochasticMap
 from agent.method.vision import LandmarkDetector
 from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
+from agent.models.palette import Palette
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Inbound
+from agent.runtime.intake import DISCONTINUITIES, OdometryClock, head_flaw, observation_flaw
 from agent.runtime.settings import AgentConfig
 from agent.types import (
     CameraFrame,
@@ -40,7 +51,12 @@ _ODOMETRY_HISTORY = 4096
 
 @dataclass
 class PipelineCounters:
-    """What the pipeline has seen and skipped since start (never reset by `reset`)."""
+    """What the pipeline has seen and skipped since start (never reset by `reset`).
+
+    dropped: messages refused by the intake checks, by reason (`observation_range`, ...).
+    reboots / time_jumps / odometry_jumps: confirmed discontinuities of the robot's stream (each
+    started a new map session).
+    """
 
     odometry: int = 0
     odometry_out_of_order: int = 0
@@ -53,6 +69,13 @@ class PipelineCounters:
     observations_unaligned: int = 0
     identifications: int = 0
     last_frame_error: str = ""
+    dropped: dict[str, int] = field(default_factory=dict)
+    reboots: int = 0
+    time_jumps: int = 0
+    odometry_jumps: int = 0
+
+    def drop(self, reason: str, n: int = 1) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + n
 
 
 @dataclass(frozen=True)
@@ -64,34 +87,53 @@ class StepResult:
     decision_changed: bool
     exploration_finished: bool
     frame_errors: tuple[str, ...] = field(default=())
+    new_session: str = ""  # why a new map session started in this step ("reboot", ...), else ""
 
 
 class Pipeline:
     """Map building and identification from a stream of typed messages (see module docstring)."""
 
     def __init__(self, config: AgentConfig, profile: RobotProfile, detector: LandmarkDetector | None,
-                 stored: MapIndex):
+                 stored: MapIndex, palette: Palette | None = None):
+        """palette: the landmark ids allowed (default the detector's; none: any id the link carries)."""
         self.config = config
         self.profile = profile
         self.detector = detector
+        self.palette = palette or (detector.palette if detector is not None else None)
         self.index = stored
         self.counters = PipelineCounters()
         self.mapper = StochasticMap(profile.motion_noise, config.mapping)
+        self.admission = LandmarkAdmission(config.admission)
+        self.robot_clock = OdometryClock(config.intake, profile.locomotion)
         self._odometry: deque[OdometrySample] = deque(maxlen=_ODOMETRY_HISTORY)
         self._heads: deque[HeadState] = deque(maxlen=_HEAD_HISTORY)
-        self._pending: list[tuple[int, int, list[Observation]]] = []  # (stamp, arrival, observations)
+        # (stamp, arrival number, arrival loop time, observations), in stamp order
+        self._pending: list[tuple[int, int, int, list[Observation]]] = []
         self._waiting: CameraFrame | None = None
         self._arrivals = 0
+        self.session = 0
         self.reset()
 
     # -- state changes from outside ------------------------------------------------------------
     def reset(self) -> None:
-        """Start a new map (the robot was carried elsewhere); the stored maps stay."""
+        """Start a new map (the robot was carried elsewhere); the stored maps stay. The odometry
+        history goes too: the next sample starts the robot's stream afresh."""
+        self.robot_clock.reset()
+        self._start_map()
+
+    def _start_map(self) -> None:
+        """A new map session: empty map, tentative landmarks, measurement and sensor history."""
+        self.session += 1
         self.mapper.reset()
+        self.admission.reset()
+        self._odometry.clear()
+        self._heads.clear()
         self._pending.clear()
+        self._waiting = None
         self._filter_pose: OdometrySample | None = None
         self.estimate: EnvEstimate = identify(self.current_map(), self.index, self.config.identify)
         self.exploration_finished = False
+        self._finished_streak = 0
         self._map_changed = False
         self._last_identify_us: int | None = None
         self.map_started_us: int | None = None
@@ -105,6 +147,8 @@ class Pipeline:
     def set_config(self, config: AgentConfig) -> None:
         self.config = config
         self.mapper.params = config.mapping
+        self.admission.params = config.admission
+        self.robot_clock.params = config.intake
         self._map_changed = True
 
     def current_map(self, name: str = "") -> LandmarkMap:
@@ -115,29 +159,34 @@ class Pipeline:
         """Consume the messages that arrived since the last step; identify when due."""
         frames: list[CameraFrame] = []
         errors: list[str] = []
+        new_session = ""
         for message in messages:
             if isinstance(message, OdometrySample):
-                self._add_odometry(message)
+                new_session = self._add_odometry(message) or new_session
             elif isinstance(message, HeadState):
-                self._heads.append(message)
+                self._add_head(message)
             elif isinstance(message, CameraFrame):
-                frames.append(message)
+                self.counters.frames += 1
+                if self._stamp_ahead(message.stamp_us):
+                    self.counters.drop("frame_stamp_ahead")
+                else:
+                    frames.append(message)
             elif isinstance(message, Observation):
                 self.counters.observations += 1
-                self._queue(message.stamp_us, [message])
+                self._queue(message.stamp_us, [message], now_us)
             elif isinstance(message, ExplorationStatus):
-                self.exploration_finished = self.exploration_finished or message.finished
-        self.counters.frames += len(frames)
+                self._add_exploration(message)
         frame = self._next_frame(frames)
         if frame is not None:
-            error = self._detect(frame)
+            error = self._detect(frame, now_us)
             if error:
                 errors.append(error)
         self._apply_due(now_us)
         before = self.estimate
         identified = self._identify_if_due(now_us)
         changed = identified and _decision(before) != _decision(self.estimate)
-        return StepResult(self.estimate, identified, changed, self.exploration_finished, tuple(errors))
+        return StepResult(self.estimate, identified, changed, self.exploration_finished, tuple(errors),
+                          new_session)
 
     def _next_frame(self, frames: list[CameraFrame]) -> CameraFrame | None:
         """The frame to detect in this step: one per step, the oldest of those waiting.
@@ -154,20 +203,50 @@ class Pipeline:
         self._waiting = waiting[-1] if len(waiting) > 1 else None
         return waiting[0] if len(waiting) <= 2 else waiting[-2]
 
-    def _add_odometry(self, sample: OdometrySample) -> None:
-        if not all(math.isfinite(v) for v in (sample.x_m, sample.y_m, sample.theta_rad)):
+    def _add_odometry(self, sample: OdometrySample) -> str:
+        """Take one odometry sample; returns the discontinuity it confirmed ("" for none)."""
+        verdict, began = self.robot_clock.check(sample)
+        if verdict == "out_of_order":
             self.counters.odometry_out_of_order += 1
-            return
-        if self._odometry and sample.stamp_us <= self._odometry[-1].stamp_us:
-            self.counters.odometry_out_of_order += 1
-            return
-        self.counters.odometry += 1
-        self._odometry.append(sample)
-        if self._filter_pose is None:
-            self._filter_pose = sample
-            self.map_started_us = sample.stamp_us
+        elif verdict not in ("accept", *DISCONTINUITIES):
+            self.counters.drop(f"odometry_{verdict}")
+        if verdict in DISCONTINUITIES:
+            counter = {"reboot": "reboots", "time_jump": "time_jumps", "odometry_jump": "odometry_jumps"}[verdict]
+            setattr(self.counters, counter, getattr(self.counters, counter) + 1)
+            self._start_map()
+        for s in began:
+            self.counters.odometry += 1
+            self._odometry.append(s)
+            if self._filter_pose is None:
+                self._filter_pose = s
+                self.map_started_us = s.stamp_us
+        return verdict if verdict in DISCONTINUITIES else ""
 
-    def _detect(self, frame: CameraFrame) -> str:
+    def _add_head(self, head: HeadState) -> None:
+        flaw = head_flaw(head, self.profile.head)
+        if not flaw and self._stamp_ahead(head.stamp_us):
+            flaw = "head_stamp_ahead"
+        if flaw:
+            self.counters.drop(flaw)
+        else:
+            self._heads.append(head)
+
+    def _add_exploration(self, status: ExplorationStatus) -> None:
+        """Exploration is finished after enough consecutive "finished" statuses and enough map time."""
+        intake = self.config.intake
+        self._finished_streak = self._finished_streak + 1 if status.finished else 0
+        last = self.robot_clock.last
+        started = self.map_started_us
+        explored_s = (last.stamp_us - started) * 1e-6 if last is not None and started is not None else 0.0
+        if self._finished_streak >= intake.finished_confirmations and explored_s >= intake.min_exploration_s:
+            self.exploration_finished = True
+
+    def _stamp_ahead(self, stamp_us: int) -> bool:
+        """A stamp further ahead of the robot's newest odometry than robot time can jump."""
+        last = self.robot_clock.last
+        return last is not None and stamp_us - last.stamp_us > self.config.intake.max_time_jump_s * 1e6
+
+    def _detect(self, frame: CameraFrame, now_us: int) -> str:
         if self.detector is None:
             return ""
         try:
@@ -179,7 +258,7 @@ class Pipeline:
         self.counters.frames_detected += 1
         self.counters.observations += len(observations)
         if observations:
-            self._queue(frame.stamp_us, observations)
+            self._queue(frame.stamp_us, observations, now_us)
         return ""
 
     def _head_at(self, stamp_us: int) -> HeadState:
@@ -196,18 +275,29 @@ class Pipeline:
             best = head
         return best
 
-    def _queue(self, stamp_us: int, observations: list[Observation]) -> None:
-        self._arrivals += 1
-        bisect.insort(self._pending, (stamp_us, self._arrivals, observations), key=lambda p: p[:2])
+    def _queue(self, stamp_us: int, observations: list[Observation], now_us: int) -> None:
+        """Queue the observations that pass the intake checks, to be applied at `stamp_us`."""
+        kept = []
+        for obs in observations:
+            flaw = observation_flaw(obs, self.config.intake, self.palette)
+            if not flaw and self._stamp_ahead(obs.stamp_us):
+                flaw = "observation_stamp_ahead"
+            if flaw:
+                self.counters.drop(flaw)
+            else:
+                kept.append(obs)
+        if kept:
+            self._arrivals += 1
+            bisect.insort(self._pending, (stamp_us, self._arrivals, now_us, kept), key=lambda p: p[:2])
 
     def _apply_due(self, now_us: int) -> None:
         """Apply measurements whose time odometry covers, or that waited too long; then predict on."""
         newest = self._odometry[-1].stamp_us if self._odometry else None
         wait_us = int(self.config.loop.measurement_wait_ms * 1000)
         while self._pending:
-            stamp, _, observations = self._pending[0]
+            stamp, _, arrived_us, observations = self._pending[0]
             covered = newest is not None and stamp <= newest
-            if not covered and now_us - stamp < wait_us:
+            if not covered and now_us - arrived_us < wait_us:
                 break
             self._pending.pop(0)
             if self._filter_pose is not None and stamp < self._filter_pose.stamp_us:
@@ -216,13 +306,25 @@ class Pipeline:
                 self.counters.observations_unaligned += len(observations)
             else:
                 self._predict_to(stamp)
-            self.mapper.update(observations)
+            self._update_map(observations)
             self._map_changed = True
         if newest is not None:
             horizon = newest - int(self.config.loop.hold_ms * 1000)
             if self._pending:
                 horizon = min(horizon, self._pending[0][0])
             self._predict_to(horizon)
+
+    def _update_map(self, observations: list[Observation]) -> None:
+        """Known landmarks update the map; others go through admission first (module docstring)."""
+        gate_chi2 = self.config.mapping.gate_chi2
+        for obs in observations:
+            mapped = self.mapper.landmark_ids
+            if obs.landmark_id not in mapped:
+                mean, cov = sighting_in_map(self.mapper.robot_pose(), self.mapper.robot_cov(), obs.range_m,
+                                            obs.bearing_rad, obs.cov_rb)
+                if not self.admission.offer(obs.landmark_id, mean, cov, obs.stamp_us, len(mapped), gate_chi2):
+                    continue
+            self.mapper.update([obs])
 
     def _predict_to(self, stamp_us: int) -> None:
         """Predict the map to the odometric pose interpolated at `stamp_us`."""

@@ -1,4 +1,5 @@
-"""The agent's settings (configs/agent.yaml): the identify, mapping, loop and console sections.
+"""The agent's settings (configs/agent.yaml): the identify, mapping, intake, admission, loop and
+console sections.
 
 The raw YAML data is kept beside the parsed sections so that `get KEY` and `set KEY VALUE` on
 the console address keys by their dotted path (`identify.max_score`) and every change is
@@ -17,7 +18,9 @@ import yaml
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS, IdentifyParams
+from agent.method.landmark_admission import AdmissionParams
 from agent.method.stochastic_map import MappingParams
+from agent.runtime.intake import IntakeParams
 
 
 def identify_params_from(s: Section) -> IdentifyParams:
@@ -110,6 +113,8 @@ class AgentConfig:
     mapping: MappingParams
     loop: LoopParams
     console: ConsoleParams
+    intake: IntakeParams
+    admission: AdmissionParams
     data: dict
     source: str
 
@@ -123,6 +128,42 @@ def _loop(s: Section) -> LoopParams:
         hold_ms=s.float("hold_ms", d.hold_ms, min=0.0, max=5000.0),
         measurement_wait_ms=s.float("measurement_wait_ms", d.measurement_wait_ms, min=0.0, max=60000.0),
         robot=s.str("robot", d.robot),
+    )
+    s.done()
+    return p
+
+
+def _intake(s: Section) -> IntakeParams:
+    d = IntakeParams()
+
+    p = IntakeParams(
+        max_range_m=s.float("max_range_m", d.max_range_m, positive=True, max=1000.0),
+        min_range_sigma_m=s.float("min_range_sigma_m", d.min_range_sigma_m, positive=True),
+        max_range_sigma_m=s.float("max_range_sigma_m", d.max_range_sigma_m, positive=True, max=1000.0),
+        min_bearing_sigma_deg=s.float("min_bearing_sigma_deg", d.min_bearing_sigma_deg, positive=True),
+        max_bearing_sigma_deg=s.float("max_bearing_sigma_deg", d.max_bearing_sigma_deg, positive=True,
+                                      max=180.0),
+        speed_margin=s.float("speed_margin", d.speed_margin, min=1.0, max=100.0),
+        max_time_jump_s=s.float("max_time_jump_s", d.max_time_jump_s, positive=True, max=86400.0),
+        new_clock_samples=s.int("new_clock_samples", d.new_clock_samples, min=2, max=1000),
+        finished_confirmations=s.int("finished_confirmations", d.finished_confirmations, min=1, max=100),
+        min_exploration_s=s.float("min_exploration_s", d.min_exploration_s, min=0.0),
+    )
+    if p.min_range_sigma_m >= p.max_range_sigma_m:
+        raise s.error("min_range_sigma_m", "expected less than max_range_sigma_m")
+    if p.min_bearing_sigma_deg >= p.max_bearing_sigma_deg:
+        raise s.error("min_bearing_sigma_deg", "expected less than max_bearing_sigma_deg")
+    s.done()
+    return p
+
+
+def _admission(s: Section) -> AdmissionParams:
+    d = AdmissionParams()
+    p = AdmissionParams(
+        min_sightings=s.int("min_sightings", d.min_sightings, min=1, max=1000),
+        window_s=s.float("window_s", d.window_s, positive=True, max=3600.0),
+        max_tentative=s.int("max_tentative", d.max_tentative, min=1, max=100_000),
+        max_landmarks=s.int("max_landmarks", d.max_landmarks, min=1, max=100_000),
     )
     s.done()
     return p
@@ -144,6 +185,8 @@ def config_from_data(data: Any, source: str) -> AgentConfig:
         mapping=mapping_params_from(top.section("mapping", {})),
         loop=_loop(top.section("loop", {})),
         console=_console(top.section("console", {})),
+        intake=_intake(top.section("intake", {})),
+        admission=_admission(top.section("admission", {})),
         data=copy.deepcopy(dict(top.data)),
         source=source,
     )

@@ -1,0 +1,147 @@
+"""Landmark admission: a new id enters the map only after it has been seen consistently.
+
+A single sighting of an unknown id founds nothing. Sightings of ids the map does not hold are
+kept as TENTATIVE landmarks in a small buffer outside the filter state (so the EKF stays small
+whatever the link sends): per id, the inverse-variance fusion of its sightings' map positions.
+A sighting that agrees with its tentative landmark (squared Mahalanobis distance within the
+map's χ² gate) counts; one that disagrees starts the landmark afresh. Once `min_sightings`
+agreeing sightings came within `window_s` of the first, the id is admitted (the caller then adds
+it to the map from its latest sighting) — unless the map already holds `max_landmarks`.
+
+The buffer holds at most `max_tentative` ids; a newcomer evicts the weakest one (expired first,
+then the fewest sightings, then the longest unseen), so a flood of one-off ids pushes out only
+other one-off ids, never a landmark that is being confirmed. Everything refused is counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AdmissionParams:
+    """The `admission:` section of configs/agent.yaml.
+
+    min_sightings: agreeing sightings an id needs before it enters the map (1: at once).
+    window_s: they must all come within this long of the first (robot time, s).
+    max_tentative: ids kept waiting for admission at once. max_landmarks: the map's capacity.
+    """
+
+    min_sightings: int = 3
+    window_s: float = 5.0
+    max_tentative: int = 64
+    max_landmarks: int = 128
+
+
+@dataclass
+class AdmissionCounters:
+    """What admission decided since start (never reset by `reset`).
+
+    admitted: ids let into the map; inconsistent: sightings that disagreed with their tentative
+    landmark (it started afresh); expired: tentative landmarks that ran out of time; evicted:
+    pushed out of the full buffer; map_full: admissions refused because the map was at capacity.
+    """
+
+    admitted: int = 0
+    inconsistent: int = 0
+    expired: int = 0
+    evicted: int = 0
+    map_full: int = 0
+
+
+@dataclass
+class _Tentative:
+    mean_m: np.ndarray  # (2,) fused map position
+    info: np.ndarray  # (2, 2) information matrix (inverse covariance), m⁻²
+    sightings: int
+    first_us: int
+    last_us: int
+
+
+def sighting_in_map(pose: tuple[float, float, float], pose_cov: np.ndarray, range_m: float,
+                    bearing_rad: float, cov_rb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map position (2,) and its covariance (2, 2) of a range-bearing sighting from `pose`.
+
+    pose (x_m, y_m, θ_rad) with covariance pose_cov (3, 3); cov_rb (2, 2) in (m², m·rad, rad²).
+    First-order propagation, as the map initialises a landmark.
+    """
+    x, y, th = pose
+    a = th + bearing_rad
+    c, s = math.cos(a), math.sin(a)
+    gx = np.array([[1.0, 0.0, -range_m * s], [0.0, 1.0, range_m * c]])
+    gz = np.array([[c, -range_m * s], [s, range_m * c]])
+    mean = np.array([x + range_m * c, y + range_m * s])
+    return mean, gx @ pose_cov @ gx.T + gz @ cov_rb @ gz.T
+
+
+class LandmarkAdmission:
+    """The tentative buffer and its rule (see the module docstring)."""
+
+    def __init__(self, params: AdmissionParams | None = None):
+        self.params = params or AdmissionParams()
+        self.counters = AdmissionCounters()
+        self._tentative: dict[str, _Tentative] = {}
+
+    def reset(self) -> None:
+        """Forget every tentative landmark (a new map); the counters stay."""
+        self._tentative.clear()
+
+    @property
+    def tentative(self) -> int:
+        return len(self._tentative)
+
+    def offer(self, landmark_id: str, mean_m: np.ndarray, cov_m2: np.ndarray, stamp_us: int,
+              mapped: int, gate_chi2: float) -> bool:
+        """One sighting of an id the map does not hold; True when it is to enter the map now.
+
+        mean_m (2,), cov_m2 (2, 2): the sighting's map position (`sighting_in_map`);
+        mapped: landmarks in the map now; gate_chi2: the squared-Mahalanobis gate.
+        """
+        p = self.params
+        if mapped >= p.max_landmarks:
+            self.counters.map_full += 1
+            self._tentative.pop(landmark_id, None)
+            return False
+        info = np.linalg.inv(cov_m2)
+        t = self._tentative.get(landmark_id)
+        if t is not None and stamp_us - t.first_us > p.window_s * 1e6:
+            self.counters.expired += 1
+            t = None
+        if t is not None:
+            d = mean_m - t.mean_m
+            if not float(d @ np.linalg.solve(np.linalg.inv(t.info) + cov_m2, d)) <= gate_chi2:
+                self.counters.inconsistent += 1
+                t = None
+        if t is None:
+            if landmark_id not in self._tentative and len(self._tentative) >= p.max_tentative:
+                self._evict(stamp_us)
+            t = _Tentative(mean_m, info, 0, stamp_us, stamp_us)
+        else:
+            fused_info = t.info + info
+            t.mean_m = np.linalg.solve(fused_info, t.info @ t.mean_m + info @ mean_m)
+            t.info = fused_info
+        t.sightings += 1
+        t.last_us = stamp_us
+        if t.sightings >= p.min_sightings:
+            self._tentative.pop(landmark_id, None)
+            self.counters.admitted += 1
+            return True
+        self._tentative[landmark_id] = t
+        return False
+
+    def _evict(self, now_us: int) -> None:
+        window_us = self.params.window_s * 1e6
+
+        def keep_priority(item: tuple[str, _Tentative]) -> tuple[bool, int, int]:
+            t = item[1]
+            return (now_us - t.first_us <= window_us, t.sightings, t.last_us)
+
+        weakest, t = min(self._tentative.items(), key=keep_priority)
+        if now_us - t.first_us > window_us:
+            self.counters.expired += 1
+        else:
+            self.counters.evicted += 1
+        del self._tentative[weakest]
