@@ -143,3 +143,43 @@ def test_record_and_replay_reach_the_same_decision(tmp_path):
     assert replayed["state"] == "identified" and replayed["env"] == "aibo-place-c"
     assert replayed["landmarks"] == len(live.loop.pipeline.mapper.landmark_ids)
     assert "replay:" in out.stderr
+
+
+def test_a_firmware_reboot_mid_run_starts_a_new_map_and_finds_the_place_again(tmp_path):
+    """(g) In simulated time, in one process: the emulated firmware reboots 20 s into the run
+    (its clock and odometry restart at 0). The agent notices within 1 s, says so, starts a new
+    map session and identifies the place again from the new map."""
+    from agent.models.robot_profile import load_robot_profile
+    from agent.runtime.loop import AgentLoop
+    from agent.runtime.settings import load_agent_config
+    from drivers.emulator.clock import SimClock
+    from drivers.emulator.runner import Emulator
+    from drivers.emulator.scenario import EmulatorConfig
+    from drivers.link import open_link
+
+    truth_db(tmp_path / "envs.db", SDR4X)
+    world = load_world(world_path("sdr4x_e"))
+    profile = load_robot_profile(world.robot)
+    clock = SimClock()
+    emulator, agent_end = Emulator.on_wire(world, profile, EmulatorConfig(seed=4, mode="observations",
+                                                                          reboot_at_s=20.0), clock)
+    link = open_link(lambda: agent_end, clock)
+    loop = AgentLoop(load_agent_config(), profile, link, clock, EnvDatabase(tmp_path / "envs.db"),
+                     stopwatch=lambda: 0.0)
+    period_us = int(1e6 / loop.config.loop.rate_hz)
+    identified_before = noticed_at_s = None
+    for t_us in range(0, 45_000_000, period_us):
+        emulator.step(t_us)
+        loop.tick()
+        if t_us < 20_000_000 and loop.estimate.state == "identified":
+            identified_before = loop.estimate.env_name
+        if noticed_at_s is None and loop.status()["session"] == 2:
+            noticed_at_s = t_us / 1e6
+    link.close()
+    assert identified_before == world.name
+    assert emulator.reboots == 1 and noticed_at_s is not None and 20.0 <= noticed_at_s <= 21.0
+    status = loop.status()
+    assert (status["session"], status["reboots"]) == (2, 1)
+    assert status["state"] == "identified" and status["env"] == world.name
+    assert any("robot rebooted" in report.text for report in emulator.agent_log.status_texts)
+    assert loop.pipeline.counters.observations_late < 10  # the new stream is not taken as late

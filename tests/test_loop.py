@@ -3,12 +3,13 @@
 import numpy as np
 
 from agent.config_files import CONFIG_DIR
+from agent.errors import MapError
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import load_agent_config, with_setting
-from agent.types import ExplorationStatus
+from agent.types import ExplorationStatus, Observation
 from tests.fake_link import FakeLink, SteppedClock
 from tests.robot_stream import stream
 
@@ -30,8 +31,10 @@ class Stopwatch:
 
 
 def drive(loop: AgentLoop, link: FakeLink, clock: SteppedClock, world, seed: int, duration_s: float,
-          finish: bool = False) -> None:
-    messages = list(stream(world, np.random.default_rng(seed), duration_s=duration_s))
+          finish: bool = False, extra: tuple = ()) -> None:
+    """Feed a robot stream (plus `extra` (t_us, message) pairs) to the loop at 30 Hz."""
+    messages = sorted([*stream(world, np.random.default_rng(seed), duration_s=duration_s), *extra],
+                      key=lambda m: m[0])
     base = clock.now_us()
     i = 0
     end = base + int(duration_s * 1e6) + 1_000_000
@@ -116,3 +119,53 @@ def test_an_ambiguous_place_is_never_learned_as_new(tmp_path):
     drive(loop, link, clock, WORLDS["a"], 7, 20.0, finish=True)
     assert loop.estimate.state == "unknown" and loop.estimate.reason == "ambiguous"
     assert not loop.events.learned and len(db.records()) == 2
+
+
+def test_a_step_that_raises_is_counted_and_the_loop_goes_on(tmp_path):
+    loop, link, clock, _ = make_loop(tmp_path, WORLDS.values())
+    step, calls = loop.pipeline.step, []
+
+    def failing_once(messages, now_us):
+        calls.append(now_us)
+        if len(calls) == 10:
+            raise MapError("map '': covariance of landmark 'RGB' is not positive definite")
+        return step(messages, now_us)
+
+    loop.pipeline.step = failing_once
+    drive(loop, link, clock, WORLDS["c"], 1, 15.0)
+    assert loop.events.step_errors == 1 and loop.events.last_step_error.startswith("MapError: ")
+    assert sum("step failed: MapError" in text for _, text in link.statuses) == 1
+    assert loop.estimate.state == "identified" and loop.estimate.env_name == "sdr4x-c"
+
+
+def test_hostile_observations_never_stop_the_loop_nor_enter_the_map(tmp_path):
+    """Absurd variances (1e30 made the map's covariance indefinite: MapError escaped the tick) and
+    a flood of one-off ids, among a genuine stream: dropped or refused, counted, never mapped."""
+    loop, link, clock, _ = make_loop(tmp_path, WORLDS.values())
+    rng = np.random.default_rng(5)
+    hostile = []
+    for k in range(200):
+        t = 50_000 + k * 100_000
+        hostile += [(t, Observation(lid, 2.0, 0.3, np.diag([v, 1e-4]), t))
+                    for lid, v in (("RGB", 1e30), ("CYM", 1e30), ("CMY", 1e18), ("YCM", 1e24))]
+        hostile += [(t, Observation(f"J{k}-{i}", float(rng.uniform(0.3, 4)), float(rng.uniform(-1, 1)),
+                                    np.diag([1e-3, 1e-3]), t)) for i in range(20)]
+    drive(loop, link, clock, WORLDS["c"], 1, 20.0, extra=tuple(hostile))
+    assert loop.estimate.state == "identified" and loop.estimate.env_name == "sdr4x-c"
+    assert set(loop.pipeline.mapper.landmark_ids) <= set(WORLDS["c"].ids())
+    assert loop.pipeline.counters.dropped["observation_variance"] == 800
+    assert loop.events.step_errors == 0
+
+
+def test_a_stray_finished_status_does_not_learn_a_map(tmp_path):
+    loop, link, clock, db = make_loop(tmp_path, [WORLDS[c] for c in "bcdefghij"])
+    statuses = tuple((t, ExplorationStatus(t, t == 15_000_000)) for t in range(0, 25_000_000, 1_000_000))
+    drive(loop, link, clock, WORLDS["a"], 2, 25.0, extra=statuses)
+    assert not loop.pipeline.exploration_finished and not loop.events.learned and len(db.records()) == 9
+
+
+def test_status_names_the_map_session(tmp_path):
+    loop, *_ = make_loop(tmp_path)
+    assert (loop.status()["session"], loop.status()["reboots"]) == (1, 0)
+    loop.reset()
+    assert loop.status()["session"] == 2

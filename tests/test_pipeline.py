@@ -107,3 +107,149 @@ def test_one_frame_per_step_at_most_one_waits_and_bad_frames_are_counted():
     pipe.step([CameraFrame(50, encoded=b"x")], 55)
     pipe.step([], 60)
     assert detector.stamps == [20, 30, 50]
+
+
+COV = np.diag([1e-4, 1e-6])
+
+
+def still(t0_us: int, t1_us: int, x_m: float = 0.0) -> list[OdometrySample]:
+    """50 Hz odometry of a robot standing at (x_m, 0), stamped t0 ≤ t < t1."""
+    return [OdometrySample(t, x_m, 0.0, 0.0) for t in range(t0_us, t1_us, 20_000)]
+
+
+@pytest.mark.parametrize(("field", "value", "reason"), [
+    ("cov_rb", np.diag([1e30, 1e-4]), "observation_variance"),
+    ("cov_rb", np.diag([1e18, 1e-4]), "observation_variance"),
+    ("cov_rb", np.diag([1e-4, 1e24]), "observation_variance"),
+    ("cov_rb", np.diag([1e-30, 1e-4]), "observation_variance"),
+    ("cov_rb", np.array([[1e-4, 1e-2], [1e-2, 1e-4]]), "observation_variance"),
+    ("range_m", 1e6, "observation_range"),
+    ("range_m", 0.0, "observation_range"),
+    ("bearing_rad", 40.0, "observation_bearing"),
+    ("bearing_rad", math.nan, "observation_bearing"),
+    ("landmark_id", "", "observation_id"),
+    ("landmark_id", "Z" * 17, "observation_id"),
+    ("landmark_id", "RG\x00", "observation_id"),
+    ("stamp_us", 10**13, "observation_stamp_ahead"),  # a year ahead of the odometry
+])
+def test_an_absurd_observation_field_is_dropped_and_counted(field, value, reason):
+    from dataclasses import replace
+    config = with_setting(CONFIG, "admission.min_sightings", "1")
+    pipe = Pipeline(config, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    bad = replace(Observation("RGB", 2.0, 0.1, COV, 500_000), **{field: value})
+    pipe.step([bad], 1_000_000)
+    pipe.step(still(1_000_000, 2_000_000), 2_000_000)
+    assert pipe.counters.dropped == {reason: 1}
+    assert len(pipe.current_map()) == 0 and pipe.mapper.health().invalid == 0
+
+
+def test_a_palette_allows_only_its_ids():
+    from agent.models.palette import load_palette
+    config = with_setting(CONFIG, "admission.min_sightings", "1")
+    pipe = Pipeline(config, PROFILE, None, stored(), palette=load_palette(robot="sdr4x"))
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    pipe.step([Observation(code, 2.0, 0.1, COV, 500_000) for code in ("RGB", "RGR", "XYZ")], 1_000_000)
+    pipe.step(still(1_000_000, 2_000_000), 2_000_000)
+    assert pipe.counters.dropped == {"observation_id": 2} and pipe.current_map().ids == ("RGB",)
+
+
+def test_head_angles_outside_the_joint_limits_are_dropped():
+    from agent.types import HeadState
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pan_hi = PROFILE.head.pan_limits_rad[1]
+    pipe.step([HeadState(0, 0.0, 0.1), HeadState(1, pan_hi + 1.0, 0.1), HeadState(2, 0.0, math.inf)], 0)
+    assert pipe.counters.dropped == {"head_angles": 2}
+    assert pipe._head_at(2).stamp_us == 0
+
+
+def test_a_landmark_enters_the_map_only_after_consistent_sightings():
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())  # admission.min_sightings: 3
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    # Two sightings of RGB, then one 1 m off: it starts afresh and is not admitted ...
+    seen = [Observation("RGB", r, 0.0, COV, t) for r, t in ((2.0, 600_000), (2.0, 700_000), (3.0, 800_000))]
+    pipe.step([*seen, *still(1_000_000, 1_500_000)], 1_500_000)
+    assert len(pipe.current_map()) == 0 and pipe.admission.counters.inconsistent == 1
+    # ... until two more agree with the last one.
+    more = [Observation("RGB", 3.0, 0.0, COV, t) for t in (1_600_000, 1_700_000)]
+    pipe.step([*more, *still(1_500_000, 2_500_000)], 2_500_000)
+    assert pipe.current_map().ids == ("RGB",)
+    assert pipe.current_map().means_m[0, 0] == pytest.approx(3.0, abs=0.01)
+
+
+def test_a_flood_of_new_ids_keeps_the_map_and_the_tentative_buffer_bounded():
+    """10⁴ ids seen once each (500 a second) found nothing; genuine landmarks seen among them at
+    10 Hz still get in; the map holds at most admission.max_landmarks."""
+    config = with_setting(CONFIG, "admission.max_landmarks", "3")
+    pipe = Pipeline(config, PROFILE, None, stored())
+    rng = np.random.default_rng(12)
+    genuine = ("RGB", "GBY", "BYM", "YMC", "MCR")
+    for k in range(200):
+        t = k * 100_000
+        flood = [Observation(f"junk{k}-{i}", float(rng.uniform(0.5, 5.0)), float(rng.uniform(-1, 1)), COV, t + 10)
+                 for i in range(50)]
+        real = [Observation(lid, 2.0, 0.2 * j - 0.4, COV, t + 50) for j, lid in enumerate(genuine)]
+        pipe.step([*still(t, t + 100_000), *flood, *real], t + 100_000)
+        assert pipe.admission.tentative <= config.admission.max_tentative
+    pipe.step(still(20_000_000, 21_000_000), 21_000_000)
+    assert pipe.current_map().ids == genuine[:3]
+    c = pipe.admission.counters
+    assert c.admitted == 3 and c.evicted > 0 and c.map_full > 9000  # once full, every new id is refused
+    assert pipe.mapper.x.size == 3 + 2 * 3  # the filter state never held a junk landmark
+
+
+def test_one_outlier_stamp_does_not_latch_the_odometry():
+    """One ODOMETRY a year ahead (or a reordered one) is dropped; the genuine stream goes on at once."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    year_us = 365 * 86400 * 10**6
+    pipe.step([OdometrySample(year_us, 0.0, 0.0, 0.0), *still(1_000_000, 2_000_000),
+               OdometrySample(1_970_000, 0.0, 0.0, 0.0), *still(2_000_000, 3_000_000)], 3_000_000)
+    assert pipe.counters.odometry == 150
+    assert pipe.counters.dropped == {"odometry_time_ahead": 1} and pipe.counters.odometry_out_of_order == 1
+    assert pipe.session == 1 and pipe.counters.reboots == 0
+
+
+def test_an_impossible_odometry_jump_is_dropped_and_a_lasting_one_starts_a_new_map():
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    pipe.step([OdometrySample(1_000_000, 1e6, 0.0, 0.0), *still(1_020_000, 2_000_000)], 2_000_000)
+    assert pipe.counters.dropped == {"odometry_too_fast": 1} and pipe.session == 1
+    result = pipe.step(still(2_000_000, 2_100_000, x_m=50.0), 2_100_000)  # the firmware re-zeroed its odometry
+    assert result.new_session == "odometry_jump" and pipe.session == 2 and pipe.counters.odometry_jumps == 1
+
+
+def test_a_reboot_starts_a_new_map_session():
+    """The robot clock goes back to 0: after three agreeing samples the old map is dropped and the
+    new stream is taken at once (observations on it are neither late nor lost)."""
+    config = with_setting(CONFIG, "admission.min_sightings", "1")
+    pipe = Pipeline(config, PROFILE, None, stored())
+    pipe.step([*still(0, 5_000_000), Observation("RGB", 2.0, 0.0, COV, 4_000_000)], 5_000_000)
+    assert pipe.current_map().ids == ("RGB",)
+    results = [pipe.step(still(t, t + 20_000), 5_000_000 + t) for t in range(0, 200_000, 20_000)]
+    assert [r.new_session for r in results] == ["", "", "reboot", *[""] * 7]
+    assert (pipe.session, pipe.counters.reboots) == (2, 1) and len(pipe.current_map()) == 0
+    pipe.step([Observation("GBY", 2.0, 0.0, COV, 150_000), *still(200_000, 1_000_000)], 6_000_000)
+    assert pipe.current_map().ids == ("GBY",) and pipe.counters.observations_late == 0
+
+
+def test_reset_clears_the_odometry_history():
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 10_000_000), 10_000_000)
+    pipe.reset()
+    pipe.step(still(0, 1_000_000), 11_000_000)  # a new robot, its clock from 0: taken at once
+    assert pipe.counters.odometry == 550 and pipe.counters.odometry_out_of_order == 0
+    assert pipe.counters.reboots == 0 and pipe.session == 2
+
+
+def test_a_stray_finished_status_does_not_end_exploration():
+    """intake.finished_confirmations (2) statuses in a row, after intake.min_exploration_s (10 s)."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step([*still(0, 12_000_000), ExplorationStatus(11_000_000, False)], 12_000_000)
+    assert not pipe.step([ExplorationStatus(11_500_000, True)], 12_000_000).exploration_finished
+    assert not pipe.step([ExplorationStatus(12_000_000, False)], 12_000_000).exploration_finished
+    early = Pipeline(CONFIG, PROFILE, None, stored())
+    early.step([*still(0, 5_000_000), ExplorationStatus(1, True), ExplorationStatus(2, True)], 5_000_000)
+    assert not early.exploration_finished  # a map of 5 s is not an explored place
+    assert pipe.step([ExplorationStatus(12_500_000, True), ExplorationStatus(13_000_000, True)],
+                     12_000_000).exploration_finished

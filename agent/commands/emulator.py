@@ -69,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     faults.add_argument("--drop-frames", type=float, metavar="PCT", help="percent of camera frames dropped")
     faults.add_argument("--corrupt-frames", type=float, metavar="PCT",
                         help="percent of camera frames corrupted")
+    faults.add_argument("--reboot-at", type=float, metavar="S",
+                        help="reboot the firmware S seconds into the run (its clock and odometry restart at 0)")
     p.set_defaults(run=run)
 
 
@@ -109,8 +111,10 @@ def build_config(args: argparse.Namespace):
     config = load_emulator_config(args.config) if args.config else EmulatorConfig()
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed", str(args.seed), "expected a whole number >= 0")
-    top = {k: v for k, v in (("seed", args.seed), ("mode", args.mode),
-                             ("exploration", args.exploration)) if v is not None}
+    if args.reboot_at is not None and not 0 < args.reboot_at < 1e9:
+        raise ConfigError("--reboot-at", str(args.reboot_at), "expected a positive number of seconds")
+    top = {k: v for k, v in (("seed", args.seed), ("mode", args.mode), ("exploration", args.exploration),
+                             ("reboot_at_s", args.reboot_at)) if v is not None}
     link: dict[str, Any] = {k: v for k, v in (
         ("loss_pct", _percent("--byte-loss", args.byte_loss)),
         ("burst_bytes", None if args.loss_burst is None else max(1, args.loss_burst)),

@@ -24,6 +24,10 @@ exploration, and sends a JPEG frame (rendered by `camera.EmulatedCamera`, then f
 or, in observation mode, the smart camera's observations. The exploration status goes out at
 `status_hz` and whenever it changes. HEARTBEAT is the link's (1 Hz). Everything random draws
 from streams spawned from `config.seed`, and time is the clock's, so a seed fixes the bytes.
+
+Every message is stamped with the firmware's time since boot. `config.reboot_at_s` plays a
+firmware reboot that far into the run: the stamps start again from 0, odometry from the origin
+and exploration from scratch, while the body stays where it is.
 """
 
 from __future__ import annotations
@@ -112,8 +116,7 @@ class Emulator:
                        if config.mode == "frames" else None)
         self.frame_faults = FrameFaultInjector(config.frame_faults, np.random.default_rng(frame_ss))
         loco = profile.locomotion
-        self.explorer = (LandmarkExplorer(world, loco, config.min_sightings)
-                         if config.exploration == "landmarks" else WaypointExplorer(world, loco))
+        self.explorer = self._new_explorer()
         self.agent_log = IdentificationLog()
         self._odometry_hz = config.odometry_rate_hz or loco.odometry_rate_hz
         self.tick_us = round(1e6 / self._odometry_hz)
@@ -121,6 +124,8 @@ class Emulator:
         self._ticks = self._frames = self._observations = 0
         self._finished_at_us: int | None = None
         self._reported_finished = False
+        self._boot_us = 0  # clock time of the (last) boot: stamps are time since then
+        self.reboots = 0
 
     def _start_at(self, t_us: int) -> None:
         """The run (its first tick and every periodic message) begins at t_us."""
@@ -179,24 +184,44 @@ class Emulator:
 
     def _tick(self, t_us: int) -> None:
         self._ticks += 1
+        reboot_at_s = self.config.reboot_at_s
+        if reboot_at_s is not None and not self.reboots and t_us - self._start_us >= reboot_at_s * 1e6:
+            self._reboot(t_us)
+        stamp = t_us - self._boot_us
         if t_us > self._start_us:
-            sample = self.body.step(*self._command(t_us), self.tick_us / 1e6, t_us)
+            sample = self.body.step(*self._command(t_us), self.tick_us / 1e6, stamp)
         else:
-            sample = OdometrySample(t_us, *self.body.odom_pose)
+            sample = OdometrySample(stamp, *self.body.odom_pose)
         self.link.send_odometry(sample)
-        head = self.head.state(t_us)
+        head = self.head.state(stamp)
         if self._head_due.due(t_us):
             self.link.send_head(head)
         if self._camera_due.due(t_us):
-            self._capture(head, t_us)
+            self._capture(head, stamp)
         finished = self._finished_at_us is not None
         if self._status_due.due(t_us) or finished != self._reported_finished:
             self._reported_finished = finished
-            self.link.send_exploration(ExplorationStatus(t_us, finished, self.explorer.landmarks_seen))
+            self.link.send_exploration(ExplorationStatus(stamp, finished, self.explorer.landmarks_seen))
+
+    def _new_explorer(self) -> LandmarkExplorer | WaypointExplorer:
+        loco = self.profile.locomotion
+        if self.config.exploration == "landmarks":
+            return LandmarkExplorer(self.world, loco, self.config.min_sightings)
+        return WaypointExplorer(self.world, loco)
+
+    def _reboot(self, t_us: int) -> None:
+        """The firmware restarts: its clock, odometry and exploration begin again; the body stays."""
+        log.info("firmware reboot at %.2f s", (t_us - self._start_us) / 1e6)
+        self.reboots += 1
+        self._boot_us = t_us
+        self.body.odom_pose = (0.0, 0.0, 0.0)
+        self.explorer = self._new_explorer()
+        self._finished_at_us = None
+        self._reported_finished = False
 
     def _command(self, t_us: int) -> tuple[float, float]:
         if self._finished_at_us is None:
-            timed_out = t_us - self._start_us >= self.config.exploration_timeout_s * 1e6
+            timed_out = t_us - max(self._start_us, self._boot_us) >= self.config.exploration_timeout_s * 1e6
             if self.explorer.finished or timed_out:
                 self._finished_at_us = t_us
                 log.info("exploration finished at %.2f s: %d of %d landmarks seen%s",

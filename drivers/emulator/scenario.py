@@ -49,6 +49,7 @@ class EmulatorConfig:
     body_radius_m: float = 0.15
     exploration_timeout_s: float = 600.0
     system_id: int = 1
+    reboot_at_s: float | None = None  # a firmware reboot this far into the run (None: never)
     sensor: SensorModel = field(default_factory=SensorModel)
     frame_faults: FrameFaults = field(default_factory=FrameFaults)
     link_faults: FaultSpec = field(default_factory=FaultSpec)
@@ -126,6 +127,7 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
         body_radius_m=top.float("body_radius_m", base.body_radius_m, min=0.0),
         exploration_timeout_s=top.float("exploration_timeout_s", base.exploration_timeout_s, positive=True),
         system_id=top.int("system_id", base.system_id, min=1, max=255),
+        reboot_at_s=top.float("reboot_at_s", positive=True) if top.has("reboot_at_s") else base.reboot_at_s,
         sensor=sensor, frame_faults=frame_faults, link_faults=link_faults, render=render,
     )
     top.done()
