@@ -177,25 +177,38 @@ def test_a_landmark_enters_the_map_only_after_consistent_sightings():
     assert pipe.current_map().means_m[0, 0] == pytest.approx(3.0, abs=0.01)
 
 
-def test_a_flood_of_new_ids_keeps_the_map_and_the_tentative_buffer_bounded():
-    """10⁴ ids seen once each (500 a second) found nothing; genuine landmarks seen among them at
-    10 Hz still get in; the map holds at most admission.max_landmarks."""
-    config = with_setting(CONFIG, "admission.max_landmarks", "3")
-    pipe = Pipeline(config, PROFILE, None, stored())
+def flood(pipe: Pipeline, steps: int, genuine: tuple[str, ...], junk_per_step: int) -> None:
+    """10 Hz steps of still odometry, `junk_per_step` one-off ids and a sighting of each genuine id."""
     rng = np.random.default_rng(12)
-    genuine = ("RGB", "GBY", "BYM", "YMC", "MCR")
-    for k in range(200):
+    for k in range(steps):
         t = k * 100_000
-        flood = [Observation(f"junk{k}-{i}", float(rng.uniform(0.5, 5.0)), float(rng.uniform(-1, 1)), COV, t + 10)
-                 for i in range(50)]
+        junk = [Observation(f"junk{k}-{i}", float(rng.uniform(0.5, 5.0)), float(rng.uniform(-1, 1)), COV, t + 10)
+                for i in range(junk_per_step)]
         real = [Observation(lid, 2.0, 0.2 * j - 0.4, COV, t + 50) for j, lid in enumerate(genuine)]
-        pipe.step([*still(t, t + 100_000), *flood, *real], t + 100_000)
-        assert pipe.admission.tentative <= config.admission.max_tentative
-    pipe.step(still(20_000_000, 21_000_000), 21_000_000)
-    assert pipe.current_map().ids == genuine[:3]
+        pipe.step([*still(t, t + 100_000), *junk, *real], t + 100_000)
+        assert pipe.admission.tentative <= pipe.config.admission.max_tentative
+    pipe.step(still(steps * 100_000, steps * 100_000 + 1_000_000), steps * 100_000 + 1_000_000)
+
+
+GENUINE = ("RGB", "GBY", "BYM", "YMC", "MCR")
+
+
+def test_a_flood_of_new_ids_keeps_the_tentative_buffer_bounded_and_the_filter_small():
+    """2·10⁴ ids seen once each (2000 a second) found nothing; genuine landmarks seen among them at
+    10 Hz still get in."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    flood(pipe, 100, GENUINE, 200)
+    assert pipe.current_map().ids == GENUINE
     c = pipe.admission.counters
-    assert c.admitted == 3 and c.evicted > 0 and c.map_full > 9000  # once full, every new id is refused
-    assert pipe.mapper.x.size == 3 + 2 * 3  # the filter state never held a junk landmark
+    assert c.admitted == 5 and c.evicted >= 20_000 - pipe.config.admission.max_tentative
+    assert pipe.mapper.x.size == 3 + 2 * 5  # the filter state never held a junk landmark
+
+
+def test_the_map_holds_at_most_max_landmarks():
+    pipe = Pipeline(with_setting(CONFIG, "admission.max_landmarks", "3"), PROFILE, None, stored())
+    flood(pipe, 10, GENUINE, 0)
+    assert pipe.current_map().ids == GENUINE[:3]
+    assert pipe.admission.counters.map_full == 2 * 8  # the other two, from their third sighting on
 
 
 def test_one_outlier_stamp_does_not_latch_the_odometry():

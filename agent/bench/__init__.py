@@ -13,4 +13,5 @@ GROUPS: dict[str, str] = {
     "loop": "agent.bench.loop:run",
     "detect_ms": "agent.bench.detect:run",
     "detect_plain_ms": "agent.bench.detect_plain:run",
+    "flood": "agent.bench.flood:run",
 }

@@ -8,9 +8,12 @@ map's χ² gate) counts; one that disagrees starts the landmark afresh. Once `mi
 agreeing sightings came within `window_s` of the first, the id is admitted (the caller then adds
 it to the map from its latest sighting) — unless the map already holds `max_landmarks`.
 
-The buffer holds at most `max_tentative` ids; a newcomer evicts the weakest one (expired first,
-then the fewest sightings, then the longest unseen), so a flood of one-off ids pushes out only
-other one-off ids, never a landmark that is being confirmed. Everything refused is counted.
+The buffer holds at most `max_tentative` ids; a newcomer evicts the id seen only once that came
+first (oldest first, so expired ones go before live ones), and only when there is none, the
+longest unseen of those being confirmed. So a flood of one-off ids pushes out only other one-off
+ids, never a landmark already seen twice; a genuine landmark gets its second sighting as long as
+fewer than `max_tentative` new ids arrive between two of its sightings. Eviction is O(1).
+Everything refused is counted.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ class AdmissionParams:
 
     min_sightings: int = 3
     window_s: float = 5.0
-    max_tentative: int = 64
+    max_tentative: int = 256
     max_landmarks: int = 128
 
 
@@ -83,15 +86,18 @@ class LandmarkAdmission:
     def __init__(self, params: AdmissionParams | None = None):
         self.params = params or AdmissionParams()
         self.counters = AdmissionCounters()
-        self._tentative: dict[str, _Tentative] = {}
+        # Both in eviction order: seen once by first sighting, seen more by last sighting.
+        self._once: dict[str, _Tentative] = {}
+        self._more: dict[str, _Tentative] = {}
 
     def reset(self) -> None:
         """Forget every tentative landmark (a new map); the counters stay."""
-        self._tentative.clear()
+        self._once.clear()
+        self._more.clear()
 
     @property
     def tentative(self) -> int:
-        return len(self._tentative)
+        return len(self._once) + len(self._more)
 
     def offer(self, landmark_id: str, mean_m: np.ndarray, cov_m2: np.ndarray, stamp_us: int,
               mapped: int, gate_chi2: float) -> bool:
@@ -101,12 +107,11 @@ class LandmarkAdmission:
         mapped: landmarks in the map now; gate_chi2: the squared-Mahalanobis gate.
         """
         p = self.params
+        t = self._once.pop(landmark_id, None) or self._more.pop(landmark_id, None)
         if mapped >= p.max_landmarks:
             self.counters.map_full += 1
-            self._tentative.pop(landmark_id, None)
             return False
         info = np.linalg.inv(cov_m2)
-        t = self._tentative.get(landmark_id)
         if t is not None and stamp_us - t.first_us > p.window_s * 1e6:
             self.counters.expired += 1
             t = None
@@ -116,8 +121,6 @@ class LandmarkAdmission:
                 self.counters.inconsistent += 1
                 t = None
         if t is None:
-            if landmark_id not in self._tentative and len(self._tentative) >= p.max_tentative:
-                self._evict(stamp_us)
             t = _Tentative(mean_m, info, 0, stamp_us, stamp_us)
         else:
             fused_info = t.info + info
@@ -126,22 +129,18 @@ class LandmarkAdmission:
         t.sightings += 1
         t.last_us = stamp_us
         if t.sightings >= p.min_sightings:
-            self._tentative.pop(landmark_id, None)
             self.counters.admitted += 1
             return True
-        self._tentative[landmark_id] = t
+        while self.tentative >= p.max_tentative:
+            self._evict(stamp_us)
+        (self._once if t.sightings == 1 else self._more)[landmark_id] = t
         return False
 
     def _evict(self, now_us: int) -> None:
-        window_us = self.params.window_s * 1e6
-
-        def keep_priority(item: tuple[str, _Tentative]) -> tuple[bool, int, int]:
-            t = item[1]
-            return (now_us - t.first_us <= window_us, t.sightings, t.last_us)
-
-        weakest, t = min(self._tentative.items(), key=keep_priority)
-        if now_us - t.first_us > window_us:
+        """Drop the first id seen only once, else the longest unseen of the others."""
+        queue = self._once or self._more
+        victim = next(iter(queue))
+        if now_us - queue.pop(victim).first_us > self.params.window_s * 1e6:
             self.counters.expired += 1
         else:
             self.counters.evicted += 1
-        del self._tentative[weakest]
