@@ -16,6 +16,22 @@ mapping:
   relinearisations: 1        # iterated-EKF re-linearisations per observation (0 = plain EKF; the paper iterated)
   gate_probability: 0.999    # chi-square (2 dof) innovation gate; rejected observations are counted, never applied
   initial_landmarks: 16      # landmark capacity of the first covariance buffer (doubles when full)
+intake:                      # bounds on what the robot sends; a message outside them is dropped and counted
+  max_range_m: 10.0          # farthest plausible landmark range
+  min_range_sigma_m: 0.001   # an observation's range standard deviation must lie in [min, max]
+  max_range_sigma_m: 5.0
+  min_bearing_sigma_deg: 0.01 # ... and its bearing standard deviation
+  max_bearing_sigma_deg: 90.0
+  speed_margin: 3.0          # odometry may move this many times faster than the profile's limits
+  max_time_jump_s: 30.0      # largest forward step of robot time between two odometry samples
+  new_clock_samples: 3       # agreeing samples that confirm a reboot or jump (a new map session)
+  finished_confirmations: 2  # consecutive "finished" exploration statuses needed ...
+  min_exploration_s: 10.0    # ... after at least this much robot time of the map
+admission:
+  min_sightings: 3           # agreeing sightings a new landmark id needs before it enters the map
+  window_s: 5.0              # ... all within this long of the first
+  max_tentative: 256         # ids waiting for admission at once (outside the filter)
+  max_landmarks: 128         # capacity of the map
 loop:
   rate_hz: 30.0              # ticks per second of the fixed-rate loop
   identify_rate_hz: 5.0      # most identifications per second (only when the map changed)

@@ -51,9 +51,9 @@ def test_flags_override_the_file():
     args = build_parser().parse_args([
         "emulator", "--world", "aibo_place_a", "--config", str(EXAMPLE), "--seed", "3",
         "--mode", "observations", "--byte-loss", "2", "--latency-ms", "100", "--outage", "1:2.5",
-        "--outage", "4:5", "--drop-frames", "10"])
+        "--outage", "4:5", "--drop-frames", "10", "--reboot-at", "20"])
     config = build_config(args)
-    assert (config.seed, config.mode) == (3, "observations")
+    assert (config.seed, config.mode, config.reboot_at_s) == (3, "observations", 20.0)
     assert config.link_faults.loss_pct == 2.0 and config.link_faults.corrupt_pct == 0.1
     assert config.link_faults.latency_s == pytest.approx(0.1)
     assert config.link_faults.outages_s == ((1.0, 2.5), (4.0, 5.0))

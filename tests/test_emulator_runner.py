@@ -189,3 +189,21 @@ def test_wait_for_agent_starts_the_run_when_it_ends():
     agent = open_link(lambda: agent_end, clock)
     agent.receive(0.0)  # its first heartbeat goes out
     assert emu.wait_for_agent(2.0)
+
+
+def test_a_reboot_restarts_the_stamps_and_the_odometry():
+    clock = SimClock()
+    world = load_world(REPO / "configs" / "worlds" / "sdr4x_e.yaml")
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile("sdr4x"), replace(FAST, reboot_at_s=2.0), clock)
+    agent = open_link(lambda: agent_end, clock)
+    inbound = []
+    for k in range(1, 41):
+        emu.step(k * 100_000)
+        inbound += agent.receive(0.0)
+    odometry = [m for m in inbound if isinstance(m, OdometrySample)]
+    stamps = [o.stamp_us for o in odometry]
+    assert stamps == [*range(0, 2_000_000, 100_000), *range(0, 2_000_001, 100_000)]
+    turn_per_tick_rad = load_robot_profile("sdr4x").locomotion.max_turn_rad_s * 0.1
+    assert abs(odometry[19].theta_rad) > 10 * turn_per_tick_rad  # it turned on the spot ...
+    assert abs(odometry[20].theta_rad) <= turn_per_tick_rad + 1e-9  # ... then odometry began again
+    assert emu.reboots == 1 and agent.health().peer_alive

@@ -266,3 +266,12 @@ def test_a_stray_finished_status_does_not_end_exploration():
     assert not early.exploration_finished  # a map of 5 s is not an explored place
     assert pipe.step([ExplorationStatus(12_500_000, True), ExplorationStatus(13_000_000, True)],
                      12_000_000).exploration_finished
+
+
+def test_intake_and_admission_settings_are_validated():
+    from agent.errors import ConfigError
+    assert with_setting(CONFIG, "intake.max_range_m", "6").intake.max_range_m == 6.0
+    for key, value in (("intake.min_range_sigma_m", "10"), ("admission.min_sightings", "0"),
+                       ("intake.new_clock_samples", "1"), ("admission.max_landmarks", "-1")):
+        with pytest.raises(ConfigError, match=key.split(".")[1]):
+            with_setting(CONFIG, key, value)
