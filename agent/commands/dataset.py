@@ -186,12 +186,8 @@ def _finite(v: float) -> float | None:
 
 def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]],
                    smap: StochasticMap) -> dict[str, Any]:
-    h = smap.health()
     return {
-        "dataset": dataset, "robot": robot,
-        "map": {"landmarks": h.landmarks, "updates": h.updates, "rejected": h.rejected,
-                "rejection_rate": h.rejection_rate, "inflated": h.inflated, "invalid": h.invalid,
-                "consistency": h.consistency.as_dict()},
+        "dataset": dataset, "robot": robot, "map": smap.health().as_dict(),
         "final": {"state": e.state, "env": e.env_name, "confidence": e.confidence, "score": _finite(e.score),
                   "second_env": e.second_env_name, "second_score": _finite(e.second_score),
                   "n_matched": e.n_matched},

@@ -116,6 +116,12 @@ class MapHealth:
     consistency: Consistency
     rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
 
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"landmarks": self.landmarks, "updates": self.updates, "rejected": self.rejected,
+                "invalid": self.invalid, "rejection_rate": self.rejection_rate, "inflated": self.inflated,
+                "consistency": self.consistency.as_dict(), "rejected_by_landmark": dict(self.rejected_by_landmark)}
+
 
 class StochasticMap:
     """EKF SLAM over a 2-D robot pose and point landmarks observed by range and bearing."""

@@ -135,10 +135,12 @@ class ConsoleCommands:
         events = {"link_outages": loop.events.link_outages, "link_restored": loop.events.link_restored,
                   "learned": len(loop.events.learned), "published": loop.events.published,
                   "database_errors": loop.events.database_errors,
-                  "last_database_error": loop.events.last_database_error}
+                  "last_database_error": loop.events.last_database_error,
+                  "step_errors": loop.events.step_errors, "last_step_error": loop.events.last_step_error}
+        admission = {"tentative": loop.pipeline.admission.tentative, **vars(loop.pipeline.admission.counters)}
         return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
-                            "events": events, "map": vars(loop.pipeline.mapper.health()),
-                            "console": vars(self.counters)}, default=str)]
+                            "events": events, "map": loop.pipeline.mapper.health().as_dict(),
+                            "admission": admission, "console": vars(self.counters)}, default=str)]
 
 
 def _digest(text: str) -> bytes:
