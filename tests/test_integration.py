@@ -16,6 +16,7 @@ import pytest
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
 from drivers.tlog import TlogRecorder
+from tests.calibrated import calibrate_database
 from tests.conftest import REPO
 from tests.pair import run_pair, world_path
 
@@ -57,8 +58,12 @@ def test_all_ten_sdr4x_maps_are_identified(tmp_path):
 
 
 def test_a_new_world_is_unknown_then_learned_then_found_again(tmp_path):
-    """(c) sdr4x-a is not stored (b, which differs by two exchanged landmarks, is)."""
-    truth_db(tmp_path / "envs.db", SDR4X[1:])
+    """(c) sdr4x-a is not stored (its near twin e is): the site's operating point was fitted when
+    all ten rooms were mapped, then a's map was removed."""
+    truth_db(tmp_path / "envs.db", SDR4X)
+    with EnvDatabase(tmp_path / "envs.db") as db:
+        calibrate_database(db, "sdr4x")
+        db.delete("sdr4x-a")
     first = run_pair("sdr4x_a", tmp_path / "envs.db", seed=5, duration_s=90.0, mode="observations",
                      learn_name="new-room")
     states = [e.state for _, n, e in first.timeline.entries if n >= 3]

@@ -10,6 +10,7 @@ from agent.runtime.envdb import EnvDatabase
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import load_agent_config, with_setting
 from agent.types import ExplorationStatus, Observation
+from tests.calibrated import calibrate_database
 from tests.fake_link import FakeLink, SteppedClock
 from tests.robot_stream import stream
 
@@ -78,7 +79,14 @@ def test_publishes_at_the_configured_rate_and_on_every_change(tmp_path):
 
 
 def test_a_new_place_is_learned_after_exploration_and_found_again(tmp_path):
-    loop, link, clock, db = make_loop(tmp_path, [WORLDS[c] for c in "bcdefghij"])
+    """The site's operating point was fitted when all ten rooms were mapped (a and e are near
+    twins), then a's map was removed. e fits but for a landmark: not accepted, and a is learned
+    as a new place."""
+    _, _, _, db = make_loop(tmp_path, WORLDS.values())
+    calibrate_database(db, "sdr4x")
+    db.delete("sdr4x-a")
+    link, clock = FakeLink(), SteppedClock()
+    loop = AgentLoop(load_agent_config(), PROFILE, link, clock, db, stopwatch=Stopwatch())
     drive(loop, link, clock, WORLDS["a"], 2, 25.0, finish=True)
     assert loop.events.learned and loop.events.learned[0][1].startswith("env-")
     assert loop.estimate.state == "identified" and loop.estimate.env_id == loop.events.learned[0][0]

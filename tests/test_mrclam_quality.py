@@ -14,6 +14,7 @@ from agent.method.identify import MapIndex, identify
 from agent.method.stochastic_map import StochasticMap
 from agent.models.robot_profile import load_robot_profile
 from agent.offline import mrclam
+from tests.calibrated import calibrated_params
 
 NOISE = load_robot_profile("mrclam").motion_noise
 
@@ -43,10 +44,12 @@ def identify_run(shared_data, name: str, other: str, robot: int):
     and robot 3's four-minute map of the `other` dataset."""
     theirs, _, learned = build(shared_data / "mrclam" / other, 3, 4.0)
     ours = mrclam.read_dataset(shared_data / "mrclam" / name)
-    index = MapIndex.from_maps([(1, ours.truth_map(f"truth-{name}")), (2, theirs.truth_map(f"truth-{other}")),
-                                (3, learned[-1][1].with_name(f"{other}-r3"))])
+    entries = [(1, ours.truth_map(f"truth-{name}")), (2, theirs.truth_map(f"truth-{other}")),
+               (3, learned[-1][1].with_name(f"{other}-r3"))]
+    index = MapIndex.from_maps(entries)
+    params = calibrated_params(entries, "mrclam")  # as `envid calibrate --robot mrclam` fits it
     _, _, checkpoints = build(shared_data / "mrclam" / name, robot, 2.0)
-    return [(t_s, identify(current, index)) for t_s, current in checkpoints]
+    return [(t_s, identify(current, index, params)) for t_s, current in checkpoints]
 
 
 def test_dataset6_run_is_identified_within_two_minutes(shared_data) -> None:
@@ -57,7 +60,7 @@ def test_dataset6_run_is_identified_within_two_minutes(shared_data) -> None:
 
 
 def test_dataset1_run_is_identified_within_two_minutes_despite_its_swapped_survey(shared_data) -> None:
-    """The trimmed score leaves the two misplaced landmarks out, names them, and finds the survey."""
+    """The robust evidence costs the two misplaced landmarks little, names them, and finds the survey."""
     answers = [e for _, e in identify_run(shared_data, "Dataset1", "Dataset6", 2)]
     assert answers[-1].state == "identified" and answers[-1].env_name == "truth-Dataset1"
     assert set(answers[-1].ranking[0].outliers) <= {"18", "61"} and answers[-1].ranking[0].outliers

@@ -24,8 +24,10 @@ Rooms that are twins. A new place is not always unlike every stored one: a site 
 laid out alike (the same beacon plan, a copied layout), and one visit cannot tell "stored room j,
 changed since" from "another room laid out like j". So a new place has two forms: unlike every
 stored map (landmarks anywhere, the reference of the ratios), or a twin of stored map j — the
-same model with a much larger difference rate δ (twins differ in a good share of their
-landmarks, a room changes in few), with prior ρ (`twin_prior`) relative to the new place.
+same model with a larger difference rate δ_j (twins differ in a good share of their landmarks,
+a room changes in few), with prior weight ρ_j relative to a place unlike any. Both are per map
+from `envid calibrate` (a room that another room of the site resembles gets a larger ρ_j), else
+`twin_difference` and `twin_prior` shared evenly by the stored maps.
 A visit that matches j in every landmark favours j over its twin by log((1 − ε)/(1 − δ)) per
 landmark; each differing landmark favours the twin by log(δ/ε).
 
@@ -48,14 +50,14 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 @dataclass(frozen=True)
 class EvidenceParams:
-    """The visit model (module docstring). change_probability: ε; twin_difference: δ; twin_prior:
-    ρ; miss_probability: p_miss of a landmark in view for a whole visit; view_range_m: how far
-    from the path a stored landmark counts as in view; area_margin_m: margin of A;
-    new_place_prior: prior of a new place; temperature: τ on the log-likelihood ratios."""
+    """The visit model (module docstring). change_probability: ε; twin_difference: δ;
+    miss_probability: p_miss of a landmark in view for a whole visit; view_range_m: how far from
+    the path a stored landmark counts as in view; area_margin_m: margin of A; new_place_prior:
+    prior of a new place; temperature: τ on the log-likelihood ratios. (The twin priors ρ_j are
+    per map: identify.twin_prior_of.)"""
 
     change_probability: float = 0.05
     twin_difference: float = 0.3
-    twin_prior: float = 0.1
     miss_probability: float = 0.1
     view_range_m: float = 1.5
     area_margin_m: float = 1.0
@@ -76,7 +78,7 @@ def log_area_m2(extent_m: np.ndarray, margin_m: float) -> np.ndarray:
 
 
 def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray,
-                         n_added: np.ndarray, n_unseen: np.ndarray, difference: float,
+                         n_added: np.ndarray, n_unseen: np.ndarray, difference: float | np.ndarray,
                          miss_probability: float) -> np.ndarray:
     """log p(current map | stored map b, landmarks differing at rate `difference`) − log p(current
     map | a place unlike every stored one), per candidate (B,).
@@ -84,13 +86,14 @@ def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np
     log_density, mask: (B, k) per pair log N(x_i; 0, Σ_i) at the alignment, and where a pair
     exists; log_area: (B,); n_added: (B,) current landmarks the stored map lacks; n_unseen: (B,)
     stored landmarks in view of the path that the current map lacks. `difference` is ε for the
-    room itself, δ for its twin.
+    room itself, δ_b for its twin (a number, or one per candidate (B,)).
     """
-    agree = math.log1p(-difference) + log_density + log_area[:, None]
-    per_pair = np.logaddexp(agree, math.log(difference))
+    d = np.broadcast_to(np.asarray(difference, dtype=float), log_area.shape)
+    agree = np.log1p(-d)[:, None] + log_density + log_area[:, None]
+    per_pair = np.logaddexp(agree, np.log(d)[:, None])
     pairs = np.where(mask, per_pair, 0.0).sum(axis=1)
-    unseen = math.log(difference + (1.0 - difference) * miss_probability)
-    llr: np.ndarray = pairs + n_added * math.log(difference) + n_unseen * unseen
+    unseen = np.log(d + (1.0 - d) * miss_probability)
+    llr: np.ndarray = pairs + n_added * np.log(d) + n_unseen * unseen
     return llr
 
 
@@ -103,10 +106,12 @@ def changed_pairs(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarra
     return changed
 
 
-def posteriors(llr: np.ndarray, llr_twin: np.ndarray, n_stored: int, params: EvidenceParams
-               ) -> tuple[np.ndarray, float]:
+def posteriors(llr: np.ndarray, llr_twin: np.ndarray, rho: np.ndarray, rho_total: float, n_stored: int,
+               params: EvidenceParams) -> tuple[np.ndarray, float]:
     """Posterior of each candidate map (m,) and of a new place (unlike any, or a twin), from the
-    candidates' log-likelihood ratios (m,) as themselves and as twins.
+    candidates' log-likelihood ratios (m,) as themselves and as twins, and their twin priors ρ_j
+    (m,) with ρ_total the sum over all stored maps: given a new place, it is a twin of j with
+    probability ρ_j / (1 + ρ_total) and unlike any with 1 / (1 + ρ_total).
 
     The maps' prior is shared by all `n_stored` maps of the database; the maps that are not
     candidates share too few landmarks to carry weight (their likelihood holds ε per landmark)
@@ -116,12 +121,10 @@ def posteriors(llr: np.ndarray, llr_twin: np.ndarray, n_stored: int, params: Evi
         return np.zeros(0), 1.0
     tau, prior = params.temperature, params.new_place_prior
     log_prior_map = math.log1p(-prior) - math.log(max(n_stored, llr.size))
-    # A twin of map j: a new place (prior share ρ / (1 + ρ)) laid out like j (1 / n_stored).
-    rho = params.twin_prior
-    log_prior_twin = (math.log(prior) + math.log(rho / (1.0 + rho)) - math.log(max(n_stored, llr.size))
-                      if rho > 0.0 else -math.inf)
-    log_prior_unlike = math.log(prior) - math.log1p(rho)
-    logits = np.concatenate([tau * llr + log_prior_map, tau * llr_twin + log_prior_twin, [log_prior_unlike]])
+    log_new = math.log(prior) - math.log1p(rho_total)
+    with np.errstate(divide="ignore"):
+        log_prior_twin = log_new + np.log(rho)
+    logits = np.concatenate([tau * llr + log_prior_map, tau * llr_twin + log_prior_twin, [log_new]])
     weights = np.exp(logits - logits.max())
     weights /= weights.sum()
     m = llr.size

@@ -82,6 +82,8 @@ class IdentifyParams:
     ranking_size: how many of the best candidates the estimate lists.
     change_probability, twin_difference, twin_prior, miss_probability, view_range_m,
     area_margin_m, new_place_prior, temperature: the visit model of agent/method/evidence.py (EvidenceParams).
+    twin_priors, twin_differences: (env_id, ρ_j) and (env_id, δ_j) of the maps `envid calibrate`
+    gave one (the others share twin_prior and use twin_difference).
     accept_posterior: smallest posterior of the best map to answer `identified`.
     """
 
@@ -100,6 +102,8 @@ class IdentifyParams:
     change_probability: float = 0.05
     twin_difference: float = 0.3
     twin_prior: float = 0.1
+    twin_priors: tuple[tuple[int, float], ...] = ()
+    twin_differences: tuple[tuple[int, float], ...] = ()
     miss_probability: float = 0.1
     view_range_m: float = 1.5
     area_margin_m: float = 1.0
@@ -109,9 +113,8 @@ class IdentifyParams:
 
     @property
     def evidence(self) -> EvidenceParams:
-        return EvidenceParams(self.change_probability, self.twin_difference, self.twin_prior,
-                              self.miss_probability, self.view_range_m, self.area_margin_m,
-                              self.new_place_prior, self.temperature)
+        return EvidenceParams(self.change_probability, self.twin_difference, self.miss_probability,
+                              self.view_range_m, self.area_margin_m, self.new_place_prior, self.temperature)
 
 
 class MapIndex:
@@ -290,7 +293,8 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     shown = shown[np.sort(np.unique(shown, return_index=True)[1])]
     residuals = s.residuals_m(shown) if shown.size else np.zeros(0)
     rows = s.candidates.rows
-    post, p_new = posteriors(llr[eligible], llr_twin[eligible], len(index), params.evidence)
+    rho, rho_total = _twin_priors(index, rows[eligible], params)
+    post, p_new = posteriors(llr[eligible], llr_twin[eligible], rho, rho_total, len(index), params.evidence)
     post_of = dict(zip(eligible.tolist(), post.tolist(), strict=True))
     ranking = tuple(
         MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
@@ -311,6 +315,20 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
         return _estimate("unknown", p_new, best, second, len(current), _doubt(best, second, p_new), ranking,
                          p_new)
     return _estimate("identified", best.posterior, best, second, len(current), "match", ranking, p_new)
+
+
+def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -> np.ndarray:
+    """ρ_j of the stored maps `env_ids` (the whole database): per map from params.twin_priors,
+    else twin_prior shared evenly."""
+    table = dict(params.twin_priors)
+    shared = params.twin_prior / max(len(env_ids), 1)
+    return np.array([table.get(int(env_id), shared) for env_id in env_ids], dtype=float)
+
+
+def _twin_priors(index: MapIndex, maps: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
+    """ρ_j of the maps `maps` (rows of the index) and their sum over the whole index."""
+    every = twin_prior_of(index.env_ids, params)
+    return every[maps], float(every.sum())
 
 
 def _doubt(best: MatchScore, second: MatchScore | None, p_new: float) -> str:
@@ -341,10 +359,14 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, path_m: np.
     else:
         n_unseen = _unseen_in_view(cand, judged, theta, T, np.asarray(path_m, dtype=float), params.view_range_m)
     ev = params.evidence
-    def ratio(difference: float) -> np.ndarray:
+    table = dict(params.twin_differences)
+    twin_difference = np.array([table.get(int(k), params.twin_difference)
+                                for k in cand.index.env_ids[cand.rows[judged]]])
+
+    def ratio(difference: float | np.ndarray) -> np.ndarray:
         return log_likelihood_ratio(log_density, batch.mask, log_area, n_added, n_unseen, difference,
                                     ev.miss_probability)
-    return (ratio(ev.change_probability), ratio(ev.twin_difference),
+    return (ratio(ev.change_probability), ratio(twin_difference),
             changed_pairs(log_density, batch.mask, log_area, ev))
 
 

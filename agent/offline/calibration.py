@@ -4,17 +4,24 @@ A site's thresholds depend on how alike its rooms are, which no default can know
 learns it from the database: it simulates visits of every stored environment with the robot's
 noise model — the real stochastic map on a simulated drive — and identifies each twice: against
 the whole database (the answer should be that environment) and against the database without it
-(leave-one-out: a place the database lacks, whose answer should be "unknown"). Then, in order:
+(leave-one-out: a place the database lacks, whose answer should be "unknown"; maps of one place,
+such as a learned map beside a survey, are left out together: `same_places`). Then, in order:
 
 1. The twin structure (agent/method/evidence.py): a leave-one-out visit better explained as a
-   twin of some stored map than as a place unlike any (log_lr_twin > 0) is a twin visit. ρ, the
-   twin prior, is the ratio of twin to unlike visits (with one pseudo-visit each, Laplace's rule);
-   δ, the twin difference, the mean share of landmarks in which a twin visit differed from it.
+   twin of some stored map than as a place unlike any (log_lr_twin > 0), differing from it in
+   fewer than half of its landmarks (laid out alike, not merely sharing a part), is a twin visit
+   of the map that explains it best. ρ_j, the twin prior of map j, is the number of twin visits of j
+   over the number of unlike visits (Laplace's rule: one pseudo-visit shared by the maps, one
+   unlike), so a room that no other room resembles keeps a small one; δ_j, its twin difference,
+   the median share of landmarks in which its twin visits differed from it (the median: a visit
+   that shares only part of a layout also passes as a twin, and should not set how alike twins
+   are), and δ the same over all twin visits, for maps without twin visits.
 2. The temperature τ that minimises the log loss of the posterior of the truth over all visits
    (the truth is the environment visited, or "new" for leave-one-out), on a grid: the model treats
    landmarks as independent, τ < 1 says how much they are not.
-3. The acceptance posterior: the smallest value at which the leave-one-out visits accepted (false
-   accepts) are at most the target rate; the false rejects at that value are reported beside it.
+3. The acceptance posterior: of the values at which the visits accepted wrongly (false accepts)
+   are at most the target rate, those with the fewest false rejects, and of these the middle one
+   (the widest margin either way); both rates at that value are reported.
 
 Simulated visit: the robot drives one lap of a circle around the middle of the stored layout at
 `speed_m_s`, odometry every `step_s` with the profile's noise model scaled by a factor drawn
@@ -33,7 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agent.method.evidence import posteriors
-from agent.method.identify import IdentifyParams, MapIndex, identify
+from agent.method.identify import IdentifyParams, MapIndex, identify, twin_prior_of
 from agent.method.stochastic_map import MappingParams, StochasticMap
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_covariance
@@ -61,13 +68,13 @@ class VisitModel:
 
 @dataclass(frozen=True)
 class VisitRecord:
-    """One identification of a simulated visit: which environment was visited (None: one the
-    database lacked), and the estimate's ranking as (env_id, log_lr, log_lr_twin) of the judged
-    candidates, with the number of stored maps."""
+    """One identification of a simulated visit: the maps of the place visited (empty: a place the
+    database lacked), the estimate's ranking as (env_id, log_lr, log_lr_twin) of the judged
+    candidates, and the env ids of the maps it was identified against."""
 
-    truth: int | None
+    truth: frozenset[int]
     candidates: tuple[tuple[int, float, float], ...]
-    n_stored: int
+    stored: tuple[int, ...]
 
 
 def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingParams, model: VisitModel,
@@ -115,9 +122,9 @@ def _sightings(stored: LandmarkMap, pose: np.ndarray, model: VisitModel, rng: np
     return out
 
 
-def _record(truth: int | None, estimate: EnvEstimate, n_stored: int) -> VisitRecord:
+def _record(truth: frozenset[int], estimate: EnvEstimate, index: MapIndex) -> VisitRecord:
     judged = tuple((r.env_id, r.log_lr, r.log_lr_twin) for r in estimate.ranking if math.isfinite(r.log_lr))
-    return VisitRecord(truth, judged, n_stored)
+    return VisitRecord(truth, judged, tuple(int(k) for k in index.env_ids))
 
 
 Visit = tuple[LandmarkMap, np.ndarray]  # the map built on a visit, and the path (P, 2)
@@ -131,42 +138,85 @@ def simulate_environment(stored: LandmarkMap, env_id: int, visits: range, seed: 
             for k in visits]
 
 
+def same_places(entries: Sequence[tuple[int, LandmarkMap]], params: IdentifyParams) -> dict[int, frozenset[int]]:
+    """The maps of each environment's place: maps that fit another map of the database in every
+    landmark they share, with none of their own missing from it (a second map of one place, such
+    as a learned map beside a survey) are one place, and leave-one-out leaves the place out."""
+    parent = {k: k for k, _ in entries}
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            k = parent[k]
+        return k
+
+    strict = replace(params, twin_prior=0.0, twin_priors=())
+    for k, m in entries:
+        others = MapIndex.from_maps([(j, o) for j, o in entries if j != k])
+        best = next((r for r in identify(m, others, strict).ranking if math.isfinite(r.log_lr)), None)
+        if best is not None and not best.outliers and best.n_matched == len(m) and best.posterior > 0.5:
+            parent[root(k)] = root(best.env_id)
+    groups: dict[int, set[int]] = {}
+    for k in parent:
+        groups.setdefault(root(k), set()).add(k)
+    return {k: frozenset(groups[root(k)]) for k in parent}
+
+
 def score_visits(entries: Sequence[tuple[int, LandmarkMap]], visits: dict[int, list[Visit]],
-                 params: IdentifyParams) -> list[tuple[VisitRecord, VisitRecord, float]]:
+                 params: IdentifyParams, places: dict[int, frozenset[int]]
+                 ) -> list[tuple[VisitRecord, VisitRecord, float]]:
     """For each visit: its record against the whole database, against the database without the
-    environment visited, and the share of its landmarks in which the best other map differed."""
+    place visited (all its maps), and the share of its landmarks in which the best other map
+    differed."""
     full = MapIndex.from_maps(list(entries))
     out = []
     for env_id, env_visits in visits.items():
-        others = MapIndex.from_maps([(k, m) for k, m in entries if k != env_id])
+        place = places[env_id]
+        others = MapIndex.from_maps([(k, m) for k, m in entries if k not in place])
         for current, path in env_visits:
             own = identify(current, full, params, path)
             new = identify(current, others, params, path)
             best = new.ranking[0] if new.ranking else None
             differ = ((len(best.outliers) + len(current) - best.n_matched) / max(len(current), 1)
                       if best is not None else 1.0)
-            out.append((_record(env_id, own, len(full)), _record(None, new, len(others)), differ))
+            out.append((_record(place, own, full), _record(frozenset(), new, others), differ))
     return out
 
 
-def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]]) -> tuple[float, float]:
-    """(ρ, δ) from leave-one-out visits and their differing shares (module docstring, step 1)."""
-    twin = [differ for record, differ in new_visits
-            if record.candidates and max(c[2] for c in record.candidates) > 0.0]
-    rho = (len(twin) + 1.0) / (len(new_visits) - len(twin) + 1.0)
-    delta = float(np.clip(np.mean(twin), 0.05, 0.9)) if twin else 0.3
-    return rho, delta
+def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Sequence[int], epsilon: float
+                   ) -> tuple[dict[int, float], dict[int, float], float]:
+    """(ρ_j, δ_j per environment that has twin visits, δ of all) from leave-one-out visits and
+    their differing shares (module docstring, step 1). δ is kept at least 2ε, so that a twin stays
+    a hypothesis apart from the room changed."""
+    shares: dict[int, list[float]] = {k: [] for k in env_ids}
+    for record, differ in new_visits:
+        best = max(record.candidates, key=lambda c: c[2], default=None)
+        # Laid out alike: most landmarks agree (a room sharing a part of a layout is no twin), and
+        # better told as a twin than as a place unlike any.
+        if best is not None and best[2] > 0.0 and differ < 0.5:
+            shares[best[0]].append(differ)
+    n_twin = sum(len(v) for v in shares.values())
+    unlike = len(new_visits) - n_twin
+    rho = {k: (len(v) + 1.0 / len(shares)) / (unlike + 1.0) for k, v in shares.items()}
+
+    def typical(values: list[float]) -> float:
+        return float(np.clip(np.median(values), 2.0 * epsilon, 0.9))
+
+    delta = {k: typical(v) for k, v in shares.items() if v}
+    everyone = [x for v in shares.values() for x in v]
+    return rho, delta, typical(everyone) if everyone else 0.3
 
 
 def posterior_of_truth(record: VisitRecord, params: IdentifyParams) -> tuple[float, int | None, float]:
     """(posterior of the truth, best map's env id, its posterior) of a record under `params`."""
     if not record.candidates:
-        return 1.0 if record.truth is None else 0.0, None, 0.0
+        return (0.0 if record.truth else 1.0), None, 0.0
     ids = [c[0] for c in record.candidates]
+    rho = dict(zip(record.stored, twin_prior_of(record.stored, params).tolist(), strict=True))
     post, p_new = posteriors(np.array([c[1] for c in record.candidates]),
-                             np.array([c[2] for c in record.candidates]), record.n_stored, params.evidence)
+                             np.array([c[2] for c in record.candidates]), np.array([rho[k] for k in ids]),
+                             sum(rho.values()), len(record.stored), params.evidence)
     b = int(np.argmax(post))
-    truth_p = p_new if record.truth is None else float(post[ids.index(record.truth)]) if record.truth in ids else 0.0
+    truth_p = float(sum(p for k, p in zip(ids, post, strict=True) if k in record.truth)) if record.truth else p_new
     return truth_p, ids[b], float(post[b])
 
 
@@ -180,17 +230,27 @@ def fit_operating_point(records: Sequence[VisitRecord], params: IdentifyParams, 
     tau = min(TEMPERATURES, key=log_loss)
     fitted = replace(params, temperature=tau)
     answers = [(r.truth, *posterior_of_truth(r, fitted)[1:]) for r in records]
-    new = [(best, p) for truth, best, p in answers if truth is None]
-    own = [(truth, best, p) for truth, best, p in answers if truth is not None]
+    new = [(best, p) for truth, best, p in answers if not truth]
+    own = [(truth, best, p) for truth, best, p in answers if truth]
     # Every wrong environment named is a false accept; visits of places the database lacks are
-    # the ones the target speaks of.
-    for accept in np.unique(np.clip([p for *_, p in answers] + [0.5, 1.0], 0.5, 1.0)):
+    # the ones the target speaks of. Among the thresholds that meet the target with the fewest
+    # false rejects, the middle one: the widest margin on both sides (simulated visits are not
+    # the field; a threshold at the edge of what they allow would be the first to fail there).
+    def rates(accept: float) -> tuple[float, float, float]:
         fa = sum(p >= accept for _, p in new) / max(len(new), 1)
-        wrong = sum(best != truth and p >= accept for truth, best, p in own) / max(len(own), 1)
-        if fa <= target_fa and wrong <= target_fa:
-            fr = sum(not (best == truth and p >= accept) for truth, best, p in own) / max(len(own), 1)
-            return tau, float(accept), float(fa), float(fr)
-    return tau, 1.0, 0.0, 1.0
+        wrong = sum(best not in truth and p >= accept for truth, best, p in own) / max(len(own), 1)
+        fr = sum(not (best in truth and p >= accept) for truth, best, p in own) / max(len(own), 1)
+        return max(fa, wrong), fa, fr
+
+    grid = np.unique(np.clip([p for *_, p in answers] + [0.5, 1.0], 0.5, 1.0))
+    feasible = [(a, *rates(a)) for a in grid if rates(a)[0] <= target_fa]
+    if not feasible:
+        return tau, 1.0, 0.0, 1.0
+    best_fr = min(fr for *_, fr in feasible)
+    tied = [a for a, _, _, fr in feasible if fr == best_fr]
+    accept = 0.5 * (tied[0] + tied[-1])
+    _, fa, fr = rates(accept)
+    return tau, float(accept), float(fa), float(fr)
 
 
 Simulator = Callable[[list[int]], list[list[Visit]]]  # env ids → their visits
@@ -209,12 +269,15 @@ def calibrate(entries: Sequence[tuple[int, LandmarkMap]], profile: RobotProfile,
             return [simulate_environment(maps[k], k, range(visits), seed, profile, mapping, model) for k in ids]
     ids = list(maps)
     simulated = dict(zip(ids, simulate_all(ids), strict=True))
-    first = score_visits(entries, simulated, params)
-    rho, delta = twin_structure([(new, differ) for _, new, differ in first])
-    structured = replace(params, twin_prior=rho, twin_difference=delta)
+    places = same_places(entries, params)
+    first = score_visits(entries, simulated, params, places)
+    rho, deltas, delta = twin_structure([(new, differ) for _, new, differ in first], ids, params.change_probability)
+    structured = replace(params, twin_prior=sum(rho.values()), twin_priors=tuple(rho.items()),
+                         twin_difference=delta, twin_differences=tuple(deltas.items()))
     # The twin ratios depend on δ: score the same visits again with the structure found.
-    records = [r for own, new, _ in score_visits(entries, simulated, structured) for r in (own, new)]
+    records = [r for own, new, _ in score_visits(entries, simulated, structured, places) for r in (own, new)]
     tau, accept, fa, fr = fit_operating_point(records, structured, target_fa)
-    n_new = sum(r.truth is None for r in records)
-    return OperatingPoint(rho, delta, tau, accept, target_fa, fa, fr, len(records) - n_new, n_new, revision,
-                          profile.name)
+    n_new = sum(not r.truth for r in records)
+    return OperatingPoint(structured.twin_prior, delta, tau, accept, target_fa, fa, fr, len(records) - n_new,
+                          n_new, revision, profile.name, {str(k): v for k, v in rho.items()},
+                          {str(k): v for k, v in deltas.items()})

@@ -179,11 +179,14 @@ class AgentLoop:
             return None
 
     def _is_new_place(self, estimate: EnvEstimate) -> bool:
-        """Paper §3: exploration done and no stored map fits: the place is more likely new than
-        stored (p_new ≥ 1/2, the even-odds decision). An ambiguous fit (several stored maps share
-        the probability) is a known place not yet told apart, never a new one."""
+        """Paper §3: exploration done and no stored map fits. Learned: a poor fit, no shared
+        landmarks, or a fit but for some landmarks that was not accepted (a twin of a stored room
+        is as likely as that room changed: storing it costs a duplicate at worst, not storing it
+        means never knowing the place). Never learned: an ambiguous fit (several stored maps share
+        the probability: a known place not yet told apart) or one merely short of evidence."""
         enough = len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks
-        return enough and estimate.state != "identified" and estimate.p_new >= 0.5
+        return enough and estimate.state != "identified" and estimate.reason in (
+            "poor-fit", "changed", "too-few-landmarks", "empty-database")
 
     def _receive(self) -> list:
         try:

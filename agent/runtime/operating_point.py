@@ -40,6 +40,8 @@ class OperatingPoint:
     visits_new: int
     revision: int
     robot: str
+    twin_priors: dict[str, float]
+    twin_differences: dict[str, float]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -58,6 +60,14 @@ class OperatingPoint:
         if not (0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= 1.0
                 and 0.0 < point.twin_difference < 1.0):
             raise ValueError("operating point outside its ranges")
+        for table in (point.twin_priors, point.twin_differences):
+            if not isinstance(table, dict) or not all(
+                    isinstance(k, str) and k.isdigit() and isinstance(v, (int, float)) and math.isfinite(v)
+                    and v >= 0 for k, v in table.items()):
+                raise ValueError("operating point: twin_priors and twin_differences must map environment "
+                                 "ids to numbers >= 0")
+        if not all(0 < v < 1 for v in point.twin_differences.values()):
+            raise ValueError("operating point: a twin difference outside (0, 1)")
         return point
 
     def apply(self, params: IdentifyParams, explicit: Iterable[str] = ()) -> tuple[IdentifyParams, list[str]]:
@@ -65,7 +75,12 @@ class OperatingPoint:
         config); returns the new parameters and the keys the user's config kept."""
         given = set(explicit)
         kept = [k for k in CALIBRATED_KEYS if k in given]
-        chosen = {k: getattr(self, k) for k in CALIBRATED_KEYS if k not in kept}
+        chosen: dict[str, Any] = {k: getattr(self, k) for k in CALIBRATED_KEYS if k not in kept}
+        # A twin prior or difference set by hand holds for every map alike.
+        if "twin_prior" not in kept:
+            chosen["twin_priors"] = tuple(sorted((int(k), float(v)) for k, v in self.twin_priors.items()))
+        if "twin_difference" not in kept:
+            chosen["twin_differences"] = tuple(sorted((int(k), float(v)) for k, v in self.twin_differences.items()))
         return replace(params, **chosen), kept
 
 
