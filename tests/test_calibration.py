@@ -1,0 +1,109 @@
+"""`envid calibrate`: the operating point fitted to a database's own maps, stored, and used."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from agent.models.landmark_map import LandmarkMap
+from agent.models.robot_profile import load_robot_profile
+from agent.offline.calibration import calibrate, same_places
+from agent.runtime.envdb import EnvDatabase
+from agent.runtime.map_yaml import save_map_yaml
+from agent.runtime.operating_point import OperatingPoint, with_operating_point
+from agent.runtime.settings import load_agent_config
+from tests.test_cli_db import fails, ok
+
+IDS = [f"L{i:02d}" for i in range(8)]
+
+
+def site(rng: np.random.Generator) -> list[tuple[int, LandmarkMap]]:
+    """Five rooms of the same eight beacons: 1–3 unlike, 4 a twin of 3 (two landmarks exchanged),
+    5 a second map of room 1 (a learned map beside the survey)."""
+    rooms = [rng.uniform(-2.5, 2.5, (8, 2)) for _ in range(3)]
+    twin = rooms[2].copy()
+    twin[[1, 5]] = twin[[5, 1]]
+    maps = [LandmarkMap.isotropic(IDS, r, 0.05, f"room-{i + 1}") for i, r in enumerate(rooms)]
+    maps += [LandmarkMap.isotropic(IDS, twin, 0.05, "room-4"),
+             LandmarkMap.isotropic(IDS, rooms[0] + rng.normal(scale=0.01, size=(8, 2)), 0.05, "room-1-learned")]
+    return list(enumerate(maps, start=1))
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    entries = site(np.random.default_rng(8))
+    config = load_agent_config()
+    point = calibrate(entries, load_robot_profile("sdr4x"), config.mapping, config.identify, visits=8,
+                      target_fa=0.05, seed=1, revision=5)
+    return entries, point
+
+
+def test_maps_of_one_place_are_left_out_together(fitted):
+    entries, _ = fitted
+    places = same_places(entries, load_agent_config().identify)
+    assert places[1] == places[5] == frozenset({1, 5})
+    assert places[3] == frozenset({3}) and places[4] == frozenset({4})
+
+
+def test_the_twins_of_the_site_get_the_twin_prior(fitted):
+    _, point = fitted
+    rho = {int(k): v for k, v in point.twin_priors.items()}
+    assert min(rho[3], rho[4]) > 10 * max(rho[1], rho[2], rho[5])
+    assert point.twin_difference == pytest.approx(2 / 8, abs=0.13)  # two of eight exchanged
+    assert point.false_accept <= point.target_fa and point.visits_new == point.visits_own == 40
+    assert 0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= 1.0
+    assert point.revision == 5 and point.robot == "sdr4x"
+
+
+def test_the_same_seed_gives_the_same_point():
+    entries = site(np.random.default_rng(8))[:3]
+    config = load_agent_config()
+    args = (load_robot_profile("aibo"), config.mapping, config.identify, 4, 0.1, 3, 0)
+    assert calibrate(entries, *args) == calibrate(entries, *args)
+    with pytest.raises(ValueError, match="at least two"):
+        calibrate(entries[:1], *args)
+
+
+def test_stored_then_used_unless_the_config_sets_a_key(tmp_path, fitted):
+    entries, point = fitted
+    with EnvDatabase(tmp_path / "envs.db") as db:
+        assert db.operating_point() is None
+        for _, m in entries:
+            db.store(m)
+        db.store_operating_point(replace(point, revision=db.revision))
+        assert db.operating_point() == replace(point, revision=db.revision)
+        revision = db.revision
+    stored = replace(point, revision=revision)
+    fresh = with_operating_point(load_agent_config().identify, (), stored, revision)[1]
+    assert not fresh.stale and fresh.kept == () and fresh.as_dict()["calibrated"]
+    params, calibration = with_operating_point(load_agent_config().identify, ("accept_posterior",), stored,
+                                               revision + 1)  # a map stored after the fit
+    assert params.accept_posterior == load_agent_config().identify.accept_posterior  # the config's own
+    assert params.temperature == point.temperature and dict(params.twin_priors)[3] == point.twin_priors["3"]
+    assert calibration.kept == ("accept_posterior",) and calibration.stale
+    assert "the config sets accept_posterior itself" in calibration.summary()
+    with pytest.raises(ValueError, match="lacks"):
+        OperatingPoint.from_dict({"twin_prior": 1.0})
+    with pytest.raises(ValueError, match="ranges"):
+        OperatingPoint.from_dict({**point.as_dict(), "accept_posterior": 0.2})
+
+
+def test_the_command_stores_the_point_and_identify_reports_it(tmp_path):
+    db = tmp_path / "envs.db"
+    for _, m in site(np.random.default_rng(9))[:3]:
+        save_map_yaml(m, tmp_path / f"{m.name}.yaml")
+        ok("db", "import", tmp_path / f"{m.name}.yaml", "--db", db)
+    report = json.loads(ok("calibrate", "--db", db, "--visits", "4", "--target-fa", "0.1", "--robot", "aibo",
+                           "--json"))
+    assert report["stored"] and report["visits_new"] == 12 and report["false_accept"] <= 0.1
+    again = json.loads(ok("calibrate", "--db", db, "--visits", "4", "--target-fa", "0.1", "--robot", "aibo",
+                          "--json", "--jobs", "2", "--dry-run"))
+    assert {k: v for k, v in again.items() if k != "stored"} == {k: v for k, v in report.items() if k != "stored"}
+    answer = json.loads(ok("identify", tmp_path / "room-2.yaml", "--db", db, "--json"))
+    assert answer["calibration"]["calibrated"] and not answer["calibration"]["stale"]
+    assert answer["state"] == "identified" and answer["env"] == "room-2"
+    fails("calibrate", "--db", db, "--target-fa", "1.5", match="--target-fa must be between 0 and 1")
+    fails("calibrate", "--db", tmp_path / "none.db", match="no such environment database")

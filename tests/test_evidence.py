@@ -1,0 +1,65 @@
+"""The visit model behind the decision: log-likelihood ratios against a new place, posteriors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.method.evidence import EvidenceParams, changed_pairs, log_likelihood_ratio, posteriors
+
+EV = EvidenceParams()
+LOG_AREA = np.array([math.log(36.0)])
+
+
+def _llr(d2: list[float], added: int = 0, unseen: int = 0, difference: float = EV.change_probability) -> float:
+    d2a = np.array([d2])
+    log_density = -0.5 * d2a - 0.5 * math.log(1e-4**2) - math.log(2 * math.pi)  # σ = 1 cm pairs
+    mask = np.ones_like(d2a, dtype=bool)
+    return float(log_likelihood_ratio(log_density, mask, LOG_AREA, np.array([added]), np.array([unseen]),
+                                      difference, EV.miss_probability)[0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.0, 50.0), min_size=3, max_size=12), st.floats(0.0, 1e6))
+def test_a_changed_pair_costs_at_most_log_epsilon(d2, far):
+    """The mixture bounds the cost of one disagreeing pair: however far off, log ε (robust)."""
+    with_far = _llr([*d2, far])
+    assert with_far >= _llr(d2) + math.log(EV.change_probability) - 1e-9
+    assert with_far <= _llr([*d2, 0.0]) + 1e-9  # and never more than an agreeing one
+
+
+def test_added_and_unseen_landmarks_are_evidence_against_the_map():
+    base = _llr([1.0] * 6)
+    assert _llr([1.0] * 6, added=2) == base + 2 * math.log(EV.change_probability)
+    miss = math.log(EV.change_probability + (1 - EV.change_probability) * EV.miss_probability)
+    assert math.isclose(_llr([1.0] * 6, unseen=3), base + 3 * miss)
+
+
+def test_a_twin_explains_a_difference_better_and_agreement_worse():
+    """δ > ε: a twin loses on every agreeing pair and wins on every differing one."""
+    agree = [1.0] * 8
+    assert _llr(agree, difference=0.3) < _llr(agree)
+    assert _llr([*agree[:6], 1e4, 1e4], difference=0.3) > _llr([*agree[:6], 1e4, 1e4])
+
+
+def test_changed_pairs_are_the_ones_the_mixture_gives_up_on():
+    d2 = np.array([[0.5, 2.0, 400.0]])
+    log_density = -0.5 * d2 - 0.5 * math.log(1e-4) - math.log(2 * math.pi)
+    flags = changed_pairs(log_density, np.ones_like(d2, dtype=bool), LOG_AREA, EV)
+    assert flags.tolist() == [[False, False, True]]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-50, 200), min_size=1, max_size=6), st.floats(0.0, 3.0), st.floats(0.05, 1.0))
+def test_posteriors_are_a_distribution_and_follow_the_evidence(llr, rho, tau):
+    a = np.array(llr)
+    params = EvidenceParams(temperature=tau)
+    post, p_new = posteriors(a, a - 1.0, np.full(a.size, rho / a.size), rho, a.size + 2, params)
+    assert np.all(post >= 0) and 0 <= p_new <= 1 and math.isclose(post.sum() + p_new, 1.0)
+    better, p_better = posteriors(a + 5.0, a - 1.0, np.full(a.size, rho / a.size), rho, a.size + 2, params)
+    assert p_better <= p_new + 1e-12 and better.sum() >= post.sum() - 1e-12
+    empty, p_empty = posteriors(np.zeros(0), np.zeros(0), np.zeros(0), 0.0, 3, params)
+    assert empty.size == 0 and p_empty == 1.0
