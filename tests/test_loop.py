@@ -1,5 +1,7 @@
 """The fixed-rate loop against an in-memory link: publishing, learning, deadlines, faults."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from agent.config_files import CONFIG_DIR
@@ -217,3 +219,31 @@ def test_status_names_the_map_session(tmp_path):
     assert (loop.status()["session"], loop.status()["reboots"]) == (1, 0)
     loop.reset()
     assert loop.status()["session"] == 2
+
+
+def test_an_inconsistent_filter_is_announced_and_shown_in_status(tmp_path):
+    loop, link, clock, _ = make_loop(tmp_path, WORLDS.values())
+    drive(loop, link, clock, WORLDS["c"], 1, 20.0)
+    report = loop.pipeline.mapper.consistency()
+    states = iter(["overconfident"] * 3 + ["consistent"] * 3)
+    loop.pipeline.mapper.consistency = lambda: replace(report, state=next(states), nis_mean=4.2)
+    for _ in range(3):
+        loop.tick()
+    texts = [t for _, t in link.statuses]
+    assert sum(t.startswith("envid: map filter inconsistent: NIS 4.2") for t in texts) == 1
+    assert sum("map filter consistent again" in t for t in texts) == 1
+    status = loop.status()
+    assert status["consistency"]["state"] in ("consistent", "overconfident")
+    assert status["summary"].startswith("sdr4x-c (probability ")
+
+
+def test_the_summary_reads_right_in_every_state(tmp_path):
+    """`unknown` never shows a bare confidence: it says what it is the probability of."""
+    loop, link, clock, _ = make_loop(tmp_path)
+    assert loop.status()["summary"] == "undefined: no stored environments"
+    (tmp_path / "other").mkdir()
+    loop, link, clock, _ = make_loop(tmp_path / "other", [WORLDS["a"]])
+    drive(loop, link, clock, WORLDS["c"], 1, 10.0)
+    assert loop.estimate.state != "identified"
+    assert loop.status()["summary"] == f"unknown: a new place (probability {loop.estimate.p_new:.2f})"
+    assert loop.estimate.confidence == loop.estimate.p_new > 0.9

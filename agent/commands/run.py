@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from agent.errors import EnvidError
-from agent.method.identify import estimate_as_dict
+from agent.method.identify import estimate_as_dict, estimate_summary
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
@@ -181,12 +181,15 @@ def drive(args: argparse.Namespace, loop: AgentLoop, clock, stop=None) -> int:
 
 
 def live_line(t_s: float, loop: AgentLoop) -> str:
-    """One line of `--live`; an identified room that differs from its stored map says where."""
+    """One line of `--live`: the answer and the probability that it is right (`unknown` with the
+    probability of a new place, never a bare confidence), the map filter's consistency, and where
+    an identified room differs from its stored map."""
     e = loop.estimate
     env = e.env_name if e.state == "identified" else "-"
     changed = f"  changed={len(e.changed_landmarks)} ({' '.join(e.changed_landmarks)})" if e.changed else ""
+    c = loop.pipeline.mapper.consistency()
     return (f"t={t_s:7.1f}s  landmarks={len(loop.pipeline.mapper.landmark_ids):2d}  state={e.state:<10} "
-            f"env={env:<16} confidence={e.confidence:.2f}{changed}")
+            f"env={env:<16} {estimate_summary(e)}  filter={c.state}{changed}")
 
 
 def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:

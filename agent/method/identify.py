@@ -416,6 +416,31 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
     )
 
 
+def estimate_summary(estimate: EnvEstimate) -> str:
+    """What the estimate says, for a person: the answer and the probability that it is right.
+
+    e.g. `sdr4x-e (probability 0.98)`, `sdr4x-e, changed: CMB (probability 0.97)`,
+    `unknown: a new place (probability 0.96)`, `unknown: sdr4x-a or sdr4x-b (ambiguous; new
+    place 0.01)`, `unknown: like sdr4x-e but CMB (changed room or a twin; new place 0.41)`,
+    `undefined: too few landmarks yet`.
+    """
+    e = estimate
+    if e.state == "identified":
+        changed = f", changed: {' '.join(e.changed_landmarks)}" if e.changed_landmarks else ""
+        return f"{e.env_name}{changed} (probability {e.confidence:.2f})"
+    if e.state == "undefined":
+        return "undefined: " + ("no stored environments" if e.reason == "empty-database" else "too few landmarks yet")
+    best = e.ranking[0] if e.ranking else None
+    if e.reason == "ambiguous" and e.second_env_name:
+        return f"unknown: {best.env_name if best else '?'} or {e.second_env_name} (ambiguous; new place {e.p_new:.2f})"
+    if e.reason == "changed" and best is not None:
+        return (f"unknown: like {best.env_name} but {' '.join(best.outliers)} (changed room or a twin; "
+                f"new place {e.p_new:.2f})")
+    if e.reason == "uncertain" and best is not None:
+        return f"unknown: perhaps {best.env_name} (not sure yet; new place {e.p_new:.2f})"
+    return f"unknown: a new place (probability {e.p_new:.2f})"
+
+
 def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
     """The estimate as JSON-ready data (infinite scores become null). `changed`, `n_changed` and
     `changed_landmarks` say where the identified environment differs from its stored map."""
@@ -436,6 +461,7 @@ def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
         "n_landmarks": estimate.n_landmarks,
         "reason": estimate.reason,
         "p_new": estimate.p_new,
+        "summary": estimate_summary(estimate),
         "changed": estimate.changed,
         "n_changed": len(estimate.changed_landmarks),
         "changed_landmarks": list(estimate.changed_landmarks),

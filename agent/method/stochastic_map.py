@@ -346,6 +346,10 @@ class StochasticMap:
                 covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         return LandmarkMap(ids, means, covs, name, metadata or {})
 
+    def consistency(self) -> Consistency:
+        """The consistency monitor's figures (cheaper than the whole health)."""
+        return self._monitor.report()
+
     def health(self) -> MapHealth:
         rejected = sum(self._rejected.values())
         tried = self._updates + rejected

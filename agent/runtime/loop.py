@@ -21,7 +21,7 @@ import numpy as np
 import firmware_proto
 from agent import __version__
 from agent.errors import DatabaseError, EnvidError
-from agent.method.identify import MapIndex
+from agent.method.identify import MapIndex, estimate_summary
 from agent.method.vision import LandmarkDetector
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
@@ -110,6 +110,7 @@ class AgentLoop:
         self._learn_retry_us = 0  # after a failed store, auto-learn waits until then
         self._next_publish_us = 0
         self._peer_alive: bool | None = None
+        self._filter_overconfident = False
         self._stop = False
 
     # -- running -------------------------------------------------------------------------------
@@ -155,6 +156,7 @@ class AgentLoop:
                 result = self._step([], now) or result
             except EnvidError:  # reported by learn(); the map stays and is offered again later
                 self._learn_retry_us = now + int(self.config.loop.learn_retry_s * 1e6)
+        self._watch_filter()
         if result.decision_changed:
             self._announce(result.estimate)
         if result.decision_changed or now >= self._next_publish_us:
@@ -212,6 +214,20 @@ class AgentLoop:
         else:
             text = f"{estimate.state} ({estimate.reason})"
         self._status("INFO", text)
+
+    def _watch_filter(self) -> None:
+        """STATUSTEXT when the map filter turns overconfident (its windowed NIS above the band: the
+        odometry is worse than the robot profile says, and the noise adaptation is catching up)
+        and when it is consistent again."""
+        state = self.pipeline.mapper.consistency().state
+        overconfident = state == "overconfident"
+        if overconfident != self._filter_overconfident:
+            self._filter_overconfident = overconfident
+            c = self.pipeline.mapper.consistency()
+            if overconfident:
+                self._status("WARNING", f"map filter inconsistent: NIS {c.nis_mean:.1f} > {c.nis_high:.1f}")
+            else:
+                self._status("NOTICE", f"map filter consistent again: NIS {c.nis_mean:.1f}")
 
     def _watch_link(self) -> None:
         alive = self.link.health().peer_alive
@@ -304,6 +320,8 @@ class AgentLoop:
             "db_revision": self.db.revision, "calibration": self.calibration.as_dict(),
             "peer_alive": bool(self._peer_alive),
             "session": self.pipeline.session, "reboots": self.pipeline.counters.reboots,
+            "p_new": round(e.p_new, 4), "summary": estimate_summary(e),
+            "consistency": self.pipeline.mapper.consistency().as_dict(),
             "version": __version__,
         }
 

@@ -23,6 +23,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from agent.errors import FrameError
 from agent.method.identify import MapIndex, identify
 from agent.method.landmark_admission import LandmarkAdmission, sighting_in_map
@@ -131,6 +133,7 @@ class Pipeline:
         self._pending.clear()
         self._waiting = None
         self._filter_pose: OdometrySample | None = None
+        self.path = TravelledPath()
         self.estimate: EnvEstimate = identify(self.current_map(), self.index, self.config.identify)
         self.exploration_finished = False
         self._finished_streak = 0
@@ -339,6 +342,7 @@ class Pipeline:
             (stamp_us - start.stamp_us) * 1e-6,
         ))
         self._filter_pose = pose
+        self.path.add(*self.mapper.robot_pose()[:2])
         while len(self._odometry) > 1 and self._odometry[1].stamp_us <= stamp_us:
             self._odometry.popleft()
 
@@ -350,9 +354,34 @@ class Pipeline:
             return False
         self._last_identify_us = now_us
         self._map_changed = False
-        self.estimate = identify(self.current_map(), self.index, self.config.identify)
+        self.estimate = identify(self.current_map(), self.index, self.config.identify, self.path.points_m())
         self.counters.identifications += 1
         return True
+
+
+class TravelledPath:
+    """Where the robot went in the map's frame (its estimated positions when they were reached),
+    a point every `step_m` of travel, for the evidence of landmarks it should have seen. Bounded:
+    when `capacity` points are held, every other one goes and the step doubles."""
+
+    def __init__(self, step_m: float = 0.1, capacity: int = 1024):
+        self.step_m = step_m
+        self.capacity = capacity
+        self._points: list[tuple[float, float]] = []
+
+    def add(self, x_m: float, y_m: float) -> None:
+        if self._points:
+            px, py = self._points[-1]
+            if (x_m - px) ** 2 + (y_m - py) ** 2 < self.step_m**2:
+                return
+        self._points.append((x_m, y_m))
+        if len(self._points) >= self.capacity:
+            self._points = self._points[::2]
+            self.step_m *= 2.0
+
+    def points_m(self) -> np.ndarray:
+        """(P, 2) positions in metres."""
+        return np.array(self._points, dtype=float).reshape(-1, 2)
 
 
 def _decision(estimate: EnvEstimate) -> tuple[str, int | None]:
