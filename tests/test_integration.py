@@ -25,9 +25,13 @@ SDR4X = tuple(f"sdr4x_{c}" for c in "abcdefghij")
 
 
 def truth_db(path, worlds) -> None:
+    """The worlds' true layouts, calibrated for their robot as a user would (`envid calibrate`)."""
+    loaded = [load_world(world_path(w)) for w in worlds]
     with EnvDatabase(path) as db:
-        for w in worlds:
-            db.store(load_world(world_path(w)).as_map(0.05))
+        for w in loaded:
+            db.store(w.as_map(0.05))
+        if len(loaded) >= 2:
+            calibrate_database(db, loaded[0].robot)
 
 
 @pytest.mark.parametrize("world", AIBO)
@@ -62,7 +66,6 @@ def test_a_new_world_is_unknown_then_learned_then_found_again(tmp_path):
     all ten rooms were mapped, then a's map was removed."""
     truth_db(tmp_path / "envs.db", SDR4X)
     with EnvDatabase(tmp_path / "envs.db") as db:
-        calibrate_database(db, "sdr4x")
         db.delete("sdr4x-a")
     first = run_pair("sdr4x_a", tmp_path / "envs.db", seed=5, duration_s=90.0, mode="observations",
                      learn_name="new-room")
