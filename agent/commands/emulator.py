@@ -17,6 +17,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import os
 import sys
 from dataclasses import asdict, replace
@@ -69,6 +70,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     faults.add_argument("--drop-frames", type=float, metavar="PCT", help="percent of camera frames dropped")
     faults.add_argument("--corrupt-frames", type=float, metavar="PCT",
                         help="percent of camera frames corrupted")
+    lies = p.add_argument_group("odometry that lies (true error unlike the profile's model; "
+                                "more keys under odometry_faults in --config)")
+    lies.add_argument("--odometry-noise-scale", type=float, metavar="K",
+                      help="every sigma of the profile's odometry error times K (e.g. 0.5 to 4)")
+    lies.add_argument("--scale-drift", type=float, metavar="F",
+                      help="odometry scale error as a random walk: sigma F (a fraction) per sqrt(minute)")
+    lies.add_argument("--heading-drift-deg-s", type=float, metavar="D",
+                      help="heading-rate bias as a random walk: sigma D deg/s per sqrt(minute)")
+    lies.add_argument("--slips-per-min", type=float, metavar="R",
+                      help="slip bursts per minute of motion (translation cut, yaw added)")
     p.set_defaults(run=run)
 
 
@@ -102,6 +113,12 @@ def _seconds(flag: str, value_ms: float | None) -> float | None:
     return None if value_ms is None else value_ms / 1e3
 
 
+def _non_negative(flag: str, value: float | None) -> float | None:
+    if value is not None and not 0.0 <= value < 1e9:
+        raise ConfigError(flag, str(value), "expected a number >= 0")
+    return value
+
+
 def build_config(args: argparse.Namespace):
     """The emulator config: the --config file (or defaults), then the flags given."""
     from drivers.emulator.scenario import EmulatorConfig, load_emulator_config
@@ -122,8 +139,16 @@ def build_config(args: argparse.Namespace):
     frames: dict[str, Any] = {k: v for k, v in (("drop_pct", _percent("--drop-frames", args.drop_frames)),
                                 ("corrupt_pct", _percent("--corrupt-frames", args.corrupt_frames)))
               if v is not None}
+    heading_drift = _non_negative("--heading-drift-deg-s", args.heading_drift_deg_s)
+    lies: dict[str, Any] = {k: v for k, v in (
+        ("noise_scale", _non_negative("--odometry-noise-scale", args.odometry_noise_scale)),
+        ("scale_drift_per_sqrt_min", _non_negative("--scale-drift", args.scale_drift)),
+        ("heading_drift_rad_s_per_sqrt_min", None if heading_drift is None else math.radians(heading_drift)),
+        ("slips_per_min", _non_negative("--slips-per-min", args.slips_per_min)),
+    ) if v is not None}
     return replace(config, **top, link_faults=replace(config.link_faults, **link),
-                   frame_faults=replace(config.frame_faults, **frames))
+                   frame_faults=replace(config.frame_faults, **frames),
+                   odometry_faults=replace(config.odometry_faults, **lies))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,6 +9,16 @@ visited with its own map removed from the database, where the right answer is `u
 Suite `mrclam` runs on real data instead: every robot's run of every UTIAS MRCLAM dataset in
 `--data`, identified from its first `--minutes` against the datasets' surveyed layouts plus the
 maps every robot learned (whole runs) of the OTHER datasets.
+
+Suite `robust` visits the worlds of the suites named in `--conditions` (default
+configs/eval_robust.yaml: the AIBO and SDR-4X worlds) under each of its odometry conditions,
+where the TRUE odometry error differs from the robot profile's model (a scale on the noise,
+drifting scale and heading-rate biases, slip bursts; drivers/emulator/odometry_faults.py).
+Every seed is visited under every condition (the same draws, so conditions compare in pairs).
+
+Every report has the calibration of the final confidence (ECE, Brier score, wrong answers at
+confidence >= 0.99; agent.offline.evaluation.calibration says what is scored in each state),
+the share of observations the map's gate refused, and a reliability diagram in `--out`.
 """
 
 from __future__ import annotations
@@ -28,16 +38,20 @@ from typing import Any, TypeVar
 import cv2
 import numpy as np
 
+from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
-from agent.offline.evaluation import RunScore, suite_worlds, summary
-from agent.offline.plots import series_figure
+from agent.offline.calibration_metrics import ReliabilityBin
+from agent.offline.evaluation import RunScore, by_condition, suite_worlds, summary
+from agent.offline.plots import reliability_figure, series_figure
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.settings import load_agent_config
 from agent.types import EnvEstimate
+from drivers.emulator.odometry_faults import OdometryFaults
+from drivers.emulator.scenario import EmulatorConfig, Mode, load_odometry_faults
 
 _Job = TypeVar("_Job")
 _Result = TypeVar("_Result")
@@ -46,9 +60,11 @@ _Result = TypeVar("_Result")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate identification against the emulator", description=__doc__)
     p.add_argument("suite", metavar="SUITE",
-                   help="paper-aibo, paper-sdr4x, random, a folder of world files, or mrclam (real data)")
+                   help="paper-aibo, paper-sdr4x, random, a folder of world files, mrclam (real data) "
+                        "or robust (odometry faults, see --conditions)")
     p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
-    p.add_argument("--seeds", type=int, default=3, metavar="K", help="visits per world (default 3)")
+    p.add_argument("--seeds", type=int, metavar="K",
+                   help="visits per world (and condition); default 3, suite robust: the conditions file's")
     p.add_argument("--holdout", action="store_true",
                    help="also visit each world with its own map removed (the right answer is unknown)")
     p.add_argument("--method", choices=METHODS, help="matching method (default from the config)")
@@ -66,40 +82,74 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default="../shared/data/mrclam", metavar="DIR",
                    help="suite mrclam: the folder of the UTIAS MRCLAM datasets (Dataset1, Dataset6, ...)")
     p.add_argument("--minutes", type=float, default=2.0, help="suite mrclam: minutes of each run to identify from")
+    p.add_argument("--conditions", default=str(CONFIG_DIR / "eval_robust.yaml"), metavar="FILE",
+                   help="suite robust: the suites, seeds and odometry conditions (default configs/eval_robust.yaml)")
     p.set_defaults(run=run)
+
+
+DEFAULT_SEEDS = 3
+
+
+@dataclass(frozen=True)
+class Group:
+    """Worlds visited with one emulator setting against one database of their stored maps.
+
+    condition: the robustness suite's name of the odometry condition (None outside it).
+    """
+
+    condition: str | None
+    worlds: list[World]
+    emulator: EmulatorConfig
+    stored: list[LandmarkMap] | None = None
 
 
 @dataclass(frozen=True)
 class Job:
-    """One visit: world index, seed, whether its own map is held out, and where the maps are."""
+    """One visit: world index in its group, seed, whether its own map is held out, the group."""
 
     world: int
     seed: int
     holdout: bool
     keep_timeline: bool
+    group: int = 0
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_agent_config(args.config)
     if args.method:
         config = replace(config, identify=replace(config.identify, method=args.method))
+    if args.seeds is not None and args.seeds < 1:
+        raise ConfigError("--seeds", str(args.seeds), "expected a whole number >= 1")
     if args.suite == "mrclam":
         return run_mrclam(args, config)
-    worlds = suite_worlds(args.suite, args.worlds)
     started = time.monotonic()
+    if args.suite == "robust":
+        groups, file_seeds, faults = robust_groups(args.conditions, args.worlds, args.mode)
+    else:
+        groups, file_seeds, faults = [Group(None, suite_worlds(args.suite, args.worlds),
+                                            EmulatorConfig(mode=args.mode))], DEFAULT_SEEDS, {}
+    seeds = args.seeds or file_seeds
+    groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
+                      [w.as_map(0.05) for w in g.worlds]) for g in groups]
+    timelines = args.suite != "robust"
+    jobs = [Job(i, s, False, timelines and s == 0, k)
+            for k, g in enumerate(groups) for i in range(len(g.worlds)) for s in range(seeds)]
+    if args.holdout:
+        jobs += [Job(i, s, True, False, k) for k, g in enumerate(groups) for i in range(len(g.worlds))
+                 for s in range(seeds)]
     with tempfile.TemporaryDirectory() as tmp:
-        stored = learned_maps(worlds, args, config) if args.db_from == "learned" else \
-            [w.as_map(0.05) for w in worlds]
-        jobs = [Job(i, s, False, s == 0) for i in range(len(worlds)) for s in range(args.seeds)]
-        if args.holdout:
-            jobs += [Job(i, s, True, False) for i in range(len(worlds)) for s in range(args.seeds)]
-        context = (worlds, stored, config, args.mode, args.duration_s, tmp)
-        results = _map(_visit_job, jobs, context, args.jobs, "eval")
+        results = _map(_visit_job, jobs, (groups, config, args.duration_s, tmp), args.jobs, "eval")
     runs = [r for r, _ in results]
+    worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
-              "seeds": args.seeds, "worlds": len(worlds), "runs": [asdict(r) for r in runs], **summary(runs),
+              "seeds": seeds, "worlds": len(worlds), "runs": [asdict(r) for r in runs], **summary(runs),
               "wall_s": round(time.monotonic() - started, 1)}
-    draw(results, worlds, Path(args.out), args.suite)
+    out = Path(args.out)
+    if args.suite == "robust":
+        report["conditions"] = [{**c, "odometry_faults": faults[c["condition"]]} for c in by_condition(runs)]
+    else:
+        draw(results, groups[0].worlds, out, args.suite)
+    draw_reliability(report, out)
     if args.json:
         print(json.dumps(report))
     else:
@@ -107,11 +157,40 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def learned_maps(worlds: list[World], args: argparse.Namespace, config) -> list[LandmarkMap]:
-    """One first visit per world (seeds of their own) whose final map becomes the stored map."""
-    jobs = [Job(i, 1000 + i, False, False) for i in range(len(worlds))]
-    maps = _map(_learn_job, jobs, (worlds, config, args.mode, args.duration_s), args.jobs, "learning")
-    return [m.with_name(w.name) for m, w in zip(maps, worlds, strict=True)]
+def robust_groups(path: str, n_worlds: int, mode: Mode) -> tuple[list[Group], int, dict[str, dict]]:
+    """The robustness suite of a conditions file: one group per condition and suite, the
+    file's seeds, and each condition's odometry faults (SI units, for the report).
+
+    File keys: `suites` (suite names, as for `envid eval`), `seeds` (visits per world and
+    condition) and `conditions` (name → the `odometry_faults` keys of an emulator config).
+    """
+    top = Section(load_yaml(path) or {}, path)
+    suites = top.raw("suites")
+    if not (isinstance(suites, list) and suites and all(isinstance(x, str) for x in suites)):
+        raise top.error("suites", "expected a non-empty list of suite names")
+    seeds = top.int("seeds", DEFAULT_SEEDS, min=1)
+    table = top.section("conditions")
+    conditions: dict[str, OdometryFaults] = {}
+    for name in map(str, list(table.data)):
+        sub = Section(table.raw(name) or {}, path, table.key(name))  # `name:` alone is the truth
+        conditions[name] = load_odometry_faults(sub)
+        sub.done()
+    table.done()
+    top.done()
+    if not conditions:
+        raise top.error("conditions", "expected at least one condition")
+    worlds = [suite_worlds(s, n_worlds) for s in suites]
+    groups = [Group(name, ws, EmulatorConfig(mode=mode, odometry_faults=faults))
+              for name, faults in conditions.items() for ws in worlds]
+    return groups, seeds, {name: asdict(f) for name, f in conditions.items()}
+
+
+def learned_maps(group: Group, args: argparse.Namespace, config) -> list[LandmarkMap]:
+    """One first visit per world (seeds of their own, the group's emulator setting) whose final
+    map becomes the stored map."""
+    jobs = [Job(i, 1000 + i, False, False) for i in range(len(group.worlds))]
+    maps = _map(_learn_job, jobs, (group, config, args.duration_s), args.jobs, "learning")
+    return [m.with_name(w.name) for m, w in zip(maps, group.worlds, strict=True)]
 
 
 def _map(fn: Callable[[_Job, Any], _Result], jobs: list[_Job], context: Any, n_jobs: int, what: str
@@ -153,36 +232,38 @@ def _progress(what: str, done: int, total: int) -> None:
 
 def _learn_job(job: Job, context: tuple) -> LandmarkMap:
     from agent.commands.simulated_run import visit
-    from drivers.emulator.scenario import EmulatorConfig
 
-    worlds, config, mode, duration_s = context
-    world = worlds[job.world]
+    group, config, duration_s = context
+    world = group.worlds[job.world]
     with tempfile.TemporaryDirectory() as tmp, EnvDatabase(Path(tmp) / "empty.db") as db:
         result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
-                       EmulatorConfig(mode=mode), stop_after_finish_s=2.0)
+                       group.emulator, stop_after_finish_s=2.0)
     return result.final_map
 
 
 def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
     from agent.commands.simulated_run import visit
-    from drivers.emulator.scenario import EmulatorConfig
 
-    worlds, stored, config, mode, duration_s, tmp = context
-    world = worlds[job.world]
-    path = Path(tmp) / f"visit-{os.getpid()}-{job.world}-{job.seed}-{job.holdout}.db"
+    groups, config, duration_s, tmp = context
+    group: Group = groups[job.group]
+    world = group.worlds[job.world]
+    stored = group.stored or []
+    path = Path(tmp) / f"visit-{os.getpid()}-{job.group}-{job.world}-{job.seed}-{job.holdout}.db"
     with EnvDatabase(path) as db:
         db.store_many([m for i, m in enumerate(stored) if not (job.holdout and i == job.world)])
         result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
-                       EmulatorConfig(mode=mode), stop_after_finish_s=2.0)
+                       group.emulator, stop_after_finish_s=2.0)
     for suffix in ("", "-wal", "-shm"):
         Path(f"{path}{suffix}").unlink(missing_ok=True)
     final = result.final
     lasting = None if job.holdout else result.first_lasting(world.name)
     answer = _answer(final)
     correct = final.state != "identified" if job.holdout else answer == world.name
+    health = result.map_health
     score = RunScore(world.name, job.seed, job.holdout, final.state, answer, round(final.confidence, 4), correct,
                      lasting.n_landmarks if lasting else None, round(lasting.t_s, 2) if lasting else None,
-                     _finite(final.score), _finite(final.second_score))
+                     _finite(final.score), _finite(final.second_score),
+                     health.rejected if health else None, health.updates if health else None, group.condition)
     timeline = None
     if job.keep_timeline:
         names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})
@@ -221,9 +302,34 @@ def draw(results: list[tuple[RunScore, dict | None]], worlds: list[World], out: 
         cv2.imwrite(str(out / f"fig4_{r.world}.png"), image)
 
 
+def draw_reliability(report: dict, out: Path) -> None:
+    """reliability.png over every run of the report; with conditions, one per condition too."""
+    out.mkdir(parents=True, exist_ok=True)
+    parts = [("", report)] + [(f"_{c['condition']}", c) for c in report.get("conditions", [])]
+    for suffix, part in parts:
+        bins = [ReliabilityBin(**b) for b in part["reliability"]]
+        what = report["suite"] + (f" {suffix[1:]}" if suffix else "")
+        ece = "-" if part["ece"] is None else f"{part['ece']:.3f}"
+        image = reliability_figure(bins, f"{what}: reliability of the confidence (ECE {ece})")
+        cv2.imwrite(str(out / f"reliability{suffix}.png"), image)
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def _calibration_line(part: dict) -> str:
+    def num(x):
+        return "-" if x is None else f"{x:.3f}"
+
+    return (f"calibration: ECE {num(part['ece'])}, Brier {num(part['brier'])}, "
+            f"{part['confident_wrong']} wrong at confidence >= 0.99 ({part['calibrated_runs']} answers, "
+            f"{part['calibration_excluded']} undefined left out); gated share {_pct(part['gated_share'])} "
+            f"(worst run {_pct(part['gated_share_max'])})")
+
+
 def print_report(report: dict) -> None:
-    def pct(x):
-        return "-" if x is None else f"{100 * x:.1f}%"
+    pct = _pct
 
     print(f"suite {report['suite']}, method {report['method']}, maps from {report['db_from']}, "
           f"{report['worlds']} worlds x {report['seeds']} seeds, {report['wall_s']} s")
@@ -235,9 +341,20 @@ def print_report(report: dict) -> None:
         print("operating points: " + ", ".join(
             f"max_score {p['max_score']:g}: FA {pct(p['false_accept'])} FR {pct(p['false_reject'])}"
             for p in report["operating_points"]))
+    print(_calibration_line(report))
+    if "conditions" in report:
+        print(f"{'condition':<14} {'runs':>5} {'right':>7} {'FA':>6} {'gated':>6} {'worst':>6} {'ECE':>6} "
+              f"{'Brier':>6} {'wrong>=.99':>10}")
+        for c in report["conditions"]:
+            ece = "-" if c["ece"] is None else f"{c['ece']:.3f}"
+            brier = "-" if c["brier"] is None else f"{c['brier']:.3f}"
+            print(f"{c['condition']:<14} {c['runs']:>5} {pct(c['accuracy']):>7} {pct(c['false_accept']):>6} "
+                  f"{pct(c['gated_share']):>6} {pct(c['gated_share_max']):>6} {ece:>6} {brier:>6} "
+                  f"{c['confident_wrong']:>10}")
     wrong = [r for r in report["runs"] if not r["correct"]]
     for r in wrong[:20]:
-        print(f"  wrong: {r['world']} seed {r['seed']}{' (held out)' if r['holdout'] else ''}: "
+        under = f" [{r['condition']}]" if r.get("condition") else ""
+        print(f"  wrong: {r['world']} seed {r['seed']}{' (held out)' if r['holdout'] else ''}{under}: "
               f"{r['answer']} (confidence {r['confidence']})")
 
 
@@ -257,6 +374,7 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
               "minutes": args.minutes, "runs": [asdict(r) for r in runs], **summary(runs),
               "wall_s": round(time.monotonic() - started, 1)}
+    draw_reliability(report, Path(args.out))
     if args.json:
         print(json.dumps(report))
     else:
@@ -299,6 +417,7 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
         lasting = (lasting or (t_s, len(ids))) if ok else None
     final = timeline[-1][2]
     answer = _answer(final)
+    health = smap.health()
     return RunScore(name, robot, False, final.state, answer, round(final.confidence, 4), answer == right,
                     lasting[1] if lasting else None, round(lasting[0], 2) if lasting else None,
-                    _finite(final.score), _finite(final.second_score))
+                    _finite(final.score), _finite(final.second_score), health.rejected, health.updates)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from agent.method.stochastic_map import MapHealth
 from agent.method.vision import LandmarkDetector
 from agent.models.landmark_map import LandmarkMap
 from agent.models.palette import load_palette
@@ -37,6 +38,8 @@ class TimelineEntry:
 
 @dataclass
 class VisitResult:
+    """What a visit ended with; map_health: the stochastic map's counters at the end."""
+
     world: str
     seed: int
     final: EnvEstimate
@@ -44,6 +47,7 @@ class VisitResult:
     timeline: list[TimelineEntry] = field(default_factory=list)
     exploration_finished_s: float | None = None
     learned: list[tuple[int, str]] = field(default_factory=list)
+    map_health: MapHealth | None = None
 
     def first_lasting(self, env_name: str) -> TimelineEntry | None:
         """The entry from which the answer is `env_name` and stays so to the end."""
@@ -93,5 +97,6 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     result.final = loop.estimate
     result.final_map = loop.pipeline.current_map(world.name)
     result.learned = list(loop.events.learned)
+    result.map_health = loop.pipeline.mapper.health()
     link.close()
     return result

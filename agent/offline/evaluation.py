@@ -2,7 +2,9 @@
 
 Suites: `paper-aibo` (three places, the same four landmarks), `paper-sdr4x` (the ten maps a–j),
 `random` (generated worlds drawn from a shared pool of landmark ids, with near-duplicates that
-differ by two exchanged or one moved landmark), or any folder of world files.
+differ by two exchanged or one moved landmark), or any folder of world files. The robustness
+suite (`envid eval robust`) visits the paper suites' worlds under odometry faults; its runs
+carry the name of their condition.
 """
 
 from __future__ import annotations
@@ -18,6 +20,12 @@ import numpy as np
 from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError
 from agent.models.world import World, WorldLandmark, load_world
+from agent.offline.calibration_metrics import (
+    brier_score,
+    confident_wrong,
+    expected_calibration_error,
+    reliability_bins,
+)
 
 PAPER_SUITES = {
     "paper-aibo": [f"aibo_place_{c}" for c in "abc"],
@@ -113,7 +121,12 @@ def _near_duplicate(base: World, name: str, rng: np.random.Generator) -> World:
 
 @dataclass(frozen=True)
 class RunScore:
-    """One visit, scored. answer: the identified environment's name, or the state."""
+    """One visit, scored. answer: the identified environment's name, or the state.
+
+    gated / applied: observations of known landmarks the map's innovation gate refused /
+    applied during the visit (None where not counted); condition: the robustness suite's
+    odometry condition (None outside it).
+    """
 
     world: str
     seed: int
@@ -126,10 +139,14 @@ class RunScore:
     time_to_correct_s: float | None
     score: float | None
     second_score: float | None
+    gated: int | None = None
+    applied: int | None = None
+    condition: str | None = None
 
 
 def summary(runs: list[RunScore]) -> dict:
-    """Accuracy, unknown-detection rates and the confusion matrix of a list of scored runs.
+    """Accuracy, unknown-detection rates, the confusion matrix, the gated share and the
+    calibration (`calibration`) of a list of scored runs.
 
     false_accept: held-out runs (the right answer is "unknown") that named an environment;
     false_reject: runs of a stored world that did not name one.
@@ -151,6 +168,60 @@ def summary(runs: list[RunScore]) -> dict:
         "median_landmarks_at_correct": float(np.median(lms)) if lms else None,
         "min_gap": _min_gap(known),
         "operating_points": operating_points(runs),
+        **gated_share(runs),
+        **calibration(runs),
+    }
+
+
+def by_condition(runs: list[RunScore]) -> list[dict]:
+    """`summary` of each odometry condition's runs, in the order they first appear."""
+    names = list(dict.fromkeys(r.condition for r in runs))
+    return [{"condition": name, "runs": sum(r.condition == name for r in runs),
+             **summary([r for r in runs if r.condition == name])} for name in names]
+
+
+def gated_share(runs: list[RunScore]) -> dict:
+    """gated_share: observations of known landmarks the gate refused over all it was asked
+    about, pooled over the runs; gated_share_max: the worst run's share. None when no run
+    counted them."""
+    counts = [(r.gated, r.applied) for r in runs if r.gated is not None and r.applied is not None]
+    tried = sum(g + a for g, a in counts)
+    shares = [g / (g + a) for g, a in counts if g + a]
+    return {"gated_share": round(sum(g for g, _ in counts) / tried, 4) if tried else None,
+            "gated_share_max": round(max(shares), 4) if shares else None}
+
+
+def calibration(runs: list[RunScore], bins: int = 10) -> dict:
+    """Calibration of the final confidences (agent.offline.calibration_metrics), each scored
+    as the probability that the answer given with it is right:
+
+    - identified: the answer is the environment named; right when it is the visited world
+      (never on a held-out visit, whose world is not in the database);
+    - unknown: the answer is "a new place / not identified"; right when the visited world's
+      map is not in the database (a held-out visit), wrong otherwise;
+    - undefined: no answer was given (too few landmarks to compare), so there is nothing to
+      be right about: these runs are excluded from ECE, Brier and confident_wrong and counted
+      in calibration_excluded (accuracy counts them as misses on stored worlds).
+
+    For identified and unknown runs this rightness is `RunScore.correct`. Keys: ece (10
+    equal-width bins, weighted by count), brier, confident_wrong (wrong with confidence ≥
+    0.99), calibrated_runs, calibration_excluded and reliability (the bins).
+    """
+    scored = [r for r in runs if r.state != "undefined"]
+    confidence = [r.confidence for r in scored]
+    right = [r.correct for r in scored]
+    ece = expected_calibration_error(confidence, right, bins)
+    brier = brier_score(confidence, right)
+    return {
+        "ece": None if ece is None else round(ece, 4),
+        "brier": None if brier is None else round(brier, 4),
+        "confident_wrong": confident_wrong(confidence, right, 0.99),
+        "calibrated_runs": len(scored),
+        "calibration_excluded": len(runs) - len(scored),
+        "reliability": [{"lo": b.lo, "hi": b.hi, "count": b.count,
+                         "mean_confidence": None if b.mean_confidence is None else round(b.mean_confidence, 4),
+                         "accuracy": None if b.accuracy is None else round(b.accuracy, 4)}
+                        for b in reliability_bins(confidence, right, bins)],
     }
 
 

@@ -5,6 +5,8 @@ Both functions return a BGR image (H, W, 3) uint8; writing it to a file is the c
   reference map (e.g. the true layout) and the robot's path.
 - `series_figure`: curves over time on a log or linear axis (the paper's Fig. 4: the mean
   residual error of every stored map over time; also its Fig. 7 as a bar-like plot of scores).
+- `reliability_figure`: a reliability diagram (accuracy against confidence per bin, with the
+  diagonal of a calibrated confidence), from `agent.offline.calibration_metrics.reliability_bins`.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import cv2
 import numpy as np
 
 from agent.models.landmark_map import LandmarkMap
+from agent.offline.calibration_metrics import ReliabilityBin
 
 WHITE = (255, 255, 255)
 BLACK = (0, 0, 0)
@@ -172,4 +175,29 @@ def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: 
             cv2.polylines(image, [pts[start:stop]], False, colour, 2, cv2.LINE_AA)
         entries.append((name, colour))
     _legend(image, entries, (axes.box[2] - 170, axes.box[1] + 12))
+    return image
+
+
+def reliability_figure(bins: Sequence[ReliabilityBin], title: str,
+                       size: tuple[int, int] = (520, 480)) -> np.ndarray:
+    """Each bin's accuracy as a bar over its confidence interval, its mean confidence as a dot
+    and its count above the bar; the diagonal is where a calibrated confidence lies."""
+    axes = _Axes(size, (0.0, 1.0), (0.0, 1.05))
+    image = np.full((size[1], size[0], 3), 255, np.uint8)
+    axes.frame(image, title, "confidence", "fraction right")
+    diagonal = axes.px(np.array([0.0, 1.0]), np.array([0.0, 1.0]))
+    cv2.line(image, tuple(int(c) for c in diagonal[0]), tuple(int(c) for c in diagonal[1]), GREY, 1,
+             cv2.LINE_AA)
+    bar, dot = PALETTE[0], PALETTE[3]
+    for b in bins:
+        if b.accuracy is None or b.mean_confidence is None:
+            continue
+        corners = axes.px(np.array([b.lo, b.hi]), np.array([0.0, b.accuracy]))
+        (u0, v0), (u1, v1) = corners.tolist()
+        cv2.rectangle(image, (u0 + 1, v1), (u1 - 1, v0), bar, -1)
+        centre = axes.px(np.array([b.mean_confidence]), np.array([b.accuracy]))[0]
+        cv2.circle(image, (int(centre[0]), int(centre[1])), 4, dot, -1, cv2.LINE_AA)
+        cv2.putText(image, str(b.count), (u0 + 2, v1 - 4), FONT, 0.35, BLACK, 1, cv2.LINE_AA)
+    _legend(image, [("fraction right (count above)", bar), ("mean confidence", dot),
+                    ("calibrated", GREY)], (axes.box[0] + 10, axes.box[1] + 12))
     return image

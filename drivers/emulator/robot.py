@@ -20,6 +20,9 @@ Where the error goes depends on how the robot knows its motion (`Locomotion.kind
   slip). This is the AIBO's situation in the paper.
 - wheeled: the body executes the command; the encoders report it plus the error.
 
+`drivers.emulator.odometry_faults` can make the true error differ from this model (a scale
+on the noise, drifting biases, slip bursts); they act on the same side as the model's error.
+
 The body stays `body_radius_m` inside the world's floor rectangle: a step that would leave
 it is clipped (the robot walks against the wall), while odometry keeps reporting the motion
 it believes in, as real robots do.
@@ -35,6 +38,7 @@ from agent.models.angles import wrap_angle
 from agent.models.robot_profile import MotionNoise, RobotProfile
 from agent.models.world import World
 from agent.types import OdometrySample
+from drivers.emulator.odometry_faults import LyingOdometry, OdometryFaults, scaled_noise
 
 Pose = tuple[float, float, float]
 Increment = tuple[float, float, float]
@@ -90,14 +94,24 @@ class RobotBody:
 
     `step(v_m_s, w_rad_s, dt_s)` moves both; commands are clipped to the profile's speed
     limits. The odometry frame starts at (0, 0, 0) at boot; only its increments mean anything.
+    `faults` make the error lie about the profile's model; their biases and slips draw from
+    `fault_rng` (required when they are on), the model's error from `rng`.
     """
 
     def __init__(self, profile: RobotProfile, world: World, rng: np.random.Generator,
-                 body_radius_m: float = 0.15):
+                 body_radius_m: float = 0.15, faults: OdometryFaults | None = None,
+                 fault_rng: np.random.Generator | None = None):
         self.profile = profile
         self.world = world
         self.rng = rng
         self.body_radius_m = body_radius_m
+        faults = faults or OdometryFaults()
+        self.noise = scaled_noise(profile.motion_noise, faults.noise_scale)
+        self.lies: LyingOdometry | None = None
+        if faults.biased:
+            if fault_rng is None:
+                raise ValueError("odometry biases or slips need a fault_rng")
+            self.lies = LyingOdometry(faults, fault_rng)
         self.true_pose: Pose = self._inside(world.start_pose)
         self.odom_pose: Pose = (0.0, 0.0, 0.0)
         self.reports_command = _REPORTS_COMMAND[profile.locomotion.kind]
@@ -108,7 +122,9 @@ class RobotBody:
         v = min(max(v_m_s, -loco.max_speed_m_s), loco.max_speed_m_s)
         w = min(max(w_rad_s, -loco.max_turn_rad_s), loco.max_turn_rad_s)
         command = commanded_increment(v, w, dt_s)
-        noisy = perturb(self.profile.motion_noise, command, self.rng)
+        noisy = perturb(self.noise, command, self.rng)
+        if self.lies is not None:
+            noisy = self.lies.apply(noisy, dt_s)
         true_inc, reported_inc = (noisy, command) if self.reports_command else (command, noisy)
         self.true_pose = self._inside(compose(self.true_pose, true_inc))
         self.odom_pose = compose(self.odom_pose, reported_inc)

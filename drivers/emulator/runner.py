@@ -18,7 +18,8 @@ firmware.open_robot_link(address, clock, config), clock).run(duration_s)`; with 
 link takes the bytes.
 
 Every `tick_us` (the odometry period) the robot: takes its exploration command from its
-TRUE pose, moves (`robot.RobotBody`), sends ODOMETRY and (at `head_rate_hz`) the head state.
+TRUE pose, moves (`robot.RobotBody`, lying as `config.odometry_faults` say), sends ODOMETRY
+and (at `head_rate_hz`) the head state.
 At the camera rate it decides what is visible (`sensors.Visibility`), counts sightings for
 exploration, and sends a JPEG frame (rendered by `camera.EmulatedCamera`, then frame faults)
 or, in observation mode, the smart camera's observations. The exploration status goes out at
@@ -100,8 +101,11 @@ class Emulator:
         self.config = config
         self.link = link
         self.clock = clock
-        body_ss, sensor_ss, frame_ss = np.random.SeedSequence(config.seed).spawn(3)
-        self.body = RobotBody(profile, world, np.random.default_rng(body_ss), config.body_radius_m)
+        # A fourth stream for the odometry's lies: the first three (and so a clean run's bytes)
+        # do not depend on whether they are on.
+        body_ss, sensor_ss, frame_ss, lies_ss = np.random.SeedSequence(config.seed).spawn(4)
+        self.body = RobotBody(profile, world, np.random.default_rng(body_ss), config.body_radius_m,
+                              config.odometry_faults, np.random.default_rng(lies_ss))
         heights = [lm.height_m for lm in world.landmarks] or [profile.head.neck_height_m]
         self.head = HeadScanner(profile.head, look_tilt_rad(profile.head, float(np.mean(heights)),
                                                             config.view_range_m), config.pan_speed_rad_s)

@@ -16,6 +16,7 @@ from typing import Literal
 from agent.config_files import Section, load_yaml
 from drivers.emulator.camera import RenderEffects
 from drivers.emulator.frame_faults import FrameFaults
+from drivers.emulator.odometry_faults import OdometryFaults
 from drivers.emulator.sensors import SensorModel
 from drivers.faults import FaultSpec
 
@@ -53,6 +54,7 @@ class EmulatorConfig:
     frame_faults: FrameFaults = field(default_factory=FrameFaults)
     link_faults: FaultSpec = field(default_factory=FaultSpec)
     render: RenderEffects = field(default_factory=RenderEffects)
+    odometry_faults: OdometryFaults = field(default_factory=OdometryFaults)
 
 
 def _outages(s: Section) -> tuple[tuple[float, float], ...]:
@@ -72,6 +74,25 @@ def _radians(s: Section, key_deg: str, default_rad: float, *, min: float | None 
     if not s.has(key_deg):
         return default_rad
     return math.radians(s.float(key_deg, min=min, max=max, positive=positive))
+
+
+def load_odometry_faults(s: Section) -> OdometryFaults:
+    """The `odometry_faults` keys of a section (configs/README.md, "Emulator"); angles in degrees."""
+    base = OdometryFaults()
+    return OdometryFaults(
+        noise_scale=s.float("noise_scale", base.noise_scale, min=0.0),
+        scale_bias_sigma=s.float("scale_bias_sigma", base.scale_bias_sigma, min=0.0),
+        scale_drift_per_sqrt_min=s.float("scale_drift_per_sqrt_min", base.scale_drift_per_sqrt_min,
+                                         min=0.0),
+        heading_bias_sigma_rad_s=_radians(s, "heading_bias_sigma_deg_s", base.heading_bias_sigma_rad_s,
+                                          min=0.0),
+        heading_drift_rad_s_per_sqrt_min=_radians(s, "heading_drift_deg_s_per_sqrt_min",
+                                                  base.heading_drift_rad_s_per_sqrt_min, min=0.0),
+        slips_per_min=s.float("slips_per_min", base.slips_per_min, min=0.0),
+        slip_duration_s=s.float("slip_duration_s", base.slip_duration_s, positive=True),
+        slip_loss=s.float("slip_loss", base.slip_loss, min=0.0, max=1.0),
+        slip_yaw_rad_s=_radians(s, "slip_yaw_deg_s", base.slip_yaw_rad_s, min=0.0),
+    )
 
 
 def load_emulator_config(path: str | Path) -> EmulatorConfig:
@@ -111,6 +132,9 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
                            occlusion_prob=r_s.float("occlusion_prob", 0.0, min=0.0, max=1.0),
                            distractors=r_s.int("distractors", 0, min=0, max=100))
     r_s.done()
+    of_s = top.section("odometry_faults", {})
+    odometry_faults = load_odometry_faults(of_s)
+    of_s.done()
     config = EmulatorConfig(
         seed=top.int("seed", base.seed, min=0),
         mode=top.choice("mode", MODES, base.mode),
@@ -127,6 +151,7 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
         exploration_timeout_s=top.float("exploration_timeout_s", base.exploration_timeout_s, positive=True),
         system_id=top.int("system_id", base.system_id, min=1, max=255),
         sensor=sensor, frame_faults=frame_faults, link_faults=link_faults, render=render,
+        odometry_faults=odometry_faults,
     )
     top.done()
     return config
