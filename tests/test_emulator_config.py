@@ -38,6 +38,9 @@ def test_empty_file_gives_the_defaults(tmp_path):
     ("sensor: {min_range_m: 4.0}\n", "sensor.min_range_m"),
     ("sensor: {fov_deg: 60}\n", "sensor.fov_deg"),
     ("speed: 3\n", "speed"),
+    ("odometry_faults: {noise_scale: -1}\n", "odometry_faults.noise_scale"),
+    ("odometry_faults: {slip_loss: 1.5}\n", "odometry_faults.slip_loss"),
+    ("odometry_faults: {heading_drift_deg_s: 1}\n", "odometry_faults.heading_drift_deg_s"),
 ])
 def test_bad_values_name_the_key(tmp_path, text, key):
     path = tmp_path / "bad.yaml"
@@ -59,3 +62,21 @@ def test_flags_override_the_file():
     assert config.link_faults.outages_s == ((1.0, 2.5), (4.0, 5.0))
     assert config.frame_faults.drop_pct == 10.0 and config.frame_faults.corrupt_pct == 2.0
     assert math.isclose(config.render.blur_sigma_px, 0.6)
+
+
+def test_odometry_faults_load_in_degrees_and_flags_override_them(tmp_path):
+    path = tmp_path / "lies.yaml"
+    path.write_text("odometry_faults: {noise_scale: 2, heading_bias_sigma_deg_s: 0.5, slip_yaw_deg_s: 20,\n"
+                    "                  slips_per_min: 3, scale_drift_per_sqrt_min: 0.01}\n")
+    lies = load_emulator_config(path).odometry_faults
+    assert lies.noise_scale == 2.0 and lies.slips_per_min == 3.0 and lies.scale_drift_per_sqrt_min == 0.01
+    assert lies.heading_bias_sigma_rad_s == pytest.approx(math.radians(0.5))
+    assert lies.slip_yaw_rad_s == pytest.approx(math.radians(20.0))
+    args = build_parser().parse_args(["emulator", "--world", "aibo_place_a", "--config", str(path),
+                                      "--odometry-noise-scale", "4", "--heading-drift-deg-s", "1"])
+    flagged = build_config(args).odometry_faults
+    assert flagged.noise_scale == 4.0 and flagged.slips_per_min == 3.0
+    assert flagged.heading_drift_rad_s_per_sqrt_min == pytest.approx(math.radians(1.0))
+    bad = build_parser().parse_args(["emulator", "--world", "aibo_place_a", "--slips-per-min", "-2"])
+    with pytest.raises(ConfigError, match="--slips-per-min"):
+        build_config(bad)

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from agent.errors import ConfigError
-from agent.offline.evaluation import RunScore, random_worlds, suite_worlds, summary
+from agent.offline.evaluation import (
+    RunScore,
+    by_condition,
+    calibration,
+    gated_share,
+    random_worlds,
+    suite_worlds,
+    summary,
+)
 from tests.conftest import REPO
 
 
@@ -59,6 +67,48 @@ def test_summary_rates_and_confusion():
     assert points[2.0]["false_accept"] == 1.0 and points[2.0]["false_reject"] == pytest.approx(2 / 3, abs=1e-4)
 
 
+def scored(world, holdout, state, answer, correct, confidence, gated=None, applied=None, condition=None):
+    return RunScore(world, 0, holdout, state, answer, confidence, correct, None, None, 1.0, 10.0,
+                    gated, applied, condition)
+
+
+def test_calibration_scores_the_answer_given_in_each_state():
+    runs = [scored("a", False, "identified", "a", True, 0.9),     # named the right place
+            scored("a", False, "identified", "b", False, 0.995),  # named the wrong one, sure of it
+            scored("a", True, "identified", "b", False, 0.6),     # held out: naming any is wrong
+            scored("a", True, "unknown", "unknown", True, 0.8),   # held out: "new place" is right
+            scored("b", False, "unknown", "unknown", False, 0.7),  # stored: "new place" is wrong
+            scored("b", False, "undefined", "undefined", False, 0.0)]  # no answer: left out
+    c = calibration(runs)
+    conf = np.array([0.9, 0.995, 0.6, 0.8, 0.7])
+    right = np.array([1, 0, 0, 1, 0])
+    assert c["calibrated_runs"] == 5 and c["calibration_excluded"] == 1
+    assert c["brier"] == pytest.approx(np.mean((conf - right) ** 2), abs=1e-4)
+    assert c["confident_wrong"] == 1
+    # 0.6, 0.7 and 0.8 are alone in their bins; 0.9 and 0.995 share the last, half right
+    gaps = np.abs(conf[2:] - right[2:]).sum() + 2 * abs((0.9 + 0.995) / 2 - 0.5)
+    assert c["ece"] == pytest.approx(gaps / 5, abs=1e-4)
+    assert [b["count"] for b in c["reliability"]] == [0, 0, 0, 0, 0, 0, 1, 1, 1, 2]
+
+
+def test_gated_share_pools_the_counted_runs():
+    runs = [scored("a", False, "identified", "a", True, 1.0, gated=1, applied=9),
+            scored("a", False, "identified", "a", True, 1.0, gated=0, applied=30),
+            scored("a", False, "identified", "a", True, 1.0)]  # not counted
+    assert gated_share(runs) == {"gated_share": 0.025, "gated_share_max": 0.1}
+    assert gated_share(runs[2:]) == {"gated_share": None, "gated_share_max": None}
+
+
+def test_summary_by_condition_keeps_their_order():
+    runs = [scored("a", False, "identified", "a", True, 1.0, 0, 10, "worst"),
+            scored("a", False, "unknown", "unknown", False, 1.0, 5, 5, "nominal"),
+            scored("b", False, "identified", "b", True, 0.5, 0, 10, "worst")]
+    parts = by_condition(runs)
+    assert [(p["condition"], p["runs"], p["accuracy"]) for p in parts] == [("worst", 2, 1.0), ("nominal", 1, 0.0)]
+    assert parts[1]["confident_wrong"] == 1 and parts[1]["gated_share"] == 0.5
+    assert parts[0]["brier"] == pytest.approx(0.125)
+
+
 @pytest.mark.parametrize("args", [
     ["paper-sdr4x", "--seeds", "1"],
     ["paper-aibo", "--seeds", "1", "--db-from", "learned", "--holdout"],
@@ -74,8 +124,38 @@ def test_eval_end_to_end(tmp_path, args):
         assert {"world", "seed", "state", "answer", "confidence", "correct", "landmarks_at_correct",
                 "time_to_correct_s"} <= set(r)
     assert report["accuracy"] >= 0.75
+    assert {"ece", "brier", "confident_wrong", "calibrated_runs", "reliability", "gated_share"} <= set(report)
+    assert 0.0 <= report["ece"] <= 1.0 and 0.0 <= report["brier"] <= 1.0 and 0.0 <= report["gated_share"] < 1.0
+    assert all(r["gated"] is not None and r["applied"] for r in report["runs"])
     assert (tmp_path / "fig7_scores.png").exists() and list(tmp_path.glob("fig4_*.png"))
+    assert (tmp_path / "reliability.png").exists()
     assert "eval: [" in out.stderr
+
+
+def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):
+    conditions = tmp_path / "robust.yaml"
+    conditions.write_text("suites: [paper-aibo]\nseeds: 1\nconditions:\n  nominal:\n"
+                          "  lying: {noise_scale: 3.0, heading_drift_deg_s_per_sqrt_min: 1.0, slips_per_min: 6}\n")
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", "robust", "--conditions", str(conditions),
+                          "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2"],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-800:]
+    report = json.loads(out.stdout)
+    assert report["seeds"] == 1 and len(report["runs"]) == 6
+    assert [c["condition"] for c in report["conditions"]] == ["nominal", "lying"]
+    lying = report["conditions"][1]
+    assert lying["runs"] == 3 and lying["odometry_faults"]["noise_scale"] == 3.0
+    assert {"accuracy", "gated_share", "gated_share_max", "ece", "brier", "confident_wrong"} <= set(lying)
+    assert {r["condition"] for r in report["runs"]} == {"nominal", "lying"}
+    assert (tmp_path / "reliability.png").exists() and (tmp_path / "reliability_lying.png").exists()
+
+
+def test_eval_robust_names_a_bad_conditions_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("suites: [paper-aibo]\nconditions:\n  x: {noise_scle: 2}\n")
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", "robust", "--conditions", str(bad)],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "conditions.x.noise_scle" in out.stderr
 
 
 @pytest.mark.slow

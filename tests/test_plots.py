@@ -3,7 +3,8 @@
 import numpy as np
 
 from agent.models.landmark_map import LandmarkMap
-from agent.offline.plots import map_figure, series_figure
+from agent.offline.calibration_metrics import reliability_bins
+from agent.offline.plots import map_figure, reliability_figure, series_figure
 
 
 def test_map_figure_draws_every_landmark_and_the_reference():
@@ -23,3 +24,13 @@ def test_series_figure_handles_gaps_and_empty_input():
     img = series_figure(t, {"a": y, "b": np.full(50, np.nan)}, "W over time", "W", threshold=6.0)
     assert img.shape == (420, 720, 3) and (img < 250).any()
     assert series_figure(np.zeros(0), {}, "empty", "W").shape == (420, 720, 3)
+
+
+def test_reliability_figure_draws_a_bar_per_filled_bin():
+    bins = reliability_bins([0.05, 0.95, 0.97, 1.0], [False, True, True, False])
+    image = reliability_figure(bins, "test")
+    empty = reliability_figure(reliability_bins([], []), "test")
+    assert image.shape == (480, 520, 3) and image.dtype == np.uint8
+    bar = np.array([180, 119, 31])  # the bars' colour
+    drawn, legend_only = (int(np.all(im == bar, axis=-1).sum()) for im in (image, empty))
+    assert drawn > legend_only + 500  # two bars (the one of accuracy 0 is a line) beyond the legend

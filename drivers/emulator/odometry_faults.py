@@ -87,14 +87,11 @@ class LyingOdometry:
         self.slip_left_s = 0.0
         self.slip_sign = 1.0
 
-    @property
-    def slipping(self) -> bool:
-        return self.slip_left_s > 0.0
-
     def apply(self, inc: Increment, dt_s: float) -> Increment:
         """inc (robot frame, the erroneous side's increment) distorted over the dt_s it took.
 
-        The biases drift every call; a standing increment (0, 0, 0) stays exact.
+        The biases drift every call; a standing increment (0, 0, 0) stays exact. A slip burst
+        covers the moving increments whose middle falls inside it.
         """
         f = self.faults
         root_dt_min = math.sqrt(dt_s / 60.0)
@@ -103,14 +100,17 @@ class LyingOdometry:
         self.heading_bias_rad_s += float(drift[1]) * f.heading_drift_rad_s_per_sqrt_min
         if inc == (0.0, 0.0, 0.0):
             return inc
-        if not self.slipping and f.slips_per_min > 0.0 and self.rng.random() < -math.expm1(
+        slipping = self.slip_left_s > dt_s / 2.0
+        if not slipping and f.slips_per_min > 0.0 and self.rng.random() < -math.expm1(
                 -f.slips_per_min * dt_s / 60.0):
-            self.slip_left_s = f.slip_duration_s
+            self.slip_left_s, slipping = f.slip_duration_s, True
             self.slip_sign = 1.0 if self.rng.random() < 0.5 else -1.0
         gain = 1.0 + self.scale_bias
         dtheta = inc[2] + self.heading_bias_rad_s * dt_s
-        if self.slipping:
+        if slipping:
             gain *= 1.0 - f.slip_loss
             dtheta += self.slip_sign * f.slip_yaw_rad_s * dt_s
             self.slip_left_s -= dt_s
+        else:
+            self.slip_left_s = 0.0
         return (inc[0] * gain, inc[1] * gain, dtheta)
