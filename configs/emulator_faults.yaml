@@ -15,3 +15,7 @@ frame_faults:
 render:
   noise_sigma: 3.0
   blur_sigma_px: 0.6
+odometry_faults:
+  noise_scale: 2.0
+  heading_drift_deg_s_per_sqrt_min: 0.5
+  slips_per_min: 2
