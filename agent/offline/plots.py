@@ -180,8 +180,9 @@ def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: 
 
 def reliability_figure(bins: Sequence[ReliabilityBin], title: str,
                        size: tuple[int, int] = (520, 480)) -> np.ndarray:
-    """Each bin's accuracy as a bar over its confidence interval, its mean confidence as a dot
-    and its count above the bar; the diagonal is where a calibrated confidence lies."""
+    """Each bin's accuracy as a bar over its confidence interval, with a dot at (the bin's mean
+    confidence, its accuracy) and its count above; a calibrated confidence puts the dots on the
+    diagonal."""
     axes = _Axes(size, (0.0, 1.0), (0.0, 1.05))
     image = np.full((size[1], size[0], 3), 255, np.uint8)
     axes.frame(image, title, "confidence", "fraction right")
@@ -198,6 +199,6 @@ def reliability_figure(bins: Sequence[ReliabilityBin], title: str,
         centre = axes.px(np.array([b.mean_confidence]), np.array([b.accuracy]))[0]
         cv2.circle(image, (int(centre[0]), int(centre[1])), 4, dot, -1, cv2.LINE_AA)
         cv2.putText(image, str(b.count), (u0 + 2, v1 - 4), FONT, 0.35, BLACK, 1, cv2.LINE_AA)
-    _legend(image, [("fraction right (count above)", bar), ("mean confidence", dot),
+    _legend(image, [("fraction right (count above)", bar), ("at the bin's mean confidence", dot),
                     ("calibrated", GREY)], (axes.box[0] + 10, axes.box[1] + 12))
     return image
