@@ -79,7 +79,10 @@ class MatchScore:
 
     exact: False where the map was screened out (it cannot be among the best two) and `score`
     is a lower bound of its error, `residual_m` taken at the closed-form alignment.
-    outliers: ids of current-map landmarks that disagree with this stored map and were left out.
+    outliers: ids of current-map landmarks more likely changed than agreeing with this stored map.
+    log_lr: log-likelihood ratio of this map against a new place (agent/method/evidence.py; −inf
+    where not judged); log_lr_twin: the same for a twin room laid out like it; posterior: its
+    posterior probability of being the place visited.
     """
 
     env_id: int
@@ -89,17 +92,27 @@ class MatchScore:
     n_matched: int
     exact: bool = True
     outliers: tuple[str, ...] = ()
+    log_lr: float = float("-inf")
+    log_lr_twin: float = float("-inf")
+    posterior: float = 0.0
 
 
 @dataclass(frozen=True)
 class EnvEstimate:
     """The answer of environment identification.
 
-    state: `undefined` (too few associated landmarks in every stored map), `unknown` (the
-    best candidate fails the thresholds, or the database is empty) or `identified`.
-    confidence: in [0, 1], see `agent.method.identify.confidence`.
+    state: `undefined` (too few associated landmarks in every stored map, or the database is
+    empty), `unknown` (no stored map is likely enough) or `identified`.
+    confidence: the probability that the answer is right (agent/method/identify.py): for
+    `identified` the posterior of the environment named, for `unknown` that of a new place, 0
+    for `undefined` (no answer yet). p_new: the posterior that the place is not in the database.
     score / second_score: the matching error of the best and second-best stored map
     (`inf` where there is none). `reason` says in a word why the state was chosen.
+    changed_landmarks: ids of the landmarks in which the identified environment differs from its
+    stored map, so that a user can decide to update it (`envid db update`): pairs that disagree
+    and were left out of the score (moved, or exchanged with another); landmarks of the stored
+    map missing from the current map belong here too once they are scored. Empty unless
+    `identified`.
     """
 
     state: EnvState
@@ -114,6 +127,13 @@ class EnvEstimate:
     n_landmarks: int
     reason: str
     ranking: tuple[MatchScore, ...] = field(default=())
+    p_new: float = 1.0
+    changed_landmarks: tuple[str, ...] = ()
+
+    @property
+    def changed(self) -> bool:
+        """True when the identified environment fits its stored map except for some landmarks."""
+        return bool(self.changed_landmarks)
 
 
 @dataclass(frozen=True)
@@ -162,7 +182,14 @@ class ExplorationStatus:
 
 @dataclass
 class LinkCounters:
-    """What a link's codec saw. bad_crc counts candidate frames that failed the checksum or framing."""
+    """What a link's codec saw. bad_crc counts candidate frames that failed the checksum or framing.
+
+    Per sender, seq_gaps counts sequence numbers never received (a late frame takes its gap
+    back and counts as seq_reordered; a number received twice counts as seq_duplicates).
+    foreign_messages: valid frames from another system id, or echoes of the link's own id,
+    dropped. ignored_heartbeats: heartbeats that do not keep the peer alive (not the peer's
+    system and component id).
+    """
 
     messages_in: int = 0
     messages_out: int = 0
@@ -171,11 +198,19 @@ class LinkCounters:
     seq_gaps: int = 0
     rejected_signature: int = 0
     malformed: int = 0
+    seq_duplicates: int = 0
+    seq_reordered: int = 0
+    foreign_messages: int = 0
+    ignored_heartbeats: int = 0
 
 
 @dataclass
 class LinkHealth(LinkCounters):
-    """A snapshot of a link to the robot: the codec's counters, peer state and reconnections."""
+    """A snapshot of a link to the robot: the codec's counters, peer state and reconnections.
+
+    transport_losses: how often the transport broke (EOF, hang-up, read or write error).
+    """
 
     peer_alive: bool = False
     reconnects: int = 0
+    transport_losses: int = 0

@@ -3,15 +3,27 @@ identify:
   method: mahalanobis        # closed-form (the paper's eq. 6-7) or mahalanobis (true eq. 1-3, refined)
   n_min: 2                   # associated landmarks needed to match a stored map at all (paper: 2)
   min_landmarks: 3           # associated landmarks needed for a decision (the paper advises 3)
-  max_score: 6.0             # largest acceptable W of eq. 1 (mean squared Mahalanobis distance)
-  min_ratio: 2.0             # second-best W must be at least this many times the best W
+  max_score: null            # optional ceiling on W of eq. 1 (mean squared Mahalanobis distance); null: none
+  min_ratio: 1.0             # optional: second-best W at least this many times the best W; 1: no such guard
   closed_form_sigma_m: 0.1   # sigma of the isotropic model (eq. 5) that scales the closed-form W
   model_sigma_m: 0.05        # unmodelled landmark error: sigma^2 I added to every combined covariance
-  outlier_chi2: 13.8         # a pair with d^2 above this (chi2(2) at 0.999) is left out and costs this much
+  outlier_chi2: 13.8         # a pair with d^2 above this (chi2(2) at 0.999) is left out of the alignment
   max_outlier_fraction: 0.25 # at most this share of a map's pairs is left out
-  outlier_min_inliers: 12    # ...and only from maps that keep this many agreeing pairs
+  outlier_min_inliers: 3     # ...keeping at least this many (three fix an alignment)
   exact_below: 8             # up to this many candidates, every candidate's W is fully refined
   ranking_size: 16           # how many of the best candidate maps an estimate lists
+  # The visit model of the decision (agent/method/evidence.py).
+  change_probability: 0.05   # epsilon: prior that a landmark of a stored room has changed since
+  miss_probability: 0.1      # a landmark in view of the path is never detected in a whole visit
+  view_range_m: 1.5          # a stored landmark this close to the path counts as in view
+  area_margin_m: 1.0         # a changed landmark lies in the stored map's bounding box grown by this
+  new_place_prior: 0.5       # prior that the place is not in the database
+  # `envid calibrate` fits these four per database and stores them there; the agent uses the
+  # stored values. Set one here to override the database (the override is reported in status).
+  # twin_difference: 0.3     # delta: share of landmarks in which a room laid out alike differs
+  # twin_prior: 0.1          # rho: a new place is a twin of a stored room, relative to unlike any
+  # temperature: 1.0         # tempering of the log-likelihood ratios (landmarks are not independent)
+  # accept_posterior: 0.95   # answer `identified` when the best map's posterior is at least this
 mapping:
   relinearisations: 1        # iterated-EKF re-linearisations per observation (0 = plain EKF; the paper iterated)
   gate_probability: 0.999    # chi-square (2 dof) innovation gate; rejected observations are counted, never applied
@@ -23,5 +35,18 @@ loop:
   hold_ms: 150.0             # filter lag behind the newest odometry, so late frames keep their time
   measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
   robot: aibo                # robot profile (configs/robots/NAME.yaml)
-console:
-  token: null                # when set, `auth TOKEN` must precede state-changing console commands
+  learn_retry_s: 30.0        # after a failed store of a learned map, wait this long before trying again
+console:                     # read at start only: `set` refuses these keys
+  token: null                # when set, `auth TOKEN` must precede state-changing console commands (never shown)
+  max_clients: 4             # TCP console clients served at once; one more is told so and closed
+  idle_timeout_s: 300.0      # a client sending no command this long is closed (pty/serial: its session ends)
+  auth_free_tries: 3         # failed `auth` tries per connection before the back-off (all connections: x max_clients)
+  auth_lockout_s: 1.0        # the first back-off; doubles with every further failed try
+  auth_lockout_max_s: 60.0   # the longest back-off
+  map_folder: null           # the folder `save-map FILE` writes into (null: save-map is off)
+limits:                      # bounds of every map read from outside (files, database); see configs/README.md
+  max_extent_m: 10000.0      # largest |x|, |y| of a landmark position, metres
+  min_variance_m2: 1.0e-12   # smallest variance of a position covariance along any direction
+  max_variance_m2: 1.0e+8    # largest variance along any direction (sigma = max_extent_m)
+  max_map_file_bytes: 4194304  # a longer map file is refused before parsing (4 MiB)
+  max_landmarks_per_map: 10000 # most landmarks in one map file or stored map

@@ -2,31 +2,33 @@
 
 Builds the drivers (link, camera, console, systemd notification), hands them to the fixed-rate
 loop and runs until interrupted (SIGINT/SIGTERM stop it cleanly; stored maps are never at risk:
-every store is one database transaction).
+every store is one database transaction). A database it creates is announced on stderr, and
+removed again when the run cannot start (a console port in use).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
 from pathlib import Path
 
+from agent.errors import EnvidError
 from agent.method.identify import estimate_as_dict
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
-from agent.runtime.envdb import EnvDatabase
+from agent.runtime.envdb import EnvDatabase, name_problem
+from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
 from drivers.clock import MonotonicClock
 from drivers.console import ConsolePort
-from drivers.link import open_link
+from drivers.link import LinkOptions, open_link
 from drivers.robot_time import RobotTimeLink, StampClock
 from drivers.systemd import SystemdNotifier
 from drivers.tlog import TlogRecorder
@@ -42,9 +44,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "stream URL or a folder of images")
     p.add_argument("--console", metavar="ADDR", help="serve the line console here (e.g. tcpin:127.0.0.1:5770, pty)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
-    p.add_argument("--record", metavar="LOG.tlog", help="record every received MAVLink message (tlog format)")
+    p.add_argument("--record", metavar="LOG.tlog",
+                   help="record every MAVLink message received and sent (tlog format)")
     p.add_argument("--robot-time", action="store_true",
-                   help="tick on the robot's message time instead of the wall clock (emulator in simulated time)")
+                   help="tick on the robot's message time instead of the wall clock (emulator in simulated "
+                        "time); the run ends when the link hangs up")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds (of the loop's clock)")
     p.add_argument("--live", action="store_true", help="print a status line every second")
     p.set_defaults(run=run)
@@ -61,26 +65,41 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
 
 
-def build_loop(args: argparse.Namespace, link, clock, frames=None) -> AgentLoop:
+def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: bool = True) -> AgentLoop:
+    """The loop on the database `args.db`: created if missing and learned into when `learn`,
+    else opened read-only (it must exist) and never written."""
     config = load_agent_config(args.config)
+    if args.learn_name is not None and (problem := name_problem(args.learn_name)):
+        raise EnvidError(f"--learn-name {args.learn_name!r}: {problem}")
     profile = load_robot_profile(args.robot or config.loop.robot)
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
-    db = EnvDatabase(args.db)
+    db = EnvDatabase(args.db, create=learn, read_only=not learn, limits=config.limits)
     loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
                      stopwatch=time.perf_counter, notify=SystemdNotifier())
     loop.pending_name = args.learn_name
+    loop.auto_learn = learn
     return loop
+
+
+def report_database(loop: AgentLoop) -> None:
+    """Once the run has started: say that the database is new, and which stored maps are left out."""
+    if loop.db.created:
+        print(f"envid: created a new environment database {loop.db.path}", file=sys.stderr, flush=True)
+    for env_id, name, problem in loop.db.refused:
+        print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
     recorder = TlogRecorder(args.record) if args.record else None
     link: RobotLink
     clock: Clock
+    robot_time: RobotTimeLink | None = None
     if args.robot_time:
-        stamps = StampClock()
-        link = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder),
-                             stamps, time.monotonic)
-        clock = link
+        stamps, options = StampClock(), LinkOptions()
+        robot_time = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder,
+                                             options=options),
+                                   stamps, time.monotonic, max_jump_s=options.peer_timeout_s)
+        link = clock = robot_time
     else:
         clock = MonotonicClock()
         link = open_link(args.link, clock, signing_key=args.signing_key, recorder=recorder)
@@ -92,14 +111,32 @@ def run(args: argparse.Namespace) -> int:
 
         frames = open_camera(args.camera)
     loop = build_loop(args, link, clock, frames)
-    if args.console:
-        console = ConsolePort(args.console, ConsoleCommands(loop).handle)
+    try:
+        console = _open_console(args.console, loop) if args.console else None
+    except BaseException:
+        loop.db.discard_if_new()  # a run that cannot start leaves no new database behind
+        raise
+    report_database(loop)
+    if console:
         loop.tick_hooks.append(console.poll)
         if console.peer_path:
             print(f"console on pty {console.peer_path}", flush=True)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: loop.request_stop())
-    return finish(args, loop, drive(args, loop, clock))
+    ended = None if robot_time is None else (lambda: robot_time.ended is not None)
+    ticks = drive(args, loop, clock, stop=ended)
+    if robot_time is not None and robot_time.ended is not None:
+        print(f"run ended: {robot_time.ended}", file=sys.stderr, flush=True)
+    return finish(args, loop, ticks)
+
+
+def _open_console(address: str, loop: AgentLoop) -> ConsolePort:
+    console_clock = MonotonicClock()  # clients wait in real time, also when the loop follows the robot's
+    params = loop.config.console
+    commands = ConsoleCommands(loop, console_clock)
+    return ConsolePort(address, commands.handle, console_clock, max_clients=params.max_clients,
+                       idle_timeout_s=params.idle_timeout_s, guarded=params.token is not None,
+                       counters=commands.counters)
 
 
 class RunObserver:
@@ -120,7 +157,7 @@ class RunObserver:
         count = self.loop.pipeline.counters.identifications
         if self.trace is not None and count != self._identifications:
             self._identifications = count
-            self.trace.write(json.dumps({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
+            self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
         if self.live and now - self._last_line_us >= 1_000_000:
             self._last_line_us = now
             print(live_line(t_s, self.loop), flush=True)
@@ -130,23 +167,26 @@ class RunObserver:
             self.trace.close()
 
 
-def drive(args: argparse.Namespace, loop: AgentLoop, clock) -> int:
-    """Run the loop with the tracing and live-line hooks the options ask for; returns ticks run."""
+def drive(args: argparse.Namespace, loop: AgentLoop, clock, stop=None) -> int:
+    """Run the loop with the tracing and live-line hooks the options ask for, until the duration,
+    a signal or `stop()`; returns ticks run."""
     observer = RunObserver(loop, clock, args.trace, getattr(args, "live", False))
     until = observer.start_us + int(args.duration_s * 1e6) if args.duration_s else None
     loop.tick_hooks.append(observer)
     try:
-        loop.run(until_us=until)
+        loop.run(until_us=until, stop=stop)
     finally:
         observer.close()
     return loop.stats.ticks
 
 
 def live_line(t_s: float, loop: AgentLoop) -> str:
+    """One line of `--live`; an identified room that differs from its stored map says where."""
     e = loop.estimate
     env = e.env_name if e.state == "identified" else "-"
+    changed = f"  changed={len(e.changed_landmarks)} ({' '.join(e.changed_landmarks)})" if e.changed else ""
     return (f"t={t_s:7.1f}s  landmarks={len(loop.pipeline.mapper.landmark_ids):2d}  state={e.state:<10} "
-            f"env={env:<16} confidence={e.confidence:.2f}")
+            f"env={env:<16} confidence={e.confidence:.2f}{changed}")
 
 
 def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
@@ -155,8 +195,11 @@ def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
     status = {**loop.status(), "ticks": ticks, "learned": loop.events.learned,
               "loop": loop.stats.summary(), "pipeline": vars(loop.pipeline.counters),
               "link": vars(loop.link.health())}
+    if isinstance(loop.link, RobotTimeLink):
+        status["robot_time"] = {"silences": loop.link.silences, "stamp_jumps": loop.link.stamp_jumps,
+                                "rebases": loop.link.rebases, "ended": loop.link.ended}
     if args.json:
-        print(json.dumps(status, default=str))
+        print(json_text(status, default=str))
     else:
         e = loop.estimate
         print(f"final: {e.state} {e.env_name or '-'} confidence {e.confidence:.3f}; "

@@ -9,10 +9,11 @@ hand in the emulator or fakes. Time comes from the injected clock; a separate `s
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -25,6 +26,7 @@ from agent.method.vision import LandmarkDetector
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.operating_point import Calibration, with_operating_point
 from agent.runtime.pipeline import Pipeline
 from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
@@ -33,6 +35,8 @@ from agent.types import EnvEstimate
 Severity = Literal["WARNING", "NOTICE", "INFO"]
 
 _DURATION_WINDOW = 8192
+
+log = logging.getLogger("envid.loop")
 
 
 @dataclass
@@ -70,6 +74,7 @@ class LoopEvents:
     link_restored: int = 0
     learned: list[tuple[int, str]] = field(default_factory=list)
     database_errors: int = 0
+    last_database_error: str = ""
     published: int = 0
 
 
@@ -81,7 +86,6 @@ class AgentLoop:
                  detector: LandmarkDetector | None = None,
                  stopwatch: Callable[[], float] = time.perf_counter,
                  notify: Callable[[str], None] | None = None):
-        self.config = config
         self.profile = profile
         self.link = link
         self.clock = clock
@@ -89,13 +93,16 @@ class AgentLoop:
         self.frames = frames
         self.stopwatch = stopwatch
         self.notify = notify
-        self.pipeline = Pipeline(config, profile, detector, MapIndex.from_maps(db.maps()))
-        self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.events = LoopEvents()
+        self.base_config = config  # as configured; `config` adds the database's operating point
+        self.config, self.calibration = self._with_operating_point(config)
+        self.pipeline = Pipeline(self.config, profile, detector, MapIndex.from_maps(db.maps()))
+        self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
         self.auto_learn = True  # store a new place when exploration ends (paper §3)
         self._learned_this_map = False
+        self._learn_retry_us = 0  # after a failed store, auto-learn waits until then
         self._next_publish_us = 0
         self._peer_alive: bool | None = None
         self._stop = False
@@ -131,9 +138,12 @@ class AgentLoop:
                 messages.append(frame)
         result = self.pipeline.step(messages, now)
         if (self.auto_learn and result.exploration_finished and not self._learned_this_map
-                and self._is_new_place(result.estimate)):
-            self.learn(self.pending_name)
-            result = self.pipeline.step([], now)
+                and now >= self._learn_retry_us and self._is_new_place(result.estimate)):
+            try:
+                self.learn(self.pending_name)
+                result = self.pipeline.step([], now)
+            except EnvidError:  # reported by learn(); the map stays and is offered again later
+                self._learn_retry_us = now + int(self.config.loop.learn_retry_s * 1e6)
         if result.decision_changed:
             self._announce(result.estimate)
         if result.decision_changed or now >= self._next_publish_us:
@@ -146,10 +156,11 @@ class AgentLoop:
             self.notify("WATCHDOG=1")
 
     def _is_new_place(self, estimate: EnvEstimate) -> bool:
-        """Paper §3: exploration done and no stored map fits. An AMBIGUOUS fit (several stored maps
-        fit equally well) is a known place not yet told apart, never a new one."""
+        """Paper §3: exploration done and no stored map fits: the place is more likely new than
+        stored (p_new ≥ 1/2, the even-odds decision). An ambiguous fit (several stored maps share
+        the probability) is a known place not yet told apart, never a new one."""
         enough = len(self.pipeline.mapper.landmark_ids) >= self.config.identify.min_landmarks
-        return enough and estimate.reason in ("poor-fit", "too-few-landmarks", "empty-database")
+        return enough and estimate.state != "identified" and estimate.p_new >= 0.5
 
     def _receive(self) -> list:
         try:
@@ -209,6 +220,8 @@ class AgentLoop:
             env_id = self.db.store(current, name=name, source="learned", robot=self.profile.name)
         except DatabaseError as exc:
             self.events.database_errors += 1
+            self.events.last_database_error = str(exc)
+            log.warning("could not store the map: %s", exc)
             self._status("WARNING", f"could not store the map: {exc}")
             raise
         stored_name = self.db.get(env_id).name
@@ -225,6 +238,7 @@ class AgentLoop:
 
     def refresh_database(self) -> None:
         self.pipeline.set_stored(MapIndex.from_maps(self.db.maps()))
+        self.set_config(self.base_config)
 
     def reset(self) -> None:
         """Start a new map: the robot was carried somewhere else."""
@@ -233,9 +247,22 @@ class AgentLoop:
         self._status("NOTICE", "map reset")
 
     def set_config(self, config: AgentConfig) -> None:
-        self.config = config
-        self.pipeline.set_config(config)
+        self.base_config = config
+        self.config, self.calibration = self._with_operating_point(config)
+        self.pipeline.set_config(self.config)
         self.stats.period_ms = 1e3 / config.loop.rate_hz
+
+    def _with_operating_point(self, config: AgentConfig) -> tuple[AgentConfig, Calibration]:
+        """`config` with the database's operating point (keys the config file sets win)."""
+        try:
+            point = self.db.operating_point()
+        except DatabaseError as exc:
+            self.events.database_errors += 1
+            self._status("WARNING", f"operating point ignored: {exc}")
+            point = None
+        params, calibration = with_operating_point(config.identify, config.data.get("identify") or {}, point,
+                                                   self.db.revision)
+        return replace(config, identify=params), calibration
 
     def status(self) -> dict:
         """The current decision and health, JSON-ready (an absent score is null)."""
@@ -245,8 +272,11 @@ class AgentLoop:
             "score": _finite_or_none(e.score), "second_env": e.second_env_name,
             "second_score": _finite_or_none(e.second_score),
             "n_matched": e.n_matched, "landmarks": len(self.pipeline.mapper.landmark_ids),
-            "reason": e.reason, "exploration_finished": self.pipeline.exploration_finished,
-            "db_revision": self.db.revision, "peer_alive": bool(self._peer_alive),
+            "reason": e.reason, "changed": e.changed, "n_changed": len(e.changed_landmarks),
+            "changed_landmarks": list(e.changed_landmarks),
+            "exploration_finished": self.pipeline.exploration_finished,
+            "db_revision": self.db.revision, "calibration": self.calibration.as_dict(),
+            "peer_alive": bool(self._peer_alive),
             "version": __version__,
         }
 

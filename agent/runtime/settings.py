@@ -1,4 +1,4 @@
-"""The agent's settings (configs/agent.yaml): the identify, mapping, loop and console sections.
+"""The agent's settings (configs/agent.yaml): the identify, mapping, loop, console and limits sections.
 
 The raw YAML data is kept beside the parsed sections so that `get KEY` and `set KEY VALUE` on
 the console address keys by their dotted path (`identify.max_score`) and every change is
@@ -8,16 +8,15 @@ validated by the very parser that reads the file.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from agent.config_files import CONFIG_DIR, Section, load_yaml
+from agent.config_files import CONFIG_DIR, Section, load_yaml, parse_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS, IdentifyParams
 from agent.method.stochastic_map import MappingParams
+from agent.models.bounds import InputLimits, limits_from
 
 
 def identify_params_from(s: Section) -> IdentifyParams:
@@ -26,7 +25,7 @@ def identify_params_from(s: Section) -> IdentifyParams:
         method=s.choice("method", METHODS, d.method),
         n_min=s.int("n_min", d.n_min, min=1),
         min_landmarks=s.int("min_landmarks", d.min_landmarks, min=1),
-        max_score=s.float("max_score", d.max_score, positive=True),
+        max_score=s.optional_float("max_score", d.max_score, positive=True),
         min_ratio=s.float("min_ratio", d.min_ratio, min=1.0),
         closed_form_sigma_m=s.float("closed_form_sigma_m", d.closed_form_sigma_m, positive=True),
         model_sigma_m=s.float("model_sigma_m", d.model_sigma_m, min=0.0),
@@ -35,6 +34,15 @@ def identify_params_from(s: Section) -> IdentifyParams:
         outlier_min_inliers=s.int("outlier_min_inliers", d.outlier_min_inliers, min=1),
         exact_below=s.int("exact_below", d.exact_below, min=0),
         ranking_size=s.int("ranking_size", d.ranking_size, min=2),
+        change_probability=s.float("change_probability", d.change_probability, positive=True, max=0.5),
+        twin_difference=s.float("twin_difference", d.twin_difference, positive=True, max=0.9),
+        twin_prior=s.float("twin_prior", d.twin_prior, min=0.0),
+        miss_probability=s.float("miss_probability", d.miss_probability, min=0.0, max=1.0),
+        view_range_m=s.float("view_range_m", d.view_range_m, min=0.0),
+        area_margin_m=s.float("area_margin_m", d.area_margin_m, min=0.0),
+        new_place_prior=s.float("new_place_prior", d.new_place_prior, positive=True, max=0.999),
+        temperature=s.float("temperature", d.temperature, positive=True, max=1.0),
+        accept_posterior=s.float("accept_posterior", d.accept_posterior, min=0.5, max=1.0),
     )
     s.done()
     if p.min_landmarks < p.n_min:
@@ -54,6 +62,13 @@ def load_identify_params(path: str | Path | None = None, **overrides) -> Identif
     if chosen.get("method", params.method) not in METHODS:
         raise ValueError(f"unknown method {chosen['method']!r}; expected one of {', '.join(METHODS)}")
     return replace(params, **chosen)
+
+
+def config_identify_keys(path: str | Path | None = None) -> tuple[str, ...]:
+    """The keys an agent config file's `identify` section sets itself (default configs/agent.yaml)."""
+    path = Path(path) if path is not None else CONFIG_DIR / "agent.yaml"
+    section = (load_yaml(path) or {}).get("identify") if path.exists() else None
+    return tuple(section) if isinstance(section, dict) else ()
 
 
 def mapping_params_from(section: Section) -> MappingParams:
@@ -87,6 +102,8 @@ class LoopParams:
     odometry so that late measurements (frames in transit) can still be placed at their own
     time. measurement_wait_ms: how long a measurement waits for odometry to cover its stamp
     before it is applied at the filter's time. robot: the robot profile to use.
+    learn_retry_s: after a failed store of a learned map (a full disk, a read-only database), how
+    long the loop waits before it tries again.
     """
 
     rate_hz: float = 30.0
@@ -95,13 +112,32 @@ class LoopParams:
     hold_ms: float = 150.0
     measurement_wait_ms: float = 500.0
     robot: str = "aibo"
+    learn_retry_s: float = 30.0
 
 
 @dataclass(frozen=True)
 class ConsoleParams:
-    """The console (`console:` section). token: needed by `auth` before state-changing commands."""
+    """The console (`console:` section), read once at start: `set` refuses these keys.
+
+    token: needed by `auth` before state-changing commands; a secret, never shown by `get`.
+    max_clients: TCP clients served at once (more are turned away). idle_timeout_s: a client
+    silent this long is closed (on a pty or serial line, its session ends). auth_free_tries:
+    failed `auth` tries before the back-off, per connection; all connections together get
+    max_clients times as many. auth_lockout_s: the first back-off, doubled at every further
+    failure up to auth_lockout_max_s. map_folder: the folder `save-map` writes into (None: off).
+    """
 
     token: str | None = None
+    max_clients: int = 4
+    idle_timeout_s: float = 300.0
+    auth_free_tries: int = 3
+    auth_lockout_s: float = 1.0
+    auth_lockout_max_s: float = 60.0
+    map_folder: str | None = None
+
+
+#: Settings whose value `get` never shows.
+SECRET_SETTINGS = frozenset({"console.token"})
 
 
 @dataclass(frozen=True)
@@ -110,6 +146,7 @@ class AgentConfig:
     mapping: MappingParams
     loop: LoopParams
     console: ConsoleParams
+    limits: InputLimits
     data: dict
     source: str
 
@@ -123,17 +160,34 @@ def _loop(s: Section) -> LoopParams:
         hold_ms=s.float("hold_ms", d.hold_ms, min=0.0, max=5000.0),
         measurement_wait_ms=s.float("measurement_wait_ms", d.measurement_wait_ms, min=0.0, max=60000.0),
         robot=s.str("robot", d.robot),
+        learn_retry_s=s.float("learn_retry_s", d.learn_retry_s, positive=True),
     )
     s.done()
     return p
 
 
 def _console(s: Section) -> ConsoleParams:
-    token = s.raw("token", None)
-    if token is not None and (not isinstance(token, str) or not token):
-        raise s.error("token", "expected a non-empty text token or nothing")
+    d = ConsoleParams()
+    p = ConsoleParams(
+        token=_optional_text(s, "token"),
+        max_clients=s.int("max_clients", d.max_clients, min=1, max=1000),
+        idle_timeout_s=s.float("idle_timeout_s", d.idle_timeout_s, positive=True),
+        auth_free_tries=s.int("auth_free_tries", d.auth_free_tries, min=1),
+        auth_lockout_s=s.float("auth_lockout_s", d.auth_lockout_s, positive=True),
+        auth_lockout_max_s=s.float("auth_lockout_max_s", d.auth_lockout_max_s, positive=True),
+        map_folder=_optional_text(s, "map_folder"),
+    )
     s.done()
-    return ConsoleParams(token)
+    if p.auth_lockout_max_s < p.auth_lockout_s:
+        raise s.error("auth_lockout_max_s", f"expected a value >= auth_lockout_s ({p.auth_lockout_s})")
+    return p
+
+
+def _optional_text(s: Section, name: str) -> str | None:
+    value = s.raw(name, None)
+    if value is not None and (not isinstance(value, str) or not value):
+        raise s.error(name, "expected non-empty text or nothing")
+    return value
 
 
 def config_from_data(data: Any, source: str) -> AgentConfig:
@@ -144,6 +198,7 @@ def config_from_data(data: Any, source: str) -> AgentConfig:
         mapping=mapping_params_from(top.section("mapping", {})),
         loop=_loop(top.section("loop", {})),
         console=_console(top.section("console", {})),
+        limits=limits_from(top.section("limits", {})),
         data=copy.deepcopy(dict(top.data)),
         source=source,
     )
@@ -167,7 +222,8 @@ def get_setting(config: AgentConfig, key: str) -> Any:
     """The effective value of `section.key` (defaults included)."""
     section, name = _split(key, config.source)
     params = getattr(config, section, None)
-    if section in ("data", "source") or params is None or not hasattr(params, name):
+    if section in ("data", "source") or not is_dataclass(params) \
+            or name not in {f.name for f in fields(params)}:
         raise ConfigError(config.source, key, "no such setting")
     return getattr(params, name)
 
@@ -177,8 +233,8 @@ def with_setting(config: AgentConfig, key: str, value_text: str) -> AgentConfig:
     section, name = _split(key, config.source)
     get_setting(config, key)
     try:
-        value = yaml.safe_load(value_text)
-    except yaml.YAMLError as exc:
+        value = parse_yaml(value_text, config.source)
+    except ConfigError as exc:
         raise ConfigError(config.source, key, f"value {value_text!r} is not valid YAML") from exc
     data = copy.deepcopy(config.data)
     if not isinstance(data.get(section), dict):
