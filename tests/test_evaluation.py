@@ -67,9 +67,10 @@ def test_summary_rates_and_confusion():
     assert points[2.0]["false_accept"] == 1.0 and points[2.0]["false_reject"] == pytest.approx(2 / 3, abs=1e-4)
 
 
-def scored(world, holdout, state, answer, correct, confidence, gated=None, applied=None, condition=None):
+def scored(world, holdout, state, answer, correct, confidence, gated=None, applied=None, condition=None,
+           inflated=None):
     return RunScore(world, 0, holdout, state, answer, confidence, correct, None, None, 1.0, 10.0,
-                    gated, applied, condition)
+                    gated, applied, condition, inflated)
 
 
 def test_calibration_scores_the_answer_given_in_each_state():
@@ -92,11 +93,11 @@ def test_calibration_scores_the_answer_given_in_each_state():
 
 
 def test_gated_share_pools_the_counted_runs():
-    runs = [scored("a", False, "identified", "a", True, 1.0, gated=1, applied=9),
-            scored("a", False, "identified", "a", True, 1.0, gated=0, applied=30),
+    runs = [scored("a", False, "identified", "a", True, 1.0, gated=1, applied=9, inflated=2),
+            scored("a", False, "identified", "a", True, 1.0, gated=0, applied=30, inflated=0),
             scored("a", False, "identified", "a", True, 1.0)]  # not counted
-    assert gated_share(runs) == {"gated_share": 0.025, "gated_share_max": 0.1}
-    assert gated_share(runs[2:]) == {"gated_share": None, "gated_share_max": None}
+    assert gated_share(runs) == {"gated_share": 0.025, "gated_share_max": 0.1, "inflated_share": 0.05}
+    assert gated_share(runs[2:]) == {"gated_share": None, "gated_share_max": None, "inflated_share": None}
 
 
 def test_summary_by_condition_keeps_their_order():
@@ -126,7 +127,7 @@ def test_eval_end_to_end(tmp_path, args):
     assert report["accuracy"] >= 0.75
     assert {"ece", "brier", "confident_wrong", "calibrated_runs", "reliability", "gated_share"} <= set(report)
     assert 0.0 <= report["ece"] <= 1.0 and 0.0 <= report["brier"] <= 1.0 and 0.0 <= report["gated_share"] < 1.0
-    assert all(r["gated"] is not None and r["applied"] for r in report["runs"])
+    assert all(r["gated"] is not None and r["applied"] and r["inflated"] is not None for r in report["runs"])
     assert (tmp_path / "fig7_scores.png").exists() and list(tmp_path.glob("fig4_*.png"))
     assert (tmp_path / "reliability.png").exists()
     assert "eval: [" in out.stderr

@@ -263,7 +263,8 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
     score = RunScore(world.name, job.seed, job.holdout, final.state, answer, round(final.confidence, 4), correct,
                      lasting.n_landmarks if lasting else None, round(lasting.t_s, 2) if lasting else None,
                      _finite(final.score), _finite(final.second_score),
-                     health.rejected if health else None, health.updates if health else None, group.condition)
+                     health.rejected if health else None, health.updates if health else None, group.condition,
+                     health.inflated if health else None)
     timeline = None
     if job.keep_timeline:
         names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})
@@ -325,7 +326,7 @@ def _calibration_line(part: dict) -> str:
     return (f"calibration: ECE {num(part['ece'])}, Brier {num(part['brier'])}, "
             f"{part['confident_wrong']} wrong at confidence >= 0.99 ({part['calibrated_runs']} answers, "
             f"{part['calibration_excluded']} undefined left out); gated share {_pct(part['gated_share'])} "
-            f"(worst run {_pct(part['gated_share_max'])})")
+            f"(worst run {_pct(part['gated_share_max'])}), inflated {_pct(part['inflated_share'])}")
 
 
 def print_report(report: dict) -> None:
@@ -343,13 +344,14 @@ def print_report(report: dict) -> None:
             for p in report["operating_points"]))
     print(_calibration_line(report))
     if "conditions" in report:
-        print(f"{'condition':<14} {'runs':>5} {'right':>7} {'FA':>6} {'gated':>6} {'worst':>6} {'ECE':>6} "
-              f"{'Brier':>6} {'wrong>=.99':>10}")
+        print(f"{'condition':<14} {'runs':>5} {'right':>7} {'FA':>6} {'gated':>6} {'worst':>6} {'infl.':>6} "
+              f"{'ECE':>6} {'Brier':>6} {'wrong>=.99':>10}")
         for c in report["conditions"]:
             ece = "-" if c["ece"] is None else f"{c['ece']:.3f}"
             brier = "-" if c["brier"] is None else f"{c['brier']:.3f}"
             print(f"{c['condition']:<14} {c['runs']:>5} {pct(c['accuracy']):>7} {pct(c['false_accept']):>6} "
-                  f"{pct(c['gated_share']):>6} {pct(c['gated_share_max']):>6} {ece:>6} {brier:>6} "
+                  f"{pct(c['gated_share']):>6} {pct(c['gated_share_max']):>6} {pct(c['inflated_share']):>6} "
+                  f"{ece:>6} {brier:>6} "
                   f"{c['confident_wrong']:>10}")
     wrong = [r for r in report["runs"] if not r["correct"]]
     for r in wrong[:20]:
@@ -420,4 +422,5 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
     health = smap.health()
     return RunScore(name, robot, False, final.state, answer, round(final.confidence, 4), answer == right,
                     lasting[1] if lasting else None, round(lasting[0], 2) if lasting else None,
-                    _finite(final.score), _finite(final.second_score), health.rejected, health.updates)
+                    _finite(final.score), _finite(final.second_score), health.rejected, health.updates,
+                    inflated=health.inflated)

@@ -124,8 +124,9 @@ class RunScore:
     """One visit, scored. answer: the identified environment's name, or the state.
 
     gated / applied: observations of known landmarks the map's innovation gate refused /
-    applied during the visit (None where not counted); condition: the robustness suite's
-    odometry condition (None outside it).
+    applied during the visit (None where not counted); inflated: those of the applied ones that
+    passed only after the filter inflated its pose covariance; condition: the robustness
+    suite's odometry condition (None outside it).
     """
 
     world: str
@@ -142,6 +143,7 @@ class RunScore:
     gated: int | None = None
     applied: int | None = None
     condition: str | None = None
+    inflated: int | None = None
 
 
 def summary(runs: list[RunScore]) -> dict:
@@ -182,13 +184,17 @@ def by_condition(runs: list[RunScore]) -> list[dict]:
 
 def gated_share(runs: list[RunScore]) -> dict:
     """gated_share: observations of known landmarks the gate refused over all it was asked
-    about, pooled over the runs; gated_share_max: the worst run's share. None when no run
-    counted them."""
+    about, pooled over the runs; gated_share_max: the worst run's share; inflated_share: the
+    share that passed only after inflating the pose covariance. None when no run counted them."""
     counts = [(r.gated, r.applied) for r in runs if r.gated is not None and r.applied is not None]
     tried = sum(g + a for g, a in counts)
     shares = [g / (g + a) for g, a in counts if g + a]
+    inflated = [(r.inflated, r.gated + r.applied) for r in runs
+                if r.inflated is not None and r.gated is not None and r.applied is not None]
+    inflated_tried = sum(t for _, t in inflated)
     return {"gated_share": round(sum(g for g, _ in counts) / tried, 4) if tried else None,
-            "gated_share_max": round(max(shares), 4) if shares else None}
+            "gated_share_max": round(max(shares), 4) if shares else None,
+            "inflated_share": round(sum(i for i, _ in inflated) / inflated_tried, 4) if inflated_tried else None}
 
 
 def calibration(runs: list[RunScore], bins: int = 10) -> dict:
