@@ -15,8 +15,10 @@ from dataclasses import replace
 
 from agent.commands.parallel import map_jobs
 from agent.errors import EnvidError
-from agent.models.robot_profile import load_robot_profile
-from agent.offline.calibration import VisitModel, calibrate, simulate_environment
+from agent.method.stochastic_map import MappingParams
+from agent.models.landmark_map import LandmarkMap
+from agent.models.robot_profile import RobotProfile, load_robot_profile
+from agent.offline.calibration import Visit, VisitModel, calibrate, simulate_environment
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text
 from agent.runtime.settings import load_agent_config
@@ -56,16 +58,12 @@ def run(args: argparse.Namespace) -> int:
         entries, revision = db.maps(), db.revision
     if len(entries) < 2:
         raise EnvidError(f"{args.db}: calibration needs at least two stored environments, found {len(entries)}")
-    visits = args.visits or max(10, math.ceil(3.0 / args.target_fa / len(entries)))
+    visits = args.visits or default_visits(len(entries), args.target_fa)
     model = replace(VisitModel(), max_range_m=args.max_range_m)
     maps = dict(entries)
-    context = (maps, args.seed, profile, config.mapping, model)
 
     def simulate_all(ids: list[int]) -> list:
-        # Jobs of a few visits each, so that progress moves and processes share the work evenly.
-        jobs = [(k, range(i, min(i + _VISITS_PER_JOB, visits))) for k in ids for i in range(0, visits, _VISITS_PER_JOB)]
-        done = map_jobs(_simulate_job, jobs, context, args.jobs, "calibrate: simulated visits (jobs)")
-        return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
+        return simulate_in_jobs(maps, ids, visits, args.seed, profile, config.mapping, model, args.jobs)
 
     point = calibrate(entries, profile, config.mapping, config.identify, visits, args.target_fa, args.seed,
                       revision, model, simulate_all)
@@ -87,6 +85,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {point.visits_new} held-out visits resolve a false-accept rate of about "
               f"{100 / max(point.visits_new, 1):.2g} % only; give --visits for a finer one")
     return 0
+
+
+def default_visits(n_maps: int, target_fa: float) -> int:
+    """Visits per environment: enough for 3 / target_fa leave-one-out visits in all, at least 10."""
+    return max(10, math.ceil(3.0 / target_fa / n_maps))
+
+
+def simulate_in_jobs(maps: dict[int, LandmarkMap], ids: list[int], visits: int, seed: int, profile: RobotProfile,
+                     mapping: MappingParams, model: VisitModel, n_jobs: int) -> list[list[Visit]]:
+    """The simulated visits of environments `ids`, in jobs of a few visits each over `n_jobs`
+    processes (so that progress moves and processes share the work evenly); the same visits
+    whatever n_jobs (each is seeded by its own number)."""
+    jobs = [(k, range(i, min(i + _VISITS_PER_JOB, visits))) for k in ids for i in range(0, visits, _VISITS_PER_JOB)]
+    done = map_jobs(_simulate_job, jobs, (maps, seed, profile, mapping, model), n_jobs,
+                    "calibrate: simulated visits (jobs)")
+    return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
 
 
 def _simulate_job(job: tuple[int, range], context: tuple) -> list:

@@ -26,35 +26,32 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, TypeVar
 
 import cv2
 import numpy as np
 
+from agent.commands.calibrate import default_visits, simulate_in_jobs
+from agent.commands.parallel import map_jobs
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
+from agent.offline.calibration import VisitModel, calibrate
 from agent.offline.calibration_metrics import ReliabilityBin
 from agent.offline.evaluation import RunScore, by_condition, suite_worlds, summary
 from agent.offline.plots import reliability_figure, series_figure
 from agent.runtime.envdb import EnvDatabase
-from agent.runtime.settings import load_agent_config
+from agent.runtime.operating_point import OperatingPoint
+from agent.runtime.settings import AgentConfig, load_agent_config
 from agent.types import EnvEstimate
 from drivers.emulator.odometry_faults import OdometryFaults
 from drivers.emulator.scenario import EmulatorConfig, Mode, load_odometry_faults
-
-_Job = TypeVar("_Job")
-_Result = TypeVar("_Result")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -82,6 +79,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default="../shared/data/mrclam", metavar="DIR",
                    help="suite mrclam: the folder of the UTIAS MRCLAM datasets (Dataset1, Dataset6, ...)")
     p.add_argument("--minutes", type=float, default=2.0, help="suite mrclam: minutes of each run to identify from")
+    p.add_argument("--target-fa", type=float, default=0.01, metavar="F",
+                   help="calibrate each database for this false-accept rate before the visits (default 0.01)")
+    p.add_argument("--no-calibrate", action="store_true",
+                   help="visit with the config's decision parameters, as an uncalibrated database would")
     p.add_argument("--conditions", default=str(CONFIG_DIR / "eval_robust.yaml"), metavar="FILE",
                    help="suite robust: the suites, seeds and odometry conditions (default configs/eval_robust.yaml)")
     p.set_defaults(run=run)
@@ -101,6 +102,7 @@ class Group:
     worlds: list[World]
     emulator: EmulatorConfig
     stored: list[LandmarkMap] | None = None
+    point: OperatingPoint | None = None
 
 
 @dataclass(frozen=True)
@@ -131,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = args.seeds or file_seeds
     groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
                       [w.as_map(0.05) for w in g.worlds]) for g in groups]
+    groups = _calibrated(groups, args, config)
     timelines = args.suite != "robust"
     jobs = [Job(i, s, False, timelines and s == 0, k)
             for k, g in enumerate(groups) for i in range(len(g.worlds)) for s in range(seeds)]
@@ -138,12 +141,12 @@ def run(args: argparse.Namespace) -> int:
         jobs += [Job(i, s, True, False, k) for k, g in enumerate(groups) for i in range(len(g.worlds))
                  for s in range(seeds)]
     with tempfile.TemporaryDirectory() as tmp:
-        results = _map(_visit_job, jobs, (groups, config, args.duration_s, tmp), args.jobs, "eval")
+        results = map_jobs(_visit_job, jobs, (groups, config, args.duration_s, tmp), args.jobs, "eval")
     runs = [r for r, _ in results]
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
               "seeds": seeds, "worlds": len(worlds), "runs": [asdict(r) for r in runs], **summary(runs),
-              "wall_s": round(time.monotonic() - started, 1)}
+              "operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
     out = Path(args.out)
     if args.suite == "robust":
         report["conditions"] = [{**c, "odometry_faults": faults[c["condition"]]} for c in by_condition(runs)]
@@ -185,28 +188,48 @@ def robust_groups(path: str, n_worlds: int, mode: Mode) -> tuple[list[Group], in
     return groups, seeds, {name: asdict(f) for name, f in conditions.items()}
 
 
+def _calibrated(groups: list[Group], args: argparse.Namespace, config: AgentConfig) -> list[Group]:
+    """Each group with the operating point `envid calibrate` gives its database (groups with the
+    same maps and robot share one fit), unless --no-calibrate."""
+    if args.no_calibrate:
+        return groups
+    fitted: dict[tuple, OperatingPoint] = {}
+    out = []
+    for g in groups:
+        stored = g.stored or []
+        robot = g.worlds[0].robot if g.worlds else config.loop.robot
+        key = (robot, tuple((m.ids, m.means_m.tobytes()) for m in stored))
+        if key not in fitted and len(stored) >= 2:
+            fitted[key] = calibrate_maps(list(enumerate(stored, start=1)), robot, config, args.target_fa,
+                                         args.jobs, seed=7)
+        out.append(replace(g, point=fitted.get(key)))
+    return out
+
+
+def calibrate_maps(entries: list[tuple[int, LandmarkMap]], robot: str, config: AgentConfig, target_fa: float,
+                   n_jobs: int, seed: int) -> OperatingPoint:
+    """The operating point of a database of `entries`, as `envid calibrate` fits it."""
+    visits = default_visits(len(entries), target_fa)
+    profile = load_robot_profile(robot)
+    maps = dict(entries)
+
+    def simulate_all(ids: list[int]) -> list:
+        return simulate_in_jobs(maps, ids, visits, seed, profile, config.mapping, VisitModel(), n_jobs)
+
+    return calibrate(entries, profile, config.mapping, config.identify, visits, target_fa, seed, 0,
+                     VisitModel(), simulate_all)
+
+
+def _points_report(groups: list[Group]) -> list[dict]:
+    return [{"condition": g.condition, **g.point.as_dict()} for g in groups if g.point is not None]
+
+
 def learned_maps(group: Group, args: argparse.Namespace, config) -> list[LandmarkMap]:
     """One first visit per world (seeds of their own, the group's emulator setting) whose final
     map becomes the stored map."""
     jobs = [Job(i, 1000 + i, False, False) for i in range(len(group.worlds))]
-    maps = _map(_learn_job, jobs, (group, config, args.duration_s), args.jobs, "learning")
+    maps = map_jobs(_learn_job, jobs, (group, config, args.duration_s), args.jobs, "learning")
     return [m.with_name(w.name) for m, w in zip(maps, group.worlds, strict=True)]
-
-
-def _map(fn: Callable[[_Job, Any], _Result], jobs: list[_Job], context: Any, n_jobs: int, what: str
-         ) -> list[_Result]:
-    """fn(job, context) over jobs in `n_jobs` processes, in order, with a progress bar on stderr."""
-    out: list[_Result] = []
-    if n_jobs <= 1:
-        for i, job in enumerate(jobs):
-            out.append(fn(job, context))
-            _progress(what, i + 1, len(jobs))
-        return out
-    with ProcessPoolExecutor(n_jobs, initializer=_quiet) as pool:
-        for i, result in enumerate(pool.map(fn, jobs, [context] * len(jobs), chunksize=1)):
-            out.append(result)
-            _progress(what, i + 1, len(jobs))
-    return out
 
 
 def _answer(estimate: EnvEstimate) -> str:
@@ -214,20 +237,6 @@ def _answer(estimate: EnvEstimate) -> str:
     if estimate.state == "identified" and estimate.env_name is not None:
         return estimate.env_name
     return estimate.state
-
-
-def _quiet() -> None:
-    import logging
-
-    logging.disable(logging.WARNING)
-
-
-def _progress(what: str, done: int, total: int) -> None:
-    width = 30
-    filled = width * done // total
-    end = "\n" if done == total else ""
-    print(f"\r{what}: [{'#' * filled}{'.' * (width - filled)}] {done}/{total}", end=end, file=sys.stderr,
-          flush=True)
 
 
 def _learn_job(job: Job, context: tuple) -> LandmarkMap:
@@ -250,7 +259,11 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
     stored = group.stored or []
     path = Path(tmp) / f"visit-{os.getpid()}-{job.group}-{job.world}-{job.seed}-{job.holdout}.db"
     with EnvDatabase(path) as db:
-        db.store_many([m for i, m in enumerate(stored) if not (job.holdout and i == job.world)])
+        ids = db.store_many(stored)  # every map, then the held-out one removed: ids stay the site's
+        if group.point is not None:
+            db.store_operating_point(replace(group.point, revision=db.revision))
+        if job.holdout:
+            db.delete(ids[job.world])
         result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
                        group.emulator, stop_after_finish_s=2.0)
     for suffix in ("", "-wal", "-shm"):
@@ -370,9 +383,14 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
         raise ConfigError(args.data, "", "no MRCLAM Dataset* folders here")
     datasets = {f.name: mrclam.read_dataset(f) for f in folders}
     jobs = [(str(f), k) for f in folders for k in range(1, 6)]
-    learned = dict(zip(jobs, _map(_mrclam_learn_job, jobs, (), args.jobs, "learning"), strict=True))
-    context = (datasets, learned, config, args.minutes)
-    runs = _map(_mrclam_identify_job, jobs, context, args.jobs, "eval")
+    learned = dict(zip(jobs, map_jobs(_mrclam_learn_job, jobs, (), args.jobs, "learning"), strict=True))
+    params = {}
+    for name in datasets:
+        stored = _mrclam_stored(datasets, learned, name)
+        params[name] = config.identify if args.no_calibrate else calibrate_maps(
+            stored, "mrclam", config, args.target_fa, args.jobs, seed=7).apply(config.identify)[0]
+    context = (datasets, learned, params, args.minutes)
+    runs = map_jobs(_mrclam_identify_job, jobs, context, args.jobs, "eval")
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
               "minutes": args.minutes, "runs": [asdict(r) for r in runs], **summary(runs),
               "wall_s": round(time.monotonic() - started, 1)}
@@ -382,6 +400,14 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
     else:
         print_report({**report, "worlds": len(folders), "seeds": 5})
     return 0
+
+
+def _mrclam_stored(datasets: dict, learned: dict, name: str) -> list[tuple[int, LandmarkMap]]:
+    """The database a run of dataset `name` is identified against: every surveyed layout, and
+    the maps the robots learned of the other datasets."""
+    stored = [d.truth_map(f"truth-{n}") for n, d in datasets.items()]
+    stored += [m for (f, _), m in learned.items() if Path(f).name != name]
+    return list(enumerate(stored, start=1))
 
 
 def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
@@ -402,15 +428,13 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
     from agent.method.stochastic_map import StochasticMap
     from agent.offline import mrclam
 
-    datasets, learned, config, minutes = context
+    datasets, learned, params, minutes = context
     folder, robot = job
     name = Path(folder).name
-    stored = [d.truth_map(f"truth-{n}") for n, d in datasets.items()]
-    stored += [m for (f, _), m in learned.items() if Path(f).name != name]
-    index = MapIndex.from_maps(list(enumerate(stored)))
+    index = MapIndex.from_maps(_mrclam_stored(datasets, learned, name))
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), datasets[name], mrclam.SightingNoise(), minutes)
     smap = StochasticMap(load_robot_profile("mrclam").motion_noise)
-    timeline = [(t_s, smap.landmark_ids, identify(smap.landmark_map(), index, config.identify))
+    timeline = [(t_s, smap.landmark_ids, identify(smap.landmark_map(), index, params[name]))
                 for t_s, _ in mrclam.replay(plan, smap)]
     right = f"truth-{name}"
     lasting = None
