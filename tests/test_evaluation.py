@@ -117,7 +117,8 @@ def test_summary_by_condition_keeps_their_order():
 ])
 def test_eval_end_to_end(tmp_path, args):
     out = subprocess.run([sys.executable, "-m", "agent", "eval", *args, "--json", "--out", str(tmp_path),
-                          "--duration-s", "20"], cwd=REPO, capture_output=True, text=True, timeout=600)
+                          "--duration-s", "20", "--target-fa", "0.1"], cwd=REPO, capture_output=True, text=True,
+                         timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
     report = json.loads(out.stdout)
     assert {"suite", "method", "runs", "accuracy", "false_accept", "false_reject"} <= set(report)
@@ -130,7 +131,9 @@ def test_eval_end_to_end(tmp_path, args):
     assert all(r["gated"] is not None and r["applied"] and r["inflated"] is not None for r in report["runs"])
     assert (tmp_path / "fig7_scores.png").exists() and list(tmp_path.glob("fig4_*.png"))
     assert (tmp_path / "reliability.png").exists()
-    assert "eval: [" in out.stderr
+    total = len(report["runs"])
+    assert f"eval: {total}/{total}\n" in out.stderr  # plain progress lines when stderr is no terminal
+    assert report["operating_points"] and report["operating_points"][0]["target_fa"] == 0.1
 
 
 def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):
