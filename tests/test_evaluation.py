@@ -164,8 +164,13 @@ def test_eval_robust_names_a_bad_conditions_file(tmp_path):
 
 @pytest.mark.slow
 def test_eval_on_the_real_mrclam_runs(shared_data, tmp_path):
+    """All ten real runs identified with the defaults (each dataset's database calibrated as a user
+    would), confidences that mean what they say, and a filter that stays consistent. Runs in CI
+    (.ci/run) besides the slow suite."""
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "mrclam", "--data", str(shared_data / "mrclam"),
-                          "--json"], cwd=REPO, capture_output=True, text=True, timeout=900)
+                          "--json", "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-800:]
     report = json.loads(out.stdout)
     assert len(report["runs"]) == 10 and report["accuracy"] == 1.0
+    assert report["ece"] <= 0.05 and report["confident_wrong"] == 0
+    assert report["gated_share_max"] < 0.05
