@@ -174,3 +174,15 @@ def test_eval_on_the_real_mrclam_runs(shared_data, tmp_path):
     assert len(report["runs"]) == 10 and report["accuracy"] == 1.0
     assert report["ece"] <= 0.05 and report["confident_wrong"] == 0
     assert report["gated_share_max"] < 0.05
+
+
+def test_the_overlap_suite_holds_subsets_and_partial_copies():
+    worlds = suite_worlds("overlap", 9, seed=3)
+    assert [w.name.rsplit("-", 1)[1] for w in worlds] == ["large", "small", "partial"] * 3
+    for large, small, partial in zip(worlds[::3], worlds[1::3], worlds[2::3], strict=True):
+        placed = {(lm.landmark_id, lm.x_m, lm.y_m) for lm in large.landmarks}
+        assert 3 <= len(small.landmarks) < len(large.landmarks)
+        assert {(lm.landmark_id, lm.x_m, lm.y_m) for lm in small.landmarks} <= placed  # a subset of L
+        kept = sum((lm.landmark_id, lm.x_m, lm.y_m) in placed for lm in partial.landmarks)
+        assert kept == len(large.landmarks) // 2 and len(partial.landmarks) == len(large.landmarks)
+        assert small.bounds_m[2] < large.bounds_m[2] and partial.bounds_m == large.bounds_m

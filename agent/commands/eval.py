@@ -57,7 +57,7 @@ from drivers.emulator.scenario import EmulatorConfig, Mode, load_odometry_faults
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate identification against the emulator", description=__doc__)
     p.add_argument("suite", metavar="SUITE",
-                   help="paper-aibo, paper-sdr4x, random, a folder of world files, mrclam (real data) "
+                   help="paper-aibo, paper-sdr4x, random, overlap, a folder of world files, mrclam (real data) "
                         "or robust (odometry faults, see --conditions)")
     p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
     p.add_argument("--seeds", type=int, metavar="K",

@@ -9,7 +9,7 @@ such as a learned map beside a survey, are left out together: `same_places`). Th
 
 1. The twin structure (agent/method/evidence.py): a leave-one-out visit better explained as a
    twin of some stored map than as a place unlike any (log_lr_twin > 0), differing from it in
-   fewer than half of its landmarks (laid out alike, not merely sharing a part), is a twin visit
+   at most half of its landmarks (laid out alike, not merely sharing a corner), is a twin visit
    of the map that explains it best. ρ_j, the twin prior of map j, is the number of twin visits of j
    over the number of unlike visits (Laplace's rule: one pseudo-visit shared by the maps, one
    unlike), so a room that no other room resembles keeps a small one; δ_j, its twin difference,
@@ -190,9 +190,9 @@ def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Seq
     shares: dict[int, list[float]] = {k: [] for k in env_ids}
     for record, differ in new_visits:
         best = max(record.candidates, key=lambda c: c[2], default=None)
-        # Laid out alike: most landmarks agree (a room sharing a part of a layout is no twin), and
-        # better told as a twin than as a place unlike any.
-        if best is not None and best[2] > 0.0 and differ < 0.5:
+        # Laid out alike: at least half the landmarks agree (a room sharing only a corner of a
+        # layout is no twin), and better told as a twin than as a place unlike any.
+        if best is not None and best[2] > 0.0 and differ <= 0.5:
             shares[best[0]].append(differ)
     n_twin = sum(len(v) for v in shares.values())
     unlike = len(new_visits) - n_twin

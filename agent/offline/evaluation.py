@@ -2,7 +2,9 @@
 
 Suites: `paper-aibo` (three places, the same four landmarks), `paper-sdr4x` (the ten maps a–j),
 `random` (generated worlds drawn from a shared pool of landmark ids, with near-duplicates that
-differ by two exchanged or one moved landmark), or any folder of world files. The robustness
+differ by two exchanged or one moved landmark), `overlap` (rooms that share part of their layout:
+a room, its left half as a room of its own, and a copy with half its landmarks replaced), or any
+folder of world files. The robustness
 suite (`envid eval robust`) visits the paper suites' worlds under odometry faults; its runs
 carry the name of their condition.
 """
@@ -41,13 +43,15 @@ def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0) -> list[World]:
         return [load_world(CONFIG_DIR / "worlds" / f"{name}.yaml") for name in PAPER_SUITES[suite]]
     if suite == "random":
         return random_worlds(n_worlds, seed)
+    if suite == "overlap":
+        return overlap_worlds(n_worlds, seed)
     folder = Path(suite)
     if folder.is_dir():
         files = sorted(folder.glob("*.yaml"))
         if not files:
             raise ConfigError(suite, "", "no world files (*.yaml) in this folder")
         return [load_world(f) for f in files]
-    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random or a folder of world files")
+    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random, overlap or a folder of world files")
 
 
 def id_pool(rng: np.random.Generator, size: int = POOL_SIZE) -> list[str]:
@@ -71,10 +75,51 @@ def random_worlds(n: int, seed: int = 0) -> list[World]:
     return worlds
 
 
-def _random_room(name: str, pool: list[str], rng: np.random.Generator) -> World:
+def overlap_worlds(n: int, seed: int = 0) -> list[World]:
+    """Rooms that share part of their layout, in threes from one random room L of 8–12
+    landmarks: L itself (`-large`), the left half of L as a room of its own whose layout is a
+    subset of L's (`-small`), and a room with L's walls where about half of L's landmarks stand
+    where they stand in L and the others are other beacons elsewhere (`-partial`). n worlds in
+    all (the last three may be cut short)."""
+    rng = np.random.default_rng(seed)
+    pool = id_pool(rng)
+    worlds: list[World] = []
+    while len(worlds) < n:
+        k = len(worlds) // 3
+        large = _random_room(f"overlap-{k:03d}-large", pool, rng, min_landmarks=8)
+        worlds += [large, _left_half(large, f"overlap-{k:03d}-small"),
+                   _partial_copy(large, f"overlap-{k:03d}-partial", pool, rng)]
+    return worlds[:n]
+
+
+def _left_half(room: World, name: str) -> World:
+    """The part of `room` left of its middle, as a room: its landmarks there, its walls cut."""
+    x0, y0, x1, y1 = room.bounds_m
+    mid = 0.5 * (x0 + x1)
+    kept = tuple(lm for lm in room.landmarks if lm.x_m < mid - 0.2)
+    start = (0.5 * (x0 + mid), 0.5 * (y0 + y1), 0.0)
+    return World(name, room.robot, (x0, y0, mid, y1), start, kept, (), f"left half of {room.name}")
+
+
+def _partial_copy(room: World, name: str, pool: list[str], rng: np.random.Generator) -> World:
+    """`room` with about half of its landmarks kept in place and the others replaced by beacons it
+    does not have, at other places on its walls."""
+    n = len(room.landmarks)
+    keep = set(rng.choice(n, n // 2, replace=False).tolist())
+    others = [lid for lid in pool if lid not in {lm.landmark_id for lm in room.landmarks}]
+    new_ids = [others[j] for j in rng.choice(len(others), n - len(keep), replace=False)]
+    x0, y0, x1, y1 = room.bounds_m
+    perimeter = 2 * ((x1 - x0) + (y1 - y0))
+    landmarks = [lm for i, lm in enumerate(room.landmarks) if i in keep]
+    landmarks += [_on_wall(lid, float(rng.uniform(0, perimeter)), room.bounds_m) for lid in new_ids]
+    return World(name, room.robot, room.bounds_m, room.start_pose, tuple(landmarks), (),
+                 f"{room.name} with half of its landmarks replaced")
+
+
+def _random_room(name: str, pool: list[str], rng: np.random.Generator, min_landmarks: int = 6) -> World:
     w, h = float(rng.uniform(3.0, 6.0)), float(rng.uniform(3.0, 5.0))
     bounds = (-w / 2, -h / 2, w / 2, h / 2)
-    n = int(rng.integers(6, 13))
+    n = int(rng.integers(min_landmarks, 13))
     ids = [pool[j] for j in rng.choice(len(pool), n, replace=False)]
     perimeter = 2 * (w + h)
     # Spread positions along the walls with at least 0.4 m between neighbours.
