@@ -133,7 +133,7 @@ def test_eval_end_to_end(tmp_path, args):
     assert (tmp_path / "reliability.png").exists()
     total = len(report["runs"])
     assert f"eval: {total}/{total}\n" in out.stderr  # plain progress lines when stderr is no terminal
-    assert report["operating_points"] and report["operating_points"][0]["target_fa"] == 0.1
+    assert report["calibrated_operating_points"][0]["target_fa"] == 0.1 and report["operating_points"]
 
 
 def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):

@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
               "seeds": seeds, "worlds": len(worlds), "runs": [asdict(r) for r in runs], **summary(runs),
-              "operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
+              "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
     out = Path(args.out)
     if args.suite == "robust":
         report["conditions"] = [{**c, "odometry_faults": faults[c["condition"]]} for c in by_condition(runs)]
