@@ -38,6 +38,7 @@ intake:                      # bounds on what the robot sends; a message outside
   max_time_jump_s: 30.0      # largest forward step of robot time between two odometry samples
   new_clock_samples: 3       # agreeing samples that confirm a reboot or jump (a new map session)
   finished_confirmations: 2  # consecutive "finished" exploration statuses needed ...
+  finished_hold_s: 2.0       # ... standing this long (more than the robot's 1 s status period) ...
   min_exploration_s: 10.0    # ... after at least this much robot time of the map
 admission:
   min_sightings: 3           # agreeing sightings a new landmark id needs before it enters the map

@@ -40,7 +40,8 @@ def drive(loop: AgentLoop, link: FakeLink, clock: SteppedClock, world, seed: int
                       key=lambda m: m[0])
     base = clock.now_us()
     i = 0
-    end = base + int(duration_s * 1e6) + 1_000_000
+    # a finished exploration counts after intake.finished_hold_s; one second more to act on it
+    end = base + int((duration_s + loop.config.intake.finished_hold_s + 1.0) * 1e6)
     while clock.now_us() < end:
         while i < len(messages) and base + messages[i][0] <= clock.now_us():
             link.inbox.append(_shift(messages[i][1], base))

@@ -256,7 +256,8 @@ def test_reset_clears_the_odometry_history():
 
 
 def test_a_stray_finished_status_does_not_end_exploration():
-    """intake.finished_confirmations (2) statuses in a row, after intake.min_exploration_s (10 s)."""
+    """intake.finished_confirmations (2) statuses in a row standing intake.finished_hold_s (2 s),
+    after intake.min_exploration_s (10 s)."""
     pipe = Pipeline(CONFIG, PROFILE, None, stored())
     pipe.step([*still(0, 12_000_000), ExplorationStatus(11_000_000, False)], 12_000_000)
     assert not pipe.step([ExplorationStatus(11_500_000, True)], 12_000_000).exploration_finished
@@ -264,8 +265,23 @@ def test_a_stray_finished_status_does_not_end_exploration():
     early = Pipeline(CONFIG, PROFILE, None, stored())
     early.step([*still(0, 5_000_000), ExplorationStatus(1, True), ExplorationStatus(2, True)], 5_000_000)
     assert not early.exploration_finished  # a map of 5 s is not an explored place
-    assert pipe.step([ExplorationStatus(12_500_000, True), ExplorationStatus(13_000_000, True)],
-                     12_000_000).exploration_finished
+    # a burst of them at one time is not yet a finished exploration: it has not stood
+    assert not pipe.step([ExplorationStatus(12_500_000, True), ExplorationStatus(13_000_000, True)],
+                         12_000_000).exploration_finished
+    assert not pipe.step([ExplorationStatus(14_000_000, True)], 13_900_000).exploration_finished
+    assert pipe.step([ExplorationStatus(14_100_000, True)], 14_000_000).exploration_finished
+
+
+def test_finished_statuses_contradicted_within_the_hold_do_not_end_exploration():
+    """A fuzzed burst of valid-CRC finished=1 statuses between two genuine ones auto-learned a
+    map of an exploration still under way."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 12_000_000), 12_000_000)
+    for t_us in range(12_000_000, 30_000_000, 1_000_000):
+        genuine = ExplorationStatus(t_us, False)
+        forged = [ExplorationStatus(t_us, True)] * 5
+        assert not pipe.step([genuine, *forged], t_us).exploration_finished
+        assert not pipe.step([*forged], t_us + 900_000).exploration_finished
 
 
 def test_intake_and_admission_settings_are_validated():

@@ -49,7 +49,9 @@ class IntakeParams:
     faster than the profile's limits. max_time_jump_s: largest forward step of robot time between
     two odometry samples. new_clock_samples: agreeing samples that confirm a discontinuity
     (reboot, time jump). finished_confirmations: consecutive "finished" exploration statuses
-    needed, and min_exploration_s: robot time the map must have been built for, before the
+    needed, finished_hold_s: loop time they must stand uncontradicted (from the first of them;
+    longer than the robot's status period, so that the next genuine status can contradict a
+    stray one), and min_exploration_s: robot time the map must have been built for, before the
     exploration counts as finished.
     """
 
@@ -62,6 +64,7 @@ class IntakeParams:
     max_time_jump_s: float = 30.0
     new_clock_samples: int = 3
     finished_confirmations: int = 2
+    finished_hold_s: float = 2.0
     min_exploration_s: float = 10.0
 
 

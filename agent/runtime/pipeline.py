@@ -12,8 +12,10 @@ the newest odometry so that frames still in transit keep their time; a measureme
 does not cover waits at most `measurement_wait_ms` after its arrival (loop time, so that a robot
 clock that differs from the loop's does not matter). When the map changed, the current map is
 identified against the stored maps (at most `identify_rate_hz`). Exploration counts as finished
-once `finished_confirmations` consecutive statuses say so and the map has been built for
-`min_exploration_s` of robot time, so one stray "finished" never ends it.
+once `finished_confirmations` consecutive statuses say so, they have stood uncontradicted for
+`finished_hold_s` of loop time, and the map has been built for `min_exploration_s` of robot time:
+stray "finished" statuses, even several in one burst, are contradicted by the robot's next
+genuine status (it sends one every second) before they can end exploration.
 """
 
 from __future__ import annotations
@@ -137,6 +139,7 @@ class Pipeline:
         self.estimate: EnvEstimate = identify(self.current_map(), self.index, self.config.identify)
         self.exploration_finished = False
         self._finished_streak = 0
+        self._finished_since_us: int | None = None
         self._map_changed = False
         self._last_identify_us: int | None = None
         self.map_started_us: int | None = None
@@ -178,7 +181,7 @@ class Pipeline:
                 self.counters.observations += 1
                 self._queue(message.stamp_us, [message], now_us)
             elif isinstance(message, ExplorationStatus):
-                self._add_exploration(message)
+                self._add_exploration(message, now_us)
         frame = self._next_frame(frames)
         if frame is not None:
             error = self._detect(frame, now_us)
@@ -234,14 +237,22 @@ class Pipeline:
         else:
             self._heads.append(head)
 
-    def _add_exploration(self, status: ExplorationStatus) -> None:
-        """Exploration is finished after enough consecutive "finished" statuses and enough map time."""
+    def _add_exploration(self, status: ExplorationStatus, now_us: int) -> None:
+        """Exploration is finished after enough consecutive "finished" statuses that stood long
+        enough (loop time since the first of them) and enough map time (module docstring)."""
         intake = self.config.intake
-        self._finished_streak = self._finished_streak + 1 if status.finished else 0
+        if not status.finished:
+            self._finished_streak, self._finished_since_us = 0, None
+            return
+        self._finished_streak += 1
+        if self._finished_since_us is None:
+            self._finished_since_us = now_us
+        held_s = (now_us - self._finished_since_us) * 1e-6
         last = self.robot_clock.last
         started = self.map_started_us
         explored_s = (last.stamp_us - started) * 1e-6 if last is not None and started is not None else 0.0
-        if self._finished_streak >= intake.finished_confirmations and explored_s >= intake.min_exploration_s:
+        if (self._finished_streak >= intake.finished_confirmations and held_s >= intake.finished_hold_s
+                and explored_s >= intake.min_exploration_s):
             self.exploration_finished = True
 
     def _stamp_ahead(self, stamp_us: int) -> bool:

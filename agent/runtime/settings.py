@@ -185,6 +185,7 @@ def _intake(s: Section) -> IntakeParams:
         max_time_jump_s=s.float("max_time_jump_s", d.max_time_jump_s, positive=True, max=86400.0),
         new_clock_samples=s.int("new_clock_samples", d.new_clock_samples, min=2, max=1000),
         finished_confirmations=s.int("finished_confirmations", d.finished_confirmations, min=1, max=100),
+        finished_hold_s=s.float("finished_hold_s", d.finished_hold_s, min=0.0, max=3600.0),
         min_exploration_s=s.float("min_exploration_s", d.min_exploration_s, min=0.0),
     )
     if p.min_range_sigma_m >= p.max_range_sigma_m:
