@@ -36,6 +36,7 @@ intake:                      # bounds on what the robot sends; a message outside
   max_bearing_sigma_deg: 90.0
   speed_margin: 3.0          # odometry may move this many times faster than the profile's limits
   max_time_jump_s: 30.0      # largest forward step of robot time between two odometry samples
+  max_odometry_gap_s: 0.5    # longest step taken from one sample; a longer one needs the next samples
   new_clock_samples: 3       # agreeing samples that confirm a reboot or jump (a new map session)
   finished_confirmations: 2  # consecutive "finished" exploration statuses needed ...
   finished_hold_s: 2.0       # ... standing this long (more than the robot's 1 s status period) ...

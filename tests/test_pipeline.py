@@ -223,6 +223,24 @@ def test_one_outlier_stamp_does_not_latch_the_odometry():
     assert pipe.session == 1 and pipe.counters.reboots == 0
 
 
+def test_an_outlier_seconds_ahead_neither_latches_the_odometry_nor_passes_it_for_a_reboot():
+    """A fuzzed ODOMETRY stamped 7 s ahead, where the robot stood, was accepted; the genuine
+    stream behind it was then "out of order" and, three samples later, a reboot: a new map."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    pipe.step([OdometrySample(8_000_000, 0.0, 0.0, 0.0), *still(1_000_000, 2_000_000)], 2_000_000)
+    assert pipe.session == 1 and pipe.counters.reboots == 0
+    assert pipe.counters.odometry == 100 and pipe.counters.dropped == {"odometry_gap_unconfirmed": 1}
+    assert pipe.robot_clock.last.stamp_us == 1_980_000
+
+
+def test_a_gap_the_next_samples_continue_is_taken_in_the_same_session():
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    pipe.step(still(5_000_000, 6_000_000), 6_000_000)  # 4 s of lost odometry
+    assert pipe.session == 1 and pipe.counters.odometry == 100 and pipe.robot_clock.last.stamp_us == 5_980_000
+
+
 def test_an_impossible_odometry_jump_is_dropped_and_a_lasting_one_starts_a_new_map():
     pipe = Pipeline(CONFIG, PROFILE, None, stored())
     pipe.step(still(0, 1_000_000), 1_000_000)

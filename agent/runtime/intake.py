@@ -15,10 +15,15 @@ and counted by reason (the pipeline's `dropped` counters), never raised.
 
 Robot time (`OdometryClock`): the robot's clock is the stamp of its odometry. A sample that does
 not continue the accepted stream is dropped, and the stream is NOT moved by it, so one outlier
-(a stamp a year ahead, a reordered packet) costs only itself. Only when `new_clock_samples`
-consecutive rejected samples agree among themselves is the discontinuity real: a clock that went
-back is a firmware reboot, one that jumped forward beyond the limit (or an odometric pose that
-jumped) is a break in the robot's record; either way the pipeline starts a new map session.
+(a stamp a year ahead, a reordered packet) costs only itself. A sample more than
+`max_odometry_gap_s` after the previous one is not taken alone either: an outlier a few seconds
+ahead that moved plausibly would otherwise hold the genuine stream back as "out of order" and
+then pass it for a reboot. Such a gap is taken (same map session) once `new_clock_samples`
+samples continue it. Only when `new_clock_samples` consecutive rejected samples agree among
+themselves and do not continue the stream is the discontinuity real: a clock that went back (by
+more than `max_odometry_gap_s`) is a firmware reboot, one that jumped forward beyond
+`max_time_jump_s` (or an odometric pose that jumped) is a break in the robot's record; either way
+the pipeline starts a new map session.
 """
 
 from __future__ import annotations
@@ -47,7 +52,10 @@ class IntakeParams:
     max_range_m: farthest plausible landmark range. min/max_range_sigma_m, min/max_bearing_sigma_deg:
     bounds of an observation's standard deviations. speed_margin: odometry may move this many times
     faster than the profile's limits. max_time_jump_s: largest forward step of robot time between
-    two odometry samples. new_clock_samples: agreeing samples that confirm a discontinuity
+    two odometry samples. max_odometry_gap_s: longest step taken from one sample alone; a longer
+    one (up to max_time_jump_s) is taken once the next samples continue it, and a sample less than
+    this far behind the stream is merely out of order (never the start of a reboot).
+    new_clock_samples: agreeing samples that confirm a discontinuity
     (reboot, time jump). finished_confirmations: consecutive "finished" exploration statuses
     needed, finished_hold_s: loop time they must stand uncontradicted (from the first of them;
     longer than the robot's status period, so that the next genuine status can contradict a
@@ -62,6 +70,7 @@ class IntakeParams:
     max_bearing_sigma_deg: float = 90.0
     speed_margin: float = 3.0
     max_time_jump_s: float = 30.0
+    max_odometry_gap_s: float = 0.5
     new_clock_samples: int = 3
     finished_confirmations: int = 2
     finished_hold_s: float = 2.0
@@ -104,7 +113,7 @@ def head_flaw(head: HeadState, kinematics: HeadKinematics) -> str:
     return "head_angles"
 
 
-Verdict = Literal["accept", "out_of_order", "time_ahead", "too_fast", "not_finite",
+Verdict = Literal["accept", "out_of_order", "time_ahead", "gap_unconfirmed", "too_fast", "not_finite",
                   "reboot", "time_jump", "odometry_jump"]
 #: Verdicts that start a new map session (the samples that confirmed it begin the new stream).
 DISCONTINUITIES = ("reboot", "time_jump", "odometry_jump")
@@ -129,10 +138,13 @@ class OdometryClock:
         if not all(math.isfinite(v) for v in (sample.x_m, sample.y_m, sample.theta_rad)):
             return "not_finite", []
         last = self.last
-        if last is None or self._follows(last, sample):
+        gap_us = self.params.max_odometry_gap_s * 1e6
+        if last is None or (self._follows(last, sample) and sample.stamp_us - last.stamp_us <= gap_us):
             self.last = sample
             self._candidates.clear()
             return "accept", [sample]
+        if last.stamp_us - gap_us < sample.stamp_us <= last.stamp_us:
+            return "out_of_order", []
         if self._candidates and self._follows(self._candidates[-1], sample):
             self._candidates.append(sample)
         else:
@@ -140,6 +152,8 @@ class OdometryClock:
         if len(self._candidates) >= self.params.new_clock_samples:
             began, self._candidates = self._candidates, []
             self.last = began[-1]
+            if self._follows(last, began[0]):  # a longer gap that the samples after it continue
+                return "accept", began
             if began[0].stamp_us <= last.stamp_us:
                 return "reboot", began
             if began[0].stamp_us - last.stamp_us > self.params.max_time_jump_s * 1e6:
@@ -149,6 +163,8 @@ class OdometryClock:
             return "out_of_order", []
         if sample.stamp_us - last.stamp_us > self.params.max_time_jump_s * 1e6:
             return "time_ahead", []
+        if self._follows(last, sample):
+            return "gap_unconfirmed", []
         return "too_fast", []
 
     def _follows(self, a: OdometrySample, b: OdometrySample) -> bool:

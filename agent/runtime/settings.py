@@ -183,6 +183,7 @@ def _intake(s: Section) -> IntakeParams:
                                       max=180.0),
         speed_margin=s.float("speed_margin", d.speed_margin, min=1.0, max=100.0),
         max_time_jump_s=s.float("max_time_jump_s", d.max_time_jump_s, positive=True, max=86400.0),
+        max_odometry_gap_s=s.float("max_odometry_gap_s", d.max_odometry_gap_s, positive=True, max=86400.0),
         new_clock_samples=s.int("new_clock_samples", d.new_clock_samples, min=2, max=1000),
         finished_confirmations=s.int("finished_confirmations", d.finished_confirmations, min=1, max=100),
         finished_hold_s=s.float("finished_hold_s", d.finished_hold_s, min=0.0, max=3600.0),
