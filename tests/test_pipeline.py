@@ -223,6 +223,24 @@ def test_one_outlier_stamp_does_not_latch_the_odometry():
     assert pipe.session == 1 and pipe.counters.reboots == 0
 
 
+def test_an_outlier_seconds_ahead_neither_latches_the_odometry_nor_passes_it_for_a_reboot():
+    """A fuzzed ODOMETRY stamped 7 s ahead, where the robot stood, was accepted; the genuine
+    stream behind it was then "out of order" and, three samples later, a reboot: a new map."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    pipe.step([OdometrySample(8_000_000, 0.0, 0.0, 0.0), *still(1_000_000, 2_000_000)], 2_000_000)
+    assert pipe.session == 1 and pipe.counters.reboots == 0
+    assert pipe.counters.odometry == 100 and pipe.counters.dropped == {"odometry_gap_unconfirmed": 1}
+    assert pipe.robot_clock.last.stamp_us == 1_980_000
+
+
+def test_a_gap_the_next_samples_continue_is_taken_in_the_same_session():
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 1_000_000), 1_000_000)
+    pipe.step(still(5_000_000, 6_000_000), 6_000_000)  # 4 s of lost odometry
+    assert pipe.session == 1 and pipe.counters.odometry == 100 and pipe.robot_clock.last.stamp_us == 5_980_000
+
+
 def test_an_impossible_odometry_jump_is_dropped_and_a_lasting_one_starts_a_new_map():
     pipe = Pipeline(CONFIG, PROFILE, None, stored())
     pipe.step(still(0, 1_000_000), 1_000_000)
@@ -256,7 +274,8 @@ def test_reset_clears_the_odometry_history():
 
 
 def test_a_stray_finished_status_does_not_end_exploration():
-    """intake.finished_confirmations (2) statuses in a row, after intake.min_exploration_s (10 s)."""
+    """intake.finished_confirmations (2) statuses in a row standing intake.finished_hold_s (2 s),
+    after intake.min_exploration_s (10 s)."""
     pipe = Pipeline(CONFIG, PROFILE, None, stored())
     pipe.step([*still(0, 12_000_000), ExplorationStatus(11_000_000, False)], 12_000_000)
     assert not pipe.step([ExplorationStatus(11_500_000, True)], 12_000_000).exploration_finished
@@ -264,8 +283,23 @@ def test_a_stray_finished_status_does_not_end_exploration():
     early = Pipeline(CONFIG, PROFILE, None, stored())
     early.step([*still(0, 5_000_000), ExplorationStatus(1, True), ExplorationStatus(2, True)], 5_000_000)
     assert not early.exploration_finished  # a map of 5 s is not an explored place
-    assert pipe.step([ExplorationStatus(12_500_000, True), ExplorationStatus(13_000_000, True)],
-                     12_000_000).exploration_finished
+    # a burst of them at one time is not yet a finished exploration: it has not stood
+    assert not pipe.step([ExplorationStatus(12_500_000, True), ExplorationStatus(13_000_000, True)],
+                         12_000_000).exploration_finished
+    assert not pipe.step([ExplorationStatus(14_000_000, True)], 13_900_000).exploration_finished
+    assert pipe.step([ExplorationStatus(14_100_000, True)], 14_000_000).exploration_finished
+
+
+def test_finished_statuses_contradicted_within_the_hold_do_not_end_exploration():
+    """A fuzzed burst of valid-CRC finished=1 statuses between two genuine ones auto-learned a
+    map of an exploration still under way."""
+    pipe = Pipeline(CONFIG, PROFILE, None, stored())
+    pipe.step(still(0, 12_000_000), 12_000_000)
+    for t_us in range(12_000_000, 30_000_000, 1_000_000):
+        genuine = ExplorationStatus(t_us, False)
+        forged = [ExplorationStatus(t_us, True)] * 5
+        assert not pipe.step([genuine, *forged], t_us).exploration_finished
+        assert not pipe.step([*forged], t_us + 900_000).exploration_finished
 
 
 def test_intake_and_admission_settings_are_validated():
