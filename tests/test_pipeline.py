@@ -309,3 +309,17 @@ def test_intake_and_admission_settings_are_validated():
                        ("intake.new_clock_samples", "1"), ("admission.max_landmarks", "-1")):
         with pytest.raises(ConfigError, match=key.split(".")[1]):
             with_setting(CONFIG, key, value)
+
+
+def test_a_sighting_without_a_proper_covariance_is_refused_not_raised():
+    """A range next to zero seen from a pose known exactly (the map's start) gives a map covariance
+    that is singular or, after round-off, indefinite: `Singular matrix` escaped a step in a fuzz
+    run, and an indefinite one became a tentative landmark."""
+    from agent.method.landmark_admission import LandmarkAdmission, sighting_in_map
+
+    admission = LandmarkAdmission()
+    mean, cov = sighting_in_map((0.0, 0.0, 0.0), np.zeros((3, 3)), 1e-200, 0.3, np.diag([1e-4, 1e-4]))
+    assert not admission.offer("RGB", mean, cov, 0, 0, 13.8)
+    assert admission.tentative == 0 and admission.counters.degenerate == 1
+    good_mean, good_cov = sighting_in_map((0.0, 0.0, 0.0), np.zeros((3, 3)), 2.0, 0.3, np.diag([1e-4, 1e-4]))
+    assert not admission.offer("RGB", good_mean, good_cov, 1, 0, 13.8) and admission.tentative == 1

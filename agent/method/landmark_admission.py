@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.types import is_covariance
+
 
 @dataclass(frozen=True)
 class AdmissionParams:
@@ -45,7 +47,9 @@ class AdmissionCounters:
 
     admitted: ids let into the map; inconsistent: sightings that disagreed with their tentative
     landmark (it started afresh); expired: tentative landmarks that ran out of time; evicted:
-    pushed out of the full buffer; map_full: admissions refused because the map was at capacity.
+    pushed out of the full buffer; map_full: admissions refused because the map was at capacity;
+    degenerate: sightings whose map position has no proper covariance (a range next to zero seen
+    from a pose known exactly), refused before they are used.
     """
 
     admitted: int = 0
@@ -53,6 +57,7 @@ class AdmissionCounters:
     expired: int = 0
     evicted: int = 0
     map_full: int = 0
+    degenerate: int = 0
 
 
 @dataclass
@@ -107,6 +112,9 @@ class LandmarkAdmission:
         mapped: landmarks in the map now; gate_chi2: the squared-Mahalanobis gate.
         """
         p = self.params
+        if not is_covariance(cov_m2):  # no inverse: refused, the tentative landmark left as it is
+            self.counters.degenerate += 1
+            return False
         t = self._once.pop(landmark_id, None) or self._more.pop(landmark_id, None)
         if mapped >= p.max_landmarks:
             self.counters.map_full += 1
