@@ -227,8 +227,8 @@ def test_an_inconsistent_filter_is_announced_and_shown_in_status(tmp_path):
     drive(loop, link, clock, WORLDS["c"], 1, 20.0)
     report = loop.pipeline.mapper.consistency()
     states = iter(["overconfident"] * 3 + ["consistent"] * 3)
-    loop.pipeline.mapper.consistency = lambda: replace(report, state=next(states), nis_mean=4.2)
-    for _ in range(3):
+    loop.pipeline.mapper.consistency = lambda: replace(report, state=next(states, "consistent"), nis_mean=4.2)
+    for _ in range(6):
         loop.tick()
     texts = [t for _, t in link.statuses]
     assert sum(t.startswith("envid: map filter inconsistent: NIS 4.2") for t in texts) == 1

@@ -15,13 +15,13 @@ from dataclasses import replace
 
 from agent.commands.parallel import map_jobs
 from agent.errors import EnvidError
-from agent.method.stochastic_map import MappingParams
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import RobotProfile, load_robot_profile
 from agent.offline.calibration import Visit, VisitModel, calibrate, simulate_environment
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text
-from agent.runtime.settings import load_agent_config
+from agent.runtime.operating_point import OperatingPoint
+from agent.runtime.settings import AgentConfig, load_agent_config
 
 _VISITS_PER_JOB = 10
 
@@ -58,15 +58,9 @@ def run(args: argparse.Namespace) -> int:
         entries, revision = db.maps(), db.revision
     if len(entries) < 2:
         raise EnvidError(f"{args.db}: calibration needs at least two stored environments, found {len(entries)}")
-    visits = args.visits or default_visits(len(entries), args.target_fa)
-    model = replace(VisitModel(), max_range_m=args.max_range_m)
-    maps = dict(entries)
-
-    def simulate_all(ids: list[int]) -> list:
-        return simulate_in_jobs(maps, ids, visits, args.seed, profile, config.mapping, model, args.jobs)
-
-    point = calibrate(entries, profile, config.mapping, config.identify, visits, args.target_fa, args.seed,
-                      revision, model, simulate_all)
+    point = fit_database(entries, profile, config, args.target_fa, visits=args.visits, seed=args.seed,
+                         model=replace(VisitModel(), max_range_m=args.max_range_m), n_jobs=args.jobs,
+                         revision=revision)
     if not args.dry_run:
         with EnvDatabase(args.db, create=False) as db:
             if db.revision != revision:
@@ -87,20 +81,27 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def default_visits(n_maps: int, target_fa: float) -> int:
-    """Visits per environment: enough for 3 / target_fa leave-one-out visits in all, at least 10."""
-    return max(10, math.ceil(3.0 / target_fa / n_maps))
+def fit_database(entries: list[tuple[int, LandmarkMap]], profile: RobotProfile, config: AgentConfig,
+                 target_fa: float, *, visits: int | None = None, seed: int = 0, model: VisitModel | None = None,
+                 n_jobs: int = 1, revision: int = 0) -> OperatingPoint:
+    """The operating point of a database of `entries` (agent/offline/calibration.py), its visits
+    simulated over `n_jobs` processes; `visits` per environment by default enough for 3 / target_fa
+    leave-one-out visits in all, at least 10."""
+    per_env = visits or max(10, math.ceil(3.0 / target_fa / len(entries)))
+    model = model or VisitModel()
+    maps = dict(entries)
 
+    def simulate_all(ids: list[int]) -> list[list[Visit]]:
+        # Jobs of a few visits each, so that progress moves and processes share the work evenly;
+        # the same visits whatever n_jobs (each is seeded by its own number).
+        jobs = [(k, range(i, min(i + _VISITS_PER_JOB, per_env))) for k in ids
+                for i in range(0, per_env, _VISITS_PER_JOB)]
+        done = map_jobs(_simulate_job, jobs, (maps, seed, profile, config.mapping, model), n_jobs,
+                        "calibrate: simulated visits (jobs)")
+        return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
 
-def simulate_in_jobs(maps: dict[int, LandmarkMap], ids: list[int], visits: int, seed: int, profile: RobotProfile,
-                     mapping: MappingParams, model: VisitModel, n_jobs: int) -> list[list[Visit]]:
-    """The simulated visits of environments `ids`, in jobs of a few visits each over `n_jobs`
-    processes (so that progress moves and processes share the work evenly); the same visits
-    whatever n_jobs (each is seeded by its own number)."""
-    jobs = [(k, range(i, min(i + _VISITS_PER_JOB, visits))) for k in ids for i in range(0, visits, _VISITS_PER_JOB)]
-    done = map_jobs(_simulate_job, jobs, (maps, seed, profile, mapping, model), n_jobs,
-                    "calibrate: simulated visits (jobs)")
-    return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
+    return calibrate(entries, profile, config.mapping, config.identify, per_env, target_fa, seed, revision,
+                     model, simulate_all)
 
 
 def _simulate_job(job: tuple[int, range], context: tuple) -> list:

@@ -34,7 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from agent.commands.calibrate import default_visits, simulate_in_jobs
+from agent.commands.calibrate import fit_database
 from agent.commands.parallel import map_jobs
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
@@ -42,7 +42,6 @@ from agent.method.identify import METHODS
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
-from agent.offline.calibration import VisitModel, calibrate
 from agent.offline.calibration_metrics import ReliabilityBin
 from agent.offline.evaluation import RunScore, by_condition, suite_worlds, summary
 from agent.offline.plots import reliability_figure, series_figure
@@ -200,24 +199,10 @@ def _calibrated(groups: list[Group], args: argparse.Namespace, config: AgentConf
         robot = g.worlds[0].robot if g.worlds else config.loop.robot
         key = (robot, tuple((m.ids, m.means_m.tobytes()) for m in stored))
         if key not in fitted and len(stored) >= 2:
-            fitted[key] = calibrate_maps(list(enumerate(stored, start=1)), robot, config, args.target_fa,
-                                         args.jobs, seed=7)
+            fitted[key] = fit_database(list(enumerate(stored, start=1)), load_robot_profile(robot), config,
+                                       args.target_fa, seed=7, n_jobs=args.jobs)
         out.append(replace(g, point=fitted.get(key)))
     return out
-
-
-def calibrate_maps(entries: list[tuple[int, LandmarkMap]], robot: str, config: AgentConfig, target_fa: float,
-                   n_jobs: int, seed: int) -> OperatingPoint:
-    """The operating point of a database of `entries`, as `envid calibrate` fits it."""
-    visits = default_visits(len(entries), target_fa)
-    profile = load_robot_profile(robot)
-    maps = dict(entries)
-
-    def simulate_all(ids: list[int]) -> list:
-        return simulate_in_jobs(maps, ids, visits, seed, profile, config.mapping, VisitModel(), n_jobs)
-
-    return calibrate(entries, profile, config.mapping, config.identify, visits, target_fa, seed, 0,
-                     VisitModel(), simulate_all)
 
 
 def _points_report(groups: list[Group]) -> list[dict]:
@@ -387,8 +372,9 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
     params = {}
     for name in datasets:
         stored = _mrclam_stored(datasets, learned, name)
-        params[name] = config.identify if args.no_calibrate else calibrate_maps(
-            stored, "mrclam", config, args.target_fa, args.jobs, seed=7).apply(config.identify)[0]
+        params[name] = config.identify if args.no_calibrate else fit_database(
+            stored, load_robot_profile("mrclam"), config, args.target_fa, seed=7, n_jobs=args.jobs
+        ).apply(config.identify)[0]
     context = (datasets, learned, params, args.minutes)
     runs = map_jobs(_mrclam_identify_job, jobs, context, args.jobs, "eval")
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",

@@ -102,6 +102,7 @@ class NoiseAdaptation:
         self._gated: deque[bool] = deque(maxlen=self.window)
         self._sum = 0.0
         self._share_sum = 0.0
+        self._gated_count = 0
         self._seen = 0
         self._in_band = 0
         self._judged = 0
@@ -120,11 +121,13 @@ class NoiseAdaptation:
         if len(self._nis) == self.window:
             self._sum -= self._nis[0]
             self._share_sum -= self._share[0]
+            self._gated_count -= self._gated[0]
         self._nis.append(value)
         self._share.append(share)
         self._gated.append(gated)
         self._sum += value
         self._share_sum += share
+        self._gated_count += gated
         self._seen += 1
         if len(self._nis) == self.window:
             self._judged += 1
@@ -148,7 +151,7 @@ class NoiseAdaptation:
             state = "conservative"
         else:
             state = "consistent"
-        gated = sum(self._gated) / n if n else 0.0
+        gated = self._gated_count / n if n else 0.0
         in_band = self._in_band / self._judged if self._judged else math.nan
         return Consistency(mean, low, high, self._seen, in_band, gated, self.noise_scale, state)
 

@@ -50,17 +50,13 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 @dataclass(frozen=True)
 class EvidenceParams:
-    """The visit model (module docstring). change_probability: ε; twin_difference: δ;
-    miss_probability: p_miss of a landmark in view for a whole visit; view_range_m: how far from
-    the path a stored landmark counts as in view; area_margin_m: margin of A; new_place_prior:
-    prior of a new place; temperature: τ on the log-likelihood ratios. (The twin priors ρ_j are
-    per map: identify.twin_prior_of.)"""
+    """The parts of the visit model these functions read (module docstring). change_probability:
+    ε; miss_probability: p_miss of a landmark in view for a whole visit; new_place_prior: prior of
+    a new place; temperature: τ on the log-likelihood ratios. (The twin priors ρ_j and differences
+    δ_j are per map: identify.per_map; the view range and the margin of A are the caller's.)"""
 
     change_probability: float = 0.05
-    twin_difference: float = 0.3
     miss_probability: float = 0.1
-    view_range_m: float = 1.5
-    area_margin_m: float = 1.0
     new_place_prior: float = 0.5
     temperature: float = 1.0
 

@@ -113,8 +113,8 @@ class IdentifyParams:
 
     @property
     def evidence(self) -> EvidenceParams:
-        return EvidenceParams(self.change_probability, self.twin_difference, self.miss_probability,
-                              self.view_range_m, self.area_margin_m, self.new_place_prior, self.temperature)
+        return EvidenceParams(self.change_probability, self.miss_probability, self.new_place_prior,
+                              self.temperature)
 
 
 class MapIndex:
@@ -317,12 +317,17 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     return _estimate("identified", best.posterior, best, second, len(current), "match", ranking, p_new)
 
 
+def per_map(table: Sequence[tuple[int, float]], env_ids: Sequence[int] | np.ndarray, default: float
+            ) -> np.ndarray:
+    """The value of each map `env_ids` in a calibrated (env_id, value) table, `default` where it has none."""
+    values = dict(table)
+    return np.array([values.get(int(env_id), default) for env_id in env_ids], dtype=float)
+
+
 def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -> np.ndarray:
     """ρ_j of the stored maps `env_ids` (the whole database): per map from params.twin_priors,
     else twin_prior shared evenly."""
-    table = dict(params.twin_priors)
-    shared = params.twin_prior / max(len(env_ids), 1)
-    return np.array([table.get(int(env_id), shared) for env_id in env_ids], dtype=float)
+    return per_map(params.twin_priors, env_ids, params.twin_prior / max(len(env_ids), 1))
 
 
 def _twin_priors(index: MapIndex, maps: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
@@ -359,9 +364,7 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, path_m: np.
     else:
         n_unseen = _unseen_in_view(cand, judged, theta, T, np.asarray(path_m, dtype=float), params.view_range_m)
     ev = params.evidence
-    table = dict(params.twin_differences)
-    twin_difference = np.array([table.get(int(k), params.twin_difference)
-                                for k in cand.index.env_ids[cand.rows[judged]]])
+    twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
 
     def ratio(difference: float | np.ndarray) -> np.ndarray:
         return log_likelihood_ratio(log_density, batch.mask, log_area, n_added, n_unseen, difference,

@@ -206,12 +206,18 @@ def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Seq
     return rho, delta, typical(everyone) if everyone else 0.3
 
 
-def posterior_of_truth(record: VisitRecord, params: IdentifyParams) -> tuple[float, int | None, float]:
-    """(posterior of the truth, best map's env id, its posterior) of a record under `params`."""
+def twin_priors_of(record: VisitRecord, params: IdentifyParams) -> dict[int, float]:
+    """ρ_j of the maps a record was identified against (they do not change with τ)."""
+    return dict(zip(record.stored, twin_prior_of(record.stored, params).tolist(), strict=True))
+
+
+def posterior_of_truth(record: VisitRecord, params: IdentifyParams, rho: dict[int, float]
+                       ) -> tuple[float, int | None, float]:
+    """(posterior of the truth, best map's env id, its posterior) of a record under `params`, with
+    the twin priors `rho` of its maps (twin_priors_of)."""
     if not record.candidates:
         return (0.0 if record.truth else 1.0), None, 0.0
     ids = [c[0] for c in record.candidates]
-    rho = dict(zip(record.stored, twin_prior_of(record.stored, params).tolist(), strict=True))
     post, p_new = posteriors(np.array([c[1] for c in record.candidates]),
                              np.array([c[2] for c in record.candidates]), np.array([rho[k] for k in ids]),
                              sum(rho.values()), len(record.stored), params.evidence)
@@ -223,13 +229,15 @@ def posterior_of_truth(record: VisitRecord, params: IdentifyParams) -> tuple[flo
 def fit_operating_point(records: Sequence[VisitRecord], params: IdentifyParams, target_fa: float
                         ) -> tuple[float, float, float, float]:
     """(τ, acceptance posterior, false-accept rate, false-reject rate) (module docstring, 2–3)."""
+    rhos = [twin_priors_of(r, params) for r in records]
+
     def log_loss(tau: float) -> float:
         p = replace(params, temperature=tau)
-        return float(np.mean([min(-math.log(max(posterior_of_truth(r, p)[0], 1e-300)), _MAX_LOG_LOSS)
-                              for r in records]))
+        return float(np.mean([min(-math.log(max(posterior_of_truth(r, p, rho)[0], 1e-300)), _MAX_LOG_LOSS)
+                              for r, rho in zip(records, rhos, strict=True)]))
     tau = min(TEMPERATURES, key=log_loss)
     fitted = replace(params, temperature=tau)
-    answers = [(r.truth, *posterior_of_truth(r, fitted)[1:]) for r in records]
+    answers = [(r.truth, *posterior_of_truth(r, fitted, rho)[1:]) for r, rho in zip(records, rhos, strict=True)]
     new = [(best, p) for truth, best, p in answers if not truth]
     own = [(truth, best, p) for truth, best, p in answers if truth]
     # Every wrong environment named is a false accept; visits of places the database lacks are

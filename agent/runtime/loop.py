@@ -219,11 +219,10 @@ class AgentLoop:
         """STATUSTEXT when the map filter turns overconfident (its windowed NIS above the band: the
         odometry is worse than the robot profile says, and the noise adaptation is catching up)
         and when it is consistent again."""
-        state = self.pipeline.mapper.consistency().state
-        overconfident = state == "overconfident"
+        c = self.pipeline.mapper.consistency()
+        overconfident = c.state == "overconfident"
         if overconfident != self._filter_overconfident:
             self._filter_overconfident = overconfident
-            c = self.pipeline.mapper.consistency()
             if overconfident:
                 self._status("WARNING", f"map filter inconsistent: NIS {c.nis_mean:.1f} > {c.nis_high:.1f}")
             else:
