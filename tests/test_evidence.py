@@ -18,8 +18,8 @@ def _llr(d2: list[float], added: int = 0, unseen: int = 0, difference: float = E
     d2a = np.array([d2])
     log_density = -0.5 * d2a - 0.5 * math.log(1e-4**2) - math.log(2 * math.pi)  # σ = 1 cm pairs
     mask = np.ones_like(d2a, dtype=bool)
-    return float(log_likelihood_ratio(log_density, mask, LOG_AREA, np.array([added]), np.array([unseen]),
-                                      difference, EV.miss_probability)[0])
+    return float(log_likelihood_ratio(log_density, mask, LOG_AREA, float(LOG_AREA[0]), np.array([added]),
+                                      np.array([unseen]), difference, EV.miss_probability)[0])
 
 
 @settings(max_examples=60, deadline=None)
@@ -63,3 +63,19 @@ def test_posteriors_are_a_distribution_and_follow_the_evidence(llr, rho, tau):
     assert p_better <= p_new + 1e-12 and better.sum() >= post.sum() - 1e-12
     empty, p_empty = posteriors(np.zeros(0), np.zeros(0), np.zeros(0), 0.0, 3, params)
     assert empty.size == 0 and p_empty == 1.0
+
+
+def test_a_larger_stored_room_gains_nothing_for_the_same_pairs():
+    """Every candidate's ratio shares the new place's area A₀: the same agreeing pairs give a
+    larger stored room no more evidence (its changed-landmark density is only thinner)."""
+    d2 = np.array([[1.0, 0.5, 2.0, 0.1]])
+    log_density = -0.5 * d2 - 0.5 * math.log(1e-4**2) - math.log(2 * math.pi)
+    mask = np.ones_like(d2, dtype=bool)
+
+    def llr(log_area_stored: float) -> float:
+        return float(log_likelihood_ratio(log_density, mask, np.array([log_area_stored]), float(LOG_AREA[0]),
+                                          np.array([0]), np.array([0]), EV.change_probability,
+                                          EV.miss_probability)[0])
+    small, large = llr(math.log(9.0)), llr(math.log(100.0))
+    assert large <= small
+    assert math.isclose(large, small, abs_tol=1e-3)  # agreeing pairs: ε / A_j is negligible beside N

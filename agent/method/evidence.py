@@ -8,17 +8,21 @@ model of what a visit of environment j looks like (Bayesian model comparison: Ma
 
 - An associated pair either still agrees with the stored landmark (probability 1 − ε): its
   aligned residual x_i is Gaussian, N(0, Σ_i) of eq. 3; or the landmark has changed since it was
-  mapped (moved, exchanged; probability ε): it lies anywhere in the room, density 1/A. Under a
-  new place every landmark lies anywhere: 1/A. Each pair adds
-      log[(1 − ε) N(x_i; 0, Σ_i) A + ε]
-  — a robust, mixture score (a moved landmark costs log ε, never more), so a room that differs
-  by a few landmarks is still recognised, and named as changed.
-- A current landmark whose id the stored map lacks was added since (ε · 1/A against 1/A): log ε.
-- A stored landmark that the robot should have seen — inside `view_range_m` of the path it
-  drove (given by the caller, in the current map's frame) — but did not, was taken down (ε) or
-  missed all along the path (1 − ε) · p_miss: log[ε + (1 − ε) p_miss]. Without a path this term
-  is left out (a map file identified offline).
-A is the area of the stored map's bounding box grown by `area_margin_m` on every side.
+  mapped (moved, exchanged; probability ε): it lies anywhere in room j, density 1/A_j. Under a
+  new place every landmark lies anywhere in it: 1/A₀. Each pair adds
+      log[(1 − ε) N(x_i; 0, Σ_i) + ε / A_j] + log A₀
+  — a robust, mixture score (a moved landmark costs log ε + log(A₀/A_j), never more), so a room
+  that differs by a few landmarks is still recognised, and named as changed.
+- A current landmark whose id the stored map lacks was added since (ε / A_j against 1 / A₀).
+- A stored landmark that the robot should have seen — in its camera's view during the visit
+  (agent/method/views.py: given by the caller, in the current map's frame) — but did not, was
+  taken down (ε) or missed all visit long (1 − ε) · p_miss: log[ε + (1 − ε) p_miss]. Without
+  views this term is left out (a map file identified offline).
+A_j is the area of stored map j's bounding box, A₀ that of the current map's, each grown by
+`area_margin_m` on every side. A₀ is one number for every candidate: the ratios of all
+candidates share their reference, so that the posterior compares like with like (a stored room
+does not gain by being large: matching the same pairs in a larger room is no less a coincidence
+under the new place).
 
 Rooms that are twins. A new place is not always unlike every stored one: a site may have rooms
 laid out alike (the same beacon plan, a copied layout), and one visit cannot tell "stored room j,
@@ -74,22 +78,24 @@ def log_area_m2(extent_m: np.ndarray, margin_m: float) -> np.ndarray:
 
 
 def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray,
-                         n_added: np.ndarray, n_unseen: np.ndarray, difference: float | np.ndarray,
-                         miss_probability: float) -> np.ndarray:
+                         log_area_new: float, n_added: np.ndarray, n_unseen: np.ndarray,
+                         difference: float | np.ndarray, miss_probability: float) -> np.ndarray:
     """log p(current map | stored map b, landmarks differing at rate `difference`) − log p(current
     map | a place unlike every stored one), per candidate (B,).
 
     log_density, mask: (B, k) per pair log N(x_i; 0, Σ_i) at the alignment, and where a pair
-    exists; log_area: (B,); n_added: (B,) current landmarks the stored map lacks; n_unseen: (B,)
-    stored landmarks in view of the path that the current map lacks. `difference` is ε for the
+    exists; log_area: (B,) log A_j; log_area_new: log A₀; n_added: (B,) current landmarks the
+    stored map lacks; n_unseen: (B,) stored landmarks in the camera's view that the current map
+    lacks. `difference` is ε for the
     room itself, δ_b for its twin (a number, or one per candidate (B,)).
     """
     d = np.broadcast_to(np.asarray(difference, dtype=float), log_area.shape)
     agree = np.log1p(-d)[:, None] + log_density + log_area[:, None]
-    per_pair = np.logaddexp(agree, np.log(d)[:, None])
+    # Against room j's own changed-landmark density ε / A_j, referred to the new place's 1 / A₀.
+    per_pair = np.logaddexp(agree, np.log(d)[:, None]) + (log_area_new - log_area)[:, None]
     pairs = np.where(mask, per_pair, 0.0).sum(axis=1)
     unseen = np.log(d + (1.0 - d) * miss_probability)
-    llr: np.ndarray = pairs + n_added * np.log(d) + n_unseen * unseen
+    llr: np.ndarray = pairs + n_added * (np.log(d) + log_area_new - log_area) + n_unseen * unseen
     return llr
 
 

@@ -53,6 +53,7 @@ from agent.method.matching import (
     rotate_points,
     weighted_procrustes,
 )
+from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.types import EnvEstimate, EnvState, MatchScore
 
@@ -273,11 +274,12 @@ def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
 
 
 def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | None = None,
-             path_m: np.ndarray | None = None) -> EnvEstimate:
+             views: CameraViews | None = None) -> EnvEstimate:
     """Rank every stored map against `current` and decide (see the module docstring).
 
-    path_m: (P, 2) positions (m) of the robot in the current map's frame during the visit, for the
-    evidence of stored landmarks it should have seen; None leaves that evidence out. The ranking
+    views: where the camera looked during the visit, in the current map's frame
+    (agent/method/views.py), for the evidence of stored landmarks it should have seen; None leaves
+    that evidence out (a map file identified offline). The ranking
     lists the best `ranking_size` candidates (most likely first) and always the best two judged.
     """
     params = params or IdentifyParams()
@@ -286,7 +288,7 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     llr, llr_twin = np.full(s.W.size, -np.inf), np.full(s.W.size, -np.inf)
     changed = np.zeros((s.W.size, len(current)), dtype=bool)
     if judged.size:
-        llr[judged], llr_twin[judged], changed[judged] = _evidence(s, judged, params, path_m)
+        llr[judged], llr_twin[judged], changed[judged] = _evidence(s, judged, params, views)
     order = np.lexsort((-s.n, s.W, -llr))
     eligible = order[np.isfinite(llr[order])]
     shown = np.concatenate([order[: params.ranking_size], eligible[:2]])
@@ -347,7 +349,7 @@ def _doubt(best: MatchScore, second: MatchScore | None, p_new: float) -> str:
     return "changed" if best.outliers else "uncertain"
 
 
-def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, path_m: np.ndarray | None
+def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: CameraViews | None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Log-likelihood ratios against a place unlike any stored one (J,), as the room itself and as
     its twin, and the changed pairs (J, k), of candidates `judged`."""
@@ -358,25 +360,27 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, path_m: np.
     theta, T = s.theta[judged], s.T[judged]
     log_density = pair_log_density(pair_mahalanobis2(batch, theta, T), combined_log_det(batch, theta))
     log_area = log_area_m2(cand.index.extent_m[cand.rows[judged]], params.area_margin_m)
+    current_extent = np.ptp(cand.current.means_m, axis=0) if len(cand.current) else np.zeros(2)
+    log_area_new = float(log_area_m2(current_extent[None, :], params.area_margin_m)[0])
     n_added = len(cand.current) - s.n[judged]
-    if path_m is None or len(path_m) == 0:
+    if views is None:
         n_unseen = np.zeros(judged.size)
     else:
-        n_unseen = _unseen_in_view(cand, judged, theta, T, np.asarray(path_m, dtype=float), params.view_range_m)
+        n_unseen = _unseen_in_view(cand, judged, theta, T, views, views.view_range_m(params.view_range_m))
     ev = params.evidence
     twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
 
     def ratio(difference: float | np.ndarray) -> np.ndarray:
-        return log_likelihood_ratio(log_density, batch.mask, log_area, n_added, n_unseen, difference,
+        return log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, difference,
                                     ev.miss_probability)
     return (ratio(ev.change_probability), ratio(twin_difference),
             changed_pairs(log_density, batch.mask, log_area, ev))
 
 
 def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T: np.ndarray,
-                    path_m: np.ndarray, view_range_m: float) -> np.ndarray:
-    """Per candidate (J,): how many of its landmarks the current map lacks lie within view_range_m
-    of the path, once brought into the current map's frame (l = R(θ)ᵀ (l' − T))."""
+                    views: CameraViews, view_range_m: float) -> np.ndarray:
+    """Per candidate (J,): how many of its landmarks the current map lacks the camera had in view
+    within view_range_m, once brought into the current map's frame (l = R(θ)ᵀ (l' − T))."""
     index = cand.index
     counts = np.zeros(judged.size)
     for j, b in enumerate(judged):
@@ -388,8 +392,7 @@ def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T:
         c, sn = math.cos(theta[j]), math.sin(theta[j])
         dx, dy = index.x_m[missing] - T[j, 0], index.y_m[missing] - T[j, 1]
         local = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
-        gap2 = ((local[:, None, :] - path_m[None, :, :]) ** 2).sum(axis=-1).min(axis=1)
-        counts[j] = np.count_nonzero(gap2 <= view_range_m**2)
+        counts[j] = np.count_nonzero(views.in_view(local, view_range_m))
     return counts
 
 

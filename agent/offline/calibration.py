@@ -42,6 +42,7 @@ import numpy as np
 from agent.method.evidence import posteriors
 from agent.method.identify import IdentifyParams, MapIndex, identify, twin_prior_of
 from agent.method.stochastic_map import MappingParams, StochasticMap
+from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_covariance
 from agent.models.robot_profile import RobotProfile
@@ -78,8 +79,8 @@ class VisitRecord:
 
 
 def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingParams, model: VisitModel,
-                   rng: np.random.Generator) -> tuple[LandmarkMap, np.ndarray]:
-    """The map built on one simulated visit of `stored`, and the robot's path (P, 2) in its frame."""
+                   rng: np.random.Generator) -> tuple[LandmarkMap, CameraViews]:
+    """The map built on one simulated visit of `stored`, and where its camera looked (in the map's frame)."""
     centre = stored.means_m.mean(axis=0) if len(stored) else np.zeros(2)
     extent = np.ptp(stored.means_m, axis=0) if len(stored) else np.ones(2)
     radius = max(0.3, 0.3 * float(extent.min()))
@@ -95,15 +96,19 @@ def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingP
     true_step = OdometryDelta(0, chord * math.cos(dphi / 2.0), chord * math.sin(dphi / 2.0), dphi, model.step_s)
     chol_q = np.linalg.cholesky(increment_covariance(true_step, profile.motion_noise) * scale
                                 + 1e-18 * np.eye(3))
-    path = []
+    views = CameraViews()
     for k in range(steps):
         u = np.array([true_step.dx_m, true_step.dy_m, true_step.dtheta_rad]) + chol_q @ rng.standard_normal(3)
         smap.predict(OdometryDelta(k, float(u[0]), float(u[1]), float(u[2]), model.step_s))
         phi = start + (k + 1) * dphi
         pose = np.array([centre[0] + radius * math.cos(phi), centre[1] + radius * math.sin(phi), phi + math.pi / 2])
-        smap.update(_sightings(stored, pose, model, rng, k))
-        path.append(smap.robot_pose()[:2])
-    return smap.landmark_map("visit"), np.array(path).reshape(-1, 2)
+        sightings = _sightings(stored, pose, model, rng, k)
+        smap.update(sightings)
+        x_m, y_m, _ = smap.robot_pose()
+        views.look(x_m, y_m, 0.0, math.pi)  # the simulated camera sees all around
+        for obs in sightings:
+            views.saw_at(obs.range_m)
+    return smap.landmark_map("visit"), views
 
 
 def _sightings(stored: LandmarkMap, pose: np.ndarray, model: VisitModel, rng: np.random.Generator,
@@ -127,7 +132,7 @@ def _record(truth: frozenset[int], estimate: EnvEstimate, index: MapIndex) -> Vi
     return VisitRecord(truth, judged, tuple(int(k) for k in index.env_ids))
 
 
-Visit = tuple[LandmarkMap, np.ndarray]  # the map built on a visit, and the path (P, 2)
+Visit = tuple[LandmarkMap, CameraViews]  # the map built on a visit, and where its camera looked
 
 
 def simulate_environment(stored: LandmarkMap, env_id: int, visits: range, seed: int, profile: RobotProfile,
@@ -172,9 +177,9 @@ def score_visits(entries: Sequence[tuple[int, LandmarkMap]], visits: dict[int, l
     for env_id, env_visits in visits.items():
         place = places[env_id]
         others = MapIndex.from_maps([(k, m) for k, m in entries if k not in place])
-        for current, path in env_visits:
-            own = identify(current, full, params, path)
-            new = identify(current, others, params, path)
+        for current, views in env_visits:
+            own = identify(current, full, params, views)
+            new = identify(current, others, params, views)
             best = new.ranking[0] if new.ranking else None
             differ = ((len(best.outliers) + len(current) - best.n_matched) / max(len(current), 1)
                       if best is not None else 1.0)

@@ -11,7 +11,9 @@ go through admission (agent.method.landmark_admission) first. The filter stays `
 the newest odometry so that frames still in transit keep their time; a measurement that odometry
 does not cover waits at most `measurement_wait_ms` after its arrival (loop time, so that a robot
 clock that differs from the loop's does not matter). When the map changed, the current map is
-identified against the stored maps (at most `identify_rate_hz`). Exploration counts as finished
+identified against the stored maps (at most `identify_rate_hz`), with where the camera looked
+(the filter's pose plus the head's pan, at every prediction) and the ranges it saw landmarks at
+(agent.method.views). Exploration counts as finished
 once `finished_confirmations` consecutive statuses say so, they have stood uncontradicted for
 `finished_hold_s` of loop time, and the map has been built for `min_exploration_s` of robot time:
 stray "finished" statuses, even several in one burst, are contradicted by the robot's next
@@ -25,12 +27,11 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from agent.errors import FrameError
 from agent.method.identify import MapIndex, identify
 from agent.method.landmark_admission import LandmarkAdmission, sighting_in_map
 from agent.method.stochastic_map import StochasticMap
+from agent.method.views import CameraViews
 from agent.method.vision import LandmarkDetector
 from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
@@ -109,6 +110,9 @@ class Pipeline:
         self.mapper = StochasticMap(profile.motion_noise, config.mapping)
         self.admission = LandmarkAdmission(config.admission)
         self.robot_clock = OdometryClock(config.intake, profile.locomotion)
+        cam = profile.camera
+        # The camera's horizontal half field of view, for where it looked (agent/method/views.py).
+        self._half_fov_rad = math.atan2(max(cam.cx_px, cam.width_px - cam.cx_px), cam.fx_px)
         self._odometry: deque[OdometrySample] = deque(maxlen=_ODOMETRY_HISTORY)
         self._heads: deque[HeadState] = deque(maxlen=_HEAD_HISTORY)
         # (stamp, arrival number, arrival loop time, observations), in stamp order
@@ -135,7 +139,7 @@ class Pipeline:
         self._pending.clear()
         self._waiting = None
         self._filter_pose: OdometrySample | None = None
-        self.path = TravelledPath()
+        self.views = CameraViews()
         self.estimate: EnvEstimate = identify(self.current_map(), self.index, self.config.identify)
         self.exploration_finished = False
         self._finished_streak = 0
@@ -332,6 +336,7 @@ class Pipeline:
         """Known landmarks update the map; others go through admission first (module docstring)."""
         gate_chi2 = self.config.mapping.gate_chi2
         for obs in observations:
+            self.views.saw_at(obs.range_m)
             mapped = self.mapper.landmark_ids
             if obs.landmark_id not in mapped:
                 mean, cov = sighting_in_map(self.mapper.robot_pose(), self.mapper.robot_cov(), obs.range_m,
@@ -353,7 +358,9 @@ class Pipeline:
             (stamp_us - start.stamp_us) * 1e-6,
         ))
         self._filter_pose = pose
-        self.path.add(*self.mapper.robot_pose()[:2])
+        x_m, y_m, theta_rad = self.mapper.robot_pose()
+        pan_rad = self._heads[-1].pan_rad if self._heads else 0.0
+        self.views.look(x_m, y_m, theta_rad + pan_rad, self._half_fov_rad)
         while len(self._odometry) > 1 and self._odometry[1].stamp_us <= stamp_us:
             self._odometry.popleft()
 
@@ -365,34 +372,9 @@ class Pipeline:
             return False
         self._last_identify_us = now_us
         self._map_changed = False
-        self.estimate = identify(self.current_map(), self.index, self.config.identify, self.path.points_m())
+        self.estimate = identify(self.current_map(), self.index, self.config.identify, self.views)
         self.counters.identifications += 1
         return True
-
-
-class TravelledPath:
-    """Where the robot went in the map's frame (its estimated positions when they were reached),
-    a point every `step_m` of travel, for the evidence of landmarks it should have seen. Bounded:
-    when `capacity` points are held, every other one goes and the step doubles."""
-
-    def __init__(self, step_m: float = 0.1, capacity: int = 1024):
-        self.step_m = step_m
-        self.capacity = capacity
-        self._points: list[tuple[float, float]] = []
-
-    def add(self, x_m: float, y_m: float) -> None:
-        if self._points:
-            px, py = self._points[-1]
-            if (x_m - px) ** 2 + (y_m - py) ** 2 < self.step_m**2:
-                return
-        self._points.append((x_m, y_m))
-        if len(self._points) >= self.capacity:
-            self._points = self._points[::2]
-            self.step_m *= 2.0
-
-    def points_m(self) -> np.ndarray:
-        """(P, 2) positions in metres."""
-        return np.array(self._points, dtype=float).reshape(-1, 2)
 
 
 def _decision(estimate: EnvEstimate) -> tuple[str, int | None]:

@@ -1,0 +1,120 @@
+"""Where the camera looked during a visit, and how far it sees: which stored landmarks it should have seen.
+
+The evidence of a landmark that is missing from the current map (agent/method/evidence.py) is
+only evidence if the robot would have seen it: it stood within the camera's reach AND inside its
+field of view at some moment. A distance to the driven path alone counts landmarks behind the
+robot, or beyond the wall the camera faced, as missed; a robot that stays in a small room then
+looks like a robot in a large room that missed half of it, and a large room explored in full
+looks like a room whose far landmarks were taken down.
+
+`CameraViews` keeps, for points of the path a `step_m` of travel apart, which directions the
+camera's horizontal field of view covered while the robot was there (world-frame bearing bins
+of `bin_rad`): the camera's direction is the robot's heading plus the head's pan, its half-width
+the camera's half field of view (from the intrinsics). A landmark is in view when, from some
+point, it lies within the view range and its bearing's bin was covered.
+
+The view range is what the camera has shown it reaches on this visit: the `range_quantile` of the
+ranges of the sightings it made (a robust high quantile of a bounded detection range, estimated
+online, so it fits the robot's camera, its detector and the landmarks' size without a number per
+site); until `min_sightings` sightings, the caller's fallback. Memory is bounded: at `capacity`
+points every other point goes (its bins merged into its neighbour's) and the step doubles; the
+ranges are a fixed histogram.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class CameraViews:
+    """The directions the camera covered along the path, and the ranges it saw landmarks at (module docstring).
+
+    step_m: travel between path points; bins: bearing bins over the full turn; capacity: path points
+    kept; range_quantile, min_sightings: of the online view range; max_range_m, range_bins: the
+    histogram of sighting ranges (ranges beyond max_range_m count in its last bin).
+    """
+
+    def __init__(self, step_m: float = 0.1, bins: int = 72, capacity: int = 256,
+                 range_quantile: float = 0.9, min_sightings: int = 10, max_range_m: float = 20.0,
+                 range_bins: int = 200):
+        self.step_m = step_m
+        self.bins = bins
+        self.capacity = capacity
+        self.range_quantile = range_quantile
+        self.min_sightings = min_sightings
+        self.max_range_m = max_range_m
+        self._points = np.zeros((capacity, 2))
+        self._covered = np.zeros((capacity, bins), dtype=bool)
+        self._count = 0
+        self._ranges = np.zeros(range_bins, dtype=np.int64)
+        self._bin_rad = 2.0 * math.pi / bins
+        self._centres_rad = (np.arange(bins) + 0.5) * self._bin_rad
+
+    @property
+    def points_m(self) -> np.ndarray:
+        """(P, 2) path points (m) in the map's frame."""
+        return self._points[: self._count]
+
+    @property
+    def covered(self) -> np.ndarray:
+        """(P, bins) which bearing bins the camera covered at each point."""
+        return self._covered[: self._count]
+
+    def look(self, x_m: float, y_m: float, direction_rad: float, half_fov_rad: float) -> None:
+        """The camera, at (x_m, y_m), looked along `direction_rad` (map frame) with half-width `half_fov_rad`."""
+        if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(direction_rad)):
+            return
+        if self._count == 0 or np.hypot(*(self._points[self._count - 1] - (x_m, y_m))) >= self.step_m:
+            if self._count == self.capacity:
+                self._halve()
+            self._points[self._count] = (x_m, y_m)
+            self._count += 1
+        self._covered[self._count - 1] |= self._arc(direction_rad, half_fov_rad)
+
+    def saw_at(self, range_m: float) -> None:
+        """A landmark was sighted at `range_m`."""
+        if math.isfinite(range_m) and range_m >= 0.0:
+            k = min(int(range_m / self.max_range_m * len(self._ranges)), len(self._ranges) - 1)
+            self._ranges[k] += 1
+
+    def view_range_m(self, fallback_m: float) -> float:
+        """The range the camera has shown it reaches (module docstring), or `fallback_m` before enough sightings."""
+        total = int(self._ranges.sum())
+        if total < self.min_sightings:
+            return fallback_m
+        k = int(np.searchsorted(np.cumsum(self._ranges), self.range_quantile * total))
+        return (k + 1) * self.max_range_m / len(self._ranges)
+
+    def in_view(self, landmarks_m: np.ndarray, range_m: float) -> np.ndarray:
+        """(K,) bool: which landmarks (K, 2) (m, map frame) were, from some point, within `range_m`
+        and in a covered bearing bin."""
+        landmarks_m = np.asarray(landmarks_m, dtype=float).reshape(-1, 2)
+        if self._count == 0 or len(landmarks_m) == 0:
+            return np.zeros(len(landmarks_m), dtype=bool)
+        d = landmarks_m[:, None, :] - self.points_m[None, :, :]
+        near = (d**2).sum(axis=-1) <= range_m**2
+        bearing_bin = (np.floor(np.arctan2(d[..., 1], d[..., 0]) / self._bin_rad).astype(np.int64)) % self.bins
+        looked = self.covered[np.arange(self._count)[None, :], bearing_bin]
+        seen: np.ndarray = (near & looked).any(axis=1)
+        return seen
+
+    def _arc(self, direction_rad: float, half_fov_rad: float) -> np.ndarray:
+        """Bins whose centre lies within half_fov_rad of direction_rad."""
+        off = np.abs(np.remainder(self._centres_rad - direction_rad + math.pi, 2.0 * math.pi) - math.pi)
+        arc: np.ndarray = off <= max(half_fov_rad, 0.5 * self._bin_rad)
+        return arc
+
+    def _halve(self) -> None:
+        """Keep every other point; a dropped point's bins go to the point kept before it."""
+        n = self._count
+        pairs = n // 2
+        self._covered[:pairs] = self._covered[0:2 * pairs:2] | self._covered[1:2 * pairs:2]
+        self._points[:pairs] = self._points[0:2 * pairs:2]
+        if n % 2:
+            self._covered[pairs] = self._covered[n - 1]
+            self._points[pairs] = self._points[n - 1]
+        self._count = pairs + n % 2
+        self._covered[self._count:] = False
+        self.step_m *= 2.0
