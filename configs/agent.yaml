@@ -14,8 +14,8 @@ identify:
   ranking_size: 16           # how many of the best candidate maps an estimate lists
   # The visit model of the decision (agent/method/evidence.py).
   change_probability: 0.05   # epsilon: prior that a landmark of a stored room has changed since
-  miss_probability: 0.1      # a landmark in view of the path is never detected in a whole visit
-  view_range_m: 1.5          # a stored landmark this close to the path counts as in view
+  miss_probability: 0.1      # a landmark in the camera's view is never detected in a whole visit
+  view_range_m: 1.5          # the camera's reach until 10 sightings (then estimated from them)
   area_margin_m: 1.0         # a changed landmark lies in the stored map's bounding box grown by this
   new_place_prior: 0.5       # prior that the place is not in the database
   # `envid calibrate` fits these four per database and stores them there; the agent uses the
