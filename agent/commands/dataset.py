@@ -4,6 +4,11 @@
   envid dataset mrclam DIR --robot K --learn NAME --db DB
   envid dataset mrclam DIR --robot K --identify --db DB [--json]
   envid dataset mrclam-truth DIR --name NAME --db DB
+  envid dataset mrclam-noise DIR [--robot K ...] [--json]
+
+`mrclam-noise` measures the sighting error model (white noise plus a coloured part that follows
+the viewpoint, agent/offline/sighting_fit.py) from runs with RobotK_Groundtruth.dat, and prints
+the options that give it to `mrclam`.
 
 The map frame is the robot's start pose: no ground truth is used to build a map. Skipped input
 lines are reported once per file and kind, on stderr, with the first line number.
@@ -21,7 +26,7 @@ from agent.method.identify import MapIndex, identify
 from agent.method.stochastic_map import StochasticMap
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
-from agent.offline import mrclam
+from agent.offline import mrclam, sighting_fit
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.operating_point import with_operating_point
@@ -54,7 +59,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--bearing-noise-deg", type=float, metavar="DEG",
                    default=math.degrees(mrclam.SightingNoise().bearing_rad),
                    help="bearing σ in degrees (default %(default).3g)")
+    m.add_argument("--coloured-range", type=float, metavar="FRACTION",
+                   default=mrclam.SightingNoise().coloured_range_rel,
+                   help="σ of the coloured relative range error (default %(default)g; 0 with "
+                        "--coloured-bearing-deg 0: white sightings)")
+    m.add_argument("--coloured-bearing-deg", type=float, metavar="DEG",
+                   default=math.degrees(mrclam.SightingNoise().coloured_bearing_rad),
+                   help="σ of the coloured bearing error in degrees (default %(default).3g)")
+    m.add_argument("--range-length", type=float, metavar="M", default=mrclam.SightingNoise().range_length_m,
+                   help="correlation length of the coloured range error (default %(default)g m)")
+    m.add_argument("--bearing-length", type=float, metavar="M", default=mrclam.SightingNoise().bearing_length_m,
+                   help="correlation length of the coloured bearing error (default %(default)g m)")
     m.set_defaults(run=run_mrclam)
+
+    n = kinds.add_parser("mrclam-noise", help="measure the sighting error model against ground truth")
+    n.add_argument("dir", metavar="DIR", help="dataset folder with RobotK_Groundtruth.dat")
+    n.add_argument("--robot", type=int, action="append", choices=list(mrclam.ROBOT_SUBJECTS), metavar="K",
+                   help="robots to pool (repeatable; default: every robot with ground truth)")
+    n.add_argument("--json", action="store_true", help="print one JSON object")
+    n.set_defaults(run=run_noise)
 
     t = kinds.add_parser("mrclam-truth", help="store a dataset's surveyed landmark layout as a map")
     t.add_argument("dir", metavar="DIR")
@@ -111,6 +134,10 @@ def _check_mrclam_args(args: argparse.Namespace) -> None:
         raise mrclam.DatasetError(f"--minutes must be > 0, got {args.minutes:g}")
     if not (args.range_noise > 0 and args.bearing_noise_deg > 0):
         raise mrclam.DatasetError("--range-noise and --bearing-noise-deg must be > 0")
+    if not (args.coloured_range >= 0 and args.coloured_bearing_deg >= 0):
+        raise mrclam.DatasetError("--coloured-range and --coloured-bearing-deg must be >= 0")
+    if not (0 < args.range_length < math.inf and 0 < args.bearing_length < math.inf):
+        raise mrclam.DatasetError("--range-length and --bearing-length must be > 0")
 
 
 def _plan_replay(args: argparse.Namespace) -> tuple[mrclam.Dataset, mrclam.ReplayPlan, StochasticMap]:
@@ -119,16 +146,17 @@ def _plan_replay(args: argparse.Namespace) -> tuple[mrclam.Dataset, mrclam.Repla
     run = mrclam.read_robot_run(args.dir, args.robot)
     _report_input(dataset.notes + run.notes, dataset.bad_lines + run.bad_lines)
     profile = load_robot_profile(args.profile)
-    smap = StochasticMap(profile.motion_noise, load_mapping_params(args.config))
-    noise = mrclam.SightingNoise(0.0, args.range_noise, math.radians(args.bearing_noise_deg))
+    noise = mrclam.SightingNoise(0.0, args.range_noise, math.radians(args.bearing_noise_deg), args.coloured_range,
+                                 math.radians(args.coloured_bearing_deg), args.range_length, args.bearing_length)
+    smap = mrclam.new_map(profile.motion_noise, noise, load_mapping_params(args.config))
     plan = mrclam.plan_replay(run, dataset, noise, args.minutes, 1.0 / profile.locomotion.odometry_rate_hz)
     return dataset, plan, smap
 
 
 def _report_ignored_sightings(label: str, counts: mrclam.SightingCounts) -> None:
-    if counts.robots or counts.unknown:
-        print(f"envid: note: {label}: ignored {counts.robots} sightings of robots and {counts.unknown} "
-              "of unknown barcodes", file=sys.stderr)
+    if counts.robots or counts.unknown or counts.repeated:
+        print(f"envid: note: {label}: ignored {counts.robots} sightings of robots, {counts.unknown} "
+              f"of unknown barcodes and {counts.repeated} repeated readings", file=sys.stderr)
 
 
 def _replay(plan: mrclam.ReplayPlan, smap: StochasticMap, label: str, identifier: _Identifier | None
@@ -228,4 +256,44 @@ def run_truth(args: argparse.Namespace) -> int:
     with EnvDatabase(args.db, create=True) as db:
         env_id = db.store(dataset.truth_map(args.name), name=args.name)
     print(f"stored {args.name!r} ({len(dataset.truth_map())} landmarks) as environment {env_id}")
+    return 0
+
+
+def run_noise(args: argparse.Namespace) -> int:
+    """Fit the sighting error model to the chosen runs' errors against ground truth; print it."""
+    dataset = mrclam.read_dataset(args.dir)
+    _report_input(dataset.notes, dataset.bad_lines)
+    errors = []
+    for robot in args.robot or list(mrclam.ROBOT_SUBJECTS):
+        try:
+            run = mrclam.read_robot_run(args.dir, robot)
+        except mrclam.DatasetError:
+            if args.robot:
+                raise
+            continue  # pooling every robot: one without logs is left out
+        if run.groundtruth is None:
+            if args.robot:
+                raise mrclam.DatasetError(f"{args.dir}: Robot{robot}_Groundtruth.dat is missing")
+            continue
+        _report_input(run.notes, run.bad_lines)
+        errors.append(sighting_fit.sighting_errors(run, dataset))
+    try:
+        fit = sighting_fit.fit_sighting_noise(errors)
+    except ValueError as exc:
+        raise mrclam.DatasetError(f"{args.dir}: {exc}") from exc
+    if args.json:
+        print(json.dumps(fit.as_dict()))
+        return 0
+    print(f"{fit.sightings} sightings: range error σ {100 * fit.range_sigma_rel:.2f} % of the range, "
+          f"bearing error σ {math.degrees(fit.bearing_sigma_rad):.3f}°")
+    print("  distance_m  range_corr  bearing_corr  pairs")
+    for d, r, b, k in zip(fit.distances_m, fit.range_correlation, fit.bearing_correlation, fit.pairs, strict=True):
+        print(f"  {d:10.3f}  {r:10.3f}  {b:12.3f}  {k:5d}")
+    n = fit.noise()
+    print(f"coloured share: range {fit.range_coloured_share:.3f} (L {fit.range_length_m:.2f} m), "
+          f"bearing {fit.bearing_coloured_share:.3f} (L {fit.bearing_length_m:.2f} m)")
+    print(f"options: --range-noise {n.range_per_m:.4g} --bearing-noise-deg {math.degrees(n.bearing_rad):.4g} "
+          f"--coloured-range {n.coloured_range_rel:.4g} --coloured-bearing-deg "
+          f"{math.degrees(n.coloured_bearing_rad):.4g} --range-length {n.range_length_m:.3g} "
+          f"--bearing-length {n.bearing_length_m:.3g}")
     return 0

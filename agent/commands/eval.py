@@ -397,13 +397,12 @@ def _mrclam_stored(datasets: dict, learned: dict, name: str) -> list[tuple[int, 
 
 
 def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
-    from agent.method.stochastic_map import StochasticMap
     from agent.offline import mrclam
 
     folder, robot = job
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), mrclam.read_dataset(folder),
                               mrclam.SightingNoise())
-    smap = StochasticMap(load_robot_profile("mrclam").motion_noise)
+    smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise())
     for _ in mrclam.replay(plan, smap):
         pass
     return smap.landmark_map(f"learned-{Path(folder).name}-r{robot}")
@@ -411,7 +410,6 @@ def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
 
 def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
     from agent.method.identify import MapIndex, identify
-    from agent.method.stochastic_map import StochasticMap
     from agent.offline import mrclam
 
     datasets, learned, params, minutes = context
@@ -419,7 +417,7 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
     name = Path(folder).name
     index = MapIndex.from_maps(_mrclam_stored(datasets, learned, name))
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), datasets[name], mrclam.SightingNoise(), minutes)
-    smap = StochasticMap(load_robot_profile("mrclam").motion_noise)
+    smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise())
     timeline = [(t_s, smap.landmark_ids, identify(smap.landmark_map(), index, params[name]))
                 for t_s, _ in mrclam.replay(plan, smap)]
     right = f"truth-{name}"

@@ -97,6 +97,40 @@ class MappingParams:
 
 
 @dataclass(frozen=True)
+class ColouredSightingError:
+    """The slowly varying part of a sensor's sighting error: a first-order Gauss–Markov process
+    per landmark over the viewpoint (module docstring), on top of the white noise each
+    Observation's cov_rb gives.
+
+    range_rel: stationary σ of the relative range error (dimensionless: 0.04 = 4 % of the range);
+    bearing_rad: stationary σ of the bearing error; range_length_m, bearing_length_m: correlation
+    lengths L of each, the correlation of one landmark's error between two sightings being
+    exp(−d / L), d (m) how far the landmark moved in the robot's frame between them.
+    """
+
+    range_rel: float
+    bearing_rad: float
+    range_length_m: float
+    bearing_length_m: float
+
+    def __post_init__(self) -> None:
+        if not (self.range_rel >= 0.0 and self.bearing_rad >= 0.0 and self.range_rel + self.bearing_rad > 0.0):
+            raise ValueError("coloured sighting error: σ must be >= 0 and not both zero")
+        if not all(0.0 < length < math.inf for length in self.lengths_m):
+            raise ValueError("coloured sighting error: correlation lengths must be > 0 and finite")
+
+    @property
+    def lengths_m(self) -> np.ndarray:
+        """(L_range, L_bearing) in m, (2,)."""
+        return np.array([self.range_length_m, self.bearing_length_m])
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Stationary covariance (2, 2) of (relative range error, bearing error_rad)."""
+        return np.diag([self.range_rel**2, self.bearing_rad**2])
+
+
+@dataclass(frozen=True)
 class MapHealth:
     """Figures that tell whether the filter is healthy.
 
@@ -126,15 +160,21 @@ class MapHealth:
 class StochasticMap:
     """EKF SLAM over a 2-D robot pose and point landmarks observed by range and bearing."""
 
-    def __init__(self, motion_noise: MotionNoise, params: MappingParams | None = None):
+    def __init__(self, motion_noise: MotionNoise, params: MappingParams | None = None,
+                 coloured: ColouredSightingError | None = None):
+        """coloured: the sensor's correlated sighting error, estimated in the state (module
+        docstring); None when the sightings' errors are white (then each landmark is 2 states)."""
         self.motion_noise = motion_noise
         self.params = params or MappingParams()
+        self.coloured = coloured
+        # States per landmark: its position, and with a coloured error also that error's (rel, rad).
+        self._stride = 2 if coloured is None else 4
         self.reset()
 
     # -- state -----------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget every landmark; the robot is at the origin, known exactly (the map frame)."""
-        cap = 3 + 2 * self.params.initial_landmarks
+        cap = 3 + self._stride * self.params.initial_landmarks
         self._x = np.zeros(cap)
         # P is kept contiguous as an (N, N) view of a flat buffer: in-place O(N²) updates on a
         # contiguous block run about twice as fast as on a strided window of a larger matrix.
@@ -145,6 +185,8 @@ class StochasticMap:
         self._n = 3
         self._Pv = self._buf[:9].reshape(3, 3)
         self._slots: dict[str, int] = {}
+        # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
+        self._viewpoint: dict[int, np.ndarray] = {}
         self._updates = 0
         self._invalid = 0
         self._inflated = 0
@@ -229,7 +271,9 @@ class StochasticMap:
         """
         N = self._n
         P, x = self._Pv, self._x
-        idx = [0, 1, 2, j, j + 1]
+        idx = list(range(3)) + list(range(j, j + self._stride))
+        if self.coloured is not None:
+            self._propagate_error(j)
         x0 = x[:N].copy()
         xi = x0
         z = np.array([obs.range_m, obs.bearing_rad])
@@ -275,6 +319,29 @@ class StochasticMap:
             P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
 
+    def _propagate_error(self, j: int) -> None:
+        """Carry landmark j's coloured error to the current viewpoint: O(N).
+
+        c ← Φ c + w, Φ = diag(exp(−d / L)), cov(w) = Σ_c − Φ Σ_c Φ (so c stays stationary), with d
+        how far the landmark moved in the robot's frame (at the state mean) since the last time.
+        Nothing else in the state depends on c, so propagating it only when its landmark is seen is
+        exact (the predictions in between act on the robot rows alone)."""
+        c = self.coloured
+        assert c is not None
+        x = self._x
+        view = _in_robot_frame(x[:3], x[j : j + 2])
+        d_m = float(np.hypot(*(view - self._viewpoint[j])))
+        self._viewpoint[j] = view
+        if d_m == 0.0:
+            return
+        phi = np.exp(-d_m / c.lengths_m)
+        e = slice(j + 2, j + 4)
+        P, N = self._Pv, self._n
+        P[e, :N] *= phi[:, None]
+        P[:N, e] *= phi
+        P[e, e] += c.cov - phi[:, None] * c.cov * phi
+        x[e] *= phi
+
     def _inflation(self, pose_part: np.ndarray, w: np.ndarray, nis: float) -> float:
         """Smallest β ≥ 0 with νᵀ (S + β A)⁻¹ ν = gate, A = H_r P_rr H_rᵀ; inf when no β reaches it.
 
@@ -301,9 +368,9 @@ class StochasticMap:
         with Gx = ∂l/∂(x, y, θ) and Gz = ∂l/∂(r, b).
         """
         N = self._n
-        M = N + 2
+        M = N + self._stride
         if self._x.size < M:
-            cap = 2 * self._x.size - 3
+            cap = max(2 * self._x.size - 3, M)
             x = np.zeros(cap)
             x[:N] = self._x[:N]
             self._x, self._spare = x, np.zeros(cap * cap)
@@ -319,9 +386,20 @@ class StochasticMap:
         x[N] = x[0] + r * c
         x[N + 1] = x[1] + r * s
         cross = Gx @ old[:3]  # (2, N)
-        P[N:, :N] = cross
-        P[:N, N:] = cross.T
-        P[N:, N:] = Gx @ old[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+        P[N:, :N] = 0.0
+        P[N : N + 2, :N] = cross
+        P[:N, N:] = P[N:, :N].T
+        P[N : N + 2, N : N + 2] = Gx @ old[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+        if self.coloured is not None:
+            # z = (r (1 + c_rel), b + c_b) + white, so l moves by −Gz D c, D = diag(r, 1): the
+            # landmark starts correlated with its own error, which starts stationary (mean 0).
+            GzD_Sc = Gz @ np.diag([r, 1.0]) @ self.coloured.cov
+            P[N : N + 2, N : N + 2] += GzD_Sc @ np.diag([r, 1.0]) @ Gz.T
+            P[N : N + 2, N + 2 :] = -GzD_Sc
+            P[N + 2 :, N : N + 2] = -GzD_Sc.T
+            P[N + 2 :, N + 2 :] = self.coloured.cov
+            x[N + 2 : N + 4] = 0.0
+            self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
         self._buf, self._spare = self._spare, self._buf
         self._Pv = P
         self._slots[obs.landmark_id] = N
@@ -367,18 +445,27 @@ def _linearise(rows: np.ndarray, xi: np.ndarray, x0: np.ndarray, idx: list[int],
     C⁻¹ (2, 2) with S = C Cᵀ, and the whitened innovation w = C⁻¹ ν (2,), ν including the
     iterated filter's correction −H (x0 − xi) for i > 0. rows: P[idx] (5, N). None when the robot
     is on the landmark (bearing undefined) or S is not positive definite.
+    With a coloured error (c_rel, c_b) after the landmark (idx and rows of 7), the measurement is
+    (r (1 + c_rel), bearing + c_b) and H is (2, 7).
     """
-    px, py, th, lx, ly = xi[idx].tolist()
+    px, py, th, lx, ly = xi[idx[:5]].tolist()
     dx, dy = lx - px, ly - py
     q = dx * dx + dy * dy
     if not q > _MIN_RANGE_M**2:
         return None
     r = math.sqrt(q)
     a, b, e, f = dx / r, dy / r, dy / q, dx / q
-    H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])
+    if len(idx) == 5:
+        H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])
+        predicted = (r, math.atan2(dy, dx) - th)
+    else:
+        c_rel, c_b = xi[idx[5]], xi[idx[6]]
+        g = 1.0 + c_rel
+        H = np.array([[-a * g, -b * g, 0.0, a * g, b * g, r, 0.0], [e, -f, -1.0, -e, f, 0.0, 1.0]])
+        predicted = (r * g, math.atan2(dy, dx) - th + c_b)
     HP = H @ rows
     S = HP[:, idx] @ H.T + R
-    nu = z - (r, math.atan2(dy, dx) - th)
+    nu = z - predicted
     nu[1] = wrap_angle(nu[1])
     if i > 0:
         dxi = x0[idx] - xi[idx]
@@ -388,6 +475,13 @@ def _linearise(rows: np.ndarray, xi: np.ndarray, x0: np.ndarray, idx: list[int],
     if not np.isfinite(Cinv[1, 0]):
         return None
     return H, HP, Cinv, Cinv @ nu
+
+
+def _in_robot_frame(pose: np.ndarray, point_m: np.ndarray) -> np.ndarray:
+    """A map point (2,) in the frame of the robot at pose (x_m, y_m, θ_rad): (forward_m, left_m)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = point_m[0] - pose[0], point_m[1] - pose[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy])
 
 
 def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:

@@ -23,8 +23,9 @@ import numpy as np
 
 from agent.errors import EnvidError
 from agent.method.matching import weighted_procrustes
-from agent.method.stochastic_map import StochasticMap
+from agent.method.stochastic_map import ColouredSightingError, MappingParams, StochasticMap
 from agent.models.landmark_map import LandmarkMap
+from agent.models.robot_profile import MotionNoise
 from agent.types import Observation, OdometryDelta
 
 ROBOT_SUBJECTS = range(1, 6)
@@ -313,35 +314,59 @@ def increments(poses: np.ndarray, time_s: np.ndarray) -> list[OdometryDelta]:
 # -- replay --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SightingNoise:
-    """Range-bearing noise of a barcode sighting: σ_r = range_floor_m + range_per_m · r, σ_b = bearing_rad.
+    """Error model of a barcode sighting: white noise plus a slowly varying (coloured) part.
 
-    Measured on Dataset6 against the motion-capture poses (15 383 landmark sightings, robots 1–5):
-    the range error's robust σ (1.4826 × MAD) grows with range, about 4.5 % of it (6.5 cm at 1.5 m,
-    17 cm at 5 m); the bearing error's robust σ is 0.008 rad, with heavy tails (95 % within
-    0.027 rad). The filter treats sightings as independent, but one landmark's errors are correlated
-    from frame to frame (same viewpoint, same reading of its barcode), so the defaults are inflated
-    to 7 % and 0.02 rad: on the ten full runs that lowered the median map error from 0.081 m (5 %,
-    0.015 rad) to 0.074 m and the worst gate rejection rate from 2.8 % to 1.9 % (chosen on the same
-    data it is evaluated on; see configs/README.md).
+    White: σ_r = range_floor_m + range_per_m · r, σ_b = bearing_rad, independent between sightings
+    (each Observation's cov_rb). Coloured: a first-order Gauss–Markov error per landmark of
+    stationary σ coloured_range_rel (relative range error) and coloured_bearing_rad, correlations
+    exp(−d / range_length_m) and exp(−d / bearing_length_m) between two sightings of one landmark
+    whose positions in the robot's frame are d apart; the map estimates it in its
+    state (agent/method/stochastic_map.py). coloured_range_rel = coloured_bearing_rad = 0 makes
+    the sightings white.
+
+    The defaults are the fit of agent.offline.sighting_fit to Dataset6 (robots 1–5, 15 181
+    sightings against motion capture; `envid dataset mrclam-noise DIR`): the relative range
+    error's robust σ is 4.07 %, 99 % of its variance coloured with L = 1.33 m; the bearing's
+    0.0083 rad, 78 % coloured with L = 2.2 m. The earlier defaults (white only, 7 % and 0.02 rad)
+    were inflated by hand for the correlation this model now carries.
     """
 
     range_floor_m: float = 0.0
-    range_per_m: float = 0.07
-    bearing_rad: float = 0.02
+    range_per_m: float = 0.0039
+    bearing_rad: float = 0.0039
+    coloured_range_rel: float = 0.0405
+    coloured_bearing_rad: float = 0.0074
+    range_length_m: float = 1.33
+    bearing_length_m: float = 2.2
 
     def cov_rb(self, range_m: float) -> np.ndarray:
-        """Covariance (2, 2) of (range_m, bearing_rad) for a sighting at `range_m`."""
+        """Covariance (2, 2) of the white part of (range_m, bearing_rad) for a sighting at `range_m`."""
         sr = self.range_floor_m + self.range_per_m * range_m
         return np.diag([sr * sr, self.bearing_rad**2])
+
+    def coloured(self) -> ColouredSightingError | None:
+        """The coloured part for the map, None when there is none."""
+        if self.coloured_range_rel == 0.0 and self.coloured_bearing_rad == 0.0:
+            return None
+        return ColouredSightingError(self.coloured_range_rel, self.coloured_bearing_rad,
+                                     self.range_length_m, self.bearing_length_m)
+
+
+def new_map(motion_noise: MotionNoise, noise: SightingNoise, params: MappingParams | None = None) -> StochasticMap:
+    """An empty stochastic map for sightings with error model `noise`."""
+    return StochasticMap(motion_noise, params, noise.coloured())
 
 
 @dataclass(frozen=True)
 class SightingCounts:
-    """The sightings in a replayed span: used, and ignored (robots' barcodes, unknown codes)."""
+    """The sightings in a replayed span: used, and ignored (robots' barcodes, unknown codes, and
+    repeated: the same range and bearing as the barcode's previous sighting, a reading sent twice
+    and not a new measurement)."""
 
     used: int
     robots: int
     unknown: int
+    repeated: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -373,8 +398,11 @@ def plan_replay(run: RobotRun, dataset: Dataset, noise: SightingNoise, minutes: 
     in_run = (meas.time_s >= t0) & (meas.time_s <= t_end)
     robot_codes = [b for s, b in dataset.barcodes.items() if s in ROBOT_SUBJECTS]
     is_landmark = np.isin(meas.barcode, list(dataset.landmark_barcodes)) & in_run
-    used, robots = int(is_landmark.sum()), int((np.isin(meas.barcode, robot_codes) & in_run).sum())
-    counts = SightingCounts(used, robots, int(in_run.sum()) - used - robots)
+    robots = int((np.isin(meas.barcode, robot_codes) & in_run).sum())
+    unknown = int(in_run.sum()) - int(is_landmark.sum()) - robots
+    repeated = is_landmark & repeated_readings(meas)
+    is_landmark &= ~repeated
+    counts = SightingCounts(int(is_landmark.sum()), robots, unknown, int(repeated.sum()))
     cuts = np.unique(np.concatenate([np.arange(t0, t_end, step_s), meas.time_s[is_landmark], [t_end]]))
     deltas = increments(dead_reckoning(odo, cuts), cuts)
     sel = np.flatnonzero(is_landmark)
@@ -386,6 +414,17 @@ def plan_replay(run: RobotRun, dataset: Dataset, noise: SightingNoise, minutes: 
             str(int(meas.barcode[k])), r, float(meas.bearing_rad[k]), noise.cov_rb(r),
             round(meas.time_s[k] * 1e6)))
     return ReplayPlan(deltas, observations, cuts[1:] - t0, counts)
+
+
+def repeated_readings(meas: MeasurementLog) -> np.ndarray:
+    """Mask (m,) of sightings with exactly the range and bearing of the same barcode's previous one."""
+    last: dict[int, tuple[float, float]] = {}
+    out = np.zeros(meas.time_s.size, dtype=bool)
+    for k, (code, r, b) in enumerate(zip(meas.barcode.tolist(), meas.range_m.tolist(), meas.bearing_rad.tolist(),
+                                         strict=True)):
+        out[k] = last.get(code) == (r, b)
+        last[code] = (r, b)
+    return out
 
 
 def replay(plan: ReplayPlan, smap: StochasticMap, every_s: float = 15.0) -> Iterator[tuple[float, bool]]:
