@@ -11,7 +11,6 @@ from __future__ import annotations
 import pytest
 
 from agent.method.identify import MapIndex, identify
-from agent.method.stochastic_map import StochasticMap
 from agent.models.robot_profile import load_robot_profile
 from agent.offline import mrclam
 from tests.calibrated import calibrated_params
@@ -22,7 +21,7 @@ NOISE = load_robot_profile("mrclam").motion_noise
 def build(folder, robot: int, minutes: float):
     dataset = mrclam.read_dataset(folder)
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), dataset, mrclam.SightingNoise(), minutes)
-    smap = StochasticMap(NOISE)
+    smap = mrclam.new_map(NOISE, mrclam.SightingNoise())
     checkpoints = [(t_s, smap.landmark_map()) for t_s, _ in mrclam.replay(plan, smap)]
     return dataset, smap, checkpoints
 
