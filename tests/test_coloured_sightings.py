@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
-import mapping_sim as sim
 from agent.method.consistency import nis_band
 from agent.method.stochastic_map import ColouredSightingError, MappingParams, StochasticMap
 from agent.offline import mrclam
 from agent.types import Observation
+from tests import mapping_sim as sim
 
 WHITE = np.diag([0.01**2, 0.003**2])
 COLOURED = ColouredSightingError(range_rel=0.04, bearing_rad=0.015, range_length_m=1.0, bearing_length_m=1.0)
@@ -37,7 +37,8 @@ def _coloured_run(seed: int) -> tuple[list[sim.Step], np.ndarray]:
                 error[obs.landmark_id] = sd * rng.standard_normal(2)
             else:
                 phi = np.exp(-float(np.hypot(*(here - view[obs.landmark_id]))) / COLOURED.lengths_m)
-                error[obs.landmark_id] = phi * error[obs.landmark_id] + sd * np.sqrt(1 - phi**2) * rng.standard_normal(2)
+                fresh = sd * np.sqrt(1 - phi**2) * rng.standard_normal(2)
+                error[obs.landmark_id] = phi * error[obs.landmark_id] + fresh
             view[obs.landmark_id] = here
             e = error[obs.landmark_id]
             r_true = math.hypot(*here)

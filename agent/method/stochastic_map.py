@@ -33,6 +33,23 @@ chosen for one dataset:
   counted per landmark. State augmentation with an odometry scale and a heading-rate bias was
   the alternative; it models only the error shapes it names and changes the state layout, while
   the two mechanisms above keep the state (3 + 2n) and the O(n²) update.
+
+Coloured sighting error. A real sensor's error of one landmark is not independent from one
+sighting to the next: the MRCLAM camera's range error, seen from a robot standing still, keeps a
+correlation of 0.99 whatever the time between sightings, and decorrelates only as the viewpoint
+changes (agent/offline/sighting_fit.py). A filter that takes such sightings as independent soaks
+the slowly varying error into the landmark, its innovations then show only the white part while
+S holds all of R (NIS far below its band), and its landmark covariances are too small. Given a
+`ColouredSightingError`, each landmark carries its error c = (relative range error, bearing
+error) in the state — state augmentation with a first-order Gauss–Markov process (Bryson &
+Johansen, IEEE TAC 1965; Gelb, "Applied Optimal Estimation", 1974, §3.8), the measurement being
+(r (1 + c_rel), bearing + c_b) plus the white cov_rb. The process runs over the viewpoint, not
+time: between two sightings c ← Φ c + w, Φ = exp(−d / L), d how far the landmark moved in the
+robot's frame; it is propagated lazily when its landmark is seen (exact: nothing else depends on
+it), so predict stays O(n) and the update O(n²), with 4 states per landmark instead of 2.
+Measurement differencing (Bryson & Henrikson 1968) avoids the extra states but needs the previous
+sighting's linearisation kept per landmark; thinning the sightings until they decorrelate would
+drop ~95 % of them at L ≈ 1 m. Without a coloured model the state and every number are as before.
 """
 
 from __future__ import annotations
