@@ -23,12 +23,17 @@ such as a learned map beside a survey, are left out together: `same_places`). Th
    are at most the target rate, those with the fewest false rejects, and of these the middle one
    (the widest margin either way); both rates at that value are reported.
 
-Simulated visit: the robot drives one lap of a circle around the middle of the stored layout at
-`speed_m_s`, odometry every `step_s` with the profile's noise model scaled by a factor drawn
-log-uniformly from `noise_scale_range` (the field is not the lab), and sees each landmark within
-`max_range_m` at a step with probability `detect_probability`, with range σ = range_floor_m +
-range_frac · r and bearing σ = bearing_rad. The same visits serve both identifications and both
-scorings (before and after the twin structure is known).
+Simulated visit, shaped like the robot's own exploration: from near the middle of the stored
+layout the robot walks to a viewpoint `standoff_m` in front of each stored landmark in turn
+(nearest first; "in front": towards the layout's middle, where a landmark on a wall faces),
+turning on the spot towards it and then driving at `speed_m_s`, odometry every `step_s` with the
+profile's noise model scaled by a factor drawn log-uniformly from `noise_scale_range` (the field
+is not the lab). Its camera has the profile's horizontal field of view, swept over the head's pan
+range: a landmark inside that arc and within `max_range_m` is sighted at a step with probability
+`detect_probability` times the share of the sweep the camera's own view covers, with range
+σ = range_floor_m + range_frac · r and bearing σ = bearing_rad; where the camera looked is
+recorded as the agent records it (agent/method/views.py). The same visits serve both
+identifications and both scorings (before and after the twin structure is known).
 """
 
 from __future__ import annotations
@@ -65,6 +70,8 @@ class VisitModel:
     speed_m_s: float = 0.2
     step_s: float = 0.1
     noise_scale_range: tuple[float, float] = (0.5, 2.0)
+    standoff_m: float = 0.7
+    max_leg_s: float = 60.0
 
 
 @dataclass(frozen=True)
@@ -80,48 +87,103 @@ class VisitRecord:
 
 def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingParams, model: VisitModel,
                    rng: np.random.Generator) -> tuple[LandmarkMap, CameraViews]:
-    """The map built on one simulated visit of `stored`, and where its camera looked (in the map's frame)."""
-    centre = stored.means_m.mean(axis=0) if len(stored) else np.zeros(2)
-    extent = np.ptp(stored.means_m, axis=0) if len(stored) else np.ones(2)
-    radius = max(0.3, 0.3 * float(extent.min()))
-    start = rng.uniform(0.0, 2.0 * math.pi)
-    steps = max(8, int(2.0 * math.pi * radius / (model.speed_m_s * model.step_s)))
-    dphi = 2.0 * math.pi / steps
-    scale = math.exp(rng.uniform(*np.log(model.noise_scale_range)))
+    """The map built on one simulated visit of `stored` (module docstring), and where its camera
+    looked, both in the map's frame."""
     smap = StochasticMap(profile.motion_noise, mapping)
-    # True pose on the circle, heading along it (counter-clockwise).
-    pose = np.array([centre[0] + radius * math.cos(start), centre[1] + radius * math.sin(start),
-                     start + math.pi / 2.0])
-    chord = 2.0 * radius * math.sin(dphi / 2.0)
-    true_step = OdometryDelta(0, chord * math.cos(dphi / 2.0), chord * math.sin(dphi / 2.0), dphi, model.step_s)
-    chol_q = np.linalg.cholesky(increment_covariance(true_step, profile.motion_noise) * scale
-                                + 1e-18 * np.eye(3))
     views = CameraViews()
-    for k in range(steps):
-        u = np.array([true_step.dx_m, true_step.dy_m, true_step.dtheta_rad]) + chol_q @ rng.standard_normal(3)
-        smap.predict(OdometryDelta(k, float(u[0]), float(u[1]), float(u[2]), model.step_s))
-        phi = start + (k + 1) * dphi
-        pose = np.array([centre[0] + radius * math.cos(phi), centre[1] + radius * math.sin(phi), phi + math.pi / 2])
-        sightings = _sightings(stored, pose, model, rng, k)
-        smap.update(sightings)
-        x_m, y_m, _ = smap.robot_pose()
-        views.look(x_m, y_m, 0.0, math.pi)  # the simulated camera sees all around
-        for obs in sightings:
-            views.saw_at(obs.range_m)
+    camera = _SweptCamera.of(profile)
+    scale = math.exp(rng.uniform(*np.log(model.noise_scale_range)))
+    middle = stored.means_m.mean(axis=0) if len(stored) else np.zeros(2)
+    pose = np.array([*(middle + rng.normal(0.0, 0.2, 2)), rng.uniform(-math.pi, math.pi)])
+    speed = min(model.speed_m_s, profile.locomotion.max_speed_m_s)
+    turn = profile.locomotion.max_turn_rad_s
+    k = 0
+    for goal in _tour(stored.means_m, pose[:2], middle, model.standoff_m):
+        for _ in range(int(model.max_leg_s / model.step_s)):
+            step = _step_towards(pose, goal, speed, turn, model.step_s, k)
+            if step is None:
+                break
+            chol = np.linalg.cholesky(increment_covariance(step, profile.motion_noise) * scale + 1e-18 * np.eye(3))
+            u = np.array([step.dx_m, step.dy_m, step.dtheta_rad]) + chol @ rng.standard_normal(3)
+            smap.predict(OdometryDelta(k, float(u[0]), float(u[1]), float(u[2]), model.step_s))
+            pose = _moved(pose, step)
+            sightings = _sightings(stored, pose, camera, model, rng, k)
+            smap.update(sightings)
+            x_m, y_m, theta_rad = smap.robot_pose()
+            views.look(x_m, y_m, theta_rad + camera.middle_rad, camera.half_arc_rad)
+            for obs in sightings:
+                views.saw_at(obs.range_m)
+            k += 1
     return smap.landmark_map("visit"), views
 
 
-def _sightings(stored: LandmarkMap, pose: np.ndarray, model: VisitModel, rng: np.random.Generator,
-               stamp: int) -> list[Observation]:
+@dataclass(frozen=True)
+class _SweptCamera:
+    """The camera's horizontal view swept over the head's pan range, in the robot's frame: the
+    arc's middle and half-width (rad), and the share of the sweep the camera sees at once."""
+
+    middle_rad: float
+    half_arc_rad: float
+    share: float
+
+    @classmethod
+    def of(cls, profile: RobotProfile) -> _SweptCamera:
+        cam = profile.camera
+        half_fov = math.atan2(max(cam.cx_px, cam.width_px - cam.cx_px), cam.fx_px)
+        pan_lo, pan_hi = profile.head.pan_limits_rad
+        half_arc = min(half_fov + 0.5 * (pan_hi - pan_lo), math.pi)
+        return cls(0.5 * (pan_lo + pan_hi), half_arc, min(1.0, half_fov / half_arc))
+
+
+def _tour(landmarks_m: np.ndarray, start_m: np.ndarray, middle_m: np.ndarray, standoff_m: float
+          ) -> list[np.ndarray]:
+    """Viewpoints standoff_m in front of each landmark (towards the layout's middle, or the middle
+    itself when nearer), nearest first from start_m."""
+    towards = middle_m - landmarks_m
+    dist = np.hypot(towards[:, 0], towards[:, 1])
+    reach = np.minimum(standoff_m, dist)[:, None] / np.maximum(dist, 1e-9)[:, None]
+    left = list(landmarks_m + towards * reach)
+    order, here = [], start_m
+    while left:
+        i = int(np.argmin([np.hypot(*(p - here)) for p in left]))
+        here = left.pop(i)
+        order.append(here)
+    return order
+
+
+def _step_towards(pose: np.ndarray, goal_m: np.ndarray, speed_m_s: float, turn_rad_s: float, step_s: float,
+                  stamp: int) -> OdometryDelta | None:
+    """The true increment of one step towards goal_m: turn on the spot while it is more than 30°
+    off the heading, else drive and steer; None once there."""
+    d = goal_m - pose[:2]
+    distance = math.hypot(d[0], d[1])
+    if distance < 0.05:
+        return None
+    off = math.remainder(math.atan2(d[1], d[0]) - pose[2], 2.0 * math.pi)
+    dtheta = max(-turn_rad_s * step_s, min(turn_rad_s * step_s, off))
+    forward = 0.0 if abs(off) > math.radians(30.0) else min(speed_m_s * step_s, distance)
+    return OdometryDelta(stamp, forward, 0.0, dtheta, step_s)
+
+
+def _moved(pose: np.ndarray, step: OdometryDelta) -> np.ndarray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * step.dx_m - s * step.dy_m, pose[1] + s * step.dx_m + c * step.dy_m,
+                     pose[2] + step.dtheta_rad])
+
+
+def _sightings(stored: LandmarkMap, pose: np.ndarray, camera: _SweptCamera, model: VisitModel,
+               rng: np.random.Generator, stamp: int) -> list[Observation]:
     d = stored.means_m - pose[:2]
     r = np.hypot(d[:, 0], d[:, 1])
-    seen = np.flatnonzero((r <= model.max_range_m) & (r > 0.05)
-                          & (rng.random(len(stored)) < model.detect_probability))
+    bearing = np.remainder(np.arctan2(d[:, 1], d[:, 0]) - pose[2] - camera.middle_rad + math.pi,
+                           2.0 * math.pi) - math.pi
+    seen = np.flatnonzero((r <= model.max_range_m) & (r > 0.05) & (np.abs(bearing) <= camera.half_arc_rad)
+                          & (rng.random(len(stored)) < model.detect_probability * camera.share))
     out = []
     for i in seen:
         sr = model.range_floor_m + model.range_frac * float(r[i])
-        bearing = math.atan2(d[i, 1], d[i, 0]) - pose[2]
-        z = (float(r[i]) + sr * rng.standard_normal(), bearing + model.bearing_rad * rng.standard_normal())
+        z = (float(r[i]) + sr * rng.standard_normal(),
+             float(bearing[i]) + camera.middle_rad + model.bearing_rad * rng.standard_normal())
         out.append(Observation(stored.ids[i], z[0], math.remainder(z[1], 2.0 * math.pi),
                                np.diag([sr * sr, model.bearing_rad**2]), stamp))
     return out
