@@ -107,3 +107,35 @@ def test_the_command_stores_the_point_and_identify_reports_it(tmp_path):
     assert answer["state"] == "identified" and answer["env"] == "room-2"
     fails("calibrate", "--db", db, "--target-fa", "1.5", match="--target-fa must be between 0 and 1")
     fails("calibrate", "--db", tmp_path / "none.db", match="no such environment database")
+
+
+def test_a_simulated_visit_tours_every_landmark_and_maps_it_where_it_stands():
+    """The tour reaches a viewpoint in front of each stored landmark, so every one is mapped, and
+    the map, aligned to the stored one, puts them where they are."""
+    from agent.offline.calibration import VisitModel, simulate_visit
+
+    stored = site(np.random.default_rng(8))[0][1]
+    config = load_agent_config()
+    built, views = simulate_visit(stored, load_robot_profile("sdr4x"), config.mapping, VisitModel(),
+                                  np.random.default_rng(3))
+    assert sorted(built.ids) == sorted(stored.ids)
+    a = built.means_m[[built.ids.index(i) for i in stored.ids]]
+    b = stored.means_m
+    # Rigid alignment (Kabsch) of the built map onto the stored one.
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    rot = (u @ vt).T
+    residual_m = np.hypot(*((a - ca) @ rot.T + cb - b).T)
+    assert residual_m.max() < 0.3
+    assert 0.5 < views.view_range_m(1.5) <= VisitModel().max_range_m + 0.1
+
+
+def test_the_camera_of_a_robot_without_a_pan_head_covers_its_field_of_view_only():
+    from agent.offline.calibration import _SweptCamera
+
+    fixed = _SweptCamera.of(load_robot_profile("mrclam"))
+    cam = load_robot_profile("mrclam").camera
+    assert fixed.share == 1.0 and fixed.middle_rad == 0.0
+    assert np.isclose(fixed.half_arc_rad, np.arctan2(cam.width_px / 2, cam.fx_px))
+    panning = _SweptCamera.of(load_robot_profile("sdr4x"))
+    assert panning.half_arc_rad > fixed.half_arc_rad and panning.share < 1.0
