@@ -64,8 +64,9 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     """Run the agent in `world` for `duration_s` simulated seconds.
 
     learn: let the agent store the map as a new environment when exploration ends (else the
-    database is left as it is). stop_after_finish_s: end the visit that long after the
-    emulator's exploration finished (None: run the whole duration).
+    database is left as it is). stop_after_finish_s: end the visit that long after the agent
+    took exploration as finished (its last identification then knows the whole place was
+    explored; None: run the whole duration).
     """
     clock = SimClock()
     emu, agent_end = Emulator.on_wire(world, profile, replace(emulator, seed=seed), clock)
@@ -78,6 +79,7 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     start = clock.now_us()
     end = start + int(duration_s * 1e6)
     seen = -1
+    agent_finished_us: int | None = None
     t = start
     while t <= end:
         emu.step(t)
@@ -90,8 +92,10 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
         finished = emu.stats().finished_at_us
         if finished is not None and result.exploration_finished_s is None:
             result.exploration_finished_s = (finished - start) / 1e6
-        if (stop_after_finish_s is not None and finished is not None
-                and t - finished >= stop_after_finish_s * 1e6):
+        if loop.pipeline.exploration_finished and agent_finished_us is None:
+            agent_finished_us = t
+        if (stop_after_finish_s is not None and agent_finished_us is not None
+                and t - agent_finished_us >= stop_after_finish_s * 1e6):
             break
         t += period_us
     result.final = loop.estimate

@@ -19,6 +19,12 @@ online, so it fits the robot's camera, its detector and the landmarks' size with
 site); until `min_sightings` sightings, the caller's fallback. Memory is bounded: at `capacity`
 points every other point goes (its bins merged into its neighbour's) and the step doubles; the
 ranges are a fixed histogram.
+
+Once the robot says it has explored the whole place (its exploration status, paper Fig. 1), every
+landmark of the room it is in should have been seen, wherever the camera looked: `explored`
+makes every stored landmark count as in view. A room whose layout is a subset of another one's
+cannot be told from a partial visit of the larger room while the robot explores, but can be
+once the robot has explored the whole place and not found the rest.
 """
 
 from __future__ import annotations
@@ -31,7 +37,8 @@ import numpy as np
 class CameraViews:
     """The directions the camera covered along the path, and the ranges it saw landmarks at (module docstring).
 
-    step_m: travel between path points; bins: bearing bins over the full turn; capacity: path points
+    explored: the robot has explored the whole place (set by the caller). step_m: travel between
+    path points; bins: bearing bins over the full turn; capacity: path points
     kept; range_quantile, min_sightings: of the online view range; max_range_m, range_bins: the
     histogram of sighting ranges (ranges beyond max_range_m count in its last bin).
     """
@@ -45,6 +52,7 @@ class CameraViews:
         self.range_quantile = range_quantile
         self.min_sightings = min_sightings
         self.max_range_m = max_range_m
+        self.explored = False
         self._points = np.zeros((capacity, 2))
         self._covered = np.zeros((capacity, bins), dtype=bool)
         self._count = 0
@@ -89,8 +97,10 @@ class CameraViews:
 
     def in_view(self, landmarks_m: np.ndarray, range_m: float) -> np.ndarray:
         """(K,) bool: which landmarks (K, 2) (m, map frame) were, from some point, within `range_m`
-        and in a covered bearing bin."""
+        and in a covered bearing bin; all of them once the whole place was explored."""
         landmarks_m = np.asarray(landmarks_m, dtype=float).reshape(-1, 2)
+        if self.explored:
+            return np.ones(len(landmarks_m), dtype=bool)
         if self._count == 0 or len(landmarks_m) == 0:
             return np.zeros(len(landmarks_m), dtype=bool)
         d = landmarks_m[:, None, :] - self.points_m[None, :, :]

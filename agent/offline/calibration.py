@@ -8,9 +8,10 @@ the whole database (the answer should be that environment) and against the datab
 such as a learned map beside a survey, are left out together: `same_places`). Then, in order:
 
 1. The twin structure (agent/method/evidence.py): a leave-one-out visit better explained as a
-   twin of some stored map than as a place unlike any (log_lr_twin > 0), differing from it in
-   at most half of its landmarks (laid out alike, not merely sharing a corner), is a twin visit
-   of the map that explains it best. ρ_j, the twin prior of map j, is the number of twin visits of j
+   twin of some stored map than as a place unlike any (log_lr_twin > 0) is a twin visit of the
+   map that explains it best (however much it differs: ρ_j is the prior of exactly the
+   hypothesis such a visit supports, and counting it as "unlike" would leave the posterior
+   without the alternative that explains it). ρ_j, the twin prior of map j, is the number of twin visits of j
    over the number of unlike visits (Laplace's rule: one pseudo-visit shared by the maps, one
    unlike), so a room that no other room resembles keeps a small one; δ_j, its twin difference,
    the median share of landmarks in which its twin visits differed from it (the median: a visit
@@ -32,8 +33,9 @@ is not the lab). Its camera has the profile's horizontal field of view, swept ov
 range: a landmark inside that arc and within `max_range_m` is sighted at a step with probability
 `detect_probability` times the share of the sweep the camera's own view covers, with range
 σ = range_floor_m + range_frac · r and bearing σ = bearing_rad; where the camera looked is
-recorded as the agent records it (agent/method/views.py). The same visits serve both
-identifications and both scorings (before and after the twin structure is known).
+recorded as the agent records it (agent/method/views.py), and at the end of the tour the place
+counts as explored, as the robot's status says at the end of its exploration. The same visits
+serve both identifications and both scorings (before and after the twin structure is known).
 """
 
 from __future__ import annotations
@@ -114,6 +116,7 @@ def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingP
             for obs in sightings:
                 views.saw_at(obs.range_m)
             k += 1
+    views.explored = True  # the tour has visited every landmark of the place
     return smap.landmark_map("visit"), views
 
 
@@ -257,9 +260,8 @@ def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Seq
     shares: dict[int, list[float]] = {k: [] for k in env_ids}
     for record, differ in new_visits:
         best = max(record.candidates, key=lambda c: c[2], default=None)
-        # Laid out alike: at least half the landmarks agree (a room sharing only a corner of a
-        # layout is no twin), and better told as a twin than as a place unlike any.
-        if best is not None and best[2] > 0.0 and differ <= 0.5:
+        # Better told as a twin of that map than as a place unlike any.
+        if best is not None and best[2] > 0.0:
             shares[best[0]].append(differ)
     n_twin = sum(len(v) for v in shares.values())
     unlike = len(new_visits) - n_twin

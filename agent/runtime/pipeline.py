@@ -257,6 +257,11 @@ class Pipeline:
         explored_s = (last.stamp_us - started) * 1e-6 if last is not None and started is not None else 0.0
         if (self._finished_streak >= intake.finished_confirmations and held_s >= intake.finished_hold_s
                 and explored_s >= intake.min_exploration_s):
+            if not self.exploration_finished:
+                # The robot has seen all there is to see here: every landmark of the room it is
+                # in should be in the map now (agent/method/views.py). Identify again with that.
+                self.views.explored = True
+                self._map_changed = True
             self.exploration_finished = True
 
     def _stamp_ahead(self, stamp_us: int) -> bool:
