@@ -1,7 +1,6 @@
 """`envid identify` end to end through the command line."""
 
 import json
-import sqlite3
 import subprocess
 import sys
 
@@ -13,6 +12,7 @@ from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
 from tests.conftest import REPO
+from tests.envdb_files import poison
 from tests.map_generators import transformed
 
 
@@ -78,10 +78,7 @@ def test_a_poisoned_stored_map_never_makes_an_answer_nan(tmp_path):
     a = load_world(CONFIG_DIR / "worlds" / "aibo_place_a.yaml").as_map(0.05)
     with EnvDatabase(db_path) as db:
         db.store_many([a, a.with_name("poisoned")])
-    conn = sqlite3.connect(db_path)  # as an older envid, without input limits, stored it
-    conn.execute("UPDATE landmarks SET mean_x_m = 1e300, cov_xx_m2 = 1e308, cov_yy_m2 = 1e308 WHERE env_id = 2")
-    conn.commit()
-    conn.close()
+    poison(db_path, 2, mean_x_m=1e300, cov_xx_m2=1e308, cov_yy_m2=1e308)  # as an older envid, without limits
     save_map_yaml(a.with_name("seen"), tmp_path / "seen.yaml")
     out = envid("identify", str(tmp_path / "seen.yaml"), "--db", str(db_path), "--json")
     assert out.returncode == 0, out.stderr

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
@@ -12,11 +13,15 @@ import pytest
 from hypothesis import given, settings
 
 from agent.errors import DatabaseError
+from agent.method.identify import MapIndex
 from agent.models.bounds import InputLimits
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
 from agent.runtime import envdb
 from agent.runtime.envdb import SCHEMA_VERSION, EnvDatabase, EnvRecord, name_problem
+from agent.runtime.operating_point import OperatingPoint
+from tests import envdb_files
+from tests.envdb_files import poison
 from tests.map_strategies import landmark_maps
 
 OWNED = ("env_id", "created", "source", "robot")
@@ -138,7 +143,7 @@ def test_rename_replace_delete(db) -> None:
     db.delete("hall")
     with pytest.raises(DatabaseError, match="no environment"):
         db.get(a)
-    rows = db._conn.execute("SELECT COUNT(*) FROM landmarks WHERE env_id = ?", (a,)).fetchone()
+    rows = db._conn.execute("SELECT COUNT(*) FROM landmark_sets WHERE env_id = ?", (a,)).fetchone()
     assert rows == (0,)  # ON DELETE CASCADE removed the landmarks
     for action in (lambda: db.delete(a), lambda: db.rename("nope", "x"), lambda: db.replace(99, new)):
         with pytest.raises(DatabaseError, match="no environment"):
@@ -154,8 +159,9 @@ def test_replace_is_all_or_nothing_and_refuses_an_empty_map(db, monkeypatch) -> 
     with pytest.raises(DatabaseError, match="has no landmarks"):
         db.replace(a, sample("empty", n=0))
 
-    def half_then_fail(conn, env_id, landmark_map):  # a write that fails after some rows went in
-        conn.execute("INSERT INTO landmarks VALUES (?, 0, 'X', 0, 0, 1, 0, 1)", (env_id,))
+    def half_then_fail(codes, env_id, landmark_map):  # a write that fails after some rows went in
+        codes.blob(["X"])
+        codes.conn.execute("INSERT OR REPLACE INTO landmark_sets VALUES (?, 0, x'', x'')", (env_id,))
         raise sqlite3.OperationalError("disk I/O error")
 
     monkeypatch.setattr(envdb, "_insert_landmarks", half_then_fail)
@@ -217,7 +223,7 @@ def test_closed_database_and_missing_file(tmp_path) -> None:
     assert not (tmp_path / "missing.db").exists()
 
 
-def test_maps_of_ten_thousand_is_one_query(tmp_path) -> None:
+def test_maps_of_ten_thousand_is_one_query_over_the_maps(tmp_path) -> None:
     world = load_world("configs/worlds/sdr4x_a.yaml")
     rng = np.random.default_rng(3)
     base = world.as_map(0.05)
@@ -227,10 +233,14 @@ def test_maps_of_ten_thousand_is_one_query(tmp_path) -> None:
         statements: list[str] = []
         db._conn.set_trace_callback(statements.append)
         maps = db.maps()
+        packed = db.packed()
         db._conn.set_trace_callback(None)
-        assert len(statements) == 1 and statements[0].startswith("SELECT")
+        # Per call: one query over the maps, one over the landmark ids; none per map.
+        assert len(statements) == 4 and all(" FROM landmark_ids " in q for q in statements[0::2])
         assert len(maps) == 10_000 and all(len(m) == len(base) for _, m in maps)
         assert maps[1234][1] == db.get(maps[1234][0])
+        assert packed.env_ids.tolist() == [env_id for env_id, _ in maps]
+        assert same_landmarks(packed.landmark_map(1234), maps[1234][1])
 
 
 # ---- files that are not envid databases: refused, and left byte for byte as they were ----
@@ -310,15 +320,6 @@ def test_files_that_are_not_envid_databases_are_refused_untouched(tmp_path, make
 
 # ---- the input limits (agent.models.bounds) on the way in and on the way out ----
 
-def _poison(path: Path, env_id: int, **values: float) -> None:
-    """Write numbers into a stored landmark behind the database's back (an older envid, a hand edit)."""
-    conn = sqlite3.connect(path)
-    assignments = ", ".join(f"{column} = ?" for column in values)
-    conn.execute(f"UPDATE landmarks SET {assignments} WHERE env_id = ? AND seq = 0", (*values.values(), env_id))
-    conn.commit()
-    conn.close()
-
-
 def test_a_map_outside_the_limits_is_never_stored(db) -> None:
     far = LandmarkMap(("A", "B"), [[0.0, 0.0], [1e300, 0.0]], np.stack([np.eye(2)] * 2), "far")
     with pytest.raises(DatabaseError, match=r"map 'far': landmark 'B': mean_m: .*limits.max_extent_m.*nothing"):
@@ -339,7 +340,7 @@ def test_a_stored_map_outside_the_limits_never_reaches_an_identification(tmp_pat
     path = tmp_path / "env.db"
     with EnvDatabase(path) as db:
         ids = db.store_many([sample("a"), sample("poisoned", seed=1), sample("c", seed=2)])
-    _poison(path, ids[1], **values)
+    poison(path, ids[1], **values)
     with EnvDatabase(path) as db:
         assert [env_id for env_id, _ in db.maps()] == [ids[0], ids[2]]
         assert [(env_id, name) for env_id, name, _ in db.refused] == [(ids[1], "poisoned")]
@@ -359,7 +360,7 @@ def test_a_stored_map_above_the_landmark_limit_is_left_out_unread(tmp_path) -> N
         assert db._conn is not None
         db._conn.set_trace_callback(statements.append)
         assert [m.name for _, m in db.maps()] == ["small", "empty"]
-        assert len(statements) == 1
+        assert len(statements) == 2
         assert db.refused == [(2, "big", "6 landmarks, more than limits.max_landmarks_per_map (5)")]
 
 
@@ -393,3 +394,129 @@ def test_only_a_new_empty_database_is_discarded(tmp_path) -> None:
         old.discard_if_new()  # not created by this one
     with EnvDatabase(tmp_path / "used.db") as db:
         assert [r.name for r in db.records()] == ["kept"]
+
+
+# ---- schema 1 (one row per landmark) is migrated in place, losing nothing ----
+
+_POINT = {"twin_prior": 0.1, "twin_difference": 0.3, "temperature": 0.5, "accept_posterior": 0.9,
+          "target_fa": 0.01, "false_accept": 0.005, "false_reject": 0.02, "visits_own": 10, "visits_new": 10,
+          "revision": 3, "robot": "aibo", "twin_priors": {"3": 0.2}, "twin_differences": {}}
+
+
+def _schema_1_entries() -> list[tuple[int, LandmarkMap]]:
+    meta = {"created": "2020-01-02T03:04:05.000000Z", "source": "learned", "robot": "aibo"}
+    maps = [sample("a", n=5, seed=1, note="x", **meta), sample("empty", n=0, **meta),
+            sample("b", n=12, seed=2, **meta).with_name("b", nested={"k": [1, 2]})]
+    return list(zip((3, 7, 8), maps, strict=True))
+
+
+@pytest.mark.parametrize("read_only", [False, True])
+def test_a_schema_1_database_opens_with_everything_it_stored(tmp_path, read_only) -> None:
+    path = tmp_path / "old.db"
+    entries = _schema_1_entries()
+    point = OperatingPoint.from_dict(_POINT)
+    envdb_files.write_schema_1(path, entries, deleted_after=9, operating_point=point.as_dict())
+    before = path.read_bytes()
+    with EnvDatabase(path, read_only=read_only) as db:
+        assert db.revision == len(entries) + 7 and db.operating_point() == point
+        assert [(r.env_id, r.name, r.n_landmarks) for r in db.records()] == [(3, "a", 5), (7, "empty", 0), (8, "b", 12)]
+        for (env_id, want), (got_id, got) in zip(entries, db.maps(), strict=True):
+            assert got_id == env_id and same_landmarks(got, want) and got.name == want.name
+            assert dict(got.metadata) == {**want.metadata, "env_id": env_id}
+        if not read_only:
+            assert db.store(sample("new")) == 10  # ids are never reused, across the migration too
+    conn = sqlite3.connect(path)
+    version = conn.execute("SELECT version FROM schema_version").fetchone()[0]
+    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    conn.close()
+    if read_only:
+        assert path.read_bytes() == before and version == 1
+    else:
+        assert version == SCHEMA_VERSION and "landmarks" not in tables
+
+
+def test_a_migration_that_fails_leaves_schema_1_as_it_was(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "old.db"
+    envdb_files.write_schema_1(path, _schema_1_entries())
+
+    def fail_midway(conn, path):
+        conn.execute("DROP TABLE landmarks")
+        raise sqlite3.OperationalError("disk I/O error")
+
+    monkeypatch.setattr(envdb, "_pack_landmark_rows", fail_midway)
+    with pytest.raises(DatabaseError, match=r"cannot migrate schema 1 to 2.*left untouched"):
+        EnvDatabase(path)
+    monkeypatch.undo()
+    with EnvDatabase(path, read_only=True) as db:  # still schema 1 on disk, every map there
+        assert [m.name for _, m in db.maps()] == ["a", "empty", "b"]
+
+
+def test_a_schema_1_landmark_holding_text_is_refused_not_dropped(tmp_path) -> None:
+    path = tmp_path / "old.db"
+    envdb_files.write_schema_1(path, _schema_1_entries())
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE landmarks SET mean_x_m = 'abc' WHERE env_id = 8 AND seq = 3")
+    conn.commit()
+    conn.close()
+    with pytest.raises(DatabaseError, match="environment 8 holds"):
+        EnvDatabase(path)
+    conn = sqlite3.connect(path)
+    assert conn.execute("SELECT COUNT(*) FROM landmarks").fetchone() == (17,)
+    conn.close()
+
+
+# ---- damaged landmark sets: refused with a reason, never a crash ----
+
+def _set(path: Path, env_id: int, sql: str, *params) -> None:
+    conn = sqlite3.connect(path)
+    conn.execute(f"UPDATE landmark_sets SET {sql} WHERE env_id = ?", (*params, env_id))
+    conn.commit()
+    conn.close()
+
+
+DAMAGE = [
+    ("short-numbers", lambda p, e: _set(p, e, "numbers = substr(numbers, 1, 39)"), "numbers BLOB holds 39 bytes"),
+    ("text-numbers", lambda p, e: _set(p, e, "numbers = 'abc'"), "numbers BLOB holds a str"),
+    ("long-codes", lambda p, e: _set(p, e, "codes = ?", bytes(33)), "codes BLOB holds 33 bytes"),
+    ("absurd-count", lambda p, e: _set(p, e, "n_landmarks = 4000000000"), "more than limits.max_landmarks"),
+    ("negative-count", lambda p, e: _set(p, e, "n_landmarks = -1"), "landmark count is -1"),
+    ("text-count", lambda p, e: _set(p, e, "n_landmarks = 'four'"), "landmark count is 'four'"),
+    ("unknown-code", lambda p, e: _set(p, e, "codes = ?", np.array([1, 2, 3, 99], "<i8").tobytes()),
+     "landmark 3 has code 99"),
+    ("id-twice", lambda p, e: _set(p, e, "codes = ?", np.array([1, 2, 1, 3], "<i8").tobytes()),
+     "landmark id 'L0' appears twice"),
+    ("nan", lambda p, e: poison(p, e, landmark=2, mean_y_m=float("nan")), "landmark 'L2': mean_m"),
+    ("missing-set", lambda p, e: _set(p, e, "env_id = 99"), "no landmark set"),
+]
+
+
+@pytest.mark.parametrize(("damage", "expected"), [(d, e) for _, d, e in DAMAGE], ids=[n for n, _, _ in DAMAGE])
+def test_a_damaged_landmark_set_is_refused_with_its_reason(tmp_path, damage, expected) -> None:
+    path = tmp_path / "env.db"
+    with EnvDatabase(path) as db:
+        ids = db.store_many([sample("a"), sample("damaged", seed=1), sample("c", seed=2)])
+    damage(path, ids[1])
+    with EnvDatabase(path) as db:
+        packed = db.packed()
+        assert packed.env_ids.tolist() == [ids[0], ids[2]] and packed.names == ("a", "c")
+        assert [(env_id, name) for env_id, name, _ in db.refused] == [(ids[1], "damaged")]
+        assert expected in db.refused[0][2]
+        assert [env_id for env_id, _ in db.maps()] == [ids[0], ids[2]]
+        assert same_landmarks(db.get(ids[2]), sample("c", seed=2))
+        with pytest.raises(DatabaseError, match=rf"environment {ids[1]} 'damaged'.*{re.escape(expected)}"):
+            db.get(ids[1])
+        db.delete(ids[1])
+        assert db.packed().names == ("a", "c") and db.refused == []
+
+
+def test_the_index_built_from_the_packed_load_equals_the_one_built_from_maps(tmp_path) -> None:
+    maps = [sample(f"m{i}", n=i % 7, seed=i) for i in range(30)]
+    maps += [LandmarkMap.isotropic(("Z", "L1"), [[1.0, 2.0], [-3.0, 0.5]], 0.1, "other")]
+    with EnvDatabase(tmp_path / "env.db") as db:
+        db.store_many(maps)
+        packed, index = MapIndex(db.packed()), MapIndex.from_maps(db.maps())
+    for attr in ("env_ids", "x_m", "y_m", "covs", "lam_max", "starts", "extent_m"):
+        assert np.array_equal(getattr(packed, attr), getattr(index, attr)), attr
+    assert packed.names == index.names and packed.postings.keys() == index.postings.keys()
+    for lid, (owners, rows) in index.postings.items():
+        assert np.array_equal(packed.postings[lid][0], owners) and np.array_equal(packed.postings[lid][1], rows)

@@ -7,6 +7,7 @@ full landmark set: no map is lost, none is partial.
 
 from __future__ import annotations
 
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import pytest
 
 from agent.models.landmark_map import LandmarkMap
 from agent.runtime.envdb import EnvDatabase
+from tests import envdb_files
 from tests.envdb_crash_writer import writer_map
 
 REPO = Path(__file__).resolve().parent.parent
@@ -119,3 +121,34 @@ def test_sigkill_while_writing_loses_nothing_that_returned(tmp_path) -> None:
 @pytest.mark.slow
 def test_sigkill_while_writing_a_thousand_times(tmp_path) -> None:
     assert run_kills(tmp_path / "crash.db", rounds=1000, seed=2) > 1000
+
+
+_MIGRATOR = ("import sys; from agent.runtime.envdb import EnvDatabase; print('ready', flush=True); "
+             "EnvDatabase(sys.argv[1]).close()")
+
+
+def test_sigkill_while_migrating_schema_1_loses_nothing(tmp_path) -> None:
+    """Schema 1 → 2 is one transaction: killed at any moment, the file holds every map, migrated or not."""
+    rng = np.random.default_rng(7)
+    entries = [(env_id, writer_map(f"old-{env_id}").with_name(f"old-{env_id}", created="2020-01-01", source="s",
+                                                               robot="aibo"))
+               for env_id in range(1, 3001)]
+    original = tmp_path / "original.db"
+    envdb_files.write_schema_1(original, entries)
+    for round_index in range(6):
+        path = tmp_path / f"migrating-{round_index}.db"
+        shutil.copyfile(original, path)
+        child = subprocess.Popen([sys.executable, "-c", _MIGRATOR, str(path)], cwd=REPO, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        assert child.stdout.readline() == "ready\n"
+        time.sleep(rng.uniform(0.0, 0.3))
+        child.kill()
+        child.communicate()
+        conn = sqlite3.connect(path)
+        assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+        conn.close()
+        with EnvDatabase(path, create=False) as db:
+            stored = db.maps()
+        assert [env_id for env_id, _ in stored] == [env_id for env_id, _ in entries]
+        for (_, want), (_, got) in zip(entries, stored, strict=True):
+            assert got.name == want.name and same_landmarks(got, want)

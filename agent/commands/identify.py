@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     limits = load_agent_config(args.config).limits
     current = load_map_yaml(args.map, limits)
     with EnvDatabase(args.db, create=False, read_only=True, limits=limits) as db:
-        index = MapIndex.from_maps(db.maps())
+        index = MapIndex(db.packed())
         params, calibration = with_operating_point(params, given, db.operating_point(), db.revision)
     for env_id, name, problem in db.refused:
         print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)

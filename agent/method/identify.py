@@ -25,6 +25,7 @@ rate.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -54,6 +55,7 @@ from agent.method.matching import (
     weighted_procrustes,
 )
 from agent.models.landmark_map import LandmarkMap
+from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")
@@ -120,6 +122,7 @@ class IdentifyParams:
 class MapIndex:
     """The stored maps packed for matching, with postings by landmark id.
 
+    Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
     padded slots (index −1) point at: x_m, y_m (N+1,) m, covs (N+1, 3) triples m², and
     lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
@@ -127,29 +130,27 @@ class MapIndex:
     of its landmarks' bounding box.
     """
 
-    def __init__(self, entries: Sequence[tuple[int, LandmarkMap]]):
-        self.env_ids = np.array([env_id for env_id, _ in entries], dtype=np.int64)
-        self.names = tuple(m.name for _, m in entries)
-        maps = [m for _, m in entries]
-        means = np.concatenate([m.means_m for m in maps] + [np.zeros((1, 2))])
-        self.x_m, self.y_m = means[:, 0].copy(), means[:, 1].copy()
-        self.covs = np.concatenate([cov_triples(m.covs_m2) for m in maps] + [np.zeros((1, 3))])
+    def __init__(self, stored: PackedMaps):
+        self.env_ids = stored.env_ids
+        self.names = stored.names
+        self.x_m = np.append(stored.means_m[:, 0], 0.0)
+        self.y_m = np.append(stored.means_m[:, 1], 0.0)
+        self.covs = np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))])
         self.lam_max = largest_eigenvalue(self.covs)
-        sizes = [len(m) for m in maps]
-        self.starts = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])
-        self.extent_m = np.array([np.ptp(m.means_m, axis=0) if len(m) else (0.0, 0.0) for m in maps]
-                                 ).reshape(-1, 2)
-        owner = np.repeat(np.arange(len(maps)), sizes)
-        by_id: dict[str, list[int]] = {}
-        for landmark_row, lid in enumerate(lid for m in maps for lid in m.ids):
-            by_id.setdefault(lid, []).append(landmark_row)
+        self.starts = stored.starts
+        self.extent_m = stored.extents_m()
+        owner = np.repeat(np.arange(len(stored)), stored.sizes)
+        # Landmark rows grouped by id with one stable sort: a Python step per distinct id, not per row.
+        by_code = np.argsort(stored.codes, kind="stable")
+        bounds = np.searchsorted(stored.codes[by_code], np.arange(len(stored.vocabulary) + 1))
+        rows_of = [by_code[lo:hi] for lo, hi in itertools.pairwise(bounds.tolist())]
         self.postings = {
-            lid: (owner[rows], np.asarray(rows, dtype=np.int64)) for lid, rows in by_id.items()
+            lid: (owner[rows], rows) for lid, rows in zip(stored.vocabulary, rows_of, strict=True) if rows.size
         }
 
     @classmethod
     def from_maps(cls, entries: Sequence[tuple[int, LandmarkMap]]) -> MapIndex:
-        return cls(entries)
+        return cls(PackedMaps.from_maps(entries))
 
     def __len__(self) -> int:
         return len(self.env_ids)

@@ -1,19 +1,28 @@
 """The environment database: landmark maps of known environments in one SQLite file.
 
-Schema version 1 (the `schema_version` table holds it; the SQLite header's application_id
+Schema version 2 (the `schema_version` table holds it; the SQLite header's application_id
 marks the file as envid's):
 
     environments(id INTEGER PRIMARY KEY AUTOINCREMENT  -- the environment index, never reused
                  name TEXT UNIQUE, created TEXT (ISO 8601 UTC), source TEXT, robot TEXT,
                  metadata TEXT (JSON object), revision INTEGER (db revision of its last change))
-    landmarks(env_id -> environments.id ON DELETE CASCADE, seq (order in the map),
-              landmark_id, mean_x_m, mean_y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2)
+    landmark_ids(code INTEGER PRIMARY KEY, landmark_id TEXT UNIQUE)  -- every landmark id stored
+    landmark_sets(env_id -> environments.id ON DELETE CASCADE, n_landmarks INTEGER,
+                  codes BLOB,    -- n little-endian int64: the landmark_ids code of each, in map order
+                  numbers BLOB)  -- n × 5 little-endian float64: x_m, y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2
     db_state(revision INTEGER)  -- increases with every change; survives restarts
 
-Numbers are stored as SQLite REALs and read back bit for bit, except that a zero loses its sign
-(SQLite keeps an integral REAL as an integer), and a covariance is stored as its upper triangle
-(xx, xy, yy), so it reads back exactly symmetric. The file runs in WAL mode with
+One row and two BLOBs per map, so loading N maps is one query and one numpy pass over the
+concatenated BLOBs (`packed()`, which the identification index is built from without a Python
+object per landmark). Numbers read back bit for bit, and a covariance is stored as its upper
+triangle (xx, xy, yy), so it reads back exactly symmetric. The file runs in WAL mode with
 synchronous=FULL, so a store() that returned survives a crash.
+
+Schema 1 (one `landmarks` row per landmark: env_id, seq, landmark_id, mean_x_m, mean_y_m,
+cov_xx_m2, cov_xy_m2, cov_yy_m2) is migrated in place when such a file is opened for writing:
+one transaction that packs every map, drops `landmarks` and sets the version, so a crash
+during it leaves the file as it was; ids, names, metadata, revision and the operating point are
+not touched. Opened read-only, a schema-1 file is copied into memory and the copy migrated.
 Every change is one `BEGIN IMMEDIATE` transaction (one writer at a time). Before anything is
 written, an existing file is inspected read-only; a file that is not an envid database (not
 SQLite, another application's SQLite, a newer schema, truncated or damaged) raises
@@ -25,12 +34,15 @@ Every map stored and every map read back is checked against the database's `Inpu
 (agent.models.bounds): a map outside them is refused by `store`, and one found in the file
 (stored by an older envid or under wider limits) is left out of `maps()`, listed in `refused`,
 and refused by `get`, so that it never reaches an identification; `envid db rm` removes it.
+A map whose row is damaged (a BLOB whose length disagrees with its count, a code missing from
+landmark_ids, an id twice in one map) is refused the same way, saying what is wrong.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime
+import itertools
 import json
 import os
 import sqlite3
@@ -45,10 +57,11 @@ import numpy as np
 from agent.errors import DatabaseError
 from agent.models.bounds import DEFAULT_LIMITS, InputLimits
 from agent.models.landmark_map import LandmarkMap
+from agent.models.packed_maps import PackedMaps
 from agent.runtime.map_yaml import fsync_folder
 from agent.runtime.operating_point import OperatingPoint
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 APPLICATION_ID = 0x656E7669  # "envi": marks the SQLite header as an envid database
 BUSY_TIMEOUT_MS = 10_000
 _SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -67,19 +80,23 @@ CREATE TABLE environments (
     metadata TEXT NOT NULL,
     revision INTEGER NOT NULL
 );
-CREATE TABLE landmarks (
-    env_id INTEGER NOT NULL REFERENCES environments(id) ON DELETE CASCADE,
-    seq INTEGER NOT NULL,
-    landmark_id TEXT NOT NULL,
-    mean_x_m REAL NOT NULL,
-    mean_y_m REAL NOT NULL,
-    cov_xx_m2 REAL NOT NULL,
-    cov_xy_m2 REAL NOT NULL,
-    cov_yy_m2 REAL NOT NULL,
-    PRIMARY KEY (env_id, seq),
-    UNIQUE (env_id, landmark_id)
-) WITHOUT ROWID;
 """
+# The tables schema 2 adds (and the migration from schema 1 creates).
+_LANDMARK_TABLES = """
+CREATE TABLE landmark_ids (
+    code INTEGER PRIMARY KEY,
+    landmark_id TEXT NOT NULL UNIQUE
+);
+CREATE TABLE landmark_sets (
+    env_id INTEGER PRIMARY KEY REFERENCES environments(id) ON DELETE CASCADE,
+    n_landmarks INTEGER NOT NULL,
+    codes BLOB NOT NULL,
+    numbers BLOB NOT NULL
+);
+"""
+_CODE = np.dtype("<i8")  # a landmark_ids code in a codes BLOB
+_NUMBER = np.dtype("<f8")  # one of a landmark's five numbers in a numbers BLOB
+_NUMBERS_PER_LANDMARK = 5
 
 
 @dataclass(frozen=True)
@@ -114,15 +131,18 @@ class EnvDatabase:
         #: Maps the last maps() left out for breaking the limits: (env_id, name, what is wrong).
         self.refused: list[tuple[int, str, str]] = []
         self.created = False
+        version = SCHEMA_VERSION
         if self.path.exists():
-            _inspect(self.path)
+            version = _inspect(self.path)
         elif create and not read_only:
             _create(self.path)
             self.created = True
         else:
             raise DatabaseError(f"{self.path}: no such environment database (import a map to create one)")
-        self._conn: sqlite3.Connection | None = _connect(self.path, _read_only_mode(self.path) if read_only
-                                                         else None)
+        conn = _connect(self.path, _read_only_mode(self.path) if read_only else None)
+        if version < SCHEMA_VERSION:
+            conn = _migrated_copy(conn, self.path) if read_only else _migrate(conn, self.path)
+        self._conn: sqlite3.Connection | None = conn
 
     # ---- reading -------------------------------------------------------------------------
 
@@ -136,29 +156,39 @@ class EnvDatabase:
 
         A stored map outside the limits raises DatabaseError saying why."""
         env_id = self._env_id(key)
-        maps, refused = self._read_maps("WHERE e.id = ?", (env_id,))
+        rows, packed, refused = self._read("WHERE e.id = :env_id", {"env_id": env_id}, _META_COLUMNS)
         if refused:
             _, name, problem = refused[0]
             raise DatabaseError(f"{self.path}: environment {env_id} {name!r} is outside the limits "
                                 f"({problem}); remove it with `envid db rm {env_id}`")
-        return maps[0][1]
+        return packed.landmark_map(0, _metadata(rows[0]))
 
     def maps(self) -> list[tuple[int, LandmarkMap]]:
-        """Every stored map within the limits with its env_id, in id order (one query); the
-        others are left out and listed in `refused`."""
-        maps, self.refused = self._read_maps("", ())
-        return maps
+        """Every stored map within the limits with its env_id, in id order (one pass, as `packed`);
+        the others are left out and listed in `refused`."""
+        rows, packed, self.refused = self._read("", {}, _META_COLUMNS)
+        return [(row[0], packed.landmark_map(b, _metadata(row))) for b, row in enumerate(rows)]
 
-    def _read_maps(self, where: str, params: tuple) -> tuple[list[tuple[int, LandmarkMap]],
-                                                             list[tuple[int, str, str]]]:
-        rows = self._query(_MAPS_SQL.format(where=where), (self.limits.max_landmarks_per_map, *params))
-        return _maps_from_rows(rows, self.limits, self.path)
+    def packed(self) -> PackedMaps:
+        """Every stored map within the limits, packed (without metadata), in id order: one query
+        over the maps and one numpy pass over their BLOBs; the others are left out and listed in
+        `refused`. What the identification index is built from."""
+        _, packed, self.refused = self._read("", {}, "")
+        return packed
+
+    def _read(self, where: str, params: dict[str, Any], columns: str
+              ) -> tuple[list[tuple], PackedMaps, list[tuple[int, str, str]]]:
+        """(rows of the maps kept, those maps packed, (env_id, name, problem) of the others)."""
+        vocabulary = self._query("SELECT code, landmark_id FROM landmark_ids ORDER BY code")
+        rows = self._stream(_SETS_SQL.format(columns=columns, where=where),
+                            {"limit": self.limits.max_landmarks_per_map, **params})
+        return _unpack(rows, vocabulary, self.limits)
 
     def records(self) -> list[EnvRecord]:
         """A small record per environment, in id order."""
         rows = self._query(
-            "SELECT e.id, e.name, COUNT(l.seq), e.created, e.source, e.robot FROM environments e "
-            "LEFT JOIN landmarks l ON l.env_id = e.id GROUP BY e.id ORDER BY e.id")
+            "SELECT e.id, e.name, COALESCE(s.n_landmarks, 0), e.created, e.source, e.robot FROM environments e "
+            "LEFT JOIN landmark_sets s ON s.env_id = e.id ORDER BY e.id")
         return [EnvRecord(*row) for row in rows]
 
     def __len__(self) -> int:
@@ -198,12 +228,13 @@ class EnvDatabase:
         the map's metadata (created to the current UTC time). A name in use raises DatabaseError.
         """
         with self._write() as conn:
-            return _insert(conn, self._within_limits(landmark_map), name, source, robot)
+            return _insert(_LandmarkCodes(conn), self._within_limits(landmark_map), name, source, robot)
 
     def store_many(self, maps: Iterable[LandmarkMap]) -> list[int]:
         """Store several maps (named by their names) in ONE transaction: all or none."""
         with self._write() as conn:
-            return [_insert(conn, self._within_limits(m), None, None, None) for m in maps]
+            codes = _LandmarkCodes(conn)
+            return [_insert(codes, self._within_limits(m), None, None, None) for m in maps]
 
     def rename(self, key: EnvKey, new_name: str) -> None:
         _check_name(new_name)
@@ -231,8 +262,7 @@ class EnvDatabase:
                 raise DatabaseError(f"{self.path}: map {landmark_map.name!r} has no landmarks; environment "
                                     f"{env_id} keeps its own (to drop the environment, remove it)")
             conn.execute("UPDATE environments SET revision = ? WHERE id = ?", (_bump(conn), env_id))
-            conn.execute("DELETE FROM landmarks WHERE env_id = ?", (env_id,))
-            _insert_landmarks(conn, env_id, self._within_limits(landmark_map))
+            _insert_landmarks(_LandmarkCodes(conn), env_id, self._within_limits(landmark_map))
 
     # ---- lifetime ------------------------------------------------------------------------
 
@@ -263,9 +293,19 @@ class EnvDatabase:
             raise DatabaseError(f"{self.path}: the database is closed")
         return self._conn
 
-    def _query(self, sql: str, params: tuple = ()) -> list[tuple]:
+    def _query(self, sql: str, params: tuple | dict[str, Any] = ()) -> list[tuple]:
         try:
             return self._connection().execute(sql, params).fetchall()
+        except sqlite3.Error as exc:
+            raise DatabaseError(f"{self.path}: cannot read the database ({exc})") from exc
+
+    def _stream(self, sql: str, params: dict[str, Any]) -> Iterator[tuple]:
+        """The rows of a query, fetched a batch at a time (so that a caller that keeps only part of
+        each row never holds them all)."""
+        try:
+            cursor = self._connection().execute(sql, params)
+            while batch := cursor.fetchmany(_FETCH_ROWS):
+                yield from batch
         except sqlite3.Error as exc:
             raise DatabaseError(f"{self.path}: cannot read the database ({exc})") from exc
 
@@ -310,58 +350,125 @@ class EnvDatabase:
         return int(row[0])
 
 
-# One query for every map: environments joined with their landmarks in (id, seq) order, with each
-# environment's landmark count; the landmarks of one with more than the limit (the first
-# parameter) are not read at all: it comes as one row whose landmark columns are NULL. The
-# counts are taken once per environment, by the primary key's index, in a subquery that LIMIT
-# keeps from being flattened into the join (flattened, each count would run once per landmark).
-_MAPS_SQL = (
-    "SELECT e.id, e.name, e.created, e.source, e.robot, e.metadata, e.n, l.landmark_id, "
-    "l.mean_x_m, l.mean_y_m, l.cov_xx_m2, l.cov_xy_m2, l.cov_yy_m2 FROM "
-    "(SELECT *, (SELECT COUNT(*) FROM landmarks c WHERE c.env_id = x.id) AS n FROM environments x "
-    "LIMIT -1) e LEFT JOIN landmarks l ON l.env_id = e.id AND e.n <= ? {where} ORDER BY e.id, l.seq"
+# One query for every map: each environment with its landmark set, in id order. The BLOBs of a
+# map with more landmarks than the limit (:limit) are not read at all (they come as NULL).
+_SETS_SQL = (
+    "SELECT e.id, e.name, s.n_landmarks, CASE WHEN s.n_landmarks <= :limit THEN s.codes END, "
+    "CASE WHEN s.n_landmarks <= :limit THEN s.numbers END{columns} FROM environments e "
+    "LEFT JOIN landmark_sets s ON s.env_id = e.id {where} ORDER BY e.id"
 )
+# What maps() and get() read besides, for a map's metadata (kept rows[3:7]).
+_META_COLUMNS = ", e.created, e.source, e.robot, e.metadata"
+# Rows fetched at a time, and landmarks checked at a time: both bound the memory a load needs on
+# top of the packed numbers themselves (a batch of rows ≈ 2 MB, a check's temporaries ≈ 2 MB each).
+_FETCH_ROWS = 4096
+_CHECK_ROWS = 65_536
 
 
-def _maps_from_rows(rows: list[tuple], limits: InputLimits, path: Path
-                    ) -> tuple[list[tuple[int, LandmarkMap]], list[tuple[int, str, str]]]:
-    """Group joined rows (id order) into maps, numbers reshaped and checked against `limits` in
-    one numpy pass; returns the maps within the limits and (env_id, name, problem) of the others."""
-    if not rows:
-        return [], []
-    env_ids = np.fromiter((r[0] for r in rows), np.int64, len(rows))
-    try:
-        numbers = np.array([r[8:13] if r[7] is not None else (1.0, 1.0, 0.0, 0.0, 1.0) for r in rows],
-                           dtype=np.float64)
-    except (TypeError, ValueError) as exc:  # only a file edited by hand holds text among the numbers
-        raise DatabaseError(f"{path}: damaged envid database (a landmark holds {exc}); {_RESTORE}") from exc
+def _metadata(row: tuple) -> dict[str, Any]:
+    env_id, created, source, robot, metadata = row[0], *row[3:7]
+    return {**json.loads(metadata), "env_id": env_id, "created": created, "source": source, "robot": robot}
+
+
+def _unpack(rows: Iterable[tuple], vocabulary_rows: list[tuple], limits: InputLimits
+            ) -> tuple[list[tuple], PackedMaps, list[tuple[int, str, str]]]:
+    """Unpack the maps of `rows` (_SETS_SQL's, id order) in one numpy pass: (the rows of the maps
+    kept without their BLOBs, those maps, (env_id, name, problem) of the maps refused). A map is
+    refused when its row is damaged or a landmark breaks `limits`; vocabulary_rows are
+    landmark_ids' (code, id)."""
+    refused = []
+    kept = []
+    code_bytes, number_bytes = bytearray(), bytearray()  # grown in place, never held twice
+    for row in rows:
+        problem = _set_problem(row[2], row[3], row[4], limits)
+        if problem:
+            refused.append((row[0], row[1], problem))
+        else:
+            kept.append(row[:3] + row[5:])
+            code_bytes += row[3]
+            number_bytes += row[4]
+    usable = [(code, lid) for code, lid in vocabulary_rows if isinstance(lid, str) and lid]
+    vocabulary = tuple(lid for _, lid in usable)
+    known_codes = np.array([code for code, _ in usable], dtype=np.int64)
+    codes = np.frombuffer(code_bytes, _CODE).astype(np.int64, copy=False)
+    numbers = np.frombuffer(number_bytes, _NUMBER).reshape(-1, _NUMBERS_PER_LANDMARK)
+    sizes = np.fromiter((row[2] for row in kept), np.int64, len(kept))
+    owner = np.repeat(np.arange(len(kept)), sizes)
+    # Per landmark: its code names an id (the vocabulary is in code order), ...
+    index = np.searchsorted(known_codes, codes)
+    known = index < len(known_codes)
+    known[known] = known_codes[index[known]] == codes[known]
+    # ... the id appears once in its map, ...
+    key = owner * (len(known_codes) + 1) + index
+    ordered = np.sort(key)
+    repeated = ordered[1:][ordered[1:] == ordered[:-1]]
+    twice = np.isin(key, repeated) if repeated.size else np.zeros(len(key), dtype=bool)
+    del key, ordered
+    # ... and its numbers are within the limits.
     means = numbers[:, 0:2]
-    covs = numbers[:, [2, 3, 3, 4]].reshape(-1, 2, 2)
-    # Within the limits also means a valid covariance: symmetric as stored, variances >= a floor > 0.
-    flawed = limits.landmark_flaws(means, covs) != 0
-    starts = np.flatnonzero(np.r_[True, env_ids[1:] != env_ids[:-1]])
-    ends = np.r_[starts[1:], len(rows)]
-    out, refused = [], []
-    for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
-        env_id, name, created, source, robot, metadata, n_landmarks = rows[start][:7]
-        if rows[start][7] is None:  # LEFT JOIN of an environment without landmarks (or too many)
-            end = start
-        if n_landmarks > limits.max_landmarks_per_map:
-            refused.append((env_id, name, f"{n_landmarks} landmarks, more than "
-                                          f"limits.max_landmarks_per_map ({limits.max_landmarks_per_map})"))
-            continue
-        ids = tuple(r[7] for r in rows[start:end])
-        if flawed[start:end].any():
-            refused.append((env_id, name, str(limits.map_problem(ids, means[start:end], covs[start:end]))))
-            continue
-        meta = {**json.loads(metadata), "env_id": env_id, "created": created, "source": source,
-                "robot": robot}
-        out.append((env_id, LandmarkMap(ids, means[start:end], covs[start:end], name, meta)))
-    return out, refused
+    flawed = np.concatenate([np.zeros(0, dtype=bool)] + [
+        limits.landmark_flaws(means[i:i + _CHECK_ROWS], _covariances(numbers[i:i + _CHECK_ROWS])) != 0
+        for i in range(0, len(numbers), _CHECK_ROWS)])
+    bad = np.unique(owner[~known | twice | flawed])
+    if bad.size:
+        starts = np.concatenate([[0], np.cumsum(sizes)])
+        for b in bad.tolist():
+            rows_b = slice(int(starts[b]), int(starts[b + 1]))
+            problem = _landmark_problem(codes[rows_b], known[rows_b], twice[rows_b], index[rows_b], vocabulary,
+                                        means[rows_b], _covariances(numbers[rows_b]), limits)
+            refused.append((kept[b][0], kept[b][1], problem))
+        keep = np.ones(len(kept), dtype=bool)
+        keep[bad] = False
+        rows_kept = keep[owner]
+        kept = [row for row, k in zip(kept, keep.tolist(), strict=True) if k]
+        index, numbers, sizes = index[rows_kept], numbers[rows_kept], sizes[keep]
+        refused.sort()
+    packed = PackedMaps(
+        env_ids=np.fromiter((row[0] for row in kept), np.int64, len(kept)),
+        names=tuple(row[1] for row in kept),
+        starts=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+        vocabulary=vocabulary, codes=index, means_m=numbers[:, 0:2], cov_triples_m2=numbers[:, 2:5])
+    return kept, packed, refused
 
 
-def _insert(conn: sqlite3.Connection, landmark_map: LandmarkMap, name: str | None,
+def _covariances(numbers: np.ndarray) -> np.ndarray:
+    """(n, 5) landmark numbers → (n, 2, 2) covariances, m²."""
+    return numbers[:, [2, 3, 3, 4]].reshape(-1, 2, 2)
+
+
+def _set_problem(n_landmarks: Any, codes: Any, numbers: Any, limits: InputLimits) -> str | None:
+    """What is wrong with a landmark_sets row as a whole (its count and BLOB sizes), or None."""
+    if n_landmarks is None:
+        return "damaged: it has no landmark set"
+    if not isinstance(n_landmarks, int) or n_landmarks < 0:
+        return f"damaged: its landmark count is {n_landmarks!r}"
+    if n_landmarks > limits.max_landmarks_per_map:
+        return f"{n_landmarks} landmarks, more than limits.max_landmarks_per_map ({limits.max_landmarks_per_map})"
+    for what, blob, width in (("codes", codes, _CODE.itemsize),
+                              ("numbers", numbers, _NUMBER.itemsize * _NUMBERS_PER_LANDMARK)):
+        if not isinstance(blob, bytes) or len(blob) != width * n_landmarks:
+            held = f"{len(blob)} bytes" if isinstance(blob, bytes) else f"a {type(blob).__name__}"
+            return (f"damaged: its {what} BLOB holds {held}, expected {width * n_landmarks} bytes "
+                    f"for {n_landmarks} landmarks")
+    return None
+
+
+def _landmark_problem(codes: np.ndarray, known: np.ndarray, twice: np.ndarray, index: np.ndarray,
+                      vocabulary: tuple[str, ...], means: np.ndarray, covs: np.ndarray,
+                      limits: InputLimits) -> str:
+    """What is wrong with the landmarks of one refused map (arrays of its rows)."""
+    if not known.all():
+        i = int(np.flatnonzero(~known)[0])
+        return f"damaged: landmark {i} has code {int(codes[i])}, which names no landmark id"
+    ids = tuple(vocabulary[k] for k in index.tolist())
+    if twice.any():
+        return f"damaged: landmark id {ids[int(np.flatnonzero(twice)[0])]!r} appears twice"
+    return str(limits.map_problem(ids, means, covs))
+
+
+def _insert(codes: _LandmarkCodes, landmark_map: LandmarkMap, name: str | None,
             source: str | None, robot: str | None) -> int:
+    conn = codes.conn
     meta = dict(landmark_map.metadata)
     created = meta.get("created") or _utc_now()
     source = meta.get("source", "") if source is None else source
@@ -383,17 +490,38 @@ def _insert(conn: sqlite3.Connection, landmark_map: LandmarkMap, name: str | Non
     _require_free(conn, name, None)
     conn.execute("INSERT INTO environments VALUES (?, ?, ?, ?, ?, ?, ?)",
                  (next_id, name, created, source, robot, meta_json, revision))
-    _insert_landmarks(conn, next_id, landmark_map)
+    _insert_landmarks(codes, next_id, landmark_map)
     return int(next_id)
 
 
-def _insert_landmarks(conn: sqlite3.Connection, env_id: int, landmark_map: LandmarkMap) -> None:
-    m, c = landmark_map.means_m, landmark_map.covs_m2
-    conn.executemany(
-        "INSERT INTO landmarks VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-        [(env_id, seq, lid, *m[seq].tolist(), c[seq, 0, 0].item(), c[seq, 0, 1].item(), c[seq, 1, 1].item())
-         for seq, lid in enumerate(landmark_map.ids)],
-    )
+def _insert_landmarks(codes: _LandmarkCodes, env_id: int, landmark_map: LandmarkMap) -> None:
+    """Store (or replace) the landmark set of environment env_id."""
+    c = landmark_map.covs_m2
+    numbers = np.column_stack([landmark_map.means_m, c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]])
+    codes.conn.execute("INSERT OR REPLACE INTO landmark_sets VALUES (?, ?, ?, ?)",
+                       (env_id, len(landmark_map), codes.blob(landmark_map.ids), numbers.astype(_NUMBER).tobytes()))
+
+
+class _LandmarkCodes:
+    """The landmark_ids codes of landmark ids, within ONE write transaction on conn (a rollback
+    voids the codes it assigned, so it must not outlive it); new ids get the next code."""
+
+    def __init__(self, conn: sqlite3.Connection):
+        self.conn = conn
+        self._known: dict[str, int] = {}
+
+    def blob(self, ids: Iterable[str]) -> bytes:
+        """The codes BLOB of `ids`, in their order."""
+        return np.array([self._code(lid) for lid in ids], dtype=_CODE).tobytes()
+
+    def _code(self, lid: str) -> int:
+        code = self._known.get(lid)
+        if code is None:
+            row = self.conn.execute("SELECT code FROM landmark_ids WHERE landmark_id = ?", (lid,)).fetchone()
+            code = row[0] if row else self.conn.execute("INSERT INTO landmark_ids (landmark_id) VALUES (?)",
+                                                        (lid,)).lastrowid
+            self._known[lid] = int(code)
+        return int(code)
 
 
 def _bump(conn: sqlite3.Connection) -> int:
@@ -464,15 +592,16 @@ _NOT_OURS = "it was left untouched; use another path"
 _RESTORE = "it was left untouched; restore it from a backup"
 
 
-def _inspect(path: Path) -> None:
-    """Raise DatabaseError unless `path` is a sound envid database; reads only, writes nothing."""
+def _inspect(path: Path) -> int:
+    """The schema version of the envid database at `path`; DatabaseError unless it is a sound
+    one. Reads only, writes nothing."""
     header, size = _read_header(path)
     _check_sqlite_header(path, header, size)
     wal = Path(f"{path}-wal")
     _check_length(path, header, size, wal)
     conn = _connect(path, _read_only_mode(path))
     try:
-        _check_contents(path, conn)
+        return _check_contents(path, conn)
     finally:
         conn.close()
 
@@ -519,8 +648,9 @@ def _check_length(path: Path, header: bytes, size: int, wal: Path) -> None:
                             f"{n_pages * page_size}); {_RESTORE}")
 
 
-def _check_contents(path: Path, conn: sqlite3.Connection) -> None:
-    """DatabaseError unless the open SQLite file is envid's, of a schema this envid reads, and sound."""
+def _check_contents(path: Path, conn: sqlite3.Connection) -> int:
+    """The schema version of the open SQLite file; DatabaseError unless it is envid's, of a schema
+    this envid reads, and sound."""
     try:
         ours = _marked_as_envid(conn)
     except sqlite3.Error as exc:
@@ -529,12 +659,13 @@ def _check_contents(path: Path, conn: sqlite3.Connection) -> None:
         raise DatabaseError(f"{path}: an SQLite database of another application, not an envid "
                             f"database; {_NOT_OURS}")
     try:
-        _check_schema_version(path, conn)
+        version = _check_schema_version(path, conn)
         problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
     except sqlite3.Error as exc:
         raise DatabaseError(f"{path}: damaged envid database ({exc}); {_RESTORE}") from exc
     if problems != ["ok"]:
         raise DatabaseError(f"{path}: damaged envid database ({'; '.join(problems[:3])}); {_RESTORE}")
+    return version
 
 
 def _marked_as_envid(conn: sqlite3.Connection) -> bool:
@@ -544,14 +675,15 @@ def _marked_as_envid(conn: sqlite3.Connection) -> bool:
     return app_id == APPLICATION_ID and "schema_version" in tables
 
 
-def _check_schema_version(path: Path, conn: sqlite3.Connection) -> None:
-    """DatabaseError unless schema_version holds one version, and one this envid can read."""
+def _check_schema_version(path: Path, conn: sqlite3.Connection) -> int:
+    """The version schema_version holds; DatabaseError unless it holds one, and one this envid reads."""
     rows = conn.execute("SELECT version FROM schema_version").fetchall()
     if len(rows) != 1 or not isinstance(rows[0][0], int) or rows[0][0] < 1:
         raise DatabaseError(f"{path}: damaged envid database (schema_version holds {rows!r}); {_RESTORE}")
     if rows[0][0] > SCHEMA_VERSION:
         raise DatabaseError(f"{path}: envid database schema version {rows[0][0]} is newer than this "
                             f"envid supports ({SCHEMA_VERSION}); upgrade envid. {_NOT_OURS}")
+    return int(rows[0][0])
 
 
 def _create(path: Path) -> None:
@@ -563,8 +695,7 @@ def _create(path: Path) -> None:
         conn = _connect(tmp)
         try:
             conn.execute("BEGIN IMMEDIATE")
-            for statement in filter(str.strip, _SCHEMA.split(";")):
-                conn.execute(statement)
+            _execute_script(conn, _SCHEMA + _LANDMARK_TABLES)
             conn.execute("INSERT INTO schema_version VALUES (?)", (SCHEMA_VERSION,))
             conn.execute("INSERT INTO db_state VALUES (0)")
             conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
@@ -580,3 +711,71 @@ def _create(path: Path) -> None:
     finally:
         tmp.unlink(missing_ok=True)
     _inspect(path)
+
+
+def _execute_script(conn: sqlite3.Connection, script: str) -> None:
+    """Run `;`-separated statements inside the caller's transaction (executescript would commit it)."""
+    for statement in filter(str.strip, script.split(";")):
+        conn.execute(statement)
+
+
+# ---- schema 1 → 2 ------------------------------------------------------------------------
+
+def _migrate(conn: sqlite3.Connection, path: Path) -> sqlite3.Connection:
+    """Migrate the schema-1 database on conn to schema 2 in one transaction and return conn: every
+    map's landmarks rows become one landmark_sets row, `landmarks` is dropped, the version set.
+    All or nothing; another process that migrated first leaves nothing to do."""
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+    except sqlite3.Error as exc:
+        conn.close()
+        raise DatabaseError(f"{path}: cannot start migrating schema 1 to {SCHEMA_VERSION} ({exc}); "
+                            "it was left untouched") from exc
+    try:
+        if conn.execute("SELECT version FROM schema_version").fetchone()[0] == 1:
+            _pack_landmark_rows(conn, path)
+            conn.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
+        conn.execute("COMMIT")
+    except BaseException as exc:
+        with contextlib.suppress(sqlite3.Error):
+            conn.execute("ROLLBACK")
+        conn.close()
+        if isinstance(exc, sqlite3.Error):
+            raise DatabaseError(f"{path}: cannot migrate schema 1 to {SCHEMA_VERSION} ({exc}); "
+                                "it was left untouched") from exc
+        raise
+    return conn
+
+
+def _pack_landmark_rows(conn: sqlite3.Connection, path: Path) -> None:
+    """Schema 1's landmarks table → landmark_ids and landmark_sets (inside the caller's transaction)."""
+    _execute_script(conn, _LANDMARK_TABLES)
+    codes = _LandmarkCodes(conn)
+    rows = conn.execute("SELECT env_id, landmark_id, mean_x_m, mean_y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2 "
+                        "FROM landmarks ORDER BY env_id, seq")
+    for env_id, landmark_rows in itertools.groupby(rows, key=lambda row: row[0]):
+        group = list(landmark_rows)
+        try:
+            numbers = np.array([row[2:] for row in group], dtype=_NUMBER)
+        except (TypeError, ValueError) as exc:  # only a file edited by hand holds text among the numbers
+            raise DatabaseError(f"{path}: cannot migrate schema 1 to {SCHEMA_VERSION}: a landmark of "
+                                f"environment {env_id} holds {exc}; {_RESTORE}") from exc
+        conn.execute("INSERT INTO landmark_sets VALUES (?, ?, ?, ?)",
+                     (env_id, len(group), codes.blob(row[1] for row in group), numbers.tobytes()))
+    rows.close()
+    conn.execute("INSERT INTO landmark_sets SELECT id, 0, x'', x'' FROM environments "
+                 "WHERE id NOT IN (SELECT env_id FROM landmark_sets)")
+    conn.execute("DROP TABLE landmarks")
+
+
+def _migrated_copy(conn: sqlite3.Connection, path: Path) -> sqlite3.Connection:
+    """A migrated in-memory copy of the schema-1 database on conn (opened read-only: the file is
+    never written); conn is closed."""
+    try:
+        memory = sqlite3.connect(":memory:", isolation_level=None)
+        conn.backup(memory)
+    except sqlite3.Error as exc:
+        raise DatabaseError(f"{path}: cannot read the database ({exc})") from exc
+    finally:
+        conn.close()
+    return _migrate(memory, path)

@@ -101,7 +101,7 @@ class AgentLoop:
         self.events = LoopEvents()
         self.base_config = config  # as configured; `config` adds the database's operating point
         self.config, self.calibration = self._with_operating_point(config)
-        self.pipeline = Pipeline(self.config, profile, detector, MapIndex.from_maps(db.maps()))
+        self.pipeline = Pipeline(self.config, profile, detector, MapIndex(db.packed()))
         self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
@@ -278,7 +278,7 @@ class AgentLoop:
         self.refresh_database()
 
     def refresh_database(self) -> None:
-        self.pipeline.set_stored(MapIndex.from_maps(self.db.maps()))
+        self.pipeline.set_stored(MapIndex(self.db.packed()))
         self.set_config(self.base_config)
 
     def reset(self) -> None:
