@@ -1,7 +1,13 @@
 """Benchmark `identify_ms`: one 10-landmark map against databases of 10, 1000 and 10000 maps.
 
-The stored maps draw 10 of 12 landmark ids each, so nearly every map is a candidate (the
-worst case for the id index); the current map is a noisy, moved copy of one of them.
+The current map is a moved (1.5 m, −2 m), rotated (40°) and noisy (σ 3 cm) copy of one stored
+map, in two kinds of database:
+- random (the keys "10", "1000", "10000", wall ms; CPU ms under "cpu"): the stored maps draw 10
+  of 12 landmark ids each, so nearly every map is a candidate (the worst case for the id index),
+  at random positions, so the lower-bound screen prunes nearly all;
+- near_duplicate (wall ms; CPU ms under "near_duplicate_cpu"): every other stored map is a copy
+  of the target with its landmarks moved by σ 3 cm (as much as the current map's noise), so the
+  screen can prune few.
 """
 
 from __future__ import annotations
@@ -10,32 +16,62 @@ import functools
 
 import numpy as np
 
-from agent.bench.timing import median_ms
+from agent.bench.timing import median_timing
 from agent.method.identify import IdentifyParams, MapIndex, identify
 from agent.models.landmark_map import LandmarkMap
 
 SIZES = (10, 1000, 10000)
 POOL = [f"L{i:02d}" for i in range(12)]
+KINDS = ("random", "near_duplicate")
+MOVE_M, TURN_RAD, NOISE_M = np.array([1.5, -2.0]), np.radians(40.0), 0.03
+DUPLICATE_SPREAD_M = NOISE_M  # as close to the target as the robot's own second look
 
 
-def _database(rng: np.random.Generator, size: int) -> list[tuple[int, LandmarkMap]]:
+def _covs(rng: np.random.Generator) -> np.ndarray:
+    a = rng.normal(scale=0.08, size=(10, 2, 2))
+    return np.einsum("nij,nkj->nik", a, a) + 1e-4 * np.eye(2)
+
+
+def database(rng: np.random.Generator, size: int, kind: str) -> list[tuple[int, LandmarkMap]]:
+    """`size` stored maps of `kind` (see the module docstring); the target is map size // 2."""
+    target = LandmarkMap(tuple(POOL[:10]), rng.uniform(-4, 4, (10, 2)), _covs(rng), "target")
     maps = []
     for env_id in range(size):
-        ids = [POOL[i] for i in rng.choice(len(POOL), 10, replace=False)]
-        covs = np.einsum("nij,nkj->nik", a := rng.normal(scale=0.08, size=(10, 2, 2)), a) + 1e-4 * np.eye(2)
-        maps.append((env_id, LandmarkMap(tuple(ids), rng.uniform(-4, 4, (10, 2)), covs, f"env-{env_id}")))
+        if env_id == size // 2:
+            m = target
+        elif kind == "near_duplicate":
+            m = LandmarkMap(target.ids, target.means_m + rng.normal(scale=DUPLICATE_SPREAD_M, size=(10, 2)),
+                            _covs(rng))
+        else:
+            ids = tuple(POOL[i] for i in rng.choice(len(POOL), 10, replace=False))
+            m = LandmarkMap(ids, rng.uniform(-4, 4, (10, 2)), _covs(rng))
+        maps.append((env_id, m.with_name(f"env-{env_id}")))
     return maps
 
 
-def run() -> dict[str, float]:
-    rng = np.random.default_rng(0)
+def seen_copy(rng: np.random.Generator, stored: LandmarkMap) -> LandmarkMap:
+    """`stored` as the robot maps it again: moved, rotated, with noise; covariances rotated too."""
+    c, s = np.cos(TURN_RAD), np.sin(TURN_RAD)
+    rotation = np.array([[c, -s], [s, c]])
+    means = stored.means_m @ rotation.T + MOVE_M + rng.normal(scale=NOISE_M, size=stored.means_m.shape)
+    return LandmarkMap(stored.ids, means, rotation @ stored.covs_m2 @ rotation.T, "seen")
+
+
+def run() -> dict[str, float | dict[str, float]]:
     params = IdentifyParams()
-    out = {}
-    for size in SIZES:
-        maps = _database(rng, size)
-        index = MapIndex.from_maps(maps)
-        target = maps[size // 2][1]
-        noisy = target.means_m + rng.normal(scale=0.03, size=(10, 2))
-        current = LandmarkMap(target.ids, noisy, target.covs_m2)
-        out[str(size)] = round(median_ms(functools.partial(identify, current, index, params), repeats=21), 3)
+    out: dict[str, float | dict[str, float]] = {}
+    for kind in KINDS:
+        wall, cpu = {}, {}
+        for size in SIZES:
+            rng = np.random.default_rng(size)
+            maps = database(rng, size, kind)
+            index = MapIndex.from_maps(maps)
+            current = seen_copy(rng, maps[size // 2][1])
+            timing = median_timing(functools.partial(identify, current, index, params), repeats=21)
+            wall[str(size)], cpu[str(size)] = round(timing.wall_ms, 3), round(timing.cpu_ms, 3)
+        if kind == "random":
+            out.update(wall)
+            out["cpu"] = cpu
+        else:
+            out[kind], out[f"{kind}_cpu"] = wall, cpu
     return out

@@ -1,0 +1,56 @@
+"""The benchmark groups time the work they name, and report CPU time beside wall time."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from agent.bench import envdb as envdb_bench
+from agent.bench import identify as identify_bench
+from agent.bench.timing import median_timing
+from agent.method.identify import IdentifyParams
+from agent.runtime.envdb import EnvDatabase
+
+
+def test_median_timing_reports_wall_and_cpu_of_the_calls_it_times() -> None:
+    calls = []
+    wall, cpu = itertools.count(0.0, 0.002), itertools.count(0.0, 0.001)  # each read: +2 ms, +1 ms
+    timing = median_timing(lambda: calls.append(1), repeats=5, warmup=2,
+                           wall_s=lambda: next(wall), cpu_s=lambda: next(cpu))
+    assert len(calls) == 7  # two warm-up calls, then five timed
+    assert (round(timing.wall_ms, 9), round(timing.cpu_ms, 9)) == (2.0, 1.0)
+
+
+def test_the_envdb_load_times_opening_packing_and_indexing_every_map(tmp_path) -> None:
+    path = tmp_path / "bench.db"
+    with EnvDatabase(path) as db:
+        db.store_many(envdb_bench.bench_maps(25))
+    result = envdb_bench.measure_load(str(path))
+    assert result["maps"] == 25
+    assert result["cpu_ms"] > 0 and result["wall_ms"] > 0 and 0 < result["rss_mb"] <= result["peak_rss_mb"]
+
+
+def test_the_identify_bench_targets_a_moved_rotated_noisy_copy_in_both_kinds_of_database(monkeypatch) -> None:
+    rng = np.random.default_rng(0)
+    for kind in identify_bench.KINDS:
+        maps = identify_bench.database(rng, 40, kind)
+        target = maps[20][1]
+        seen = identify_bench.seen_copy(rng, target)
+        # Moved and rotated: far from the stored positions, yet the same shape up to the noise.
+        assert np.linalg.norm(seen.means_m - target.means_m, axis=1).min() > 0.5
+        d_seen = np.linalg.norm(seen.means_m[:, None] - seen.means_m[None], axis=-1)
+        d_stored = np.linalg.norm(target.means_m[:, None] - target.means_m[None], axis=-1)
+        assert 0 < np.abs(d_seen - d_stored).max() < 10 * identify_bench.NOISE_M
+        others = [m for i, m in maps if i != 20]
+        if kind == "near_duplicate":  # every other map is a close copy of the target
+            assert all(m.ids == target.ids and np.abs(m.means_m - target.means_m).max() < 0.2 for m in others)
+        else:
+            assert np.mean([np.abs(m.means_m[:2] - target.means_m[:2]).max() > 0.5 for m in others]) > 0.9
+    timed = []
+    monkeypatch.setattr(identify_bench, "SIZES", (10,))
+    monkeypatch.setattr(identify_bench, "identify", lambda current, index, params: timed.append(
+        (current.name, len(index), isinstance(params, IdentifyParams))))
+    out = identify_bench.run()
+    assert timed == [("seen", 10, True)] * 2 * 23  # each kind: 2 warm-up and 21 timed identifications
+    assert set(out) == {"10", "cpu", "near_duplicate", "near_duplicate_cpu"}
