@@ -8,6 +8,7 @@ import numpy as np
 
 from agent.bench import envdb as envdb_bench
 from agent.bench import identify as identify_bench
+from agent.bench import loop as loop_bench
 from agent.bench.timing import median_timing
 from agent.method.identify import IdentifyParams
 from agent.runtime.envdb import EnvDatabase
@@ -54,3 +55,23 @@ def test_the_identify_bench_targets_a_moved_rotated_noisy_copy_in_both_kinds_of_
     out = identify_bench.run()
     assert timed == [("seen", 10, True)] * 2 * 23  # each kind: 2 warm-up and 21 timed identifications
     assert set(out) == {"10", "cpu", "near_duplicate", "near_duplicate_cpu"}
+
+
+def test_the_loop_bench_times_each_ticks_decoding_inside_its_work() -> None:
+    now = [0.0]
+    events = []
+
+    def decode(until_us: int) -> None:  # 2 ms of decoding, then 1 ms of tick
+        events.append(("decode", until_us))
+        now[0] += 0.002
+
+    def tick() -> None:
+        events.append(("tick",))
+        now[0] += 0.001
+
+    work = loop_bench.timed_ticks(decode, tick, 1000, 500, lambda: len(events) >= 6, lambda: now[0], lambda: now[0])
+    assert events == [("decode", 1000), ("tick",), ("decode", 1500), ("tick",), ("decode", 2000), ("tick",)]
+    assert np.allclose(work["work"], 3.0) and np.allclose(work["work_cpu"], 3.0) and np.allclose(work["decode"], 2.0)
+    summary = loop_bench.tick_summary(work, period_ms=2.5)
+    keys = ("p99_ms", "decode_p99_ms", "decode_s", "overruns_pct")
+    assert [summary[k] for k in keys] == [3.0, 2.0, 0.006, 100.0]

@@ -31,10 +31,10 @@ IDS = tuple(f"L{i:02d}" for i in range(10))
 
 
 def bench_maps(n: int, seed: int = 0) -> list[LandmarkMap]:
-    """n 10-landmark maps of random layout."""
+    """n unnamed 10-landmark maps of random layout (stored, each is named env-<id>)."""
     rng = np.random.default_rng(seed)
     covs = np.broadcast_to(np.eye(2) * 0.05**2, (10, 2, 2))
-    return [LandmarkMap(IDS, rng.uniform(-4, 4, (10, 2)), covs, f"m{i}") for i in range(n)]
+    return [LandmarkMap(IDS, rng.uniform(-4, 4, (10, 2)), covs) for _ in range(n)]
 
 
 def run() -> dict[str, float | dict[str, float]]:
@@ -43,7 +43,7 @@ def run() -> dict[str, float | dict[str, float]]:
         path = Path(folder) / "bench.db"
         with EnvDatabase(path) as db:
             db.store_many(bench_maps(N_MAPS))
-            extra = bench_maps(1, seed=1)[0].with_name("")  # unnamed: each store takes env-<id>
+            extra = bench_maps(1, seed=1)[0]
             timings = {"store": median_timing(lambda: db.store(extra), repeats=21),
                        f"maps_{N_MAPS}": median_timing(db.maps, repeats=3, warmup=1)}
         timings["open"] = median_timing(lambda: EnvDatabase(path, create=False).close(), repeats=5, warmup=1)

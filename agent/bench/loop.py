@@ -3,8 +3,12 @@
 The emulator (a wheeled rover with a 640×480 camera in the SDR-4X-like world a, sending JPEG
 frames) first records its run to a tlog, in a process of its own; then a fresh process plays
 the log through the agent loop at 30 Hz on the robot's time, with the ten SDR-4X maps stored.
-So the emulator's rendering never competes with the agent for the CPU, tick times are the
-agent's whole work (link decoding included), and the peak RSS is the agent's alone.
+So the emulator's rendering never competes with the agent for the CPU, and the peak RSS is the
+agent's alone. On the robot's time the link is read and decoded while the loop waits for the
+next tick (RobotTimeLink.sleep_until_us), where a live run decodes inside the tick; so the
+benchmark drives the ticks itself and times each tick's work as the decoding before it plus the
+tick: p50_ms, p99_ms, max_ms and overruns_pct are of that work (wall), cpu_p50_ms and cpu_p99_ms
+its CPU time, and decode_p50_ms, decode_p99_ms and decode_s the decoding alone (decode_s in all).
 """
 
 from __future__ import annotations
@@ -15,7 +19,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 DURATION_S = 60.0
 
@@ -75,15 +82,49 @@ def measure(log: str) -> dict[str, float | str | None]:
         profile = load_robot_profile("rover")
         loop = AgentLoop(load_agent_config(), profile, link, link, db,
                          detector=LandmarkDetector(profile, load_palette(robot=profile.name)))
-        loop.run(stop=lambda: transport.exhausted and not link.pending)
-        stats = loop.stats.summary()
+        period_us = int(1e6 / loop.config.loop.rate_hz)
+        work = timed_ticks(link.sleep_until_us, loop.tick, link.now_us(), period_us,
+                           lambda: transport.exhausted and not link.pending)
         counters = loop.pipeline.counters
     return {
-        "p50_ms": stats["p50_ms"], "p99_ms": stats["p99_ms"], "max_ms": stats["max_ms"],
-        "overruns_pct": stats["overruns_pct"],
+        **tick_summary(work, period_us / 1e3),
         "rss_mb": peak_rss_mb(),
-        "ticks": stats["ticks"], "frames_detected": counters.frames_detected,
+        "ticks": loop.stats.ticks, "frames_detected": counters.frames_detected,
         "frames_dropped": counters.frames_dropped, "state": loop.estimate.state, "env": loop.estimate.env_name,
+    }
+
+
+def timed_ticks(decode_until_us: Callable[[int], None], tick: Callable[[], None], start_us: int,
+                period_us: int, stop: Callable[[], bool], wall_s: Callable[[], float] = time.perf_counter,
+                cpu_s: Callable[[], float] = time.process_time) -> dict[str, np.ndarray]:
+    """Tick every period_us of robot time from start_us until stop(): before each tick
+    decode_until_us(its time) reads and decodes the link up to it. Per tick (ms): work (decode +
+    tick, wall), work_cpu, and decode (wall)."""
+    samples: list[tuple[float, float, float]] = []
+    deadline = start_us
+    while not stop():
+        wall, cpu = wall_s(), cpu_s()
+        decode_until_us(deadline)
+        decoded = wall_s()
+        tick()
+        samples.append(((wall_s() - wall) * 1e3, (cpu_s() - cpu) * 1e3, (decoded - wall) * 1e3))
+        deadline += period_us
+    work, work_cpu, decode = np.array(samples).reshape(-1, 3).T
+    return {"work": work, "work_cpu": work_cpu, "decode": decode}
+
+
+def tick_summary(work: dict[str, np.ndarray], period_ms: float) -> dict[str, float]:
+    """The loop group's tick keys from timed_ticks' samples."""
+    def pct(values: np.ndarray, q: float) -> float:
+        return round(float(np.percentile(values, q)), 3) if values.size else 0.0
+
+    return {
+        "p50_ms": pct(work["work"], 50), "p99_ms": pct(work["work"], 99),
+        "max_ms": round(float(work["work"].max(initial=0.0)), 3),
+        "overruns_pct": round(100.0 * float(np.mean(work["work"] > period_ms)) if work["work"].size else 0.0, 3),
+        "cpu_p50_ms": pct(work["work_cpu"], 50), "cpu_p99_ms": pct(work["work_cpu"], 99),
+        "decode_p50_ms": pct(work["decode"], 50), "decode_p99_ms": pct(work["decode"], 99),
+        "decode_s": round(float(work["decode"].sum()) / 1e3, 3),
     }
 
 
