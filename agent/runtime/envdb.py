@@ -515,13 +515,13 @@ class _LandmarkCodes:
         return np.array([self._code(lid) for lid in ids], dtype=_CODE).tobytes()
 
     def _code(self, lid: str) -> int:
-        code = self._known.get(lid)
-        if code is None:
+        if lid not in self._known:
             row = self.conn.execute("SELECT code FROM landmark_ids WHERE landmark_id = ?", (lid,)).fetchone()
-            code = row[0] if row else self.conn.execute("INSERT INTO landmark_ids (landmark_id) VALUES (?)",
-                                                        (lid,)).lastrowid
-            self._known[lid] = int(code)
-        return int(code)
+            if row is None:
+                row = self.conn.execute("INSERT INTO landmark_ids (landmark_id) VALUES (?) RETURNING code",
+                                        (lid,)).fetchone()
+            self._known[lid] = int(row[0])
+        return self._known[lid]
 
 
 def _bump(conn: sqlite3.Connection) -> int:
