@@ -72,7 +72,7 @@ def test_a_large_room_that_the_camera_looked_into_is_penalised_for_its_missing_h
     right = [[0.8, 1.0], [1.4, -1.0], [2.0, 0.5]]
     small = _room("abcd", left, "small")
     large = _room("abcdefg", left + right, "large")
-    index = MapIndex([(1, small), (2, large)])
+    index = MapIndex.from_maps([(1, small), (2, large)])
     current = _room("abcd", left, "visit")
     toward_right, toward_left = CameraViews(), CameraViews()
     for y in (-0.5, 0.0, 0.5):
