@@ -209,8 +209,10 @@ class LinkHealth(LinkCounters):
     """A snapshot of a link to the robot: the codec's counters, peer state and reconnections.
 
     transport_losses: how often the transport broke (EOF, hang-up, read or write error).
+    peer_power_offs: how often the peer said it powers off (its last HEARTBEAT, MAV_STATE_POWEROFF).
     """
 
     peer_alive: bool = False
     reconnects: int = 0
     transport_losses: int = 0
+    peer_power_offs: int = 0

@@ -120,6 +120,10 @@ class FaultyTransport:
     def peer_path(self) -> str | None:
         return getattr(self.inner, "peer_path", None)
 
+    @property
+    def attached(self) -> bool | None:
+        return getattr(self.inner, "attached", None)
+
     def read(self, timeout_s: float) -> bytes:
         self._flush()
         self.incoming.push(self.inner.read(timeout_s), self.clock.now_us())

@@ -47,6 +47,7 @@ log = logging.getLogger("envid.link")
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink 2 signing epoch
 AGENT_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 FIRMWARE_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
+_POWEROFF = firmware_proto.dialect().MAV_STATE_POWEROFF
 MAX_READ_BYTES = 1 << 20  # one poll decodes at most this much, so a flood cannot starve the loop
 
 
@@ -96,13 +97,14 @@ def signing_config(key_path: str | Path | None, link_id: int = 0) -> mc.SigningC
 class MavlinkEndpoint:
     """A transport that comes back after failures, a codec, heartbeats and peer liveness.
 
-    `peer` is the (system id, component id) whose heartbeats keep the peer alive; `recorder`
-    gets the raw bytes of every message received and every message written (a tlog holds
-    both directions, as a ground station's does).
+    `peer` is the (system id, component id) whose heartbeats keep the peer alive (its last one,
+    MAV_STATE_POWEROFF, ends that at once and counts in `peer_power_offs`);
+    `heartbeat(powering_off)` encodes ours; `recorder` gets the raw bytes of every message
+    received and every message written (a tlog holds both directions, as a ground station's does).
     """
 
     def __init__(self, opener: Callable[[], Transport], codec: mc.MavlinkCodec, clock: Clock,
-                 heartbeat: Callable[[], Any], options: LinkOptions, peer: tuple[int, int],
+                 heartbeat: Callable[..., Any], options: LinkOptions, peer: tuple[int, int],
                  recorder: Callable[[bytes], None] | None = None):
         self.codec = codec
         self.clock = clock
@@ -115,6 +117,7 @@ class MavlinkEndpoint:
         self.description = self.transport.description
         self.reconnects = 0
         self.transport_losses = 0
+        self.peer_power_offs = 0
         self._backoff_s = options.backoff_min_s
         self._retry_at_us = 0
         self._next_heartbeat_us = clock.now_us()
@@ -137,7 +140,7 @@ class MavlinkEndpoint:
 
     def health(self) -> LinkHealth:
         return LinkHealth(**vars(self.codec.counters), peer_alive=self.peer_alive, reconnects=self.reconnects,
-                          transport_losses=self.transport_losses)
+                          transport_losses=self.transport_losses, peer_power_offs=self.peer_power_offs)
 
     # --------------------------------------------------------------- I/O
 
@@ -171,10 +174,13 @@ class MavlinkEndpoint:
                 self.recorder(msg.get_msgbuf())
             if msg.get_type() != "HEARTBEAT":
                 continue
-            if (msg.get_srcSystem(), msg.get_srcComponent()) == self.peer:
-                self._peer_heartbeat_us = self.clock.now_us()
-            else:
+            if (msg.get_srcSystem(), msg.get_srcComponent()) != self.peer:
                 self.codec.counters.ignored_heartbeats += 1
+            elif msg.system_status == _POWEROFF:
+                self.peer_power_offs += 1
+                self._peer_heartbeat_us = None  # gone, not lost: it said so
+            else:
+                self._peer_heartbeat_us = self.clock.now_us()
         self._report_peer()
         return msgs
 
@@ -182,6 +188,10 @@ class MavlinkEndpoint:
         """Encode and write one message; dropped (not queued) while the transport is down."""
         self._service()
         self._write(msg)
+
+    def send_power_off(self) -> None:
+        """Our last HEARTBEAT (`heartbeat(powering_off=True)`): the peer knows nothing follows."""
+        self._write(self._heartbeat(powering_off=True))
 
     def _write(self, msg: Any) -> None:
         if self.transport is None:
@@ -250,6 +260,12 @@ class _LinkSide:
     def peer_path(self) -> str | None:
         """The slave device of a `pty` link, for the peer to open; else None."""
         return getattr(self.endpoint.transport, "peer_path", None)
+
+    @property
+    def peer_attached(self) -> bool | None:
+        """Whether a peer holds the other end (a pty's slave open, a TCP client connected); None
+        when the transport cannot tell (UDP, serial lines) or is down."""
+        return getattr(self.endpoint.transport, "attached", None)
 
     @property
     def state(self) -> str:
@@ -335,6 +351,10 @@ class FirmwareLink(_LinkSide):
                 out.append(typed)
         return out
 
+    def send_power_off(self) -> None:
+        """The robot's last HEARTBEAT (MAV_STATE_POWEROFF): everything it sent is out, nothing follows."""
+        self.endpoint.send_power_off()
+
     def send_odometry(self, sample: OdometrySample) -> None:
         self.endpoint.send(mc.encode_odometry(self.mav, sample))
 
@@ -390,7 +410,11 @@ def _open_endpoint(address: str | Opener, clock: Clock | None, signing_key: str 
 
     d = firmware_proto.dialect()
     mav_type, autopilot = (getattr(d, name) for name in heartbeat_type)
-    return MavlinkEndpoint(opener, codec, clock, lambda: mc.encode_heartbeat(codec.mav, mav_type, autopilot),
+
+    def heartbeat(powering_off: bool = False) -> Any:
+        return mc.encode_heartbeat(codec.mav, mav_type, autopilot, powering_off)
+
+    return MavlinkEndpoint(opener, codec, clock, heartbeat,
                            options, (options.system_id, peer_component_id), recorder)
 
 

@@ -419,6 +419,7 @@ def decode_status(msg: Any) -> StatusReport:
     return StatusReport(severity=int(msg.severity), text=msg.text)
 
 
-def encode_heartbeat(mav: Any, mav_type: int, autopilot: int) -> Any:
+def encode_heartbeat(mav: Any, mav_type: int, autopilot: int, powering_off: bool = False) -> Any:
+    """A HEARTBEAT; powering_off: the sender's last one (MAV_STATE_POWEROFF), nothing follows."""
     d = firmware_proto.dialect()
-    return mav.heartbeat_encode(mav_type, autopilot, 0, 0, d.MAV_STATE_ACTIVE)
+    return mav.heartbeat_encode(mav_type, autopilot, 0, 0, d.MAV_STATE_POWEROFF if powering_off else d.MAV_STATE_ACTIVE)

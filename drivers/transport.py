@@ -8,6 +8,7 @@ transport raises `EnvidError` with a message a user can act on.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import queue
 import select
@@ -26,6 +27,7 @@ from agent.ports import Clock
 READ_CHUNK = 65536
 #: How long a write may wait for a full output buffer (a peer that does not read) before the
 #: rest is dropped, as bytes on a serial line are lost when nobody listens: the loop never stalls.
+#: (In simulated time the emulator waits instead: see `PtyTransport.write_wait_s`.)
 WRITE_WAIT_S = 0.25
 #: Without a descriptor to poll, how long writes are dropped unwaited after a stall.
 STALL_MEMORY_S = 1.0
@@ -120,49 +122,80 @@ class SerialTransport:
             self.port.close()
 
 
+_GONE = select.POLLHUP | select.POLLNVAL  # nobody has the slave open; the master was closed
+
+
 class PtyTransport:
     """The master side of a new pseudo-terminal; the peer opens `peer_path` as a serial port.
 
-    We keep a descriptor of the slave open ourselves so that the peer may close and reopen
-    the slave without the master reading EIO; peer loss shows as missing heartbeats instead.
+    The peer may close and reopen the slave: while nobody has it open (`attached` is False)
+    reads bring nothing and writes are dropped at once, as bytes on a serial line nobody
+    listens to; peer loss otherwise shows as missing heartbeats.
+
+    `write_wait_s` is how long a write waits for an attached peer that does not read before
+    the rest is dropped; None waits as long as the peer stays attached: back-pressure, so that
+    a simulated-time robot runs exactly as fast as its reader takes the bytes and loses none.
     """
 
     def __init__(self) -> None:
-        self.master_fd, self._slave_fd = os.openpty()
-        tty.setraw(self._slave_fd)
+        self.master_fd, slave_fd = os.openpty()
+        try:
+            tty.setraw(slave_fd)  # the line settings outlive this descriptor
+            self.peer_path = os.ttyname(slave_fd)
+        finally:
+            os.close(slave_fd)
         os.set_blocking(self.master_fd, False)
-        self.peer_path = os.ttyname(self._slave_fd)
         self.description = f"pty {self.peer_path}"
         self.dropped_bytes = 0
-        self.write_wait_s = WRITE_WAIT_S  # the owner may allow a slow reader longer
+        self.write_wait_s: float | None = WRITE_WAIT_S  # the owner may allow a slow reader longer
         self.stall = StallMemory(lambda: self.master_fd)
+
+    def _events(self, mask: int, timeout_s: float | None) -> int:
+        poller = select.poll()
+        poller.register(self.master_fd, mask)
+        ready = poller.poll(None if timeout_s is None else max(0.0, timeout_s) * 1e3)
+        return ready[0][1] if ready else 0
+
+    @property
+    def attached(self) -> bool:
+        """True while some process has the slave open (the master sees no hang-up)."""
+        try:
+            return not self._events(select.POLLOUT, 0.0) & _GONE
+        except OSError:
+            return False
 
     def read(self, timeout_s: float) -> bytes:
         try:
-            ready, _, _ = select.select([self.master_fd], [], [], max(0.0, timeout_s))
-            return os.read(self.master_fd, READ_CHUNK) if ready else b""
+            events = self._events(select.POLLIN, timeout_s)
+            if events & select.POLLIN:
+                return os.read(self.master_fd, READ_CHUNK)
+            if events & _GONE:
+                time.sleep(max(0.0, timeout_s))  # nobody attached: poll would not wait
         except BlockingIOError:
-            return b""
+            pass
         except OSError as exc:
-            raise LinkLost(f"{self.description}: read failed: {exc}") from exc
+            if exc.errno != errno.EIO:  # EIO: the slave was closed since the poll
+                raise LinkLost(f"{self.description}: read failed: {exc}") from exc
+        return b""
 
     def write(self, data: bytes) -> None:
-        """Write, waiting up to `write_wait_s` for a slow reader; bytes nobody drains are dropped
-        (a serial line sends whether or not anyone listens). After one such wait, writes drop at
-        once until the reader drains the pty again (StallMemory), so a robot with nobody
-        listening runs on."""
+        """Write, waiting for a slow reader (see `write_wait_s`); bytes that nobody attached
+        drains are dropped (a serial line sends whether or not anyone listens). After one wait in
+        vain, writes drop at once until the reader drains the pty again (StallMemory), so a
+        robot with nobody listening runs on."""
         if self.stall.stalled():
             self.dropped_bytes += len(data)
             return
         view = memoryview(data)
-        deadline = time.monotonic() + self.write_wait_s
+        deadline = None if self.write_wait_s is None else time.monotonic() + self.write_wait_s
         try:
             while view:
-                left_s = deadline - time.monotonic()
-                _, ready, _ = select.select([], [self.master_fd], [], max(0.0, left_s))
-                if not ready:
+                left_s = None if deadline is None else deadline - time.monotonic()
+                events = self._events(select.POLLOUT, left_s)
+                if events & _GONE or not events & select.POLLOUT:
                     self.dropped_bytes += len(view)
-                    self.stall.timed_out()
+                    if not events & _GONE:
+                        self.stall.timed_out()
                     return
                 with contextlib.suppress(BlockingIOError):
                     view = view[os.write(self.master_fd, view):]
@@ -170,9 +203,8 @@ class PtyTransport:
             raise LinkLost(f"{self.description}: write failed: {exc}") from exc
 
     def close(self) -> None:
-        for fd in (self.master_fd, self._slave_fd):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        with contextlib.suppress(OSError):
+            os.close(self.master_fd)
 
 
 class UdpTransport:
@@ -226,13 +258,17 @@ class UdpTransport:
 
 
 class TcpTransport:
-    """TCP: `tcp` connects to a server; `tcpin` listens and serves one client at a time."""
+    """TCP: `tcp` connects to a server; `tcpin` listens and serves one client at a time.
+
+    `write_wait_s` as for `PtyTransport`: None waits as long as the peer stays connected.
+    """
 
     def __init__(self, host: str, port: int, listen: bool):
         self.description = f"{'tcpin' if listen else 'tcp'}:{host}:{port}"
         self.server: socket.socket | None = None
         self.sock: socket.socket | None = None
         self.dropped_bytes = 0
+        self.write_wait_s: float | None = WRITE_WAIT_S
         # Asked only while a client is connected (write checks self.sock first).
         self.stall = StallMemory(lambda: self.sock.fileno() if self.sock is not None else -1)
         try:
@@ -249,6 +285,11 @@ class TcpTransport:
         except OSError as exc:
             self.close()
             raise EnvidError(f"cannot open {self.description}: {exc.strerror or exc}") from exc
+
+    @property
+    def attached(self) -> bool:
+        """True while a peer is connected."""
+        return self.sock is not None
 
     def _client(self, timeout_s: float) -> socket.socket | None:
         """The connected socket; a listening server accepts a waiting client first."""
@@ -289,7 +330,7 @@ class TcpTransport:
             self.dropped_bytes += len(data)
             return
         try:
-            self.sock.settimeout(WRITE_WAIT_S)
+            self.sock.settimeout(self.write_wait_s)
             self.sock.sendall(data)
         except TimeoutError:
             self.dropped_bytes += len(data)  # a peer that does not read: see WRITE_WAIT_S
@@ -346,6 +387,10 @@ class PacedTransport:
     @property
     def peer_path(self) -> str | None:
         return getattr(self.inner, "peer_path", None)
+
+    @property
+    def attached(self) -> bool | None:
+        return getattr(self.inner, "attached", None)
 
     def read(self, timeout_s: float) -> bytes:
         return self.inner.read(timeout_s)

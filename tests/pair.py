@@ -63,7 +63,8 @@ def run_pair(world: str, db_path: Path, seed: int, duration_s: float, *, mode: s
         line = emulator.stdout.readline()
         assert line.startswith("pty: "), line
         stamps = StampClock()
-        link = RobotTimeLink(open_link(line[5:].strip(), stamps, recorder=record), stamps, time.monotonic)
+        link = RobotTimeLink(open_link(line[5:].strip(), stamps, recorder=record), stamps, time.monotonic,
+                             silence_s=None)
         config = load_agent_config()
         profile = load_robot_profile(robot or load_world(world_path(world)).robot)
         loop = AgentLoop(config, profile, link, link, EnvDatabase(db_path),

@@ -44,25 +44,46 @@ def test_a_silent_link_runs_to_the_end(tmp_path):
     assert '"state": "undefined"' in out.stdout and '"ticks": ' in out.stdout
 
 
-def test_robot_time_ends_when_the_emulator_has_gone(tmp_path):
-    """`run --robot-time` on the pty of an emulator that exits: the run ends with a clear line,
-    robot time stops near the emulator's last stamp (no running away), rc 0."""
-    duration_s = 3.0
+def _robot_time_run(tmp_path, duration_s: float, kill_emulator: bool):
+    """`run --robot-time --json` against `envid emulator` on a pty; the emulator ends its run
+    (it powers off) or, kill_emulator, is killed once the agent has started (a hang-up)."""
     emulator = subprocess.Popen([sys.executable, "-m", "agent", "emulator", "--world", "sdr4x_a", "--link", "pty",
                                  "--mode", "observations", "--duration-s", str(duration_s)],
                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         line = emulator.stdout.readline()
         assert line.startswith("pty: "), line
-        out = envid("run", "--robot-time", "--link", line[5:].strip(), "--db", str(tmp_path / "envs.db"), "--json")
+        agent = subprocess.Popen([sys.executable, "-m", "agent", "run", "--robot-time", "--link", line[5:].strip(),
+                                  "--db", str(tmp_path / "envs.db"), "--json"],
+                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if kill_emulator:
+            agent.stderr.readline()  # "created a new environment database": the loop is about to run
+            emulator.kill()
+        out, err = agent.communicate(timeout=120)
     finally:
+        emulator.kill()
         emulator.wait(timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert "run ended: the link to the robot hung up" in out.stderr
-    final = json.loads(out.stdout.strip().splitlines()[-1])
-    assert final["robot_time"]["ended"] and final["link"]["transport_losses"] == 1
+    assert agent.returncode == 0, err
+    return json.loads(out.strip().splitlines()[-1]), err
+
+
+def test_robot_time_ends_when_the_robot_powers_off(tmp_path):
+    """The emulator's run ends with its power-off heartbeat: the agent has read the whole run, its
+    robot time stops at the emulator's last stamp (no running away), rc 0."""
+    duration_s = 3.0
+    final, err = _robot_time_run(tmp_path, duration_s, kill_emulator=False)
+    assert "run ended: the robot powered off at robot time 3.0 s" in err
+    assert final["robot_time"]["ended"] and final["link"]["peer_power_offs"] == 1
     rate_hz = load_agent_config().loop.rate_hz
-    assert final["ticks"] <= 2 * duration_s * rate_hz  # robot time ended with the robot's stream
+    assert final["ticks"] <= duration_s * rate_hz + 2  # robot time ended with the robot's stream
+
+
+def test_robot_time_ends_when_the_emulator_has_gone(tmp_path):
+    """An emulator that dies without a word: the hang-up ends the run with a clear line, rc 0."""
+    final, err = _robot_time_run(tmp_path, 600.0, kill_emulator=True)
+    assert "run ended: the link to the robot hung up" in err
+    assert final["robot_time"]["ended"] and final["link"]["transport_losses"] == 1
+    assert final["link"]["peer_power_offs"] == 0
 
 
 def test_a_taken_console_port_leaves_no_new_database(tmp_path):

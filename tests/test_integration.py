@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import multiprocessing
 import os
 import select
 import shutil
@@ -15,6 +16,7 @@ import pytest
 
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
+from drivers.link import FIRMWARE_COMPONENT_ID
 from drivers.tlog import TlogRecorder
 from tests.calibrated import calibrate_database
 from tests.conftest import REPO
@@ -192,3 +194,42 @@ def test_a_firmware_reboot_mid_run_starts_a_new_map_and_finds_the_place_again(tm
     assert status["state"] == "identified" and status["env"] == world.name
     assert any("robot rebooted" in report.text for report in emulator.agent_log.status_texts)
     assert loop.pipeline.counters.observations_late < 10  # the new stream is not taken as late
+
+
+def _burn_cpu() -> None:
+    while True:
+        pass
+
+
+def _visit_bytes_and_timeline(tmp_path, name: str) -> tuple[bytes, str]:
+    """One simulated visit of sdr4x_d on its own copy of the database: the robot's bytes as the
+    agent received them, and the text of every tick's estimate."""
+    shutil.copy(tmp_path / "envs.db", tmp_path / f"{name}.db")
+    robot_bytes = bytearray()
+
+    def record(msgbuf: bytes) -> None:
+        component = msgbuf[6] if msgbuf[0] == 0xFD else msgbuf[4]  # MAVLink 2 / 1 header
+        if component == FIRMWARE_COMPONENT_ID:
+            robot_bytes.extend(msgbuf)
+
+    run = run_pair("sdr4x_d", tmp_path / f"{name}.db", seed=23, duration_s=30.0, mode="observations",
+                   record=record)
+    return bytes(robot_bytes), repr(run.timeline.entries)
+
+
+def test_a_simulated_run_gives_the_same_bytes_and_answers_on_a_busy_machine(tmp_path):
+    """(h) Same seed, once alone and once beside a process that burns a core: the robot's bytes,
+    and every tick's estimate, are the same byte for byte (back-pressure instead of drops, and
+    robot time that waits for the robot instead of the wall clock)."""
+    truth_db(tmp_path / "envs.db", SDR4X)
+    quiet = _visit_bytes_and_timeline(tmp_path, "quiet")
+    burner = multiprocessing.get_context("spawn").Process(target=_burn_cpu, daemon=True)
+    burner.start()
+    try:
+        busy = _visit_bytes_and_timeline(tmp_path, "busy")
+    finally:
+        burner.terminate()
+        burner.join()
+    assert len(quiet[0]) > 100_000 and "identified" in quiet[1]
+    assert busy[0] == quiet[0]
+    assert busy[1] == quiet[1]

@@ -2,7 +2,7 @@
 
 import pytest
 
-from agent.types import LinkHealth, OdometrySample
+from agent.types import HeadState, LinkHealth, OdometrySample
 from drivers.robot_time import RobotTimeLink, StampClock
 from tests.fake_link import FakeLink
 
@@ -155,3 +155,48 @@ def test_a_hang_up_ends_robot_time_and_it_then_goes_at_wall_pace():
     assert clock.now_us() == 61_100_000
     assert waits == pytest.approx([0.1] * 10)  # each step waited for in wall time: no running away
     assert link.reads == reads  # a hung-up link is not read on
+
+
+def head(t_us: int) -> HeadState:
+    return HeadState(t_us, 0.0, 0.0)
+
+
+def test_every_message_of_a_tick_is_handed_out_however_the_reads_cut_the_stream():
+    """Odometry and head state stamped 40 ms arrive in separate reads: both come at the 40 ms tick
+    (a tick waits for a message stamped after it, so the cut of the reads never shows)."""
+    for batches in ([[odo(0)], [odo(40_000)], [head(40_000)], [odo(80_000)]],
+                    [[odo(0), odo(40_000)], [head(40_000), odo(80_000)]]):
+        clock = RobotTimeLink(EndlessLink(batches, forever=list), StampClock(), FakeWall(), silence_s=None)
+        assert clock.now_us() == 0 and [m.stamp_us for m in clock.receive()] == [0]
+        clock.sleep_until_us(40_000)
+        assert [type(m).__name__ for m in clock.receive()] == ["OdometrySample", "HeadState"]
+
+
+def test_in_simulated_time_silence_never_moves_robot_time():
+    """silence_s=None: however much wall time a busy robot takes, robot time waits for its stamps."""
+    silent_reads = 500  # 5 s of the fake wall clock with nothing to read
+    batches = [[odo(5_000)], [odo(10_000)]] + [[]] * silent_reads + [[odo(1_100_000)], [odo(1_120_000)]]
+    clock = RobotTimeLink(ScriptedLink(batches), StampClock(), FakeWall(), silence_s=None)
+    assert clock.now_us() == 5_000
+    clock.sleep_until_us(1_000_000)
+    assert clock.now_us() == 1_000_000 and clock.silences == 0
+    assert [m.stamp_us for m in clock.receive()] == [5_000, 10_000]  # 1.1 s is still ahead
+
+
+class PoweringOffLink(ScriptedLink):
+    """After its script the robot's last heartbeat says it powers off."""
+
+    def health(self) -> LinkHealth:
+        return LinkHealth(peer_power_offs=int(not self.batches))
+
+
+def test_a_power_off_ends_robot_time_once_its_messages_are_handed_out():
+    link = PoweringOffLink([[odo(0)], [odo(20_000)], [odo(40_000)]])
+    clock = RobotTimeLink(link, StampClock(sleep_s=lambda s: None), FakeWall(), silence_s=None)
+    assert clock.now_us() == 0
+    clock.sleep_until_us(30_000)
+    assert "powered off at robot time 0.0" in (clock.ended or "")
+    assert not clock.finished  # 20 ms and 40 ms are still to be handed out, at their time
+    assert [m.stamp_us for m in clock.receive()] == [0, 20_000]
+    clock.sleep_until_us(60_000)
+    assert [m.stamp_us for m in clock.receive()] == [40_000] and clock.finished

@@ -8,7 +8,11 @@ path to a fixed name. Time is simulated (as fast as the link takes the bytes) un
 `--realtime` paces it to the wall clock. A simulated run first waits (up to
 `--wait-for-agent` real seconds) for the agent's first heartbeat, so that it does not race
 through the run before an agent in another process has opened the link; a real-time run
-starts at once, as firmware does.
+starts at once, as firmware does. In simulated time a write waits for an attached agent as
+long as it takes to read (back-pressure: nothing is lost to a busy machine, so a seed fixes
+every byte), and at the end the robot says it powers off and waits (again up to
+`--wait-for-agent`) for the agent to let go of the link. In real time bytes nobody reads are
+dropped, as on a serial line.
 """
 
 from __future__ import annotations
@@ -28,10 +32,6 @@ from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError, EnvidError
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
-
-#: In a simulated run the robot waits this long for a busy agent to read before it drops bytes
-#: (real time keeps the link's own short wait: a serial line waits for nobody).
-SIM_WRITE_WAIT_S = 3.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
     clock = MonotonicClock(from_zero=True) if args.realtime else SimClock()
-    link = open_robot_link(args.link, clock, config, write_wait_s=None if args.realtime else SIM_WRITE_WAIT_S)
+    link = open_robot_link(args.link, clock, config, simulated=not args.realtime)
     symlink = None
     try:
         peer = getattr(link, "peer_path", None)
@@ -190,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
                 "no agent heartbeat on %s within %g s; running anyway", args.link, wait_s)
         try:
             emulator.run(args.duration_s)
+            emulator.power_off(0.0 if args.realtime else wait_s)
         finally:
             if args.json:
                 print(json.dumps({"world": world.name, "robot": profile.name, "mode": config.mode,

@@ -48,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="record every MAVLink message received and sent (tlog format)")
     p.add_argument("--robot-time", action="store_true",
                    help="tick on the robot's message time instead of the wall clock (emulator in simulated "
-                        "time); the run ends when the link hangs up")
+                        "time: waits for the robot, never for the wall clock); the run ends when the robot "
+                        "powers off or the link hangs up")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds (of the loop's clock)")
     p.add_argument("--live", action="store_true", help="print a status line every second")
     p.set_defaults(run=run)
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         stamps, options = StampClock(), LinkOptions()
         robot_time = RobotTimeLink(open_link(args.link, stamps, signing_key=args.signing_key, recorder=recorder,
                                              options=options),
-                                   stamps, time.monotonic, max_jump_s=options.peer_timeout_s)
+                                   stamps, time.monotonic, silence_s=None, max_jump_s=options.peer_timeout_s)
         link = clock = robot_time
     else:
         clock = MonotonicClock()
@@ -121,9 +122,15 @@ def run(args: argparse.Namespace) -> int:
         loop.tick_hooks.append(console.poll)
         if console.peer_path:
             print(f"console on pty {console.peer_path}", flush=True)
+
+    def stop_on_signal(*_: object) -> None:
+        loop.request_stop()
+        if robot_time is not None:
+            robot_time.stop_waiting("stopped by a signal")  # a wait for the robot returns too
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: loop.request_stop())
-    ended = None if robot_time is None else (lambda: robot_time.ended is not None)
+        signal.signal(sig, stop_on_signal)
+    ended = None if robot_time is None else (lambda: robot_time.finished)
     ticks = drive(args, loop, clock, stop=ended)
     if robot_time is not None and robot_time.ended is not None:
         print(f"run ended: {robot_time.ended}", file=sys.stderr, flush=True)

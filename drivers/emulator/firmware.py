@@ -30,22 +30,23 @@ log = logging.getLogger("envid.emulator")
 
 
 def open_robot_link(address: str | Opener, clock: Clock, config: EmulatorConfig,
-                    write_wait_s: float | None = None) -> FirmwareLink:
+                    simulated: bool = False) -> FirmwareLink:
     """The robot's end of the link for this config; raises EnvidError on a bad address.
 
-    write_wait_s: how long a write to an address's transport may wait for a slow reader
-    before bytes are dropped (transports that have the setting; None keeps theirs). A
-    simulated run allows a live agent long pauses, so that it loses nothing to a busy
-    machine; in real time a serial line waits for nobody.
+    simulated: the robot runs on simulated time, so a write to an address's transport waits
+    for an attached reader as long as it takes (pty, TCP: back-pressure) and a busy agent
+    loses nothing: the bytes, and so the run, depend on the seed alone. In real time a write
+    waits only briefly (`drivers.transport.WRITE_WAIT_S`): a serial line waits for nobody.
+    UDP has no back-pressure and drops in both.
     """
     opener = address
-    if isinstance(address, str) and write_wait_s is not None:
+    if isinstance(address, str) and simulated:
         parsed = parse_address(address)
 
         def opener() -> Transport:
             transport = open_transport(parsed)
             if hasattr(transport, "write_wait_s"):
-                transport.write_wait_s = write_wait_s
+                transport.write_wait_s = None
             return transport
 
     faults = None if config.link_faults == FaultSpec() else config.link_faults

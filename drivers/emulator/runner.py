@@ -178,6 +178,17 @@ class Emulator:
             self._start_at(self.clock.now_us())
         return self.link.health().peer_alive
 
+    def power_off(self, linger_s: float) -> None:
+        """End the run: the last HEARTBEAT says the robot powers off, then wait up to linger_s of
+        REAL time for the agent to let go of the link (a pty loses what its reader has not
+        taken when it closes; an agent on robot time lets go once it has read that heartbeat,
+        so it has every byte of the run). The wait cannot change what was sent."""
+        self.link.send_power_off()
+        end = time.monotonic() + linger_s
+        while self.link.peer_attached and time.monotonic() < end:
+            self.agent_log.poll(self.link)
+            time.sleep(0.02)
+
     def stats(self) -> EmulatorStats:
         return EmulatorStats(self.clock.now_us(), self._ticks, self._frames, self.frame_faults.dropped,
                              self.frame_faults.corrupted, self._observations,
