@@ -144,17 +144,18 @@ class MavlinkEndpoint:
 
     # --------------------------------------------------------------- I/O
 
-    def poll(self, timeout_s: float) -> list[Any]:
+    def poll(self, timeout_s: float, quiet: bool = False) -> list[Any]:
         """Decoded messages that arrived; waits at most timeout_s for the first bytes.
 
         The transport waits in real time; with a simulated clock, pass 0 and advance the clock.
+        quiet: send no heartbeat now (to let the peer speak first).
         """
-        self._service()
+        self._service(quiet)
         if self.transport is None:
             if timeout_s > 0:
                 now_us = self.clock.now_us()
                 self.clock.sleep_until_us(min(now_us + int(timeout_s * 1e6), max(self._retry_at_us, now_us)))
-                self._service()
+                self._service(quiet)
             return []
         chunks: list[bytes] = []
         total = 0
@@ -205,11 +206,11 @@ class MavlinkEndpoint:
         if self.recorder is not None:
             self.recorder(data)
 
-    def _service(self) -> None:
+    def _service(self, quiet: bool = False) -> None:
         now_us = self.clock.now_us()
         if self.transport is None and now_us >= self._retry_at_us:
             self._reopen(now_us)
-        if self.transport is not None and now_us >= self._next_heartbeat_us:
+        if self.transport is not None and not quiet and now_us >= self._next_heartbeat_us:
             self._next_heartbeat_us = now_us + int(self.options.heartbeat_period_s * 1e6)
             self._write(self._heartbeat())
 
@@ -338,9 +339,11 @@ class FirmwareLink(_LinkSide):
     """The robot's end: sends odometry, head state, frames, observations and exploration status;
     receives `IdentificationReport` and `StatusReport`."""
 
-    def receive(self, timeout_s: float = 0.0) -> list[mc.IdentificationReport | mc.StatusReport]:
+    def receive(self, timeout_s: float = 0.0, quiet: bool = False
+                ) -> list[mc.IdentificationReport | mc.StatusReport]:
+        """What the agent sent; quiet: send no heartbeat meanwhile (see `MavlinkEndpoint.poll`)."""
         out = []
-        for msg in self.endpoint.poll(timeout_s):
+        for msg in self.endpoint.poll(timeout_s, quiet):
             decoder = _FIRMWARE_DECODERS.get(msg.get_type())
             if decoder is None:
                 continue

@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
                     raise EnvidError(f"cannot create symlink {symlink}: {exc.strerror or exc}") from exc
         emulator = Emulator(world, profile, config, link, clock)
         wait_s = args.wait_for_agent if args.wait_for_agent is not None else (0.0 if args.realtime else 30.0)
-        if wait_s > 0 and not emulator.wait_for_agent(wait_s):
+        if wait_s > 0 and not emulator.wait_for_agent(wait_s, quiet=not args.realtime):
             logging.getLogger("envid.emulator").warning(
                 "no agent heartbeat on %s within %g s; running anyway", args.link, wait_s)
         try:

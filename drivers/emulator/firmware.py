@@ -63,9 +63,9 @@ class IdentificationLog:
         self.identifications: deque[mc.IdentificationReport] = deque(maxlen=keep)
         self.status_texts: deque[mc.StatusReport] = deque(maxlen=keep)
 
-    def poll(self, link: FirmwareLink) -> None:
-        """Take in whatever the agent sent; never waits."""
-        for report in link.receive(0.0):
+    def poll(self, link: FirmwareLink, quiet: bool = False) -> None:
+        """Take in whatever the agent sent; never waits. quiet: send no heartbeat meanwhile."""
+        for report in link.receive(0.0, quiet):
             if isinstance(report, mc.IdentificationReport):
                 self.identifications.append(report)
                 log.info("identification: state=%s env=%s (%s) confidence=%.2f score=%.4g "

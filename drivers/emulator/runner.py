@@ -165,14 +165,16 @@ class Emulator:
             self.step(int(min(t, end_us)))
             t += slice_us
 
-    def wait_for_agent(self, limit_s: float) -> bool:
+    def wait_for_agent(self, limit_s: float, quiet: bool = False) -> bool:
         """Before the run: wait up to limit_s of REAL time for the agent's first heartbeat (the
-        robot's own heartbeats keep going out). For simulated runs against an agent in another
-        process, which would otherwise miss the start. The run then begins at the clock's
-        present (a real clock kept running while waiting). True when the agent is there."""
+        robot's own heartbeats keep going out, unless quiet). For simulated runs against an
+        agent in another process, which would otherwise miss the start; quiet there, so the
+        robot's first byte goes out after the agent has opened (and flushed) its port, and the
+        agent receives every byte whenever it came. The run then begins at the clock's present
+        (a real clock kept running while waiting). True when the agent is there."""
         end = time.monotonic() + limit_s
         while not self.link.health().peer_alive and time.monotonic() < end:
-            self.agent_log.poll(self.link)
+            self.agent_log.poll(self.link, quiet)
             time.sleep(0.02)
         if self._ticks == 0:
             self._start_at(self.clock.now_us())
