@@ -30,14 +30,14 @@ def test_a_head_scan_covers_what_a_fixed_camera_misses():
 def test_the_view_range_is_a_high_quantile_of_the_sightings_and_the_fallback_before_enough():
     views = CameraViews(min_sightings=10)
     for r in range(5):
-        views.saw_at(float(r))
+        views.saw("a", float(r))
     assert views.view_range_m(1.5) == 1.5
     rng = np.random.default_rng(0)
     for r in rng.uniform(0.0, 3.0, 1000):
-        views.saw_at(float(r))
+        views.saw("a", float(r))
     assert 2.6 <= views.view_range_m(1.5) <= 2.8  # the 0.9 quantile of U(0, 3) is 2.7
-    views.saw_at(float("nan"))
-    views.saw_at(-1.0)
+    views.saw("a", float("nan"))
+    views.saw("a", -1.0)
     assert 2.6 <= views.view_range_m(1.5) <= 2.8
 
 
@@ -80,7 +80,7 @@ def test_a_large_room_that_the_camera_looked_into_is_penalised_for_its_missing_h
         toward_left.look(-0.5, y, math.pi, HALF_FOV)
     for views in (toward_right, toward_left):
         for _ in range(20):
-            views.saw_at(2.5)
+            views.saw("a", 2.5)
     params = IdentifyParams()
     looked_right = {r.env_name: r.log_lr for r in identify(current, index, params, toward_right).ranking}
     looked_left = {r.env_name: r.log_lr for r in identify(current, index, params, toward_left).ranking}
@@ -88,3 +88,19 @@ def test_a_large_room_that_the_camera_looked_into_is_penalised_for_its_missing_h
     assert math.isclose(looked_left["large"], looked_left["small"], abs_tol=0.05)
     assert looked_right["large"] < looked_right["small"] - 3.0  # three landmarks it should have seen
     assert identify(current, index, params, toward_right).env_id == 1
+
+
+def test_a_landmark_sighted_but_not_yet_mapped_is_not_missing():
+    """Admission keeps a new landmark tentative for a few sightings: seen, so no evidence against
+    the stored map that holds it."""
+    stored = _room("abcd", [[1.0, 0.5], [1.2, -0.5], [2.0, 0.0], [1.3, 0.1]], "room")
+    index = MapIndex.from_maps([(1, stored)])
+    current = _room("abc", [[1.0, 0.5], [1.2, -0.5], [2.0, 0.0]], "visit")
+    views = CameraViews()
+    views.look(0.0, 0.0, 0.0, math.radians(60.0))
+    params = IdentifyParams()
+    before = identify(current, index, params, views).ranking[0].log_lr
+    views.saw("d", 1.8)
+    after = identify(current, index, params, views).ranking[0].log_lr
+    assert after > before + 1.0
+    assert math.isclose(after, identify(current, index, params, None).ranking[0].log_lr)

@@ -380,14 +380,18 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
 
 def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T: np.ndarray,
                     views: CameraViews, view_range_m: float) -> np.ndarray:
-    """Per candidate (J,): how many of its landmarks the current map lacks the camera had in view
-    within view_range_m, once brought into the current map's frame (l = R(θ)ᵀ (l' − T))."""
+    """Per candidate (J,): how many of its landmarks the current map lacks and the camera never
+    sighted it had in view within view_range_m, once brought into the current map's frame
+    (l = R(θ)ᵀ (l' − T))."""
     index = cand.index
+    # Landmarks sighted but not (yet) in the current map were seen: never missing.
+    sighted_rows = [index.postings[lid][1] for lid in views.sighted if lid in index.postings]
+    sighted = np.concatenate(sighted_rows) if sighted_rows else np.zeros(0, dtype=np.int64)
     counts = np.zeros(judged.size)
     for j, b in enumerate(judged):
         m = cand.rows[b]
         rows = np.arange(index.starts[m], index.starts[m + 1])
-        missing = rows[~np.isin(rows, cand.slots[:, b])]
+        missing = rows[~np.isin(rows, cand.slots[:, b]) & ~np.isin(rows, sighted)]
         if missing.size == 0:
             continue
         c, sn = math.cos(theta[j]), math.sin(theta[j])

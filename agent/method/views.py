@@ -40,19 +40,23 @@ class CameraViews:
     explored: the robot has explored the whole place (set by the caller). step_m: travel between
     path points; bins: bearing bins over the full turn; capacity: path points
     kept; range_quantile, min_sightings: of the online view range; max_range_m, range_bins: the
-    histogram of sighting ranges (ranges beyond max_range_m count in its last bin).
+    histogram of sighting ranges (ranges beyond max_range_m count in its last bin); sighted: the
+    ids sighted so far, at most max_ids of them (a landmark sighted but not yet in the map, still
+    tentative, was seen: it is not missing).
     """
 
     def __init__(self, step_m: float = 0.1, bins: int = 72, capacity: int = 256,
                  range_quantile: float = 0.9, min_sightings: int = 10, max_range_m: float = 20.0,
-                 range_bins: int = 200):
+                 range_bins: int = 200, max_ids: int = 4096):
         self.step_m = step_m
         self.bins = bins
         self.capacity = capacity
         self.range_quantile = range_quantile
         self.min_sightings = min_sightings
         self.max_range_m = max_range_m
+        self.max_ids = max_ids
         self.explored = False
+        self.sighted: set[str] = set()
         self._points = np.zeros((capacity, 2))
         self._covered = np.zeros((capacity, bins), dtype=bool)
         self._count = 0
@@ -81,8 +85,10 @@ class CameraViews:
             self._count += 1
         self._covered[self._count - 1] |= self._arc(direction_rad, half_fov_rad)
 
-    def saw_at(self, range_m: float) -> None:
-        """A landmark was sighted at `range_m`."""
+    def saw(self, landmark_id: str, range_m: float) -> None:
+        """Landmark `landmark_id` was sighted at `range_m` (mapped or still tentative)."""
+        if len(self.sighted) < self.max_ids or landmark_id in self.sighted:
+            self.sighted.add(landmark_id)
         if math.isfinite(range_m) and range_m >= 0.0:
             k = min(int(range_m / self.max_range_m * len(self._ranges)), len(self._ranges) - 1)
             self._ranges[k] += 1

@@ -114,7 +114,7 @@ def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingP
             x_m, y_m, theta_rad = smap.robot_pose()
             views.look(x_m, y_m, theta_rad + camera.middle_rad, camera.half_arc_rad)
             for obs in sightings:
-                views.saw_at(obs.range_m)
+                views.saw(obs.landmark_id, obs.range_m)
             k += 1
     views.explored = True  # the tour has visited every landmark of the place
     return smap.landmark_map("visit"), views

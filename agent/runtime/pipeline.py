@@ -341,7 +341,7 @@ class Pipeline:
         """Known landmarks update the map; others go through admission first (module docstring)."""
         gate_chi2 = self.config.mapping.gate_chi2
         for obs in observations:
-            self.views.saw_at(obs.range_m)
+            self.views.saw(obs.landmark_id, obs.range_m)
             mapped = self.mapper.landmark_ids
             if obs.landmark_id not in mapped:
                 mean, cov = sighting_in_map(self.mapper.robot_pose(), self.mapper.robot_cov(), obs.range_m,
