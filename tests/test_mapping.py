@@ -175,6 +175,15 @@ def test_mapping_params_load_from_yaml(tmp_path) -> None:
     p.write_text("mapping:\n  relinearisation: 2\n")
     with pytest.raises(Exception, match=r"mapping\.relinearisation"):
         load_mapping_params(p)
+    # Every key configs/README.md documents is read.
+    p.write_text("mapping:\n  nis_window: 50\n  adapt_noise: false\n  noise_scale_limits: [0.25, 4]\n"
+                 "  max_inflation: 3\n")
+    params = load_mapping_params(p)
+    assert (params.nis_window, params.adapt_noise, params.noise_scale_limits, params.max_inflation) == (
+        50, False, (0.25, 4.0), 3.0)
+    p.write_text("mapping:\n  noise_scale_limits: [2, 4]\n")
+    with pytest.raises(Exception, match=r"mapping\.noise_scale_limits"):
+        load_mapping_params(p)
 
 
 def test_observation_of_a_landmark_under_the_robot_is_refused() -> None:

@@ -81,9 +81,20 @@ def mapping_params_from(section: Section) -> MappingParams:
         section.int("relinearisations", d.relinearisations, min=0, max=10),
         section.float("gate_probability", d.gate_probability, min=0.5, max=1.0 - 1e-12),
         section.int("initial_landmarks", d.initial_landmarks, min=1, max=100_000),
+        section.int("nis_window", d.nis_window, min=1, max=100_000),
+        section.bool("adapt_noise", d.adapt_noise),
+        _scale_limits(section, d.noise_scale_limits),
+        section.float("max_inflation", d.max_inflation, min=0.0, max=1e6),
     )
     section.done()
     return params
+
+
+def _scale_limits(section: Section, default: tuple[float, float]) -> tuple[float, float]:
+    low, high = section.floats("noise_scale_limits", 2, list(default))
+    if not (0.0 < low <= 1.0 <= high <= 1e6):
+        raise section.error("noise_scale_limits", "[low, high] with 0 < low <= 1 <= high")
+    return low, high
 
 
 def load_mapping_params(path: str | Path | None = None) -> MappingParams:
