@@ -10,7 +10,7 @@ import pytest
 
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
-from agent.offline.calibration import calibrate, same_places
+from agent.offline.calibration import TEMPERATURES, calibrate, same_places
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.operating_point import OperatingPoint, with_operating_point
@@ -54,7 +54,7 @@ def test_the_twins_of_the_site_get_the_twin_prior(fitted):
     assert min(rho[3], rho[4]) > 10 * max(rho[1], rho[2], rho[5])
     assert point.twin_difference == pytest.approx(2 / 8, abs=0.13)  # two of eight exchanged
     assert point.false_accept <= point.target_fa and point.visits_new == point.visits_own == 40
-    assert 0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= 1.0
+    assert 0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= max(TEMPERATURES)
     assert point.revision == 5 and point.robot == "sdr4x"
 
 

@@ -36,10 +36,13 @@ A visit that matches j in every landmark favours j over its twin by log((1 − �
 landmark; each differing landmark favours the twin by log(δ/ε).
 
 The posterior over {stored maps} ∪ {new place (unlike, or any twin)} uses the prior
-`new_place_prior` for a new place, shared by the stored maps otherwise; `temperature` (τ ≤ 1)
-tempers the log-likelihood ratios, which treat the landmarks of one map as independent although
-they share the robot's pose errors. `envid calibrate` estimates ρ and δ from the database itself
-(leave-one-out visits show how alike its rooms are), then τ and the acceptance posterior.
+`new_place_prior` for a new place, shared by the stored maps otherwise; `temperature` τ scales
+the log-likelihood ratios (temperature scaling, Guo et al., "On calibration of modern neural
+networks", ICML 2017): below 1 where the landmarks of one map are less independent than the
+model treats them (they share the robot's pose errors), above 1 where the visits decide more
+sharply than its priors of change (ε) and of twins (ρ, δ) let them. `envid calibrate` estimates
+ρ and δ from the database itself (leave-one-out visits show how alike its rooms are), then τ and
+the acceptance posterior.
 """
 
 from __future__ import annotations

@@ -18,8 +18,9 @@ such as a learned map beside a survey, are left out together: `same_places`). Th
    that shares only part of a layout also passes as a twin, and should not set how alike twins
    are), and δ the same over all twin visits, for maps without twin visits.
 2. The temperature τ that minimises the log loss of the posterior of the truth over all visits
-   (the truth is the environment visited, or "new" for leave-one-out), on a grid: the model treats
-   landmarks as independent, τ < 1 says how much they are not.
+   (the truth is the environment visited, or "new" for leave-one-out), on a grid: τ < 1 where the
+   landmarks are less independent than the model treats them, τ > 1 where the visits are decided
+   more sharply than the priors of change and of twins allow (evidence.py).
 3. The acceptance posterior: of the values at which the visits accepted wrongly (false accepts)
    are at most the target rate, those with the fewest false rejects, and of these the middle one
    (the widest margin either way); both rates at that value are reported.
@@ -56,7 +57,7 @@ from agent.models.robot_profile import RobotProfile
 from agent.runtime.operating_point import OperatingPoint
 from agent.types import EnvEstimate, Observation, OdometryDelta
 
-TEMPERATURES = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08, 0.05)
+TEMPERATURES = (4.0, 2.8, 2.0, 1.4, 1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08, 0.05)
 _MAX_LOG_LOSS = 30.0  # −log of a posterior below e⁻³⁰ counts as 30: one absurd visit cannot rule
 
 

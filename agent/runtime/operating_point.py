@@ -57,7 +57,7 @@ class OperatingPoint:
         numbers = [getattr(point, k) for k in (*CALIBRATED_KEYS, "target_fa", "false_accept", "false_reject")]
         if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in numbers):
             raise ValueError("operating point holds a value that is not a finite number >= 0")
-        if not (0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= 1.0
+        if not (0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= 100.0
                 and 0.0 < point.twin_difference < 1.0):
             raise ValueError("operating point outside its ranges")
         for table in (point.twin_priors, point.twin_differences):

@@ -44,7 +44,7 @@ def identify_params_from(s: Section) -> IdentifyParams:
         view_range_m=s.float("view_range_m", d.view_range_m, min=0.0),
         area_margin_m=s.float("area_margin_m", d.area_margin_m, min=0.0),
         new_place_prior=s.float("new_place_prior", d.new_place_prior, positive=True, max=0.999),
-        temperature=s.float("temperature", d.temperature, positive=True, max=1.0),
+        temperature=s.float("temperature", d.temperature, positive=True, max=100.0),
         accept_posterior=s.float("accept_posterior", d.accept_posterior, min=0.5, max=1.0),
     )
     s.done()
