@@ -235,3 +235,26 @@ def test_only_an_identified_answer_is_named_changed():
     between[3] += [0.5, 0.0]
     est = identify(LandmarkMap.isotropic(ids, between, 0.05), index, IdentifyParams())
     assert est.state == "unknown" and est.ranking[0].outliers and not est.changed
+
+
+def test_a_map_screened_out_for_its_w_is_judged_when_its_evidence_could_win():
+    """W averages the pairs: maps that share three landmarks fit them with W ≈ 0, the room itself
+    explains all twelve with W ≈ 1. With more candidates than exact_below, the W screen alone
+    would never refine the room; the bound on the evidence does, and the room is identified."""
+    rng = np.random.default_rng(4)
+    ids = [f"L{i:02d}" for i in range(12)]
+    room_xy = rng.uniform(-3.0, 3.0, (12, 2))
+    sigma = 0.05
+    current = LandmarkMap.isotropic(ids, room_xy + rng.normal(0.0, sigma, room_xy.shape), sigma, "visit")
+    entries = [(1, LandmarkMap.isotropic(ids, room_xy, sigma, "room"))]
+    for k in range(12):
+        part = [ids[(k + j) % 12] for j in range(3)]
+        xy = np.array([current.means_m[current.ids.index(i)] for i in part])
+        others = rng.uniform(-3.0, 3.0, (5, 2)) + 10.0
+        entries.append((k + 2, LandmarkMap.isotropic(part + [f"X{k}{j}" for j in range(5)],
+                                                     np.vstack([xy, others]), sigma, f"corner-{k}")))
+    params = IdentifyParams(exact_below=2)
+    estimate = identify(current, MapIndex.from_maps(entries), params)
+    room = next(r for r in estimate.ranking if r.env_name == "room")
+    assert room.exact and np.isfinite(room.log_lr)
+    assert estimate.env_name == "room" and estimate.state == "identified"

@@ -255,17 +255,23 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     outliers = np.zeros((rows.size, len(current)), dtype=bool)
     eligible = n >= params.min_landmarks
     todo = np.arange(rows.size) if rows.size <= params.exact_below else _lowest(W, eligible, 2)
+    scores = Scores(cand, W, n, exact, theta, T, outliers)
     while todo.size:
-        sub = cand.pair_batch(todo)
-        theta[todo], T[todo], W[todo], outliers[todo] = robust_refine(
-            sub, closed_form_alignment(sub)[0], params.outlier_chi2, params.max_outlier_fraction,
-            max(params.min_landmarks, params.outlier_min_inliers))
-        exact[todo] = True
+        refine(scores, todo, params)
         best_two = np.sort(W[eligible & exact])[:2]
         cutoff = best_two[1] if best_two.size == 2 else np.inf
         # The cutoff only falls as maps are refined, so this ends after a round or two.
         todo = np.flatnonzero(~exact & eligible & (cutoff >= W))
-    return Scores(cand, W, n, exact, theta, T, outliers)
+    return scores
+
+
+def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
+    """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
+    sub = s.candidates.pair_batch(todo)
+    s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = robust_refine(
+        sub, closed_form_alignment(sub)[0], params.outlier_chi2, params.max_outlier_fraction,
+        max(params.min_landmarks, params.outlier_min_inliers))
+    s.exact[todo] = True
 
 
 def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
@@ -285,20 +291,27 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     """
     params = params or IdentifyParams()
     s = score_candidates(current, index, params)
-    judged = np.flatnonzero((s.n >= params.min_landmarks) & s.exact)
+    eligible = s.n >= params.min_landmarks
     llr, llr_twin = np.full(s.W.size, -np.inf), np.full(s.W.size, -np.inf)
     changed = np.zeros((s.W.size, len(current)), dtype=bool)
-    if judged.size:
-        llr[judged], llr_twin[judged], changed[judged] = _evidence(s, judged, params, views)
+    todo = np.flatnonzero(eligible & s.exact)
+    # The screen bounds W, but the decision reads the evidence: a map screened out for its W (a
+    # larger room explaining more landmarks less tightly) is refined too when the bound of its
+    # evidence says it could matter beside the best judged ones.
+    while todo.size:
+        llr[todo], llr_twin[todo], changed[todo] = _evidence(s, todo, params, views)
+        todo = _could_matter(s, np.flatnonzero(eligible & ~s.exact), np.maximum(llr, llr_twin), params)
+        if todo.size:
+            refine(s, todo, params)
     order = np.lexsort((-s.n, s.W, -llr))
-    eligible = order[np.isfinite(llr[order])]
-    shown = np.concatenate([order[: params.ranking_size], eligible[:2]])
+    ranked = order[np.isfinite(llr[order])]
+    shown = np.concatenate([order[: params.ranking_size], ranked[:2]])
     shown = shown[np.sort(np.unique(shown, return_index=True)[1])]
     residuals = s.residuals_m(shown) if shown.size else np.zeros(0)
     rows = s.candidates.rows
-    rho, rho_total = _twin_priors(index, rows[eligible], params)
-    post, p_new = posteriors(llr[eligible], llr_twin[eligible], rho, rho_total, len(index), params.evidence)
-    post_of = dict(zip(eligible.tolist(), post.tolist(), strict=True))
+    rho, rho_total = _twin_priors(index, rows[ranked], params)
+    post, p_new = posteriors(llr[ranked], llr_twin[ranked], rho, rho_total, len(index), params.evidence)
+    post_of = dict(zip(ranked.tolist(), post.tolist(), strict=True))
     ranking = tuple(
         MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
                    int(s.n[i]), bool(s.exact[i]), _ids(current, changed[i]),
@@ -306,12 +319,12 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
         for i, r in zip(shown, residuals, strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
-    if not eligible.size:
+    if not ranked.size:
         reason = "empty-database" if len(index) == 0 else "too-few-landmarks"
         return _estimate("undefined", 0.0, ranking[0] if ranking else None, None, len(current), reason,
                          ranking, p_new)
-    best = by_index[int(eligible[0])]
-    second = by_index[int(eligible[1])] if eligible.size > 1 else None
+    best = by_index[int(ranked[0])]
+    second = by_index[int(ranked[1])] if ranked.size > 1 else None
     ratio_guard = params.min_ratio > 1.0 and second is not None and second.score <= params.min_ratio * best.score
     too_poor = params.max_score is not None and best.score > params.max_score
     if best.posterior < params.accept_posterior or too_poor or ratio_guard:
@@ -360,9 +373,7 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
         batch = isotropic(batch, params.closed_form_sigma_m)
     theta, T = s.theta[judged], s.T[judged]
     log_density = pair_log_density(pair_mahalanobis2(batch, theta, T), combined_log_det(batch, theta))
-    log_area = log_area_m2(cand.index.extent_m[cand.rows[judged]], params.area_margin_m)
-    current_extent = np.ptp(cand.current.means_m, axis=0) if len(cand.current) else np.zeros(2)
-    log_area_new = float(log_area_m2(current_extent[None, :], params.area_margin_m)[0])
+    log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
         n_unseen = np.zeros(judged.size)
@@ -376,6 +387,49 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
                                     ev.miss_probability)
     return (ratio(ev.change_probability), ratio(twin_difference),
             changed_pairs(log_density, batch.mask, log_area, ev))
+
+
+def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
+    """log A_j of candidates `sub` (B,) and log A₀ of the current map (agent/method/evidence.py)."""
+    log_area = log_area_m2(cand.index.extent_m[cand.rows[sub]], params.area_margin_m)
+    current_extent = np.ptp(cand.current.means_m, axis=0) if len(cand.current) else np.zeros(2)
+    return log_area, float(log_area_m2(current_extent[None, :], params.area_margin_m)[0])
+
+
+def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params: IdentifyParams) -> np.ndarray:
+    """The maps among `screened` (not refined) whose evidence could come within e⁻¹⁴ (about 10⁻⁶)
+    of the second best judged one, as themselves or as twins (judged_lr: the larger of the two
+    ratios, −inf where not judged). The bound takes every pair at a zero residual and its combined
+    covariance at the smallest determinant any rotation gives (Minkowski: √det(A + B) ≥ √det A +
+    √det B), and leaves out the (never positive) unseen-landmark term."""
+    finite = np.sort(judged_lr[np.isfinite(judged_lr)])[::-1]
+    if screened.size == 0 or finite.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    cand = s.candidates
+    batch = cand.pair_batch(screened)
+    if params.method == "closed-form":
+        batch = isotropic(batch, params.closed_form_sigma_m)
+
+    def root_det(c: np.ndarray) -> np.ndarray:
+        root: np.ndarray = np.sqrt(np.maximum(c[..., 0] * c[..., 2] - c[..., 1] ** 2, 0.0))
+        return root
+
+    smallest = np.where(batch.mask, 2.0 * np.log(np.maximum(root_det(batch.cov_l) + root_det(batch.cov_lp),
+                                                            1e-300)), 0.0)
+    log_density = pair_log_density(np.zeros_like(smallest), smallest)
+    log_area, log_area_new = _log_areas(cand, screened, params)
+    n_added = len(cand.current) - s.n[screened]
+    none_unseen = np.zeros(screened.size)
+    ev = params.evidence
+    twin = per_map(params.twin_differences, cand.index.env_ids[cand.rows[screened]], params.twin_difference)
+    bound = np.maximum(
+        log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, none_unseen,
+                             ev.change_probability, ev.miss_probability),
+        log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, none_unseen, twin,
+                             ev.miss_probability))
+    reference = finite[min(1, finite.size - 1)]
+    could: np.ndarray = screened[ev.temperature * bound >= ev.temperature * reference - 14.0]
+    return could
 
 
 def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T: np.ndarray,
