@@ -15,7 +15,7 @@ closed-form θ of eq. 6. Every accepted step lowers W*, so the result is never w
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -197,27 +197,83 @@ def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
     return W
 
 
-def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """W*(θ) = min_T W(θ, T) and the minimising T, per problem.
+@dataclass(frozen=True)
+class _Profile:
+    """The parts of W*(θ) that do not depend on θ, for B problems, each (B, k) unless noted.
 
-    With u_i = R l_i − l'_i, n·W = Σ (u_i + T)ᵀ Λ_i (u_i + T) is quadratic in T; its minimum is at
-    T* = −H⁻¹ g with H = Σ Λ_i, g = Σ Λ_i u_i, where n·W* = Σ u_iᵀ Λ_i u_i − gᵀ H⁻¹ g.
+    p, q: current-map and stored-map positions (x, y), centred on their means over the pairs
+    (zero on padding); W* does not change when every u_i = R l_i − l'_i moves by the same vector
+    (T absorbs it), and centring keeps its large sums from cancelling far from the origin.
+    R Σ_l Rᵀ = spread·I + R(aniso)Rᵀ, with the anisotropy (half, xy) = ((xx − yy)/2, xy)
+    rotating by 2θ; base_xx, base_yy, base_xy: the θ-independent rest of Σ_i = R Σ_l Rᵀ + Σ'
+    (the identity on padding, so that padding needs no guard: its weight mask / det Σ is 0).
+    mask: 1.0 on pairs, 0.0 on padding. l_bar, lp_bar: (B, 2) the means; n: (B,) pairs (≥ 1).
     """
-    lam = _inverse_combined_covs(batch, theta_rad)
-    u = rotate_points(batch.l_m, theta_rad) - batch.lp_m
-    # W* is unchanged when every u_i moves by the same vector (T absorbs it); centring u first
-    # keeps the difference of the two large sums below from cancelling far from the origin.
-    u_bar = (u * batch.mask[..., None]).sum(axis=1) / np.maximum(batch.n_pairs, 1)[:, None]
-    u = (u - u_bar[:, None, :]) * batch.mask[..., None]
-    g_x = (lam[..., 0] * u[..., 0] + lam[..., 1] * u[..., 1]).sum(axis=1)
-    g_y = (lam[..., 1] * u[..., 0] + lam[..., 2] * u[..., 1]).sum(axis=1)
-    h_xx, h_xy, h_yy = (lam[..., j].sum(axis=1) for j in range(3))
-    det = h_xx * h_yy - h_xy * h_xy
-    t_x = -(h_yy * g_x - h_xy * g_y) / det
-    t_y = -(h_xx * g_y - h_xy * g_x) / det
-    n_w = _quad(lam, u).sum(axis=1) + g_x * t_x + g_y * t_y
-    T = np.stack([t_x, t_y], axis=-1) - u_bar
-    return np.maximum(n_w, 0.0) / np.maximum(batch.n_pairs, 1), T
+
+    px: np.ndarray
+    py: np.ndarray
+    qx: np.ndarray
+    qy: np.ndarray
+    half: np.ndarray
+    xy: np.ndarray
+    base_xx: np.ndarray
+    base_yy: np.ndarray
+    base_xy: np.ndarray
+    mask: np.ndarray
+    l_bar: np.ndarray
+    lp_bar: np.ndarray
+    n: np.ndarray
+
+    @classmethod
+    def of(cls, batch: PairBatch) -> _Profile:
+        mask = batch.mask.astype(float)
+        n = np.maximum(mask.sum(axis=1), 1.0)
+        l_bar = (batch.l_m * mask[..., None]).sum(axis=1) / n[:, None]
+        lp_bar = (batch.lp_m * mask[..., None]).sum(axis=1) / n[:, None]
+        p = (batch.l_m - l_bar[:, None, :]) * mask[..., None]
+        q = (batch.lp_m - lp_bar[:, None, :]) * mask[..., None]
+        a, b, d = (batch.cov_l[..., j] * mask for j in range(3))
+        spread = 0.5 * (a + d) + (1.0 - mask)
+        lp = batch.cov_lp * mask[..., None]
+        return cls(p[..., 0], p[..., 1], q[..., 0], q[..., 1], 0.5 * (a - d), b,
+                   spread + lp[..., 0], spread + lp[..., 2], lp[..., 1], mask, l_bar, lp_bar, n)
+
+    def take(self, rows: np.ndarray) -> _Profile:
+        """The problems `rows`."""
+        return _Profile(*(getattr(self, f.name)[rows] for f in fields(self)))
+
+    def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """W*(θ) and the minimising T (m) for angles θ of shape (..., B): (..., B) and (..., B, 2).
+
+        n·W(θ, T) = Σ (u_i + T)ᵀ Λ_i (u_i + T) is quadratic in T; its minimum is at T* = −H⁻¹ g
+        with H = Σ Λ_i and g = Σ Λ_i u_i, where n·W* = Σ u_iᵀ Λ_i u_i − gᵀ H⁻¹ g.
+        """
+        c, s = np.cos(theta_rad), np.sin(theta_rad)
+        ck, sk = c[..., None], s[..., None]
+        c2, s2 = ck * ck - sk * sk, 2.0 * ck * sk
+        rot_half = self.half * c2 - self.xy * s2
+        sxx, syy = self.base_xx + rot_half, self.base_yy - rot_half
+        sxy = self.base_xy + self.half * s2 + self.xy * c2
+        w = self.mask / (sxx * syy - sxy * sxy)
+        lxx, lxy, lyy = syy * w, -sxy * w, sxx * w  # Λ_i = Σ_i⁻¹
+        ux = ck * self.px - sk * self.py - self.qx
+        uy = sk * self.px + ck * self.py - self.qy
+        lux, luy = lxx * ux + lxy * uy, lxy * ux + lyy * uy
+        g_x, g_y = lux.sum(axis=-1), luy.sum(axis=-1)
+        h_xx, h_xy, h_yy = lxx.sum(axis=-1), lxy.sum(axis=-1), lyy.sum(axis=-1)
+        det = h_xx * h_yy - h_xy * h_xy
+        t_x, t_y = (h_xy * g_y - h_yy * g_x) / det, (h_xy * g_x - h_xx * g_y) / det
+        n_w = (ux * lux + uy * luy).sum(axis=-1) + g_x * t_x + g_y * t_y
+        # T of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
+        lbx, lby = self.l_bar[:, 0], self.l_bar[:, 1]
+        T = np.stack([t_x - (c * lbx - s * lby) + self.lp_bar[:, 0],
+                      t_y - (s * lbx + c * lby) + self.lp_bar[:, 1]], axis=-1)
+        return np.maximum(n_w, 0.0) / self.n, T
+
+
+def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """W*(θ) = min_T W(θ, T) and the minimising T, per problem (see _Profile.error)."""
+    return _Profile.of(batch).error(theta_rad)
 
 
 def error_lower_bound(batch: PairBatch) -> np.ndarray:
@@ -246,50 +302,51 @@ def largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
 
 
 def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Minimise W*(θ) from θ0 by Newton steps with backtracking; returns θ, T, W (per problem).
+    """Minimise W*(θ) from θ0 by safeguarded Newton steps; returns θ, T, W (per problem).
 
-    Derivatives are central differences of W*. A step is taken only where it lowers W*, so the
-    result is never above W*(θ0) ≤ W(θ0, T0) for any T0.
+    All problems still moving take their step together, one evaluation of W* per step (the
+    value at the new θ and the derivatives for the next step, `_newton_probe`). A step is kept
+    only where it lowers W*, else it is halved (up to _BACKTRACK_HALVINGS times in a row), so
+    the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
+    is below _NEWTON_TOL_RAD, after _NEWTON_MAX_ITER steps, or when no halving lowers W*.
     """
+    problems = _Profile.of(batch)
     theta = np.array(theta0_rad, dtype=float)
-    f, T = profiled_error(batch, theta)
-    active = np.ones(theta.shape, dtype=bool)
-    h = _NEWTON_H_RAD
+    f, T, step = _newton_probe(problems, theta)
     rows = np.arange(theta.size)
-    sub, both = batch, batch.take(np.concatenate([rows, rows]))
-    for _ in range(_NEWTON_MAX_ITER):
-        still = rows[active[rows]]
-        if still.size == 0:
+    steps, halvings = np.zeros(theta.size, dtype=int), np.zeros(theta.size, dtype=int)
+    while True:
+        live = (np.abs(step) >= _NEWTON_TOL_RAD) & (steps < _NEWTON_MAX_ITER) & (halvings < _BACKTRACK_HALVINGS)
+        if not live.any():
             break
-        if still.size < rows.size:
+        if not live.all():
             # Problems drop out as they converge; re-pack only then.
-            rows = still
-            sub, both = batch.take(rows), batch.take(np.concatenate([rows, rows]))
-        th, f0 = theta[rows], f[rows]
-        # Both sides of the central difference in one evaluation (fewer, larger numpy calls).
-        f_minus, f_plus = np.split(profiled_error(both, np.concatenate([th - h, th + h]))[0], 2)
-        grad = (f_plus - f_minus) / (2 * h)
-        curv = (f_plus - 2 * f0 + f_minus) / (h * h)
-        # Newton where W* is convex here; otherwise a gradient-direction step of the maximum size.
-        newton = -grad / np.where(curv > 0, curv, 1.0)
-        step = np.where(curv > 0, newton, -np.sign(grad) * _NEWTON_MAX_STEP_RAD)
-        step = np.clip(step, -_NEWTON_MAX_STEP_RAD, _NEWTON_MAX_STEP_RAD)
-        accepted = np.zeros(rows.size, dtype=bool)
-        for _ in range(_BACKTRACK_HALVINGS):
-            trial = ~accepted
-            if not trial.any() or np.all(np.abs(step[trial]) < _NEWTON_TOL_RAD):
-                break
-            idx = np.flatnonzero(trial)
-            f_new, T_new = profiled_error(sub.take(idx), th[idx] + step[idx])
-            better = f_new < f0[idx]
-            good = idx[better]
-            theta[rows[good]] = th[good] + step[good]
-            f[rows[good]], T[rows[good]] = f_new[better], T_new[better]
-            accepted[good] = True
-            step[idx[~better]] *= 0.5
-        converged = ~accepted | (np.abs(step) < _NEWTON_TOL_RAD)
-        active[rows[converged]] = False
+            rows, step, steps, halvings = rows[live], step[live], steps[live], halvings[live]
+            problems = problems.take(live)
+        trial = theta[rows] + step
+        f_trial, T_trial, step_trial = _newton_probe(problems, trial)
+        better = f_trial < f[rows]
+        kept = rows[better]
+        theta[kept], f[kept], T[kept] = trial[better], f_trial[better], T_trial[better]
+        step = np.where(better, step_trial, 0.5 * step)
+        steps, halvings = steps + better, np.where(better, 0, halvings + 1)
     return theta, T, f
+
+
+def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """W*(θ), T* and the next Newton step (rad) at θ (B,), from W* at θ − h, θ, θ + h in one pass.
+
+    The derivatives are central differences. Where W* is not convex the step goes downhill by
+    the largest step allowed.
+    """
+    h = _NEWTON_H_RAD
+    W, T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
+    f_minus, f, f_plus = W
+    grad = (f_plus - f_minus) / (2 * h)
+    curv = (f_plus - 2 * f + f_minus) / (h * h)
+    newton = -grad / np.where(curv > 0, curv, 1.0)
+    step = np.where(curv > 0, newton, -np.sign(grad) * _NEWTON_MAX_STEP_RAD)
+    return f, T[1], np.clip(step, -_NEWTON_MAX_STEP_RAD, _NEWTON_MAX_STEP_RAD)
 
 
 def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, max_fraction: float,
