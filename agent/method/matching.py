@@ -199,26 +199,26 @@ def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
 
 @dataclass(frozen=True)
 class _Profile:
-    """The parts of W*(θ) that do not depend on θ, for B problems, each (B, k) unless noted.
+    """W*(θ) of B problems with its θ-free parts computed once; arrays (B, k) unless noted.
 
-    p, q: current-map and stored-map positions (x, y), centred on their means over the pairs
-    (zero on padding); W* does not change when every u_i = R l_i − l'_i moves by the same vector
-    (T absorbs it), and centring keeps its large sums from cancelling far from the origin.
-    R Σ_l Rᵀ = spread·I + R(aniso)Rᵀ, with the anisotropy (half, xy) = ((xx − yy)/2, xy)
-    rotating by 2θ; base_xx, base_yy, base_xy: the θ-independent rest of Σ_i = R Σ_l Rᵀ + Σ'
-    (the identity on padding, so that padding needs no guard: its weight mask / det Σ is 0).
-    mask: 1.0 on pairs, 0.0 on padding. l_bar, lp_bar: (B, 2) the means; n: (B,) pairs (≥ 1).
+    Points are complex numbers x + iy, so that R(θ) p = e^{iθ} p. A 2×2 covariance is
+    m·I + [[α, β], [β, −α]]: its mean variance m does not rotate, its anisotropy a = α + iβ
+    turns by 2θ (R Σ Rᵀ has anisotropy e^{2iθ} a); its determinant is m² − |a|², its inverse
+    (m·I − [[α, β], [β, −α]]) / (m² − |a|²), and the anisotropic part maps a vector v to a·v̄.
+
+    p, q: current-map and stored-map positions centred on their means over the pairs, l_bar and
+    lp_bar (B,); W* does not change when every u_i = R l_i − l'_i moves by the same vector (T
+    absorbs it), and centring keeps its large sums from cancelling far from the origin.
+    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ'; a_l, a_lp: anisotropies of Σ_l and Σ'.
+    mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
+    needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
     """
 
-    px: np.ndarray
-    py: np.ndarray
-    qx: np.ndarray
-    qy: np.ndarray
-    half: np.ndarray
-    xy: np.ndarray
-    base_xx: np.ndarray
-    base_yy: np.ndarray
-    base_xy: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+    m: np.ndarray
+    a_l: np.ndarray
+    a_lp: np.ndarray
     mask: np.ndarray
     l_bar: np.ndarray
     lp_bar: np.ndarray
@@ -228,15 +228,14 @@ class _Profile:
     def of(cls, batch: PairBatch) -> _Profile:
         mask = batch.mask.astype(float)
         n = np.maximum(mask.sum(axis=1), 1.0)
-        l_bar = (batch.l_m * mask[..., None]).sum(axis=1) / n[:, None]
-        lp_bar = (batch.lp_m * mask[..., None]).sum(axis=1) / n[:, None]
-        p = (batch.l_m - l_bar[:, None, :]) * mask[..., None]
-        q = (batch.lp_m - lp_bar[:, None, :]) * mask[..., None]
-        a, b, d = (batch.cov_l[..., j] * mask for j in range(3))
-        spread = 0.5 * (a + d) + (1.0 - mask)
-        lp = batch.cov_lp * mask[..., None]
-        return cls(p[..., 0], p[..., 1], q[..., 0], q[..., 1], 0.5 * (a - d), b,
-                   spread + lp[..., 0], spread + lp[..., 2], lp[..., 1], mask, l_bar, lp_bar, n)
+        cur = (batch.l_m[..., 0] + 1j * batch.l_m[..., 1]) * mask
+        sto = (batch.lp_m[..., 0] + 1j * batch.lp_m[..., 1]) * mask
+        l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
+        cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
+        m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
+        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m,
+                   0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1],
+                   0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1], mask, l_bar, lp_bar, n)
 
     def take(self, rows: np.ndarray) -> _Profile:
         """The problems `rows`."""
@@ -245,30 +244,37 @@ class _Profile:
     def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """W*(θ) and the minimising T (m) for angles θ of shape (..., B): (..., B) and (..., B, 2).
 
-        n·W(θ, T) = Σ (u_i + T)ᵀ Λ_i (u_i + T) is quadratic in T; its minimum is at T* = −H⁻¹ g
-        with H = Σ Λ_i and g = Σ Λ_i u_i, where n·W* = Σ u_iᵀ Λ_i u_i − gᵀ H⁻¹ g.
+        n·W(θ, T) = Σ (u_i + t)ᵀ Λ_i (u_i + t) (u_i centred, t the centred translation) is
+        quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
+        n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
-        c, s = np.cos(theta_rad), np.sin(theta_rad)
-        ck, sk = c[..., None], s[..., None]
-        c2, s2 = ck * ck - sk * sk, 2.0 * ck * sk
-        rot_half = self.half * c2 - self.xy * s2
-        sxx, syy = self.base_xx + rot_half, self.base_yy - rot_half
-        sxy = self.base_xy + self.half * s2 + self.xy * c2
-        w = self.mask / (sxx * syy - sxy * sxy)
-        lxx, lxy, lyy = syy * w, -sxy * w, sxx * w  # Λ_i = Σ_i⁻¹
-        ux = ck * self.px - sk * self.py - self.qx
-        uy = sk * self.px + ck * self.py - self.qy
-        lux, luy = lxx * ux + lxy * uy, lxy * ux + lyy * uy
-        g_x, g_y = lux.sum(axis=-1), luy.sum(axis=-1)
-        h_xx, h_xy, h_yy = lxx.sum(axis=-1), lxy.sum(axis=-1), lyy.sum(axis=-1)
-        det = h_xx * h_yy - h_xy * h_xy
-        t_x, t_y = (h_xy * g_y - h_yy * g_x) / det, (h_xy * g_x - h_xx * g_y) / det
-        n_w = (ux * lux + uy * luy).sum(axis=-1) + g_x * t_x + g_y * t_y
-        # T of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
-        lbx, lby = self.l_bar[:, 0], self.l_bar[:, 1]
-        T = np.stack([t_x - (c * lbx - s * lby) + self.lp_bar[:, 0],
-                      t_y - (s * lbx + c * lby) + self.lp_bar[:, 1]], axis=-1)
-        return np.maximum(n_w, 0.0) / self.n, T
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
+        aniso, weight = self._combined(z[..., None])
+        u = z[..., None] * self.p - self.q
+        lam_u = (self.m * u - aniso * u.conj()) * weight
+        g = lam_u.sum(axis=-1)
+        # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
+        h, b = (self.m * weight).sum(axis=-1), (aniso * weight).sum(axis=-1)
+        t = -(h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
+        n_w = (u.conj() * lam_u).real.sum(axis=-1) + (g.conj() * t).real
+        # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
+        T = t - z * self.l_bar + self.lp_bar
+        return np.maximum(n_w, 0.0) / self.n, np.stack([T.real, T.imag], axis=-1)
+
+    def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+        """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B, 2), zero off the pairs."""
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))[:, None]
+        aniso, weight = self._combined(z)
+        shift = T_m[:, 0] + 1j * T_m[:, 1] + z[:, 0] * self.l_bar - self.lp_bar
+        x = z * self.p - self.q + shift[:, None]
+        d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
+        return d2
+
+    def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., B, k)."""
+        aniso = z * z * self.a_l + self.a_lp
+        weight = self.mask / (self.m * self.m - (aniso.real**2 + aniso.imag**2))
+        return aniso, weight
 
 
 def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -310,7 +316,10 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
     the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
     is below _NEWTON_TOL_RAD, after _NEWTON_MAX_ITER steps, or when no halving lowers W*.
     """
-    problems = _Profile.of(batch)
+    return _refine(_Profile.of(batch), theta0_rad)
+
+
+def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     theta = np.array(theta0_rad, dtype=float)
     f, T, step = _newton_probe(problems, theta)
     rows = np.arange(theta.size)
@@ -361,21 +370,23 @@ def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, m
     landmark never fits as well as the map without the difference.
     Returns θ, T, W and the (B, k) mask of dropped pairs. outlier_d2 <= 0 drops nothing.
     """
-    theta, T, _ = refine(batch, theta0_rad)
+    problems = _Profile.of(batch)
+    theta, T, _ = _refine(problems, theta0_rad)
+    d2 = problems.pair_mahalanobis2(theta, T)
     n = batch.n_pairs
     budget = np.minimum(np.floor(n * max_fraction), np.maximum(n - min_inliers, 0)).astype(int)
     mask = batch.mask.copy()
     dropped = np.zeros_like(mask)
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
-        d2 = np.where(mask, pair_mahalanobis2(_with_mask(batch, mask), theta, T), -np.inf)
-        worst = d2.argmax(axis=1)
+        worst = np.where(mask, d2, -np.inf).argmax(axis=1)
         rows = np.flatnonzero((d2[np.arange(len(worst)), worst] > outlier_d2) & (dropped.sum(axis=1) < budget))
         if rows.size == 0:
             break
         mask[rows, worst[rows]] = False
         dropped[rows, worst[rows]] = True
-        theta[rows], T[rows], _ = refine(_with_mask(batch, mask).take(rows), theta[rows])
-    d2 = pair_mahalanobis2(_with_mask(batch, mask), theta, T)
+        sub = _Profile.of(_with_mask(batch, mask).take(rows))
+        theta[rows], T[rows], _ = _refine(sub, theta[rows])
+        d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
     W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
     return theta, T, W, dropped
 
