@@ -258,7 +258,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     while todo.size:
         sub = cand.pair_batch(todo)
         theta[todo], T[todo], W[todo], outliers[todo] = robust_refine(
-            sub, closed_form_alignment(sub)[0], params.outlier_chi2, params.max_outlier_fraction,
+            sub, params.outlier_chi2, params.max_outlier_fraction,
             max(params.min_landmarks, params.outlier_min_inliers))
         exact[todo] = True
         best_two = np.sort(W[eligible & exact])[:2]

@@ -241,8 +241,15 @@ class _Profile:
         """The problems `rows`."""
         return _Profile(*(getattr(self, f.name)[rows] for f in fields(self)))
 
+    def closed_form_theta(self) -> np.ndarray:
+        """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
+        spread = np.minimum((np.abs(self.p) ** 2).sum(axis=1), (np.abs(self.q) ** 2).sum(axis=1))
+        theta: np.ndarray = np.where(spread <= _DEGENERATE_SPREAD_M2 * self.n, 0.0,
+                                     np.angle((self.p.conj() * self.q).sum(axis=1)))
+        return theta
+
     def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """W*(θ) and the minimising T (m) for angles θ of shape (..., B): (..., B) and (..., B, 2).
+        """W*(θ) and the minimising T (m, as x + iy) for angles θ of shape (..., B), both (..., B).
 
         n·W(θ, T) = Σ (u_i + t)ᵀ Λ_i (u_i + t) (u_i centred, t the centred translation) is
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
@@ -258,14 +265,13 @@ class _Profile:
         t = -(h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
         n_w = (u.conj() * lam_u).real.sum(axis=-1) + (g.conj() * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
-        T = t - z * self.l_bar + self.lp_bar
-        return np.maximum(n_w, 0.0) / self.n, np.stack([T.real, T.imag], axis=-1)
+        return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
 
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
-        """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B, 2), zero off the pairs."""
+        """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))[:, None]
         aniso, weight = self._combined(z)
-        shift = T_m[:, 0] + 1j * T_m[:, 1] + z[:, 0] * self.l_bar - self.lp_bar
+        shift = T_m + z[:, 0] * self.l_bar - self.lp_bar
         x = z * self.p - self.q + shift[:, None]
         d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
         return d2
@@ -278,8 +284,14 @@ class _Profile:
 
 
 def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """W*(θ) = min_T W(θ, T) and the minimising T, per problem (see _Profile.error)."""
-    return _Profile.of(batch).error(theta_rad)
+    """W*(θ) = min_T W(θ, T) and the minimising T (B, 2), per problem (see _Profile.error)."""
+    W, T = _Profile.of(batch).error(theta_rad)
+    return W, _xy(T)
+
+
+def _xy(z: np.ndarray) -> np.ndarray:
+    """Complex x + iy as (..., 2) real."""
+    return np.stack([z.real, z.imag], axis=-1)
 
 
 def error_lower_bound(batch: PairBatch) -> np.ndarray:
@@ -316,7 +328,8 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
     the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
     is below _NEWTON_TOL_RAD, after _NEWTON_MAX_ITER steps, or when no halving lowers W*.
     """
-    return _refine(_Profile.of(batch), theta0_rad)
+    theta, T, W = _refine(_Profile.of(batch), theta0_rad)
+    return theta, _xy(T), W
 
 
 def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -348,18 +361,17 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     The derivatives are central differences. Where W* is not convex the step goes downhill by
     the largest step allowed.
     """
-    h = _NEWTON_H_RAD
-    W, T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
-    f_minus, f, f_plus = W
+    h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
+    (f_minus, f, f_plus), T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
     grad = (f_plus - f_minus) / (2 * h)
     curv = (f_plus - 2 * f + f_minus) / (h * h)
-    newton = -grad / np.where(curv > 0, curv, 1.0)
-    step = np.where(curv > 0, newton, -np.sign(grad) * _NEWTON_MAX_STEP_RAD)
-    return f, T[1], np.clip(step, -_NEWTON_MAX_STEP_RAD, _NEWTON_MAX_STEP_RAD)
+    convex = curv > 0
+    newton = np.minimum(np.maximum(-grad / np.where(convex, curv, 1.0), -most), most)
+    return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
 
 
-def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, max_fraction: float,
-                  min_inliers: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_inliers: int,
+                  theta0_rad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """`refine`, then drop the worst pair while its Mahalanobis distance d² exceeds outlier_d2.
 
     A stored map may disagree with the world in a landmark or two (moved since, or surveyed
@@ -369,9 +381,10 @@ def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, m
     dropped pair still costs as much as the worst acceptable one: a map that differs by a moved
     landmark never fits as well as the map without the difference.
     Returns θ, T, W and the (B, k) mask of dropped pairs. outlier_d2 <= 0 drops nothing.
+    theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
     """
     problems = _Profile.of(batch)
-    theta, T, _ = _refine(problems, theta0_rad)
+    theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
     d2 = problems.pair_mahalanobis2(theta, T)
     n = batch.n_pairs
     budget = np.minimum(np.floor(n * max_fraction), np.maximum(n - min_inliers, 0)).astype(int)
@@ -388,7 +401,7 @@ def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, m
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
         d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
     W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    return theta, T, W, dropped
+    return theta, _xy(T), W, dropped
 
 
 def _with_mask(batch: PairBatch, mask: np.ndarray) -> PairBatch:
