@@ -49,6 +49,7 @@ from agent.method.matching import (
     cov_triples,
     isotropic,
     largest_eigenvalue,
+    mahalanobis_error,
     pair_mahalanobis2,
     robust_refine,
     rotate_points,
@@ -60,6 +61,9 @@ from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")
+# A round of exact refinement costs about as much in fixed numpy overhead as refining this many
+# more maps in it (measured: ~0.3 ms a round, ~8 µs a map): below it one round refines them all.
+_ROUND_COST_MAPS = 32
 
 
 @dataclass(frozen=True)
@@ -228,8 +232,9 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
 
     closed-form: one vectorised pass of eq. 6–7 over all candidates. mahalanobis: one vectorised
     pass of a lower bound of each map's minimum W (matching.error_lower_bound), then branch and
-    bound: maps are refined exactly, lowest bound first, until no unrefined map can still be among
-    the best two eligible ones (all are refined when there are at most `exact_below`).
+    bound: the two eligible maps of lowest bound are refined exactly, then every eligible map whose
+    bound does not exceed the second of their exact W (the maps that can still be among the best two);
+    all are refined when there are at most `exact_below`.
     """
     if params.model_sigma_m > 0 and len(current):
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
@@ -249,22 +254,40 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
                       np.zeros((rows.size, len(current)), dtype=bool))
     lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
-    W = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)[2] / n
+    screen_theta, screen_T, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
+    W = minimum / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
     exact = np.zeros(rows.size, dtype=bool)
     outliers = np.zeros((rows.size, len(current)), dtype=bool)
-    eligible = n >= params.min_landmarks
-    todo = np.arange(rows.size) if rows.size <= params.exact_below else _lowest(W, eligible, 2)
-    while todo.size:
+
+    def refine(todo: np.ndarray) -> None:
         sub = cand.pair_batch(todo)
         theta[todo], T[todo], W[todo], outliers[todo] = robust_refine(
             sub, params.outlier_chi2, params.max_outlier_fraction,
             max(params.min_landmarks, params.outlier_min_inliers))
         exact[todo] = True
-        best_two = np.sort(W[eligible & exact])[:2]
-        cutoff = best_two[1] if best_two.size == 2 else np.inf
-        # The cutoff only falls as maps are refined, so this ends after a round or two.
-        todo = np.flatnonzero(~exact & eligible & (cutoff >= W))
+
+    if rows.size <= params.exact_below:
+        refine(np.arange(rows.size))
+        return Scores(cand, W, n, exact, theta, T, outliers)
+    eligible = n >= params.min_landmarks
+    bound = W.copy()
+    first = _lowest(bound, eligible, 2)
+    # W at the screen's alignment is above the exact W of each of the first two, so no map whose
+    # bound exceeds it can be needed; when those maps are few, refining them with the first two
+    # costs less than a second round. Maps refined but not needed are reported as if never
+    # refined, so the answer is the same either way.
+    ceiling = mahalanobis_error(cand.pair_batch(first), screen_theta[first], screen_T[first]).max(initial=np.inf)
+    maybe = np.flatnonzero(eligible & (bound <= ceiling))
+    refine(np.union1d(first, maybe) if maybe.size <= _ROUND_COST_MAPS else first)
+    best_two = np.sort(W[first])
+    cutoff = best_two[1] if best_two.size == 2 else np.inf
+    needed = eligible & (bound <= cutoff)
+    needed[first] = True
+    if np.any(needed & ~exact):
+        refine(np.flatnonzero(needed & ~exact))
+    spare = exact & ~needed
+    W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
     return Scores(cand, W, n, exact, theta, T, outliers)
 
 

@@ -25,6 +25,9 @@ _DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and �
 _NEWTON_H_RAD = 1e-5  # finite-difference step for the derivatives of W*(θ)
 _NEWTON_MAX_STEP_RAD = 0.5
 _NEWTON_TOL_RAD = 1e-10
+# Relative rounding error of one evaluation of W* (a few dozen ulps: sums over the pairs); a Newton
+# step that promises less than this cannot be confirmed by comparing values, so refinement stops.
+_W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
 _BACKTRACK_HALVINGS = 12
 
@@ -326,7 +329,8 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
     value at the new θ and the derivatives for the next step, `_newton_probe`). A step is kept
     only where it lowers W*, else it is halved (up to _BACKTRACK_HALVINGS times in a row), so
     the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
-    is below _NEWTON_TOL_RAD, after _NEWTON_MAX_ITER steps, or when no halving lowers W*.
+    is below _NEWTON_TOL_RAD or promises a decrease below the rounding of W* (_W_ROUNDING), after
+    _NEWTON_MAX_ITER steps, or when no halving lowers W*.
     """
     theta, T, W = _refine(_Profile.of(batch), theta0_rad)
     return theta, _xy(T), W
@@ -359,14 +363,15 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     """W*(θ), T* and the next Newton step (rad) at θ (B,), from W* at θ − h, θ, θ + h in one pass.
 
     The derivatives are central differences. Where W* is not convex the step goes downhill by
-    the largest step allowed.
+    the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
     """
     h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
     (f_minus, f, f_plus), T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
     grad = (f_plus - f_minus) / (2 * h)
     curv = (f_plus - 2 * f + f_minus) / (h * h)
     convex = curv > 0
-    newton = np.minimum(np.maximum(-grad / np.where(convex, curv, 1.0), -most), most)
+    newton = -grad / np.where(convex, curv, 1.0)
+    newton = np.where(-0.5 * grad * newton > _W_ROUNDING * f, np.minimum(np.maximum(newton, -most), most), 0.0)
     return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
 
 
