@@ -26,7 +26,6 @@ rate.
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -64,6 +63,8 @@ METHODS = ("closed-form", "mahalanobis")
 # A round of exact refinement costs about as much in fixed numpy overhead as refining this many
 # more maps in it (measured: ~0.3 ms a round, ~8 µs a map): below it one round refines them all.
 _ROUND_COST_MAPS = 32
+# Landmarks per CameraViews.in_view call: bounds its temporaries (landmarks × path points).
+_IN_VIEW_BLOCK = 1024
 
 
 @dataclass(frozen=True)
@@ -346,8 +347,17 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
 def per_map(table: Sequence[tuple[int, float]], env_ids: Sequence[int] | np.ndarray, default: float
             ) -> np.ndarray:
     """The value of each map `env_ids` in a calibrated (env_id, value) table, `default` where it has none."""
-    values = dict(table)
-    return np.array([values.get(int(env_id), default) for env_id in env_ids], dtype=float)
+    ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+    values = np.full(ids.shape, float(default))
+    known = dict(table)  # a repeated env_id: its last value counts
+    if known:
+        keys = np.fromiter(known, dtype=np.int64, count=len(known))
+        order = np.argsort(keys)
+        keys, table_values = keys[order], np.fromiter(known.values(), dtype=float, count=len(known))[order]
+        at = np.minimum(np.searchsorted(keys, ids), keys.size - 1)
+        hit = keys[at] == ids
+        values[hit] = table_values[at[hit]]
+    return values
 
 
 def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -> np.ndarray:
@@ -406,17 +416,22 @@ def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T:
     """Per candidate (J,): how many of its landmarks the current map lacks the camera had in view
     within view_range_m, once brought into the current map's frame (l = R(θ)ᵀ (l' − T))."""
     index = cand.index
-    counts = np.zeros(judged.size)
-    for j, b in enumerate(judged):
-        m = cand.rows[b]
-        rows = np.arange(index.starts[m], index.starts[m + 1])
-        missing = rows[~np.isin(rows, cand.slots[:, b])]
-        if missing.size == 0:
-            continue
-        c, sn = math.cos(theta[j]), math.sin(theta[j])
-        dx, dy = index.x_m[missing] - T[j, 0], index.y_m[missing] - T[j, 1]
-        local = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
-        counts[j] = np.count_nonzero(views.in_view(local, view_range_m))
+    maps = cand.rows[judged]
+    sizes = index.starts[maps + 1] - index.starts[maps]
+    owner = np.repeat(np.arange(judged.size), sizes)  # the candidate of each landmark row below
+    rows = np.arange(owner.size) + np.repeat(index.starts[maps] - (np.cumsum(sizes) - sizes), sizes)
+    # Each landmark row belongs to one map, so one table marks the paired rows of every candidate
+    # (slot −1 marks the sentinel row, which no map owns).
+    paired = np.zeros(index.x_m.size, dtype=bool)
+    paired[cand.slots[:, judged]] = True
+    missing = ~paired[rows]
+    rows, owner = rows[missing], owner[missing]
+    c, s = np.cos(theta)[owner], np.sin(theta)[owner]
+    dx, dy = index.x_m[rows] - T[owner, 0], index.y_m[rows] - T[owner, 1]
+    local = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+    seen = np.concatenate([views.in_view(local[lo:lo + _IN_VIEW_BLOCK], view_range_m)
+                           for lo in range(0, len(local), _IN_VIEW_BLOCK)] or [np.zeros(0, dtype=bool)])
+    counts: np.ndarray = np.bincount(owner[seen], minlength=judged.size).astype(float)
     return counts
 
 
