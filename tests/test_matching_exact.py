@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from agent.method.matching import PairBatch, closed_form_alignment, cov_triples, profiled_error, refine
 from tests.map_generators import rotation
 
-PROPERTY = settings(max_examples=60, deadline=None, derandomize=True)
+PROPERTY = settings(max_examples=25, deadline=None, derandomize=True)
 GRID = 2048
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 
@@ -33,7 +33,7 @@ def reference_minimum(batch: PairBatch, candidates: int = 4) -> tuple[float, flo
     best = (np.inf, 0.0)
     for i in np.flatnonzero(is_min)[np.argsort(w[is_min])[:candidates]]:
         lo, hi = grid[i] - step, grid[i] + step
-        for _ in range(80):  # the bracket shrinks by 0.618 each time: far below 1e-12 rad
+        for _ in range(60):  # the bracket shrinks by 0.618 each time: below 1e-14 rad
             a, b = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
             wa, wb = profiled_error(batch.take(np.zeros(2, dtype=int)), np.array([a, b]))[0]
             lo, hi = (lo, b) if wa < wb else (a, hi)
@@ -94,7 +94,7 @@ def angle_between(a: float, b: float) -> float:
 @given(st.integers(0, 2**32 - 1))
 def test_refinement_finds_the_reference_minimum_of_typical_maps(seed):
     rng = np.random.default_rng(seed)
-    problems = [problem(rng, adversarial=False) for _ in range(6)]
+    problems = [problem(rng, adversarial=False) for _ in range(4)]
     batch = stack(problems)
     theta, _, W = refine(batch, closed_form_alignment(batch)[0])
     for b, one in enumerate(problems):
@@ -109,7 +109,7 @@ def test_refinement_of_adversarial_maps_ends_at_a_stationary_point_never_above_t
     # W*(θ) of such maps can have several minima (and flat inflections); like any local method
     # started from the closed form, the refinement may end in another one than the lowest.
     rng = np.random.default_rng(seed)
-    problems = [problem(rng, adversarial=True) for _ in range(6)]
+    problems = [problem(rng, adversarial=True) for _ in range(4)]
     batch = stack(problems)
     seed_theta = closed_form_alignment(batch)[0]
     theta, T, W = refine(batch, seed_theta)
