@@ -26,7 +26,6 @@ rate.
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -49,6 +48,7 @@ from agent.method.matching import (
     cov_triples,
     isotropic,
     largest_eigenvalue,
+    mahalanobis_error,
     pair_mahalanobis2,
     robust_refine,
     rotate_points,
@@ -60,6 +60,11 @@ from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")
+# A round of exact refinement costs about as much in fixed numpy overhead as refining this many
+# more maps in it (measured: ~0.3 ms a round, ~8 µs a map): below it one round refines them all.
+_ROUND_COST_MAPS = 32
+# Landmarks per CameraViews.in_view call: bounds its temporaries (landmarks × path points).
+_IN_VIEW_BLOCK = 1024
 
 
 @dataclass(frozen=True)
@@ -228,8 +233,9 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
 
     closed-form: one vectorised pass of eq. 6–7 over all candidates. mahalanobis: one vectorised
     pass of a lower bound of each map's minimum W (matching.error_lower_bound), then branch and
-    bound: maps are refined exactly, lowest bound first, until no unrefined map can still be among
-    the best two eligible ones (all are refined when there are at most `exact_below`).
+    bound: the two eligible maps of lowest bound are refined exactly, then every eligible map whose
+    bound does not exceed the second of their exact W (the maps that can still be among the best two);
+    all are refined when there are at most `exact_below`.
     """
     if params.model_sigma_m > 0 and len(current):
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
@@ -249,27 +255,40 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
                       np.zeros((rows.size, len(current)), dtype=bool))
     lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
-    W = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)[2] / n
+    screen_theta, screen_T, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
+    W = minimum / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
     exact = np.zeros(rows.size, dtype=bool)
     outliers = np.zeros((rows.size, len(current)), dtype=bool)
-    eligible = n >= params.min_landmarks
-    todo = np.arange(rows.size) if rows.size <= params.exact_below else _lowest(W, eligible, 2)
     scores = Scores(cand, W, n, exact, theta, T, outliers)
-    while todo.size:
-        refine(scores, todo, params)
-        best_two = np.sort(W[eligible & exact])[:2]
-        cutoff = best_two[1] if best_two.size == 2 else np.inf
-        # The cutoff only falls as maps are refined, so this ends after a round or two.
-        todo = np.flatnonzero(~exact & eligible & (cutoff >= W))
+    if rows.size <= params.exact_below:
+        refine(scores, np.arange(rows.size), params)
+        return scores
+    eligible = n >= params.min_landmarks
+    bound = W.copy()
+    first = _lowest(bound, eligible, 2)
+    # W at the screen's alignment is above the exact W of each of the first two, so no map whose
+    # bound exceeds it can be needed; when those maps are few, refining them with the first two
+    # costs less than a second round. Maps refined but not needed are reported as if never
+    # refined, so the answer is the same either way.
+    ceiling = mahalanobis_error(cand.pair_batch(first), screen_theta[first], screen_T[first]).max(initial=np.inf)
+    maybe = np.flatnonzero(eligible & (bound <= ceiling))
+    refine(scores, np.union1d(first, maybe) if maybe.size <= _ROUND_COST_MAPS else first, params)
+    best_two = np.sort(W[first])
+    cutoff = best_two[1] if best_two.size == 2 else np.inf
+    needed = eligible & (bound <= cutoff)
+    needed[first] = True
+    if np.any(needed & ~exact):
+        refine(scores, np.flatnonzero(needed & ~exact), params)
+    spare = exact & ~needed
+    W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
     return scores
 
 
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
-    sub = s.candidates.pair_batch(todo)
     s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = robust_refine(
-        sub, closed_form_alignment(sub)[0], params.outlier_chi2, params.max_outlier_fraction,
+        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
         max(params.min_landmarks, params.outlier_min_inliers))
     s.exact[todo] = True
 
@@ -336,8 +355,17 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
 def per_map(table: Sequence[tuple[int, float]], env_ids: Sequence[int] | np.ndarray, default: float
             ) -> np.ndarray:
     """The value of each map `env_ids` in a calibrated (env_id, value) table, `default` where it has none."""
-    values = dict(table)
-    return np.array([values.get(int(env_id), default) for env_id in env_ids], dtype=float)
+    ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+    values = np.full(ids.shape, float(default))
+    known = dict(table)  # a repeated env_id: its last value counts
+    if known:
+        keys = np.fromiter(known, dtype=np.int64, count=len(known))
+        order = np.argsort(keys)
+        keys, table_values = keys[order], np.fromiter(known.values(), dtype=float, count=len(known))[order]
+        at = np.minimum(np.searchsorted(keys, ids), keys.size - 1)
+        hit = keys[at] == ids
+        values[hit] = table_values[at[hit]]
+    return values
 
 
 def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -> np.ndarray:
@@ -438,20 +466,26 @@ def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T:
     sighted it had in view within view_range_m, once brought into the current map's frame
     (l = R(θ)ᵀ (l' − T))."""
     index = cand.index
-    # Landmarks sighted but not (yet) in the current map were seen: never missing.
-    sighted_rows = [index.postings[lid][1] for lid in views.sighted if lid in index.postings]
-    sighted = np.concatenate(sighted_rows) if sighted_rows else np.zeros(0, dtype=np.int64)
-    counts = np.zeros(judged.size)
-    for j, b in enumerate(judged):
-        m = cand.rows[b]
-        rows = np.arange(index.starts[m], index.starts[m + 1])
-        missing = rows[~np.isin(rows, cand.slots[:, b]) & ~np.isin(rows, sighted)]
-        if missing.size == 0:
-            continue
-        c, sn = math.cos(theta[j]), math.sin(theta[j])
-        dx, dy = index.x_m[missing] - T[j, 0], index.y_m[missing] - T[j, 1]
-        local = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
-        counts[j] = np.count_nonzero(views.in_view(local, view_range_m))
+    maps = cand.rows[judged]
+    sizes = index.starts[maps + 1] - index.starts[maps]
+    owner = np.repeat(np.arange(judged.size), sizes)  # the candidate of each landmark row below
+    rows = np.arange(owner.size) + np.repeat(index.starts[maps] - (np.cumsum(sizes) - sizes), sizes)
+    # Each landmark row belongs to one map, so one table marks the paired rows of every candidate
+    # (slot −1 marks the sentinel row, which no map owns). Landmarks sighted but not (yet) in the
+    # current map were seen: never missing.
+    paired = np.zeros(index.x_m.size, dtype=bool)
+    paired[cand.slots[:, judged]] = True
+    for lid in views.sighted:
+        if lid in index.postings:
+            paired[index.postings[lid][1]] = True
+    missing = ~paired[rows]
+    rows, owner = rows[missing], owner[missing]
+    c, s = np.cos(theta)[owner], np.sin(theta)[owner]
+    dx, dy = index.x_m[rows] - T[owner, 0], index.y_m[rows] - T[owner, 1]
+    local = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+    seen = np.concatenate([views.in_view(local[lo:lo + _IN_VIEW_BLOCK], view_range_m)
+                           for lo in range(0, len(local), _IN_VIEW_BLOCK)] or [np.zeros(0, dtype=bool)])
+    counts: np.ndarray = np.bincount(owner[seen], minlength=judged.size).astype(float)
     return counts
 
 

@@ -15,7 +15,7 @@ closed-form θ of eq. 6. Every accepted step lowers W*, so the result is never w
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -25,6 +25,9 @@ _DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and �
 _NEWTON_H_RAD = 1e-5  # finite-difference step for the derivatives of W*(θ)
 _NEWTON_MAX_STEP_RAD = 0.5
 _NEWTON_TOL_RAD = 1e-10
+# Relative rounding error of one evaluation of W* (a few dozen ulps: sums over the pairs); a Newton
+# step that promises less than this cannot be confirmed by comparing values, so refinement stops.
+_W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
 _BACKTRACK_HALVINGS = 12
 
@@ -197,27 +200,101 @@ def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
     return W
 
 
-def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """W*(θ) = min_T W(θ, T) and the minimising T, per problem.
+@dataclass(frozen=True)
+class _Profile:
+    """W*(θ) of B problems with its θ-free parts computed once; arrays (B, k) unless noted.
 
-    With u_i = R l_i − l'_i, n·W = Σ (u_i + T)ᵀ Λ_i (u_i + T) is quadratic in T; its minimum is at
-    T* = −H⁻¹ g with H = Σ Λ_i, g = Σ Λ_i u_i, where n·W* = Σ u_iᵀ Λ_i u_i − gᵀ H⁻¹ g.
+    Points are complex numbers x + iy, so that R(θ) p = e^{iθ} p. A 2×2 covariance is
+    m·I + [[α, β], [β, −α]]: its mean variance m does not rotate, its anisotropy a = α + iβ
+    turns by 2θ (R Σ Rᵀ has anisotropy e^{2iθ} a); its determinant is m² − |a|², its inverse
+    (m·I − [[α, β], [β, −α]]) / (m² − |a|²), and the anisotropic part maps a vector v to a·v̄.
+
+    p, q: current-map and stored-map positions centred on their means over the pairs, l_bar and
+    lp_bar (B,); W* does not change when every u_i = R l_i − l'_i moves by the same vector (T
+    absorbs it), and centring keeps its large sums from cancelling far from the origin.
+    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ'; a_l, a_lp: anisotropies of Σ_l and Σ'.
+    mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
+    needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
     """
-    lam = _inverse_combined_covs(batch, theta_rad)
-    u = rotate_points(batch.l_m, theta_rad) - batch.lp_m
-    # W* is unchanged when every u_i moves by the same vector (T absorbs it); centring u first
-    # keeps the difference of the two large sums below from cancelling far from the origin.
-    u_bar = (u * batch.mask[..., None]).sum(axis=1) / np.maximum(batch.n_pairs, 1)[:, None]
-    u = (u - u_bar[:, None, :]) * batch.mask[..., None]
-    g_x = (lam[..., 0] * u[..., 0] + lam[..., 1] * u[..., 1]).sum(axis=1)
-    g_y = (lam[..., 1] * u[..., 0] + lam[..., 2] * u[..., 1]).sum(axis=1)
-    h_xx, h_xy, h_yy = (lam[..., j].sum(axis=1) for j in range(3))
-    det = h_xx * h_yy - h_xy * h_xy
-    t_x = -(h_yy * g_x - h_xy * g_y) / det
-    t_y = -(h_xx * g_y - h_xy * g_x) / det
-    n_w = _quad(lam, u).sum(axis=1) + g_x * t_x + g_y * t_y
-    T = np.stack([t_x, t_y], axis=-1) - u_bar
-    return np.maximum(n_w, 0.0) / np.maximum(batch.n_pairs, 1), T
+
+    p: np.ndarray
+    q: np.ndarray
+    m: np.ndarray
+    a_l: np.ndarray
+    a_lp: np.ndarray
+    mask: np.ndarray
+    l_bar: np.ndarray
+    lp_bar: np.ndarray
+    n: np.ndarray
+
+    @classmethod
+    def of(cls, batch: PairBatch) -> _Profile:
+        mask = batch.mask.astype(float)
+        n = np.maximum(mask.sum(axis=1), 1.0)
+        cur = (batch.l_m[..., 0] + 1j * batch.l_m[..., 1]) * mask
+        sto = (batch.lp_m[..., 0] + 1j * batch.lp_m[..., 1]) * mask
+        l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
+        cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
+        m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
+        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m,
+                   0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1],
+                   0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1], mask, l_bar, lp_bar, n)
+
+    def take(self, rows: np.ndarray) -> _Profile:
+        """The problems `rows`."""
+        return _Profile(*(getattr(self, f.name)[rows] for f in fields(self)))
+
+    def closed_form_theta(self) -> np.ndarray:
+        """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
+        spread = np.minimum((np.abs(self.p) ** 2).sum(axis=1), (np.abs(self.q) ** 2).sum(axis=1))
+        theta: np.ndarray = np.where(spread <= _DEGENERATE_SPREAD_M2 * self.n, 0.0,
+                                     np.angle((self.p.conj() * self.q).sum(axis=1)))
+        return theta
+
+    def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """W*(θ) and the minimising T (m, as x + iy) for angles θ of shape (..., B), both (..., B).
+
+        n·W(θ, T) = Σ (u_i + t)ᵀ Λ_i (u_i + t) (u_i centred, t the centred translation) is
+        quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
+        n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
+        """
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
+        aniso, weight = self._combined(z[..., None])
+        u = z[..., None] * self.p - self.q
+        lam_u = (self.m * u - aniso * u.conj()) * weight
+        g = lam_u.sum(axis=-1)
+        # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
+        h, b = (self.m * weight).sum(axis=-1), (aniso * weight).sum(axis=-1)
+        t = -(h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
+        n_w = (u.conj() * lam_u).real.sum(axis=-1) + (g.conj() * t).real
+        # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
+        return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
+
+    def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+        """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))[:, None]
+        aniso, weight = self._combined(z)
+        shift = T_m + z[:, 0] * self.l_bar - self.lp_bar
+        x = z * self.p - self.q + shift[:, None]
+        d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
+        return d2
+
+    def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., B, k)."""
+        aniso = z * z * self.a_l + self.a_lp
+        weight = self.mask / (self.m * self.m - (aniso.real**2 + aniso.imag**2))
+        return aniso, weight
+
+
+def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """W*(θ) = min_T W(θ, T) and the minimising T (B, 2), per problem (see _Profile.error)."""
+    W, T = _Profile.of(batch).error(theta_rad)
+    return W, _xy(T)
+
+
+def _xy(z: np.ndarray) -> np.ndarray:
+    """Complex x + iy as (..., 2) real."""
+    return np.stack([z.real, z.imag], axis=-1)
 
 
 def error_lower_bound(batch: PairBatch) -> np.ndarray:
@@ -246,54 +323,60 @@ def largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
 
 
 def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Minimise W*(θ) from θ0 by Newton steps with backtracking; returns θ, T, W (per problem).
+    """Minimise W*(θ) from θ0 by safeguarded Newton steps; returns θ, T, W (per problem).
 
-    Derivatives are central differences of W*. A step is taken only where it lowers W*, so the
-    result is never above W*(θ0) ≤ W(θ0, T0) for any T0.
+    All problems still moving take their step together, one evaluation of W* per step (the
+    value at the new θ and the derivatives for the next step, `_newton_probe`). A step is kept
+    only where it lowers W*, else it is halved (up to _BACKTRACK_HALVINGS times in a row), so
+    the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
+    is below _NEWTON_TOL_RAD or promises a decrease below the rounding of W* (_W_ROUNDING), after
+    _NEWTON_MAX_ITER steps, or when no halving lowers W*.
     """
+    theta, T, W = _refine(_Profile.of(batch), theta0_rad)
+    return theta, _xy(T), W
+
+
+def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     theta = np.array(theta0_rad, dtype=float)
-    f, T = profiled_error(batch, theta)
-    active = np.ones(theta.shape, dtype=bool)
-    h = _NEWTON_H_RAD
+    f, T, step = _newton_probe(problems, theta)
     rows = np.arange(theta.size)
-    sub, both = batch, batch.take(np.concatenate([rows, rows]))
-    for _ in range(_NEWTON_MAX_ITER):
-        still = rows[active[rows]]
-        if still.size == 0:
+    steps, halvings = np.zeros(theta.size, dtype=int), np.zeros(theta.size, dtype=int)
+    while True:
+        live = (np.abs(step) >= _NEWTON_TOL_RAD) & (steps < _NEWTON_MAX_ITER) & (halvings < _BACKTRACK_HALVINGS)
+        if not live.any():
             break
-        if still.size < rows.size:
+        if not live.all():
             # Problems drop out as they converge; re-pack only then.
-            rows = still
-            sub, both = batch.take(rows), batch.take(np.concatenate([rows, rows]))
-        th, f0 = theta[rows], f[rows]
-        # Both sides of the central difference in one evaluation (fewer, larger numpy calls).
-        f_minus, f_plus = np.split(profiled_error(both, np.concatenate([th - h, th + h]))[0], 2)
-        grad = (f_plus - f_minus) / (2 * h)
-        curv = (f_plus - 2 * f0 + f_minus) / (h * h)
-        # Newton where W* is convex here; otherwise a gradient-direction step of the maximum size.
-        newton = -grad / np.where(curv > 0, curv, 1.0)
-        step = np.where(curv > 0, newton, -np.sign(grad) * _NEWTON_MAX_STEP_RAD)
-        step = np.clip(step, -_NEWTON_MAX_STEP_RAD, _NEWTON_MAX_STEP_RAD)
-        accepted = np.zeros(rows.size, dtype=bool)
-        for _ in range(_BACKTRACK_HALVINGS):
-            trial = ~accepted
-            if not trial.any() or np.all(np.abs(step[trial]) < _NEWTON_TOL_RAD):
-                break
-            idx = np.flatnonzero(trial)
-            f_new, T_new = profiled_error(sub.take(idx), th[idx] + step[idx])
-            better = f_new < f0[idx]
-            good = idx[better]
-            theta[rows[good]] = th[good] + step[good]
-            f[rows[good]], T[rows[good]] = f_new[better], T_new[better]
-            accepted[good] = True
-            step[idx[~better]] *= 0.5
-        converged = ~accepted | (np.abs(step) < _NEWTON_TOL_RAD)
-        active[rows[converged]] = False
+            rows, step, steps, halvings = rows[live], step[live], steps[live], halvings[live]
+            problems = problems.take(live)
+        trial = theta[rows] + step
+        f_trial, T_trial, step_trial = _newton_probe(problems, trial)
+        better = f_trial < f[rows]
+        kept = rows[better]
+        theta[kept], f[kept], T[kept] = trial[better], f_trial[better], T_trial[better]
+        step = np.where(better, step_trial, 0.5 * step)
+        steps, halvings = steps + better, np.where(better, 0, halvings + 1)
     return theta, T, f
 
 
-def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, max_fraction: float,
-                  min_inliers: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """W*(θ), T* and the next Newton step (rad) at θ (B,), from W* at θ − h, θ, θ + h in one pass.
+
+    The derivatives are central differences. Where W* is not convex the step goes downhill by
+    the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
+    """
+    h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
+    (f_minus, f, f_plus), T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
+    grad = (f_plus - f_minus) / (2 * h)
+    curv = (f_plus - 2 * f + f_minus) / (h * h)
+    convex = curv > 0
+    newton = -grad / np.where(convex, curv, 1.0)
+    newton = np.where(-0.5 * grad * newton > _W_ROUNDING * f, np.minimum(np.maximum(newton, -most), most), 0.0)
+    return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
+
+
+def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_inliers: int,
+                  theta0_rad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """`refine`, then drop the worst pair while its Mahalanobis distance d² exceeds outlier_d2.
 
     A stored map may disagree with the world in a landmark or two (moved since, or surveyed
@@ -303,24 +386,27 @@ def robust_refine(batch: PairBatch, theta0_rad: np.ndarray, outlier_d2: float, m
     dropped pair still costs as much as the worst acceptable one: a map that differs by a moved
     landmark never fits as well as the map without the difference.
     Returns θ, T, W and the (B, k) mask of dropped pairs. outlier_d2 <= 0 drops nothing.
+    theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
     """
-    theta, T, _ = refine(batch, theta0_rad)
+    problems = _Profile.of(batch)
+    theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
+    d2 = problems.pair_mahalanobis2(theta, T)
     n = batch.n_pairs
     budget = np.minimum(np.floor(n * max_fraction), np.maximum(n - min_inliers, 0)).astype(int)
     mask = batch.mask.copy()
     dropped = np.zeros_like(mask)
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
-        d2 = np.where(mask, pair_mahalanobis2(_with_mask(batch, mask), theta, T), -np.inf)
-        worst = d2.argmax(axis=1)
+        worst = np.where(mask, d2, -np.inf).argmax(axis=1)
         rows = np.flatnonzero((d2[np.arange(len(worst)), worst] > outlier_d2) & (dropped.sum(axis=1) < budget))
         if rows.size == 0:
             break
         mask[rows, worst[rows]] = False
         dropped[rows, worst[rows]] = True
-        theta[rows], T[rows], _ = refine(_with_mask(batch, mask).take(rows), theta[rows])
-    d2 = pair_mahalanobis2(_with_mask(batch, mask), theta, T)
+        sub = _Profile.of(_with_mask(batch, mask).take(rows))
+        theta[rows], T[rows], _ = _refine(sub, theta[rows])
+        d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
     W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    return theta, T, W, dropped
+    return theta, _xy(T), W, dropped
 
 
 def _with_mask(batch: PairBatch, mask: np.ndarray) -> PairBatch:
