@@ -91,4 +91,5 @@ def test_link_health_carries_exactly_the_codec_counters():
     health = LinkHealth(**vars(counters), peer_alive=True, reconnects=3)
     assert isinstance(health, LinkCounters)
     assert {k: v for k, v in vars(health).items() if k in vars(counters)} == vars(counters)
-    assert set(vars(health)) - set(vars(counters)) == {"peer_alive", "reconnects", "transport_losses"}
+    own = {"peer_alive", "reconnects", "transport_losses", "peer_power_offs"}
+    assert set(vars(health)) - set(vars(counters)) == own
