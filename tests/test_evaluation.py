@@ -20,6 +20,18 @@ from agent.offline.evaluation import (
 from tests.conftest import REPO
 
 
+def test_every_two_random_worlds_differ_by_more_than_a_map_can_blur():
+    """A near-duplicate is another room: a moved landmark moves 0.6–1 m along its wall even next
+    to a corner, and a copy of a copy never gives back a layout that exists already (no visit
+    could tell two rooms of one layout apart)."""
+    worlds = random_worlds(200, seed=0)
+    layouts = [{lm.landmark_id: np.array([lm.x_m, lm.y_m]) for lm in w.landmarks} for w in worlds]
+    for i, a in enumerate(layouts):
+        for b in layouts[:i]:
+            if a.keys() == b.keys():
+                assert max(np.hypot(*(a[k] - b[k])) for k in a) >= 0.6
+
+
 def test_random_worlds_are_deterministic_valid_and_include_near_duplicates():
     worlds = random_worlds(40, seed=3)
     again = random_worlds(40, seed=3)

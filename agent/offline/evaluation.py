@@ -66,13 +66,26 @@ def random_worlds(n: int, seed: int = 0) -> list[World]:
     rng = np.random.default_rng(seed)
     pool = id_pool(rng)
     worlds: list[World] = []
+    layouts: set[tuple] = set()
     for i in range(n):
         if worlds and rng.random() < 0.35:
-            base = worlds[int(rng.integers(len(worlds)))]
-            worlds.append(_near_duplicate(base, f"random-{i:04d}", rng))
+            # A copy of a copy can undo the first change: a layout that exists already is no
+            # near-duplicate but the same room, which no visit can tell apart. Draw again.
+            while True:
+                base = worlds[int(rng.integers(len(worlds)))]
+                world = _near_duplicate(base, f"random-{i:04d}", rng)
+                if _layout(world) not in layouts:
+                    break
         else:
-            worlds.append(_random_room(f"random-{i:04d}", pool, rng))
+            world = _random_room(f"random-{i:04d}", pool, rng)
+        worlds.append(world)
+        layouts.add(_layout(world))
     return worlds
+
+
+def _layout(world: World) -> tuple:
+    """The landmarks' ids and positions (cm), as a comparable value."""
+    return tuple(sorted((lm.landmark_id, round(lm.x_m * 100), round(lm.y_m * 100)) for lm in world.landmarks))
 
 
 def overlap_worlds(n: int, seed: int = 0) -> list[World]:
@@ -156,10 +169,16 @@ def _near_duplicate(base: World, name: str, rng: np.random.Generator) -> World:
         i = int(rng.integers(len(landmarks)))
         lm = landmarks[i]
         shift = float(rng.choice([-1, 1]) * rng.uniform(0.6, 1.0))
-        dx, dy = -math.sin(lm.facing_rad) * shift, math.cos(lm.facing_rad) * shift  # along the wall
         x0, y0, x1, y1 = base.bounds_m
-        landmarks[i] = WorldLandmark(lm.landmark_id, float(np.clip(lm.x_m + dx, x0, x1)),
-                                     float(np.clip(lm.y_m + dy, y0, y1)), lm.facing_rad, lm.height_m)
+
+        def moved(by: float) -> tuple[float, float]:
+            dx, dy = -math.sin(lm.facing_rad) * by, math.cos(lm.facing_rad) * by  # along the wall
+            return float(np.clip(lm.x_m + dx, x0, x1)), float(np.clip(lm.y_m + dy, y0, y1))
+
+        x, y = moved(shift)
+        if math.hypot(x - lm.x_m, y - lm.y_m) < abs(shift) - 0.01:
+            x, y = moved(-shift)  # the corner is nearer than the move: the other way along the wall
+        landmarks[i] = WorldLandmark(lm.landmark_id, x, y, lm.facing_rad, lm.height_m)
         how = f"{base.name} with one landmark moved"
     return World(name, base.robot, base.bounds_m, base.start_pose, tuple(landmarks), (), how)
 
