@@ -68,9 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stored maps: the true layouts (sigma 0.05 m) or maps learned on a first visit")
     p.add_argument("--mode", choices=("observations", "frames"), default="observations",
                    help="the emulator's smart camera (default, fast) or rendered camera frames")
-    p.add_argument("--duration-s", type=float, default=90.0,
-                   help="longest visit in simulated seconds (default 90); a visit ends 2 s after the "
-                        "emulator's exploration finished, as the paper's robot walked until all were seen")
+    p.add_argument("--duration-s", type=float, default=150.0,
+                   help="longest visit in simulated seconds (default 150); a visit ends 2 s after the "
+                        "agent took exploration as finished, as the paper's robot walked until all were seen")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     p.add_argument("--config", help="agent config (default configs/agent.yaml)")
     p.add_argument("--out", default="envid-eval", metavar="DIR", help="folder for the plots (default envid-eval)")
