@@ -8,10 +8,12 @@ looks like a robot in a large room that missed half of it, and a large room expl
 looks like a room whose far landmarks were taken down.
 
 `CameraViews` keeps, for points of the path a `step_m` of travel apart, which directions the
-camera's horizontal field of view covered while the robot was there (world-frame bearing bins
-of `bin_rad`): the camera's direction is the robot's heading plus the head's pan, its half-width
+camera's horizontal field of view covered while the robot was there (`bins` world-frame bearing
+bins over the full turn): the camera's direction is the robot's heading plus the head's pan, its half-width
 the camera's half field of view (from the intrinsics). A landmark is in view when, from some
-point, it lies within the view range and its bearing's bin was covered.
+point, it lies within the view range and its bearing's bin was covered. A landmark the camera
+sighted but the map does not hold yet (admission keeps it tentative for a few sightings) was
+seen: it is never counted as missed (`sighted`).
 
 The view range is what the camera has shown it reaches on this visit: the `range_quantile` of the
 ranges of the sightings it made (a robust high quantile of a bounded detection range, estimated
