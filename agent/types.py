@@ -113,6 +113,9 @@ class EnvEstimate:
     and were left out of the score (moved, or exchanged with another); landmarks of the stored
     map missing from the current map belong here too once they are scored. Empty unless
     `identified`.
+    map_time_us: the robot time (µs) of the map this answers, set by the runtime when it hands the
+    map to identification (agent/runtime/identifier.py); None for a map without robot time (a map
+    file identified offline, or no odometry yet).
     """
 
     state: EnvState
@@ -129,6 +132,7 @@ class EnvEstimate:
     ranking: tuple[MatchScore, ...] = field(default=())
     p_new: float = 1.0
     changed_landmarks: tuple[str, ...] = ()
+    map_time_us: int | None = None
 
     @property
     def changed(self) -> bool:

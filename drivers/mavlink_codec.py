@@ -79,7 +79,8 @@ class IdentificationReport:
     """ENV_IDENTIFICATION as the firmware receives it (scores `inf` where there is none).
 
     changed / n_changed: the identified environment fits its stored map except for n_changed
-    landmarks (the MAVLink 2 extension fields; False and 0 from a sender that predates them).
+    landmarks; map_time_us: the robot time (µs) of the map the result answers (the MAVLink 2
+    extension fields; False, 0 and 0 from a sender that predates them).
     """
 
     stamp_us: int
@@ -94,6 +95,7 @@ class IdentificationReport:
     db_revision: int
     changed: bool = False
     n_changed: int = 0
+    map_time_us: int = 0
 
 
 @dataclass(frozen=True)
@@ -392,7 +394,7 @@ def encode_estimate(mav: Any, estimate: EnvEstimate, stamp_us: int, n_mapped: in
         stamp_us, to_wire[estimate.state], -1 if estimate.env_id is None else estimate.env_id,
         estimate.confidence, estimate.score, estimate.second_score,
         min(estimate.n_matched, 0xFFFF), min(n_mapped, 0xFFFF), db_revision & 0xFFFFFFFF, name,
-        flags, min(len(estimate.changed_landmarks), 0xFFFF),
+        flags, min(len(estimate.changed_landmarks), 0xFFFF), max(estimate.map_time_us or 0, 0),
     )
 
 
@@ -407,6 +409,7 @@ def decode_estimate(msg: Any) -> IdentificationReport | None:
         second_score=float(msg.second_score), n_matched=int(msg.n_matched), n_mapped=int(msg.n_mapped),
         db_revision=int(msg.db_revision),
         changed=bool(msg.flags & firmware_proto.dialect().ENV_ID_FLAGS_CHANGED), n_changed=int(msg.n_changed),
+        map_time_us=int(msg.map_time_usec),
     )
 
 

@@ -34,7 +34,7 @@
   <messages>
     <message id="44000" name="ENV_IDENTIFICATION">
       <description>Result of environment identification, sent by the agent to the firmware after every identification step (about 1 Hz).</description>
-      <field type="uint64_t" name="time_usec" units="us">Time of the map the result is based on (time since boot of the robot).</field>
+      <field type="uint64_t" name="time_usec" units="us">Time the agent sent the result (its loop's clock: the robot's time since boot when it follows the robot's time). The map it answers is map_time_usec.</field>
       <field type="uint8_t" name="state" enum="ENV_ID_STATE">Identification state.</field>
       <field type="int32_t" name="env_index" invalid="-1">Database id of the best stored environment, -1 if none.</field>
       <field type="float" name="confidence">Confidence in the best environment, in [0, 1].</field>
@@ -47,6 +47,7 @@
       <extensions/>
       <field type="uint8_t" name="flags" enum="ENV_ID_FLAGS" display="bitmask">Remarks on the result (0 from a sender that predates the field).</field>
       <field type="uint16_t" name="n_changed">Landmarks in which the identified environment differs from its stored map (0 unless ENV_ID_FLAGS_CHANGED).</field>
+      <field type="uint64_t" name="map_time_usec" units="us">Robot time of the map this result answers: identification runs beside the agent's loop, so the result may be older than time_usec (0 before any odometry, and from a sender that predates the field).</field>
     </message>
     <message id="44001" name="ENV_LANDMARK_OBSERVATION">
       <description>One landmark detected on board (firmware or smart camera), in the robot frame (x forward, y left). Sent at the detector's rate.</description>

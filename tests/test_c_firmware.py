@@ -54,7 +54,7 @@ def test_c_firmware_round_trip(firmware):
         assert link.health().peer_alive and link.health().bad_crc == 0
 
         estimate = EnvEstimate("identified", 5, "kitchen", 0.75, 0.5, 2, "hall", 1.5, 4, 6, "ok",
-                               changed_landmarks=("L2",))
+                               changed_landmarks=("L2",), map_time_us=987_654_321_000)
         link.send_estimate(estimate, stamp_us=1_000_000, n_mapped=6, db_revision=9)
         out, err = proc.communicate(timeout=10)
     finally:
@@ -64,4 +64,4 @@ def test_c_firmware_round_trip(firmware):
         link.close()
     assert proc.returncode == 0, err
     assert out.strip() == ("IDENT state=2 env=5 name=kitchen confidence=0.750 matched=4 mapped=6 revision=9 "
-                           "changed=1 n_changed=1")
+                           "changed=1 n_changed=1 map_time=987654321000")

@@ -22,6 +22,7 @@ from agent.models.robot_profile import load_robot_profile
 from agent.ports import Clock, RobotLink
 from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.envdb import EnvDatabase, name_problem
+from agent.runtime.identifier import Identifier, Scheduling
 from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
@@ -66,9 +67,11 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
 
 
-def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: bool = True) -> AgentLoop:
+def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: bool = True,
+               scheduling: Scheduling = "lockstep") -> AgentLoop:
     """The loop on the database `args.db`: created if missing and learned into when `learn`,
-    else opened read-only (it must exist) and never written."""
+    else opened read-only (it must exist) and never written. scheduling: of the identifications
+    (agent/runtime/identifier.py): `realtime` on the wall clock, `lockstep` on the robot's time."""
     config = load_agent_config(args.config)
     if args.learn_name is not None and (problem := name_problem(args.learn_name)):
         raise EnvidError(f"--learn-name {args.learn_name!r}: {problem}")
@@ -76,7 +79,7 @@ def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: boo
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
     db = EnvDatabase(args.db, create=learn, read_only=not learn, limits=config.limits)
     loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
-                     stopwatch=time.perf_counter, notify=SystemdNotifier())
+                     stopwatch=time.perf_counter, notify=SystemdNotifier(), identifier=Identifier(scheduling))
     loop.pending_name = args.learn_name
     loop.auto_learn = learn
     return loop
@@ -111,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         from drivers.camera_sources import open_camera  # OpenCV capture only when asked for
 
         frames = open_camera(args.camera)
-    loop = build_loop(args, link, clock, frames)
+    loop = build_loop(args, link, clock, frames, scheduling="lockstep" if robot_time is not None else "realtime")
     try:
         console = _open_console(args.console, loop) if args.console else None
     except BaseException:

@@ -4,6 +4,9 @@ It depends only on the small interfaces of agent.ports (link, frame source, cloc
 environment database; the `envid run` command builds the real drivers and hands them in, tests
 hand in the emulator or fakes. Time comes from the injected clock; a separate `stopwatch`
 (seconds, monotonic) measures how long each tick's work took, for the deadline accounting.
+Identification runs off the tick (agent/runtime/identifier.py): `lockstep` by default, so that a
+loop on simulated or robot time answers the same at the same ticks however busy the machine is;
+a live run on the wall clock passes a `realtime` identifier, whose answers never hold a tick up.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from agent.method.vision import LandmarkDetector
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.identifier import Identifier
 from agent.runtime.operating_point import Calibration, with_operating_point
 from agent.runtime.pipeline import Pipeline, StepResult
 from agent.runtime.settings import AgentConfig
@@ -90,7 +94,7 @@ class AgentLoop:
                  db: EnvDatabase, *, frames: FrameSource | None = None,
                  detector: LandmarkDetector | None = None,
                  stopwatch: Callable[[], float] = time.perf_counter,
-                 notify: Callable[[str], None] | None = None):
+                 notify: Callable[[str], None] | None = None, identifier: Identifier | None = None):
         self.profile = profile
         self.link = link
         self.clock = clock
@@ -101,7 +105,8 @@ class AgentLoop:
         self.events = LoopEvents()
         self.base_config = config  # as configured; `config` adds the database's operating point
         self.config, self.calibration = self._with_operating_point(config)
-        self.pipeline = Pipeline(self.config, profile, detector, MapIndex(db.packed()))
+        self.pipeline = Pipeline(self.config, profile, detector, MapIndex(db.packed()),
+                                 identifier=identifier or Identifier("lockstep"))
         self.stats = TickStats(1e3 / config.loop.rate_hz)
         self.tick_hooks: list[Callable[[], None]] = []  # run after every tick: console ports, observers
         self.pending_name: str | None = None
@@ -319,6 +324,7 @@ class AgentLoop:
             "db_revision": self.db.revision, "calibration": self.calibration.as_dict(),
             "peer_alive": bool(self._peer_alive),
             "session": self.pipeline.session, "reboots": self.pipeline.counters.reboots,
+            "map_time_us": e.map_time_us,
             "p_new": round(e.p_new, 4), "summary": estimate_summary(e),
             "consistency": self.pipeline.mapper.consistency().as_dict(),
             "version": __version__,

@@ -13,7 +13,8 @@ does not cover waits at most `measurement_wait_ms` after its arrival (loop time,
 clock that differs from the loop's does not matter). When the map changed, the current map is
 identified against the stored maps (at most `identify_rate_hz`), with where the camera looked
 (the filter's pose plus the head's pan, at every prediction) and the ranges it saw landmarks at
-(agent.method.views). Exploration counts as finished
+(agent.method.views); the `Identifier` decides whether that happens in the step or on a worker,
+and at which step its answer is used (agent.runtime.identifier). Exploration counts as finished
 once `finished_confirmations` consecutive statuses say so, they have stood uncontradicted for
 `finished_hold_s` of loop time, and the map has been built for `min_exploration_s` of robot time:
 stray "finished" statuses, even several in one burst, are contradicted by the robot's next
@@ -28,7 +29,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from agent.errors import FrameError
-from agent.method.identify import MapIndex, identify
+from agent.method.identify import MapIndex
 from agent.method.landmark_admission import LandmarkAdmission, sighting_in_map
 from agent.method.stochastic_map import StochasticMap
 from agent.method.views import CameraViews
@@ -38,6 +39,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.palette import Palette
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Inbound
+from agent.runtime.identifier import Identifier, Snapshot
 from agent.runtime.intake import DISCONTINUITIES, OdometryClock, head_flaw, observation_flaw
 from agent.runtime.settings import AgentConfig
 from agent.types import (
@@ -99,9 +101,11 @@ class Pipeline:
     """Map building and identification from a stream of typed messages (see module docstring)."""
 
     def __init__(self, config: AgentConfig, profile: RobotProfile, detector: LandmarkDetector | None,
-                 stored: MapIndex, palette: Palette | None = None):
-        """palette: the landmark ids allowed (default the detector's; none: any id the link carries)."""
+                 stored: MapIndex, palette: Palette | None = None, identifier: Identifier | None = None):
+        """palette: the landmark ids allowed (default the detector's; none: any id the link carries).
+        identifier: runs the identifications (default: inline, in the step)."""
         self.config = config
+        self.identifier = identifier or Identifier()
         self.profile = profile
         self.detector = detector
         self.palette = palette or (detector.palette if detector is not None else None)
@@ -132,6 +136,7 @@ class Pipeline:
     def _start_map(self) -> None:
         """A new map session: empty map, tentative landmarks, measurement and sensor history."""
         self.session += 1
+        self.identifier.drop()
         self.mapper.reset()
         self.admission.reset()
         self._odometry.clear()
@@ -140,7 +145,7 @@ class Pipeline:
         self._waiting = None
         self._filter_pose: OdometrySample | None = None
         self.views = CameraViews()
-        self.estimate: EnvEstimate = identify(self.current_map(), self.index, self.config.identify)
+        self.estimate: EnvEstimate = self.identifier.answer(self._snapshot())  # of the empty map
         self.exploration_finished = False
         self._finished_streak = 0
         self._finished_since_us: int | None = None
@@ -150,6 +155,7 @@ class Pipeline:
 
     def set_stored(self, stored: MapIndex) -> None:
         """Replace the stored maps (after learn or forget); the next step identifies again."""
+        self.identifier.drop()
         self.index = stored
         self._map_changed = True
         self._last_identify_us = None
@@ -370,16 +376,31 @@ class Pipeline:
             self._odometry.popleft()
 
     def _identify_if_due(self, now_us: int) -> bool:
-        if not self._map_changed:
-            return False
+        """Use the answer the identifier hands out now; then, if the map changed, nothing is in work
+        and a period has passed since the last snapshot, hand it the next. True: an answer was used."""
+        answered = self._take_answer(now_us)
         period_us = 1e6 / self.config.loop.identify_rate_hz
-        if self._last_identify_us is not None and now_us - self._last_identify_us < period_us:
-            return False
+        if (not self._map_changed or self.identifier.busy
+                or (self._last_identify_us is not None and now_us - self._last_identify_us < period_us)):
+            return answered
         self._last_identify_us = now_us
         self._map_changed = False
-        self.estimate = identify(self.current_map(), self.index, self.config.identify, self.views)
+        self.identifier.submit(self._snapshot(), now_us + period_us)
+        return self._take_answer(now_us) or answered  # inline: answered at once
+
+    def _take_answer(self, now_us: int) -> bool:
+        estimate = self.identifier.take(now_us)
+        if estimate is None:
+            return False
+        self.estimate = estimate
         self.counters.identifications += 1
         return True
+
+    def _snapshot(self) -> Snapshot:
+        """What identification reads now; the map stands at the filter's time (every measurement it
+        took in is stamped at or before it)."""
+        map_time_us = self._filter_pose.stamp_us if self._filter_pose is not None else None
+        return Snapshot.of(self.current_map(), self.views, self.index, self.config.identify, map_time_us)
 
 
 def _decision(estimate: EnvEstimate) -> tuple[str, int | None]:

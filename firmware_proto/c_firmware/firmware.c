@@ -7,8 +7,9 @@
  *   ODOMETRY messages (default 50) along a straight line at 50 Hz stamps, and one camera frame
  *   by image transfer (ENV_FRAME_STAMP, DATA_TRANSMISSION_HANDSHAKE, ENCAPSULATED_DATA) whose
  *   600 bytes are i * 7 mod 256. It then waits up to 5 s for ENV_IDENTIFICATION and prints it:
- *   "IDENT state=S env=E name=N confidence=C matched=M mapped=P revision=R changed=F n_changed=K"
- *   (F: 1 when the ENV_ID_FLAGS_CHANGED bit of the extension field `flags` is set).
+ *   "IDENT state=S env=E name=N confidence=C matched=M mapped=P revision=R changed=F n_changed=K
+ *   map_time=T" (F: 1 when the ENV_ID_FLAGS_CHANGED bit of the extension field `flags` is set;
+ *   T: the extension field `map_time_usec`, the robot time of the map the result answers).
  *   Exit status: 0 after printing, 1 on timeout, 2 on a bad argument or device.
  */
 #include <errno.h>
@@ -118,9 +119,10 @@ static int wait_for_identification(double timeout_s)
                 mavlink_msg_env_identification_decode(&msg, &id);
                 memcpy(name, id.env_name, 32);
                 printf("IDENT state=%u env=%d name=%s confidence=%.3f matched=%u mapped=%u revision=%u "
-                       "changed=%d n_changed=%u\n",
+                       "changed=%d n_changed=%u map_time=%llu\n",
                        id.state, id.env_index, name, id.confidence, id.n_matched, id.n_mapped, id.db_revision,
-                       (id.flags & ENV_ID_FLAGS_CHANGED) != 0, id.n_changed);
+                       (id.flags & ENV_ID_FLAGS_CHANGED) != 0, id.n_changed,
+                       (unsigned long long)id.map_time_usec);
                 fflush(stdout);
                 return 0;
             }
