@@ -75,3 +75,23 @@ def test_the_loop_bench_times_each_ticks_decoding_inside_its_work() -> None:
     summary = loop_bench.tick_summary(work, period_ms=2.5)
     keys = ("p99_ms", "decode_p99_ms", "decode_s", "overruns_pct")
     assert [summary[k] for k in keys] == [3.0, 2.0, 0.006, 100.0]
+
+
+def test_the_loop_bench_reads_its_log_a_chunk_per_poll_as_a_port_hands_bytes_out(tmp_path) -> None:
+    """The whole link read budget (1 MiB, seconds of the robot's data) was decoded in one tick."""
+    from drivers.tlog import TlogTransport
+
+    log = tmp_path / "run.tlog"
+    log.write_bytes(b"".join((20_000 * i).to_bytes(8, "big") + frame for i, frame in enumerate(_heartbeats(100))))
+    paced = loop_bench.PacedLog(str(log))
+    reads = [paced.read(0.0) for _ in range(8)]
+    chunk = TlogTransport(str(log)).read(0.0)
+    assert reads[0] == chunk and reads[1] == b"" and reads[2] and reads[3] == b""
+    assert len(chunk) == len(reads[0]) == 32 * len(_heartbeats(1)[0])
+
+
+def _heartbeats(n: int) -> list[bytes]:
+    from drivers.mavlink_codec import MavlinkCodec
+
+    codec = MavlinkCodec(1, 1)
+    return [codec.encode(codec.mav.heartbeat_encode(0, 0, 0, 0, 0)) for _ in range(n)]

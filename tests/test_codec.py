@@ -153,14 +153,23 @@ def test_an_identification_without_the_extension_fields_decodes_with_defaults():
     """Firmware (or an agent) built before the extensions: nothing changed, and it still decodes."""
     tx, rx = agent_codec(), robot_codec()
     est = EnvEstimate("identified", 3, "lab", 0.9, 1.2, 4, "hall", 40.0, 15, 16, "match",
-                      changed_landmarks=("L07",))
+                      changed_landmarks=("L07",), map_time_us=4_000_000)
     frame = tx.encode(mc.encode_estimate(tx.mav, est, 5, 16, 2))
     assert frame[1] > BASE_PAYLOAD_LEN  # the extension fields are on the wire
     (msg,) = rx.decode(without_extensions(frame, BASE_PAYLOAD_LEN))
     assert rx.counters.bad_crc == 0
     report = mc.decode_estimate(msg)
     assert (report.state, report.env_id, report.env_name, report.n_matched) == ("identified", 3, "lab", 15)
-    assert (report.changed, report.n_changed) == (False, 0)
+    assert (report.changed, report.n_changed, report.map_time_us) == (False, 0, 0)
+
+
+def test_an_identification_carries_the_robot_time_of_the_map_it_answered():
+    tx, rx = agent_codec(), robot_codec()
+    est = EnvEstimate("identified", 3, "lab", 0.9, 1.2, 4, "hall", 40.0, 15, 16, "match",
+                      map_time_us=123_456_789_012)
+    (msg,) = rx.decode(tx.encode(mc.encode_estimate(tx.mav, est, 123_600_000_000, 16, 2)))
+    report = mc.decode_estimate(msg)
+    assert (report.stamp_us, report.map_time_us) == (123_600_000_000, 123_456_789_012)
 
 
 def test_unknown_ids_are_counted_only_when_framing_confirms_them():

@@ -4,11 +4,19 @@ The emulator (a wheeled rover with a 640×480 camera in the SDR-4X-like world a,
 frames) first records its run to a tlog, in a process of its own; then a fresh process plays
 the log through the agent loop at 30 Hz on the robot's time, with the ten SDR-4X maps stored.
 So the emulator's rendering never competes with the agent for the CPU, and the peak RSS is the
-agent's alone. On the robot's time the link is read and decoded while the loop waits for the
-next tick (RobotTimeLink.sleep_until_us), where a live run decodes inside the tick; so the
-benchmark drives the ticks itself and times each tick's work as the decoding before it plus the
-tick: p50_ms, p99_ms, max_ms and overruns_pct are of that work (wall), cpu_p50_ms and cpu_p99_ms
-its CPU time, and decode_p50_ms, decode_p99_ms and decode_s the decoding alone (decode_s in all).
+agent's alone. The log is read as a serial port hands bytes out, a few records per read
+(`PacedLog`), and the loop follows the robot's time as `envid run --robot-time` does, to the
+robot's power-off at the end: so a tick decodes about what arrived since the last one, not the
+link's whole read budget (1 MiB, seconds of the robot's data) at once. On the robot's time the
+link is read and decoded while the loop waits for the next tick (RobotTimeLink.sleep_until_us),
+where a live run decodes inside the tick; so the benchmark drives the ticks itself and times
+each tick's work as the decoding before it plus the tick: p50_ms, p99_ms, max_ms and
+overruns_pct are of that work (wall), cpu_p50_ms, cpu_p99_ms and cpu_max_ms the CPU time of the
+loop's thread in it, and decode_p50_ms, decode_p99_ms and decode_s the decoding alone (decode_s
+in all). Identification runs beside the ticks on its worker thread, in lockstep as on the
+robot's time (agent/runtime/identifier.py): a tick's wall time includes any wait for an answer
+due, and identify_cpu_s is the CPU the process spent outside the loop's thread (the worker's)
+over the whole run, so that no work goes unreported.
 """
 
 from __future__ import annotations
@@ -57,7 +65,31 @@ def record(log: str) -> None:
     for t_us in range(0, int(DURATION_S * 1e6) + 1, 20_000):
         emulator.step(t_us)
         link.receive(0.0)
+    emulator.power_off(linger_s=0.0)  # the end of the robot's stream, as its time says
+    link.receive(0.0)
     recorder.close()
+
+
+class PacedLog:
+    """A tlog read as a serial port hands bytes out: every other read brings one chunk of records
+    (TlogTransport's), the one after it nothing, so one poll of the link takes one chunk."""
+
+    def __init__(self, path: str):
+        from drivers.tlog import TlogTransport
+
+        self.log = TlogTransport(path)
+        self.description = self.log.description
+        self._gave = False
+
+    def read(self, timeout_s: float) -> bytes:
+        self._gave = not self._gave
+        return self.log.read(timeout_s) if self._gave else b""
+
+    def write(self, data: bytes) -> None:
+        self.log.write(data)
+
+    def close(self) -> None:
+        self.log.close()
 
 
 def measure(log: str) -> dict[str, float | str | None]:
@@ -71,24 +103,25 @@ def measure(log: str) -> dict[str, float | str | None]:
     from agent.runtime.settings import load_agent_config
     from drivers.link import open_link
     from drivers.robot_time import RobotTimeLink, StampClock
-    from drivers.tlog import TlogTransport
 
     with tempfile.TemporaryDirectory() as tmp:
         db = EnvDatabase(Path(tmp) / "envs.db")
         db.store_many([load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml").as_map(0.05) for c in "abcdefghij"])
-        transport = TlogTransport(log)
+        transport = PacedLog(log)
         stamps = StampClock()
-        link = RobotTimeLink(open_link(lambda: transport, stamps), stamps, time.monotonic, silence_s=0.0)
+        link = RobotTimeLink(open_link(lambda: transport, stamps), stamps, time.monotonic, silence_s=None)
         profile = load_robot_profile("rover")
         loop = AgentLoop(load_agent_config(), profile, link, link, db,
                          detector=LandmarkDetector(profile, load_palette(robot=profile.name)))
         period_us = int(1e6 / loop.config.loop.rate_hz)
+        process_s, thread_s = time.process_time(), time.thread_time()
         work = timed_ticks(link.sleep_until_us, loop.tick, link.now_us(), period_us,
-                           lambda: transport.exhausted and not link.pending)
+                           lambda: link.finished)
+        identify_cpu_s = (time.process_time() - process_s) - (time.thread_time() - thread_s)
         counters = loop.pipeline.counters
     return {
         **tick_summary(work, period_us / 1e3),
-        "rss_mb": peak_rss_mb(),
+        "identify_cpu_s": round(identify_cpu_s, 3), "rss_mb": peak_rss_mb(),
         "ticks": loop.stats.ticks, "frames_detected": counters.frames_detected,
         "frames_dropped": counters.frames_dropped, "state": loop.estimate.state, "env": loop.estimate.env_name,
     }
@@ -96,10 +129,10 @@ def measure(log: str) -> dict[str, float | str | None]:
 
 def timed_ticks(decode_until_us: Callable[[int], None], tick: Callable[[], None], start_us: int,
                 period_us: int, stop: Callable[[], bool], wall_s: Callable[[], float] = time.perf_counter,
-                cpu_s: Callable[[], float] = time.process_time) -> dict[str, np.ndarray]:
+                cpu_s: Callable[[], float] = time.thread_time) -> dict[str, np.ndarray]:
     """Tick every period_us of robot time from start_us until stop(): before each tick
     decode_until_us(its time) reads and decodes the link up to it. Per tick (ms): work (decode +
-    tick, wall), work_cpu, and decode (wall)."""
+    tick, wall), work_cpu (of the calling thread), and decode (wall)."""
     samples: list[tuple[float, float, float]] = []
     deadline = start_us
     while not stop():
@@ -123,6 +156,7 @@ def tick_summary(work: dict[str, np.ndarray], period_ms: float) -> dict[str, flo
         "max_ms": round(float(work["work"].max(initial=0.0)), 3),
         "overruns_pct": round(100.0 * float(np.mean(work["work"] > period_ms)) if work["work"].size else 0.0, 3),
         "cpu_p50_ms": pct(work["work_cpu"], 50), "cpu_p99_ms": pct(work["work_cpu"], 99),
+        "cpu_max_ms": round(float(work["work_cpu"].max(initial=0.0)), 3),
         "decode_p50_ms": pct(work["decode"], 50), "decode_p99_ms": pct(work["decode"], 99),
         "decode_s": round(float(work["decode"].sum()) / 1e3, 3),
     }
