@@ -104,3 +104,18 @@ def test_a_landmark_sighted_but_not_yet_mapped_is_not_missing():
     after = identify(current, index, params, views).ranking[0].log_lr
     assert after > before + 1.0
     assert math.isclose(after, identify(current, index, params, None).ranking[0].log_lr)
+
+
+def test_a_snapshot_answers_like_the_original_and_does_not_follow_it():
+    views = CameraViews()
+    for k in range(30):
+        views.look(0.1 * k, 0.0, math.radians(10 * k), HALF_FOV)
+        views.saw("a", 1.0 + 0.05 * k)
+    copy = views.snapshot()
+    held = len(views.points_m)
+    probe = np.random.default_rng(1).uniform(-3.0, 6.0, (200, 2))
+    assert (copy.in_view(probe, 2.0) == views.in_view(probe, 2.0)).all()
+    assert copy.view_range_m(1.5) == views.view_range_m(1.5) and copy.sighted == {"a"}
+    views.look(-2.0, -2.0, math.pi, HALF_FOV)
+    views.explored = True
+    assert not copy.explored and len(copy.points_m) == held < len(views.points_m)

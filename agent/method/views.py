@@ -76,6 +76,19 @@ class CameraViews:
         """(P, bins) which bearing bins the camera covered at each point."""
         return self._covered[: self._count]
 
+    def snapshot(self) -> CameraViews:
+        """A copy holding only the points recorded so far (small enough to keep one per stage; its
+        capacity is what it holds, so more looks at it halve its path sooner)."""
+        copy = CameraViews(self.step_m, self.bins, max(self._count, 1), self.range_quantile, self.min_sightings,
+                           self.max_range_m, len(self._ranges), self.max_ids)
+        copy._points[: self._count] = self.points_m
+        copy._covered[: self._count] = self.covered
+        copy._count = self._count
+        copy._ranges[:] = self._ranges
+        copy.explored = self.explored
+        copy.sighted = set(self.sighted)
+        return copy
+
     def look(self, x_m: float, y_m: float, direction_rad: float, half_fov_rad: float) -> None:
         """The camera, at (x_m, y_m), looked along `direction_rad` (map frame) with half-width `half_fov_rad`."""
         if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(direction_rad)):

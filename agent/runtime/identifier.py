@@ -32,7 +32,6 @@ the lock is bounded by the interpreter's switch interval.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -62,7 +61,7 @@ class Snapshot:
     @classmethod
     def of(cls, current: LandmarkMap, views: CameraViews | None, index: MapIndex, params: IdentifyParams,
            map_time_us: int | None) -> Snapshot:
-        return cls(current, copy.deepcopy(views), index, params, map_time_us)
+        return cls(current, views.snapshot() if views is not None else None, index, params, map_time_us)
 
 
 class Identifier:
