@@ -6,6 +6,7 @@ Frames follow ROS REP-103: x forward, y left, angles counter-clockwise.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -37,9 +38,21 @@ def covariance_flaws(covs: ArrayLike) -> NDArray[np.int8]:
 
 
 def is_covariance(cov: ArrayLike) -> bool:
-    """True for one valid 2×2 covariance (the rule of `covariance_flaws`)."""
+    """True for one valid 2×2 covariance (the rule of `covariance_flaws`).
+
+    The rule is evaluated on four Python floats, the same operations in the same order as the
+    array form: it runs once per observation, where a dozen numpy calls on a 2×2 cost more
+    than the filter update that follows."""
     c = np.asarray(cov)
-    return c.shape == (2, 2) and not covariance_flaws(c)
+    if c.shape != (2, 2):
+        return False
+    entries: list[list[float]] = c.astype(np.float64, copy=False).tolist()
+    (a, b), (d, e) = entries
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(d) and math.isfinite(e)):
+        return False
+    scale = max(1.0, abs(a), abs(b), abs(d), abs(e))
+    a, b, d, e = a / scale, b / scale, d / scale, e / scale
+    return abs(b - d) <= _SYMMETRY_TOL and a > 0 and a * e - b * d > 0
 
 
 @dataclass(frozen=True)

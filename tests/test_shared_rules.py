@@ -64,6 +64,20 @@ def test_each_flaw_is_named_and_a_stack_is_judged_per_matrix():
     assert not is_covariance(np.eye(3)) and not is_covariance(np.zeros((2, 2)))
 
 
+entries = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                   st.floats(min_value=-2.0, max_value=2.0), st.sampled_from([0.0, 1.0, -1.0, 1e-12]))
+
+
+@given(st.lists(entries, min_size=4, max_size=4), st.booleans())
+def test_is_covariance_is_the_array_rule_for_one_matrix(values, symmetric):
+    if symmetric:
+        values[2] = values[1]
+    cov = np.array(values).reshape(2, 2)
+    with np.errstate(all="ignore"):
+        assert is_covariance(cov) == (covariance_flaws(cov) == 0)
+    assert is_covariance(cov.tolist()) == is_covariance(cov)
+
+
 def test_huge_but_finite_covariances_are_judged_without_overflow():
     with np.errstate(all="raise"):
         assert covariance_flaws(np.diag([1e300, 1e300])) == 0

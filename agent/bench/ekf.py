@@ -1,6 +1,7 @@
 """Benchmark `ekf_step_ms`: median ms of one predict plus one update of a known landmark.
 
-With n landmarks in the state, n in {10, 50, 100, 200}. BLAS must run on one thread, which can
+With n landmarks in the state, n in {10, 50, 100, 200, 400}: key "n" is the median wall time,
+"cpu_ms" holds the median CPU time (process_time) per n. BLAS must run on one thread, which can
 only be chosen before numpy loads, so `run` measures in a child interpreter with
 OPENBLAS_NUM_THREADS=1 (and its siblings) set.
 """
@@ -14,20 +15,20 @@ import subprocess
 import sys
 import time
 
-SIZES = (10, 50, 100, 200)
+SIZES = (10, 50, 100, 200, 400)
 REPEATS = 400
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def run() -> dict[str, float]:
+def run() -> dict[str, object]:
     env = {**os.environ, **dict.fromkeys(_THREAD_VARS, "1")}
     out = subprocess.run([sys.executable, "-m", "agent.bench.ekf"], env=env, capture_output=True,
                          text=True, check=True)
     return json.loads(out.stdout)
 
 
-def measure(n: int, repeats: int = REPEATS) -> float:
-    """Median wall time (ms) of predict + update with n landmarks mapped."""
+def measure(n: int, repeats: int = REPEATS) -> tuple[float, float]:
+    """Median (wall, CPU) time (ms) of predict + update with n landmarks mapped."""
     import numpy as np
 
     from agent.method.stochastic_map import StochasticMap
@@ -41,19 +42,27 @@ def measure(n: int, repeats: int = REPEATS) -> float:
         smap.update([Observation(f"L{i}", float(rng.uniform(1.0, 5.0)), float(rng.uniform(-3.0, 3.0)), R, 0)])
     delta = OdometryDelta(0, 0.01, 0.0, 0.005, 0.02)
     lid = f"L{n // 2}"
-    times = []
+    walls, cpus = [], []
     for _ in range(repeats):
         j = 3 + 2 * (n // 2)
         x = smap.x
         dx, dy = x[j] - x[0], x[j + 1] - x[1]
         obs = Observation(lid, math.hypot(dx, dy), math.atan2(dy, dx) - x[2], R, 0)  # always passes the gate
-        t0 = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         smap.predict(delta)
         smap.update([obs])
-        times.append(time.perf_counter() - t0)
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
     assert smap.health().rejected == 0
-    return float(np.median(times) * 1e3)
+    return float(np.median(walls) * 1e3), float(np.median(cpus) * 1e3)
+
+
+def report(sizes: tuple[int, ...] = SIZES, repeats: int = REPEATS) -> dict[str, object]:
+    """{"n": median wall ms, ..., "cpu_ms": {"n": median CPU ms, ...}}."""
+    timings = {str(n): measure(n, repeats) for n in sizes}
+    cpu_ms = {n: round(t[1], 4) for n, t in timings.items()}
+    return {**{n: round(t[0], 4) for n, t in timings.items()}, "cpu_ms": cpu_ms}
 
 
 if __name__ == "__main__":
-    print(json.dumps({str(n): round(measure(n), 4) for n in SIZES}))
+    print(json.dumps(report()))

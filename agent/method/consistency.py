@@ -91,6 +91,7 @@ class NoiseAdaptation:
             raise ValueError("window must be at least 1")
         self.window = window
         self.log_limits = (math.log(scale_limits[0]), math.log(scale_limits[1]))
+        self._kappa_limits = (math.exp(self.log_limits[0]), math.exp(self.log_limits[1]))
         self.cap = cap
         self.adapt = adapt
         self.band = nis_band(window)
@@ -134,7 +135,7 @@ class NoiseAdaptation:
             self._in_band += self.band[0] <= self._sum / self.window <= self.band[1]
         if self.adapt and self._share_sum > 0.0:
             excess = (self._sum - _NIS_DOF * len(self._nis)) / self._share_sum
-            kappa = min(max(1.0 + excess, math.exp(self.log_limits[0])), math.exp(self.log_limits[1]))
+            kappa = min(max(1.0 + excess, self._kappa_limits[0]), self._kappa_limits[1])
             step = math.log(kappa) / self.window
             self._log_scale = min(max(self._log_scale + step, self.log_limits[0]), self.log_limits[1])
 

@@ -55,17 +55,18 @@ drop ~95 % of them at L ≈ 1 m. Without a coloured model the state and every nu
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from agent.method.consistency import Consistency, NoiseAdaptation
 from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
-from agent.models.motion_model import increment_covariance
+from agent.models.motion_model import increment_variances
 from agent.models.robot_profile import MotionNoise
 from agent.types import Observation, OdometryDelta, is_covariance
 
@@ -244,25 +245,37 @@ class StochasticMap:
         x' = x ⊕ u;  P_rr' = F P_rr Fᵀ + G Q Gᵀ;  P_rl' = F P_rl, with F = ∂x'/∂x, G = ∂x'/∂u.
         """
         u = (delta.dx_m, delta.dy_m, delta.dtheta_rad)
-        if not all(abs(v) <= _MAX_STEP for v in u):  # also False for NaN
+        if not (abs(u[0]) <= _MAX_STEP and abs(u[1]) <= _MAX_STEP and abs(u[2]) <= _MAX_STEP):  # False for NaN
             self._invalid += 1
             return
-        Q = increment_covariance(delta, self.motion_noise) * self._monitor.noise_scale
-        x, P = self._x, self._Pv
-        c, s = math.cos(x[2]), math.sin(x[2])
+        x, P, N = self._x, self._Pv, self._n
+        px, py, th = x[:3].tolist()
+        c, s = math.cos(th), math.sin(th)
         dxw = c * u[0] - s * u[1]
         dyw = s * u[0] + c * u[1]
-        # F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ: apply it to the rows (F P), then to the columns
-        # ((F P) Fᵀ) — four axpys of length N instead of two (3, N) products.
-        P[0] -= dyw * P[2]
-        P[1] += dxw * P[2]
-        P[:, 0] -= dyw * P[:, 2]
-        P[:, 1] += dxw * P[:, 2]
-        G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        P[:3, :3] += G @ Q @ G.T
-        x[0] += dxw
-        x[1] += dyw
-        x[2] = wrap_angle(x[2] + u[2])
+        # F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ. The pose block, on nine floats: F P_rr Fᵀ + G Q Gᵀ, where
+        # G Q Gᵀ is Q's (along, across, heading) variances with the direction of travel turned into the
+        # map frame (G rotates by θ).
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = P[:3, :3].tolist()
+        p00, p01, p11 = (p00 - 2.0 * dyw * p02 + dyw * dyw * p22, p01 + dxw * p02 - dyw * p12 - dxw * dyw * p22,
+                         p11 + 2.0 * dxw * p12 + dxw * dxw * p22)
+        p02, p12 = p02 - dyw * p22, p12 + dxw * p22
+        scale = self._monitor.noise_scale
+        var_along, var_across, var_rot = increment_variances(delta, self.motion_noise)
+        d = math.hypot(dxw, dyw)
+        cw, sw = (dxw / d, dyw / d) if d > 0.0 else (c, s)
+        diff = (var_along - var_across) * scale
+        var_across *= scale
+        p00 += var_across + diff * cw * cw
+        p01 += diff * cw * sw
+        p11 += var_across + diff * sw * sw
+        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22 + var_rot * scale))
+        # Robot–landmark rows: F P_rl, two axpys of length N − 3; the columns mirror them (P symmetric).
+        if N > 3:
+            P[0, 3:] -= dyw * P[2, 3:]
+            P[1, 3:] += dxw * P[2, 3:]
+            P[3:, :2] = P[:2, 3:].T
+        x[:3] = px + dxw, py + dyw, wrap_angle(th + u[2])
 
     # -- update ----------------------------------------------------------------------------------
     def update(self, observations: Iterable[Observation]) -> None:
@@ -284,56 +297,67 @@ class StochasticMap:
             x_{i+1} = x_0 + K_i (z − h(x_i) − H_i (x_0 − x_i)).
         H P needs only the robot rows and the landmark's rows of P (P is symmetric, so rows are
         read instead of strided columns). With S = C Cᵀ (Cholesky), Lᵀ = C⁻¹ H P gives
-        K ν = L (C⁻¹ ν) and K S Kᵀ = L Lᵀ. The first linearisation is gated (module docstring).
+        K ν = L (C⁻¹ ν) = (H P)ᵀ gᵀ with g = (C⁻¹ ν)ᵀ C⁻¹, and K S Kᵀ = L Lᵀ. A linearisation reads
+        only the measured states, so the iterations before the last step those states alone (on
+        floats) and the whole state moves once. The first linearisation is gated (module docstring).
         """
         N = self._n
         P, x = self._Pv, self._x
-        idx = list(range(3)) + list(range(j, j + self._stride))
         if self.coloured is not None:
             self._propagate_error(j)
-        x0 = x[:N].copy()
+        idx = [0, 1, 2, *range(j, j + self._stride)]
+        rows = P.take(idx, axis=0)  # (5, N) or (7, N): the only rows of P that H touches
+        x0 = x.take(idx).tolist()
         xi = x0
-        z = np.array([obs.range_m, obs.bearing_rad])
-        rows = P[idx]  # (5, N): the only rows of P that H touches
-        for i in range(self.params.relinearisations + 1):
-            lin = _linearise(rows, xi, x0, idx, z, R, i)
+        z = (float(obs.range_m), float(obs.bearing_rad))  # numpy scalars would make every step below slow
+        (r00, r01), (_, r11) = R.tolist()
+        r_cov = (r00, r01, r11)
+        last = self.params.relinearisations
+        for i in range(last + 1):
+            lin = _linearise(rows, idx, xi, x0, z, r_cov)
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
                 self._invalid += 1
                 return
-            H, HP, Cinv, w = lin
             if i == 0:
-                nis = float(w @ w)
-                Hr = Cinv @ H[:, :3]
-                pose_part = Hr @ P[:3, :3] @ Hr.T  # C⁻¹ A C⁻ᵀ: the pose's share of S, whitened
-                beta = 0.0 if nis <= self.params.gate_chi2 else self._inflation(pose_part, w, nis)
+                nis = lin.w[0] ** 2 + lin.w[1] ** 2
+                pose_part = _whitened_pose_share(lin, rows[:3, :3])
+                beta = 0.0 if nis <= self.params.gate_chi2 else self._inflation(pose_part, lin.w, nis)
                 refused = not beta <= self.params.max_inflation
-                self._monitor.add(nis, float(np.trace(pose_part)), refused)
+                self._monitor.add(nis, pose_part[0] + pose_part[2], refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return
                 if beta > 0.0:
                     P[:3, :3] *= 1.0 + beta
                     self._inflated += 1
-                    rows = P[idx]
-                    lin = _linearise(rows, xi, x0, idx, z, R, i)
+                    rows = P.take(idx, axis=0)
+                    lin = _linearise(rows, idx, xi, x0, z, r_cov)
                     if lin is None:
                         self._invalid += 1
                         return
-                    H, HP, Cinv, w = lin
-            LT = Cinv @ HP  # (2, N)
-            xi = x0 + w @ LT
-            xi[2] = wrap_angle(xi[2])
-        x[:N] = xi
+            (w0, w1), (i00, i10, i11), HP = lin.w, lin.cinv, lin.HP
+            g0, g1 = w0 * i00 + w1 * i10, w1 * i11
+            if i < last:
+                xi = [xk + g0 * h0 + g1 * h1 for xk, h0, h1 in zip(x0, *lin.HP_measured, strict=True)]
+                xi[2] = wrap_angle(xi[2])
+        # One product gives Lᵀ = C⁻¹ H P (rows 0, 1) and the state's step K ν = g H P (row 2).
+        LT_step = np.array(((i00, 0.0), (i10, i11), (g0, g1))) @ HP  # (3, N)
+        x[:N] += LT_step[2]
+        x[2] = wrap_angle(float(x[2]))
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
         # this equals (I − KH)P and the Joseph form algebraically; the Joseph form keeps its PSD
         # guarantee only when evaluated as dense products (O(N³)) — expanded with a sparse H it is
         # the same sum of rank-2 terms. L Lᵀ is symmetric by construction (each entry is the same
         # two products), so P stays symmetric; an S that is not positive definite is refused before
         # anything is written; landmark_map() guards exported marginals against round-off.
+        LT = LT_step[:2]  # (2, N)
         L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
-        step = max(1, _BLOCK_ELEMENTS // N)
-        for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
-            P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
+        step = _BLOCK_ELEMENTS // N
+        if step >= N:  # one block: no loop, the whole of P at once
+            P -= L @ LT
+        else:
+            for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
+                P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
 
     def _propagate_error(self, j: int) -> None:
@@ -359,18 +383,20 @@ class StochasticMap:
         P[e, e] += c.cov - phi[:, None] * c.cov * phi
         x[e] *= phi
 
-    def _inflation(self, pose_part: np.ndarray, w: np.ndarray, nis: float) -> float:
+    def _inflation(self, pose_part: tuple[float, float, float], w: tuple[float, float], nis: float) -> float:
         """Smallest β ≥ 0 with νᵀ (S + β A)⁻¹ ν = gate, A = H_r P_rr H_rᵀ; inf when no β reaches it.
 
-        In the whitened frame (S = C Cᵀ, w = C⁻¹ ν), pose_part = C⁻¹ A C⁻ᵀ = V diag(μ) Vᵀ and y = Vᵀ w give
+        In the whitened frame (S = C Cᵀ, w = C⁻¹ ν), pose_part = C⁻¹ A C⁻ᵀ = V diag(μ) Vᵀ (its entries
+        00, 01, 11) and y = Vᵀ w give
         NIS(β) = Σ y_k² / (1 + β μ_k), decreasing in β; NIS(β) = g is the quadratic
         g μ₁μ₂ β² + (g (μ₁ + μ₂) − y₁² μ₂ − y₂² μ₁) β + (g − NIS(0)) = 0, whose positive root is
         β = −2c / (b + √(b² − 4ac)) (c < 0 ≤ a, so it is the only one).
         """
         if self.params.max_inflation <= 0.0 or not np.isfinite(nis):
             return math.inf
-        mu, V = np.linalg.eigh(pose_part)
-        y2 = (V.T @ w) ** 2
+        m00, m01, m11 = pose_part
+        mu, V = np.linalg.eigh(np.array(((m00, m01), (m01, m11))))
+        y2 = (V.T @ np.array(w)) ** 2
         g = self.params.gate_chi2
         a = g * mu[0] * mu[1]
         b = g * (mu[0] + mu[1]) - y2[0] * mu[1] - y2[1] * mu[0]
@@ -456,16 +482,31 @@ class StochasticMap:
         )
 
 
-def _linearise(rows: np.ndarray, xi: np.ndarray, x0: np.ndarray, idx: list[int], z: np.ndarray,
-               R: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """The range-bearing measurement linearised at xi: H (2, 5) over (x, y, θ, lx, ly), H P (2, N),
-    C⁻¹ (2, 2) with S = C Cᵀ, and the whitened innovation w = C⁻¹ ν (2,), ν including the
-    iterated filter's correction −H (x0 − xi) for i > 0. rows: P[idx] (5, N). None when the robot
-    is on the landmark (bearing undefined) or S is not positive definite.
-    With a coloured error (c_rel, c_b) after the landmark (idx and rows of 7), the measurement is
-    (r (1 + c_rel), bearing + c_b) and H is (2, 7).
+class _Linearisation(NamedTuple):
+    """The range-bearing measurement linearised at one point.
+
+    h: H (2 × k floats) over the measured states idx (x, y, θ, lx, ly[, c_rel, c_b]); HP: H P (2, N);
+    HP_measured: HP's columns idx, 2 × k floats; cinv: (C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower
+    triangular C⁻¹ with S = C Cᵀ; w: the whitened innovation C⁻¹ ν, 2 floats.
     """
-    px, py, th, lx, ly = xi[idx[:5]].tolist()
+
+    h: tuple[list[float], list[float]]
+    HP: np.ndarray
+    HP_measured: list[list[float]]
+    cinv: tuple[float, float, float]
+    w: tuple[float, float]
+
+
+def _linearise(rows: np.ndarray, idx: list[int], xi: list[float], x0: list[float], z: tuple[float, float],
+               R: tuple[float, float, float]) -> _Linearisation | None:
+    """The measurement linearised at xi (the measured states, k floats; x0 the prior's), ν including
+    the iterated filter's correction −H (x0 − xi) when xi is not x0. rows: P[idx] (k, N);
+    R: (σ_r², cov_rb, σ_b²). None when the robot is on the landmark (bearing undefined) or S is
+    not positive definite. With a coloured error (c_rel, c_b) after the landmark (k = 7), the
+    measurement is (r (1 + c_rel), bearing + c_b). The 2 × 2 algebra runs on floats: on arrays
+    this small numpy's per-call cost is most of the update's at small n.
+    """
+    px, py, th, lx, ly = xi[:5]
     dx, dy = lx - px, ly - py
     q = dx * dx + dy * dy
     if not q > _MIN_RANGE_M**2:
@@ -473,25 +514,42 @@ def _linearise(rows: np.ndarray, xi: np.ndarray, x0: np.ndarray, idx: list[int],
     r = math.sqrt(q)
     a, b, e, f = dx / r, dy / r, dy / q, dx / q
     if len(idx) == 5:
-        H = np.array([[-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f]])
-        predicted = (r, math.atan2(dy, dx) - th)
+        h = ([-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f])
+        nu0, nu1 = z[0] - r, z[1] - (math.atan2(dy, dx) - th)
     else:
-        c_rel, c_b = xi[idx[5]], xi[idx[6]]
+        c_rel, c_b = xi[5], xi[6]
         g = 1.0 + c_rel
-        H = np.array([[-a * g, -b * g, 0.0, a * g, b * g, r, 0.0], [e, -f, -1.0, -e, f, 0.0, 1.0]])
-        predicted = (r * g, math.atan2(dy, dx) - th + c_b)
-    HP = H @ rows
-    S = HP[:, idx] @ H.T + R
-    nu = z - predicted
-    nu[1] = wrap_angle(nu[1])
-    if i > 0:
-        dxi = x0[idx] - xi[idx]
+        h = ([-a * g, -b * g, 0.0, a * g, b * g, r, 0.0], [e, -f, -1.0, -e, f, 0.0, 1.0])
+        nu0, nu1 = z[0] - r * g, z[1] - (math.atan2(dy, dx) - th + c_b)
+    nu1 = wrap_angle(nu1)
+    HP = np.array(h) @ rows
+    hp0, hp1 = hpm = HP.take(idx, axis=1).tolist()
+    s00 = sum(map(operator.mul, hp0, h[0])) + R[0]
+    s01 = sum(map(operator.mul, hp0, h[1])) + R[1]
+    s11 = sum(map(operator.mul, hp1, h[1])) + R[2]
+    if xi is not x0:
+        dxi = [a0 - ai for a0, ai in zip(x0, xi, strict=True)]
         dxi[2] = wrap_angle(dxi[2])
-        nu -= H @ dxi
-    Cinv = _inverse_cholesky2(S)
-    if not np.isfinite(Cinv[1, 0]):
+        nu0 -= sum(map(operator.mul, h[0], dxi))
+        nu1 -= sum(map(operator.mul, h[1], dxi))
+    cinv = _inverse_cholesky2(s00, s01, s11)
+    if cinv is None:
         return None
-    return H, HP, Cinv, Cinv @ nu
+    return _Linearisation(h, HP, hpm, cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1))
+
+
+def _whitened_pose_share(lin: _Linearisation, P_rr: np.ndarray) -> tuple[float, float, float]:
+    """(m00, m01, m11) of M = C⁻¹ H_r P_rr H_rᵀ C⁻ᵀ, the pose's share of S whitened; P_rr (3, 3).
+    W = C⁻¹ H_r on floats: H_r's first row has no θ term (range does not depend on heading)."""
+    i00, i10, i11 = lin.cinv
+    (h00, h01, _), (h10, h11, h12) = lin.h[0][:3], lin.h[1][:3]
+    w00, w01 = i00 * h00, i00 * h01
+    w10, w11, w12 = i10 * h00 + i11 * h10, i10 * h01 + i11 * h11, i11 * h12
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = P_rr.tolist()
+    q0, q1, q2 = p00 * w00 + p01 * w01, p01 * w00 + p11 * w01, p02 * w00 + p12 * w01  # P_rr W₀ᵀ
+    m11 = (w10 * (p00 * w10 + p01 * w11 + p02 * w12) + w11 * (p01 * w10 + p11 * w11 + p12 * w12)
+           + w12 * (p02 * w10 + p12 * w11 + p22 * w12))
+    return w00 * q0 + w01 * q1, w10 * q0 + w11 * q1 + w12 * q2, m11
 
 
 def _in_robot_frame(pose: np.ndarray, point_m: np.ndarray) -> np.ndarray:
@@ -501,14 +559,19 @@ def _in_robot_frame(pose: np.ndarray, point_m: np.ndarray) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy])
 
 
-def _inverse_cholesky2(S: np.ndarray) -> np.ndarray:
-    """C⁻¹ (2, 2, lower triangular) with S = C Cᵀ; NaN if S is not positive definite."""
-    (s00, s01), (_, s11) = S.tolist()
-    c00 = math.sqrt(s00) if s00 > 0.0 else math.nan
+def _inverse_cholesky2(s00: float, s01: float, s11: float) -> tuple[float, float, float] | None:
+    """(C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower triangular C⁻¹ with S = C Cᵀ = [[s00, s01], [s01, s11]];
+    None if S is not positive definite."""
+    if not s00 > 0.0:
+        return None
+    c00 = math.sqrt(s00)
     c10 = s01 / c00
     d = s11 - c10 * c10
-    c11 = math.sqrt(d) if d > 0.0 else math.nan
-    return np.array([[1.0 / c00, 0.0], [-c10 / (c00 * c11), 1.0 / c11]])
+    if not d > 0.0:
+        return None
+    c11 = math.sqrt(d)
+    i10 = -c10 / (c00 * c11)
+    return (1.0 / c00, i10, 1.0 / c11) if math.isfinite(i10) else None
 
 
 def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
