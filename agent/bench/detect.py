@@ -1,5 +1,8 @@
 """Benchmark `detect_ms`: median milliseconds per frame of the landmark detector, one thread.
 
+Keys "WxH" give the wall time, "cpu_ms" the CPU time (process_time) per resolution, measured in a
+second pass.
+
 Frames are rendered by the emulator's camera: four landmarks in view 1.8-2.6 m away, with
 sensor noise and blur, at the three profile resolutions (AIBO-like 176×144, SDR-4X-like
 320×240, rover 640×480).
@@ -49,8 +52,10 @@ def bench_frames(robot: str, n_frames: int = N_FRAMES) -> list[tuple[np.ndarray,
 
 
 def median_ms(detect: Callable[[np.ndarray, float, float], list],
-              frames: list[tuple[np.ndarray, float, float]], repeats: int = REPEATS) -> float:
-    """Median wall time of one `detect(image, pan, tilt)` call over frames × repeats, ms, one thread."""
+              frames: list[tuple[np.ndarray, float, float]], repeats: int = REPEATS,
+              clock_s: Callable[[], float] = time.perf_counter) -> float:
+    """Median time of one `detect(image, pan, tilt)` call over frames × repeats, ms, one thread, on
+    `clock_s` (wall by default; time.process_time for CPU)."""
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
@@ -58,22 +63,26 @@ def median_ms(detect: Callable[[np.ndarray, float, float], list],
         for image, pan, tilt in frames:
             detect(image, pan, tilt)  # warm caches
             for _ in range(repeats):
-                start = time.perf_counter()
+                start = clock_s()
                 detect(image, pan, tilt)
-                times.append(time.perf_counter() - start)
+                times.append(clock_s() - start)
     finally:
         cv2.setNumThreads(threads)
     return round(float(np.median(times)) * 1e3, 4)
 
 
-def timings(detector_class: type[LandmarkDetector]) -> dict[str, float]:
-    """Median ms per frame of `detector_class` at each benchmark resolution."""
-    out = {}
+def timings(detector_class: type[LandmarkDetector]) -> dict[str, object]:
+    """Median wall ms per frame of `detector_class` at each benchmark resolution, and "cpu_ms": the CPU ms."""
+    out: dict[str, object] = {}
+    cpu_ms = {}
     for key, robot in RESOLUTIONS.items():
         detector = detector_class(load_robot_profile(robot), load_palette(robot=robot))
-        out[key] = median_ms(detector.detect, bench_frames(robot))
+        frames = bench_frames(robot)
+        out[key] = median_ms(detector.detect, frames)
+        cpu_ms[key] = median_ms(detector.detect, frames, clock_s=time.process_time)
+    out["cpu_ms"] = cpu_ms
     return out
 
 
-def run() -> dict[str, float]:
+def run() -> dict[str, object]:
     return timings(LandmarkDetector)

@@ -36,8 +36,8 @@ class PlainDetector(LandmarkDetector):
             n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
             rows.extend((cls, x, y, w, h, area) for x, y, w, h, area in stats[1:n].tolist()
                         if area >= self.params.min_area_px and w > 1 and h > 1)
-        return self.filter_regions(Regions.from_rows(rows)), foreground
+        return self.filter_regions(rows), foreground
 
 
-def run() -> dict[str, float]:
+def run() -> dict[str, object]:
     return timings(PlainDetector)

@@ -29,6 +29,7 @@ Pipeline (pure; no clock, no file):
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, replace
 from typing import NamedTuple, cast
 
@@ -161,15 +162,16 @@ class LandmarkDetector:
                 x, y, w, h = cv2.boundingRect(contour)
                 if w * h >= min_area and w > 1 and h > 1:
                     rows.append((cls, x, y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w])))
-        return self.filter_regions(Regions.from_rows(rows)), label
+        return self.filter_regions(rows), label
 
-    def filter_regions(self, regions: Regions) -> Regions:
-        """Keep regions of primitive-like area, fill and aspect."""
+    def filter_regions(self, rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
+        """The regions of primitive-like area, fill and aspect among rows (cls, x, y, w, h, area).
+
+        On the rows, before any array: a frame has a few dozen, where numpy's per-call cost would
+        exceed the tests themselves."""
         p = self.params
-        w, h = regions.box[:, 2], regions.box[:, 3]
-        keep = ((regions.area >= p.min_area_px) & (regions.area >= p.min_fill * w * h)
-                & (np.maximum(w, h) <= p.max_aspect * np.minimum(w, h)))
-        return regions.subset(keep)
+        return Regions.from_rows([r for r in rows if r[5] >= p.min_area_px and r[5] >= p.min_fill * r[3] * r[4]
+                                  and max(r[3], r[4]) <= p.max_aspect * min(r[3], r[4])])
 
     # -- 3. grouping ----------------------------------------------------------------------
 
@@ -185,7 +187,7 @@ class LandmarkDetector:
         letters = self.palette.letters
         candidates = []
         for chain in _chains(follower, distance, k):
-            code = "".join(letters[cls[m] - 1] for m in chain)
+            code = "".join([letters[cls[m] - 1] for m in chain])
             chain_boxes = [boxes[m] for m in chain]
             if self._is_landmark(chain_boxes, [axes.size_across[m] for m in chain], code, shape):
                 candidates.append(Candidate(code, tuple(chain), _union_box(chain_boxes)))
@@ -231,13 +233,16 @@ class LandmarkDetector:
         """
         p = self.params
         height, width = shape
-        # One cut by the frame border has an untrustworthy size and centre.
-        inside = all(x > 0 and y > 0 and x + w < width and y + h < height for x, y, w, h in boxes)
+        if len(set(code)) != len(code) or not self.palette.is_valid_id(code):
+            return False  # a colour repeats, or the code is none of the palette's
+        for x, y, w, h in boxes:
+            if not (x > 0 and y > 0 and x + w < width and y + h < height):
+                return False  # one cut by the frame border has an untrustworthy size and centre
         # Perspective changes the primitives' sizes smoothly along a landmark; a mixed-size set does not.
-        smooth = all(abs(mid - 0.5 * (before + after)) <= p.max_mid_deviation * mid + p.size_tol_px
-                     for before, mid, after in zip(sizes[:-2], sizes[1:-1], sizes[2:], strict=True))
-        distinct_colours = len(set(code)) == len(code)
-        return inside and smooth and distinct_colours and self.palette.is_valid_id(code)
+        for before, mid, after in zip(sizes[:-2], sizes[1:-1], sizes[2:], strict=True):
+            if abs(mid - 0.5 * (before + after)) > p.max_mid_deviation * mid + p.size_tol_px:
+                return False
+        return True
 
     # -- 4. geometry ----------------------------------------------------------------------
 
@@ -423,9 +428,9 @@ def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int
 
 def _union_box(boxes: list[list[int]]) -> tuple[int, int, int, int]:
     """(x, y, w, h) px of the smallest box that holds all (x, y, w, h) `boxes`."""
-    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
-    x1, y1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
-    return x0, y0, x1 - x0, y1 - y0
+    xs, ys, ws, hs = zip(*boxes, strict=True)
+    x0, y0 = min(xs), min(ys)
+    return x0, y0, max(map(operator.add, xs, ws)) - x0, max(map(operator.add, ys, hs)) - y0
 
 
 def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m: float) -> float | None:
@@ -440,7 +445,8 @@ def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m:
     b = size_m * (cos_tb * d_t[2] - d_b[2]) / det
     if not (a > 0 and b > 0):
         return None
-    return 0.5 * sum((a * d_t[j] + b * d_b[j]) * d_c[j] for j in range(3))
+    return 0.5 * ((a * d_t[0] + b * d_b[0]) * d_c[0] + (a * d_t[1] + b * d_b[1]) * d_c[1]
+                  + (a * d_t[2] + b * d_b[2]) * d_c[2])
 
 
 # -- encoded frames --------------------------------------------------------------------------

@@ -34,6 +34,8 @@ class CameraModel:
         self.head = head
         self._k = np.array(camera.distortion, dtype=float)
         self._distorted = bool(np.any(self._k != 0.0))
+        self._principal_px = np.array([camera.cx_px, camera.cy_px])
+        self._focal_px = np.array([camera.fx_px, camera.fy_px])
 
     @classmethod
     def from_profile(cls, profile: RobotProfile) -> CameraModel:
@@ -55,7 +57,7 @@ class CameraModel:
                            ny + fwd[1] * ox + left[1] * oy + up[1] * oz,
                            self.head.neck_height_m + fwd[2] * ox + left[2] * oy + up[2] * oz])
         # Optical x = −left (right), y = −up (down), z = forward.
-        rot = np.array([[-left[i], -up[i], fwd[i]] for i in range(3)])
+        rot = np.array(((-left[0], -up[0], fwd[0]), (-left[1], -up[1], fwd[1]), (-left[2], -up[2], fwd[2])))
         return rot, centre
 
     # -- optical frame <-> pixels -------------------------------------------------------------
@@ -76,9 +78,7 @@ class CameraModel:
 
     def pixels_to_normalised(self, uv_px: np.ndarray) -> np.ndarray:
         """(n, 2) pixels → (n, 2) undistorted normalised image coordinates (x/z, y/z)."""
-        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
-        c = self.camera
-        xy = np.stack([(uv[:, 0] - c.cx_px) / c.fx_px, (uv[:, 1] - c.cy_px) / c.fy_px], axis=1)
+        xy = (np.asarray(uv_px, dtype=float).reshape(-1, 2) - self._principal_px) / self._focal_px
         return self._undistort(xy) if self._distorted else xy
 
     def normalised_to_pixels(self, xy: np.ndarray) -> np.ndarray:
@@ -111,7 +111,7 @@ class CameraModel:
         xy = self.pixels_to_normalised(uv_px)
         d = np.ones((len(xy), 3))
         d[:, :2] = xy
-        d /= np.sqrt(np.sum(d * d, axis=1))[:, None]
+        d /= np.sqrt((d * d).sum(axis=1))[:, None]
         rot, centre = self.camera_pose(pan_rad, tilt_rad)
         return d @ rot.T, centre
 
