@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,7 +98,8 @@ class MavlinkEndpoint:
     """A transport that comes back after failures, a codec, heartbeats and peer liveness.
 
     `peer` is the (system id, component id) whose heartbeats keep the peer alive (its last one,
-    MAV_STATE_POWEROFF, ends that at once and counts in `peer_power_offs`);
+    MAV_STATE_POWEROFF, ends that at once and counts in `peer_power_offs`); the codec gives
+    heartbeats as `TypedFrame`s of `mavlink_codec.HEARTBEAT` (their record: the MAV_STATE);
     `heartbeat(powering_off)` encodes ours; `recorder` gets the raw bytes of every message
     received and every message written (a tlog holds both directions, as a ground station's does).
     """
@@ -177,7 +178,7 @@ class MavlinkEndpoint:
                 continue
             if (msg.get_srcSystem(), msg.get_srcComponent()) != self.peer:
                 self.codec.counters.ignored_heartbeats += 1
-            elif msg.system_status == _POWEROFF:
+            elif msg.record == _POWEROFF:
                 self.peer_power_offs += 1
                 self._peer_heartbeat_us = None  # gone, not lost: it said so
             else:
@@ -292,12 +293,6 @@ class _LinkSide:
         self.close()
 
 
-_AGENT_DECODERS: dict[str, Callable[[Any], Inbound | None]] = {
-    "ODOMETRY": mc.decode_odometry,
-    "GIMBAL_DEVICE_ATTITUDE_STATUS": mc.decode_head,
-    "ENV_LANDMARK_OBSERVATION": mc.decode_observation,
-    "ENV_EXPLORATION_STATUS": mc.decode_exploration,
-}
 _IMAGE_TRANSFER = frozenset({"ENV_FRAME_STAMP", "DATA_TRANSMISSION_HANDSHAKE", "ENCAPSULATED_DATA"})
 
 
@@ -316,8 +311,8 @@ class AgentLink(_LinkSide):
                 frame = self.frames.accept(msg, self.endpoint.clock.now_us())
                 if frame is not None:
                     out.append(frame)
-            elif kind in _AGENT_DECODERS:
-                typed = _AGENT_DECODERS[kind](msg)
+            elif kind in mc.AGENT_RECORDS:  # a TypedFrame: the codec built the record
+                typed = msg.record
                 if typed is None:
                     self.counters.malformed += 1
                 else:
@@ -393,12 +388,14 @@ Opener = Callable[[], Transport]
 def _open_endpoint(address: str | Opener, clock: Clock | None, signing_key: str | Path | None,
                    options: LinkOptions, ids: tuple[int, int], heartbeat_type: tuple[str, str],
                    faults: FaultSpec | None, fault_seed: int,
-                   recorder: Callable[[bytes], None] | None = None) -> MavlinkEndpoint:
-    """`ids`: (our component id, the peer's); both ends are system `options.system_id`."""
+                   recorder: Callable[[bytes], None] | None = None,
+                   records: Mapping[str, mc.RecordDecoder] | None = None) -> MavlinkEndpoint:
+    """`ids`: (our component id, the peer's); both ends are system `options.system_id`;
+    `records`: the typed records this side reads (heartbeats' always)."""
     clock = clock or MonotonicClock()
     component_id, peer_component_id = ids
     codec = mc.MavlinkCodec(options.system_id, component_id, signing_config(signing_key),
-                            peer_system_id=options.system_id)
+                            peer_system_id=options.system_id, records={**(records or {}), "HEARTBEAT": mc.HEARTBEAT})
     if isinstance(address, str):
         parsed = parse_address(address)
 
@@ -434,7 +431,7 @@ def open_link(address: str | Opener, clock: Clock | None = None, *, signing_key:
     options = options or LinkOptions()
     endpoint = _open_endpoint(address, clock, signing_key, options, (AGENT_COMPONENT_ID, FIRMWARE_COMPONENT_ID),
                               ("MAV_TYPE_ONBOARD_CONTROLLER", "MAV_AUTOPILOT_INVALID"), faults, fault_seed,
-                              recorder)
+                              recorder, mc.AGENT_RECORDS)
     return AgentLink(endpoint, options.transfer)
 
 

@@ -6,6 +6,14 @@ decoded messages into `agent.types` records (agent side) or `IdentificationRepor
 `StatusReport` (firmware side), and typed records back into messages. Both ends of the link are
 built on this one module.
 
+Typed frames: given `records` (message name → `RecordDecoder`), the codec returns frames of those
+types as `TypedFrame`s holding the record itself. On an unsigned link it reads such a frame
+without pymavlink: the same CRC (with the type's crc_extra), the payload zero-padded or cut to
+the type's size as pymavlink does, the dialect's struct and field order, and only the fields
+the record needs — building a pymavlink message object costs more than the rest of the receive
+path. Signed frames, and every frame on a signed link, take pymavlink's decoder (the signature
+check lives there) and are translated from its message, so both ways give the same record.
+
 Why our own frame search: pymavlink's parser consumes a whole declared frame length after a bad
 candidate, so a stray 0xFD in line noise swallows the genuine frame that follows. Here a failed
 candidate costs one byte and the search resumes right after its start byte.
@@ -14,11 +22,13 @@ candidate costs one byte and the search resumes right after its start byte.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import struct
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pymavlink.generator.mavcrc import x25crc
 
 import firmware_proto
 from agent.types import (
@@ -106,6 +116,88 @@ class StatusReport:
     text: str
 
 
+@dataclass(frozen=True)
+class RecordDecoder:
+    """How one message type becomes a typed record: the fields it reads, by name, and the function
+    of their values (in that order) that builds the record, or gives None for values that are no
+    valid one."""
+
+    fields: tuple[str, ...]
+    build: Callable[..., Any]
+
+    def from_message(self, msg: Any) -> Any:
+        """The record of a pymavlink message."""
+        return self.build(*[getattr(msg, name) for name in self.fields])
+
+
+class TypedFrame:
+    """A received frame of a type the codec was given a `RecordDecoder` for: its record (None when
+    the payload holds no valid one), its bytes, and the header facts pymavlink's messages answer
+    (get_type, get_srcSystem, get_srcComponent, get_seq, get_msgbuf)."""
+
+    __slots__ = ("_component", "_msgbuf", "_seq", "_system", "_type", "record")
+
+    def __init__(self, msg_type: str, system: int, component: int, seq: int, msgbuf: bytearray, record: Any):
+        self._type, self._system, self._component, self._seq = msg_type, system, component, seq
+        self._msgbuf, self.record = msgbuf, record
+
+    @classmethod
+    def of(cls, msg: Any, record: Any) -> TypedFrame:
+        """A pymavlink message's frame with its record."""
+        return cls(msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.get_msgbuf(),
+                   record)
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_srcSystem(self) -> int:
+        return self._system
+
+    def get_srcComponent(self) -> int:
+        return self._component
+
+    def get_seq(self) -> int:
+        return self._seq
+
+    def get_msgbuf(self) -> bytearray:
+        return self._msgbuf
+
+
+class _PayloadReader:
+    """Reads a record straight from the payload of one message type, as pymavlink's decoder reads it.
+
+    From the dialect's message class: the struct of the payload in wire order (fields sorted by
+    size), crc_extra, and for each field the record needs its position in the unpacked tuple,
+    its length (arrays become lists) and whether it is a char array (a string cut at its first
+    NUL, ASCII with replacement, as the generated message classes store it).
+    """
+
+    def __init__(self, msgtype: Any, decoder: RecordDecoder):
+        self.name: str = msgtype.msgname
+        self.crc_extra: int = msgtype.crc_extra
+        self.unpacker: struct.Struct = msgtype.unpacker
+        self.decoder = decoder
+        self.picks: list[tuple[int, int, bool]] = []
+        for name in decoder.fields:
+            i = msgtype.fieldnames.index(name)
+            order = msgtype.orders[i]
+            self.picks.append((sum(msgtype.lengths[:order]), msgtype.lengths[order], msgtype.fieldtypes[i] == "char"))
+
+    def read(self, payload: bytearray) -> Any:
+        """The record of a payload (MAVLink 2 drops trailing zero bytes: they are put back)."""
+        missing = self.unpacker.size - len(payload)
+        if missing > 0:
+            payload.extend(bytes(missing))
+        t = self.unpacker.unpack_from(payload)  # reads the type's size: a longer payload is cut
+        values: list[Any] = []
+        for at, length, text in self.picks:
+            if text:
+                values.append(t[at].split(b"\x00", 1)[0].decode("ascii", errors="replace"))
+            else:
+                values.append(t[at] if length == 1 else list(t[at:at + length]))
+        return self.decoder.build(*values)
+
+
 def _guarded_mavlink(dialect: Any) -> type:
     """The dialect's MAVLink class, with a signature check that cannot be poisoned."""
 
@@ -133,12 +225,18 @@ class MavlinkCodec:
     after it (otherwise it is treated as noise and the search continues inside it).
     With `peer_system_id` set (a link to one system), valid frames from any other system id,
     and echoes of our own system and component id, are counted as foreign and dropped;
-    without it (a listener) every valid frame is returned.
+    without it (a listener) every valid frame is returned. With `records`, frames of those
+    message names come as `TypedFrame`s (module docstring); all others as pymavlink messages.
     """
 
     def __init__(self, system_id: int, component_id: int, signing: SigningConfig | None = None,
-                 peer_system_id: int | None = None):
+                 peer_system_id: int | None = None, records: Mapping[str, RecordDecoder] | None = None):
         self.dialect = firmware_proto.dialect()
+        by_name = {msgtype.msgname: msgtype for msgtype in self.dialect.mavlink_map.values()}
+        self._records = {by_name[name].id: decoder for name, decoder in (records or {}).items()}
+        # Unsigned links read typed frames themselves; on a signed link pymavlink checks every frame.
+        self._readers = {} if signing is not None else {
+            by_name[name].id: _PayloadReader(by_name[name], decoder) for name, decoder in (records or {}).items()}
         self.mav = _guarded_mavlink(self.dialect)(None, system_id, component_id)
         self.counters = LinkCounters()
         self._buf = bytearray()
@@ -208,7 +306,13 @@ class MavlinkCodec:
                 else:
                     i = start + 1
                 continue
-            msg = self._decode_frame(buf[start:end])
+            reader = self._readers.get(msg_id)
+            if reader is not None and not incompat & IFLAG_SIGNED:
+                msg = self._read_frame(buf, start, end, reader)
+            else:
+                msg = self._decode_frame(buf[start:end])
+                if msg is not None and msg_id in self._records:
+                    msg = TypedFrame.of(msg, self._records[msg_id].from_message(msg))
             if msg is None:
                 i = end if self._signature_refused else start + 1
                 continue
@@ -220,6 +324,18 @@ class MavlinkCodec:
             out.append(msg)
         del buf[:i]
         return out
+
+    def _read_frame(self, buf: bytearray, start: int, end: int, reader: _PayloadReader) -> TypedFrame | None:
+        """An unsigned frame buf[start:end] of a typed message, read without pymavlink (None: bad CRC)."""
+        self._signature_refused = False
+        checked = buf[start + 1:end - CRC_LEN]
+        checked.append(reader.crc_extra)
+        if x25crc(checked).crc != buf[end - 2] | (buf[end - 1] << 8):
+            self.counters.bad_crc += 1
+            return None
+        self.counters.messages_in += 1
+        return TypedFrame(reader.name, buf[start + 5], buf[start + 6], buf[start + 4], buf[start:end],
+                          reader.read(buf[start + HEADER_LEN:end - CRC_LEN]))
 
     def _decode_frame(self, frame: bytearray) -> Any | None:
         self._signature_refused = False
@@ -308,7 +424,7 @@ def _yaw_pitch_from_quaternion(q: list[float]) -> tuple[float, float]:
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
 
 
 # ---------------------------------------------------------------- firmware → agent
@@ -324,16 +440,24 @@ def encode_odometry(mav: Any, sample: OdometrySample) -> Any:
     )
 
 
-def decode_odometry(msg: Any) -> OdometrySample | None:
+def _odometry(time_usec: int, frame_id: int, x: float, y: float, q: list[float]) -> OdometrySample | None:
     """Pose from ODOMETRY; z-down frames (NED, FRD) are mirrored into REP-103."""
-    d = firmware_proto.dialect()
-    yaw, _ = _yaw_pitch_from_quaternion(msg.q)
-    x, y = float(msg.x), float(msg.y)
-    if msg.frame_id in (d.MAV_FRAME_LOCAL_NED, d.MAV_FRAME_LOCAL_FRD):
+    yaw, _ = _yaw_pitch_from_quaternion(q)
+    x, y = float(x), float(y)
+    if frame_id in _Z_DOWN_FRAMES:
         y, yaw = -y, -yaw
     if not _finite(x, y, yaw):
         return None
-    return OdometrySample(stamp_us=int(msg.time_usec), x_m=x, y_m=y, theta_rad=yaw)
+    return OdometrySample(stamp_us=int(time_usec), x_m=x, y_m=y, theta_rad=yaw)
+
+
+_Z_DOWN_FRAMES = frozenset({firmware_proto.dialect().MAV_FRAME_LOCAL_NED, firmware_proto.dialect().MAV_FRAME_LOCAL_FRD})
+ODOMETRY = RecordDecoder(("time_usec", "frame_id", "x", "y", "q"), _odometry)
+
+
+def decode_odometry(msg: Any) -> OdometrySample | None:
+    """Pose from ODOMETRY; z-down frames (NED, FRD) are mirrored into REP-103."""
+    return ODOMETRY.from_message(msg)
 
 
 def encode_head(mav: Any, head: HeadState) -> Any:
@@ -350,11 +474,18 @@ def encode_head(mav: Any, head: HeadState) -> Any:
     )
 
 
-def decode_head(msg: Any) -> HeadState | None:
-    yaw, pitch = _yaw_pitch_from_quaternion(msg.q)
+def _head(time_boot_ms: int, q: list[float]) -> HeadState | None:
+    yaw, pitch = _yaw_pitch_from_quaternion(q)
     if not _finite(yaw, pitch):
         return None
-    return HeadState(stamp_us=int(msg.time_boot_ms) * 1000, pan_rad=-yaw, tilt_rad=-pitch)
+    return HeadState(stamp_us=int(time_boot_ms) * 1000, pan_rad=-yaw, tilt_rad=-pitch)
+
+
+HEAD = RecordDecoder(("time_boot_ms", "q"), _head)
+
+
+def decode_head(msg: Any) -> HeadState | None:
+    return HEAD.from_message(msg)
 
 
 def encode_observation(mav: Any, obs: Observation) -> Any:
@@ -365,23 +496,48 @@ def encode_observation(mav: Any, obs: Observation) -> Any:
     )
 
 
+def _observation(time_usec: int, range_m: float, bearing_rad: float, var_range: float, var_bearing: float,
+                 cov_range_bearing: float, id_code: str) -> Observation | None:
+    """None unless range ≥ 0 and the covariance is finite and positive definite."""
+    vr, vb, c = float(var_range), float(var_bearing), float(cov_range_bearing)
+    r, b = float(range_m), float(bearing_rad)
+    cov_rb = np.array([[vr, c], [c, vb]])
+    if not (_finite(r, b) and r >= 0 and is_covariance(cov_rb)) or not id_code:
+        return None
+    return Observation(landmark_id=id_code, range_m=r, bearing_rad=b, cov_rb=cov_rb, stamp_us=int(time_usec))
+
+
+OBSERVATION = RecordDecoder(("time_usec", "range", "bearing", "var_range", "var_bearing", "cov_range_bearing",
+                             "id_code"), _observation)
+
+
 def decode_observation(msg: Any) -> Observation | None:
     """None unless range ≥ 0 and the covariance is finite and positive definite."""
-    vr, vb, c = float(msg.var_range), float(msg.var_bearing), float(msg.cov_range_bearing)
-    r, b = float(msg.range), float(msg.bearing)
-    cov_rb = np.array([[vr, c], [c, vb]])
-    if not (_finite(r, b) and r >= 0 and is_covariance(cov_rb)) or not msg.id_code:
-        return None
-    return Observation(landmark_id=msg.id_code, range_m=r, bearing_rad=b, cov_rb=cov_rb, stamp_us=int(msg.time_usec))
+    return OBSERVATION.from_message(msg)
 
 
 def encode_exploration(mav: Any, status: ExplorationStatus) -> Any:
     return mav.env_exploration_status_encode(status.stamp_us, int(status.finished), status.landmarks_seen)
 
 
+def _exploration(time_usec: int, finished: int, landmarks_seen: int) -> ExplorationStatus:
+    return ExplorationStatus(stamp_us=int(time_usec), finished=bool(finished), landmarks_seen=int(landmarks_seen))
+
+
+EXPLORATION = RecordDecoder(("time_usec", "finished", "landmarks_seen"), _exploration)
+
+
 def decode_exploration(msg: Any) -> ExplorationStatus:
-    return ExplorationStatus(stamp_us=int(msg.time_usec), finished=bool(msg.finished),
-                             landmarks_seen=int(msg.landmarks_seen))
+    return EXPLORATION.from_message(msg)
+
+
+#: The typed records the agent reads from the robot, by message name (`MavlinkCodec(records=...)`).
+AGENT_RECORDS: dict[str, RecordDecoder] = {
+    "ODOMETRY": ODOMETRY,
+    "GIMBAL_DEVICE_ATTITUDE_STATUS": HEAD,
+    "ENV_LANDMARK_OBSERVATION": OBSERVATION,
+    "ENV_EXPLORATION_STATUS": EXPLORATION,
+}
 
 
 # ---------------------------------------------------------------- agent → firmware
@@ -420,6 +576,14 @@ def encode_status(mav: Any, severity: int, text: str) -> Any:
 
 def decode_status(msg: Any) -> StatusReport:
     return StatusReport(severity=int(msg.severity), text=msg.text)
+
+
+def _system_status(system_status: int) -> int:
+    return system_status
+
+
+#: A HEARTBEAT's record: the sender's MAV_STATE (what a link needs of its peer's heartbeats).
+HEARTBEAT = RecordDecoder(("system_status",), _system_status)
 
 
 def encode_heartbeat(mav: Any, mav_type: int, autopilot: int, powering_off: bool = False) -> Any:

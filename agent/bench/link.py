@@ -1,7 +1,12 @@
 """Bench group `link`: the receive path's decode rate, and camera frames over a serial-speed pty.
 
 decode_msgs_per_s: mixed robot messages (odometry, head, observations, heartbeats) through
-    AgentLink.receive (framing, CRC, typed translation), fed in 4 KiB reads.
+    AgentLink.receive (framing, CRC, typed translation), fed in 4 KiB reads; wall time.
+decode_cpu_msgs_per_s, parse_buffer_cpu_msgs_per_s: the same byte stream through
+    AgentLink.receive and through pymavlink's own `MAVLink.parse_buffer` (framing, CRC,
+    message objects; no typed translation), CPU time, the best of REPEATS runs each;
+    decode_vs_parse_buffer is their ratio (≥ 1: the agent's receive path keeps up with
+    pymavlink's bare parser).
 image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene of ≈ 2.6 kB, a
     little larger than the emulator's renders) sent by image transfer over a real pty whose
     writer is paced at 921600 baud, reassembled by the agent. The line, not the code, is the
@@ -10,19 +15,23 @@ image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
+import firmware_proto
 from agent.types import CameraFrame, HeadState, Observation, OdometrySample
 from drivers import mavlink_codec as mc
 from drivers.address import open_transport, parse_address
 from drivers.clock import MonotonicClock
-from drivers.link import open_firmware_link, open_link
+from drivers.link import AGENT_COMPONENT_ID, open_firmware_link, open_link
 from drivers.transport import PacedTransport
 
 N_DECODE_MESSAGES = 20_000
+REPEATS = 3
 N_FRAMES = 40
 BAUD = 921600
 
@@ -48,11 +57,12 @@ class _Replay:
         pass
 
 
-def decode_rate() -> float:
+def robot_stream(n_messages: int = N_DECODE_MESSAGES) -> bytes:
+    """n_messages frames of the robot's mix: odometry, head, observation, heartbeat in turn."""
     tx = mc.MavlinkCodec(1, 1)
     cov = np.diag([0.01, 0.002])
     msgs = []
-    for i in range(N_DECODE_MESSAGES):
+    for i in range(n_messages):
         kind = i % 4
         if kind == 0:
             msgs.append(mc.encode_odometry(tx.mav, OdometrySample(i, 0.01 * i, 0.0, 0.001 * i)))
@@ -62,17 +72,50 @@ def decode_rate() -> float:
             msgs.append(mc.encode_observation(tx.mav, Observation("RGB", 1.5, 0.2, cov, i)))
         else:
             msgs.append(tx.mav.heartbeat_encode(10, 0, 0, 0, 4))
-    replay = _Replay(b"".join(tx.encode(m) for m in msgs))
+    return b"".join(tx.encode(m) for m in msgs)
+
+
+def receive_all(stream: bytes) -> int:
+    """Typed records AgentLink.receive gives for the stream (heartbeats give none)."""
+    replay = _Replay(stream)
     link = open_link(lambda: replay)
-    t0 = time.perf_counter()
     n = 0
     while replay.offset < len(replay.data):
         n += len(link.receive(0.0))
-    elapsed = time.perf_counter() - t0
-    heartbeats = N_DECODE_MESSAGES // 4
-    if n != N_DECODE_MESSAGES - heartbeats:
-        raise RuntimeError(f"the bench stream decoded {n} of {N_DECODE_MESSAGES - heartbeats} messages")
-    return N_DECODE_MESSAGES / elapsed
+    return n
+
+
+def parse_buffer_all(stream: bytes) -> int:
+    """Messages pymavlink's parse_buffer gives for the stream, fed in the same reads."""
+    mav = firmware_proto.dialect().MAVLink(None, 1, AGENT_COMPONENT_ID)
+    n = 0
+    for at in range(0, len(stream), _Replay.READ_BYTES):
+        n += len(mav.parse_buffer(stream[at:at + _Replay.READ_BYTES]) or ())
+    return n
+
+
+def best_seconds(run: Callable[[], int], expected: int, clock_s: Callable[[], float]) -> float:
+    """The shortest of REPEATS runs on clock_s, s; each must give `expected` messages."""
+    best = math.inf
+    for _ in range(REPEATS):
+        start = clock_s()
+        n = run()
+        best = min(best, clock_s() - start)
+        if n != expected:
+            raise RuntimeError(f"the bench stream decoded {n} of {expected} messages")
+    return best
+
+
+def decode_rates(n_messages: int = N_DECODE_MESSAGES) -> dict[str, float]:
+    """The decode keys of this group (module docstring) for a stream of n_messages."""
+    stream = robot_stream(n_messages)
+    typed = n_messages - n_messages // 4  # all but the heartbeats
+    wall_s = best_seconds(lambda: receive_all(stream), typed, time.perf_counter)
+    cpu_s = best_seconds(lambda: receive_all(stream), typed, time.process_time)
+    parse_cpu_s = best_seconds(lambda: parse_buffer_all(stream), n_messages, time.process_time)
+    return {"decode_msgs_per_s": round(n_messages / wall_s, 1), "decode_cpu_msgs_per_s": round(n_messages / cpu_s, 1),
+            "parse_buffer_cpu_msgs_per_s": round(n_messages / parse_cpu_s, 1),
+            "decode_vs_parse_buffer": round(parse_cpu_s / cpu_s, 3)}
 
 
 def scene_176x144(seed: int = 0) -> np.ndarray:
@@ -115,4 +158,4 @@ def image_fps() -> float:
 
 
 def run() -> dict[str, float]:
-    return {"decode_msgs_per_s": round(decode_rate(), 1), "image_fps_176x144": round(image_fps(), 2)}
+    return {**decode_rates(), "image_fps_176x144": round(image_fps(), 2)}
