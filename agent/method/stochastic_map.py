@@ -184,6 +184,7 @@ class StochasticMap:
         docstring); None when the sightings' errors are white (then each landmark is 2 states)."""
         self.motion_noise = motion_noise
         self.params = params or MappingParams()
+        self._gate_chi2 = self.params.gate_chi2  # a logarithm: computed once, read per observation
         self.coloured = coloured
         # States per landmark: its position, and with a coloured error also that error's (rel, rad).
         self._stride = 2 if coloured is None else 4
@@ -248,7 +249,7 @@ class StochasticMap:
         if not (abs(u[0]) <= _MAX_STEP and abs(u[1]) <= _MAX_STEP and abs(u[2]) <= _MAX_STEP):  # False for NaN
             self._invalid += 1
             return
-        x, P, N = self._x, self._Pv, self._n
+        x, P = self._x, self._Pv
         px, py, th = x[:3].tolist()
         c, s = math.cos(th), math.sin(th)
         dxw = c * u[0] - s * u[1]
@@ -269,12 +270,11 @@ class StochasticMap:
         p00 += var_across + diff * cw * cw
         p01 += diff * cw * sw
         p11 += var_across + diff * sw * sw
+        # Robot–landmark rows: F P_rl, one (2, 3) × (3, N) product (row 2 is unchanged); the columns
+        # mirror them (P symmetric); then the pose block computed above.
+        P[:2] = np.array(((1.0, 0.0, -dyw), (0.0, 1.0, dxw))) @ P[:3]
+        P[3:, :2] = P[:2, 3:].T
         P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22 + var_rot * scale))
-        # Robot–landmark rows: F P_rl, two axpys of length N − 3; the columns mirror them (P symmetric).
-        if N > 3:
-            P[0, 3:] -= dyw * P[2, 3:]
-            P[1, 3:] += dxw * P[2, 3:]
-            P[3:, :2] = P[:2, 3:].T
         x[:3] = px + dxw, py + dyw, wrap_angle(th + u[2])
 
     # -- update ----------------------------------------------------------------------------------
@@ -321,7 +321,7 @@ class StochasticMap:
             if i == 0:
                 nis = lin.w[0] ** 2 + lin.w[1] ** 2
                 pose_part = _whitened_pose_share(lin, rows[:3, :3])
-                beta = 0.0 if nis <= self.params.gate_chi2 else self._inflation(pose_part, lin.w, nis)
+                beta = 0.0 if nis <= self._gate_chi2 else self._inflation(pose_part, lin.w, nis)
                 refused = not beta <= self.params.max_inflation
                 self._monitor.add(nis, pose_part[0] + pose_part[2], refused)
                 if refused:
