@@ -317,26 +317,36 @@ def fit_operating_point(records: Sequence[VisitRecord], params: IdentifyParams, 
     tau = min(TEMPERATURES, key=log_loss)
     fitted = replace(params, temperature=tau)
     answers = [(r.truth, *posterior_of_truth(r, fitted, rho)[1:]) for r, rho in zip(records, rhos, strict=True)]
-    new = [(best, p) for truth, best, p in answers if not truth]
-    own = [(truth, best, p) for truth, best, p in answers if truth]
+    is_new = np.array([not truth for truth, _, _ in answers], dtype=bool)
+    posterior = np.array([p for *_, p in answers], dtype=float)
+    named_right = np.array([best in truth for truth, best, _ in answers], dtype=bool)
     # Every wrong environment named is a false accept; visits of places the database lacks are
     # the ones the target speaks of. Among the thresholds that meet the target with the fewest
     # false rejects, the middle one: the widest margin on both sides (simulated visits are not
     # the field; a threshold at the edge of what they allow would be the first to fail there).
-    def rates(accept: float) -> tuple[float, float, float]:
-        fa = sum(p >= accept for _, p in new) / max(len(new), 1)
-        wrong = sum(best not in truth and p >= accept for truth, best, p in own) / max(len(own), 1)
-        fr = sum(not (best in truth and p >= accept) for truth, best, p in own) / max(len(own), 1)
-        return max(fa, wrong), fa, fr
+    grid = np.unique(np.clip(np.concatenate([posterior, [0.5, 1.0]]), 0.5, 1.0))
 
-    grid = np.unique(np.clip([p for *_, p in answers] + [0.5, 1.0], 0.5, 1.0))
-    feasible = [(a, *rates(a)) for a in grid if rates(a)[0] <= target_fa]
-    if not feasible:
+    def rates(accept: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(worst false-accept rate, false-accept rate of new places, false-reject rate) per threshold."""
+        def share(flags: np.ndarray, among: np.ndarray) -> np.ndarray:
+            # How many of `among` with the flag have a posterior at or above each threshold.
+            values = np.sort(posterior[among & flags])
+            above = values.size - np.searchsorted(values, accept, side="left")
+            result: np.ndarray = above / max(int(among.sum()), 1)
+            return result
+        fa = share(np.ones_like(is_new), is_new)
+        wrong = share(~named_right, ~is_new)
+        fr = 1.0 - share(named_right, ~is_new)
+        return np.maximum(fa, wrong), fa, fr
+
+    worst, _, fr_all = rates(grid)
+    feasible = worst <= target_fa
+    if not feasible.any():
         return tau, 1.0, 0.0, 1.0
-    best_fr = min(fr for *_, fr in feasible)
-    tied = [a for a, _, _, fr in feasible if fr == best_fr]
+    tied = grid[feasible & (fr_all == fr_all[feasible].min())]
     accept = 0.5 * (tied[0] + tied[-1])
-    _, fa, fr = rates(accept)
+    _, fa_at, fr_at = rates(np.array([accept]))
+    fa, fr = float(fa_at[0]), float(fr_at[0])
     return tau, float(accept), float(fa), float(fr)
 
 
