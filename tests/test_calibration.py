@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import replace
 
@@ -117,12 +116,8 @@ def test_a_simulated_visit_tours_every_landmark_and_maps_it_where_it_stands():
 
     stored = site(np.random.default_rng(8))[0][1]
     config = load_agent_config()
-    stages = simulate_visit(stored, load_robot_profile("sdr4x"), config.mapping, VisitModel(),
-                            np.random.default_rng(3))
-    built, views = stages[-1]
-    # A stage per viewpoint reached, then the explored place; the map only grows along the way.
-    assert len(stages) == len(stored) + 1 and views.explored and not stages[-2][1].explored
-    assert all(len(a[0]) <= len(b[0]) for a, b in itertools.pairwise(stages))
+    built, views = simulate_visit(stored, load_robot_profile("sdr4x"), config.mapping, VisitModel(),
+                                  np.random.default_rng(3))
     assert sorted(built.ids) == sorted(stored.ids)
     a = built.means_m[[built.ids.index(i) for i in stored.ids]]
     b = stored.means_m

@@ -77,7 +77,7 @@ class CameraViews:
         return self._covered[: self._count]
 
     def snapshot(self) -> CameraViews:
-        """A copy holding only the points recorded so far (small enough to keep one per stage; its
+        """A copy holding only the points recorded so far (small enough to take one per identification; its
         capacity is what it holds, so more looks at it halve its path sooner)."""
         copy = CameraViews(self.step_m, self.bins, max(self._count, 1), self.range_quantile, self.min_sightings,
                            self.max_range_m, len(self._ranges), self.max_ids)

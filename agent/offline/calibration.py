@@ -21,7 +21,7 @@ such as a learned map beside a survey, are left out together: `same_places`). Th
    (the truth is the environment visited, or "new" for leave-one-out), on a grid: τ < 1 where the
    landmarks are less independent than the model treats them, τ > 1 where the visits are decided
    more sharply than the priors of change and of twins allow (evidence.py).
-3. The acceptance posterior: of the values at which the stages accepted wrongly (false accepts)
+3. The acceptance posterior: of the values at which the visits accepted wrongly (false accepts)
    are at most the target rate, those with the fewest false rejects, and of these the middle one
    (the widest margin either way); both rates at that value are reported.
 
@@ -35,13 +35,8 @@ range: a landmark inside that arc and within `max_range_m` is sighted at a step 
 `detect_probability` times the share of the sweep the camera's own view covers, with range
 σ = range_floor_m + range_frac · r and bearing σ = bearing_rad; where the camera looked is
 recorded as the agent records it (agent/method/views.py), and at the end of the tour the place
-counts as explored, as the robot's status says at the end of its exploration. Each visit is
-identified at every stage — whenever the robot reached a viewpoint, and once explored — because
-the agent answers all along the visit and its confidence must mean what it says at every one of
-those moments: the temperature and the acceptance posterior are fitted on all stages (partial
-maps are the hard cases), the twin structure on the explored ones (what a place is like is told
-by the whole of it). The same visits serve both identifications and both scorings (before and
-after the twin structure is known).
+counts as explored, as the robot's status says at the end of its exploration. The same visits
+serve both identifications and both scorings (before and after the twin structure is known).
 """
 
 from __future__ import annotations
@@ -94,10 +89,9 @@ class VisitRecord:
 
 
 def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingParams, model: VisitModel,
-                   rng: np.random.Generator) -> list[tuple[LandmarkMap, CameraViews]]:
-    """The stages of one simulated visit of `stored` (module docstring): the map built and where
-    the camera looked (in the map's frame) each time the robot reached a viewpoint, then once more
-    with the place explored."""
+                   rng: np.random.Generator) -> tuple[LandmarkMap, CameraViews]:
+    """The map built on one simulated visit of `stored` (module docstring), and where its camera
+    looked, both in the map's frame."""
     smap = StochasticMap(profile.motion_noise, mapping)
     views = CameraViews()
     camera = _SweptCamera.of(profile)
@@ -107,7 +101,6 @@ def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingP
     speed = min(model.speed_m_s, profile.locomotion.max_speed_m_s)
     turn = profile.locomotion.max_turn_rad_s
     k = 0
-    stages = []
     for goal in _tour(stored.means_m, pose[:2], middle, model.standoff_m):
         for _ in range(int(model.max_leg_s / model.step_s)):
             step = _step_towards(pose, goal, speed, turn, model.step_s, k)
@@ -124,10 +117,8 @@ def simulate_visit(stored: LandmarkMap, profile: RobotProfile, mapping: MappingP
             for obs in sightings:
                 views.saw(obs.landmark_id, obs.range_m)
             k += 1
-        stages.append((smap.landmark_map("visit"), views.snapshot()))
     views.explored = True  # the tour has visited every landmark of the place
-    stages.append((smap.landmark_map("visit"), views.snapshot()))
-    return stages
+    return smap.landmark_map("visit"), views
 
 
 @dataclass(frozen=True)
@@ -212,10 +203,10 @@ Visit = tuple[LandmarkMap, CameraViews]  # the map built on a visit, and where i
 
 def simulate_environment(stored: LandmarkMap, env_id: int, visits: range, seed: int, profile: RobotProfile,
                          mapping: MappingParams, model: VisitModel) -> list[Visit]:
-    """The stages of simulated visits number `visits` of one environment, each visit seeded by
-    (seed, env_id, number): the same however they are cut into jobs and whichever process runs them."""
-    return [stage for k in visits
-            for stage in simulate_visit(stored, profile, mapping, model, np.random.default_rng([seed, env_id, k]))]
+    """Simulated visits number `visits` of one environment, each seeded by (seed, env_id, number):
+    the same visits however they are cut into jobs and whichever process runs them."""
+    return [simulate_visit(stored, profile, mapping, model, np.random.default_rng([seed, env_id, k]))
+            for k in visits]
 
 
 def same_places(entries: Sequence[tuple[int, LandmarkMap]], params: IdentifyParams) -> dict[int, frozenset[int]]:
@@ -243,10 +234,10 @@ def same_places(entries: Sequence[tuple[int, LandmarkMap]], params: IdentifyPara
 
 def score_visits(entries: Sequence[tuple[int, LandmarkMap]], visits: dict[int, list[Visit]],
                  params: IdentifyParams, places: dict[int, frozenset[int]]
-                 ) -> list[tuple[VisitRecord, VisitRecord, float, bool]]:
-    """For each stage of a visit: its record against the whole database, against the database
-    without the place visited (all its maps), the share of its landmarks in which the best other
-    map differed, and whether the place was explored by then."""
+                 ) -> list[tuple[VisitRecord, VisitRecord, float]]:
+    """For each visit: its record against the whole database, against the database without the
+    place visited (all its maps), and the share of its landmarks in which the best other map
+    differed."""
     full = MapIndex.from_maps(list(entries))
     out = []
     for env_id, env_visits in visits.items():
@@ -258,7 +249,7 @@ def score_visits(entries: Sequence[tuple[int, LandmarkMap]], visits: dict[int, l
             best = new.ranking[0] if new.ranking else None
             differ = ((len(best.outliers) + len(current) - best.n_matched) / max(len(current), 1)
                       if best is not None else 1.0)
-            out.append((_record(place, own, full), _record(frozenset(), new, others), differ, views.explored))
+            out.append((_record(place, own, full), _record(frozenset(), new, others), differ))
     return out
 
 
@@ -368,16 +359,13 @@ def calibrate(entries: Sequence[tuple[int, LandmarkMap]], profile: RobotProfile,
     simulated = dict(zip(ids, simulate_all(ids), strict=True))
     places = same_places(entries, params)
     first = score_visits(entries, simulated, params, places)
-    # What a place is like (its twins) is told by the explored visits; how sure to be, by every stage.
-    rho, deltas, delta = twin_structure([(new, differ) for _, new, differ, explored in first if explored], ids,
-                                        params.change_probability)
+    rho, deltas, delta = twin_structure([(new, differ) for _, new, differ in first], ids, params.change_probability)
     structured = replace(params, twin_prior=sum(rho.values()), twin_priors=tuple(rho.items()),
                          twin_difference=delta, twin_differences=tuple(deltas.items()))
     # The twin ratios depend on δ: score the same visits again with the structure found.
-    scored = score_visits(entries, simulated, structured, places)
-    records = [r for own, new, _, _ in scored for r in (own, new)]
+    records = [r for own, new, _ in score_visits(entries, simulated, structured, places) for r in (own, new)]
     tau, accept, fa, fr = fit_operating_point(records, structured, target_fa)
-    visits = sum(explored for *_, explored in scored)  # one explored stage ends each visit
-    return OperatingPoint(structured.twin_prior, delta, tau, accept, target_fa, fa, fr, visits,
-                          visits, revision, profile.name, {str(k): v for k, v in rho.items()},
+    n_new = sum(not r.truth for r in records)
+    return OperatingPoint(structured.twin_prior, delta, tau, accept, target_fa, fa, fr, len(records) - n_new,
+                          n_new, revision, profile.name, {str(k): v for k, v in rho.items()},
                           {str(k): v for k, v in deltas.items()})

@@ -24,10 +24,9 @@ class OperatingPoint:
     """Fitted parameters (CALIBRATED_KEYS) and the figures of the fit.
 
     target_fa: the false-accept rate asked for; false_accept, false_reject: the rates reached on
-    the stages of the simulated visits (visits_own visits of the database's environments,
-    visits_new of environments it lacks, leave-one-out; each identified at every stage);
-    revision: the database revision the fit was made on (a later change to the maps makes it
-    stale); robot: the profile whose noise the visits had.
+    the simulated visits (visits_own of the database's environments, visits_new of environments
+    it lacks, leave-one-out); revision: the database revision the fit was made on (a later
+    change to the maps makes it stale); robot: the profile whose noise the visits had.
     """
 
     twin_prior: float
