@@ -38,6 +38,7 @@ from agent.method.evidence import (
     log_area_m2,
     log_likelihood_ratio,
     pair_log_density,
+    pair_terms,
     posteriors,
 )
 from agent.method.matching import (
@@ -314,12 +315,16 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     llr, llr_twin = np.full(s.W.size, -np.inf), np.full(s.W.size, -np.inf)
     changed = np.zeros((s.W.size, len(current)), dtype=bool)
     todo = np.flatnonzero(eligible & s.exact)
-    # The screen bounds W, but the decision reads the evidence: a map screened out for its W (a
-    # larger room explaining more landmarks less tightly) is refined too when the bound of its
-    # evidence says it could matter beside the best judged ones.
+    # The screen bounds W, but the decision reads the evidence: a map screened out for its W that
+    # pairs more landmarks than the best judged one (a larger room explaining more of them less
+    # tightly, which a mean ranks down) is refined too when the bound of its evidence says it
+    # could matter. A map with no more pairs and a higher bound of W is taken not to.
     while todo.size:
         llr[todo], llr_twin[todo], changed[todo] = _evidence(s, todo, params, views)
-        todo = _could_matter(s, np.flatnonzero(eligible & ~s.exact), np.maximum(llr, llr_twin), params)
+        best_pairs = s.n[int(np.argmax(np.maximum(llr, llr_twin)))]
+        # W averages the pairs: a map it ranks down may explain more landmarks than the best judged.
+        todo = _could_matter(s, np.flatnonzero(eligible & ~s.exact & (s.n > best_pairs)),
+                             np.maximum(llr, llr_twin), params)
         if todo.size:
             refine(s, todo, params)
     order = np.lexsort((-s.n, s.W, -llr))
@@ -425,18 +430,21 @@ def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tu
 
 
 def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params: IdentifyParams) -> np.ndarray:
-    """The maps among `screened` (not refined) whose evidence could come within e⁻¹⁴ (about 10⁻⁶)
-    of the second best judged one, as themselves or as twins (judged_lr: the larger of the two
-    ratios, −inf where not judged). The bound takes every pair at a zero residual and its combined
-    covariance at the smallest determinant any rotation gives (Minkowski: √det(A + B) ≥ √det A +
-    √det B), and leaves out the (never positive) unseen-landmark term."""
-    finite = np.sort(judged_lr[np.isfinite(judged_lr)])[::-1]
+    """The maps among `screened` (not refined) whose weight in the posterior could come within
+    e⁻¹⁴ / len(screened) of the best judged one's, as themselves or as twins (judged_lr: the larger
+    of the two ratios, −inf where not judged), so that those left out hold at most 10⁻⁶ of it.
+
+    The bound: each pair's term is convex and falling in its d², and the screen's W bounds the
+    pairs' total d² from below at every alignment (Σ d² ≥ n·W); a convex sum under that constraint
+    is largest with all of it on one pair. So every pair at d² = 0 but the one that loses least
+    with all of it, each covariance at the smallest determinant any rotation gives (Minkowski:
+    √det(A + B) ≥ √det A + √det B), and without the (never positive) unseen-landmark term.
+    """
+    finite = np.sort(judged_lr[np.isfinite(judged_lr)])[::-1]  # the best first
     if screened.size == 0 or finite.size == 0:
         return np.zeros(0, dtype=np.int64)
     cand = s.candidates
     batch = cand.pair_batch(screened)
-    if params.method == "closed-form":
-        batch = isotropic(batch, params.closed_form_sigma_m)
 
     def root_det(c: np.ndarray) -> np.ndarray:
         root: np.ndarray = np.sqrt(np.maximum(c[..., 0] * c[..., 2] - c[..., 1] ** 2, 0.0))
@@ -444,19 +452,25 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
 
     smallest = np.where(batch.mask, 2.0 * np.log(np.maximum(root_det(batch.cov_l) + root_det(batch.cov_lp),
                                                             1e-300)), 0.0)
-    log_density = pair_log_density(np.zeros_like(smallest), smallest)
+    total_d2 = (s.n[screened] * s.W[screened])[:, None] * np.ones_like(smallest)
     log_area, log_area_new = _log_areas(cand, screened, params)
     n_added = len(cand.current) - s.n[screened]
-    none_unseen = np.zeros(screened.size)
     ev = params.evidence
     twin = per_map(params.twin_differences, cand.index.env_ids[cand.rows[screened]], params.twin_difference)
-    bound = np.maximum(
-        log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, none_unseen,
-                             ev.change_probability, ev.miss_probability),
-        log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, none_unseen, twin,
-                             ev.miss_probability))
-    reference = finite[min(1, finite.size - 1)]
-    could: np.ndarray = screened[ev.temperature * bound >= ev.temperature * reference - 14.0]
+
+    def bound(difference: float | np.ndarray) -> np.ndarray:
+        best = pair_terms(pair_log_density(np.zeros_like(smallest), smallest), log_area, log_area_new, difference)
+        worst = pair_terms(pair_log_density(total_d2, smallest), log_area, log_area_new, difference)
+        loss = np.where(batch.mask, best - worst, np.inf).min(axis=1)
+        d = np.broadcast_to(np.asarray(difference, dtype=float), log_area.shape)
+        ub: np.ndarray = (np.where(batch.mask, best, 0.0).sum(axis=1) - loss
+                          + n_added * (np.log(d) + log_area_new - log_area))
+        return ub
+
+    upper = np.maximum(bound(ev.change_probability), bound(twin))
+    # Left out, each has at most e⁻¹⁴ / len(screened) of the best's weight: together 10⁻⁶ of it.
+    margin = 14.0 + float(np.log(screened.size))
+    could: np.ndarray = screened[ev.temperature * upper >= ev.temperature * finite[0] - margin]
     return could
 
 
