@@ -30,6 +30,11 @@ class CameraIntrinsics:
     distortion: tuple[float, float, float, float, float]
     rate_hz: float
 
+    @property
+    def half_fov_rad(self) -> float:
+        """Horizontal half field of view (rad), to the farther image edge (distortion ignored)."""
+        return math.atan2(max(self.cx_px, self.width_px - self.cx_px), self.fx_px)
+
 
 @dataclass(frozen=True)
 class HeadKinematics:

@@ -132,8 +132,7 @@ class _SweptCamera:
 
     @classmethod
     def of(cls, profile: RobotProfile) -> _SweptCamera:
-        cam = profile.camera
-        half_fov = math.atan2(max(cam.cx_px, cam.width_px - cam.cx_px), cam.fx_px)
+        half_fov = profile.camera.half_fov_rad
         pan_lo, pan_hi = profile.head.pan_limits_rad
         half_arc = min(half_fov + 0.5 * (pan_hi - pan_lo), math.pi)
         return cls(0.5 * (pan_lo + pan_hi), half_arc, min(1.0, half_fov / half_arc))

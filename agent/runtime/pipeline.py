@@ -114,9 +114,8 @@ class Pipeline:
         self.mapper = StochasticMap(profile.motion_noise, config.mapping)
         self.admission = LandmarkAdmission(config.admission)
         self.robot_clock = OdometryClock(config.intake, profile.locomotion)
-        cam = profile.camera
         # The camera's horizontal half field of view, for where it looked (agent/method/views.py).
-        self._half_fov_rad = math.atan2(max(cam.cx_px, cam.width_px - cam.cx_px), cam.fx_px)
+        self._half_fov_rad = profile.camera.half_fov_rad
         self._odometry: deque[OdometrySample] = deque(maxlen=_ODOMETRY_HISTORY)
         self._heads: deque[HeadState] = deque(maxlen=_HEAD_HISTORY)
         # (stamp, arrival number, arrival loop time, observations), in stamp order
