@@ -20,13 +20,26 @@ def test_chi2_quantiles_match_the_tables(dof, z, table):
     assert chi2_quantile(dof, z) == pytest.approx(table, rel=5e-3)
 
 
-def _feed(monitor: NoiseAdaptation, q_true: float, n: int, rng: np.random.Generator) -> None:
-    """Innovations of a filter whose pose part q (whitened: r = 1 of measurement noise, q = 1 of
-    modelled pose) is really q_true: ν ~ N(0, (r + q_true) I), S(λ) = (r + λ q) I."""
+def _feed(monitor: NoiseAdaptation, q_true: float, n: int, rng: np.random.Generator, r_true: float = 1.0,
+          mixed: bool = False) -> None:
+    """Innovations of a filter whose fresh process noise Q_dir and sighting noise R_dir are really
+    q_true and r_true times what it models: ν ~ N(0, q_true Q_dir + r_true R_dir), S = λ_Q Q_dir +
+    λ_R R_dir. Q_dir = I and R_dir = I (the two cannot be told apart), or with `mixed` a process
+    part mostly in bearing and a sighting part mostly in range, in proportions that vary."""
     for _ in range(n):
-        nu = rng.normal(scale=math.sqrt(1.0 + q_true), size=2)
-        s = 1.0 + monitor.noise_scale
-        monitor.add(float(nu @ nu / s), pose_share=2.0 * monitor.noise_scale / s, gated=False)
+        if mixed:
+            a = rng.uniform(0.2, 3.0)
+            q_dir, r_dir = np.diag([0.1 * a, a]), np.diag([1.0, 0.2])
+        else:
+            q_dir, r_dir = np.eye(2), np.eye(2)
+        nu = rng.multivariate_normal(np.zeros(2), q_true * q_dir + r_true * r_dir)
+        S = monitor.noise_scale * q_dir + monitor.sighting_scale * r_dir
+        C_inv = np.linalg.inv(np.linalg.cholesky(S))
+        w = C_inv @ nu
+        mq, mr = (C_inv @ (scale * d) @ C_inv.T for scale, d in ((monitor.noise_scale, q_dir),
+                                                                  (monitor.sighting_scale, r_dir)))
+        monitor.add((float(w[0]), float(w[1])), (mq[0, 0], mq[0, 1], mq[1, 1]), (mr[0, 0], mr[0, 1], mr[1, 1]),
+                    gated=False)
 
 
 def test_the_scale_settles_where_the_innovations_are_consistent():
@@ -35,10 +48,23 @@ def test_the_scale_settles_where_the_innovations_are_consistent():
         monitor = NoiseAdaptation(100, (0.25, 16.0), cap=13.8)
         _feed(monitor, q_true, 5000, rng)
         report = monitor.report()
+        # One direction for both: the process scale alone moves (the sighting scale is frozen).
         assert report.noise_scale == pytest.approx(q_true, rel=0.35), report
+        assert report.sighting_scale == 1.0
         assert report.state == "consistent" and 0.8 <= report.in_band_share <= 1.0
     low, high = nis_band(100)
     assert low < 2.0 < high
+
+
+def test_process_and_sighting_scales_are_told_apart_by_where_the_innovations_fall():
+    """Odometry 4× worse than modelled (variance) and a sensor half as noisy: both scales found."""
+    rng = np.random.default_rng(5)
+    monitor = NoiseAdaptation(100, (0.5, 16.0), cap=13.8, sighting_limits=(0.25, 4.0))
+    _feed(monitor, 4.0, 6000, rng, r_true=0.5, mixed=True)
+    report = monitor.report()
+    assert report.noise_scale == pytest.approx(4.0, rel=0.3), report
+    assert report.sighting_scale == pytest.approx(0.5, rel=0.3), report
+    assert report.in_band_share > 0.8, report
 
 
 def test_an_overconfident_stream_is_named_and_a_frozen_monitor_only_watches():
@@ -47,6 +73,11 @@ def test_an_overconfident_stream_is_named_and_a_frozen_monitor_only_watches():
     _feed(frozen, 4.0, 300, rng)
     report = frozen.report()
     assert report.state == "overconfident" and report.noise_scale == 1.0 and report.nis_mean > 3.0
+
+
+def test_scale_limits_must_hold_one():
+    with pytest.raises(ValueError, match="scale limits"):
+        NoiseAdaptation(100, (2.0, 16.0), cap=13.8)
 
 
 def _anees(noise_factor: float, params: MappingParams, runs: int = 40, steps: int = 120) -> float:
@@ -105,4 +136,30 @@ def test_the_monitor_is_published_in_the_health():
     c = m.health().consistency
     assert c.nis_samples == 6 and c.state in ("conservative", "consistent") and c.gated_share == 0.0
     assert set(c.as_dict()) == {"nis_mean", "nis_band", "nis_samples", "in_band_share", "gated_share",
-                                "noise_scale", "state"}
+                                "noise_scale", "sighting_noise_scale", "state"}
+
+
+def test_an_emulated_visit_with_odometry_four_times_noisier_than_modelled_gets_the_scale_it_needs(tmp_path):
+    """The AIBO places, odometry σ 4× the profile's (variance 16×), the agent's whole loop on the
+    emulator: the process-noise scale climbs most of the way to 16 and the window ends near its
+    band. Weighing the innovations by the pose's whole map-frame covariance (most of which the
+    landmarks' cross-covariances cancel in S) left the scale near 3 and the NIS near 4."""
+    from agent.commands.simulated_run import visit
+    from agent.models.robot_profile import load_robot_profile
+    from agent.offline.evaluation import suite_worlds
+    from agent.runtime.envdb import EnvDatabase
+    from agent.runtime.settings import load_agent_config
+    from drivers.emulator.odometry_faults import OdometryFaults
+    from drivers.emulator.scenario import EmulatorConfig
+
+    emulator = EmulatorConfig(odometry_faults=OdometryFaults(noise_scale=4.0))
+    scales, nis = [], []
+    for world in suite_worlds("paper-aibo"):
+        with EnvDatabase(tmp_path / f"{world.name}.db") as db:
+            result = visit(world, load_robot_profile(world.robot), load_agent_config(None), db, 0, 150.0,
+                           emulator, stop_after_finish_s=2.0)
+        assert result.map_health is not None
+        scales.append(result.map_health.consistency.noise_scale)
+        nis.append(result.map_health.consistency.nis_mean)
+    assert float(np.median(scales)) > 8.0, scales
+    assert float(np.median(nis)) < nis_band(100)[1], nis

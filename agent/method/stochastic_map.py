@@ -19,9 +19,13 @@ the very observations that would correct it, and its map's covariances are too s
 matching that follows. Two mechanisms, both driven by the innovations and neither by a number
 chosen for one dataset:
 - Online noise adaptation (agent/method/consistency.py): the process noise Q of every prediction
-  is scaled by λ, estimated by covariance matching so that the windowed NIS stays at its
-  expectation. It follows a noise level 0.5×–4× the profile's and the mean effect of correlated
-  errors, and publishes the consistency monitor (windowed NIS, its band, the gated share).
+  is scaled by λ_Q and the sighting noise (each observation's covariance, the coloured error's
+  variance) by λ_R, both estimated by maximum likelihood from the innovations, each from the
+  part of S it acts on now: the process noise added since the pose was last seen (`_fresh`,
+  carried through the motion and shrunk by each sighting's gain as P_rr is) and the sighting
+  noise new to that sighting. It follows a noise level 0.5×–4× the profile's and the mean
+  effect of correlated errors, and publishes the consistency monitor (windowed NIS, its band,
+  the gated share, both scales).
 - Inflate before rejecting: an innovation beyond the χ² gate (2 dof) first asks how much more
   uncertain the robot's pose must be for it to pass — the β ≥ 0 with νᵀ(S + β H_r P_rr H_rᵀ)⁻¹ν =
   gate, a quadratic in β. If β ≤ `max_inflation` the pose block is inflated, P_rr ← (1 + β) P_rr
@@ -91,13 +95,20 @@ class MappingParams:
     gate_probability: probability mass of the χ² (2 dof) innovation gate; larger accepts more.
     initial_landmarks: landmark capacity of the first covariance buffer (it doubles when full).
     nis_window: innovations in the consistency monitor's window (and the adaptation's memory).
-    adapt_noise: scale the process noise online to keep the NIS consistent (False: monitor only).
+    adapt_noise: scale the process and sighting noise online to keep the NIS consistent (False:
+    monitor only).
     noise_scale_limits: (λ_min, λ_max) of that scale of the variances. λ_max = 16 covers an
     odometry σ up to 4× the profile's; λ_min = 0.5 lets it fall less far, because a Q too large
     costs a little precision and one too small costs consistency (in simulation a floor of 0.25
     let the noise of the estimate make a right model overconfident at times).
     max_inflation: largest β of the inflate-before-reject update (P_rr ← (1 + β) P_rr); 15 lets
     the pose σ grow 4× at one observation, as large as the adaptation's range; 0 turns it off.
+    sighting_scale_limits: (λ_min, λ_max) of the scale of the sighting noise (each observation's
+    cov_rb and the coloured error's variance); (1, 1), the default, keeps the sensor model as
+    given. E.g. (0.25, 4) lets its σ be half to twice the model's: on the MRCLAM runs that brings
+    the mean NIS nearer 2, but in the emulator, whose sighting noise is exactly the stated one,
+    the scale ran to its floor (the innovations' shortfall there lies elsewhere) and shrank the
+    landmarks' covariances that identification relies on, so it is off unless a site asks.
     """
 
     relinearisations: int = 1
@@ -107,6 +118,7 @@ class MappingParams:
     adapt_noise: bool = True
     noise_scale_limits: tuple[float, float] = (0.5, 16.0)
     max_inflation: float = 15.0
+    sighting_scale_limits: tuple[float, float] = (1.0, 1.0)
 
     @property
     def gate_chi2(self) -> float:
@@ -211,7 +223,11 @@ class StochasticMap:
         self._inflated = 0
         self._rejected: dict[str, int] = {}
         p = self.params
-        self._monitor = NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise)
+        self._monitor = NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise,
+                                        p.sighting_scale_limits)
+        # The process noise added to the pose since the sightings last saw it, (p00, p01, p02, p11,
+        # p12, p22): the part of the next innovation's S that the process-noise scale acts on now.
+        self._fresh = (0.0,) * 6
 
     @property
     def x(self) -> np.ndarray:
@@ -258,23 +274,20 @@ class StochasticMap:
         # G Q Gᵀ is Q's (along, across, heading) variances with the direction of travel turned into the
         # map frame (G rotates by θ).
         (p00, p01, p02), (_, p11, p12), (_, _, p22) = P[:3, :3].tolist()
-        p00, p01, p11 = (p00 - 2.0 * dyw * p02 + dyw * dyw * p22, p01 + dxw * p02 - dyw * p12 - dxw * dyw * p22,
-                         p11 + 2.0 * dxw * p12 + dxw * dxw * p22)
-        p02, p12 = p02 - dyw * p22, p12 + dxw * p22
         scale = self._monitor.noise_scale
         var_along, var_across, var_rot = increment_variances(delta, self.motion_noise)
         d = math.hypot(dxw, dyw)
         cw, sw = (dxw / d, dyw / d) if d > 0.0 else (c, s)
         diff = (var_along - var_across) * scale
         var_across *= scale
-        p00 += var_across + diff * cw * cw
-        p01 += diff * cw * sw
-        p11 += var_across + diff * sw * sw
+        q = (var_across + diff * cw * cw, diff * cw * sw, 0.0, var_across + diff * sw * sw, 0.0, var_rot * scale)
+        self._fresh = _moved(self._fresh, dxw, dyw, q)
+        p00, p01, p02, p11, p12, p22 = _moved((p00, p01, p02, p11, p12, p22), dxw, dyw, q)
         # Robot–landmark rows: F P_rl, one (2, 3) × (3, N) product (row 2 is unchanged); the columns
         # mirror them (P symmetric); then the pose block computed above.
         P[:2] = np.array(((1.0, 0.0, -dyw), (0.0, 1.0, dxw))) @ P[:3]
         P[3:, :2] = P[:2, 3:].T
-        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22 + var_rot * scale))
+        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
         x[:3] = px + dxw, py + dyw, wrap_angle(th + u[2])
 
     # -- update ----------------------------------------------------------------------------------
@@ -303,15 +316,15 @@ class StochasticMap:
         """
         N = self._n
         P, x = self._Pv, self._x
-        if self.coloured is not None:
-            self._propagate_error(j)
+        fresh_error = self._propagate_error(j) if self.coloured is not None else (0.0, 0.0)
         idx = [0, 1, 2, *range(j, j + self._stride)]
         rows = P.take(idx, axis=0)  # (5, N) or (7, N): the only rows of P that H touches
         x0 = x.take(idx).tolist()
         xi = x0
         z = (float(obs.range_m), float(obs.bearing_rad))  # numpy scalars would make every step below slow
         (r00, r01), (_, r11) = R.tolist()
-        r_cov = (r00, r01, r11)
+        ks = self._monitor.sighting_scale
+        r_cov = (r00 * ks, r01 * ks, r11 * ks)
         last = self.params.relinearisations
         for i in range(last + 1):
             lin = _linearise(rows, idx, xi, x0, z, r_cov)
@@ -320,10 +333,13 @@ class StochasticMap:
                 return
             if i == 0:
                 nis = lin.w[0] ** 2 + lin.w[1] ** 2
-                pose_part = _whitened_pose_share(lin, rows[:3, :3])
+                W = _whitened_pose_rows(lin)
+                pose_part = _congruence(W, _sym3(rows[:3, :3].tolist()))
                 beta = 0.0 if nis <= self._gate_chi2 else self._inflation(pose_part, lin.w, nis)
                 refused = not beta <= self.params.max_inflation
-                self._monitor.add(nis, pose_part[0] + pose_part[2], refused)
+                r = lin.h[0][5] if len(idx) == 7 else 0.0
+                fresh_sighting = (r_cov[0] + r * r * fresh_error[0], r_cov[1], r_cov[2] + fresh_error[1])
+                self._monitor.add(lin.w, _congruence(W, self._fresh), _whitened(lin.cinv, fresh_sighting), refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return
@@ -335,13 +351,17 @@ class StochasticMap:
                     if lin is None:
                         self._invalid += 1
                         return
-            (w0, w1), (i00, i10, i11), HP = lin.w, lin.cinv, lin.HP
+            (w0, w1), (i00, i10, i11), HP, h = lin.w, lin.cinv, lin.HP, lin.h
             g0, g1 = w0 * i00 + w1 * i10, w1 * i11
             if i < last:
                 xi = [xk + g0 * h0 + g1 * h1 for xk, h0, h1 in zip(x0, *lin.HP_measured, strict=True)]
                 xi[2] = wrap_angle(xi[2])
         # One product gives Lᵀ = C⁻¹ H P (rows 0, 1) and the state's step K ν = g H P (row 2).
         LT_step = np.array(((i00, 0.0), (i10, i11), (g0, g1))) @ HP  # (3, N)
+        (l00, l01, l02), (l10, l11, l12) = LT_step[:2, :3].tolist()
+        gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
+                  (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
+        self._fresh = _seen(self._fresh, gain_r, h)
         x[:N] += LT_step[2]
         x[2] = wrap_angle(float(x[2]))
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
@@ -360,13 +380,14 @@ class StochasticMap:
                 P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
 
-    def _propagate_error(self, j: int) -> None:
+    def _propagate_error(self, j: int) -> tuple[float, float]:
         """Carry landmark j's coloured error to the current viewpoint: O(N).
 
         c ← Φ c + w, Φ = diag(exp(−d / L)), cov(w) = Σ_c − Φ Σ_c Φ (so c stays stationary), with d
         how far the landmark moved in the robot's frame (at the state mean) since the last time.
         Nothing else in the state depends on c, so propagating it only when its landmark is seen is
-        exact (the predictions in between act on the robot rows alone)."""
+        exact (the predictions in between act on the robot rows alone). Returns the variances of w
+        (relative range², rad²): the fresh sighting noise of this innovation."""
         c = self.coloured
         assert c is not None
         x = self._x
@@ -374,14 +395,17 @@ class StochasticMap:
         d_m = float(np.hypot(*(view - self._viewpoint[j])))
         self._viewpoint[j] = view
         if d_m == 0.0:
-            return
+            return 0.0, 0.0
         phi = np.exp(-d_m / c.lengths_m)
         e = slice(j + 2, j + 4)
         P, N = self._Pv, self._n
         P[e, :N] *= phi[:, None]
         P[:N, e] *= phi
-        P[e, e] += c.cov - phi[:, None] * c.cov * phi
+        cov = c.cov * self._monitor.sighting_scale
+        added = cov - phi[:, None] * cov * phi
+        P[e, e] += added
         x[e] *= phi
+        return float(added[0, 0]), float(added[1, 1])
 
     def _inflation(self, pose_part: tuple[float, float, float], w: tuple[float, float], nis: float) -> float:
         """Smallest β ≥ 0 with νᵀ (S + β A)⁻¹ ν = gate, A = H_r P_rr H_rᵀ; inf when no β reaches it.
@@ -432,15 +456,17 @@ class StochasticMap:
         P[N:, :N] = 0.0
         P[N : N + 2, :N] = cross
         P[:N, N:] = P[N:, :N].T
-        P[N : N + 2, N : N + 2] = Gx @ old[:3, :3] @ Gx.T + Gz @ R @ Gz.T
+        sighting_scale = self._monitor.sighting_scale
+        P[N : N + 2, N : N + 2] = Gx @ old[:3, :3] @ Gx.T + Gz @ (R * sighting_scale) @ Gz.T
         if self.coloured is not None:
             # z = (r (1 + c_rel), b + c_b) + white, so l moves by −Gz D c, D = diag(r, 1): the
             # landmark starts correlated with its own error, which starts stationary (mean 0).
-            GzD_Sc = Gz @ np.diag([r, 1.0]) @ self.coloured.cov
+            error_cov = self.coloured.cov * sighting_scale
+            GzD_Sc = Gz @ np.diag([r, 1.0]) @ error_cov
             P[N : N + 2, N : N + 2] += GzD_Sc @ np.diag([r, 1.0]) @ Gz.T
             P[N : N + 2, N + 2 :] = -GzD_Sc
             P[N + 2 :, N : N + 2] = -GzD_Sc.T
-            P[N + 2 :, N + 2 :] = self.coloured.cov
+            P[N + 2 :, N + 2 :] = error_cov
             x[N + 2 : N + 4] = 0.0
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
         self._buf, self._spare = self._spare, self._buf
@@ -538,18 +564,72 @@ def _linearise(rows: np.ndarray, idx: list[int], xi: list[float], x0: list[float
     return _Linearisation(h, HP, hpm, cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1))
 
 
-def _whitened_pose_share(lin: _Linearisation, P_rr: np.ndarray) -> tuple[float, float, float]:
-    """(m00, m01, m11) of M = C⁻¹ H_r P_rr H_rᵀ C⁻ᵀ, the pose's share of S whitened; P_rr (3, 3).
-    W = C⁻¹ H_r on floats: H_r's first row has no θ term (range does not depend on heading)."""
+Sym3 = tuple[float, float, float, float, float, float]  # symmetric 3 × 3: (p00, p01, p02, p11, p12, p22)
+Rows23 = tuple[float, float, float, float, float]  # W = C⁻¹ H_r (2 × 3), W₀₂ = 0: (w00, w01, w10, w11, w12)
+
+
+def _sym3(m: list[list[float]]) -> Sym3:
+    return m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]
+
+
+def _moved(p: Sym3, dxw: float, dyw: float, q: Sym3) -> Sym3:
+    """F p Fᵀ + q for a pose covariance p and the motion (dxw, dyw) in the map frame, with
+    F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ (the heading row is unchanged)."""
+    p00, p01, p02, p11, p12, p22 = p
+    return (p00 - 2.0 * dyw * p02 + dyw * dyw * p22 + q[0],
+            p01 + dxw * p02 - dyw * p12 - dxw * dyw * p22 + q[1], p02 - dyw * p22 + q[2],
+            p11 + 2.0 * dxw * p12 + dxw * dxw * p22 + q[3], p12 + dxw * p22 + q[4], p22 + q[5])
+
+
+def _whitened_pose_rows(lin: _Linearisation) -> Rows23:
+    """W = C⁻¹ H_r on floats: H_r's first row has no θ term (range does not depend on heading)."""
     i00, i10, i11 = lin.cinv
     (h00, h01, _), (h10, h11, h12) = lin.h[0][:3], lin.h[1][:3]
-    w00, w01 = i00 * h00, i00 * h01
-    w10, w11, w12 = i10 * h00 + i11 * h10, i10 * h01 + i11 * h11, i11 * h12
-    (p00, p01, p02), (_, p11, p12), (_, _, p22) = P_rr.tolist()
-    q0, q1, q2 = p00 * w00 + p01 * w01, p01 * w00 + p11 * w01, p02 * w00 + p12 * w01  # P_rr W₀ᵀ
+    return i00 * h00, i00 * h01, i10 * h00 + i11 * h10, i10 * h01 + i11 * h11, i11 * h12
+
+
+def _congruence(W: Rows23, p: Sym3) -> tuple[float, float, float]:
+    """(m00, m01, m11) of W p Wᵀ for a pose covariance p: a pose part of S, whitened."""
+    w00, w01, w10, w11, w12 = W
+    p00, p01, p02, p11, p12, p22 = p
+    q0, q1, q2 = p00 * w00 + p01 * w01, p01 * w00 + p11 * w01, p02 * w00 + p12 * w01  # p W₀ᵀ
     m11 = (w10 * (p00 * w10 + p01 * w11 + p02 * w12) + w11 * (p01 * w10 + p11 * w11 + p12 * w12)
            + w12 * (p02 * w10 + p12 * w11 + p22 * w12))
     return w00 * q0 + w01 * q1, w10 * q0 + w11 * q1 + w12 * q2, m11
+
+
+def _seen(p: Sym3, gain_r: tuple[tuple[float, float], ...], h: tuple[list[float], list[float]]) -> Sym3:
+    """A p Aᵀ with A = I − K_r H_r: what a sighting of gain rows K_r (3 × 2) and Jacobian h (H_r its
+    first three columns; the range row has no heading term) leaves of a pose part p, as the
+    filter's update leaves P_rr. Expanded, p − K T − Tᵀ Kᵀ + K U Kᵀ with T = H_r p, U = T H_rᵀ."""
+    p00, p01, p02, p11, p12, p22 = p
+    (a0, a1), (b0, b1, b2) = h[0][:2], h[1][:3]
+    t00, t01, t02 = a0 * p00 + a1 * p01, a0 * p01 + a1 * p11, a0 * p02 + a1 * p12
+    t10, t11, t12 = (b0 * p00 + b1 * p01 + b2 * p02, b0 * p01 + b1 * p11 + b2 * p12,
+                     b0 * p02 + b1 * p12 + b2 * p22)
+    u00, u01, u11 = t00 * a0 + t01 * a1, t10 * a0 + t11 * a1, t10 * b0 + t11 * b1 + t12 * b2
+    (k00, k01), (k10, k11), (k20, k21) = gain_r
+    # K U (3 × 2), then the K T terms of each entry
+    v00, v01 = k00 * u00 + k01 * u01, k00 * u01 + k01 * u11
+    v10, v11 = k10 * u00 + k11 * u01, k10 * u01 + k11 * u11
+    v20, v21 = k20 * u00 + k21 * u01, k20 * u01 + k21 * u11
+    kt = ((k00 * t00 + k01 * t10, k00 * t01 + k01 * t11, k00 * t02 + k01 * t12),
+          (k10 * t00 + k11 * t10, k10 * t01 + k11 * t11, k10 * t02 + k11 * t12),
+          (k20 * t00 + k21 * t10, k20 * t01 + k21 * t11, k20 * t02 + k21 * t12))
+    return (p00 - 2.0 * kt[0][0] + v00 * k00 + v01 * k01,
+            p01 - kt[0][1] - kt[1][0] + v00 * k10 + v01 * k11,
+            p02 - kt[0][2] - kt[2][0] + v00 * k20 + v01 * k21,
+            p11 - 2.0 * kt[1][1] + v10 * k10 + v11 * k11,
+            p12 - kt[1][2] - kt[2][1] + v10 * k20 + v11 * k21,
+            p22 - 2.0 * kt[2][2] + v20 * k20 + v21 * k21)
+
+
+def _whitened(cinv: tuple[float, float, float], m: tuple[float, float, float]) -> tuple[float, float, float]:
+    """(a00, a01, a11) of C⁻¹ M C⁻ᵀ for a symmetric M = (m00, m01, m11), C⁻¹ lower triangular."""
+    i00, i10, i11 = cinv
+    m00, m01, m11 = m
+    return (i00 * i00 * m00, i00 * (i10 * m00 + i11 * m01),
+            i10 * i10 * m00 + 2.0 * i10 * i11 * m01 + i11 * i11 * m11)
 
 
 def _in_robot_frame(pose: np.ndarray, point_m: np.ndarray) -> np.ndarray:

@@ -83,17 +83,18 @@ def mapping_params_from(section: Section) -> MappingParams:
         section.int("initial_landmarks", d.initial_landmarks, min=1, max=100_000),
         section.int("nis_window", d.nis_window, min=1, max=100_000),
         section.bool("adapt_noise", d.adapt_noise),
-        _scale_limits(section, d.noise_scale_limits),
+        _scale_limits(section, "noise_scale_limits", d.noise_scale_limits),
         section.float("max_inflation", d.max_inflation, min=0.0, max=1e6),
+        _scale_limits(section, "sighting_scale_limits", d.sighting_scale_limits),
     )
     section.done()
     return params
 
 
-def _scale_limits(section: Section, default: tuple[float, float]) -> tuple[float, float]:
-    low, high = section.floats("noise_scale_limits", 2, list(default))
+def _scale_limits(section: Section, key: str, default: tuple[float, float]) -> tuple[float, float]:
+    low, high = section.floats(key, 2, list(default))
     if not (0.0 < low <= 1.0 <= high <= 1e6):
-        raise section.error("noise_scale_limits", "[low, high] with 0 < low <= 1 <= high")
+        raise section.error(key, "[low, high] with 0 < low <= 1 <= high")
     return low, high
 
 
