@@ -95,3 +95,33 @@ def _heartbeats(n: int) -> list[bytes]:
 
     codec = MavlinkCodec(1, 1)
     return [codec.encode(codec.mav.heartbeat_encode(0, 0, 0, 0, 0)) for _ in range(n)]
+
+
+def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it() -> None:
+    """The live loop runs with the start-up heap frozen (AgentLoop.run); so must the timed ticks."""
+    import gc
+    from types import SimpleNamespace
+
+    class ThreeTicks:
+        config = SimpleNamespace(loop=SimpleNamespace(rate_hz=30.0))
+
+        def __init__(self) -> None:
+            self.frozen: list[int] = []
+
+        def tick(self) -> None:
+            self.frozen.append(gc.get_freeze_count())
+
+        def sleep_until_us(self, until_us: int) -> None:
+            pass
+
+        def now_us(self) -> int:
+            return 0
+
+        @property
+        def finished(self) -> bool:
+            return len(self.frozen) >= 3
+
+    fake = ThreeTicks()  # the loop and its robot-time link in one
+    work = loop_bench.timed_run(fake, fake)  # type: ignore[arg-type]
+    assert len(work["work"]) == 3 and min(fake.frozen) > 1000
+    assert gc.get_freeze_count() == 0

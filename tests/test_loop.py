@@ -248,3 +248,15 @@ def test_the_summary_reads_right_in_every_state(tmp_path):
     assert loop.estimate.state != "identified"
     assert loop.status()["summary"] == f"unknown: a new place (probability {loop.estimate.p_new:.2f})"
     assert loop.estimate.confidence == loop.estimate.p_new > 0.9
+
+
+def test_the_loop_ticks_with_the_start_up_heap_out_of_the_collectors_reach(tmp_path):
+    """A full collection walked every object of the process inside one tick (tens of ms)."""
+    import gc
+
+    loop, *_ = make_loop(tmp_path, WORLDS.values())
+    frozen = []
+    loop.tick_hooks.append(lambda: frozen.append(gc.get_freeze_count()))
+    loop.run(stop=lambda: len(frozen) >= 3)
+    assert len(frozen) == 3 and min(frozen) > 1000  # the modules, the stored maps, the loop itself
+    assert gc.get_freeze_count() == 0  # and back in reach once the run is over

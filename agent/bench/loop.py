@@ -16,7 +16,8 @@ loop's thread in it, and decode_p50_ms, decode_p99_ms and decode_s the decoding 
 in all). Identification runs beside the ticks on its worker thread, in lockstep as on the
 robot's time (agent/runtime/identifier.py): a tick's wall time includes any wait for an answer
 due, and identify_cpu_s is the CPU the process spent outside the loop's thread (the worker's)
-over the whole run, so that no work goes unreported.
+over the whole run, so that no work goes unreported. The ticks run with the objects alive at
+start-up out of the garbage collector's reach, as `AgentLoop.run` runs them (start_up_heap_frozen).
 """
 
 from __future__ import annotations
@@ -29,8 +30,13 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from agent.runtime.loop import AgentLoop
+    from drivers.robot_time import RobotTimeLink
 
 DURATION_S = 60.0
 
@@ -113,18 +119,26 @@ def measure(log: str) -> dict[str, float | str | None]:
         profile = load_robot_profile("rover")
         loop = AgentLoop(load_agent_config(), profile, link, link, db,
                          detector=LandmarkDetector(profile, load_palette(robot=profile.name)))
-        period_us = int(1e6 / loop.config.loop.rate_hz)
         process_s, thread_s = time.process_time(), time.thread_time()
-        work = timed_ticks(link.sleep_until_us, loop.tick, link.now_us(), period_us,
-                           lambda: link.finished)
+        work = timed_run(loop, link)
         identify_cpu_s = (time.process_time() - process_s) - (time.thread_time() - thread_s)
         counters = loop.pipeline.counters
     return {
-        **tick_summary(work, period_us / 1e3),
+        **tick_summary(work, 1e3 / loop.config.loop.rate_hz),
         "identify_cpu_s": round(identify_cpu_s, 3), "rss_mb": peak_rss_mb(),
         "ticks": loop.stats.ticks, "frames_detected": counters.frames_detected,
         "frames_dropped": counters.frames_dropped, "state": loop.estimate.state, "env": loop.estimate.env_name,
     }
+
+
+def timed_run(loop: AgentLoop, link: RobotTimeLink) -> dict[str, np.ndarray]:
+    """timed_ticks of the loop on the robot's time until the robot's stream is over, with the heap
+    as `AgentLoop.run` has it (start_up_heap_frozen)."""
+    from agent.runtime.loop import start_up_heap_frozen
+
+    with start_up_heap_frozen():
+        return timed_ticks(link.sleep_until_us, loop.tick, link.now_us(), int(1e6 / loop.config.loop.rate_hz),
+                           lambda: link.finished)
 
 
 def timed_ticks(decode_until_us: Callable[[int], None], tick: Callable[[], None], start_us: int,

@@ -7,15 +7,18 @@ hand in the emulator or fakes. Time comes from the injected clock; a separate `s
 Identification runs off the tick (agent/runtime/identifier.py): `lockstep` by default, so that a
 loop on simulated or robot time answers the same at the same ticks however busy the machine is;
 a live run on the wall clock passes a `realtime` identifier, whose answers never hold a tick up.
+While the loop runs, the objects alive when it started are out of the garbage collector's reach
+(`start_up_heap_frozen`): the loop itself allocates little.
 """
 
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -125,15 +128,16 @@ class AgentLoop:
         deadline = self.clock.now_us()
         if self.notify:
             self.notify("READY=1")
-        while not self._stop and not (stop and stop()):
-            if until_us is not None and self.clock.now_us() >= until_us:
-                break
-            self.tick()
-            deadline += period_us
-            now = self.clock.now_us()
-            if now > deadline:
-                deadline = now  # behind schedule: do not burst to catch up
-            self.clock.sleep_until_us(deadline)
+        with start_up_heap_frozen():
+            while not self._stop and not (stop and stop()):
+                if until_us is not None and self.clock.now_us() >= until_us:
+                    break
+                self.tick()
+                deadline += period_us
+                now = self.clock.now_us()
+                if now > deadline:
+                    deadline = now  # behind schedule: do not burst to catch up
+                self.clock.sleep_until_us(deadline)
 
     def request_stop(self) -> None:
         self._stop = True
@@ -329,6 +333,22 @@ class AgentLoop:
             "consistency": self.pipeline.mapper.consistency().as_dict(),
             "version": __version__,
         }
+
+
+@contextlib.contextmanager
+def start_up_heap_frozen() -> Iterator[None]:
+    """Keep the objects alive now (modules, OpenCV's and numpy's, the configuration, the stored
+    maps' index: hundreds of thousands) out of the cyclic garbage collector's passes until the
+    block ends. Its full pass would otherwise walk all of them to find the little garbage a tick
+    makes, tens of milliseconds inside one tick. Objects made later are collected as ever; garbage
+    already made at the start waits for the first pass after the block (gc.freeze moves lists,
+    it collects nothing, so it costs no time itself). The freeze is process-wide: where loops run
+    side by side in one process, the first to end ends it for all (only their speed changes)."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def _finite_or_none(x: float) -> float | None:
