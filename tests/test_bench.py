@@ -9,7 +9,7 @@ import numpy as np
 from agent.bench import envdb as envdb_bench
 from agent.bench import identify as identify_bench
 from agent.bench import loop as loop_bench
-from agent.bench.timing import median_timing
+from agent.bench.timing import interleaved_timings, median_timing
 from agent.method.identify import IdentifyParams
 from agent.runtime.envdb import EnvDatabase
 
@@ -21,6 +21,22 @@ def test_median_timing_reports_wall_and_cpu_of_the_calls_it_times() -> None:
                            wall_s=lambda: next(wall), cpu_s=lambda: next(cpu))
     assert len(calls) == 7  # two warm-up calls, then five timed
     assert (round(timing.wall_ms, 9), round(timing.cpu_ms, 9)) == (2.0, 1.0)
+
+
+def test_interleaved_timings_warm_up_then_take_turns_and_time_each_call_alone() -> None:
+    events: list[str] = []
+    clock = itertools.count(0.0, 0.001)
+
+    def read() -> float:
+        events.append("clock")
+        return next(clock)
+
+    runs = {name: (lambda name=name: events.append(name)) for name in ("a", "b")}
+    timings = interleaved_timings(runs, repeats=2, warmup=1, wall_s=read, cpu_s=read)
+    timed_call = ["clock", "clock", "{}", "clock", "clock"]  # wall and CPU read around each call
+    assert events == ["a", "b"] + [e.format(n) for _ in range(2) for n in "ab" for e in timed_call]
+    assert set(timings) == {"a", "b"}
+    assert all(round(t.wall_ms, 9) == round(t.cpu_ms, 9) == 2.0 for t in timings.values())  # reads 1 ms apart
 
 
 def test_the_envdb_load_times_opening_packing_and_indexing_every_map(tmp_path) -> None:

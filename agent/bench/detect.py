@@ -1,7 +1,9 @@
 """Benchmark `detect_ms`: median milliseconds per frame of the landmark detector, one thread.
 
-Keys "WxH" give the wall time, "cpu_ms" the CPU time (process_time) per resolution, measured in a
-second pass.
+Keys "WxH" give the wall time, "cpu_ms" the CPU time (process_time) of the same calls, per
+resolution. The resolutions are timed in turns, after a warm-up, and the median of the rounds is
+reported (`timings`): a burst of load on a shared machine, or a first call's costs, no longer land
+on one resolution.
 
 Frames are rendered by the emulator's camera: four landmarks in view 1.8-2.6 m away, with
 sensor noise and blur, at the three profile resolutions (AIBO-like 176×144, SDR-4X-like
@@ -10,13 +12,14 @@ sensor noise and blur, at the three profile resolutions (AIBO-like 176×144, SDR
 
 from __future__ import annotations
 
+import functools
 import math
-import time
 from collections.abc import Callable
 
 import cv2
 import numpy as np
 
+from agent.bench.timing import interleaved_timings
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
@@ -25,7 +28,7 @@ from drivers.emulator.camera import EmulatedCamera, RenderEffects
 
 RESOLUTIONS = {"176x144": "aibo", "320x240": "sdr4x", "640x480": "rover"}
 N_FRAMES = 6
-REPEATS = 25
+REPEATS = 41
 
 
 def bench_frames(robot: str, n_frames: int = N_FRAMES) -> list[tuple[np.ndarray, float, float]]:
@@ -51,36 +54,33 @@ def bench_frames(robot: str, n_frames: int = N_FRAMES) -> list[tuple[np.ndarray,
     return frames
 
 
-def median_ms(detect: Callable[[np.ndarray, float, float], list],
-              frames: list[tuple[np.ndarray, float, float]], repeats: int = REPEATS,
-              clock_s: Callable[[], float] = time.perf_counter) -> float:
-    """Median time of one `detect(image, pan, tilt)` call over frames × repeats, ms, one thread, on
-    `clock_s` (wall by default; time.process_time for CPU)."""
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        times = []
-        for image, pan, tilt in frames:
-            detect(image, pan, tilt)  # warm caches
-            for _ in range(repeats):
-                start = clock_s()
-                detect(image, pan, tilt)
-                times.append(clock_s() - start)
-    finally:
-        cv2.setNumThreads(threads)
-    return round(float(np.median(times)) * 1e3, 4)
+def detect_all(detect: Callable[[np.ndarray, float, float], list],
+               frames: list[tuple[np.ndarray, float, float]]) -> None:
+    """One `detect(image, pan, tilt)` call per frame: the call the benchmark times."""
+    for image, pan, tilt in frames:
+        detect(image, pan, tilt)
 
 
 def timings(detector_class: type[LandmarkDetector]) -> dict[str, object]:
-    """Median wall ms per frame of `detector_class` at each benchmark resolution, and "cpu_ms": the CPU ms."""
-    out: dict[str, object] = {}
-    cpu_ms = {}
+    """Per resolution "WxH": the median wall ms per frame of `detector_class`, and "cpu_ms": the
+    CPU ms of the same calls. One round detects each resolution's frames once, the resolutions
+    taking turns (agent.bench.timing.interleaved_timings), after one untimed round; the figure is
+    the median over REPEATS rounds of a round's mean per frame, on one OpenCV thread."""
+    runs = {}
+    n_frames = {}
     for key, robot in RESOLUTIONS.items():
-        detector = detector_class(load_robot_profile(robot), load_palette(robot=robot))
         frames = bench_frames(robot)
-        out[key] = median_ms(detector.detect, frames)
-        cpu_ms[key] = median_ms(detector.detect, frames, clock_s=time.process_time)
-    out["cpu_ms"] = cpu_ms
+        runs[key] = functools.partial(detect_all, detector_class(load_robot_profile(robot),
+                                                                 load_palette(robot=robot)).detect, frames)
+        n_frames[key] = len(frames)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        timed = interleaved_timings(runs, REPEATS, warmup=1)
+    finally:
+        cv2.setNumThreads(threads)
+    out: dict[str, object] = {key: round(t.wall_ms / n_frames[key], 4) for key, t in timed.items()}
+    out["cpu_ms"] = {key: round(t.cpu_ms / n_frames[key], 4) for key, t in timed.items()}
     return out
 
 

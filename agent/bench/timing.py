@@ -1,9 +1,9 @@
-"""Timing helper shared by the benchmark groups: wall time and CPU time, side by side."""
+"""Timing helpers shared by the benchmark groups: wall time and CPU time of the same calls, side by side."""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from statistics import median
 
@@ -21,12 +21,26 @@ def median_timing(run: Callable[[], object], repeats: int, warmup: int = 2,
                   wall_s: Callable[[], float] = time.perf_counter,
                   cpu_s: Callable[[], float] = time.process_time) -> Timing:
     """Median wall and CPU time of `run()` over `repeats` calls, after `warmup` untimed calls."""
+    return interleaved_timings({"run": run}, repeats, warmup, wall_s, cpu_s)["run"]
+
+
+def interleaved_timings(runs: Mapping[str, Callable[[], object]], repeats: int, warmup: int = 2,
+                        wall_s: Callable[[], float] = time.perf_counter,
+                        cpu_s: Callable[[], float] = time.process_time) -> dict[str, Timing]:
+    """Median wall and CPU time of each named call over `repeats` rounds that call each once, in
+    turn, after `warmup` untimed rounds (first-call costs: caches, lazily built tables). Taking
+    turns spreads a burst of load on a shared machine over all the calls alike, where timing one
+    call's repeats after another's would charge it to whichever ran at the time. Wall and CPU time
+    are read around the same call."""
     for _ in range(warmup):
-        run()
-    walls, cpus = [], []
+        for run in runs.values():
+            run()
+    walls: dict[str, list[float]] = {name: [] for name in runs}
+    cpus: dict[str, list[float]] = {name: [] for name in runs}
     for _ in range(repeats):
-        wall, cpu = wall_s(), cpu_s()
-        run()
-        walls.append((wall_s() - wall) * 1e3)
-        cpus.append((cpu_s() - cpu) * 1e3)
-    return Timing(median(walls), median(cpus))
+        for name, run in runs.items():
+            wall, cpu = wall_s(), cpu_s()
+            run()
+            walls[name].append((wall_s() - wall) * 1e3)
+            cpus[name].append((cpu_s() - cpu) * 1e3)
+    return {name: Timing(median(walls[name]), median(cpus[name])) for name in runs}
