@@ -168,3 +168,27 @@ def test_designed_gaps_between_primitives_are_expected():
     (o,) = LandmarkDetector(PROFILE, gapped).detect(img, 0.0, math.radians(10.0))
     assert o.landmark_id == "YGB" and o.range_m == pytest.approx(1.2, rel=0.04)
     assert LandmarkDetector(PROFILE, PALETTE).detect(img, 0.0, math.radians(10.0)) == []
+
+
+def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_whole_frames_regions(monkeypatch):
+    """Each colour's mask and contour scan ran over the whole frame, mostly background."""
+    world = world_of(facing_robot("RGB", 1.5, 10.0), facing_robot("CYM", 1.8, -8.0))
+    image = EmulatedCamera(world, PROFILE, PALETTE, RenderEffects(noise_sigma=2.0, blur_sigma_px=0.6)).render(
+        (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
+    detector = LandmarkDetector(PROFILE, PALETTE)
+    label = detector.classify(image)
+    ys, xs = np.nonzero(label)
+    wide = image.copy()  # one classified pixel in two corners: the box of classified pixels is the frame
+    wide[0, 0] = wide[-1, -1] = image[ys[0], xs[0]]
+    scanned = []
+    find_contours = cv2.findContours
+    monkeypatch.setattr(cv2, "findContours",
+                        lambda mask, *args: scanned.append(mask.shape) or find_contours(mask, *args))
+    regions, _ = detector.segment(image)
+    in_window = set(scanned)
+    scanned.clear()
+    reference, _ = detector.segment(wide)
+    assert in_window == {(ys.max() - ys.min() + 1, xs.max() - xs.min() + 1)} and set(scanned) == {image.shape[:2]}
+    assert len(regions) >= 6
+    for a, b in ((regions.cls, reference.cls), (regions.box, reference.box), (regions.area, reference.area)):
+        assert np.array_equal(a, b)

@@ -151,17 +151,21 @@ class LandmarkDetector:
         """The filtered single-colour regions of an image, and its label image (0 = no class)."""
         label = self.classify(image)
         min_area = self.params.min_area_px
-        rows = []
-        for cls in range(1, self._n_classes + 1):
+        rows: list[tuple[int, int, int, int, int, int]] = []
+        # The masks need no more than the box of all classified pixels: a frame is mostly
+        # background, so each colour's passes cover a fraction of it (one pass to find the box).
+        x0, y0, w0, h0 = cv2.boundingRect(label)
+        window = label[y0:y0 + h0, x0:x0 + w0]
+        for cls in range(1, self._n_classes + 1 if window.size else 1):
             # 0/1 bytes: OpenCV takes any non-zero pixel of a mask as set.
-            mask = np.equal(label, cls).view(np.uint8)
+            mask = np.equal(window, cls).view(np.uint8)
             if cv2.countNonZero(mask) < min_area:
                 continue  # colour absent: skip the contour scan
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             for contour in contours:
-                x, y, w, h = cv2.boundingRect(contour)
+                x, y, w, h = cv2.boundingRect(contour)  # in the window
                 if w * h >= min_area and w > 1 and h > 1:
-                    rows.append((cls, x, y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w])))
+                    rows.append((cls, x0 + x, y0 + y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w])))
         return self.filter_regions(rows), label
 
     def filter_regions(self, rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
