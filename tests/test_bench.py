@@ -141,3 +141,17 @@ def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it() -> None:
     work = loop_bench.timed_run(fake, fake)  # type: ignore[arg-type]
     assert len(work["work"]) == 3 and min(fake.frozen) > 1000
     assert gc.get_freeze_count() == 0
+
+
+def test_the_loop_bench_counts_the_collectors_passes_on_the_loop_thread_alone() -> None:
+    import gc
+    import threading
+
+    with loop_bench.CollectorWatch() as watch:
+        gc.collect()
+        gc.collect()
+        worker = threading.Thread(target=gc.collect)  # not the loop's thread: not counted
+        worker.start()
+        worker.join()
+    gc.collect()  # after the block: not counted
+    assert watch.passes == 2 and watch.max_ms >= 0.0

@@ -17,16 +17,19 @@ in all). Identification runs beside the ticks on its worker thread, in lockstep 
 robot's time (agent/runtime/identifier.py): a tick's wall time includes any wait for an answer
 due, and identify_cpu_s is the CPU the process spent outside the loop's thread (the worker's)
 over the whole run, so that no work goes unreported. The ticks run with the objects alive at
-start-up out of the garbage collector's reach, as `AgentLoop.run` runs them (start_up_heap_frozen).
+start-up out of the garbage collector's reach, as `AgentLoop.run` runs them (start_up_heap_frozen);
+gc_passes and gc_max_ms count the collector's passes on the loop's thread and the longest (CPU).
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -120,12 +123,14 @@ def measure(log: str) -> dict[str, float | str | None]:
         loop = AgentLoop(load_agent_config(), profile, link, link, db,
                          detector=LandmarkDetector(profile, load_palette(robot=profile.name)))
         process_s, thread_s = time.process_time(), time.thread_time()
-        work = timed_run(loop, link)
+        with CollectorWatch() as collector:
+            work = timed_run(loop, link)
         identify_cpu_s = (time.process_time() - process_s) - (time.thread_time() - thread_s)
         counters = loop.pipeline.counters
     return {
         **tick_summary(work, 1e3 / loop.config.loop.rate_hz),
         "identify_cpu_s": round(identify_cpu_s, 3), "rss_mb": peak_rss_mb(),
+        "gc_passes": collector.passes, "gc_max_ms": round(collector.max_ms, 3),
         "ticks": loop.stats.ticks, "frames_detected": counters.frames_detected,
         "frames_dropped": counters.frames_dropped, "state": loop.estimate.state, "env": loop.estimate.env_name,
     }
@@ -174,6 +179,36 @@ def tick_summary(work: dict[str, np.ndarray], period_ms: float) -> dict[str, flo
         "decode_p50_ms": pct(work["decode"], 50), "decode_p99_ms": pct(work["decode"], 99),
         "decode_s": round(float(work["decode"].sum()) / 1e3, 3),
     }
+
+
+class CollectorWatch:
+    """The garbage collector's passes on the thread that opens the block, while it is open: how many
+    (`passes`) and the longest (`max_ms`, that thread's CPU). One pass over the whole heap was once
+    the loop's worst tick, 17-50 ms."""
+
+    def __init__(self, cpu_s: Callable[[], float] = time.thread_time):
+        self.cpu_s = cpu_s
+        self.passes = 0
+        self.max_ms = 0.0
+        self._thread = threading.get_ident()
+        self._started_s: float | None = None
+
+    def __enter__(self) -> CollectorWatch:
+        gc.callbacks.append(self._on_pass)
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        gc.callbacks.remove(self._on_pass)
+
+    def _on_pass(self, phase: str, info: dict[str, int]) -> None:
+        if threading.get_ident() != self._thread:
+            return  # the identifier's worker: its CPU is identify_cpu_s
+        if phase == "start":
+            self._started_s = self.cpu_s()
+        elif self._started_s is not None:
+            self.passes += 1
+            self.max_ms = max(self.max_ms, (self.cpu_s() - self._started_s) * 1e3)
+            self._started_s = None
 
 
 def peak_rss_mb() -> float:
