@@ -9,7 +9,7 @@ import numpy as np
 from agent.bench import envdb as envdb_bench
 from agent.bench import identify as identify_bench
 from agent.bench import loop as loop_bench
-from agent.bench.timing import median_timing
+from agent.bench.timing import interleaved_timings, median_timing
 from agent.method.identify import IdentifyParams
 from agent.runtime.envdb import EnvDatabase
 
@@ -21,6 +21,22 @@ def test_median_timing_reports_wall_and_cpu_of_the_calls_it_times() -> None:
                            wall_s=lambda: next(wall), cpu_s=lambda: next(cpu))
     assert len(calls) == 7  # two warm-up calls, then five timed
     assert (round(timing.wall_ms, 9), round(timing.cpu_ms, 9)) == (2.0, 1.0)
+
+
+def test_interleaved_timings_warm_up_then_take_turns_and_time_each_call_alone() -> None:
+    events: list[str] = []
+    clock = itertools.count(0.0, 0.001)
+
+    def read() -> float:
+        events.append("clock")
+        return next(clock)
+
+    runs = {name: (lambda name=name: events.append(name)) for name in ("a", "b")}
+    timings = interleaved_timings(runs, repeats=2, warmup=1, wall_s=read, cpu_s=read)
+    timed_call = ["clock", "clock", "{}", "clock", "clock"]  # wall and CPU read around each call
+    assert events == ["a", "b"] + [e.format(n) for _ in range(2) for n in "ab" for e in timed_call]
+    assert set(timings) == {"a", "b"}
+    assert all(round(t.wall_ms, 9) == round(t.cpu_ms, 9) == 2.0 for t in timings.values())  # reads 1 ms apart
 
 
 def test_the_envdb_load_times_opening_packing_and_indexing_every_map(tmp_path) -> None:
@@ -95,3 +111,47 @@ def _heartbeats(n: int) -> list[bytes]:
 
     codec = MavlinkCodec(1, 1)
     return [codec.encode(codec.mav.heartbeat_encode(0, 0, 0, 0, 0)) for _ in range(n)]
+
+
+def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it() -> None:
+    """The live loop runs with the start-up heap frozen (AgentLoop.run); so must the timed ticks."""
+    import gc
+    from types import SimpleNamespace
+
+    class ThreeTicks:
+        config = SimpleNamespace(loop=SimpleNamespace(rate_hz=30.0))
+
+        def __init__(self) -> None:
+            self.frozen: list[int] = []
+
+        def tick(self) -> None:
+            self.frozen.append(gc.get_freeze_count())
+
+        def sleep_until_us(self, until_us: int) -> None:
+            pass
+
+        def now_us(self) -> int:
+            return 0
+
+        @property
+        def finished(self) -> bool:
+            return len(self.frozen) >= 3
+
+    fake = ThreeTicks()  # the loop and its robot-time link in one
+    work = loop_bench.timed_run(fake, fake)  # type: ignore[arg-type]
+    assert len(work["work"]) == 3 and min(fake.frozen) > 1000
+    assert gc.get_freeze_count() == 0
+
+
+def test_the_loop_bench_counts_the_collectors_passes_on_the_loop_thread_alone() -> None:
+    import gc
+    import threading
+
+    with loop_bench.CollectorWatch() as watch:
+        gc.collect()
+        gc.collect()
+        worker = threading.Thread(target=gc.collect)  # not the loop's thread: not counted
+        worker.start()
+        worker.join()
+    gc.collect()  # after the block: not counted
+    assert watch.passes == 2 and watch.max_ms >= 0.0
