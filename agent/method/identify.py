@@ -49,10 +49,10 @@ from agent.method.matching import (
     cov_triples,
     isotropic,
     largest_eigenvalue,
-    mahalanobis_error,
     pair_mahalanobis2,
     robust_refine,
     rotate_points,
+    truncated_error,
     weighted_procrustes,
 )
 from agent.method.views import CameraViews
@@ -61,9 +61,6 @@ from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")
-# A round of exact refinement costs about as much in fixed numpy overhead as refining this many
-# more maps in it (measured: ~0.3 ms a round, ~8 µs a map): below it one round refines them all.
-_ROUND_COST_MAPS = 32
 # Landmarks per CameraViews.in_view call: bounds its temporaries (landmarks × path points).
 _IN_VIEW_BLOCK = 1024
 
@@ -256,7 +253,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
                       np.zeros((rows.size, len(current)), dtype=bool))
     lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
-    screen_theta, screen_T, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
+    screen_theta, _, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
     W = minimum / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
     exact = np.zeros(rows.size, dtype=bool)
@@ -268,13 +265,14 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     eligible = n >= params.min_landmarks
     bound = W.copy()
     first = _lowest(bound, eligible, 2)
-    # W at the screen's alignment is above the exact W of each of the first two, so no map whose
-    # bound exceeds it can be needed; when those maps are few, refining them with the first two
-    # costs less than a second round. Maps refined but not needed are reported as if never
-    # refined, so the answer is the same either way.
-    ceiling = mahalanobis_error(cand.pair_batch(first), screen_theta[first], screen_T[first]).max(initial=np.inf)
-    maybe = np.flatnonzero(eligible & (bound <= ceiling))
-    refine(scores, np.union1d(first, maybe) if maybe.size <= _ROUND_COST_MAPS else first, params)
+    # One round refines the first two with the maps whose bound is below an estimate of the
+    # cutoff (the robust score of the first two at the screen's rotation, which is near their
+    # optimum): nearly always all that are needed, so a second round is rare. The estimate only
+    # schedules: maps refined but not needed are reported as if never refined, and a second round
+    # refines whatever the exact cutoff adds, so the answer is the same either way.
+    ceiling = truncated_error(cand.pair_batch(first), screen_theta[first], params.outlier_chi2,
+                              params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
+    refine(scores, np.union1d(first, np.flatnonzero(eligible & (bound <= ceiling))), params)
     best_two = np.sort(W[first])
     cutoff = best_two[1] if best_two.size == 2 else np.inf
     needed = eligible & (bound <= cutoff)
@@ -289,9 +287,13 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
     s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = robust_refine(
-        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
-        max(params.min_landmarks, params.outlier_min_inliers))
+        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction, _min_inliers(params))
     s.exact[todo] = True
+
+
+def _min_inliers(params: IdentifyParams) -> int:
+    """The agreeing pairs a refined map keeps: enough to fix an alignment and to decide."""
+    return max(params.min_landmarks, params.outlier_min_inliers)
 
 
 def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:

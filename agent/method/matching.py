@@ -392,7 +392,7 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
     d2 = problems.pair_mahalanobis2(theta, T)
     n = batch.n_pairs
-    budget = np.minimum(np.floor(n * max_fraction), np.maximum(n - min_inliers, 0)).astype(int)
+    budget = _outlier_budget(n, max_fraction, min_inliers)
     mask = batch.mask.copy()
     dropped = np.zeros_like(mask)
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
@@ -407,6 +407,30 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
         d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
     W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
     return theta, _xy(T), W, dropped
+
+
+def truncated_error(batch: PairBatch, theta_rad: np.ndarray, outlier_d2: float, max_fraction: float,
+                    min_inliers: int) -> np.ndarray:
+    """(B,) the score of `robust_refine` at θ (B,) without re-aligning: W*(θ) with the optimal T,
+    the pairs of largest d² above outlier_d2 (as many as its budget lets go) costing outlier_d2.
+
+    An estimate from above of the robust score, good where θ is near the optimum (re-aligning
+    after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
+    """
+    problems = _Profile.of(batch)
+    d2 = problems.pair_mahalanobis2(theta_rad, problems.error(theta_rad)[1])
+    n = batch.n_pairs
+    largest_first = -np.sort(-d2, axis=1)
+    droppable = np.arange(d2.shape[1]) < _outlier_budget(n, max_fraction, min_inliers)[:, None]
+    excess = np.where(droppable & (outlier_d2 > 0), np.maximum(largest_first - outlier_d2, 0.0), 0.0)
+    W: np.ndarray = (d2.sum(axis=1) - excess.sum(axis=1)) / np.maximum(n, 1)
+    return W
+
+
+def _outlier_budget(n_pairs: np.ndarray, max_fraction: float, min_inliers: int) -> np.ndarray:
+    """(B,) how many pairs robust_refine may leave out: max_fraction of them, keeping min_inliers."""
+    budget: np.ndarray = np.minimum(np.floor(n_pairs * max_fraction), np.maximum(n_pairs - min_inliers, 0)).astype(int)
+    return budget
 
 
 def _with_mask(batch: PairBatch, mask: np.ndarray) -> PairBatch:
