@@ -128,8 +128,8 @@ class MapIndex:
 
     Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
-    padded slots (index −1) point at: x_m, y_m (N+1,) m, covs (N+1, 3) triples m², and
-    lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
+    padded slots (index −1) point at: means_m (N+1, 2) m (x_m, y_m (N+1,) are its columns),
+    covs (N+1, 3) triples m², and lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
     Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
     of its landmarks' bounding box.
     """
@@ -137,8 +137,8 @@ class MapIndex:
     def __init__(self, stored: PackedMaps):
         self.env_ids = stored.env_ids
         self.names = stored.names
-        self.x_m = np.append(stored.means_m[:, 0], 0.0)
-        self.y_m = np.append(stored.means_m[:, 1], 0.0)
+        self.means_m = np.concatenate([stored.means_m, np.zeros((1, 2))])
+        self.x_m, self.y_m = self.means_m[:, 0], self.means_m[:, 1]
         self.covs = np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))])
         self.lam_max = largest_eigenvalue(self.covs)
         self.starts = stored.starts
@@ -173,9 +173,13 @@ class MapIndex:
 
 @dataclass(frozen=True)
 class _Candidates:
-    """The candidate maps of one query, pairs-first (k, B) as the vectorised screen wants them."""
+    """The candidate maps of one query, pairs-first (k, B) as the vectorised screen wants them.
+
+    cov_l: (k, 3) the current map's covariance triples (m²) as matching models them (with the
+    unmodelled error of IdentifyParams.model_sigma_m)."""
 
     current: LandmarkMap
+    cov_l: np.ndarray
     index: MapIndex
     rows: np.ndarray  # (B,) map rows
     slots: np.ndarray  # (k, B) partner landmark rows, −1 where none
@@ -183,12 +187,9 @@ class _Candidates:
     def pair_batch(self, sub: np.ndarray) -> PairBatch:
         """The problem-first PairBatch of candidates `sub`, for exact refinement."""
         slots = self.slots[:, sub].T
-        mask = slots >= 0
-        keep = mask[..., None]
-        l_m = np.where(keep, self.current.means_m[None], 0.0)
-        lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
-        cov_l = np.where(keep, cov_triples(self.current.covs_m2)[None], 0.0)
-        return PairBatch(l_m, lp_m, cov_l, self.index.covs[slots], mask)
+        keep = (slots >= 0)[..., None]
+        return PairBatch(np.where(keep, self.current.means_m, 0.0), self.index.means_m[slots],
+                         np.where(keep, self.cov_l, 0.0), self.index.covs[slots], keep[..., 0])
 
 
 @dataclass(frozen=True)
@@ -210,7 +211,7 @@ class Scores:
 
     def outlier_ids(self, b: int) -> tuple[str, ...]:
         """Ids of the current map's landmarks that disagree with candidate b."""
-        return tuple(lid for lid, out in zip(self.candidates.current.ids, self.outliers[b], strict=True) if out)
+        return _ids(self.candidates.current, self.outliers[b])
 
     def residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
@@ -235,12 +236,12 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     bound does not exceed the second of their exact W (the maps that can still be among the best two);
     all are refined when there are at most `exact_below`.
     """
-    if params.model_sigma_m > 0 and len(current):
+    cov_l = cov_triples(current.covs_m2)
+    if params.model_sigma_m > 0:
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
-        covs = current.covs_m2 + params.model_sigma_m**2 * np.eye(2)
-        current = LandmarkMap(current.ids, current.means_m, covs, current.name, current.metadata)
+        cov_l = cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0])
     rows, slots = index.candidate_slots(current, params.n_min)
-    cand = _Candidates(current, index, rows, slots)
+    cand = _Candidates(current, cov_l, index, rows, slots)
     mask = slots >= 0
     n = mask.sum(axis=0)
     lx, ly = current.means_m[:, :1], current.means_m[:, 1:]
@@ -251,7 +252,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         W = minimum / (n * params.closed_form_sigma_m**2)
         return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T,
                       np.zeros((rows.size, len(current)), dtype=bool))
-    lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
+    lam_cur = largest_eigenvalue(cov_l)[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
     screen_theta, _, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
     W = minimum / n
@@ -506,7 +507,8 @@ def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T:
 
 
 def _ids(current: LandmarkMap, flags: np.ndarray) -> tuple[str, ...]:
-    return tuple(lid for lid, flag in zip(current.ids, flags, strict=True) if flag)
+    """The ids of `current` where `flags` (k,) holds."""
+    return tuple(itertools.compress(current.ids, flags.tolist())) if flags.any() else ()
 
 
 def _estimate(state: EnvState, confidence: float, best: MatchScore | None, second: MatchScore | None,
