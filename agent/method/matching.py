@@ -29,6 +29,7 @@ _NEWTON_TOL_RAD = 1e-10
 # step that promises less than this cannot be confirmed by comparing values, so refinement stops.
 _W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
+_PROBE_OFFSETS_RAD = np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]])  # θ − h, θ, θ + h (3, 1)
 _BACKTRACK_HALVINGS = 12
 
 
@@ -212,7 +213,7 @@ class _Profile:
     p, q: current-map and stored-map positions centred on their means over the pairs, l_bar and
     lp_bar (B,); W* does not change when every u_i = R l_i − l'_i moves by the same vector (T
     absorbs it), and centring keeps its large sums from cancelling far from the origin.
-    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ'; a_l, a_lp: anisotropies of Σ_l and Σ'.
+    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ' (m_sq: its square); a_l, a_lp: anisotropies of Σ_l and Σ'.
     mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
     needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
     """
@@ -220,6 +221,7 @@ class _Profile:
     p: np.ndarray
     q: np.ndarray
     m: np.ndarray
+    m_sq: np.ndarray
     a_l: np.ndarray
     a_lp: np.ndarray
     mask: np.ndarray
@@ -236,7 +238,7 @@ class _Profile:
         l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
         cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
         m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
-        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m,
+        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m, m * m,
                    0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1],
                    0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1], mask, l_bar, lp_bar, n)
 
@@ -258,15 +260,19 @@ class _Profile:
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
         n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
+        # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
+        total = np.add.reduce
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, weight = self._combined(z[..., None])
         u = z[..., None] * self.p - self.q
-        lam_u = (self.m * u - aniso * u.conj()) * weight
-        g = lam_u.sum(axis=-1)
+        u_conj = u.conj()
+        lam_u = (self.m * u - aniso * u_conj) * weight
+        g = total(lam_u, axis=-1)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
-        h, b = (self.m * weight).sum(axis=-1), (aniso * weight).sum(axis=-1)
-        t = -(h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
-        n_w = (u.conj() * lam_u).real.sum(axis=-1) + (g.conj() * t).real
+        h, b = total(self.m * weight, axis=-1), total(aniso * weight, axis=-1)
+        g_conj = g.conj()
+        t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
+        n_w = total((u_conj * lam_u).real, axis=-1) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
 
@@ -282,7 +288,7 @@ class _Profile:
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., B, k)."""
         aniso = z * z * self.a_l + self.a_lp
-        weight = self.mask / (self.m * self.m - (aniso.real**2 + aniso.imag**2))
+        weight = self.mask / (self.m_sq - (aniso.real**2 + aniso.imag**2))
         return aniso, weight
 
 
@@ -366,7 +372,7 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
     """
     h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
-    (f_minus, f, f_plus), T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
+    (f_minus, f, f_plus), T = problems.error(theta_rad + _PROBE_OFFSETS_RAD)
     grad = (f_plus - f_minus) / (2 * h)
     curv = (f_plus - 2 * f + f_minus) / (h * h)
     convex = curv > 0
