@@ -82,29 +82,36 @@ def log_area_m2(extent_m: np.ndarray, margin_m: float) -> np.ndarray:
 
 def pair_terms(log_density: np.ndarray, log_area: np.ndarray, log_area_new: float,
                difference: float | np.ndarray) -> np.ndarray:
-    """(B, k) each pair's share of the log-likelihood ratio: log[(1 − d) N(x_i) + d / A_j] + log A₀,
-    from log N(x_i) (B, k), log A_j (B,) and the difference rate d (a number, or one per candidate)."""
-    d = np.broadcast_to(np.asarray(difference, dtype=float), log_area.shape)
-    agree = np.log1p(-d)[:, None] + log_density + log_area[:, None]
+    """(..., B, k) each pair's share of the log-likelihood ratio: log[(1 − d) N(x_i) + d / A_j] + log A₀,
+    from log N(x_i) (B, k), log A_j (B,) and the difference rate d (a number, one per candidate (B,),
+    or several rates per candidate (..., B) at once)."""
+    d = _rates(difference, log_area)[..., None]
+    agree = np.log1p(-d) + log_density + log_area[:, None]
     # Against room j's own changed-landmark density ε / A_j, referred to the new place's 1 / A₀.
-    terms: np.ndarray = np.logaddexp(agree, np.log(d)[:, None]) + (log_area_new - log_area)[:, None]
+    terms: np.ndarray = np.logaddexp(agree, np.log(d)) + (log_area_new - log_area)[:, None]
     return terms
+
+
+def _rates(difference: float | np.ndarray, log_area: np.ndarray) -> np.ndarray:
+    """The difference rate(s) broadcast to (..., B) against the candidates' log A_j (B,)."""
+    d = np.asarray(difference, dtype=float)
+    return np.broadcast_to(d, np.broadcast_shapes(d.shape, log_area.shape))
 
 
 def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray,
                          log_area_new: float, n_added: np.ndarray, n_unseen: np.ndarray,
                          difference: float | np.ndarray, miss_probability: float) -> np.ndarray:
     """log p(current map | stored map b, landmarks differing at rate `difference`) − log p(current
-    map | a place unlike every stored one), per candidate (B,).
+    map | a place unlike every stored one), per candidate (B,) (or (..., B) for several rates).
 
     log_density, mask: (B, k) per pair log N(x_i; 0, Σ_i) at the alignment, and where a pair
     exists; log_area: (B,) log A_j; log_area_new: log A₀; n_added: (B,) current landmarks the
     stored map lacks; n_unseen: (B,) stored landmarks in the camera's view that the current map
     lacks. `difference` is ε for the room itself, δ_b for its twin (a number, or one per
-    candidate (B,)).
+    candidate (B,), or several per candidate (..., B): the ratios of each at once).
     """
-    d = np.broadcast_to(np.asarray(difference, dtype=float), log_area.shape)
-    pairs = np.where(mask, pair_terms(log_density, log_area, log_area_new, d), 0.0).sum(axis=1)
+    d = _rates(difference, log_area)
+    pairs = np.where(mask, pair_terms(log_density, log_area, log_area_new, d), 0.0).sum(axis=-1)
     unseen = np.log(d + (1.0 - d) * miss_probability)
     llr: np.ndarray = pairs + n_added * (np.log(d) + log_area_new - log_area) + n_unseen * unseen
     return llr

@@ -45,11 +45,10 @@ from agent.method.matching import (
     PairBatch,
     bound_weights,
     closed_form_alignment,
-    combined_log_det,
     cov_triples,
     isotropic,
     largest_eigenvalue,
-    pair_mahalanobis2,
+    pair_fit,
     robust_refine,
     rotate_points,
     truncated_error,
@@ -408,7 +407,7 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     if params.method == "closed-form":
         batch = isotropic(batch, params.closed_form_sigma_m)
     theta, T = s.theta[judged], s.T[judged]
-    log_density = pair_log_density(pair_mahalanobis2(batch, theta, T), combined_log_det(batch, theta))
+    log_density = pair_log_density(*pair_fit(batch, theta, T))
     log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
@@ -417,12 +416,11 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
         n_unseen = _unseen_in_view(cand, judged, theta, T, views, views.view_range_m(params.view_range_m))
     ev = params.evidence
     twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
-
-    def ratio(difference: float | np.ndarray) -> np.ndarray:
-        return log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, difference,
-                                    ev.miss_probability)
-    return (ratio(ev.change_probability), ratio(twin_difference),
-            changed_pairs(log_density, batch.mask, log_area, ev))
+    # The room itself (ε) and its twin (δ_j) in one pass: (2, J) rates.
+    rates = np.stack([np.full(judged.size, ev.change_probability), twin_difference])
+    llr, llr_twin = log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, rates,
+                                         ev.miss_probability)
+    return llr, llr_twin, changed_pairs(log_density, batch.mask, log_area, ev)
 
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:

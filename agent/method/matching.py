@@ -165,13 +165,18 @@ def closed_form_alignment(batch: PairBatch) -> tuple[np.ndarray, np.ndarray, np.
     return theta, T, degenerate
 
 
-def _inverse_combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
-    """Λ_i = Σ_i⁻¹ with Σ_i = R Σ_li Rᵀ + Σ'_li (eq. 3), as (B, k, 3); zero on padding."""
+def _combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Σ_i = R Σ_li Rᵀ + Σ'_li (eq. 3) as (B, k, 3) triples, and det Σ_i (B, k)."""
     cov = rotate_covs(batch.cov_l, theta_rad) + batch.cov_lp
     xx, xy, yy = cov[..., 0], cov[..., 1], cov[..., 2]
-    det = xx * yy - xy * xy
-    inv_det = np.divide(batch.mask, det, out=np.zeros_like(det), where=batch.mask)
-    return np.stack([yy * inv_det, -xy * inv_det, xx * inv_det], axis=-1)
+    det: np.ndarray = xx * yy - xy * xy
+    return cov, det
+
+
+def _inverse(cov: np.ndarray, det: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Λ_i = Σ_i⁻¹ of (B, k, 3) triples with their determinants, as (B, k, 3); zero on padding."""
+    inv_det = np.divide(mask, det, out=np.zeros_like(det), where=mask)
+    return np.stack([cov[..., 2] * inv_det, -cov[..., 1] * inv_det, cov[..., 0] * inv_det], axis=-1)
 
 
 def _quad(lam: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -183,16 +188,22 @@ def _quad(lam: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def pair_mahalanobis2(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
     """x_iᵀ Σ_i⁻¹ x_i per pair (B, k), with x_i of eq. 2; zero on padding."""
-    x = rotate_points(batch.l_m, theta_rad) + T_m[:, None, :] - batch.lp_m
-    return _quad(_inverse_combined_covs(batch, theta_rad), x)
+    return pair_fit(batch, theta_rad, T_m)[0]
 
 
 def combined_log_det(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
     """log det Σ_i (m⁴) of eq. 3 per pair (B, k); zero on padding."""
-    cov = rotate_covs(batch.cov_l, theta_rad) + batch.cov_lp
-    det = cov[..., 0] * cov[..., 2] - cov[..., 1] ** 2
-    log_det: np.ndarray = np.log(np.where(batch.mask, det, 1.0))
+    log_det: np.ndarray = np.log(np.where(batch.mask, _combined_covs(batch, theta_rad)[1], 1.0))
     return log_det
+
+
+def pair_fit(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x_iᵀ Σ_i⁻¹ x_i (x_i of eq. 2) and log det Σ_i (m⁴) per pair (B, k) at θ (B,), T (B, 2), from
+    one rotation of the covariances; both zero on padding."""
+    cov, det = _combined_covs(batch, theta_rad)
+    x = rotate_points(batch.l_m, theta_rad) + T_m[:, None, :] - batch.lp_m
+    log_det: np.ndarray = np.log(np.where(batch.mask, det, 1.0))
+    return _quad(_inverse(cov, det, batch.mask), x), log_det
 
 
 def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
