@@ -127,8 +127,8 @@ class MapIndex:
 
     Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
-    padded slots (index −1) point at: means_m (N+1, 2) m (x_m, y_m (N+1,) are its columns),
-    covs (N+1, 3) triples m², and lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
+    padded slots (index −1) point at: x_m, y_m (N+1,) m, covs (N+1, 3) triples m², and
+    lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
     Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
     of its landmarks' bounding box.
     """
@@ -136,8 +136,9 @@ class MapIndex:
     def __init__(self, stored: PackedMaps):
         self.env_ids = stored.env_ids
         self.names = stored.names
-        self.means_m = np.concatenate([stored.means_m, np.zeros((1, 2))])
-        self.x_m, self.y_m = self.means_m[:, 0], self.means_m[:, 1]
+        # Contiguous columns: the screen gathers each over every candidate's pairs.
+        self.x_m = np.append(stored.means_m[:, 0], 0.0)
+        self.y_m = np.append(stored.means_m[:, 1], 0.0)
         self.covs = np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))])
         self.lam_max = largest_eigenvalue(self.covs)
         self.starts = stored.starts
@@ -187,7 +188,8 @@ class _Candidates:
         """The problem-first PairBatch of candidates `sub`, for exact refinement."""
         slots = self.slots[:, sub].T
         keep = (slots >= 0)[..., None]
-        return PairBatch(np.where(keep, self.current.means_m, 0.0), self.index.means_m[slots],
+        lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
+        return PairBatch(np.where(keep, self.current.means_m, 0.0), lp_m,
                          np.where(keep, self.cov_l, 0.0), self.index.covs[slots], keep[..., 0])
 
 
