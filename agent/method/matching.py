@@ -115,33 +115,38 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
                         axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Minimiser of Σ w_i |R(θ) l_i + T − l'_i|² (eq. 6–11; the paper's case is w_i = 1).
 
-    Pairs run along `axis` of every array: w (weights, zero on padded entries), lx, ly
-    (current-map coordinates, m; size 1 on the problem axis when all problems share them) and
-    lpx, lpy (stored-map coordinates, m). For a database screen, pairs-first (k, B) arrays with
-    axis=0 are the fast layout: each reduction is then k contiguous vector adds.
+    Pairs run along `axis` (0: pairs first, or −1: pairs last) of every array: w (weights, zero
+    on padded entries), lx, ly (current-map coordinates, m; size 1 on the problem axis when all
+    problems share them) and lpx, lpy (stored-map coordinates, m). For a database screen,
+    pairs-first (k, B) arrays with axis=0 are the fast layout: each sum then runs over k
+    contiguous rows.
     Returns θ (B,), T (B, 2), the minimum value (B,) in m² × weight, and a (B,) flag that is
     True where the points coincide, θ is unobservable and is set to 0.
     """
-    def total(a: np.ndarray) -> np.ndarray:
-        summed: np.ndarray = a.sum(axis=axis)
+    # Each sum of products over the pairs in one einsum: no temporary per product, which at
+    # 100 000 stored maps costs more than the arithmetic (memory traffic, not flops).
+    if axis not in (0, -1):
+        raise ValueError(f"weighted_procrustes: pairs run along axis 0 or -1, not {axis}")
+    term = "k..." if axis == 0 else "...k"
+
+    def total(*factors: np.ndarray) -> np.ndarray:
+        summed: np.ndarray = np.einsum(",".join([term] * len(factors)) + "->...", *factors)
         return summed
 
     def spread(a: np.ndarray) -> np.ndarray:
         return np.expand_dims(a, axis)
 
     scale = np.maximum(total(w), 1e-300)
-    l_bar = (total(w * lx) / scale, total(w * ly) / scale)  # eq. 9
-    lp_bar = (total(w * lpx) / scale, total(w * lpy) / scale)
+    l_bar = (total(w, lx) / scale, total(w, ly) / scale)  # eq. 9
+    lp_bar = (total(w, lpx) / scale, total(w, lpy) / scale)
     # Centre first (eq. 10): sums of products of raw coordinates would cancel badly far from 0.
     px, py = lx - spread(l_bar[0]), ly - spread(l_bar[1])
     qx, qy = lpx - spread(lp_bar[0]), lpy - spread(lp_bar[1])
-    wpx, wpy = w * px, w * py
-    s_xx, s_yy = total(wpx * qx), total(wpy * qy)  # eq. 8, 11
-    s_xy, s_yx = total(wpx * qy), total(wpy * qx)
-    spread_p = total(wpx * px + wpy * py)
-    spread_q = total(w * (qx * qx + qy * qy))
+    along = total(w, px, qx) + total(w, py, qy)  # eq. 8, 11
+    across = total(w, px, qy) - total(w, py, qx)
+    spread_p = total(w, px, px) + total(w, py, py)
+    spread_q = total(w, qx, qx) + total(w, qy, qy)
     degenerate = np.minimum(spread_p, spread_q) <= _DEGENERATE_SPREAD_M2 * scale
-    along, across = s_xx + s_yy, s_xy - s_yx
     theta = np.where(degenerate, 0.0, np.arctan2(across, along))  # eq. 6
     c, s = np.cos(theta), np.sin(theta)
     T = np.stack([lp_bar[0] - (c * l_bar[0] - s * l_bar[1]),
