@@ -168,7 +168,8 @@ class MapIndex:
             if posting is not None:
                 slots[j, posting[0]] = posting[1]
         rows = np.flatnonzero((slots >= 0).sum(axis=0) >= max(n_min, 1))
-        return rows, np.ascontiguousarray(slots[:, rows])
+        # Every map a candidate (a site whose rooms share their landmark ids): no copy to make.
+        return rows, slots if rows.size == len(self) else np.ascontiguousarray(slots[:, rows])
 
 
 @dataclass(frozen=True)
