@@ -1,8 +1,8 @@
-"""Benchmark `identify_ms`: one 10-landmark map against databases of 10, 100, 1000 and 10000 maps.
+"""Benchmark `identify_ms`: one 10-landmark map against databases of 10 to 100 000 maps.
 
 The current map is a moved (1.5 m, −2 m), rotated (40°) and noisy (σ 3 cm) copy of one stored
 map, in two kinds of database:
-- random (the keys "10", "100", "1000", "10000", wall ms; CPU ms under "cpu"): the stored maps draw 10
+- random (the keys "10", "100", "1000", "10000", "100000", wall ms; CPU ms under "cpu"): the stored maps draw 10
   of 12 landmark ids each, so nearly every map is a candidate (the worst case for the id index),
   at random positions, so the lower-bound screen prunes nearly all;
 - near_duplicate (wall ms; CPU ms under "near_duplicate_cpu"): every other stored map is a copy
@@ -20,7 +20,7 @@ from agent.bench.timing import median_timing
 from agent.method.identify import IdentifyParams, MapIndex, identify
 from agent.models.landmark_map import LandmarkMap
 
-SIZES = (10, 100, 1000, 10000)
+SIZES = (10, 100, 1000, 10000, 100000)
 POOL = [f"L{i:02d}" for i in range(12)]
 KINDS = ("random", "near_duplicate")
 MOVE_M, TURN_RAD, NOISE_M = np.array([1.5, -2.0]), np.radians(40.0), 0.03
