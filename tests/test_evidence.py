@@ -79,3 +79,18 @@ def test_a_larger_stored_room_gains_nothing_for_the_same_pairs():
     small, large = llr(math.log(9.0)), llr(math.log(100.0))
     assert large <= small
     assert math.isclose(large, small, abs_tol=1e-3)  # agreeing pairs: ε / A_j is negligible beside N
+
+
+def test_several_rates_at_once_give_each_rate_s_own_ratios():
+    rng = np.random.default_rng(2)
+    log_density = rng.normal(-3.0, 4.0, (6, 5))
+    mask = rng.random((6, 5)) < 0.8
+    log_area = rng.uniform(2.0, 5.0, 6)
+    added, unseen = rng.integers(0, 3, 6), rng.integers(0, 3, 6)
+    rates = np.stack([np.full(6, 0.05), rng.uniform(0.1, 0.5, 6)])
+    both = log_likelihood_ratio(log_density, mask, log_area, 3.0, added, unseen, rates, EV.miss_probability)
+    for row, rate in zip(both, rates, strict=True):
+        np.testing.assert_array_equal(row, log_likelihood_ratio(log_density, mask, log_area, 3.0, added, unseen,
+                                                                rate, EV.miss_probability))
+    np.testing.assert_array_equal(both[0], log_likelihood_ratio(log_density, mask, log_area, 3.0, added, unseen,
+                                                                0.05, EV.miss_probability))

@@ -6,12 +6,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.method.matching import (
+    PairBatch,
+    _Profile,
     batch_from_maps,
     closed_form_alignment,
+    combined_log_det,
+    cov_triples,
     error_lower_bound,
     mahalanobis_error,
     match_maps,
+    pair_fit,
+    pair_mahalanobis2,
     profiled_error,
+    truncated_error,
+    weighted_procrustes,
 )
 from agent.models.landmark_map import LandmarkMap
 from tests.map_generators import random_covs, transformed
@@ -145,3 +153,61 @@ def test_per_landmark_residuals_point_at_the_moved_landmark():
     assert r.pair_ids[int(np.argmax(r.residuals_m))] == "C"
     assert r.mahalanobis2.shape == (5,)
     assert r.mahalanobis2.sum() / 5 == pytest.approx(r.score, rel=1e-9)
+
+
+def _random_batch(rng: np.random.Generator, b: int, k: int) -> PairBatch:
+    """b problems of up to k pairs (some padded), noisy rotated copies with random covariances."""
+    current = rng.uniform(-4, 4, (b, k, 2))
+    turn = rng.uniform(-np.pi, np.pi, b)
+    c, s = np.cos(turn)[:, None], np.sin(turn)[:, None]
+    stored = np.stack([c * current[..., 0] - s * current[..., 1], s * current[..., 0] + c * current[..., 1]], -1)
+    stored += rng.uniform(-20, 20, (b, 1, 2)) + rng.normal(scale=0.3, size=(b, k, 2))
+    mask = rng.random((b, k)) < 0.85
+    mask[:, :3] = True
+    cov_l, cov_lp = (cov_triples(random_covs(rng, b * k)).reshape(b, k, 3) * mask[..., None] for _ in range(2))
+    return PairBatch(current * mask[..., None], stored * mask[..., None], cov_l, cov_lp, mask)
+
+
+def test_the_truncated_error_is_the_profiled_error_with_the_worst_pairs_capped():
+    rng = np.random.default_rng(3)
+    batch = _random_batch(rng, 40, 10)
+    theta = rng.uniform(-np.pi, np.pi, 40)
+    W_star, T = profiled_error(batch, theta)
+    d2 = pair_mahalanobis2(batch, theta, T)
+    truncated = truncated_error(batch, theta, 13.8, 0.25, 3)
+    for b in range(40):  # per map: the budget's largest d² above the cap cost the cap
+        n = int(batch.mask[b].sum())
+        budget = min(int(n * 0.25), n - 3)
+        worst = np.sort(d2[b][batch.mask[b]])[::-1][:budget]
+        expected = (d2[b].sum() - np.maximum(worst - 13.8, 0.0).sum()) / n
+        assert truncated[b] == pytest.approx(expected, rel=1e-9)
+        assert truncated[b] <= W_star[b] * (1 + 1e-12)
+    np.testing.assert_allclose(truncated_error(batch, theta, 0.0, 0.25, 3), W_star, rtol=1e-9)
+
+
+def test_pair_fit_agrees_with_the_complex_form_of_the_profile():
+    rng = np.random.default_rng(4)
+    batch = _random_batch(rng, 30, 8)
+    theta = rng.uniform(-np.pi, np.pi, 30)
+    T = rng.normal(size=(30, 2))
+    d2, log_det = pair_fit(batch, theta, T)
+    # The profile keeps points and covariances as complex numbers: an independent computation.
+    profile = _Profile.of(batch)
+    shift = T[:, 0] + 1j * T[:, 1]
+    np.testing.assert_allclose(d2, profile.pair_mahalanobis2(theta, shift), rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(d2, pair_mahalanobis2(batch, theta, T))
+    np.testing.assert_array_equal(log_det, combined_log_det(batch, theta))
+    assert np.all(d2[~batch.mask] == 0) and np.all(log_det[~batch.mask] == 0)
+
+
+def test_weighted_procrustes_gives_the_same_fit_with_pairs_first_or_last():
+    rng = np.random.default_rng(5)
+    w = rng.random((9, 50)) * (rng.random((9, 50)) < 0.8)
+    lx, ly = rng.uniform(-4, 4, (9, 1)), rng.uniform(-4, 4, (9, 1))
+    lpx, lpy = rng.uniform(-4, 4, (9, 50)) + 1e3, rng.uniform(-4, 4, (9, 50))
+    first = weighted_procrustes(w, lx, ly, lpx, lpy, axis=0)
+    last = weighted_procrustes(w.T, lx.T, ly.T, lpx.T, lpy.T, axis=-1)
+    for a, b in zip(first, last, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+    with pytest.raises(ValueError, match="axis"):
+        weighted_procrustes(w[None], lx[None], ly[None], lpx[None], lpy[None], axis=1)
