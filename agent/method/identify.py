@@ -45,14 +45,13 @@ from agent.method.matching import (
     PairBatch,
     bound_weights,
     closed_form_alignment,
-    combined_log_det,
     cov_triples,
     isotropic,
     largest_eigenvalue,
-    mahalanobis_error,
-    pair_mahalanobis2,
+    pair_fit,
     robust_refine,
     rotate_points,
+    truncated_error,
     weighted_procrustes,
 )
 from agent.method.views import CameraViews
@@ -61,9 +60,6 @@ from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
 METHODS = ("closed-form", "mahalanobis")
-# A round of exact refinement costs about as much in fixed numpy overhead as refining this many
-# more maps in it (measured: ~0.3 ms a round, ~8 µs a map): below it one round refines them all.
-_ROUND_COST_MAPS = 32
 # Landmarks per CameraViews.in_view call: bounds its temporaries (landmarks × path points).
 _IN_VIEW_BLOCK = 1024
 
@@ -140,6 +136,7 @@ class MapIndex:
     def __init__(self, stored: PackedMaps):
         self.env_ids = stored.env_ids
         self.names = stored.names
+        # Contiguous columns: the screen gathers each over every candidate's pairs.
         self.x_m = np.append(stored.means_m[:, 0], 0.0)
         self.y_m = np.append(stored.means_m[:, 1], 0.0)
         self.covs = np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))])
@@ -171,14 +168,19 @@ class MapIndex:
             if posting is not None:
                 slots[j, posting[0]] = posting[1]
         rows = np.flatnonzero((slots >= 0).sum(axis=0) >= max(n_min, 1))
-        return rows, np.ascontiguousarray(slots[:, rows])
+        # Every map a candidate (a site whose rooms share their landmark ids): no copy to make.
+        return rows, slots if rows.size == len(self) else np.ascontiguousarray(slots[:, rows])
 
 
 @dataclass(frozen=True)
 class _Candidates:
-    """The candidate maps of one query, pairs-first (k, B) as the vectorised screen wants them."""
+    """The candidate maps of one query, pairs-first (k, B) as the vectorised screen wants them.
+
+    cov_l: (k, 3) the current map's covariance triples (m²) as matching models them (with the
+    unmodelled error of IdentifyParams.model_sigma_m)."""
 
     current: LandmarkMap
+    cov_l: np.ndarray
     index: MapIndex
     rows: np.ndarray  # (B,) map rows
     slots: np.ndarray  # (k, B) partner landmark rows, −1 where none
@@ -186,12 +188,10 @@ class _Candidates:
     def pair_batch(self, sub: np.ndarray) -> PairBatch:
         """The problem-first PairBatch of candidates `sub`, for exact refinement."""
         slots = self.slots[:, sub].T
-        mask = slots >= 0
-        keep = mask[..., None]
-        l_m = np.where(keep, self.current.means_m[None], 0.0)
+        keep = (slots >= 0)[..., None]
         lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
-        cov_l = np.where(keep, cov_triples(self.current.covs_m2)[None], 0.0)
-        return PairBatch(l_m, lp_m, cov_l, self.index.covs[slots], mask)
+        return PairBatch(np.where(keep, self.current.means_m, 0.0), lp_m,
+                         np.where(keep, self.cov_l, 0.0), self.index.covs[slots], keep[..., 0])
 
 
 @dataclass(frozen=True)
@@ -213,7 +213,7 @@ class Scores:
 
     def outlier_ids(self, b: int) -> tuple[str, ...]:
         """Ids of the current map's landmarks that disagree with candidate b."""
-        return tuple(lid for lid, out in zip(self.candidates.current.ids, self.outliers[b], strict=True) if out)
+        return _ids(self.candidates.current, self.outliers[b])
 
     def residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
@@ -238,12 +238,12 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     bound does not exceed the second of their exact W (the maps that can still be among the best two);
     all are refined when there are at most `exact_below`.
     """
-    if params.model_sigma_m > 0 and len(current):
+    cov_l = cov_triples(current.covs_m2)
+    if params.model_sigma_m > 0:
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
-        covs = current.covs_m2 + params.model_sigma_m**2 * np.eye(2)
-        current = LandmarkMap(current.ids, current.means_m, covs, current.name, current.metadata)
+        cov_l = cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0])
     rows, slots = index.candidate_slots(current, params.n_min)
-    cand = _Candidates(current, index, rows, slots)
+    cand = _Candidates(current, cov_l, index, rows, slots)
     mask = slots >= 0
     n = mask.sum(axis=0)
     lx, ly = current.means_m[:, :1], current.means_m[:, 1:]
@@ -254,9 +254,9 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         W = minimum / (n * params.closed_form_sigma_m**2)
         return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T,
                       np.zeros((rows.size, len(current)), dtype=bool))
-    lam_cur = largest_eigenvalue(cov_triples(current.covs_m2))[:, None]
+    lam_cur = largest_eigenvalue(cov_l)[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
-    screen_theta, screen_T, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
+    screen_theta, _, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
     W = minimum / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
     exact = np.zeros(rows.size, dtype=bool)
@@ -268,13 +268,14 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     eligible = n >= params.min_landmarks
     bound = W.copy()
     first = _lowest(bound, eligible, 2)
-    # W at the screen's alignment is above the exact W of each of the first two, so no map whose
-    # bound exceeds it can be needed; when those maps are few, refining them with the first two
-    # costs less than a second round. Maps refined but not needed are reported as if never
-    # refined, so the answer is the same either way.
-    ceiling = mahalanobis_error(cand.pair_batch(first), screen_theta[first], screen_T[first]).max(initial=np.inf)
-    maybe = np.flatnonzero(eligible & (bound <= ceiling))
-    refine(scores, np.union1d(first, maybe) if maybe.size <= _ROUND_COST_MAPS else first, params)
+    # One round refines the first two with the maps whose bound is below an estimate of the
+    # cutoff (the robust score of the first two at the screen's rotation, which is near their
+    # optimum): nearly always all that are needed, so a second round is rare. The estimate only
+    # schedules: maps refined but not needed are reported as if never refined, and a second round
+    # refines whatever the exact cutoff adds, so the answer is the same either way.
+    ceiling = truncated_error(cand.pair_batch(first), screen_theta[first], params.outlier_chi2,
+                              params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
+    refine(scores, np.union1d(first, np.flatnonzero(eligible & (bound <= ceiling))), params)
     best_two = np.sort(W[first])
     cutoff = best_two[1] if best_two.size == 2 else np.inf
     needed = eligible & (bound <= cutoff)
@@ -289,9 +290,13 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
     s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = robust_refine(
-        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
-        max(params.min_landmarks, params.outlier_min_inliers))
+        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction, _min_inliers(params))
     s.exact[todo] = True
+
+
+def _min_inliers(params: IdentifyParams) -> int:
+    """The agreeing pairs a refined map keeps: enough to fix an alignment and to decide."""
+    return max(params.min_landmarks, params.outlier_min_inliers)
 
 
 def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
@@ -405,7 +410,7 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     if params.method == "closed-form":
         batch = isotropic(batch, params.closed_form_sigma_m)
     theta, T = s.theta[judged], s.T[judged]
-    log_density = pair_log_density(pair_mahalanobis2(batch, theta, T), combined_log_det(batch, theta))
+    log_density = pair_log_density(*pair_fit(batch, theta, T))
     log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
@@ -414,12 +419,11 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
         n_unseen = _unseen_in_view(cand, judged, theta, T, views, views.view_range_m(params.view_range_m))
     ev = params.evidence
     twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
-
-    def ratio(difference: float | np.ndarray) -> np.ndarray:
-        return log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, difference,
-                                    ev.miss_probability)
-    return (ratio(ev.change_probability), ratio(twin_difference),
-            changed_pairs(log_density, batch.mask, log_area, ev))
+    # The room itself (ε) and its twin (δ_j) in one pass: (2, J) rates.
+    rates = np.stack([np.full(judged.size, ev.change_probability), twin_difference])
+    llr, llr_twin = log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, rates,
+                                         ev.miss_probability)
+    return llr, llr_twin, changed_pairs(log_density, batch.mask, log_area, ev)
 
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
@@ -504,7 +508,8 @@ def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T:
 
 
 def _ids(current: LandmarkMap, flags: np.ndarray) -> tuple[str, ...]:
-    return tuple(lid for lid, flag in zip(current.ids, flags, strict=True) if flag)
+    """The ids of `current` where `flags` (k,) holds."""
+    return tuple(itertools.compress(current.ids, flags.tolist())) if flags.any() else ()
 
 
 def _estimate(state: EnvState, confidence: float, best: MatchScore | None, second: MatchScore | None,

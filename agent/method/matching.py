@@ -29,6 +29,7 @@ _NEWTON_TOL_RAD = 1e-10
 # step that promises less than this cannot be confirmed by comparing values, so refinement stops.
 _W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
+_PROBE_OFFSETS_RAD = np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]])  # θ − h, θ, θ + h (3, 1)
 _BACKTRACK_HALVINGS = 12
 
 
@@ -114,33 +115,38 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
                         axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Minimiser of Σ w_i |R(θ) l_i + T − l'_i|² (eq. 6–11; the paper's case is w_i = 1).
 
-    Pairs run along `axis` of every array: w (weights, zero on padded entries), lx, ly
-    (current-map coordinates, m; size 1 on the problem axis when all problems share them) and
-    lpx, lpy (stored-map coordinates, m). For a database screen, pairs-first (k, B) arrays with
-    axis=0 are the fast layout: each reduction is then k contiguous vector adds.
+    Pairs run along `axis` (0: pairs first, or −1: pairs last) of every array: w (weights, zero
+    on padded entries), lx, ly (current-map coordinates, m; size 1 on the problem axis when all
+    problems share them) and lpx, lpy (stored-map coordinates, m). For a database screen,
+    pairs-first (k, B) arrays with axis=0 are the fast layout: each sum then runs over k
+    contiguous rows.
     Returns θ (B,), T (B, 2), the minimum value (B,) in m² × weight, and a (B,) flag that is
     True where the points coincide, θ is unobservable and is set to 0.
     """
-    def total(a: np.ndarray) -> np.ndarray:
-        summed: np.ndarray = a.sum(axis=axis)
+    # Each sum of products over the pairs in one einsum: no temporary per product, which at
+    # 100 000 stored maps costs more than the arithmetic (memory traffic, not flops).
+    if axis not in (0, -1):
+        raise ValueError(f"weighted_procrustes: pairs run along axis 0 or -1, not {axis}")
+    term = "k..." if axis == 0 else "...k"
+
+    def total(*factors: np.ndarray) -> np.ndarray:
+        summed: np.ndarray = np.einsum(",".join([term] * len(factors)) + "->...", *factors)
         return summed
 
     def spread(a: np.ndarray) -> np.ndarray:
         return np.expand_dims(a, axis)
 
     scale = np.maximum(total(w), 1e-300)
-    l_bar = (total(w * lx) / scale, total(w * ly) / scale)  # eq. 9
-    lp_bar = (total(w * lpx) / scale, total(w * lpy) / scale)
+    l_bar = (total(w, lx) / scale, total(w, ly) / scale)  # eq. 9
+    lp_bar = (total(w, lpx) / scale, total(w, lpy) / scale)
     # Centre first (eq. 10): sums of products of raw coordinates would cancel badly far from 0.
     px, py = lx - spread(l_bar[0]), ly - spread(l_bar[1])
     qx, qy = lpx - spread(lp_bar[0]), lpy - spread(lp_bar[1])
-    wpx, wpy = w * px, w * py
-    s_xx, s_yy = total(wpx * qx), total(wpy * qy)  # eq. 8, 11
-    s_xy, s_yx = total(wpx * qy), total(wpy * qx)
-    spread_p = total(wpx * px + wpy * py)
-    spread_q = total(w * (qx * qx + qy * qy))
+    along = total(w, px, qx) + total(w, py, qy)  # eq. 8, 11
+    across = total(w, px, qy) - total(w, py, qx)
+    spread_p = total(w, px, px) + total(w, py, py)
+    spread_q = total(w, qx, qx) + total(w, qy, qy)
     degenerate = np.minimum(spread_p, spread_q) <= _DEGENERATE_SPREAD_M2 * scale
-    along, across = s_xx + s_yy, s_xy - s_yx
     theta = np.where(degenerate, 0.0, np.arctan2(across, along))  # eq. 6
     c, s = np.cos(theta), np.sin(theta)
     T = np.stack([lp_bar[0] - (c * l_bar[0] - s * l_bar[1]),
@@ -164,13 +170,18 @@ def closed_form_alignment(batch: PairBatch) -> tuple[np.ndarray, np.ndarray, np.
     return theta, T, degenerate
 
 
-def _inverse_combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
-    """Λ_i = Σ_i⁻¹ with Σ_i = R Σ_li Rᵀ + Σ'_li (eq. 3), as (B, k, 3); zero on padding."""
+def _combined_covs(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Σ_i = R Σ_li Rᵀ + Σ'_li (eq. 3) as (B, k, 3) triples, and det Σ_i (B, k)."""
     cov = rotate_covs(batch.cov_l, theta_rad) + batch.cov_lp
     xx, xy, yy = cov[..., 0], cov[..., 1], cov[..., 2]
-    det = xx * yy - xy * xy
-    inv_det = np.divide(batch.mask, det, out=np.zeros_like(det), where=batch.mask)
-    return np.stack([yy * inv_det, -xy * inv_det, xx * inv_det], axis=-1)
+    det: np.ndarray = xx * yy - xy * xy
+    return cov, det
+
+
+def _inverse(cov: np.ndarray, det: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Λ_i = Σ_i⁻¹ of (B, k, 3) triples with their determinants, as (B, k, 3); zero on padding."""
+    inv_det = np.divide(mask, det, out=np.zeros_like(det), where=mask)
+    return np.stack([cov[..., 2] * inv_det, -cov[..., 1] * inv_det, cov[..., 0] * inv_det], axis=-1)
 
 
 def _quad(lam: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -182,16 +193,22 @@ def _quad(lam: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def pair_mahalanobis2(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
     """x_iᵀ Σ_i⁻¹ x_i per pair (B, k), with x_i of eq. 2; zero on padding."""
-    x = rotate_points(batch.l_m, theta_rad) + T_m[:, None, :] - batch.lp_m
-    return _quad(_inverse_combined_covs(batch, theta_rad), x)
+    return pair_fit(batch, theta_rad, T_m)[0]
 
 
 def combined_log_det(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
     """log det Σ_i (m⁴) of eq. 3 per pair (B, k); zero on padding."""
-    cov = rotate_covs(batch.cov_l, theta_rad) + batch.cov_lp
-    det = cov[..., 0] * cov[..., 2] - cov[..., 1] ** 2
-    log_det: np.ndarray = np.log(np.where(batch.mask, det, 1.0))
+    log_det: np.ndarray = np.log(np.where(batch.mask, _combined_covs(batch, theta_rad)[1], 1.0))
     return log_det
+
+
+def pair_fit(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x_iᵀ Σ_i⁻¹ x_i (x_i of eq. 2) and log det Σ_i (m⁴) per pair (B, k) at θ (B,), T (B, 2), from
+    one rotation of the covariances; both zero on padding."""
+    cov, det = _combined_covs(batch, theta_rad)
+    x = rotate_points(batch.l_m, theta_rad) + T_m[:, None, :] - batch.lp_m
+    log_det: np.ndarray = np.log(np.where(batch.mask, det, 1.0))
+    return _quad(_inverse(cov, det, batch.mask), x), log_det
 
 
 def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
@@ -212,7 +229,7 @@ class _Profile:
     p, q: current-map and stored-map positions centred on their means over the pairs, l_bar and
     lp_bar (B,); W* does not change when every u_i = R l_i − l'_i moves by the same vector (T
     absorbs it), and centring keeps its large sums from cancelling far from the origin.
-    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ'; a_l, a_lp: anisotropies of Σ_l and Σ'.
+    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ' (m_sq: its square); a_l, a_lp: anisotropies of Σ_l and Σ'.
     mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
     needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
     """
@@ -220,6 +237,7 @@ class _Profile:
     p: np.ndarray
     q: np.ndarray
     m: np.ndarray
+    m_sq: np.ndarray
     a_l: np.ndarray
     a_lp: np.ndarray
     mask: np.ndarray
@@ -236,7 +254,7 @@ class _Profile:
         l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
         cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
         m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
-        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m,
+        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m, m * m,
                    0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1],
                    0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1], mask, l_bar, lp_bar, n)
 
@@ -258,15 +276,19 @@ class _Profile:
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
         n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
+        # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
+        total = np.add.reduce
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, weight = self._combined(z[..., None])
         u = z[..., None] * self.p - self.q
-        lam_u = (self.m * u - aniso * u.conj()) * weight
-        g = lam_u.sum(axis=-1)
+        u_conj = u.conj()
+        lam_u = (self.m * u - aniso * u_conj) * weight
+        g = total(lam_u, axis=-1)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
-        h, b = (self.m * weight).sum(axis=-1), (aniso * weight).sum(axis=-1)
-        t = -(h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
-        n_w = (u.conj() * lam_u).real.sum(axis=-1) + (g.conj() * t).real
+        h, b = total(self.m * weight, axis=-1), total(aniso * weight, axis=-1)
+        g_conj = g.conj()
+        t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
+        n_w = total((u_conj * lam_u).real, axis=-1) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
 
@@ -282,7 +304,7 @@ class _Profile:
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., B, k)."""
         aniso = z * z * self.a_l + self.a_lp
-        weight = self.mask / (self.m * self.m - (aniso.real**2 + aniso.imag**2))
+        weight = self.mask / (self.m_sq - (aniso.real**2 + aniso.imag**2))
         return aniso, weight
 
 
@@ -366,7 +388,7 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
     """
     h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
-    (f_minus, f, f_plus), T = problems.error(theta_rad + np.array([[-h], [0.0], [h]]))
+    (f_minus, f, f_plus), T = problems.error(theta_rad + _PROBE_OFFSETS_RAD)
     grad = (f_plus - f_minus) / (2 * h)
     curv = (f_plus - 2 * f + f_minus) / (h * h)
     convex = curv > 0
@@ -392,7 +414,7 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
     d2 = problems.pair_mahalanobis2(theta, T)
     n = batch.n_pairs
-    budget = np.minimum(np.floor(n * max_fraction), np.maximum(n - min_inliers, 0)).astype(int)
+    budget = _outlier_budget(n, max_fraction, min_inliers)
     mask = batch.mask.copy()
     dropped = np.zeros_like(mask)
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
@@ -407,6 +429,30 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
         d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
     W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
     return theta, _xy(T), W, dropped
+
+
+def truncated_error(batch: PairBatch, theta_rad: np.ndarray, outlier_d2: float, max_fraction: float,
+                    min_inliers: int) -> np.ndarray:
+    """(B,) the score of `robust_refine` at θ (B,) without re-aligning: W*(θ) with the optimal T,
+    the pairs of largest d² above outlier_d2 (as many as its budget lets go) costing outlier_d2.
+
+    An estimate from above of the robust score, good where θ is near the optimum (re-aligning
+    after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
+    """
+    problems = _Profile.of(batch)
+    d2 = problems.pair_mahalanobis2(theta_rad, problems.error(theta_rad)[1])
+    n = batch.n_pairs
+    largest_first = -np.sort(-d2, axis=1)
+    droppable = np.arange(d2.shape[1]) < _outlier_budget(n, max_fraction, min_inliers)[:, None]
+    excess = np.where(droppable & (outlier_d2 > 0), np.maximum(largest_first - outlier_d2, 0.0), 0.0)
+    W: np.ndarray = (d2.sum(axis=1) - excess.sum(axis=1)) / np.maximum(n, 1)
+    return W
+
+
+def _outlier_budget(n_pairs: np.ndarray, max_fraction: float, min_inliers: int) -> np.ndarray:
+    """(B,) how many pairs robust_refine may leave out: max_fraction of them, keeping min_inliers."""
+    budget: np.ndarray = np.minimum(np.floor(n_pairs * max_fraction), np.maximum(n_pairs - min_inliers, 0)).astype(int)
+    return budget
 
 
 def _with_mask(batch: PairBatch, mask: np.ndarray) -> PairBatch:
