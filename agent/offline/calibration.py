@@ -29,10 +29,11 @@ Simulated visit, shaped like the robot's own exploration: from near the middle o
 layout the robot walks to a viewpoint `standoff_m` in front of each stored landmark in turn
 (nearest first; "in front": towards the layout's middle, where a landmark on a wall faces),
 turning on the spot towards it and then driving at `speed_m_s`, odometry every `step_s` with the
-profile's noise model scaled by a factor drawn log-uniformly from `noise_scale_range` (the field
-is not the lab). Its camera has the profile's horizontal field of view, swept over the head's pan
-range: a landmark inside that arc and within `max_range_m` is sighted at a step with probability
-`detect_probability` times the share of the sweep the camera's own view covers, with range
+profile's noise model, its variances (not σ) scaled by a factor drawn log-uniformly from
+`noise_scale_range` (the field is not the lab). Its camera has the profile's horizontal field of
+view, swept over the head's pan range: a landmark inside that arc and within `max_range_m` is
+sighted at a step with probability `detect_probability` times the share of the sweep the
+camera's own view covers, with range
 σ = range_floor_m + range_frac · r and bearing σ = bearing_rad; where the camera looked is
 recorded as the agent records it (agent/method/views.py), and at the end of the tour the place
 counts as explored, as the robot's status says at the end of its exploration. The same visits
