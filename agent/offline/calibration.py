@@ -33,11 +33,11 @@ profile's noise model, its variances (not σ) scaled by a factor drawn log-unifo
 `noise_scale_range` (the field is not the lab). Its camera has the profile's horizontal field of
 view, swept over the head's pan range: a landmark inside that arc and within `max_range_m` is
 sighted at a step with probability `detect_probability` times the share of the sweep the
-camera's own view covers, with range
-σ = range_floor_m + range_frac · r and bearing σ = bearing_rad; where the camera looked is
-recorded as the agent records it (agent/method/views.py), and at the end of the tour the place
-counts as explored, as the robot's status says at the end of its exploration. The same visits
-serve both identifications and both scorings (before and after the twin structure is known).
+camera's own view covers, with range σ = range_floor_m + range_frac · r and bearing
+σ = bearing_rad; where the camera looked is recorded as the agent records it
+(agent/method/views.py), and at the end of the tour the place counts as explored, as the robot's
+status says at the end of its exploration. The same visits serve both identifications and both
+scorings (before and after the twin structure is known).
 """
 
 from __future__ import annotations
