@@ -120,7 +120,8 @@ class NoiseAdaptation:
                             (math.log(sighting_limits[0]), math.log(sighting_limits[1])))
         self.cap = cap
         self.adapt = adapt
-        self._adapt_sighting = sighting_limits[0] < sighting_limits[1]
+        # λ_R moves only when its limits leave it room; otherwise its direction is never read.
+        self.adapts_sighting = adapt and sighting_limits[0] < sighting_limits[1]
         self.band = nis_band(window)
         self.reset()
 
@@ -151,7 +152,7 @@ class NoiseAdaptation:
     def add(self, w: tuple[float, float], process: Sym2, sighting: Sym2, gated: bool) -> None:
         """Record one innovation: w = C⁻¹ ν, whitened at the prior (before any update); process and
         sighting: M_Q and M_R, the fresh process and sighting noise in its S whitened (module
-        docstring); gated: whether the gate refused it."""
+        docstring; M_R is read only when `adapts_sighting`); gated: whether the gate refused it."""
         nis = w[0] * w[0] + w[1] * w[1]
         if not nis <= self.cap:  # beyond the cap, or NaN: counted as the cap, in the direction seen
             shrink = math.sqrt(self.cap / nis) if nis == nis else 0.0
@@ -170,7 +171,7 @@ class NoiseAdaptation:
             self._in_band += self.band[0] <= self._sum / self.window <= self.band[1]
         if self.adapt:
             self._step(0, w, process)
-            if self._adapt_sighting:
+            if self.adapts_sighting:
                 self._step(1, w, sighting)
 
     def _step(self, k: int, w: tuple[float, float], m: Sym2) -> None:

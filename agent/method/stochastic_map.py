@@ -337,9 +337,13 @@ class StochasticMap:
                 pose_part = _congruence(W, _sym3(rows[:3, :3].tolist()))
                 beta = 0.0 if nis <= self._gate_chi2 else self._inflation(pose_part, lin.w, nis)
                 refused = not beta <= self.params.max_inflation
-                r = lin.h[0][5] if len(idx) == 7 else 0.0
-                fresh_sighting = (r_cov[0] + r * r * fresh_error[0], r_cov[1], r_cov[2] + fresh_error[1])
-                self._monitor.add(lin.w, _congruence(W, self._fresh), _whitened(lin.cinv, fresh_sighting), refused)
+                sighting = _NO_PART
+                if self._monitor.adapts_sighting:
+                    # The coloured error's fresh variance enters S through ∂range/∂c_rel = r and ∂bearing/∂c_b = 1.
+                    r = lin.h[0][5] if len(idx) == 7 else 0.0
+                    sighting = _whitened(lin.cinv, (r_cov[0] + r * r * fresh_error[0], r_cov[1],
+                                                    r_cov[2] + fresh_error[1]))
+                self._monitor.add(lin.w, _congruence(W, self._fresh), sighting, refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return
@@ -565,6 +569,7 @@ def _linearise(rows: np.ndarray, idx: list[int], xi: list[float], x0: list[float
 
 
 Sym3 = tuple[float, float, float, float, float, float]  # symmetric 3 × 3: (p00, p01, p02, p11, p12, p22)
+_NO_PART = (0.0, 0.0, 0.0)  # a part of S the monitor does not read (a scale it does not adapt)
 Rows23 = tuple[float, float, float, float, float]  # W = C⁻¹ H_r (2 × 3), W₀₂ = 0: (w00, w01, w10, w11, w12)
 
 
