@@ -4,9 +4,20 @@
     pty                   a new pseudo-terminal; the peer opens its slave path
     udpin:HOST:PORT       listen for UDP datagrams, answer the last sender
     udpout:HOST:PORT      send UDP datagrams to HOST:PORT
+    udpbcast:HOST:PORT    send UDP datagrams to the broadcast address HOST, then answer the
+                          first peer that writes
     tcp:HOST:PORT         connect to a TCP server
     tcpin:HOST:PORT       listen for one TCP client
-    loop://, socket://HOST:PORT, spy://…, rfc2217://…   pyserial URLs
+    loop://, socket://HOST:PORT, spy://…, rfc2217://…   pyserial URLs (socket:// is a TCP client,
+                          as tcp: is)
+
+Aliases, so that an address written for pymavlink's mavutil or for MAVProxy works unchanged
+(each is parsed to the canonical form above, which is what `str(Address)` prints):
+
+    /dev/ttyUSB0,57600    MAVProxy's serial device and baud (`--master=DEV,BAUD`)
+    udp:HOST:PORT         mavutil's listening UDP: udpin
+    HOST:PORT             mavutil reads an address with a colon and no scheme as listening UDP:
+                          udpin (a path that starts with / stays a serial device)
 """
 
 from __future__ import annotations
@@ -20,7 +31,11 @@ from agent.errors import EnvidError
 from drivers.transport import PtyTransport, SerialTransport, TcpTransport, Transport, UdpTransport
 
 DEFAULT_BAUD = 115200
-NETWORK_KINDS = ("udpin", "udpout", "tcp", "tcpin")
+NETWORK_KINDS = ("udpin", "udpout", "udpbcast", "tcp", "tcpin")
+# Other tools' spellings of a network address's kind: mavutil's `udp:` listens.
+_KIND_ALIASES = {"udp": "udpin"}
+# pyserial URL schemes that need HOST:PORT (pyserial itself fails on a missing port with a type error).
+_HOST_PORT_SCHEMES = ("socket", "rfc2217")
 
 
 class AddressError(EnvidError):
@@ -50,18 +65,20 @@ def parse_address(text: str) -> Address:
     if text == "pty":
         return Address("pty")
     if "://" in text:
-        return Address("url", text)
+        return _url(text)
     kind, _, rest = text.partition(":")
+    kind = _KIND_ALIASES.get(kind, kind)
     if kind in NETWORK_KINDS:
-        host, sep, port = rest.rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise AddressError(f"bad link address {text!r}: expected {kind}:HOST:PORT with PORT in 1..65535")
-        return Address(kind, host, int(port))
-    match = re.fullmatch(r"(?P<path>[^:]+)(?::(?P<baud>[^:]*))?", text)
+        return _network(kind, rest, text)
+    bare = re.fullmatch(r"(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})", text)
+    if bare and not re.fullmatch(r"COM\d+", bare["host"]) and 0 < int(bare["port"]) < 65536:
+        return Address("udpin", bare["host"], int(bare["port"]))  # mavutil's bare HOST:PORT
+    match = re.fullmatch(r"(?P<path>[^:,]+)(?:[:,](?P<baud>[^:,]*))?", text)
     if not match or not (match["path"].startswith("/") or re.fullmatch(r"COM\d+", match["path"])):
         raise AddressError(
             f"unknown link address {text!r}: expected /dev/DEVICE[:BAUD], pty, udpin:HOST:PORT, "
-            "udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a pyserial URL such as loop://")
+            "udpout:HOST:PORT, udpbcast:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a pyserial URL "
+            "such as loop://")
     baud_text = match["baud"]
     if baud_text is None:
         return Address("serial", match["path"])
@@ -71,12 +88,30 @@ def parse_address(text: str) -> Address:
     return Address("serial", match["path"], baud=int(baud_text))
 
 
+def _network(kind: str, host_port: str, text: str) -> Address:
+    host, sep, port = host_port.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise AddressError(f"bad link address {text!r}: expected {kind}:HOST:PORT with PORT in 1..65535")
+    return Address(kind, host, int(port))
+
+
+def _url(text: str) -> Address:
+    """A pyserial URL; the schemes that need a host and port are checked here, with a clear message."""
+    scheme, _, rest = text.partition("://")
+    if scheme in _HOST_PORT_SCHEMES:
+        host, sep, port = rest.split("?", 1)[0].rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise AddressError(f"bad link address {text!r}: expected {scheme}://HOST:PORT with PORT in 1..65535")
+    return Address("url", text)
+
+
 def open_transport(address: Address) -> Transport:
     """Open the transport an address names; raises AddressError (missing device, bad URL, …)."""
     if address.kind == "pty":
         return PtyTransport()
-    if address.kind in ("udpin", "udpout"):
-        return UdpTransport(address.target, address.port, listen=address.kind == "udpin")
+    if address.kind in ("udpin", "udpout", "udpbcast"):
+        return UdpTransport(address.target, address.port, listen=address.kind == "udpin",
+                            broadcast=address.kind == "udpbcast")
     if address.kind in ("tcp", "tcpin"):
         return TcpTransport(address.target, address.port, listen=address.kind == "tcpin")
     try:

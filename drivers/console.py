@@ -63,7 +63,7 @@ class ConsolePort:
                  idle_timeout_s: float, guarded: bool, counters: ConsoleCounters | None = None,
                  max_line: int = MAX_LINE_CHARS, opener: Callable[[], Transport] | None = None):
         parsed = parse_address(address)
-        if parsed.kind in ("udpin", "udpout"):
+        if parsed.kind in ("udpin", "udpout", "udpbcast"):
             raise AddressError(f"console {address}: UDP has no connections to give each client its own "
                                "session; use tcpin:HOST:PORT, a pty or a serial port")
         if not guarded and reachable_over_network(parsed):

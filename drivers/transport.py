@@ -208,16 +208,22 @@ class PtyTransport:
 
 
 class UdpTransport:
-    """UDP: `udpin` binds and answers whoever wrote last; `udpout` sends to a fixed peer.
+    """UDP: `udpin` binds and answers whoever wrote last; `udpout` sends to a fixed peer;
+    `udpbcast` (broadcast) sends to a broadcast address until a peer writes, then answers that
+    peer (as mavutil's udpbcast does: the broadcast finds the peer, the replies go to it alone).
 
     Datagrams are read as a byte stream. UDP has no EOF: a silent peer is found by heartbeats.
     """
 
-    def __init__(self, host: str, port: int, listen: bool):
+    def __init__(self, host: str, port: int, listen: bool, broadcast: bool = False):
         self.listen = listen
-        self.description = f"{'udpin' if listen else 'udpout'}:{host}:{port}"
+        self.broadcast = broadcast and not listen
+        kind = "udpin" if listen else "udpbcast" if self.broadcast else "udpout"
+        self.description = f"{kind}:{host}:{port}"
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            if self.broadcast:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
             if listen:
                 self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 self.sock.bind((host, port))
@@ -238,8 +244,9 @@ class UdpTransport:
             return b""
         except OSError as exc:
             raise LinkLost(f"{self.description}: read failed: {exc}") from exc
-        if self.listen:
+        if self.listen or self.broadcast:
             self.peer = sender
+            self.broadcast = False  # found: from now on, replies go to that peer alone
         return data
 
     def write(self, data: bytes) -> None:

@@ -21,9 +21,50 @@ from drivers.link import load_signing_key, open_link
     ("tcpin:127.0.0.1:5761", Address("tcpin", "127.0.0.1", 5761)),
     ("loop://", Address("url", "loop://")),
     ("socket://localhost:7777", Address("url", "socket://localhost:7777")),
+    ("udpbcast:192.168.1.255:14550", Address("udpbcast", "192.168.1.255", 14550)),
 ])
 def test_address_forms(text, expected):
     assert parse_address(text) == expected
+
+
+@pytest.mark.parametrize("alias, canonical", [
+    ("/dev/ttyUSB0,57600", "/dev/ttyUSB0:57600"),  # MAVProxy's --master=DEV,BAUD
+    ("COM3,57600", "COM3:57600"),
+    ("udp:0.0.0.0:14550", "udpin:0.0.0.0:14550"),  # mavutil's udp: listens
+    ("127.0.0.1:14550", "udpin:127.0.0.1:14550"),  # mavutil's bare HOST:PORT is listening UDP
+    ("localhost:14550", "udpin:localhost:14550"),
+])
+def test_other_tools_spellings_are_aliases_of_one_canonical_form(alias, canonical):
+    assert parse_address(alias) == parse_address(canonical)
+    assert str(parse_address(alias)) == canonical
+
+
+def test_udpbcast_broadcasts_until_a_peer_answers_then_replies_to_it():
+    import socket
+
+    from drivers.address import open_transport
+
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(2.0)
+    port = peer.getsockname()[1]
+    transport = open_transport(parse_address(f"udpbcast:127.0.0.1:{port}"))
+    try:
+        assert transport.sock.getsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST)
+        transport.write(b"hello")
+        data, sender = peer.recvfrom(100)
+        assert data == b"hello"
+        replier = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        replier.bind(("127.0.0.1", 0))
+        replier.settimeout(2.0)
+        replier.sendto(b"ack", sender)
+        assert transport.read(2.0) == b"ack"
+        transport.write(b"to you")  # now to the peer that answered, no longer to the broadcast address
+        assert replier.recvfrom(100)[0] == b"to you"
+        replier.close()
+    finally:
+        transport.close()
+        peer.close()
 
 
 @pytest.mark.parametrize("text, says", [
@@ -34,6 +75,11 @@ def test_address_forms(text, expected):
     ("tcpin:host:", "tcpin:HOST:PORT"),
     ("/dev/ttyUSB0:fast", "bad baud rate"),
     ("/dev/ttyUSB0:123456", "bad baud rate"),
+    ("/dev/ttyUSB0,fast", "bad baud rate"),
+    ("udp:14550", "udpin:HOST:PORT"),
+    ("socket://localhost", "expected socket://HOST:PORT"),
+    ("socket://", "expected socket://HOST:PORT"),
+    ("rfc2217://host:0", "expected rfc2217://HOST:PORT"),
 ])
 def test_bad_addresses_name_the_problem(text, says):
     with pytest.raises(AddressError, match=says):
