@@ -22,6 +22,22 @@ CONFIG_DIR = _PACKAGE.parent / "configs" if (_PACKAGE.parent / "configs" / "agen
     else _PACKAGE / "configs"
 
 _MISSING = object()
+
+
+def world_file(text: str | Path) -> Path:
+    """The world file a user names: a path, or the name of a shipped world (configs/worlds/NAME.yaml,
+    e.g. `sdr4x_b`). Text with a suffix or naming an existing file is a path; raises ConfigError
+    for a bare name that no shipped world has, listing the ones that exist."""
+    path = Path(text)
+    if path.suffix or path.exists():
+        return path
+    shipped = CONFIG_DIR / "worlds" / f"{text}.yaml"
+    if not shipped.exists():
+        names = sorted(p.stem for p in (CONFIG_DIR / "worlds").glob("*.yaml"))
+        raise ConfigError(str(text), "", "no such file, and no shipped world of that name "
+                          f"(shipped: {', '.join(names)})")
+    return shipped
+
 # A text type narrower than str, such as a Literal of the allowed values.
 _Text = TypeVar("_Text", bound=str)
 

@@ -90,12 +90,21 @@ def test_errors_are_one_line_and_change_nothing(tmp_path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text(map_to_yaml_text(good).replace("0.0025000000000000005, 0.0]", "0.0025, 9.0]", 1))
     fails("db", "import", bad, "--db", db, match=f"{bad}: landmarks[0].cov_m2")
+    fails("db", "import", bad, "--db", db, match="(map 'good': landmark")  # the map's own name, not ''
     fails("db", "import-world", WORLD_A, "--db", db, match="already exists")
     fails("db", "show", "7", "--db", db, match="no environment with id 7")
     fails("db", "rename", "sdr4x-a", "12", "--db", db, match="not a number")
     fails("db", "rm", "nowhere", "--db", db, match="no environment named 'nowhere'")
     fails("db", "import", tmp_path / "missing.yaml", "--db", db, match="cannot read")
+    fails("db", "import-world", "no_such_world", "--db", db, match="no shipped world of that name (shipped: aibo")
     assert ok("db", "list", "--db", db, "--json") == before
+
+
+def test_import_world_takes_a_shipped_world_by_name_as_the_emulator_does(tmp_path) -> None:
+    db = tmp_path / "env.db"
+    assert "stored environment 1 'sdr4x-b' (6 landmarks)" in ok("db", "import-world", "sdr4x_b", "--db", db)
+    shown = json.loads(ok("db", "show", "sdr4x-b", "--db", db, "--json"))
+    assert [lm["mean_m"] for lm in shown["landmarks"]] == load_world(WORLD_B).positions_m().tolist()
     fails("db", "list", "--db", tmp_path / "missing.db", match="no such environment database")
     assert not (tmp_path / "missing.db").exists()
 

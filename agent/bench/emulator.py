@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 
-from agent.config_files import CONFIG_DIR
+from agent.config_files import world_file
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
 from drivers.emulator.clock import SimClock
@@ -22,7 +22,7 @@ RUNS: tuple[tuple[Mode, str, float], ...] = (
 def run() -> dict[str, float]:
     out = {}
     for mode, world_name, sim_s in RUNS:
-        world = load_world(CONFIG_DIR / "worlds" / f"{world_name}.yaml")
+        world = load_world(world_file(world_name))
         emu, agent_end = Emulator.on_wire(world, load_robot_profile(world.robot),
                                           EmulatorConfig(mode=mode), SimClock())
         start = time.perf_counter()

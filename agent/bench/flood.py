@@ -33,7 +33,7 @@ def measure() -> dict[str, float | int | str | None]:
     import numpy as np
 
     from agent.bench.loop import peak_rss_mb
-    from agent.config_files import CONFIG_DIR
+    from agent.config_files import world_file
     from agent.models.robot_profile import load_robot_profile
     from agent.models.world import load_world
     from agent.runtime.envdb import EnvDatabase
@@ -46,14 +46,14 @@ def measure() -> dict[str, float | int | str | None]:
     from drivers.link import open_link
 
     rng = np.random.default_rng(100)
-    world = load_world(CONFIG_DIR / "worlds" / "sdr4x_a.yaml")
+    world = load_world(world_file("sdr4x_a"))
     profile = load_robot_profile(world.robot)
     clock = SimClock()
     emulator, agent_end = Emulator.on_wire(world, profile, EmulatorConfig(seed=1, mode="observations"), clock)
     link = open_link(lambda: agent_end, clock)
     with tempfile.TemporaryDirectory() as tmp:
         db = EnvDatabase(Path(tmp) / "envs.db")
-        db.store_many([load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml").as_map(0.05) for c in "abcdefghij"])
+        db.store_many([load_world(world_file(f"sdr4x_{c}")).as_map(0.05) for c in "abcdefghij"])
         loop = AgentLoop(load_agent_config(), profile, link, clock, db, stopwatch=time.perf_counter)
         period_us = int(1e6 / loop.config.loop.rate_hz)
         rss_start_mb = peak_rss_mb()

@@ -57,7 +57,7 @@ def run() -> dict[str, float | str | None]:
 
 def record(log: str) -> None:
     """The emulator's 60 s run, recorded as the agent's link receives it."""
-    from agent.config_files import CONFIG_DIR
+    from agent.config_files import world_file
     from agent.models.robot_profile import load_robot_profile
     from agent.models.world import load_world
     from drivers.emulator.clock import SimClock
@@ -67,7 +67,7 @@ def record(log: str) -> None:
     from drivers.tlog import TlogRecorder
 
     clock = SimClock()
-    world = load_world(CONFIG_DIR / "worlds" / "sdr4x_a.yaml")
+    world = load_world(world_file("sdr4x_a"))
     emulator, agent_end = Emulator.on_wire(world, load_robot_profile("rover"), EmulatorConfig(seed=1), clock)
     recorder = TlogRecorder(log)
     link = open_link(lambda: agent_end, clock, recorder=recorder)
@@ -102,7 +102,7 @@ class PacedLog:
 
 
 def measure(log: str) -> dict[str, float | str | None]:
-    from agent.config_files import CONFIG_DIR
+    from agent.config_files import world_file
     from agent.method.vision import LandmarkDetector
     from agent.models.palette import load_palette
     from agent.models.robot_profile import load_robot_profile
@@ -115,7 +115,7 @@ def measure(log: str) -> dict[str, float | str | None]:
 
     with tempfile.TemporaryDirectory() as tmp:
         db = EnvDatabase(Path(tmp) / "envs.db")
-        db.store_many([load_world(CONFIG_DIR / "worlds" / f"sdr4x_{c}.yaml").as_map(0.05) for c in "abcdefghij"])
+        db.store_many([load_world(world_file(f"sdr4x_{c}")).as_map(0.05) for c in "abcdefghij"])
         transport = PacedLog(log)
         stamps = StampClock()
         link = RobotTimeLink(open_link(lambda: transport, stamps), stamps, time.monotonic, silence_s=None)

@@ -9,6 +9,7 @@ import argparse
 import dataclasses
 import math
 
+from agent.config_files import world_file
 from agent.errors import ConfigError
 from agent.models.bounds import InputLimits
 from agent.models.world import load_world
@@ -100,7 +101,7 @@ def run_import(args: argparse.Namespace) -> int:
 
 
 def run_import_world(args: argparse.Namespace) -> int:
-    world = load_world(args.world)
+    world = load_world(world_file(args.world))
     landmark_map = world.as_map(args.sigma_m, args.name)
     limits = _limits(args)
     # Checked before the database is opened, so that a refused layout creates no database.

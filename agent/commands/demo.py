@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from agent.config_files import CONFIG_DIR
+from agent.config_files import world_file
 from agent.errors import EnvidError
 from agent.method.matching import match_maps
 from agent.models.landmark_map import LandmarkMap
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_visit(visit: Visit, db: Path, out: Path, args: argparse.Namespace) -> dict:
-    world_path = CONFIG_DIR / "worlds" / f"aibo_place_{visit.place}.yaml"
+    world_path = world_file(f"aibo_place_{visit.place}")
     stem = out / f"{visit.phase}-{visit.place}"
     with tempfile.TemporaryDirectory() as tmp:
         emulator = subprocess.Popen(

@@ -28,7 +28,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from agent.config_files import CONFIG_DIR
+from agent.config_files import world_file
 from agent.errors import ConfigError, EnvidError
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
@@ -83,13 +83,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     lies.add_argument("--slips-per-min", type=float, metavar="R",
                       help="slip bursts per minute of motion (translation cut, yaw added)")
     p.set_defaults(run=run)
-
-
-def _world_path(text: str) -> Path:
-    path = Path(text)
-    if path.suffix or path.exists():
-        return path
-    return CONFIG_DIR / "worlds" / f"{text}.yaml"
 
 
 def _outage(text: str) -> tuple[float, float]:
@@ -165,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s: %(message)s")
     if args.duration_s is not None and not 0 < args.duration_s < 1e9:
         raise ConfigError("--duration-s", str(args.duration_s), "expected a positive number of seconds")
-    world = load_world(_world_path(args.world))
+    world = load_world(world_file(args.world))
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
     clock = MonotonicClock(from_zero=True) if args.realtime else SimClock()

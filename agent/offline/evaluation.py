@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config_files import CONFIG_DIR
+from agent.config_files import world_file
 from agent.errors import ConfigError
 from agent.models.world import World, WorldLandmark, load_world
 from agent.offline.calibration_metrics import (
@@ -40,7 +40,7 @@ POOL_SIZE = 30
 def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0) -> list[World]:
     """The worlds of a suite (see the module docstring); ConfigError for an unknown suite."""
     if suite in PAPER_SUITES:
-        return [load_world(CONFIG_DIR / "worlds" / f"{name}.yaml") for name in PAPER_SUITES[suite]]
+        return [load_world(world_file(name)) for name in PAPER_SUITES[suite]]
     if suite == "random":
         return random_worlds(n_worlds, seed)
     if suite == "overlap":

@@ -134,7 +134,7 @@ def map_from_data(data: Any, source: str, limits: InputLimits = DEFAULT_LIMITS) 
         mean = _numbers(item, "mean_m", (2,), "[x, y]")
         cov = _numbers(item, "cov_m2", (2, 2), "[[sxx, sxy], [sxy, syy]]")
         try:  # the map's own invariants (symmetric positive-definite), checked where the key is known
-            LandmarkMap((lid,), np.asarray([mean]), np.asarray([cov]))
+            LandmarkMap((lid,), np.asarray([mean]), np.asarray([cov]), name)
         except MapError as exc:
             raise item.error("cov_m2", f"expected a symmetric positive-definite matrix ({exc})") from exc
         item.done()
