@@ -198,3 +198,15 @@ def test_the_overlap_suite_holds_subsets_and_partial_copies():
         kept = sum((lm.landmark_id, lm.x_m, lm.y_m) in placed for lm in partial.landmarks)
         assert kept == len(large.landmarks) // 2 and len(partial.landmarks) == len(large.landmarks)
         assert small.bounds_m[2] < large.bounds_m[2] and partial.bounds_m == large.bounds_m
+
+
+def test_report_without_a_right_answer_says_so_rather_than_none(capsys) -> None:
+    from agent.commands.eval import print_report
+    from agent.offline.evaluation import RunScore, summary
+
+    runs = [RunScore("w", seed, False, "unknown", "unknown", 0.9, False, None, None, 3.0, None) for seed in range(2)]
+    report = {"suite": "s", "method": "closed-form", "db_from": "truth", "worlds": 1, "seeds": 2, "wall_s": 1.0,
+              "runs": [dict(r.__dict__) for r in runs], **summary(runs)}
+    print_report(report)
+    out = capsys.readouterr().out
+    assert "no visit reached a lasting right answer" in out and "None s" not in out and "None landmarks" not in out

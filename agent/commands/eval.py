@@ -334,8 +334,11 @@ def print_report(report: dict) -> None:
           f"{report['worlds']} worlds x {report['seeds']} seeds, {report['wall_s']} s")
     print(f"accuracy {pct(report['accuracy'])} (known worlds {pct(report['accuracy_known'])}), "
           f"false accept {pct(report['false_accept'])}, false reject {pct(report['false_reject'])}")
-    print(f"median time to a lasting right answer {report['median_time_to_correct_s']} s, at "
-          f"{report['median_landmarks_at_correct']} landmarks; smallest second/best gap {report['min_gap']}")
+    if report["median_time_to_correct_s"] is None:
+        print(f"no visit reached a lasting right answer; smallest second/best gap {report['min_gap']}")
+    else:
+        print(f"median time to a lasting right answer {report['median_time_to_correct_s']} s, at "
+              f"{report['median_landmarks_at_correct']} landmarks; smallest second/best gap {report['min_gap']}")
     if report["false_accept"] is not None:
         print("operating points: " + ", ".join(
             f"max_score {p['max_score']:g}: FA {pct(p['false_accept'])} FR {pct(p['false_reject'])}"
