@@ -61,11 +61,39 @@ def test_text_output_lists_each_image(tmp_path):
     assert "RGB" in proc.stdout and "CMY" in proc.stdout
 
 
-def test_unreadable_and_garbage_files_are_one_line_errors(tmp_path):
+def test_unreadable_and_garbage_files_are_named_and_nothing_analysed_exits_2(tmp_path):
     garbage = tmp_path / "garbage.jpg"
     garbage.write_bytes(b"\xff\xd8not really a jpeg")
     for target in (str(tmp_path / "missing.png"), str(garbage)):
         proc = envid("detect", target)
         assert proc.returncode == 2
-        assert proc.stderr.startswith("envid: error: ") and len(proc.stderr.strip().splitlines()) == 1
-        assert target in proc.stderr
+        first, last = proc.stderr.strip().splitlines()
+        assert first.startswith(f"envid detect: {target}: skipped: ")
+        assert last == "envid: error: no image could be analysed (1 skipped)"
+
+
+def test_a_bad_image_in_a_batch_is_skipped_and_the_rest_analysed(tmp_path):
+    a, _ = rendered(tmp_path)
+    large = tmp_path / "large.png"
+    cv2.imwrite(str(large), cv2.resize(cv2.imread(str(a)), (1280, 960), interpolation=cv2.INTER_NEAREST))
+    proc = envid("detect", str(large), str(tmp_path / "missing.png"), str(a), "--json")
+    assert proc.returncode == 1
+    result = json.loads(proc.stdout)
+    assert [entry["image"] for entry in result] == [str(large), str(tmp_path / "missing.png"), str(a)]
+    assert "more than the camera's 640x480" in result[0]["error"] and "cannot read" in result[1]["error"]
+    assert sorted(o["id"] for o in result[2]["observations"]) == ["CMY", "RGB"]
+    assert "2 of 3 image(s) skipped" in proc.stderr
+
+
+def test_max_size_lets_a_larger_still_through_with_the_camera_model_scaled(tmp_path):
+    a, _ = rendered(tmp_path)
+    large = tmp_path / "large.png"
+    cv2.imwrite(str(large), cv2.resize(cv2.imread(str(a)), (1280, 960), interpolation=cv2.INTER_NEAREST))
+    proc = envid("detect", str(large), str(a), "--max-size", "1280x960", "--json")
+    assert proc.returncode == 0, proc.stderr
+    big, small = ({o["id"]: o for o in entry["observations"]} for entry in json.loads(proc.stdout))
+    assert sorted(big) == sorted(small) == ["CMY", "RGB"]
+    for lid in big:  # the same scene at twice the resolution: the same ranges and bearings
+        assert big[lid]["range_m"] == pytest.approx(small[lid]["range_m"], rel=0.03)
+        assert big[lid]["bearing_rad"] == pytest.approx(small[lid]["bearing_rad"], abs=0.01)
+    assert envid("detect", str(a), "--max-size", "big").returncode == 2

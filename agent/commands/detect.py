@@ -1,8 +1,15 @@
-"""`envid detect IMAGE… [--robot PROFILE] [--palette FILE] [--json] [--draw OUT_DIR]`.
+"""`envid detect IMAGE… [--robot PROFILE] [--palette FILE] [--max-size WxH] [--json] [--draw OUT_DIR]`.
 
 Prints the landmarks found in each image (range, bearing and box); with --draw, writes each
 image with its colour regions (thin boxes in the region's colour), its landmarks (thick
 boxes) and their ids, to check and calibrate a palette on a new robot.
+
+An image that cannot be read or decoded (missing, corrupt, larger than --max-size) is reported
+on stderr (and in --json as an entry with "error") and skipped; the others are still analysed.
+Exit status: 0, every image analysed; 1, some skipped; 2, none could be analysed. Stills may be larger than the camera's
+frames (a photo from another camera, a full-resolution capture): --max-size sets the largest
+size decoded (default: the robot's camera, the limit a live frame has); the camera model is
+scaled to each image's size.
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import cv2
@@ -31,9 +39,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--palette", metavar="FILE", help="palette file; default: configs/landmarks.yaml")
     p.add_argument("--pan-deg", type=float, default=0.0, help="head pan when the image was taken")
     p.add_argument("--tilt-deg", type=float, default=0.0, help="head tilt (positive down)")
+    p.add_argument("--max-size", type=_size, metavar="WxH",
+                   help="largest image decoded, e.g. 4000x3000 (default: the camera's frame size)")
     p.add_argument("--json", action="store_true", help="print one JSON list, one entry per image")
     p.add_argument("--draw", metavar="OUT_DIR", help="write annotated copies of the images here")
     p.set_defaults(run=run)
+
+
+def _size(text: str) -> tuple[int, int]:
+    width, sep, height = text.lower().partition("x")
+    if not (sep and width.isdigit() and height.isdigit() and 0 < int(width) <= 65535 and 0 < int(height) <= 65535):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels (1..65535 each), got {text!r}")
+    return int(width), int(height)
 
 
 def observation_json(o: Observation) -> dict:
@@ -70,17 +87,18 @@ def run(args: argparse.Namespace) -> int:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError(str(out_dir), "", f"cannot create the output folder ({exc.strerror})") from exc
-    results = []
+    max_width, max_height = args.max_size or (profile.camera.width_px, profile.camera.height_px)
+    results: list[dict] = []
+    skipped = 0
     for index, name in enumerate(args.images):
         path = Path(name)
         try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise FrameError(f"{name}: cannot read ({exc.strerror or exc})") from exc
-        try:
-            image = decode_frame(data, profile.camera.width_px, profile.camera.height_px)
+            image = decode_frame(_read(path), max_width, max_height)
         except FrameError as exc:
-            raise FrameError(f"{name}: {exc}") from exc
+            skipped += 1
+            print(f"envid detect: {name}: skipped: {exc}", file=sys.stderr)
+            results.append({"image": name, "error": str(exc), "observations": []})
+            continue
         regions, candidates, observations = detector.analyse(
             image, math.radians(args.pan_deg), math.radians(args.tilt_deg))
         results.append({"image": name, "observations": [observation_json(o) for o in observations]})
@@ -96,4 +114,15 @@ def run(args: argparse.Namespace) -> int:
                 raise ConfigError(str(target), "", "cannot write the annotated image")
     if args.json:
         print(json.dumps(results))
-    return 0
+    if skipped == len(args.images):
+        raise FrameError(f"no image could be analysed ({skipped} skipped)")
+    if skipped:
+        print(f"envid detect: {skipped} of {len(args.images)} image(s) skipped", file=sys.stderr)
+    return 1 if skipped else 0
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise FrameError(f"cannot read ({exc.strerror or exc})") from exc
