@@ -1,6 +1,7 @@
 """The evaluation: suites, scoring, and a small run of every suite through `envid eval`."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -144,7 +145,8 @@ def test_eval_end_to_end(tmp_path, args):
     assert (tmp_path / "fig7_scores.png").exists() and list(tmp_path.glob("fig4_*.png"))
     assert (tmp_path / "reliability.png").exists()
     total = len(report["runs"])
-    assert f"eval: {total}/{total}\n" in out.stderr  # plain progress lines when stderr is no terminal
+    # plain progress lines when stderr is no terminal, the last with the rate
+    assert re.search(rf"^eval: {total}/{total}, [0-9.]+/s, in \d+ s$", out.stderr, re.MULTILINE)
     assert report["calibrated_operating_points"][0]["target_fa"] == 0.1 and report["operating_points"]
 
 

@@ -22,6 +22,7 @@ import math
 import sys
 from typing import Any
 
+from agent.commands.progress import Progress
 from agent.method.identify import MapIndex, identify
 from agent.method.stochastic_map import StochasticMap
 from agent.models.landmark_map import LandmarkMap
@@ -91,11 +92,9 @@ def _report_input(notes: tuple[str, ...], bad: tuple[mrclam.BadLine, ...]) -> No
         print(f"envid: warning: {line}", file=sys.stderr)
 
 
-def _progress(label: str, t_s: float, smap: StochasticMap, final: bool) -> None:
+def _progress_text(t_s: float, smap: StochasticMap) -> str:
     h = smap.health()
-    end = "\n" if final else ""
-    print(f"\r{label}: {t_s:7.1f} s of data, {h.landmarks:2d} landmarks, {h.updates} updates, "
-          f"{h.consistency.summary()}", end=end, file=sys.stderr, flush=True)
+    return f"{t_s:7.1f} s of data, {h.landmarks:2d} landmarks, {h.updates} updates, {h.consistency.summary()}"
 
 
 def run_mrclam(args: argparse.Namespace) -> int:
@@ -167,8 +166,12 @@ def _replay(plan: mrclam.ReplayPlan, smap: StochasticMap, label: str, identifier
     """
     timeline: list[dict[str, Any]] = []
     estimate: EnvEstimate | None = None
+    progress = Progress(label)
     for t_s, final in mrclam.replay(plan, smap):
-        _progress(label, t_s, smap, final)
+        if final:
+            progress.close(_progress_text(t_s, smap))
+        else:
+            progress.show(_progress_text(t_s, smap))
         if identifier is not None:
             estimate = identifier(smap.landmark_map())
             timeline.append({"t_s": round(t_s, 3), "state": estimate.state, "env": estimate.env_name,

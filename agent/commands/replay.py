@@ -9,9 +9,9 @@ in it as in a live run, and a missing database is created.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
+from agent.commands.progress import Progress
 from agent.commands.run import RunObserver, add_agent_options, build_loop, finish, report_database
 from drivers.link import open_link
 from drivers.robot_time import RobotTimeLink, StampClock
@@ -36,29 +36,16 @@ def run(args: argparse.Namespace) -> int:
     loop = build_loop(args, link, link, learn=args.learn)
     report_database(loop)
     started = time.monotonic()
-    progress = Progress(transport, link)
-    loop.tick_hooks.append(progress)
+    progress = Progress("replay")
+    loop.tick_hooks.append(
+        lambda: progress.show(f"{transport.messages} messages, robot time {link.now_us() / 1e6:.1f} s"))
     observer = RunObserver(loop, link, args.trace, live=False)
     loop.tick_hooks.append(observer)
     try:
         loop.run(stop=lambda: transport.exhausted and not link.pending)
     finally:
         observer.close()
-    print(f"\rreplay: {transport.messages} messages in {time.monotonic() - started:.1f} s", file=sys.stderr)
+    progress.close(f"{transport.messages} messages in {time.monotonic() - started:.1f} s")
     return finish(args, loop, loop.stats.ticks)
 
 
-class Progress:
-    """A progress line on stderr, at most twice a second of wall time."""
-
-    def __init__(self, transport: TlogTransport, clock: RobotTimeLink):
-        self.transport = transport
-        self.clock = clock
-        self._last = 0.0
-
-    def __call__(self) -> None:
-        now = time.monotonic()
-        if now - self._last >= 0.5:
-            self._last = now
-            print(f"\rreplay: {self.transport.messages} messages, robot time "
-                  f"{self.clock.now_us() / 1e6:.1f} s", end="", file=sys.stderr, flush=True)
