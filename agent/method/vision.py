@@ -28,6 +28,7 @@ Pipeline (pure; no clock, no file):
 
 from __future__ import annotations
 
+import itertools
 import math
 import operator
 from dataclasses import dataclass, replace
@@ -155,17 +156,18 @@ class LandmarkDetector:
         # The masks need no more than the box of all classified pixels: a frame is mostly
         # background, so each colour's passes cover a fraction of it (one pass to find the box).
         x0, y0, w0, h0 = cv2.boundingRect(label)
-        window = label[y0:y0 + h0, x0:x0 + w0]
+        # Copied once: numpy compares a contiguous array in half the time of a strided view, per colour.
+        window = np.ascontiguousarray(label[y0:y0 + h0, x0:x0 + w0])
+        count, bounding_rect = cv2.countNonZero, cv2.boundingRect
         for cls in range(1, self._n_classes + 1 if window.size else 1):
             # 0/1 bytes: OpenCV takes any non-zero pixel of a mask as set.
             mask = np.equal(window, cls).view(np.uint8)
-            if cv2.countNonZero(mask) < min_area:
+            if count(mask) < min_area:
                 continue  # colour absent: skip the contour scan
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            for contour in contours:
-                x, y, w, h = cv2.boundingRect(contour)  # in the window
+            for x, y, w, h in map(bounding_rect, contours):  # boxes in the window
                 if w * h >= min_area and w > 1 and h > 1:
-                    rows.append((cls, x0 + x, y0 + y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w])))
+                    rows.append((cls, x0 + x, y0 + y, w, h, count(mask[y:y + h, x:x + w])))
         return self.filter_regions(rows), label
 
     def filter_regions(self, rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
@@ -173,9 +175,9 @@ class LandmarkDetector:
 
         On the rows, before any array: a frame has a few dozen, where numpy's per-call cost would
         exceed the tests themselves."""
-        p = self.params
-        return Regions.from_rows([r for r in rows if r[5] >= p.min_area_px and r[5] >= p.min_fill * r[3] * r[4]
-                                  and max(r[3], r[4]) <= p.max_aspect * min(r[3], r[4])])
+        min_area, min_fill, max_aspect = self.params.min_area_px, self.params.min_fill, self.params.max_aspect
+        return Regions.from_rows([r for r in rows if r[5] >= min_area and r[5] >= min_fill * r[3] * r[4]
+                                  and max(r[3], r[4]) <= max_aspect * min(r[3], r[4])])
 
     # -- 3. grouping ----------------------------------------------------------------------
 
@@ -188,12 +190,12 @@ class LandmarkDetector:
         axes = _AxisBoxes.of(boxes, self.palette.layout.stacked)
         follower, distance = self._nearest_followers(axes)
         cls: list[int] = regions.cls.tolist()
-        letters = self.palette.letters
+        letters, sizes = self.palette.letters, axes.size_across
         candidates = []
         for chain in _chains(follower, distance, k):
             code = "".join([letters[cls[m] - 1] for m in chain])
             chain_boxes = [boxes[m] for m in chain]
-            if self._is_landmark(chain_boxes, [axes.size_across[m] for m in chain], code, shape):
+            if self._is_landmark(chain_boxes, [sizes[m] for m in chain], code, shape):
                 candidates.append(Candidate(code, tuple(chain), _union_box(chain_boxes)))
         return candidates
 
@@ -207,26 +209,34 @@ class LandmarkDetector:
         c_al, c_ac, s_al, sizes = axes
         # The designed gap in units of the size across the reading axis (height, or width when stacked).
         gap_expected = layout.gap_m / (layout.width_m if layout.stacked else layout.height_m)
-        order = sorted(range(len(c_al)), key=c_al.__getitem__)
-        reach = 0.5 * max(s_al) + (p.max_gap_frac + gap_expected) * max(sizes) + 1.0
-        follower, distance = [-1] * len(c_al), [math.inf] * len(c_al)
+        max_gap, max_misalign, size_growth, size_tol = (p.max_gap_frac, p.max_misalign_frac,
+                                                        p.max_size_ratio - 1.0, p.size_tol_px)
+        n = len(c_al)
+        order = sorted(range(n), key=c_al.__getitem__)
+        reach = 0.5 * max(s_al) + (max_gap + gap_expected) * max(sizes) + 1.0
+        follower, distance = [-1] * n, [math.inf] * n
         for rank, i in enumerate(order):
-            limit = c_al[i] + 0.5 * s_al[i] + reach
-            for j in order[rank + 1:]:
-                if c_al[j] > limit:
+            al_i, ac_i, s_i, size_i = c_al[i], c_ac[i], s_al[i], sizes[i]
+            limit = al_i + 0.5 * s_i + reach
+            nearest = math.inf
+            for j in itertools.islice(order, rank + 1, None):
+                al_j = c_al[j]
+                if al_j > limit:
                     break
-                d = c_al[j] - c_al[i]
-                if not 0 < d < distance[i]:
+                d = al_j - al_i
+                if not 0 < d < nearest:
                     continue  # level with i, or no nearer than the follower found so far
-                mean_ac = 0.5 * (sizes[i] + sizes[j])
-                gap = d - 0.5 * (s_al[i] + s_al[j]) - gap_expected * mean_ac
-                if not -0.25 * mean_ac - 1.0 <= gap <= p.max_gap_frac * mean_ac + 1.0:
+                size_j = sizes[j]
+                mean_ac = 0.5 * (size_i + size_j)
+                gap = d - 0.5 * (s_i + s_al[j]) - gap_expected * mean_ac
+                if not -0.25 * mean_ac - 1.0 <= gap <= max_gap * mean_ac + 1.0:
                     continue  # overlapping, or further apart than the designed gap
-                if abs(c_ac[j] - c_ac[i]) > p.max_misalign_frac * mean_ac:
+                if abs(c_ac[j] - ac_i) > max_misalign * mean_ac:
                     continue  # not in line across the reading axis
-                if abs(sizes[i] - sizes[j]) > (p.max_size_ratio - 1.0) * min(sizes[i], sizes[j]) + p.size_tol_px:
+                if abs(size_i - size_j) > size_growth * min(size_i, size_j) + size_tol:
                     continue  # too different in size for neighbours on one landmark
-                follower[i], distance[i] = j, d
+                follower[i], nearest = j, d
+            distance[i] = nearest
         return follower, distance
 
     def _is_landmark(self, boxes: list[list[int]], sizes: list[float], code: str, shape: tuple[int, int]) -> bool:
@@ -308,21 +318,24 @@ class LandmarkDetector:
         pitch = 1.0 + layout.gap_m / layout.height_m
         spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
         boxes: list[list[int]] = regions.box.tolist()
+        moments = cv2.moments
         pixels: list[tuple[float, float]] = []
         heights = []
         for c in candidates:
             x, y, w, h = c.box_px
-            m = cv2.moments(label[y:y + h, x:x + w], binaryImage=True)
+            m = moments(label[y:y + h, x:x + w], binaryImage=True)
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
-            u = sum(boxes[j][0] + 0.5 * (boxes[j][2] - 1) for j in c.members) / k
-            u0, v0 = x + m["m10"] / m["m00"], y + m["m01"] / m["m00"]
-            slope = m["mu11"] / max(m["mu20"], 1e-9)
+            u = sum([boxes[j][0] + 0.5 * (boxes[j][2] - 1) for j in c.members]) / k
+            m00, mu11 = m["m00"], m["mu11"]
+            u0, v0 = x + m["m10"] / m00, y + m["m01"] / m00
+            slope = mu11 / max(m["mu20"], 1e-9)
             v = v0 + slope * (u - u0)
             # Row variance about that line: a slanted landmark off the eye level shears its
             # columns, and the shear is not height.
-            height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * m["mu11"]) / m["m00"] / spread, 1e-12))
-            pixels += [(u, v), (u, v - height_px / 2), (u, v + height_px / 2)]
+            height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * mu11) / m00 / spread, 1e-12))
+            half_px = height_px / 2
+            pixels += [(u, v), (u, v - half_px), (u, v + half_px)]
             heights.append(height_px)
         return pixels, heights
 
