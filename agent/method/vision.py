@@ -94,7 +94,8 @@ class Regions:
     @staticmethod
     def from_rows(rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
         """From rows (cls, x, y, w, h, area)."""
-        a = np.array(rows, dtype=np.int64).reshape(-1, 6)
+        # fromiter over the flattened rows: a third cheaper than np.array on a list of tuples.
+        a = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.int64, count=6 * len(rows)).reshape(-1, 6)
         return Regions(a[:, 0], a[:, 1:5], a[:, 5])
 
     @property
@@ -224,8 +225,10 @@ class LandmarkDetector:
                 if al_j > limit:
                     break
                 d = al_j - al_i
-                if not 0 < d < nearest:
-                    continue  # level with i, or no nearer than the follower found so far
+                if d >= nearest:
+                    break  # the rest, in reading order, are no nearer than the follower found
+                if d <= 0:
+                    continue  # level with i
                 size_j = sizes[j]
                 mean_ac = 0.5 * (size_i + size_j)
                 gap = d - 0.5 * (s_i + s_al[j]) - gap_expected * mean_ac
@@ -278,7 +281,7 @@ class LandmarkDetector:
             return []
         p, layout = self.params, self.palette.layout
         pixels, heights = self._image_points(candidates, regions, label)
-        rays, origin = model.rays(np.array(pixels), pan_rad, tilt_rad)
+        rays, origin = model.rays(np.array(pixels).reshape(-1, 2), pan_rad, tilt_rad)
         rays_l: list[list[float]] = rays.tolist()
         ox, oy, oz = origin.tolist()
         # Height noise: two edges, averaged over the K members, plus where the mask edges sit
@@ -286,28 +289,30 @@ class LandmarkDetector:
         height_sigma_px = math.sqrt(2.0 * p.pixel_sigma_px ** 2 / layout.primitives + p.edge_sigma_px ** 2)
         var_b = (p.pixel_sigma_px / model.camera.fx_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
         var_e = (p.pixel_sigma_px / model.camera.fy_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
+        height_m, mount_height_m, stamp_us = layout.height_m, layout.mount_height_m, int(stamp_us)
         out = []
         for i, c in enumerate(candidates):
             d_c, d_t, d_b = rays_l[3 * i:3 * i + 3]
-            t = _size_distance(d_c, d_t, d_b, layout.height_m)
+            t = _size_distance(d_c, d_t, d_b, height_m)
             if t is None:
                 continue
             var_t = (t * height_sigma_px / heights[i]) ** 2
-            if layout.mount_height_m is not None:
-                t, var_t = self._fuse_ground_plane(t, var_t, d_c[2], layout.mount_height_m - oz, var_e)
+            if mount_height_m is not None:
+                t, var_t = self._fuse_ground_plane(t, var_t, d_c[2], mount_height_m - oz, var_e)
             px, py = ox + t * d_c[0], oy + t * d_c[1]
             range_m = math.hypot(px, py)
             if not (range_m > 0 and math.isfinite(range_m)):
                 continue
             var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
             out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
-                                   np.array([[var_r, 0.0], [0.0, var_b]]), int(stamp_us), c.box_px))
+                                   np.array([[var_r, 0.0], [0.0, var_b]]), stamp_us, c.box_px))
         return out
 
     def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]
-                      ) -> tuple[list[tuple[float, float]], list[float]]:
-        """The centre, top and bottom (u, v) of each candidate's primitives (three rows per
-        candidate, px) and each candidate's primitive height, px, to a fraction of a pixel.
+                      ) -> tuple[list[float], list[float]]:
+        """The centre, top and bottom (u, v) of each candidate's primitives (u, v, u, v, … flat:
+        three points per candidate, px) and each candidate's primitive height, px, to a fraction
+        of a pixel.
 
         One binary-moments call over each candidate's box (all classified pixels, seams included)
         gives its centre row and its primitive height.
@@ -319,7 +324,7 @@ class LandmarkDetector:
         spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
         boxes: list[list[int]] = regions.box.tolist()
         moments = cv2.moments
-        pixels: list[tuple[float, float]] = []
+        pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
         heights = []
         for c in candidates:
             x, y, w, h = c.box_px
@@ -335,7 +340,7 @@ class LandmarkDetector:
             # columns, and the shear is not height.
             height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * mu11) / m00 / spread, 1e-12))
             half_px = height_px / 2
-            pixels += [(u, v), (u, v - half_px), (u, v + half_px)]
+            pixels += (u, v, u, v - half_px, u, v + half_px)
             heights.append(height_px)
         return pixels, heights
 

@@ -98,8 +98,12 @@ class Palette:
         """True if `code` can be a landmark id under this palette."""
         if self.known_ids:
             return code in self.known_ids
-        return (len(code) == self.layout.primitives and len(set(code)) == len(code)
-                and all(ch in self.letters for ch in code))
+        letters = set(code)
+        return len(code) == self.layout.primitives and len(letters) == len(code) and letters <= self._letter_set
+
+    @cached_property
+    def _letter_set(self) -> frozenset[str]:
+        return frozenset(self.letters)
 
     def classify_hsv(self, hue_deg: np.ndarray, sat: np.ndarray, val: np.ndarray) -> np.ndarray:
         """uint8 class index per sample (0 = none); the first matching class wins."""
