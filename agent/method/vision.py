@@ -177,8 +177,9 @@ class LandmarkDetector:
         On the rows, before any array: a frame has a few dozen, where numpy's per-call cost would
         exceed the tests themselves."""
         min_area, min_fill, max_aspect = self.params.min_area_px, self.params.min_fill, self.params.max_aspect
+        # Aspect as two products (long side <= max_aspect × short side either way round): no max/min calls.
         return Regions.from_rows([r for r in rows if r[5] >= min_area and r[5] >= min_fill * r[3] * r[4]
-                                  and max(r[3], r[4]) <= max_aspect * min(r[3], r[4])])
+                                  and r[3] <= max_aspect * r[4] and r[4] <= max_aspect * r[3]])
 
     # -- 3. grouping ----------------------------------------------------------------------
 
@@ -256,10 +257,9 @@ class LandmarkDetector:
             if not (x > 0 and y > 0 and x + w < width and y + h < height):
                 return False  # one cut by the frame border has an untrustworthy size and centre
         # Perspective changes the primitives' sizes smoothly along a landmark; a mixed-size set does not.
-        for before, mid, after in zip(sizes[:-2], sizes[1:-1], sizes[2:], strict=True):
-            if abs(mid - 0.5 * (before + after)) > p.max_mid_deviation * mid + p.size_tol_px:
-                return False
-        return True
+        max_mid_deviation, size_tol = p.max_mid_deviation, p.size_tol_px
+        return all(abs(mid - 0.5 * (before + after)) <= max_mid_deviation * mid + size_tol
+                   for before, mid, after in zip(sizes, sizes[1:], sizes[2:], strict=False))  # K − 2 triples
 
     # -- 4. geometry ----------------------------------------------------------------------
 
