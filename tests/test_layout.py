@@ -4,7 +4,8 @@ Contracts (agent.types, ports, errors, config_files) import nothing else of the 
 models import only the contracts; the method adds the models; the runtime adds the method and
 the wire schema; offline tools add the runtime. Drivers see the contracts (and the emulator the
 models) only. The composition roots (agent.cli, agent.commands, agent.bench) import anything and
-are imported by nothing but each other.
+are imported by nothing but each other. Optional extras (matplotlib) are imported only by the
+module they are for.
 """
 
 from __future__ import annotations
@@ -106,6 +107,20 @@ def test_the_method_touches_no_file_port_or_clock(module: str, path: Path) -> No
     wrong = [f"{path.relative_to(REPO)}:{line}: imports {name}" for line, name in imports(path)
              if name.split(".")[0] in IO_MODULES]
     assert not wrong, "\n".join(wrong)
+
+
+# Optional extras (pyproject.toml) → the only modules that may import them: the agent's runtime,
+# the method, the models and the drivers run without them.
+EXTRAS = {"matplotlib": {"agent.offline.plots"}}
+
+
+def test_optional_extras_stay_in_their_modules() -> None:
+    wrong = [f"{path.relative_to(REPO)}:{line}: imports {name} (extra; allowed only in "
+             f"{', '.join(sorted(EXTRAS[name.split('.')[0]]))})"
+             for module, path in MODULES for line, name in imports(path)
+             if name.split(".")[0] in EXTRAS and module not in EXTRAS[name.split(".")[0]]]
+    assert not wrong, "\n".join(wrong)
+    assert any(name.startswith("matplotlib") for _, name in imports(REPO / "agent/offline/plots.py"))
 
 
 def test_every_subpackage_says_what_lives_there() -> None:

@@ -4,9 +4,11 @@ For each of three places with the SAME four landmarks in different arrangements,
 (the software robot, AIBO-like: 176×144 camera, slipping legs) and the agent run as two
 processes joined by a pty, in simulated time. First visits: the database does not know the
 place, exploration finishes, the agent learns it. Second visits: the agent must tell which place
-it is in. A live line per second, a summary table per place, and PNG plots in --out: the learned
-maps with error ellipses against the true layouts (paper Fig. 3) and the matching error of every
-stored map over time (paper Fig. 4).
+it is in. A live line per second, a summary table per place, and PNG plots in --out (with the
+`plots` extra, matplotlib): the learned maps with their 2σ error ellipses drawn ten times larger
+against the true layouts, with the robot's estimated and true paths (paper Fig. 3), and the
+matching error of every stored map over time with the landmarks' entries circled (paper Fig. 4).
+The emulator writes the true path (`--true-path`), the agent's trace the estimated one.
 """
 
 from __future__ import annotations
@@ -18,17 +20,20 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
+from agent.commands.figures import plots_available
 from agent.config_files import world_file
 from agent.errors import EnvidError
 from agent.method.matching import match_maps
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
-from agent.offline.plots import map_figure, series_figure
 from agent.runtime.map_yaml import load_map_yaml
+
+if TYPE_CHECKING:
+    from agent.offline.plots import MapPanel
 
 PLACES = ("a", "b", "c")
 
@@ -78,7 +83,8 @@ def run_visit(visit: Visit, db: Path, out: Path, args: argparse.Namespace) -> di
     with tempfile.TemporaryDirectory() as tmp:
         emulator = subprocess.Popen(
             [sys.executable, "-m", "agent", "emulator", "--world", str(world_path), "--link", "pty",
-             "--seed", str(visit.seed), "--mode", args.mode, "--duration-s", str(args.duration_s), "--json"],
+             "--seed", str(visit.seed), "--mode", args.mode, "--duration-s", str(args.duration_s), "--json",
+             "--true-path", f"{stem}.true_path.csv"],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         try:
             pty_path = _read_pty_path(emulator)
@@ -102,7 +108,7 @@ def run_visit(visit: Visit, db: Path, out: Path, args: argparse.Namespace) -> di
             raise EnvidError(f"the agent of the {visit.phase} visit of place {visit.place} ended without a "
                              f"result: {Path(tmp, 'agent.log').read_text()[-400:]}")
     return {"visit": visit, "final": final, "trace": f"{stem}.trace.jsonl", "map": f"{stem}.map.yaml",
-            "world": load_world(world_path)}
+            "true_path": f"{stem}.true_path.csv", "world": load_world(world_path)}
 
 
 def _read_pty_path(emulator: subprocess.Popen) -> str:
@@ -117,7 +123,7 @@ def summarise(results: list[dict]) -> list[dict]:
     for r in results:
         v, final = r["visit"], r["final"]
         expected = f"place-{v.place}"
-        trace = [json.loads(line) for line in Path(r["trace"]).read_text().splitlines()]
+        trace = _read_trace(r["trace"])
         if v.phase == "learn":
             learned = [name for _, name in final["learned"]]
             correct = learned == [expected]
@@ -159,35 +165,58 @@ def print_table(rows: list[dict]) -> None:
               f"{r['p99_ms']:>7.2f}")
 
 
+FIGURES = "fig3_maps.png, fig4_residuals_place_*.png"
+
+
 def draw_figures(results: list[dict], out: Path) -> None:
-    maps = []
+    """Fig. 3 (each learned map, moved into its true layout's frame, with the robot's estimated and
+    true paths) and Fig. 4 (per second visit, the residual of every stored map over time, the
+    landmarks' entries circled on the right map's curve); skipped with one line without matplotlib."""
+    if not plots_available(FIGURES):
+        return
+    from agent.offline.plots import entry_marks, map_figure, series_figure
+
+    panels = []
     for r in results:
-        if r["visit"].phase != "learn" or not Path(r["map"]).exists():
-            continue
-        learned = load_map_yaml(r["map"])
-        truth = r["world"].as_map(0.01, f"true layout of place {r['visit'].place}")
-        maps.append(_aligned_figure(learned, truth, f"place {r['visit'].place}: learned map vs true layout"))
-    if maps:
-        cv2.imwrite(str(out / "fig3_maps.png"), np.concatenate(maps, axis=1))
+        place = r["visit"].place
+        if r["visit"].phase == "learn" and Path(r["map"]).exists():
+            truth = r["world"].as_map(0.01, f"true layout of place {place}")
+            panels.append(map_panel(load_map_yaml(r["map"]), truth, _read_trace(r["trace"]), r["true_path"],
+                                    f"place {place}: learned map vs true layout"))
+    if panels:
+        map_figure(panels).savefig(out / "fig3_maps.png")
     for r in results:
         if r["visit"].phase != "identify":
             continue
-        trace = [json.loads(line) for line in Path(r["trace"]).read_text().splitlines()]
+        trace = _read_trace(r["trace"])
         times = np.array([t["t_s"] for t in trace])
         names = sorted({row["env"] for t in trace for row in t["ranking"]})
         series = {n: np.array([next((row["residual_m"] for row in t["ranking"] if row["env"] == n), np.nan)
                                for t in trace]) for n in names}
-        image = series_figure(times, series, f"place {r['visit'].place}: mean residual of every stored map",
-                              "residual [m]")
-        cv2.imwrite(str(out / f"fig4_residuals_place_{r['visit'].place}.png"), image)
+        marks = entry_marks(times, [t["n_landmarks"] for t in trace])
+        figure = series_figure(times, series, f"place {r['visit'].place}: mean residual of every stored map",
+                               "residual [m]", marks=marks, marks_on=f"place-{r['visit'].place}")
+        figure.savefig(out / f"fig4_residuals_place_{r['visit'].place}.png")
 
 
-def _aligned_figure(learned, truth, title: str) -> np.ndarray:
-    """The learned map moved into the true layout's frame by the matching transform."""
+def _read_trace(path: str) -> list[dict]:
+    return [json.loads(line) for line in Path(path).read_text().splitlines()]
+
+
+def map_panel(learned: LandmarkMap, truth: LandmarkMap, trace: list[dict], true_path: str, title: str) -> MapPanel:
+    """The learned map and the robot's estimated path (the trace's `robot_pose`, map frame) moved
+    into the true layout's frame by the matching transform, with the true path (the emulator's
+    --true-path file; none if it is missing)."""
+    from agent.offline.plots import MapPanel
+
+    path_m = np.array([[t["robot_pose"]["x_m"], t["robot_pose"]["y_m"]] for t in trace if "robot_pose" in t])
+    path_m = path_m.reshape(-1, 2)
+    means_m, covs_m2 = learned.means_m, learned.covs_m2
     match = match_maps(learned, truth)
     if match is not None:
         c, s = np.cos(match.theta_rad), np.sin(match.theta_rad)
         R = np.array([[c, -s], [s, c]])
-        learned = LandmarkMap(learned.ids, learned.means_m @ R.T + match.T_m, R @ learned.covs_m2 @ R.T,
-                              learned.name)
-    return map_figure(learned, title, reference=truth, size=(480, 420))
+        means_m, covs_m2, path_m = means_m @ R.T + match.T_m, R @ covs_m2 @ R.T, path_m @ R.T + match.T_m
+    true_path_m = (np.loadtxt(true_path, delimiter=",", skiprows=1, usecols=(1, 2), ndmin=2)
+                   if Path(true_path).exists() else None)
+    return MapPanel(LandmarkMap(learned.ids, means_m, covs_m2, "learned map"), title, truth, path_m, true_path_m)

@@ -24,9 +24,10 @@ import logging
 import math
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from agent.config_files import world_file
 from agent.errors import ConfigError, EnvidError
@@ -57,6 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "starts, then run anyway (default: 30 when simulated, 0 with --realtime)")
     p.add_argument("--pty-symlink", metavar="PATH", help="with --link pty: symlink PATH to the pty")
     p.add_argument("--json", action="store_true", help="print one JSON object of run statistics at the end")
+    p.add_argument("--true-path", metavar="FILE.csv",
+                   help="write the robot's true pose at every odometry tick (CSV: stamp_s,x_m,y_m,theta_rad; "
+                        "the world's frame, stamps as on the wire)")
     p.add_argument("-v", "--verbose", action="store_true", help="log every identification result")
     faults = p.add_argument_group("fault injection")
     faults.add_argument("--byte-loss", type=float, metavar="PCT", help="percent of bytes lost")
@@ -114,6 +118,16 @@ def _non_negative(flag: str, value: float | None) -> float | None:
     return value
 
 
+def _pose_writer(out: TextIO) -> Callable[[int, tuple[float, float, float]], None]:
+    """The emulator's true_pose_sink for --true-path: a CSV header, then one line per tick."""
+    out.write("stamp_s,x_m,y_m,theta_rad\n")
+
+    def write(stamp_us: int, pose: tuple[float, float, float]) -> None:
+        out.write(f"{stamp_us / 1e6:.3f},{pose[0]:.4f},{pose[1]:.4f},{pose[2]:.4f}\n")
+
+    return write
+
+
 def build_config(args: argparse.Namespace):
     """The emulator config: the --config file (or defaults), then the flags given."""
     from drivers.emulator.scenario import EmulatorConfig, load_emulator_config
@@ -162,6 +176,10 @@ def run(args: argparse.Namespace) -> int:
     profile = load_robot_profile(args.robot or world.robot or "aibo")
     config = build_config(args)
     clock = MonotonicClock(from_zero=True) if args.realtime else SimClock()
+    try:
+        true_path = Path(args.true_path).open("w", encoding="utf-8") if args.true_path else None
+    except OSError as exc:
+        raise EnvidError(f"cannot write --true-path {args.true_path}: {exc.strerror or exc}") from exc
     link = open_robot_link(args.link, clock, config, simulated=not args.realtime)
     symlink = None
     try:
@@ -177,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
                 except OSError as exc:
                     raise EnvidError(f"cannot create symlink {symlink}: {exc.strerror or exc}") from exc
         emulator = Emulator(world, profile, config, link, clock)
+        if true_path is not None:
+            emulator.true_pose_sink = _pose_writer(true_path)
         wait_s = args.wait_for_agent if args.wait_for_agent is not None else (0.0 if args.realtime else 30.0)
         if wait_s > 0 and not emulator.wait_for_agent(wait_s, quiet=not args.realtime):
             logging.getLogger("envid.emulator").warning(
@@ -190,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
                                   "seed": config.seed, **asdict(emulator.stats())}), flush=True)
     finally:
         link.close()
+        if true_path is not None:
+            true_path.close()
         if symlink is not None:
             with contextlib.suppress(OSError):
                 symlink.unlink()

@@ -18,7 +18,9 @@ Every seed is visited under every condition (the same draws, so conditions compa
 
 Every report has the calibration of the final confidence (ECE, Brier score, wrong answers at
 confidence >= 0.99; agent.offline.evaluation.calibration says what is scored in each state),
-the share of observations the map's gate refused, and a reliability diagram in `--out`.
+the share of observations the map's gate refused, and a reliability diagram in `--out`. The
+figures (Fig. 7 per world by name, Fig. 4 with the landmarks' entries, the reliability diagram)
+need the `plots` extra (matplotlib); without it they are skipped with one line on stderr.
 """
 
 from __future__ import annotations
@@ -31,10 +33,10 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from agent.commands.calibrate import fit_database
+from agent.commands.figures import plots_available
 from agent.commands.parallel import map_jobs
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
@@ -44,7 +46,6 @@ from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
 from agent.offline.calibration_metrics import ReliabilityBin
 from agent.offline.evaluation import RunScore, by_condition, suite_worlds, summary
-from agent.offline.plots import reliability_figure, series_figure
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.operating_point import OperatingPoint
 from agent.runtime.settings import AgentConfig, load_agent_config
@@ -149,9 +150,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.suite == "robust":
         report["conditions"] = [{**c, "odometry_faults": faults[c["condition"]]} for c in by_condition(runs)]
-    else:
-        draw(results, groups[0].worlds, out, args.suite)
-    draw_reliability(report, out)
+    if plots_available(FIGURES):
+        if args.suite != "robust":
+            draw(results, groups[0].worlds, out, args.suite)
+        draw_reliability(report, out)
     if args.json:
         print(json.dumps(report))
     else:
@@ -266,7 +268,7 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
     timeline = None
     if job.keep_timeline:
         names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})
-        timeline = {"t_s": [e.t_s for e in result.timeline],
+        timeline = {"t_s": [e.t_s for e in result.timeline], "n_landmarks": [e.n_landmarks for e in result.timeline],
                     "residual_m": {n: [next((r.residual_m for r in e.estimate.ranking if r.env_name == n), None)
                                        for e in result.timeline] for n in names}}
     return score, timeline
@@ -276,9 +278,15 @@ def _finite(x: float) -> float | None:
     return round(float(x), 4) if np.isfinite(x) else None
 
 
+FIGURES = "fig7_scores.png, fig4_*.png, reliability*.png"
+
+
 def draw(results: list[tuple[RunScore, dict | None]], worlds: list[World], out: Path, suite: str) -> None:
-    """Fig. 7 (best and second-best error per world) and Fig. 4 (residual of every stored map over
-    time) for the first seed of up to six worlds."""
+    """Fig. 7 (best and second-best error per world, named on the x axis) and Fig. 4 (residual of
+    every stored map over time, the landmarks' entries circled on the right map's curve) for the
+    first seed of up to six worlds."""
+    from agent.offline.plots import entry_marks, series_figure
+
     out.mkdir(parents=True, exist_ok=True)
     known = [r for r, _ in results if not r.holdout]
     names = [w.name for w in worlds]
@@ -286,31 +294,33 @@ def draw(results: list[tuple[RunScore, dict | None]], worlds: list[World], out: 
                      for n in names])
     second = np.array([np.median([r.second_score for r in known if r.world == n and r.second_score is not None]
                                  or [np.nan]) for n in names])
-    image = series_figure(np.arange(len(names), dtype=float), {"best": best, "second best": second},
-                          f"{suite}: best and second-best error W per world (median over seeds)", "W",
-                          x_label="world index")
-    cv2.imwrite(str(out / "fig7_scores.png"), image)
+    figure = series_figure(np.arange(len(names), dtype=float), {"best": best, "second best": second},
+                           f"{suite}: best and second-best error W per world (median over seeds)", "W",
+                           x_label="world", x_tick_labels=names)
+    figure.savefig(out / "fig7_scores.png")
     shown = [(r, t) for r, t in results if t is not None][:6]
     for r, t in shown:
         series = {n: np.array([np.nan if v is None else v for v in vals], float)
                   for n, vals in t["residual_m"].items()}
         if len(series) > 8:  # the stored maps that came closest
             series = dict(sorted(series.items(), key=lambda kv: np.nanmin(kv[1]))[:8])
-        image = series_figure(np.array(t["t_s"]), series, f"{r.world}: mean residual of every stored map",
-                              "residual [m]")
-        cv2.imwrite(str(out / f"fig4_{r.world}.png"), image)
+        figure = series_figure(np.array(t["t_s"]), series, f"{r.world}: mean residual of every stored map",
+                               "residual [m]", marks=entry_marks(t["t_s"], t["n_landmarks"]), marks_on=r.world)
+        figure.savefig(out / f"fig4_{r.world}.png")
 
 
 def draw_reliability(report: dict, out: Path) -> None:
     """reliability.png over every run of the report; with conditions, one per condition too."""
+    from agent.offline.plots import reliability_figure
+
     out.mkdir(parents=True, exist_ok=True)
     parts = [("", report)] + [(f"_{c['condition']}", c) for c in report.get("conditions", [])]
     for suffix, part in parts:
         bins = [ReliabilityBin(**b) for b in part["reliability"]]
         what = report["suite"] + (f" {suffix[1:]}" if suffix else "")
         ece = "-" if part["ece"] is None else f"{part['ece']:.3f}"
-        image = reliability_figure(bins, f"{what}: reliability of the confidence (ECE {ece})")
-        cv2.imwrite(str(out / f"reliability{suffix}.png"), image)
+        reliability_figure(bins, f"{what}: reliability of the confidence (ECE {ece})").savefig(
+            out / f"reliability{suffix}.png")
 
 
 def _pct(x: float | None) -> str:
@@ -383,7 +393,8 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
               "minutes": args.minutes, "runs": [asdict(r) for r in runs], **summary(runs),
               "wall_s": round(time.monotonic() - started, 1)}
-    draw_reliability(report, Path(args.out))
+    if plots_available("reliability.png"):
+        draw_reliability(report, Path(args.out))
     if args.json:
         print(json.dumps(report))
     else:

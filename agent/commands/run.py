@@ -62,7 +62,8 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--db", default="envid.db", metavar="DB", help="environment database (default envid.db)")
     p.add_argument("--robot", metavar="PROFILE", help="robot profile (default: the config's loop.robot)")
     p.add_argument("--learn-name", metavar="NAME", help="name for the environment learned when exploration ends")
-    p.add_argument("--trace", metavar="FILE.jsonl", help="write every identification as one JSON line")
+    p.add_argument("--trace", metavar="FILE.jsonl",
+                   help="write every identification as one JSON line, with the map's robot pose (robot_pose)")
     p.add_argument("--save-map", metavar="MAP.yaml", help="write the final map here at the end")
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
 
@@ -150,7 +151,8 @@ def _open_console(address: str, loop: AgentLoop) -> ConsolePort:
 
 
 class RunObserver:
-    """Per tick: one trace line per new identification, and a live line every second."""
+    """Per tick: one trace line per new identification (the estimate, and `robot_pose`: the
+    filter's robot pose x_m, y_m, theta_rad in the map's frame), and a live line every second."""
 
     def __init__(self, loop: AgentLoop, clock, trace_path: str | None, live: bool):
         self.loop = loop
@@ -167,7 +169,9 @@ class RunObserver:
         count = self.loop.pipeline.counters.identifications
         if self.trace is not None and count != self._identifications:
             self._identifications = count
-            self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
+            x_m, y_m, theta_rad = self.loop.pipeline.mapper.robot_pose()
+            self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate),
+                                        "robot_pose": {"x_m": x_m, "y_m": y_m, "theta_rad": theta_rad}}) + "\n")
         if self.live and now - self._last_line_us >= 1_000_000:
             self._last_line_us = now
             print(live_line(t_s, self.loop), flush=True)

@@ -1,204 +1,202 @@
-"""Pictures of maps and of identification over time, drawn with OpenCV (no plotting library).
+"""The paper's figures, drawn with matplotlib (the optional `plots` extra) without a display.
 
-Both functions return a BGR image (H, W, 3) uint8; writing it to a file is the caller's job.
-- `map_figure`: landmarks with their 2σ error ellipses (the paper's Fig. 3), optionally a
-  reference map (e.g. the true layout) and the robot's path.
+Figures are `matplotlib.figure.Figure` objects made without pyplot (no global state, no GUI
+backend); `figure.savefig(path)` writes a PNG. Sizes are given in pixels at `DPI`.
+- `map_figure`: one panel per map (the paper's Fig. 3): landmarks with their error ellipses drawn
+  `ellipse_scale` times larger than they are (stated in the legend) so that a few millimetres
+  show on a room-sized axis, a reference map (e.g. the true layout) as crosses, and the robot's
+  estimated and true paths.
 - `series_figure`: curves over time on a log or linear axis (the paper's Fig. 4: the mean
-  residual error of every stored map over time; also its Fig. 7 as a bar-like plot of scores).
+  residual error of every stored map over time, with circles where a landmark entered the map;
+  its Fig. 7 with one named tick per world).
 - `reliability_figure`: a reliability diagram (accuracy against confidence per bin, with the
   diagonal of a calibrated confidence), from `agent.offline.calibration_metrics.reliability_bins`.
+
+The agent's runtime never imports this module; the commands that draw go through
+`agent.commands.figures`, which skips the figures with one line when matplotlib is missing.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
-import cv2
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse
 
 from agent.models.landmark_map import LandmarkMap
 from agent.offline.calibration_metrics import ReliabilityBin
 
-WHITE = (255, 255, 255)
-BLACK = (0, 0, 0)
-GREY = (200, 200, 200)
-PALETTE = [(180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148),
-           (75, 86, 140), (194, 119, 227), (127, 127, 127), (34, 189, 188), (207, 190, 23)]
-FONT = cv2.FONT_HERSHEY_SIMPLEX
-_MARGIN = (70, 20, 50, 45)  # left, right, top, bottom, px
+DPI = 100
+MAP_COLOUR = "tab:blue"
+REFERENCE_COLOUR = "tab:red"
+TRUE_PATH_COLOUR = "0.35"
+MARK_COLOUR = "black"
 
 
-class _Axes:
-    """Maps data coordinates into a plot area of an image."""
+@dataclass(frozen=True)
+class MapPanel:
+    """What one panel of `map_figure` shows.
 
-    def __init__(self, size: tuple[int, int], x_range: tuple[float, float], y_range: tuple[float, float],
-                 log_y: bool = False, equal: bool = False):
-        self.width, self.height = size
-        left, right, top, bottom = _MARGIN
-        self.box = (left, top, self.width - right, self.height - bottom)
-        self.log_y = log_y
-        (x0, x1), (y0, y1) = x_range, y_range
-        if log_y:
-            y0, y1 = math.log10(y0), math.log10(y1)
-        if equal:
-            sx = (self.box[2] - self.box[0]) / max(x1 - x0, 1e-9)
-            sy = (self.box[3] - self.box[1]) / max(y1 - y0, 1e-9)
-            s = min(sx, sy)
-            cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-            half_w = (self.box[2] - self.box[0]) / s / 2
-            half_h = (self.box[3] - self.box[1]) / s / 2
-            x0, x1, y0, y1 = cx - half_w, cx + half_w, cy - half_h, cy + half_h
-        self.x0, self.x1, self.y0, self.y1 = x0, x1, y0, y1
+    current: the map drawn with ellipses; reference: drawn as crosses (same frame), or None;
+    path_m: (n, 2) the robot's estimated positions, m; true_path_m: (k, 2) its true positions, m.
+    """
 
-    def px(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """(n, 2) int pixel coordinates of data points (y up)."""
-        y = np.log10(np.maximum(y, 1e-300)) if self.log_y else y
-        left, top, right, bottom = self.box
-        u = left + (np.asarray(x) - self.x0) / (self.x1 - self.x0) * (right - left)
-        v = bottom - (np.asarray(y) - self.y0) / (self.y1 - self.y0) * (bottom - top)
-        return np.stack([u, v], axis=-1).round().astype(np.int32)
-
-    def scale_px_per_unit(self) -> float:
-        return (self.box[2] - self.box[0]) / (self.x1 - self.x0)
-
-    def frame(self, image: np.ndarray, title: str, x_label: str, y_label: str) -> None:
-        left, top, right, bottom = self.box
-        cv2.rectangle(image, (left, top), (right, bottom), BLACK, 1)
-        for value, label in _ticks(self.x0, self.x1):
-            u = int(self.px(np.array([value]), np.array([self.y0 if not self.log_y else 10**self.y0]))[0, 0])
-            cv2.line(image, (u, bottom), (u, bottom + 4), BLACK, 1)
-            cv2.putText(image, label, (u - 12, bottom + 18), FONT, 0.4, BLACK, 1, cv2.LINE_AA)
-        for value, label in (_log_ticks(self.y0, self.y1) if self.log_y else _ticks(self.y0, self.y1)):
-            v = int(self.px(np.array([self.x0]), np.array([value]))[0, 1])
-            cv2.line(image, (left - 4, v), (left, v), BLACK, 1)
-            cv2.line(image, (left + 1, v), (right - 1, v), (235, 235, 235), 1)
-            cv2.putText(image, label, (4, v + 4), FONT, 0.4, BLACK, 1, cv2.LINE_AA)
-        cv2.putText(image, title, (left, 20), FONT, 0.55, BLACK, 1, cv2.LINE_AA)
-        cv2.putText(image, x_label, ((left + right) // 2 - 30, self.height - 8), FONT, 0.45, BLACK, 1,
-                    cv2.LINE_AA)
-        cv2.putText(image, y_label, (4, top - 10), FONT, 0.45, BLACK, 1, cv2.LINE_AA)
+    current: LandmarkMap
+    title: str
+    reference: LandmarkMap | None = None
+    path_m: np.ndarray | None = None
+    true_path_m: np.ndarray | None = None
 
 
-def _ticks(lo: float, hi: float, count: int = 6) -> list[tuple[float, str]]:
-    span = max(hi - lo, 1e-9)
-    raw = span / count
-    step = 10 ** math.floor(math.log10(raw))
-    step *= next(m for m in (1, 2, 5, 10) if step * m >= raw)
-    first = math.ceil(lo / step) * step
-    values = np.arange(first, hi + 1e-9 * span, step)
-    return [(float(v), f"{v:g}") for v in values]
+def _figure(size: tuple[int, int]) -> Figure:
+    """An empty figure of `size` (width, height) pixels at DPI, laid out to fit its labels."""
+    return Figure(figsize=(size[0] / DPI, size[1] / DPI), dpi=DPI, layout="constrained")
 
 
-def _log_ticks(lo_exp: float, hi_exp: float) -> list[tuple[float, str]]:
-    return [(10.0**e, f"1e{e}") for e in range(math.ceil(lo_exp), math.floor(hi_exp) + 1)]
+def map_figure(panels: Sequence[MapPanel], size: tuple[int, int] | None = None, sigmas: float = 2.0,
+               ellipse_scale: float = 10.0) -> Figure:
+    """The panels side by side (default 480 × 440 px each), each with equal axes in metres.
+
+    Each landmark of `current` gets its `sigmas`-σ ellipse magnified `ellipse_scale` times about
+    its mean (the legend says so); 1 draws the ellipses as they are.
+    """
+    fig = _figure(size or (480 * max(1, len(panels)), 440))
+    for k, panel in enumerate(panels):
+        _draw_map(fig.add_subplot(1, len(panels), k + 1), panel, sigmas, ellipse_scale)
+    return fig
 
 
-def _legend(image: np.ndarray, entries: Sequence[tuple[str, tuple[int, int, int]]],
-            at: tuple[int, int]) -> None:
-    x, y = at
-    for i, (label, colour) in enumerate(entries):
-        cv2.line(image, (x, y + 14 * i), (x + 18, y + 14 * i), colour, 2)
-        cv2.putText(image, label, (x + 24, y + 14 * i + 4), FONT, 0.4, BLACK, 1, cv2.LINE_AA)
-
-
-def map_figure(current: LandmarkMap, title: str, reference: LandmarkMap | None = None,
-               path_m: np.ndarray | None = None, size: tuple[int, int] = (640, 560),
-               sigmas: float = 2.0) -> np.ndarray:
-    """Landmarks of `current` with `sigmas`-σ ellipses; `reference` drawn as crosses; path as a line."""
-    points = [current.means_m] + ([reference.means_m] if reference is not None else [])
-    if path_m is not None and len(path_m):
-        points.append(np.asarray(path_m))
-    allp = np.concatenate(points) if points and sum(len(p) for p in points) else np.zeros((1, 2))
-    pad = 0.5 + 0.1 * float(np.ptp(allp, axis=0).max() if len(allp) > 1 else 1.0)
-    lo, hi = allp.min(axis=0) - pad, allp.max(axis=0) + pad
-    axes = _Axes(size, (lo[0], hi[0]), (lo[1], hi[1]), equal=True)
-    image = np.full((size[1], size[0], 3), 255, np.uint8)
-    axes.frame(image, title, "x [m]", "y [m]")
-    if path_m is not None and len(path_m) > 1:
-        cv2.polylines(image, [axes.px(path_m[:, 0], path_m[:, 1])], False, GREY, 1, cv2.LINE_AA)
-    if reference is not None:
-        for lid, p in zip(reference.ids, axes.px(reference.means_m[:, 0], reference.means_m[:, 1]),
-                          strict=True):
-            cv2.drawMarker(image, tuple(int(v) for v in p), (0, 0, 200), cv2.MARKER_CROSS, 12, 2)
-            cv2.putText(image, lid, (int(p[0]) + 6, int(p[1]) + 14), FONT, 0.35, (0, 0, 200), 1, cv2.LINE_AA)
-    scale = axes.scale_px_per_unit()
-    for lid, mean, cov in zip(current.ids, current.means_m, current.covs_m2, strict=True):
-        centre = axes.px(np.array([mean[0]]), np.array([mean[1]]))[0]
+def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float) -> None:
+    if panel.true_path_m is not None and len(panel.true_path_m):
+        ax.plot(panel.true_path_m[:, 0], panel.true_path_m[:, 1], color=TRUE_PATH_COLOUR, lw=1.0, ls="--",
+                label="true path")
+    if panel.path_m is not None and len(panel.path_m):
+        ax.plot(panel.path_m[:, 0], panel.path_m[:, 1], color=MAP_COLOUR, lw=1.0, alpha=0.7,
+                label="estimated path")
+    ref = panel.reference
+    if ref is not None and len(ref.ids):
+        ax.plot(ref.means_m[:, 0], ref.means_m[:, 1], "+", color=REFERENCE_COLOUR, ms=12, mew=2,
+                label=ref.name or "reference")
+        for lid, (x, y) in zip(ref.ids, ref.means_m, strict=True):
+            ax.annotate(lid, (x, y), xytext=(5, -12), textcoords="offset points", color=REFERENCE_COLOUR,
+                        fontsize=7)
+    cur = panel.current
+    scale_text = "" if ellipse_scale == 1 else f" ×{ellipse_scale:g}"
+    for i, (lid, mean, cov) in enumerate(zip(cur.ids, cur.means_m, cur.covs_m2, strict=True)):
         w, V = np.linalg.eigh(cov)
-        angle = -math.degrees(math.atan2(V[1, 1], V[0, 1]))  # image y points down
-        half = (max(1, int(sigmas * math.sqrt(w[1]) * scale)),
-                max(1, int(sigmas * math.sqrt(w[0]) * scale)))
-        u, v = int(centre[0]), int(centre[1])
-        cv2.ellipse(image, (u, v), half, angle, 0, 360, (180, 100, 0), 1, cv2.LINE_AA)
-        cv2.circle(image, (u, v), 3, (180, 100, 0), -1, cv2.LINE_AA)
-        cv2.putText(image, lid, (u + 6, v - 6), FONT, 0.4, BLACK, 1, cv2.LINE_AA)
-    entries = [(f"map ({sigmas:g} sigma ellipses)", (180, 100, 0))]
-    if reference is not None:
-        entries.append((reference.name or "reference", (0, 0, 200)))
-    _legend(image, entries, (_MARGIN[0] + 10, _MARGIN[2] + 12))
-    return image
+        half_m = sigmas * ellipse_scale * np.sqrt(np.maximum(w, 0.0))  # semi-axes: minor, major
+        angle_deg = math.degrees(math.atan2(V[1, 1], V[0, 1]))  # the major axis's direction
+        ax.add_patch(Ellipse((mean[0], mean[1]), 2 * half_m[1], 2 * half_m[0], angle=angle_deg,
+                             facecolor=MAP_COLOUR, edgecolor=MAP_COLOUR, alpha=0.35, lw=1.0,
+                             label=f"{sigmas:g}σ ellipses{scale_text}" if i == 0 else None))
+        ax.annotate(lid, (mean[0], mean[1]), xytext=(5, 5), textcoords="offset points", fontsize=8)
+    if len(cur.ids):
+        ax.plot(cur.means_m[:, 0], cur.means_m[:, 1], ".", color=MAP_COLOUR, ms=5, label=cur.name or "map")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.15)
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.set(title=panel.title, xlabel="x [m]", ylabel="y [m]")
+    ax.title.set_fontsize(10)
+    ax.legend(fontsize=7, loc="best")
 
 
 def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: str, y_label: str,
                   threshold: float | None = None, log_y: bool = True,
-                  size: tuple[int, int] = (720, 420), x_label: str = "time [s]") -> np.ndarray:
-    """One curve per entry of `series` (NaN: no value at that x) against `times_s`."""
+                  size: tuple[int, int] = (720, 420), x_label: str = "time [s]",
+                  x_tick_labels: Sequence[str] | None = None,
+                  marks: Sequence[tuple[float, str]] = (), marks_on: str | None = None) -> Figure:
+    """One curve per entry of `series` ((n,) each; NaN, and on a log axis values <= 0: no value
+    there) against `times_s` (n,); a horizontal line at `threshold`.
+
+    x_tick_labels: (n,) one tick per x value with this label (categories such as world names).
+    marks: (x, label) events, each circled on the curve `marks_on` at the first sample at or after
+    x, or, where that curve has no value (or there is none), as a triangle on the x axis.
+    """
     times_s = np.asarray(times_s, float)
-    values = np.concatenate([np.asarray(v, float) for v in series.values()]) if series else np.zeros(0)
-    finite = values[np.isfinite(values) & ((values > 0) if log_y else True)]
-    if threshold is not None:
-        finite = np.append(finite, threshold)
-    if finite.size == 0:
-        finite = np.array([1.0])
-    lo, hi = float(finite.min()), float(finite.max())
-    y_range = (10 ** math.floor(math.log10(lo)), 10 ** math.ceil(math.log10(hi) + 1e-9)) if log_y else (
-        min(0.0, lo), hi * 1.1 + 1e-9)
-    x_range = (float(times_s.min()) if times_s.size else 0.0, float(times_s.max()) if times_s.size else 1.0)
-    if x_range[1] <= x_range[0]:
-        x_range = (x_range[0], x_range[0] + 1.0)
-    axes = _Axes(size, x_range, y_range, log_y=log_y)
-    image = np.full((size[1], size[0], 3), 255, np.uint8)
-    axes.frame(image, title, x_label, y_label)
-    if threshold is not None:
-        v = axes.px(np.array(x_range), np.array([threshold, threshold]))
-        cv2.line(image, tuple(int(c) for c in v[0]), tuple(int(c) for c in v[1]), (0, 0, 0), 1, cv2.LINE_4)
-    entries = []
-    for i, (name, y) in enumerate(series.items()):
-        colour = PALETTE[i % len(PALETTE)]
+    fig = _figure(size)
+    ax = fig.add_subplot()
+    for name, y in series.items():
         y = np.asarray(y, float)
-        ok = np.isfinite(y) & ((y > 0) if log_y else True)
-        pts = axes.px(times_s, np.where(ok, y, 1.0))
-        # Draw each run of consecutive valid samples as one polyline.
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
-        for start, stop in zip(edges[::2], edges[1::2], strict=True):
-            cv2.polylines(image, [pts[start:stop]], False, colour, 2, cv2.LINE_AA)
-        entries.append((name, colour))
-    _legend(image, entries, (axes.box[2] - 170, axes.box[1] + 12))
-    return image
+        shown = np.where(np.isfinite(y) & ((y > 0) if log_y else True), y, np.nan)
+        ax.plot(times_s, shown, lw=1.6, label=name, marker="o" if x_tick_labels is not None else None, ms=4)
+    if threshold is not None:
+        ax.axhline(threshold, color="black", lw=0.8, ls=":", label=f"threshold {threshold:g}")
+    if log_y:
+        ax.set_yscale("log")
+    if marks:
+        _draw_marks(ax, times_s, series.get(marks_on) if marks_on is not None else None, marks, log_y)
+    if x_tick_labels is not None:
+        labels = list(x_tick_labels)
+        ax.set_xticks(times_s, labels, rotation=90 if max(map(len, labels), default=0) > 3 else 0,
+                      fontsize=min(9.0, 0.7 * 72 * fig.get_figwidth() / max(1, len(labels))))
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.set(title=title, xlabel=x_label, ylabel=y_label)
+    ax.title.set_fontsize(10)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="best")
+    return fig
+
+
+def entry_marks(times_s: Iterable[float], n_landmarks: Iterable[int]) -> list[tuple[float, str]]:
+    """(time, count) of each sample at which the map held more landmarks than at the one before
+    (from none): when a landmark entered it, as `series_figure`'s `marks`."""
+    marks, before = [], 0
+    for t_s, n in zip(times_s, n_landmarks, strict=True):
+        if n > before:
+            marks.append((float(t_s), str(n)))
+        before = n
+    return marks
+
+
+def _draw_marks(ax: Axes, times_s: np.ndarray, curve: np.ndarray | None, marks: Sequence[tuple[float, str]],
+                log_y: bool) -> None:
+    on_curve: list[tuple[float, float, str]] = []
+    on_axis: list[tuple[float, float, str]] = []
+    for x, text in marks:
+        i = int(np.searchsorted(times_s, x))
+        value = float(curve[i]) if curve is not None and i < len(curve) else math.nan
+        if math.isfinite(value) and (value > 0 or not log_y):
+            on_curve.append((float(times_s[i]), value, text))
+        else:
+            on_axis.append((x, 0.0, text))
+    label: str | None = "landmark entered the map"  # one legend entry for both kinds
+    # On the axis: x in data, y in axes units, so at the bottom whatever the y range.
+    kinds: list[tuple[list[tuple[float, float, str]], Any, dict[str, Any]]] = [
+        (on_curve, ax.transData, {"marker": "o", "mfc": "none", "ms": 10, "mew": 1.2}),
+        (on_axis, ax.get_xaxis_transform(), {"marker": "^", "ms": 7, "clip_on": False})]
+    for points, transform, style in kinds:
+        if not points:
+            continue
+        xs, ys = [p[0] for p in points], [p[1] for p in points]
+        ax.plot(xs, ys, ls="none", color=MARK_COLOUR, mec=MARK_COLOUR, transform=transform, label=label, **style)
+        label = None
+        for x, y, text in points:
+            ax.annotate(text, (x, y), xycoords=transform, xytext=(5, 5), textcoords="offset points", fontsize=7)
 
 
 def reliability_figure(bins: Sequence[ReliabilityBin], title: str,
-                       size: tuple[int, int] = (520, 480)) -> np.ndarray:
+                       size: tuple[int, int] = (520, 480)) -> Figure:
     """Each bin's accuracy as a bar over its confidence interval, with a dot at (the bin's mean
     confidence, its accuracy) and its count above; a calibrated confidence puts the dots on the
     diagonal."""
-    axes = _Axes(size, (0.0, 1.0), (0.0, 1.05))
-    image = np.full((size[1], size[0], 3), 255, np.uint8)
-    axes.frame(image, title, "confidence", "fraction right")
-    diagonal = axes.px(np.array([0.0, 1.0]), np.array([0.0, 1.0]))
-    cv2.line(image, tuple(int(c) for c in diagonal[0]), tuple(int(c) for c in diagonal[1]), GREY, 1,
-             cv2.LINE_AA)
-    bar, dot = PALETTE[0], PALETTE[3]
-    for b in bins:
-        if b.accuracy is None or b.mean_confidence is None:
-            continue
-        corners = axes.px(np.array([b.lo, b.hi]), np.array([0.0, b.accuracy]))
-        (u0, v0), (u1, v1) = corners.tolist()
-        cv2.rectangle(image, (u0 + 1, v1), (u1 - 1, v0), bar, -1)
-        centre = axes.px(np.array([b.mean_confidence]), np.array([b.accuracy]))[0]
-        cv2.circle(image, (int(centre[0]), int(centre[1])), 4, dot, -1, cv2.LINE_AA)
-        cv2.putText(image, str(b.count), (u0 + 2, v1 - 4), FONT, 0.35, BLACK, 1, cv2.LINE_AA)
-    _legend(image, [("fraction right (count above)", bar), ("at the bin's mean confidence", dot),
-                    ("calibrated", GREY)], (axes.box[0] + 10, axes.box[1] + 12))
-    return image
+    fig = _figure(size)
+    ax = fig.add_subplot()
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1.0, label="calibrated")
+    filled = [(b.lo, b.hi, b.count, b.mean_confidence, b.accuracy) for b in bins
+              if b.accuracy is not None and b.mean_confidence is not None]
+    if filled:
+        lo, hi, count, mean_confidence, accuracy = (list(column) for column in zip(*filled, strict=True))
+        bars = ax.bar(lo, accuracy, width=np.subtract(hi, lo), align="edge", color=MAP_COLOUR, alpha=0.8,
+                      edgecolor="white", label="fraction right (count above)")
+        ax.bar_label(bars, labels=[str(n) for n in count], fontsize=7)
+        ax.plot(mean_confidence, accuracy, "o", color=REFERENCE_COLOUR, label="at the bin's mean confidence")
+    ax.set(xlim=(0, 1), ylim=(0, 1.08), title=title, xlabel="confidence", ylabel="fraction right")
+    ax.title.set_fontsize(10)
+    ax.grid(True, lw=0.4, alpha=0.5)
+    ax.legend(fontsize=7, loc="upper left")
+    return fig

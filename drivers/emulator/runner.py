@@ -19,7 +19,7 @@ link takes the bytes.
 
 Every `tick_us` (the odometry period) the robot: takes its exploration command from its
 TRUE pose, moves (`robot.RobotBody`, lying as `config.odometry_faults` say), sends ODOMETRY
-and (at `head_rate_hz`) the head state.
+and (at `head_rate_hz`) the head state, and hands its true pose to `true_pose_sink` if set.
 At the camera rate it decides what is visible (`sensors.Visibility`), counts sightings for
 exploration, and sends a JPEG frame (rendered by `camera.EmulatedCamera`, then frame faults)
 or, in observation mode, the smart camera's observations. The exploration status goes out at
@@ -36,6 +36,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -130,6 +131,9 @@ class Emulator:
         self._reported_finished = False
         self._boot_us = 0  # clock time of the (last) boot: stamps are time since then
         self.reboots = 0
+        # Called every tick with (stamp_us, the TRUE pose (x_m, y_m, theta_rad) in the world frame),
+        # for a record of where the robot really went (`envid emulator --true-path`).
+        self.true_pose_sink: Callable[[int, tuple[float, float, float]], None] | None = None
 
     def _start_at(self, t_us: int) -> None:
         """The run (its first tick and every periodic message) begins at t_us."""
@@ -210,6 +214,8 @@ class Emulator:
         else:
             sample = OdometrySample(stamp, *self.body.odom_pose)
         self.link.send_odometry(sample)
+        if self.true_pose_sink is not None:
+            self.true_pose_sink(stamp, self.body.true_pose)
         head = self.head.state(stamp)
         if self._head_due.due(t_us):
             self.link.send_head(head)
