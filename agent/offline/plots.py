@@ -3,9 +3,9 @@
 Figures are `matplotlib.figure.Figure` objects made without pyplot (no global state, no GUI
 backend); `figure.savefig(path)` writes a PNG. Sizes are given in pixels at `DPI`.
 - `map_figure`: one panel per map (the paper's Fig. 3): landmarks with their error ellipses drawn
-  `ellipse_scale` times larger than they are (stated in the legend) so that a few millimetres
-  show on a room-sized axis, a reference map (e.g. the true layout) as crosses, and the robot's
-  estimated and true paths.
+  larger than they are (by the factor `ellipse_scale_for` derives, stated in the legend) so that
+  centimetres show on a room-sized axis, a reference map (e.g. the true layout) as crosses, and
+  the robot's estimated and true paths.
 - `series_figure`: curves over time on a log or linear axis (the paper's Fig. 4: the mean
   residual error of every stored map over time, with circles where a landmark entered the map;
   its Fig. 7 with one named tick per world).
@@ -34,6 +34,7 @@ from agent.offline.calibration_metrics import ReliabilityBin
 DPI = 100
 MAP_COLOUR = "tab:blue"
 REFERENCE_COLOUR = "tab:red"
+PATH_COLOUR = "tab:orange"
 TRUE_PATH_COLOUR = "0.35"
 MARK_COLOUR = "black"
 
@@ -59,16 +60,37 @@ def _figure(size: tuple[int, int]) -> Figure:
 
 
 def map_figure(panels: Sequence[MapPanel], size: tuple[int, int] | None = None, sigmas: float = 2.0,
-               ellipse_scale: float = 10.0) -> Figure:
+               ellipse_scale: float | None = None) -> Figure:
     """The panels side by side (default 480 × 440 px each), each with equal axes in metres.
 
     Each landmark of `current` gets its `sigmas`-σ ellipse magnified `ellipse_scale` times about
-    its mean (the legend says so); 1 draws the ellipses as they are.
+    its mean, the same in every panel and stated in the legend (None: `ellipse_scale_for` the
+    panels' maps; 1 draws the ellipses as they are).
     """
+    scale = ellipse_scale if ellipse_scale is not None else ellipse_scale_for([p.current for p in panels], sigmas)
     fig = _figure(size or (480 * max(1, len(panels)), 440))
     for k, panel in enumerate(panels):
-        _draw_map(fig.add_subplot(1, len(panels), k + 1), panel, sigmas, ellipse_scale)
+        _draw_map(fig.add_subplot(1, len(panels), k + 1), panel, sigmas, scale)
     return fig
+
+
+def ellipse_scale_for(maps: Sequence[LandmarkMap], sigmas: float = 2.0) -> float:
+    """The largest of 1, 2, 5, 10, 20, 50, ... at which no two `sigmas`-σ ellipses of a map can
+    touch: the largest scaled semi-axis at most half the smallest distance between two landmarks
+    of that map. 1 when no map has two landmarks or its ellipses already reach that far."""
+    limit = math.inf
+    for m in maps:
+        if len(m.ids) < 2:
+            continue
+        gaps_m = np.linalg.norm(m.means_m[:, None, :] - m.means_m[None, :, :], axis=-1)
+        nearest_m = float(gaps_m[~np.eye(len(m.ids), dtype=bool)].min())
+        semi_axis_m = sigmas * math.sqrt(max(float(np.linalg.eigvalsh(m.covs_m2).max()), 0.0))
+        if semi_axis_m > 0:
+            limit = min(limit, nearest_m / 2 / semi_axis_m)
+    if not math.isfinite(limit) or limit < 1:
+        return 1.0
+    decade = 10.0 ** math.floor(math.log10(limit))
+    return max(step * decade for step in (1, 2, 5) if step * decade <= limit)
 
 
 def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float) -> None:
@@ -76,11 +98,10 @@ def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float) ->
         ax.plot(panel.true_path_m[:, 0], panel.true_path_m[:, 1], color=TRUE_PATH_COLOUR, lw=1.0, ls="--",
                 label="true path")
     if panel.path_m is not None and len(panel.path_m):
-        ax.plot(panel.path_m[:, 0], panel.path_m[:, 1], color=MAP_COLOUR, lw=1.0, alpha=0.7,
-                label="estimated path")
+        ax.plot(panel.path_m[:, 0], panel.path_m[:, 1], color=PATH_COLOUR, lw=1.0, label="estimated path")
     ref = panel.reference
     if ref is not None and len(ref.ids):
-        ax.plot(ref.means_m[:, 0], ref.means_m[:, 1], "+", color=REFERENCE_COLOUR, ms=12, mew=2,
+        ax.plot(ref.means_m[:, 0], ref.means_m[:, 1], "+", color=REFERENCE_COLOUR, ms=9, mew=1.2,
                 label=ref.name or "reference")
         for lid, (x, y) in zip(ref.ids, ref.means_m, strict=True):
             ax.annotate(lid, (x, y), xytext=(5, -12), textcoords="offset points", color=REFERENCE_COLOUR,
