@@ -5,9 +5,10 @@ For each of three places with the SAME four landmarks in different arrangements,
 processes joined by a pty, in simulated time. First visits: the database does not know the
 place, exploration finishes, the agent learns it. Second visits: the agent must tell which place
 it is in. A live line per second, a summary table per place, and PNG plots in --out (with the
-`plots` extra, matplotlib): the learned maps with their 2σ error ellipses drawn ten times larger
-against the true layouts, with the robot's estimated and true paths (paper Fig. 3), and the
-matching error of every stored map over time with the landmarks' entries circled (paper Fig. 4).
+`plots` extra, matplotlib): the learned maps with their 2σ error ellipses magnified (the legend
+says by how much) against the true layouts, with the robot's estimated and true paths (paper
+Fig. 3), and the matching error of every stored map over time with the landmarks' entries
+circled (paper Fig. 4).
 The emulator writes the true path (`--true-path`), the agent's trace the estimated one.
 """
 
