@@ -18,6 +18,7 @@ The agent's runtime never imports this module; the commands that draw go through
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -153,8 +154,10 @@ def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: 
         _draw_marks(ax, times_s, series.get(marks_on) if marks_on is not None else None, marks, log_y)
     if x_tick_labels is not None:
         labels = list(x_tick_labels)
-        ax.set_xticks(times_s, labels, rotation=90 if max(map(len, labels), default=0) > 3 else 0,
-                      fontsize=min(9.0, 0.7 * 72 * fig.get_figwidth() / max(1, len(labels))))
+        ax.set_xticks(times_s, labels, fontsize=min(9.0, 0.7 * 72 * fig.get_figwidth() / max(1, len(labels))))
+        boxes = [t.get_window_extent() for t in ax.get_xticklabels()]
+        if any(a.x1 >= b.x0 for a, b in itertools.pairwise(boxes)):  # side by side they would overlap
+            ax.tick_params(axis="x", labelrotation=90)
     ax.grid(True, lw=0.4, alpha=0.5)
     ax.set(title=title, xlabel=x_label, ylabel=y_label)
     ax.title.set_fontsize(10)
