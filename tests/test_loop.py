@@ -260,3 +260,40 @@ def test_the_loop_ticks_with_the_start_up_heap_out_of_the_collectors_reach(tmp_p
     loop.run(stop=lambda: len(frozen) >= 3)
     assert len(frozen) == 3 and min(frozen) > 1000  # the modules, the stored maps, the loop itself
     assert gc.get_freeze_count() == 0  # and back in reach once the run is over
+
+
+def _paced(loop: AgentLoop, link: FakeLink, clock: SteppedClock, pace: float, frames_per_tick: int,
+           seconds: float) -> None:
+    """Ticks at 30 Hz of loop time, each bringing the robot's odometry (standing still) and camera
+    frames for `pace` times as much robot time."""
+    from agent.types import CameraFrame, OdometrySample
+
+    robot_us = 0
+    for _ in range(int(seconds * 30)):
+        step_us = int(33_333 * pace)
+        link.inbox += [OdometrySample(robot_us + k * step_us // 4, 0.0, 0.0, 0.0) for k in range(1, 5)]
+        link.inbox += [CameraFrame(robot_us + (k + 1) * step_us // (frames_per_tick + 1))
+                       for k in range(frames_per_tick)]
+        robot_us += step_us
+        loop.tick()
+        clock.sleep_until_us(clock.now_us() + 33_333)
+
+
+def test_frames_dropped_because_the_robot_clock_outruns_the_loop_are_explained_once(tmp_path, caplog):
+    loop, link, clock, _ = make_loop(tmp_path)
+    with caplog.at_level("WARNING", logger="envid.loop"):
+        _paced(loop, link, clock, pace=3.0, frames_per_tick=3, seconds=16.0)
+    assert loop.pipeline.counters.frames_dropped > 0
+    warned = [t for _, t in link.statuses if "robot clock" in t]
+    assert warned == ["envid: robot clock 3.0x ours: frames dropped"]  # once, not every window
+    assert sum("--robot-time" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_no_pace_warning_for_a_real_time_robot_or_a_fast_clock_that_drops_nothing(tmp_path):
+    for pace, frames in ((1.0, 3), (3.0, 1)):  # frames dropped at the wall's pace; a fast clock, no drops
+        folder = tmp_path / f"{pace}-{frames}"
+        folder.mkdir()
+        loop, link, clock, _ = make_loop(folder)
+        _paced(loop, link, clock, pace=pace, frames_per_tick=frames, seconds=16.0)
+        assert (loop.pipeline.counters.frames_dropped > 0) == (frames > 1)
+        assert not any("robot clock" in t for _, t in link.statuses)

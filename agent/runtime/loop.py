@@ -48,6 +48,13 @@ _SESSION_CAUSES = {"reboot": "robot rebooted", "time_jump": "robot time jumped",
 
 log = logging.getLogger("envid.loop")
 
+# Pace check: over windows of this much loop time, a robot clock that advanced more than
+# _MAX_ROBOT_PACE times as far while frames were dropped is a robot simulated faster than real
+# time read on the wall clock. A real robot's clock keeps the wall's pace to a few ppm; 2x leaves
+# room for a link that delivers a backlog in a burst after an outage of up to half the window.
+_PACE_WINDOW_US = 5_000_000
+_MAX_ROBOT_PACE = 2.0
+
 
 @dataclass
 class TickStats:
@@ -119,6 +126,8 @@ class AgentLoop:
         self._next_publish_us = 0
         self._peer_alive: bool | None = None
         self._filter_overconfident = False
+        self._pace_start: tuple[int, int, int] | None = None  # (loop µs, robot µs, frames dropped)
+        self._pace_warned = False
         self._stop = False
 
     # -- running -------------------------------------------------------------------------------
@@ -166,6 +175,7 @@ class AgentLoop:
             except EnvidError:  # reported by learn(); the map stays and is offered again later
                 self._learn_retry_us = now + int(self.config.loop.learn_retry_s * 1e6)
         self._watch_filter()
+        self._watch_pace(now)
         if result.decision_changed:
             self._announce(result.estimate)
         if result.decision_changed or now >= self._next_publish_us:
@@ -236,6 +246,30 @@ class AgentLoop:
                 self._status("WARNING", f"map filter inconsistent: NIS {c.nis_mean:.1f} > {c.nis_high:.1f}")
             else:
                 self._status("NOTICE", f"map filter consistent again: NIS {c.nis_mean:.1f}")
+
+    def _watch_pace(self, now_us: int) -> None:
+        """Say once why frames are being dropped when the robot's clock outruns the loop's (see
+        _MAX_ROBOT_PACE): a simulated robot sends frames faster than a wall-clock loop takes them,
+        one per tick, and the rest are dropped; on the robot's own time (`--robot-time`) the loop
+        keeps the robot's pace and drops none."""
+        last = self.pipeline.robot_clock.last
+        if self._pace_warned or last is None:
+            return
+        dropped = self.pipeline.counters.frames_dropped
+        if self._pace_start is None or last.stamp_us < self._pace_start[1]:  # first, or a new robot clock
+            self._pace_start = (now_us, last.stamp_us, dropped)
+            return
+        loop0, robot0, dropped0 = self._pace_start
+        if now_us - loop0 < _PACE_WINDOW_US:
+            return
+        pace = (last.stamp_us - robot0) / (now_us - loop0)
+        self._pace_start = (now_us, last.stamp_us, dropped)
+        if pace > _MAX_ROBOT_PACE and dropped > dropped0:
+            self._pace_warned = True
+            log.warning("%d frames dropped in %.0f s: the robot's clock runs %.1fx as fast as this loop's (a robot "
+                        "simulated faster than real time?); run the agent on the robot's time (envid run "
+                        "--robot-time)", dropped - dropped0, (now_us - loop0) / 1e6, pace)
+            self._status("WARNING", f"robot clock {pace:.1f}x ours: frames dropped")
 
     def _watch_link(self) -> None:
         alive = self.link.health().peer_alive
