@@ -59,8 +59,7 @@ drop ~95 % of them at L ≈ 1 m. Without a coloured model the state and every nu
 from __future__ import annotations
 
 import math
-import operator
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, NamedTuple
@@ -308,39 +307,41 @@ class StochasticMap:
         Iteration i linearises at x_i (x_0 = prior mean):
             S_i = H_i P H_iᵀ + R,  K_i = P H_iᵀ S_i⁻¹,
             x_{i+1} = x_0 + K_i (z − h(x_i) − H_i (x_0 − x_i)).
-        H P needs only the robot rows and the landmark's rows of P (P is symmetric, so rows are
-        read instead of strided columns). With S = C Cᵀ (Cholesky), Lᵀ = C⁻¹ H P gives
-        K ν = L (C⁻¹ ν) = (H P)ᵀ gᵀ with g = (C⁻¹ ν)ᵀ C⁻¹, and K S Kᵀ = L Lᵀ. A linearisation reads
-        only the measured states, so the iterations before the last step those states alone (on
-        floats) and the whole state moves once. The first linearisation is gated (module docstring).
+        The measurement sees the measured states only through y = T x_m = (θ, lx − px, ly − py[,
+        c_rel, c_b]), so H = H_y T and H P = H_y D with D = T P[idx] (P's heading row, and the
+        landmark's rows minus the robot's: (k − 2, N); P is symmetric, so rows are read instead of
+        strided columns). The iterations move y alone, on the (k − 2)² floats of G = T P_mm Tᵀ
+        (y ← y_0 + (H_y G)ᵀ gᵀ), and the whole state moves once. With S = C Cᵀ (Cholesky),
+        Lᵀ = C⁻¹ H P gives K ν = L (C⁻¹ ν) = (H P)ᵀ gᵀ with g = (C⁻¹ ν)ᵀ C⁻¹, and K S Kᵀ = L Lᵀ.
+        The first linearisation is gated (module docstring).
         """
         N = self._n
         P, x = self._Pv, self._x
         fresh_error = self._propagate_error(j) if self.coloured is not None else (0.0, 0.0)
         idx = [0, 1, 2, *range(j, j + self._stride)]
-        rows = P.take(idx, axis=0)  # (5, N) or (7, N): the only rows of P that H touches
-        x0 = x.take(idx).tolist()
-        xi = x0
+        D, G = _relative_rows(P, idx)
+        y0 = _relative(x.take(idx).tolist())
+        yi = y0
         z = (float(obs.range_m), float(obs.bearing_rad))  # numpy scalars would make every step below slow
         (r00, r01), (_, r11) = R.tolist()
         ks = self._monitor.sighting_scale
         r_cov = (r00 * ks, r01 * ks, r11 * ks)
         last = self.params.relinearisations
         for i in range(last + 1):
-            lin = _linearise(rows, idx, xi, x0, z, r_cov)
+            lin = _linearise(G, yi, y0, z, r_cov)
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
                 self._invalid += 1
                 return
             if i == 0:
                 nis = lin.w[0] ** 2 + lin.w[1] ** 2
-                W = _whitened_pose_rows(lin)
-                pose_part = _congruence(W, _sym3(rows[:3, :3].tolist()))
+                W = _whitened_pose_rows(lin.cinv, _pose_jacobian(lin.jac))
+                pose_part = _congruence(W, _sym3(P[:3, :3].tolist()))
                 beta = 0.0 if nis <= self._gate_chi2 else self._inflation(pose_part, lin.w, nis)
                 refused = not beta <= self.params.max_inflation
                 sighting = _NO_PART
                 if self._monitor.adapts_sighting:
                     # The coloured error's fresh variance enters S through ∂range/∂c_rel = r and ∂bearing/∂c_b = 1.
-                    r = lin.h[0][5] if len(idx) == 7 else 0.0
+                    r = lin.jac[4] if len(idx) == 7 else 0.0
                     sighting = _whitened(lin.cinv, (r_cov[0] + r * r * fresh_error[0], r_cov[1],
                                                     r_cov[2] + fresh_error[1]))
                 self._monitor.add(lin.w, _congruence(W, self._fresh), sighting, refused)
@@ -350,22 +351,21 @@ class StochasticMap:
                 if beta > 0.0:
                     P[:3, :3] *= 1.0 + beta
                     self._inflated += 1
-                    rows = P.take(idx, axis=0)
-                    lin = _linearise(rows, idx, xi, x0, z, r_cov)
+                    D, G = _relative_rows(P, idx)
+                    lin = _linearise(G, yi, y0, z, r_cov)
                     if lin is None:
                         self._invalid += 1
                         return
-            (w0, w1), (i00, i10, i11), HP, h = lin.w, lin.cinv, lin.HP, lin.h
+            (w0, w1), (i00, i10, i11) = lin.w, lin.cinv
             g0, g1 = w0 * i00 + w1 * i10, w1 * i11
             if i < last:
-                xi = [xk + g0 * h0 + g1 * h1 for xk, h0, h1 in zip(x0, *lin.HP_measured, strict=True)]
-                xi[2] = wrap_angle(xi[2])
-        # One product gives Lᵀ = C⁻¹ H P (rows 0, 1) and the state's step K ν = g H P (row 2).
-        LT_step = np.array(((i00, 0.0), (i10, i11), (g0, g1))) @ HP  # (3, N)
+                yi = _iterated(y0, g0, g1, lin.HG)
+        # One product gives Lᵀ = C⁻¹ H_y D (rows 0, 1) and the state's step K ν = g H_y D (row 2).
+        LT_step = np.array(_times_jacobian(((i00, 0.0), (i10, i11), (g0, g1)), lin.jac, len(idx) == 7)) @ D
         (l00, l01, l02), (l10, l11, l12) = LT_step[:2, :3].tolist()
         gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
                   (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
-        self._fresh = _seen(self._fresh, gain_r, h)
+        self._fresh = _seen(self._fresh, gain_r, _pose_jacobian(lin.jac))
         x[:N] += LT_step[2]
         x[2] = wrap_angle(float(x[2]))
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
@@ -512,65 +512,109 @@ class StochasticMap:
         )
 
 
-class _Linearisation(NamedTuple):
-    """The range-bearing measurement linearised at one point.
+Sym3 = tuple[float, float, float, float, float, float]  # symmetric 3 × 3: (p00, p01, p02, p11, p12, p22)
+_NO_PART = (0.0, 0.0, 0.0)  # a part of S the monitor does not read (a scale it does not adapt)
+Rows23 = tuple[float, float, float, float, float]  # a 2 × 3 matrix M with M₀₂ = 0: (m00, m01, m10, m11, m12)
+Jacobian = tuple[float, float, float, float, float]  # (a, b, e, f, r): H_y, see `_linearise`
 
-    h: H (2 × k floats) over the measured states idx (x, y, θ, lx, ly[, c_rel, c_b]); HP: H P (2, N);
-    HP_measured: HP's columns idx, 2 × k floats; cinv: (C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower
-    triangular C⁻¹ with S = C Cᵀ; w: the whitened innovation C⁻¹ ν, 2 floats.
+
+class _Linearisation(NamedTuple):
+    """The range-bearing measurement linearised at one point y = (θ, lx − px, ly − py[, c_rel, c_b]).
+
+    jac: H_y's entries (a, b, e, f, r) (see `_linearise`); HG: H_y G, 2 × (k − 2) floats;
+    cinv: (C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower triangular C⁻¹ with S = C Cᵀ; w: the whitened
+    innovation C⁻¹ ν, 2 floats.
     """
 
-    h: tuple[list[float], list[float]]
-    HP: np.ndarray
-    HP_measured: list[list[float]]
+    jac: Jacobian
+    HG: tuple[Sequence[float], Sequence[float]]
     cinv: tuple[float, float, float]
     w: tuple[float, float]
 
 
-def _linearise(rows: np.ndarray, idx: list[int], xi: list[float], x0: list[float], z: tuple[float, float],
+def _relative(v: Sequence[float]) -> list[float]:
+    """T v for the measured states' values v (x, y, θ, lx, ly[, c_rel, c_b]): (θ, lx − x, ly − y[, c_rel, c_b])."""
+    return [v[2], v[3] - v[0], v[4] - v[1], *v[5:]]
+
+
+def _relative_rows(P: np.ndarray, idx: list[int]) -> tuple[np.ndarray, list[list[float]]]:
+    """D = T P[idx] ((k − 2, N), contiguous) and G = T P_mm Tᵀ ((k − 2) rows of k − 2 floats) for
+    the measured states idx = (x, y, θ, lx, ly[, c_rel, c_b]) of P (N, N)."""
+    rows = P.take(idx, axis=0)
+    rows[3:5] -= rows[:2]
+    D = rows[2:]
+    return D, list(map(_relative, D.take(idx, axis=1).tolist()))
+
+
+def _linearise(G: list[list[float]], yi: list[float], y0: list[float], z: tuple[float, float],
                R: tuple[float, float, float]) -> _Linearisation | None:
-    """The measurement linearised at xi (the measured states, k floats; x0 the prior's), ν including
-    the iterated filter's correction −H (x0 − xi) when xi is not x0. rows: P[idx] (k, N);
+    """The measurement linearised at yi (y0 the prior's), ν including the iterated filter's
+    correction −H_y (y0 − yi) when yi is not y0. G: T P_mm Tᵀ by rows (see `_relative_rows`);
     R: (σ_r², cov_rb, σ_b²). None when the robot is on the landmark (bearing undefined) or S is
-    not positive definite. With a coloured error (c_rel, c_b) after the landmark (k = 7), the
-    measurement is (r (1 + c_rel), bearing + c_b). The 2 × 2 algebra runs on floats: on arrays
-    this small numpy's per-call cost is most of the update's at small n.
+    not positive definite.
+
+    H_y = [[0, a, b], [−1, −e, f]] over (θ, dx, dy), (a, b) = (dx, dy) / r, (e, f) = (dy, dx) / r².
+    With a coloured error (c_rel, c_b) after them (5 values in y), the measurement is
+    (r (1 + c_rel), bearing + c_b): a and b carry the factor 1 + c_rel and H_y gains the columns
+    (r, 0) and (0, 1). The algebra is written out on floats for H_y's zeros and ones: on arrays
+    this small numpy's per-call cost, and in Python each loop, is most of the update's at small n.
     """
-    px, py, th, lx, ly = xi[:5]
-    dx, dy = lx - px, ly - py
+    th, dx, dy = yi[:3]
     q = dx * dx + dy * dy
     if not q > _MIN_RANGE_M**2:
         return None
     r = math.sqrt(q)
     a, b, e, f = dx / r, dy / r, dy / q, dx / q
-    if len(idx) == 5:
-        h = ([-a, -b, 0.0, a, b], [e, -f, -1.0, -e, f])
-        nu0, nu1 = z[0] - r, z[1] - (math.atan2(dy, dx) - th)
+    bearing = math.atan2(dy, dx) - th
+    coloured = len(yi) == 5
+    if coloured:
+        scale = 1.0 + yi[3]
+        nu0, nu1 = z[0] - r * scale, wrap_angle(z[1] - (bearing + yi[4]))
+        a, b = a * scale, b * scale
+        G0, G1, G2, G3, G4 = G
+        hg0: Sequence[float] = [a * u + b * v + r * c for u, v, c in zip(G1, G2, G3, strict=True)]
+        hg1: Sequence[float] = [f * v - e * u - t + c for t, u, v, c in zip(G0, G1, G2, G4, strict=True)]
     else:
-        c_rel, c_b = xi[5], xi[6]
-        g = 1.0 + c_rel
-        h = ([-a * g, -b * g, 0.0, a * g, b * g, r, 0.0], [e, -f, -1.0, -e, f, 0.0, 1.0])
-        nu0, nu1 = z[0] - r * g, z[1] - (math.atan2(dy, dx) - th + c_b)
-    nu1 = wrap_angle(nu1)
-    HP = np.array(h) @ rows
-    hp0, hp1 = hpm = HP.take(idx, axis=1).tolist()
-    s00 = sum(map(operator.mul, hp0, h[0])) + R[0]
-    s01 = sum(map(operator.mul, hp0, h[1])) + R[1]
-    s11 = sum(map(operator.mul, hp1, h[1])) + R[2]
-    if xi is not x0:
-        dxi = [a0 - ai for a0, ai in zip(x0, xi, strict=True)]
-        dxi[2] = wrap_angle(dxi[2])
-        nu0 -= sum(map(operator.mul, h[0], dxi))
-        nu1 -= sum(map(operator.mul, h[1], dxi))
+        nu0, nu1 = z[0] - r, wrap_angle(z[1] - bearing)
+        (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = G
+        hg0 = (a * g10 + b * g20, a * g11 + b * g21, a * g12 + b * g22)
+        hg1 = (f * g20 - e * g10 - g00, f * g21 - e * g11 - g01, f * g22 - e * g12 - g02)
+    s00 = a * hg0[1] + b * hg0[2] + R[0]
+    s01 = f * hg0[2] - e * hg0[1] - hg0[0] + R[1]
+    s11 = f * hg1[2] - e * hg1[1] - hg1[0] + R[2]
+    if coloured:
+        s00 += r * hg0[3]
+        s01 += hg0[4]
+        s11 += hg1[4]
+    if yi is not y0:
+        d0, d1, d2 = wrap_angle(y0[0] - yi[0]), y0[1] - yi[1], y0[2] - yi[2]
+        nu0 -= a * d1 + b * d2
+        nu1 -= f * d2 - e * d1 - d0
+        if coloured:
+            nu0 -= r * (y0[3] - yi[3])
+            nu1 -= y0[4] - yi[4]
     cinv = _inverse_cholesky2(s00, s01, s11)
     if cinv is None:
         return None
-    return _Linearisation(h, HP, hpm, cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1))
+    return _Linearisation((a, b, e, f, r), (hg0, hg1), cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1))
 
 
-Sym3 = tuple[float, float, float, float, float, float]  # symmetric 3 × 3: (p00, p01, p02, p11, p12, p22)
-_NO_PART = (0.0, 0.0, 0.0)  # a part of S the monitor does not read (a scale it does not adapt)
-Rows23 = tuple[float, float, float, float, float]  # W = C⁻¹ H_r (2 × 3), W₀₂ = 0: (w00, w01, w10, w11, w12)
+def _iterated(y0: list[float], g0: float, g1: float, HG: tuple[Sequence[float], Sequence[float]]) -> list[float]:
+    """The iterated filter's next point y0 + K ν on y: y0 + (H_y G)ᵀ gᵀ, g = (g0, g1), heading wrapped."""
+    hg0, hg1 = HG
+    y = [wrap_angle(y0[0] + g0 * hg0[0] + g1 * hg1[0]), y0[1] + g0 * hg0[1] + g1 * hg1[1],
+         y0[2] + g0 * hg0[2] + g1 * hg1[2]]
+    if len(y0) == 5:
+        y += [y0[3] + g0 * hg0[3] + g1 * hg1[3], y0[4] + g0 * hg0[4] + g1 * hg1[4]]
+    return y
+
+
+def _times_jacobian(m: tuple[tuple[float, float], ...], jac: Jacobian, coloured: bool) -> list[list[float]]:
+    """M H_y for M (rows × 2) and H_y's entries jac (see `_linearise`): rows × 3, or × 5 with a coloured error."""
+    a, b, e, f, r = jac
+    if coloured:
+        return [[-m1, m0 * a - m1 * e, m0 * b + m1 * f, m0 * r, m1] for m0, m1 in m]
+    return [[-m1, m0 * a - m1 * e, m0 * b + m1 * f] for m0, m1 in m]
 
 
 def _sym3(m: list[list[float]]) -> Sym3:
@@ -586,10 +630,17 @@ def _moved(p: Sym3, dxw: float, dyw: float, q: Sym3) -> Sym3:
             p11 + 2.0 * dxw * p12 + dxw * dxw * p22 + q[3], p12 + dxw * p22 + q[4], p22 + q[5])
 
 
-def _whitened_pose_rows(lin: _Linearisation) -> Rows23:
-    """W = C⁻¹ H_r on floats: H_r's first row has no θ term (range does not depend on heading)."""
-    i00, i10, i11 = lin.cinv
-    (h00, h01, _), (h10, h11, h12) = lin.h[0][:3], lin.h[1][:3]
+def _pose_jacobian(jac: Jacobian) -> Rows23:
+    """H_r, H's robot columns (2 × 3), from H_y's entries: y's (θ, lx − px, ly − py) move by (θ, −px, −py),
+    so H_r = [[−a, −b, 0], [e, −f, −1]] (h00, h01, h10, h11, h12; range has no heading term)."""
+    a, b, e, f, _ = jac
+    return -a, -b, e, -f, -1.0
+
+
+def _whitened_pose_rows(cinv: tuple[float, float, float], h_r: Rows23) -> Rows23:
+    """W = C⁻¹ H_r on floats (both with no θ term in the first row)."""
+    i00, i10, i11 = cinv
+    h00, h01, h10, h11, h12 = h_r
     return i00 * h00, i00 * h01, i10 * h00 + i11 * h10, i10 * h01 + i11 * h11, i11 * h12
 
 
@@ -603,12 +654,12 @@ def _congruence(W: Rows23, p: Sym3) -> tuple[float, float, float]:
     return w00 * q0 + w01 * q1, w10 * q0 + w11 * q1 + w12 * q2, m11
 
 
-def _seen(p: Sym3, gain_r: tuple[tuple[float, float], ...], h: tuple[list[float], list[float]]) -> Sym3:
-    """A p Aᵀ with A = I − K_r H_r: what a sighting of gain rows K_r (3 × 2) and Jacobian h (H_r its
-    first three columns; the range row has no heading term) leaves of a pose part p, as the
+def _seen(p: Sym3, gain_r: tuple[tuple[float, float], ...], h_r: Rows23) -> Sym3:
+    """A p Aᵀ with A = I − K_r H_r: what a sighting of gain rows K_r (3 × 2) and robot Jacobian H_r
+    (`_pose_jacobian`; the range row has no heading term) leaves of a pose part p, as the
     filter's update leaves P_rr. Expanded, p − K T − Tᵀ Kᵀ + K U Kᵀ with T = H_r p, U = T H_rᵀ."""
     p00, p01, p02, p11, p12, p22 = p
-    (a0, a1), (b0, b1, b2) = h[0][:2], h[1][:3]
+    a0, a1, b0, b1, b2 = h_r
     t00, t01, t02 = a0 * p00 + a1 * p01, a0 * p01 + a1 * p11, a0 * p02 + a1 * p12
     t10, t11, t12 = (b0 * p00 + b1 * p01 + b2 * p02, b0 * p01 + b1 * p11 + b2 * p12,
                      b0 * p02 + b1 * p12 + b2 * p22)
