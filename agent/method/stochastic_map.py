@@ -214,6 +214,8 @@ class StochasticMap:
         self._spare = np.zeros(cap * cap)
         self._n = 3
         self._Pv = self._buf[:9].reshape(3, 3)
+        self._pose_flat = _pose_block_flat(3)
+        self._motion_rows = np.eye(2, 3)  # F's rows 0, 1 (predict writes their heading column)
         self._slots: dict[str, int] = {}
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
@@ -284,9 +286,11 @@ class StochasticMap:
         p00, p01, p02, p11, p12, p22 = _moved((p00, p01, p02, p11, p12, p22), dxw, dyw, q)
         # Robot–landmark rows: F P_rl, one (2, 3) × (3, N) product (row 2 is unchanged); the columns
         # mirror them (P symmetric); then the pose block computed above.
-        P[:2] = np.array(((1.0, 0.0, -dyw), (0.0, 1.0, dxw))) @ P[:3]
+        F = self._motion_rows
+        F[0, 2], F[1, 2] = -dyw, dxw
+        P[:2] = F @ P[:3]
         P[3:, :2] = P[:2, 3:].T
-        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
+        self._buf[self._pose_flat] = p00, p01, p02, p01, p11, p12, p02, p12, p22
         x[:3] = px + dxw, py + dyw, wrap_angle(th + u[2])
 
     # -- update ----------------------------------------------------------------------------------
@@ -320,7 +324,7 @@ class StochasticMap:
         fresh_error = self._propagate_error(j) if self.coloured is not None else (0.0, 0.0)
         idx = [0, 1, 2, *range(j, j + self._stride)]
         D, G = _relative_rows(P, idx)
-        y0 = _relative(x.take(idx).tolist())
+        y0 = _relative(x[:3].tolist() + x[j : j + self._stride].tolist())
         yi = y0
         z = (float(obs.range_m), float(obs.bearing_rad))  # numpy scalars would make every step below slow
         (r00, r01), (_, r11) = R.tolist()
@@ -335,8 +339,9 @@ class StochasticMap:
             if i == 0:
                 nis = lin.w[0] ** 2 + lin.w[1] ** 2
                 W = _whitened_pose_rows(lin.cinv, _pose_jacobian(lin.jac))
-                pose_part = _congruence(W, _sym3(P[:3, :3].tolist()))
-                beta = 0.0 if nis <= self._gate_chi2 else self._inflation(pose_part, lin.w, nis)
+                beta = 0.0
+                if not nis <= self._gate_chi2:  # beyond the gate (or NaN): how much pose inflation would explain it
+                    beta = self._inflation(_congruence(W, _sym3(P[:3, :3].tolist())), lin.w, nis)
                 refused = not beta <= self.params.max_inflation
                 sighting = _NO_PART
                 if self._monitor.adapts_sighting:
@@ -361,7 +366,7 @@ class StochasticMap:
             if i < last:
                 yi = _iterated(y0, g0, g1, lin.HG)
         # One product gives Lᵀ = C⁻¹ H_y D (rows 0, 1) and the state's step K ν = g H_y D (row 2).
-        LT_step = np.array(_times_jacobian(((i00, 0.0), (i10, i11), (g0, g1)), lin.jac, len(idx) == 7)) @ D
+        LT_step = np.array(_gain_rows(lin.cinv, (g0, g1), lin.jac, len(idx) == 7)) @ D  # (3, N)
         (l00, l01, l02), (l10, l11, l12) = LT_step[:2, :3].tolist()
         gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
                   (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
@@ -475,6 +480,7 @@ class StochasticMap:
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
         self._buf, self._spare = self._spare, self._buf
         self._Pv = P
+        self._pose_flat = _pose_block_flat(M)
         self._slots[obs.landmark_id] = N
         self._n = M
 
@@ -609,16 +615,30 @@ def _iterated(y0: list[float], g0: float, g1: float, HG: tuple[Sequence[float], 
     return y
 
 
-def _times_jacobian(m: tuple[tuple[float, float], ...], jac: Jacobian, coloured: bool) -> list[list[float]]:
-    """M H_y for M (rows × 2) and H_y's entries jac (see `_linearise`): rows × 3, or × 5 with a coloured error."""
+def _gain_rows(cinv: tuple[float, float, float], g: tuple[float, float], jac: Jacobian,
+               coloured: bool) -> list[list[float]]:
+    """The rows (C⁻¹ H_y; g H_y), 3 × 3 (× 5 with a coloured error), for C⁻¹'s entries cinv, g (2,) and
+    H_y's entries jac (see `_linearise`), written out for H_y's zeros and ones."""
+    i00, i10, i11 = cinv
+    g0, g1 = g
     a, b, e, f, r = jac
+    rows = [[0.0, i00 * a, i00 * b], [-i11, i10 * a - i11 * e, i10 * b + i11 * f],
+            [-g1, g0 * a - g1 * e, g0 * b + g1 * f]]
     if coloured:
-        return [[-m1, m0 * a - m1 * e, m0 * b + m1 * f, m0 * r, m1] for m0, m1 in m]
-    return [[-m1, m0 * a - m1 * e, m0 * b + m1 * f] for m0, m1 in m]
+        rows[0] += (i00 * r, 0.0)
+        rows[1] += (i10 * r, i11)
+        rows[2] += (g0 * r, g1)
+    return rows
 
 
 def _sym3(m: list[list[float]]) -> Sym3:
     return m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]
+
+
+def _pose_block_flat(N: int) -> np.ndarray:
+    """Indices (9,) of the pose block P[:3, :3], row by row, in the flat buffer of an (N, N) P: one
+    indexed store writes it (nine floats through a nested sequence cost twice as much)."""
+    return (np.arange(3)[:, None] * N + np.arange(3)).ravel()
 
 
 def _moved(p: Sym3, dxw: float, dyw: float, q: Sym3) -> Sym3:
