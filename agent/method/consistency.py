@@ -126,8 +126,8 @@ class NoiseAdaptation:
         self.reset()
 
     def reset(self) -> None:
-        self._nis: deque[float] = deque(maxlen=self.window)
-        self._gated: deque[bool] = deque(maxlen=self.window)
+        # The window's innovations as (NIS, gated), oldest first.
+        self._recent: deque[tuple[float, bool]] = deque()
         self._sum = 0.0
         # Per scale (λ_Q, λ_R): the window's (slope, information) terms and their sums (module docstring).
         self._terms: tuple[deque[tuple[float, float]], ...] = (deque(), deque())
@@ -138,16 +138,17 @@ class NoiseAdaptation:
         self._in_band = 0
         self._judged = 0
         self._log_scales = [0.0, 0.0]
+        self._scales = [1.0, 1.0]  # exp of _log_scales, read at every prediction and sighting
 
     @property
     def noise_scale(self) -> float:
         """λ_Q: the factor on the profile's process noise covariance Q."""
-        return math.exp(self._log_scales[0])
+        return self._scales[0]
 
     @property
     def sighting_scale(self) -> float:
         """λ_R: the factor on the sighting noise (white covariance and coloured variance)."""
-        return math.exp(self._log_scales[1])
+        return self._scales[1]
 
     def add(self, w: tuple[float, float], process: Sym2, sighting: Sym2, gated: bool) -> None:
         """Record one innovation: w = C⁻¹ ν, whitened at the prior (before any update); process and
@@ -158,17 +159,20 @@ class NoiseAdaptation:
             shrink = math.sqrt(self.cap / nis) if nis == nis else 0.0
             w = (w[0] * shrink, w[1] * shrink) if shrink else (math.sqrt(self.cap), 0.0)
             nis = self.cap
-        if len(self._nis) == self.window:
-            self._sum -= self._nis[0]
-            self._gated_count -= self._gated[0]
-        self._nis.append(nis)
-        self._gated.append(gated)
-        self._sum += nis
+        recent, window = self._recent, self.window
+        total = self._sum
+        if len(recent) == window:
+            old_nis, old_gated = recent.popleft()
+            total -= old_nis
+            self._gated_count -= old_gated
+        recent.append((nis, gated))
+        self._sum = total = total + nis
         self._gated_count += gated
         self._seen += 1
-        if len(self._nis) == self.window:
+        if len(recent) == window:
             self._judged += 1
-            self._in_band += self.band[0] <= self._sum / self.window <= self.band[1]
+            low, high = self.band
+            self._in_band += low <= total / window <= high
         if self.adapt:
             self._step(0, w, process)
             if self.adapts_sighting:
@@ -180,9 +184,9 @@ class NoiseAdaptation:
         (w0, w1), (m00, m01, m11) = w, m
         slope = 0.5 * (m00 * (w0 * w0 - 1.0) + 2.0 * m01 * w0 * w1 + m11 * (w1 * w1 - 1.0))
         information = 0.5 * (m00 * m00 + 2.0 * m01 * m01 + m11 * m11)
-        terms = self._terms[k]
+        terms, window = self._terms[k], self.window
         u, f = self._slopes[k] + slope, self._information[k] + information
-        if len(terms) == self.window:
+        if len(terms) == window:
             old_slope, old_information = terms.popleft()
             u, f = u - old_slope, f - old_information
         terms.append((slope, information))
@@ -192,10 +196,12 @@ class NoiseAdaptation:
         low, high = self._log_limits[k]
         step = u / f
         log_kappa = min(max(math.log(1.0 + step) if step > -1.0 else low, low), high)
-        self._log_scales[k] = min(max(self._log_scales[k] + log_kappa / self.window, low), high)
+        log_scale = min(max(self._log_scales[k] + log_kappa / window, low), high)
+        self._log_scales[k] = log_scale
+        self._scales[k] = math.exp(log_scale)
 
     def report(self) -> Consistency:
-        n = len(self._nis)
+        n = len(self._recent)
         # A running sum of capped values: its round-off stays far below the band's width.
         mean = self._sum / n if n else math.nan
         low, high = self.band

@@ -677,27 +677,21 @@ def _congruence(W: Rows23, p: Sym3) -> tuple[float, float, float]:
 def _seen(p: Sym3, gain_r: tuple[tuple[float, float], ...], h_r: Rows23) -> Sym3:
     """A p Aᵀ with A = I − K_r H_r: what a sighting of gain rows K_r (3 × 2) and robot Jacobian H_r
     (`_pose_jacobian`; the range row has no heading term) leaves of a pose part p, as the
-    filter's update leaves P_rr. Expanded, p − K T − Tᵀ Kᵀ + K U Kᵀ with T = H_r p, U = T H_rᵀ."""
+    filter's update leaves P_rr. Expanded, p − K T − Tᵀ Kᵀ + K U Kᵀ with T = H_r p, U = T H_rᵀ,
+    which is p + X Kᵀ + K Xᵀ with X = K U / 2 − Tᵀ (3 × 2)."""
     p00, p01, p02, p11, p12, p22 = p
     a0, a1, b0, b1, b2 = h_r
     t00, t01, t02 = a0 * p00 + a1 * p01, a0 * p01 + a1 * p11, a0 * p02 + a1 * p12
     t10, t11, t12 = (b0 * p00 + b1 * p01 + b2 * p02, b0 * p01 + b1 * p11 + b2 * p12,
                      b0 * p02 + b1 * p12 + b2 * p22)
-    u00, u01, u11 = t00 * a0 + t01 * a1, t10 * a0 + t11 * a1, t10 * b0 + t11 * b1 + t12 * b2
+    u00, u01, u11 = 0.5 * (t00 * a0 + t01 * a1), 0.5 * (t10 * a0 + t11 * a1), 0.5 * (t10 * b0 + t11 * b1 + t12 * b2)
     (k00, k01), (k10, k11), (k20, k21) = gain_r
-    # K U (3 × 2), then the K T terms of each entry
-    v00, v01 = k00 * u00 + k01 * u01, k00 * u01 + k01 * u11
-    v10, v11 = k10 * u00 + k11 * u01, k10 * u01 + k11 * u11
-    v20, v21 = k20 * u00 + k21 * u01, k20 * u01 + k21 * u11
-    kt = ((k00 * t00 + k01 * t10, k00 * t01 + k01 * t11, k00 * t02 + k01 * t12),
-          (k10 * t00 + k11 * t10, k10 * t01 + k11 * t11, k10 * t02 + k11 * t12),
-          (k20 * t00 + k21 * t10, k20 * t01 + k21 * t11, k20 * t02 + k21 * t12))
-    return (p00 - 2.0 * kt[0][0] + v00 * k00 + v01 * k01,
-            p01 - kt[0][1] - kt[1][0] + v00 * k10 + v01 * k11,
-            p02 - kt[0][2] - kt[2][0] + v00 * k20 + v01 * k21,
-            p11 - 2.0 * kt[1][1] + v10 * k10 + v11 * k11,
-            p12 - kt[1][2] - kt[2][1] + v10 * k20 + v11 * k21,
-            p22 - 2.0 * kt[2][2] + v20 * k20 + v21 * k21)
+    x00, x01 = k00 * u00 + k01 * u01 - t00, k00 * u01 + k01 * u11 - t10
+    x10, x11 = k10 * u00 + k11 * u01 - t01, k10 * u01 + k11 * u11 - t11
+    x20, x21 = k20 * u00 + k21 * u01 - t02, k20 * u01 + k21 * u11 - t12
+    return (p00 + 2.0 * (x00 * k00 + x01 * k01), p01 + x00 * k10 + x01 * k11 + k00 * x10 + k01 * x11,
+            p02 + x00 * k20 + x01 * k21 + k00 * x20 + k01 * x21, p11 + 2.0 * (x10 * k10 + x11 * k11),
+            p12 + x10 * k20 + x11 * k21 + k10 * x20 + k11 * x21, p22 + 2.0 * (x20 * k20 + x21 * k21))
 
 
 def _whitened(cinv: tuple[float, float, float], m: tuple[float, float, float]) -> tuple[float, float, float]:
