@@ -62,7 +62,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -336,20 +336,21 @@ class StochasticMap:
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
                 self._invalid += 1
                 return
+            jac, HG, cinv, w = lin
             if i == 0:
-                nis = lin.w[0] ** 2 + lin.w[1] ** 2
-                W = _whitened_pose_rows(lin.cinv, _pose_jacobian(lin.jac))
+                nis = w[0] ** 2 + w[1] ** 2
+                W = _whitened_pose_rows(cinv, _pose_jacobian(jac))
                 beta = 0.0
                 if not nis <= self._gate_chi2:  # beyond the gate (or NaN): how much pose inflation would explain it
-                    beta = self._inflation(_congruence(W, _sym3(P[:3, :3].tolist())), lin.w, nis)
+                    beta = self._inflation(_congruence(W, _sym3(P[:3, :3].tolist())), w, nis)
                 refused = not beta <= self.params.max_inflation
                 sighting = _NO_PART
                 if self._monitor.adapts_sighting:
                     # The coloured error's fresh variance enters S through ∂range/∂c_rel = r and ∂bearing/∂c_b = 1.
-                    r = lin.jac[4] if len(idx) == 7 else 0.0
-                    sighting = _whitened(lin.cinv, (r_cov[0] + r * r * fresh_error[0], r_cov[1],
+                    r = jac[4] if len(idx) == 7 else 0.0
+                    sighting = _whitened(cinv, (r_cov[0] + r * r * fresh_error[0], r_cov[1],
                                                     r_cov[2] + fresh_error[1]))
-                self._monitor.add(lin.w, _congruence(W, self._fresh), sighting, refused)
+                self._monitor.add(w, _congruence(W, self._fresh), sighting, refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return
@@ -361,18 +362,19 @@ class StochasticMap:
                     if lin is None:
                         self._invalid += 1
                         return
-            (w0, w1), (i00, i10, i11) = lin.w, lin.cinv
+                    jac, HG, cinv, w = lin
+            (w0, w1), (i00, i10, i11) = w, cinv
             g0, g1 = w0 * i00 + w1 * i10, w1 * i11
             if i < last:
-                yi = _iterated(y0, g0, g1, lin.HG)
+                yi = _iterated(y0, g0, g1, HG)
         # One product gives Lᵀ = C⁻¹ H_y D (rows 0, 1) and the state's step K ν = g H_y D (row 2).
-        LT_step = np.array(_gain_rows(lin.cinv, (g0, g1), lin.jac, len(idx) == 7)) @ D  # (3, N)
-        (l00, l01, l02), (l10, l11, l12) = LT_step[:2, :3].tolist()
+        LT_step = np.array(_gain_rows(cinv, (g0, g1), jac, len(idx) == 7)) @ D  # (3, N)
+        (l00, l01, l02), (l10, l11, l12), (_, _, step_th) = LT_step[:, :3].tolist()
         gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
                   (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
-        self._fresh = _seen(self._fresh, gain_r, _pose_jacobian(lin.jac))
+        self._fresh = _seen(self._fresh, gain_r, _pose_jacobian(jac))
         x[:N] += LT_step[2]
-        x[2] = wrap_angle(float(x[2]))
+        x[2] = wrap_angle(y0[0] + step_th)  # the same sum as x[2] now holds, on floats
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
         # this equals (I − KH)P and the Joseph form algebraically; the Joseph form keeps its PSD
         # guarantee only when evaluated as dense products (O(N³)) — expanded with a sparse H it is
@@ -524,18 +526,12 @@ Rows23 = tuple[float, float, float, float, float]  # a 2 × 3 matrix M with M₀
 Jacobian = tuple[float, float, float, float, float]  # (a, b, e, f, r): H_y, see `_linearise`
 
 
-class _Linearisation(NamedTuple):
-    """The range-bearing measurement linearised at one point y = (θ, lx − px, ly − py[, c_rel, c_b]).
-
-    jac: H_y's entries (a, b, e, f, r) (see `_linearise`); HG: H_y G, 2 × (k − 2) floats;
-    cinv: (C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower triangular C⁻¹ with S = C Cᵀ; w: the whitened
-    innovation C⁻¹ ν, 2 floats.
-    """
-
-    jac: Jacobian
-    HG: tuple[Sequence[float], Sequence[float]]
-    cinv: tuple[float, float, float]
-    w: tuple[float, float]
+# The range-bearing measurement linearised at one point y = (θ, lx − px, ly − py[, c_rel, c_b]):
+# (jac, HG, cinv, w) with jac H_y's entries (a, b, e, f, r) (see `_linearise`), HG = H_y G (2 × (k − 2)
+# floats), cinv (C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower triangular C⁻¹ with S = C Cᵀ, and w the whitened
+# innovation C⁻¹ ν. A plain tuple: a named one costs a Python-level constructor call per linearisation.
+_Linearisation = tuple[Jacobian, tuple[Sequence[float], Sequence[float]], tuple[float, float, float],
+                       tuple[float, float]]
 
 
 def _relative(v: Sequence[float]) -> list[float]:
@@ -602,7 +598,7 @@ def _linearise(G: list[list[float]], yi: list[float], y0: list[float], z: tuple[
     cinv = _inverse_cholesky2(s00, s01, s11)
     if cinv is None:
         return None
-    return _Linearisation((a, b, e, f, r), (hg0, hg1), cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1))
+    return (a, b, e, f, r), (hg0, hg1), cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1)
 
 
 def _iterated(y0: list[float], g0: float, g1: float, HG: tuple[Sequence[float], Sequence[float]]) -> list[float]:
