@@ -195,8 +195,11 @@ class NoiseAdaptation:
             return
         low, high = self._log_limits[k]
         step = u / f
-        log_kappa = min(max(math.log(1.0 + step) if step > -1.0 else low, low), high)
-        log_scale = min(max(self._log_scales[k] + log_kappa / window, low), high)
+        # Clipped to [low, high] by comparisons (min and max calls cost more than the rest of the step).
+        log_kappa = math.log(1.0 + step) if step > -1.0 else low
+        log_kappa = low if log_kappa < low else high if log_kappa > high else log_kappa
+        log_scale = self._log_scales[k] + log_kappa / window
+        log_scale = low if log_scale < low else high if log_scale > high else log_scale
         self._log_scales[k] = log_scale
         self._scales[k] = math.exp(log_scale)
 
