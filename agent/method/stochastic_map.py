@@ -216,6 +216,7 @@ class StochasticMap:
         self._Pv = self._buf[:9].reshape(3, 3)
         self._pose_flat = _pose_block_flat(3)
         self._motion_rows = np.eye(2, 3)  # F's rows 0, 1 (predict writes their heading column)
+        self._gain_buffer = np.empty((3, self._stride + 1))  # (C⁻¹ H_y; g H_y) of an update, over y
         self._slots: dict[str, int] = {}
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
@@ -368,7 +369,9 @@ class StochasticMap:
             if i < last:
                 yi = _iterated(y0, g0, g1, HG)
         # One product gives Lᵀ = C⁻¹ H_y D (rows 0, 1) and the state's step K ν = g H_y D (row 2).
-        LT_step = np.array(_gain_rows(cinv, (g0, g1), jac, len(idx) == 7)) @ D  # (3, N)
+        M = self._gain_buffer
+        M.flat = _gain_rows(cinv, (g0, g1), jac, len(idx) == 7)
+        LT_step = M @ D  # (3, N)
         (l00, l01, l02), (l10, l11, l12), (_, _, step_th) = LT_step[:, :3].tolist()
         gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
                   (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
@@ -612,19 +615,16 @@ def _iterated(y0: list[float], g0: float, g1: float, HG: tuple[Sequence[float], 
 
 
 def _gain_rows(cinv: tuple[float, float, float], g: tuple[float, float], jac: Jacobian,
-               coloured: bool) -> list[list[float]]:
-    """The rows (C⁻¹ H_y; g H_y), 3 × 3 (× 5 with a coloured error), for C⁻¹'s entries cinv, g (2,) and
-    H_y's entries jac (see `_linearise`), written out for H_y's zeros and ones."""
+               coloured: bool) -> list[float]:
+    """The rows (C⁻¹ H_y; g H_y), 3 × 3 (× 5 with a coloured error) one after another, for C⁻¹'s
+    entries cinv, g (2,) and H_y's entries jac (see `_linearise`), written out for H_y's zeros and ones."""
     i00, i10, i11 = cinv
     g0, g1 = g
     a, b, e, f, r = jac
-    rows = [[0.0, i00 * a, i00 * b], [-i11, i10 * a - i11 * e, i10 * b + i11 * f],
-            [-g1, g0 * a - g1 * e, g0 * b + g1 * f]]
     if coloured:
-        rows[0] += (i00 * r, 0.0)
-        rows[1] += (i10 * r, i11)
-        rows[2] += (g0 * r, g1)
-    return rows
+        return [0.0, i00 * a, i00 * b, i00 * r, 0.0, -i11, i10 * a - i11 * e, i10 * b + i11 * f, i10 * r, i11,
+                -g1, g0 * a - g1 * e, g0 * b + g1 * f, g0 * r, g1]
+    return [0.0, i00 * a, i00 * b, -i11, i10 * a - i11 * e, i10 * b + i11 * f, -g1, g0 * a - g1 * e, g0 * b + g1 * f]
 
 
 def _sym3(m: list[list[float]]) -> Sym3:
