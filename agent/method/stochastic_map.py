@@ -216,7 +216,9 @@ class StochasticMap:
         self._Pv = self._buf[:9].reshape(3, 3)
         self._pose_flat = _pose_block_flat(3)
         self._motion_rows = np.eye(2, 3)  # F's rows 0, 1 (predict writes their heading column)
-        self._gain_buffer = np.empty((3, self._stride + 1))  # (C⁻¹ H_y; g H_y) of an update, over y
+        # (C⁻¹ H_y; g H_y) of an update over y, (3, k − 2), written through its flat buffer
+        self._gain_flat = np.empty(3 * (self._stride + 1))
+        self._gain_matrix = self._gain_flat.reshape(3, self._stride + 1)
         self._slots: dict[str, int] = {}
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
@@ -369,9 +371,8 @@ class StochasticMap:
             if i < last:
                 yi = _iterated(y0, g0, g1, HG)
         # One product gives Lᵀ = C⁻¹ H_y D (rows 0, 1) and the state's step K ν = g H_y D (row 2).
-        M = self._gain_buffer
-        M.flat = _gain_rows(cinv, (g0, g1), jac, len(idx) == 7)
-        LT_step = M @ D  # (3, N)
+        self._gain_flat[:] = _gain_rows(cinv, (g0, g1), jac, len(idx) == 7)
+        LT_step = self._gain_matrix @ D  # (3, N)
         (l00, l01, l02), (l10, l11, l12), (_, _, step_th) = LT_step[:, :3].tolist()
         gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
                   (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
