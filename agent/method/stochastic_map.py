@@ -6,7 +6,10 @@ map frame = the robot's pose when the map was started. Landmarks are keyed by id
 Costs: predict touches the 3×3 robot block and the 3×2n robot–landmark rows, O(n); the update
 of one observed landmark uses the sparse measurement Jacobian (robot and that landmark's columns
 only), so it costs O(n²) — no dense (N, N) Jacobian product anywhere. P lives in a preallocated
-buffer that doubles when full, so steps do not reallocate the state.
+buffer that doubles when full, so steps do not reallocate the state. At small n a step's cost is
+per-call overhead rather than arithmetic, so everything of fixed size (the pose block, S, the
+iterations on the measured states) runs on Python floats and a step makes about a dozen numpy
+calls, each on a whole row block of P.
 
 Update: iterated EKF (Bell & Cathey's Gauss–Newton form), re-linearising the range-bearing
 measurement around the updated estimate `relinearisations` times (the paper used an iterated
