@@ -8,8 +8,8 @@ of one observed landmark uses the sparse measurement Jacobian (robot and that la
 only), so it costs O(n²) — no dense (N, N) Jacobian product anywhere. P lives in a preallocated
 buffer that doubles when full, so steps do not reallocate the state. At small n a step's cost is
 per-call overhead rather than arithmetic, so everything of fixed size (the pose block, S, the
-iterations on the measured states) runs on Python floats and a step makes about a dozen numpy
-calls, each on a whole row block of P.
+iterations on the measured states) runs on Python floats; the numpy calls left (about 25 per
+predict and update) each move whole rows of P or read and write a few entries at once.
 
 Update: iterated EKF (Bell & Cathey's Gauss–Newton form), re-linearising the range-bearing
 measurement around the updated estimate `relinearisations` times (the paper used an iterated
