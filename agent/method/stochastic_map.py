@@ -380,7 +380,8 @@ class StochasticMap:
         gain_r = ((l00 * i00 + l10 * i10, l10 * i11), (l01 * i00 + l11 * i10, l11 * i11),
                   (l02 * i00 + l12 * i10, l12 * i11))  # K_r = (C⁻¹ H P_·r)ᵀ C⁻¹, (3, 2)
         self._fresh = _seen(self._fresh, gain_r, _pose_jacobian(jac))
-        x[:N] += LT_step[2]
+        state = x[:N]
+        state += LT_step[2]  # in place on a view (x[:N] += … would also copy the result onto itself)
         x[2] = wrap_angle(y0[0] + step_th)  # the same sum as x[2] now holds, on floats
         # Covariance: P ← P − K S Kᵀ = P − L Lᵀ with the final linearisation. With the optimal gain
         # this equals (I − KH)P and the Joseph form algebraically; the Joseph form keeps its PSD
@@ -550,7 +551,8 @@ def _relative_rows(P: np.ndarray, idx: list[int]) -> tuple[np.ndarray, list[list
     """D = T P[idx] ((k − 2, N), contiguous) and G = T P_mm Tᵀ ((k − 2) rows of k − 2 floats) for
     the measured states idx = (x, y, θ, lx, ly[, c_rel, c_b]) of P (N, N)."""
     rows = P.take(idx, axis=0)
-    rows[3:5] -= rows[:2]
+    landmark_rows = rows[3:5]
+    landmark_rows -= rows[:2]  # in place on a view (rows[3:5] -= … would also copy the result onto itself)
     D = rows[2:]
     return D, list(map(_relative, D.take(idx, axis=1).tolist()))
 
