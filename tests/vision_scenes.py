@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from agent.models.palette import load_palette
@@ -32,13 +33,25 @@ def random_code(rng: np.random.Generator, letters: str, k: int = 3) -> str:
     return "".join(rng.choice(list(letters), size=k, replace=False))
 
 
+def blending_code(rng: np.random.Generator, letters: str, blends: dict[tuple[int, int], int]) -> str:
+    """A 3-letter code with two neighbours whose boundary blends into a third palette colour
+    (blue beside green leaves a strip of cyan), the third letter none of those three."""
+    (a, b), c = list(blends.items())[int(rng.integers(len(blends)))]
+    pair = letters[a - 1] + letters[b - 1]
+    other = rng.choice([x for x in letters if x not in (pair[0], pair[1], letters[c - 1])])
+    return pair + other if rng.random() < 0.5 else other + pair
+
+
 def landmark_scene(seed: int, robot: str, n_landmarks: int = 2, effects: RenderEffects | None = None,
-                   range_m: tuple[float, float] = (0.5, 4.0), max_slant_deg: float = 45.0) -> Scene:
+                   range_m: tuple[float, float] = (0.5, 4.0), max_slant_deg: float = 45.0,
+                   first_code: str | None = None, jpeg: bool = False) -> Scene:
     """A robot at the origin facing +x; landmarks 0.5-4 m away within ±60° of its heading.
 
     The head pans towards the first landmark (anywhere in the field of view) and tilts to its
     height; the others stand nearby in the same direction. Effects are drawn at random
-    unless given.
+    unless given. first_code: the first landmark's id (else drawn); jpeg: the frame goes through
+    JPEG at a quality drawn in 60-95, as frames over the link do (its chroma subsampling bleeds
+    colour across boundaries).
     """
     rng = np.random.default_rng(seed)
     profile, palette = PROFILES[robot], PALETTES[robot]
@@ -52,7 +65,7 @@ def landmark_scene(seed: int, robot: str, n_landmarks: int = 2, effects: RenderE
     for i in range(n_landmarks):
         r = rng.uniform(*range_m)
         b = bearing0 if i == 0 else bearing0 + rng.uniform(-0.5, 0.5) * hfov
-        code = random_code(rng, palette.letters)
+        code = first_code if i == 0 and first_code else random_code(rng, palette.letters)
         while code in used:
             code = random_code(rng, palette.letters)
         used.add(code)
@@ -75,6 +88,9 @@ def landmark_scene(seed: int, robot: str, n_landmarks: int = 2, effects: RenderE
             gain=rng.uniform(0.6, 1.4), occlusion_prob=0.1, distractors=int(rng.integers(0, 5)))
     camera = EmulatedCamera(world, profile, palette, effects, seed=seed)
     image, truths = camera.render_with_truth((0.0, 0.0, 0.0), pan, tilt, frame_index=seed)
+    if jpeg:
+        _, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(60, 96))])
+        image = cv2.imdecode(encoded, cv2.IMREAD_COLOR)
     polar = {lm.landmark_id: (math.hypot(lm.x_m, lm.y_m), math.atan2(lm.y_m, lm.x_m)) for lm in landmarks}
     return Scene(robot, image, pan, tilt, truths, polar)
 

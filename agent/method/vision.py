@@ -126,6 +126,9 @@ class LandmarkDetector:
         self._models: dict[tuple[int, int], CameraModel] = {}
         self._table = self._class_table(self.params.lut_bins)
         self._n_classes = len(palette.classes)
+        self.blends = self._blend_table()
+        # (leader class, follower class) pairs where the follower may be a blend strip.
+        self._strip_pairs = frozenset((a, c) for (a, _), c in self.blends.items())
 
     # -- 1. classification ----------------------------------------------------------------
 
@@ -140,6 +143,18 @@ class LandmarkDetector:
         # only way to say so, and OpenCV ships its wrapper unannotated.
         table = cls.reshape(bins, bins, bins).astype(np.float32)
         return cv2.Mat(table, wrap_channels=False)  # type: ignore[no-untyped-call]
+
+    def _blend_table(self) -> dict[tuple[int, int], int]:
+        """(class a, class b) → the third class that the mean of their colours is classified as:
+        where a meets b, blur and JPEG's chroma subsampling leave a strip of pixels of that class."""
+        colours = [c.bgr for c in self.palette.classes]
+        blends = {}
+        for a, b in itertools.permutations(range(len(colours)), 2):
+            mean = np.array([[[(x + y) // 2 for x, y in zip(colours[a], colours[b], strict=True)]]], np.uint8)
+            c = int(self.classify(mean)[0, 0])
+            if c not in (0, a + 1, b + 1):
+                blends[(a + 1, b + 1)] = c
+        return blends
 
     def classify(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image."""
@@ -189,17 +204,57 @@ class LandmarkDetector:
         if len(regions) < k:
             return []
         boxes: list[list[int]] = regions.box.tolist()
-        axes = _AxisBoxes.of(boxes, self.palette.layout.stacked)
-        follower, distance = self._nearest_followers(axes)
         cls: list[int] = regions.cls.tolist()
+        stacked = self.palette.layout.stacked
+        axes = _AxisBoxes.of(boxes, stacked)
+        follower, distance = self._nearest_followers(axes)
+        kept: list[int] | range = range(len(boxes))
+        strips = self._blend_strips(boxes, cls, axes, follower)
+        if strips:  # grouped again without them: the primitive beyond a strip follows its leader
+            kept = [m for m in kept if m not in strips]
+            boxes, cls = [boxes[m] for m in kept], [cls[m] for m in kept]
+            axes = _AxisBoxes.of(boxes, stacked)
+            follower, distance = self._nearest_followers(axes)
         letters, sizes = self.palette.letters, axes.size_across
         candidates = []
         for chain in _chains(follower, distance, k):
             code = "".join([letters[cls[m] - 1] for m in chain])
             chain_boxes = [boxes[m] for m in chain]
             if self._is_landmark(chain_boxes, [sizes[m] for m in chain], code, shape):
-                candidates.append(Candidate(code, tuple(chain), _union_box(chain_boxes)))
+                candidates.append(Candidate(code, tuple(kept[m] for m in chain), _union_box(chain_boxes)))
         return candidates
+
+    def _blend_strips(self, boxes: list[list[int]], cls: list[int], axes: _AxisBoxes,
+                      follower: list[int]) -> set[int]:
+        """The followers that are not primitives but the strip where two colours blend.
+
+        A strip of class c that follows a region of class a and touches, at its other end, a region
+        of class b in line with them is their boundary when c is the blend of a and b
+        (`_blend_table`) and it cannot be a primitive beside either: its length along the reading
+        axis breaks the neighbour size law of the primitives (`max_size_ratio`, `size_tol_px`;
+        the primitives of a landmark are alike) with both. Left in, it takes b's place as a's
+        follower and the landmark is read with c's letter (YBG as YBC). Where the law cannot tell
+        (a few pixels each), the strip stays. Only a follower whose class blends from its leader's
+        is examined, so a frame without one costs a set lookup per region.
+        """
+        along = 1 if self.palette.layout.stacked else 0
+        _, c_ac, s_al, s_ac = axes
+        growth, tol = self.params.max_size_ratio - 1.0, self.params.size_tol_px
+        max_misalign, blends = self.params.max_misalign_frac, self.blends
+
+        def touching(i: int, m: int) -> bool:
+            """m starts where i ends along the reading axis (gap of -1..1 px), in line, unlike in length."""
+            gap = boxes[m][along] - (boxes[i][along] + boxes[i][2 + along])
+            return (-1 <= gap <= 1 and abs(c_ac[i] - c_ac[m]) <= max_misalign * 0.5 * (s_ac[i] + s_ac[m])
+                    and abs(s_al[i] - s_al[m]) > growth * min(s_al[i], s_al[m]) + tol)
+
+        strips = set()
+        for i, j in enumerate(follower):
+            if j < 0 or (cls[i], cls[j]) not in self._strip_pairs or not touching(i, j):
+                continue
+            if any(blends.get((cls[i], cls[k])) == cls[j] and touching(j, k) for k in range(len(cls))):
+                strips.add(j)
+        return strips
 
     def _nearest_followers(self, axes: _AxisBoxes) -> tuple[list[int], list[float]]:
         """Each region's nearest follower along the reading axis and how far ahead it is, px (-1 and inf if none).
