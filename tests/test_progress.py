@@ -81,3 +81,16 @@ def test_dataset_progress_off_a_terminal_is_whole_lines_on_stderr(tmp_path, shar
     progress = [line for line in stderr.split("\n") if line.startswith("Dataset1 robot 1: ")]
     assert progress and "\r" not in stderr
     assert all(line.count("s of data") == 1 for line in progress)  # never two reports run together
+
+
+def _double(job: range, context: int) -> int:
+    return len(job) * context
+
+
+def test_jobs_of_several_visits_count_visits_in_order_whatever_the_processes(capsys) -> None:
+    from agent.commands.parallel import map_jobs
+
+    jobs = [range(0, 3), range(3, 5), range(5, 10)]
+    for n_jobs in (1, 2):
+        assert map_jobs(_double, jobs, 2, n_jobs, "visits", units=len) == [6, 4, 10]
+        assert capsys.readouterr().err.splitlines()[-1].startswith("visits: 10/10, ")

@@ -97,7 +97,7 @@ def fit_database(entries: list[tuple[int, LandmarkMap]], profile: RobotProfile, 
         jobs = [(k, range(i, min(i + _VISITS_PER_JOB, per_env))) for k in ids
                 for i in range(0, per_env, _VISITS_PER_JOB)]
         done = map_jobs(_simulate_job, jobs, (maps, seed, profile, config.mapping, model), n_jobs,
-                        "calibrate: simulated visits (jobs)")
+                        "calibrate: simulated visits", units=lambda job: len(job[1]))
         return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
 
     return calibrate(entries, profile, config.mapping, config.identify, per_env, target_fa, seed, revision,

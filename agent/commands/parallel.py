@@ -14,20 +14,23 @@ _Job = TypeVar("_Job")
 _Result = TypeVar("_Result")
 
 
-def map_jobs(fn: Callable[[_Job, Any], _Result], jobs: list[_Job], context: Any, n_jobs: int, what: str
-             ) -> list[_Result]:
-    """fn(job, context) over jobs in `n_jobs` processes; results in the order of `jobs`."""
-    progress = Progress(what, len(jobs))
+def map_jobs(fn: Callable[[_Job, Any], _Result], jobs: list[_Job], context: Any, n_jobs: int, what: str,
+             units: Callable[[_Job], int] | None = None) -> list[_Result]:
+    """fn(job, context) over jobs in `n_jobs` processes; results in the order of `jobs`.
+
+    units: how many of the things progress counts (visits) a job holds; default one."""
+    count = units or (lambda job: 1)
+    progress = Progress(what, sum(map(count, jobs)))
     out: list[_Result] = []
     if n_jobs <= 1:
         for job in jobs:
             out.append(fn(job, context))
-            progress.advance()
+            progress.advance(count(job))
         return out
     with ProcessPoolExecutor(n_jobs, initializer=_quiet) as pool:
-        for result in pool.map(fn, jobs, [context] * len(jobs), chunksize=1):
+        for job, result in zip(jobs, pool.map(fn, jobs, [context] * len(jobs), chunksize=1), strict=True):
             out.append(result)
-            progress.advance()
+            progress.advance(count(job))
     return out
 
 

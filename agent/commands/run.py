@@ -152,7 +152,8 @@ def _open_console(address: str, loop: AgentLoop) -> ConsolePort:
 
 class RunObserver:
     """Per tick: one trace line per new identification (the estimate, and `robot_pose`: the
-    filter's robot pose x_m, y_m, theta_rad in the map's frame), and a live line every second."""
+    filter's robot pose x_m, y_m, theta_rad in the map's frame), a live line every second, and a
+    line on stderr for every new place the agent learns."""
 
     def __init__(self, loop: AgentLoop, clock, trace_path: str | None, live: bool):
         self.loop = loop
@@ -162,6 +163,7 @@ class RunObserver:
         self.live = live
         self._identifications = -1
         self._last_line_us = self.start_us
+        self._learned = len(loop.events.learned)
 
     def __call__(self) -> None:
         now = self.clock.now_us()
@@ -172,6 +174,10 @@ class RunObserver:
             x_m, y_m, theta_rad = self.loop.pipeline.mapper.robot_pose()
             self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate),
                                         "robot_pose": {"x_m": x_m, "y_m": y_m, "theta_rad": theta_rad}}) + "\n")
+        for env_id, name in self.loop.events.learned[self._learned:]:
+            print(f"envid: learned a new place at t={t_s:.1f} s: environment {env_id} {name!r} "
+                  f"({len(self.loop.pipeline.mapper.landmark_ids)} landmarks)", file=sys.stderr, flush=True)
+        self._learned = len(self.loop.events.learned)
         if self.live and now - self._last_line_us >= 1_000_000:
             self._last_line_us = now
             print(live_line(t_s, self.loop), flush=True)
