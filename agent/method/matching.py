@@ -219,7 +219,7 @@ def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
 
 @dataclass(frozen=True)
 class _Profile:
-    """W*(θ) of B problems with its θ-free parts computed once; arrays (B, k) unless noted.
+    """W*(θ) of B problems with its θ-free parts computed once; arrays pairs-first (k, B) unless noted.
 
     Points are complex numbers x + iy, so that R(θ) p = e^{iθ} p. A 2×2 covariance is
     m·I + [[α, β], [β, −α]]: its mean variance m does not rotate, its anisotropy a = α + iβ
@@ -232,6 +232,8 @@ class _Profile:
     m: mean variance of Σ_i = R Σ_l Rᵀ + Σ' (m_sq: its square); a_l, a_lp: anisotropies of Σ_l and Σ'.
     mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
     needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
+    Pairs first, because every evaluation sums over the pairs: a sum over k contiguous rows of B
+    is a few vector additions, where a sum along a short last axis costs a loop step per problem.
     """
 
     p: np.ndarray
@@ -254,19 +256,27 @@ class _Profile:
         l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
         cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
         m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
-        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m, m * m,
-                   0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1],
-                   0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1], mask, l_bar, lp_bar, n)
+
+        def pairs_first(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a.T)
+
+        return cls(pairs_first((cur - l_bar[:, None]) * mask), pairs_first((sto - lp_bar[:, None]) * mask),
+                   pairs_first(m), pairs_first(m * m), pairs_first(0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1]),
+                   pairs_first(0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1]), pairs_first(mask),
+                   l_bar, lp_bar, n)
 
     def take(self, rows: np.ndarray) -> _Profile:
-        """The problems `rows`."""
-        return _Profile(*(getattr(self, f.name)[rows] for f in fields(self)))
+        """The problems `rows` (indices or a (B,) mask)."""
+        per_pair = {"p", "q", "m", "m_sq", "a_l", "a_lp", "mask"}
+        return _Profile(*(getattr(self, f.name)[:, rows] if f.name in per_pair else getattr(self, f.name)[rows]
+                          for f in fields(self)))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
-        spread = np.minimum((np.abs(self.p) ** 2).sum(axis=1), (np.abs(self.q) ** 2).sum(axis=1))
+        total = np.add.reduce
+        spread = np.minimum(total(np.abs(self.p) ** 2, axis=0), total(np.abs(self.q) ** 2, axis=0))
         theta: np.ndarray = np.where(spread <= _DEGENERATE_SPREAD_M2 * self.n, 0.0,
-                                     np.angle((self.p.conj() * self.q).sum(axis=1)))
+                                     np.angle(total(self.p.conj() * self.q, axis=0)))
         return theta
 
     def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -279,30 +289,37 @@ class _Profile:
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        aniso, weight = self._combined(z[..., None])
-        u = z[..., None] * self.p - self.q
+        z_pairs = z[..., None, :]  # (..., 1, B) against the (k, B) pairs
+        aniso, weight = self._combined(z_pairs)
+        u = z_pairs * self.p - self.q
         u_conj = u.conj()
         lam_u = (self.m * u - aniso * u_conj) * weight
-        g = total(lam_u, axis=-1)
+        g = total(lam_u, axis=-2)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
-        h, b = total(self.m * weight, axis=-1), total(aniso * weight, axis=-1)
+        h, b = total(self.m * weight, axis=-2), total(aniso * weight, axis=-2)
         g_conj = g.conj()
         t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
-        n_w = total((u_conj * lam_u).real, axis=-1) + (g_conj * t).real
+        n_w = total((u_conj * lam_u).real, axis=-2) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
 
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
-        z = np.exp(1j * np.asarray(theta_rad, dtype=float))[:, None]
+        return self.pair_fit(theta_rad, T_m)[0].T
+
+    def pair_fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴) per pair, pairs-first (k, B), at θ (B,) and T (B,)
+        (m, as x + iy); both zero off the pairs."""
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, weight = self._combined(z)
-        shift = T_m + z[:, 0] * self.l_bar - self.lp_bar
-        x = z * self.p - self.q + shift[:, None]
+        x = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
         d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
-        return d2
+        # Off the pairs weight is 0 and det Σ_i = 1 (m = 1, no anisotropy): log det 0.
+        log_det: np.ndarray = np.log(self.m_sq - (aniso.real**2 + aniso.imag**2))
+        return d2, log_det
 
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., B, k)."""
+        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., k, B)."""
         aniso = z * z * self.a_l + self.a_lp
         weight = self.mask / (self.m_sq - (aniso.real**2 + aniso.imag**2))
         return aniso, weight
@@ -365,19 +382,22 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
     steps, halvings = np.zeros(theta.size, dtype=int), np.zeros(theta.size, dtype=int)
     while True:
         live = (np.abs(step) >= _NEWTON_TOL_RAD) & (steps < _NEWTON_MAX_ITER) & (halvings < _BACKTRACK_HALVINGS)
-        if not live.any():
+        n_live = np.count_nonzero(live)
+        if n_live == 0:
             break
-        if not live.all():
-            # Problems drop out as they converge; re-pack only then.
-            rows, step, steps, halvings = rows[live], step[live], steps[live], halvings[live]
-            problems = problems.take(live)
+        if 2 * n_live <= live.size:
+            # Re-pack once most have stopped: a re-pack costs about as much as a step of them all.
+            kept_rows = np.flatnonzero(live)
+            problems = problems.take(kept_rows)
+            rows, step, steps, halvings, live = rows[kept_rows], step[kept_rows], steps[kept_rows], halvings[kept_rows], live[kept_rows]
+        step = np.where(live, step, 0.0)  # the stopped ones stand still until the next re-pack
         trial = theta[rows] + step
         f_trial, T_trial, step_trial = _newton_probe(problems, trial)
-        better = f_trial < f[rows]
+        better = live & (f_trial < f[rows])
         kept = rows[better]
         theta[kept], f[kept], T[kept] = trial[better], f_trial[better], T_trial[better]
         step = np.where(better, step_trial, 0.5 * step)
-        steps, halvings = steps + better, np.where(better, 0, halvings + 1)
+        steps, halvings = steps + better, np.where(better, 0, halvings + live)
     return theta, T, f
 
 
