@@ -201,6 +201,9 @@ class Scores:
     rows: map rows in the index; W: error of eq. 1 (exact=False: a lower bound, the map was
     screened out); n: associated pairs; theta, T: the alignment (NaN where not computed);
     outliers: (B, k) pairs left out as disagreeing (k = landmarks of the current map).
+    Of the maps refined (mahalanobis method; NaN elsewhere), from the refinement's own pass:
+    d2, log_det (B, k) each pair's x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴) at the alignment, and
+    residual_m (B,) the mean Euclidean residual (m) of the pairs kept.
     """
 
     candidates: _Candidates
@@ -210,6 +213,17 @@ class Scores:
     theta: np.ndarray
     T: np.ndarray
     outliers: np.ndarray
+    d2: np.ndarray
+    log_det: np.ndarray
+    residual_m: np.ndarray
+
+    @classmethod
+    def unrefined(cls, candidates: _Candidates, W: np.ndarray, n: np.ndarray, exact: np.ndarray,
+                  theta: np.ndarray, T: np.ndarray) -> Scores:
+        """Scores with no pair left out and no refinement's fit yet."""
+        b, k = candidates.slots.shape[1], candidates.slots.shape[0]
+        return cls(candidates, W, n, exact, theta, T, np.zeros((b, k), dtype=bool), np.full((b, k), np.nan),
+                   np.full((b, k), np.nan), np.full(b, np.nan))
 
     def outlier_ids(self, b: int) -> tuple[str, ...]:
         """Ids of the current map's landmarks that disagree with candidate b."""
@@ -217,6 +231,13 @@ class Scores:
 
     def residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
+        mean_m = self.residual_m[sub]
+        todo = np.isnan(mean_m)
+        if todo.any():
+            mean_m[todo] = self._mean_residuals_m(sub[todo])
+        return mean_m
+
+    def _mean_residuals_m(self, sub: np.ndarray) -> np.ndarray:
         batch = self.candidates.pair_batch(sub)
         theta, T = self.theta[sub].copy(), self.T[sub].copy()
         missing = np.isnan(theta)
@@ -252,16 +273,14 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         theta, T, minimum, _ = weighted_procrustes(mask.astype(float), lx, ly, lpx, lpy, axis=0)
         # W of eq. 1 under Σ_i = σ² I, i.e. the paper's least-squares error (eq. 5) over σ².
         W = minimum / (n * params.closed_form_sigma_m**2)
-        return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T,
-                      np.zeros((rows.size, len(current)), dtype=bool))
+        return Scores.unrefined(cand, W, n, np.ones(rows.size, dtype=bool), theta, T)
     lam_cur = largest_eigenvalue(cov_l)[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
     screen_theta, _, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
     W = minimum / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
-    exact = np.zeros(rows.size, dtype=bool)
-    outliers = np.zeros((rows.size, len(current)), dtype=bool)
-    scores = Scores(cand, W, n, exact, theta, T, outliers)
+    scores = Scores.unrefined(cand, W, n, np.zeros(rows.size, dtype=bool), theta, T)
+    exact, outliers = scores.exact, scores.outliers
     if rows.size <= params.exact_below:
         refine(scores, np.arange(rows.size), params)
         return scores
@@ -284,13 +303,16 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         refine(scores, np.flatnonzero(needed & ~exact), params)
     spare = exact & ~needed
     W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
+    scores.d2[spare], scores.log_det[spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
     return scores
 
 
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
-    s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = robust_refine(
-        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction, _min_inliers(params))
+    fit = robust_refine(s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
+                        _min_inliers(params))
+    s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = fit.theta, fit.T, fit.W, fit.dropped
+    s.d2[todo], s.log_det[todo], s.residual_m[todo] = fit.d2, fit.log_det, fit.residual_m
     s.exact[todo] = True
 
 
@@ -406,11 +428,12 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     """Log-likelihood ratios against a place unlike any stored one (J,), as the room itself and as
     its twin, and the changed pairs (J, k), of candidates `judged`."""
     cand = s.candidates
-    batch = cand.pair_batch(judged)
-    if params.method == "closed-form":
-        batch = isotropic(batch, params.closed_form_sigma_m)
     theta, T = s.theta[judged], s.T[judged]
-    log_density = pair_log_density(*pair_fit(batch, theta, T))
+    if params.method == "closed-form":
+        batch = isotropic(cand.pair_batch(judged), params.closed_form_sigma_m)
+        log_density, mask = pair_log_density(*pair_fit(batch, theta, T)), batch.mask
+    else:  # every map judged was refined, and its refinement left the fit per pair
+        log_density, mask = pair_log_density(s.d2[judged], s.log_det[judged]), cand.slots[:, judged].T >= 0
     log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
@@ -421,9 +444,9 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
     # The room itself (ε) and its twin (δ_j) in one pass: (2, J) rates.
     rates = np.stack([np.full(judged.size, ev.change_probability), twin_difference])
-    llr, llr_twin = log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, rates,
+    llr, llr_twin = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                          ev.miss_probability)
-    return llr, llr_twin, changed_pairs(log_density, batch.mask, log_area, ev)
+    return llr, llr_twin, changed_pairs(log_density, mask, log_area, ev)
 
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:

@@ -305,18 +305,28 @@ class _Profile:
 
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
-        return self.pair_fit(theta_rad, T_m)[0].T
-
-    def pair_fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴) per pair, pairs-first (k, B), at θ (B,) and T (B,)
-        (m, as x + iy); both zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, weight = self._combined(z)
-        x = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
-        d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
-        # Off the pairs weight is 0 and det Σ_i = 1 (m = 1, no anisotropy): log det 0.
+        return self._mahalanobis2(self._residuals(z, T_m), aniso, weight).T
+
+    def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
+        eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs."""
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
+        aniso, weight = self._combined(z)
+        x = self._residuals(z, T_m)
+        # Off the pairs det Σ_i = 1 (m = 1, no anisotropy): log det 0.
         log_det: np.ndarray = np.log(self.m_sq - (aniso.real**2 + aniso.imag**2))
-        return d2, log_det
+        return x, self._mahalanobis2(x, aniso, weight), log_det
+
+    def _residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+        """x_i = R l_i + T − l'_i (k, B) for e^{iθ} z (B,) and T (B,), from the centred points."""
+        x: np.ndarray = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
+        return x
+
+    def _mahalanobis2(self, x: np.ndarray, aniso: np.ndarray, weight: np.ndarray) -> np.ndarray:
+        d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
+        return d2
 
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., k, B)."""
@@ -417,8 +427,24 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
 
 
+@dataclass(frozen=True)
+class RobustFit:
+    """What `robust_refine` found per problem: θ (B,), T (B, 2), W (B,), dropped (B, k) the pairs
+    left out; and at that alignment, over every pair (dropped or not), d2 (B, k) x_iᵀ Σ_i⁻¹ x_i and
+    log_det (B, k) log det Σ_i (m⁴), both zero on padding, and residual_m (B,) the mean Euclidean
+    residual (m) of the pairs kept."""
+
+    theta: np.ndarray
+    T: np.ndarray
+    W: np.ndarray
+    dropped: np.ndarray
+    d2: np.ndarray
+    log_det: np.ndarray
+    residual_m: np.ndarray
+
+
 def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_inliers: int,
-                  theta0_rad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  theta0_rad: np.ndarray | None = None) -> RobustFit:
     """`refine`, then drop the worst pair while its Mahalanobis distance d² exceeds outlier_d2.
 
     A stored map may disagree with the world in a landmark or two (moved since, or surveyed
@@ -427,8 +453,8 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     The score is the truncated quadratic W = (Σ_inliers d² + n_dropped · outlier_d2) / n, so a
     dropped pair still costs as much as the worst acceptable one: a map that differs by a moved
     landmark never fits as well as the map without the difference.
-    Returns θ, T, W and the (B, k) mask of dropped pairs. outlier_d2 <= 0 drops nothing.
-    theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
+    outlier_d2 <= 0 drops nothing. theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
+    The fit per pair comes from the same pass (a caller judging the evidence needs no other).
     """
     problems = _Profile.of(batch)
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
@@ -437,7 +463,8 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     budget = _outlier_budget(n, max_fraction, min_inliers)
     mask = batch.mask.copy()
     dropped = np.zeros_like(mask)
-    for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
+    rounds = int(budget.max(initial=0)) if outlier_d2 > 0 else 0
+    for _ in range(rounds):
         worst = np.where(mask, d2, -np.inf).argmax(axis=1)
         rows = np.flatnonzero((d2[np.arange(len(worst)), worst] > outlier_d2) & (dropped.sum(axis=1) < budget))
         if rows.size == 0:
@@ -448,7 +475,10 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
         d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
     W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    return theta, _xy(T), W, dropped
+    x, d2_every, log_det = problems.fit(theta, T)
+    kept = mask.T
+    residual_m = (np.abs(x) * kept).sum(axis=0) / np.maximum(kept.sum(axis=0), 1)
+    return RobustFit(theta, _xy(T), W, dropped, d2_every.T, log_det.T, residual_m)
 
 
 def truncated_error(batch: PairBatch, theta_rad: np.ndarray, outlier_d2: float, max_fraction: float,
