@@ -231,13 +231,14 @@ class Scores:
 
     def residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
-        mean_m = self.residual_m[sub]
+        mean_m: np.ndarray = self.residual_m[sub]
         todo = np.isnan(mean_m)
         if todo.any():
             mean_m[todo] = self._mean_residuals_m(sub[todo])
         return mean_m
 
     def _mean_residuals_m(self, sub: np.ndarray) -> np.ndarray:
+        """residuals_m of candidates the refinement did not report (screened out, or closed form)."""
         batch = self.candidates.pair_batch(sub)
         theta, T = self.theta[sub].copy(), self.T[sub].copy()
         missing = np.isnan(theta)
@@ -363,11 +364,15 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     rho, rho_total = _twin_priors(index, rows[ranked], params)
     post, p_new = posteriors(llr[ranked], llr_twin[ranked], rho, rho_total, len(index), params.evidence)
     post_of = dict(zip(ranked.tolist(), post.tolist(), strict=True))
+    # The rows shown as Python numbers in one conversion per column, not one per number.
+    maps = rows[shown]
     ranking = tuple(
-        MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
-                   int(s.n[i]), bool(s.exact[i]), _ids(current, changed[i]),
-                   float(llr[i]), float(llr_twin[i]), post_of.get(int(i), 0.0))
-        for i, r in zip(shown, residuals, strict=True)
+        MatchScore(env_id, index.names[row], score, residual, n_matched, exact, _ids(current, flags),
+                   log_lr, log_lr_twin, post_of.get(i, 0.0))
+        for i, row, env_id, score, residual, n_matched, exact, flags, log_lr, log_lr_twin in zip(
+            shown.tolist(), maps.tolist(), index.env_ids[maps].tolist(), s.W[shown].tolist(), residuals.tolist(),
+            s.n[shown].tolist(), s.exact[shown].tolist(), changed[shown], llr[shown].tolist(),
+            llr_twin[shown].tolist(), strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
     if not ranked.size:

@@ -397,9 +397,10 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
             break
         if 2 * n_live <= live.size:
             # Re-pack once most have stopped: a re-pack costs about as much as a step of them all.
-            kept_rows = np.flatnonzero(live)
-            problems = problems.take(kept_rows)
-            rows, step, steps, halvings, live = rows[kept_rows], step[kept_rows], steps[kept_rows], halvings[kept_rows], live[kept_rows]
+            moving = np.flatnonzero(live)
+            problems = problems.take(moving)
+            rows, step, steps, halvings = rows[moving], step[moving], steps[moving], halvings[moving]
+            live = live[moving]
         step = np.where(live, step, 0.0)  # the stopped ones stand still until the next re-pack
         trial = theta[rows] + step
         f_trial, T_trial, step_trial = _newton_probe(problems, trial)
