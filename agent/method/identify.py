@@ -547,7 +547,7 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         state=state,
         env_id=answer.env_id if answer else None,
         env_name=answer.env_name if answer else None,
-        confidence=float(np.clip(confidence, 0.0, 1.0)),
+        confidence=_probability(confidence),
         score=best.score if best else float("inf"),
         second_env_id=second.env_id if second else None,
         second_env_name=second.env_name if second else None,
@@ -556,10 +556,15 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         n_landmarks=n_landmarks,
         reason=reason,
         ranking=ranking,
-        p_new=float(np.clip(p_new, 0.0, 1.0)),
+        p_new=_probability(p_new),
         # The answer fits except for the pairs its score left out: the room changed there.
         changed_landmarks=answer.outliers if answer else (),
     )
+
+
+def _probability(p: float) -> float:
+    """p clipped to [0, 1] (rounding can leave a sum of weights a hair above 1)."""
+    return min(max(float(p), 0.0), 1.0)
 
 
 def estimate_summary(estimate: EnvEstimate) -> str:

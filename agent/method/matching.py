@@ -459,27 +459,31 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     """
     problems = _Profile.of(batch)
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
-    d2 = problems.pair_mahalanobis2(theta, T)
+    # Pairs first (k, B) from here on, as the profile keeps them.
+    x, d2, log_det = problems.fit(theta, T)
+    inlier_d2 = d2  # d² of the pairs kept (0 where dropped): d2 itself until a pair is dropped
     n = batch.n_pairs
     budget = _outlier_budget(n, max_fraction, min_inliers)
-    mask = batch.mask.copy()
-    dropped = np.zeros_like(mask)
-    rounds = int(budget.max(initial=0)) if outlier_d2 > 0 else 0
-    for _ in range(rounds):
-        worst = np.where(mask, d2, -np.inf).argmax(axis=1)
-        rows = np.flatnonzero((d2[np.arange(len(worst)), worst] > outlier_d2) & (dropped.sum(axis=1) < budget))
+    kept = batch.mask.T.copy()
+    dropped = np.zeros_like(kept)
+    columns = np.arange(kept.shape[1])
+    for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
+        worst = np.where(kept, inlier_d2, -np.inf).argmax(axis=0)
+        rows = np.flatnonzero((inlier_d2[worst, columns] > outlier_d2) & (dropped.sum(axis=0) < budget))
         if rows.size == 0:
             break
-        mask[rows, worst[rows]] = False
-        dropped[rows, worst[rows]] = True
-        sub = _Profile.of(_with_mask(batch, mask).take(rows))
+        inlier_d2 = inlier_d2.copy() if inlier_d2 is d2 else inlier_d2
+        kept[worst[rows], rows] = False
+        dropped[worst[rows], rows] = True
+        sub = _Profile.of(_with_mask(batch, kept.T).take(rows))
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
-        d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
-    W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    x, d2_every, log_det = problems.fit(theta, T)
-    kept = mask.T
-    residual_m = (np.abs(x) * kept).sum(axis=0) / np.maximum(kept.sum(axis=0), 1)
-    return RobustFit(theta, _xy(T), W, dropped, d2_every.T, log_det.T, residual_m)
+        inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
+    W = (np.add.reduce(inlier_d2, axis=0) + dropped.sum(axis=0) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
+    moved = np.flatnonzero(dropped.any(axis=0))
+    if moved.size:  # re-aligned without their dropped pairs: every pair's fit at the new alignment
+        x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
+    residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(kept.sum(axis=0), 1)
+    return RobustFit(theta, _xy(T), W, dropped.T, d2.T, log_det.T, residual_m)
 
 
 def truncated_error(batch: PairBatch, theta_rad: np.ndarray, outlier_d2: float, max_fraction: float,
