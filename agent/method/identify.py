@@ -186,12 +186,15 @@ class _Candidates:
     slots: np.ndarray  # (k, B) partner landmark rows, −1 where none
 
     def pair_batch(self, sub: np.ndarray) -> PairBatch:
-        """The problem-first PairBatch of candidates `sub`, for exact refinement."""
-        slots = self.slots[:, sub].T
-        keep = (slots >= 0)[..., None]
+        """The PairBatch of candidates `sub`, for exact refinement: problem-first (J, k) arrays
+        that are views of pairs-first memory, gathered the way the slots lie; the refinement
+        works pairs-first, so it needs no copy to turn them."""
+        slots = self.slots[:, sub]
+        keep = slots >= 0
         lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
-        return PairBatch(np.where(keep, self.current.means_m, 0.0), lp_m,
-                         np.where(keep, self.cov_l, 0.0), self.index.covs[slots], keep[..., 0])
+        l_m = np.where(keep[..., None], self.current.means_m[:, None, :], 0.0)
+        cov_l = np.where(keep[..., None], self.cov_l[:, None, :], 0.0)
+        return PairBatch(*(a.swapaxes(0, 1) for a in (l_m, lp_m, cov_l, self.index.covs[slots], keep)))
 
 
 @dataclass(frozen=True)
