@@ -205,8 +205,9 @@ class Scores:
     screened out); n: associated pairs; theta, T: the alignment (NaN where not computed);
     outliers: (B, k) pairs left out as disagreeing (k = landmarks of the current map).
     Of the maps refined (mahalanobis method; NaN elsewhere), from the refinement's own pass:
-    d2, log_det (B, k) each pair's x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴) at the alignment, and
-    residual_m (B,) the mean Euclidean residual (m) of the pairs kept.
+    d2, log_det (k, B), pairs first as the refinement leaves them (the evidence sums over the
+    pairs), each pair's x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴) at the alignment, and residual_m (B,)
+    the mean Euclidean residual (m) of the pairs kept.
     """
 
     candidates: _Candidates
@@ -225,8 +226,8 @@ class Scores:
                   theta: np.ndarray, T: np.ndarray) -> Scores:
         """Scores with no pair left out and no refinement's fit yet."""
         b, k = candidates.slots.shape[1], candidates.slots.shape[0]
-        return cls(candidates, W, n, exact, theta, T, np.zeros((b, k), dtype=bool), np.full((b, k), np.nan),
-                   np.full((b, k), np.nan), np.full(b, np.nan))
+        return cls(candidates, W, n, exact, theta, T, np.zeros((b, k), dtype=bool), np.full((k, b), np.nan),
+                   np.full((k, b), np.nan), np.full(b, np.nan))
 
     def outlier_ids(self, b: int) -> tuple[str, ...]:
         """Ids of the current map's landmarks that disagree with candidate b."""
@@ -307,7 +308,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         refine(scores, np.flatnonzero(needed & ~exact), params)
     spare = exact & ~needed
     W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
-    scores.d2[spare], scores.log_det[spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
+    scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
     return scores
 
 
@@ -316,7 +317,7 @@ def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     fit = robust_refine(s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
                         _min_inliers(params))
     s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = fit.theta, fit.T, fit.W, fit.dropped
-    s.d2[todo], s.log_det[todo], s.residual_m[todo] = fit.d2, fit.log_det, fit.residual_m
+    s.d2[:, todo], s.log_det[:, todo], s.residual_m[todo] = fit.d2.T, fit.log_det.T, fit.residual_m
     s.exact[todo] = True
 
 
@@ -441,7 +442,8 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
         batch = isotropic(cand.pair_batch(judged), params.closed_form_sigma_m)
         log_density, mask = pair_log_density(*pair_fit(batch, theta, T)), batch.mask
     else:  # every map judged was refined, and its refinement left the fit per pair
-        log_density, mask = pair_log_density(s.d2[judged], s.log_det[judged]), cand.slots[:, judged].T >= 0
+        # (J, k) views of pairs-first memory: the sums over the pairs run as vector additions.
+        log_density, mask = pair_log_density(s.d2[:, judged], s.log_det[:, judged]).T, (cand.slots[:, judged] >= 0).T
     log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
