@@ -1,9 +1,10 @@
 """The evidence and residuals of the refined maps come from the refinement's own pass: they are
 what a per-map fit at the same alignment gives, and the alignment is the per-map minimum.
 
-Reference: each problem on its own, as a batch of one — `pair_fit` (covariances rotated, the
-residual of eq. 2 in Cartesian form) at the refined alignment, and the grid-and-golden-section
-minimum of W*(θ) of tests/test_matching_exact.py.
+Reference: each problem on its own, as a batch of one (for a database: the two maps associated by
+id, batch_from_maps) — `pair_fit` (covariances rotated, the residual of eq. 2 in Cartesian form) at
+the refined alignment, and the grid-and-golden-section minimum of W*(θ) of
+tests/test_matching_exact.py.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from hypothesis import strategies as st
 from agent.bench.identify import database, seen_copy
 from agent.method.evidence import log_likelihood_ratio, pair_log_density
 from agent.method.identify import IdentifyParams, MapIndex, _evidence, score_candidates
-from agent.method.matching import PairBatch, pair_fit, robust_refine, rotate_points
+from agent.method.matching import PairBatch, batch_from_maps, pair_fit, robust_refine, rotate_points
 from tests.test_matching_exact import problem, reference_minimum, stack
 
 PROPERTY = settings(max_examples=25, deadline=None, derandomize=True)
@@ -75,7 +76,10 @@ def test_the_evidence_of_each_refined_map_is_that_of_its_own_fit(kind, size):
     judged = np.flatnonzero(s.exact & (s.n >= params.min_landmarks))
     llr, llr_twin, changed = _evidence(s, judged, params, None)
     for j, b in enumerate(judged):
-        one = s.candidates.pair_batch(np.array([b]))
+        # The pairs of this map alone, associated by id, with the unmodelled error on Σ_l.
+        one, _ = batch_from_maps(current, maps[int(s.candidates.rows[b])][1])
+        one = PairBatch(one.l_m, one.lp_m, one.cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0]),
+                        one.cov_lp, one.mask)
         log_density = pair_log_density(*pair_fit(one, s.theta[b:b + 1], s.T[b:b + 1]))
         log_area = np.log(index.extent_m[s.candidates.rows[b:b + 1]] + 2.0 * params.area_margin_m).sum(axis=1)
         log_area_new = float(np.log(np.ptp(current.means_m, axis=0) + 2.0 * params.area_margin_m).sum())
@@ -88,4 +92,6 @@ def test_the_evidence_of_each_refined_map_is_that_of_its_own_fit(kind, size):
         assert llr[j] == pytest.approx(ref[0], rel=1e-9, abs=1e-9)
         assert llr_twin[j] == pytest.approx(ref_twin[0], rel=1e-9, abs=1e-9)
         agree = np.log1p(-ev.change_probability) + log_density[0] + log_area[0]
-        np.testing.assert_array_equal(changed[j], one.mask[0] & (agree < np.log(ev.change_probability)))
+        in_current = np.isin(current.ids, maps[int(s.candidates.rows[b])][1].ids)
+        np.testing.assert_array_equal(changed[j][in_current], agree < np.log(ev.change_probability))
+        assert not changed[j][~in_current].any()

@@ -369,13 +369,15 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     post, p_new = posteriors(llr[ranked], llr_twin[ranked], rho, rho_total, len(index), params.evidence)
     post_of = dict(zip(ranked.tolist(), post.tolist(), strict=True))
     # The rows shown as Python numbers in one conversion per column, not one per number.
-    maps = rows[shown]
+    maps, changed_shown = rows[shown], changed[shown]
+    outliers = [_ids(current, flags) if any_changed else () for flags, any_changed in
+                zip(changed_shown, changed_shown.any(axis=1).tolist(), strict=True)]
     ranking = tuple(
-        MatchScore(env_id, index.names[row], score, residual, n_matched, exact, _ids(current, flags),
-                   log_lr, log_lr_twin, post_of.get(i, 0.0))
-        for i, row, env_id, score, residual, n_matched, exact, flags, log_lr, log_lr_twin in zip(
+        MatchScore(env_id, index.names[row], score, residual, n_matched, exact, ids, log_lr, log_lr_twin,
+                   post_of.get(i, 0.0))
+        for i, row, env_id, score, residual, n_matched, exact, ids, log_lr, log_lr_twin in zip(
             shown.tolist(), maps.tolist(), index.env_ids[maps].tolist(), s.W[shown].tolist(), residuals.tolist(),
-            s.n[shown].tolist(), s.exact[shown].tolist(), changed[shown], llr[shown].tolist(),
+            s.n[shown].tolist(), s.exact[shown].tolist(), outliers, llr[shown].tolist(),
             llr_twin[shown].tolist(), strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
