@@ -29,7 +29,8 @@ _NEWTON_TOL_RAD = 1e-10
 # step that promises less than this cannot be confirmed by comparing values, so refinement stops.
 _W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
-_PROBE_OFFSETS_RAD = np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]])  # θ − h, θ, θ + h (3, 1)
+# e^{iθ} turned to θ − h, θ, θ + h (3, 1): one exponential per problem for the three angles.
+_PROBE_TURNS = np.exp(1j * np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]]))
 _BACKTRACK_HALVINGS = 12
 
 
@@ -286,9 +287,12 @@ class _Profile:
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
         n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
+        return self.error_at(np.exp(1j * np.asarray(theta_rad, dtype=float)))
+
+    def error_at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`error` at the rotations z = e^{iθ} (..., B)."""
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
-        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         z_pairs = z[..., None, :]  # (..., 1, B) against the (k, B) pairs
         aniso, weight = self._combined(z_pairs)
         u = z_pairs * self.p - self.q
@@ -419,7 +423,7 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
     """
     h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
-    (f_minus, f, f_plus), T = problems.error(theta_rad + _PROBE_OFFSETS_RAD)
+    (f_minus, f, f_plus), T = problems.error_at(np.exp(1j * theta_rad) * _PROBE_TURNS)
     grad = (f_plus - f_minus) / (2 * h)
     curv = (f_plus - 2 * f + f_minus) / (h * h)
     convex = curv > 0
