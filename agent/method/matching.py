@@ -400,7 +400,7 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
         if n_live == 0:
             break
         if 2 * n_live <= live.size:
-            # Re-pack once most have stopped: a re-pack costs about as much as a step of them all.
+            # Re-pack once at most half still move: the copy costs less than the half of a step it saves.
             moving = np.flatnonzero(live)
             problems = problems.take(moving)
             rows, step, steps, halvings = rows[moving], step[moving], steps[moving], halvings[moving]
