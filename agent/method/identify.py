@@ -186,12 +186,15 @@ class _Candidates:
     slots: np.ndarray  # (k, B) partner landmark rows, −1 where none
 
     def pair_batch(self, sub: np.ndarray) -> PairBatch:
-        """The problem-first PairBatch of candidates `sub`, for exact refinement."""
-        slots = self.slots[:, sub].T
-        keep = (slots >= 0)[..., None]
+        """The PairBatch of candidates `sub`, for exact refinement: problem-first (J, k) arrays
+        that are views of pairs-first memory, gathered the way the slots lie; the refinement
+        works pairs-first, so it needs no copy to turn them."""
+        slots = self.slots[:, sub]
+        keep = slots >= 0
         lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
-        return PairBatch(np.where(keep, self.current.means_m, 0.0), lp_m,
-                         np.where(keep, self.cov_l, 0.0), self.index.covs[slots], keep[..., 0])
+        l_m = np.where(keep[..., None], self.current.means_m[:, None, :], 0.0)
+        cov_l = np.where(keep[..., None], self.cov_l[:, None, :], 0.0)
+        return PairBatch(*(a.swapaxes(0, 1) for a in (l_m, lp_m, cov_l, self.index.covs[slots], keep)))
 
 
 @dataclass(frozen=True)
@@ -201,6 +204,10 @@ class Scores:
     rows: map rows in the index; W: error of eq. 1 (exact=False: a lower bound, the map was
     screened out); n: associated pairs; theta, T: the alignment (NaN where not computed);
     outliers: (B, k) pairs left out as disagreeing (k = landmarks of the current map).
+    Of the maps refined (mahalanobis method; NaN elsewhere), from the refinement's own pass:
+    d2, log_det (k, B), pairs first as the refinement leaves them (the evidence sums over the
+    pairs), each pair's x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴) at the alignment, and residual_m (B,)
+    the mean Euclidean residual (m) of the pairs kept.
     """
 
     candidates: _Candidates
@@ -210,6 +217,17 @@ class Scores:
     theta: np.ndarray
     T: np.ndarray
     outliers: np.ndarray
+    d2: np.ndarray
+    log_det: np.ndarray
+    residual_m: np.ndarray
+
+    @classmethod
+    def unrefined(cls, candidates: _Candidates, W: np.ndarray, n: np.ndarray, exact: np.ndarray,
+                  theta: np.ndarray, T: np.ndarray) -> Scores:
+        """Scores with no pair left out and no refinement's fit yet."""
+        b, k = candidates.slots.shape[1], candidates.slots.shape[0]
+        return cls(candidates, W, n, exact, theta, T, np.zeros((b, k), dtype=bool), np.full((k, b), np.nan),
+                   np.full((k, b), np.nan), np.full(b, np.nan))
 
     def outlier_ids(self, b: int) -> tuple[str, ...]:
         """Ids of the current map's landmarks that disagree with candidate b."""
@@ -217,6 +235,14 @@ class Scores:
 
     def residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """Mean Euclidean residual (m) of candidates `sub` at their alignment (closed form if none)."""
+        mean_m: np.ndarray = self.residual_m[sub]
+        todo = np.isnan(mean_m)
+        if todo.any():
+            mean_m[todo] = self._mean_residuals_m(sub[todo])
+        return mean_m
+
+    def _mean_residuals_m(self, sub: np.ndarray) -> np.ndarray:
+        """residuals_m of candidates the refinement did not report (screened out, or closed form)."""
         batch = self.candidates.pair_batch(sub)
         theta, T = self.theta[sub].copy(), self.T[sub].copy()
         missing = np.isnan(theta)
@@ -252,16 +278,14 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         theta, T, minimum, _ = weighted_procrustes(mask.astype(float), lx, ly, lpx, lpy, axis=0)
         # W of eq. 1 under Σ_i = σ² I, i.e. the paper's least-squares error (eq. 5) over σ².
         W = minimum / (n * params.closed_form_sigma_m**2)
-        return Scores(cand, W, n, np.ones(rows.size, dtype=bool), theta, T,
-                      np.zeros((rows.size, len(current)), dtype=bool))
+        return Scores.unrefined(cand, W, n, np.ones(rows.size, dtype=bool), theta, T)
     lam_cur = largest_eigenvalue(cov_l)[:, None]
     weights = bound_weights(mask, lam_cur, index.lam_max[slots])
     screen_theta, _, minimum, _ = weighted_procrustes(weights, lx, ly, lpx, lpy, axis=0)
     W = minimum / n
     theta, T = np.full(rows.size, np.nan), np.full((rows.size, 2), np.nan)
-    exact = np.zeros(rows.size, dtype=bool)
-    outliers = np.zeros((rows.size, len(current)), dtype=bool)
-    scores = Scores(cand, W, n, exact, theta, T, outliers)
+    scores = Scores.unrefined(cand, W, n, np.zeros(rows.size, dtype=bool), theta, T)
+    exact, outliers = scores.exact, scores.outliers
     if rows.size <= params.exact_below:
         refine(scores, np.arange(rows.size), params)
         return scores
@@ -284,13 +308,16 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         refine(scores, np.flatnonzero(needed & ~exact), params)
     spare = exact & ~needed
     W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
+    scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
     return scores
 
 
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
-    s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = robust_refine(
-        s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction, _min_inliers(params))
+    fit = robust_refine(s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
+                        _min_inliers(params))
+    s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = fit.theta, fit.T, fit.W, fit.dropped
+    s.d2[:, todo], s.log_det[:, todo], s.residual_m[todo] = fit.d2.T, fit.log_det.T, fit.residual_m
     s.exact[todo] = True
 
 
@@ -341,11 +368,17 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     rho, rho_total = _twin_priors(index, rows[ranked], params)
     post, p_new = posteriors(llr[ranked], llr_twin[ranked], rho, rho_total, len(index), params.evidence)
     post_of = dict(zip(ranked.tolist(), post.tolist(), strict=True))
+    # The rows shown as Python numbers in one conversion per column, not one per number.
+    maps, changed_shown = rows[shown], changed[shown]
+    outliers = [_ids(current, flags) if any_changed else () for flags, any_changed in
+                zip(changed_shown, changed_shown.any(axis=1).tolist(), strict=True)]
     ranking = tuple(
-        MatchScore(int(index.env_ids[rows[i]]), index.names[rows[i]], float(s.W[i]), float(r),
-                   int(s.n[i]), bool(s.exact[i]), _ids(current, changed[i]),
-                   float(llr[i]), float(llr_twin[i]), post_of.get(int(i), 0.0))
-        for i, r in zip(shown, residuals, strict=True)
+        MatchScore(env_id, index.names[row], score, residual, n_matched, exact, ids, log_lr, log_lr_twin,
+                   post_of.get(i, 0.0))
+        for i, row, env_id, score, residual, n_matched, exact, ids, log_lr, log_lr_twin in zip(
+            shown.tolist(), maps.tolist(), index.env_ids[maps].tolist(), s.W[shown].tolist(), residuals.tolist(),
+            s.n[shown].tolist(), s.exact[shown].tolist(), outliers, llr[shown].tolist(),
+            llr_twin[shown].tolist(), strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
     if not ranked.size:
@@ -406,11 +439,13 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     """Log-likelihood ratios against a place unlike any stored one (J,), as the room itself and as
     its twin, and the changed pairs (J, k), of candidates `judged`."""
     cand = s.candidates
-    batch = cand.pair_batch(judged)
-    if params.method == "closed-form":
-        batch = isotropic(batch, params.closed_form_sigma_m)
     theta, T = s.theta[judged], s.T[judged]
-    log_density = pair_log_density(*pair_fit(batch, theta, T))
+    if params.method == "closed-form":
+        batch = isotropic(cand.pair_batch(judged), params.closed_form_sigma_m)
+        log_density, mask = pair_log_density(*pair_fit(batch, theta, T)), batch.mask
+    else:  # every map judged was refined, and its refinement left the fit per pair
+        # (J, k) views of pairs-first memory: the sums over the pairs run as vector additions.
+        log_density, mask = pair_log_density(s.d2[:, judged], s.log_det[:, judged]).T, (cand.slots[:, judged] >= 0).T
     log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
@@ -421,9 +456,9 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
     # The room itself (ε) and its twin (δ_j) in one pass: (2, J) rates.
     rates = np.stack([np.full(judged.size, ev.change_probability), twin_difference])
-    llr, llr_twin = log_likelihood_ratio(log_density, batch.mask, log_area, log_area_new, n_added, n_unseen, rates,
+    llr, llr_twin = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                          ev.miss_probability)
-    return llr, llr_twin, changed_pairs(log_density, batch.mask, log_area, ev)
+    return llr, llr_twin, changed_pairs(log_density, mask, log_area, ev)
 
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
@@ -519,7 +554,7 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         state=state,
         env_id=answer.env_id if answer else None,
         env_name=answer.env_name if answer else None,
-        confidence=float(np.clip(confidence, 0.0, 1.0)),
+        confidence=_probability(confidence),
         score=best.score if best else float("inf"),
         second_env_id=second.env_id if second else None,
         second_env_name=second.env_name if second else None,
@@ -528,10 +563,15 @@ def _estimate(state: EnvState, confidence: float, best: MatchScore | None, secon
         n_landmarks=n_landmarks,
         reason=reason,
         ranking=ranking,
-        p_new=float(np.clip(p_new, 0.0, 1.0)),
+        p_new=_probability(p_new),
         # The answer fits except for the pairs its score left out: the room changed there.
         changed_landmarks=answer.outliers if answer else (),
     )
+
+
+def _probability(p: float) -> float:
+    """p clipped to [0, 1] (rounding can leave a sum of weights a hair above 1)."""
+    return min(max(float(p), 0.0), 1.0)
 
 
 def estimate_summary(estimate: EnvEstimate) -> str:

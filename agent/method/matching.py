@@ -29,7 +29,8 @@ _NEWTON_TOL_RAD = 1e-10
 # step that promises less than this cannot be confirmed by comparing values, so refinement stops.
 _W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
-_PROBE_OFFSETS_RAD = np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]])  # θ − h, θ, θ + h (3, 1)
+# e^{iθ} turned to θ − h, θ, θ + h (3, 1): one exponential per problem for the three angles.
+_PROBE_TURNS = np.exp(1j * np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]]))
 _BACKTRACK_HALVINGS = 12
 
 
@@ -219,7 +220,7 @@ def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
 
 @dataclass(frozen=True)
 class _Profile:
-    """W*(θ) of B problems with its θ-free parts computed once; arrays (B, k) unless noted.
+    """W*(θ) of B problems with its θ-free parts computed once; arrays pairs-first (k, B) unless noted.
 
     Points are complex numbers x + iy, so that R(θ) p = e^{iθ} p. A 2×2 covariance is
     m·I + [[α, β], [β, −α]]: its mean variance m does not rotate, its anisotropy a = α + iβ
@@ -232,6 +233,8 @@ class _Profile:
     m: mean variance of Σ_i = R Σ_l Rᵀ + Σ' (m_sq: its square); a_l, a_lp: anisotropies of Σ_l and Σ'.
     mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
     needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
+    Pairs first, because every evaluation sums over the pairs: a sum over k contiguous rows of B
+    is a few vector additions, where a sum along a short last axis costs a loop step per problem.
     """
 
     p: np.ndarray
@@ -254,19 +257,27 @@ class _Profile:
         l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
         cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
         m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
-        return cls((cur - l_bar[:, None]) * mask, (sto - lp_bar[:, None]) * mask, m, m * m,
-                   0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1],
-                   0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1], mask, l_bar, lp_bar, n)
+
+        def pairs_first(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a.T)
+
+        return cls(pairs_first((cur - l_bar[:, None]) * mask), pairs_first((sto - lp_bar[:, None]) * mask),
+                   pairs_first(m), pairs_first(m * m), pairs_first(0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1]),
+                   pairs_first(0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1]), pairs_first(mask),
+                   l_bar, lp_bar, n)
 
     def take(self, rows: np.ndarray) -> _Profile:
-        """The problems `rows`."""
-        return _Profile(*(getattr(self, f.name)[rows] for f in fields(self)))
+        """The problems `rows` (indices or a (B,) mask)."""
+        per_pair = {"p", "q", "m", "m_sq", "a_l", "a_lp", "mask"}
+        return _Profile(*(getattr(self, f.name)[:, rows] if f.name in per_pair else getattr(self, f.name)[rows]
+                          for f in fields(self)))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
-        spread = np.minimum((np.abs(self.p) ** 2).sum(axis=1), (np.abs(self.q) ** 2).sum(axis=1))
+        total = np.add.reduce
+        spread = np.minimum(total(np.abs(self.p) ** 2, axis=0), total(np.abs(self.q) ** 2, axis=0))
         theta: np.ndarray = np.where(spread <= _DEGENERATE_SPREAD_M2 * self.n, 0.0,
-                                     np.angle((self.p.conj() * self.q).sum(axis=1)))
+                                     np.angle(total(self.p.conj() * self.q, axis=0)))
         return theta
 
     def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -276,33 +287,53 @@ class _Profile:
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
         n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
+        return self.error_at(np.exp(1j * np.asarray(theta_rad, dtype=float)))
+
+    def error_at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`error` at the rotations z = e^{iθ} (..., B)."""
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
-        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        aniso, weight = self._combined(z[..., None])
-        u = z[..., None] * self.p - self.q
+        z_pairs = z[..., None, :]  # (..., 1, B) against the (k, B) pairs
+        aniso, weight = self._combined(z_pairs)
+        u = z_pairs * self.p - self.q
         u_conj = u.conj()
         lam_u = (self.m * u - aniso * u_conj) * weight
-        g = total(lam_u, axis=-1)
+        g = total(lam_u, axis=-2)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
-        h, b = total(self.m * weight, axis=-1), total(aniso * weight, axis=-1)
+        h, b = total(self.m * weight, axis=-2), total(aniso * weight, axis=-2)
         g_conj = g.conj()
         t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
-        n_w = total((u_conj * lam_u).real, axis=-1) + (g_conj * t).real
+        n_w = total((u_conj * lam_u).real, axis=-2) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
 
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
-        z = np.exp(1j * np.asarray(theta_rad, dtype=float))[:, None]
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, weight = self._combined(z)
-        shift = T_m + z[:, 0] * self.l_bar - self.lp_bar
-        x = z * self.p - self.q + shift[:, None]
+        return self._mahalanobis2(self._residuals(z, T_m), aniso, weight).T
+
+    def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
+        eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs."""
+        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
+        aniso, weight = self._combined(z)
+        x = self._residuals(z, T_m)
+        # Off the pairs det Σ_i = 1 (m = 1, no anisotropy): log det 0.
+        log_det: np.ndarray = np.log(self.m_sq - (aniso.real**2 + aniso.imag**2))
+        return x, self._mahalanobis2(x, aniso, weight), log_det
+
+    def _residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+        """x_i = R l_i + T − l'_i (k, B) for e^{iθ} z (B,) and T (B,), from the centred points."""
+        x: np.ndarray = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
+        return x
+
+    def _mahalanobis2(self, x: np.ndarray, aniso: np.ndarray, weight: np.ndarray) -> np.ndarray:
         d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
         return d2
 
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., B, k)."""
+        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., k, B)."""
         aniso = z * z * self.a_l + self.a_lp
         weight = self.mask / (self.m_sq - (aniso.real**2 + aniso.imag**2))
         return aniso, weight
@@ -365,19 +396,23 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
     steps, halvings = np.zeros(theta.size, dtype=int), np.zeros(theta.size, dtype=int)
     while True:
         live = (np.abs(step) >= _NEWTON_TOL_RAD) & (steps < _NEWTON_MAX_ITER) & (halvings < _BACKTRACK_HALVINGS)
-        if not live.any():
+        n_live = np.count_nonzero(live)
+        if n_live == 0:
             break
-        if not live.all():
-            # Problems drop out as they converge; re-pack only then.
-            rows, step, steps, halvings = rows[live], step[live], steps[live], halvings[live]
-            problems = problems.take(live)
+        if 2 * n_live <= live.size:
+            # Re-pack once at most half still move: the copy costs less than the half of a step it saves.
+            moving = np.flatnonzero(live)
+            problems = problems.take(moving)
+            rows, step, steps, halvings = rows[moving], step[moving], steps[moving], halvings[moving]
+            live = live[moving]
+        step = np.where(live, step, 0.0)  # the stopped ones stand still until the next re-pack
         trial = theta[rows] + step
         f_trial, T_trial, step_trial = _newton_probe(problems, trial)
-        better = f_trial < f[rows]
+        better = live & (f_trial < f[rows])
         kept = rows[better]
         theta[kept], f[kept], T[kept] = trial[better], f_trial[better], T_trial[better]
         step = np.where(better, step_trial, 0.5 * step)
-        steps, halvings = steps + better, np.where(better, 0, halvings + 1)
+        steps, halvings = steps + better, np.where(better, 0, halvings + live)
     return theta, T, f
 
 
@@ -388,7 +423,7 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
     """
     h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
-    (f_minus, f, f_plus), T = problems.error(theta_rad + _PROBE_OFFSETS_RAD)
+    (f_minus, f, f_plus), T = problems.error_at(np.exp(1j * theta_rad) * _PROBE_TURNS)
     grad = (f_plus - f_minus) / (2 * h)
     curv = (f_plus - 2 * f + f_minus) / (h * h)
     convex = curv > 0
@@ -397,8 +432,24 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
 
 
+@dataclass(frozen=True)
+class RobustFit:
+    """What `robust_refine` found per problem: θ (B,), T (B, 2), W (B,), dropped (B, k) the pairs
+    left out; and at that alignment, over every pair (dropped or not), d2 (B, k) x_iᵀ Σ_i⁻¹ x_i and
+    log_det (B, k) log det Σ_i (m⁴), both zero on padding, and residual_m (B,) the mean Euclidean
+    residual (m) of the pairs kept."""
+
+    theta: np.ndarray
+    T: np.ndarray
+    W: np.ndarray
+    dropped: np.ndarray
+    d2: np.ndarray
+    log_det: np.ndarray
+    residual_m: np.ndarray
+
+
 def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_inliers: int,
-                  theta0_rad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  theta0_rad: np.ndarray | None = None) -> RobustFit:
     """`refine`, then drop the worst pair while its Mahalanobis distance d² exceeds outlier_d2.
 
     A stored map may disagree with the world in a landmark or two (moved since, or surveyed
@@ -407,28 +458,36 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     The score is the truncated quadratic W = (Σ_inliers d² + n_dropped · outlier_d2) / n, so a
     dropped pair still costs as much as the worst acceptable one: a map that differs by a moved
     landmark never fits as well as the map without the difference.
-    Returns θ, T, W and the (B, k) mask of dropped pairs. outlier_d2 <= 0 drops nothing.
-    theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
+    outlier_d2 <= 0 drops nothing. theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
+    The fit per pair comes from the same pass (a caller judging the evidence needs no other).
     """
     problems = _Profile.of(batch)
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
-    d2 = problems.pair_mahalanobis2(theta, T)
+    # Pairs first (k, B) from here on, as the profile keeps them.
+    x, d2, log_det = problems.fit(theta, T)
+    inlier_d2 = d2  # d² of the pairs kept (0 where dropped): d2 itself until a pair is dropped
     n = batch.n_pairs
     budget = _outlier_budget(n, max_fraction, min_inliers)
-    mask = batch.mask.copy()
-    dropped = np.zeros_like(mask)
+    kept = batch.mask.T.copy()
+    dropped = np.zeros_like(kept)
+    columns = np.arange(kept.shape[1])
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
-        worst = np.where(mask, d2, -np.inf).argmax(axis=1)
-        rows = np.flatnonzero((d2[np.arange(len(worst)), worst] > outlier_d2) & (dropped.sum(axis=1) < budget))
+        worst = np.where(kept, inlier_d2, -np.inf).argmax(axis=0)
+        rows = np.flatnonzero((inlier_d2[worst, columns] > outlier_d2) & (dropped.sum(axis=0) < budget))
         if rows.size == 0:
             break
-        mask[rows, worst[rows]] = False
-        dropped[rows, worst[rows]] = True
-        sub = _Profile.of(_with_mask(batch, mask).take(rows))
+        inlier_d2 = inlier_d2.copy() if inlier_d2 is d2 else inlier_d2
+        kept[worst[rows], rows] = False
+        dropped[worst[rows], rows] = True
+        sub = _Profile.of(_with_mask(batch, kept.T).take(rows))
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
-        d2[rows] = sub.pair_mahalanobis2(theta[rows], T[rows])
-    W = (d2.sum(axis=1) + dropped.sum(axis=1) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    return theta, _xy(T), W, dropped
+        inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
+    W = (np.add.reduce(inlier_d2, axis=0) + dropped.sum(axis=0) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
+    moved = np.flatnonzero(dropped.any(axis=0))
+    if moved.size:  # re-aligned without their dropped pairs: every pair's fit at the new alignment
+        x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
+    residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(kept.sum(axis=0), 1)
+    return RobustFit(theta, _xy(T), W, dropped.T, d2.T, log_det.T, residual_m)
 
 
 def truncated_error(batch: PairBatch, theta_rad: np.ndarray, outlier_d2: float, max_fraction: float,
