@@ -54,7 +54,7 @@ class Progress:
         finished = self.total is not None and self.done >= self.total
         due_count = self.done >= self._next_count
         if self._emit(self._counted_text(), final=finished, due=due_count) and not self._tty:
-            self._next_count = self.done + max(1, (self.total or 0) // 10)
+            self._next_count = self.done + max(1, -(-(self.total or 0) // 10))  # a tenth, rounded up
 
     def show(self, text: str) -> None:
         """Open-ended progress: `what: text`, rate-limited."""
