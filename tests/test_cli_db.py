@@ -54,8 +54,8 @@ def test_world_import_list_show_export_import_rename_rm(tmp_path) -> None:
     db = tmp_path / "env.db"
     assert "stored environment 1 'sdr4x-a' (6 landmarks)" in ok("db", "import-world", WORLD_A, "--db", db)
     ok("db", "import-world", WORLD_B, "--db", db, "--name", "other", "--sigma-m", "0.1")
-    records = json.loads(ok("db", "list", "--db", db, "--json"))
-    assert [(r["env_id"], r["name"], r["n_landmarks"], r["source"], r["robot"]) for r in records] == [
+    records = json.loads(ok("db", "list", "--db", db, "--json"))["environments"]
+    assert [(r["env_id"], r["env"], r["n_landmarks"], r["source"], r["robot"]) for r in records] == [
         (1, "sdr4x-a", 6, "world", "sdr4x"), (2, "other", 6, "world", "sdr4x")]
     table = ok("db", "list", "--db", db).splitlines()
     assert table[0].split()[:3] == ["ID", "NAME", "LANDMARKS"] and table[2].split()[:3] == ["2", "other", "6"]
@@ -78,7 +78,7 @@ def test_world_import_list_show_export_import_rename_rm(tmp_path) -> None:
 
     ok("db", "rename", "copy", "hall", "--db", db)
     ok("db", "rm", "1", "--db", db)
-    names = [r["name"] for r in json.loads(ok("db", "list", "--db", db, "--json"))]
+    names = [r["env"] for r in json.loads(ok("db", "list", "--db", db, "--json"))["environments"]]
     assert names == ["other", "hall"]
 
 
@@ -149,7 +149,7 @@ def test_a_changed_room_is_named_then_updated_in_place(tmp_path) -> None:
     assert ok("db", "update", "lab", tmp_path / "first.yaml", "--db", db).strip() == \
         "updated environment 1 'lab': 16 landmarks (was 16)"
     records = json.loads(ok("db", "list", "--db", db, "--json"))
-    assert [(r["env_id"], r["name"]) for r in records] == [(1, "lab"), (2, "hall")]
+    assert [(r["env_id"], r["env"]) for r in records["environments"]] == [(1, "lab"), (2, "hall")]
     second = json.loads(ok("identify", visit("second"), "--db", db, "--json"))
     assert (second["state"], second["env_id"], second["env"], second["changed"]) == ("identified", 1, "lab", False)
     # W: the moved landmark no longer costs, and the fit is within what the covariances allow (E χ²(2) = 2)

@@ -35,7 +35,7 @@ def ask(commands, line, session=None):
 def test_read_only_commands(console):
     commands, _, _ = console
     status = json.loads(ask(commands, "status")[0])
-    assert status["state"] == "identified" and status["env"] == "sdr4x-e" and status["landmarks"] == 6
+    assert status["state"] == "identified" and status["env"] == "sdr4x-e" and status["n_mapped"] == 6
     assert len(ask(commands, "envs")) == 11
     assert ask(commands, "env show sdr4x-a")[0].startswith("RGB ")
     assert ask(commands, "get identify.max_score") == ["null", "OK"]

@@ -136,7 +136,7 @@ def test_eval_end_to_end(tmp_path, args):
     report = json.loads(out.stdout)
     assert {"suite", "method", "runs", "accuracy", "false_accept", "false_reject"} <= set(report)
     for r in report["runs"]:
-        assert {"world", "seed", "state", "answer", "confidence", "correct", "landmarks_at_correct",
+        assert {"world", "seed", "state", "env", "confidence", "correct", "landmarks_at_correct",
                 "time_to_correct_s"} <= set(r)
     assert report["accuracy"] >= 0.75
     assert {"ece", "brier", "confident_wrong", "calibrated_runs", "reliability", "gated_share"} <= set(report)

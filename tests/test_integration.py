@@ -152,7 +152,7 @@ def test_record_and_replay_reach_the_same_decision(tmp_path):
     replayed = json.loads(out.stdout)
     assert (replayed["state"], replayed["env"]) == (live.loop.estimate.state, live.loop.estimate.env_name)
     assert replayed["state"] == "identified" and replayed["env"] == "aibo-place-c"
-    assert replayed["landmarks"] == len(live.loop.pipeline.mapper.landmark_ids)
+    assert replayed["n_mapped"] == len(live.loop.pipeline.mapper.landmark_ids)
     assert "replay:" in out.stderr
 
 

@@ -11,7 +11,7 @@ from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import load_agent_config, with_setting
-from agent.types import ExplorationStatus, Observation
+from agent.types import ExplorationStatus, Observation, OdometrySample
 from tests.calibrated import calibrate_database
 from tests.fake_link import FakeLink, SteppedClock
 from tests.robot_stream import stream
@@ -68,8 +68,10 @@ def make_loop(tmp_path, worlds=()):
 
 def test_publishes_at_the_configured_rate_and_on_every_change(tmp_path):
     loop, link, clock, _ = make_loop(tmp_path, WORLDS.values())
+    stamps = []  # when each estimate was sent, on the loop's clock
+    send = link.send_estimate
+    link.send_estimate = lambda *a: (stamps.append(clock.now_us()), send(*a))
     drive(loop, link, clock, WORLDS["c"], 1, 20.0)
-    stamps = [s for s, *_ in link.estimates]
     states = [e.state for _, e, *_ in link.estimates]
     assert states[0] != "identified" and states[-1] == "identified"
     assert link.estimates[-1][1].env_name == "sdr4x-c"
@@ -79,6 +81,35 @@ def test_publishes_at_the_configured_rate_and_on_every_change(tmp_path):
     changed = [i for i in range(1, len(states)) if states[i] != states[i - 1]]
     assert all(gaps[i - 1] < 500_000 for i in changed) or changed
     assert any("identified sdr4x-c" in text for _, text in link.statuses)
+
+
+def test_the_env_message_carries_the_robots_time_not_the_loops(tmp_path):
+    """ENV_IDENTIFICATION.time_usec is the robot's time (the newest odometry stamp taken in), also
+    when the loop runs on the companion computer's clock, here 5000 s ahead of the robot's; and
+    the map it answers is never newer than that. A map reset (which forgets the odometry) does
+    not send the time back to 0."""
+    db = EnvDatabase(tmp_path / "envs.db")
+    db.store(WORLDS["c"].as_map(0.05))
+    link, clock = FakeLink(), SteppedClock(5_000_000_000)
+    loop = AgentLoop(load_agent_config(), PROFILE, link, clock, db, stopwatch=Stopwatch())
+    messages = sorted(stream(WORLDS["c"], np.random.default_rng(1), duration_s=8.0), key=lambda m: m[0])
+    base, newest, i = clock.now_us(), 0, 0
+    while clock.now_us() < base + 9_000_000:
+        while i < len(messages) and base + messages[i][0] <= clock.now_us():
+            link.inbox.append(messages[i][1])  # stamped on the robot's clock, which started at 0
+            if isinstance(messages[i][1], OdometrySample):
+                newest = messages[i][1].stamp_us
+            i += 1
+        sent = len(link.estimates)
+        loop.tick()
+        for stamp_us, estimate, *_ in link.estimates[sent:]:
+            assert stamp_us == newest
+            assert estimate.map_time_us is None or estimate.map_time_us <= stamp_us
+        clock.sleep_until_us(clock.now_us() + 33_333)
+    assert loop.estimate.state == "identified" and link.estimates[-1][0] > 7_000_000
+    loop.reset()
+    loop.tick()
+    assert link.estimates[-1][0] == newest
 
 
 def test_a_new_place_is_learned_after_exploration_and_found_again(tmp_path):

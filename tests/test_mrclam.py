@@ -163,10 +163,9 @@ def test_learn_then_identify_prints_the_documented_json(tmp_path, shared_data) -
                  "--identify", "--db", db, "--json")
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    assert set(report) == {"dataset", "robot", "map", "final", "timeline"}
+    assert set(report) == {"schema_version", "dataset", "robot", "map", "final", "timeline"}
     assert (report["dataset"], report["robot"]) == ("Dataset6", 3)
-    assert set(report["final"]) == {"state", "env", "confidence", "score", "second_env", "second_score",
-                                    "n_matched"}
+    assert {"state", "env", "confidence", "score", "second_env", "second_score", "n_matched"} <= set(report["final"])
     assert [round(row["t_s"]) for row in report["timeline"]] == [15, 30, 45, 60]
     assert all(set(row) == {"t_s", "state", "env", "confidence", "n_landmarks", "consistency"}
                for row in report["timeline"])

@@ -77,7 +77,7 @@ def measure() -> dict[str, float | int | str | None]:
     return {
         "flood_ids": sent, "p50_ms": stats["p50_ms"], "p99_ms": stats["p99_ms"], "max_ms": stats["max_ms"],
         "ticks": stats["ticks"], "rss_start_mb": rss_start_mb, "rss_mb": peak_rss_mb(),
-        "landmarks": status["landmarks"], "tentative": admission.tentative, **vars(admission.counters),
+        "landmarks": status["n_mapped"], "tentative": admission.tentative, **vars(admission.counters),
         "state": status["state"], "env": status["env"],
     }
 

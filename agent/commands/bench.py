@@ -1,4 +1,5 @@
-"""`envid bench [--json] [--only KEY]`: run the benchmark groups."""
+"""`envid bench [--json] [--only KEY]`: run the benchmark groups (--json: one object, `schema_version`
+and one key per group run)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import importlib
 import json
 
 from agent.bench import GROUPS
+from agent.runtime.json_text import json_text, versioned
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,5 +27,5 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"{key}: {json.dumps(results[key])}", flush=True)
     if args.json:
-        print(json.dumps(results))
+        print(json_text(versioned(results)))
     return 0

@@ -19,7 +19,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import RobotProfile, load_robot_profile
 from agent.offline.calibration import Visit, VisitModel, calibrate, simulate_environment
 from agent.runtime.envdb import EnvDatabase
-from agent.runtime.json_text import json_text
+from agent.runtime.json_text import json_text, versioned
 from agent.runtime.operating_point import OperatingPoint
 from agent.runtime.settings import AgentConfig, load_agent_config
 
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                 raise EnvidError(f"{args.db}: the maps changed during calibration; nothing was stored, run it again")
             db.store_operating_point(point)
     if args.json:
-        print(json_text({"db": args.db, "stored": not args.dry_run, **point.as_dict()}))
+        print(json_text(versioned({"db": args.db, "stored": not args.dry_run, **point.as_dict()})))
         return 0
     print(f"{'dry run, not stored' if args.dry_run else 'stored in ' + args.db}: "
           f"twin prior {point.twin_prior:.3g}, twin difference {point.twin_difference:.2f}, "

@@ -17,18 +17,18 @@ lines are reported once per file and kind, on stderr, with the first line number
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from typing import Any
 
 from agent.commands.progress import Progress
-from agent.method.identify import MapIndex, identify
+from agent.method.identify import MapIndex, estimate_as_dict, identify
 from agent.method.stochastic_map import StochasticMap
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.offline import mrclam, sighting_fit
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.json_text import json_text, versioned
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.operating_point import with_operating_point
 from agent.runtime.settings import config_identify_keys, load_identify_params, load_mapping_params
@@ -115,7 +115,7 @@ def run_mrclam(args: argparse.Namespace) -> int:
         _learn(built, args.db, args.learn, quiet=args.json)
     if identifier is not None and estimate is not None:
         if args.json:
-            print(json.dumps(_identify_json(dataset.name, args.robot, estimate, timeline, smap)))
+            print(json_text(_identify_json(dataset.name, args.robot, estimate, timeline, smap)))
         else:
             _print_identification(timeline, estimate, identifier.disagreeing(built, estimate))
     if not args.json:
@@ -211,19 +211,12 @@ class _Identifier:
         return {lid: cmp.errors_m[lid] for lid in cmp.far} if cmp else {}
 
 
-def _finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None
-
-
 def _identify_json(dataset: str, robot: int, e: EnvEstimate, timeline: list[dict[str, Any]],
                    smap: StochasticMap) -> dict[str, Any]:
-    return {
-        "dataset": dataset, "robot": robot, "map": smap.health().as_dict(),
-        "final": {"state": e.state, "env": e.env_name, "confidence": e.confidence, "score": _finite(e.score),
-                  "second_env": e.second_env_name, "second_score": _finite(e.second_score),
-                  "n_matched": e.n_matched},
-        "timeline": timeline,
-    }
+    """The report of `--identify --json` (docs/schema/dataset-mrclam-identify.json); `final` is the
+    last estimate in the shared names (estimate_as_dict)."""
+    return versioned({"dataset": dataset, "robot": robot, "map": smap.health().as_dict(),
+                      "final": estimate_as_dict(e), "timeline": timeline})
 
 
 def _print_identification(timeline: list[dict[str, Any]], e: EnvEstimate, far: dict[str, float]) -> None:
@@ -285,7 +278,7 @@ def run_noise(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise mrclam.DatasetError(f"{args.dir}: {exc}") from exc
     if args.json:
-        print(json.dumps(fit.as_dict()))
+        print(json_text(versioned(fit.as_dict())))
         return 0
     print(f"{fit.sightings} sightings: range error σ {100 * fit.range_sigma_rel:.2f} % of the range, "
           f"bearing error σ {math.degrees(fit.bearing_sigma_rad):.3f}°")

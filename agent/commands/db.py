@@ -6,15 +6,14 @@ An environment is selected by its id (a number) or its name (names are never num
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 
 from agent.config_files import world_file
 from agent.errors import ConfigError
 from agent.models.bounds import InputLimits
 from agent.models.world import load_world
-from agent.runtime.envdb import EnvDatabase, EnvKey
-from agent.runtime.json_text import json_text
+from agent.runtime.envdb import EnvDatabase, EnvKey, EnvRecord
+from agent.runtime.json_text import json_text, versioned
 from agent.runtime.map_yaml import load_map_yaml, map_to_data, save_map_yaml
 from agent.runtime.settings import load_agent_config
 
@@ -33,10 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         return v
 
     v = verb("list", run_list, "list the stored environments")
-    v.add_argument("--json", action="store_true", help="print a JSON list of records")
+    v.add_argument("--json", action="store_true", help="print the records as one JSON object")
     v = verb("show", run_show, "print one environment's landmarks")
     v.add_argument("env", metavar="ID|NAME")
-    v.add_argument("--json", action="store_true", help="print the map as JSON (the YAML file's structure)")
+    v.add_argument("--json", action="store_true",
+                   help="print the map as one JSON object (the YAML file's structure)")
     v = verb("import", run_import, "store a map file (YAML) as a new environment")
     v.add_argument("map", metavar="MAP.yaml")
     v.add_argument("--name", help="the environment's name (default: the map's name, else env-<id>)")
@@ -64,7 +64,7 @@ def run_list(args: argparse.Namespace) -> int:
     with EnvDatabase(args.db, create=False, read_only=True) as db:
         records = db.records()
     if args.json:
-        print(json_text([dataclasses.asdict(r) for r in records]))
+        print(json_text(versioned({"environments": [_record_json(r) for r in records]})))
         return 0
     rows = [("ID", "NAME", "LANDMARKS", "SOURCE", "ROBOT", "CREATED")]
     rows += [(str(r.env_id), r.name, str(r.n_landmarks), r.source, r.robot, r.created) for r in records]
@@ -79,7 +79,7 @@ def run_show(args: argparse.Namespace) -> int:
         landmark_map = db.get(_key(args.env))
     data = map_to_data(landmark_map)
     if args.json:
-        print(json_text(data))
+        print(json_text(versioned(data)))
         return 0
     meta = landmark_map.metadata
     print(f"environment {meta['env_id']} {landmark_map.name!r}: {len(landmark_map)} landmarks, "
@@ -147,6 +147,12 @@ def run_rename(args: argparse.Namespace) -> int:
         db.rename(_key(args.env), args.new_name)
     print(f"renamed environment {args.env} to {args.new_name!r}")
     return 0
+
+
+def _record_json(record: EnvRecord) -> dict:
+    """One stored environment in the shared names (docs/schema/db-list.json): its name is `env`."""
+    return {"env_id": record.env_id, "env": record.name, "n_landmarks": record.n_landmarks,
+            "created": record.created, "source": record.source, "robot": record.robot}
 
 
 def _report_stored(db: EnvDatabase, env_id: int) -> None:

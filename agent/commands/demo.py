@@ -28,7 +28,9 @@ from agent.method.matching import match_maps
 from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
 from agent.offline.plots import map_figure, series_figure
+from agent.runtime.json_text import json_text, versioned
 from agent.runtime.map_yaml import load_map_yaml
+from agent.runtime.trace import read_trace
 
 PLACES = ("a", "b", "c")
 
@@ -49,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="simulated seconds per visit (default 60)")
     p.add_argument("--mode", choices=("frames", "observations"), default="frames",
                    help="the emulator sends camera frames (default) or smart-camera observations")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(run=run)
 
 
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     summary = summarise(results)
     draw_figures(results, out)
     if args.json:
-        print(json.dumps(summary))
+        print(json_text(versioned({"visits": summary})))
     else:
         print_table(summary)
         print(f"plots and logs in {out}/")
@@ -117,19 +119,17 @@ def summarise(results: list[dict]) -> list[dict]:
     for r in results:
         v, final = r["visit"], r["final"]
         expected = f"place-{v.place}"
-        trace = [json.loads(line) for line in Path(r["trace"]).read_text().splitlines()]
+        trace = read_trace(r["trace"])
+        learned = [name for _, name in final["learned"]]
         if v.phase == "learn":
-            learned = [name for _, name in final["learned"]]
             correct = learned == [expected]
-            answer = ", ".join(learned) or "-"
         else:
-            answer = final["env"] or final["state"]
             correct = final["state"] == "identified" and final["env"] == expected
         right = [t for t in trace if t["state"] == "identified" and t["env"] == expected]
         stays = _first_lasting(trace, expected)
-        rows.append({"place": v.place, "phase": v.phase, "answer": answer, "correct": correct,
-                     "state": final["state"], "confidence": round(final["confidence"], 3),
-                     "landmarks": final["landmarks"],
+        rows.append({"place": v.place, "phase": v.phase, "env": final["env"], "learned": learned,
+                     "correct": correct, "state": final["state"], "confidence": round(final["confidence"], 3),
+                     "n_landmarks": final["n_landmarks"],
                      "time_to_correct_s": round(stays["t_s"], 1) if stays else None,
                      "landmarks_at_correct": stays["n_landmarks"] if stays else None,
                      "first_correct_s": round(right[0]["t_s"], 1) if right else None,
@@ -154,8 +154,9 @@ def print_table(rows: list[dict]) -> None:
           f"{'RIGHT FROM':>11} {'AT LMKS':>8} {'P99 MS':>7}")
     for r in rows:
         right = f"{r['time_to_correct_s']} s" if r["time_to_correct_s"] is not None else "-"
-        print(f"{r['place']:<6} {r['phase']:<9} {r['answer']:<12} {'yes' if r['correct'] else 'NO':<4} "
-              f"{r['confidence']:>5.2f} {r['landmarks']:>5} {right:>11} {r['landmarks_at_correct'] or '-':>8} "
+        answer = (", ".join(r["learned"]) if r["phase"] == "learn" else r["env"]) or r["state"]
+        print(f"{r['place']:<6} {r['phase']:<9} {answer:<12} {'yes' if r['correct'] else 'NO':<4} "
+              f"{r['confidence']:>5.2f} {r['n_landmarks']:>5} {right:>11} {r['landmarks_at_correct'] or '-':>8} "
               f"{r['p99_ms']:>7.2f}")
 
 
@@ -172,7 +173,7 @@ def draw_figures(results: list[dict], out: Path) -> None:
     for r in results:
         if r["visit"].phase != "identify":
             continue
-        trace = [json.loads(line) for line in Path(r["trace"]).read_text().splitlines()]
+        trace = read_trace(r["trace"])
         times = np.array([t["t_s"] for t in trace])
         names = sorted({row["env"] for t in trace for row in t["ranking"]})
         series = {n: np.array([next((row["residual_m"] for row in t["ranking"] if row["env"] == n), np.nan)

@@ -15,7 +15,6 @@ scaled to each image's size.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -27,6 +26,7 @@ from agent.errors import ConfigError, FrameError
 from agent.method.vision import Candidate, LandmarkDetector, Regions, decode_frame
 from agent.models.palette import Palette, load_palette
 from agent.models.robot_profile import load_robot_profile
+from agent.runtime.json_text import json_text, versioned
 from agent.types import Observation
 
 
@@ -41,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tilt-deg", type=float, default=0.0, help="head tilt (positive down)")
     p.add_argument("--max-size", type=_size, metavar="WxH",
                    help="largest image decoded, e.g. 4000x3000 (default: the camera's frame size)")
-    p.add_argument("--json", action="store_true", help="print one JSON list, one entry per image")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object whose `images` list has one entry per image")
     p.add_argument("--draw", metavar="OUT_DIR", help="write annotated copies of the images here")
     p.set_defaults(run=run)
 
@@ -113,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             if not cv2.imwrite(str(target), draw(image, palette, regions, candidates, observations)):
                 raise ConfigError(str(target), "", "cannot write the annotated image")
     if args.json:
-        print(json.dumps(results))
+        print(json_text(versioned({"images": results})))
     if skipped == len(args.images):
         raise FrameError(f"no image could be analysed ({skipped} skipped)")
     if skipped:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import math
 import os
@@ -32,6 +31,7 @@ from agent.config_files import world_file
 from agent.errors import ConfigError, EnvidError
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
+from agent.runtime.json_text import json_text, versioned
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -186,8 +186,8 @@ def run(args: argparse.Namespace) -> int:
             emulator.power_off(0.0 if args.realtime else wait_s)
         finally:
             if args.json:
-                print(json.dumps({"world": world.name, "robot": profile.name, "mode": config.mode,
-                                  "seed": config.seed, **asdict(emulator.stats())}), flush=True)
+                print(json_text(versioned({"world": world.name, "robot": profile.name, "mode": config.mode,
+                                           "seed": config.seed, **asdict(emulator.stats())})), flush=True)
     finally:
         link.close()
         if symlink is not None:

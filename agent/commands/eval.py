@@ -24,7 +24,6 @@ the share of observations the map's gate refused, and a reliability diagram in `
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
@@ -46,6 +45,7 @@ from agent.offline.calibration_metrics import ReliabilityBin
 from agent.offline.evaluation import RunScore, by_condition, suite_worlds, summary
 from agent.offline.plots import reliability_figure, series_figure
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.json_text import json_text, versioned
 from agent.runtime.operating_point import OperatingPoint
 from agent.runtime.settings import AgentConfig, load_agent_config
 from agent.types import EnvEstimate
@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
     runs = [r for r, _ in results]
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
-              "seeds": seeds, "worlds": len(worlds), "runs": [asdict(r) for r in runs], **summary(runs),
+              "seeds": seeds, "worlds": len(worlds), "runs": [run_json(r) for r in runs], **summary(runs),
               "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
     out = Path(args.out)
     if args.suite == "robust":
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         draw(results, groups[0].worlds, out, args.suite)
     draw_reliability(report, out)
     if args.json:
-        print(json.dumps(report))
+        print(json_text(versioned(report)))
     else:
         print_report(report)
     return 0
@@ -215,6 +215,14 @@ def learned_maps(group: Group, args: argparse.Namespace, config) -> list[Landmar
     jobs = [Job(i, 1000 + i, False, False) for i in range(len(group.worlds))]
     maps = map_jobs(_learn_job, jobs, (group, config, args.duration_s), args.jobs, "learning")
     return [m.with_name(w.name) for m, w in zip(maps, group.worlds, strict=True)]
+
+
+def run_json(run: RunScore) -> dict:
+    """One run of the report in the shared names (docs/schema/eval.json): `env` is the environment
+    named, null unless `state` is identified (the score's `answer` is that name or the state)."""
+    data = asdict(run)
+    answer = data.pop("answer")
+    return {**data, "env": answer if run.state == "identified" else None}
 
 
 def _answer(estimate: EnvEstimate) -> str:
@@ -358,7 +366,7 @@ def print_report(report: dict) -> None:
     for r in wrong[:20]:
         under = f" [{r['condition']}]" if r.get("condition") else ""
         print(f"  wrong: {r['world']} seed {r['seed']}{' (held out)' if r['holdout'] else ''}{under}: "
-              f"{r['answer']} (confidence {r['confidence']})")
+              f"{r['env'] or r['state']} (confidence {r['confidence']})")
 
 
 def run_mrclam(args: argparse.Namespace, config) -> int:
@@ -381,11 +389,11 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
     context = (datasets, learned, params, args.minutes)
     runs = map_jobs(_mrclam_identify_job, jobs, context, args.jobs, "eval")
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
-              "minutes": args.minutes, "runs": [asdict(r) for r in runs], **summary(runs),
+              "minutes": args.minutes, "runs": [run_json(r) for r in runs], **summary(runs),
               "wall_s": round(time.monotonic() - started, 1)}
     draw_reliability(report, Path(args.out))
     if args.json:
-        print(json.dumps(report))
+        print(json_text(versioned(report)))
     else:
         print_report({**report, "worlds": len(folders), "seeds": 5})
     return 0

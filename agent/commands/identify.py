@@ -7,7 +7,7 @@ import sys
 
 from agent.method.identify import METHODS, MapIndex, estimate_as_dict, identify
 from agent.runtime.envdb import EnvDatabase
-from agent.runtime.json_text import json_text
+from agent.runtime.json_text import json_text, versioned
 from agent.runtime.map_yaml import load_map_yaml
 from agent.runtime.operating_point import with_operating_point
 from agent.runtime.settings import config_identify_keys, load_agent_config, load_identify_params
@@ -41,8 +41,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"envid: warning: environment {env_id} {name!r} left out: {problem}", file=sys.stderr)
     estimate = identify(current, index, params)
     if args.json:
-        print(json_text({"map": args.map, "method": params.method, **estimate_as_dict(estimate),
-                         "calibration": calibration.as_dict()}))
+        print(json_text(versioned({"map": args.map, "method": params.method, **estimate_as_dict(estimate),
+                                   "calibration": calibration.as_dict()})))
         return 0
     answer = estimate.env_name if estimate.state == "identified" else "-"
     print(f"{estimate.state}: {answer}  confidence {estimate.confidence:.3f}  ({estimate.reason}, "

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from agent.errors import EnvidError
-from agent.method.identify import estimate_as_dict, estimate_summary
+from agent.method.identify import estimate_summary
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
@@ -27,6 +27,7 @@ from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
+from agent.runtime.trace import trace_line
 from drivers.clock import MonotonicClock
 from drivers.console import ConsolePort
 from drivers.link import LinkOptions, open_link
@@ -167,7 +168,7 @@ class RunObserver:
         count = self.loop.pipeline.counters.identifications
         if self.trace is not None and count != self._identifications:
             self._identifications = count
-            self.trace.write(json_text({"t_s": t_s, **estimate_as_dict(self.loop.estimate)}) + "\n")
+            self.trace.write(trace_line(t_s, self.loop.estimate))
         if self.live and now - self._last_line_us >= 1_000_000:
             self._last_line_us = now
             print(live_line(t_s, self.loop), flush=True)

@@ -560,8 +560,10 @@ def estimate_summary(estimate: EnvEstimate) -> str:
 
 
 def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
-    """The estimate as JSON-ready data (infinite scores become null). `changed`, `n_changed` and
-    `changed_landmarks` say where the identified environment differs from its stored map."""
+    """The estimate as JSON-ready data (infinite scores become null): the one source of the
+    estimate's keys in every output (docs/schema/estimate.json). `changed`, `n_changed` and
+    `changed_landmarks` say where the identified environment differs from its stored map;
+    `map_time_us` is the robot time of the map answered (null offline)."""
 
     def finite(x: float) -> float | None:
         return x if np.isfinite(x) else None
@@ -583,6 +585,7 @@ def estimate_as_dict(estimate: EnvEstimate) -> dict[str, Any]:
         "changed": estimate.changed,
         "n_changed": len(estimate.changed_landmarks),
         "changed_landmarks": list(estimate.changed_landmarks),
+        "map_time_us": estimate.map_time_us,
         "ranking": [
             {"env_id": r.env_id, "env": r.env_name, "score": r.score, "residual_m": r.residual_m,
              "n_matched": r.n_matched, "exact": r.exact, "outliers": list(r.outliers),

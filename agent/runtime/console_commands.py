@@ -21,6 +21,7 @@ from pathlib import Path, PurePath
 from agent import __version__
 from agent.errors import EnvidError
 from agent.ports import MAX_LINE_CHARS, AuthBackoff, Clock, ConsoleCounters, ConsoleSession
+from agent.runtime.json_text import json_text
 from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import SECRET_SETTINGS, ConsoleParams, get_setting, with_setting
@@ -166,7 +167,7 @@ def _key(text: str) -> int | str:
 
 
 def _status(loop: AgentLoop, args: list[str]) -> list[str]:
-    return [json.dumps(loop.status())]
+    return [json_text(loop.status())]
 
 
 def _envs(loop: AgentLoop, args: list[str]) -> list[str]:

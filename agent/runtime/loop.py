@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
-import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -27,12 +26,13 @@ import numpy as np
 import firmware_proto
 from agent import __version__
 from agent.errors import DatabaseError, EnvidError
-from agent.method.identify import MapIndex, estimate_summary
+from agent.method.identify import MapIndex, estimate_as_dict
 from agent.method.vision import LandmarkDetector
 from agent.models.robot_profile import RobotProfile
 from agent.ports import Clock, FrameSource, RobotLink
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.identifier import Identifier
+from agent.runtime.json_text import versioned
 from agent.runtime.operating_point import Calibration, with_operating_point
 from agent.runtime.pipeline import Pipeline, StepResult
 from agent.runtime.settings import AgentConfig
@@ -117,6 +117,7 @@ class AgentLoop:
         self._learned_this_map = False
         self._learn_retry_us = 0  # after a failed store, auto-learn waits until then
         self._next_publish_us = 0
+        self._robot_stamp_us = 0  # the newest robot time seen (_robot_time_us)
         self._peer_alive: bool | None = None
         self._filter_overconfident = False
         self._stop = False
@@ -211,11 +212,21 @@ class AgentLoop:
         period_us = int(1e6 / self.config.loop.publish_rate_hz)
         self._next_publish_us = now_us + period_us
         try:
-            self.link.send_estimate(self.estimate, now_us, len(self.pipeline.mapper.landmark_ids),
+            self.link.send_estimate(self.estimate, self._robot_time_us(), len(self.pipeline.mapper.landmark_ids),
                                     self.db.revision)
             self.events.published += 1
         except EnvidError as exc:
             self._status("WARNING", f"publish failed: {exc}")
+
+    def _robot_time_us(self) -> int:
+        """The robot's time as far as the agent knows it: the stamp of the newest odometry sample
+        taken in (ENV_IDENTIFICATION.time_usec; the loop's own clock is the robot's only with
+        --robot-time or in simulation). Kept across a map reset, which forgets the odometry; 0
+        before any."""
+        newest = self.pipeline.robot_clock.last
+        if newest is not None:
+            self._robot_stamp_us = newest.stamp_us
+        return self._robot_stamp_us
 
     def _announce(self, estimate: EnvEstimate) -> None:
         if estimate.state == "identified":
@@ -315,24 +326,19 @@ class AgentLoop:
         return replace(config, identify=params), calibration
 
     def status(self) -> dict:
-        """The current decision and health, JSON-ready (an absent score is null)."""
-        e = self.estimate
-        return {
-            "state": e.state, "env_id": e.env_id, "env": e.env_name, "confidence": round(e.confidence, 4),
-            "score": _finite_or_none(e.score), "second_env": e.second_env_name,
-            "second_score": _finite_or_none(e.second_score),
-            "n_matched": e.n_matched, "landmarks": len(self.pipeline.mapper.landmark_ids),
-            "reason": e.reason, "changed": e.changed, "n_changed": len(e.changed_landmarks),
-            "changed_landmarks": list(e.changed_landmarks),
+        """The current decision and health, JSON-ready: the estimate's keys (estimate_as_dict: an
+        absent score is null), then n_mapped (landmarks in the map now, the ENV message's
+        `n_mapped`; the estimate's n_landmarks counts those of the map it answers) and the loop's
+        state (docs/schema/status.json)."""
+        return versioned({
+            **estimate_as_dict(self.estimate), "n_mapped": len(self.pipeline.mapper.landmark_ids),
             "exploration_finished": self.pipeline.exploration_finished,
             "db_revision": self.db.revision, "calibration": self.calibration.as_dict(),
             "peer_alive": bool(self._peer_alive),
             "session": self.pipeline.session, "reboots": self.pipeline.counters.reboots,
-            "map_time_us": e.map_time_us,
-            "p_new": round(e.p_new, 4), "summary": estimate_summary(e),
             "consistency": self.pipeline.mapper.consistency().as_dict(),
             "version": __version__,
-        }
+        })
 
 
 @contextlib.contextmanager
@@ -350,6 +356,3 @@ def start_up_heap_frozen() -> Iterator[None]:
     finally:
         gc.unfreeze()
 
-
-def _finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None
