@@ -15,6 +15,7 @@ from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.operating_point import OperatingPoint, with_operating_point
 from agent.runtime.settings import load_agent_config
+from tests.schemas import check
 from tests.test_cli_db import fails, ok
 
 IDS = [f"L{i:02d}" for i in range(8)]
@@ -98,11 +99,12 @@ def test_the_command_stores_the_point_and_identify_reports_it(tmp_path):
         ok("db", "import", tmp_path / f"{m.name}.yaml", "--db", db)
     report = json.loads(ok("calibrate", "--db", db, "--visits", "4", "--target-fa", "0.1", "--robot", "aibo",
                            "--json"))
+    check("calibrate", report)
     assert report["stored"] and report["visits_new"] == 12 and report["false_accept"] <= 0.1
     again = json.loads(ok("calibrate", "--db", db, "--visits", "4", "--target-fa", "0.1", "--robot", "aibo",
                           "--json", "--jobs", "2", "--dry-run"))
     assert {k: v for k, v in again.items() if k != "stored"} == {k: v for k, v in report.items() if k != "stored"}
-    answer = json.loads(ok("identify", tmp_path / "room-2.yaml", "--db", db, "--json"))
+    answer = check("identify", json.loads(ok("identify", tmp_path / "room-2.yaml", "--db", db, "--json")))
     assert answer["calibration"]["calibrated"] and not answer["calibration"]["stale"]
     assert answer["state"] == "identified" and answer["env"] == "room-2"
     fails("calibrate", "--db", db, "--target-fa", "1.5", match="--target-fa must be between 0 and 1")

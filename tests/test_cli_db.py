@@ -15,6 +15,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.world import load_world
 from agent.runtime.map_yaml import load_map_yaml, map_to_yaml_text, save_map_yaml
 from tests.map_generators import transformed
+from tests.schemas import check
 
 REPO = Path(__file__).resolve().parent.parent
 WORLD_A = REPO / "configs" / "worlds" / "sdr4x_a.yaml"
@@ -54,13 +55,13 @@ def test_world_import_list_show_export_import_rename_rm(tmp_path) -> None:
     db = tmp_path / "env.db"
     assert "stored environment 1 'sdr4x-a' (6 landmarks)" in ok("db", "import-world", WORLD_A, "--db", db)
     ok("db", "import-world", WORLD_B, "--db", db, "--name", "other", "--sigma-m", "0.1")
-    records = json.loads(ok("db", "list", "--db", db, "--json"))["environments"]
+    records = check("db-list", json.loads(ok("db", "list", "--db", db, "--json")))["environments"]
     assert [(r["env_id"], r["env"], r["n_landmarks"], r["source"], r["robot"]) for r in records] == [
         (1, "sdr4x-a", 6, "world", "sdr4x"), (2, "other", 6, "world", "sdr4x")]
     table = ok("db", "list", "--db", db).splitlines()
     assert table[0].split()[:3] == ["ID", "NAME", "LANDMARKS"] and table[2].split()[:3] == ["2", "other", "6"]
 
-    shown = json.loads(ok("db", "show", "other", "--db", db, "--json"))
+    shown = check("db-show", json.loads(ok("db", "show", "other", "--db", db, "--json")))
     world_b = load_world(WORLD_B)
     assert [lm["id"] for lm in shown["landmarks"]] == list(world_b.ids())
     assert [lm["mean_m"] for lm in shown["landmarks"]] == world_b.positions_m().tolist()
@@ -142,7 +143,7 @@ def test_a_changed_room_is_named_then_updated_in_place(tmp_path) -> None:
     for name, layout in (("lab", stored), ("hall", rng.uniform(-4, 4, (16, 2)))):
         save_map_yaml(LandmarkMap.isotropic(ids, layout, 0.05, name), tmp_path / f"{name}-stored.yaml")
         ok("db", "import", tmp_path / f"{name}-stored.yaml", "--db", db)
-    first = json.loads(ok("identify", visit("first"), "--db", db, "--json"))
+    first = check("identify", json.loads(ok("identify", visit("first"), "--db", db, "--json")))
     assert (first["state"], first["env_id"], first["changed"], first["n_changed"], first["changed_landmarks"]) \
         == ("identified", 1, True, 1, ["L07"])
 

@@ -14,6 +14,7 @@ from agent.runtime.map_yaml import save_map_yaml
 from tests.conftest import REPO
 from tests.envdb_files import poison
 from tests.map_generators import transformed
+from tests.schemas import check
 
 
 def envid(*args: str) -> subprocess.CompletedProcess:
@@ -35,7 +36,7 @@ def test_identify_a_moved_noisy_map_against_the_sdr4x_worlds(tmp_path):
         out = envid("identify", str(tmp_path / "seen.yaml"), "--db", str(db_path),
                     "--method", method, "--json")
         assert out.returncode == 0, out.stderr
-        result = json.loads(out.stdout)
+        result = check("identify", json.loads(out.stdout))
         assert (result["state"], result["env"], result["method"]) == ("identified", "sdr4x-d", method)
         assert result["second_score"] >= 3 * result["score"]
         assert result["ranking"][0]["env"] == "sdr4x-d" and len(result["ranking"]) == 10

@@ -9,6 +9,7 @@ import pytest
 
 from agent.runtime.settings import load_agent_config
 from tests.conftest import REPO
+from tests.schemas import check
 
 
 def envid(*args: str, cwd=REPO) -> subprocess.CompletedProcess:
@@ -42,6 +43,7 @@ def test_a_silent_link_runs_to_the_end(tmp_path):
     out = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--duration-s", "1.5", "--json")
     assert out.returncode == 0, out.stderr
     assert '"state": "undefined"' in out.stdout and '"ticks": ' in out.stdout
+    check("run", json.loads(out.stdout))
 
 
 def _robot_time_run(tmp_path, duration_s: float, kill_emulator: bool):
@@ -64,7 +66,7 @@ def _robot_time_run(tmp_path, duration_s: float, kill_emulator: bool):
         emulator.kill()
         emulator.wait(timeout=60)
     assert agent.returncode == 0, err
-    return json.loads(out.strip().splitlines()[-1]), err
+    return check("run", json.loads(out.strip().splitlines()[-1])), err
 
 
 def test_robot_time_ends_when_the_robot_powers_off(tmp_path):
@@ -113,6 +115,7 @@ def test_replay_reads_the_database_and_creates_none_unless_told_to_learn(tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.tlog"]
     learned = envid("replay", str(log), "--db", str(tmp_path / "envs.db"), "--learn", "--json")
     assert learned.returncode == 0 and "created a new environment database" in learned.stderr, learned.stderr
+    check("replay", json.loads(learned.stdout))
     before = (tmp_path / "envs.db").read_bytes()
     assert envid("replay", str(log), "--db", str(tmp_path / "envs.db")).returncode == 0
     assert (tmp_path / "envs.db").read_bytes() == before

@@ -16,6 +16,7 @@ from agent.runtime.envdb import EnvDatabase, name_problem
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import ConsoleParams, config_from_data, load_agent_config, with_setting
 from tests.fake_link import FakeLink, SteppedClock
+from tests.schemas import check
 from tests.test_loop import PROFILE, WORLDS, Stopwatch, drive, make_loop
 
 
@@ -34,7 +35,7 @@ def ask(commands, line, session=None):
 
 def test_read_only_commands(console):
     commands, _, _ = console
-    status = json.loads(ask(commands, "status")[0])
+    status = check("status", json.loads(ask(commands, "status")[0]))
     assert status["state"] == "identified" and status["env"] == "sdr4x-e" and status["n_mapped"] == 6
     assert len(ask(commands, "envs")) == 11
     assert ask(commands, "env show sdr4x-a")[0].startswith("RGB ")
@@ -224,7 +225,7 @@ def test_status_and_live_line_name_the_landmarks_of_a_changed_room(tmp_path):
     link, clock = FakeLink(), SteppedClock()
     loop = AgentLoop(config, PROFILE, link, clock, db, stopwatch=Stopwatch())
     drive(loop, link, clock, room, 9, 15.0)
-    status = json.loads(ask(ConsoleCommands(loop), "status")[0])
+    status = check("status", json.loads(ask(ConsoleCommands(loop), "status")[0]))
     assert status["state"] == "identified" and status["env"] == "sdr4x-e"
     assert (status["changed"], status["n_changed"], status["changed_landmarks"]) == (True, 1, ["GBY"])
     assert live_line(15.0, loop).endswith("changed=1 (GBY)")

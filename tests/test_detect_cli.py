@@ -13,6 +13,7 @@ from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World, WorldLandmark
 from drivers.emulator.camera import EmulatedCamera
+from tests.schemas import check
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -41,7 +42,7 @@ def test_json_output_and_drawing(tmp_path):
     out_dir = tmp_path / "drawn"
     proc = envid("detect", str(a), str(b), "--robot", "rover", "--json", "--draw", str(out_dir))
     assert proc.returncode == 0, proc.stderr
-    result = json.loads(proc.stdout)["images"]
+    result = check("detect", json.loads(proc.stdout))["images"]
     assert [entry["image"] for entry in result] == [str(a), str(b)]
     assert sorted(o["id"] for o in result[0]["observations"]) == ["CMY", "RGB"]
     assert result[1]["observations"] == []
@@ -78,7 +79,7 @@ def test_a_bad_image_in_a_batch_is_skipped_and_the_rest_analysed(tmp_path):
     cv2.imwrite(str(large), cv2.resize(cv2.imread(str(a)), (1280, 960), interpolation=cv2.INTER_NEAREST))
     proc = envid("detect", str(large), str(tmp_path / "missing.png"), str(a), "--json")
     assert proc.returncode == 1
-    result = json.loads(proc.stdout)["images"]
+    result = check("detect", json.loads(proc.stdout))["images"]
     assert [entry["image"] for entry in result] == [str(large), str(tmp_path / "missing.png"), str(a)]
     assert "more than the camera's 640x480" in result[0]["error"] and "cannot read" in result[1]["error"]
     assert sorted(o["id"] for o in result[2]["observations"]) == ["CMY", "RGB"]

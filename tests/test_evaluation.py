@@ -19,6 +19,7 @@ from agent.offline.evaluation import (
     summary,
 )
 from tests.conftest import REPO
+from tests.schemas import check
 
 
 def test_every_two_random_worlds_differ_by_more_than_a_map_can_blur():
@@ -133,7 +134,7 @@ def test_eval_end_to_end(tmp_path, args):
                           "--duration-s", "20", "--target-fa", "0.1"], cwd=REPO, capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
-    report = json.loads(out.stdout)
+    report = check("eval", json.loads(out.stdout))
     assert {"suite", "method", "runs", "accuracy", "false_accept", "false_reject"} <= set(report)
     for r in report["runs"]:
         assert {"world", "seed", "state", "env", "confidence", "correct", "landmarks_at_correct",
@@ -158,7 +159,7 @@ def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):
                           "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2"],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
-    report = json.loads(out.stdout)
+    report = check("eval", json.loads(out.stdout))
     assert report["seeds"] == 1 and len(report["runs"]) == 6
     assert [c["condition"] for c in report["conditions"]] == ["nominal", "lying"]
     lying = report["conditions"][1]
@@ -184,7 +185,7 @@ def test_eval_on_the_real_mrclam_runs(shared_data, tmp_path):
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "mrclam", "--data", str(shared_data / "mrclam"),
                           "--json", "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-800:]
-    report = json.loads(out.stdout)
+    report = check("eval", json.loads(out.stdout))
     assert len(report["runs"]) == 10 and report["accuracy"] == 1.0
     assert report["ece"] <= 0.05 and report["confident_wrong"] == 0
     assert report["gated_share_max"] < 0.05

@@ -21,6 +21,7 @@ from drivers.tlog import TlogRecorder
 from tests.calibrated import calibrate_database
 from tests.conftest import REPO
 from tests.pair import run_pair, world_path
+from tests.schemas import check
 
 AIBO = ("aibo_place_a", "aibo_place_b", "aibo_place_c")
 SDR4X = tuple(f"sdr4x_{c}" for c in "abcdefghij")
@@ -132,7 +133,7 @@ def test_console_session_over_a_pty(tmp_path):
     assert verdicts[:4] == ["OK", "ERR not a text command", "ERR unknown command 'fly'; try help",
                             "ERR line longer than 256 characters"]
     assert verdicts[4:] == ["OK", "OK", "OK", "OK", "OK"]
-    status = json.loads(next(r for r in replies if r.startswith("{")))
+    status = check("status", json.loads(next(r for r in replies if r.startswith("{"))))
     assert status["state"] == "identified" and status["env"] == "sdr4x-d"
     assert "2.5" in replies and any(r.startswith("learned 11 ") for r in replies)
     assert run.loop.config.identify.min_ratio == 2.5
@@ -149,7 +150,7 @@ def test_record_and_replay_reach_the_same_decision(tmp_path):
                           str(tmp_path / "replay.db"), "--robot", "aibo", "--json"],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    replayed = json.loads(out.stdout)
+    replayed = check("replay", json.loads(out.stdout))
     assert (replayed["state"], replayed["env"]) == (live.loop.estimate.state, live.loop.estimate.env_name)
     assert replayed["state"] == "identified" and replayed["env"] == "aibo-place-c"
     assert replayed["n_mapped"] == len(live.loop.pipeline.mapper.landmark_ids)

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from agent.offline import mrclam
 from tests.conftest import REPO
+from tests.schemas import check
 
 HEADER = "# UTIAS Multi-Robot Cooperative Localization and Mapping Dataset\r\n# Time [s] ...\r\n"
 
@@ -162,7 +163,7 @@ def test_learn_then_identify_prints_the_documented_json(tmp_path, shared_data) -
     out = _envid("dataset", "mrclam", str(data / "Dataset6"), "--robot", "3", "--minutes", "1",
                  "--identify", "--db", db, "--json")
     assert out.returncode == 0, out.stderr
-    report = json.loads(out.stdout)
+    report = check("dataset-mrclam-identify", json.loads(out.stdout))
     assert set(report) == {"schema_version", "dataset", "robot", "map", "final", "timeline"}
     assert (report["dataset"], report["robot"]) == ("Dataset6", 3)
     assert {"state", "env", "confidence", "score", "second_env", "second_score", "n_matched"} <= set(report["final"])
