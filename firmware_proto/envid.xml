@@ -15,10 +15,10 @@
     <enum name="ENV_ID_STATE">
       <description>State of environment identification.</description>
       <entry value="0" name="ENV_ID_STATE_UNDEFINED">
-        <description>Too few landmarks associated with every stored map to decide.</description>
+        <description>No answer yet: too few landmarks associated with every stored map to decide, or the database is empty (nothing to compare with; a first visit learns the place when exploration ends).</description>
       </entry>
       <entry value="1" name="ENV_ID_STATE_UNKNOWN">
-        <description>The best stored map fails the thresholds, or the database is empty.</description>
+        <description>No stored map is likely enough: most likely a new place, or several stored maps compete.</description>
       </entry>
       <entry value="2" name="ENV_ID_STATE_IDENTIFIED">
         <description>The robot is in the stored environment named in the message.</description>
@@ -34,7 +34,7 @@
   <messages>
     <message id="44000" name="ENV_IDENTIFICATION">
       <description>Result of environment identification, sent by the agent to the firmware after every identification step (about 1 Hz).</description>
-      <field type="uint64_t" name="time_usec" units="us">Time the agent sent the result (its loop's clock: the robot's time since boot when it follows the robot's time). The map it answers is map_time_usec.</field>
+      <field type="uint64_t" name="time_usec" units="us">Robot time (since boot) when the agent sent the result: the stamp of the newest ODOMETRY it had taken in (0 before any). The map it answers is map_time_usec.</field>
       <field type="uint8_t" name="state" enum="ENV_ID_STATE">Identification state.</field>
       <field type="int32_t" name="env_index" invalid="-1">Database id of the best stored environment, -1 if none.</field>
       <field type="float" name="confidence">Confidence in the best environment, in [0, 1].</field>

@@ -73,3 +73,25 @@ def test_protocol_doc_names_every_message_and_field():
             assert f"`{f.get('name')}`" in doc, f"{message.get('name')}.{f.get('name')}"
     for name in REUSED_FROM_COMMON:
         assert name in doc
+
+
+def test_an_empty_database_is_undefined_in_the_code_on_the_wire_and_in_the_docs():
+    """An empty database answers UNDEFINED (reason empty-database, confidence 0): what the agent
+    sends, what the dialect's enum and PROTOCOL.md say (the dialect once said UNKNOWN)."""
+    from agent.method.identify import MapIndex, identify
+    from agent.models.landmark_map import LandmarkMap
+    from drivers import mavlink_codec as mc
+
+    current = LandmarkMap.isotropic(["A", "B", "C"], [[0, 0], [1, 0], [0, 1]], 0.05)
+    estimate = identify(current, MapIndex.from_maps([]))
+    assert (estimate.state, estimate.reason, estimate.confidence) == ("undefined", "empty-database", 0.0)
+    d = firmware_proto.dialect()
+    msg = mc.encode_estimate(d.MAVLink(None), estimate, 1_000, 3, 0)
+    assert msg.state == d.ENV_ID_STATE_UNDEFINED and mc.decode_estimate(msg).state == "undefined"
+    entries = {e.get("name"): e.findtext("description") for e in
+               ET.parse(firmware_proto.XML_PATH).getroot().findall("./enums/enum[@name='ENV_ID_STATE']/entry")}
+    assert "database is empty" in entries["ENV_ID_STATE_UNDEFINED"]
+    assert "empty" not in entries["ENV_ID_STATE_UNKNOWN"]
+    protocol = (Path(firmware_proto.__file__).parent / "PROTOCOL.md").read_text(encoding="utf-8")
+    states = protocol[protocol.index("- `state` (ENV_ID_STATE)"):protocol.index("1 UNKNOWN")]
+    assert "empty database" in states and "`empty-database`" in states
