@@ -204,12 +204,12 @@ def test_the_overlap_suite_holds_subsets_and_partial_copies():
 
 
 def test_report_without_a_right_answer_says_so_rather_than_none(capsys) -> None:
-    from agent.commands.eval import print_report
+    from agent.commands.eval import print_report, run_json
     from agent.offline.evaluation import RunScore, summary
 
     runs = [RunScore("w", seed, False, "unknown", "unknown", 0.9, False, None, None, 3.0, None) for seed in range(2)]
     report = {"suite": "s", "method": "closed-form", "db_from": "truth", "worlds": 1, "seeds": 2, "wall_s": 1.0,
-              "runs": [dict(r.__dict__) for r in runs], **summary(runs)}
+              "runs": [run_json(r) for r in runs], **summary(runs)}
     print_report(report)
     out = capsys.readouterr().out
     assert "no visit reached a lasting right answer" in out and "None s" not in out and "None landmarks" not in out
