@@ -19,6 +19,7 @@ from agent.offline.evaluation import (
     summary,
 )
 from tests.conftest import REPO
+from tests.schemas import check
 
 
 def test_every_two_random_worlds_differ_by_more_than_a_map_can_blur():
@@ -133,10 +134,10 @@ def test_eval_end_to_end(tmp_path, args):
                           "--duration-s", "20", "--target-fa", "0.1"], cwd=REPO, capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
-    report = json.loads(out.stdout)
+    report = check("eval", json.loads(out.stdout))
     assert {"suite", "method", "runs", "accuracy", "false_accept", "false_reject"} <= set(report)
     for r in report["runs"]:
-        assert {"world", "seed", "state", "answer", "confidence", "correct", "landmarks_at_correct",
+        assert {"world", "seed", "state", "env", "confidence", "correct", "landmarks_at_correct",
                 "time_to_correct_s"} <= set(r)
     assert report["accuracy"] >= 0.75
     assert {"ece", "brier", "confident_wrong", "calibrated_runs", "reliability", "gated_share"} <= set(report)
@@ -158,7 +159,7 @@ def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):
                           "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2"],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
-    report = json.loads(out.stdout)
+    report = check("eval", json.loads(out.stdout))
     assert report["seeds"] == 1 and len(report["runs"]) == 6
     assert [c["condition"] for c in report["conditions"]] == ["nominal", "lying"]
     lying = report["conditions"][1]
@@ -184,7 +185,7 @@ def test_eval_on_the_real_mrclam_runs(shared_data, tmp_path):
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "mrclam", "--data", str(shared_data / "mrclam"),
                           "--json", "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-800:]
-    report = json.loads(out.stdout)
+    report = check("eval", json.loads(out.stdout))
     assert len(report["runs"]) == 10 and report["accuracy"] == 1.0
     assert report["ece"] <= 0.05 and report["confident_wrong"] == 0
     assert report["gated_share_max"] < 0.05
@@ -203,12 +204,12 @@ def test_the_overlap_suite_holds_subsets_and_partial_copies():
 
 
 def test_report_without_a_right_answer_says_so_rather_than_none(capsys) -> None:
-    from agent.commands.eval import print_report
+    from agent.commands.eval import print_report, run_json
     from agent.offline.evaluation import RunScore, summary
 
     runs = [RunScore("w", seed, False, "unknown", "unknown", 0.9, False, None, None, 3.0, None) for seed in range(2)]
     report = {"suite": "s", "method": "closed-form", "db_from": "truth", "worlds": 1, "seeds": 2, "wall_s": 1.0,
-              "runs": [dict(r.__dict__) for r in runs], **summary(runs)}
+              "runs": [run_json(r) for r in runs], **summary(runs)}
     print_report(report)
     out = capsys.readouterr().out
     assert "no visit reached a lasting right answer" in out and "None s" not in out and "None landmarks" not in out
