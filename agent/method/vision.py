@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import operator
 from dataclasses import dataclass, replace
 from typing import NamedTuple, cast
 
@@ -219,9 +218,9 @@ class LandmarkDetector:
         candidates = []
         for chain in _chains(follower, distance, k):
             code = "".join([letters[cls[m] - 1] for m in chain])
-            chain_boxes = [boxes[m] for m in chain]
-            if self._is_landmark(chain_boxes, [sizes[m] for m in chain], code, shape):
-                candidates.append(Candidate(code, tuple(kept[m] for m in chain), _union_box(chain_boxes)))
+            box = _union_box([boxes[m] for m in chain])
+            if self._is_landmark(box, [sizes[m] for m in chain], code, shape):
+                candidates.append(Candidate(code, tuple([kept[m] for m in chain]), box))
         return candidates
 
     def _blend_strips(self, boxes: list[list[int]], cls: list[int], axes: _AxisBoxes,
@@ -298,23 +297,26 @@ class LandmarkDetector:
             distance[i] = nearest
         return follower, distance
 
-    def _is_landmark(self, boxes: list[list[int]], sizes: list[float], code: str, shape: tuple[int, int]) -> bool:
+    def _is_landmark(self, box: tuple[int, int, int, int], sizes: list[float], code: str,
+                     shape: tuple[int, int]) -> bool:
         """Whether a chain of K regions is a landmark in a frame of `shape` (H, W).
 
-        boxes: the members' (x, y, w, h) px in reading order; sizes: their sizes across the reading
-        axis, px; code: the colour letters they read.
+        box: the (x, y, w, h) px that holds the members; sizes: their sizes across the reading
+        axis, px, in reading order; code: the colour letters they read.
         """
         p = self.params
         height, width = shape
         if len(set(code)) != len(code) or not self.palette.is_valid_id(code):
             return False  # a colour repeats, or the code is none of the palette's
-        for x, y, w, h in boxes:
-            if not (x > 0 and y > 0 and x + w < width and y + h < height):
-                return False  # one cut by the frame border has an untrustworthy size and centre
+        x, y, w, h = box
+        if not (x > 0 and y > 0 and x + w < width and y + h < height):
+            return False  # a member cut by the frame border has an untrustworthy size and centre
         # Perspective changes the primitives' sizes smoothly along a landmark; a mixed-size set does not.
         max_mid_deviation, size_tol = p.max_mid_deviation, p.size_tol_px
-        return all(abs(mid - 0.5 * (before + after)) <= max_mid_deviation * mid + size_tol
-                   for before, mid, after in zip(sizes, sizes[1:], sizes[2:], strict=False))  # K − 2 triples
+        for before, mid, after in zip(sizes, sizes[1:], sizes[2:], strict=False):  # K − 2 triples
+            if abs(mid - 0.5 * (before + after)) > max_mid_deviation * mid + size_tol:
+                return False
+        return True
 
     # -- 4. geometry ----------------------------------------------------------------------
 
@@ -490,14 +492,20 @@ def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int
     A region claimed by two predecessors keeps the nearer one.
     """
     leader = [-1] * len(follower)
-    for i, (j, dij) in enumerate(zip(follower, distance, strict=True)):
-        if j >= 0 and (leader[j] == -1 or dij < distance[leader[j]]):
+    for i, j in enumerate(follower):
+        if j >= 0 and (leader[j] == -1 or distance[i] < distance[leader[j]]):
             leader[j] = i
     chains = []
-    for start in (i for i, q in enumerate(leader) if q == -1):
-        chain = [start]
-        while len(chain) <= k and follower[chain[-1]] >= 0 and leader[follower[chain[-1]]] == chain[-1]:
-            chain.append(follower[chain[-1]])
+    for start, before in enumerate(leader):
+        if before != -1:
+            continue  # not the first of a run
+        chain, last = [start], start
+        while len(chain) <= k:
+            j = follower[last]
+            if j < 0 or leader[j] != last:
+                break
+            chain.append(j)
+            last = j
         if len(chain) == k:  # not a lone region, a pair, or more in a row than a landmark has
             chains.append(chain)
     return chains
@@ -505,9 +513,8 @@ def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int
 
 def _union_box(boxes: list[list[int]]) -> tuple[int, int, int, int]:
     """(x, y, w, h) px of the smallest box that holds all (x, y, w, h) `boxes`."""
-    xs, ys, ws, hs = zip(*boxes, strict=True)
-    x0, y0 = min(xs), min(ys)
-    return x0, y0, max(map(operator.add, xs, ws)) - x0, max(map(operator.add, ys, hs)) - y0
+    x0, y0 = min([b[0] for b in boxes]), min([b[1] for b in boxes])
+    return (x0, y0, max([b[0] + b[2] for b in boxes]) - x0, max([b[1] + b[3] for b in boxes]) - y0)
 
 
 def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m: float) -> float | None:
