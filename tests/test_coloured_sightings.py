@@ -11,10 +11,10 @@ import pytest
 from agent.method.consistency import nis_band
 from agent.method.stochastic_map import ColouredSightingError, MappingParams, StochasticMap
 from agent.models.angles import wrap_angle
-from agent.models.motion_model import increment_covariance
 from agent.offline import mrclam
-from agent.types import Observation, OdometryDelta
+from agent.types import Observation
 from tests import mapping_sim as sim
+from tests.dense_ekf import DenseEKF
 
 WHITE = np.diag([0.01**2, 0.003**2])
 COLOURED = ColouredSightingError(range_rel=0.04, bearing_rad=0.015, range_length_m=1.0, bearing_length_m=1.0)
@@ -105,39 +105,25 @@ def test_exactly_repeated_readings_are_counted_and_not_used():
     assert mrclam.repeated_readings(log).tolist() == [False, True, False, False]
 
 
-class DenseColouredEKF:
+class DenseColouredEKF(DenseEKF):
     """The coloured map written as a textbook EKF: 4 states per landmark (lx, ly, c_rel, c_b), full
     Jacobians, dense products, Joseph-form update; each landmark's error carried to the current
     viewpoint (c ← Φ c + w) just before it is used, as the map does."""
 
     def __init__(self, relinearisations: int):
-        self.x = np.zeros(3)
-        self.P = np.zeros((3, 3))
-        self.slots: dict[str, int] = {}
+        super().__init__(relinearisations)
         self.view: dict[str, np.ndarray] = {}
-        self.iters = relinearisations + 1
-
-    def predict(self, d: OdometryDelta) -> None:
-        N, th = self.x.size, self.x[2]
-        c, s = math.cos(th), math.sin(th)
-        F = np.eye(N)
-        F[0, 2], F[1, 2] = -s * d.dx_m - c * d.dy_m, c * d.dx_m - s * d.dy_m
-        G = np.zeros((N, 3))
-        G[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-        self.x[:3] += [c * d.dx_m - s * d.dy_m, s * d.dx_m + c * d.dy_m, d.dtheta_rad]
-        self.x[2] = wrap_angle(self.x[2])
-        self.P = F @ self.P @ F.T + G @ increment_covariance(d, sim.NOISE) @ G.T
 
     def _in_robot_frame(self, j: int) -> np.ndarray:
         c, s = math.cos(self.x[2]), math.sin(self.x[2])
         dx, dy = self.x[j] - self.x[0], self.x[j + 1] - self.x[1]
         return np.array([c * dx + s * dy, -s * dx + c * dy])
 
-    def _propagate(self, lid: str) -> None:
-        j = self.slots[lid]
+    def prepare(self, landmark_id: str) -> None:
+        j = self.slots[landmark_id]
         view = self._in_robot_frame(j)
-        d_m = float(np.hypot(*(view - self.view[lid])))
-        self.view[lid] = view
+        d_m = float(np.hypot(*(view - self.view[landmark_id])))
+        self.view[landmark_id] = view
         A = np.eye(self.x.size)
         A[j + 2 : j + 4, j + 2 : j + 4] = np.diag(np.exp(-d_m / COLOURED.lengths_m))
         Q = np.zeros_like(self.P)
@@ -146,7 +132,7 @@ class DenseColouredEKF:
         self.x = A @ self.x
         self.P = A @ self.P @ A.T + Q
 
-    def _h(self, x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+    def h(self, x: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
         dx, dy = x[j] - x[0], x[j + 1] - x[1]
         q = dx * dx + dy * dy
         r = math.sqrt(q)
@@ -156,32 +142,7 @@ class DenseColouredEKF:
         H[:, j : j + 4] = [[g * dx / r, g * dy / r, r, 0], [-dy / q, dx / q, 0, 1]]
         return np.array([r * g, wrap_angle(math.atan2(dy, dx) - x[2] + x[j + 3])]), H
 
-    def update(self, obs: Observation, gate: float) -> None:
-        if obs.landmark_id not in self.slots:
-            self._add(obs)
-            return
-        self._propagate(obs.landmark_id)
-        j, R = self.slots[obs.landmark_id], obs.cov_rb
-        z = np.array([obs.range_m, obs.bearing_rad])
-        x0 = self.x.copy()
-        xi = x0
-        for i in range(self.iters):
-            hx, H = self._h(xi, j)
-            S = H @ self.P @ H.T + R
-            K = self.P @ H.T @ np.linalg.inv(S)
-            dz = z - hx
-            dz[1] = wrap_angle(dz[1])
-            if i == 0 and dz @ np.linalg.inv(S) @ dz > gate:
-                return
-            dx = x0 - xi
-            dx[2] = wrap_angle(dx[2])
-            xi = x0 + K @ (dz - H @ dx)
-            xi[2] = wrap_angle(xi[2])
-        IKH = np.eye(x0.size) - K @ H
-        self.x = xi
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
-
-    def _add(self, obs: Observation) -> None:
+    def add(self, obs: Observation) -> None:
         """The landmark from z = (r (1 + c_rel), b + c_b) + white noise with a fresh, stationary c."""
         N = self.x.size
         r, a = obs.range_m, self.x[2] + obs.bearing_rad
