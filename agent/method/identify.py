@@ -43,8 +43,10 @@ from agent.method.evidence import (
 )
 from agent.method.matching import (
     PairBatch,
+    PairColumns,
     bound_weights,
     closed_form_alignment,
+    complex_covs,
     cov_triples,
     isotropic,
     largest_eigenvalue,
@@ -127,8 +129,10 @@ class MapIndex:
 
     Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
-    padded slots (index −1) point at: x_m, y_m (N+1,) m, covs (N+1, 3) triples m², and
-    lam_max (N+1,) their largest eigenvalues. postings[id] = (map rows, landmark rows).
+    padded slots (index −1) point at: x_m, y_m (N+1,) m; the covariances as the refinement
+    models them (matching.complex_covs), var_m2 (N+1,) their mean variances and aniso_m2 (N+1,)
+    their anisotropies (complex), m²; and lam_max (N+1,) their largest eigenvalues.
+    postings[id] = (map rows, landmark rows).
     Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
     of its landmarks' bounding box.
     """
@@ -139,8 +143,8 @@ class MapIndex:
         # Contiguous columns: the screen gathers each over every candidate's pairs.
         self.x_m = np.append(stored.means_m[:, 0], 0.0)
         self.y_m = np.append(stored.means_m[:, 1], 0.0)
-        self.covs = np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))])
-        self.lam_max = largest_eigenvalue(self.covs)
+        self.var_m2, self.aniso_m2 = complex_covs(np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))]))
+        self.lam_max = self.var_m2 + np.abs(self.aniso_m2)
         self.starts = stored.starts
         self.extent_m = stored.extents_m()
         owner = np.repeat(np.arange(len(stored)), stored.sizes)
@@ -177,13 +181,34 @@ class _Candidates:
     """The candidate maps of one query, pairs-first (k, B) as the vectorised screen wants them.
 
     cov_l: (k, 3) the current map's covariance triples (m²) as matching models them (with the
-    unmodelled error of IdentifyParams.model_sigma_m)."""
+    unmodelled error of IdentifyParams.model_sigma_m); cur_m (k,) its positions as x + iy (m),
+    var_l (k,) and aniso_l (k,) those covariances' mean variances and anisotropies (m²)."""
 
     current: LandmarkMap
     cov_l: np.ndarray
     index: MapIndex
     rows: np.ndarray  # (B,) map rows
     slots: np.ndarray  # (k, B) partner landmark rows, −1 where none
+    cur_m: np.ndarray
+    var_l: np.ndarray
+    aniso_l: np.ndarray
+
+    @classmethod
+    def of(cls, current: LandmarkMap, cov_l: np.ndarray, index: MapIndex, rows: np.ndarray, slots: np.ndarray
+           ) -> _Candidates:
+        var_l, aniso_l = complex_covs(cov_l)
+        return cls(current, cov_l, index, rows, slots, current.means_m[:, 0] + 1j * current.means_m[:, 1], var_l,
+                   aniso_l)
+
+    def pair_columns(self, sub: np.ndarray) -> PairColumns:
+        """The pairs of candidates `sub`, pairs-first as the refinement takes them (the sentinel row
+        of the index is zero, so a stored map's side needs no masking)."""
+        slots = self.slots[:, sub]
+        keep = slots >= 0
+        index = self.index
+        return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.x_m[slots] + 1j * index.y_m[slots],
+                           np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0),
+                           np.where(keep, self.aniso_l[:, None], 0.0), index.aniso_m2[slots], keep)
 
     def pair_batch(self, sub: np.ndarray) -> PairBatch:
         """The PairBatch of candidates `sub`, for exact refinement: problem-first (J, k) arrays
@@ -194,7 +219,9 @@ class _Candidates:
         lp_m = np.stack([self.index.x_m[slots], self.index.y_m[slots]], axis=-1)
         l_m = np.where(keep[..., None], self.current.means_m[:, None, :], 0.0)
         cov_l = np.where(keep[..., None], self.cov_l[:, None, :], 0.0)
-        return PairBatch(*(a.swapaxes(0, 1) for a in (l_m, lp_m, cov_l, self.index.covs[slots], keep)))
+        var, aniso = self.index.var_m2[slots], self.index.aniso_m2[slots]
+        cov_lp = np.stack([var + aniso.real, aniso.imag, var - aniso.real], axis=-1)
+        return PairBatch(*(a.swapaxes(0, 1) for a in (l_m, lp_m, cov_l, cov_lp, keep)))
 
 
 @dataclass(frozen=True)
@@ -269,7 +296,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
         cov_l = cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0])
     rows, slots = index.candidate_slots(current, params.n_min)
-    cand = _Candidates(current, cov_l, index, rows, slots)
+    cand = _Candidates.of(current, cov_l, index, rows, slots)
     mask = slots >= 0
     n = mask.sum(axis=0)
     lx, ly = current.means_m[:, :1], current.means_m[:, 1:]
@@ -297,7 +324,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     # optimum): nearly always all that are needed, so a second round is rare. The estimate only
     # schedules: maps refined but not needed are reported as if never refined, and a second round
     # refines whatever the exact cutoff adds, so the answer is the same either way.
-    ceiling = truncated_error(cand.pair_batch(first), screen_theta[first], params.outlier_chi2,
+    ceiling = truncated_error(cand.pair_columns(first), screen_theta[first], params.outlier_chi2,
                               params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
     refine(scores, np.union1d(first, np.flatnonzero(eligible & (bound <= ceiling))), params)
     best_two = np.sort(W[first])
@@ -314,7 +341,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
 
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
     """Refine candidates `todo` of `s` exactly (robust W minimisation), in place."""
-    fit = robust_refine(s.candidates.pair_batch(todo), params.outlier_chi2, params.max_outlier_fraction,
+    fit = robust_refine(s.candidates.pair_columns(todo), params.outlier_chi2, params.max_outlier_fraction,
                         _min_inliers(params))
     s.theta[todo], s.T[todo], s.W[todo], s.outliers[todo] = fit.theta, fit.T, fit.W, fit.dropped
     s.d2[:, todo], s.log_det[:, todo], s.residual_m[todo] = fit.d2.T, fit.log_det.T, fit.residual_m

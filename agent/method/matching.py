@@ -218,6 +218,57 @@ def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) 
     return W
 
 
+def complex_covs(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 3) covariance triples (xx, xy, yy) → their mean variance m (...) and anisotropy
+    a = α + iβ (...), complex (m²): the 2×2 matrix m·I + [[α, β], [β, −α]] (see _Profile)."""
+    xx, xy, yy = cov[..., 0], cov[..., 1], cov[..., 2]
+    return 0.5 * (xx + yy), 0.5 * (xx - yy) + 1j * xy
+
+
+@dataclass(frozen=True)
+class PairColumns:
+    """B matching problems with up to k pairs each, pairs first (k, B), in the complex form the
+    refinement computes with (see _Profile): the layout a database gathers its candidates in.
+
+    cur_m, sto_m: positions in the current and in the stored map as x + iy (m); var_m2: the mean
+    variance of Σ_l + Σ' (m²); aniso_l, aniso_lp: the anisotropies of Σ_l and of Σ' (m², complex);
+    mask: True where a pair exists. Every other array is zero where mask is not.
+    """
+
+    cur_m: np.ndarray
+    sto_m: np.ndarray
+    var_m2: np.ndarray
+    aniso_l: np.ndarray
+    aniso_lp: np.ndarray
+    mask: np.ndarray
+
+    @classmethod
+    def of(cls, batch: PairBatch) -> PairColumns:
+        """The columns of a (problem-first) PairBatch."""
+        mask = batch.mask.T
+        var_l, aniso_l = complex_covs(batch.cov_l.swapaxes(0, 1))
+        var_lp, aniso_lp = complex_covs(batch.cov_lp.swapaxes(0, 1))
+        cur, sto = batch.l_m.swapaxes(0, 1), batch.lp_m.swapaxes(0, 1)
+        return cls(*(np.where(mask, a, 0.0) for a in (
+            cur[..., 0] + 1j * cur[..., 1], sto[..., 0] + 1j * sto[..., 1], var_l + var_lp, aniso_l, aniso_lp)),
+            np.ascontiguousarray(mask))
+
+    @property
+    def n_pairs(self) -> np.ndarray:
+        """(B,) number of associated pairs per problem."""
+        n: np.ndarray = np.count_nonzero(self.mask, axis=0)
+        return n
+
+    def take(self, rows: np.ndarray) -> PairColumns:
+        """The problems `rows`."""
+        return PairColumns(*(getattr(self, f.name)[:, rows] for f in fields(self)))
+
+    def with_mask(self, mask: np.ndarray) -> PairColumns:
+        """The same problems with only the pairs of `mask` (k, B), a subset of this mask."""
+        return PairColumns(*(np.where(mask, getattr(self, f.name), 0.0) for f in fields(self) if f.name != "mask"),
+                           mask)
+
+
 @dataclass(frozen=True)
 class _Profile:
     """W*(θ) of B problems with its θ-free parts computed once; arrays pairs-first (k, B) unless noted.
@@ -226,13 +277,16 @@ class _Profile:
     m·I + [[α, β], [β, −α]]: its mean variance m does not rotate, its anisotropy a = α + iβ
     turns by 2θ (R Σ Rᵀ has anisotropy e^{2iθ} a); its determinant is m² − |a|², its inverse
     (m·I − [[α, β], [β, −α]]) / (m² − |a|²), and the anisotropic part maps a vector v to a·v̄.
+    Σ_i = R Σ_l Rᵀ + Σ' has anisotropy z² a_l + a_lp (z = e^{iθ}) and so the determinant
+    det_fixed + Re(z² cross), with det_fixed = m² − |a_l|² − |a_lp|² and cross = −2 a_l ā_lp: one
+    complex product per pair and angle.
 
     p, q: current-map and stored-map positions centred on their means over the pairs, l_bar and
     lp_bar (B,); W* does not change when every u_i = R l_i − l'_i moves by the same vector (T
     absorbs it), and centring keeps its large sums from cancelling far from the origin.
-    m: mean variance of Σ_i = R Σ_l Rᵀ + Σ' (m_sq: its square); a_l, a_lp: anisotropies of Σ_l and Σ'.
-    mask: 1.0 on pairs, 0.0 elsewhere, where m = 1 and everything else is 0, so that padding
-    needs no guard (its weight mask / det Σ_i is 0). n: (B,) pairs, at least 1.
+    m: mean variance of Σ_i; a_l, a_lp: anisotropies of Σ_l and Σ'. Off the pairs everything is 0
+    but det_fixed, which is 1, so that padding needs no guard (it weighs m / det Σ_i = 0).
+    n: (B,) pairs, at least 1. columns: what the profile was made of (to leave pairs out).
     Pairs first, because every evaluation sums over the pairs: a sum over k contiguous rows of B
     is a few vector additions, where a sum along a short last axis costs a loop step per problem.
     """
@@ -240,36 +294,34 @@ class _Profile:
     p: np.ndarray
     q: np.ndarray
     m: np.ndarray
-    m_sq: np.ndarray
     a_l: np.ndarray
     a_lp: np.ndarray
-    mask: np.ndarray
+    det_fixed: np.ndarray
+    cross: np.ndarray
     l_bar: np.ndarray
     lp_bar: np.ndarray
     n: np.ndarray
+    columns: PairColumns
 
     @classmethod
     def of(cls, batch: PairBatch) -> _Profile:
-        mask = batch.mask.astype(float)
-        n = np.maximum(mask.sum(axis=1), 1.0)
-        cur = (batch.l_m[..., 0] + 1j * batch.l_m[..., 1]) * mask
-        sto = (batch.lp_m[..., 0] + 1j * batch.lp_m[..., 1]) * mask
-        l_bar, lp_bar = cur.sum(axis=1) / n, sto.sum(axis=1) / n
-        cl, clp = batch.cov_l * mask[..., None], batch.cov_lp * mask[..., None]
-        m = 0.5 * (cl[..., 0] + cl[..., 2] + clp[..., 0] + clp[..., 2]) + (1.0 - mask)
+        return cls.of_columns(PairColumns.of(batch))
 
-        def pairs_first(a: np.ndarray) -> np.ndarray:
-            return np.ascontiguousarray(a.T)
-
-        return cls(pairs_first((cur - l_bar[:, None]) * mask), pairs_first((sto - lp_bar[:, None]) * mask),
-                   pairs_first(m), pairs_first(m * m), pairs_first(0.5 * (cl[..., 0] - cl[..., 2]) + 1j * cl[..., 1]),
-                   pairs_first(0.5 * (clp[..., 0] - clp[..., 2]) + 1j * clp[..., 1]), pairs_first(mask),
-                   l_bar, lp_bar, n)
+    @classmethod
+    def of_columns(cls, c: PairColumns) -> _Profile:
+        total = np.add.reduce
+        n = np.maximum(np.count_nonzero(c.mask, axis=0), 1).astype(float)
+        l_bar, lp_bar = total(c.cur_m, axis=0) / n, total(c.sto_m, axis=0) / n
+        a_l, a_lp = c.aniso_l, c.aniso_lp
+        det_fixed = c.var_m2 * c.var_m2 - (a_l.real**2 + a_l.imag**2) - (a_lp.real**2 + a_lp.imag**2)
+        return cls(np.where(c.mask, c.cur_m - l_bar, 0.0), np.where(c.mask, c.sto_m - lp_bar, 0.0), c.var_m2,
+                   a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n, c)
 
     def take(self, rows: np.ndarray) -> _Profile:
         """The problems `rows` (indices or a (B,) mask)."""
-        per_pair = {"p", "q", "m", "m_sq", "a_l", "a_lp", "mask"}
-        return _Profile(*(getattr(self, f.name)[:, rows] if f.name in per_pair else getattr(self, f.name)[rows]
+        per_problem = {"l_bar", "lp_bar", "n"}
+        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem
+                          else self.columns.take(rows) if f.name == "columns" else getattr(self, f.name)[:, rows]
                           for f in fields(self)))
 
     def closed_form_theta(self) -> np.ndarray:
@@ -294,13 +346,14 @@ class _Profile:
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
         z_pairs = z[..., None, :]  # (..., 1, B) against the (k, B) pairs
-        aniso, weight = self._combined(z_pairs)
+        aniso, det = self._combined(z_pairs)
+        m_w, a_w = self.m / det, aniso / det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
         u = z_pairs * self.p - self.q
         u_conj = u.conj()
-        lam_u = (self.m * u - aniso * u_conj) * weight
+        lam_u = m_w * u - a_w * u_conj
         g = total(lam_u, axis=-2)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
-        h, b = total(self.m * weight, axis=-2), total(aniso * weight, axis=-2)
+        h, b = total(m_w, axis=-2), total(a_w, axis=-2)
         g_conj = g.conj()
         t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
         n_w = total((u_conj * lam_u).real, axis=-2) + (g_conj * t).real
@@ -310,33 +363,34 @@ class _Profile:
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        aniso, weight = self._combined(z)
-        return self._mahalanobis2(self._residuals(z, T_m), aniso, weight).T
+        return self._mahalanobis2(self._residuals(z, T_m), *self._combined(z)).T
 
     def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
         eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        aniso, weight = self._combined(z)
+        aniso, det = self._combined(z)
         x = self._residuals(z, T_m)
-        # Off the pairs det Σ_i = 1 (m = 1, no anisotropy): log det 0.
-        log_det: np.ndarray = np.log(self.m_sq - (aniso.real**2 + aniso.imag**2))
-        return x, self._mahalanobis2(x, aniso, weight), log_det
+        log_det: np.ndarray = np.log(det)  # off the pairs det = 1: log det 0
+        return x, self._mahalanobis2(x, aniso, det), log_det
 
     def _residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_i = R l_i + T − l'_i (k, B) for e^{iθ} z (B,) and T (B,), from the centred points."""
         x: np.ndarray = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
         return x
 
-    def _mahalanobis2(self, x: np.ndarray, aniso: np.ndarray, weight: np.ndarray) -> np.ndarray:
-        d2: np.ndarray = (x.conj() * (self.m * x - aniso * x.conj())).real * weight
+    def _mahalanobis2(self, x: np.ndarray, aniso: np.ndarray, det: np.ndarray) -> np.ndarray:
+        x_conj = x.conj()
+        d2: np.ndarray = (x_conj * (self.m * x - aniso * x_conj)).real / det
         return d2
 
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The anisotropy of Σ_i = R Σ_l Rᵀ + Σ' and mask / det Σ_i, for e^{iθ} z broadcasting to (..., k, B)."""
-        aniso = z * z * self.a_l + self.a_lp
-        weight = self.mask / (self.m_sq - (aniso.real**2 + aniso.imag**2))
-        return aniso, weight
+        """The anisotropy and the determinant of Σ_i = R Σ_l Rᵀ + Σ' (1 off the pairs), for
+        e^{iθ} z broadcasting to (..., k, B)."""
+        z_sq = z * z
+        aniso = z_sq * self.a_l + self.a_lp
+        det: np.ndarray = self.det_fixed + (z_sq * self.cross).real
+        return aniso, det
 
 
 def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -448,7 +502,7 @@ class RobustFit:
     residual_m: np.ndarray
 
 
-def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_inliers: int,
+def robust_refine(pairs: PairBatch | PairColumns, outlier_d2: float, max_fraction: float, min_inliers: int,
                   theta0_rad: np.ndarray | None = None) -> RobustFit:
     """`refine`, then drop the worst pair while its Mahalanobis distance d² exceeds outlier_d2.
 
@@ -461,25 +515,26 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     outlier_d2 <= 0 drops nothing. theta0_rad: the starting θ (B,); None: the closed form (eq. 6).
     The fit per pair comes from the same pass (a caller judging the evidence needs no other).
     """
-    problems = _Profile.of(batch)
+    columns = pairs if isinstance(pairs, PairColumns) else PairColumns.of(pairs)
+    problems = _Profile.of_columns(columns)
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
     # Pairs first (k, B) from here on, as the profile keeps them.
     x, d2, log_det = problems.fit(theta, T)
     inlier_d2 = d2  # d² of the pairs kept (0 where dropped): d2 itself until a pair is dropped
-    n = batch.n_pairs
+    n = columns.n_pairs
     budget = _outlier_budget(n, max_fraction, min_inliers)
-    kept = batch.mask.T.copy()
+    kept = columns.mask.copy()
     dropped = np.zeros_like(kept)
-    columns = np.arange(kept.shape[1])
+    problem_ids = np.arange(kept.shape[1])
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
         worst = np.where(kept, inlier_d2, -np.inf).argmax(axis=0)
-        rows = np.flatnonzero((inlier_d2[worst, columns] > outlier_d2) & (dropped.sum(axis=0) < budget))
+        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (dropped.sum(axis=0) < budget))
         if rows.size == 0:
             break
         inlier_d2 = inlier_d2.copy() if inlier_d2 is d2 else inlier_d2
         kept[worst[rows], rows] = False
         dropped[worst[rows], rows] = True
-        sub = _Profile.of(_with_mask(batch, kept.T).take(rows))
+        sub = _Profile.of_columns(columns.take(rows).with_mask(kept[:, rows]))
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
         inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
     W = (np.add.reduce(inlier_d2, axis=0) + dropped.sum(axis=0) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
@@ -490,17 +545,18 @@ def robust_refine(batch: PairBatch, outlier_d2: float, max_fraction: float, min_
     return RobustFit(theta, _xy(T), W, dropped.T, d2.T, log_det.T, residual_m)
 
 
-def truncated_error(batch: PairBatch, theta_rad: np.ndarray, outlier_d2: float, max_fraction: float,
-                    min_inliers: int) -> np.ndarray:
+def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outlier_d2: float,
+                    max_fraction: float, min_inliers: int) -> np.ndarray:
     """(B,) the score of `robust_refine` at θ (B,) without re-aligning: W*(θ) with the optimal T,
     the pairs of largest d² above outlier_d2 (as many as its budget lets go) costing outlier_d2.
 
     An estimate from above of the robust score, good where θ is near the optimum (re-aligning
     after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
     """
-    problems = _Profile.of(batch)
+    columns = pairs if isinstance(pairs, PairColumns) else PairColumns.of(pairs)
+    problems = _Profile.of_columns(columns)
     d2 = problems.pair_mahalanobis2(theta_rad, problems.error(theta_rad)[1])
-    n = batch.n_pairs
+    n = columns.n_pairs
     largest_first = -np.sort(-d2, axis=1)
     droppable = np.arange(d2.shape[1]) < _outlier_budget(n, max_fraction, min_inliers)[:, None]
     excess = np.where(droppable & (outlier_d2 > 0), np.maximum(largest_first - outlier_d2, 0.0), 0.0)
@@ -512,10 +568,6 @@ def _outlier_budget(n_pairs: np.ndarray, max_fraction: float, min_inliers: int) 
     """(B,) how many pairs robust_refine may leave out: max_fraction of them, keeping min_inliers."""
     budget: np.ndarray = np.minimum(np.floor(n_pairs * max_fraction), np.maximum(n_pairs - min_inliers, 0)).astype(int)
     return budget
-
-
-def _with_mask(batch: PairBatch, mask: np.ndarray) -> PairBatch:
-    return PairBatch(batch.l_m, batch.lp_m, batch.cov_l, batch.cov_lp, mask)
 
 
 def batch_from_maps(current: LandmarkMap, stored: LandmarkMap) -> tuple[PairBatch, tuple[str, ...]]:
