@@ -95,6 +95,8 @@ def pair_terms(log_density: np.ndarray, log_area: np.ndarray, log_area_new: floa
 def _rates(difference: float | np.ndarray, log_area: np.ndarray) -> np.ndarray:
     """The difference rate(s) broadcast to (..., B) against the candidates' log A_j (B,)."""
     d = np.asarray(difference, dtype=float)
+    if d.shape[-1:] == log_area.shape:  # already one per candidate (the common case: no broadcast to make)
+        return d
     return np.broadcast_to(d, np.broadcast_shapes(d.shape, log_area.shape))
 
 
@@ -142,8 +144,8 @@ def posteriors(llr: np.ndarray, llr_twin: np.ndarray, rho: np.ndarray, rho_total
     tau, prior = params.temperature, params.new_place_prior
     log_prior_map = math.log1p(-prior) - math.log(max(n_stored, llr.size))
     log_new = math.log(prior) - math.log1p(rho_total)
-    with np.errstate(divide="ignore"):
-        log_prior_twin = log_new + np.log(rho)
+    # log 0 = −inf: a map without a twin gives that form no weight.
+    log_prior_twin = log_new + np.log(rho, out=np.full(rho.shape, -np.inf), where=rho > 0)
     logits = np.concatenate([tau * llr + log_prior_map, tau * llr_twin + log_prior_twin, [log_new]])
     weights = np.exp(logits - logits.max())
     weights /= weights.sum()

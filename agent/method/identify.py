@@ -203,7 +203,7 @@ class _Candidates:
     def pair_columns(self, sub: np.ndarray) -> PairColumns:
         """The pairs of candidates `sub`, pairs-first as the refinement takes them (the sentinel row
         of the index is zero, so a stored map's side needs no masking)."""
-        slots = self.slots[:, sub]
+        slots = np.take(self.slots, sub, axis=1)  # C order, so is every gather by it (slots[:, sub] is not)
         keep = slots >= 0
         index = self.index
         return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.x_m[slots] + 1j * index.y_m[slots],
@@ -389,7 +389,7 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     order = np.lexsort((-s.n, s.W, -llr))
     ranked = order[np.isfinite(llr[order])]
     shown = np.concatenate([order[: params.ranking_size], ranked[:2]])
-    shown = shown[np.sort(np.unique(shown, return_index=True)[1])]
+    shown = np.fromiter(dict.fromkeys(shown.tolist()), dtype=np.int64)  # each once, in order
     residuals = s.residuals_m(shown) if shown.size else np.zeros(0)
     rows = s.candidates.rows
     rho, rho_total = _twin_priors(index, rows[ranked], params)
@@ -491,7 +491,8 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
     """log A_j of candidates `sub` (B,) and log A₀ of the current map (agent/method/evidence.py)."""
     log_area = log_area_m2(cand.index.extent_m[cand.rows[sub]], params.area_margin_m)
-    current_extent = np.ptp(cand.current.means_m, axis=0) if len(cand.current) else np.zeros(2)
+    means = cand.current.means_m
+    current_extent = means.max(axis=0) - means.min(axis=0) if len(means) else np.zeros(2)
     return log_area, float(log_area_m2(current_extent[None, :], params.area_margin_m)[0])
 
 

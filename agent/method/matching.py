@@ -135,7 +135,7 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
         return summed
 
     def spread(a: np.ndarray) -> np.ndarray:
-        return np.expand_dims(a, axis)
+        return a[None] if axis == 0 else a[..., None]
 
     scale = np.maximum(total(w), 1e-300)
     l_bar = (total(w, lx) / scale, total(w, ly) / scale)  # eq. 9
