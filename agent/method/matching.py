@@ -150,8 +150,9 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
     degenerate = np.minimum(spread_p, spread_q) <= _DEGENERATE_SPREAD_M2 * scale
     theta = np.where(degenerate, 0.0, np.arctan2(across, along))  # eq. 6
     c, s = np.cos(theta), np.sin(theta)
-    T = np.stack([lp_bar[0] - (c * l_bar[0] - s * l_bar[1]),
-                  lp_bar[1] - (s * l_bar[0] + c * l_bar[1])], axis=-1)  # eq. 7
+    T = np.empty(theta.shape + (2,))
+    T[..., 0] = lp_bar[0] - (c * l_bar[0] - s * l_bar[1])  # eq. 7
+    T[..., 1] = lp_bar[1] - (s * l_bar[0] + c * l_bar[1])
     minimum = np.maximum(spread_p + spread_q - 2.0 * (c * along + s * across), 0.0)
     return theta, T, minimum, degenerate
 
@@ -286,7 +287,7 @@ class _Profile:
     absorbs it), and centring keeps its large sums from cancelling far from the origin.
     m: mean variance of Σ_i; a_l, a_lp: anisotropies of Σ_l and Σ'. Off the pairs everything is 0
     but det_fixed, which is 1, so that padding needs no guard (it weighs m / det Σ_i = 0).
-    n: (B,) pairs, at least 1. columns: what the profile was made of (to leave pairs out).
+    n: (B,) pairs, at least 1.
     Pairs first, because every evaluation sums over the pairs: a sum over k contiguous rows of B
     is a few vector additions, where a sum along a short last axis costs a loop step per problem.
     """
@@ -301,7 +302,6 @@ class _Profile:
     l_bar: np.ndarray
     lp_bar: np.ndarray
     n: np.ndarray
-    columns: PairColumns
 
     @classmethod
     def of(cls, batch: PairBatch) -> _Profile:
@@ -315,13 +315,12 @@ class _Profile:
         a_l, a_lp = c.aniso_l, c.aniso_lp
         det_fixed = c.var_m2 * c.var_m2 - (a_l.real**2 + a_l.imag**2) - (a_lp.real**2 + a_lp.imag**2)
         return cls(np.where(c.mask, c.cur_m - l_bar, 0.0), np.where(c.mask, c.sto_m - lp_bar, 0.0), c.var_m2,
-                   a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n, c)
+                   a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n)
 
     def take(self, rows: np.ndarray) -> _Profile:
         """The problems `rows` (indices or a (B,) mask)."""
         per_problem = {"l_bar", "lp_bar", "n"}
-        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem
-                          else self.columns.take(rows) if f.name == "columns" else getattr(self, f.name)[:, rows]
+        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem else getattr(self, f.name)[:, rows]
                           for f in fields(self)))
 
     def closed_form_theta(self) -> np.ndarray:
@@ -400,8 +399,9 @@ def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray,
 
 
 def _xy(z: np.ndarray) -> np.ndarray:
-    """Complex x + iy as (..., 2) real."""
-    return np.stack([z.real, z.imag], axis=-1)
+    """Complex x + iy as (..., 2) real (a view of the same numbers: complex128 is two float64)."""
+    xy: np.ndarray = np.ascontiguousarray(z, dtype=complex).view(np.float64).reshape(*np.shape(z), 2)
+    return xy
 
 
 def error_lower_bound(batch: PairBatch) -> np.ndarray:
