@@ -150,7 +150,7 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
     degenerate = np.minimum(spread_p, spread_q) <= _DEGENERATE_SPREAD_M2 * scale
     theta = np.where(degenerate, 0.0, np.arctan2(across, along))  # eq. 6
     c, s = np.cos(theta), np.sin(theta)
-    T = np.empty(theta.shape + (2,))
+    T = np.empty((*theta.shape, 2))
     T[..., 0] = lp_bar[0] - (c * l_bar[0] - s * l_bar[1])  # eq. 7
     T[..., 1] = lp_bar[1] - (s * l_bar[0] + c * l_bar[1])
     minimum = np.maximum(spread_p + spread_q - 2.0 * (c * along + s * across), 0.0)
@@ -250,9 +250,9 @@ class PairColumns:
         var_l, aniso_l = complex_covs(batch.cov_l.swapaxes(0, 1))
         var_lp, aniso_lp = complex_covs(batch.cov_lp.swapaxes(0, 1))
         cur, sto = batch.l_m.swapaxes(0, 1), batch.lp_m.swapaxes(0, 1)
-        return cls(*(np.where(mask, a, 0.0) for a in (
-            cur[..., 0] + 1j * cur[..., 1], sto[..., 0] + 1j * sto[..., 1], var_l + var_lp, aniso_l, aniso_lp)),
-            np.ascontiguousarray(mask))
+        cur_m, sto_m, var_m2, a_l, a_lp = (np.where(mask, a, 0.0) for a in (
+            cur[..., 0] + 1j * cur[..., 1], sto[..., 0] + 1j * sto[..., 1], var_l + var_lp, aniso_l, aniso_lp))
+        return cls(cur_m, sto_m, var_m2, a_l, a_lp, np.ascontiguousarray(mask))
 
     @property
     def n_pairs(self) -> np.ndarray:
@@ -261,13 +261,15 @@ class PairColumns:
         return n
 
     def take(self, rows: np.ndarray) -> PairColumns:
-        """The problems `rows`."""
-        return PairColumns(*(getattr(self, f.name)[:, rows] for f in fields(self)))
+        """The problems `rows` (indices), in C order as the profile wants them (a[:, rows] is not)."""
+        return PairColumns(*(np.take(a, rows, axis=1) for a in (self.cur_m, self.sto_m, self.var_m2, self.aniso_l,
+                                                                 self.aniso_lp, self.mask)))
 
     def with_mask(self, mask: np.ndarray) -> PairColumns:
         """The same problems with only the pairs of `mask` (k, B), a subset of this mask."""
-        return PairColumns(*(np.where(mask, getattr(self, f.name), 0.0) for f in fields(self) if f.name != "mask"),
-                           mask)
+        cur_m, sto_m, var_m2, a_l, a_lp = (np.where(mask, a, 0.0) for a in (
+            self.cur_m, self.sto_m, self.var_m2, self.aniso_l, self.aniso_lp))
+        return PairColumns(cur_m, sto_m, var_m2, a_l, a_lp, mask)
 
 
 @dataclass(frozen=True)
@@ -318,10 +320,10 @@ class _Profile:
                    a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n)
 
     def take(self, rows: np.ndarray) -> _Profile:
-        """The problems `rows` (indices or a (B,) mask)."""
+        """The problems `rows` (indices), per pair in C order (a[:, rows] is not: every later op would stride)."""
         per_problem = {"l_bar", "lp_bar", "n"}
-        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem else getattr(self, f.name)[:, rows]
-                          for f in fields(self)))
+        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem
+                          else np.take(getattr(self, f.name), rows, axis=1) for f in fields(self)))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
