@@ -1,4 +1,5 @@
-"""Hypothesis strategies for landmark maps with arbitrary (but valid) ids, numbers and metadata.
+"""Hypothesis strategies for landmark maps with arbitrary (but valid) ids, classes, facings,
+numbers and metadata.
 
 Numbers stay within the default input limits (agent.models.bounds), which every file and
 database path enforces: positions up to the largest extent, variances from 1e-6 to 1e6 m² with
@@ -36,6 +37,15 @@ def covariances(draw) -> list[list[float]]:
 
 
 @st.composite
+def facings(draw) -> tuple[float, float]:
+    """A landmark's (facing_rad, facing_var_rad2): none known (NaN, NaN), or any finite direction
+    with a positive variance."""
+    if draw(st.booleans()):
+        return math.nan, math.nan
+    return draw(finite), draw(st.floats(min_value=0.0, exclude_min=True, allow_infinity=False))
+
+
+@st.composite
 def landmark_maps(draw, max_landmarks: int = 8, reserved_keys: tuple[str, ...] = ()) -> LandmarkMap:
     """A valid map; metadata avoids `reserved_keys` (keys a store owns)."""
     ids = draw(st.lists(st.text(min_size=1, max_size=6), max_size=max_landmarks, unique=True))
@@ -45,4 +55,8 @@ def landmark_maps(draw, max_landmarks: int = 8, reserved_keys: tuple[str, ...] =
     keys = st.text(max_size=8).filter(lambda k: k not in reserved_keys)
     metadata = draw(st.dictionaries(keys, plain_values, max_size=4))
     name = draw(st.text(max_size=10))
-    return LandmarkMap(tuple(ids), means if n else [], covs if n else [], name, metadata)
+    # Each landmark's class: its id, or one of few shared ones (a repeated class).
+    classes = [draw(st.sampled_from([lid, "Y", "RG"])) for lid in ids]
+    facing = draw(st.lists(facings(), min_size=n, max_size=n))
+    return LandmarkMap(tuple(ids), means if n else [], covs if n else [], name, metadata, tuple(classes),
+                       [f for f, _ in facing], [v for _, v in facing])

@@ -1,3 +1,5 @@
+import pickle
+
 import numpy as np
 import pytest
 
@@ -46,3 +48,56 @@ def test_empty_map_and_equality():
     assert a == LandmarkMap.isotropic(["A"], [[1.0, 2.0]], 0.1, "x", {"k": 1})
     assert a != a.with_name("y")
     assert a.with_name("y", robot="aibo").metadata == {"k": 1, "robot": "aibo"}
+
+
+def _two(**landmarks) -> LandmarkMap:
+    return LandmarkMap(("Y#1", "Y#2"), np.array([[0.0, 0.0], [1.0, 0.0]]), np.broadcast_to(np.eye(2), (2, 2, 2)),
+                       "pair", **landmarks)
+
+
+def test_defaults_make_the_classes_the_ids_and_no_facing_known():
+    m = _two()
+    assert m.classes == m.ids
+    assert np.isnan(m.facing_rad).all() and np.isnan(m.facing_var_rad2).all()
+    assert m.facing_rad.shape == m.facing_var_rad2.shape == (2,)
+    assert not m.has_facing.any()
+    with pytest.raises(ValueError):
+        m.facing_rad[0] = 1.0
+
+
+def test_classes_and_facing_are_kept_compared_and_copied():
+    m = _two(classes=("Y", "Y"), facing_rad=np.array([0.5, np.nan]), facing_var_rad2=np.array([0.01, np.nan]))
+    assert m.classes == ("Y", "Y") and m.has_facing.tolist() == [True, False]
+    assert m == _two(classes=("Y", "Y"), facing_rad=np.array([0.5, np.nan]), facing_var_rad2=np.array([0.01, np.nan]))
+    assert m != _two(classes=("Y", "Y"))
+    assert m != _two(facing_rad=np.array([0.5, np.nan]), facing_var_rad2=np.array([0.01, np.nan]))
+    for copy in (m.with_name("other").with_name("pair"), pickle.loads(pickle.dumps(m))):
+        assert copy == m
+    one_value = _two(facing_rad=np.array(1.0), facing_var_rad2=np.array(0.5))  # one value for all
+    assert one_value.facing_rad.tolist() == [1.0, 1.0] and one_value.facing_var_rad2.tolist() == [0.5, 0.5]
+
+
+def test_isotropic_gives_the_variance_only_where_a_facing_is_given():
+    m = LandmarkMap.isotropic(["A", "B"], [[0, 0], [1, 1]], 0.1, facing_rad=[0.5, np.nan], facing_var_rad2=0.01)
+    np.testing.assert_array_equal(m.facing_var_rad2, [0.01, np.nan])
+
+
+@pytest.mark.parametrize(
+    ("landmarks", "message"),
+    [
+        ({"classes": ("Y",)}, "1 classes for 2 landmarks"),
+        ({"classes": ("Y", "")}, "landmark 'Y#2' has class ''"),
+        ({"facing_rad": np.zeros(3), "facing_var_rad2": np.ones(3)}, r"facing_rad has shape \(3,\)"),
+        ({"facing_rad": np.array([0.0, 1.0])}, "landmark 'Y#1' has a facing without a finite positive variance"),
+        ({"facing_rad": np.array([np.nan, 1.0]), "facing_var_rad2": np.array([np.nan, 0.0])},
+         "landmark 'Y#2' has a facing without a finite positive variance"),
+        ({"facing_rad": np.array([np.nan, 1.0]), "facing_var_rad2": np.array([np.nan, np.inf])},
+         "landmark 'Y#2' has a facing without"),
+        ({"facing_rad": np.array([np.inf, 1.0]), "facing_var_rad2": np.array([1.0, 1.0])},
+         "landmark 'Y#1' has a facing that is not finite"),
+        ({"facing_var_rad2": np.array([1.0, np.nan])}, "landmark 'Y#1' has a facing that is not finite"),
+    ],
+)
+def test_invalid_classes_and_facings_name_the_landmark(landmarks, message):
+    with pytest.raises(MapError, match=message):
+        _two(**landmarks)

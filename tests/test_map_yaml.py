@@ -30,6 +30,9 @@ def test_yaml_text_round_trip_is_exact(landmark_map: LandmarkMap) -> None:
     assert back == landmark_map  # ids, name, metadata, and means/covs bit for bit
     assert back.means_m.tobytes() == landmark_map.means_m.tobytes()
     assert back.covs_m2.tobytes() == landmark_map.covs_m2.tobytes()
+    assert back.classes == landmark_map.classes
+    assert back.facing_rad.tobytes() == landmark_map.facing_rad.tobytes()
+    assert back.facing_var_rad2.tobytes() == landmark_map.facing_var_rad2.tobytes()
 
 
 @settings(max_examples=30, derandomize=True, deadline=None,
@@ -49,6 +52,64 @@ def test_reads_the_documented_format() -> None:
     np.testing.assert_array_equal(m.means_m, [[1.0, 2.0], [-1.0, 0.5]])
     np.testing.assert_array_equal(m.covs_m2[0], [[0.01, 0.002], [0.002, 0.04]])
     assert dict(m.metadata) == {"source": "world", "robot": "aibo", "created": "2026-01-01T00:00:00Z"}
+
+
+GOOD_V2 = """\
+envid_map: 2
+name: hall
+landmarks:
+  - {id: "Y#1", class: Y, mean_m: [1.0, 2.0], cov_m2: [[0.01, 0], [0, 0.01]], facing_rad: 1.5, facing_var_rad2: 0.02}
+  - {id: "Y#2", class: Y, mean_m: [3.0, 2.0], cov_m2: [[0.01, 0], [0, 0.01]]}
+  - {id: RGB, mean_m: [0.0, 0.0], cov_m2: [[0.01, 0], [0, 0.01]], facing_rad: -3.0, facing_var_rad2: 0.1}
+"""
+
+
+def test_version_1_files_read_as_before_and_are_written_as_version_2() -> None:
+    m = map_from_yaml_text(GOOD, "room.yaml")
+    # What version 1 always gave: classes are the ids, no facing known.
+    assert m == LandmarkMap(("RGB", "GBY"), np.array([[1.0, 2.0], [-1.0, 0.5]]),
+                            np.array([[[0.01, 0.002], [0.002, 0.04]], [[0.01, 0.0], [0.0, 0.01]]]), "room",
+                            {"source": "world", "robot": "aibo", "created": "2026-01-01T00:00:00Z"})
+    assert m.classes == m.ids and np.isnan(m.facing_rad).all() and np.isnan(m.facing_var_rad2).all()
+    text = map_to_yaml_text(m)
+    assert text.startswith("envid_map: 2\n")
+    assert "class" not in text and "facing" not in text  # the defaults are not written
+    assert map_from_yaml_text(text) == m
+
+
+def test_reads_the_documented_version_2_format() -> None:
+    m = map_from_yaml_text(GOOD_V2, "hall.yaml")
+    assert m.ids == ("Y#1", "Y#2", "RGB") and m.classes == ("Y", "Y", "RGB")
+    np.testing.assert_array_equal(m.facing_rad, [1.5, np.nan, -3.0])
+    np.testing.assert_array_equal(m.facing_var_rad2, [0.02, np.nan, 0.1])
+    data = map_to_data(m)["landmarks"]
+    assert data[1] == {"id": "Y#2", "class": "Y", "mean_m": [3.0, 2.0], "cov_m2": [[0.01, 0.0], [0.0, 0.01]]}
+    assert data[2]["facing_rad"] == -3.0 and "class" not in data[2]
+
+
+_V2_LANDMARK = "envid_map: 2\nlandmarks:\n  - {id: A, mean_m: [0, 0], cov_m2: [[1, 0], [0, 1]]"
+NEW_KEYS_BAD = [
+    ("envid_map: 1\nlandmarks:\n  - {id: A, class: B, mean_m: [0, 0], cov_m2: [[1, 0], [0, 1]]}\n",
+     "landmarks[0].class", "unknown key"),  # version 1 has no classes
+    ("envid_map: 1\nlandmarks:\n  - {id: A, mean_m: [0, 0], cov_m2: [[1, 0], [0, 1]], facing_rad: 1, "
+     "facing_var_rad2: 1}\n", "landmarks[0].facing_rad", "unknown key"),
+    (_V2_LANDMARK + ", class: ''}\n", "landmarks[0].class", "non-empty"),
+    (_V2_LANDMARK + ", class: 7}\n", "landmarks[0].class", "text"),
+    (_V2_LANDMARK + ", facing_rad: 1}\n", "landmarks[0].facing_var_rad2", "give both or neither"),
+    (_V2_LANDMARK + ", facing_var_rad2: 1}\n", "landmarks[0].facing_rad", "give both or neither"),
+    (_V2_LANDMARK + ", facing_rad: .nan, facing_var_rad2: 1}\n", "landmarks[0].facing_rad", "finite"),
+    (_V2_LANDMARK + ", facing_rad: 1, facing_var_rad2: 0}\n", "landmarks[0].facing_var_rad2", "> 0"),
+    (_V2_LANDMARK + ", facing_rad: 1, facing_var_rad2: .inf}\n", "landmarks[0].facing_var_rad2", "finite"),
+    (_V2_LANDMARK + ", facing_rad: up, facing_var_rad2: 1}\n", "landmarks[0].facing_rad", "number"),
+]
+
+
+@pytest.mark.parametrize(("text", "key", "expected"), NEW_KEYS_BAD)
+def test_bad_class_or_facing_names_the_key(text, key, expected) -> None:
+    with pytest.raises(ConfigError) as info:
+        map_from_yaml_text(text, "m.yaml")
+    assert (info.value.key, info.value.source) == (key, "m.yaml")
+    assert expected in info.value.expected
 
 
 def test_world_layout_round_trips(tmp_path) -> None:
@@ -75,7 +136,8 @@ BAD = [
     ("landmarks: [", "", "malformed YAML"),
     ("- 1\n- 2\n", "(top level)", "mapping"),
     ("name: x\nlandmarks: []\n", "envid_map", "required"),
-    ("envid_map: 2\nlandmarks: []\n", "envid_map", "newer"),
+    ("envid_map: 3\nlandmarks: []\n", "envid_map", "newer"),
+    ("envid_map: 0\nlandmarks: []\n", "envid_map", "1 or 2"),
     ("envid_map: 1\nlandmarks: []\ncolour: red\n", "colour", "unknown key"),
     ("envid_map: 1\nname: 3\nlandmarks: []\n", "name", "text"),
     ("envid_map: 1\n", "landmarks", "required"),

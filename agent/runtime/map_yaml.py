@@ -1,10 +1,17 @@
-"""Landmark maps as YAML files (format version 1), exact in both directions.
+"""Landmark maps as YAML files (format version 2; version 1 is still read), exact in both directions.
 
-    envid_map: 1          # format version
+    envid_map: 2          # format version
     name: sdr4x-a
     metadata: {source: world, robot: aibo, created: "2026-01-01T00:00:00Z"}
     landmarks:
       - {id: RGB, mean_m: [x, y], cov_m2: [[sxx, sxy], [sxy, syy]]}
+      - {id: "Y#2", class: Y, mean_m: [x, y], cov_m2: [...], facing_rad: f, facing_var_rad2: v}
+
+Version 2 adds, per landmark, the optional `class` (default: the id; written only where it
+differs) and the optional facing, `facing_rad` with its variance `facing_var_rad2` (both or
+neither; written only where known). The facing is kept in radians and as a variance, as the map
+holds it, so that it reads back bit for bit like the position and its covariance. A version-1
+file is read exactly as before (the new keys are unknown to it).
 
 Floats are written with Python's shortest exact representation, so a map read back is
 bit-identical to the one written; text outside ASCII is written escaped, because the YAML
@@ -35,7 +42,9 @@ from agent.errors import ConfigError, MapError
 from agent.models.bounds import DEFAULT_LIMITS, InputLimits
 from agent.models.landmark_map import LandmarkMap
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: The format versions this envid reads.
+READ_VERSIONS = (1, 2)
 
 
 def map_to_data(landmark_map: LandmarkMap) -> dict[str, Any]:
@@ -48,12 +57,22 @@ def map_to_data(landmark_map: LandmarkMap) -> dict[str, Any]:
         "envid_map": FORMAT_VERSION,
         "name": landmark_map.name,
         "metadata": metadata,
-        "landmarks": [
-            {"id": lid, "mean_m": mean.tolist(), "cov_m2": cov.tolist()}
-            for lid, mean, cov in zip(landmark_map.ids, landmark_map.means_m, landmark_map.covs_m2,
-                                      strict=True)
-        ],
+        "landmarks": [_landmark_data(landmark_map, i) for i in range(len(landmark_map))],
     }
+
+
+def _landmark_data(landmark_map: LandmarkMap, i: int) -> dict[str, Any]:
+    """Landmark i as plain data: class only where it is not the id, facing only where known."""
+    lid = landmark_map.ids[i]
+    item: dict[str, Any] = {"id": lid}
+    if landmark_map.classes[i] != lid:
+        item["class"] = landmark_map.classes[i]
+    item["mean_m"] = landmark_map.means_m[i].tolist()
+    item["cov_m2"] = landmark_map.covs_m2[i].tolist()
+    if landmark_map.has_facing[i]:
+        item["facing_rad"] = float(landmark_map.facing_rad[i])
+        item["facing_var_rad2"] = float(landmark_map.facing_var_rad2[i])
+    return item
 
 
 def map_to_yaml_text(landmark_map: LandmarkMap) -> str:
@@ -108,17 +127,19 @@ def map_from_data(data: Any, source: str, limits: InputLimits = DEFAULT_LIMITS) 
     """Validate parsed YAML data (see the module docstring) against `limits` and build the map."""
     top = Section(data, source)
     version = top.int("envid_map")
-    if version != FORMAT_VERSION:
-        raise top.error("envid_map", f"expected format version {FORMAT_VERSION}, got {version}"
-                        + (" (written by a newer envid)" if version > FORMAT_VERSION else ""))
+    if version not in READ_VERSIONS:
+        raise top.error("envid_map", f"expected format version {' or '.join(map(str, READ_VERSIONS))}, got "
+                        f"{version}" + (" (written by a newer envid)" if version > FORMAT_VERSION else ""))
     name = top.str("name", "")
     try:
         metadata = _plain(top.section("metadata", {}).data, "metadata")
     except _NotPlain as exc:
         raise ConfigError(source, exc.key, exc.expected) from exc
     ids: list[str] = []
+    classes: list[str] = []
     means: list[list[float]] = []
     covs: list[list[list[float]]] = []
+    facings: list[tuple[float, float]] = []
     first_index: dict[str, int] = {}
     items = top.sections("landmarks")
     if len(items) > limits.max_landmarks_per_map:
@@ -137,6 +158,9 @@ def map_from_data(data: Any, source: str, limits: InputLimits = DEFAULT_LIMITS) 
             LandmarkMap((lid,), np.asarray([mean]), np.asarray([cov]), name)
         except MapError as exc:
             raise item.error("cov_m2", f"expected a symmetric positive-definite matrix ({exc})") from exc
+        if version >= 2:
+            classes.append(_landmark_class(item, lid))
+            facings.append(_facing(item))
         item.done()
         ids.append(lid)
         means.append(mean)
@@ -147,7 +171,30 @@ def map_from_data(data: Any, source: str, limits: InputLimits = DEFAULT_LIMITS) 
     if problem is not None:
         i, field, text = problem
         raise ConfigError(source, f"landmarks[{i}].{field}", text)
-    return LandmarkMap(tuple(ids), means_m, covs_m2, name, metadata)
+    if version == 1:
+        return LandmarkMap(tuple(ids), means_m, covs_m2, name, metadata)
+    facing = np.array(facings, float).reshape(-1, 2)
+    return LandmarkMap(tuple(ids), means_m, covs_m2, name, metadata, tuple(classes), facing[:, 0], facing[:, 1])
+
+
+def _landmark_class(item: Section, lid: str) -> str:
+    """A landmark's `class` (format version 2): non-empty text, the id when absent."""
+    landmark_class = item.str("class", lid)
+    if not landmark_class:
+        raise item.error("class", "expected a non-empty class (leave the key out when the class is the id)")
+    return landmark_class
+
+
+def _facing(item: Section) -> tuple[float, float]:
+    """A landmark's (facing_rad, facing_var_rad2) (format version 2): both or neither given; NaN
+    for neither (no facing known)."""
+    given = [key for key in ("facing_rad", "facing_var_rad2") if item.has(key)]
+    if not given:
+        return math.nan, math.nan
+    if len(given) == 1:
+        missing = "facing_var_rad2" if given[0] == "facing_rad" else "facing_rad"
+        raise item.error(missing, f"missing; {given[0]} needs it (give both or neither)")
+    return item.float("facing_rad"), item.float("facing_var_rad2", positive=True)
 
 
 def _numbers(item: Section, name: str, shape: tuple[int, ...], form: str) -> Any:
