@@ -38,7 +38,18 @@ def same_landmarks(a: LandmarkMap, b: LandmarkMap) -> bool:
     """Same ids and bit-identical numbers, except that -0.0 and 0.0 count as one (SQLite stores an
     integral REAL as an integer, which drops the sign of zero; adding 0.0 maps -0.0 to 0.0)."""
     return (a.ids == b.ids and (a.means_m + 0.0).tobytes() == (b.means_m + 0.0).tobytes()
-            and (a.covs_m2 + 0.0).tobytes() == (b.covs_m2 + 0.0).tobytes())
+            and (a.covs_m2 + 0.0).tobytes() == (b.covs_m2 + 0.0).tobytes() and a.classes == b.classes
+            and a.facing_rad.tobytes() == b.facing_rad.tobytes()
+            and a.facing_var_rad2.tobytes() == b.facing_var_rad2.tobytes())
+
+
+def with_classes_and_facings(m: LandmarkMap) -> LandmarkMap:
+    """m with its landmarks in two classes (Y, and their ids) and a facing on every second one."""
+    n = len(m)
+    facing = np.where(np.arange(n) % 2 == 0, np.linspace(-3.0, 3.0, n), np.nan)
+    return LandmarkMap(m.ids, m.means_m, m.covs_m2, m.name, m.metadata,
+                       tuple("Y" if i % 3 == 0 else lid for i, lid in enumerate(m.ids)),
+                       facing, np.where(np.isnan(facing), np.nan, 0.01 * (1 + np.arange(n))))
 
 
 @pytest.fixture
@@ -161,7 +172,8 @@ def test_replace_is_all_or_nothing_and_refuses_an_empty_map(db, monkeypatch) -> 
 
     def half_then_fail(codes, env_id, landmark_map):  # a write that fails after some rows went in
         codes.blob(["X"])
-        codes.conn.execute("INSERT OR REPLACE INTO landmark_sets VALUES (?, 0, x'', x'')", (env_id,))
+        codes.conn.execute("INSERT OR REPLACE INTO landmark_sets (env_id, n_landmarks, codes, numbers) "
+                           "VALUES (?, 0, x'', x'')", (env_id,))
         raise sqlite3.OperationalError("disk I/O error")
 
     monkeypatch.setattr(envdb, "_insert_landmarks", half_then_fail)
@@ -444,7 +456,7 @@ def test_a_migration_that_fails_leaves_schema_1_as_it_was(tmp_path, monkeypatch)
         raise sqlite3.OperationalError("disk I/O error")
 
     monkeypatch.setattr(envdb, "_pack_landmark_rows", fail_midway)
-    with pytest.raises(DatabaseError, match=r"cannot migrate schema 1 to 2.*left untouched"):
+    with pytest.raises(DatabaseError, match=r"cannot migrate schema 1 to 3.*left untouched"):
         EnvDatabase(path)
     monkeypatch.undo()
     with EnvDatabase(path, read_only=True) as db:  # still schema 1 on disk, every map there
@@ -520,3 +532,109 @@ def test_the_index_built_from_the_packed_load_equals_the_one_built_from_maps(tmp
     assert packed.names == index.names and packed.postings.keys() == index.postings.keys()
     for lid, (owners, rows) in index.postings.items():
         assert np.array_equal(packed.postings[lid][0], owners) and np.array_equal(packed.postings[lid][1], rows)
+
+
+# ---- classes and facings (schema 3) ----
+
+def _optional_blobs(path: Path) -> list[tuple]:
+    conn = sqlite3.connect(path)
+    rows = conn.execute("SELECT env_id, classes, facings FROM landmark_sets ORDER BY env_id").fetchall()
+    conn.close()
+    return rows
+
+
+def test_classes_and_facings_are_stored_exactly_and_the_defaults_as_null(tmp_path) -> None:
+    path = tmp_path / "env.db"
+    plain, rich = sample("plain", n=5, seed=1), with_classes_and_facings(sample("rich", n=7, seed=2))
+    only_classes = LandmarkMap(plain.ids, plain.means_m, plain.covs_m2, "classes", {}, ("Y",) * 5)
+    with EnvDatabase(path) as db:
+        ids = db.store_many([plain, rich, only_classes])
+        for env_id, want in zip(ids, (plain, rich, only_classes), strict=True):
+            assert same_landmarks(db.get(env_id), want)
+        assert [m for _, m in db.maps()] == [db.get(i) for i in ids]
+        db.replace(ids[0], rich)
+        assert same_landmarks(db.get(ids[0]), rich)
+        db.replace(ids[0], plain)
+        assert same_landmarks(db.get(ids[0]), plain)
+    blobs = _optional_blobs(path)
+    assert blobs[0][1:] == (None, None)  # the defaults take no space
+    assert blobs[1][1] is not None and blobs[1][2] is not None
+    assert blobs[2][1] is not None and blobs[2][2] is None
+    with EnvDatabase(path, read_only=True) as db:
+        assert db.packed().names == ("plain", "rich", "classes") and db.refused == []
+
+
+@pytest.mark.parametrize("read_only", [False, True])
+def test_a_schema_2_database_opens_with_everything_it_stored(tmp_path, read_only) -> None:
+    path = tmp_path / "old.db"
+    entries = _schema_1_entries()
+    point = OperatingPoint.from_dict(_POINT)
+    envdb_files.write_schema_2(path, entries, deleted_after=9, operating_point=point.as_dict())
+    before = path.read_bytes()
+    with EnvDatabase(path, read_only=read_only) as db:
+        assert db.revision == len(entries) + 7 and db.operating_point() == point
+        assert [(r.env_id, r.name, r.n_landmarks) for r in db.records()] == [(3, "a", 5), (7, "empty", 0), (8, "b", 12)]
+        for (env_id, want), (got_id, got) in zip(entries, db.maps(), strict=True):
+            assert got_id == env_id and same_landmarks(got, want) and got.name == want.name
+            assert got.classes == got.ids and not got.has_facing.any()  # what schema 2 meant
+            assert dict(got.metadata) == {**want.metadata, "env_id": env_id}
+        assert db.packed().names == ("a", "empty", "b")
+        if not read_only:
+            rich = with_classes_and_facings(sample("new", n=4))
+            assert db.store(rich) == 10  # ids are never reused, across the migration too
+            assert same_landmarks(db.get(10), rich)
+    conn = sqlite3.connect(path)
+    version = conn.execute("SELECT version FROM schema_version").fetchone()[0]
+    columns = [r[1] for r in conn.execute("PRAGMA table_info(landmark_sets)")]
+    conn.close()
+    if read_only:
+        assert path.read_bytes() == before and version == 2
+    else:
+        assert version == SCHEMA_VERSION and columns[-2:] == ["classes", "facings"]
+        assert [row[1:] for row in _optional_blobs(path)[:3]] == [(None, None)] * 3
+
+
+def test_a_migration_from_schema_2_that_fails_leaves_it_as_it_was(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "old.db"
+    envdb_files.write_schema_2(path, _schema_1_entries())
+    # The third column cannot be added: the two before it must not stay either.
+    monkeypatch.setattr(envdb, "_OPTIONAL_COLUMNS", ("classes", "facings", "no such;type"))
+    with pytest.raises(DatabaseError, match=r"cannot migrate schema 2 to 3.*left untouched"):
+        EnvDatabase(path)
+    monkeypatch.undo()
+    conn = sqlite3.connect(path)
+    assert conn.execute("SELECT version FROM schema_version").fetchone() == (2,)
+    assert [r[1] for r in conn.execute("PRAGMA table_info(landmark_sets)")][-1] == "numbers"
+    conn.close()
+    with EnvDatabase(path) as db:
+        assert [m.name for _, m in db.maps()] == ["a", "empty", "b"]
+
+
+OPTIONAL_DAMAGE = [
+    ("short-classes", "classes = substr(classes, 1, 9)", (), "classes BLOB holds 9 bytes"),
+    ("text-facings", "facings = 'abc'", (), "facings BLOB holds a str"),
+    ("unknown-class", "classes = ?", (np.array([1, 2, 99, 3], "<i8").tobytes(),),
+     "landmark 'L2' has a class code that names no landmark class"),
+    ("facing-without-variance", "facings = ?", (np.array([[0.5, np.nan]] + [[np.nan, np.nan]] * 3, "<f8").tobytes(),),
+     "landmark 'L0' has a facing without a finite positive variance"),
+    ("variance-without-facing", "facings = ?", (np.array([[np.nan, np.nan], [np.nan, 1.0]] + [[np.nan, np.nan]] * 2,
+                                                         "<f8").tobytes(),),
+     "landmark 'L1' has a facing that is not finite"),
+]
+
+
+@pytest.mark.parametrize(("sql", "params", "expected"), [(q, a, e) for _, q, a, e in OPTIONAL_DAMAGE],
+                         ids=[n for n, _, _, _ in OPTIONAL_DAMAGE])
+def test_damaged_classes_or_facings_are_refused_with_their_reason(tmp_path, sql, params, expected) -> None:
+    path = tmp_path / "env.db"
+    with EnvDatabase(path) as db:
+        ids = db.store_many([with_classes_and_facings(sample(name, seed=i)) for i, name in enumerate("abc")])
+    _set(path, ids[1], sql, *params)
+    with EnvDatabase(path) as db:
+        assert db.packed().names == ("a", "c")
+        assert [(env_id, name) for env_id, name, _ in db.refused] == [(ids[1], "b")]
+        assert expected in db.refused[0][2]
+        assert [m.name for _, m in db.maps()] == ["a", "c"]
+        with pytest.raises(DatabaseError, match=re.escape(expected)):
+            db.get(ids[1])
+        assert same_landmarks(db.get(ids[2]), with_classes_and_facings(sample("c", seed=2)))

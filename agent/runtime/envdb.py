@@ -1,15 +1,19 @@
 """The environment database: landmark maps of known environments in one SQLite file.
 
-Schema version 2 (the `schema_version` table holds it; the SQLite header's application_id
+Schema version 3 (the `schema_version` table holds it; the SQLite header's application_id
 marks the file as envid's):
 
     environments(id INTEGER PRIMARY KEY AUTOINCREMENT  -- the environment index, never reused
                  name TEXT UNIQUE, created TEXT (ISO 8601 UTC), source TEXT, robot TEXT,
                  metadata TEXT (JSON object), revision INTEGER (db revision of its last change))
-    landmark_ids(code INTEGER PRIMARY KEY, landmark_id TEXT UNIQUE)  -- every landmark id stored
+    landmark_ids(code INTEGER PRIMARY KEY, landmark_id TEXT UNIQUE)  -- every landmark id and class stored
     landmark_sets(env_id -> environments.id ON DELETE CASCADE, n_landmarks INTEGER,
-                  codes BLOB,    -- n little-endian int64: the landmark_ids code of each, in map order
-                  numbers BLOB)  -- n × 5 little-endian float64: x_m, y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2
+                  codes BLOB,    -- n little-endian int64: the landmark_ids code of each id, in map order
+                  numbers BLOB,  -- n × 5 little-endian float64: x_m, y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2
+                  classes BLOB,  -- n little-endian int64: the landmark_ids code of each class;
+                                 --   NULL: every class is its landmark's id
+                  facings BLOB)  -- n × 2 little-endian float64: facing_rad, facing_var_rad2 (NaN, NaN
+                                 --   where none is known); NULL: no landmark's facing is known
     db_state(revision INTEGER)  -- increases with every change; survives restarts
 
 One row and two BLOBs per map, so loading N maps is one query and one numpy pass over the
@@ -18,11 +22,16 @@ object per landmark). Numbers read back bit for bit, and a covariance is stored 
 triangle (xx, xy, yy), so it reads back exactly symmetric. The file runs in WAL mode with
 synchronous=FULL, so a store() that returned survives a crash.
 
-Schema 1 (one `landmarks` row per landmark: env_id, seq, landmark_id, mean_x_m, mean_y_m,
-cov_xx_m2, cov_xy_m2, cov_yy_m2) is migrated in place when such a file is opened for writing:
-one transaction that packs every map, drops `landmarks` and sets the version, so a crash
-during it leaves the file as it was; ids, names, metadata, revision and the operating point are
-not touched. Opened read-only, a schema-1 file is copied into memory and the copy migrated.
+The two NULL defaults keep a map without repeated classes or facings (every map stored before
+schema 3) as small and as fast to load as before.
+
+Older schemas are migrated in place when such a file is opened for writing, in one transaction,
+so a crash during it leaves the file as it was; ids, names, metadata, revision and the
+operating point are not touched. Schema 2 (landmark_sets without classes and facings) gains the
+two columns, NULL for every map. Schema 1 (one `landmarks` row per landmark: env_id, seq,
+landmark_id, mean_x_m, mean_y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2) has every map packed into
+landmark_sets and `landmarks` dropped. Opened read-only, an older file is copied into memory
+and the copy migrated.
 Every change is one `BEGIN IMMEDIATE` transaction (one writer at a time). Before anything is
 written, an existing file is inspected read-only; a file that is not an envid database (not
 SQLite, another application's SQLite, a newer schema, truncated or damaged) raises
@@ -35,7 +44,8 @@ Every map stored and every map read back is checked against the database's `Inpu
 (stored by an older envid or under wider limits) is left out of `maps()`, listed in `refused`,
 and refused by `get`, so that it never reaches an identification; `envid db rm` removes it.
 A map whose row is damaged (a BLOB whose length disagrees with its count, a code missing from
-landmark_ids, an id twice in one map) is refused the same way, saying what is wrong.
+landmark_ids, an id twice in one map, a facing without a positive variance) is refused the
+same way, saying what is wrong.
 """
 
 from __future__ import annotations
@@ -56,12 +66,12 @@ import numpy as np
 
 from agent.errors import DatabaseError
 from agent.models.bounds import DEFAULT_LIMITS, InputLimits
-from agent.models.landmark_map import LandmarkMap
+from agent.models.landmark_map import FACING_FLAWS, LandmarkMap, facing_flaws
 from agent.models.packed_maps import PackedMaps
 from agent.runtime.map_yaml import fsync_folder
 from agent.runtime.operating_point import OperatingPoint
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 APPLICATION_ID = 0x656E7669  # "envi": marks the SQLite header as an envid database
 BUSY_TIMEOUT_MS = 10_000
 _SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -81,7 +91,7 @@ CREATE TABLE environments (
     revision INTEGER NOT NULL
 );
 """
-# The tables schema 2 adds (and the migration from schema 1 creates).
+# The landmark tables (the migration from schema 1 creates them; from schema 2, adds _OPTIONAL_COLUMNS).
 _LANDMARK_TABLES = """
 CREATE TABLE landmark_ids (
     code INTEGER PRIMARY KEY,
@@ -91,12 +101,16 @@ CREATE TABLE landmark_sets (
     env_id INTEGER PRIMARY KEY REFERENCES environments(id) ON DELETE CASCADE,
     n_landmarks INTEGER NOT NULL,
     codes BLOB NOT NULL,
-    numbers BLOB NOT NULL
+    numbers BLOB NOT NULL,
+    classes BLOB,
+    facings BLOB
 );
 """
+_OPTIONAL_COLUMNS = ("classes", "facings")  # the columns schema 3 added to landmark_sets
 _CODE = np.dtype("<i8")  # a landmark_ids code in a codes BLOB
 _NUMBER = np.dtype("<f8")  # one of a landmark's five numbers in a numbers BLOB
 _NUMBERS_PER_LANDMARK = 5
+_FACING_NUMBERS = 2  # facing_rad, facing_var_rad2 in a facings BLOB
 
 
 @dataclass(frozen=True)
@@ -141,7 +155,7 @@ class EnvDatabase:
             raise DatabaseError(f"{self.path}: no such environment database (import a map to create one)")
         conn = _connect(self.path, _read_only_mode(self.path) if read_only else None)
         if version < SCHEMA_VERSION:
-            conn = _migrated_copy(conn, self.path) if read_only else _migrate(conn, self.path)
+            conn = _migrated_copy(conn, self.path, version) if read_only else _migrate(conn, self.path, version)
         self._conn: sqlite3.Connection | None = conn
 
     # ---- reading -------------------------------------------------------------------------
@@ -156,29 +170,31 @@ class EnvDatabase:
 
         A stored map outside the limits raises DatabaseError saying why."""
         env_id = self._env_id(key)
-        rows, packed, refused = self._read("WHERE e.id = :env_id", {"env_id": env_id}, _META_COLUMNS)
+        rows, packed, optional, refused = self._read("WHERE e.id = :env_id", {"env_id": env_id}, _META_COLUMNS)
         if refused:
             _, name, problem = refused[0]
             raise DatabaseError(f"{self.path}: environment {env_id} {name!r} is outside the limits "
                                 f"({problem}); remove it with `envid db rm {env_id}`")
-        return packed.landmark_map(0, _metadata(rows[0]))
+        return optional.landmark_map(packed, 0, _metadata(rows[0]))
 
     def maps(self) -> list[tuple[int, LandmarkMap]]:
         """Every stored map within the limits with its env_id, in id order (one pass, as `packed`);
         the others are left out and listed in `refused`."""
-        rows, packed, self.refused = self._read("", {}, _META_COLUMNS)
-        return [(row[0], packed.landmark_map(b, _metadata(row))) for b, row in enumerate(rows)]
+        rows, packed, optional, self.refused = self._read("", {}, _META_COLUMNS)
+        return [(row[0], optional.landmark_map(packed, b, _metadata(row))) for b, row in enumerate(rows)]
 
     def packed(self) -> PackedMaps:
         """Every stored map within the limits, packed (without metadata), in id order: one query
         over the maps and one numpy pass over their BLOBs; the others are left out and listed in
-        `refused`. What the identification index is built from."""
-        _, packed, self.refused = self._read("", {}, "")
+        `refused`. What the identification index is built from (classes and facings are checked
+        but not returned: identification does not use them yet)."""
+        _, packed, _, self.refused = self._read("", {}, "")
         return packed
 
     def _read(self, where: str, params: dict[str, Any], columns: str
-              ) -> tuple[list[tuple], PackedMaps, list[tuple[int, str, str]]]:
-        """(rows of the maps kept, those maps packed, (env_id, name, problem) of the others)."""
+              ) -> tuple[list[tuple], PackedMaps, _OptionalColumns, list[tuple[int, str, str]]]:
+        """(rows of the maps kept, those maps packed, their classes and facings, (env_id, name,
+        problem) of the others)."""
         vocabulary = self._query("SELECT code, landmark_id FROM landmark_ids ORDER BY code")
         rows = self._stream(_SETS_SQL.format(columns=columns, where=where),
                             {"limit": self.limits.max_landmarks_per_map, **params})
@@ -353,10 +369,12 @@ class EnvDatabase:
 # One query for every map: each environment with its landmark set, in id order. The BLOBs of a
 # map with more landmarks than the limit (:limit) are not read at all (they come as NULL).
 _SETS_SQL = (
-    "SELECT e.id, e.name, s.n_landmarks, CASE WHEN s.n_landmarks <= :limit THEN s.codes END, "
-    "CASE WHEN s.n_landmarks <= :limit THEN s.numbers END{columns} FROM environments e "
-    "LEFT JOIN landmark_sets s ON s.env_id = e.id {where} ORDER BY e.id"
+    "SELECT e.id, e.name, s.n_landmarks, "
+    + ", ".join(f"CASE WHEN s.n_landmarks <= :limit THEN s.{blob} END"
+                for blob in ("codes", "numbers", *_OPTIONAL_COLUMNS))
+    + "{columns} FROM environments e LEFT JOIN landmark_sets s ON s.env_id = e.id {where} ORDER BY e.id"
 )
+_BLOB_COLUMNS = slice(3, 7)  # where a row of _SETS_SQL holds its BLOBs: codes, numbers, classes, facings
 # What maps() and get() read besides, for a map's metadata (kept rows[3:7]).
 _META_COLUMNS = ", e.created, e.source, e.robot, e.metadata"
 # Rows fetched at a time, and landmarks checked at a time: both bound the memory a load needs on
@@ -371,22 +389,32 @@ def _metadata(row: tuple) -> dict[str, Any]:
 
 
 def _unpack(rows: Iterable[tuple], vocabulary_rows: list[tuple], limits: InputLimits
-            ) -> tuple[list[tuple], PackedMaps, list[tuple[int, str, str]]]:
+            ) -> tuple[list[tuple], PackedMaps, _OptionalColumns, list[tuple[int, str, str]]]:
     """Unpack the maps of `rows` (_SETS_SQL's, id order) in one numpy pass: (the rows of the maps
-    kept without their BLOBs, those maps, (env_id, name, problem) of the maps refused). A map is
-    refused when its row is damaged or a landmark breaks `limits`; vocabulary_rows are
-    landmark_ids' (code, id)."""
+    kept without their BLOBs, those maps, their classes and facings, (env_id, name, problem) of
+    the maps refused). A map is refused when its row is damaged or a landmark breaks `limits`;
+    vocabulary_rows are landmark_ids' (code, id)."""
     refused = []
     kept = []
     code_bytes, number_bytes = bytearray(), bytearray()  # grown in place, never held twice
+    class_bytes, facing_bytes = bytearray(), bytearray()
+    class_maps: list[int] = []  # the kept maps that store classes, and facings (the others: NULL)
+    facing_maps: list[int] = []
     for row in rows:
-        problem = _set_problem(row[2], row[3], row[4], limits)
+        problem = _set_problem(row[2], *row[_BLOB_COLUMNS], limits)
         if problem:
             refused.append((row[0], row[1], problem))
-        else:
-            kept.append(row[:3] + row[5:])
-            code_bytes += row[3]
-            number_bytes += row[4]
+            continue
+        codes_blob, numbers_blob, classes_blob, facings_blob = row[_BLOB_COLUMNS]
+        if classes_blob is not None:
+            class_maps.append(len(kept))
+            class_bytes += classes_blob
+        if facings_blob is not None:
+            facing_maps.append(len(kept))
+            facing_bytes += facings_blob
+        kept.append(row[:3] + row[7:])
+        code_bytes += codes_blob
+        number_bytes += numbers_blob
     usable = [(code, lid) for code, lid in vocabulary_rows if isinstance(lid, str) and lid]
     vocabulary = tuple(lid for _, lid in usable)
     known_codes = np.array([code for code, _ in usable], dtype=np.int64)
@@ -394,10 +422,13 @@ def _unpack(rows: Iterable[tuple], vocabulary_rows: list[tuple], limits: InputLi
     numbers = np.frombuffer(number_bytes, _NUMBER).reshape(-1, _NUMBERS_PER_LANDMARK)
     sizes = np.fromiter((row[2] for row in kept), np.int64, len(kept))
     owner = np.repeat(np.arange(len(kept)), sizes)
+    classes = _OptionalColumn.unpack(class_maps, class_bytes, _CODE, 1, sizes)
+    facings = _OptionalColumn.unpack(facing_maps, facing_bytes, _NUMBER, _FACING_NUMBERS, sizes)
     # Per landmark: its code names an id (the vocabulary is in code order), ...
-    index = np.searchsorted(known_codes, codes)
-    known = index < len(known_codes)
-    known[known] = known_codes[index[known]] == codes[known]
+    index, known = _vocabulary_index(known_codes, codes)
+    class_index, class_known = _vocabulary_index(known_codes, classes.values[:, 0])
+    classes = classes.with_values(class_index[:, None])
+    facing_flaw = facing_flaws(facings.values[:, 0], facings.values[:, 1])
     # ... the id appears once in its map, ...
     key = owner * (len(known_codes) + 1) + index
     ordered = np.sort(key)
@@ -409,26 +440,104 @@ def _unpack(rows: Iterable[tuple], vocabulary_rows: list[tuple], limits: InputLi
     flawed = np.concatenate([np.zeros(0, dtype=bool)] + [
         limits.landmark_flaws(means[i:i + _CHECK_ROWS], _covariances(numbers[i:i + _CHECK_ROWS])) != 0
         for i in range(0, len(numbers), _CHECK_ROWS)])
-    bad = np.unique(owner[~known | twice | flawed])
+    # ... and its class names a class and its facing is sound (where the map stores them).
+    bad = np.unique(np.concatenate([owner[~known | twice | flawed], classes.owners()[~class_known],
+                                    facings.owners()[facing_flaw != 0]]))
     if bad.size:
         starts = np.concatenate([[0], np.cumsum(sizes)])
         for b in bad.tolist():
             rows_b = slice(int(starts[b]), int(starts[b + 1]))
-            problem = _landmark_problem(codes[rows_b], known[rows_b], twice[rows_b], index[rows_b], vocabulary,
-                                        means[rows_b], _covariances(numbers[rows_b]), limits)
+            if (~known[rows_b] | twice[rows_b] | flawed[rows_b]).any():
+                problem = _landmark_problem(codes[rows_b], known[rows_b], twice[rows_b], index[rows_b], vocabulary,
+                                            means[rows_b], _covariances(numbers[rows_b]), limits)
+            else:
+                ids = tuple(vocabulary[k] for k in index[rows_b].tolist())
+                problem = _optional_problem(ids, classes.rows_of(b, class_known), facings.rows_of(b, facing_flaw))
             refused.append((kept[b][0], kept[b][1], problem))
         keep = np.ones(len(kept), dtype=bool)
         keep[bad] = False
         rows_kept = keep[owner]
         kept = [row for row, k in zip(kept, keep.tolist(), strict=True) if k]
         index, numbers, sizes = index[rows_kept], numbers[rows_kept], sizes[keep]
+        classes, facings = classes.kept(keep), facings.kept(keep)
         refused.sort()
     packed = PackedMaps(
         env_ids=np.fromiter((row[0] for row in kept), np.int64, len(kept)),
         names=tuple(row[1] for row in kept),
         starts=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
         vocabulary=vocabulary, codes=index, means_m=numbers[:, 0:2], cov_triples_m2=numbers[:, 2:5])
-    return kept, packed, refused
+    return kept, packed, _OptionalColumns(classes, facings), refused
+
+
+def _vocabulary_index(known_codes: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per code: (its index in the vocabulary (known_codes, increasing), whether it is there)."""
+    index = np.searchsorted(known_codes, codes)
+    known = index < len(known_codes)
+    known[known] = known_codes[index[known]] == codes[known]
+    return index, known
+
+
+@dataclass(frozen=True)
+class _OptionalColumn:
+    """An optional landmark_sets column (NULL by default) of M maps, unpacked: has (M,) bool, whether
+    each map stores it; values (K, width), the rows of the maps that do, in map order; map b's
+    rows are values[starts[b]:starts[b + 1]] (none where it stores none)."""
+
+    has: np.ndarray
+    values: np.ndarray
+    starts: np.ndarray
+
+    @classmethod
+    def unpack(cls, maps: list[int], blobs: bytearray, dtype: np.dtype, width: int, sizes: np.ndarray
+               ) -> _OptionalColumn:
+        """The column of the maps `maps` (increasing) stored, as their concatenated BLOBs."""
+        has = np.zeros(len(sizes), dtype=bool)
+        has[maps] = True
+        starts = np.concatenate([[0], np.cumsum(np.where(has, sizes, 0))]).astype(np.int64)
+        return cls(has, np.frombuffer(blobs, dtype).reshape(-1, width), starts)
+
+    def with_values(self, values: np.ndarray) -> _OptionalColumn:
+        return _OptionalColumn(self.has, values, self.starts)
+
+    def owners(self) -> np.ndarray:
+        """(K,) the map of each row of values."""
+        return np.repeat(np.arange(len(self.has)), np.diff(self.starts))
+
+    def rows(self, b: int) -> np.ndarray | None:
+        """Map b's rows, or None where it stores none."""
+        return self.values[self.starts[b]:self.starts[b + 1]] if self.has[b] else None
+
+    def rows_of(self, b: int, per_row: np.ndarray) -> np.ndarray | None:
+        """Map b's part of `per_row` (K,), an array along values, or None where it stores none."""
+        return per_row[self.starts[b]:self.starts[b + 1]] if self.has[b] else None
+
+    def kept(self, keep: np.ndarray) -> _OptionalColumn:
+        """The column of the maps `keep` (M,) bool selects."""
+        sizes = np.diff(self.starts)[keep]
+        return _OptionalColumn(self.has[keep], self.values[keep[self.owners()]],
+                               np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
+
+
+@dataclass(frozen=True)
+class _OptionalColumns:
+    """The classes (vocabulary indices) and facings (facing_rad, facing_var_rad2) of packed maps."""
+
+    classes: _OptionalColumn
+    facings: _OptionalColumn
+
+    def landmark_map(self, packed: PackedMaps, b: int, metadata: dict[str, Any]) -> LandmarkMap:
+        """Packed map b with its classes and facings, as a LandmarkMap."""
+        landmark_map = packed.landmark_map(b, metadata)
+        classes, facings = self.classes.rows(b), self.facings.rows(b)
+        if classes is None and facings is None:  # the defaults: nothing to add
+            return landmark_map
+        extra: dict[str, Any] = {}
+        if classes is not None:
+            extra["classes"] = tuple(packed.vocabulary[k] for k in classes[:, 0].tolist())
+        if facings is not None:
+            extra["facing_rad"], extra["facing_var_rad2"] = facings[:, 0], facings[:, 1]
+        m = landmark_map
+        return LandmarkMap(m.ids, m.means_m, m.covs_m2, m.name, m.metadata, **extra)
 
 
 def _covariances(numbers: np.ndarray) -> np.ndarray:
@@ -436,7 +545,8 @@ def _covariances(numbers: np.ndarray) -> np.ndarray:
     return numbers[:, [2, 3, 3, 4]].reshape(-1, 2, 2)
 
 
-def _set_problem(n_landmarks: Any, codes: Any, numbers: Any, limits: InputLimits) -> str | None:
+def _set_problem(n_landmarks: Any, codes: Any, numbers: Any, classes: Any, facings: Any, limits: InputLimits
+                 ) -> str | None:
     """What is wrong with a landmark_sets row as a whole (its count and BLOB sizes), or None."""
     if n_landmarks is None:
         return "damaged: it has no landmark set"
@@ -445,7 +555,11 @@ def _set_problem(n_landmarks: Any, codes: Any, numbers: Any, limits: InputLimits
     if n_landmarks > limits.max_landmarks_per_map:
         return f"{n_landmarks} landmarks, more than limits.max_landmarks_per_map ({limits.max_landmarks_per_map})"
     for what, blob, width in (("codes", codes, _CODE.itemsize),
-                              ("numbers", numbers, _NUMBER.itemsize * _NUMBERS_PER_LANDMARK)):
+                              ("numbers", numbers, _NUMBER.itemsize * _NUMBERS_PER_LANDMARK),
+                              ("classes", classes, _CODE.itemsize),
+                              ("facings", facings, _NUMBER.itemsize * _FACING_NUMBERS)):
+        if what in _OPTIONAL_COLUMNS and blob is None:
+            continue
         if not isinstance(blob, bytes) or len(blob) != width * n_landmarks:
             held = f"{len(blob)} bytes" if isinstance(blob, bytes) else f"a {type(blob).__name__}"
             return (f"damaged: its {what} BLOB holds {held}, expected {width * n_landmarks} bytes "
@@ -464,6 +578,18 @@ def _landmark_problem(codes: np.ndarray, known: np.ndarray, twice: np.ndarray, i
     if twice.any():
         return f"damaged: landmark id {ids[int(np.flatnonzero(twice)[0])]!r} appears twice"
     return str(limits.map_problem(ids, means, covs))
+
+
+def _optional_problem(ids: tuple[str, ...], class_known: np.ndarray | None, facing_flaw: np.ndarray | None
+                      ) -> str:
+    """What is wrong with the classes or facings of one refused map (arrays of its rows; None where
+    it stores none)."""
+    if class_known is not None and not class_known.all():
+        i = int(np.flatnonzero(~class_known)[0])
+        return f"damaged: landmark {ids[i]!r} has a class code that names no landmark class"
+    assert facing_flaw is not None  # a map refused for neither ids nor classes has a flawed facing
+    i = int(np.flatnonzero(facing_flaw)[0])
+    return f"damaged: landmark {ids[i]!r} {FACING_FLAWS[facing_flaw[i]]}"
 
 
 def _insert(codes: _LandmarkCodes, landmark_map: LandmarkMap, name: str | None,
@@ -495,16 +621,21 @@ def _insert(codes: _LandmarkCodes, landmark_map: LandmarkMap, name: str | None,
 
 
 def _insert_landmarks(codes: _LandmarkCodes, env_id: int, landmark_map: LandmarkMap) -> None:
-    """Store (or replace) the landmark set of environment env_id."""
-    c = landmark_map.covs_m2
-    numbers = np.column_stack([landmark_map.means_m, c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]])
-    codes.conn.execute("INSERT OR REPLACE INTO landmark_sets VALUES (?, ?, ?, ?)",
-                       (env_id, len(landmark_map), codes.blob(landmark_map.ids), numbers.astype(_NUMBER).tobytes()))
+    """Store (or replace) the landmark set of environment env_id; classes and facings NULL where
+    they are the defaults (every class its id; no facing known)."""
+    m = landmark_map
+    c = m.covs_m2
+    numbers = np.column_stack([m.means_m, c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]])
+    classes = None if m.classes == m.ids else codes.blob(m.classes)
+    facings = np.column_stack([m.facing_rad, m.facing_var_rad2]).astype(_NUMBER).tobytes() \
+        if m.has_facing.any() else None
+    codes.conn.execute("INSERT OR REPLACE INTO landmark_sets VALUES (?, ?, ?, ?, ?, ?)",
+                       (env_id, len(m), codes.blob(m.ids), numbers.astype(_NUMBER).tobytes(), classes, facings))
 
 
 class _LandmarkCodes:
-    """The landmark_ids codes of landmark ids, within ONE write transaction on conn (a rollback
-    voids the codes it assigned, so it must not outlive it); new ids get the next code."""
+    """The landmark_ids codes of landmark ids (and classes), within ONE write transaction on conn
+    (a rollback voids the codes it assigned, so it must not outlive it); new ids get the next code."""
 
     def __init__(self, conn: sqlite3.Connection):
         self.conn = conn
@@ -719,36 +850,41 @@ def _execute_script(conn: sqlite3.Connection, script: str) -> None:
         conn.execute(statement)
 
 
-# ---- schema 1 → 2 ------------------------------------------------------------------------
+# ---- schema 1 or 2 → 3 ------------------------------------------------------------------
 
-def _migrate(conn: sqlite3.Connection, path: Path) -> sqlite3.Connection:
-    """Migrate the schema-1 database on conn to schema 2 in one transaction and return conn: every
-    map's landmarks rows become one landmark_sets row, `landmarks` is dropped, the version set.
-    All or nothing; another process that migrated first leaves nothing to do."""
+def _migrate(conn: sqlite3.Connection, path: Path, version: int) -> sqlite3.Connection:
+    """Migrate the schema-`version` database on conn to the current schema in one transaction and
+    return conn (module docstring). All or nothing; another process that migrated first leaves
+    nothing to do."""
     try:
         conn.execute("BEGIN IMMEDIATE")
     except sqlite3.Error as exc:
         conn.close()
-        raise DatabaseError(f"{path}: cannot start migrating schema 1 to {SCHEMA_VERSION} ({exc}); "
+        raise DatabaseError(f"{path}: cannot start migrating schema {version} to {SCHEMA_VERSION} ({exc}); "
                             "it was left untouched") from exc
     try:
-        if conn.execute("SELECT version FROM schema_version").fetchone()[0] == 1:
+        found = conn.execute("SELECT version FROM schema_version").fetchone()[0]
+        if found == 1:
             _pack_landmark_rows(conn, path)
-            conn.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
+        elif found == 2:
+            for column in _OPTIONAL_COLUMNS:  # NULL for every stored map: the defaults
+                conn.execute(f"ALTER TABLE landmark_sets ADD COLUMN {column} BLOB")
+        conn.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
         conn.execute("COMMIT")
     except BaseException as exc:
         with contextlib.suppress(sqlite3.Error):
             conn.execute("ROLLBACK")
         conn.close()
         if isinstance(exc, sqlite3.Error):
-            raise DatabaseError(f"{path}: cannot migrate schema 1 to {SCHEMA_VERSION} ({exc}); "
+            raise DatabaseError(f"{path}: cannot migrate schema {version} to {SCHEMA_VERSION} ({exc}); "
                                 "it was left untouched") from exc
         raise
     return conn
 
 
 def _pack_landmark_rows(conn: sqlite3.Connection, path: Path) -> None:
-    """Schema 1's landmarks table → landmark_ids and landmark_sets (inside the caller's transaction)."""
+    """Schema 1's landmarks table → landmark_ids and landmark_sets, classes and facings NULL (inside
+    the caller's transaction)."""
     _execute_script(conn, _LANDMARK_TABLES)
     codes = _LandmarkCodes(conn)
     rows = conn.execute("SELECT env_id, landmark_id, mean_x_m, mean_y_m, cov_xx_m2, cov_xy_m2, cov_yy_m2 "
@@ -760,17 +896,17 @@ def _pack_landmark_rows(conn: sqlite3.Connection, path: Path) -> None:
         except (TypeError, ValueError) as exc:  # only a file edited by hand holds text among the numbers
             raise DatabaseError(f"{path}: cannot migrate schema 1 to {SCHEMA_VERSION}: a landmark of "
                                 f"environment {env_id} holds {exc}; {_RESTORE}") from exc
-        conn.execute("INSERT INTO landmark_sets VALUES (?, ?, ?, ?)",
+        conn.execute("INSERT INTO landmark_sets (env_id, n_landmarks, codes, numbers) VALUES (?, ?, ?, ?)",
                      (env_id, len(group), codes.blob(row[1] for row in group), numbers.tobytes()))
     rows.close()
-    conn.execute("INSERT INTO landmark_sets SELECT id, 0, x'', x'' FROM environments "
-                 "WHERE id NOT IN (SELECT env_id FROM landmark_sets)")
+    conn.execute("INSERT INTO landmark_sets (env_id, n_landmarks, codes, numbers) SELECT id, 0, x'', x'' "
+                 "FROM environments WHERE id NOT IN (SELECT env_id FROM landmark_sets)")
     conn.execute("DROP TABLE landmarks")
 
 
-def _migrated_copy(conn: sqlite3.Connection, path: Path) -> sqlite3.Connection:
-    """A migrated in-memory copy of the schema-1 database on conn (opened read-only: the file is
-    never written); conn is closed."""
+def _migrated_copy(conn: sqlite3.Connection, path: Path, version: int) -> sqlite3.Connection:
+    """A migrated in-memory copy of the schema-`version` database on conn (opened read-only: the
+    file is never written); conn is closed."""
     try:
         memory = sqlite3.connect(":memory:", isolation_level=None)
         conn.backup(memory)
@@ -778,4 +914,4 @@ def _migrated_copy(conn: sqlite3.Connection, path: Path) -> sqlite3.Connection:
         raise DatabaseError(f"{path}: cannot read the database ({exc})") from exc
     finally:
         conn.close()
-    return _migrate(memory, path)
+    return _migrate(memory, path, version)
