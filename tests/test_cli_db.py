@@ -119,8 +119,31 @@ def test_a_file_that_is_not_a_database_is_refused_untouched(tmp_path, verb) -> N
     assert path.read_bytes() == before
 
 
+def test_import_world_stores_the_facings_which_show_and_export_carry(tmp_path) -> None:
+    db = tmp_path / "env.db"
+    ok("db", "import-world", WORLD_A, "--db", db)
+    ok("db", "import-world", WORLD_B, "--db", db, "--facing-sd-deg", "2")
+    facings = [lm.facing_rad for lm in load_world(WORLD_A).landmarks]
+    for env, sd_deg in (("sdr4x-a", 5.0), ("sdr4x-b", 2.0)):  # the documented default, then the option
+        shown = check("db-show", json.loads(ok("db", "show", env, "--db", db, "--json")))
+        assert shown["envid_map"] == 2
+        assert all(lm["facing_var_rad2"] == np.radians(sd_deg) ** 2 and "class" not in lm for lm in shown["landmarks"])
+    shown = json.loads(ok("db", "show", "sdr4x-a", "--db", db, "--json"))
+    assert [lm["facing_rad"] for lm in shown["landmarks"]] == facings
+    table = ok("db", "show", "sdr4x-a", "--db", db).splitlines()
+    assert table[1].split()[-3:] == ["CLASS", "FACING_DEG", "SD_DEG"] and table[2].split()[-2:][1] == "5.0"
+    out = tmp_path / "a.yaml"
+    ok("db", "export", "sdr4x-a", out, "--db", db)
+    exported = load_map_yaml(out)
+    assert exported.facing_rad.tolist() == facings and exported.classes == exported.ids
+    ok("db", "import", out, "--db", db, "--name", "copy")
+    assert json.loads(ok("db", "show", "copy", "--db", db, "--json"))["landmarks"] == shown["landmarks"]
+
+
 def test_bad_arguments_exit_2() -> None:
     assert envid("db", "import-world", WORLD_A, "--db", "x.db", "--sigma-m", "nan").returncode == 2
+    for sd in ("0", "-1", "inf", "wide"):
+        assert envid("db", "import-world", WORLD_A, "--db", "x.db", "--facing-sd-deg", sd).returncode == 2
     assert envid("db", "list").returncode == 2  # --db is required
 
 

@@ -17,6 +17,11 @@ from agent.runtime.json_text import json_text, versioned
 from agent.runtime.map_yaml import load_map_yaml, map_to_data, save_map_yaml
 from agent.runtime.settings import load_agent_config
 
+#: Default stated standard deviation of a world landmark's facing, degrees (as --sigma-m's 0.05 m
+#: for its position): a face mounted flat on a wall points along the wall's normal, and one set up
+#: by eye is turned from the layout's facing_deg by a few degrees.
+FACING_SD_DEG = 5.0
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("db", help="manage the environment database", description=__doc__)
@@ -58,6 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--name", help="the environment's name (default: the world's name)")
     v.add_argument("--sigma-m", type=_positive_m, default=0.05, metavar="M",
                    help="stated standard deviation of every landmark position, metres (default 0.05)")
+    v.add_argument("--facing-sd-deg", type=_positive_deg, default=FACING_SD_DEG, metavar="DEG",
+                   help="stated standard deviation of every landmark's facing (the world's facing_deg), degrees "
+                        f"(default {FACING_SD_DEG:g})")
 
 
 def run_list(args: argparse.Namespace) -> int:
@@ -84,10 +92,14 @@ def run_show(args: argparse.Namespace) -> int:
     meta = landmark_map.metadata
     print(f"environment {meta['env_id']} {landmark_map.name!r}: {len(landmark_map)} landmarks, "
           f"source {meta['source'] or '-'}, robot {meta['robot'] or '-'}, created {meta['created']}")
-    print(f"{'ID':<8} {'X_M':>9} {'Y_M':>9} {'SXX_M2':>11} {'SXY_M2':>11} {'SYY_M2':>11}")
+    print(f"{'ID':<8} {'X_M':>9} {'Y_M':>9} {'SXX_M2':>11} {'SXY_M2':>11} {'SYY_M2':>11} {'CLASS':<8} "
+          f"{'FACING_DEG':>10} {'SD_DEG':>7}")
     for item in data["landmarks"]:
         (x, y), ((sxx, sxy), (_, syy)) = item["mean_m"], item["cov_m2"]
-        print(f"{item['id']:<8} {x:>9.4f} {y:>9.4f} {sxx:>11.3e} {sxy:>11.3e} {syy:>11.3e}")
+        facing = (f"{math.degrees(item['facing_rad']):>10.1f} {math.degrees(math.sqrt(item['facing_var_rad2'])):>7.1f}"
+                  if "facing_rad" in item else f"{'-':>10} {'-':>7}")
+        print(f"{item['id']:<8} {x:>9.4f} {y:>9.4f} {sxx:>11.3e} {sxy:>11.3e} {syy:>11.3e} "
+              f"{item.get('class', item['id']):<8} {facing}")
     return 0
 
 
@@ -102,7 +114,7 @@ def run_import(args: argparse.Namespace) -> int:
 
 def run_import_world(args: argparse.Namespace) -> int:
     world = load_world(world_file(args.world))
-    landmark_map = world.as_map(args.sigma_m, args.name)
+    landmark_map = world.as_map(args.sigma_m, args.name, math.radians(args.facing_sd_deg))
     limits = _limits(args)
     # Checked before the database is opened, so that a refused layout creates no database.
     problem = limits.map_problem(landmark_map.ids, landmark_map.means_m, landmark_map.covs_m2)
@@ -169,11 +181,19 @@ def _key(text: str) -> EnvKey:
     return int(text) if text.isdecimal() else text
 
 
-def _positive_m(text: str) -> float:
+def _positive(text: str, unit: str) -> float:
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number of metres, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a positive number of {unit}, got {text!r}")
     return value
+
+
+def _positive_m(text: str) -> float:
+    return _positive(text, "metres")
+
+
+def _positive_deg(text: str) -> float:
+    return _positive(text, "degrees")

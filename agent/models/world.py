@@ -49,12 +49,19 @@ class World:
     def ids(self) -> tuple[str, ...]:
         return tuple(lm.landmark_id for lm in self.landmarks)
 
-    def as_map(self, sigma_m: float, name: str | None = None) -> LandmarkMap:
-        """The layout as a predefined map whose landmarks have covariance sigma_m² I."""
-        return LandmarkMap.isotropic(
-            self.ids(), self.positions_m(), sigma_m, name or self.name,
-            {"source": "world", "world": self.name, "sigma_m": sigma_m},
-        )
+    def facings_rad(self) -> np.ndarray:
+        """(n,) the direction each landmark's face points, rad (CCW from +x)."""
+        return np.array([lm.facing_rad for lm in self.landmarks], dtype=float)
+
+    def as_map(self, sigma_m: float, name: str | None = None, facing_sd_rad: float | None = None) -> LandmarkMap:
+        """The layout as a predefined map whose landmarks have covariance sigma_m² I; with
+        facing_sd_rad, each also has its facing, with variance facing_sd_rad² (else none is known)."""
+        metadata = {"source": "world", "world": self.name, "sigma_m": sigma_m}
+        if facing_sd_rad is None:
+            return LandmarkMap.isotropic(self.ids(), self.positions_m(), sigma_m, name or self.name, metadata)
+        return LandmarkMap.isotropic(self.ids(), self.positions_m(), sigma_m, name or self.name,
+                                     {**metadata, "facing_sd_rad": facing_sd_rad},
+                                     facing_rad=self.facings_rad(), facing_var_rad2=facing_sd_rad**2)
 
 
 def load_world(path: str | Path) -> World:
