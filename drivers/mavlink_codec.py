@@ -493,26 +493,38 @@ def encode_observation(mav: Any, obs: Observation) -> Any:
     return mav.env_landmark_observation_encode(
         obs.stamp_us, obs.range_m, obs.bearing_rad, cov[0, 0], cov[1, 1], cov[0, 1],
         obs.landmark_id.encode("ascii", "replace")[:16],
+        obs.class_id.encode("ascii", "replace")[:16], obs.facing_rad, obs.facing_var_rad2,
     )
 
 
 def _observation(time_usec: int, range_m: float, bearing_rad: float, var_range: float, var_bearing: float,
-                 cov_range_bearing: float, id_code: str) -> Observation | None:
-    """None unless range ≥ 0 and the covariance is finite and positive definite."""
+                 cov_range_bearing: float, id_code: str, class_code: str, facing: float, var_facing: float
+                 ) -> Observation | None:
+    """None unless range ≥ 0, the covariance is finite and positive definite, and a facing (where
+    measured) is finite with a finite positive variance. The extension fields of a sender that
+    predates them read as zeros: no class of its own, facing not measured (var_facing 0)."""
     vr, vb, c = float(var_range), float(var_bearing), float(cov_range_bearing)
     r, b = float(range_m), float(bearing_rad)
     cov_rb = np.array([[vr, c], [c, vb]])
     if not (_finite(r, b) and r >= 0 and is_covariance(cov_rb)) or not id_code:
         return None
-    return Observation(landmark_id=id_code, range_m=r, bearing_rad=b, cov_rb=cov_rb, stamp_us=int(time_usec))
+    facing_rad, facing_var = float(facing), float(var_facing)
+    if math.isnan(facing_rad) or math.isnan(facing_var) or facing_var == 0:
+        facing_rad = facing_var = math.nan  # not measured
+    elif not (_finite(facing_rad, facing_var) and facing_var > 0):
+        return None
+    return Observation(landmark_id=id_code, range_m=r, bearing_rad=b, cov_rb=cov_rb, stamp_us=int(time_usec),
+                       class_id="" if class_code == id_code else class_code, facing_rad=facing_rad,
+                       facing_var_rad2=facing_var)
 
 
 OBSERVATION = RecordDecoder(("time_usec", "range", "bearing", "var_range", "var_bearing", "cov_range_bearing",
-                             "id_code"), _observation)
+                             "id_code", "class_code", "facing", "var_facing"), _observation)
 
 
 def decode_observation(msg: Any) -> Observation | None:
-    """None unless range ≥ 0 and the covariance is finite and positive definite."""
+    """None unless range ≥ 0, the covariance is finite and positive definite, and a measured
+    facing is finite with a finite positive variance (`_observation`)."""
     return OBSERVATION.from_message(msg)
 
 

@@ -58,6 +58,10 @@
       <field type="float" name="var_bearing" units="rad^2">Variance of bearing.</field>
       <field type="float" name="cov_range_bearing" units="m*rad">Covariance of range and bearing.</field>
       <field type="char[16]" name="id_code">Landmark identity code, e.g. colour letters "RGB" (ASCII).</field>
+      <extensions/>
+      <field type="char[16]" name="class_code">Landmark class where it differs from id_code (several landmarks look alike), e.g. "Y" (ASCII); empty: the class is id_code (and from a sender that predates the field).</field>
+      <field type="float" name="facing" units="rad">Direction the landmark's face points relative to the line of sight: 0 when it faces the robot squarely, counter-clockwise positive (in the robot frame the face points at bearing + pi + facing). NaN: not measured.</field>
+      <field type="float" name="var_facing" units="rad^2">Variance of facing. NaN or 0 (as from a sender that predates the field): facing not measured.</field>
     </message>
     <message id="44002" name="ENV_EXPLORATION_STATUS">
       <description>State of the robot's exploration behaviour; finished=1 is the "exploration finished" signal. Sent at 1 Hz and once on every change.</description>

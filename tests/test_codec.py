@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink.generator.mavcrc import x25crc
 
 import firmware_proto
 from agent.types import EnvEstimate, ExplorationStatus, HeadState, LinkCounters, Observation, OdometrySample
@@ -98,6 +100,43 @@ def test_observation_round_trip_and_invalid_covariances_rejected():
         assert mc.decode_observation(decoded) is None
     (decoded,) = rx.decode(tx.encode(mc.encode_observation(tx.mav, Observation("GYR", -1.0, 0, cov, 1))))
     assert mc.decode_observation(decoded) is None
+
+
+def test_an_observation_without_the_extension_fields_decodes_as_before():
+    """Firmware built before class_code, facing and var_facing sends the 44-byte payload of the
+    base fields; the extensions leave the message's CRC_EXTRA as it was, so its frames still pass."""
+    d = firmware_proto.dialect()
+    assert d.MAVLink_env_landmark_observation_message.crc_extra == 163  # the value before the extensions
+    old = struct.pack("<Qfffff16s", 99, 2.5, 1.25, 0.04, 0.01, -0.002, b"GYR")
+    msg_id = d.MAVLINK_MSG_ID_ENV_LANDMARK_OBSERVATION
+    header = struct.pack("<BBBBBBBHB", mc.MARKER_V2, len(old), 0, 0, 0, 1, 1, msg_id & 0xFFFF, msg_id >> 16)
+    crc = x25crc(header[1:] + old + bytes([163])).crc
+    for rx in (agent_codec(), agent_codec(records=mc.AGENT_RECORDS)):  # pymavlink's decode, the fast reader
+        (msg,) = rx.decode(header + old + struct.pack("<H", crc))
+        got = msg.record if isinstance(msg, mc.TypedFrame) else mc.decode_observation(msg)
+        assert (got.landmark_id, got.stamp_us, got.range_m, got.bearing_rad) == ("GYR", 99, 2.5, 1.25)
+        np.testing.assert_allclose(got.cov_rb, [[0.04, -0.002], [-0.002, 0.01]], rtol=1e-6)
+        assert got.class_id == "" and math.isnan(got.facing_rad) and math.isnan(got.facing_var_rad2)
+
+
+def test_observation_class_and_facing_round_trip_and_bad_facings_are_dropped():
+    tx, rx = robot_codec(), agent_codec()
+    cov = np.array([[0.04, -0.002], [-0.002, 0.01]])
+
+    def sent(**extension) -> Observation | None:
+        (msg,) = rx.decode(tx.encode(mc.encode_observation(tx.mav, Observation("Y#2", 2.5, 1.25, cov, 99,
+                                                                                **extension))))
+        return mc.decode_observation(msg)
+
+    got = sent(class_id="Y", facing_rad=0.25, facing_var_rad2=0.0625)  # exact in float32
+    assert (got.landmark_id, got.class_id, got.facing_rad, got.facing_var_rad2) == ("Y#2", "Y", 0.25, 0.0625)
+    assert sent(class_id="Y#2").class_id == ""  # a class that is the id is no class of its own
+    for unmeasured in ({}, {"facing_rad": 0.5}, {"facing_var_rad2": 0.1}, {"facing_rad": 0.5, "facing_var_rad2": 0.0}):
+        got = sent(**unmeasured)
+        assert math.isnan(got.facing_rad) and math.isnan(got.facing_var_rad2), unmeasured
+    for bad in ({"facing_rad": math.inf, "facing_var_rad2": 0.1}, {"facing_rad": 0.5, "facing_var_rad2": -0.1},
+                {"facing_rad": 0.5, "facing_var_rad2": math.inf}):
+        assert sent(**bad) is None, bad
 
 
 def test_exploration_and_status_round_trip():

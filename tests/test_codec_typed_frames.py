@@ -31,7 +31,8 @@ def frame(name: str, payload: bytes, seq: int = 7, system: int = 1, component: i
 def comparable(record: object) -> object:
     """A record as something == compares (an Observation's covariance is an array)."""
     if isinstance(record, Observation):
-        return (record.landmark_id, record.range_m, record.bearing_rad, record.cov_rb.tolist(), record.stamp_us)
+        return (record.landmark_id, record.range_m, record.bearing_rad, record.cov_rb.tolist(), record.stamp_us,
+                record.class_id, repr(record.facing_rad), repr(record.facing_var_rad2))  # repr: NaN == NaN
     return record
 
 
@@ -75,10 +76,12 @@ def test_encoded_field_values_read_as_pymavlink_reads_them(x, y, theta, pan, til
             mc.encode_head(tx.mav, HeadState(stamp, pan, tilt)),
             tx.mav.env_landmark_observation_encode(stamp, r, b, vr, vb, c, code.encode("utf-8")[:16]),
             mc.encode_observation(tx.mav, Observation(code or "A", r, b, cov, stamp)),
+            mc.encode_observation(tx.mav, Observation(code or "A", r, b, cov, stamp, class_id=code[::-1],
+                                                      facing_rad=x, facing_var_rad2=y)),
             mc.encode_heartbeat(tx.mav, 10, 0, powering_off=math.isnan(x))]
     data = b"".join(tx.encode(m) for m in msgs)
     fast, records = both_ways(data)
-    assert len(fast) == 5
+    assert len(fast) == 6
     assert_same(fast, records, data)
 
 

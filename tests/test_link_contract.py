@@ -102,6 +102,8 @@ def test_every_robot_message_arrives_typed(pair):
     pair.robot.send_odometry(OdometrySample(10_000, 1.25, -0.5, 2.0))
     pair.robot.send_head(HeadState(12_000, 0.4, 0.1))
     pair.robot.send_observation(Observation("RGB", 1.7, -0.3, cov, 13_000))
+    pair.robot.send_observation(Observation("Y#3", 2.0, 0.5, cov, 13_500, class_id="Y", facing_rad=-0.75,
+                                            facing_var_rad2=0.125))
     pair.robot.send_exploration(ExplorationStatus(14_000, True, 4))
     pair.robot.send_frame(CameraFrame(15_000, image=_small_image()), frame_index=7)
     got = collect(pair.agent, lambda g: len(_of(CameraFrame, g)) == 1)
@@ -112,10 +114,13 @@ def test_every_robot_message_arrives_typed(pair):
     (head,) = _of(HeadState, got)
     assert head.stamp_us == 12_000
     assert (head.pan_rad, head.tilt_rad) == pytest.approx((0.4, 0.1), abs=1e-6)
-    (obs,) = _of(Observation, got)
+    obs, classed = _of(Observation, got)
     assert obs.landmark_id == "RGB" and obs.stamp_us == 13_000
     assert (obs.range_m, obs.bearing_rad) == pytest.approx((1.7, -0.3), abs=1e-6)
     np.testing.assert_allclose(obs.cov_rb, cov, rtol=1e-6)
+    assert obs.class_id == "" and np.isnan(obs.facing_rad) and np.isnan(obs.facing_var_rad2)
+    assert (classed.landmark_id, classed.class_id, classed.facing_rad, classed.facing_var_rad2) == (
+        "Y#3", "Y", -0.75, 0.125)
     (expl,) = _of(ExplorationStatus, got)
     assert expl == ExplorationStatus(14_000, True, 4)
     (frame,) = _of(CameraFrame, got)
