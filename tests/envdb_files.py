@@ -39,6 +39,7 @@ CREATE TABLE landmarks (
 ) WITHOUT ROWID;
 """
 # Schema 2: the environments table of schema 1, landmarks packed one row per map (no classes, no facings).
+# A frozen copy, like SCHEMA_1: the tables as that envid made them, not as envdb.py makes them now.
 SCHEMA_2 = SCHEMA_1.split("CREATE TABLE landmarks")[0] + """
 CREATE TABLE landmark_ids (
     code INTEGER PRIMARY KEY,

@@ -422,29 +422,44 @@ def _schema_1_entries() -> list[tuple[int, LandmarkMap]]:
     return list(zip((3, 7, 8), maps, strict=True))
 
 
+def _optional_blobs(path: Path) -> list[tuple]:
+    conn = sqlite3.connect(path)
+    rows = conn.execute("SELECT env_id, classes, facings FROM landmark_sets ORDER BY env_id").fetchall()
+    conn.close()
+    return rows
+
+
 @pytest.mark.parametrize("read_only", [False, True])
-def test_a_schema_1_database_opens_with_everything_it_stored(tmp_path, read_only) -> None:
+@pytest.mark.parametrize("version", [1, 2])
+def test_an_older_database_opens_with_everything_it_stored(tmp_path, version, read_only) -> None:
     path = tmp_path / "old.db"
     entries = _schema_1_entries()
     point = OperatingPoint.from_dict(_POINT)
-    envdb_files.write_schema_1(path, entries, deleted_after=9, operating_point=point.as_dict())
+    write = {1: envdb_files.write_schema_1, 2: envdb_files.write_schema_2}[version]
+    write(path, entries, deleted_after=9, operating_point=point.as_dict())
     before = path.read_bytes()
     with EnvDatabase(path, read_only=read_only) as db:
         assert db.revision == len(entries) + 7 and db.operating_point() == point
         assert [(r.env_id, r.name, r.n_landmarks) for r in db.records()] == [(3, "a", 5), (7, "empty", 0), (8, "b", 12)]
         for (env_id, want), (got_id, got) in zip(entries, db.maps(), strict=True):
             assert got_id == env_id and same_landmarks(got, want) and got.name == want.name
+            assert got.classes == got.ids and not got.has_facing.any()  # what the older schemas meant
             assert dict(got.metadata) == {**want.metadata, "env_id": env_id}
+        assert db.packed().names == ("a", "empty", "b")
         if not read_only:
-            assert db.store(sample("new")) == 10  # ids are never reused, across the migration too
+            rich = with_classes_and_facings(sample("new", n=4))
+            assert db.store(rich) == 10  # ids are never reused, across the migration too
+            assert same_landmarks(db.get(10), rich)
     conn = sqlite3.connect(path)
-    version = conn.execute("SELECT version FROM schema_version").fetchone()[0]
+    found = conn.execute("SELECT version FROM schema_version").fetchone()[0]
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    columns = [r[1] for r in conn.execute("PRAGMA table_info(landmark_sets)")]
     conn.close()
     if read_only:
-        assert path.read_bytes() == before and version == 1
+        assert path.read_bytes() == before and found == version
     else:
-        assert version == SCHEMA_VERSION and "landmarks" not in tables
+        assert found == SCHEMA_VERSION and "landmarks" not in tables and columns[-2:] == ["classes", "facings"]
+        assert [row[1:] for row in _optional_blobs(path)[:3]] == [(None, None)] * 3
 
 
 def test_a_migration_that_fails_leaves_schema_1_as_it_was(tmp_path, monkeypatch) -> None:
@@ -536,13 +551,6 @@ def test_the_index_built_from_the_packed_load_equals_the_one_built_from_maps(tmp
 
 # ---- classes and facings (schema 3) ----
 
-def _optional_blobs(path: Path) -> list[tuple]:
-    conn = sqlite3.connect(path)
-    rows = conn.execute("SELECT env_id, classes, facings FROM landmark_sets ORDER BY env_id").fetchall()
-    conn.close()
-    return rows
-
-
 def test_classes_and_facings_are_stored_exactly_and_the_defaults_as_null(tmp_path) -> None:
     path = tmp_path / "env.db"
     plain, rich = sample("plain", n=5, seed=1), with_classes_and_facings(sample("rich", n=7, seed=2))
@@ -562,36 +570,6 @@ def test_classes_and_facings_are_stored_exactly_and_the_defaults_as_null(tmp_pat
     assert blobs[2][1] is not None and blobs[2][2] is None
     with EnvDatabase(path, read_only=True) as db:
         assert db.packed().names == ("plain", "rich", "classes") and db.refused == []
-
-
-@pytest.mark.parametrize("read_only", [False, True])
-def test_a_schema_2_database_opens_with_everything_it_stored(tmp_path, read_only) -> None:
-    path = tmp_path / "old.db"
-    entries = _schema_1_entries()
-    point = OperatingPoint.from_dict(_POINT)
-    envdb_files.write_schema_2(path, entries, deleted_after=9, operating_point=point.as_dict())
-    before = path.read_bytes()
-    with EnvDatabase(path, read_only=read_only) as db:
-        assert db.revision == len(entries) + 7 and db.operating_point() == point
-        assert [(r.env_id, r.name, r.n_landmarks) for r in db.records()] == [(3, "a", 5), (7, "empty", 0), (8, "b", 12)]
-        for (env_id, want), (got_id, got) in zip(entries, db.maps(), strict=True):
-            assert got_id == env_id and same_landmarks(got, want) and got.name == want.name
-            assert got.classes == got.ids and not got.has_facing.any()  # what schema 2 meant
-            assert dict(got.metadata) == {**want.metadata, "env_id": env_id}
-        assert db.packed().names == ("a", "empty", "b")
-        if not read_only:
-            rich = with_classes_and_facings(sample("new", n=4))
-            assert db.store(rich) == 10  # ids are never reused, across the migration too
-            assert same_landmarks(db.get(10), rich)
-    conn = sqlite3.connect(path)
-    version = conn.execute("SELECT version FROM schema_version").fetchone()[0]
-    columns = [r[1] for r in conn.execute("PRAGMA table_info(landmark_sets)")]
-    conn.close()
-    if read_only:
-        assert path.read_bytes() == before and version == 2
-    else:
-        assert version == SCHEMA_VERSION and columns[-2:] == ["classes", "facings"]
-        assert [row[1:] for row in _optional_blobs(path)[:3]] == [(None, None)] * 3
 
 
 def test_a_migration_from_schema_2_that_fails_leaves_it_as_it_was(tmp_path, monkeypatch) -> None:

@@ -161,7 +161,8 @@ class LandmarkMap:
     @property
     def has_facing(self) -> np.ndarray:
         """(n,) bool: whether each landmark's facing is known."""
-        return ~np.isnan(self.facing_rad)
+        known: np.ndarray = ~np.isnan(self.facing_rad)
+        return known
 
     @classmethod
     def isotropic(

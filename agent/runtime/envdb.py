@@ -395,17 +395,17 @@ def _unpack(rows: Iterable[tuple], vocabulary_rows: list[tuple], limits: InputLi
     the maps refused). A map is refused when its row is damaged or a landmark breaks `limits`;
     vocabulary_rows are landmark_ids' (code, id)."""
     refused = []
-    kept = []
+    kept: list[tuple] = []
     code_bytes, number_bytes = bytearray(), bytearray()  # grown in place, never held twice
     class_bytes, facing_bytes = bytearray(), bytearray()
     class_maps: list[int] = []  # the kept maps that store classes, and facings (the others: NULL)
     facing_maps: list[int] = []
     for row in rows:
-        problem = _set_problem(row[2], *row[_BLOB_COLUMNS], limits)
+        codes_blob, numbers_blob, classes_blob, facings_blob = row[_BLOB_COLUMNS]
+        problem = _set_problem(row[2], codes_blob, numbers_blob, classes_blob, facings_blob, limits)
         if problem:
             refused.append((row[0], row[1], problem))
             continue
-        codes_blob, numbers_blob, classes_blob, facings_blob = row[_BLOB_COLUMNS]
         if classes_blob is not None:
             class_maps.append(len(kept))
             class_bytes += classes_blob
