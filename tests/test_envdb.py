@@ -542,7 +542,7 @@ def test_the_index_built_from_the_packed_load_equals_the_one_built_from_maps(tmp
     with EnvDatabase(tmp_path / "env.db") as db:
         db.store_many(maps)
         packed, index = MapIndex(db.packed()), MapIndex.from_maps(db.maps())
-    for attr in ("env_ids", "x_m", "y_m", "covs", "lam_max", "starts", "extent_m"):
+    for attr in ("env_ids", "x_m", "y_m", "var_m2", "aniso_m2", "lam_max", "starts", "extent_m"):
         assert np.array_equal(getattr(packed, attr), getattr(index, attr)), attr
     assert packed.names == index.names and packed.postings.keys() == index.postings.keys()
     for lid, (owners, rows) in index.postings.items():
