@@ -1,6 +1,7 @@
 """Link addresses: parse the text a user gives, and open the transport it names.
 
-    /dev/ttyUSB0:115200   serial device with baud rate (default 115200)
+    /dev/ttyUSB0:115200   serial device with baud rate (default 115200); a relative path
+                          starting ./ or ../ too (e.g. the emulator's --pty-symlink ./robot)
     pty                   a new pseudo-terminal; the peer opens its slave path
     udpin:HOST:PORT       listen for UDP datagrams, answer the last sender
     udpout:HOST:PORT      send UDP datagrams to HOST:PORT
@@ -74,7 +75,7 @@ def parse_address(text: str) -> Address:
     if bare and not re.fullmatch(r"COM\d+", bare["host"]) and 0 < int(bare["port"]) < 65536:
         return Address("udpin", bare["host"], int(bare["port"]))  # mavutil's bare HOST:PORT
     match = re.fullmatch(r"(?P<path>[^:,]+)(?:[:,](?P<baud>[^:,]*))?", text)
-    if not match or not (match["path"].startswith("/") or re.fullmatch(r"COM\d+", match["path"])):
+    if not match or not (match["path"].startswith(("/", "./", "../")) or re.fullmatch(r"COM\d+", match["path"])):
         raise AddressError(
             f"unknown link address {text!r}: expected /dev/DEVICE[:BAUD], pty, udpin:HOST:PORT, "
             "udpout:HOST:PORT, udpbcast:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a pyserial URL "

@@ -14,6 +14,8 @@ from drivers.link import load_signing_key, open_link
     ("/dev/ttyACM1:921600", Address("serial", "/dev/ttyACM1", baud=921600)),
     ("/dev/ttyS0", Address("serial", "/dev/ttyS0", baud=115200)),
     ("COM3:57600", Address("serial", "COM3", baud=57600)),
+    ("./robot", Address("serial", "./robot", baud=115200)),  # a pty symlink beside the user
+    ("../dev/robot:57600", Address("serial", "../dev/robot", baud=57600)),
     ("pty", Address("pty")),
     ("udpin:0.0.0.0:14550", Address("udpin", "0.0.0.0", 14550)),
     ("udpout:127.0.0.1:14551", Address("udpout", "127.0.0.1", 14551)),
