@@ -71,9 +71,9 @@ def parse_address(text: str) -> Address:
     kind = _KIND_ALIASES.get(kind, kind)
     if kind in NETWORK_KINDS:
         return _network(kind, rest, text)
-    bare = re.fullmatch(r"(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})", text)
-    if bare and not re.fullmatch(r"COM\d+", bare["host"]) and 0 < int(bare["port"]) < 65536:
-        return Address("udpin", bare["host"], int(bare["port"]))  # mavutil's bare HOST:PORT
+    bare = _host_port(text)
+    if bare and re.fullmatch(r"[A-Za-z0-9.\-]+", bare[0]) and not re.fullmatch(r"COM\d+", bare[0]):
+        return Address("udpin", *bare)  # mavutil's bare HOST:PORT
     match = re.fullmatch(r"(?P<path>[^:,]+)(?:[:,](?P<baud>[^:,]*))?", text)
     if not match or not (match["path"].startswith(("/", "./", "../")) or re.fullmatch(r"COM\d+", match["path"])):
         raise AddressError(
@@ -89,20 +89,26 @@ def parse_address(text: str) -> Address:
     return Address("serial", match["path"], baud=int(baud_text))
 
 
-def _network(kind: str, host_port: str, text: str) -> Address:
-    host, sep, port = host_port.rpartition(":")
+def _host_port(text: str) -> tuple[str, int] | None:
+    """(host, port) of `HOST:PORT` with PORT in 1..65535; None if it is not that."""
+    host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return None
+    return host, int(port)
+
+
+def _network(kind: str, host_port: str, text: str) -> Address:
+    parsed = _host_port(host_port)
+    if parsed is None:
         raise AddressError(f"bad link address {text!r}: expected {kind}:HOST:PORT with PORT in 1..65535")
-    return Address(kind, host, int(port))
+    return Address(kind, *parsed)
 
 
 def _url(text: str) -> Address:
     """A pyserial URL; the schemes that need a host and port are checked here, with a clear message."""
     scheme, _, rest = text.partition("://")
-    if scheme in _HOST_PORT_SCHEMES:
-        host, sep, port = rest.split("?", 1)[0].rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise AddressError(f"bad link address {text!r}: expected {scheme}://HOST:PORT with PORT in 1..65535")
+    if scheme in _HOST_PORT_SCHEMES and _host_port(rest.split("?", 1)[0]) is None:
+        raise AddressError(f"bad link address {text!r}: expected {scheme}://HOST:PORT with PORT in 1..65535")
     return Address("url", text)
 
 
