@@ -56,6 +56,7 @@ from agent.method.matching import (
     truncated_error,
     weighted_procrustes,
 )
+from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.packed_maps import PackedMaps
@@ -155,6 +156,15 @@ class MapIndex:
         self.postings = {
             lid: (owner[rows], rows) for lid, rows in zip(stored.vocabulary, rows_of, strict=True) if rows.size
         }
+        self.vocabulary = stored.vocabulary
+        # Classes (agent/method/patterns.py): a map is matched by its classes where any landmark's
+        # class is not its id (then classes may repeat); every other map by its ids, as ever.
+        self.class_codes = np.append(stored.classes, -1)
+        self.repeated = np.zeros(len(stored), dtype=bool)
+        self.repeated[owner[stored.classes != stored.codes]] = True
+        self._patterns: dict[bool, TriangleIndex] = {}  # made at the first query that needs them
+        self._codes: dict[str, int] | None = None
+        self._multiplicity: np.ndarray | None = None
 
     @classmethod
     def from_maps(cls, entries: Sequence[tuple[int, LandmarkMap]]) -> MapIndex:
@@ -174,6 +184,44 @@ class MapIndex:
         rows = np.flatnonzero((slots >= 0).sum(axis=0) >= max(n_min, 1))
         # Every map a candidate (a site whose rooms share their landmark ids): no copy to make.
         return rows, slots if rows.size == len(self) else np.ascontiguousarray(slots[:, rows])
+
+    def pattern_slots(self, current: LandmarkMap, var_l: np.ndarray, aniso_l: np.ndarray, gate_d2: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """`candidate_slots` by classes and geometry (agent/method/patterns.py): the maps a triangle
+        pattern of `current` matches and each one's best correspondence. var_l, aniso_l: the current
+        map's covariances as matching models them (with the unmodelled error). A current map whose
+        classes are its ids (unique) is matched so against the maps with repeated classes only."""
+        everything = current.classes != current.ids
+        patterns = self._patterns.get(everything)
+        if patterns is None:  # built once, at the first query that needs it
+            maps = np.arange(len(self)) if everything else np.flatnonzero(self.repeated)
+            stored = Landmarks(self.x_m[:-1] + 1j * self.y_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
+                               self.class_codes[:-1])
+            patterns = self._patterns[everything] = TriangleIndex(stored, self.starts, maps)
+        code_of = self._code_of()
+        classes = np.array([code_of.get(c, -1) for c in current.classes], dtype=np.int64)
+        means = current.means_m
+        found = patterns.propose(Landmarks(means[:, 0] + 1j * means[:, 1], var_l, aniso_l, classes), gate_d2)
+        return found.maps, found.slots
+
+    def _code_of(self) -> dict[str, int]:
+        """Vocabulary index of each landmark id or class (made at the first class-based query)."""
+        if self._codes is None:
+            self._codes = {name: code for code, name in enumerate(self.vocabulary)}
+        return self._codes
+
+    def class_multiplicity(self) -> np.ndarray:
+        """(N + 1,) how many landmarks of its map share each landmark row's class (0 on the sentinel)."""
+        if self._multiplicity is None:
+            owner = np.repeat(np.arange(len(self)), np.diff(self.starts))
+            _, group, counts = np.unique(np.stack([owner, self.class_codes[:-1]]), axis=1, return_inverse=True,
+                                         return_counts=True)
+            self._multiplicity = np.append(counts[group.reshape(-1)], 0)
+        return self._multiplicity
+
+    def classes_repeat(self, rows: np.ndarray) -> bool:
+        """Whether any of the maps `rows` is matched by its classes."""
+        return bool(self.repeated[rows].any())
 
 
 @dataclass(frozen=True)
@@ -295,7 +343,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     if params.model_sigma_m > 0:
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
         cov_l = cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0])
-    rows, slots = index.candidate_slots(current, params.n_min)
+    rows, slots = _candidate_slots(current, cov_l, index, params)
     cand = _Candidates.of(current, cov_l, index, rows, slots)
     mask = slots >= 0
     n = mask.sum(axis=0)
@@ -337,6 +385,24 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
     scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
     return scores
+
+
+def _candidate_slots(current: LandmarkMap, cov_l: np.ndarray, index: MapIndex, params: IdentifyParams
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The candidate maps (rows, increasing) and the partner of each current landmark in each (k, B):
+    by id (MapIndex.candidate_slots), and by classes and geometry for the maps or the current map
+    whose classes repeat (MapIndex.pattern_slots)."""
+    ambiguous = current.classes != current.ids
+    if not ambiguous and not index.repeated.any():
+        return index.candidate_slots(current, params.n_min)  # unique ids everywhere: as ever
+    var_l, aniso_l = complex_covs(cov_l)
+    rows, slots = index.pattern_slots(current, var_l, aniso_l, params.outlier_chi2)
+    if not ambiguous:  # the maps of unique ids still pair by id
+        by_id, id_slots = index.candidate_slots(current, params.n_min)
+        unique = ~index.repeated[by_id]
+        rows, slots = np.concatenate([rows, by_id[unique]]), np.concatenate([slots, id_slots[:, unique]], axis=1)
+    order = np.argsort(rows, kind="stable")
+    return rows[order], np.ascontiguousarray(slots[:, order])
 
 
 def refine(s: Scores, todo: np.ndarray, params: IdentifyParams) -> None:
@@ -485,6 +551,11 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     rates = np.stack([np.full(judged.size, ev.change_probability), twin_difference])
     llr, llr_twin = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                          ev.miss_probability)
+    if cand.index.classes_repeat(cand.rows[judged]):
+        # The correspondence was searched among each class's instances: a random layout matches
+        # that many pairs so well that many times more often (agent/method/patterns.py).
+        choices = assignment_log_count(cand.slots[:, judged], cand.index.class_codes, cand.index.class_multiplicity())
+        llr, llr_twin = llr - choices, llr_twin - choices
     return llr, llr_twin, changed_pairs(log_density, mask, log_area, ev)
 
 

@@ -26,6 +26,8 @@ class PackedMaps:
     vocabulary: the V distinct landmark ids; codes: (N,) int64, each row's landmark id as an
     index into vocabulary (unique within a map).
     means_m: (N, 2) positions, m; cov_triples_m2: (N, 3) covariances as (xx, xy, yy), m².
+    class_codes: (N,) int64, each row's class as an index into vocabulary; None (the default):
+    every landmark's class is its id (codes), as in every map without repeated classes.
     """
 
     env_ids: np.ndarray
@@ -35,6 +37,7 @@ class PackedMaps:
     codes: np.ndarray
     means_m: np.ndarray
     cov_triples_m2: np.ndarray
+    class_codes: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m, n = len(self.env_ids), len(self.codes)
@@ -47,6 +50,15 @@ class PackedMaps:
             raise MapError(f"packed maps: names and starts do not describe {m} maps of {n} landmarks")
         if n and (self.codes.min() < 0 or self.codes.max() >= len(self.vocabulary)):
             raise MapError(f"packed maps: a landmark code is outside the vocabulary of {len(self.vocabulary)}")
+        classes = self.class_codes
+        if classes is not None and (classes.shape != (n,) or (n and (classes.min() < 0
+                                                                      or classes.max() >= len(self.vocabulary)))):
+            raise MapError(f"packed maps: class_codes must be ({n},) codes inside the vocabulary")
+
+    @property
+    def classes(self) -> np.ndarray:
+        """(N,) each row's class as a vocabulary index (its id's code where no classes are stored)."""
+        return self.codes if self.class_codes is None else self.class_codes
 
     def __len__(self) -> int:
         return len(self.env_ids)
@@ -71,7 +83,8 @@ class PackedMaps:
         xx, xy, yy = self.cov_triples_m2[rows].T
         covs = np.stack([np.stack([xx, xy], -1), np.stack([xy, yy], -1)], -2)
         ids = tuple(self.vocabulary[c] for c in self.codes[rows].tolist())
-        return LandmarkMap(ids, self.means_m[rows], covs, self.names[b], metadata or {})
+        classes = () if self.class_codes is None else tuple(self.vocabulary[c] for c in self.class_codes[rows].tolist())
+        return LandmarkMap(ids, self.means_m[rows], covs, self.names[b], metadata or {}, classes)
 
     @classmethod
     def from_maps(cls, entries: Sequence[tuple[int, LandmarkMap]]) -> PackedMaps:
@@ -79,6 +92,9 @@ class PackedMaps:
         maps = [m for _, m in entries]
         vocabulary: dict[str, int] = {}
         codes = [vocabulary.setdefault(lid, len(vocabulary)) for m in maps for lid in m.ids]
+        # Classes join the same vocabulary; stored only when some map's classes are not its ids.
+        with_classes = any(m.classes != m.ids for m in maps)
+        classes = [vocabulary.setdefault(c, len(vocabulary)) for m in maps for c in m.classes] if with_classes else None
         covs = np.concatenate([m.covs_m2 for m in maps] + [np.zeros((0, 2, 2))])
         return cls(
             env_ids=np.array([env_id for env_id, _ in entries], dtype=np.int64),
@@ -88,4 +104,5 @@ class PackedMaps:
             codes=np.array(codes, dtype=np.int64),
             means_m=np.concatenate([m.means_m for m in maps] + [np.zeros((0, 2))]),
             cov_triples_m2=np.stack([covs[:, 0, 0], covs[:, 0, 1], covs[:, 1, 1]], axis=-1),
+            class_codes=None if classes is None else np.array(classes, dtype=np.int64),
         )

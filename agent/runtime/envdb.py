@@ -51,6 +51,7 @@ same way, saying what is wrong.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime
 import itertools
 import json
@@ -186,10 +187,16 @@ class EnvDatabase:
     def packed(self) -> PackedMaps:
         """Every stored map within the limits, packed (without metadata), in id order: one query
         over the maps and one numpy pass over their BLOBs; the others are left out and listed in
-        `refused`. What the identification index is built from (classes and facings are checked
-        but not returned: identification does not use them yet)."""
-        _, packed, _, self.refused = self._read("", {}, "")
-        return packed
+        `refused`. What the identification index is built from: with the classes where a map
+        stores them (facings are checked but not returned: identification does not use them yet)."""
+        _, packed, optional, self.refused = self._read("", {}, "")
+        classes = optional.classes
+        if not classes.has.any():
+            return packed
+        class_codes = packed.codes.copy()
+        # The class rows are the rows of the maps that store classes, in map order, as the mask's.
+        class_codes[np.repeat(classes.has, packed.sizes)] = classes.values[:, 0]
+        return dataclasses.replace(packed, class_codes=class_codes)
 
     def _read(self, where: str, params: dict[str, Any], columns: str
               ) -> tuple[list[tuple], PackedMaps, _OptionalColumns, list[tuple[int, str, str]]]:

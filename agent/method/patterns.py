@@ -1,0 +1,291 @@
+"""Correspondences without unique ids: landmark triangles indexed over every stored map at once.
+
+When landmarks share a class (a fleet's one kind of beacon, a palette of few colours, lamps that
+all look alike), the pairs of eq. 1 are not given by the ids, and trying every assignment grows
+exponentially with the landmarks (the paper's first open problem). Star trackers solve the same
+"all stars look alike" problem with a catalogue of small star patterns built offline (the
+triangle method, Liebe, IEEE AES Magazine 1992; geometric hashing, Lamdan & Wolfson, ICCV 1988;
+the open tetra3 solver's pattern catalogue), then verify the alignment a pattern proposes. Here:
+
+- Index, once per database: every triangle of every stored map, keyed by what a rigid motion
+  keeps — its sides sorted (s0 ≤ s1 ≤ s2, the vertices named by the side opposite them), their
+  vertices' classes in that order, and its turn sense (a rotation keeps it, a mirror image does
+  not) — sorted by (key, s2), so that all lookups are two binary searches each.
+- Query: every triangle of the current map, in each vertex order its sides allow within their
+  tolerance (a near-isosceles triangle can sort either way), looks up the stored triangles of the
+  same key whose three sides agree within z·σ, σ² the variance of the difference of the two side
+  lengths (each side's variance along its direction, from both landmarks' covariances and the
+  unmodelled error σ_model), z the normal quantile of the same tail probability as the
+  Mahalanobis gate (χ²(2) ≤ gate_d2). Each hit proposes three pairs and so an alignment.
+- Verification, all proposals in one vectorised pass: every current landmark is moved into the
+  proposal's stored map and paired with the nearest stored landmark of its class inside the gate
+  (d² of eq. 3 ≤ gate_d2), one current landmark per stored one (the nearer wins). Each stored map
+  keeps its proposal with the most pairs (then the least summed d²), re-pairs once at the
+  least-squares alignment of those pairs, and that correspondence is scored as an id-based one
+  is (agent/method/identify.py: W refined exactly, then the evidence).
+
+Unique ids are the special case with one landmark per class: the only proposal of a stored map is
+the id-based correspondence. Identification uses this search only where classes repeat (module
+identify), so unique-id databases keep today's code and results.
+
+Costs: T = Σ_b C(n_b, 3) stored triangles (120 for a 10-landmark map); each holds three rows, three
+sides, three side variances and a key (≈ 64 B). A query of k landmarks makes up to 6·C(k, 3)
+lookups and verifies its hits in blocks of `_VERIFY_BLOCK` proposals, so temporaries stay bounded
+however many stored triangles agree (an all-alike database of many similar rooms).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+
+# Proposals verified per vectorised pass: bounds the (proposals × k × n) temporaries.
+_VERIFY_BLOCK = 4096
+# The six vertex orders of a triangle, as index triples into its three vertices.
+_ORDERS = np.array(list(itertools.permutations(range(3))), dtype=np.int64)
+
+
+def side_tolerance_sigmas(gate_d2: float) -> float:
+    """z such that a normal difference exceeds z·σ with the probability a 2-D Mahalanobis
+    distance exceeds gate_d2 (χ²(2): P(d² > g) = exp(−g/2))."""
+    tail = math.exp(-0.5 * gate_d2)
+    return NormalDist().inv_cdf(1.0 - 0.5 * tail)
+
+
+@dataclass(frozen=True)
+class Landmarks:
+    """Landmarks of one or many maps in the form the search needs.
+
+    xy: (N,) positions as x + iy (m); var_m2: (N,) mean variance of each covariance and aniso_m2
+    (N,) its anisotropy (complex, matching.complex_covs), m²; classes: (N,) int64 class codes."""
+
+    xy: np.ndarray
+    var_m2: np.ndarray
+    aniso_m2: np.ndarray
+    classes: np.ndarray
+
+    def side_variances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lengths (m) and length variances (m²) of the sides between rows a and b (same shapes):
+        uᵀ (Σ_a + Σ_b) u along the unit direction u of the side."""
+        d = self.xy[b] - self.xy[a]
+        length = np.abs(d)
+        u2 = np.where(length > 0, d / np.where(length > 0, length, 1.0), 1.0) ** 2  # e^{2iφ}
+        aniso = self.aniso_m2[a] + self.aniso_m2[b]
+        # uᵀ (m I + [[α, β], [β, −α]]) u = m + Re(ā·u²) for u = e^{iφ}.
+        return length, self.var_m2[a] + self.var_m2[b] + (aniso.conj() * u2).real
+
+
+@functools.cache
+def _triangles_of(n: int) -> np.ndarray:
+    """(C(n, 3), 3) every vertex triple of n points, as indices."""
+    return np.array(list(itertools.combinations(range(n), 3)), dtype=np.int64).reshape(-1, 3)
+
+
+def _canonical(marks: Landmarks, tri: np.ndarray, orders: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Triangles `tri` (T, 3) (landmark rows) put in the vertex orders `orders` (T, 3) (indices into
+    each triangle's vertices): the rows in that order, the sides opposite each vertex and their
+    variances (T, 3), and the turn sense (T,) (True: counter-clockwise)."""
+    rows = np.take_along_axis(tri, orders, axis=1)
+    a, b, c = rows[:, 0], rows[:, 1], rows[:, 2]
+    lengths, variances = zip(*(marks.side_variances(p, q) for p, q in ((b, c), (a, c), (a, b))), strict=True)
+    turn = ((marks.xy[b] - marks.xy[a]).conj() * (marks.xy[c] - marks.xy[a])).imag > 0
+    return rows, np.stack(lengths, axis=1), np.stack(variances, axis=1), turn
+
+
+def _keys(classes: np.ndarray, turn: np.ndarray, n_classes: int) -> np.ndarray:
+    """(T,) int64 key of triangles with vertex classes (T, 3) (dense codes < n_classes) and turn sense."""
+    c = classes.astype(np.int64)
+    key: np.ndarray = ((c[:, 0] * n_classes + c[:, 1]) * n_classes + c[:, 2]) * 2 + turn
+    return key
+
+
+@dataclass(frozen=True)
+class Proposals:
+    """Candidate correspondences, one per stored map that any pattern matched.
+
+    maps: (B,) map rows (increasing); slots: (k, B) the stored landmark row paired with each
+    current landmark in each map (−1: none)."""
+
+    maps: np.ndarray
+    slots: np.ndarray
+
+
+class TriangleIndex:
+    """The triangles of M stored maps (module docstring), built with array operations per map size.
+
+    marks: the stored landmarks (N rows); starts: (M + 1,) map b owns rows starts[b]:starts[b + 1];
+    maps: the map rows indexed (the others are never proposed).
+    A query's landmarks carry the unmodelled error σ_model² in their covariances (as the current
+    map's do in identify), so that every side and pair counts it once per landmark pair.
+    """
+
+    def __init__(self, marks: Landmarks, starts: np.ndarray, maps: np.ndarray):
+        self.marks = marks
+        self.starts = starts
+        # Classes as dense codes, so that a key of three classes and a turn fits an int64.
+        self.class_values, dense = np.unique(marks.classes, return_inverse=True)
+        self.dense_classes = dense.astype(np.int64)
+        sizes = starts[maps + 1] - starts[maps]
+        parts = []
+        for n in np.unique(sizes[sizes >= 3]).tolist():
+            of_size = maps[sizes == n]
+            parts.append((starts[of_size][:, None, None] + _triangles_of(n)[None]).reshape(-1, 3))
+        tri = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
+        # The canonical order: vertices by the side opposite them, shortest first.
+        first = np.argsort(np.stack([np.abs(marks.xy[tri[:, 1]] - marks.xy[tri[:, 2]]),
+                                     np.abs(marks.xy[tri[:, 0]] - marks.xy[tri[:, 2]]),
+                                     np.abs(marks.xy[tri[:, 0]] - marks.xy[tri[:, 1]])], axis=1), axis=1,
+                           kind="stable")
+        rows, sides, variances, turn = _canonical(marks, tri, first)
+        self.n_classes = max(len(self.class_values), 1)
+        keys = _keys(self.dense_classes[rows], turn, self.n_classes)
+        # One sorted axis: key rank, then the longest side, so a lookup is two binary searches.
+        self.key_values, key_rank = np.unique(keys, return_inverse=True)
+        self.span_m = float(sides[:, 2].max(initial=0.0)) * 2.0 + 1.0
+        order = np.lexsort((sides[:, 2], key_rank))
+        self.sorted_axis = key_rank[order] * self.span_m + sides[order, 2]
+        self.rows, self.sides_m, self.side_vars_m2 = rows[order], sides[order], variances[order]
+        self.max_side_var_m2 = float(variances.max(initial=0.0))
+        self.owner = np.searchsorted(starts, self.rows[:, 0], side="right") - 1
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def dense(self, classes: np.ndarray) -> np.ndarray:
+        """Class codes as this index's dense codes; −1 for a class no stored landmark has."""
+        at = np.minimum(np.searchsorted(self.class_values, classes), max(len(self.class_values) - 1, 0))
+        found = self.class_values[at] == classes if len(self.class_values) else np.zeros(classes.shape, bool)
+        return np.where(found, at, -1)
+
+    def lookup(self, current: Landmarks, z: float) -> tuple[np.ndarray, np.ndarray]:
+        """Every (current triangle order, stored triangle) whose key and sides agree: the current
+        landmark rows in the stored triangle's vertex order (H, 3) and the stored triangles (H,)."""
+        k = len(current.xy)
+        if k < 3 or len(self) == 0:
+            return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        tri = _triangles_of(k)
+        # Each triangle in all six orders; an order is asked for where its sides could sort so.
+        t = len(tri)
+        orders = np.tile(_ORDERS, (t, 1))
+        rows, sides, variances, turn = _canonical(current, np.repeat(tri, 6, axis=0), orders)
+        tolerance = z * np.sqrt(variances + self.max_side_var_m2)
+        could = (sides[:, 0] <= sides[:, 1] + tolerance[:, 0] + tolerance[:, 1]) & (
+            sides[:, 1] <= sides[:, 2] + tolerance[:, 1] + tolerance[:, 2])
+        dense = self.dense(current.classes)[rows]
+        could &= (dense >= 0).all(axis=1)
+        rows, sides, variances, turn, dense, tolerance = (a[could] for a in (rows, sides, variances, turn, dense,
+                                                                               tolerance))
+        keys = _keys(dense, turn, self.n_classes)
+        at = np.minimum(np.searchsorted(self.key_values, keys), max(len(self.key_values) - 1, 0))
+        known = self.key_values[at] == keys
+        base = at * self.span_m + sides[:, 2]
+        lo = np.searchsorted(self.sorted_axis, base - tolerance[:, 2], side="left")
+        hi = np.searchsorted(self.sorted_axis, base + tolerance[:, 2], side="right")
+        counts = np.where(known, hi - lo, 0)
+        query = np.repeat(np.arange(len(keys)), counts)
+        stored = np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+        agree = (np.abs(sides[query] - self.sides_m[stored])
+                 <= z * np.sqrt(variances[query] + self.side_vars_m2[stored])).all(axis=1)
+        return rows[query[agree]], stored[agree]
+
+    def propose(self, current: Landmarks, gate_d2: float) -> Proposals:
+        """The best correspondence of each stored map that some pattern of `current` matches."""
+        z = side_tolerance_sigmas(gate_d2)
+        cur_rows, stored = self.lookup(current, z)
+        k = len(current.xy)
+        if stored.size == 0:
+            return Proposals(np.zeros(0, dtype=np.int64), np.zeros((k, 0), dtype=np.int64))
+        maps = self.owner[stored]
+        rotation, shift = _alignment(current.xy[cur_rows], self.marks.xy[self.rows[stored]],
+                                     np.ones(cur_rows.shape, dtype=bool))
+        best: dict[str, list[np.ndarray]] = {"map": [], "slots": [], "n": [], "d2": []}
+        for lo in range(0, len(stored), _VERIFY_BLOCK):
+            block = slice(lo, lo + _VERIFY_BLOCK)
+            slots, d2 = self._pair(current, maps[block], rotation[block], shift[block], gate_d2)
+            best["map"].append(maps[block])
+            best["slots"].append(slots)
+            best["n"].append((slots >= 0).sum(axis=1))
+            best["d2"].append(np.where(slots >= 0, d2, 0.0).sum(axis=1))
+        map_of, slots, n, d2_sum = (np.concatenate(best[key]) for key in ("map", "slots", "n", "d2"))
+        # Per map its proposal with the most pairs, then the least summed d².
+        order = np.lexsort((d2_sum, -n, map_of))
+        first = order[np.r_[True, map_of[order][1:] != map_of[order][:-1]]]
+        first = first[n[first] >= 3]
+        winners, slots = map_of[first], slots[first]
+        # Re-pair once at the least-squares alignment of each winner's pairs (a triangle's own
+        # alignment is rough far from it).
+        rotation, shift = _alignment(np.broadcast_to(current.xy, slots.shape), self.marks.xy[np.maximum(slots, 0)],
+                                     slots >= 0)
+        slots, _ = self._pair(current, winners, rotation, shift, gate_d2)
+        keep = (slots >= 0).sum(axis=1) >= 3
+        return Proposals(winners[keep], np.ascontiguousarray(slots[keep].T))
+
+    def _pair(self, current: Landmarks, maps: np.ndarray, rotation: np.ndarray, shift: np.ndarray,
+              gate_d2: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pair the current landmarks with stored map maps[h]'s, moved by z = rotation[h] (unit
+        complex) and shift[h] (m, x + iy): (H, k) the stored row of each current landmark's
+        partner (−1: none inside the gate, or a nearer one took it) and its d²."""
+        marks = self.marks
+        sizes = self.starts[maps + 1] - self.starts[maps]
+        width = int(sizes.max(initial=0))
+        column = np.arange(width)
+        stored = np.where(column < sizes[:, None], self.starts[maps][:, None] + column, -1)  # (H, n)
+        safe = np.maximum(stored, 0)
+        same_class = (current.classes[None, :, None] == marks.classes[safe][:, None, :]) & (stored[:, None, :] >= 0)
+        z = rotation[:, None, None]
+        x = z * current.xy[None, :, None] + shift[:, None, None] - marks.xy[safe][:, None, :]
+        var = current.var_m2[None, :, None] + marks.var_m2[safe][:, None, :]
+        aniso = z * z * current.aniso_m2[None, :, None] + marks.aniso_m2[safe][:, None, :]
+        det = var * var - (aniso.real**2 + aniso.imag**2)
+        x_conj = x.conj()
+        d2 = np.where(same_class, (x_conj * (var * x - aniso * x_conj)).real / det, np.inf)
+        nearest = d2.argmin(axis=2)  # (H, k)
+        best = np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0]
+        slots = np.where(best <= gate_d2, np.take_along_axis(stored, nearest, axis=1), -1)
+        # One current landmark per stored one: where two claim it, the nearer keeps it.
+        h, i = np.nonzero(slots >= 0)
+        order = np.lexsort((best[h, i], slots[h, i], h))
+        h, i = h[order], i[order]
+        repeat = np.r_[False, (h[1:] == h[:-1]) & (slots[h[1:], i[1:]] == slots[h[:-1], i[:-1]])]
+        slots[h[repeat], i[repeat]] = -1
+        return slots, best
+
+
+def _alignment(cur: np.ndarray, sto: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid motion (unit complex rotation, shift as x + iy, both (H,)) that best maps the points
+    cur (H, k) onto sto (H, k) where mask (H, k) holds, in least squares (the paper's closed form,
+    eq. 6–7, unweighted)."""
+    n = np.maximum(mask.sum(axis=1), 1)
+    cur_bar = np.where(mask, cur, 0.0).sum(axis=1) / n
+    sto_bar = np.where(mask, sto, 0.0).sum(axis=1) / n
+    s = np.where(mask, (cur - cur_bar[:, None]).conj() * (sto - sto_bar[:, None]), 0.0).sum(axis=1)
+    size = np.abs(s)
+    rotation = np.where(size > 0, s / np.where(size > 0, size, 1.0), 1.0)
+    return rotation, sto_bar - rotation * cur_bar
+
+
+def assignment_log_count(slots: np.ndarray, classes: np.ndarray, multiplicity: np.ndarray) -> np.ndarray:
+    """(J,) per candidate, the log of how many ways its pairs could have been chosen among the
+    stored instances of their classes: Σ_c log(n_c! / (n_c − p_c)!), n_c the stored map's
+    landmarks of class c (multiplicity, per stored row) and p_c its pairs of that class.
+
+    Under a new place, the chance that some instance of its class lies within a landmark's gate
+    is n_c times the chance for one given landmark, and the pairs were chosen without repeating
+    an instance: the factor the search adds to a random layout's chance of matching so well (the
+    look-elsewhere effect). 0 where every class of the candidate is unique (ids).
+    slots: (k, J) stored landmark rows (−1: none); classes: class code per stored row.
+    """
+    j, i = np.nonzero((slots >= 0).T)
+    rows = slots[i, j]
+    order = np.lexsort((classes[rows], j))
+    j, rows = j[order], rows[order]
+    cls = classes[rows]
+    first = np.r_[True, (j[1:] != j[:-1]) | (cls[1:] != cls[:-1])]
+    rank = np.arange(j.size) - np.maximum.accumulate(np.where(first, np.arange(j.size), 0))
+    count: np.ndarray = np.bincount(j, np.log(multiplicity[rows] - rank), minlength=slots.shape[1])
+    return count
