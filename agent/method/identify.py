@@ -56,7 +56,7 @@ from agent.method.matching import (
     truncated_error,
     weighted_procrustes,
 )
-from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count
+from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count, side_tolerance_sigmas
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.packed_maps import PackedMaps
@@ -197,7 +197,8 @@ class MapIndex:
             maps = np.arange(len(self)) if everything else np.flatnonzero(self.repeated)
             stored = Landmarks(self.x_m[:-1] + 1j * self.y_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
                                self.class_codes[:-1])
-            patterns = self._patterns[everything] = TriangleIndex(stored, self.starts, maps)
+            patterns = self._patterns[everything] = TriangleIndex(stored, self.starts, maps,
+                                                                  side_tolerance_sigmas(gate_d2))
         code_of = self._code_of()
         classes = np.array([code_of.get(c, -1) for c in current.classes], dtype=np.int64)
         means = current.means_m

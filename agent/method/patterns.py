@@ -46,6 +46,8 @@ import numpy as np
 
 # Proposals verified per vectorised pass: bounds the (proposals × k × n) temporaries.
 _VERIFY_BLOCK = 4096
+# Bins of the longest side, in typical tolerances: a lookup spans two or three (speed only).
+_BIN_TOLERANCES = 2.0
 # The six vertex orders of a triangle, as index triples into its three vertices.
 _ORDERS = np.array(list(itertools.permutations(range(3))), dtype=np.int64)
 
@@ -119,12 +121,14 @@ class TriangleIndex:
     """The triangles of M stored maps (module docstring), built with array operations per map size.
 
     marks: the stored landmarks (N rows); starts: (M + 1,) map b owns rows starts[b]:starts[b + 1];
-    maps: the map rows indexed (the others are never proposed).
+    maps: the map rows indexed (the others are never proposed); z: the side tolerance in σ
+    (side_tolerance_sigmas), which sizes the bins of the longest side (speed only: every lookup
+    checks all three sides exactly).
     A query's landmarks carry the unmodelled error σ_model² in their covariances (as the current
     map's do in identify), so that every side and pair counts it once per landmark pair.
     """
 
-    def __init__(self, marks: Landmarks, starts: np.ndarray, maps: np.ndarray):
+    def __init__(self, marks: Landmarks, starts: np.ndarray, maps: np.ndarray, z: float):
         self.marks = marks
         self.starts = starts
         # Classes as dense codes, so that a key of three classes and a turn fits an int64.
@@ -144,11 +148,16 @@ class TriangleIndex:
         rows, sides, variances, turn = _canonical(marks, tri, first)
         self.n_classes = max(len(self.class_values), 1)
         keys = _keys(self.dense_classes[rows], turn, self.n_classes)
-        # One sorted axis: key rank, then the longest side, so a lookup is two binary searches.
+        # One sorted axis: key, bin of the longest side, then the middle side, so that a lookup
+        # is two binary searches per bin its longest side's tolerance reaches (two or three).
         self.key_values, key_rank = np.unique(keys, return_inverse=True)
-        self.span_m = float(sides[:, 2].max(initial=0.0)) * 2.0 + 1.0
-        order = np.lexsort((sides[:, 2], key_rank))
-        self.sorted_axis = key_rank[order] * self.span_m + sides[order, 2]
+        typical_sd = math.sqrt(2.0 * float(np.median(variances))) if len(variances) else 0.1
+        self.bin_m = max(_BIN_TOLERANCES * z * typical_sd, 1e-3)
+        bins = np.floor(sides[:, 2] / self.bin_m).astype(np.int64)
+        self.n_bins = int(bins.max(initial=0)) + 2
+        self.span_m = float(sides[:, 1].max(initial=0.0)) * 2.0 + 1.0
+        order = np.lexsort((sides[:, 1], bins, key_rank))
+        self.sorted_axis = (key_rank[order] * self.n_bins + bins[order]) * self.span_m + sides[order, 1]
         self.rows, self.sides_m, self.side_vars_m2 = rows[order], sides[order], variances[order]
         self.max_side_var_m2 = float(variances.max(initial=0.0))
         self.owner = np.searchsorted(starts, self.rows[:, 0], side="right") - 1
@@ -183,11 +192,16 @@ class TriangleIndex:
         keys = _keys(dense, turn, self.n_classes)
         at = np.minimum(np.searchsorted(self.key_values, keys), max(len(self.key_values) - 1, 0))
         known = self.key_values[at] == keys
-        base = at * self.span_m + sides[:, 2]
-        lo = np.searchsorted(self.sorted_axis, base - tolerance[:, 2], side="left")
-        hi = np.searchsorted(self.sorted_axis, base + tolerance[:, 2], side="right")
-        counts = np.where(known, hi - lo, 0)
-        query = np.repeat(np.arange(len(keys)), counts)
+        first_bin = np.floor(np.maximum(sides[:, 2] - tolerance[:, 2], 0.0) / self.bin_m).astype(np.int64)
+        last_bin = np.minimum(np.floor((sides[:, 2] + tolerance[:, 2]) / self.bin_m).astype(np.int64), self.n_bins - 1)
+        n_bins = np.where(known, np.maximum(last_bin - first_bin + 1, 0), 0)
+        by_bin = np.repeat(np.arange(len(keys)), n_bins)
+        bin_of = first_bin[by_bin] + np.arange(by_bin.size) - np.repeat(np.cumsum(n_bins) - n_bins, n_bins)
+        base = (at[by_bin] * self.n_bins + bin_of) * self.span_m + sides[by_bin, 1]
+        lo = np.searchsorted(self.sorted_axis, base - tolerance[by_bin, 1], side="left")
+        hi = np.searchsorted(self.sorted_axis, base + tolerance[by_bin, 1], side="right")
+        counts = hi - lo
+        query = np.repeat(by_bin, counts)
         stored = np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
         agree = (np.abs(sides[query] - self.sides_m[stored])
                  <= z * np.sqrt(variances[query] + self.side_vars_m2[stored])).all(axis=1)
@@ -229,31 +243,48 @@ class TriangleIndex:
               gate_d2: float) -> tuple[np.ndarray, np.ndarray]:
         """Pair the current landmarks with stored map maps[h]'s, moved by z = rotation[h] (unit
         complex) and shift[h] (m, x + iy): (H, k) the stored row of each current landmark's
-        partner (−1: none inside the gate, or a nearer one took it) and its d²."""
+        partner (−1: none inside the gate, or a nearer one took it) and its d² (inf: none).
+
+        Most pairs of a proposal are far apart: a Euclidean test first keeps only those that can
+        pass the gate (d² ≥ |x|² / λ_max(Σ_i), λ_max(Σ_i) ≤ λ_max(Σ_l) + λ_max(Σ')), and the
+        exact d² of eq. 3 is computed for those alone."""
         marks = self.marks
         sizes = self.starts[maps + 1] - self.starts[maps]
-        width = int(sizes.max(initial=0))
-        column = np.arange(width)
+        column = np.arange(int(sizes.max(initial=0)))
         stored = np.where(column < sizes[:, None], self.starts[maps][:, None] + column, -1)  # (H, n)
         safe = np.maximum(stored, 0)
-        same_class = (current.classes[None, :, None] == marks.classes[safe][:, None, :]) & (stored[:, None, :] >= 0)
-        z = rotation[:, None, None]
-        x = z * current.xy[None, :, None] + shift[:, None, None] - marks.xy[safe][:, None, :]
-        var = current.var_m2[None, :, None] + marks.var_m2[safe][:, None, :]
-        aniso = z * z * current.aniso_m2[None, :, None] + marks.aniso_m2[safe][:, None, :]
-        det = var * var - (aniso.real**2 + aniso.imag**2)
+        moved = rotation[:, None] * current.xy[None, :] + shift[:, None]  # (H, k)
+        x = moved[:, :, None] - marks.xy[safe][:, None, :]  # (H, k, n)
+        lam_cur = current.var_m2 + np.abs(current.aniso_m2)
+        lam_sto = np.where(stored >= 0, marks.var_m2[safe] + np.abs(marks.aniso_m2[safe]), -np.inf)
+        near = x.real**2 + x.imag**2 <= gate_d2 * (lam_cur[None, :, None] + lam_sto[:, None, :])
+        h, i, c = np.nonzero(near)
+        rows = stored[h, c]
+        same = current.classes[i] == marks.classes[rows]
+        h, i, rows, x = h[same], i[same], rows[same], x[h[same], i[same], c[same]]
+        z = rotation[h]
+        var = current.var_m2[i] + marks.var_m2[rows]
+        aniso = z * z * current.aniso_m2[i] + marks.aniso_m2[rows]
         x_conj = x.conj()
-        d2 = np.where(same_class, (x_conj * (var * x - aniso * x_conj)).real / det, np.inf)
-        nearest = d2.argmin(axis=2)  # (H, k)
-        best = np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0]
-        slots = np.where(best <= gate_d2, np.take_along_axis(stored, nearest, axis=1), -1)
-        # One current landmark per stored one: where two claim it, the nearer keeps it.
-        h, i = np.nonzero(slots >= 0)
-        order = np.lexsort((best[h, i], slots[h, i], h))
-        h, i = h[order], i[order]
-        repeat = np.r_[False, (h[1:] == h[:-1]) & (slots[h[1:], i[1:]] == slots[h[:-1], i[:-1]])]
-        slots[h[repeat], i[repeat]] = -1
+        d2 = (x_conj * (var * x - aniso * x_conj)).real / (var * var - (aniso.real**2 + aniso.imag**2))
+        inside = d2 <= gate_d2
+        h, i, rows, d2 = h[inside], i[inside], rows[inside], d2[inside]
+        # Each current landmark takes its nearest; then each stored one keeps its nearest claimant.
+        first = _nearest_per(h, i, d2)
+        h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
+        first = _nearest_per(h, rows, d2)
+        h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
+        slots = np.full((len(maps), len(current.xy)), -1, dtype=np.int64)
+        best = np.full(slots.shape, np.inf)
+        slots[h, i], best[h, i] = rows, d2
         return slots, best
+
+
+def _nearest_per(h: np.ndarray, group: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Indices of the entry of least d2 of each (h, group) pair (entries as flat arrays)."""
+    order = np.lexsort((d2, group, h))
+    h, group = h[order], group[order]
+    return order[np.r_[True, (h[1:] != h[:-1]) | (group[1:] != group[:-1])]] if order.size else order
 
 
 def _alignment(cur: np.ndarray, sto: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

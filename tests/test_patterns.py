@@ -1,0 +1,196 @@
+"""Identification without unique ids: the triangle-pattern index finds correspondence and
+alignment together, unique ids stay the special case, and a room not stored is not accepted."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.method.identify import IdentifyParams, MapIndex, identify, refine, score_candidates
+from agent.method.matching import complex_covs, cov_triples
+from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count, side_tolerance_sigmas
+from agent.models.landmark_map import LandmarkMap
+from agent.runtime.envdb import EnvDatabase
+
+SIGMA_M = 0.05
+
+
+def instance_ids(classes: tuple[str, ...]) -> tuple[str, ...]:
+    """`<class>#<k>` names, k counting each class's instances in order."""
+    seen: dict[str, int] = {}
+    out = []
+    for c in classes:
+        seen[c] = seen.get(c, 0) + 1
+        out.append(f"{c}#{seen[c]}")
+    return tuple(out)
+
+
+def room(rng: np.random.Generator, n: int, n_classes: int, name: str) -> LandmarkMap:
+    """n landmarks uniformly in an 8 × 8 m room, each of one of n_classes classes."""
+    classes = tuple(f"C{c}" for c in rng.integers(n_classes, size=n))
+    return LandmarkMap(instance_ids(classes), rng.uniform(-4, 4, (n, 2)),
+                       np.broadcast_to(np.eye(2) * SIGMA_M**2, (n, 2, 2)), name, classes=classes)
+
+
+def visit(rng: np.random.Generator, stored: LandmarkMap, n_seen: int, theta_rad: float, shift_m: np.ndarray
+          ) -> tuple[LandmarkMap, np.ndarray]:
+    """What a robot maps of `stored`: n_seen of its landmarks, shuffled, named by class only, moved
+    by (theta, shift) with σ noise; and the stored index of each current landmark."""
+    keep = rng.permutation(len(stored))[:n_seen]
+    c, s = math.cos(theta_rad), math.sin(theta_rad)
+    rotation = np.array([[c, -s], [s, c]])
+    means = stored.means_m[keep] @ rotation.T + shift_m + rng.normal(scale=SIGMA_M, size=(n_seen, 2))
+    classes = tuple(stored.classes[i] for i in keep)
+    current = LandmarkMap(tuple(f"seen{i}" for i in range(n_seen)), means,
+                          np.broadcast_to(np.eye(2) * SIGMA_M**2, (n_seen, 2, 2)), "current", classes=classes)
+    return current, keep
+
+
+def database(rng: np.random.Generator, n_maps: int, n_classes: int, n: int = 10) -> list[tuple[int, LandmarkMap]]:
+    return [(j, room(rng, n, n_classes, f"room-{j}")) for j in range(n_maps)]
+
+
+@pytest.mark.parametrize("n_classes", [1, 2, 3])
+def test_the_correspondence_and_the_alignment_are_recovered_when_all_look_alike(n_classes):
+    rng = np.random.default_rng(n_classes)
+    maps = database(rng, 40, n_classes)
+    index = MapIndex.from_maps(maps)
+    for trial in range(5):
+        j = int(rng.integers(len(maps)))
+        theta, shift = rng.uniform(-math.pi, math.pi), rng.uniform(-3, 3, 2)
+        current, truth = visit(rng, maps[j][1], 7, theta, shift)
+        scores = score_candidates(current, index, IdentifyParams())
+        b = int(np.flatnonzero(scores.candidates.rows == j)[0])
+        partner = scores.candidates.slots[:, b] - index.starts[j]
+        assert partner.tolist() == truth.tolist(), f"trial {trial}"
+        refine(scores, np.array([b]), IdentifyParams())  # (the screen refines by W, the evidence decides)
+        # The refined alignment maps the current frame back onto the stored one: the inverse motion.
+        assert math.remainder(scores.theta[b] + theta, 2 * math.pi) == pytest.approx(0.0, abs=0.03)
+        estimate = identify(current, index)
+        assert (estimate.state, estimate.env_id, estimate.n_matched) == ("identified", j, 7)
+
+
+@pytest.mark.parametrize("n_classes", [1, 3])
+def test_a_room_not_stored_is_not_accepted(n_classes):
+    rng = np.random.default_rng(10 + n_classes)
+    maps = database(rng, 60, n_classes)
+    index = MapIndex.from_maps(maps[:30])
+    for j in range(30, 60):
+        current, _ = visit(rng, maps[j][1], 7, rng.uniform(-math.pi, math.pi), rng.uniform(-3, 3, 2))
+        assert identify(current, index).state != "identified", maps[j][1].name
+
+
+def relabelled(m: LandmarkMap) -> LandmarkMap:
+    """m with every landmark's class a name of its own (unique, but not its id)."""
+    return LandmarkMap(m.ids, m.means_m, m.covs_m2, m.name, classes=tuple(f"class-{lid}" for lid in m.ids))
+
+
+def test_unique_classes_give_the_id_based_result():
+    """Unique ids are the special case: one instance per class pairs exactly as the ids do."""
+    rng = np.random.default_rng(3)
+    pool = [f"L{i:02d}" for i in range(14)]
+    maps = []
+    for j in range(25):
+        ids = tuple(pool[i] for i in rng.choice(len(pool), 10, replace=False))
+        maps.append((j, LandmarkMap.isotropic(ids, rng.uniform(-4, 4, (10, 2)), SIGMA_M, f"room-{j}")))
+    by_id = MapIndex.from_maps(maps)
+    by_class = MapIndex.from_maps([(j, relabelled(m)) for j, m in maps])
+    assert by_class.repeated.all() and not by_id.repeated.any()
+    for j in (0, 7, 19):
+        current, keep = visit(rng, maps[j][1], 8, 0.4, np.array([1.0, -0.5]))
+        by_ids = LandmarkMap(tuple(maps[j][1].ids[i] for i in keep), current.means_m, current.covs_m2)
+        a, b = identify(by_ids, by_id), identify(relabelled(by_ids), by_class)
+        assert (a.state, a.env_id, a.n_matched) == (b.state, b.env_id, b.n_matched) == ("identified", j, 8)
+        assert b.score == pytest.approx(a.score, rel=1e-9)
+
+
+def test_a_unique_current_map_pairs_by_id_with_unique_maps_and_by_class_with_the_others():
+    rng = np.random.default_rng(4)
+    alike = database(rng, 10, 1)
+    unique = [(10 + j, LandmarkMap.isotropic(tuple(f"U{i}" for i in range(8)), rng.uniform(-4, 4, (8, 2)),
+                                             SIGMA_M, f"unique-{j}")) for j in range(5)]
+    index = MapIndex.from_maps(alike + unique)
+    stored = unique[2][1]
+    current = LandmarkMap.isotropic(stored.ids, stored.means_m + rng.normal(scale=0.02, size=(8, 2)), SIGMA_M)
+    estimate = identify(current, index)
+    assert (estimate.state, estimate.env_id, estimate.n_matched) == ("identified", 12, 8)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.sampled_from("ABC"), min_size=1, max_size=9), st.integers(0, 2**31 - 1))
+def test_the_assignment_count_is_the_falling_factorial_of_each_class(paired_classes, seed):
+    """Σ_c log(n_c! / (n_c − p_c)!) for the pairs of one candidate; zero for unique classes."""
+    rng = np.random.default_rng(seed)
+    counts = {c: paired_classes.count(c) + int(rng.integers(0, 3)) for c in "ABC"}
+    stored_classes = [c for c in "ABC" for _ in range(counts[c])]
+    rows = {c: [r for r, sc in enumerate(stored_classes) if sc == c] for c in "ABC"}
+    slots = np.array([rows[c].pop() for c in paired_classes] + [-1], dtype=np.int64)[:, None]
+    codes = np.array(["ABC".index(c) for c in stored_classes], dtype=np.int64)
+    multiplicity = np.array([counts[c] for c in stored_classes], dtype=np.int64)
+    expected = sum(math.log(math.perm(counts[c], paired_classes.count(c))) for c in "ABC")
+    assert assignment_log_count(slots, codes, multiplicity)[0] == pytest.approx(expected, abs=1e-9)
+    unique = np.arange(len(stored_classes), dtype=np.int64)
+    assert assignment_log_count(slots, unique, np.ones_like(unique))[0] == 0.0
+
+
+def test_every_triangle_of_a_seen_subset_is_found():
+    """Completeness of the lookup: noise-free, every triangle of the landmarks seen meets its
+    stored triangle, whatever the order its sides sort in."""
+    rng = np.random.default_rng(5)
+    maps = database(rng, 30, 1)
+    index = MapIndex.from_maps(maps)
+    stored = index.x_m[:-1] + 1j * index.y_m[:-1]
+    marks = Landmarks(stored, index.var_m2[:-1], index.aniso_m2[:-1], index.class_codes[:-1])
+    z = side_tolerance_sigmas(13.8)
+    patterns = TriangleIndex(marks, index.starts, np.arange(len(maps)), z)
+    j = 11
+    keep = np.array([0, 2, 3, 5, 8, 9])
+    rows = index.starts[j] + keep
+    current = Landmarks(stored[rows] * np.exp(0.3j) + (1 - 2j), marks.var_m2[rows], marks.aniso_m2[rows],
+                        marks.classes[rows])
+    found_rows, found = patterns.lookup(current, z)
+    in_map = patterns.owner[found] == j
+    truth = {tuple(sorted(t)) for t in rows[np.array(list(itertools.combinations(range(6), 3)))]}
+    hits = {tuple(sorted(patterns.rows[t])) for t, ok in zip(found, in_map, strict=True) if ok}
+    assert truth <= hits
+    # And each hit's current rows name the same landmarks as its stored triangle's, vertex by vertex.
+    agree = [tuple(rows[r]) == tuple(patterns.rows[t]) for r, t, ok in zip(found_rows, found, in_map, strict=True)
+             if ok and set(rows[r]) == set(patterns.rows[t])]
+    assert agree and all(agree)
+
+
+def test_the_side_tolerance_has_the_tail_of_the_gate():
+    """z with P(|N(0,1)| > z) = P(χ²(2) > gate) = exp(−gate/2): 3.29 σ at the χ²(2) 0.999 gate."""
+    z = side_tolerance_sigmas(-2.0 * math.log(1e-3))
+    assert z == pytest.approx(3.2905, abs=1e-4)
+
+
+def test_classes_survive_the_database_and_identify_from_it(tmp_path):
+    rng = np.random.default_rng(6)
+    maps = database(rng, 12, 2)
+    with EnvDatabase(tmp_path / "envs.db") as db:
+        ids = db.store_many([m for _, m in maps])
+        packed = db.packed()
+    index = MapIndex(packed)
+    assert index.repeated.all()
+    current, _ = visit(rng, maps[4][1], 7, -1.0, np.array([0.5, 0.5]))
+    estimate = identify(current, index)
+    assert (estimate.state, estimate.env_id) == ("identified", ids[4])
+
+
+def test_covariances_weigh_the_pairing():
+    """A stored landmark's elongated covariance lets a pair along its long axis in, not across."""
+    marks = Landmarks(np.array([0.0 + 0.0j]), *complex_covs(cov_triples(np.array([[[1.0, 0.0], [0.0, 1e-4]]]))),
+                      np.array([0]))
+    patterns = TriangleIndex(marks, np.array([0, 1]), np.array([0]), 3.0)
+    tiny = complex_covs(cov_triples(np.array([[[1e-4, 0.0], [0.0, 1e-4]]])))
+    along = Landmarks(np.array([2.0 + 0.0j]), *tiny, np.array([0]))
+    across = Landmarks(np.array([0.0 + 0.2j]), *tiny, np.array([0]))
+    one = (np.array([0]), np.array([1.0 + 0.0j]), np.array([0.0 + 0.0j]), 13.8)
+    assert patterns._pair(along, *one)[0][0, 0] == 0
+    assert patterns._pair(across, *one)[0][0, 0] == -1
