@@ -155,3 +155,24 @@ def test_the_loop_bench_counts_the_collectors_passes_on_the_loop_thread_alone() 
         worker.join()
     gc.collect()  # after the block: not counted
     assert watch.passes == 2 and watch.max_ms >= 0.0
+
+
+def test_the_class_identify_bench_times_identifications_of_maps_named_by_class_only(monkeypatch) -> None:
+    from agent.bench import identify_classes as bench
+
+    rng = np.random.default_rng(1)
+    stored = bench.alike_room(rng, 10, 2, "room")
+    seen, truth = bench.seen_by_class(rng, stored, 10, bench.TURN_RAD, bench.MOVE_M)
+    assert set(stored.classes) <= {"C0", "C1"} and stored.ids != stored.classes
+    assert seen.classes == tuple(stored.classes[i] for i in truth) and not set(seen.ids) & set(stored.ids)
+    d_seen = np.linalg.norm(seen.means_m[:, None] - seen.means_m[None], axis=-1)
+    d_stored = np.linalg.norm(stored.means_m[truth][:, None] - stored.means_m[truth][None], axis=-1)
+    assert 0 < np.abs(d_seen - d_stored).max() < 10 * bench.NOISE_M
+    timed = []
+    monkeypatch.setattr(bench, "SIZES", (10,))
+    monkeypatch.setattr(bench, "identify", lambda current, index, params: timed.append(
+        (current.name, len(index), current.classes != current.ids)))
+    out = bench.run()
+    assert timed == [("seen", 10, True)] * len(bench.CLASS_COUNTS) * 23  # 2 warm-up and 21 timed each
+    assert set(out) == {"index_build_ms", "K1", "K2", "K1_wall", "K2_wall"} and set(out["K2"]) == {"10"}
+    assert set(out["index_build_ms"]) == {"K1", "K2"}

@@ -6,6 +6,7 @@ JSON-serialisable value. Groups are imported only when run.
 
 GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
+    "identify_classes_ms": "agent.bench.identify_classes:run",
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
     "emulator": "agent.bench.emulator:run",

@@ -191,19 +191,24 @@ class MapIndex:
         pattern of `current` matches and each one's best correspondence. var_l, aniso_l: the current
         map's covariances as matching models them (with the unmodelled error). A current map whose
         classes are its ids (unique) is matched so against the maps with repeated classes only."""
-        everything = current.classes != current.ids
-        patterns = self._patterns.get(everything)
-        if patterns is None:  # built once, at the first query that needs it
-            maps = np.arange(len(self)) if everything else np.flatnonzero(self.repeated)
-            stored = Landmarks(self.x_m[:-1] + 1j * self.y_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
-                               self.class_codes[:-1])
-            patterns = self._patterns[everything] = TriangleIndex(stored, self.starts, maps,
-                                                                  side_tolerance_sigmas(gate_d2))
+        patterns = self.patterns(current.classes != current.ids, gate_d2)
         code_of = self._code_of()
         classes = np.array([code_of.get(c, -1) for c in current.classes], dtype=np.int64)
         means = current.means_m
         found = patterns.propose(Landmarks(means[:, 0] + 1j * means[:, 1], var_l, aniso_l, classes), gate_d2)
         return found.maps, found.slots
+
+    def patterns(self, every_map: bool, gate_d2: float) -> TriangleIndex:
+        """The triangle index of every map (every_map) or of the maps with repeated classes, for the
+        pairing gate gate_d2 (χ²(2)); built at the first call, then kept."""
+        patterns = self._patterns.get(every_map)
+        if patterns is None:
+            maps = np.arange(len(self)) if every_map else np.flatnonzero(self.repeated)
+            stored = Landmarks(self.x_m[:-1] + 1j * self.y_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
+                               self.class_codes[:-1])
+            patterns = self._patterns[every_map] = TriangleIndex(stored, self.starts, maps,
+                                                                 side_tolerance_sigmas(gate_d2))
+        return patterns
 
     def _code_of(self) -> dict[str, int]:
         """Vocabulary index of each landmark id or class (made at the first class-based query)."""

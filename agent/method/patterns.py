@@ -46,6 +46,8 @@ import numpy as np
 
 # Proposals verified per vectorised pass: bounds the (proposals × k × n) temporaries.
 _VERIFY_BLOCK = 4096
+# Maps that could pair this many fewer landmarks than the best verified one are verified too.
+_SLACK_PAIRS = 2
 # Bins of the longest side, in typical tolerances: a lookup spans two or three (speed only).
 _BIN_TOLERANCES = 2.0
 # The six vertex orders of a triangle, as index triples into its three vertices.
@@ -208,36 +210,60 @@ class TriangleIndex:
         return rows[query[agree]], stored[agree]
 
     def propose(self, current: Landmarks, gate_d2: float) -> Proposals:
-        """The best correspondence of each stored map that some pattern of `current` matches."""
+        """The best correspondence of each stored map that some pattern of `current` matches and
+        that could come within `_SLACK_PAIRS` pairs of the best one found.
+
+        m landmarks paired with a map give C(m, 3) triangles, each missed only when a side falls
+        outside its tolerance (below 1 % at the usual gates), so a map with h hits pairs at most
+        the m with C(m, 3) ≤ 2h (half its triangles missed: negligible). The maps that could pair
+        the most are verified first; of the others, only those that could reach within
+        _SLACK_PAIRS of the best verified count: each pair short costs a map the gain of a pair
+        plus the cost of an unexplained landmark (agent/method/evidence.py), several nats, so
+        their share of the posterior is negligible (and they are never the answer)."""
         z = side_tolerance_sigmas(gate_d2)
         cur_rows, stored = self.lookup(current, z)
         k = len(current.xy)
         if stored.size == 0:
             return Proposals(np.zeros(0, dtype=np.int64), np.zeros((k, 0), dtype=np.int64))
         maps = self.owner[stored]
-        rotation, shift = _alignment(current.xy[cur_rows], self.marks.xy[self.rows[stored]],
-                                     np.ones(cur_rows.shape, dtype=bool))
-        best: dict[str, list[np.ndarray]] = {"map": [], "slots": [], "n": [], "d2": []}
-        for lo in range(0, len(stored), _VERIFY_BLOCK):
-            block = slice(lo, lo + _VERIFY_BLOCK)
-            slots, d2 = self._pair(current, maps[block], rotation[block], shift[block], gate_d2)
-            best["map"].append(maps[block])
-            best["slots"].append(slots)
-            best["n"].append((slots >= 0).sum(axis=1))
-            best["d2"].append(np.where(slots >= 0, d2, 0.0).sum(axis=1))
-        map_of, slots, n, d2_sum = (np.concatenate(best[key]) for key in ("map", "slots", "n", "d2"))
-        # Per map its proposal with the most pairs, then the least summed d².
-        order = np.lexsort((d2_sum, -n, map_of))
-        first = order[np.r_[True, map_of[order][1:] != map_of[order][:-1]]]
-        first = first[n[first] >= 3]
-        winners, slots = map_of[first], slots[first]
+        hits = np.bincount(maps, minlength=len(self.starts) - 1)
+        half_triangles = np.array([math.comb(m, 3) / 2 for m in range(k + 1)])
+        reach = np.searchsorted(half_triangles, hits, side="right") - 1  # (M,) the most pairs possible
+        first = self._best_per_map(current, cur_rows, stored, reach[maps] == reach.max(), gate_d2)
+        most = int(first[2].max(initial=0))
+        rest = self._best_per_map(current, cur_rows, stored,
+                                  (reach[maps] < reach.max()) & (reach[maps] >= most - _SLACK_PAIRS), gate_d2)
+        winners, slots, n = (np.concatenate([a, b]) for a, b in zip(first, rest, strict=True))
+        winners, slots = winners[n >= 3], slots[n >= 3]
         # Re-pair once at the least-squares alignment of each winner's pairs (a triangle's own
         # alignment is rough far from it).
         rotation, shift = _alignment(np.broadcast_to(current.xy, slots.shape), self.marks.xy[np.maximum(slots, 0)],
                                      slots >= 0)
         slots, _ = self._pair(current, winners, rotation, shift, gate_d2)
         keep = (slots >= 0).sum(axis=1) >= 3
-        return Proposals(winners[keep], np.ascontiguousarray(slots[keep].T))
+        order = np.argsort(winners[keep])
+        return Proposals(winners[keep][order], np.ascontiguousarray(slots[keep][order].T))
+
+    def _best_per_map(self, current: Landmarks, cur_rows: np.ndarray, stored: np.ndarray, chosen: np.ndarray,
+                      gate_d2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Verify the hits `chosen` (bool over the hits); per map their proposal with the most pairs,
+        then the least summed d²: (maps, slots (B, k), pairs (B,))."""
+        cur_rows, stored = cur_rows[chosen], stored[chosen]
+        maps = self.owner[stored]
+        rotation, shift = _alignment(current.xy[cur_rows], self.marks.xy[self.rows[stored]],
+                                     np.ones(cur_rows.shape, dtype=bool))
+        parts = []
+        for lo in range(0, len(stored), _VERIFY_BLOCK):
+            block = slice(lo, lo + _VERIFY_BLOCK)
+            slots, d2 = self._pair(current, maps[block], rotation[block], shift[block], gate_d2)
+            paired = slots >= 0
+            parts.append((slots, paired.sum(axis=1), np.where(paired, d2, 0.0).sum(axis=1)))
+        if not parts:
+            return maps, np.zeros((0, len(current.xy)), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        slots, n, d2_sum = (np.concatenate(column) for column in zip(*parts, strict=True))
+        order = np.lexsort((d2_sum, -n, maps))
+        best = order[np.r_[True, maps[order][1:] != maps[order][:-1]]]
+        return maps[best], slots[best], n[best]
 
     def _pair(self, current: Landmarks, maps: np.ndarray, rotation: np.ndarray, shift: np.ndarray,
               gate_d2: float) -> tuple[np.ndarray, np.ndarray]:
