@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from agent.bench.identify_classes import alike_room, seen_by_class
 from agent.method.identify import IdentifyParams, MapIndex, identify, refine, score_candidates
 from agent.method.matching import complex_covs, cov_triples
 from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count, side_tolerance_sigmas
@@ -20,35 +21,15 @@ from agent.runtime.envdb import EnvDatabase
 SIGMA_M = 0.05
 
 
-def instance_ids(classes: tuple[str, ...]) -> tuple[str, ...]:
-    """`<class>#<k>` names, k counting each class's instances in order."""
-    seen: dict[str, int] = {}
-    out = []
-    for c in classes:
-        seen[c] = seen.get(c, 0) + 1
-        out.append(f"{c}#{seen[c]}")
-    return tuple(out)
-
-
 def room(rng: np.random.Generator, n: int, n_classes: int, name: str) -> LandmarkMap:
-    """n landmarks uniformly in an 8 × 8 m room, each of one of n_classes classes."""
-    classes = tuple(f"C{c}" for c in rng.integers(n_classes, size=n))
-    return LandmarkMap(instance_ids(classes), rng.uniform(-4, 4, (n, 2)),
-                       np.broadcast_to(np.eye(2) * SIGMA_M**2, (n, 2, 2)), name, classes=classes)
+    return alike_room(rng, n, n_classes, name, SIGMA_M)
 
 
 def visit(rng: np.random.Generator, stored: LandmarkMap, n_seen: int, theta_rad: float, shift_m: np.ndarray
           ) -> tuple[LandmarkMap, np.ndarray]:
-    """What a robot maps of `stored`: n_seen of its landmarks, shuffled, named by class only, moved
-    by (theta, shift) with σ noise; and the stored index of each current landmark."""
-    keep = rng.permutation(len(stored))[:n_seen]
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    rotation = np.array([[c, -s], [s, c]])
-    means = stored.means_m[keep] @ rotation.T + shift_m + rng.normal(scale=SIGMA_M, size=(n_seen, 2))
-    classes = tuple(stored.classes[i] for i in keep)
-    current = LandmarkMap(tuple(f"seen{i}" for i in range(n_seen)), means,
-                          np.broadcast_to(np.eye(2) * SIGMA_M**2, (n_seen, 2, 2)), "current", classes=classes)
-    return current, keep
+    """n_seen landmarks of `stored` named by class only, moved by (theta, shift), σ noise; with
+    the stored index of each (agent/bench/identify_classes.py)."""
+    return seen_by_class(rng, stored, n_seen, theta_rad, shift_m, SIGMA_M)
 
 
 def database(rng: np.random.Generator, n_maps: int, n_classes: int, n: int = 10) -> list[tuple[int, LandmarkMap]]:
