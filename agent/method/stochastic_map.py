@@ -57,10 +57,21 @@ it), so predict stays O(n) and the update O(n²), with 4 states per landmark ins
 Measurement differencing (Bryson & Henrikson 1968) avoids the extra states but needs the previous
 sighting's linearisation kept per landmark; thinning the sightings until they decorrelate would
 drop ~95 % of them at L ≈ 1 m. Without a coloured model the state and every number are as before.
+
+Ambiguous observations (Observation.class_id non-empty: the sender saw a landmark of that class
+but cannot tell which). `update` decides for the frame's ambiguous observations together which
+mapped landmark of their class each one is, or that it is a new one (agent/method/association.py:
+gated nearest neighbour where that is unambiguous, JCBB over the frame where it is not, within
+`association_node_budget` hypotheses), at the state before any of them is applied; then applies
+them one after another as observations of the landmarks chosen, and adds the new ones as
+`<class>#<k>` (k = 1, 2, ... per class in creation order), whose class the exported map carries.
+The prediction of a landmark with a coloured error uses that error as last propagated.
+Observations with class_id "" are applied exactly as before, first and in their order.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -69,6 +80,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.method.association import NEW, UNPAIRED, AssociationCounters, associate
 from agent.method.consistency import Consistency, NoiseAdaptation
 from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
@@ -111,6 +123,11 @@ class MappingParams:
     the mean NIS nearer 2, but in the emulator, whose sighting noise is exactly the stated one,
     the scale ran to its floor (the innovations' shortfall there lies elsewhere) and shrank the
     landmarks' covariances that identification relies on, so it is off unless a site asks.
+    association_node_budget: most hypotheses the joint compatibility search (JCBB) examines for
+    one frame of ambiguous observations before the best found so far is taken. A hypothesis costs
+    about 10 µs (the `association_ms` benchmark), so 2000 bound a frame's association near 20 ms,
+    within one period of the loop's 30 Hz; a frame of six observations that are ambiguous two by
+    two needs a few dozen.
     """
 
     relinearisations: int = 1
@@ -121,6 +138,7 @@ class MappingParams:
     noise_scale_limits: tuple[float, float] = (0.5, 16.0)
     max_inflation: float = 15.0
     sighting_scale_limits: tuple[float, float] = (1.0, 1.0)
+    association_node_budget: int = 2000
 
     @property
     def gate_chi2(self) -> float:
@@ -170,7 +188,8 @@ class MapHealth:
     invalid: observations with non-finite or impossible values (never applied);
     rejection_rate: rejected / (updates + rejected); inflated: updates applied after inflating the
     pose covariance; rejected_by_landmark: id → count; consistency: the NIS monitor
-    (agent/method/consistency.Consistency).
+    (agent/method/consistency.Consistency); association: what the association of ambiguous
+    observations decided (agent/method/association.AssociationCounters, by name).
     """
 
     landmarks: int
@@ -181,12 +200,14 @@ class MapHealth:
     inflated: int
     consistency: Consistency
     rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
+    association: Mapping[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {"landmarks": self.landmarks, "updates": self.updates, "rejected": self.rejected,
                 "invalid": self.invalid, "rejection_rate": self.rejection_rate, "inflated": self.inflated,
-                "consistency": self.consistency.as_dict(), "rejected_by_landmark": dict(self.rejected_by_landmark)}
+                "consistency": self.consistency.as_dict(), "rejected_by_landmark": dict(self.rejected_by_landmark),
+                "association": dict(self.association)}
 
 
 class StochasticMap:
@@ -223,6 +244,10 @@ class StochasticMap:
         self._gain_flat = np.empty(3 * (self._stride + 1))
         self._gain_matrix = self._gain_flat.reshape(3, self._stride + 1)
         self._slots: dict[str, int] = {}
+        # id → class of the landmarks made from ambiguous observations (any other's class is its id)
+        self._class_of: dict[str, str] = {}
+        self._instances: dict[str, int] = {}  # class → the k of its newest instance `<class>#<k>`
+        self._association = AssociationCounters()
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
         self._updates = 0
@@ -300,16 +325,113 @@ class StochasticMap:
         x[:3] = px + dxw, py + dyw, wrap_angle(th + u[2])
 
     # -- update ----------------------------------------------------------------------------------
-    def update(self, observations: Iterable[Observation]) -> None:
-        """Apply range-bearing observations one after another (known landmarks) or add them (new)."""
-        for obs in observations:
+    def update(self, observations: Iterable[Observation]) -> tuple[str, ...]:
+        """Apply range-bearing observations one after another (known landmarks) or add them (new).
+
+        Those with a class_id are one frame's ambiguous observations: associated together, after
+        the others (module docstring). Returns per observation the id of the landmark it was taken
+        for (the gate may still refuse it), or added as; "" when it was invalid or left unpaired.
+        """
+        observations = list(observations)
+        taken = [""] * len(observations)
+        ambiguous = []
+        for k, obs in enumerate(observations):
+            if obs.class_id:
+                ambiguous.append(k)
+                continue
             R = np.asarray(obs.cov_rb, dtype=float)
             if not _valid_observation(obs, R):
                 self._invalid += 1
-            elif obs.landmark_id in self._slots:
+                continue
+            if obs.landmark_id in self._slots:
                 self._update_known(self._slots[obs.landmark_id], obs, R)
             else:
                 self._add_landmark(obs, R)
+            taken[k] = obs.landmark_id
+        frame = [observations[k] for k in ambiguous]
+        for k, obs, landmark_id in zip(ambiguous, frame, self.associate(frame), strict=True):
+            if landmark_id is None:
+                taken[k] = self.add_instance(obs)
+            elif landmark_id:
+                known = dataclasses.replace(obs, landmark_id=landmark_id, class_id="")
+                self._update_known(self._slots[landmark_id], known, np.asarray(obs.cov_rb, dtype=float))
+                taken[k] = landmark_id
+        return tuple(taken)
+
+    def class_of(self, landmark_id: str) -> str:
+        """The class of a mapped landmark (its id unless it was made from ambiguous observations)."""
+        return self._class_of.get(landmark_id, landmark_id)
+
+    def associate(self, observations: Sequence[Observation]) -> tuple[str | None, ...]:
+        """Which mapped landmark each of one frame's ambiguous observations is (module docstring
+        of agent/method/association.py), at the current state; counted in `health().association`.
+
+        Returns per observation a mapped landmark's id, None for a new landmark (no compatible one
+        of its class), or "" when it is not to be used: invalid (counted as such) or left unpaired.
+        """
+        if not observations:
+            return ()
+        valid = [_valid_observation(obs, np.asarray(obs.cov_rb, dtype=float)) for obs in observations]
+        invalid = valid.count(False)
+        self._invalid += invalid
+        self._association.invalid += invalid
+        frame = [obs for obs, ok in zip(observations, valid, strict=True) if ok]
+        frame_classes = {obs.class_id for obs in frame}
+        ids = [lid for lid in self._slots if self.class_of(lid) in frame_classes]
+        h, H, P = self._predicted(ids)
+        decision = associate(
+            np.array([[obs.range_m, obs.bearing_rad] for obs in frame]).reshape(-1, 2),
+            np.array([obs.cov_rb for obs in frame], dtype=float).reshape(-1, 2, 2) * self._monitor.sighting_scale,
+            [obs.class_id for obs in frame], h, H, P, [self.class_of(lid) for lid in ids],
+            self.params.gate_probability, self.params.max_inflation, self.params.association_node_budget)
+        self._association.count(decision)
+        chosen = iter(decision.landmark)
+        out: list[str | None] = []
+        for ok in valid:
+            c = next(chosen) if ok else UNPAIRED
+            out.append(ids[c] if c >= 0 else None if c == NEW else "")
+        return tuple(out)
+
+    def add_instance(self, obs: Observation) -> str:
+        """Add a new landmark of class obs.class_id from this sighting, named `<class>#<k>`; its id."""
+        k = self._instances.get(obs.class_id, 0) + 1
+        while f"{obs.class_id}#{k}" in self._slots:  # an id a unique-id sender already used
+            k += 1
+        self._instances[obs.class_id] = k
+        landmark_id = f"{obs.class_id}#{k}"
+        self._class_of[landmark_id] = obs.class_id
+        self._add_landmark(dataclasses.replace(obs, landmark_id=landmark_id, class_id=""),
+                           np.asarray(obs.cov_rb, dtype=float))
+        return landmark_id
+
+    def _predicted(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The landmarks `ids` as range-bearing measurements from the robot: h (n, 2), their
+        Jacobians H (n, 2, K) over the robot's and these landmarks' states, and those states'
+        covariance P (K, K), K = 3 + stride n. A landmark the robot stands on predicts NaN."""
+        n, s = len(ids), self._stride
+        slots = np.array([self._slots[lid] for lid in ids], dtype=int)
+        idx = np.concatenate([np.arange(3), (slots[:, None] + np.arange(s)).ravel()])
+        x = self._x
+        dx, dy = x[slots] - x[0], x[slots + 1] - x[1]
+        q = dx * dx + dy * dy
+        q = np.where(q > _MIN_RANGE_M**2, q, np.nan)
+        r = np.sqrt(q)
+        bearing = np.arctan2(dy, dx) - x[2]
+        coloured = self.coloured is not None
+        scale = 1.0 + x[slots + 2] if coloured else np.ones(n)
+        if coloured:
+            bearing = bearing + x[slots + 3]
+        h = np.column_stack([r * scale, (bearing + math.pi) % (2.0 * math.pi) - math.pi])
+        H = np.zeros((n, 2, len(idx)))
+        rows = np.arange(n)
+        own = 3 + s * rows  # this landmark's first column in the compact state
+        H[:, 0, 0], H[:, 0, 1] = -dx / r * scale, -dy / r * scale
+        H[:, 1, 0], H[:, 1, 1], H[:, 1, 2] = dy / q, -dx / q, -1.0
+        H[rows, 0, own], H[rows, 0, own + 1] = dx / r * scale, dy / r * scale
+        H[rows, 1, own], H[rows, 1, own + 1] = -dy / q, dx / q
+        if coloured:
+            H[rows, 0, own + 2], H[rows, 1, own + 3] = r, 1.0
+        return h, H, self._Pv[np.ix_(idx, idx)]
 
     def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
         """Iterated EKF update with the sparse H = [Hr 0 … Hl … 0]: O(n²).
@@ -511,7 +633,8 @@ class StochasticMap:
                 w = np.maximum(w, _MIN_EIG_M2)
                 covs = np.einsum("nij,nj,nkj->nik", V, w, V)
                 covs = 0.5 * (covs + covs.transpose(0, 2, 1))
-        return LandmarkMap(ids, means, covs, name, metadata or {})
+        classes = tuple(map(self.class_of, ids)) if self._class_of else ()
+        return LandmarkMap(ids, means, covs, name, metadata or {}, classes)
 
     def consistency(self) -> Consistency:
         """The consistency monitor's figures (cheaper than the whole health)."""
@@ -525,6 +648,7 @@ class StochasticMap:
             rejection_rate=rejected / tried if tried else 0.0, inflated=self._inflated,
             consistency=self._monitor.report(),
             rejected_by_landmark=MappingProxyType(dict(self._rejected)),
+            association=MappingProxyType(vars(self._association).copy()),
         )
 
 

@@ -1,0 +1,303 @@
+"""Data association of ambiguous observations: which mapped landmark of its class each observation
+of one frame is, or none (a new landmark).
+
+An observation of a repeated class (Observation.class_id non-empty) says what was seen, not which
+instance. Given the m observations of one frame, z_i (range_m, bearing_rad) with covariance R_i
+(2, 2), and n mapped landmarks predicted as measurements h_c (2,) with Jacobians H_c (2, K) over
+a state of covariance P (K, K) (the robot pose (x_m, y_m, θ_rad) first, then those landmarks),
+each observation is paired with one landmark of its class or with none:
+
+1. Individual compatibility (Bar-Shalom & Fortmann, "Tracking and Data Association", 1988):
+   ν_ic = z_i − h_c (bearing wrapped), S_ic = H_c P H_cᵀ + R_i, D²_ic = ν_icᵀ S_ic⁻¹ ν_ic;
+   observation i and landmark c are compatible when their classes agree and D²_ic is within
+   the χ²(2) gate at `gate_probability` (the map's gate, MappingParams.gate_chi2). An
+   observation compatible with none is new only if none could explain it with the pose
+   inflation the map's update allows (S + β H_r P_rr H_rᵀ, β = `max_inflation`, see
+   agent/method/stochastic_map.py); otherwise it is DOUBTFUL, neither applied nor new: one right
+   sighting in 1 / (1 − p) falls beyond the gate and would found a duplicate of its landmark,
+   while pairing it under the inflated gate would take a new landmark that first shows up near
+   a mapped one of its class (4 pose σ at the default β) for that one. A new landmark is founded
+   once it is seen clear of its neighbours.
+2. Gated nearest neighbour where it is unambiguous: when every observation of the frame has at
+   most one compatible landmark and no landmark is compatible with two observations, each is
+   paired with its landmark, or is new (or doubtful) when it has none.
+3. Otherwise joint compatibility branch and bound (JCBB; Neira & Tardós, "Data association in
+   stochastic mapping using the joint compatibility test", IEEE Trans. Robotics and Automation
+   17(6), 2001) over the frame's observations that have a compatible landmark. A hypothesis
+   pairs each of the first k of them with a landmark (each landmark at most once) or with
+   nothing; it is jointly compatible when the joint Mahalanobis distance of its p pairings,
+   D²_H = ν_Hᵀ C_H⁻¹ ν_H, ν_H (2p,) the stacked innovations, C_H = H_H P H_Hᵀ + R_H (2p, 2p), is
+   within the χ²(2p) quantile at `gate_probability`. C_H's off-diagonal blocks carry what the
+   pairings share — the robot pose's error above all — so a set of individually plausible
+   pairings that a single pose error cannot explain together is refused: where nearest
+   neighbour pairs by each observation's own distance, JCBB pairs by the frame's geometry.
+   The search goes depth first, a pairing (in order of D²_ic) before leaving an observation
+   unpaired, and keeps the best complete hypothesis: the most pairings, then the smallest D²_H.
+   D²_H never decreases as pairings are added, so a branch is cut as soon as even pairing every
+   observation left could not beat the best. Each pairing extends the inverse Cholesky factor
+   of C_H and its whitened innovation by one block row (O(p²) per hypothesis, no refactoring).
+   The search is bounded by `node_budget` hypotheses examined; when the budget runs out the best
+   hypothesis found so far wins and `Association.budget_exhausted` says so.
+   An observation left unpaired by JCBB although it is compatible with a landmark is neither
+   applied nor new (`UNPAIRED`): a new landmark inside the gate of a mapped one of its class
+   could not be told from it later.
+
+The χ² quantiles of even degrees of freedom are exact (the survival function of χ²(2p) is a
+Poisson sum, inverted by bisection) and cached per p.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Decision for an observation with no compatible landmark: a new landmark.
+NEW = -1
+#: Decision for an observation JCBB left unpaired although a landmark of its class is compatible.
+UNPAIRED = -2
+#: Decision for an observation compatible with no landmark but within the inflated gate of one.
+DOUBTFUL = -3
+
+
+@dataclass(frozen=True)
+class Association:
+    """The decision for one frame.
+
+    landmark: per observation (m,), the index of its landmark among the n given, NEW, UNPAIRED or
+    DOUBTFUL (module docstring).
+    joint: True when JCBB decided (the frame was ambiguous), False for nearest neighbour.
+    nodes: hypotheses JCBB examined (0 for nearest neighbour). budget_exhausted: the search stopped
+    at `node_budget` and the best hypothesis found so far was taken.
+    joint_d2: the joint Mahalanobis distance of the chosen pairings (dimensionless, 2p dof).
+    """
+
+    landmark: tuple[int, ...]
+    joint: bool
+    nodes: int = 0
+    budget_exhausted: bool = False
+    joint_d2: float = 0.0
+
+
+@dataclass
+class AssociationCounters:
+    """What association decided since the map was started (observations, except where said).
+
+    ambiguous: observations with a class (associated here); nearest_neighbour: paired by gated
+    nearest neighbour; joint: paired by JCBB; new: no compatible landmark (a new one); unpaired:
+    compatible, but left out by the joint test; doubtful: compatible with none, but within reach
+    of the pose inflation (neither applied nor new); invalid: not associated (impossible values);
+    joint_frames: frames JCBB decided; budget_exhausted: frames whose search hit the node budget;
+    nodes: hypotheses examined by JCBB in all.
+    """
+
+    ambiguous: int = 0
+    nearest_neighbour: int = 0
+    joint: int = 0
+    new: int = 0
+    unpaired: int = 0
+    doubtful: int = 0
+    invalid: int = 0
+    joint_frames: int = 0
+    budget_exhausted: int = 0
+    nodes: int = 0
+
+    def count(self, decision: Association) -> None:
+        """Add one frame's decision."""
+        paired = sum(c >= 0 for c in decision.landmark)
+        self.ambiguous += len(decision.landmark)
+        if decision.joint:
+            self.joint += paired
+            self.joint_frames += 1
+        else:
+            self.nearest_neighbour += paired
+        self.new += sum(c == NEW for c in decision.landmark)
+        self.unpaired += sum(c == UNPAIRED for c in decision.landmark)
+        self.doubtful += sum(c == DOUBTFUL for c in decision.landmark)
+        self.budget_exhausted += decision.budget_exhausted
+        self.nodes += decision.nodes
+
+
+def associate(z: np.ndarray, R: np.ndarray, classes: Sequence[str], h: np.ndarray, H: np.ndarray,
+              P: np.ndarray, landmark_classes: Sequence[str], gate_probability: float, max_inflation: float,
+              node_budget: int) -> Association:
+    """Pair the m observations of one frame with the n landmarks (module docstring).
+
+    z (m, 2): observed (range_m, bearing_rad); R (m, 2, 2): their covariances (m², m·rad, rad²);
+    classes (m,): their classes. h (n, 2): the landmarks' predicted measurements; H (n, 2, K):
+    their Jacobians over the state whose covariance is P (K, K), the robot pose its first three;
+    landmark_classes (n,). A landmark whose prediction is not finite (the robot stands on it) is
+    never paired.
+    """
+    m, n = len(classes), len(landmark_classes)
+    if n == 0:
+        return Association((NEW,) * m, False)
+    A = H.reshape(2 * n, -1)
+    G = (A @ P @ A.T).reshape(n, 2, n, 2).transpose(0, 2, 1, 3)  # (n, n, 2, 2): H_c P H_dᵀ
+    nu = z[:, None, :] - h[None, :, :]  # (m, n, 2)
+    nu[..., 1] = (nu[..., 1] + math.pi) % (2.0 * math.pi) - math.pi
+    gate = chi2_even_quantile(1, gate_probability)
+    HPH = G[np.arange(n), np.arange(n)]
+    d2 = individual_d2(nu, HPH, R)
+    same_class = np.array(classes, dtype=object)[:, None] == np.array(landmark_classes, dtype=object)[None, :]
+    compatible = same_class & (d2 <= gate)  # NaN: never
+    alone = NEW + np.zeros(m, dtype=int)  # the decision for an observation compatible with none
+    lone = ~compatible.any(axis=1)
+    if lone.any() and max_inflation > 0.0:
+        Hr = H[:, :, :3]
+        pose_part = Hr @ P[:3, :3] @ Hr.transpose(0, 2, 1)  # (n, 2, 2): H_r P_rr H_rᵀ
+        inflated = individual_d2(nu[lone], HPH + max_inflation * pose_part, R[lone])
+        alone[lone] = np.where((same_class[lone] & (inflated <= gate)).any(axis=1), DOUBTFUL, NEW)
+    candidates = [[int(c) for c in np.argsort(d2[i], kind="stable") if compatible[i, c]] for i in range(m)]
+    if all(len(c) <= 1 for c in candidates) and compatible.sum(axis=0).max() <= 1:
+        return Association(tuple(c[0] if c else int(alone[i]) for i, c in enumerate(candidates)), False)
+    return _JointSearch(nu, G, R, candidates, alone, gate_probability, node_budget).run()
+
+
+def individual_d2(nu: np.ndarray, HPH: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """D²_ic = ν_icᵀ (H_c P H_cᵀ + R_i)⁻¹ ν_ic, (m, n), for innovations nu (m, n, 2), the
+    landmarks' predicted covariances HPH (n, 2, 2) and the observations' R (m, 2, 2); inf where
+    S is not positive definite."""
+    S = HPH[None, :, :, :] + R[:, None, :, :]  # (m, n, 2, 2)
+    s00, s01, s11 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+    det = s00 * s11 - s01 * s01
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d2 = (s11 * nu[..., 0] ** 2 - 2.0 * s01 * nu[..., 0] * nu[..., 1] + s00 * nu[..., 1] ** 2) / det
+    return np.where((s00 > 0.0) & (det > 0.0), d2, np.inf)
+
+
+class _JointSearch:
+    """JCBB over the observations with a compatible landmark (module docstring, 3)."""
+
+    def __init__(self, nu: np.ndarray, G: np.ndarray, R: np.ndarray, candidates: list[list[int]],
+                 alone: np.ndarray, gate_probability: float, node_budget: int):
+        """alone (m,): the decision (NEW or DOUBTFUL) for an observation with no candidate."""
+        self.nu, self.G, self.R = nu, G, R
+        self.candidates, self.alone = candidates, alone
+        # Fewest candidates first: the search meets the hypotheses that decide most early.
+        self.order = sorted((i for i in range(len(candidates)) if candidates[i]),
+                            key=lambda i: (len(candidates[i]), i))
+        self.gates = [chi2_even_quantile(p, gate_probability) if p else 0.0 for p in range(len(self.order) + 1)]
+        self.budget = node_budget
+        self.nodes = 0
+        self.exhausted = False
+        self.best: tuple[int, ...] = ()  # landmark per observation in `order`, −1 for none
+        self.best_pairs, self.best_d2 = -1, math.inf
+
+    def run(self) -> Association:
+        self._extend(0, (), [], [], np.zeros((0, 0)), np.zeros(0), 0.0)
+        decision = [UNPAIRED if c else int(self.alone[i]) for i, c in enumerate(self.candidates)]
+        for i, c in zip(self.order, self.best, strict=True):
+            if c >= 0:
+                decision[i] = c
+        return Association(tuple(decision), True, self.nodes, self.exhausted, self.best_d2)
+
+    def _extend(self, depth: int, chosen: tuple[int, ...], pairs_obs: list[int], pairs_lm: list[int],
+                Linv: np.ndarray, w: np.ndarray, d2: float) -> None:
+        """Decide observation order[depth] given the hypothesis `chosen` so far, whose pairings
+        (observations pairs_obs, landmarks pairs_lm) have C_H = L Lᵀ, Linv = L⁻¹ and w = L⁻¹ ν_H."""
+        p = len(pairs_obs)
+        left = len(self.order) - depth
+        if not self._worth(p, left, d2):
+            return
+        if left == 0:
+            self.best, self.best_pairs, self.best_d2 = chosen, p, d2
+            return
+        i = self.order[depth]
+        for c in self.candidates[i]:
+            if c in pairs_lm:
+                continue
+            if not self._spend():
+                return
+            grown = self._with_pairing(i, c, pairs_lm, Linv, w)
+            if grown is not None and d2 + grown[2] <= self.gates[p + 1]:
+                self._extend(depth + 1, (*chosen, c), [*pairs_obs, i], [*pairs_lm, c], grown[0], grown[1],
+                             d2 + grown[2])
+        if self._worth(p, left - 1, d2) and self._spend():
+            self._extend(depth + 1, (*chosen, -1), pairs_obs, pairs_lm, Linv, w, d2)
+
+    def _worth(self, pairs: int, left: int, d2: float) -> bool:
+        """Whether a hypothesis of `pairs` pairings at distance d2, with `left` observations still
+        to decide, could beat the best: D² only grows, so not when pairing all left would not."""
+        return pairs + left > self.best_pairs or (pairs + left == self.best_pairs and d2 < self.best_d2)
+
+    def _spend(self) -> bool:
+        """Take one hypothesis from the budget; False (and the search is cut) when none is left."""
+        if self.nodes >= self.budget:
+            self.exhausted = True
+            return False
+        self.nodes += 1
+        return True
+
+    def _with_pairing(self, i: int, c: int, pairs_lm: list[int], Linv: np.ndarray,
+                      w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(Linv, w) grown by the pairing (i, c), and the D² it adds; None if C_H would not be
+        positive definite. With B = C_H's new block column (2p, 2) and X = L⁻¹ B, the Schur
+        complement E = C_cc + R_i − Xᵀ X = M Mᵀ gives L' = [[L, 0], [Xᵀ, M]], so
+        L'⁻¹ = [[L⁻¹, 0], [−M⁻¹ Xᵀ L⁻¹, M⁻¹]] and w' = (w, M⁻¹ (ν_ic − Xᵀ w))."""
+        E = self.G[c, c] + self.R[i]
+        nu = self.nu[i, c]
+        p = len(pairs_lm)
+        if p:
+            B = self.G[pairs_lm, c].reshape(2 * p, 2)  # rows: the pairings so far; cols: (i, c)
+            X = Linv @ B  # (2p, 2)
+            E = E - X.T @ X
+            nu = nu - X.T @ w
+        minv = _inverse_cholesky(E)
+        if minv is None:
+            return None
+        grown = np.zeros((2 * p + 2, 2 * p + 2))
+        grown[: 2 * p, : 2 * p] = Linv
+        grown[2 * p :, 2 * p :] = minv
+        if p:
+            grown[2 * p :, : 2 * p] = -(minv @ X.T) @ Linv
+        wc = minv @ nu
+        return grown, np.concatenate([w, wc]), float(wc @ wc)
+
+
+def _inverse_cholesky(S: np.ndarray) -> np.ndarray | None:
+    """The lower triangular M⁻¹ (2, 2) with S = M Mᵀ; None when S is not positive definite."""
+    s00, s01, s11 = float(S[0, 0]), 0.5 * float(S[0, 1] + S[1, 0]), float(S[1, 1])
+    if not s00 > 0.0:
+        return None
+    c00 = math.sqrt(s00)
+    c10 = s01 / c00
+    d = s11 - c10 * c10
+    if not d > 0.0:
+        return None
+    c11 = math.sqrt(d)
+    return np.array([[1.0 / c00, 0.0], [-c10 / (c00 * c11), 1.0 / c11]])
+
+
+@functools.lru_cache(maxsize=256)
+def chi2_even_quantile(half_dof: int, probability: float) -> float:
+    """The χ²(2 half_dof) quantile at `probability`: x with P(χ² ≤ x) = probability.
+
+    The survival function of χ²(2k) is e^(−t) Σ_{j<k} t^j / j! at t = x / 2 (a Poisson sum);
+    for k = 1 this is −2 ln(1 − p), the map's 2-dof gate. Bisection on t to full precision.
+    """
+    if half_dof < 1 or not 0.0 < probability < 1.0:
+        raise ValueError(f"χ² quantile: need half_dof >= 1 and 0 < p < 1, got {half_dof}, {probability}")
+    tail = math.log1p(-probability)
+    if half_dof == 1:
+        return -2.0 * tail
+
+    def log_survival(t: float) -> float:
+        term, total = 1.0, 1.0
+        for j in range(1, half_dof):
+            term *= t / j
+            total += term
+        return math.log(total) - t
+
+    lo, hi = 0.0, float(half_dof)
+    while log_survival(hi) > tail:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        lo, hi = (mid, hi) if log_survival(mid) > tail else (lo, mid)
+    return 2.0 * hi
