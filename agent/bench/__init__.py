@@ -8,6 +8,7 @@ GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
+    "association_ms": "agent.bench.association:run",
     "emulator": "agent.bench.emulator:run",
     "link": "agent.bench.link:run",
     "loop": "agent.bench.loop:run",

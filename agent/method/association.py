@@ -4,20 +4,21 @@ of one frame is, or none (a new landmark).
 An observation of a repeated class (Observation.class_id non-empty) says what was seen, not which
 instance. Given the m observations of one frame, z_i (range_m, bearing_rad) with covariance R_i
 (2, 2), and n mapped landmarks predicted as measurements h_c (2,) with Jacobians H_c (2, K) over
-a state of covariance P (K, K) (the robot pose (x_m, y_m, θ_rad) first, then those landmarks),
-each observation is paired with one landmark of its class or with none:
+a state of covariance P (K, K) (the robot pose and those landmarks), each observation is paired
+with one landmark of its class or with none:
 
 1. Individual compatibility (Bar-Shalom & Fortmann, "Tracking and Data Association", 1988):
    ν_ic = z_i − h_c (bearing wrapped), S_ic = H_c P H_cᵀ + R_i, D²_ic = ν_icᵀ S_ic⁻¹ ν_ic;
    observation i and landmark c are compatible when their classes agree and D²_ic is within
-   the χ²(2) gate at `gate_probability` (the map's gate, MappingParams.gate_chi2). An
-   observation compatible with none is new only if none could explain it with the pose
-   inflation the map's update allows (S + β H_r P_rr H_rᵀ, β = `max_inflation`, see
-   agent/method/stochastic_map.py); otherwise it is DOUBTFUL, neither applied nor new: one right
-   sighting in 1 / (1 − p) falls beyond the gate and would found a duplicate of its landmark,
-   while pairing it under the inflated gate would take a new landmark that first shows up near
-   a mapped one of its class (4 pose σ at the default β) for that one. A new landmark is founded
-   once it is seen clear of its neighbours.
+   the χ²(2) gate at `gate_probability` = p (the map's gate, MappingParams.gate_chi2). An
+   observation compatible with none is new only if it lies beyond the χ²(2) gate at
+   1 − (1 − p)² (twice the threshold) of every landmark of its class; otherwise it is DOUBTFUL,
+   neither applied nor new. One right sighting in 1 / (1 − p) (a thousand at the default)
+   falls beyond the gate and would found a duplicate of its landmark; beyond the wider gate one
+   in 1 / (1 − p)² does. A new landmark that first shows up that near a mapped one of its class
+   is founded once it is seen clear of it. (Widening by the pose inflation the map's update
+   allows, `max_inflation`, was tried: at β = 15, 4 pose σ, a room with landmarks of one class
+   1.2 m apart kept a quarter of its landmarks doubtful for the whole run.)
 2. Gated nearest neighbour where it is unambiguous: when every observation of the frame has at
    most one compatible landmark and no landmark is compatible with two observations, each is
    paired with its landmark, or is new (or doubtful) when it has none.
@@ -59,7 +60,7 @@ import numpy as np
 NEW = -1
 #: Decision for an observation JCBB left unpaired although a landmark of its class is compatible.
 UNPAIRED = -2
-#: Decision for an observation compatible with no landmark but within the inflated gate of one.
+#: Decision for an observation compatible with no landmark but within the wider gate of one.
 DOUBTFUL = -3
 
 
@@ -88,8 +89,8 @@ class AssociationCounters:
 
     ambiguous: observations with a class (associated here); nearest_neighbour: paired by gated
     nearest neighbour; joint: paired by JCBB; new: no compatible landmark (a new one); unpaired:
-    compatible, but left out by the joint test; doubtful: compatible with none, but within reach
-    of the pose inflation (neither applied nor new); invalid: not associated (impossible values);
+    compatible, but left out by the joint test; doubtful: compatible with none, but within the
+    wider gate of one (neither applied nor new); invalid: not associated (impossible values);
     joint_frames: frames JCBB decided; budget_exhausted: frames whose search hit the node budget;
     nodes: hypotheses examined by JCBB in all.
     """
@@ -122,15 +123,14 @@ class AssociationCounters:
 
 
 def associate(z: np.ndarray, R: np.ndarray, classes: Sequence[str], h: np.ndarray, H: np.ndarray,
-              P: np.ndarray, landmark_classes: Sequence[str], gate_probability: float, max_inflation: float,
+              P: np.ndarray, landmark_classes: Sequence[str], gate_probability: float,
               node_budget: int) -> Association:
     """Pair the m observations of one frame with the n landmarks (module docstring).
 
     z (m, 2): observed (range_m, bearing_rad); R (m, 2, 2): their covariances (m², m·rad, rad²);
     classes (m,): their classes. h (n, 2): the landmarks' predicted measurements; H (n, 2, K):
-    their Jacobians over the state whose covariance is P (K, K), the robot pose its first three;
-    landmark_classes (n,). A landmark whose prediction is not finite (the robot stands on it) is
-    never paired.
+    their Jacobians over the state whose covariance is P (K, K); landmark_classes (n,).
+    A landmark whose prediction is not finite (the robot stands on it) is never paired.
     """
     m, n = len(classes), len(landmark_classes)
     if n == 0:
@@ -144,13 +144,8 @@ def associate(z: np.ndarray, R: np.ndarray, classes: Sequence[str], h: np.ndarra
     d2 = individual_d2(nu, HPH, R)
     same_class = np.array(classes, dtype=object)[:, None] == np.array(landmark_classes, dtype=object)[None, :]
     compatible = same_class & (d2 <= gate)  # NaN: never
-    alone = NEW + np.zeros(m, dtype=int)  # the decision for an observation compatible with none
-    lone = ~compatible.any(axis=1)
-    if lone.any() and max_inflation > 0.0:
-        Hr = H[:, :, :3]
-        pose_part = Hr @ P[:3, :3] @ Hr.transpose(0, 2, 1)  # (n, 2, 2): H_r P_rr H_rᵀ
-        inflated = individual_d2(nu[lone], HPH + max_inflation * pose_part, R[lone])
-        alone[lone] = np.where((same_class[lone] & (inflated <= gate)).any(axis=1), DOUBTFUL, NEW)
+    # The decision for an observation compatible with none (the χ²(2) quantile at 1 − (1 − p)² is 2 × gate).
+    alone = np.where((same_class & (d2 <= 2.0 * gate)).any(axis=1), DOUBTFUL, NEW)
     candidates = [[int(c) for c in np.argsort(d2[i], kind="stable") if compatible[i, c]] for i in range(m)]
     if all(len(c) <= 1 for c in candidates) and compatible.sum(axis=0).max() <= 1:
         return Association(tuple(c[0] if c else int(alone[i]) for i, c in enumerate(candidates)), False)

@@ -14,12 +14,18 @@ longest unseen of those being confirmed. So a flood of one-off ids pushes out on
 ids, never a landmark already seen twice; a genuine landmark gets its second sighting as long as
 fewer than `max_tentative` new ids arrive between two of its sightings. Eviction is O(1).
 Everything refused is counted.
+
+Ambiguous sightings (a class, not an id: `offer_instance`) cannot name their tentative landmark:
+a sighting of class C is the same tentative landmark as the nearest tentative of class C whose
+position it agrees with (the same χ² gate), and founds a new tentative of C when there is none.
+Those tentatives share the buffer, its limit and its eviction with the others.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
@@ -60,6 +66,10 @@ class AdmissionCounters:
     degenerate: int = 0
 
 
+# A tentative landmark's key: the id it was sighted with, or for ambiguous sightings (class, serial).
+_Key = str | tuple[str, int]
+
+
 @dataclass
 class _Tentative:
     mean_m: np.ndarray  # (2,) fused map position
@@ -92,8 +102,9 @@ class LandmarkAdmission:
         self.params = params or AdmissionParams()
         self.counters = AdmissionCounters()
         # Both in eviction order: seen once by first sighting, seen more by last sighting.
-        self._once: dict[str, _Tentative] = {}
-        self._more: dict[str, _Tentative] = {}
+        self._once: dict[_Key, _Tentative] = {}
+        self._more: dict[_Key, _Tentative] = {}
+        self._serial = 0  # of the last tentative founded by an ambiguous sighting
 
     def reset(self) -> None:
         """Forget every tentative landmark (a new map); the counters stay."""
@@ -104,6 +115,25 @@ class LandmarkAdmission:
     def tentative(self) -> int:
         return len(self._once) + len(self._more)
 
+    def offer_instance(self, class_id: str, mean_m: np.ndarray, cov_m2: np.ndarray, stamp_us: int,
+                       mapped: int, gate_chi2: float) -> bool:
+        """One ambiguous sighting of class `class_id` that no mapped landmark explains; True when
+        the tentative landmark it belongs to (module docstring) is to enter the map now.
+        Arguments as for `offer`."""
+        key: _Key | None = None
+        if is_covariance(cov_m2):
+            nearest = gate_chi2
+            for k, t in chain(self._once.items(), self._more.items()):
+                if isinstance(k, tuple) and k[0] == class_id:
+                    d = mean_m - t.mean_m
+                    d2 = float(d @ np.linalg.solve(np.linalg.inv(t.info) + cov_m2, d))
+                    if d2 <= nearest:
+                        key, nearest = k, d2
+        if key is None:
+            self._serial += 1
+            key = (class_id, self._serial)
+        return self._offer(key, mean_m, cov_m2, stamp_us, mapped, gate_chi2)
+
     def offer(self, landmark_id: str, mean_m: np.ndarray, cov_m2: np.ndarray, stamp_us: int,
               mapped: int, gate_chi2: float) -> bool:
         """One sighting of an id the map does not hold; True when it is to enter the map now.
@@ -111,6 +141,11 @@ class LandmarkAdmission:
         mean_m (2,), cov_m2 (2, 2): the sighting's map position (`sighting_in_map`);
         mapped: landmarks in the map now; gate_chi2: the squared-Mahalanobis gate.
         """
+        return self._offer(landmark_id, mean_m, cov_m2, stamp_us, mapped, gate_chi2)
+
+    def _offer(self, landmark_id: _Key, mean_m: np.ndarray, cov_m2: np.ndarray, stamp_us: int,
+               mapped: int, gate_chi2: float) -> bool:
+        """`offer` for a tentative landmark's key."""
         p = self.params
         if not is_covariance(cov_m2):  # no inverse: refused, the tentative landmark left as it is
             self.counters.degenerate += 1

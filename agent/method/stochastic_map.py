@@ -383,7 +383,7 @@ class StochasticMap:
             np.array([[obs.range_m, obs.bearing_rad] for obs in frame]).reshape(-1, 2),
             np.array([obs.cov_rb for obs in frame], dtype=float).reshape(-1, 2, 2) * self._monitor.sighting_scale,
             [obs.class_id for obs in frame], h, H, P, [self.class_of(lid) for lid in ids],
-            self.params.gate_probability, self.params.max_inflation, self.params.association_node_budget)
+            self.params.gate_probability, self.params.association_node_budget)
         self._association.count(decision)
         chosen = iter(decision.landmark)
         out: list[str | None] = []

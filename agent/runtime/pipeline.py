@@ -7,7 +7,10 @@ beyond the limit) starts a new map session. One camera frame is detected per ste
 wait for the next step, others are dropped and counted). Landmark observations from frames and
 from the link are placed at their own timestamps: the stochastic map is predicted to the
 odometric pose INTERPOLATED at each measurement's stamp, then updated; ids the map does not hold
-go through admission (agent.method.landmark_admission) first. The filter stays `hold_ms` behind
+go through admission (agent.method.landmark_admission) first. Ambiguous observations (a class_id:
+the sender cannot tell that class's instances apart) of one stamp are associated together by the
+map (agent.method.association); those it takes for no mapped landmark go through admission by
+class and position, and enter the map as `<class>#<k>`. The filter stays `hold_ms` behind
 the newest odometry so that frames still in transit keep their time; a measurement that odometry
 does not cover waits at most `measurement_wait_ms` after its arrival (loop time, so that a robot
 clock that differs from the loop's does not matter). When the map changed, the current map is
@@ -24,9 +27,12 @@ genuine status (it sends one every second) before they can end exploration.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from agent.errors import FrameError
 from agent.method.identify import MapIndex
@@ -328,6 +334,11 @@ class Pipeline:
             if not covered and now_us - arrived_us < wait_us:
                 break
             self._pending.pop(0)
+            # Observations of one stamp are one frame's (the link sends one per message): the map
+            # associates ambiguous ones frame by frame.
+            while (self._pending and self._pending[0][0] == stamp
+                   and (covered or now_us - self._pending[0][2] >= wait_us)):
+                observations = observations + self._pending.pop(0)[3]
             if self._filter_pose is not None and stamp < self._filter_pose.stamp_us:
                 self.counters.observations_late += len(observations)
             elif not covered:
@@ -343,17 +354,34 @@ class Pipeline:
             self._predict_to(horizon)
 
     def _update_map(self, observations: list[Observation]) -> None:
-        """Known landmarks update the map; others go through admission first (module docstring)."""
+        """Known landmarks update the map; others go through admission first (module docstring).
+        Ambiguous observations follow the others (as in StochasticMap.update)."""
         gate_chi2 = self.config.mapping.gate_chi2
         for obs in observations:
+            if obs.class_id:
+                continue
             self.views.saw(obs.landmark_id, obs.range_m)
             mapped = self.mapper.landmark_ids
             if obs.landmark_id not in mapped:
-                mean, cov = sighting_in_map(self.mapper.robot_pose(), self.mapper.robot_cov(), obs.range_m,
-                                            obs.bearing_rad, obs.cov_rb)
+                mean, cov = self._sighting_in_map(obs)
                 if not self.admission.offer(obs.landmark_id, mean, cov, obs.stamp_us, len(mapped), gate_chi2):
                     continue
             self.mapper.update([obs])
+        frame = [obs for obs in observations if obs.class_id]
+        for obs, landmark_id in zip(frame, self.mapper.associate(frame), strict=True):
+            self.views.saw(landmark_id or obs.landmark_id, obs.range_m)
+            if landmark_id:
+                self.mapper.update([dataclasses.replace(obs, landmark_id=landmark_id, class_id="")])
+            elif landmark_id is None:  # new: admitted by class and position
+                mean, cov = self._sighting_in_map(obs)
+                count = len(self.mapper.landmark_ids)
+                if self.admission.offer_instance(obs.class_id, mean, cov, obs.stamp_us, count, gate_chi2):
+                    self.mapper.add_instance(obs)
+
+    def _sighting_in_map(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """Map position (2,) and covariance (2, 2) of a sighting from the filter's pose now."""
+        return sighting_in_map(self.mapper.robot_pose(), self.mapper.robot_cov(), obs.range_m, obs.bearing_rad,
+                               obs.cov_rb)
 
     def _predict_to(self, stamp_us: int) -> None:
         """Predict the map to the odometric pose interpolated at `stamp_us`."""

@@ -86,6 +86,7 @@ def mapping_params_from(section: Section) -> MappingParams:
         _scale_limits(section, "noise_scale_limits", d.noise_scale_limits),
         section.float("max_inflation", d.max_inflation, min=0.0, max=1e6),
         _scale_limits(section, "sighting_scale_limits", d.sighting_scale_limits),
+        section.int("association_node_budget", d.association_node_budget, min=1, max=10_000_000),
     )
     section.done()
     return params
