@@ -36,6 +36,16 @@ def landmarks(rng: np.random.Generator, n: int = 12) -> np.ndarray:
     return np.column_stack([rad * np.cos(a), 2.0 + rad * np.sin(a)])
 
 
+def room_landmarks(rng: np.random.Generator, n: int = 24, half_width_m: float = 3.5) -> np.ndarray:
+    """(n, 2) landmarks along the walls of a square room around the circle the robot drives
+    (centre (0, 2)), evenly spaced with a seeded jitter of a fifth of the spacing, metres."""
+    t = ((np.arange(n) + rng.uniform(-0.2, 0.2, n)) / n * 4.0) % 4.0  # position along the four walls
+    side, along = t.astype(int), 2.0 * half_width_m * (t % 1.0) - half_width_m
+    w = half_width_m
+    walls = {0: lambda a: (a, 2.0 - w), 1: lambda a: (w, 2.0 + a), 2: lambda a: (-a, 2.0 + w), 3: lambda a: (-w, 2.0 - a)}
+    return np.array([walls[int(k)](a) for k, a in zip(side, along, strict=True)])
+
+
 def run(rng: np.random.Generator, lm: np.ndarray, steps: int = 150, dt_s: float = 0.2,
         max_range_m: float = 4.0, noise: MotionNoise = NOISE, cov_rb: np.ndarray = COV_RB) -> list[Step]:
     """Drive a circle of radius 2 m (0.3 m/s) starting at the origin facing +x."""
