@@ -40,10 +40,10 @@ def room_landmarks(rng: np.random.Generator, n: int = 24, half_width_m: float = 
     """(n, 2) landmarks along the walls of a square room around the circle the robot drives
     (centre (0, 2)), evenly spaced with a seeded jitter of a fifth of the spacing, metres."""
     t = ((np.arange(n) + rng.uniform(-0.2, 0.2, n)) / n * 4.0) % 4.0  # position along the four walls
-    side, along = t.astype(int), 2.0 * half_width_m * (t % 1.0) - half_width_m
     w = half_width_m
-    walls = {0: lambda a: (a, 2.0 - w), 1: lambda a: (w, 2.0 + a), 2: lambda a: (-a, 2.0 + w), 3: lambda a: (-w, 2.0 - a)}
-    return np.array([walls[int(k)](a) for k, a in zip(side, along, strict=True)])
+    corners = np.array([(-w, 2.0 - w), (w, 2.0 - w), (w, 2.0 + w), (-w, 2.0 + w)])
+    side, along = t.astype(int), (t % 1.0)[:, None]
+    return corners[side] + along * (corners[(side + 1) % 4] - corners[side])
 
 
 def run(rng: np.random.Generator, lm: np.ndarray, steps: int = 150, dt_s: float = 0.2,

@@ -21,3 +21,35 @@ def test_the_link_bench_puts_the_agent_receive_path_and_pymavlink_on_one_stream(
     assert set(rates) == {"decode_msgs_per_s", "decode_cpu_msgs_per_s", "parse_buffer_cpu_msgs_per_s",
                           "decode_vs_parse_buffer"}
     assert all(v > 0 for v in rates.values())
+
+
+def test_the_association_bench_times_one_frame_of_six_ambiguous_observations_among_thirty_landmarks(
+        monkeypatch) -> None:
+    import agent.bench.timing as timing
+    from agent.bench import association as association_bench
+    from agent.method.stochastic_map import StochasticMap
+
+    smap = association_bench.mapped()
+    assert len(smap.landmark_ids) == 30 and set(map(smap.class_of, smap.landmark_ids)) == {"Y", "B"}
+    frame = association_bench.frame(smap, association_bench.HEADING_ERROR_RAD)
+    assert len(frame) == 6 and sorted(obs.class_id for obs in frame) == ["B"] * 3 + ["Y"] * 3
+    calls: list[tuple[str, int, int]] = []  # (timed run, landmarks mapped, observations)
+    associate = StochasticMap.associate
+    timed_run = [""]
+
+    def recorded(self, observations):
+        calls.append((timed_run[0], len(self.landmark_ids), len(observations)))
+        return associate(self, observations)
+
+    def each_once(runs, repeats, *args):
+        for name, run in runs.items():
+            timed_run[0] = name
+            run()
+        return {name: timing.Timing(1.0, 0.5) for name in runs}
+
+    monkeypatch.setattr(StochasticMap, "associate", recorded)
+    monkeypatch.setattr(timing, "interleaved_timings", each_once)
+    result = association_bench.measure()
+    assert [c for c in calls if c[0]] == [("joint", 30, 6), ("nearest", 30, 6)]  # each timed call: one frame
+    assert result == {"cpu_ms": 0.5, "wall_ms": 1.0, "nodes": result["nodes"],
+                      "nearest_neighbour": {"cpu_ms": 0.5, "wall_ms": 1.0}} and result["nodes"] > 0

@@ -1,5 +1,6 @@
 """The pipeline: time alignment of odometry and measurements, frame handling, identification."""
 
+import dataclasses
 import math
 from collections import deque
 
@@ -323,3 +324,37 @@ def test_a_sighting_without_a_proper_covariance_is_refused_not_raised():
     assert admission.tentative == 0 and admission.counters.degenerate == 1
     good_mean, good_cov = sighting_in_map((0.0, 0.0, 0.0), np.zeros((3, 3)), 2.0, 0.3, np.diag([1e-4, 1e-4]))
     assert not admission.offer("RGB", good_mean, good_cov, 1, 0, 13.8) and admission.tentative == 1
+
+
+@pytest.mark.parametrize("classes", [("Y",), ("Y", "B")])
+def test_ambiguous_sightings_map_the_world_as_unique_ids_do(classes):
+    """A sender that reports only a class (one for all landmarks, or two alternating): each of the
+    link's observations of one stamp is associated with the others, new ones are admitted by
+    class and position, and the map has the world's landmarks, named <class>#<k>, where unique
+    ids put them."""
+    world = WORLDS[3]
+    class_of = {lid: classes[k % len(classes)] for k, lid in enumerate(world.ids())}
+    unique, classed = Pipeline(CONFIG, PROFILE, None, stored()), Pipeline(CONFIG, PROFILE, None, stored())
+    frames = []
+    associate = classed.mapper.associate
+    classed.mapper.associate = lambda frame: frames.append(frame) or associate(frame)  # type: ignore[method-assign]
+    batch, last = [], 0
+    for t_us, message in stream(world, np.random.default_rng(3), duration_s=40.0):
+        batch.append(message)
+        if t_us - last >= 33_000:
+            unique.step(batch, t_us)
+            classed.step([dataclasses.replace(m, landmark_id=class_of[m.landmark_id], class_id=class_of[m.landmark_id])
+                          if isinstance(m, Observation) else m for m in batch], t_us)
+            batch, last = [], t_us
+    want, got = unique.current_map(), classed.current_map()
+    assert len(got) == len(want) == 6 and classed.admission.counters.admitted == 6
+    assert sorted(got.classes) == sorted(class_of.values())
+    assert all(lid.startswith(f"{cls}#") for lid, cls in zip(got.ids, got.classes, strict=True))
+    apart_m = np.linalg.norm(got.means_m[:, None] - want.means_m[None], axis=-1)
+    assert sorted(apart_m.argmin(axis=1).tolist()) == list(range(6))  # one each
+    assert apart_m.min(axis=1).max() < 0.05
+    assert all(len({obs.stamp_us for obs in frame}) == 1 for frame in frames if frame)  # one stamp a frame ...
+    assert max(map(len, frames)) >= 3  # ... with all its observations, though each came alone
+    counters = classed.mapper.health().association
+    assert counters["ambiguous"] == classed.counters.observations
+    assert counters["nearest_neighbour"] + counters["joint"] > 0.95 * counters["ambiguous"]

@@ -38,7 +38,8 @@ with one landmark of its class or with none:
    observation left could not beat the best. Each pairing extends the inverse Cholesky factor
    of C_H and its whitened innovation by one block row (O(p²) per hypothesis, no refactoring).
    The search is bounded by `node_budget` hypotheses examined; when the budget runs out the best
-   hypothesis found so far wins and `Association.budget_exhausted` says so.
+   hypothesis found so far wins (one cut short counts with its undecided observations unpaired)
+   and `Association.budget_exhausted` says so.
    An observation left unpaired by JCBB although it is compatible with a landmark is neither
    applied nor new (`UNPAIRED`): a new landmark inside the gate of a mapped one of its class
    could not be told from it later.
@@ -199,20 +200,30 @@ class _JointSearch:
         if not self._worth(p, left, d2):
             return
         if left == 0:
-            self.best, self.best_pairs, self.best_d2 = chosen, p, d2
+            self._keep(chosen, p, d2)
             return
         i = self.order[depth]
         for c in self.candidates[i]:
             if c in pairs_lm:
                 continue
             if not self._spend():
+                self._keep(chosen, p, d2)  # cut here: this hypothesis, the rest left unpaired
                 return
             grown = self._with_pairing(i, c, pairs_lm, Linv, w)
             if grown is not None and d2 + grown[2] <= self.gates[p + 1]:
                 self._extend(depth + 1, (*chosen, c), [*pairs_obs, i], [*pairs_lm, c], grown[0], grown[1],
                              d2 + grown[2])
-        if self._worth(p, left - 1, d2) and self._spend():
-            self._extend(depth + 1, (*chosen, -1), pairs_obs, pairs_lm, Linv, w, d2)
+        if self._worth(p, left - 1, d2):
+            if self._spend():
+                self._extend(depth + 1, (*chosen, -1), pairs_obs, pairs_lm, Linv, w, d2)
+            else:
+                self._keep(chosen, p, d2)
+
+    def _keep(self, chosen: tuple[int, ...], pairs: int, d2: float) -> None:
+        """Take `chosen` (the observations after it unpaired) as the best if it beats it."""
+        if pairs > self.best_pairs or (pairs == self.best_pairs and d2 < self.best_d2):
+            self.best = chosen + (-1,) * (len(self.order) - len(chosen))
+            self.best_pairs, self.best_d2 = pairs, d2
 
     def _worth(self, pairs: int, left: int, d2: float) -> bool:
         """Whether a hypothesis of `pairs` pairings at distance d2, with `left` observations still
