@@ -116,6 +116,21 @@ def test_a_budget_of_one_hypothesis_is_counted_as_exhausted() -> None:
 def test_the_node_budget_is_a_mapping_setting() -> None:
     assert mapping_params_from(Section({"association_node_budget": 50}, "agent.yaml", "mapping")
                                ).association_node_budget == 50
-    assert MappingParams().association_node_budget == 2000
+    assert MappingParams().association_node_budget == 1000
     with pytest.raises(ConfigError):
         mapping_params_from(Section({"association_node_budget": 0}, "agent.yaml", "mapping"))
+
+
+def test_admission_tells_tentative_instances_of_a_class_apart_by_position() -> None:
+    from agent.method.landmark_admission import AdmissionParams, LandmarkAdmission
+
+    admission = LandmarkAdmission(AdmissionParams(min_sightings=3))
+    cov, gate = np.eye(2) * 0.01, MappingParams().gate_chi2  # σ 10 cm
+    here, there = np.array([1.0, 0.0]), np.array([3.0, 0.0])
+    offers = [admission.offer_instance("Y", p, cov, t, 0, gate) for t, p in enumerate([here, there, here, there])]
+    assert offers == [False] * 4 and admission.tentative == 2
+    assert admission.offer("Y", here, cov, 5, 0, gate) is False  # the unique id "Y" is a tentative of its own
+    assert admission.tentative == 3
+    assert admission.offer_instance("Y", here + 0.05, cov, 6, 0, gate)  # the third sighting of the one here
+    assert admission.offer_instance("B", there, cov, 7, 0, gate) is False  # another class: a new tentative
+    assert admission.offer_instance("Y", there, cov, 8, 0, gate) and admission.counters.admitted == 2

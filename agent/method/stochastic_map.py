@@ -125,9 +125,9 @@ class MappingParams:
     landmarks' covariances that identification relies on, so it is off unless a site asks.
     association_node_budget: most hypotheses the joint compatibility search (JCBB) examines for
     one frame of ambiguous observations before the best found so far is taken. A hypothesis costs
-    about 10 µs (the `association_ms` benchmark), so 2000 bound a frame's association near 20 ms,
-    within one period of the loop's 30 Hz; a frame of six observations that are ambiguous two by
-    two needs a few dozen.
+    about 20 µs (17–23 µs measured on frames of 8 observations among 10 landmarks of one class),
+    so 1000 bound a frame's search near 20 ms, within one period of the loop's 30 Hz; the
+    `association_ms` frame (6 observations, 2 classes, 30 landmarks, a 10° heading error) needs 7.
     """
 
     relinearisations: int = 1
@@ -138,7 +138,7 @@ class MappingParams:
     noise_scale_limits: tuple[float, float] = (0.5, 16.0)
     max_inflation: float = 15.0
     sighting_scale_limits: tuple[float, float] = (1.0, 1.0)
-    association_node_budget: int = 2000
+    association_node_budget: int = 1000
 
     @property
     def gate_chi2(self) -> float:
