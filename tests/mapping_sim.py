@@ -36,6 +36,16 @@ def landmarks(rng: np.random.Generator, n: int = 12) -> np.ndarray:
     return np.column_stack([rad * np.cos(a), 2.0 + rad * np.sin(a)])
 
 
+def room_landmarks(rng: np.random.Generator, n: int = 24, half_width_m: float = 3.5) -> np.ndarray:
+    """(n, 2) landmarks along the walls of a square room around the circle the robot drives
+    (centre (0, 2)), evenly spaced with a seeded jitter of a fifth of the spacing, metres."""
+    t = ((np.arange(n) + rng.uniform(-0.2, 0.2, n)) / n * 4.0) % 4.0  # position along the four walls
+    w = half_width_m
+    corners = np.array([(-w, 2.0 - w), (w, 2.0 - w), (w, 2.0 + w), (-w, 2.0 + w)])
+    side, along = t.astype(int), (t % 1.0)[:, None]
+    return corners[side] + along * (corners[(side + 1) % 4] - corners[side])
+
+
 def run(rng: np.random.Generator, lm: np.ndarray, steps: int = 150, dt_s: float = 0.2,
         max_range_m: float = 4.0, noise: MotionNoise = NOISE, cov_rb: np.ndarray = COV_RB) -> list[Step]:
     """Drive a circle of radius 2 m (0.3 m/s) starting at the origin facing +x."""

@@ -9,6 +9,7 @@ GROUPS: dict[str, str] = {
     "identify_classes_ms": "agent.bench.identify_classes:run",
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
+    "association_ms": "agent.bench.association:run",
     "emulator": "agent.bench.emulator:run",
     "link": "agent.bench.link:run",
     "loop": "agent.bench.loop:run",
