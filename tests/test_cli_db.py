@@ -140,6 +140,22 @@ def test_import_world_stores_the_facings_which_show_and_export_carry(tmp_path) -
     assert json.loads(ok("db", "show", "copy", "--db", db, "--json"))["landmarks"] == shown["landmarks"]
 
 
+def test_import_world_stores_the_classes_of_landmarks_that_look_alike(tmp_path) -> None:
+    world = tmp_path / "beacons.yaml"
+    world.write_text("name: beacons\nbounds_m: [-2, -1.5, 2, 1.5]\nlandmarks:\n"
+                     "  - {id: 'YB#1', class: YB, x_m: 2.0, y_m: -0.3, facing_deg: 180}\n"
+                     "  - {id: beacon7, class: YB, x_m: 2.0, y_m: 0.3, facing_deg: 180}\n"
+                     "  - {id: RGB, x_m: -2.0, y_m: 0.0, facing_deg: 0}\n")
+    db = tmp_path / "env.db"
+    ok("db", "import-world", world, "--db", db)
+    shown = check("db-show", json.loads(ok("db", "show", "beacons", "--db", db, "--json")))
+    assert [(lm["id"], lm.get("class")) for lm in shown["landmarks"]] == [("YB#1", "YB"), ("beacon7", "YB"),
+                                                                           ("RGB", None)]
+    out = tmp_path / "beacons-map.yaml"
+    ok("db", "export", "beacons", out, "--db", db)
+    assert load_map_yaml(out).classes == ("YB", "YB", "RGB")
+
+
 def test_bad_arguments_exit_2() -> None:
     assert envid("db", "import-world", WORLD_A, "--db", "x.db", "--sigma-m", "nan").returncode == 2
     for sd in ("0", "-1", "inf", "wide"):

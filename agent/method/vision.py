@@ -347,6 +347,7 @@ class LandmarkDetector:
         var_b = (p.pixel_sigma_px / model.camera.fx_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
         var_e = (p.pixel_sigma_px / model.camera.fy_px) ** 2 + self.profile.head.angle_sigma_rad ** 2
         height_m, mount_height_m, stamp_us = layout.height_m, layout.mount_height_m, int(stamp_us)
+        codes_are_classes = not self.palette.unique_ids  # many landmarks show one code: report it as a class
         out = []
         for i, c in enumerate(candidates):
             d_c, d_t, d_b = rays_l[3 * i:3 * i + 3]
@@ -362,7 +363,8 @@ class LandmarkDetector:
                 continue
             var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
             out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
-                                   np.array([[var_r, 0.0], [0.0, var_b]]), stamp_us, c.box_px))
+                                   np.array([[var_r, 0.0], [0.0, var_b]]), stamp_us, c.box_px,
+                                   c.landmark_id if codes_are_classes else ""))
         return out
 
     def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]

@@ -175,14 +175,15 @@ class LandmarkMap:
         *,
         facing_rad: Sequence[float] | np.ndarray | float = np.nan,
         facing_var_rad2: float = np.nan,
+        classes: Sequence[str] = (),
     ) -> LandmarkMap:
         """A map whose landmarks all have covariance sigma_m² I and, where a facing is given (not
-        NaN), the facing variance facing_var_rad2."""
+        NaN), the facing variance facing_var_rad2; classes as the constructor's (() : each its id)."""
         n = len(ids)
         covs = np.broadcast_to(np.eye(2) * sigma_m**2, (n, 2, 2))
         facing = np.broadcast_to(np.asarray(facing_rad, float), (n,))
         return cls(tuple(ids), np.asarray(means_m, float).reshape(n, 2), covs, name, metadata or {},
-                   facing_rad=facing, facing_var_rad2=np.where(np.isnan(facing), np.nan, facing_var_rad2))
+                   tuple(classes), facing_rad=facing, facing_var_rad2=np.where(np.isnan(facing), np.nan, facing_var_rad2))
 
 
 def _per_landmark(name: str, key: str, value: Any, n: int) -> np.ndarray:

@@ -75,13 +75,16 @@ class Palette:
     """Colour classes (class index i+1 = classes[i]; 0 = no class), layout and the known ids.
 
     known_ids: when non-empty, only these codes are landmarks; otherwise any sequence of
-    K distinct colour letters is.
+    K distinct colour letters is. unique_ids: whether every code stands for one landmark at a
+    site; False for a palette of few codes that many landmarks share (the detector then reports
+    each code as a class, agent.types.Observation.class_id, not as an identity).
     """
 
     name: str
     classes: tuple[ColourClass, ...]
     layout: LandmarkLayout
     known_ids: tuple[str, ...] = ()
+    unique_ids: bool = True
 
     @cached_property
     def letters(self) -> str:
@@ -191,7 +194,7 @@ def load_palette(path: str | Path | None = None, robot: str | None = None) -> Pa
     ids_raw = top.raw("ids", [])
     if not isinstance(ids_raw, list) or not all(isinstance(v, str) for v in ids_raw):
         raise top.error("ids", "expected a list of colour codes")
-    palette = _check(Palette(name, classes, layout, tuple(ids_raw)), top)
+    palette = _check(Palette(name, classes, layout, tuple(ids_raw), top.bool("unique_ids", True)), top)
     robots = top.section("robots", {})
     # Every robot's overrides are applied (so a typo in any of them fails at load time).
     variants = {str(k): _override(palette, robots.section(str(k))) for k in robots.data}

@@ -2,14 +2,15 @@
 
 A world file (YAML, see configs/README.md) names the room's floor rectangle, the default
 robot profile, a start pose, optional exploration waypoints, and the landmarks: id (the
-colour code read left to right), position, the direction the landmark's face points, and
-its mounting height.
+colour code read left to right), position, the direction the landmark's face points, its
+mounting height and, where landmarks look alike, its class (the colour code it shows; the id
+then only names the instance, as `Y#2` or `beacon7`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -21,13 +22,24 @@ from agent.models.landmark_map import LandmarkMap
 
 @dataclass(frozen=True)
 class WorldLandmark:
-    """One landmark: id, centre position (m), facing direction (rad, CCW from +x), centre height (m)."""
+    """One landmark: id, centre position (m), facing direction (rad, CCW from +x), centre height (m)
+    and class_code, the colour code it shows ("" given: its id, a landmark told apart from all)."""
 
     landmark_id: str
     x_m: float
     y_m: float
     facing_rad: float
     height_m: float
+    class_code: str = field(default="", compare=True)
+
+    def __post_init__(self) -> None:
+        if not self.class_code:
+            object.__setattr__(self, "class_code", self.landmark_id)
+
+    @property
+    def ambiguous(self) -> bool:
+        """Whether it shows a class code other than its id: a sensor cannot tell it by its looks alone."""
+        return self.class_code != self.landmark_id
 
 
 @dataclass(frozen=True)
@@ -49,19 +61,26 @@ class World:
     def ids(self) -> tuple[str, ...]:
         return tuple(lm.landmark_id for lm in self.landmarks)
 
+    def classes(self) -> tuple[str, ...]:
+        """Each landmark's class code (its id where it is told apart from all)."""
+        return tuple(lm.class_code for lm in self.landmarks)
+
     def facings_rad(self) -> np.ndarray:
         """(n,) the direction each landmark's face points, rad (CCW from +x)."""
         return np.array([lm.facing_rad for lm in self.landmarks], dtype=float)
 
     def as_map(self, sigma_m: float, name: str | None = None, facing_sd_rad: float | None = None) -> LandmarkMap:
-        """The layout as a predefined map whose landmarks have covariance sigma_m² I; with
-        facing_sd_rad, each also has its facing, with variance facing_sd_rad² (else none is known)."""
+        """The layout as a predefined map whose landmarks have covariance sigma_m² I and the
+        world's ids and classes; with facing_sd_rad, each also has its facing, with variance
+        facing_sd_rad² (else none is known)."""
         metadata = {"source": "world", "world": self.name, "sigma_m": sigma_m}
         if facing_sd_rad is None:
-            return LandmarkMap.isotropic(self.ids(), self.positions_m(), sigma_m, name or self.name, metadata)
+            return LandmarkMap.isotropic(self.ids(), self.positions_m(), sigma_m, name or self.name, metadata,
+                                         classes=self.classes())
         return LandmarkMap.isotropic(self.ids(), self.positions_m(), sigma_m, name or self.name,
                                      {**metadata, "facing_sd_rad": facing_sd_rad},
-                                     facing_rad=self.facings_rad(), facing_var_rad2=facing_sd_rad**2)
+                                     facing_rad=self.facings_rad(), facing_var_rad2=facing_sd_rad**2,
+                                     classes=self.classes())
 
 
 def load_world(path: str | Path) -> World:
@@ -86,7 +105,7 @@ def load_world(path: str | Path) -> World:
         seen.add(lid)
         landmarks.append(WorldLandmark(
             lid, item.float("x_m"), item.float("y_m"),
-            math.radians(item.float("facing_deg")), item.float("height_m", 0.1, min=0.0),
+            math.radians(item.float("facing_deg")), item.float("height_m", 0.1, min=0.0), _class_code(item, lid),
         ))
         item.done()
     waypoints = []
@@ -98,3 +117,17 @@ def load_world(path: str | Path) -> World:
     top.done()
     return World(name, robot, (x_min, y_min, x_max, y_max), start_pose, tuple(landmarks), tuple(waypoints),
                  description)
+
+
+#: Longest class code of a landmark whose id differs from it: the emulator sends such a landmark
+#: as `<class>#?` (drivers/emulator/sensors.py), which ENV_LANDMARK_OBSERVATION's id_code carries in 16.
+MAX_SHARED_CLASS_CHARS = 14
+
+
+def _class_code(item: Section, lid: str) -> str:
+    """The `class` of a world landmark (default its id): printable ASCII the link carries."""
+    code = item.str("class", lid)
+    limit = 16 if code == lid else MAX_SHARED_CLASS_CHARS
+    if not (0 < len(code) <= limit and code.isascii() and code.isprintable()):
+        raise item.error("class", f"expected 1-{limit} printable ASCII characters (a colour code), got {code!r}")
+    return code

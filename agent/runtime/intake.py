@@ -3,8 +3,8 @@
 Every message from the robot is checked here BEFORE it reaches the filter; what fails is dropped
 and counted by reason (the pipeline's `dropped` counters), never raised.
 
-- Landmark observations: an id the palette allows (or, without a palette, what the link can carry:
-  1–16 printable ASCII characters), a range in (0, `max_range_m`], a bearing in [−π, π], and a
+- Landmark observations: an id (and class, where given) the link can carry (1–16 printable ASCII
+  characters) whose code the palette allows (the class where given, else the id), a range in (0, `max_range_m`], a bearing in [−π, π], and a
   covariance that is valid (`agent.types.covariance_flaws`) with standard deviations between the
   configured floors and ceilings (a variance of 1e30 carries no information and breaks the map's
   arithmetic; one of 1e-30 claims a precision no sensor has).
@@ -85,7 +85,9 @@ def link_id_ok(code: str) -> bool:
 def observation_flaw(obs: Observation, params: IntakeParams, palette: Palette | None) -> str:
     """Why `obs` is refused ("" when it is acceptable): id, range, bearing or variance."""
     lid = obs.landmark_id
-    if not (isinstance(lid, str) and link_id_ok(lid) and (palette is None or palette.is_valid_id(lid))):
+    shown = obs.class_id or lid  # the code the sender saw: an ambiguous observation's id is a label
+    if not (isinstance(lid, str) and isinstance(shown, str) and link_id_ok(lid) and link_id_ok(shown)
+            and (palette is None or palette.is_valid_id(shown))):
         return "observation_id"
     if not 0.0 < obs.range_m <= params.max_range_m:  # also False for NaN
         return "observation_range"

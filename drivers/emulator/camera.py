@@ -118,7 +118,7 @@ class EmulatedCamera:
         reading = -up if layout.stacked else right  # ids read left to right, or top to bottom
         half_w, half_h = layout.width_m / 2, layout.height_m / 2
         quads = []
-        for offset, letter in zip(layout.offsets_m(), lm.landmark_id, strict=False):
+        for offset, letter in zip(layout.offsets_m(), lm.class_code, strict=False):  # what it shows
             c = centre + offset * reading
             corners = [c - half_w * right - half_h * up, c + half_w * right - half_h * up,
                        c + half_w * right + half_h * up, c - half_w * right + half_h * up]

@@ -10,7 +10,11 @@ at most `max_view_angle_rad`. Walls are assumed free of occluders.
 The smart camera (observation mode, for fast evaluation) reports every visible landmark as
 an `agent.types.Observation`: range and bearing from the robot origin in the robot's 2-D
 frame, with Gaussian noise σ_r = range_sigma_frac · r + range_sigma_floor_m and
-σ_b = bearing_sigma_rad, and `cov_rb` = diag(σ_r², σ_b²).
+σ_b = bearing_sigma_rad, and `cov_rb` = diag(σ_r², σ_b²). A landmark whose class differs
+from its id (a world's `class:`, landmarks that look alike) is reported as what a camera sees
+of it, its class and nothing more: `class_id` = the class, `landmark_id` = `<class>#?`, a label
+the agent must not take for an identity (on the wire a class equal to the id is no class of its
+own, so the label cannot be the bare class).
 """
 
 from __future__ import annotations
@@ -91,12 +95,20 @@ class Visibility:
                 & (np.abs(view) <= m.max_view_angle_rad))
 
 
+#: What the smart camera names an observation of a landmark it cannot tell from others of its class.
+UNKNOWN_INSTANCE = "#?"
+
+
 class SmartCamera:
     """Observation-mode camera: noisy range/bearing of the visible landmarks."""
 
     def __init__(self, visibility: Visibility, rng: np.random.Generator):
         self.visibility = visibility
         self.rng = rng
+        landmarks = visibility.world.landmarks
+        # (landmark_id, class_id) each landmark is reported with (module docstring).
+        self.labels = [(lm.class_code + UNKNOWN_INSTANCE, lm.class_code) if lm.ambiguous else (lm.landmark_id, "")
+                       for lm in landmarks]
 
     def observe(self, pose: Pose, pan_rad: float, tilt_rad: float, stamp_us: int,
                 seen: np.ndarray | None = None) -> list[Observation]:
@@ -115,9 +127,9 @@ class SmartCamera:
         noise = self.rng.standard_normal((idx.size, 2))
         range_m = np.maximum(range_m + noise[:, 0] * sigma_r, 0.0)
         bearing_rad = wrap_angle(bearing_rad + noise[:, 1] * m.bearing_sigma_rad)
-        ids = vis.world.ids()
+        labels = self.labels
         return [
-            Observation(ids[i], float(r), float(b),
-                        np.diag([s ** 2, m.bearing_sigma_rad ** 2]), stamp_us)
+            Observation(labels[i][0], float(r), float(b),
+                        np.diag([s ** 2, m.bearing_sigma_rad ** 2]), stamp_us, class_id=labels[i][1])
             for i, r, b, s in zip(idx, range_m, bearing_rad, sigma_r, strict=True)
         ]
