@@ -183,7 +183,8 @@ class LandmarkMap:
         covs = np.broadcast_to(np.eye(2) * sigma_m**2, (n, 2, 2))
         facing = np.broadcast_to(np.asarray(facing_rad, float), (n,))
         return cls(tuple(ids), np.asarray(means_m, float).reshape(n, 2), covs, name, metadata or {},
-                   tuple(classes), facing_rad=facing, facing_var_rad2=np.where(np.isnan(facing), np.nan, facing_var_rad2))
+                   tuple(classes), facing_rad=facing,
+                   facing_var_rad2=np.where(np.isnan(facing), np.nan, facing_var_rad2))
 
 
 def _per_landmark(name: str, key: str, value: Any, n: int) -> np.ndarray:

@@ -3,11 +3,12 @@
 Every message from the robot is checked here BEFORE it reaches the filter; what fails is dropped
 and counted by reason (the pipeline's `dropped` counters), never raised.
 
-- Landmark observations: an id (and class, where given) the link can carry (1–16 printable ASCII
-  characters) whose code the palette allows (the class where given, else the id), a range in (0, `max_range_m`], a bearing in [−π, π], and a
-  covariance that is valid (`agent.types.covariance_flaws`) with standard deviations between the
-  configured floors and ceilings (a variance of 1e30 carries no information and breaks the map's
-  arithmetic; one of 1e-30 claims a precision no sensor has).
+- Landmark observations: an id (and class, where given) the link can carry (1–16 printable
+  ASCII characters) whose code the palette allows (the class where given, else the id), a range
+  in (0, `max_range_m`], a bearing in [−π, π], and a covariance that is valid
+  (`agent.types.covariance_flaws`) with standard deviations between the configured floors and
+  ceilings (a variance of 1e30 carries no information and breaks the map's arithmetic; one of
+  1e-30 claims a precision no sensor has).
 - Head states: finite angles within the profile's joint limits, widened by five times the
   profile's angle error.
 - Odometry: finite, stamped after the previous sample and at most `max_time_jump_s` later, and
