@@ -10,6 +10,12 @@ Suite `mrclam` runs on real data instead: every robot's run of every UTIAS MRCLA
 `--data`, identified from its first `--minutes` against the datasets' surveyed layouts plus the
 maps every robot learned (whole runs) of the OTHER datasets.
 
+Landmarks that look alike: `--classes K` (suite random) gives every landmark one of K class
+codes (K = 1: all alike), `--duplicates` (suite random) rooms in which some codes repeat, and
+`--colour-classes` (suites paper-aibo, paper-sdr4x) every landmark its colour class (the set of
+its colours); the emulator reports such landmarks as ones of their class it cannot tell apart
+(agent/offline/evaluation.py, `Looks`).
+
 Suite `robust` visits the worlds of the suites named in `--conditions` (default
 configs/eval_robust.yaml: the AIBO and SDR-4X worlds) under each of its odometry conditions,
 where the TRUE odometry error differs from the robot profile's model (a scale on the noise,
@@ -44,7 +50,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
 from agent.offline.calibration_metrics import ReliabilityBin
-from agent.offline.evaluation import RunScore, by_condition, suite_worlds, summary
+from agent.offline.evaluation import Looks, RunScore, by_condition, suite_worlds, summary
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text, versioned
 from agent.runtime.operating_point import OperatingPoint
@@ -62,6 +68,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
     p.add_argument("--seeds", type=int, metavar="K",
                    help="visits per world (and condition); default 3, suite robust: the conditions file's")
+    p.add_argument("--classes", type=int, metavar="K",
+                   help="suite random: every landmark shows one of K class codes (1, 2, 3 or 6; 1: all alike)")
+    p.add_argument("--duplicates", action="store_true",
+                   help="suite random: each room of n landmarks shows codes drawn from n - 1 of its own")
+    p.add_argument("--colour-classes", action="store_true",
+                   help="suites paper-aibo, paper-sdr4x: every landmark shows its colour class (its colours, "
+                        "in no order)")
     p.add_argument("--holdout", action="store_true",
                    help="also visit each world with its own map removed (the right answer is unknown)")
     p.add_argument("--method", choices=METHODS, help="matching method (default from the config)")
@@ -122,13 +135,17 @@ def run(args: argparse.Namespace) -> int:
         config = replace(config, identify=replace(config.identify, method=args.method))
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds", str(args.seeds), "expected a whole number >= 1")
+    looks = Looks(args.classes, args.duplicates, args.colour_classes)
+    if args.suite in ("mrclam", "robust") and not looks.unique:
+        raise ConfigError(args.suite, "", "--classes, --duplicates and --colour-classes are for the "
+                                          "random and paper suites")
     if args.suite == "mrclam":
         return run_mrclam(args, config)
     started = time.monotonic()
     if args.suite == "robust":
         groups, file_seeds, faults = robust_groups(args.conditions, args.worlds, args.mode)
     else:
-        groups, file_seeds, faults = [Group(None, suite_worlds(args.suite, args.worlds),
+        groups, file_seeds, faults = [Group(None, suite_worlds(args.suite, args.worlds, looks=looks),
                                             EmulatorConfig(mode=args.mode))], DEFAULT_SEEDS, {}
     seeds = args.seeds or file_seeds
     groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
@@ -145,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     runs = [r for r, _ in results]
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
-              "seeds": seeds, "worlds": len(worlds), "runs": [run_json(r) for r in runs], **summary(runs),
+              "seeds": seeds, "worlds": len(worlds), "classes": looks.classes, "duplicates": looks.duplicates,
+              "colour_classes": looks.colour_classes, "runs": [run_json(r) for r in runs], **summary(runs),
               "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
     out = Path(args.out)
     if args.suite == "robust":
@@ -265,6 +283,7 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
         Path(f"{path}{suffix}").unlink(missing_ok=True)
     final = result.final
     lasting = None if job.holdout else result.first_lasting(world.name)
+    first = None if job.holdout else result.first_right(world.name)
     answer = _answer(final)
     correct = final.state != "identified" if job.holdout else answer == world.name
     health = result.map_health
@@ -272,7 +291,8 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
                      lasting.n_landmarks if lasting else None, round(lasting.t_s, 2) if lasting else None,
                      _finite(final.score), _finite(final.second_score),
                      health.rejected if health else None, health.updates if health else None, group.condition,
-                     health.inflated if health else None)
+                     health.inflated if health else None, first.n_landmarks if first else None,
+                     **_cpu_ms(result.identify_cpu_ms))
     timeline = None
     if job.keep_timeline:
         names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})
@@ -280,6 +300,13 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
                     "residual_m": {n: [next((r.residual_m for r in e.estimate.ranking if r.env_name == n), None)
                                        for e in result.timeline] for n in names}}
     return score, timeline
+
+
+def _cpu_ms(times_ms: list[float]) -> dict:
+    """The RunScore fields of a visit's identification CPU times (ms)."""
+    return {"identifications": len(times_ms),
+            "identify_cpu_ms": round(float(np.mean(times_ms)), 3) if times_ms else None,
+            "identify_cpu_ms_max": round(max(times_ms), 3) if times_ms else None}
 
 
 def _finite(x: float) -> float | None:
@@ -348,8 +375,11 @@ def _calibration_line(part: dict) -> str:
 def print_report(report: dict) -> None:
     pct = _pct
 
-    print(f"suite {report['suite']}, method {report['method']}, maps from {report['db_from']}, "
-          f"{report['worlds']} worlds x {report['seeds']} seeds, {report['wall_s']} s")
+    looks = ", ".join(part for part, on in ((f"{report.get('classes')} classes", report.get("classes")),
+                                            ("duplicate codes", report.get("duplicates")),
+                                            ("colour classes", report.get("colour_classes"))) if on)
+    print(f"suite {report['suite']}{f' ({looks})' if looks else ''}, method {report['method']}, maps from "
+          f"{report['db_from']}, {report['worlds']} worlds x {report['seeds']} seeds, {report['wall_s']} s")
     print(f"accuracy {pct(report['accuracy'])} (known worlds {pct(report['accuracy_known'])}), "
           f"false accept {pct(report['false_accept'])}, false reject {pct(report['false_reject'])}")
     if report["median_time_to_correct_s"] is None:
@@ -357,6 +387,10 @@ def print_report(report: dict) -> None:
     else:
         print(f"median time to a lasting right answer {report['median_time_to_correct_s']} s, at "
               f"{report['median_landmarks_at_correct']} landmarks; smallest second/best gap {report['min_gap']}")
+    first = report["median_landmarks_at_first_correct"]
+    cpu = report["identify_cpu_ms"]
+    timing = "not timed" if cpu is None else f"{cpu:.3f} ms CPU (mean), {report['identify_cpu_ms_max']:.3f} ms longest"
+    print(f"first right answer at {'-' if first is None else first} landmarks (median); identification {timing}")
     if report["false_accept"] is not None:
         print("operating points: " + ", ".join(
             f"max_score {p['max_score']:g}: FA {pct(p['false_accept'])} FR {pct(p['false_reject'])}"
@@ -440,17 +474,22 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
     index = MapIndex.from_maps(_mrclam_stored(datasets, learned, name))
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), datasets[name], mrclam.SightingNoise(), minutes)
     smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise())
-    timeline = [(t_s, smap.landmark_ids, identify(smap.landmark_map(), index, params[name]))
-                for t_s, _ in mrclam.replay(plan, smap)]
+    timeline, cpu_ms = [], []
+    for t_s, _ in mrclam.replay(plan, smap):
+        started = time.thread_time()
+        estimate = identify(smap.landmark_map(), index, params[name])
+        cpu_ms.append((time.thread_time() - started) * 1e3)
+        timeline.append((t_s, smap.landmark_ids, estimate))
     right = f"truth-{name}"
-    lasting = None
+    lasting = first = None
     for t_s, ids, e in timeline:
         ok = e.state == "identified" and e.env_name == right
         lasting = (lasting or (t_s, len(ids))) if ok else None
+        first = first or (len(ids) if ok else None)
     final = timeline[-1][2]
     answer = _answer(final)
     health = smap.health()
     return RunScore(name, robot, False, final.state, answer, round(final.confidence, 4), answer == right,
                     lasting[1] if lasting else None, round(lasting[0], 2) if lasting else None,
                     _finite(final.score), _finite(final.second_score), health.rejected, health.updates,
-                    inflated=health.inflated)
+                    inflated=health.inflated, landmarks_at_first_correct=first, **_cpu_ms(cpu_ms))

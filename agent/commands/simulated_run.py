@@ -9,15 +9,19 @@ the `envid emulator` process instead.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
+from agent.method.identify import IdentifyParams, MapIndex, identify
 from agent.method.stochastic_map import MapHealth
+from agent.method.views import CameraViews
 from agent.method.vision import LandmarkDetector
 from agent.models.landmark_map import LandmarkMap
 from agent.models.palette import load_palette
 from agent.models.robot_profile import RobotProfile
 from agent.models.world import World
 from agent.runtime.envdb import EnvDatabase
+from agent.runtime.identifier import Identifier, IdentifyFunction
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import AgentConfig
 from agent.types import EnvEstimate
@@ -38,7 +42,8 @@ class TimelineEntry:
 
 @dataclass
 class VisitResult:
-    """What a visit ended with; map_health: the stochastic map's counters at the end."""
+    """What a visit ended with; map_health: the stochastic map's counters at the end;
+    identify_cpu_ms: the CPU time of every identification the agent ran, ms, in order."""
 
     world: str
     seed: int
@@ -48,6 +53,12 @@ class VisitResult:
     exploration_finished_s: float | None = None
     learned: list[tuple[int, str]] = field(default_factory=list)
     map_health: MapHealth | None = None
+    identify_cpu_ms: list[float] = field(default_factory=list)
+
+    def first_right(self, env_name: str) -> TimelineEntry | None:
+        """The first entry whose answer is `env_name`, lasting or not."""
+        return next((e for e in self.timeline
+                     if e.estimate.state == "identified" and e.estimate.env_name == env_name), None)
 
     def first_lasting(self, env_name: str) -> TimelineEntry | None:
         """The entry from which the answer is `env_name` and stays so to the end."""
@@ -66,15 +77,24 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     learn: let the agent store the map as a new environment when exploration ends (else the
     database is left as it is). stop_after_finish_s: end the visit that long after the agent
     took exploration as finished (its last identification then knows the whole place was
-    explored; None: run the whole duration).
+    explored; None: run the whole duration). In frames mode the detector reads the robot's
+    palette, marked `unique_ids: false` for a world whose landmarks look alike (as a site of
+    them would configure it).
     """
     clock = SimClock()
     emu, agent_end = Emulator.on_wire(world, profile, replace(emulator, seed=seed), clock)
     link = open_link(lambda: agent_end, clock)
-    detector = LandmarkDetector(profile, load_palette(robot=profile.name)) if emulator.mode == "frames" else None
-    loop = AgentLoop(config, profile, link, clock, db, detector=detector, stopwatch=lambda: 0.0)
+    detector = None
+    if emulator.mode == "frames":
+        palette = load_palette(robot=profile.name)
+        if any(lm.ambiguous for lm in world.landmarks):
+            palette = replace(palette, unique_ids=False)
+        detector = LandmarkDetector(profile, palette)
+    cpu_ms: list[float] = []
+    loop = AgentLoop(config, profile, link, clock, db, detector=detector, stopwatch=lambda: 0.0,
+                     identifier=Identifier("lockstep", _timed(identify, cpu_ms)))
     loop.auto_learn = learn
-    result = VisitResult(world.name, seed, loop.estimate, loop.pipeline.current_map())
+    result = VisitResult(world.name, seed, loop.estimate, loop.pipeline.current_map(), identify_cpu_ms=cpu_ms)
     period_us = int(1e6 / config.loop.rate_hz)
     start = clock.now_us()
     end = start + int(duration_s * 1e6)
@@ -104,3 +124,16 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     result.map_health = loop.pipeline.mapper.health()
     link.close()
     return result
+
+
+def _timed(identify_fn: IdentifyFunction, cpu_ms: list[float]) -> IdentifyFunction:
+    """identify_fn, appending the CPU time of each call (ms, of the thread that runs it) to cpu_ms.
+    CPU time, not wall time: the visits of an evaluation share the machine's cores."""
+    def timed(current: LandmarkMap, index: MapIndex, params: IdentifyParams, views: CameraViews | None
+              ) -> EnvEstimate:
+        started = time.thread_time()
+        try:
+            return identify_fn(current, index, params, views)
+        finally:
+            cpu_ms.append((time.thread_time() - started) * 1e3)
+    return timed

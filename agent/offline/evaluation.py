@@ -7,13 +7,20 @@ a room, its left half as a room of its own, and a copy with half its landmarks r
 folder of world files. The robustness
 suite (`envid eval robust`) visits the paper suites' worlds under odometry faults; its runs
 carry the name of their condition.
+
+Landmarks that look alike (`Looks`): the random suite's rooms with every landmark showing one of
+K class codes shared by all rooms (`classes`), or one of n − 1 codes of its room's own
+(`duplicates`); the paper suites with every landmark showing its colour class (`colour_classes`:
+the set of its colours, order not read). Such a landmark is named `<class>#<k>` (k = 1, 2, ... in
+the room's order) and the emulator reports it as one of its class it cannot tell apart.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from itertools import permutations
 from pathlib import Path
 
@@ -37,12 +44,45 @@ COLOURS = "RGBYMC"
 POOL_SIZE = 30
 
 
-def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0) -> list[World]:
-    """The worlds of a suite (see the module docstring); ConfigError for an unknown suite."""
+CLASS_COUNTS = (1, 2, 3, 6)
+
+
+@dataclass(frozen=True)
+class Looks:
+    """How the landmarks of a suite look (module docstring); the default: each its own id.
+
+    classes: K, every landmark of a random room shows one of K codes (the same K for all rooms),
+    drawn uniformly at random; duplicates: each random room of n landmarks shows n codes drawn
+    uniformly, with replacement, from n − 1 codes of its own, so at least one code repeats;
+    colour_classes: every landmark of a paper suite shows its colour class (`colour_class`).
+    """
+
+    classes: int | None = None
+    duplicates: bool = False
+    colour_classes: bool = False
+
+    @property
+    def unique(self) -> bool:
+        return self.classes is None and not self.duplicates and not self.colour_classes
+
+
+def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0, looks: Looks = Looks()) -> list[World]:
+    """The worlds of a suite (see the module docstring), looking as `looks` says; ConfigError for an
+    unknown suite or looks the suite does not have."""
+    if (looks.classes is not None or looks.duplicates) and suite != "random":
+        raise ConfigError(suite, "", "--classes and --duplicates are for the random suite")
+    if looks.colour_classes and suite not in PAPER_SUITES:
+        raise ConfigError(suite, "", f"--colour-classes is for the paper suites ({', '.join(PAPER_SUITES)})")
+    if looks.classes is not None and looks.duplicates:
+        raise ConfigError(suite, "", "--classes and --duplicates are two suites: give one")
+    if looks.classes is not None and looks.classes not in CLASS_COUNTS:
+        raise ConfigError("--classes", str(looks.classes), f"expected one of {', '.join(map(str, CLASS_COUNTS))}")
     if suite in PAPER_SUITES:
-        return [load_world(world_file(name)) for name in PAPER_SUITES[suite]]
+        worlds = [load_world(world_file(name)) for name in PAPER_SUITES[suite]]
+        return [showing(w, [colour_class(lm.class_code) for lm in w.landmarks]) for w in worlds] \
+            if looks.colour_classes else worlds
     if suite == "random":
-        return random_worlds(n_worlds, seed)
+        return random_worlds(n_worlds, seed, _class_draw(looks, seed))
     if suite == "overlap":
         return overlap_worlds(n_worlds, seed)
     folder = Path(suite)
@@ -60,16 +100,56 @@ def id_pool(rng: np.random.Generator, size: int = POOL_SIZE) -> list[str]:
     return [codes[i] for i in rng.choice(len(codes), size, replace=False)]
 
 
-def random_worlds(n: int, seed: int = 0) -> list[World]:
+def colour_class(code: str) -> str:
+    """The colour class of a colour code: its colours in alphabetical order, the order they are
+    read in dropped (`RGB` and `GRB` are both `BGR`). What is left of a code when its reading
+    order is not trusted; no two landmarks of the paper's worlds share one, so in them every
+    landmark stays told apart by its colours, and only the sender no longer vouches for that."""
+    return "".join(sorted(code))
+
+
+#: n landmarks of a new room, a random stream → the class code each shows.
+ClassDraw = Callable[[int, np.random.Generator], list[str]]
+
+
+def _class_draw(looks: Looks, seed: int) -> ClassDraw | None:
+    """How a new random room's landmarks get their codes under `looks` (None: each keeps its id)."""
+    if looks.classes is not None:
+        codes = id_pool(np.random.default_rng([seed, looks.classes]), looks.classes)
+        return lambda n, rng: [codes[j] for j in rng.integers(len(codes), size=n)]
+    if looks.duplicates:
+        def own_codes(n: int, rng: np.random.Generator) -> list[str]:
+            codes = id_pool(rng, n - 1)
+            return [codes[j] for j in rng.integers(len(codes), size=n)]
+        return own_codes
+    return None
+
+
+def showing(world: World, codes: list[str]) -> World:
+    """`world` with its landmarks showing `codes` (one each), named `<class>#<k>`, k = 1, 2, ...
+    in the world's order among those of that class."""
+    seen: Counter[str] = Counter()
+    landmarks = []
+    for lm, code in zip(world.landmarks, codes, strict=True):
+        seen[code] += 1
+        landmarks.append(replace(lm, landmark_id=f"{code}#{seen[code]}", class_code=code))
+    return replace(world, landmarks=tuple(landmarks))
+
+
+def random_worlds(n: int, seed: int = 0, draw_classes: ClassDraw | None = None) -> list[World]:
     """n rooms with 6–12 landmarks on their walls; about a third are near-duplicates of an
-    earlier room: two landmarks exchanged, or one moved along its wall."""
+    earlier room: two landmarks exchanged, or one moved along its wall. draw_classes: the codes a
+    new room's landmarks show (from a random stream of their own, so the rooms are laid out as
+    without them as long as no near-duplicate looks like an earlier room; None: each its id)."""
     rng = np.random.default_rng(seed)
+    class_rng = np.random.default_rng([seed, 1])
     pool = id_pool(rng)
     worlds: list[World] = []
     layouts: set[tuple] = set()
     for i in range(n):
         if worlds and rng.random() < 0.35:
-            # A copy of a copy can undo the first change: a layout that exists already is no
+            # A copy of a copy can undo the first change, and landmarks of one class exchanged
+            # look as before: a layout that looks like one that exists already is no
             # near-duplicate but the same room, which no visit can tell apart. Draw again.
             while True:
                 base = worlds[int(rng.integers(len(worlds)))]
@@ -78,14 +158,16 @@ def random_worlds(n: int, seed: int = 0) -> list[World]:
                     break
         else:
             world = _random_room(f"random-{i:04d}", pool, rng)
+            if draw_classes is not None:
+                world = showing(world, draw_classes(len(world.landmarks), class_rng))
         worlds.append(world)
         layouts.add(_layout(world))
     return worlds
 
 
 def _layout(world: World) -> tuple:
-    """The landmarks' ids and positions (cm), as a comparable value."""
-    return tuple(sorted((lm.landmark_id, round(lm.x_m * 100), round(lm.y_m * 100)) for lm in world.landmarks))
+    """What the landmarks show and where (cm), as a comparable value."""
+    return tuple(sorted((lm.class_code, round(lm.x_m * 100), round(lm.y_m * 100)) for lm in world.landmarks))
 
 
 def overlap_worlds(n: int, seed: int = 0) -> list[World]:
@@ -162,8 +244,8 @@ def _near_duplicate(base: World, name: str, rng: np.random.Generator) -> World:
     if rng.random() < 0.5:
         i, j = rng.choice(len(landmarks), 2, replace=False)
         a, b = landmarks[i], landmarks[j]
-        landmarks[i] = WorldLandmark(b.landmark_id, a.x_m, a.y_m, a.facing_rad, a.height_m)
-        landmarks[j] = WorldLandmark(a.landmark_id, b.x_m, b.y_m, b.facing_rad, b.height_m)
+        landmarks[i] = replace(a, landmark_id=b.landmark_id, class_code=b.class_code)
+        landmarks[j] = replace(b, landmark_id=a.landmark_id, class_code=a.class_code)
         how = f"{base.name} with two landmarks exchanged"
     else:
         i = int(rng.integers(len(landmarks)))
@@ -178,7 +260,7 @@ def _near_duplicate(base: World, name: str, rng: np.random.Generator) -> World:
         x, y = moved(shift)
         if math.hypot(x - lm.x_m, y - lm.y_m) < abs(shift) - 0.01:
             x, y = moved(-shift)  # the corner is nearer than the move: the other way along the wall
-        landmarks[i] = WorldLandmark(lm.landmark_id, x, y, lm.facing_rad, lm.height_m)
+        landmarks[i] = replace(lm, x_m=x, y_m=y)
         how = f"{base.name} with one landmark moved"
     return World(name, base.robot, base.bounds_m, base.start_pose, tuple(landmarks), (), how)
 
@@ -190,7 +272,10 @@ class RunScore:
     gated / applied: observations of known landmarks the map's innovation gate refused /
     applied during the visit (None where not counted); inflated: those of the applied ones that
     passed only after the filter inflated its pose covariance; condition: the robustness
-    suite's odometry condition (None outside it).
+    suite's odometry condition (None outside it). landmarks_at_first_correct: landmarks mapped at
+    the first identification that named the right environment, lasting or not (None if none);
+    identifications: how many the agent ran; identify_cpu_ms / identify_cpu_ms_max: their mean /
+    longest CPU time, ms (None where not measured).
     """
 
     world: str
@@ -208,11 +293,16 @@ class RunScore:
     applied: int | None = None
     condition: str | None = None
     inflated: int | None = None
+    landmarks_at_first_correct: int | None = None
+    identifications: int | None = None
+    identify_cpu_ms: float | None = None
+    identify_cpu_ms_max: float | None = None
 
 
 def summary(runs: list[RunScore]) -> dict:
-    """Accuracy, unknown-detection rates, the confusion matrix, the gated share and the
-    calibration (`calibration`) of a list of scored runs.
+    """Accuracy, unknown-detection rates, the confusion matrix, the landmarks needed, the time
+    per identification (`identify_time`), the gated share and the calibration (`calibration`)
+    of a list of scored runs.
 
     false_accept: held-out runs (the right answer is "unknown") that named an environment;
     false_reject: runs of a stored world that did not name one.
@@ -224,6 +314,7 @@ def summary(runs: list[RunScore]) -> dict:
         confusion.setdefault(r.world, Counter())[r.answer] += 1
     times = [r.time_to_correct_s for r in known if r.time_to_correct_s is not None]
     lms = [r.landmarks_at_correct for r in known if r.landmarks_at_correct is not None]
+    first = [r.landmarks_at_first_correct for r in known if r.landmarks_at_first_correct is not None]
     return {
         "accuracy": _rate([r.correct for r in runs]),
         "accuracy_known": _rate([r.correct for r in known]),
@@ -232,8 +323,10 @@ def summary(runs: list[RunScore]) -> dict:
         "confusion": {world: dict(c) for world, c in sorted(confusion.items())},
         "median_time_to_correct_s": float(np.median(times)) if times else None,
         "median_landmarks_at_correct": float(np.median(lms)) if lms else None,
+        "median_landmarks_at_first_correct": float(np.median(first)) if first else None,
         "min_gap": _min_gap(known),
         "operating_points": operating_points(runs),
+        **identify_time(runs),
         **gated_share(runs),
         **calibration(runs),
     }
@@ -244,6 +337,16 @@ def by_condition(runs: list[RunScore]) -> list[dict]:
     names = list(dict.fromkeys(r.condition for r in runs))
     return [{"condition": name, "runs": sum(r.condition == name for r in runs),
              **summary([r for r in runs if r.condition == name])} for name in names]
+
+
+def identify_time(runs: list[RunScore]) -> dict:
+    """identify_cpu_ms: CPU time per identification, ms, the mean over every identification of
+    the runs; identify_cpu_ms_max: the longest one. None when no run measured them."""
+    timed = [(r.identifications, r.identify_cpu_ms, r.identify_cpu_ms_max) for r in runs
+             if r.identifications and r.identify_cpu_ms is not None and r.identify_cpu_ms_max is not None]
+    count = sum(n for n, _, _ in timed)
+    return {"identify_cpu_ms": round(sum(n * mean for n, mean, _ in timed) / count, 3) if count else None,
+            "identify_cpu_ms_max": max(longest for _, _, longest in timed) if timed else None}
 
 
 def gated_share(runs: list[RunScore]) -> dict:
