@@ -4,16 +4,19 @@ import json
 import re
 import subprocess
 import sys
+from collections import Counter
 
 import numpy as np
 import pytest
 
 from agent.errors import ConfigError
 from agent.offline.evaluation import (
+    Looks,
     RunScore,
     by_condition,
     calibration,
     gated_share,
+    identify_time,
     random_worlds,
     suite_worlds,
     summary,
@@ -53,6 +56,60 @@ def test_random_worlds_are_deterministic_valid_and_include_near_duplicates():
     base = next(w for w in worlds if w.name == swapped.description.split()[0])
     assert sorted(swapped.ids()) == sorted(base.ids()) and swapped.ids() != base.ids()
     assert np.allclose(sorted(map(tuple, swapped.positions_m())), sorted(map(tuple, base.positions_m())))
+
+
+def _look(world) -> tuple:
+    return tuple(sorted((lm.class_code, round(lm.x_m * 100), round(lm.y_m * 100)) for lm in world.landmarks))
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 6])
+def test_random_rooms_with_k_classes_draw_each_landmarks_code_from_k_uniformly(k):
+    worlds = suite_worlds("random", 60, seed=5, looks=Looks(classes=k))
+    assert [w.landmarks for w in worlds] == [w.landmarks for w in suite_worlds("random", 60, 5, Looks(classes=k))]
+    codes = Counter(lm.class_code for w in worlds for lm in w.landmarks)
+    assert len(codes) == k and all(len(c) == 3 and len(set(c)) == 3 for c in codes)
+    total = sum(codes.values())
+    # Uniform: each code's count within 4 standard deviations of the binomial's mean.
+    assert all(abs(n - total / k) <= 4 * np.sqrt(total * (1 / k) * (1 - 1 / k)) + 1e-9 for n in codes.values())
+    for w in worlds:
+        assert 6 <= len(w.landmarks) <= 12 and len(set(w.ids())) == len(w.ids())
+        assert all(lm.ambiguous and lm.landmark_id.split("#")[0] == lm.class_code for lm in w.landmarks)
+        assert w.as_map(0.05).classes == w.classes()
+    assert len({_look(w) for w in worlds}) == len(worlds)  # no two rooms look alike
+    unique = random_worlds(60, seed=5)
+    assert np.array_equal(worlds[0].positions_m(), unique[0].positions_m())  # laid out as without classes
+
+
+def test_rooms_with_duplicates_repeat_some_of_their_own_codes():
+    worlds = suite_worlds("random", 40, seed=2, looks=Looks(duplicates=True))
+    for w in worlds:
+        shown = Counter(w.classes())
+        assert len(shown) <= len(w.landmarks) - 1 and max(shown.values()) >= 2
+        assert all(lm.ambiguous for lm in w.landmarks)
+    assert len({_look(w) for w in worlds}) == len(worlds)
+    shared = sum(n for w in worlds for n in Counter(w.classes()).values() if n > 1)
+    assert 0.2 < shared / sum(len(w.landmarks) for w in worlds) < 0.9  # some codes repeat, not all
+
+
+def test_paper_suites_with_colour_classes_show_the_set_of_their_colours():
+    plain, coloured = suite_worlds("paper-sdr4x"), suite_worlds("paper-sdr4x", looks=Looks(colour_classes=True))
+    for p, c in zip(plain, coloured, strict=True):
+        assert [lm.class_code for lm in c.landmarks] == ["".join(sorted(lm.landmark_id)) for lm in p.landmarks]
+        assert np.array_equal(p.positions_m(), c.positions_m()) and all(lm.ambiguous for lm in c.landmarks)
+    assert coloured[0].ids()[0] == "BGR#1"  # RGB: blue, green, red
+    aibo = suite_worlds("paper-aibo", looks=Looks(colour_classes=True))
+    assert all(len(set(w.classes())) == 4 for w in aibo)
+
+
+@pytest.mark.parametrize("suite, looks, match", [
+    ("paper-aibo", Looks(classes=3), "for the random suite"),
+    ("random", Looks(classes=4), "expected one of 1, 2, 3, 6"),
+    ("random", Looks(classes=2, duplicates=True), "give one"),
+    ("random", Looks(colour_classes=True), "for the paper suites"),
+])
+def test_looks_a_suite_does_not_have_are_refused(suite, looks, match):
+    with pytest.raises(ConfigError, match=match):
+        suite_worlds(suite, 4, looks=looks)
 
 
 def test_suites_and_bad_suites(tmp_path):
@@ -106,6 +163,16 @@ def test_calibration_scores_the_answer_given_in_each_state():
     assert [b["count"] for b in c["reliability"]] == [0, 0, 0, 0, 0, 0, 1, 1, 1, 2]
 
 
+def test_identify_time_is_the_mean_over_every_identification():
+    def run(count, mean, longest):
+        return RunScore("w", 0, False, "identified", "w", 0.9, True, 3, 2.0, 1.0, 10.0, identifications=count,
+                        identify_cpu_ms=mean, identify_cpu_ms_max=longest)
+
+    assert identify_time([run(1, 4.0, 4.0), run(3, 2.0, 3.0), run(None, None, None)]) == {
+        "identify_cpu_ms": 2.5, "identify_cpu_ms_max": 4.0}
+    assert identify_time([run(None, None, None)]) == {"identify_cpu_ms": None, "identify_cpu_ms_max": None}
+
+
 def test_gated_share_pools_the_counted_runs():
     runs = [scored("a", False, "identified", "a", True, 1.0, gated=1, applied=9, inflated=2),
             scored("a", False, "identified", "a", True, 1.0, gated=0, applied=30, inflated=0),
@@ -149,6 +216,33 @@ def test_eval_end_to_end(tmp_path, args):
     # plain progress lines when stderr is no terminal, the last with the rate
     assert re.search(rf"^eval: {total}/{total}, [0-9.]+/s, in \d+ s$", out.stderr, re.MULTILINE)
     assert report["calibrated_operating_points"][0]["target_fa"] == 0.1 and report["operating_points"]
+    assert report["identify_cpu_ms"] > 0 and report["identify_cpu_ms_max"] >= report["identify_cpu_ms"]
+    for r in report["runs"]:
+        assert r["identifications"] > 0 and 0 < r["identify_cpu_ms"] <= r["identify_cpu_ms_max"]
+        assert r["holdout"] or r["landmarks_at_correct"] is None or \
+            r["landmarks_at_first_correct"] <= r["landmarks_at_correct"]
+
+
+@pytest.mark.parametrize("args", [
+    ["random", "--worlds", "2", "--classes", "1", "--holdout"],
+    ["paper-aibo", "--colour-classes", "--no-calibrate"],
+])
+def test_eval_of_landmarks_that_look_alike_reports_its_setting_and_timing(tmp_path, args):
+    """Scaffolding only: identification of such maps is not built yet, so the answers are not scored."""
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", *args, "--seeds", "1", "--json", "--out",
+                          str(tmp_path), "--duration-s", "15", "--jobs", "2"], cwd=REPO, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-800:]
+    report = check("eval", json.loads(out.stdout))
+    assert (report["classes"], report["colour_classes"]) == ((1, False) if "--classes" in args else (None, True))
+    assert "median_landmarks_at_first_correct" in report and report["identify_cpu_ms"] is not None
+    assert all(r["identifications"] > 0 for r in report["runs"])
+
+
+def test_eval_refuses_looks_for_a_suite_without_them():
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", "robust", "--classes", "3"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "random and paper suites" in out.stderr
 
 
 def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):

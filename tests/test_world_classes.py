@@ -126,3 +126,24 @@ def test_the_intake_judges_an_ambiguous_observation_by_its_class() -> None:
         "observation_id"
     assert observation_flaw(Observation("YB#?", 1.0, 0.1, cov, 0), params, TWO_COLOUR) == "observation_id"
     assert observation_flaw(Observation("YB", 1.0, 0.1, cov, 0), params, TWO_COLOUR) == ""
+
+
+def test_the_emulator_sends_the_landmarks_of_a_class_world_as_classes_over_the_link() -> None:
+    from agent.offline.evaluation import Looks, suite_worlds
+    from drivers.emulator.clock import SimClock
+    from drivers.emulator.runner import Emulator
+    from drivers.emulator.scenario import EmulatorConfig
+    from drivers.link import open_link
+
+    world = suite_worlds("random", 1, seed=4, looks=Looks(classes=2))[0]
+    clock = SimClock()
+    emu, agent_end = Emulator.on_wire(world, load_robot_profile(world.robot),
+                                      EmulatorConfig(mode="observations", odometry_rate_hz=10.0, head_rate_hz=5.0),
+                                      clock)
+    agent = open_link(lambda: agent_end, clock)
+    seen = []
+    for k in range(1, 101):
+        emu.step(k * 100_000)
+        seen += [m for m in agent.receive(0.0) if isinstance(m, Observation)]
+    assert len(seen) > 10
+    assert {(o.landmark_id, o.class_id) for o in seen} <= {(c + "#?", c) for c in world.classes()}
