@@ -375,7 +375,8 @@ def _calibration_line(part: dict) -> str:
 def print_report(report: dict) -> None:
     pct = _pct
 
-    looks = ", ".join(part for part, on in ((f"{report.get('classes')} classes", report.get("classes")),
+    k = report.get("classes")
+    looks = ", ".join(part for part, on in ((f"{k} class{'' if k == 1 else 'es'}", k),
                                             ("duplicate codes", report.get("duplicates")),
                                             ("colour classes", report.get("colour_classes"))) if on)
     print(f"suite {report['suite']}{f' ({looks})' if looks else ''}, method {report['method']}, maps from "
