@@ -10,7 +10,7 @@ then only names the instance, as `Y#2` or `beacon7`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,7 @@ class WorldLandmark:
     y_m: float
     facing_rad: float
     height_m: float
-    class_code: str = field(default="", compare=True)
+    class_code: str = ""
 
     def __post_init__(self) -> None:
         if not self.class_code:
