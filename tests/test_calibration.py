@@ -8,8 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from agent.bench.identify_classes import alike_room
+from agent.method.identify import MapIndex, identify
+from agent.method.stochastic_map import MappingParams
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
+from agent.offline import calibration
 from agent.offline.calibration import TEMPERATURES, calibrate, same_places
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
@@ -141,3 +145,17 @@ def test_the_camera_of_a_robot_without_a_pan_head_covers_its_field_of_view_only(
     assert np.isclose(fixed.half_arc_rad, np.arctan2(cam.width_px / 2, cam.fx_px))
     panning = _SweptCamera.of(load_robot_profile("sdr4x"))
     assert panning.half_arc_rad > fixed.half_arc_rad and panning.share < 1.0
+
+
+def test_a_simulated_visit_of_look_alike_landmarks_sees_classes_only_and_is_matched_by_them():
+    """Calibration visits a map whose classes repeat as the robot would: by class, not by id, so
+    its map is associated by the stochastic map and identified by the pattern index."""
+    rng = np.random.default_rng(2)
+    rooms = [(j, alike_room(rng, 8, 2, f"room-{j}", 0.05)) for j in range(6)]
+    profile = load_robot_profile("sdr4x")
+    visit_map, _ = calibration.simulate_visit(rooms[3][1], profile, MappingParams(), calibration.VisitModel(),
+                                              np.random.default_rng(5))
+    assert visit_map.classes != visit_map.ids and set(visit_map.classes) <= {"C0", "C1"}
+    assert all("#" in lid for lid in visit_map.ids)
+    estimate = identify(visit_map, MapIndex.from_maps(rooms))
+    assert (estimate.state, estimate.env_id) == ("identified", 3)

@@ -188,8 +188,12 @@ def _sightings(stored: LandmarkMap, pose: np.ndarray, camera: _SweptCamera, mode
         sr = model.range_floor_m + model.range_frac * float(r[i])
         z = (float(r[i]) + sr * rng.standard_normal(),
              float(bearing[i]) + camera.middle_rad + model.bearing_rad * rng.standard_normal())
-        out.append(Observation(stored.ids[i], z[0], math.remainder(z[1], 2.0 * math.pi),
-                               np.diag([sr * sr, model.bearing_rad**2]), stamp))
+        # A landmark whose class is not its id looks like the others of its class: the robot
+        # sees the class only (an ambiguous observation) and its map must associate it.
+        lid, cls = stored.ids[i], stored.classes[i]
+        label, class_id = (cls, cls) if cls != lid else (lid, "")
+        out.append(Observation(label, z[0], math.remainder(z[1], 2.0 * math.pi),
+                               np.diag([sr * sr, model.bearing_rad**2]), stamp, class_id=class_id))
     return out
 
 
