@@ -61,8 +61,10 @@ class Observation:
 
     `cov_rb` is the 2×2 covariance of (range_m, bearing_rad) in (m², m·rad, rad²).
     `box_px` is (x, y, width, height) in the frame, when the observation came from an image.
-    `class_id` is the landmark's class where it differs from `landmark_id` ("" where they are the
-    same, as for every detector that reports unique ids). `facing_rad` is the direction the
+    `class_id` non-empty: the sender saw a landmark of that class but cannot tell the instances
+    of its class apart (look-alike landmarks), so `landmark_id` is only its label (e.g.
+    `<class>#?`) and the map associates the observation (agent/method/association.py); "" (every
+    detector that reports unique ids): `landmark_id` names the landmark, and is its class. `facing_rad` is the direction the
     landmark's face points relative to the line of sight: 0 when it faces the robot squarely,
     CCW positive (in the robot frame the face points at bearing_rad + π + facing_rad); its
     variance is `facing_var_rad2` (rad²); both NaN where the facing was not measured.
