@@ -252,7 +252,8 @@ class _JointSearch:
             X = Linv @ B  # (2p, 2)
             E = E - X.T @ X
             nu = nu - X.T @ w
-        minv = _inverse_cholesky(E)
+        factors = inverse_cholesky2(float(E[0, 0]), 0.5 * float(E[0, 1] + E[1, 0]), float(E[1, 1]))
+        minv = None if factors is None else np.array([[factors[0], 0.0], [factors[1], factors[2]]])
         if minv is None:
             return None
         grown = np.zeros((2 * p + 2, 2 * p + 2))
@@ -264,9 +265,9 @@ class _JointSearch:
         return grown, np.concatenate([w, wc]), float(wc @ wc)
 
 
-def _inverse_cholesky(S: np.ndarray) -> np.ndarray | None:
-    """The lower triangular M⁻¹ (2, 2) with S = M Mᵀ; None when S is not positive definite."""
-    s00, s01, s11 = float(S[0, 0]), 0.5 * float(S[0, 1] + S[1, 0]), float(S[1, 1])
+def inverse_cholesky2(s00: float, s01: float, s11: float) -> tuple[float, float, float] | None:
+    """(C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower triangular C⁻¹ with S = C Cᵀ = [[s00, s01], [s01, s11]];
+    None if S is not positive definite."""
     if not s00 > 0.0:
         return None
     c00 = math.sqrt(s00)
@@ -275,7 +276,8 @@ def _inverse_cholesky(S: np.ndarray) -> np.ndarray | None:
     if not d > 0.0:
         return None
     c11 = math.sqrt(d)
-    return np.array([[1.0 / c00, 0.0], [-c10 / (c00 * c11), 1.0 / c11]])
+    i10 = -c10 / (c00 * c11)
+    return (1.0 / c00, i10, 1.0 / c11) if math.isfinite(i10) else None
 
 
 @functools.lru_cache(maxsize=256)

@@ -80,7 +80,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.method.association import NEW, UNPAIRED, AssociationCounters, associate
+from agent.method.association import NEW, UNPAIRED, AssociationCounters, associate, inverse_cholesky2
 from agent.method.consistency import Consistency, NoiseAdaptation
 from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
@@ -728,7 +728,7 @@ def _linearise(G: list[list[float]], yi: list[float], y0: list[float], z: tuple[
         if coloured:
             nu0 -= r * (y0[3] - yi[3])
             nu1 -= y0[4] - yi[4]
-    cinv = _inverse_cholesky2(s00, s01, s11)
+    cinv = inverse_cholesky2(s00, s01, s11)
     if cinv is None:
         return None
     return (a, b, e, f, r), (hg0, hg1), cinv, (cinv[0] * nu0, cinv[1] * nu0 + cinv[2] * nu1)
@@ -833,21 +833,6 @@ def _in_robot_frame(pose: np.ndarray, point_m: np.ndarray) -> np.ndarray:
     c, s = math.cos(pose[2]), math.sin(pose[2])
     dx, dy = point_m[0] - pose[0], point_m[1] - pose[1]
     return np.array([c * dx + s * dy, -s * dx + c * dy])
-
-
-def _inverse_cholesky2(s00: float, s01: float, s11: float) -> tuple[float, float, float] | None:
-    """(C⁻¹₀₀, C⁻¹₁₀, C⁻¹₁₁) of the lower triangular C⁻¹ with S = C Cᵀ = [[s00, s01], [s01, s11]];
-    None if S is not positive definite."""
-    if not s00 > 0.0:
-        return None
-    c00 = math.sqrt(s00)
-    c10 = s01 / c00
-    d = s11 - c10 * c10
-    if not d > 0.0:
-        return None
-    c11 = math.sqrt(d)
-    i10 = -c10 / (c00 * c11)
-    return (1.0 / c00, i10, 1.0 / c11) if math.isfinite(i10) else None
 
 
 def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
