@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.method.matching import PairBatch, closed_form_alignment, cov_triples, profiled_error, refine
+from agent.method.matching import PairBatch, _Profile, closed_form_alignment, cov_triples, profiled_error, refine
 from tests.map_generators import rotation
 
 PROPERTY = settings(max_examples=25, deadline=None, derandomize=True)
@@ -139,3 +139,24 @@ def test_a_problem_refines_the_same_alone_and_in_a_batch(seed):
         alone = refine(one, closed_form_alignment(one)[0])
         assert angle_between(together[0][b], alone[0][0]) < 1e-6
         assert together[2][b] == pytest.approx(alone[2][0], rel=1e-9, abs=1e-12)
+
+
+@PROPERTY
+@given(st.integers(0, 2**32 - 1))
+def test_the_closed_form_derivatives_of_the_profiled_error_match_its_differences(seed):
+    # The Newton steps read dW*/dθ and d²W*/dθ² from one evaluation (envelope theorem, with T*
+    # moving with θ); fourth-order central differences of W* itself are the reference.
+    rng = np.random.default_rng(seed)
+    batch = stack([problem(rng, adversarial=bool(rng.random() < 0.5)) for _ in range(4)])
+    theta = rng.uniform(-np.pi, np.pi, 4)
+    W, T, grad, curv = _Profile.of(batch).newton_terms(np.exp(1j * theta))
+    h = 1e-3
+    steps = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])[:, None] * h
+    w_m2, w_m1, w_0, w_p1, w_p2 = (profiled_error(batch, theta + step)[0] for step in steps)
+    scale = np.maximum(np.abs(w_0), 1.0)
+    np.testing.assert_allclose(W, w_0, rtol=1e-12)
+    np.testing.assert_allclose(T, profiled_error(batch, theta)[1] @ np.array([1.0, 1j]), rtol=1e-9, atol=1e-12)
+    reference_grad = (w_m2 - 8.0 * w_m1 + 8.0 * w_p1 - w_p2) / (12.0 * h)
+    reference_curv = (-w_m2 + 16.0 * w_m1 - 30.0 * w_0 + 16.0 * w_p1 - w_p2) / (12.0 * h * h)
+    assert np.all(np.abs(grad - reference_grad) <= 1e-5 * (np.abs(reference_grad) + scale))
+    assert np.all(np.abs(curv - reference_curv) <= 1e-4 * (np.abs(reference_curv) + scale))

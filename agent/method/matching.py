@@ -10,7 +10,8 @@ stored map), padded to a rectangle and marked by `mask`. Covariances are stored 
 The error W(θ, T) of eq. 1–3 is minimised in two steps: for a fixed θ the optimal T is a
 weighted least-squares solution in closed form, so W is "profiled" down to a function of θ
 alone, W*(θ) = min_T W(θ, T); W* is then minimised by safeguarded Newton steps seeded with the
-closed-form θ of eq. 6. Every accepted step lowers W*, so the result is never worse than the seed.
+closed-form θ of eq. 6, its derivatives in closed form too (_Profile.newton_terms). Every accepted
+step lowers W*, so the result is never worse than the seed.
 """
 
 from __future__ import annotations
@@ -22,15 +23,12 @@ import numpy as np
 from agent.models.landmark_map import LandmarkMap
 
 _DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and θ is not observable
-_NEWTON_H_RAD = 1e-5  # finite-difference step for the derivatives of W*(θ)
 _NEWTON_MAX_STEP_RAD = 0.5
 _NEWTON_TOL_RAD = 1e-10
 # Relative rounding error of one evaluation of W* (a few dozen ulps: sums over the pairs); a Newton
 # step that promises less than this cannot be confirmed by comparing values, so refinement stops.
 _W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
-# e^{iθ} turned to θ − h, θ, θ + h (3, 1): one exponential per problem for the three angles.
-_PROBE_TURNS = np.exp(1j * np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]]))
 _BACKTRACK_HALVINGS = 12
 
 
@@ -273,6 +271,26 @@ class PairColumns:
 
 
 @dataclass(frozen=True)
+class _Optimum:
+    """W*(θ) (..., B) and T* (..., B) (m, as x + iy) at some rotations z = e^{iθ}, and what they were
+    computed from (see _Profile._optimum): t the centred translation (..., B); per pair (..., k, B)
+    zp = z p_i, turned = z² a_l (m², the anisotropy of R Σ_l Rᵀ), m_w and a_w the mean and anisotropy
+    parts of Λ_i (m⁻²), lam_u = Λ_i u_i (m⁻¹); h, b (..., B) those of H = Σ Λ_i and inv_h_det 1 / det H."""
+
+    W: np.ndarray
+    T: np.ndarray
+    t: np.ndarray
+    zp: np.ndarray
+    turned: np.ndarray
+    m_w: np.ndarray
+    a_w: np.ndarray
+    lam_u: np.ndarray
+    h: np.ndarray
+    b: np.ndarray
+    inv_h_det: np.ndarray
+
+
+@dataclass(frozen=True)
 class _Profile:
     """W*(θ) of B problems with its θ-free parts computed once; arrays pairs-first (k, B) unless noted.
 
@@ -334,32 +352,69 @@ class _Profile:
         return theta
 
     def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """W*(θ) and the minimising T (m, as x + iy) for angles θ of shape (..., B), both (..., B).
+        """W*(θ) and the minimising T (m, as x + iy) for angles θ of shape (..., B), both (..., B) (see _optimum)."""
+        return self.error_at(np.exp(1j * np.asarray(theta_rad, dtype=float)))
+
+    def error_at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`error` at the rotations z = e^{iθ} (..., B)."""
+        optimum = self._optimum(z[..., None, :])
+        return optimum.W, optimum.T
+
+    def newton_terms(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """W*(θ), the minimising T (m, as x + iy), dW*/dθ (rad⁻¹) and d²W*/dθ² (rad⁻²), each (B,), at the
+        rotations z = e^{iθ} (B,): one evaluation, where differences would need three.
+
+        With F(θ, t) = n·W(θ, t), x_i = u_i + t, y_i = Λ_i x_i and Σ'_i = dΣ_i/dθ (anisotropy
+        A'_i = 2i s_i, s_i = z² a_l the turned anisotropy of Σ_l; the mean variance does not turn):
+        envelope theorem: n·dW*/dθ = ∂F/∂θ at t* = Σ 2 y_iᵀ v_i − y_iᵀ Σ'_i y_i, v_i = dx_i/dθ = i z p_i;
+        n·d²W*/dθ² = ∂²F/∂θ² − 2 cᵀ H⁻¹ c (t* moves with θ: dt*/dθ = −H⁻¹ c), where
+        ∂²F/∂θ² = Σ 2 w_iᵀ Λ_i w_i − 2 y_iᵀ z p_i − y_iᵀ Σ''_i y_i with w_i = v_i − Σ'_i y_i, Σ''_i of
+        anisotropy −4 s_i, and c = Σ Λ_i w_i = d(Σ Λ_i x_i)/dθ at fixed t.
+        """
+        total = np.add.reduce
+        o = self._optimum(z[None])
+        y = o.lam_u + (o.m_w * o.t - o.a_w * o.t.conj())
+        y_conj = y.conj()
+        v = 1j * o.zp
+        sy = o.turned * y_conj  # Σ'_i y_i = 2i s_i ȳ_i
+        w = v - 2j * sy
+        lam_w = o.m_w * w - o.a_w * w.conj()
+        c = total(lam_w, axis=0)
+        grad = 2.0 * total((y_conj * v).real + (sy * y_conj).imag, axis=0)
+        f_thth = 2.0 * total((w.conj() * lam_w).real - (y_conj * o.zp).real + 2.0 * (sy * y_conj).real, axis=0)
+        h_inv_c = (o.h * c + o.b * c.conj()) * o.inv_h_det
+        curv = f_thth - 2.0 * (c.conj() * h_inv_c).real
+        return o.W, o.T, grad / self.n, curv / self.n
+
+    def _optimum(self, z: np.ndarray) -> _Optimum:
+        """W* and T* at the rotations z = e^{iθ} (..., 1 or k, B), with the per-pair terms they came from.
 
         n·W(θ, T) = Σ (u_i + t)ᵀ Λ_i (u_i + t) (u_i centred, t the centred translation) is
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
         n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
-        return self.error_at(np.exp(1j * np.asarray(theta_rad, dtype=float)))
-
-    def error_at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """`error` at the rotations z = e^{iθ} (..., B)."""
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
-        z_pairs = z[..., None, :]  # (..., 1, B) against the (k, B) pairs
-        aniso, det = self._combined(z_pairs)
-        m_w, a_w = self.m / det, aniso / det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
-        u = z_pairs * self.p - self.q
+        z_sq = z * z
+        turned = z_sq * self.a_l
+        # Multiplying by 1 / det rather than dividing: a complex array divided by a real one is slow.
+        inv_det = 1.0 / (self.det_fixed + (z_sq * self.cross).real)
+        m_w, a_w = self.m * inv_det, (turned + self.a_lp) * inv_det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
+        zp = z * self.p
+        u = zp - self.q
         u_conj = u.conj()
         lam_u = m_w * u - a_w * u_conj
         g = total(lam_u, axis=-2)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
         h, b = total(m_w, axis=-2), total(a_w, axis=-2)
         g_conj = g.conj()
-        t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
+        inv_h_det = 1.0 / (h * h - (b.real**2 + b.imag**2))
+        t = -(h * g + b * g_conj) * inv_h_det
         n_w = total((u_conj * lam_u).real, axis=-2) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
-        return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
+        z_problem = z[..., 0, :]
+        T = t - z_problem * self.l_bar + self.lp_bar
+        return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, turned, m_w, a_w, lam_u, h, b, inv_h_det)
 
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
@@ -473,19 +528,17 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
 
 
 def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """W*(θ), T* and the next Newton step (rad) at θ (B,), from W* at θ − h, θ, θ + h in one pass.
+    """W*(θ), T* and the next Newton step (rad) at θ (B,), from one evaluation of W* and its derivatives.
 
-    The derivatives are central differences. Where W* is not convex the step goes downhill by
-    the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
+    Where W* is not convex the step goes downhill by the largest step allowed; where the Newton
+    step promises less than the rounding of W*, it is 0.
     """
-    h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
-    (f_minus, f, f_plus), T = problems.error_at(np.exp(1j * theta_rad) * _PROBE_TURNS)
-    grad = (f_plus - f_minus) / (2 * h)
-    curv = (f_plus - 2 * f + f_minus) / (h * h)
+    most = _NEWTON_MAX_STEP_RAD
+    f, T, grad, curv = problems.newton_terms(np.exp(1j * theta_rad))
     convex = curv > 0
     newton = -grad / np.where(convex, curv, 1.0)
     newton = np.where(-0.5 * grad * newton > _W_ROUNDING * f, np.minimum(np.maximum(newton, -most), most), 0.0)
-    return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
+    return f, T, np.where(convex, newton, -np.sign(grad) * most)
 
 
 @dataclass(frozen=True)
