@@ -255,7 +255,7 @@ class PairColumns:
     @property
     def n_pairs(self) -> np.ndarray:
         """(B,) number of associated pairs per problem."""
-        n: np.ndarray = np.count_nonzero(self.mask, axis=0)
+        n: np.ndarray = np.add.reduce(self.mask, axis=0)  # count_nonzero along an axis costs several calls
         return n
 
     def take(self, rows: np.ndarray) -> PairColumns:
@@ -274,13 +274,15 @@ class PairColumns:
 class _Optimum:
     """W*(θ) (..., B) and T* (..., B) (m, as x + iy) at some rotations z = e^{iθ}, and what they were
     computed from (see _Profile._optimum): t the centred translation (..., B); per pair (..., k, B)
-    zp = z p_i, turned = z² a_l (m², the anisotropy of R Σ_l Rᵀ), m_w and a_w the mean and anisotropy
-    parts of Λ_i (m⁻²), lam_u = Λ_i u_i (m⁻¹); h, b (..., B) those of H = Σ Λ_i and inv_h_det 1 / det H."""
+    zp = z p_i (m), u = u_i (m), turned = z² a_l (m², the anisotropy of R Σ_l Rᵀ), m_w and a_w the mean and
+    anisotropy parts of Λ_i (m⁻²), lam_u = Λ_i u_i (m⁻¹); h, b (..., B) those of H = Σ Λ_i and inv_h_det
+    1 / det H."""
 
     W: np.ndarray
     T: np.ndarray
     t: np.ndarray
     zp: np.ndarray
+    u: np.ndarray
     turned: np.ndarray
     m_w: np.ndarray
     a_w: np.ndarray
@@ -288,6 +290,16 @@ class _Optimum:
     h: np.ndarray
     b: np.ndarray
     inv_h_det: np.ndarray
+
+    def lam_x(self) -> np.ndarray:
+        """Λ_i x_i (m⁻¹) per pair at the optimal translation, x_i = u_i + t."""
+        lam_x: np.ndarray = self.lam_u + (self.m_w * self.t - self.a_w * self.t.conj())
+        return lam_x
+
+    def pair_mahalanobis2(self) -> np.ndarray:
+        """x_iᵀ Λ_i x_i per pair at the optimal translation; zero off the pairs."""
+        d2: np.ndarray = ((self.u + self.t).conj() * self.lam_x()).real
+        return d2
 
 
 @dataclass(frozen=True)
@@ -330,7 +342,7 @@ class _Profile:
     @classmethod
     def of_columns(cls, c: PairColumns) -> _Profile:
         total = np.add.reduce
-        n = np.maximum(np.count_nonzero(c.mask, axis=0), 1).astype(float)
+        n = np.maximum(c.n_pairs, 1.0)
         l_bar, lp_bar = total(c.cur_m, axis=0) / n, total(c.sto_m, axis=0) / n
         a_l, a_lp = c.aniso_l, c.aniso_lp
         det_fixed = c.var_m2 * c.var_m2 - (a_l.real**2 + a_l.imag**2) - (a_lp.real**2 + a_lp.imag**2)
@@ -373,18 +385,26 @@ class _Profile:
         """
         total = np.add.reduce
         o = self._optimum(z[None])
-        y = o.lam_u + (o.m_w * o.t - o.a_w * o.t.conj())
-        y_conj = y.conj()
-        v = 1j * o.zp
-        sy = o.turned * y_conj  # Σ'_i y_i = 2i s_i ȳ_i
-        w = v - 2j * sy
-        lam_w = o.m_w * w - o.a_w * w.conj()
-        c = total(lam_w, axis=0)
-        grad = 2.0 * total((y_conj * v).real + (sy * y_conj).imag, axis=0)
-        f_thth = 2.0 * total((w.conj() * lam_w).real - (y_conj * o.zp).real + 2.0 * (sy * y_conj).real, axis=0)
-        h_inv_c = (o.h * c + o.b * c.conj()) * o.inv_h_det
-        curv = f_thth - 2.0 * (c.conj() * h_inv_c).real
-        return o.W, o.T, grad / self.n, curv / self.n
+        y_conj = o.lam_x().conj()
+        sy = o.turned * y_conj  # Σ'_i y_i = 2i·sy
+        sy_y = sy * y_conj  # y_iᵀ Σ'_i y_i = −2 Im(sy_y), y_iᵀ Σ''_i y_i = −4 Re(sy_y)
+        yz = y_conj * o.zp  # y_iᵀ v_i = −Im(yz), y_iᵀ z p_i = Re(yz)
+        # w_i = i·r_i with r_i = z p_i − 2 sy_i: w_iᵀ Λ_i w_i = r_iᵀ Λ̃_i r_i and Λ_i w_i = i·Λ̃_i r_i, where
+        # Λ̃_i is Λ_i with its anisotropy negated (a quarter turn flips the sign of an anisotropy).
+        r = o.zp - 2.0 * sy
+        r_conj = r.conj()
+        flipped_r = o.m_w * r + o.a_w * r_conj
+        grad = total((sy_y - yz).imag, axis=0)
+        f_thth = total((r_conj * flipped_r + sy_y + (sy_y - yz)).real, axis=0)
+        c = total(flipped_r, axis=0)  # Σ Λ_i w_i = i·c; cᵀ H⁻¹ c below has the i's cancelled
+        c_conj = c.conj()
+        c_h_c = (o.h * (c * c_conj).real - (o.b * c_conj * c_conj).real) * o.inv_h_det
+        two_over_n = 2.0 / self.n
+        return o.W, o.T, grad * two_over_n, (f_thth - c_h_c) * two_over_n
+
+    def optimum(self, theta_rad: np.ndarray) -> _Optimum:
+        """W*, T* and their per-pair terms at angles θ (B,) (see _optimum)."""
+        return self._optimum(np.exp(1j * np.asarray(theta_rad, dtype=float))[None])
 
     def _optimum(self, z: np.ndarray) -> _Optimum:
         """W* and T* at the rotations z = e^{iθ} (..., 1 or k, B), with the per-pair terms they came from.
@@ -414,7 +434,7 @@ class _Profile:
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         z_problem = z[..., 0, :]
         T = t - z_problem * self.l_bar + self.lp_bar
-        return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, turned, m_w, a_w, lam_u, h, b, inv_h_det)
+        return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, u, turned, m_w, a_w, lam_u, h, b, inv_h_det)
 
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
@@ -609,13 +629,12 @@ def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outli
     after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
     """
     columns = pairs if isinstance(pairs, PairColumns) else PairColumns.of(pairs)
-    problems = _Profile.of_columns(columns)
-    d2 = problems.pair_mahalanobis2(theta_rad, problems.error(theta_rad)[1])
+    d2 = _Profile.of_columns(columns).optimum(theta_rad).pair_mahalanobis2()  # (k, B)
     n = columns.n_pairs
-    largest_first = -np.sort(-d2, axis=1)
-    droppable = np.arange(d2.shape[1]) < _outlier_budget(n, max_fraction, min_inliers)[:, None]
+    largest_first = -np.sort(-d2, axis=0)
+    droppable = np.arange(d2.shape[0])[:, None] < _outlier_budget(n, max_fraction, min_inliers)
     excess = np.where(droppable & (outlier_d2 > 0), np.maximum(largest_first - outlier_d2, 0.0), 0.0)
-    W: np.ndarray = (d2.sum(axis=1) - excess.sum(axis=1)) / np.maximum(n, 1)
+    W: np.ndarray = np.add.reduce(d2 - excess, axis=0) / np.maximum(n, 1)
     return W
 
 
