@@ -88,8 +88,16 @@ def pair_terms(log_density: np.ndarray, log_area: np.ndarray, log_area_new: floa
     d = _rates(difference, log_area)[..., None]
     agree = np.log1p(-d) + log_density + log_area[:, None]
     # Against room j's own changed-landmark density ε / A_j, referred to the new place's 1 / A₀.
-    terms: np.ndarray = np.logaddexp(agree, np.log(d)) + (log_area_new - log_area)[:, None]
+    terms: np.ndarray = _log_add_exp(agree, np.log(d)) + (log_area_new - log_area)[:, None]
     return terms
+
+
+def _log_add_exp(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """log(eᵃ + eᵇ) without overflow, as np.logaddexp computes it (max + log1p(e^−|a − b|)), in whole-array
+    passes: np.logaddexp takes a scalar path per element, several times slower on these arrays.
+    a may be −∞; b must be finite (here the log of a rate in (0, 1))."""
+    total: np.ndarray = np.maximum(a, b) + np.log1p(np.exp(-np.abs(a - b)))
+    return total
 
 
 def _rates(difference: float | np.ndarray, log_area: np.ndarray) -> np.ndarray:

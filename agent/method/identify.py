@@ -326,16 +326,19 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     # refines whatever the exact cutoff adds, so the answer is the same either way.
     ceiling = truncated_error(cand.pair_columns(first), screen_theta[first], params.outlier_chi2,
                               params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
-    refine(scores, np.union1d(first, np.flatnonzero(eligible & (bound <= ceiling))), params)
+    first_round = eligible & (bound <= ceiling)
+    first_round[first] = True
+    refine(scores, np.flatnonzero(first_round), params)
     best_two = np.sort(W[first])
     cutoff = best_two[1] if best_two.size == 2 else np.inf
     needed = eligible & (bound <= cutoff)
     needed[first] = True
     if np.any(needed & ~exact):
         refine(scores, np.flatnonzero(needed & ~exact), params)
-    spare = exact & ~needed
-    W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
-    scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
+    spare = np.flatnonzero(exact & ~needed)
+    if spare.size:
+        W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
+        scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
     return scores
 
 
@@ -394,18 +397,18 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     rows = s.candidates.rows
     rho, rho_total = _twin_priors(index, rows[ranked], params)
     post, p_new = posteriors(llr[ranked], llr_twin[ranked], rho, rho_total, len(index), params.evidence)
-    post_of = dict(zip(ranked.tolist(), post.tolist(), strict=True))
+    posterior = np.zeros(s.W.size)
+    posterior[ranked] = post
     # The rows shown as Python numbers in one conversion per column, not one per number.
     maps, changed_shown = rows[shown], changed[shown]
     outliers = [_ids(current, flags) if any_changed else () for flags, any_changed in
                 zip(changed_shown, changed_shown.any(axis=1).tolist(), strict=True)]
     ranking = tuple(
-        MatchScore(env_id, index.names[row], score, residual, n_matched, exact, ids, log_lr, log_lr_twin,
-                   post_of.get(i, 0.0))
-        for i, row, env_id, score, residual, n_matched, exact, ids, log_lr, log_lr_twin in zip(
-            shown.tolist(), maps.tolist(), index.env_ids[maps].tolist(), s.W[shown].tolist(), residuals.tolist(),
+        MatchScore(env_id, index.names[row], score, residual, n_matched, exact, ids, log_lr, log_lr_twin, p)
+        for row, env_id, score, residual, n_matched, exact, ids, log_lr, log_lr_twin, p in zip(
+            maps.tolist(), index.env_ids[maps].tolist(), s.W[shown].tolist(), residuals.tolist(),
             s.n[shown].tolist(), s.exact[shown].tolist(), outliers, llr[shown].tolist(),
-            llr_twin[shown].tolist(), strict=True)
+            llr_twin[shown].tolist(), posterior[shown].tolist(), strict=True)
     )
     by_index = dict(zip(shown.tolist(), ranking, strict=True))
     if not ranked.size:
@@ -507,8 +510,10 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
     with all of it, each covariance at the smallest determinant any rotation gives (Minkowski:
     √det(A + B) ≥ √det A + √det B), and without the (never positive) unseen-landmark term.
     """
-    finite = np.sort(judged_lr[np.isfinite(judged_lr)])[::-1]  # the best first
-    if screened.size == 0 or finite.size == 0:
+    if screened.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    best_lr = judged_lr[np.isfinite(judged_lr)].max(initial=-np.inf)
+    if not np.isfinite(best_lr):
         return np.zeros(0, dtype=np.int64)
     cand = s.candidates
     batch = cand.pair_batch(screened)
@@ -537,7 +542,7 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
     upper = np.maximum(bound(ev.change_probability), bound(twin))
     # Left out, each has at most e⁻¹⁴ / len(screened) of the best's weight: together 10⁻⁶ of it.
     margin = 14.0 + float(np.log(screened.size))
-    could: np.ndarray = screened[ev.temperature * upper >= ev.temperature * finite[0] - margin]
+    could: np.ndarray = screened[ev.temperature * upper >= ev.temperature * best_lr - margin]
     return could
 
 

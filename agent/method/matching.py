@@ -599,25 +599,26 @@ def robust_refine(pairs: PairBatch | PairColumns, outlier_d2: float, max_fractio
     n = columns.n_pairs
     budget = _outlier_budget(n, max_fraction, min_inliers)
     kept = columns.mask.copy()
-    dropped = np.zeros_like(kept)
-    problem_ids = np.arange(kept.shape[1])
+    n_dropped = np.zeros_like(n)
+    problem_ids = np.arange(n.size)
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
-        worst = np.where(kept, inlier_d2, -np.inf).argmax(axis=0)
-        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (dropped.sum(axis=0) < budget))
+        # d² ≥ 0, and 0 on padding and on the pairs dropped: those never exceed outlier_d2 > 0.
+        worst = inlier_d2.argmax(axis=0)
+        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (n_dropped < budget))
         if rows.size == 0:
             break
         inlier_d2 = inlier_d2.copy() if inlier_d2 is d2 else inlier_d2
         kept[worst[rows], rows] = False
-        dropped[worst[rows], rows] = True
+        n_dropped[rows] += 1
         sub = _Profile.of_columns(columns.take(rows).with_mask(kept[:, rows]))
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
         inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
-    W = (np.add.reduce(inlier_d2, axis=0) + dropped.sum(axis=0) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    moved = np.flatnonzero(dropped.any(axis=0))
+    W = (np.add.reduce(inlier_d2, axis=0) + n_dropped * max(outlier_d2, 0.0)) / np.maximum(n, 1)
+    moved = np.flatnonzero(n_dropped)
     if moved.size:  # re-aligned without their dropped pairs: every pair's fit at the new alignment
         x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
-    residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(kept.sum(axis=0), 1)
-    return RobustFit(theta, _xy(T), W, dropped.T, d2.T, log_det.T, residual_m)
+    residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(n - n_dropped, 1)
+    return RobustFit(theta, _xy(T), W, (columns.mask != kept).T, d2.T, log_det.T, residual_m)
 
 
 def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outlier_d2: float,
