@@ -483,9 +483,10 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     else:
         n_unseen = _unseen_in_view(cand, judged, theta, T, views, views.view_range_m(params.view_range_m))
     ev = params.evidence
-    twin_difference = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
     # The room itself (ε) and its twin (δ_j) in one pass: (2, J) rates.
-    rates = np.stack([np.full(judged.size, ev.change_probability), twin_difference])
+    rates = np.empty((2, judged.size))
+    rates[0] = ev.change_probability
+    rates[1] = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
     llr, llr_twin = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                          ev.miss_probability)
     return llr, llr_twin, changed_pairs(log_density, mask, log_area, ev)

@@ -394,8 +394,9 @@ class _Profile:
         r = o.zp - 2.0 * sy
         r_conj = r.conj()
         flipped_r = o.m_w * r + o.a_w * r_conj
-        grad = total((sy_y - yz).imag, axis=0)
-        f_thth = total((r_conj * flipped_r + sy_y + (sy_y - yz)).real, axis=0)
+        slope = sy_y - yz  # per pair: Im, the terms of dF/dθ; Re, two of those of ∂²F/∂θ²
+        grad = total(slope.imag, axis=0)
+        f_thth = total((r_conj * flipped_r + sy_y + slope).real, axis=0)
         c = total(flipped_r, axis=0)  # Σ Λ_i w_i = i·c; cᵀ H⁻¹ c below has the i's cancelled
         c_conj = c.conj()
         c_h_c = (o.h * (c * c_conj).real - (o.b * c_conj * c_conj).real) * o.inv_h_det
