@@ -293,7 +293,9 @@ class _Optimum:
 
     def lam_x(self) -> np.ndarray:
         """Λ_i x_i (m⁻¹) per pair at the optimal translation, x_i = u_i + t."""
-        lam_x: np.ndarray = self.lam_u + (self.m_w * self.t - self.a_w * self.t.conj())
+        lam_x: np.ndarray = self.m_w * self.t
+        lam_x -= self.a_w * self.t.conj()
+        lam_x += self.lam_u
         return lam_x
 
     def pair_mahalanobis2(self) -> np.ndarray:
@@ -385,18 +387,25 @@ class _Profile:
         """
         total = np.add.reduce
         o = self._optimum(z[None])
-        y_conj = o.lam_x().conj()
+        y_conj = o.lam_x()
+        np.conjugate(y_conj, out=y_conj)
         sy = o.turned * y_conj  # Σ'_i y_i = 2i·sy
         sy_y = sy * y_conj  # y_iᵀ Σ'_i y_i = −2 Im(sy_y), y_iᵀ Σ''_i y_i = −4 Re(sy_y)
-        yz = y_conj * o.zp  # y_iᵀ v_i = −Im(yz), y_iᵀ z p_i = Re(yz)
         # w_i = i·r_i with r_i = z p_i − 2 sy_i: w_iᵀ Λ_i w_i = r_iᵀ Λ̃_i r_i and Λ_i w_i = i·Λ̃_i r_i, where
         # Λ̃_i is Λ_i with its anisotropy negated (a quarter turn flips the sign of an anisotropy).
-        r = o.zp - 2.0 * sy
+        r = sy * -2.0
+        r += o.zp
         r_conj = r.conj()
-        flipped_r = o.m_w * r + o.a_w * r_conj
-        slope = sy_y - yz  # per pair: Im, the terms of dF/dθ; Re, two of those of ∂²F/∂θ²
+        flipped_r = o.m_w * r
+        flipped_r += o.a_w * r_conj
+        # Per pair: y_iᵀ v_i = −Im(yz), y_iᵀ z p_i = Re(yz) with yz = ȳ_i z p_i; slope = sy_y − yz holds
+        # in Im the terms of dF/dθ and in Re two of those of ∂²F/∂θ².
+        slope = np.subtract(sy_y, np.multiply(y_conj, o.zp, out=y_conj), out=y_conj)
         grad = total(slope.imag, axis=0)
-        f_thth = total((r_conj * flipped_r + sy_y + slope).real, axis=0)
+        r_conj *= flipped_r
+        r_conj += sy_y
+        r_conj += slope
+        f_thth = total(r_conj.real, axis=0)
         c = total(flipped_r, axis=0)  # Σ Λ_i w_i = i·c; cᵀ H⁻¹ c below has the i's cancelled
         c_conj = c.conj()
         c_h_c = (o.h * (c * c_conj).real - (o.b * c_conj * c_conj).real) * o.inv_h_det
@@ -419,19 +428,26 @@ class _Profile:
         z_sq = z * z
         turned = z_sq * self.a_l
         # Multiplying by 1 / det rather than dividing: a complex array divided by a real one is slow.
-        inv_det = 1.0 / (self.det_fixed + (z_sq * self.cross).real)
-        m_w, a_w = self.m * inv_det, (turned + self.a_lp) * inv_det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
+        # In-place steps where a temporary is used once: at these sizes each new array costs as much
+        # as the arithmetic.
+        inv_det = np.add(self.det_fixed, (z_sq * self.cross).real)
+        np.reciprocal(inv_det, out=inv_det)
+        m_w = self.m * inv_det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
+        a_w = turned + self.a_lp
+        a_w *= inv_det
         zp = z * self.p
         u = zp - self.q
         u_conj = u.conj()
-        lam_u = m_w * u - a_w * u_conj
+        lam_u = m_w * u
+        lam_u -= a_w * u_conj
         g = total(lam_u, axis=-2)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
         h, b = total(m_w, axis=-2), total(a_w, axis=-2)
         g_conj = g.conj()
         inv_h_det = 1.0 / (h * h - (b.real**2 + b.imag**2))
         t = -(h * g + b * g_conj) * inv_h_det
-        n_w = total((u_conj * lam_u).real, axis=-2) + (g_conj * t).real
+        u_conj *= lam_u
+        n_w = total(u_conj.real, axis=-2) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         z_problem = z[..., 0, :]
         T = t - z_problem * self.l_bar + self.lp_bar
