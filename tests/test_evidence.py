@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.method.evidence import EvidenceParams, changed_pairs, log_likelihood_ratio, posteriors
+from agent.method.evidence import EvidenceParams, changed_pairs, log_likelihood_ratio, pair_terms, posteriors
 
 EV = EvidenceParams()
 LOG_AREA = np.array([math.log(36.0)])
@@ -94,3 +94,16 @@ def test_several_rates_at_once_give_each_rate_s_own_ratios():
                                                                 rate, EV.miss_probability))
     np.testing.assert_array_equal(both[0], log_likelihood_ratio(log_density, mask, log_area, 3.0, added, unseen,
                                                                 0.05, EV.miss_probability))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e3), min_size=1, max_size=8), st.floats(1e-6, 0.9), st.floats(-5.0, 30.0))
+def test_each_pair_term_is_the_mixture_density_however_far_its_residual(log_density, difference, log_area):
+    # log[(1 − d) N A + d] + log A₀ − log A, as np.logaddexp gives it: no overflow for a pair of huge
+    # density, no −inf for one of none, the same number for every other.
+    ld = np.array([[*log_density, -np.inf]])
+    area = np.array([log_area])
+    terms = pair_terms(ld, area, 1.5, difference)[0]
+    expected = np.logaddexp(math.log1p(-difference) + ld[0] + log_area, math.log(difference)) + 1.5 - log_area
+    assert np.all(np.isfinite(terms))
+    np.testing.assert_allclose(terms, expected, rtol=1e-14, atol=1e-12)

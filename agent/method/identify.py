@@ -45,14 +45,13 @@ from agent.method.matching import (
     PairBatch,
     PairColumns,
     bound_weights,
-    closed_form_alignment,
     complex_covs,
     cov_triples,
     isotropic,
     largest_eigenvalue,
+    mean_residuals_m,
     pair_fit,
     robust_refine,
-    rotate_points,
     truncated_error,
     weighted_procrustes,
 )
@@ -270,16 +269,8 @@ class Scores:
 
     def _mean_residuals_m(self, sub: np.ndarray) -> np.ndarray:
         """residuals_m of candidates the refinement did not report (screened out, or closed form)."""
-        batch = self.candidates.pair_batch(sub)
-        theta, T = self.theta[sub].copy(), self.T[sub].copy()
-        missing = np.isnan(theta)
-        if missing.any():
-            theta[missing], T[missing], _ = closed_form_alignment(batch.take(np.flatnonzero(missing)))
-        inliers = batch.mask & ~self.outliers[sub]
-        x = rotate_points(batch.l_m, theta) + T[:, None, :] - batch.lp_m
-        distance_m = np.hypot(x[..., 0], x[..., 1]) * inliers
-        mean_m: np.ndarray = distance_m.sum(axis=1) / np.maximum(inliers.sum(axis=1), 1)
-        return mean_m
+        columns = self.candidates.pair_columns(sub)
+        return mean_residuals_m(columns, self.theta[sub], self.T[sub], columns.mask & ~self.outliers[sub].T)
 
 
 def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyParams) -> Scores:

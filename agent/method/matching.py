@@ -456,18 +456,18 @@ class _Profile:
     def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        return self._mahalanobis2(self._residuals(z, T_m), *self._combined(z)).T
+        return self._mahalanobis2(self.residuals(z, T_m), *self._combined(z)).T
 
     def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
         eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, det = self._combined(z)
-        x = self._residuals(z, T_m)
+        x = self.residuals(z, T_m)
         log_det: np.ndarray = np.log(det)  # off the pairs det = 1: log det 0
         return x, self._mahalanobis2(x, aniso, det), log_det
 
-    def _residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+    def residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_i = R l_i + T − l'_i (k, B) for e^{iθ} z (B,) and T (B,), from the centred points."""
         x: np.ndarray = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
         return x
@@ -636,6 +636,19 @@ def robust_refine(pairs: PairBatch | PairColumns, outlier_d2: float, max_fractio
         x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
     residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(n - n_dropped, 1)
     return RobustFit(theta, _xy(T), W, (columns.mask != kept).T, d2.T, log_det.T, residual_m)
+
+
+def mean_residuals_m(pairs: PairColumns, theta_rad: np.ndarray, T_m: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """(B,) the mean Euclidean residual |x_i| (m) of the pairs `kept` (k, B) at θ (B,) and T (B, 2); where θ is
+    NaN, at the paper's closed form (eq. 6–7), as the residual of a map that was never refined is reported."""
+    problems = _Profile.of_columns(pairs)
+    missing = np.isnan(theta_rad)
+    z = np.exp(1j * np.where(missing, problems.closed_form_theta(), theta_rad))
+    # The closed form's T (eq. 7) takes the mean of l_i onto that of l'_i.
+    T = np.where(missing, problems.lp_bar - z * problems.l_bar, T_m[:, 0] + 1j * T_m[:, 1])
+    mean_m: np.ndarray = np.add.reduce(np.abs(problems.residuals(z, T)) * kept, axis=0) / np.maximum(
+        np.add.reduce(kept, axis=0), 1)
+    return mean_m
 
 
 def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outlier_d2: float,
