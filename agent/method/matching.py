@@ -16,7 +16,8 @@ step lowers W*, so the result is never worse than the seed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -270,13 +271,13 @@ class PairColumns:
         return PairColumns(cur_m, sto_m, var_m2, a_l, a_lp, mask)
 
 
-@dataclass(frozen=True)
-class _Optimum:
+class _Optimum(NamedTuple):
     """W*(θ) (..., B) and T* (..., B) (m, as x + iy) at some rotations z = e^{iθ}, and what they were
     computed from (see _Profile._optimum): t the centred translation (..., B); per pair (..., k, B)
     zp = z p_i (m), u = u_i (m), turned = z² a_l (m², the anisotropy of R Σ_l Rᵀ), m_w and a_w the mean and
     anisotropy parts of Λ_i (m⁻²), lam_u = Λ_i u_i (m⁻¹); h, b (..., B) those of H = Σ Λ_i and inv_h_det
-    1 / det H."""
+    1 / det H. (This and _Profile are named tuples: built on every Newton evaluation, they build in a
+    third of the time a frozen dataclass takes.)"""
 
     W: np.ndarray
     T: np.ndarray
@@ -304,8 +305,7 @@ class _Optimum:
         return d2
 
 
-@dataclass(frozen=True)
-class _Profile:
+class _Profile(NamedTuple):
     """W*(θ) of B problems with its θ-free parts computed once; arrays pairs-first (k, B) unless noted.
 
     Points are complex numbers x + iy, so that R(θ) p = e^{iθ} p. A 2×2 covariance is
@@ -354,8 +354,8 @@ class _Profile:
     def take(self, rows: np.ndarray) -> _Profile:
         """The problems `rows` (indices), per pair in C order (a[:, rows] is not: every later op would stride)."""
         per_problem = {"l_bar", "lp_bar", "n"}
-        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem
-                          else np.take(getattr(self, f.name), rows, axis=1) for f in fields(self)))
+        return _Profile(*(value[rows] if name in per_problem else np.take(value, rows, axis=1)
+                          for name, value in zip(self._fields, self, strict=True)))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
