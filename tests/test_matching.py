@@ -194,7 +194,9 @@ def test_pair_fit_agrees_with_the_complex_form_of_the_profile():
     # The profile keeps points and covariances as complex numbers: an independent computation.
     profile = _Profile.of(batch)
     shift = T[:, 0] + 1j * T[:, 1]
-    np.testing.assert_allclose(d2, profile.pair_mahalanobis2(theta, shift), rtol=1e-9, atol=1e-12)
+    _, profile_d2, profile_log_det = profile.fit(theta, shift)
+    np.testing.assert_allclose(d2, profile_d2.T, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(log_det, profile_log_det.T, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(d2, pair_mahalanobis2(batch, theta, T))
     np.testing.assert_array_equal(log_det, combined_log_det(batch, theta))
     assert np.all(d2[~batch.mask] == 0) and np.all(log_det[~batch.mask] == 0)

@@ -400,7 +400,8 @@ class _Profile(NamedTuple):
         flipped_r += o.a_w * r_conj
         # Per pair: y_iᵀ v_i = −Im(yz), y_iᵀ z p_i = Re(yz) with yz = ȳ_i z p_i; slope = sy_y − yz holds
         # in Im the terms of dF/dθ and in Re two of those of ∂²F/∂θ².
-        slope = np.subtract(sy_y, np.multiply(y_conj, o.zp, out=y_conj), out=y_conj)
+        yz = np.multiply(y_conj, o.zp, out=y_conj)  # in ȳ's memory: ȳ is not needed after
+        slope = np.subtract(sy_y, yz, out=yz)
         grad = total(slope.imag, axis=0)
         r_conj *= flipped_r
         r_conj += sy_y
@@ -452,11 +453,6 @@ class _Profile(NamedTuple):
         z_problem = z[..., 0, :]
         T = t - z_problem * self.l_bar + self.lp_bar
         return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, u, turned, m_w, a_w, lam_u, h, b, inv_h_det)
-
-    def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
-        """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
-        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        return self._mahalanobis2(self.residuals(z, T_m), *self._combined(z)).T
 
     def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
