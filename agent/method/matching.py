@@ -10,27 +10,26 @@ stored map), padded to a rectangle and marked by `mask`. Covariances are stored 
 The error W(θ, T) of eq. 1–3 is minimised in two steps: for a fixed θ the optimal T is a
 weighted least-squares solution in closed form, so W is "profiled" down to a function of θ
 alone, W*(θ) = min_T W(θ, T); W* is then minimised by safeguarded Newton steps seeded with the
-closed-form θ of eq. 6. Every accepted step lowers W*, so the result is never worse than the seed.
+closed-form θ of eq. 6, its derivatives in closed form too (_Profile.newton_terms). Every accepted
+step lowers W*, so the result is never worse than the seed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from agent.models.landmark_map import LandmarkMap
 
 _DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and θ is not observable
-_NEWTON_H_RAD = 1e-5  # finite-difference step for the derivatives of W*(θ)
 _NEWTON_MAX_STEP_RAD = 0.5
 _NEWTON_TOL_RAD = 1e-10
 # Relative rounding error of one evaluation of W* (a few dozen ulps: sums over the pairs); a Newton
 # step that promises less than this cannot be confirmed by comparing values, so refinement stops.
 _W_ROUNDING = 1e-14
 _NEWTON_MAX_ITER = 30
-# e^{iθ} turned to θ − h, θ, θ + h (3, 1): one exponential per problem for the three angles.
-_PROBE_TURNS = np.exp(1j * np.array([[-_NEWTON_H_RAD], [0.0], [_NEWTON_H_RAD]]))
 _BACKTRACK_HALVINGS = 12
 
 
@@ -257,7 +256,7 @@ class PairColumns:
     @property
     def n_pairs(self) -> np.ndarray:
         """(B,) number of associated pairs per problem."""
-        n: np.ndarray = np.count_nonzero(self.mask, axis=0)
+        n: np.ndarray = np.add.reduce(self.mask, axis=0)  # count_nonzero along an axis costs several calls
         return n
 
     def take(self, rows: np.ndarray) -> PairColumns:
@@ -272,8 +271,41 @@ class PairColumns:
         return PairColumns(cur_m, sto_m, var_m2, a_l, a_lp, mask)
 
 
-@dataclass(frozen=True)
-class _Profile:
+class _Optimum(NamedTuple):
+    """W*(θ) (..., B) and T* (..., B) (m, as x + iy) at some rotations z = e^{iθ}, and what they were
+    computed from (see _Profile._optimum): t the centred translation (..., B); per pair (..., k, B)
+    zp = z p_i (m), u = u_i (m), turned = z² a_l (m², the anisotropy of R Σ_l Rᵀ), m_w and a_w the mean and
+    anisotropy parts of Λ_i (m⁻²), lam_u = Λ_i u_i (m⁻¹); h, b (..., B) those of H = Σ Λ_i and inv_h_det
+    1 / det H. (This and _Profile are named tuples: built on every Newton evaluation, they build in a
+    third of the time a frozen dataclass takes.)"""
+
+    W: np.ndarray
+    T: np.ndarray
+    t: np.ndarray
+    zp: np.ndarray
+    u: np.ndarray
+    turned: np.ndarray
+    m_w: np.ndarray
+    a_w: np.ndarray
+    lam_u: np.ndarray
+    h: np.ndarray
+    b: np.ndarray
+    inv_h_det: np.ndarray
+
+    def lam_x(self) -> np.ndarray:
+        """Λ_i x_i (m⁻¹) per pair at the optimal translation, x_i = u_i + t."""
+        lam_x: np.ndarray = self.m_w * self.t
+        lam_x -= self.a_w * self.t.conj()
+        lam_x += self.lam_u
+        return lam_x
+
+    def pair_mahalanobis2(self) -> np.ndarray:
+        """x_iᵀ Λ_i x_i per pair at the optimal translation; zero off the pairs."""
+        d2: np.ndarray = ((self.u + self.t).conj() * self.lam_x()).real
+        return d2
+
+
+class _Profile(NamedTuple):
     """W*(θ) of B problems with its θ-free parts computed once; arrays pairs-first (k, B) unless noted.
 
     Points are complex numbers x + iy, so that R(θ) p = e^{iθ} p. A 2×2 covariance is
@@ -312,7 +344,7 @@ class _Profile:
     @classmethod
     def of_columns(cls, c: PairColumns) -> _Profile:
         total = np.add.reduce
-        n = np.maximum(np.count_nonzero(c.mask, axis=0), 1).astype(float)
+        n = np.maximum(c.n_pairs, 1.0)
         l_bar, lp_bar = total(c.cur_m, axis=0) / n, total(c.sto_m, axis=0) / n
         a_l, a_lp = c.aniso_l, c.aniso_lp
         det_fixed = c.var_m2 * c.var_m2 - (a_l.real**2 + a_l.imag**2) - (a_lp.real**2 + a_lp.imag**2)
@@ -322,8 +354,8 @@ class _Profile:
     def take(self, rows: np.ndarray) -> _Profile:
         """The problems `rows` (indices), per pair in C order (a[:, rows] is not: every later op would stride)."""
         per_problem = {"l_bar", "lp_bar", "n"}
-        return _Profile(*(getattr(self, f.name)[rows] if f.name in per_problem
-                          else np.take(getattr(self, f.name), rows, axis=1) for f in fields(self)))
+        return _Profile(*(value[rows] if name in per_problem else np.take(value, rows, axis=1)
+                          for name, value in zip(self._fields, self, strict=True)))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
@@ -334,48 +366,104 @@ class _Profile:
         return theta
 
     def error(self, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """W*(θ) and the minimising T (m, as x + iy) for angles θ of shape (..., B), both (..., B).
+        """W*(θ) and the minimising T (m, as x + iy) for angles θ of shape (..., B), both (..., B) (see _optimum)."""
+        return self.error_at(np.exp(1j * np.asarray(theta_rad, dtype=float)))
+
+    def error_at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`error` at the rotations z = e^{iθ} (..., B)."""
+        optimum = self._optimum(z[..., None, :])
+        return optimum.W, optimum.T
+
+    def newton_terms(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """W*(θ), the minimising T (m, as x + iy), dW*/dθ (rad⁻¹) and d²W*/dθ² (rad⁻²), each (B,), at the
+        rotations z = e^{iθ} (B,): one evaluation, where differences would need three.
+
+        With F(θ, t) = n·W(θ, t), x_i = u_i + t, y_i = Λ_i x_i and Σ'_i = dΣ_i/dθ (anisotropy
+        A'_i = 2i s_i, s_i = z² a_l the turned anisotropy of Σ_l; the mean variance does not turn):
+        envelope theorem: n·dW*/dθ = ∂F/∂θ at t* = Σ 2 y_iᵀ v_i − y_iᵀ Σ'_i y_i, v_i = dx_i/dθ = i z p_i;
+        n·d²W*/dθ² = ∂²F/∂θ² − 2 cᵀ H⁻¹ c (t* moves with θ: dt*/dθ = −H⁻¹ c), where
+        ∂²F/∂θ² = Σ 2 w_iᵀ Λ_i w_i − 2 y_iᵀ z p_i − y_iᵀ Σ''_i y_i with w_i = v_i − Σ'_i y_i, Σ''_i of
+        anisotropy −4 s_i, and c = Σ Λ_i w_i = d(Σ Λ_i x_i)/dθ at fixed t.
+        """
+        total = np.add.reduce
+        o = self._optimum(z[None])
+        y_conj = o.lam_x()
+        np.conjugate(y_conj, out=y_conj)
+        sy = o.turned * y_conj  # Σ'_i y_i = 2i·sy
+        sy_y = sy * y_conj  # y_iᵀ Σ'_i y_i = −2 Im(sy_y), y_iᵀ Σ''_i y_i = −4 Re(sy_y)
+        # w_i = i·r_i with r_i = z p_i − 2 sy_i: w_iᵀ Λ_i w_i = r_iᵀ Λ̃_i r_i and Λ_i w_i = i·Λ̃_i r_i, where
+        # Λ̃_i is Λ_i with its anisotropy negated (a quarter turn flips the sign of an anisotropy).
+        r = sy * -2.0
+        r += o.zp
+        r_conj = r.conj()
+        flipped_r = o.m_w * r
+        flipped_r += o.a_w * r_conj
+        # Per pair: y_iᵀ v_i = −Im(yz), y_iᵀ z p_i = Re(yz) with yz = ȳ_i z p_i; slope = sy_y − yz holds
+        # in Im the terms of dF/dθ and in Re two of those of ∂²F/∂θ².
+        yz = np.multiply(y_conj, o.zp, out=y_conj)  # in ȳ's memory: ȳ is not needed after
+        slope = np.subtract(sy_y, yz, out=yz)
+        grad = total(slope.imag, axis=0)
+        r_conj *= flipped_r
+        r_conj += sy_y
+        r_conj += slope
+        f_thth = total(r_conj.real, axis=0)
+        c = total(flipped_r, axis=0)  # Σ Λ_i w_i = i·c; cᵀ H⁻¹ c below has the i's cancelled
+        c_conj = c.conj()
+        c_h_c = (o.h * (c * c_conj).real - (o.b * c_conj * c_conj).real) * o.inv_h_det
+        two_over_n = 2.0 / self.n
+        return o.W, o.T, grad * two_over_n, (f_thth - c_h_c) * two_over_n
+
+    def optimum(self, theta_rad: np.ndarray) -> _Optimum:
+        """W*, T* and their per-pair terms at angles θ (B,) (see _optimum)."""
+        return self._optimum(np.exp(1j * np.asarray(theta_rad, dtype=float))[None])
+
+    def _optimum(self, z: np.ndarray) -> _Optimum:
+        """W* and T* at the rotations z = e^{iθ} (..., 1 or k, B), with the per-pair terms they came from.
 
         n·W(θ, T) = Σ (u_i + t)ᵀ Λ_i (u_i + t) (u_i centred, t the centred translation) is
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
         n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
         """
-        return self.error_at(np.exp(1j * np.asarray(theta_rad, dtype=float)))
-
-    def error_at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """`error` at the rotations z = e^{iθ} (..., B)."""
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
-        z_pairs = z[..., None, :]  # (..., 1, B) against the (k, B) pairs
-        aniso, det = self._combined(z_pairs)
-        m_w, a_w = self.m / det, aniso / det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
-        u = z_pairs * self.p - self.q
+        z_sq = z * z
+        turned = z_sq * self.a_l
+        # Multiplying by 1 / det rather than dividing: a complex array divided by a real one is slow.
+        # In-place steps where a temporary is used once: at these sizes each new array costs as much
+        # as the arithmetic.
+        inv_det = np.add(self.det_fixed, (z_sq * self.cross).real)
+        np.reciprocal(inv_det, out=inv_det)
+        m_w = self.m * inv_det  # Λ_i = (m·I − A_i) / det Σ_i, A_i v = a_i v̄
+        a_w = turned + self.a_lp
+        a_w *= inv_det
+        zp = z * self.p
+        u = zp - self.q
         u_conj = u.conj()
-        lam_u = m_w * u - a_w * u_conj
+        lam_u = m_w * u
+        lam_u -= a_w * u_conj
         g = total(lam_u, axis=-2)
         # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
         h, b = total(m_w, axis=-2), total(a_w, axis=-2)
         g_conj = g.conj()
-        t = -(h * g + b * g_conj) / (h * h - (b.real**2 + b.imag**2))
-        n_w = total((u_conj * lam_u).real, axis=-2) + (g_conj * t).real
+        inv_h_det = 1.0 / (h * h - (b.real**2 + b.imag**2))
+        t = -(h * g + b * g_conj) * inv_h_det
+        u_conj *= lam_u
+        n_w = total(u_conj.real, axis=-2) + (g_conj * t).real
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
-        return np.maximum(n_w, 0.0) / self.n, t - z * self.l_bar + self.lp_bar
-
-    def pair_mahalanobis2(self, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
-        """x_iᵀ Σ_i⁻¹ x_i per pair (B, k) at θ (B,) and T (B,) (m, as x + iy), zero off the pairs."""
-        z = np.exp(1j * np.asarray(theta_rad, dtype=float))
-        return self._mahalanobis2(self._residuals(z, T_m), *self._combined(z)).T
+        z_problem = z[..., 0, :]
+        T = t - z_problem * self.l_bar + self.lp_bar
+        return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, u, turned, m_w, a_w, lam_u, h, b, inv_h_det)
 
     def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
         eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, det = self._combined(z)
-        x = self._residuals(z, T_m)
+        x = self.residuals(z, T_m)
         log_det: np.ndarray = np.log(det)  # off the pairs det = 1: log det 0
         return x, self._mahalanobis2(x, aniso, det), log_det
 
-    def _residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
+    def residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_i = R l_i + T − l'_i (k, B) for e^{iθ} z (B,) and T (B,), from the centred points."""
         x: np.ndarray = z * self.p - self.q + (T_m + z * self.l_bar - self.lp_bar)
         return x
@@ -473,19 +561,17 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
 
 
 def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """W*(θ), T* and the next Newton step (rad) at θ (B,), from W* at θ − h, θ, θ + h in one pass.
+    """W*(θ), T* and the next Newton step (rad) at θ (B,), from one evaluation of W* and its derivatives.
 
-    The derivatives are central differences. Where W* is not convex the step goes downhill by
-    the largest step allowed; where the Newton step promises less than the rounding of W*, it is 0.
+    Where W* is not convex the step goes downhill by the largest step allowed; where the Newton
+    step promises less than the rounding of W*, it is 0.
     """
-    h, most = _NEWTON_H_RAD, _NEWTON_MAX_STEP_RAD
-    (f_minus, f, f_plus), T = problems.error_at(np.exp(1j * theta_rad) * _PROBE_TURNS)
-    grad = (f_plus - f_minus) / (2 * h)
-    curv = (f_plus - 2 * f + f_minus) / (h * h)
+    most = _NEWTON_MAX_STEP_RAD
+    f, T, grad, curv = problems.newton_terms(np.exp(1j * theta_rad))
     convex = curv > 0
     newton = -grad / np.where(convex, curv, 1.0)
     newton = np.where(-0.5 * grad * newton > _W_ROUNDING * f, np.minimum(np.maximum(newton, -most), most), 0.0)
-    return f, T[1], np.where(convex, newton, -np.sign(grad) * most)
+    return f, T, np.where(convex, newton, -np.sign(grad) * most)
 
 
 @dataclass(frozen=True)
@@ -526,25 +612,39 @@ def robust_refine(pairs: PairBatch | PairColumns, outlier_d2: float, max_fractio
     n = columns.n_pairs
     budget = _outlier_budget(n, max_fraction, min_inliers)
     kept = columns.mask.copy()
-    dropped = np.zeros_like(kept)
-    problem_ids = np.arange(kept.shape[1])
+    n_dropped = np.zeros_like(n)
+    problem_ids = np.arange(n.size)
     for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
-        worst = np.where(kept, inlier_d2, -np.inf).argmax(axis=0)
-        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (dropped.sum(axis=0) < budget))
+        # d² ≥ 0, and 0 on padding and on the pairs dropped: those never exceed outlier_d2 > 0.
+        worst = inlier_d2.argmax(axis=0)
+        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (n_dropped < budget))
         if rows.size == 0:
             break
         inlier_d2 = inlier_d2.copy() if inlier_d2 is d2 else inlier_d2
         kept[worst[rows], rows] = False
-        dropped[worst[rows], rows] = True
+        n_dropped[rows] += 1
         sub = _Profile.of_columns(columns.take(rows).with_mask(kept[:, rows]))
         theta[rows], T[rows], _ = _refine(sub, theta[rows])
         inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
-    W = (np.add.reduce(inlier_d2, axis=0) + dropped.sum(axis=0) * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    moved = np.flatnonzero(dropped.any(axis=0))
+    W = (np.add.reduce(inlier_d2, axis=0) + n_dropped * max(outlier_d2, 0.0)) / np.maximum(n, 1)
+    moved = np.flatnonzero(n_dropped)
     if moved.size:  # re-aligned without their dropped pairs: every pair's fit at the new alignment
         x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
-    residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(kept.sum(axis=0), 1)
-    return RobustFit(theta, _xy(T), W, dropped.T, d2.T, log_det.T, residual_m)
+    residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(n - n_dropped, 1)
+    return RobustFit(theta, _xy(T), W, (columns.mask != kept).T, d2.T, log_det.T, residual_m)
+
+
+def mean_residuals_m(pairs: PairColumns, theta_rad: np.ndarray, T_m: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """(B,) the mean Euclidean residual |x_i| (m) of the pairs `kept` (k, B) at θ (B,) and T (B, 2); where θ is
+    NaN, at the paper's closed form (eq. 6–7), as the residual of a map that was never refined is reported."""
+    problems = _Profile.of_columns(pairs)
+    missing = np.isnan(theta_rad)
+    z = np.exp(1j * np.where(missing, problems.closed_form_theta(), theta_rad))
+    # The closed form's T (eq. 7) takes the mean of l_i onto that of l'_i.
+    T = np.where(missing, problems.lp_bar - z * problems.l_bar, T_m[:, 0] + 1j * T_m[:, 1])
+    mean_m: np.ndarray = np.add.reduce(np.abs(problems.residuals(z, T)) * kept, axis=0) / np.maximum(
+        np.add.reduce(kept, axis=0), 1)
+    return mean_m
 
 
 def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outlier_d2: float,
@@ -556,13 +656,12 @@ def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outli
     after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
     """
     columns = pairs if isinstance(pairs, PairColumns) else PairColumns.of(pairs)
-    problems = _Profile.of_columns(columns)
-    d2 = problems.pair_mahalanobis2(theta_rad, problems.error(theta_rad)[1])
+    d2 = _Profile.of_columns(columns).optimum(theta_rad).pair_mahalanobis2()  # (k, B)
     n = columns.n_pairs
-    largest_first = -np.sort(-d2, axis=1)
-    droppable = np.arange(d2.shape[1]) < _outlier_budget(n, max_fraction, min_inliers)[:, None]
+    largest_first = -np.sort(-d2, axis=0)
+    droppable = np.arange(d2.shape[0])[:, None] < _outlier_budget(n, max_fraction, min_inliers)
     excess = np.where(droppable & (outlier_d2 > 0), np.maximum(largest_first - outlier_d2, 0.0), 0.0)
-    W: np.ndarray = (d2.sum(axis=1) - excess.sum(axis=1)) / np.maximum(n, 1)
+    W: np.ndarray = np.add.reduce(d2 - excess, axis=0) / np.maximum(n, 1)
     return W
 
 
