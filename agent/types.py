@@ -64,10 +64,11 @@ class Observation:
     `class_id` non-empty: the sender saw a landmark of that class but cannot tell the instances
     of its class apart (look-alike landmarks), so `landmark_id` is only its label (e.g.
     `<class>#?`) and the map associates the observation (agent/method/association.py); "" (every
-    detector that reports unique ids): `landmark_id` names the landmark, and is its class. `facing_rad` is the direction the
-    landmark's face points relative to the line of sight: 0 when it faces the robot squarely,
-    CCW positive (in the robot frame the face points at bearing_rad + π + facing_rad); its
-    variance is `facing_var_rad2` (rad²); both NaN where the facing was not measured.
+    detector that reports unique ids): `landmark_id` names the landmark, and is its class.
+    `facing_rad` is the direction the landmark's face points relative to the line of sight: 0
+    when it faces the robot squarely, CCW positive (in the robot frame the face points at
+    bearing_rad + π + facing_rad); its variance is `facing_var_rad2` (rad²); both NaN where the
+    facing was not measured.
     """
 
     landmark_id: str
