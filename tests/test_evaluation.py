@@ -228,7 +228,7 @@ def test_eval_end_to_end(tmp_path, args):
     ["paper-aibo", "--colour-classes", "--no-calibrate"],
 ])
 def test_eval_of_landmarks_that_look_alike_reports_its_setting_and_timing(tmp_path, args):
-    """Scaffolding only: identification of such maps is not built yet, so the answers are not scored."""
+    """Rooms whose landmarks the robot sees by class only are still identified, and not when held out."""
     out = subprocess.run([sys.executable, "-m", "agent", "eval", *args, "--seeds", "1", "--json", "--out",
                           str(tmp_path), "--duration-s", "15", "--jobs", "2"], cwd=REPO, capture_output=True,
                          text=True, timeout=600)
@@ -237,6 +237,19 @@ def test_eval_of_landmarks_that_look_alike_reports_its_setting_and_timing(tmp_pa
     assert (report["classes"], report["colour_classes"]) == ((1, False) if "--classes" in args else (None, True))
     assert "median_landmarks_at_first_correct" in report and report["identify_cpu_ms"] is not None
     assert all(r["identifications"] > 0 for r in report["runs"])
+    assert report["accuracy"] == 1.0 and report["false_accept"] in (0.0, None)
+
+
+def test_eval_alike_sweeps_the_looks_from_unique_ids_to_all_alike(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", "alike", "--worlds", "1", "--seeds", "1", "--json",
+                          "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2", "--no-calibrate"], cwd=REPO,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-800:]
+    report = check("eval", json.loads(out.stdout))
+    groups = report["conditions"]
+    assert [g["condition"] for g in groups] == ["unique ids", "6 classes", "3 classes", "2 classes", "all alike"]
+    assert all(g["runs"] == 1 and g["accuracy"] == 1.0 and g["identify_cpu_ms"] > 0 for g in groups)
+    assert (tmp_path / "alike_tradeoff.png").exists()
 
 
 def test_eval_refuses_looks_for_a_suite_without_them():

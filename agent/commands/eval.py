@@ -14,7 +14,11 @@ Landmarks that look alike: `--classes K` (suite random) gives every landmark one
 codes (K = 1: all alike), `--duplicates` (suite random) rooms in which some codes repeat, and
 `--colour-classes` (suites paper-aibo, paper-sdr4x) every landmark its colour class (the set of
 its colours); the emulator reports such landmarks as ones of their class it cannot tell apart
-(agent/offline/evaluation.py, `Looks`).
+(agent/offline/evaluation.py, `Looks`). Suite `alike` visits the random suite's rooms in each
+look in turn (unique ids, 6, 3 and 2 classes, all alike), each with a database and a calibration
+of its own, and reports each look as a group (`conditions`), with the trade-off figure
+alike_tradeoff.png: the landmarks mapped at the first right answer and the CPU time of one
+identification, per look.
 
 Suite `robust` visits the worlds of the suites named in `--conditions` (default
 configs/eval_robust.yaml: the AIBO and SDR-4X worlds) under each of its odometry conditions,
@@ -50,7 +54,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
 from agent.offline.calibration_metrics import ReliabilityBin
-from agent.offline.evaluation import Looks, RunScore, by_condition, suite_worlds, summary
+from agent.offline.evaluation import ALIKE_LOOKS, Looks, RunScore, by_condition, suite_worlds, summary
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text, versioned
 from agent.runtime.operating_point import OperatingPoint
@@ -63,8 +67,9 @@ from drivers.emulator.scenario import EmulatorConfig, Mode, load_odometry_faults
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate identification against the emulator", description=__doc__)
     p.add_argument("suite", metavar="SUITE",
-                   help="paper-aibo, paper-sdr4x, random, overlap, a folder of world files, mrclam (real data) "
-                        "or robust (odometry faults, see --conditions)")
+                   help="paper-aibo, paper-sdr4x, random, overlap, a folder of world files, mrclam (real data), "
+                        "robust (odometry faults, see --conditions) or alike (the random rooms with unique ids, "
+                        "6, 3, 2 classes and all alike)")
     p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
     p.add_argument("--seeds", type=int, metavar="K",
                    help="visits per world (and condition); default 3, suite robust: the conditions file's")
@@ -102,6 +107,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 DEFAULT_SEEDS = 3
+#: Suites whose visits come in named groups (report key `conditions`): odometry conditions, looks.
+GROUPED_SUITES = ("robust", "alike")
 
 
 @dataclass(frozen=True)
@@ -136,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError("--seeds", str(args.seeds), "expected a whole number >= 1")
     looks = Looks(args.classes, args.duplicates, args.colour_classes)
-    if args.suite in ("mrclam", "robust") and not looks.unique:
+    if args.suite in ("mrclam", "robust", "alike") and not looks.unique:
         raise ConfigError(args.suite, "", "--classes, --duplicates and --colour-classes are for the "
                                           "random and paper suites")
     if args.suite == "mrclam":
@@ -144,6 +151,10 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     if args.suite == "robust":
         groups, file_seeds, faults = robust_groups(args.conditions, args.worlds, args.mode)
+    elif args.suite == "alike":
+        groups, file_seeds, faults = [Group(name, suite_worlds("random", args.worlds, looks=suite_looks),
+                                            EmulatorConfig(mode=args.mode))
+                                      for name, suite_looks in ALIKE_LOOKS], DEFAULT_SEEDS, {}
     else:
         groups, file_seeds, faults = [Group(None, suite_worlds(args.suite, args.worlds, looks=looks),
                                             EmulatorConfig(mode=args.mode))], DEFAULT_SEEDS, {}
@@ -151,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
                       [w.as_map(0.05) for w in g.worlds]) for g in groups]
     groups = _calibrated(groups, args, config)
-    timelines = args.suite != "robust"
+    timelines = args.suite not in GROUPED_SUITES
     jobs = [Job(i, s, False, timelines and s == 0, k)
             for k, g in enumerate(groups) for i in range(len(g.worlds)) for s in range(seeds)]
     if args.holdout:
@@ -168,9 +179,13 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.suite == "robust":
         report["conditions"] = [{**c, "odometry_faults": faults[c["condition"]]} for c in by_condition(runs)]
+    elif args.suite == "alike":
+        report["conditions"] = by_condition(runs)
     if plots_available(FIGURES):
-        if args.suite != "robust":
+        if args.suite not in GROUPED_SUITES:
             draw(results, groups[0].worlds, out, args.suite)
+        if args.suite == "alike":
+            draw_tradeoff(report, out)
         draw_reliability(report, out)
     if args.json:
         print(json_text(versioned(report)))
@@ -313,7 +328,7 @@ def _finite(x: float) -> float | None:
     return round(float(x), 4) if np.isfinite(x) else None
 
 
-FIGURES = "fig7_scores.png, fig4_*.png, reliability*.png"
+FIGURES = "fig7_scores.png, fig4_*.png, reliability*.png, alike_tradeoff.png"
 
 
 def draw(results: list[tuple[RunScore, dict | None]], worlds: list[World], out: Path, suite: str) -> None:
@@ -342,6 +357,16 @@ def draw(results: list[tuple[RunScore, dict | None]], worlds: list[World], out: 
         figure = series_figure(np.array(t["t_s"]), series, f"{r.world}: mean residual of every stored map",
                                "residual [m]", marks=entry_marks(t["t_s"], t["n_landmarks"]), marks_on=r.world)
         figure.savefig(out / f"fig4_{r.world}.png")
+
+
+def draw_tradeoff(report: dict, out: Path) -> None:
+    """alike_tradeoff.png: per look, the landmarks mapped at the first right answer and the CPU
+    time of one identification."""
+    from agent.offline.plots import tradeoff_figure
+
+    out.mkdir(parents=True, exist_ok=True)
+    tradeoff_figure(report["conditions"], f"landmarks that look alike: {report['worlds']} random rooms").savefig(
+        out / "alike_tradeoff.png")
 
 
 def draw_reliability(report: dict, out: Path) -> None:
@@ -398,15 +423,17 @@ def print_report(report: dict) -> None:
             for p in report["operating_points"]))
     print(_calibration_line(report))
     if "conditions" in report:
-        print(f"{'condition':<14} {'runs':>5} {'right':>7} {'FA':>6} {'gated':>6} {'worst':>6} {'infl.':>6} "
-              f"{'ECE':>6} {'Brier':>6} {'wrong>=.99':>10}")
+        print(f"{'condition':<14} {'runs':>5} {'right':>7} {'FA':>6} {'FR':>6} {'gated':>6} {'worst':>6} "
+              f"{'infl.':>6} {'ECE':>6} {'Brier':>6} {'wrong>=.99':>10} {'first lm':>8} {'ms/id':>7}")
         for c in report["conditions"]:
             ece = "-" if c["ece"] is None else f"{c['ece']:.3f}"
             brier = "-" if c["brier"] is None else f"{c['brier']:.3f}"
+            first_lm = c["median_landmarks_at_first_correct"]
+            ms = "-" if c["identify_cpu_ms"] is None else f"{c['identify_cpu_ms']:.2f}"
             print(f"{c['condition']:<14} {c['runs']:>5} {pct(c['accuracy']):>7} {pct(c['false_accept']):>6} "
-                  f"{pct(c['gated_share']):>6} {pct(c['gated_share_max']):>6} {pct(c['inflated_share']):>6} "
-                  f"{ece:>6} {brier:>6} "
-                  f"{c['confident_wrong']:>10}")
+                  f"{pct(c['false_reject']):>6} {pct(c['gated_share']):>6} {pct(c['gated_share_max']):>6} "
+                  f"{pct(c['inflated_share']):>6} {ece:>6} {brier:>6} {c['confident_wrong']:>10} "
+                  f"{'-' if first_lm is None else first_lm:>8} {ms:>7}")
     wrong = [r for r in report["runs"] if not r["correct"]]
     for r in wrong[:20]:
         under = f" [{r['condition']}]" if r.get("condition") else ""

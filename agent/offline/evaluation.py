@@ -66,6 +66,12 @@ class Looks:
         return self.classes is None and not self.duplicates and not self.colour_classes
 
 
+#: Suite alike: the random suite's rooms in each of these looks, from unique ids to all alike
+#: (the trade-off between telling landmarks apart and the landmarks an answer needs).
+ALIKE_LOOKS = (("unique ids", Looks()), ("6 classes", Looks(6)), ("3 classes", Looks(3)), ("2 classes", Looks(2)),
+               ("all alike", Looks(1)))
+
+
 def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0, looks: Looks = Looks()) -> list[World]:
     """The worlds of a suite (see the module docstring), looking as `looks` says; ConfigError for an
     unknown suite or looks the suite does not have."""
@@ -271,8 +277,9 @@ class RunScore:
 
     gated / applied: observations of known landmarks the map's innovation gate refused /
     applied during the visit (None where not counted); inflated: those of the applied ones that
-    passed only after the filter inflated its pose covariance; condition: the robustness
-    suite's odometry condition (None outside it). landmarks_at_first_correct: landmarks mapped at
+    passed only after the filter inflated its pose covariance; condition: the group the
+    visit belongs to: the robustness suite's odometry condition, or suite alike's look (None
+    elsewhere). landmarks_at_first_correct: landmarks mapped at
     the first identification that named the right environment, lasting or not (None if none);
     identifications: how many the agent ran; identify_cpu_ms / identify_cpu_ms_max: their mean /
     longest CPU time, ms (None where not measured).
@@ -333,7 +340,7 @@ def summary(runs: list[RunScore]) -> dict:
 
 
 def by_condition(runs: list[RunScore]) -> list[dict]:
-    """`summary` of each odometry condition's runs, in the order they first appear."""
+    """`summary` of each group's runs (odometry condition, look), in the order they first appear."""
     names = list(dict.fromkeys(r.condition for r in runs))
     return [{"condition": name, "runs": sum(r.condition == name for r in runs),
              **summary([r for r in runs if r.condition == name])} for name in names]

@@ -224,3 +224,24 @@ def reliability_figure(bins: Sequence[ReliabilityBin], title: str,
     ax.grid(True, lw=0.4, alpha=0.5)
     ax.legend(fontsize=7, loc="upper left")
     return fig
+
+
+def tradeoff_figure(groups: Sequence[Mapping[str, Any]], title: str, size: tuple[int, int] = (760, 360)) -> Figure:
+    """Two panels over the groups of an `envid eval alike` report (its `conditions`, in order): the
+    median landmarks mapped at the first right answer, and the mean CPU time of one identification
+    (ms, log scale), each bar labelled with the share of visits answered right."""
+    fig = _figure(size)
+    names = [str(g["condition"]) for g in groups]
+    right = [f"{100 * g['accuracy']:.0f} %" if g["accuracy"] is not None else "-" for g in groups]
+    panels = ((fig.add_subplot(1, 2, 1), "median_landmarks_at_first_correct", "landmarks at the first right answer"),
+              (fig.add_subplot(1, 2, 2), "identify_cpu_ms", "CPU per identification (ms)"))
+    for ax, key, label in panels:
+        values = [np.nan if g[key] is None else float(g[key]) for g in groups]
+        bars = ax.bar(names, values, color=MAP_COLOUR, alpha=0.85)
+        ax.bar_label(bars, labels=right, fontsize=7)
+        ax.set(ylabel=label)
+        ax.tick_params(axis="x", labelsize=7, rotation=20)
+        ax.grid(True, axis="y", lw=0.4, alpha=0.5)
+    panels[1][0].set_yscale("log")
+    fig.suptitle(f"{title} (labels: visits right)", fontsize=10)
+    return fig
