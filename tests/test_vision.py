@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from agent.method.vision import LandmarkDetector
+from agent.method.vision import DetectorParams, LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World, WorldLandmark
@@ -188,7 +188,45 @@ def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_
     in_window = set(scanned)
     scanned.clear()
     reference, _ = detector.segment(wide)
-    assert in_window == {(ys.max() - ys.min() + 1, xs.max() - xs.min() + 1)} and set(scanned) == {image.shape[:2]}
+    # A scan covers a stack of colour tiles, each the box's rows and one blank row, the box's columns.
+    tiles = stacked_tiles(in_window, ys.max() - ys.min() + 1, xs.max() - xs.min() + 1)
+    assert tiles and stacked_tiles(scanned, *image.shape[:2])
     assert len(regions) >= 6
     for a, b in ((regions.cls, reference.cls), (regions.box, reference.box), (regions.area, reference.area)):
         assert np.array_equal(a, b)
+
+
+def stacked_tiles(shapes, height: int, width: int) -> list[int]:
+    """The number of colour tiles in each scanned mask shape, each tile `height` + 1 rows by `width`."""
+    assert shapes and all(w == width and h % (height + 1) == 0 for h, w in shapes), (shapes, height, width)
+    return [h // (height + 1) for h, _ in shapes]
+
+
+def test_the_regions_do_not_depend_on_how_many_colours_share_a_contour_scan(monkeypatch):
+    """Stacked into one scan, the colours' contours come out in the scan's order; the regions must be
+    those of one scan per colour, class by class and in each colour's own contour order."""
+    world = world_of(facing_robot("RGB", 1.5, 10.0), facing_robot("CYM", 1.8, -8.0),
+                     facing_robot("BMY", 2.4, 0.0))
+    image = EmulatedCamera(world, PROFILE, PALETTE, RenderEffects(noise_sigma=2.0, blur_sigma_px=0.6,
+                                                                distractors=3), seed=4).render(
+        (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
+    scans = []
+    find_contours = cv2.findContours
+    monkeypatch.setattr(cv2, "findContours", lambda mask, *args: scans.append(mask.shape) or find_contours(mask, *args))
+    _, _, width, height = cv2.boundingRect(LandmarkDetector(PROFILE, PALETTE).classify(image))
+    results = {}
+    for per_scan_px in (1, 2 * (height + 1) * width, 10 ** 9):  # one colour per scan, two, all in one
+        scans.clear()
+        detector = LandmarkDetector(PROFILE, PALETTE, DetectorParams(mask_scan_px=per_scan_px))
+        regions, candidates, observations = detector.analyse(image, 0.0, math.radians(5.0))
+        results[per_scan_px] = (regions, candidates, observations, len(scans))
+    one_each, few, all_in_one = results.values()
+    assert (one_each[3], few[3], all_in_one[3]) == (len(PALETTE.classes), len(PALETTE.classes) // 2, 1)
+    assert len(set(one_each[0].cls.tolist())) >= 5 and len(one_each[2]) == 3
+    for other in (few, all_in_one):
+        for a, b in ((one_each[0].cls, other[0].cls), (one_each[0].box, other[0].box),
+                     (one_each[0].area, other[0].area)):
+            assert np.array_equal(a, b)
+        assert other[1] == one_each[1]
+        assert [(o.landmark_id, o.range_m, o.bearing_rad) for o in other[2]] == \
+            [(o.landmark_id, o.range_m, o.bearing_rad) for o in one_each[2]]

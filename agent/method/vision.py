@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import operator
 from dataclasses import dataclass, replace
 from typing import NamedTuple, cast
 
@@ -58,7 +59,10 @@ class DetectorParams:
     vs the mean of its neighbours', relative. size_tol_px: added to both size tests (each
     colour's mask edge sits at its own blend level, so small regions differ by up to a pixel
     whatever their true size). gate_sigma: consistency gate of the two range estimates.
-    lut_bins: cells per BGR axis of the classification table.
+    lut_bins: cells per BGR axis of the classification table. mask_scan_px: most colour-mask
+    pixels one contour scan covers (speed only, the regions do not depend on it): colours share
+    a scan while their masks fit, so small frames pay a call's fixed cost once and large ones
+    keep each scan within a core's cache (256 KiB).
     """
 
     pixel_sigma_px: float = 0.5
@@ -73,6 +77,7 @@ class DetectorParams:
     size_tol_px: float = 1.5
     gate_sigma: float = 3.0
     lut_bins: int = 32
+    mask_scan_px: int = 262_144
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,7 +129,8 @@ class LandmarkDetector:
         self.params = params or DetectorParams()
         self._models: dict[tuple[int, int], CameraModel] = {}
         self._table = self._class_table(self.params.lut_bins)
-        self._n_classes = len(palette.classes)
+        # (classes, 1, 1): one comparison gives every class's mask of a window.
+        self._class_values = np.arange(1, len(palette.classes) + 1, dtype=np.uint8).reshape(-1, 1, 1)
         self.blends = self._blend_table()
         # (leader class, follower class) pairs where the follower may be a blend strip.
         self._strip_pairs = frozenset((a, c) for (a, _), c in self.blends.items())
@@ -173,16 +179,28 @@ class LandmarkDetector:
         x0, y0, w0, h0 = cv2.boundingRect(label)
         # Copied once: numpy compares a contiguous array in half the time of a strided view, per colour.
         window = np.ascontiguousarray(label[y0:y0 + h0, x0:x0 + w0])
+        # The colours' masks are stacked into one image per contour scan, one tile of h0 + 1 rows per
+        # colour (the window, then a row of zeros that keeps a tile's regions from touching the
+        # next tile's): at small frames a call's fixed cost outweighs its pixels, so as many colours
+        # share a scan as fit in `mask_scan_px`, which keeps a scan's masks within a core's cache.
+        pitch = h0 + 1
+        per_scan = max(1, self.params.mask_scan_px // (pitch * max(w0, 1)))
+        n_classes = len(self._class_values) if window.size else 0  # nothing classified: no masks
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
-        for cls in range(1, self._n_classes + 1 if window.size else 1):
-            # 0/1 bytes: OpenCV takes any non-zero pixel of a mask as set.
-            mask = np.equal(window, cls).view(np.uint8)
-            if count(mask) < min_area:
-                continue  # colour absent: skip the contour scan
-            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            for x, y, w, h in map(bounding_rect, contours):  # boxes in the window
+        for first in range(0, n_classes, per_scan):
+            values = self._class_values[first:first + per_scan]
+            tiles = np.zeros((len(values), pitch, w0), np.bool_)
+            np.equal(window, values, out=tiles[:, :h0])
+            masks = tiles.view(np.uint8).reshape(-1, w0)  # 0/1 bytes: OpenCV takes non-zero as set
+            if count(masks) < min_area:
+                continue  # these colours are absent: skip the contour scan
+            contours, _ = cv2.findContours(masks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            for x, y, w, h in map(bounding_rect, contours):  # boxes in the stack of tiles
                 if w * h >= min_area and w > 1 and h > 1:
-                    rows.append((cls, x0 + x, y0 + y, w, h, count(mask[y:y + h, x:x + w])))
+                    tile, y_in_tile = divmod(y, pitch)
+                    rows.append((first + tile + 1, x0 + x, y0 + y_in_tile, w, h, count(masks[y:y + h, x:x + w])))
+        # By class, each class's regions in the order of its own contour scan (a stable sort).
+        rows.sort(key=_first)
         return self.filter_regions(rows), label
 
     def filter_regions(self, rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
@@ -466,6 +484,8 @@ def check_image(image: object) -> NDArray[np.uint8]:
 
 
 # -- grouping and geometry helpers -----------------------------------------------------------
+
+_first = operator.itemgetter(0)
 
 class _AxisBoxes(NamedTuple):
     """The regions' boxes along and across the palette's reading axis, px, one entry per region."""
