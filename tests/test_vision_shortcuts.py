@@ -1,10 +1,11 @@
 """The detector's shortcuts give what the plain definitions give: the follower sweep that stops
 early, the region filter written without max/min, regions read from an empty list."""
 
+import cv2
 import numpy as np
 import pytest
 
-from agent.method.vision import LandmarkDetector, Regions, _AxisBoxes
+from agent.method.vision import DetectorParams, LandmarkDetector, Regions, _AxisBoxes
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 
@@ -60,3 +61,28 @@ def test_no_rows_give_empty_regions_of_the_documented_shapes():
     regions = Regions.from_rows([])
     assert len(regions) == 0 and regions.box.shape == (0, 4) and regions.area.shape == (0,)
     assert regions.box.dtype == np.int64
+
+
+@pytest.mark.parametrize("bins", [8, 32, 64])
+def test_the_class_lookup_reads_the_cell_an_opencv_back_projection_reads(bins):
+    """classify() gathers each pixel's cell from a table indexed by its bytes; the plain reading of a
+    3-D table of cells, OpenCV's back projection, must give every pixel the same class."""
+    detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
+    cell = np.arange(bins)
+    index = cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8) + (cell.reshape(1, 1, -1) << 16)
+    cells = np.ascontiguousarray(detector._table[index].astype(np.float32))  # (b, g, r) → class
+    assert len(np.unique(cells)) == len(detector.palette.classes) + 1
+    # Every level where a cell starts or ends, and random colours.
+    edges = np.unique(np.clip(np.concatenate([np.arange(0, 256, 256 // bins) + d for d in (-1, 0, 1)]), 0, 255))
+    b, g, r = np.meshgrid(edges, edges, edges, indexing="ij")
+    grid = np.stack([b, g, r], axis=-1).reshape(-1, 1, 3).astype(np.uint8)
+    noise = np.random.default_rng(bins).integers(0, 256, (20_000, 1, 3), dtype=np.uint8)
+    for image in (grid, noise):
+        reference = cv2.calcBackProject([image], [0, 1, 2], cv2.Mat(cells, wrap_channels=False),
+                                        [0, 256, 0, 256, 0, 256], 1.0)
+        assert np.array_equal(detector.classify(image), reference)
+
+
+def test_a_table_resolution_other_than_a_power_of_two_is_refused():
+    with pytest.raises(ValueError, match="power of two"):
+        LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=24))

@@ -1,10 +1,10 @@
 """Colour landmark detection: one frame and the head angles in, landmark observations out.
 
 Pipeline (pure; no clock, no file):
-1. Classification: ONE lookup pass, `cv2.calcBackProject` of the BGR frame through a 3-D
-   table (32³ cells of 8 grey levels) that holds each cell's colour class, built once from
-   the palette's HSV boxes. HSV thresholds at the cost of a table read: no per-pixel colour
-   conversion, no per-class thresholding pass.
+1. Classification: ONE lookup pass, each pixel's BGR cell (32³ cells of 8 grey levels) read
+   from a table that holds each cell's colour class, built once from the palette's HSV boxes.
+   HSV thresholds at the cost of a table read: no per-pixel colour conversion, no per-class
+   thresholding pass.
 2. Regions: per colour class present in the frame, the outer contours of its mask, each
    kept as its box and pixel count. Filters: area, fill of the box, aspect.
 3. Grouping: along the palette's reading axis (left to right, or top to bottom when stacked),
@@ -128,7 +128,10 @@ class LandmarkDetector:
         self.palette = palette
         self.params = params or DetectorParams()
         self._models: dict[tuple[int, int], CameraModel] = {}
-        self._table = self._class_table(self.params.lut_bins)
+        bins = self.params.lut_bins
+        self._table = self._class_table(bins)
+        # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
+        self._cell_shift, self._cell_mask = 9 - bins.bit_length(), (bins - 1) * 0x010101
         # (classes, 1, 1): one comparison gives every class's mask of a window.
         self._class_values = np.arange(1, len(palette.classes) + 1, dtype=np.uint8).reshape(-1, 1, 1)
         self.blends = self._blend_table()
@@ -137,17 +140,26 @@ class LandmarkDetector:
 
     # -- 1. classification ----------------------------------------------------------------
 
-    def _class_table(self, bins: int) -> cv2.Mat:
-        """(bins, bins, bins) float32 class index of each BGR cell, from the cell centre's HSV."""
+    def _class_table(self, bins: int) -> NDArray[np.uint8]:
+        """The class index of each BGR cell (from the cell centre's HSV), laid out for `classify`:
+        a pixel's cells (b, g, r) read as the bytes of one word, b + 256·g + 65536·r.
+
+        Of its (bins − 1)·65793 + 1 entries (2 MB at 32 bins) only the bins³ cells are read, in runs
+        of `bins` bytes, one run per (g, r): a frame's reads stay within a few hundred cache lines,
+        and the index of a pixel costs two whole-frame integer operations.
+        """
+        if not (1 <= bins <= 256 and bins & (bins - 1) == 0):
+            raise ValueError(f"lut_bins must be a power of two from 1 to 256, got {bins}")
         levels = (np.arange(bins) + 0.5) * (256.0 / bins)
         b, g, r = np.meshgrid(levels, levels, levels, indexing="ij")
         bgr = np.stack([b, g, r], axis=-1).reshape(bins * bins, bins, 3).astype(np.float32) / 255.0
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)  # float input: H in degrees, S and V in 0..1
         cls = self.palette.classify_hsv(hsv[..., 0], hsv[..., 1] * 255.0, hsv[..., 2] * 255.0)
-        # wrap_channels=False: hand OpenCV a 3-D table, not a 2-D one with `bins` channels. cv2.Mat is the
-        # only way to say so, and OpenCV ships its wrapper unannotated.
-        table = cls.reshape(bins, bins, bins).astype(np.float32)
-        return cv2.Mat(table, wrap_channels=False)  # type: ignore[no-untyped-call]
+        cell = np.arange(bins)
+        index = cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8) + (cell.reshape(1, 1, -1) << 16)
+        table = np.zeros(int(index[-1, -1, -1]) + 1, np.uint8)
+        table[index] = cls.reshape(bins, bins, bins)
+        return table
 
     def _blend_table(self) -> dict[tuple[int, int], int]:
         """(class a, class b) → the third class that the mean of their colours is classified as:
@@ -163,9 +175,12 @@ class LandmarkDetector:
 
     def classify(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image."""
-        # OpenCV's stubs give every result as MatLike; a back projection has the depth of its image.
-        return cast("NDArray[np.uint8]",
-                    cv2.calcBackProject([image], [0, 1, 2], self._table, [0, 256, 0, 256, 0, 256], 1.0))
+        # Each pixel as one little-endian word B + 256·G + 65536·R (alpha above), shifted and masked
+        # down to its cells (b, g, r) in place: the table's index (`_class_table`), then one gather.
+        words = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA).view("<u4")[..., 0]
+        np.right_shift(words, self._cell_shift, out=words)
+        np.bitwise_and(words, self._cell_mask, out=words)
+        return self._table.take(words, mode="clip")  # indices in range by construction: no error path
 
     # -- 2. regions -----------------------------------------------------------------------
 
@@ -189,8 +204,9 @@ class LandmarkDetector:
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
         for first in range(0, n_classes, per_scan):
             values = self._class_values[first:first + per_scan]
-            tiles = np.zeros((len(values), pitch, w0), np.bool_)
+            tiles = np.empty((len(values), pitch, w0), np.bool_)
             np.equal(window, values, out=tiles[:, :h0])
+            tiles[:, h0] = False  # the blank row under each tile
             masks = tiles.view(np.uint8).reshape(-1, w0)  # 0/1 bytes: OpenCV takes non-zero as set
             if count(masks) < min_area:
                 continue  # these colours are absent: skip the contour scan
