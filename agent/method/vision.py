@@ -347,8 +347,9 @@ class LandmarkDetector:
             return False  # a member cut by the frame border has an untrustworthy size and centre
         # Perspective changes the primitives' sizes smoothly along a landmark; a mixed-size set does not.
         max_mid_deviation, size_tol = p.max_mid_deviation, p.size_tol_px
-        for before, mid, after in zip(sizes, sizes[1:], sizes[2:], strict=False):  # K − 2 triples
-            if abs(mid - 0.5 * (before + after)) > max_mid_deviation * mid + size_tol:
+        for i in range(1, len(sizes) - 1):  # the K − 2 inner members
+            mid = sizes[i]
+            if abs(mid - 0.5 * (sizes[i - 1] + sizes[i + 1])) > max_mid_deviation * mid + size_tol:
                 return False
         return True
 
@@ -549,8 +550,9 @@ def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int
 
 def _union_box(boxes: list[list[int]]) -> tuple[int, int, int, int]:
     """(x, y, w, h) px of the smallest box that holds all (x, y, w, h) `boxes`."""
-    x0, y0 = min([b[0] for b in boxes]), min([b[1] for b in boxes])
-    return (x0, y0, max([b[0] + b[2] for b in boxes]) - x0, max([b[1] + b[3] for b in boxes]) - y0)
+    xs, ys, ws, hs = zip(*boxes, strict=True)
+    x0, y0 = min(xs), min(ys)
+    return (x0, y0, max(map(operator.add, xs, ws)) - x0, max(map(operator.add, ys, hs)) - y0)
 
 
 def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m: float) -> float | None:
