@@ -6,8 +6,10 @@ JSON-serialisable value. Groups are imported only when run.
 
 GROUPS: dict[str, str] = {
     "identify_ms": "agent.bench.identify:run",
+    "identify_classes_ms": "agent.bench.identify_classes:run",
     "envdb_ms": "agent.bench.envdb:run",
     "ekf_step_ms": "agent.bench.ekf:run",
+    "association_ms": "agent.bench.association:run",
     "emulator": "agent.bench.emulator:run",
     "link": "agent.bench.link:run",
     "loop": "agent.bench.loop:run",

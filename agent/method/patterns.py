@@ -1,0 +1,348 @@
+"""Correspondences without unique ids: landmark triangles indexed over every stored map at once.
+
+When landmarks share a class (a fleet's one kind of beacon, a palette of few colours, lamps that
+all look alike), the pairs of eq. 1 are not given by the ids, and trying every assignment grows
+exponentially with the landmarks (the paper's first open problem). Star trackers solve the same
+"all stars look alike" problem with a catalogue of small star patterns built offline (the
+triangle method, Liebe, IEEE AES Magazine 1992; geometric hashing, Lamdan & Wolfson, ICCV 1988;
+the open tetra3 solver's pattern catalogue), then verify the alignment a pattern proposes. Here:
+
+- Index, once per database: every triangle of every stored map, keyed by what a rigid motion
+  keeps — its sides sorted (s0 ≤ s1 ≤ s2, the vertices named by the side opposite them), their
+  vertices' classes in that order, and its turn sense (a rotation keeps it, a mirror image does
+  not) — sorted by (key, s2), so that all lookups are two binary searches each.
+- Query: every triangle of the current map, in each vertex order its sides allow within their
+  tolerance (a near-isosceles triangle can sort either way), looks up the stored triangles of the
+  same key whose three sides agree within z·σ, σ² the variance of the difference of the two side
+  lengths (each side's variance along its direction, from both landmarks' covariances and the
+  unmodelled error σ_model), z the normal quantile of the same tail probability as the
+  Mahalanobis gate (χ²(2) ≤ gate_d2). Each hit proposes three pairs and so an alignment.
+- Verification, all proposals in one vectorised pass: every current landmark is moved into the
+  proposal's stored map and paired with the nearest stored landmark of its class inside the gate
+  (d² of eq. 3 ≤ gate_d2), one current landmark per stored one (the nearer wins). Each stored map
+  keeps its proposal with the most pairs (then the least summed d²), re-pairs once at the
+  least-squares alignment of those pairs, and that correspondence is scored as an id-based one
+  is (agent/method/identify.py: W refined exactly, then the evidence).
+
+Unique ids are the special case with one landmark per class: the only proposal of a stored map is
+the id-based correspondence. Identification uses this search only where classes repeat (module
+identify), so unique-id databases keep today's code and results.
+
+Costs: T = Σ_b C(n_b, 3) stored triangles (120 for a 10-landmark map); each holds three rows, three
+sides, three side variances and a key (≈ 64 B). A query of k landmarks makes up to 6·C(k, 3)
+lookups and verifies its hits in blocks of `_VERIFY_BLOCK` proposals, so temporaries stay bounded
+however many stored triangles agree (an all-alike database of many similar rooms).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+
+# Proposals verified per vectorised pass: bounds the (proposals × k × n) temporaries.
+_VERIFY_BLOCK = 4096
+# Maps that could pair this many fewer landmarks than the best verified one are verified too.
+_SLACK_PAIRS = 2
+# Bins of the longest side, in typical tolerances: a lookup spans two or three (speed only).
+_BIN_TOLERANCES = 2.0
+# The six vertex orders of a triangle, as index triples into its three vertices.
+_ORDERS = np.array(list(itertools.permutations(range(3))), dtype=np.int64)
+
+
+def side_tolerance_sigmas(gate_d2: float) -> float:
+    """z such that a normal difference exceeds z·σ with the probability a 2-D Mahalanobis
+    distance exceeds gate_d2 (χ²(2): P(d² > g) = exp(−g/2))."""
+    tail = math.exp(-0.5 * gate_d2)
+    return NormalDist().inv_cdf(1.0 - 0.5 * tail)
+
+
+@dataclass(frozen=True)
+class Landmarks:
+    """Landmarks of one or many maps in the form the search needs.
+
+    xy: (N,) positions as x + iy (m); var_m2: (N,) mean variance of each covariance and aniso_m2
+    (N,) its anisotropy (complex, matching.complex_covs), m²; classes: (N,) int64 class codes."""
+
+    xy: np.ndarray
+    var_m2: np.ndarray
+    aniso_m2: np.ndarray
+    classes: np.ndarray
+
+    def side_variances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lengths (m) and length variances (m²) of the sides between rows a and b (same shapes):
+        uᵀ (Σ_a + Σ_b) u along the unit direction u of the side."""
+        d = self.xy[b] - self.xy[a]
+        length = np.abs(d)
+        u2 = np.where(length > 0, d / np.where(length > 0, length, 1.0), 1.0) ** 2  # e^{2iφ}
+        aniso = self.aniso_m2[a] + self.aniso_m2[b]
+        # uᵀ (m I + [[α, β], [β, −α]]) u = m + Re(ā·u²) for u = e^{iφ}.
+        return length, self.var_m2[a] + self.var_m2[b] + (aniso.conj() * u2).real
+
+
+@functools.cache
+def _triangles_of(n: int) -> np.ndarray:
+    """(C(n, 3), 3) every vertex triple of n points, as indices."""
+    return np.array(list(itertools.combinations(range(n), 3)), dtype=np.int64).reshape(-1, 3)
+
+
+def _canonical(marks: Landmarks, tri: np.ndarray, orders: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Triangles `tri` (T, 3) (landmark rows) put in the vertex orders `orders` (T, 3) (indices into
+    each triangle's vertices): the rows in that order, the sides opposite each vertex and their
+    variances (T, 3), and the turn sense (T,) (True: counter-clockwise)."""
+    rows = np.take_along_axis(tri, orders, axis=1)
+    a, b, c = rows[:, 0], rows[:, 1], rows[:, 2]
+    lengths, variances = zip(*(marks.side_variances(p, q) for p, q in ((b, c), (a, c), (a, b))), strict=True)
+    turn = ((marks.xy[b] - marks.xy[a]).conj() * (marks.xy[c] - marks.xy[a])).imag > 0
+    return rows, np.stack(lengths, axis=1), np.stack(variances, axis=1), turn
+
+
+def _keys(classes: np.ndarray, turn: np.ndarray, n_classes: int) -> np.ndarray:
+    """(T,) int64 key of triangles with vertex classes (T, 3) (dense codes < n_classes) and turn sense."""
+    c = classes.astype(np.int64)
+    key: np.ndarray = ((c[:, 0] * n_classes + c[:, 1]) * n_classes + c[:, 2]) * 2 + turn
+    return key
+
+
+@dataclass(frozen=True)
+class Proposals:
+    """Candidate correspondences, one per stored map that any pattern matched.
+
+    maps: (B,) map rows (increasing); slots: (k, B) the stored landmark row paired with each
+    current landmark in each map (−1: none)."""
+
+    maps: np.ndarray
+    slots: np.ndarray
+
+
+class TriangleIndex:
+    """The triangles of M stored maps (module docstring), built with array operations per map size.
+
+    marks: the stored landmarks (N rows); starts: (M + 1,) map b owns rows starts[b]:starts[b + 1];
+    maps: the map rows indexed (the others are never proposed); z: the side tolerance in σ
+    (side_tolerance_sigmas), which sizes the bins of the longest side (speed only: every lookup
+    checks all three sides exactly).
+    A query's landmarks carry the unmodelled error σ_model² in their covariances (as the current
+    map's do in identify), so that every side and pair counts it once per landmark pair.
+    """
+
+    def __init__(self, marks: Landmarks, starts: np.ndarray, maps: np.ndarray, z: float):
+        self.marks = marks
+        self.starts = starts
+        # Classes as dense codes, so that a key of three classes and a turn fits an int64.
+        self.class_values, dense = np.unique(marks.classes, return_inverse=True)
+        self.dense_classes = dense.astype(np.int64)
+        sizes = starts[maps + 1] - starts[maps]
+        parts = []
+        for n in np.unique(sizes[sizes >= 3]).tolist():
+            of_size = maps[sizes == n]
+            parts.append((starts[of_size][:, None, None] + _triangles_of(n)[None]).reshape(-1, 3))
+        tri = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
+        # The canonical order: vertices by the side opposite them, shortest first.
+        first = np.argsort(np.stack([np.abs(marks.xy[tri[:, 1]] - marks.xy[tri[:, 2]]),
+                                     np.abs(marks.xy[tri[:, 0]] - marks.xy[tri[:, 2]]),
+                                     np.abs(marks.xy[tri[:, 0]] - marks.xy[tri[:, 1]])], axis=1), axis=1,
+                           kind="stable")
+        rows, sides, variances, turn = _canonical(marks, tri, first)
+        self.n_classes = max(len(self.class_values), 1)
+        keys = _keys(self.dense_classes[rows], turn, self.n_classes)
+        # One sorted axis: key, bin of the longest side, then the middle side, so that a lookup
+        # is two binary searches per bin its longest side's tolerance reaches (two or three).
+        self.key_values, key_rank = np.unique(keys, return_inverse=True)
+        typical_sd = math.sqrt(2.0 * float(np.median(variances))) if len(variances) else 0.1
+        self.bin_m = max(_BIN_TOLERANCES * z * typical_sd, 1e-3)
+        bins = np.floor(sides[:, 2] / self.bin_m).astype(np.int64)
+        self.n_bins = int(bins.max(initial=0)) + 2
+        self.span_m = float(sides[:, 1].max(initial=0.0)) * 2.0 + 1.0
+        order = np.lexsort((sides[:, 1], bins, key_rank))
+        self.sorted_axis = (key_rank[order] * self.n_bins + bins[order]) * self.span_m + sides[order, 1]
+        self.rows, self.sides_m, self.side_vars_m2 = rows[order], sides[order], variances[order]
+        self.max_side_var_m2 = float(variances.max(initial=0.0))
+        self.owner = np.searchsorted(starts, self.rows[:, 0], side="right") - 1
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def dense(self, classes: np.ndarray) -> np.ndarray:
+        """Class codes as this index's dense codes; −1 for a class no stored landmark has."""
+        at = np.minimum(np.searchsorted(self.class_values, classes), max(len(self.class_values) - 1, 0))
+        found = self.class_values[at] == classes if len(self.class_values) else np.zeros(classes.shape, bool)
+        return np.where(found, at, -1)
+
+    def lookup(self, current: Landmarks, z: float) -> tuple[np.ndarray, np.ndarray]:
+        """Every (current triangle order, stored triangle) whose key and sides agree: the current
+        landmark rows in the stored triangle's vertex order (H, 3) and the stored triangles (H,)."""
+        k = len(current.xy)
+        if k < 3 or len(self) == 0:
+            return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        tri = _triangles_of(k)
+        # Each triangle in all six orders; an order is asked for where its sides could sort so.
+        t = len(tri)
+        orders = np.tile(_ORDERS, (t, 1))
+        rows, sides, variances, turn = _canonical(current, np.repeat(tri, 6, axis=0), orders)
+        tolerance = z * np.sqrt(variances + self.max_side_var_m2)
+        could = (sides[:, 0] <= sides[:, 1] + tolerance[:, 0] + tolerance[:, 1]) & (
+            sides[:, 1] <= sides[:, 2] + tolerance[:, 1] + tolerance[:, 2])
+        dense = self.dense(current.classes)[rows]
+        could &= (dense >= 0).all(axis=1)
+        rows, sides, variances, turn, dense, tolerance = (a[could] for a in (rows, sides, variances, turn, dense,
+                                                                               tolerance))
+        keys = _keys(dense, turn, self.n_classes)
+        at = np.minimum(np.searchsorted(self.key_values, keys), max(len(self.key_values) - 1, 0))
+        known = self.key_values[at] == keys
+        first_bin = np.floor(np.maximum(sides[:, 2] - tolerance[:, 2], 0.0) / self.bin_m).astype(np.int64)
+        last_bin = np.minimum(np.floor((sides[:, 2] + tolerance[:, 2]) / self.bin_m).astype(np.int64), self.n_bins - 1)
+        n_bins = np.where(known, np.maximum(last_bin - first_bin + 1, 0), 0)
+        by_bin = np.repeat(np.arange(len(keys)), n_bins)
+        bin_of = first_bin[by_bin] + np.arange(by_bin.size) - np.repeat(np.cumsum(n_bins) - n_bins, n_bins)
+        base = (at[by_bin] * self.n_bins + bin_of) * self.span_m + sides[by_bin, 1]
+        lo = np.searchsorted(self.sorted_axis, base - tolerance[by_bin, 1], side="left")
+        hi = np.searchsorted(self.sorted_axis, base + tolerance[by_bin, 1], side="right")
+        counts = hi - lo
+        query = np.repeat(by_bin, counts)
+        stored = np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+        agree = (np.abs(sides[query] - self.sides_m[stored])
+                 <= z * np.sqrt(variances[query] + self.side_vars_m2[stored])).all(axis=1)
+        return rows[query[agree]], stored[agree]
+
+    def propose(self, current: Landmarks, gate_d2: float) -> Proposals:
+        """The best correspondence of each stored map that some pattern of `current` matches and
+        that could come within `_SLACK_PAIRS` pairs of the best one found.
+
+        m landmarks paired with a map give C(m, 3) triangles, each missed only when a side falls
+        outside its tolerance (below 1 % at the usual gates), so a map with h hits pairs at most
+        the m with C(m, 3) ≤ 2h (half its triangles missed: negligible). The maps that could pair
+        the most are verified first; of the others, only those that could reach within
+        _SLACK_PAIRS of the best verified count: each pair short costs a map the gain of a pair
+        plus the cost of an unexplained landmark (agent/method/evidence.py), several nats, so
+        their share of the posterior is negligible (and they are never the answer)."""
+        z = side_tolerance_sigmas(gate_d2)
+        cur_rows, stored = self.lookup(current, z)
+        k = len(current.xy)
+        if stored.size == 0:
+            return Proposals(np.zeros(0, dtype=np.int64), np.zeros((k, 0), dtype=np.int64))
+        maps = self.owner[stored]
+        hits = np.bincount(maps, minlength=len(self.starts) - 1)
+        half_triangles = np.array([math.comb(m, 3) / 2 for m in range(k + 1)])
+        reach = np.searchsorted(half_triangles, hits, side="right") - 1  # (M,) the most pairs possible
+        first = self._best_per_map(current, cur_rows, stored, reach[maps] == reach.max(), gate_d2)
+        most = int(first[2].max(initial=0))
+        rest = self._best_per_map(current, cur_rows, stored,
+                                  (reach[maps] < reach.max()) & (reach[maps] >= most - _SLACK_PAIRS), gate_d2)
+        winners, slots, n = (np.concatenate([a, b]) for a, b in zip(first, rest, strict=True))
+        winners, slots = winners[n >= 3], slots[n >= 3]
+        # Re-pair once at the least-squares alignment of each winner's pairs (a triangle's own
+        # alignment is rough far from it).
+        rotation, shift = _alignment(np.broadcast_to(current.xy, slots.shape), self.marks.xy[np.maximum(slots, 0)],
+                                     slots >= 0)
+        slots, _ = self._pair(current, winners, rotation, shift, gate_d2)
+        keep = (slots >= 0).sum(axis=1) >= 3
+        order = np.argsort(winners[keep])
+        return Proposals(winners[keep][order], np.ascontiguousarray(slots[keep][order].T))
+
+    def _best_per_map(self, current: Landmarks, cur_rows: np.ndarray, stored: np.ndarray, chosen: np.ndarray,
+                      gate_d2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Verify the hits `chosen` (bool over the hits); per map their proposal with the most pairs,
+        then the least summed d²: (maps, slots (B, k), pairs (B,))."""
+        cur_rows, stored = cur_rows[chosen], stored[chosen]
+        maps = self.owner[stored]
+        rotation, shift = _alignment(current.xy[cur_rows], self.marks.xy[self.rows[stored]],
+                                     np.ones(cur_rows.shape, dtype=bool))
+        parts = []
+        for lo in range(0, len(stored), _VERIFY_BLOCK):
+            block = slice(lo, lo + _VERIFY_BLOCK)
+            slots, d2 = self._pair(current, maps[block], rotation[block], shift[block], gate_d2)
+            paired = slots >= 0
+            parts.append((slots, paired.sum(axis=1), np.where(paired, d2, 0.0).sum(axis=1)))
+        if not parts:
+            return maps, np.zeros((0, len(current.xy)), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        slots, n, d2_sum = (np.concatenate(column) for column in zip(*parts, strict=True))
+        order = np.lexsort((d2_sum, -n, maps))
+        best = order[np.r_[True, maps[order][1:] != maps[order][:-1]]]
+        return maps[best], slots[best], n[best]
+
+    def _pair(self, current: Landmarks, maps: np.ndarray, rotation: np.ndarray, shift: np.ndarray,
+              gate_d2: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pair the current landmarks with stored map maps[h]'s, moved by z = rotation[h] (unit
+        complex) and shift[h] (m, x + iy): (H, k) the stored row of each current landmark's
+        partner (−1: none inside the gate, or a nearer one took it) and its d² (inf: none).
+
+        Most pairs of a proposal are far apart: a Euclidean test first keeps only those that can
+        pass the gate (d² ≥ |x|² / λ_max(Σ_i), λ_max(Σ_i) ≤ λ_max(Σ_l) + λ_max(Σ')), and the
+        exact d² of eq. 3 is computed for those alone."""
+        marks = self.marks
+        sizes = self.starts[maps + 1] - self.starts[maps]
+        column = np.arange(int(sizes.max(initial=0)))
+        stored = np.where(column < sizes[:, None], self.starts[maps][:, None] + column, -1)  # (H, n)
+        safe = np.maximum(stored, 0)
+        moved = rotation[:, None] * current.xy[None, :] + shift[:, None]  # (H, k)
+        x = moved[:, :, None] - marks.xy[safe][:, None, :]  # (H, k, n)
+        lam_cur = current.var_m2 + np.abs(current.aniso_m2)
+        lam_sto = np.where(stored >= 0, marks.var_m2[safe] + np.abs(marks.aniso_m2[safe]), -np.inf)
+        near = x.real**2 + x.imag**2 <= gate_d2 * (lam_cur[None, :, None] + lam_sto[:, None, :])
+        h, i, c = np.nonzero(near)
+        rows = stored[h, c]
+        same = current.classes[i] == marks.classes[rows]
+        h, i, rows, x = h[same], i[same], rows[same], x[h[same], i[same], c[same]]
+        z = rotation[h]
+        var = current.var_m2[i] + marks.var_m2[rows]
+        aniso = z * z * current.aniso_m2[i] + marks.aniso_m2[rows]
+        x_conj = x.conj()
+        d2 = (x_conj * (var * x - aniso * x_conj)).real / (var * var - (aniso.real**2 + aniso.imag**2))
+        inside = d2 <= gate_d2
+        h, i, rows, d2 = h[inside], i[inside], rows[inside], d2[inside]
+        # Each current landmark takes its nearest; then each stored one keeps its nearest claimant.
+        first = _nearest_per(h, i, d2)
+        h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
+        first = _nearest_per(h, rows, d2)
+        h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
+        slots = np.full((len(maps), len(current.xy)), -1, dtype=np.int64)
+        best = np.full(slots.shape, np.inf)
+        slots[h, i], best[h, i] = rows, d2
+        return slots, best
+
+
+def _nearest_per(h: np.ndarray, group: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Indices of the entry of least d2 of each (h, group) pair (entries as flat arrays)."""
+    order = np.lexsort((d2, group, h))
+    h, group = h[order], group[order]
+    return order[np.r_[True, (h[1:] != h[:-1]) | (group[1:] != group[:-1])]] if order.size else order
+
+
+def _alignment(cur: np.ndarray, sto: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid motion (unit complex rotation, shift as x + iy, both (H,)) that best maps the points
+    cur (H, k) onto sto (H, k) where mask (H, k) holds, in least squares (the paper's closed form,
+    eq. 6–7, unweighted)."""
+    n = np.maximum(mask.sum(axis=1), 1)
+    cur_bar = np.where(mask, cur, 0.0).sum(axis=1) / n
+    sto_bar = np.where(mask, sto, 0.0).sum(axis=1) / n
+    s = np.where(mask, (cur - cur_bar[:, None]).conj() * (sto - sto_bar[:, None]), 0.0).sum(axis=1)
+    size = np.abs(s)
+    rotation = np.where(size > 0, s / np.where(size > 0, size, 1.0), 1.0)
+    return rotation, sto_bar - rotation * cur_bar
+
+
+def assignment_log_count(slots: np.ndarray, classes: np.ndarray, multiplicity: np.ndarray) -> np.ndarray:
+    """(J,) per candidate, the log of how many ways its pairs could have been chosen among the
+    stored instances of their classes: Σ_c log(n_c! / (n_c − p_c)!), n_c the stored map's
+    landmarks of class c (multiplicity, per stored row) and p_c its pairs of that class.
+
+    Under a new place, the chance that some instance of its class lies within a landmark's gate
+    is n_c times the chance for one given landmark, and the pairs were chosen without repeating
+    an instance: the factor the search adds to a random layout's chance of matching so well (the
+    look-elsewhere effect). 0 where every class of the candidate is unique (ids).
+    slots: (k, J) stored landmark rows (−1: none); classes: class code per stored row.
+    """
+    j, i = np.nonzero((slots >= 0).T)
+    rows = slots[i, j]
+    order = np.lexsort((classes[rows], j))
+    j, rows = j[order], rows[order]
+    cls = classes[rows]
+    first = np.r_[True, (j[1:] != j[:-1]) | (cls[1:] != cls[:-1])]
+    rank = np.arange(j.size) - np.maximum.accumulate(np.where(first, np.arange(j.size), 0))
+    count: np.ndarray = np.bincount(j, np.log(multiplicity[rows] - rank), minlength=slots.shape[1])
+    return count
