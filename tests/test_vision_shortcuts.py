@@ -65,24 +65,36 @@ def test_no_rows_give_empty_regions_of_the_documented_shapes():
 
 @pytest.mark.parametrize("bins", [8, 32, 64])
 def test_the_class_lookup_reads_the_cell_an_opencv_back_projection_reads(bins):
-    """classify() gathers each pixel's cell from a table indexed by its bytes; the plain reading of a
+    """classify() reads each pixel's cell from a table addressed by its bytes; the plain reading of a
     3-D table of cells, OpenCV's back projection, must give every pixel the same class."""
     detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
-    cell = np.arange(bins)
-    index = cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8) + (cell.reshape(1, 1, -1) << 16)
-    cells = np.ascontiguousarray(detector._table[index].astype(np.float32))  # (b, g, r) → class
+    cell = np.arange(bins)  # the table holds cell (b, g, r) at row r, column b + 256·g
+    cells = detector._table[cell.reshape(1, 1, -1), cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8)]
+    cells = np.ascontiguousarray(cells.astype(np.float32))  # (b, g, r) → class
     assert len(np.unique(cells)) == len(detector.palette.classes) + 1
-    # Every level where a cell starts or ends, and random colours.
-    edges = np.unique(np.clip(np.concatenate([np.arange(0, 256, 256 // bins) + d for d in (-1, 0, 1)]), 0, 255))
+    # Every level where a cell starts and the one before it (where the previous cell ends), and random colours.
+    edges = np.unique(np.clip(np.concatenate([np.arange(0, 256, 256 // bins) + d for d in (-1, 0)]), 0, 255))
     b, g, r = np.meshgrid(edges, edges, edges, indexing="ij")
-    grid = np.stack([b, g, r], axis=-1).reshape(-1, 1, 3).astype(np.uint8)
-    noise = np.random.default_rng(bins).integers(0, 256, (20_000, 1, 3), dtype=np.uint8)
+    pixels = np.stack([b, g, r], axis=-1).reshape(-1, 3).astype(np.uint8)
+    grid = np.concatenate([pixels, np.zeros((-len(pixels) % 4096, 3), np.uint8)]).reshape(-1, 4096, 3)
+    noise = np.random.default_rng(bins).integers(0, 256, (100, 200, 3), dtype=np.uint8)
     for image in (grid, noise):
         reference = cv2.calcBackProject([image], [0, 1, 2], cv2.Mat(cells, wrap_channels=False),
                                         [0, 256, 0, 256, 0, 256], 1.0)
         assert np.array_equal(detector.classify(image), reference)
 
 
-def test_a_table_resolution_other_than_a_power_of_two_is_refused():
+@pytest.mark.parametrize("bins", [24, 256])
+def test_a_table_resolution_other_than_a_power_of_two_up_to_128_is_refused(bins):
     with pytest.raises(ValueError, match="power of two"):
-        LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=24))
+        LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
+
+
+def test_an_image_with_a_side_the_classification_cannot_read_is_a_frame_error():
+    from agent.errors import FrameError
+    from agent.method.vision import MAX_SIDE_PX
+
+    detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"))
+    assert detector.detect(np.zeros((1, MAX_SIDE_PX, 3), np.uint8)) == []
+    with pytest.raises(FrameError, match="side over"):
+        detector.detect(np.zeros((MAX_SIDE_PX + 1, 1, 3), np.uint8))

@@ -142,23 +142,23 @@ class LandmarkDetector:
 
     def _class_table(self, bins: int) -> NDArray[np.uint8]:
         """The class index of each BGR cell (from the cell centre's HSV), laid out for `classify`:
-        a pixel's cells (b, g, r) read as the bytes of one word, b + 256·g + 65536·r.
+        (bins, (bins − 1)·257 + 1), cell (b, g, r) at row r, column b + 256·g.
 
-        Of its (bins − 1)·65793 + 1 entries (2 MB at 32 bins) only the bins³ cells are read, in runs
-        of `bins` bytes, one run per (g, r): a frame's reads stay within a few hundred cache lines,
-        and the index of a pixel costs two whole-frame integer operations.
+        A pixel's cells, read as the bytes of one word, are that row and column as two 16-bit
+        integers, so `cv2.remap` does the lookup. Only the bins³ cells are read, in runs of `bins`
+        bytes, one per (g, r): a frame's reads stay within a few hundred cache lines of its 0.5 MB.
         """
-        if not (1 <= bins <= 256 and bins & (bins - 1) == 0):
-            raise ValueError(f"lut_bins must be a power of two from 1 to 256, got {bins}")
+        if not (1 <= bins <= 128 and bins & (bins - 1) == 0):  # columns up to 127·257 fit 16 bits
+            raise ValueError(f"lut_bins must be a power of two from 1 to 128, got {bins}")
         levels = (np.arange(bins) + 0.5) * (256.0 / bins)
         b, g, r = np.meshgrid(levels, levels, levels, indexing="ij")
         bgr = np.stack([b, g, r], axis=-1).reshape(bins * bins, bins, 3).astype(np.float32) / 255.0
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)  # float input: H in degrees, S and V in 0..1
         cls = self.palette.classify_hsv(hsv[..., 0], hsv[..., 1] * 255.0, hsv[..., 2] * 255.0)
         cell = np.arange(bins)
-        index = cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8) + (cell.reshape(1, 1, -1) << 16)
-        table = np.zeros(int(index[-1, -1, -1]) + 1, np.uint8)
-        table[index] = cls.reshape(bins, bins, bins)
+        table = np.zeros((bins, (bins - 1) * 257 + 1), np.uint8)
+        table[cell.reshape(1, 1, -1), cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8)] = \
+            cls.reshape(bins, bins, bins)  # [r, b + 256·g] ← class of (b, g, r)
         return table
 
     def _blend_table(self) -> dict[tuple[int, int], int]:
@@ -174,13 +174,17 @@ class LandmarkDetector:
         return blends
 
     def classify(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image."""
+        """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image, sides
+        up to MAX_SIDE_PX."""
         # Each pixel as one little-endian word B + 256·G + 65536·R (alpha above), shifted and masked
-        # down to its cells (b, g, r) in place: the table's index (`_class_table`), then one gather.
+        # in place down to its cells b + 256·g + 65536·r: as two 16-bit halves, the column and row
+        # of its class in the table (`_class_table`). One nearest-pixel remap reads them all.
         words = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA).view("<u4")[..., 0]
         np.right_shift(words, self._cell_shift, out=words)
         np.bitwise_and(words, self._cell_mask, out=words)
-        return self._table.take(words, mode="clip")  # indices in range by construction: no error path
+        column_row = words.view("<i2").reshape(*words.shape, 2)
+        # OpenCV's stubs give every result as MatLike; a remap has the depth of its source.
+        return cast("NDArray[np.uint8]", cv2.remap(self._table, column_row, None, cv2.INTER_NEAREST))
 
     # -- 2. regions -----------------------------------------------------------------------
 
@@ -489,6 +493,10 @@ class LandmarkDetector:
         return self.detect(image, head.pan_rad, head.tilt_rad, frame.stamp_us)
 
 
+# The longest image side classification reads (OpenCV's remap takes sides below 2**15 − 1).
+MAX_SIDE_PX = 32_766
+
+
 def check_image(image: object) -> NDArray[np.uint8]:
     """The image as a C-contiguous (H, W, 3) uint8 array, or FrameError saying what it is instead."""
     if not isinstance(image, np.ndarray):
@@ -499,6 +507,8 @@ def check_image(image: object) -> NDArray[np.uint8]:
         raise FrameError(f"expected a uint8 image, got {image.dtype}")
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise FrameError(f"empty image of shape {image.shape}")
+    if max(image.shape[:2]) > MAX_SIDE_PX:
+        raise FrameError(f"image of shape {image.shape} has a side over {MAX_SIDE_PX} px")
     return np.ascontiguousarray(image)
 
 
