@@ -1,10 +1,11 @@
 """The detector's shortcuts give what the plain definitions give: the follower sweep that stops
 early, the region filter written without max/min, regions read from an empty list."""
 
+import cv2
 import numpy as np
 import pytest
 
-from agent.method.vision import LandmarkDetector, Regions, _AxisBoxes
+from agent.method.vision import DetectorParams, LandmarkDetector, Regions, _AxisBoxes
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 
@@ -60,3 +61,40 @@ def test_no_rows_give_empty_regions_of_the_documented_shapes():
     regions = Regions.from_rows([])
     assert len(regions) == 0 and regions.box.shape == (0, 4) and regions.area.shape == (0,)
     assert regions.box.dtype == np.int64
+
+
+@pytest.mark.parametrize("bins", [8, 32, 64])
+def test_the_class_lookup_reads_the_cell_an_opencv_back_projection_reads(bins):
+    """classify() reads each pixel's cell from a table addressed by its bytes; the plain reading of a
+    3-D table of cells, OpenCV's back projection, must give every pixel the same class."""
+    detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
+    cell = np.arange(bins)  # the table holds cell (b, g, r) at row r, column b + 256·g
+    cells = detector._table[cell.reshape(1, 1, -1), cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8)]
+    cells = np.ascontiguousarray(cells.astype(np.float32))  # (b, g, r) → class
+    assert len(np.unique(cells)) == len(detector.palette.classes) + 1
+    # Every level where a cell starts and the one before it (where the previous cell ends), and random colours.
+    edges = np.unique(np.clip(np.concatenate([np.arange(0, 256, 256 // bins) + d for d in (-1, 0)]), 0, 255))
+    b, g, r = np.meshgrid(edges, edges, edges, indexing="ij")
+    pixels = np.stack([b, g, r], axis=-1).reshape(-1, 3).astype(np.uint8)
+    grid = np.concatenate([pixels, np.zeros((-len(pixels) % 4096, 3), np.uint8)]).reshape(-1, 4096, 3)
+    noise = np.random.default_rng(bins).integers(0, 256, (100, 200, 3), dtype=np.uint8)
+    for image in (grid, noise):
+        reference = cv2.calcBackProject([image], [0, 1, 2], cv2.Mat(cells, wrap_channels=False),
+                                        [0, 256, 0, 256, 0, 256], 1.0)
+        assert np.array_equal(detector.classify(image), reference)
+
+
+@pytest.mark.parametrize("bins", [24, 256])
+def test_a_table_resolution_other_than_a_power_of_two_up_to_128_is_refused(bins):
+    with pytest.raises(ValueError, match="power of two"):
+        LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
+
+
+def test_an_image_with_a_side_the_classification_cannot_read_is_a_frame_error():
+    from agent.errors import FrameError
+    from agent.method.vision import MAX_SIDE_PX
+
+    detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"))
+    assert detector.detect(np.zeros((1, MAX_SIDE_PX, 3), np.uint8)) == []
+    with pytest.raises(FrameError, match="side over"):
+        detector.detect(np.zeros((MAX_SIDE_PX + 1, 1, 3), np.uint8))

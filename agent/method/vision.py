@@ -1,10 +1,10 @@
 """Colour landmark detection: one frame and the head angles in, landmark observations out.
 
 Pipeline (pure; no clock, no file):
-1. Classification: ONE lookup pass, `cv2.calcBackProject` of the BGR frame through a 3-D
-   table (32³ cells of 8 grey levels) that holds each cell's colour class, built once from
-   the palette's HSV boxes. HSV thresholds at the cost of a table read: no per-pixel colour
-   conversion, no per-class thresholding pass.
+1. Classification: ONE lookup pass, each pixel's BGR cell (32³ cells of 8 grey levels) read
+   from a table that holds each cell's colour class, built once from the palette's HSV boxes.
+   HSV thresholds at the cost of a table read: no per-pixel colour conversion, no per-class
+   thresholding pass.
 2. Regions: per colour class present in the frame, the outer contours of its mask, each
    kept as its box and pixel count. Filters: area, fill of the box, aspect.
 3. Grouping: along the palette's reading axis (left to right, or top to bottom when stacked),
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import operator
 from dataclasses import dataclass, replace
 from typing import NamedTuple, cast
 
@@ -58,7 +59,10 @@ class DetectorParams:
     vs the mean of its neighbours', relative. size_tol_px: added to both size tests (each
     colour's mask edge sits at its own blend level, so small regions differ by up to a pixel
     whatever their true size). gate_sigma: consistency gate of the two range estimates.
-    lut_bins: cells per BGR axis of the classification table.
+    lut_bins: cells per BGR axis of the classification table. mask_scan_px: most colour-mask
+    pixels one contour scan covers (speed only, the regions do not depend on it): colours share
+    a scan while their masks fit, so small frames pay a call's fixed cost once and large ones
+    keep each scan within a core's cache (256 KiB).
     """
 
     pixel_sigma_px: float = 0.5
@@ -73,6 +77,7 @@ class DetectorParams:
     size_tol_px: float = 1.5
     gate_sigma: float = 3.0
     lut_bins: int = 32
+    mask_scan_px: int = 262_144
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,25 +128,38 @@ class LandmarkDetector:
         self.palette = palette
         self.params = params or DetectorParams()
         self._models: dict[tuple[int, int], CameraModel] = {}
-        self._table = self._class_table(self.params.lut_bins)
-        self._n_classes = len(palette.classes)
+        bins = self.params.lut_bins
+        self._table = self._class_table(bins)
+        # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
+        self._cell_shift, self._cell_mask = 9 - bins.bit_length(), (bins - 1) * 0x010101
+        # (classes, 1, 1): one comparison gives every class's mask of a window.
+        self._class_values = np.arange(1, len(palette.classes) + 1, dtype=np.uint8).reshape(-1, 1, 1)
         self.blends = self._blend_table()
         # (leader class, follower class) pairs where the follower may be a blend strip.
         self._strip_pairs = frozenset((a, c) for (a, _), c in self.blends.items())
 
     # -- 1. classification ----------------------------------------------------------------
 
-    def _class_table(self, bins: int) -> cv2.Mat:
-        """(bins, bins, bins) float32 class index of each BGR cell, from the cell centre's HSV."""
+    def _class_table(self, bins: int) -> NDArray[np.uint8]:
+        """The class index of each BGR cell (from the cell centre's HSV), laid out for `classify`:
+        (bins, (bins − 1)·257 + 1), cell (b, g, r) at row r, column b + 256·g.
+
+        A pixel's cells, read as the bytes of one word, are that row and column as two 16-bit
+        integers, so `cv2.remap` does the lookup. Only the bins³ cells are read, in runs of `bins`
+        bytes, one per (g, r): a frame's reads stay within a few hundred cache lines of its 0.5 MB.
+        """
+        if not (1 <= bins <= 128 and bins & (bins - 1) == 0):  # columns up to 127·257 fit 16 bits
+            raise ValueError(f"lut_bins must be a power of two from 1 to 128, got {bins}")
         levels = (np.arange(bins) + 0.5) * (256.0 / bins)
         b, g, r = np.meshgrid(levels, levels, levels, indexing="ij")
         bgr = np.stack([b, g, r], axis=-1).reshape(bins * bins, bins, 3).astype(np.float32) / 255.0
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)  # float input: H in degrees, S and V in 0..1
         cls = self.palette.classify_hsv(hsv[..., 0], hsv[..., 1] * 255.0, hsv[..., 2] * 255.0)
-        # wrap_channels=False: hand OpenCV a 3-D table, not a 2-D one with `bins` channels. cv2.Mat is the
-        # only way to say so, and OpenCV ships its wrapper unannotated.
-        table = cls.reshape(bins, bins, bins).astype(np.float32)
-        return cv2.Mat(table, wrap_channels=False)  # type: ignore[no-untyped-call]
+        cell = np.arange(bins)
+        table = np.zeros((bins, (bins - 1) * 257 + 1), np.uint8)
+        table[cell.reshape(1, 1, -1), cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8)] = \
+            cls.reshape(bins, bins, bins)  # [r, b + 256·g] ← class of (b, g, r)
+        return table
 
     def _blend_table(self) -> dict[tuple[int, int], int]:
         """(class a, class b) → the third class that the mean of their colours is classified as:
@@ -156,10 +174,17 @@ class LandmarkDetector:
         return blends
 
     def classify(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image."""
-        # OpenCV's stubs give every result as MatLike; a back projection has the depth of its image.
-        return cast("NDArray[np.uint8]",
-                    cv2.calcBackProject([image], [0, 1, 2], self._table, [0, 256, 0, 256, 0, 256], 1.0))
+        """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image, sides
+        up to MAX_SIDE_PX."""
+        # Each pixel as one little-endian word B + 256·G + 65536·R (alpha above), shifted and masked
+        # in place down to its cells b + 256·g + 65536·r: as two 16-bit halves, the column and row
+        # of its class in the table (`_class_table`). One nearest-pixel remap reads them all.
+        words = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA).view("<u4")[..., 0]
+        np.right_shift(words, self._cell_shift, out=words)
+        np.bitwise_and(words, self._cell_mask, out=words)
+        column_row = words.view("<i2").reshape(*words.shape, 2)
+        # OpenCV's stubs give every result as MatLike; a remap has the depth of its source.
+        return cast("NDArray[np.uint8]", cv2.remap(self._table, column_row, None, cv2.INTER_NEAREST))
 
     # -- 2. regions -----------------------------------------------------------------------
 
@@ -173,16 +198,29 @@ class LandmarkDetector:
         x0, y0, w0, h0 = cv2.boundingRect(label)
         # Copied once: numpy compares a contiguous array in half the time of a strided view, per colour.
         window = np.ascontiguousarray(label[y0:y0 + h0, x0:x0 + w0])
+        # The colours' masks are stacked into one image per contour scan, one tile of h0 + 1 rows per
+        # colour (the window, then a row of zeros that keeps a tile's regions from touching the
+        # next tile's): at small frames a call's fixed cost outweighs its pixels, so as many colours
+        # share a scan as fit in `mask_scan_px`, which keeps a scan's masks within a core's cache.
+        pitch = h0 + 1
+        per_scan = max(1, self.params.mask_scan_px // (pitch * max(w0, 1)))
+        n_classes = len(self._class_values) if window.size else 0  # nothing classified: no masks
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
-        for cls in range(1, self._n_classes + 1 if window.size else 1):
-            # 0/1 bytes: OpenCV takes any non-zero pixel of a mask as set.
-            mask = np.equal(window, cls).view(np.uint8)
-            if count(mask) < min_area:
-                continue  # colour absent: skip the contour scan
-            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            for x, y, w, h in map(bounding_rect, contours):  # boxes in the window
+        for first in range(0, n_classes, per_scan):
+            values = self._class_values[first:first + per_scan]
+            tiles = np.empty((len(values), pitch, w0), np.bool_)
+            np.equal(window, values, out=tiles[:, :h0])
+            tiles[:, h0] = False  # the blank row under each tile
+            masks = tiles.view(np.uint8).reshape(-1, w0)  # 0/1 bytes: OpenCV takes non-zero as set
+            if count(masks) < min_area:
+                continue  # these colours are absent: skip the contour scan
+            contours, _ = cv2.findContours(masks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            for x, y, w, h in map(bounding_rect, contours):  # boxes in the stack of tiles
                 if w * h >= min_area and w > 1 and h > 1:
-                    rows.append((cls, x0 + x, y0 + y, w, h, count(mask[y:y + h, x:x + w])))
+                    tile, y_in_tile = divmod(y, pitch)
+                    rows.append((first + tile + 1, x0 + x, y0 + y_in_tile, w, h, count(masks[y:y + h, x:x + w])))
+        # By class, each class's regions in the order of its own contour scan (a stable sort).
+        rows.sort(key=_first)
         return self.filter_regions(rows), label
 
     def filter_regions(self, rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
@@ -313,8 +351,9 @@ class LandmarkDetector:
             return False  # a member cut by the frame border has an untrustworthy size and centre
         # Perspective changes the primitives' sizes smoothly along a landmark; a mixed-size set does not.
         max_mid_deviation, size_tol = p.max_mid_deviation, p.size_tol_px
-        for before, mid, after in zip(sizes, sizes[1:], sizes[2:], strict=False):  # K − 2 triples
-            if abs(mid - 0.5 * (before + after)) > max_mid_deviation * mid + size_tol:
+        for i in range(1, len(sizes) - 1):  # the K − 2 inner members
+            mid = sizes[i]
+            if abs(mid - 0.5 * (sizes[i - 1] + sizes[i + 1])) > max_mid_deviation * mid + size_tol:
                 return False
         return True
 
@@ -454,6 +493,10 @@ class LandmarkDetector:
         return self.detect(image, head.pan_rad, head.tilt_rad, frame.stamp_us)
 
 
+# The longest image side classification reads (OpenCV's remap takes sides below 2**15 − 1).
+MAX_SIDE_PX = 32_766
+
+
 def check_image(image: object) -> NDArray[np.uint8]:
     """The image as a C-contiguous (H, W, 3) uint8 array, or FrameError saying what it is instead."""
     if not isinstance(image, np.ndarray):
@@ -464,10 +507,14 @@ def check_image(image: object) -> NDArray[np.uint8]:
         raise FrameError(f"expected a uint8 image, got {image.dtype}")
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise FrameError(f"empty image of shape {image.shape}")
+    if max(image.shape[:2]) > MAX_SIDE_PX:
+        raise FrameError(f"image of shape {image.shape} has a side over {MAX_SIDE_PX} px")
     return np.ascontiguousarray(image)
 
 
 # -- grouping and geometry helpers -----------------------------------------------------------
+
+_first = operator.itemgetter(0)
 
 class _AxisBoxes(NamedTuple):
     """The regions' boxes along and across the palette's reading axis, px, one entry per region."""
@@ -515,8 +562,9 @@ def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int
 
 def _union_box(boxes: list[list[int]]) -> tuple[int, int, int, int]:
     """(x, y, w, h) px of the smallest box that holds all (x, y, w, h) `boxes`."""
-    x0, y0 = min([b[0] for b in boxes]), min([b[1] for b in boxes])
-    return (x0, y0, max([b[0] + b[2] for b in boxes]) - x0, max([b[1] + b[3] for b in boxes]) - y0)
+    xs, ys, ws, hs = zip(*boxes, strict=True)
+    x0, y0 = min(xs), min(ys)
+    return (x0, y0, max(map(operator.add, xs, ws)) - x0, max(map(operator.add, ys, hs)) - y0)
 
 
 def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m: float) -> float | None:
