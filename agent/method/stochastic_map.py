@@ -73,6 +73,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -91,6 +92,8 @@ from agent.types import Observation, OdometryDelta, is_covariance
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
 _MIN_EIG_M2 = 1e-10
+# Smallest exported facing variance (rad²), for the same reason (LandmarkMap requires it positive).
+_MIN_VAR_RAD2 = 1e-12
 # Plausibility limits: an odometry increment (m or rad) or a range (m) beyond these is garbage,
 # counted as invalid, never applied (squares of absurd values overflow the covariance).
 _MAX_STEP = 100.0
@@ -145,6 +148,12 @@ class MappingParams:
         """Gate threshold on the squared Mahalanobis innovation: the χ²(2) quantile, −2 ln(1 − p)."""
         return -2.0 * math.log1p(-self.gate_probability)
 
+    @property
+    def facing_gate_chi2(self) -> float:
+        """Gate threshold on a facing's squared Mahalanobis innovation (1 dof): the χ²(1) quantile at
+        the same probability, the square of the standard normal's (1 + p) / 2 quantile."""
+        return statistics.NormalDist().inv_cdf(0.5 + 0.5 * self.gate_probability) ** 2
+
 
 @dataclass(frozen=True)
 class ColouredSightingError:
@@ -187,7 +196,10 @@ class MapHealth:
     updates: observations applied to known landmarks; rejected: observations the gate refused;
     invalid: observations with non-finite or impossible values (never applied);
     rejection_rate: rejected / (updates + rejected); inflated: updates applied after inflating the
-    pose covariance; rejected_by_landmark: id → count; consistency: the NIS monitor
+    pose covariance; back_facing: the rejected whose facing was beyond its gate with the mapped face
+    turned away from the robot (seen from behind: not the face mapped); facing_updates: observed
+    facings applied to a mapped facing (the rest of `updates` had none, or added one); rejected_by_landmark: id →
+    count; consistency: the NIS monitor
     (agent/method/consistency.Consistency); association: what the association of ambiguous
     observations decided (agent/method/association.AssociationCounters, by name).
     """
@@ -201,13 +213,16 @@ class MapHealth:
     consistency: Consistency
     rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
     association: Mapping[str, int] = field(default_factory=dict)
+    back_facing: int = 0
+    facing_updates: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {"landmarks": self.landmarks, "updates": self.updates, "rejected": self.rejected,
                 "invalid": self.invalid, "rejection_rate": self.rejection_rate, "inflated": self.inflated,
                 "consistency": self.consistency.as_dict(), "rejected_by_landmark": dict(self.rejected_by_landmark),
-                "association": dict(self.association)}
+                "association": dict(self.association), "back_facing": self.back_facing,
+                "facing_updates": self.facing_updates}
 
 
 class StochasticMap:
@@ -220,6 +235,7 @@ class StochasticMap:
         self.motion_noise = motion_noise
         self.params = params or MappingParams()
         self._gate_chi2 = self.params.gate_chi2  # a logarithm: computed once, read per observation
+        self._facing_gate_chi2 = self.params.facing_gate_chi2
         self.coloured = coloured
         # States per landmark: its position, and with a coloured error also that error's (rel, rad).
         self._stride = 2 if coloured is None else 4
@@ -250,6 +266,10 @@ class StochasticMap:
         self._association = AssociationCounters()
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
+        # slot → the state index of the landmark's facing φ, for the landmarks whose facing was observed
+        self._facing: dict[int, int] = {}
+        self._back_facing = 0
+        self._facing_updates = 0
         self._updates = 0
         self._invalid = 0
         self._inflated = 0
@@ -344,9 +364,9 @@ class StochasticMap:
                 self._invalid += 1
                 continue
             if obs.landmark_id in self._slots:
-                self._update_known(self._slots[obs.landmark_id], obs, R)
+                self._observe_known(self._slots[obs.landmark_id], obs, R)
             else:
-                self._add_landmark(obs, R)
+                self._add(obs, R)
             taken[k] = obs.landmark_id
         frame = [observations[k] for k in ambiguous]
         for k, obs, landmark_id in zip(ambiguous, frame, self.associate(frame), strict=True):
@@ -354,7 +374,7 @@ class StochasticMap:
                 taken[k] = self.add_instance(obs)
             elif landmark_id:
                 known = dataclasses.replace(obs, landmark_id=landmark_id, class_id="")
-                self._update_known(self._slots[landmark_id], known, np.asarray(obs.cov_rb, dtype=float))
+                self._observe_known(self._slots[landmark_id], known, np.asarray(obs.cov_rb, dtype=float))
                 taken[k] = landmark_id
         return tuple(taken)
 
@@ -400,8 +420,7 @@ class StochasticMap:
         self._instances[obs.class_id] = k
         landmark_id = f"{obs.class_id}#{k}"
         self._class_of[landmark_id] = obs.class_id
-        self._add_landmark(dataclasses.replace(obs, landmark_id=landmark_id, class_id=""),
-                           np.asarray(obs.cov_rb, dtype=float))
+        self._add(dataclasses.replace(obs, landmark_id=landmark_id, class_id=""), np.asarray(obs.cov_rb, dtype=float))
         return landmark_id
 
     def _predicted(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -433,8 +452,9 @@ class StochasticMap:
             H[rows, 0, own + 2], H[rows, 1, own + 3] = r, 1.0
         return h, H, self._Pv[np.ix_(idx, idx)]
 
-    def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
-        """Iterated EKF update with the sparse H = [Hr 0 … Hl … 0]: O(n²).
+    def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> bool:
+        """Iterated EKF update of the range and bearing, with the sparse H = [Hr 0 … Hl … 0]: O(n²);
+        True when applied (False: refused by the gate, or invalid, and counted).
 
         Iteration i linearises at x_i (x_0 = prior mean):
             S_i = H_i P H_iᵀ + R,  K_i = P H_iᵀ S_i⁻¹,
@@ -463,7 +483,7 @@ class StochasticMap:
             lin = _linearise(G, yi, y0, z, r_cov)
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
                 self._invalid += 1
-                return
+                return False
             jac, HG, cinv, w = lin
             if i == 0:
                 nis = w[0] ** 2 + w[1] ** 2
@@ -481,7 +501,7 @@ class StochasticMap:
                 self._monitor.add(w, _congruence(W, self._fresh), sighting, refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
-                    return
+                    return False
                 if beta > 0.0:
                     P[:3, :3] *= 1.0 + beta
                     self._inflated += 1
@@ -489,7 +509,7 @@ class StochasticMap:
                     lin = _linearise(G, yi, y0, z, r_cov)
                     if lin is None:
                         self._invalid += 1
-                        return
+                        return False
                     jac, HG, cinv, w = lin
             (w0, w1), (i00, i10, i11) = w, cinv
             g0, g1 = w0 * i00 + w1 * i10, w1 * i11
@@ -512,14 +532,76 @@ class StochasticMap:
         # two products), so P stays symmetric; an S that is not positive definite is refused before
         # anything is written; landmark_map() guards exported marginals against round-off.
         LT = LT_step[:2]  # (2, N)
-        L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
-        step = _BLOCK_ELEMENTS // N
-        if step >= N:  # one block: no loop, the whole of P at once
-            P -= L @ LT
-        else:
-            for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
-                P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
+        _subtract_gram(P, np.ascontiguousarray(LT.T), LT)
         self._updates += 1
+        return True
+
+    def _observe_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
+        """A valid sighting of the mapped landmark at slot j: its range and bearing (`_update_known`),
+        then its facing where one was measured, added to the state at the landmark's first facing
+        (`_add_facing`) and applied at the later ones (`_update_facing`); beyond the facing's gate
+        the whole sighting is refused (`_facing_refused`). Without a facing: `_update_known` alone."""
+        measured = not math.isnan(obs.facing_rad)
+        k = self._facing.get(j) if measured else None
+        if k is not None and self._facing_refused(j, k, obs):
+            return
+        if self._update_known(j, obs, R) and measured:
+            if k is None:
+                self._add_facing(j, obs)
+            else:
+                self._update_facing(j, k, obs)
+
+    def _add(self, obs: Observation, R: np.ndarray) -> None:
+        """A new landmark from a valid sighting: its position, and its facing where one was measured."""
+        self._add_landmark(obs, R)
+        if not math.isnan(obs.facing_rad):
+            self._add_facing(self._slots[obs.landmark_id], obs)
+
+    def _facing_refused(self, j: int, k: int, obs: Observation) -> bool:
+        """True (and counted) when the sighting's facing is beyond the χ² (1 dof) gate at the state
+        before the sighting: it is not the face mapped. `back_facing` counts those whose mapped face
+        is turned away from the robot (|view angle| > 90°, the facing predicted beyond ±90°), which
+        no camera can see: a landmark seen from behind."""
+        D, G, y0 = _facing_rows(self._Pv, self._x, j, k)
+        lin = _linearise_facing(G, y0, y0, obs.facing_rad, obs.facing_var_rad2)
+        if lin is None or lin[3] * lin[3] <= self._facing_gate_chi2 * lin[2]:
+            return False
+        self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
+        if abs(wrap_angle(obs.facing_rad - lin[3])) > 0.5 * math.pi:  # z − ν: the facing predicted
+            self._back_facing += 1
+        return True
+
+    def _update_facing(self, j: int, k: int, obs: Observation) -> None:
+        """Iterated EKF update of landmark j's facing φ (state k) by an observed facing: O(n²).
+
+        h = φ − α − π, α = atan2(ly − py, lx − px) the line of sight (the robot's heading cancels:
+        the facing is relative to the line of sight). It sees the state through y = (lx − px,
+        ly − py, φ), H_y = (dy / q, −dx / q, 1), q = dx² + dy²: the same Gauss–Newton iterations as
+        `_update_known` on the 3 × 3 floats of G = T P_mm Tᵀ, then one rank-1 step of x and P. It
+        follows the range-bearing update of the same sighting: with the facing's noise independent
+        of theirs, applying the two in turn is the joint update (exactly so for a linear model).
+        """
+        P, x, N = self._Pv, self._x, self._n
+        D, G, y0 = _facing_rows(P, x, j, k)
+        z, var = obs.facing_rad, obs.facing_var_rad2
+        yi = y0
+        last = self.params.relinearisations
+        for i in range(last + 1):
+            lin = _linearise_facing(G, yi, y0, z, var)
+            if lin is None:  # the robot on the landmark
+                self._invalid += 1
+                return
+            h, hg, s, nu = lin
+            if i < last:
+                g = nu / s
+                yi = [y0[0] + g * hg[0], y0[1] + g * hg[1], wrap_angle(y0[2] + g * hg[2])]
+        HP = h[0] * D[0] + h[1] * D[1] + D[2]  # H P (N,)
+        state = x[:N]
+        state += HP * (nu / s)  # K ν, K = (H P)ᵀ / s
+        x[2], x[k] = wrap_angle(float(x[2])), wrap_angle(float(x[k]))
+        L = HP / math.sqrt(s)  # K S Kᵀ = L Lᵀ
+        _subtract_gram(P, L.reshape(N, 1), L.reshape(1, N))
+        self._facing_updates += 1
 
     def _propagate_error(self, j: int) -> tuple[float, float]:
         """Carry landmark j's coloured error to the current viewpoint: O(N).
@@ -575,18 +657,9 @@ class StochasticMap:
         l = (x + r cos(θ + b), y + r sin(θ + b));  P_ll = Gx P_rr Gxᵀ + Gz R Gzᵀ;  P_l· = Gx P_r·,
         with Gx = ∂l/∂(x, y, θ) and Gz = ∂l/∂(r, b).
         """
-        N = self._n
-        M = N + self._stride
-        if self._x.size < M:
-            cap = max(2 * self._x.size - 3, M)
-            x = np.zeros(cap)
-            x[:N] = self._x[:N]
-            self._x, self._spare = x, np.zeros(cap * cap)
-        elif self._spare.size < M * M:
-            self._spare = np.zeros(self._x.size ** 2)
-        x, old = self._x, self._Pv
-        P = self._spare[: M * M].reshape(M, M)
-        P[:N, :N] = old
+        N, old = self._n, self._Pv
+        P = self._grow(self._stride)
+        x = self._x
         r, a = obs.range_m, x[2] + obs.bearing_rad
         c, s = math.cos(a), math.sin(a)
         Gx = np.array([[1.0, 0.0, -r * s], [0.0, 1.0, r * c]])
@@ -594,7 +667,6 @@ class StochasticMap:
         x[N] = x[0] + r * c
         x[N + 1] = x[1] + r * s
         cross = Gx @ old[:3]  # (2, N)
-        P[N:, :N] = 0.0
         P[N : N + 2, :N] = cross
         P[:N, N:] = P[N:, :N].T
         sighting_scale = self._monitor.sighting_scale
@@ -610,15 +682,60 @@ class StochasticMap:
             P[N + 2 :, N + 2 :] = error_cov
             x[N + 2 : N + 4] = 0.0
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
+        self._slots[obs.landmark_id] = N
+
+    def _add_facing(self, j: int, obs: Observation) -> None:
+        """Add the facing φ of the landmark at slot j from its first observed facing: O(N).
+
+        φ = α + π + f, α = atan2(ly − py, lx − px) the line of sight at the state's mean (the map's
+        own estimate, not this sighting's bearing: its range and bearing are already applied, so φ
+        shares no noise with them); P_φ· = J P_m·, P_φφ = J P_mm Jᵀ + σ_f², J = ∂α/∂(px, py, lx, ly)
+        = (u0, u1, −u0, −u1), (u0, u1) = (dy, −dx) / q. φ takes the next state index (appended: the
+        landmark's other states keep their places)."""
+        x, old = self._x, self._Pv
+        dx, dy = float(x[j] - x[0]), float(x[j + 1] - x[1])
+        q = dx * dx + dy * dy
+        if not q > _MIN_RANGE_M**2:  # the robot on the landmark: no line of sight
+            self._invalid += 1
+            return
+        u0, u1 = dy / q, -dx / q
+        row = u0 * (old[0] - old[j]) + u1 * (old[1] - old[j + 1])  # J P_m·, (N,)
+        var = u0 * float(row[0] - row[j]) + u1 * float(row[1] - row[j + 1]) + obs.facing_var_rad2
+        N = self._n
+        P = self._grow(1)
+        P[N, :N] = row
+        P[:N, N] = row
+        P[N, N] = var
+        self._x[N] = wrap_angle(math.atan2(dy, dx) + math.pi + obs.facing_rad)
+        self._facing[j] = N
+
+    def _grow(self, k: int) -> np.ndarray:
+        """Room for k new states after the N present: P re-laid as (N + k, N + k) into the spare
+        buffer, the new rows and columns zero (x and the buffers grow, doubling, when full); the
+        new P, now the state's."""
+        N = self._n
+        M = N + k
+        if self._x.size < M:
+            cap = max(2 * self._x.size - 3, M)
+            x = np.zeros(cap)
+            x[:N] = self._x[:N]
+            self._x, self._spare = x, np.zeros(cap * cap)
+        elif self._spare.size < M * M:
+            self._spare = np.zeros(self._x.size ** 2)
+        P = self._spare[: M * M].reshape(M, M)
+        P[:N, :N] = self._Pv
+        P[N:] = 0.0
+        P[:N, N:] = 0.0
         self._buf, self._spare = self._spare, self._buf
         self._Pv = P
         self._pose_flat = _pose_block_flat(M)
-        self._slots[obs.landmark_id] = N
         self._n = M
+        return P
 
     # -- outputs ---------------------------------------------------------------------------------
     def landmark_map(self, name: str = "", metadata: Mapping[str, Any] | None = None) -> LandmarkMap:
-        """The current map: landmark means (n, 2) and marginal covariances (n, 2, 2)."""
+        """The current map: landmark means (n, 2) and marginal covariances (n, 2, 2), and the facing
+        (wrapped) with its marginal variance where one was observed (NaN elsewhere)."""
         ids = tuple(self._slots)
         rows = np.fromiter(self._slots.values(), dtype=int, count=len(ids))
         means = np.column_stack([self._x[rows], self._x[rows + 1]]) if len(ids) else np.zeros((0, 2))
@@ -634,7 +751,15 @@ class StochasticMap:
                 covs = np.einsum("nij,nj,nkj->nik", V, w, V)
                 covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         classes = tuple(map(self.class_of, ids)) if self._class_of else ()
-        return LandmarkMap(ids, means, covs, name, metadata or {}, classes)
+        if not self._facing:
+            return LandmarkMap(ids, means, covs, name, metadata or {}, classes)
+        facing, facing_var = np.full(len(ids), math.nan), np.full(len(ids), math.nan)
+        for i, j in enumerate(rows.tolist()):
+            if j in self._facing:
+                k = self._facing[j]
+                facing[i] = wrap_angle(float(self._x[k]))
+                facing_var[i] = max(float(P[k, k]), _MIN_VAR_RAD2)
+        return LandmarkMap(ids, means, covs, name, metadata or {}, classes, facing, facing_var)
 
     def consistency(self) -> Consistency:
         """The consistency monitor's figures (cheaper than the whole health)."""
@@ -649,6 +774,7 @@ class StochasticMap:
             consistency=self._monitor.report(),
             rejected_by_landmark=MappingProxyType(dict(self._rejected)),
             association=MappingProxyType(vars(self._association).copy()),
+            back_facing=self._back_facing, facing_updates=self._facing_updates,
         )
 
 
@@ -757,6 +883,48 @@ def _gain_rows(cinv: tuple[float, float, float], g: tuple[float, float], jac: Ja
     return [0.0, i00 * a, i00 * b, -i11, i10 * a - i11 * e, i10 * b + i11 * f, -g1, g0 * a - g1 * e, g0 * b + g1 * f]
 
 
+def _facing_rows(P: np.ndarray, x: np.ndarray, j: int, k: int) -> tuple[np.ndarray, list[list[float]], list[float]]:
+    """For the facing of landmark j (position at j, j + 1; φ at k): D = T P[idx] ((3, N)), G = T P_mm Tᵀ
+    (3 rows of 3 floats) and y = T x_m = (lx − px, ly − py, φ), the measured states idx = (px, py, lx,
+    ly, φ)."""
+    idx = [0, 1, j, j + 1, k]
+    rows = P.take(idx, axis=0)
+    D = rows[2:]
+    D[:2] -= rows[:2]
+    G = [[u[2] - u[0], u[3] - u[1], u[4]] for u in D.take(idx, axis=1).tolist()]
+    return D, G, [float(x[j] - x[0]), float(x[j + 1] - x[1]), float(x[k])]
+
+
+def _linearise_facing(G: list[list[float]], yi: list[float], y0: list[float], z: float, var: float
+                      ) -> tuple[tuple[float, float, float], list[float], float, float] | None:
+    """The facing measurement h = φ − atan2(dy, dx) − π linearised at yi = (dx, dy, φ) (y0 the prior's):
+    (H_y, H_y G, S, ν), ν including the iterated filter's correction −H_y (y0 − yi) when yi is not y0
+    (angles wrapped). None when the robot is on the landmark."""
+    dx, dy, phi = yi
+    q = dx * dx + dy * dy
+    if not q > _MIN_RANGE_M**2:
+        return None
+    h = (dy / q, -dx / q, 1.0)
+    hg = [h[0] * a + h[1] * b + c for a, b, c in zip(*G, strict=True)]
+    s = h[0] * hg[0] + h[1] * hg[1] + hg[2] + var
+    nu = wrap_angle(z - (phi - math.atan2(dy, dx) - math.pi))
+    if yi is not y0:
+        nu -= h[0] * (y0[0] - dx) + h[1] * (y0[1] - dy) + wrap_angle(y0[2] - phi)
+    return h, hg, s, nu
+
+
+def _subtract_gram(P: np.ndarray, L: np.ndarray, LT: np.ndarray) -> None:
+    """P −= L Lᵀ in place for L (N, m) and LT = Lᵀ (m, N), both contiguous (BLAS's fast path), by
+    row blocks that keep each block of L Lᵀ in cache: one pass over P."""
+    N = P.shape[0]
+    step = _BLOCK_ELEMENTS // N
+    if step >= N:  # one block: no loop, the whole of P at once
+        P -= L @ LT
+    else:
+        for r0 in range(0, N, step):
+            P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
+
+
 def _sym3(m: list[list[float]]) -> Sym3:
     return m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]
 
@@ -851,7 +1019,11 @@ def _inverse_cholesky2(s00: float, s01: float, s11: float) -> tuple[float, float
 
 
 def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
-    """A plausible positive range, a finite bearing, and a symmetric positive-definite 2×2 covariance."""
+    """A plausible positive range, a finite bearing, a symmetric positive-definite 2×2 covariance,
+    and a facing as LandmarkMap's rule has it: none (both NaN), or finite with a finite variance > 0."""
     if not (0.0 < obs.range_m <= _MAX_RANGE_M and math.isfinite(obs.bearing_rad)):
+        return False
+    f, v = obs.facing_rad, obs.facing_var_rad2
+    if not (math.isnan(f) and math.isnan(v)) and not (math.isfinite(f) and 0.0 < v < math.inf):
         return False
     return is_covariance(R)
