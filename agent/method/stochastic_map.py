@@ -299,6 +299,17 @@ class StochasticMap:
     def landmark_ids(self) -> tuple[str, ...]:
         return tuple(self._slots)
 
+    def landmark_state(self, landmark_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """A mapped landmark's (x_m, y_m[, φ_rad]) and their joint covariance ((2,) and (2, 2), or
+        (3,) and (3, 3) where its facing is in the state): the marginal a consistency test needs,
+        cross-covariance of position and facing included (φ wrapped)."""
+        j = self._slots[landmark_id]
+        idx = [j, j + 1] + ([self._facing[j]] if j in self._facing else [])
+        mean = self._x[idx]
+        if len(idx) == 3:
+            mean[2] = wrap_angle(float(mean[2]))
+        return mean, self._Pv[np.ix_(idx, idx)]
+
     def robot_pose(self) -> tuple[float, float, float]:
         """(x_m, y_m, θ_rad) of the robot in the map frame."""
         return float(self._x[0]), float(self._x[1]), float(self._x[2])
