@@ -23,6 +23,15 @@ def test_example_file_loads():
     assert config.sensor == EmulatorConfig().sensor
 
 
+def test_the_facing_option_is_off_by_default_and_read_in_degrees(tmp_path):
+    assert EmulatorConfig().sensor.facing_sigma_rad == 0.0
+    path = tmp_path / "facing.yaml"
+    path.write_text("sensor: {facing_sigma_deg: 3, facing_sigma_max_deg: 20}\n")
+    sensor = load_emulator_config(path).sensor
+    assert sensor.facing_sigma_rad == pytest.approx(math.radians(3.0))
+    assert sensor.facing_sigma_max_rad == pytest.approx(math.radians(20.0))
+
+
 def test_empty_file_gives_the_defaults(tmp_path):
     path = tmp_path / "empty.yaml"
     path.write_text("")
@@ -37,6 +46,8 @@ def test_empty_file_gives_the_defaults(tmp_path):
     ("frame_faults: {drop_pct: nan}\n", "frame_faults.drop_pct"),
     ("sensor: {min_range_m: 4.0}\n", "sensor.min_range_m"),
     ("sensor: {fov_deg: 60}\n", "sensor.fov_deg"),
+    ("sensor: {facing_sigma_deg: -1}\n", "sensor.facing_sigma_deg"),
+    ("sensor: {facing_sigma_max_deg: 0}\n", "sensor.facing_sigma_max_deg"),
     ("speed: 3\n", "speed"),
     ("odometry_faults: {noise_scale: -1}\n", "odometry_faults.noise_scale"),
     ("odometry_faults: {slip_loss: 1.5}\n", "odometry_faults.slip_loss"),

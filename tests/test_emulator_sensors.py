@@ -86,6 +86,48 @@ def test_smart_camera_noise_matches_its_model():
     assert {o.landmark_id for o in obs} == {"RGB"}
 
 
+def test_smart_camera_reports_no_facing_unless_asked_and_the_same_ranges_and_bearings():
+    world = load_world(REPO / "configs" / "worlds" / "aibo_place_a.yaml")
+    pose = (0.0, 0.0, 0.3)
+    off = SmartCamera(Visibility(world, AIBO, LAYOUT, SensorModel()), np.random.default_rng(3))
+    on = SmartCamera(Visibility(world, AIBO, LAYOUT, SensorModel(facing_sigma_rad=math.radians(3.0))),
+                     np.random.default_rng(3))
+    plain, with_facing = off.observe(pose, 0.0, TILT, 0), on.observe(pose, 0.0, TILT, 0)
+    assert len(plain) >= 1
+    assert all(math.isnan(o.facing_rad) and math.isnan(o.facing_var_rad2) for o in plain)
+    # the facing's noise is drawn after the range and bearing's: a frame's are the same either way
+    assert [(o.landmark_id, o.range_m, o.bearing_rad) for o in plain] == \
+        [(o.landmark_id, o.range_m, o.bearing_rad) for o in with_facing]
+    assert all(math.isfinite(o.facing_rad) and o.facing_var_rad2 > 0 for o in with_facing)
+
+
+@pytest.mark.parametrize("facing_deg", [180.0, 150.0, 125.0])
+def test_smart_camera_facing_matches_its_stated_variance(facing_deg):
+    """A landmark 1.2 m ahead whose face is turned 0°, 30°, 55° from the robot: the facing is minus
+    the view angle, its error consistent with the variance reported (NEES ≈ 1), which grows edge-on."""
+    world = one_landmark_world(x_m=1.2, facing_deg=facing_deg)
+    model = SensorModel(facing_sigma_rad=math.radians(3.0))
+    cam = SmartCamera(Visibility(world, AIBO, LAYOUT, model), np.random.default_rng(12))
+    n = 2000
+    obs = [o for k in range(n) for o in cam.observe((0.0, 0.0, 0.0), 0.0, TILT, k)]
+    assert len(obs) == n
+    view = math.radians(180.0 - facing_deg)
+    sigma = model.facing_sigma_rad / math.cos(view)
+    assert all(o.facing_var_rad2 == pytest.approx(sigma ** 2) for o in obs)
+    e = np.array([o.facing_rad for o in obs]) + view
+    assert abs(e.mean()) < 4 * sigma / math.sqrt(n)
+    nees = float(np.mean(e ** 2 / np.array([o.facing_var_rad2 for o in obs])))
+    assert 1.0 - 4 * math.sqrt(2 / n) < nees < 1.0 + 4 * math.sqrt(2 / n)
+
+
+def test_smart_camera_facing_noise_is_capped_edge_on():
+    world = one_landmark_world(x_m=1.2, facing_deg=95.0)  # 85° off its normal, seen by a wide limit
+    model = SensorModel(max_view_angle_rad=math.radians(89.0), facing_sigma_rad=math.radians(3.0))
+    cam = SmartCamera(Visibility(world, AIBO, LAYOUT, model), np.random.default_rng(2))
+    (o,) = cam.observe((0.0, 0.0, 0.0), 0.0, TILT, 0, seen=np.array([True]))
+    assert o.facing_var_rad2 == pytest.approx(model.facing_sigma_max_rad ** 2)
+
+
 def test_head_scan_sweeps_the_pan_range_at_its_speed():
     scanner = HeadScanner(AIBO.head, TILT, pan_speed_rad_s=0.8)
     lo, hi = AIBO.head.pan_limits_rad

@@ -110,6 +110,8 @@ def load_emulator_config(path: str | Path) -> EmulatorConfig:
         sensor_s.float("range_sigma_frac", d_sensor.range_sigma_frac, min=0.0),
         sensor_s.float("range_sigma_floor_m", d_sensor.range_sigma_floor_m, positive=True),
         _radians(sensor_s, "bearing_sigma_deg", d_sensor.bearing_sigma_rad, positive=True),
+        _radians(sensor_s, "facing_sigma_deg", d_sensor.facing_sigma_rad, min=0.0, max=90.0),
+        _radians(sensor_s, "facing_sigma_max_deg", d_sensor.facing_sigma_max_rad, positive=True, max=180.0),
     )
     sensor_s.done()
     if sensor.min_range_m >= sensor.max_range_m:

@@ -15,6 +15,13 @@ from its id (a world's `class:`, landmarks that look alike) is reported as what 
 of it, its class and nothing more: `class_id` = the class, `landmark_id` = `<class>#?`, a label
 the agent must not take for an identity (on the wire a class equal to the id is no class of its
 own, so the label cannot be the bare class).
+
+With `facing_sigma_rad` > 0 it also reports each landmark's facing relative to the line of sight
+(agent.types.Observation: 0 for a face seen squarely, minus the view angle v), with noise
+σ_f = min(facing_sigma_rad / cos v, facing_sigma_max_rad) and `facing_var_rad2` = σ_f²: a face
+turned away foreshortens, so its orientation is measured the less well the more edge-on it is,
+as the ratio of its projected to its true width, cos v, shrinks. Off (0, the default) it reports
+no facing and draws no extra random numbers, so a run's observations are those it always gave.
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ class SensorModel:
     range_sigma_frac: float = 0.05
     range_sigma_floor_m: float = 0.01
     bearing_sigma_rad: float = math.radians(2.0)
+    facing_sigma_rad: float = 0.0
+    facing_sigma_max_rad: float = math.radians(30.0)
 
 
 def landmark_corners_m(world: World, layout: LandmarkLayout) -> np.ndarray:
@@ -127,9 +136,16 @@ class SmartCamera:
         noise = self.rng.standard_normal((idx.size, 2))
         range_m = np.maximum(range_m + noise[:, 0] * sigma_r, 0.0)
         bearing_rad = wrap_angle(bearing_rad + noise[:, 1] * m.bearing_sigma_rad)
+        facing_rad = facing_var = np.full(idx.size, math.nan)
+        if m.facing_sigma_rad > 0.0:
+            view = wrap_angle(np.arctan2(-rel[:, 1], -rel[:, 0]) - vis.facing_rad[idx])
+            # min(σ0 / cos v, σ_max), also where cos v ≤ 0 (a `seen` mask may pass such a face)
+            sigma_f = m.facing_sigma_rad / np.maximum(np.cos(view), m.facing_sigma_rad / m.facing_sigma_max_rad)
+            facing_rad = wrap_angle(-view + self.rng.standard_normal(idx.size) * sigma_f)
+            facing_var = sigma_f ** 2
         labels = self.labels
         return [
-            Observation(labels[i][0], float(r), float(b),
-                        np.diag([s ** 2, m.bearing_sigma_rad ** 2]), stamp_us, class_id=labels[i][1])
-            for i, r, b, s in zip(idx, range_m, bearing_rad, sigma_r, strict=True)
+            Observation(labels[i][0], float(r), float(b), np.diag([s ** 2, m.bearing_sigma_rad ** 2]), stamp_us,
+                        class_id=labels[i][1], facing_rad=float(f), facing_var_rad2=float(v))
+            for i, r, b, s, f, v in zip(idx, range_m, bearing_rad, sigma_r, facing_rad, facing_var, strict=True)
         ]
