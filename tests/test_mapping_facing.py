@@ -70,7 +70,8 @@ class DenseFacingEKF(DenseEKF):
         self.phi[obs.landmark_id] = N
 
 
-def facing_run(rng: np.random.Generator, n: int = 16, steps: int = 150) -> tuple[np.ndarray, sim.Facings, list[sim.Step]]:
+def facing_run(rng: np.random.Generator, n: int = 16, steps: int = 150
+               ) -> tuple[np.ndarray, sim.Facings, list[sim.Step]]:
     """Landmarks along a room's walls, their faces turned to the room's centre ± 23°, and a run."""
     lm = sim.room_landmarks(rng, n)
     facings = sim.Facings(sim.facing_centre(lm) + rng.uniform(-0.4, 0.4, n))
@@ -218,7 +219,7 @@ def test_a_facing_joins_a_landmark_mapped_without_one_and_is_exported() -> None:
     m = StochasticMap(sim.NOISE)
     m.update([Observation("A", 2.0, 0.0, R, 0), Observation("B", 2.0, 1.0, R, 0)])
     assert m.x.size == 7
-    position, position_cov = m.landmark_state("A")
+    _, position_cov = m.landmark_state("A")
     m.update([Observation("A", 2.0, 0.0, R, 1, facing_rad=0.3, facing_var_rad2=FACING_VAR)])
     assert m.x.size == 8
     mean, cov = m.landmark_state("A")

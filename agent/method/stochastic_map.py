@@ -1,7 +1,9 @@
 """The stochastic map (Smith, Self & Cheeseman): one Gaussian over the robot pose and all landmarks.
 
 State x = [x_m, y_m, θ_rad, l1x_m, l1y_m, l2x_m, ...] (N = 3 + 2n), full covariance P (N, N),
-map frame = the robot's pose when the map was started. Landmarks are keyed by id.
+map frame = the robot's pose when the map was started. Landmarks are keyed by id. A landmark
+whose facing was observed also has its φ_rad in the state (see "Facings" below), appended where
+it first came, so N = 3 + 2n + (landmarks with a facing).
 
 Costs: predict touches the 3×3 robot block and the 3×2n robot–landmark rows, O(n); the update
 of one observed landmark uses the sparse measurement Jacobian (robot and that landmark's columns
@@ -67,6 +69,26 @@ them one after another as observations of the landmarks chosen, and adds the new
 `<class>#<k>` (k = 1, 2, ... per class in creation order), whose class the exported map carries.
 The prediction of a landmark with a coloured error uses that error as last propagated.
 Observations with class_id "" are applied exactly as before, first and in their order.
+
+Facings. The paper's maps hold a pose per landmark, an error ellipse and an error cone for its
+orientation. A sighting may carry the facing f of the landmark's face relative to the line of
+sight (agent.types.Observation; 0 when it faces the robot squarely); the landmark's state becomes
+(x, y, φ), φ the direction its face points in the map frame, the first time one does: φ is
+augmented from the state's own line of sight, φ = α + π + f with α = atan2(ly − py, lx − px), and
+its cross-covariances (as Smith, Self & Cheeseman add a landmark; `_add_facing`). The measurement
+is h = wrap(φ − (θ + bearing + π)) = wrap(φ − α − π): the robot's heading cancels. It is applied
+after the same sighting's range and bearing as a scalar iterated update (`_update_facing`): the
+facing's noise is independent of theirs, and processing independent parts of a measurement one
+after another is the joint update (exactly for a linear model; Bar-Shalom, Li & Kirubarajan,
+"Estimation with Applications to Tracking and Navigation", 2001, §3.4), so the range-bearing
+update, its gate, the inflation, the monitor (which reads the range-bearing innovations only) and
+the coloured error stay as they were, and a rank-1 step keeps the update O(n²). Its gate is the
+χ²(1) quantile at `gate_probability`, tested at the state before the sighting: beyond it the whole
+sighting is refused — it is not the face mapped — and counted; `back_facing` counts those whose
+mapped face points away from the robot (|view angle| > 90°): no camera sees a face from behind,
+so what it saw is the back of the landmark or another one (a flat face seen from behind looks
+like a landmark on the opposite wall). Landmarks never seen with a facing keep 2 (or 4) states,
+and a run without facings gives the same numbers as before facings existed, bit for bit.
 """
 
 from __future__ import annotations
@@ -463,9 +485,11 @@ class StochasticMap:
             H[rows, 0, own + 2], H[rows, 1, own + 3] = r, 1.0
         return h, H, self._Pv[np.ix_(idx, idx)]
 
-    def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> bool:
+    def _update_known(self, j: int, obs: Observation, R: np.ndarray, facing: int = -1) -> bool:
         """Iterated EKF update of the range and bearing, with the sparse H = [Hr 0 … Hl … 0]: O(n²);
-        True when applied (False: refused by the gate, or invalid, and counted).
+        True when applied (False: refused by the gate, or invalid, and counted). facing ≥ 0: the
+        state index of the landmark's φ, updated by the sighting's facing after them
+        (`_update_facing`), in the same pass over P.
 
         Iteration i linearises at x_i (x_0 = prior mean):
             S_i = H_i P H_iᵀ + R,  K_i = P H_iᵀ S_i⁻¹,
@@ -543,7 +567,15 @@ class StochasticMap:
         # two products), so P stays symmetric; an S that is not positive definite is refused before
         # anything is written; landmark_map() guards exported marginals against round-off.
         LT = LT_step[:2]  # (2, N)
-        _subtract_gram(P, np.ascontiguousarray(LT.T), LT)
+        if facing >= 0:
+            LT = self._update_facing(j, facing, obs, LT)
+        L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
+        step = _BLOCK_ELEMENTS // N
+        if step >= N:  # one block: no loop, the whole of P at once
+            P -= L @ LT
+        else:
+            for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
+                P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
         return True
 
@@ -552,15 +584,14 @@ class StochasticMap:
         then its facing where one was measured, added to the state at the landmark's first facing
         (`_add_facing`) and applied at the later ones (`_update_facing`); beyond the facing's gate
         the whole sighting is refused (`_facing_refused`). Without a facing: `_update_known` alone."""
-        measured = not math.isnan(obs.facing_rad)
-        k = self._facing.get(j) if measured else None
-        if k is not None and self._facing_refused(j, k, obs):
+        if obs.facing_rad != obs.facing_rad:  # NaN: no facing measured (valid: both NaN)
+            self._update_known(j, obs, R)
             return
-        if self._update_known(j, obs, R) and measured:
-            if k is None:
-                self._add_facing(j, obs)
-            else:
-                self._update_facing(j, k, obs)
+        k = self._facing.get(j, -1)
+        if k >= 0 and self._facing_refused(j, k, obs):
+            return
+        if self._update_known(j, obs, R, k) and k < 0:
+            self._add_facing(j, obs)
 
     def _add(self, obs: Observation, R: np.ndarray) -> None:
         """A new landmark from a valid sighting: its position, and its facing where one was measured."""
@@ -573,7 +604,7 @@ class StochasticMap:
         before the sighting: it is not the face mapped. `back_facing` counts those whose mapped face
         is turned away from the robot (|view angle| > 90°, the facing predicted beyond ±90°), which
         no camera can see: a landmark seen from behind."""
-        D, G, y0 = _facing_rows(self._Pv, self._x, j, k)
+        _, G, y0 = _facing_rows(self._Pv, self._x, j, k)
         lin = _linearise_facing(G, y0, y0, obs.facing_rad, obs.facing_var_rad2)
         if lin is None or lin[3] * lin[3] <= self._facing_gate_chi2 * lin[2]:
             return False
@@ -582,18 +613,23 @@ class StochasticMap:
             self._back_facing += 1
         return True
 
-    def _update_facing(self, j: int, k: int, obs: Observation) -> None:
-        """Iterated EKF update of landmark j's facing φ (state k) by an observed facing: O(n²).
+    def _update_facing(self, j: int, k: int, obs: Observation, LT: np.ndarray) -> np.ndarray:
+        """Iterated EKF update of landmark j's facing φ (state k) by an observed facing, after the
+        range-bearing update whose covariance step P − L Lᵀ is still to come (LT (2, N)): O(n).
+        Returns that step's Lᵀ with the facing's row added ((3, N); LT itself when invalid), for
+        `_update_known` to sweep P once for both.
 
         h = φ − α − π, α = atan2(ly − py, lx − px) the line of sight (the robot's heading cancels:
         the facing is relative to the line of sight). It sees the state through y = (lx − px,
         ly − py, φ), H_y = (dy / q, −dx / q, 1), q = dx² + dy²: the same Gauss–Newton iterations as
-        `_update_known` on the 3 × 3 floats of G = T P_mm Tᵀ, then one rank-1 step of x and P. It
-        follows the range-bearing update of the same sighting: with the facing's noise independent
-        of theirs, applying the two in turn is the joint update (exactly so for a linear model).
+        `_update_known` on the 3 × 3 floats of G = T P_mm Tᵀ, then one step of x, and P's rank-1
+        step joins the pending one. It follows the range-bearing update of the same sighting: with
+        the facing's noise independent of theirs, applying the two in turn is the joint update
+        (exactly so for a linear model). P after the first is read only where needed, the five rows
+        of the measured states (P − L Lᵀ)[idx], so P is swept once for both.
         """
         P, x, N = self._Pv, self._x, self._n
-        D, G, y0 = _facing_rows(P, x, j, k)
+        D, G, y0 = _facing_rows(P, x, j, k, LT)
         z, var = obs.facing_rad, obs.facing_var_rad2
         yi = y0
         last = self.params.relinearisations
@@ -601,7 +637,7 @@ class StochasticMap:
             lin = _linearise_facing(G, yi, y0, z, var)
             if lin is None:  # the robot on the landmark
                 self._invalid += 1
-                return
+                return LT
             h, hg, s, nu = lin
             if i < last:
                 g = nu / s
@@ -610,9 +646,8 @@ class StochasticMap:
         state = x[:N]
         state += HP * (nu / s)  # K ν, K = (H P)ᵀ / s
         x[2], x[k] = wrap_angle(float(x[2])), wrap_angle(float(x[k]))
-        L = HP / math.sqrt(s)  # K S Kᵀ = L Lᵀ
-        _subtract_gram(P, L.reshape(N, 1), L.reshape(1, N))
         self._facing_updates += 1
+        return np.vstack([LT, HP / math.sqrt(s)])  # K S Kᵀ = L Lᵀ for the facing's row
 
     def _propagate_error(self, j: int) -> tuple[float, float]:
         """Carry landmark j's coloured error to the current viewpoint: O(N).
@@ -894,12 +929,15 @@ def _gain_rows(cinv: tuple[float, float, float], g: tuple[float, float], jac: Ja
     return [0.0, i00 * a, i00 * b, -i11, i10 * a - i11 * e, i10 * b + i11 * f, -g1, g0 * a - g1 * e, g0 * b + g1 * f]
 
 
-def _facing_rows(P: np.ndarray, x: np.ndarray, j: int, k: int) -> tuple[np.ndarray, list[list[float]], list[float]]:
+def _facing_rows(P: np.ndarray, x: np.ndarray, j: int, k: int, LT: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, list[list[float]], list[float]]:
     """For the facing of landmark j (position at j, j + 1; φ at k): D = T P[idx] ((3, N)), G = T P_mm Tᵀ
     (3 rows of 3 floats) and y = T x_m = (lx − px, ly − py, φ), the measured states idx = (px, py, lx,
-    ly, φ)."""
+    ly, φ); of P − L Lᵀ where a covariance step LT (m, N) is pending."""
     idx = [0, 1, j, j + 1, k]
     rows = P.take(idx, axis=0)
+    if LT is not None:
+        rows -= LT[:, idx].T @ LT
     D = rows[2:]
     D[:2] -= rows[:2]
     G = [[u[2] - u[0], u[3] - u[1], u[4]] for u in D.take(idx, axis=1).tolist()]
@@ -922,18 +960,6 @@ def _linearise_facing(G: list[list[float]], yi: list[float], y0: list[float], z:
     if yi is not y0:
         nu -= h[0] * (y0[0] - dx) + h[1] * (y0[1] - dy) + wrap_angle(y0[2] - phi)
     return h, hg, s, nu
-
-
-def _subtract_gram(P: np.ndarray, L: np.ndarray, LT: np.ndarray) -> None:
-    """P −= L Lᵀ in place for L (N, m) and LT = Lᵀ (m, N), both contiguous (BLAS's fast path), by
-    row blocks that keep each block of L Lᵀ in cache: one pass over P."""
-    N = P.shape[0]
-    step = _BLOCK_ELEMENTS // N
-    if step >= N:  # one block: no loop, the whole of P at once
-        P -= L @ LT
-    else:
-        for r0 in range(0, N, step):
-            P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
 
 
 def _sym3(m: list[list[float]]) -> Sym3:
@@ -1035,6 +1061,6 @@ def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
     if not (0.0 < obs.range_m <= _MAX_RANGE_M and math.isfinite(obs.bearing_rad)):
         return False
     f, v = obs.facing_rad, obs.facing_var_rad2
-    if not (math.isnan(f) and math.isnan(v)) and not (math.isfinite(f) and 0.0 < v < math.inf):
+    if (f == f or v == v) and not (math.isfinite(f) and 0.0 < v < math.inf):  # x == x: not NaN (and cheap)
         return False
     return is_covariance(R)
