@@ -1,7 +1,9 @@
 """The stochastic map (Smith, Self & Cheeseman): one Gaussian over the robot pose and all landmarks.
 
 State x = [x_m, y_m, θ_rad, l1x_m, l1y_m, l2x_m, ...] (N = 3 + 2n), full covariance P (N, N),
-map frame = the robot's pose when the map was started. Landmarks are keyed by id.
+map frame = the robot's pose when the map was started. Landmarks are keyed by id. A landmark
+whose facing was observed also has its φ_rad in the state (see "Facings" below), appended where
+it first came, so N = 3 + 2n + (landmarks with a facing).
 
 Costs: predict touches the 3×3 robot block and the 3×2n robot–landmark rows, O(n); the update
 of one observed landmark uses the sparse measurement Jacobian (robot and that landmark's columns
@@ -67,12 +69,33 @@ them one after another as observations of the landmarks chosen, and adds the new
 `<class>#<k>` (k = 1, 2, ... per class in creation order), whose class the exported map carries.
 The prediction of a landmark with a coloured error uses that error as last propagated.
 Observations with class_id "" are applied exactly as before, first and in their order.
+
+Facings. The paper's maps hold a pose per landmark, an error ellipse and an error cone for its
+orientation. A sighting may carry the facing f of the landmark's face relative to the line of
+sight (agent.types.Observation; 0 when it faces the robot squarely); the landmark's state becomes
+(x, y, φ), φ the direction its face points in the map frame, the first time one does: φ is
+augmented from the state's own line of sight, φ = α + π + f with α = atan2(ly − py, lx − px), and
+its cross-covariances (as Smith, Self & Cheeseman add a landmark; `_add_facing`). The measurement
+is h = wrap(φ − (θ + bearing + π)) = wrap(φ − α − π): the robot's heading cancels. It is applied
+after the same sighting's range and bearing as a scalar iterated update (`_update_facing`): the
+facing's noise is independent of theirs, and processing independent parts of a measurement one
+after another is the joint update (exactly for a linear model; Bar-Shalom, Li & Kirubarajan,
+"Estimation with Applications to Tracking and Navigation", 2001, §3.4), so the range-bearing
+update, its gate, the inflation, the monitor (which reads the range-bearing innovations only) and
+the coloured error stay as they were, and a rank-1 step keeps the update O(n²). Its gate is the
+χ²(1) quantile at `gate_probability`, tested at the state before the sighting: beyond it the whole
+sighting is refused — it is not the face mapped — and counted; `back_facing` counts those whose
+mapped face points away from the robot (|view angle| > 90°): no camera sees a face from behind,
+so what it saw is the back of the landmark or another one (a flat face seen from behind looks
+like a landmark on the opposite wall). Landmarks never seen with a facing keep 2 (or 4) states,
+and a run without facings gives the same numbers as before facings existed, bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -91,6 +114,8 @@ from agent.types import Observation, OdometryDelta, is_covariance
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
 _MIN_EIG_M2 = 1e-10
+# Smallest exported facing variance (rad²), for the same reason (LandmarkMap requires it positive).
+_MIN_VAR_RAD2 = 1e-12
 # Plausibility limits: an odometry increment (m or rad) or a range (m) beyond these is garbage,
 # counted as invalid, never applied (squares of absurd values overflow the covariance).
 _MAX_STEP = 100.0
@@ -145,6 +170,12 @@ class MappingParams:
         """Gate threshold on the squared Mahalanobis innovation: the χ²(2) quantile, −2 ln(1 − p)."""
         return -2.0 * math.log1p(-self.gate_probability)
 
+    @property
+    def facing_gate_chi2(self) -> float:
+        """Gate threshold on a facing's squared Mahalanobis innovation (1 dof): the χ²(1) quantile at
+        the same probability, the square of the standard normal's (1 + p) / 2 quantile."""
+        return statistics.NormalDist().inv_cdf(0.5 + 0.5 * self.gate_probability) ** 2
+
 
 @dataclass(frozen=True)
 class ColouredSightingError:
@@ -187,7 +218,10 @@ class MapHealth:
     updates: observations applied to known landmarks; rejected: observations the gate refused;
     invalid: observations with non-finite or impossible values (never applied);
     rejection_rate: rejected / (updates + rejected); inflated: updates applied after inflating the
-    pose covariance; rejected_by_landmark: id → count; consistency: the NIS monitor
+    pose covariance; back_facing: the rejected whose facing was beyond its gate with the mapped face
+    turned away from the robot (seen from behind: not the face mapped); facing_updates: observed
+    facings applied to a mapped facing (the rest of `updates` had none, or added one); rejected_by_landmark: id →
+    count; consistency: the NIS monitor
     (agent/method/consistency.Consistency); association: what the association of ambiguous
     observations decided (agent/method/association.AssociationCounters, by name).
     """
@@ -201,13 +235,16 @@ class MapHealth:
     consistency: Consistency
     rejected_by_landmark: Mapping[str, int] = field(default_factory=dict)
     association: Mapping[str, int] = field(default_factory=dict)
+    back_facing: int = 0
+    facing_updates: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {"landmarks": self.landmarks, "updates": self.updates, "rejected": self.rejected,
                 "invalid": self.invalid, "rejection_rate": self.rejection_rate, "inflated": self.inflated,
                 "consistency": self.consistency.as_dict(), "rejected_by_landmark": dict(self.rejected_by_landmark),
-                "association": dict(self.association)}
+                "association": dict(self.association), "back_facing": self.back_facing,
+                "facing_updates": self.facing_updates}
 
 
 class StochasticMap:
@@ -220,6 +257,7 @@ class StochasticMap:
         self.motion_noise = motion_noise
         self.params = params or MappingParams()
         self._gate_chi2 = self.params.gate_chi2  # a logarithm: computed once, read per observation
+        self._facing_gate_chi2 = self.params.facing_gate_chi2
         self.coloured = coloured
         # States per landmark: its position, and with a coloured error also that error's (rel, rad).
         self._stride = 2 if coloured is None else 4
@@ -250,6 +288,10 @@ class StochasticMap:
         self._association = AssociationCounters()
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
+        # slot → the state index of the landmark's facing φ, for the landmarks whose facing was observed
+        self._facing: dict[int, int] = {}
+        self._back_facing = 0
+        self._facing_updates = 0
         self._updates = 0
         self._invalid = 0
         self._inflated = 0
@@ -278,6 +320,17 @@ class StochasticMap:
     @property
     def landmark_ids(self) -> tuple[str, ...]:
         return tuple(self._slots)
+
+    def landmark_state(self, landmark_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """A mapped landmark's (x_m, y_m[, φ_rad]) and their joint covariance ((2,) and (2, 2), or
+        (3,) and (3, 3) where its facing is in the state): the marginal a consistency test needs,
+        cross-covariance of position and facing included (φ wrapped)."""
+        j = self._slots[landmark_id]
+        idx = [j, j + 1] + ([self._facing[j]] if j in self._facing else [])
+        mean = self._x[idx]
+        if len(idx) == 3:
+            mean[2] = wrap_angle(float(mean[2]))
+        return mean, self._Pv[np.ix_(idx, idx)]
 
     def robot_pose(self) -> tuple[float, float, float]:
         """(x_m, y_m, θ_rad) of the robot in the map frame."""
@@ -344,9 +397,9 @@ class StochasticMap:
                 self._invalid += 1
                 continue
             if obs.landmark_id in self._slots:
-                self._update_known(self._slots[obs.landmark_id], obs, R)
+                self._observe_known(self._slots[obs.landmark_id], obs, R)
             else:
-                self._add_landmark(obs, R)
+                self._add(obs, R)
             taken[k] = obs.landmark_id
         frame = [observations[k] for k in ambiguous]
         for k, obs, landmark_id in zip(ambiguous, frame, self.associate(frame), strict=True):
@@ -354,7 +407,7 @@ class StochasticMap:
                 taken[k] = self.add_instance(obs)
             elif landmark_id:
                 known = dataclasses.replace(obs, landmark_id=landmark_id, class_id="")
-                self._update_known(self._slots[landmark_id], known, np.asarray(obs.cov_rb, dtype=float))
+                self._observe_known(self._slots[landmark_id], known, np.asarray(obs.cov_rb, dtype=float))
                 taken[k] = landmark_id
         return tuple(taken)
 
@@ -400,8 +453,7 @@ class StochasticMap:
         self._instances[obs.class_id] = k
         landmark_id = f"{obs.class_id}#{k}"
         self._class_of[landmark_id] = obs.class_id
-        self._add_landmark(dataclasses.replace(obs, landmark_id=landmark_id, class_id=""),
-                           np.asarray(obs.cov_rb, dtype=float))
+        self._add(dataclasses.replace(obs, landmark_id=landmark_id, class_id=""), np.asarray(obs.cov_rb, dtype=float))
         return landmark_id
 
     def _predicted(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -433,8 +485,11 @@ class StochasticMap:
             H[rows, 0, own + 2], H[rows, 1, own + 3] = r, 1.0
         return h, H, self._Pv[np.ix_(idx, idx)]
 
-    def _update_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
-        """Iterated EKF update with the sparse H = [Hr 0 … Hl … 0]: O(n²).
+    def _update_known(self, j: int, obs: Observation, R: np.ndarray, facing: int = -1) -> bool:
+        """Iterated EKF update of the range and bearing, with the sparse H = [Hr 0 … Hl … 0]: O(n²);
+        True when applied (False: refused by the gate, or invalid, and counted). facing ≥ 0: the
+        state index of the landmark's φ, updated by the sighting's facing after them
+        (`_update_facing`), in the same pass over P.
 
         Iteration i linearises at x_i (x_0 = prior mean):
             S_i = H_i P H_iᵀ + R,  K_i = P H_iᵀ S_i⁻¹,
@@ -463,7 +518,7 @@ class StochasticMap:
             lin = _linearise(G, yi, y0, z, r_cov)
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
                 self._invalid += 1
-                return
+                return False
             jac, HG, cinv, w = lin
             if i == 0:
                 nis = w[0] ** 2 + w[1] ** 2
@@ -481,7 +536,7 @@ class StochasticMap:
                 self._monitor.add(w, _congruence(W, self._fresh), sighting, refused)
                 if refused:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
-                    return
+                    return False
                 if beta > 0.0:
                     P[:3, :3] *= 1.0 + beta
                     self._inflated += 1
@@ -489,7 +544,7 @@ class StochasticMap:
                     lin = _linearise(G, yi, y0, z, r_cov)
                     if lin is None:
                         self._invalid += 1
-                        return
+                        return False
                     jac, HG, cinv, w = lin
             (w0, w1), (i00, i10, i11) = w, cinv
             g0, g1 = w0 * i00 + w1 * i10, w1 * i11
@@ -512,6 +567,8 @@ class StochasticMap:
         # two products), so P stays symmetric; an S that is not positive definite is refused before
         # anything is written; landmark_map() guards exported marginals against round-off.
         LT = LT_step[:2]  # (2, N)
+        if facing >= 0:
+            LT = self._update_facing(j, facing, obs, LT)
         L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
         step = _BLOCK_ELEMENTS // N
         if step >= N:  # one block: no loop, the whole of P at once
@@ -520,6 +577,77 @@ class StochasticMap:
             for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
                 P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
+        return True
+
+    def _observe_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
+        """A valid sighting of the mapped landmark at slot j: its range and bearing (`_update_known`),
+        then its facing where one was measured, added to the state at the landmark's first facing
+        (`_add_facing`) and applied at the later ones (`_update_facing`); beyond the facing's gate
+        the whole sighting is refused (`_facing_refused`). Without a facing: `_update_known` alone."""
+        if obs.facing_rad != obs.facing_rad:  # NaN: no facing measured (valid: both NaN)
+            self._update_known(j, obs, R)
+            return
+        k = self._facing.get(j, -1)
+        if k >= 0 and self._facing_refused(j, k, obs):
+            return
+        if self._update_known(j, obs, R, k) and k < 0:
+            self._add_facing(j, obs)
+
+    def _add(self, obs: Observation, R: np.ndarray) -> None:
+        """A new landmark from a valid sighting: its position, and its facing where one was measured."""
+        self._add_landmark(obs, R)
+        if not math.isnan(obs.facing_rad):
+            self._add_facing(self._slots[obs.landmark_id], obs)
+
+    def _facing_refused(self, j: int, k: int, obs: Observation) -> bool:
+        """True (and counted) when the sighting's facing is beyond the χ² (1 dof) gate at the state
+        before the sighting: it is not the face mapped. `back_facing` counts those whose mapped face
+        is turned away from the robot (|view angle| > 90°, the facing predicted beyond ±90°), which
+        no camera can see: a landmark seen from behind."""
+        _, G, y0 = _facing_rows(self._Pv, self._x, j, k)
+        lin = _linearise_facing(G, y0, y0, obs.facing_rad, obs.facing_var_rad2)
+        if lin is None or lin[3] * lin[3] <= self._facing_gate_chi2 * lin[2]:
+            return False
+        self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
+        if abs(wrap_angle(obs.facing_rad - lin[3])) > 0.5 * math.pi:  # z − ν: the facing predicted
+            self._back_facing += 1
+        return True
+
+    def _update_facing(self, j: int, k: int, obs: Observation, LT: np.ndarray) -> np.ndarray:
+        """Iterated EKF update of landmark j's facing φ (state k) by an observed facing, after the
+        range-bearing update whose covariance step P − L Lᵀ is still to come (LT (2, N)): O(n).
+        Returns that step's Lᵀ with the facing's row added ((3, N); LT itself when invalid), for
+        `_update_known` to sweep P once for both.
+
+        h = φ − α − π, α = atan2(ly − py, lx − px) the line of sight (the robot's heading cancels:
+        the facing is relative to the line of sight). It sees the state through y = (lx − px,
+        ly − py, φ), H_y = (dy / q, −dx / q, 1), q = dx² + dy²: the same Gauss–Newton iterations as
+        `_update_known` on the 3 × 3 floats of G = T P_mm Tᵀ, then one step of x, and P's rank-1
+        step joins the pending one. It follows the range-bearing update of the same sighting: with
+        the facing's noise independent of theirs, applying the two in turn is the joint update
+        (exactly so for a linear model). P after the first is read only where needed, the five rows
+        of the measured states (P − L Lᵀ)[idx], so P is swept once for both.
+        """
+        P, x, N = self._Pv, self._x, self._n
+        D, G, y0 = _facing_rows(P, x, j, k, LT)
+        z, var = obs.facing_rad, obs.facing_var_rad2
+        yi = y0
+        last = self.params.relinearisations
+        for i in range(last + 1):
+            lin = _linearise_facing(G, yi, y0, z, var)
+            if lin is None:  # the robot on the landmark
+                self._invalid += 1
+                return LT
+            h, hg, s, nu = lin
+            if i < last:
+                g = nu / s
+                yi = [y0[0] + g * hg[0], y0[1] + g * hg[1], wrap_angle(y0[2] + g * hg[2])]
+        HP = h[0] * D[0] + h[1] * D[1] + D[2]  # H P (N,)
+        state = x[:N]
+        state += HP * (nu / s)  # K ν, K = (H P)ᵀ / s
+        x[2], x[k] = wrap_angle(float(x[2])), wrap_angle(float(x[k]))
+        self._facing_updates += 1
+        return np.vstack([LT, HP / math.sqrt(s)])  # K S Kᵀ = L Lᵀ for the facing's row
 
     def _propagate_error(self, j: int) -> tuple[float, float]:
         """Carry landmark j's coloured error to the current viewpoint: O(N).
@@ -575,18 +703,9 @@ class StochasticMap:
         l = (x + r cos(θ + b), y + r sin(θ + b));  P_ll = Gx P_rr Gxᵀ + Gz R Gzᵀ;  P_l· = Gx P_r·,
         with Gx = ∂l/∂(x, y, θ) and Gz = ∂l/∂(r, b).
         """
-        N = self._n
-        M = N + self._stride
-        if self._x.size < M:
-            cap = max(2 * self._x.size - 3, M)
-            x = np.zeros(cap)
-            x[:N] = self._x[:N]
-            self._x, self._spare = x, np.zeros(cap * cap)
-        elif self._spare.size < M * M:
-            self._spare = np.zeros(self._x.size ** 2)
-        x, old = self._x, self._Pv
-        P = self._spare[: M * M].reshape(M, M)
-        P[:N, :N] = old
+        N, old = self._n, self._Pv
+        P = self._grow(self._stride)
+        x = self._x
         r, a = obs.range_m, x[2] + obs.bearing_rad
         c, s = math.cos(a), math.sin(a)
         Gx = np.array([[1.0, 0.0, -r * s], [0.0, 1.0, r * c]])
@@ -594,7 +713,6 @@ class StochasticMap:
         x[N] = x[0] + r * c
         x[N + 1] = x[1] + r * s
         cross = Gx @ old[:3]  # (2, N)
-        P[N:, :N] = 0.0
         P[N : N + 2, :N] = cross
         P[:N, N:] = P[N:, :N].T
         sighting_scale = self._monitor.sighting_scale
@@ -610,15 +728,60 @@ class StochasticMap:
             P[N + 2 :, N + 2 :] = error_cov
             x[N + 2 : N + 4] = 0.0
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
+        self._slots[obs.landmark_id] = N
+
+    def _add_facing(self, j: int, obs: Observation) -> None:
+        """Add the facing φ of the landmark at slot j from its first observed facing: O(N).
+
+        φ = α + π + f, α = atan2(ly − py, lx − px) the line of sight at the state's mean (the map's
+        own estimate, not this sighting's bearing: its range and bearing are already applied, so φ
+        shares no noise with them); P_φ· = J P_m·, P_φφ = J P_mm Jᵀ + σ_f², J = ∂α/∂(px, py, lx, ly)
+        = (u0, u1, −u0, −u1), (u0, u1) = (dy, −dx) / q. φ takes the next state index (appended: the
+        landmark's other states keep their places)."""
+        x, old = self._x, self._Pv
+        dx, dy = float(x[j] - x[0]), float(x[j + 1] - x[1])
+        q = dx * dx + dy * dy
+        if not q > _MIN_RANGE_M**2:  # the robot on the landmark: no line of sight
+            self._invalid += 1
+            return
+        u0, u1 = dy / q, -dx / q
+        row = u0 * (old[0] - old[j]) + u1 * (old[1] - old[j + 1])  # J P_m·, (N,)
+        var = u0 * float(row[0] - row[j]) + u1 * float(row[1] - row[j + 1]) + obs.facing_var_rad2
+        N = self._n
+        P = self._grow(1)
+        P[N, :N] = row
+        P[:N, N] = row
+        P[N, N] = var
+        self._x[N] = wrap_angle(math.atan2(dy, dx) + math.pi + obs.facing_rad)
+        self._facing[j] = N
+
+    def _grow(self, k: int) -> np.ndarray:
+        """Room for k new states after the N present: P re-laid as (N + k, N + k) into the spare
+        buffer, the new rows and columns zero (x and the buffers grow, doubling, when full); the
+        new P, now the state's."""
+        N = self._n
+        M = N + k
+        if self._x.size < M:
+            cap = max(2 * self._x.size - 3, M)
+            x = np.zeros(cap)
+            x[:N] = self._x[:N]
+            self._x, self._spare = x, np.zeros(cap * cap)
+        elif self._spare.size < M * M:
+            self._spare = np.zeros(self._x.size ** 2)
+        P = self._spare[: M * M].reshape(M, M)
+        P[:N, :N] = self._Pv
+        P[N:] = 0.0
+        P[:N, N:] = 0.0
         self._buf, self._spare = self._spare, self._buf
         self._Pv = P
         self._pose_flat = _pose_block_flat(M)
-        self._slots[obs.landmark_id] = N
         self._n = M
+        return P
 
     # -- outputs ---------------------------------------------------------------------------------
     def landmark_map(self, name: str = "", metadata: Mapping[str, Any] | None = None) -> LandmarkMap:
-        """The current map: landmark means (n, 2) and marginal covariances (n, 2, 2)."""
+        """The current map: landmark means (n, 2) and marginal covariances (n, 2, 2), and the facing
+        (wrapped) with its marginal variance where one was observed (NaN elsewhere)."""
         ids = tuple(self._slots)
         rows = np.fromiter(self._slots.values(), dtype=int, count=len(ids))
         means = np.column_stack([self._x[rows], self._x[rows + 1]]) if len(ids) else np.zeros((0, 2))
@@ -634,7 +797,15 @@ class StochasticMap:
                 covs = np.einsum("nij,nj,nkj->nik", V, w, V)
                 covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         classes = tuple(map(self.class_of, ids)) if self._class_of else ()
-        return LandmarkMap(ids, means, covs, name, metadata or {}, classes)
+        if not self._facing:
+            return LandmarkMap(ids, means, covs, name, metadata or {}, classes)
+        facing, facing_var = np.full(len(ids), math.nan), np.full(len(ids), math.nan)
+        for i, j in enumerate(rows.tolist()):
+            if j in self._facing:
+                k = self._facing[j]
+                facing[i] = wrap_angle(float(self._x[k]))
+                facing_var[i] = max(float(P[k, k]), _MIN_VAR_RAD2)
+        return LandmarkMap(ids, means, covs, name, metadata or {}, classes, facing, facing_var)
 
     def consistency(self) -> Consistency:
         """The consistency monitor's figures (cheaper than the whole health)."""
@@ -649,6 +820,7 @@ class StochasticMap:
             consistency=self._monitor.report(),
             rejected_by_landmark=MappingProxyType(dict(self._rejected)),
             association=MappingProxyType(vars(self._association).copy()),
+            back_facing=self._back_facing, facing_updates=self._facing_updates,
         )
 
 
@@ -757,6 +929,39 @@ def _gain_rows(cinv: tuple[float, float, float], g: tuple[float, float], jac: Ja
     return [0.0, i00 * a, i00 * b, -i11, i10 * a - i11 * e, i10 * b + i11 * f, -g1, g0 * a - g1 * e, g0 * b + g1 * f]
 
 
+def _facing_rows(P: np.ndarray, x: np.ndarray, j: int, k: int, LT: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, list[list[float]], list[float]]:
+    """For the facing of landmark j (position at j, j + 1; φ at k): D = T P[idx] ((3, N)), G = T P_mm Tᵀ
+    (3 rows of 3 floats) and y = T x_m = (lx − px, ly − py, φ), the measured states idx = (px, py, lx,
+    ly, φ); of P − L Lᵀ where a covariance step LT (m, N) is pending."""
+    idx = [0, 1, j, j + 1, k]
+    rows = P.take(idx, axis=0)
+    if LT is not None:
+        rows -= LT[:, idx].T @ LT
+    D = rows[2:]
+    D[:2] -= rows[:2]
+    G = [[u[2] - u[0], u[3] - u[1], u[4]] for u in D.take(idx, axis=1).tolist()]
+    return D, G, [float(x[j] - x[0]), float(x[j + 1] - x[1]), float(x[k])]
+
+
+def _linearise_facing(G: list[list[float]], yi: list[float], y0: list[float], z: float, var: float
+                      ) -> tuple[tuple[float, float, float], list[float], float, float] | None:
+    """The facing measurement h = φ − atan2(dy, dx) − π linearised at yi = (dx, dy, φ) (y0 the prior's):
+    (H_y, H_y G, S, ν), ν including the iterated filter's correction −H_y (y0 − yi) when yi is not y0
+    (angles wrapped). None when the robot is on the landmark."""
+    dx, dy, phi = yi
+    q = dx * dx + dy * dy
+    if not q > _MIN_RANGE_M**2:
+        return None
+    h = (dy / q, -dx / q, 1.0)
+    hg = [h[0] * a + h[1] * b + c for a, b, c in zip(*G, strict=True)]
+    s = h[0] * hg[0] + h[1] * hg[1] + hg[2] + var
+    nu = wrap_angle(z - (phi - math.atan2(dy, dx) - math.pi))
+    if yi is not y0:
+        nu -= h[0] * (y0[0] - dx) + h[1] * (y0[1] - dy) + wrap_angle(y0[2] - phi)
+    return h, hg, s, nu
+
+
 def _sym3(m: list[list[float]]) -> Sym3:
     return m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]
 
@@ -836,7 +1041,11 @@ def _in_robot_frame(pose: np.ndarray, point_m: np.ndarray) -> np.ndarray:
 
 
 def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
-    """A plausible positive range, a finite bearing, and a symmetric positive-definite 2×2 covariance."""
+    """A plausible positive range, a finite bearing, a symmetric positive-definite 2×2 covariance,
+    and a facing as LandmarkMap's rule has it: none (both NaN), or finite with a finite variance > 0."""
     if not (0.0 < obs.range_m <= _MAX_RANGE_M and math.isfinite(obs.bearing_rad)):
+        return False
+    f, v = obs.facing_rad, obs.facing_var_rad2
+    if (f == f or v == v) and not (math.isfinite(f) and 0.0 < v < math.inf):  # x == x: not NaN (and cheap)
         return False
     return is_covariance(R)
