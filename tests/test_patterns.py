@@ -175,3 +175,29 @@ def test_covariances_weigh_the_pairing():
     one = (np.array([0]), np.array([1.0 + 0.0j]), np.array([0.0 + 0.0j]), 13.8)
     assert patterns._pair(along, *one)[0][0, 0] == 0
     assert patterns._pair(across, *one)[0][0, 0] == -1
+
+
+def test_a_large_room_of_look_alike_landmarks_is_indexed_by_local_patterns_and_found():
+    """Beyond ten landmarks a map indexes each landmark's triangles with its nearest neighbours
+    only (the index grows with n, not n³), and a large partial view is still identified."""
+    rng = np.random.default_rng(7)
+    big = LandmarkMap(tuple(f"C0#{i + 1}" for i in range(120)), rng.uniform(-10, 10, (120, 2)),
+                      np.broadcast_to(np.eye(2) * SIGMA_M**2, (120, 2, 2)), "hall", classes=("C0",) * 120)
+    maps = [(0, big)] + database(rng, 20, 1)[1:]
+    index = MapIndex.from_maps(maps)
+    patterns = index.patterns(True, IdentifyParams().outlier_chi2)
+    in_big = patterns.owner == 0
+    assert patterns.local[0] and not patterns.local[1:].any()
+    assert 120 <= in_big.sum() <= 120 * math.comb(9, 2) < math.comb(120, 3)
+    # Every landmark's triangle with its two nearest neighbours is among them.
+    xy = big.means_m[:, 0] + 1j * big.means_m[:, 1]
+    nearest = np.argsort(np.abs(xy[:, None] - xy[None, :]), axis=1)[:, 1:3]
+    wanted = {tuple(sorted((i, int(a), int(b)))) for i, (a, b) in enumerate(nearest)}
+    assert wanted <= {tuple(sorted(t)) for t in patterns.rows[in_big].tolist()}
+    # A view of 16 neighbouring landmarks (more than ten: the query uses local patterns too).
+    near = np.argsort(np.linalg.norm(big.means_m - big.means_m[0], axis=1))[:16]
+    part = LandmarkMap(tuple(big.ids[i] for i in near), big.means_m[near], big.covs_m2[near], "part",
+                       classes=("C0",) * 16)
+    current, _ = visit(rng, part, 16, 1.1, np.array([2.0, -1.0]))
+    estimate = identify(current, index)
+    assert (estimate.state, estimate.env_id) == ("identified", 0) and estimate.n_matched >= 14

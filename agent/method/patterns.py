@@ -28,10 +28,14 @@ Unique ids are the special case with one landmark per class: the only proposal o
 the id-based correspondence. Identification uses this search only where classes repeat (module
 identify), so unique-id databases keep today's code and results.
 
-Costs: T = Σ_b C(n_b, 3) stored triangles (120 for a 10-landmark map); each holds three rows, three
-sides, three side variances and a key (≈ 64 B). A query of k landmarks makes up to 6·C(k, 3)
-lookups and verifies its hits in blocks of `_VERIFY_BLOCK` proposals, so temporaries stay bounded
-however many stored triangles agree (an all-alike database of many similar rooms).
+Costs: every triangle of a map of up to `_NEIGHBOURS` + 1 landmarks (120 for a 10-landmark map);
+in a larger map only each landmark's triangles with two of its `_NEIGHBOURS` nearest — local
+patterns, as star trackers use a star's near neighbours — so the index grows with the landmarks,
+not their cube (a map of 10 000 landmarks, the largest the limits admit, holds at most 360 000);
+each triangle holds three rows, three sides, three side variances and a key (≈ 64 B). A query of k
+landmarks makes up to 6 lookups per triangle and verifies its hits in passes of at most
+`_VERIFY_ENTRIES` (proposal, current landmark, stored landmark) entries, so temporaries stay
+bounded however many stored triangles agree (an all-alike database of many similar rooms).
 """
 
 from __future__ import annotations
@@ -44,8 +48,11 @@ from statistics import NormalDist
 
 import numpy as np
 
-# Proposals verified per vectorised pass: bounds the (proposals × k × n) temporaries.
-_VERIFY_BLOCK = 4096
+# (proposal, current landmark, stored landmark) entries per verification pass: bounds temporaries.
+_VERIFY_ENTRIES = 1 << 22
+# A landmark's triangles are with two of this many nearest neighbours (all triangles of a map of
+# up to _NEIGHBOURS + 1 landmarks: every room of the suites and the paper).
+_NEIGHBOURS = 9
 # Maps that could pair this many fewer landmarks than the best verified one are verified too.
 _SLACK_PAIRS = 2
 # Bins of the longest side, in typical tolerances: a lookup spans two or three (speed only).
@@ -88,6 +95,30 @@ class Landmarks:
 def _triangles_of(n: int) -> np.ndarray:
     """(C(n, 3), 3) every vertex triple of n points, as indices."""
     return np.array(list(itertools.combinations(range(n), 3)), dtype=np.int64).reshape(-1, 3)
+
+
+@functools.cache
+def _pairs_of(n: int) -> np.ndarray:
+    """(C(n, 2), 2) every pair of n points, as indices."""
+    return np.array(list(itertools.combinations(range(n), 2)), dtype=np.int64).reshape(-1, 2)
+
+
+def patterns_of(xy: np.ndarray) -> np.ndarray:
+    """(T, 3) the vertex triples (indices, increasing) of the points xy (n,) (x + iy) that are
+    indexed: every one for n ≤ _NEIGHBOURS + 1, else each point with two of its _NEIGHBOURS nearest."""
+    n = len(xy)
+    if n <= _NEIGHBOURS + 1:
+        return _triangles_of(n)
+    near = np.empty((n, _NEIGHBOURS), dtype=np.int64)
+    rows = max(1, _VERIFY_ENTRIES // n)
+    for lo in range(0, n, rows):
+        d = np.abs(xy[lo:lo + rows, None] - xy[None, :])
+        d[np.arange(d.shape[0]), np.arange(lo, lo + d.shape[0])] = np.inf  # not its own neighbour
+        near[lo:lo + rows] = np.argpartition(d, _NEIGHBOURS - 1, axis=1)[:, :_NEIGHBOURS]
+    two = _pairs_of(_NEIGHBOURS)
+    tri = np.concatenate([np.repeat(np.arange(n), len(two))[:, None], near[:, two].reshape(-1, 2)], axis=1)
+    tri.sort(axis=1)
+    return np.unique(tri, axis=0)
 
 
 def _canonical(marks: Landmarks, tri: np.ndarray, orders: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -138,9 +169,15 @@ class TriangleIndex:
         self.dense_classes = dense.astype(np.int64)
         sizes = starts[maps + 1] - starts[maps]
         parts = []
-        for n in np.unique(sizes[sizes >= 3]).tolist():
+        small = (sizes >= 3) & (sizes <= _NEIGHBOURS + 1)
+        for n in np.unique(sizes[small]).tolist():
             of_size = maps[sizes == n]
             parts.append((starts[of_size][:, None, None] + _triangles_of(n)[None]).reshape(-1, 3))
+        # A larger map's local patterns, one map at a time (they are few, and each is large).
+        self.local = np.zeros(len(starts) - 1, dtype=bool)
+        self.local[maps[sizes > _NEIGHBOURS + 1]] = True
+        for b in np.flatnonzero(self.local).tolist():
+            parts.append(starts[b] + patterns_of(marks.xy[starts[b]:starts[b + 1]]))
         tri = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
         # The canonical order: vertices by the side opposite them, shortest first.
         first = np.argsort(np.stack([np.abs(marks.xy[tri[:, 1]] - marks.xy[tri[:, 2]]),
@@ -179,7 +216,7 @@ class TriangleIndex:
         k = len(current.xy)
         if k < 3 or len(self) == 0:
             return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
-        tri = _triangles_of(k)
+        tri = patterns_of(current.xy)
         # Each triangle in all six orders; an order is asked for where its sides could sort so.
         t = len(tri)
         orders = np.tile(_ORDERS, (t, 1))
@@ -229,6 +266,9 @@ class TriangleIndex:
         hits = np.bincount(maps, minlength=len(self.starts) - 1)
         half_triangles = np.array([math.comb(m, 3) / 2 for m in range(k + 1)])
         reach = np.searchsorted(half_triangles, hits, side="right") - 1  # (M,) the most pairs possible
+        if k > _NEIGHBOURS + 1:  # local patterns: m pairs need not give C(m, 3) hits
+            reach[:] = k
+        reach[self.local] = k
         first = self._best_per_map(current, cur_rows, stored, reach[maps] == reach.max(), gate_d2)
         most = int(first[2].max(initial=0))
         rest = self._best_per_map(current, cur_rows, stored,
@@ -239,7 +279,7 @@ class TriangleIndex:
         # alignment is rough far from it).
         rotation, shift = _alignment(np.broadcast_to(current.xy, slots.shape), self.marks.xy[np.maximum(slots, 0)],
                                      slots >= 0)
-        slots, _ = self._pair(current, winners, rotation, shift, gate_d2)
+        slots, _ = self._pair_in_passes(current, winners, rotation, shift, gate_d2)
         keep = (slots >= 0).sum(axis=1) >= 3
         order = np.argsort(winners[keep])
         return Proposals(winners[keep][order], np.ascontiguousarray(slots[keep][order].T))
@@ -250,20 +290,27 @@ class TriangleIndex:
         then the least summed d²: (maps, slots (B, k), pairs (B,))."""
         cur_rows, stored = cur_rows[chosen], stored[chosen]
         maps = self.owner[stored]
+        if maps.size == 0:
+            return maps, np.zeros((0, len(current.xy)), dtype=np.int64), np.zeros(0, dtype=np.int64)
         rotation, shift = _alignment(current.xy[cur_rows], self.marks.xy[self.rows[stored]],
                                      np.ones(cur_rows.shape, dtype=bool))
-        parts = []
-        for lo in range(0, len(stored), _VERIFY_BLOCK):
-            block = slice(lo, lo + _VERIFY_BLOCK)
-            slots, d2 = self._pair(current, maps[block], rotation[block], shift[block], gate_d2)
-            paired = slots >= 0
-            parts.append((slots, paired.sum(axis=1), np.where(paired, d2, 0.0).sum(axis=1)))
-        if not parts:
-            return maps, np.zeros((0, len(current.xy)), dtype=np.int64), np.zeros(0, dtype=np.int64)
-        slots, n, d2_sum = (np.concatenate(column) for column in zip(*parts, strict=True))
+        slots, d2 = self._pair_in_passes(current, maps, rotation, shift, gate_d2)
+        paired = slots >= 0
+        n, d2_sum = paired.sum(axis=1), np.where(paired, d2, 0.0).sum(axis=1)
         order = np.lexsort((d2_sum, -n, maps))
         best = order[np.r_[True, maps[order][1:] != maps[order][:-1]]]
         return maps[best], slots[best], n[best]
+
+    def _pair_in_passes(self, current: Landmarks, maps: np.ndarray, rotation: np.ndarray, shift: np.ndarray,
+                        gate_d2: float) -> tuple[np.ndarray, np.ndarray]:
+        """`_pair` in passes of at most _VERIFY_ENTRIES (proposal, current, stored) entries."""
+        sizes = self.starts[maps + 1] - self.starts[maps]
+        step = max(1, _VERIFY_ENTRIES // max(len(current.xy) * int(sizes.max(initial=1)), 1))
+        if len(maps) <= step:
+            return self._pair(current, maps, rotation, shift, gate_d2)
+        parts = [self._pair(current, maps[lo:lo + step], rotation[lo:lo + step], shift[lo:lo + step], gate_d2)
+                 for lo in range(0, len(maps), step)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
     def _pair(self, current: Landmarks, maps: np.ndarray, rotation: np.ndarray, shift: np.ndarray,
               gate_d2: float) -> tuple[np.ndarray, np.ndarray]:
