@@ -183,7 +183,7 @@ def test_a_large_room_of_look_alike_landmarks_is_indexed_by_local_patterns_and_f
     rng = np.random.default_rng(7)
     big = LandmarkMap(tuple(f"C0#{i + 1}" for i in range(120)), rng.uniform(-10, 10, (120, 2)),
                       np.broadcast_to(np.eye(2) * SIGMA_M**2, (120, 2, 2)), "hall", classes=("C0",) * 120)
-    maps = [(0, big)] + database(rng, 20, 1)[1:]
+    maps = [(0, big), *database(rng, 20, 1)[1:]]
     index = MapIndex.from_maps(maps)
     patterns = index.patterns(True, IdentifyParams().outlier_chi2)
     in_big = patterns.owner == 0
