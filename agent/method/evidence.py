@@ -68,9 +68,21 @@ class EvidenceParams:
     temperature: float = 1.0
 
 
-def pair_log_density(d2: np.ndarray, log_det: np.ndarray) -> np.ndarray:
-    """log N(x; 0, Σ) of 2-D residuals from their d² = xᵀ Σ⁻¹ x and log det Σ (same shapes)."""
-    return -0.5 * d2 - 0.5 * log_det - _LOG_2PI
+def pair_log_density(d2: np.ndarray, log_det: np.ndarray, facing: np.ndarray | None = None) -> np.ndarray:
+    """log N(x; 0, Σ) of 2-D residuals from their d² = xᵀ Σ⁻¹ x and log det Σ (same shapes).
+
+    facing: (same shape) True where the pair's residual is 3-D, (x, e_φ) with the facing error
+    e_φ: d² and log det then hold e_φ² / v_φ and log v_φ too (matching.pair_fit), and the density
+    is that of (x, e_φ) relative to a facing uniform on the circle (1 / 2π), the facing density that
+    a changed landmark and a new place give it: so the areas A of the module docstring stay the
+    references of every pair. None (the default): every pair is 2-D.
+    """
+    density = -0.5 * d2 - 0.5 * log_det - _LOG_2PI
+    if facing is None:
+        return density
+    # log N(e_φ; 0, v_φ) + log 2π = −e_φ²/(2v_φ) − ½ log v_φ + ½ log 2π; the first two are in d², log det.
+    with_facing: np.ndarray = density + np.where(facing, 0.5 * _LOG_2PI, 0.0)
+    return with_facing
 
 
 def log_area_m2(extent_m: np.ndarray, margin_m: float) -> np.ndarray:

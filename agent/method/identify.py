@@ -25,6 +25,7 @@ rate.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ from agent.method.matching import (
     bound_weights,
     complex_covs,
     cov_triples,
+    facing_columns,
     isotropic,
     largest_eigenvalue,
     mean_residuals_m,
@@ -131,7 +133,9 @@ class MapIndex:
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
     padded slots (index −1) point at: x_m, y_m (N+1,) m; the covariances as the refinement
     models them (matching.complex_covs), var_m2 (N+1,) their mean variances and aniso_m2 (N+1,)
-    their anisotropies (complex), m²; and lam_max (N+1,) their largest eigenvalues.
+    their anisotropies (complex), m²; and lam_max (N+1,) their largest eigenvalues; facing_rad,
+    facing_var_rad2 (N+1,) each landmark's facing (rad) and its variance (rad²), NaN where unknown
+    (and on the sentinel), or both None where no stored landmark knows its facing.
     postings[id] = (map rows, landmark rows).
     Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
     of its landmarks' bounding box.
@@ -145,6 +149,11 @@ class MapIndex:
         self.y_m = np.append(stored.means_m[:, 1], 0.0)
         self.var_m2, self.aniso_m2 = complex_covs(np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))]))
         self.lam_max = self.var_m2 + np.abs(self.aniso_m2)
+        self.facing_rad: np.ndarray | None = None
+        self.facing_var_rad2: np.ndarray | None = None
+        if stored.facings is not None:
+            facings = np.concatenate([stored.facings, np.full((1, 2), np.nan)])
+            self.facing_rad, self.facing_var_rad2 = facings[:, 0].copy(), facings[:, 1].copy()
         self.starts = stored.starts
         self.extent_m = stored.extents_m()
         owner = np.repeat(np.arange(len(stored)), stored.sizes)
@@ -259,9 +268,27 @@ class _Candidates:
         slots = np.take(self.slots, sub, axis=1)  # C order, so is every gather by it (slots[:, sub] is not)
         keep = slots >= 0
         index = self.index
+        gaps = self.facing_gaps(slots)
+        turn, weight = (None, None) if gaps is None else facing_columns(*gaps)
         return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.x_m[slots] + 1j * index.y_m[slots],
                            np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0),
-                           np.where(keep, self.aniso_l[:, None], 0.0), index.aniso_m2[slots], keep)
+                           np.where(keep, self.aniso_l[:, None], 0.0), index.aniso_m2[slots], keep, turn, weight)
+
+    def facing_gaps(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """φ_l − φ'_l (rad) and v_φ = var φ_l + var φ'_l (rad²) of the pairs `slots` (k, J), NaN where
+        either map does not know the facing (the sentinel row knows none); None where the index or
+        the current map knows no facing at all."""
+        index, current = self.index, self.current
+        if index.facing_rad is None or index.facing_var_rad2 is None or not current.has_facing.any():
+            return None
+        return (current.facing_rad[:, None] - index.facing_rad[slots],
+                current.facing_var_rad2[:, None] + index.facing_var_rad2[slots])
+
+    def facing_pairs(self, sub: np.ndarray) -> np.ndarray | None:
+        """(k, J) True where both maps know the facing of a pair of candidates `sub`; None where none does."""
+        gaps = self.facing_gaps(self.slots[:, sub])
+        known = None if gaps is None else np.isfinite(gaps[1])
+        return known if known is not None and known.any() else None
 
     def pair_batch(self, sub: np.ndarray) -> PairBatch:
         """The PairBatch of candidates `sub`, for exact refinement: problem-first (J, k) arrays
@@ -274,7 +301,11 @@ class _Candidates:
         cov_l = np.where(keep[..., None], self.cov_l[:, None, :], 0.0)
         var, aniso = self.index.var_m2[slots], self.index.aniso_m2[slots]
         cov_lp = np.stack([var + aniso.real, aniso.imag, var - aniso.real], axis=-1)
-        return PairBatch(*(a.swapaxes(0, 1) for a in (l_m, lp_m, cov_l, cov_lp, keep)))
+        batch = PairBatch(*(a.swapaxes(0, 1) for a in (l_m, lp_m, cov_l, cov_lp, keep)))
+        gaps = self.facing_gaps(slots)
+        if gaps is None:
+            return batch
+        return dataclasses.replace(batch, facing_gap_rad=gaps[0].swapaxes(0, 1), facing_var_rad2=gaps[1].swapaxes(0, 1))
 
 
 @dataclass(frozen=True)
@@ -538,7 +569,8 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
         log_density, mask = pair_log_density(*pair_fit(batch, theta, T)), batch.mask
     else:  # every map judged was refined, and its refinement left the fit per pair
         # (J, k) views of pairs-first memory: the sums over the pairs run as vector additions.
-        log_density, mask = pair_log_density(s.d2[:, judged], s.log_det[:, judged]).T, (cand.slots[:, judged] >= 0).T
+        log_density = pair_log_density(s.d2[:, judged], s.log_det[:, judged], cand.facing_pairs(judged)).T
+        mask = (cand.slots[:, judged] >= 0).T
     log_area, log_area_new = _log_areas(cand, judged, params)
     n_added = len(cand.current) - s.n[judged]
     if views is None:
@@ -593,6 +625,11 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
 
     smallest = np.where(batch.mask, 2.0 * np.log(np.maximum(root_det(batch.cov_l) + root_det(batch.cov_lp),
                                                             1e-300)), 0.0)
+    facing = None
+    if batch.facing_var_rad2 is not None and np.isfinite(batch.facing_var_rad2).any():
+        # A facing does not turn: its variance adds log v_φ to every rotation's log det.
+        facing = np.isfinite(batch.facing_var_rad2)
+        smallest = smallest + np.log(batch.facing_var_rad2, out=np.zeros(smallest.shape), where=facing)
     total_d2 = (s.n[screened] * s.W[screened])[:, None] * np.ones_like(smallest)
     log_area, log_area_new = _log_areas(cand, screened, params)
     n_added = len(cand.current) - s.n[screened]
@@ -600,8 +637,9 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
     twin = per_map(params.twin_differences, cand.index.env_ids[cand.rows[screened]], params.twin_difference)
 
     def bound(difference: float | np.ndarray) -> np.ndarray:
-        best = pair_terms(pair_log_density(np.zeros_like(smallest), smallest), log_area, log_area_new, difference)
-        worst = pair_terms(pair_log_density(total_d2, smallest), log_area, log_area_new, difference)
+        best = pair_terms(pair_log_density(np.zeros_like(smallest), smallest, facing), log_area, log_area_new,
+                          difference)
+        worst = pair_terms(pair_log_density(total_d2, smallest, facing), log_area, log_area_new, difference)
         loss = np.where(batch.mask, best - worst, np.inf).min(axis=1)
         d = np.broadcast_to(np.asarray(difference, dtype=float), log_area.shape)
         ub: np.ndarray = (np.where(batch.mask, best, 0.0).sum(axis=1) - loss

@@ -40,6 +40,9 @@ class PairBatch:
     l_m, lp_m: (B, k, 2) positions in the current map and in the stored map (m).
     cov_l, cov_lp: (B, k, 3) their covariances as (xx, xy, yy) (m²).
     mask: (B, k) True where a pair exists. Padded entries hold zeros.
+    facing_gap_rad, facing_var_rad2: (B, k) φ_l − φ'_l, the facing in the current map less that in
+    the stored map (rad), and the sum of their variances (rad²), NaN where either map does not know
+    the facing (and on padding); None (the default): no pair knows it (see facing_columns).
     """
 
     l_m: np.ndarray
@@ -47,6 +50,8 @@ class PairBatch:
     cov_l: np.ndarray
     cov_lp: np.ndarray
     mask: np.ndarray
+    facing_gap_rad: np.ndarray | None = None
+    facing_var_rad2: np.ndarray | None = None
 
     @property
     def n_pairs(self) -> np.ndarray:
@@ -56,8 +61,9 @@ class PairBatch:
 
     def take(self, rows: np.ndarray) -> PairBatch:
         """The sub-batch of problems `rows`."""
+        gap, var = self.facing_gap_rad, self.facing_var_rad2
         return PairBatch(self.l_m[rows], self.lp_m[rows], self.cov_l[rows], self.cov_lp[rows],
-                         self.mask[rows])
+                         self.mask[rows], None if gap is None else gap[rows], None if var is None else var[rows])
 
 
 @dataclass(frozen=True)
@@ -205,11 +211,51 @@ def combined_log_det(batch: PairBatch, theta_rad: np.ndarray) -> np.ndarray:
 
 def pair_fit(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """x_iᵀ Σ_i⁻¹ x_i (x_i of eq. 2) and log det Σ_i (m⁴) per pair (B, k) at θ (B,), T (B, 2), from
-    one rotation of the covariances; both zero on padding."""
+    one rotation of the covariances; both zero on padding. Where both maps know a pair's facing,
+    its e_φ² / v_φ is added to d² and log v_φ to log det (see facing_columns)."""
     cov, det = _combined_covs(batch, theta_rad)
     x = rotate_points(batch.l_m, theta_rad) + T_m[:, None, :] - batch.lp_m
     log_det: np.ndarray = np.log(np.where(batch.mask, det, 1.0))
-    return _quad(_inverse(cov, det, batch.mask), x), log_det
+    d2 = _quad(_inverse(cov, det, batch.mask), x)
+    if batch.facing_gap_rad is not None and batch.facing_var_rad2 is not None:
+        turn, weight = facing_columns(batch.facing_gap_rad, batch.facing_var_rad2)
+        if turn is not None and weight is not None:
+            d2 = d2 + facing_d2(turn, weight, np.exp(1j * np.asarray(theta_rad, dtype=float))[:, None])
+            log_det = log_det + facing_log_var(weight)
+    return d2, log_det
+
+
+def facing_columns(gap_rad: np.ndarray, var_rad2: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The facing term of W for pairs whose facing both maps know, from the gaps φ_l − φ'_l (rad) and
+    the summed variances v_φ (rad², NaN where unknown), any shape: (e^{i(φ_l − φ'_l)}, 1 / v_φ), and
+    (1, 0) where unknown, so that the facing error of a pair at rotation z = e^{iθ} is
+    e_φ = arg(z · e^{i(φ_l − φ'_l)}) = wrap(φ_l + θ − φ'_l) (the alignment turns the facing too) and its
+    term in n·W is e_φ² / v_φ. (None, None) where no pair knows a facing: the term is left out."""
+    known = np.isfinite(var_rad2)
+    if not known.any():
+        return None, None
+    turn: np.ndarray = np.where(known, np.exp(1j * np.where(known, gap_rad, 0.0)), 1.0)
+    weight: np.ndarray = np.divide(1.0, var_rad2, out=np.zeros(known.shape), where=known)
+    return turn, weight
+
+
+def facing_errors(turn: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """e_φ = wrap(φ_l + θ − φ'_l) (rad) in (−π, π] at rotations z = e^{iθ} (see facing_columns)."""
+    e: np.ndarray = np.angle(z * turn)
+    return e
+
+
+def facing_d2(turn: np.ndarray, weight: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """e_φ² / v_φ per pair at rotations z = e^{iθ}; 0 where the facing is unknown."""
+    e = facing_errors(turn, z)
+    d2: np.ndarray = weight * e * e
+    return d2
+
+
+def facing_log_var(weight: np.ndarray) -> np.ndarray:
+    """log v_φ (rad²) where the facing is known (weight 1 / v_φ > 0), else 0."""
+    log_var: np.ndarray = -np.log(weight, out=np.zeros(weight.shape), where=weight > 0)
+    return log_var
 
 
 def mahalanobis_error(batch: PairBatch, theta_rad: np.ndarray, T_m: np.ndarray) -> np.ndarray:
@@ -233,6 +279,8 @@ class PairColumns:
     cur_m, sto_m: positions in the current and in the stored map as x + iy (m); var_m2: the mean
     variance of Σ_l + Σ' (m²); aniso_l, aniso_lp: the anisotropies of Σ_l and of Σ' (m², complex);
     mask: True where a pair exists. Every other array is zero where mask is not.
+    facing_turn, facing_weight: the facing term's columns (facing_columns: 1 and 0 where the facing
+    is unknown and off the pairs); None (the default): no pair knows a facing.
     """
 
     cur_m: np.ndarray
@@ -241,6 +289,8 @@ class PairColumns:
     aniso_l: np.ndarray
     aniso_lp: np.ndarray
     mask: np.ndarray
+    facing_turn: np.ndarray | None = None
+    facing_weight: np.ndarray | None = None
 
     @classmethod
     def of(cls, batch: PairBatch) -> PairColumns:
@@ -251,7 +301,13 @@ class PairColumns:
         cur, sto = batch.l_m.swapaxes(0, 1), batch.lp_m.swapaxes(0, 1)
         cur_m, sto_m, var_m2, a_l, a_lp = (np.where(mask, a, 0.0) for a in (
             cur[..., 0] + 1j * cur[..., 1], sto[..., 0] + 1j * sto[..., 1], var_l + var_lp, aniso_l, aniso_lp))
-        return cls(cur_m, sto_m, var_m2, a_l, a_lp, np.ascontiguousarray(mask))
+        turn = weight = None
+        if batch.facing_gap_rad is not None and batch.facing_var_rad2 is not None:
+            var_phi = np.where(mask, batch.facing_var_rad2.T, np.nan)
+            turn, weight = facing_columns(batch.facing_gap_rad.T, var_phi)
+        return cls(cur_m, sto_m, var_m2, a_l, a_lp, np.ascontiguousarray(mask),
+                   None if turn is None else np.ascontiguousarray(turn),
+                   None if weight is None else np.ascontiguousarray(weight))
 
     @property
     def n_pairs(self) -> np.ndarray:
@@ -261,14 +317,20 @@ class PairColumns:
 
     def take(self, rows: np.ndarray) -> PairColumns:
         """The problems `rows` (indices), in C order as the profile wants them (a[:, rows] is not)."""
-        return PairColumns(*(np.take(a, rows, axis=1) for a in (self.cur_m, self.sto_m, self.var_m2, self.aniso_l,
-                                                                 self.aniso_lp, self.mask)))
+        def pick(a: np.ndarray) -> np.ndarray:
+            return np.take(a, rows, axis=1)
+
+        turn, weight = self.facing_turn, self.facing_weight
+        return PairColumns(pick(self.cur_m), pick(self.sto_m), pick(self.var_m2), pick(self.aniso_l),
+                           pick(self.aniso_lp), pick(self.mask), None if turn is None else pick(turn),
+                           None if weight is None else pick(weight))
 
     def with_mask(self, mask: np.ndarray) -> PairColumns:
         """The same problems with only the pairs of `mask` (k, B), a subset of this mask."""
         cur_m, sto_m, var_m2, a_l, a_lp = (np.where(mask, a, 0.0) for a in (
             self.cur_m, self.sto_m, self.var_m2, self.aniso_l, self.aniso_lp))
-        return PairColumns(cur_m, sto_m, var_m2, a_l, a_lp, mask)
+        weight = None if self.facing_weight is None else np.where(mask, self.facing_weight, 0.0)
+        return PairColumns(cur_m, sto_m, var_m2, a_l, a_lp, mask, self.facing_turn, weight)
 
 
 class _Optimum(NamedTuple):
@@ -276,7 +338,8 @@ class _Optimum(NamedTuple):
     computed from (see _Profile._optimum): t the centred translation (..., B); per pair (..., k, B)
     zp = z p_i (m), u = u_i (m), turned = z² a_l (m², the anisotropy of R Σ_l Rᵀ), m_w and a_w the mean and
     anisotropy parts of Λ_i (m⁻²), lam_u = Λ_i u_i (m⁻¹); h, b (..., B) those of H = Σ Λ_i and inv_h_det
-    1 / det H. (This and _Profile are named tuples: built on every Newton evaluation, they build in a
+    1 / det H; facing_we, facing_d2 (..., k, B) e_φ / v_φ and e_φ² / v_φ per pair (rad⁻¹, 1), None where no
+    pair knows a facing. (This and _Profile are named tuples: built on every Newton evaluation, they build in a
     third of the time a frozen dataclass takes.)"""
 
     W: np.ndarray
@@ -291,6 +354,8 @@ class _Optimum(NamedTuple):
     h: np.ndarray
     b: np.ndarray
     inv_h_det: np.ndarray
+    facing_we: np.ndarray | None
+    facing_d2: np.ndarray | None
 
     def lam_x(self) -> np.ndarray:
         """Λ_i x_i (m⁻¹) per pair at the optimal translation, x_i = u_i + t."""
@@ -300,8 +365,11 @@ class _Optimum(NamedTuple):
         return lam_x
 
     def pair_mahalanobis2(self) -> np.ndarray:
-        """x_iᵀ Λ_i x_i per pair at the optimal translation; zero off the pairs."""
+        """x_iᵀ Λ_i x_i (with e_φ² / v_φ where the facing is known) per pair at the optimal translation;
+        zero off the pairs."""
         d2: np.ndarray = ((self.u + self.t).conj() * self.lam_x()).real
+        if self.facing_d2 is not None:
+            d2 += self.facing_d2
         return d2
 
 
@@ -322,6 +390,7 @@ class _Profile(NamedTuple):
     m: mean variance of Σ_i; a_l, a_lp: anisotropies of Σ_l and Σ'. Off the pairs everything is 0
     but det_fixed, which is 1, so that padding needs no guard (it weighs m / det Σ_i = 0).
     n: (B,) pairs, at least 1.
+    facing_turn, facing_weight: the facing term (PairColumns), None where no pair knows a facing.
     Pairs first, because every evaluation sums over the pairs: a sum over k contiguous rows of B
     is a few vector additions, where a sum along a short last axis costs a loop step per problem.
     """
@@ -336,6 +405,8 @@ class _Profile(NamedTuple):
     l_bar: np.ndarray
     lp_bar: np.ndarray
     n: np.ndarray
+    facing_turn: np.ndarray | None
+    facing_weight: np.ndarray | None
 
     @classmethod
     def of(cls, batch: PairBatch) -> _Profile:
@@ -349,13 +420,14 @@ class _Profile(NamedTuple):
         a_l, a_lp = c.aniso_l, c.aniso_lp
         det_fixed = c.var_m2 * c.var_m2 - (a_l.real**2 + a_l.imag**2) - (a_lp.real**2 + a_lp.imag**2)
         return cls(np.where(c.mask, c.cur_m - l_bar, 0.0), np.where(c.mask, c.sto_m - lp_bar, 0.0), c.var_m2,
-                   a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n)
+                   a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n,
+                   c.facing_turn, c.facing_weight)
 
     def take(self, rows: np.ndarray) -> _Profile:
         """The problems `rows` (indices), per pair in C order (a[:, rows] is not: every later op would stride)."""
         per_problem = {"l_bar", "lp_bar", "n"}
-        return _Profile(*(value[rows] if name in per_problem else np.take(value, rows, axis=1)
-                          for name, value in zip(self._fields, self, strict=True)))
+        return _Profile._make(value if value is None else value[rows] if name in per_problem
+                              else np.take(value, rows, axis=1) for name, value in zip(self._fields, self, strict=True))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
@@ -384,6 +456,8 @@ class _Profile(NamedTuple):
         n·d²W*/dθ² = ∂²F/∂θ² − 2 cᵀ H⁻¹ c (t* moves with θ: dt*/dθ = −H⁻¹ c), where
         ∂²F/∂θ² = Σ 2 w_iᵀ Λ_i w_i − 2 y_iᵀ z p_i − y_iᵀ Σ''_i y_i with w_i = v_i − Σ'_i y_i, Σ''_i of
         anisotropy −4 s_i, and c = Σ Λ_i w_i = d(Σ Λ_i x_i)/dθ at fixed t.
+        The facing term Σ e_φ² / v_φ (e_φ = wrap(φ_l + θ − φ'_l)) does not depend on t: it adds
+        Σ 2 e_φ / v_φ to n·dW*/dθ and Σ 2 / v_φ to n·d²W*/dθ².
         """
         total = np.add.reduce
         o = self._optimum(z[None])
@@ -410,6 +484,9 @@ class _Profile(NamedTuple):
         c = total(flipped_r, axis=0)  # Σ Λ_i w_i = i·c; cᵀ H⁻¹ c below has the i's cancelled
         c_conj = c.conj()
         c_h_c = (o.h * (c * c_conj).real - (o.b * c_conj * c_conj).real) * o.inv_h_det
+        if o.facing_we is not None and self.facing_weight is not None:
+            grad += total(o.facing_we, axis=0)
+            f_thth += total(self.facing_weight, axis=0)
         two_over_n = 2.0 / self.n
         return o.W, o.T, grad * two_over_n, (f_thth - c_h_c) * two_over_n
 
@@ -422,7 +499,7 @@ class _Profile(NamedTuple):
 
         n·W(θ, T) = Σ (u_i + t)ᵀ Λ_i (u_i + t) (u_i centred, t the centred translation) is
         quadratic in t; its minimum is at t* = −H⁻¹ g with H = Σ Λ_i and g = Σ Λ_i u_i, where
-        n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*.
+        n·W* = Σ u_iᵀ Λ_i u_i + gᵀ t*, plus the facing term Σ e_φ² / v_φ where facings are known.
         """
         # np.add.reduce rather than .sum: these arrays are small, and every call's overhead counts.
         total = np.add.reduce
@@ -449,19 +526,31 @@ class _Profile(NamedTuple):
         t = -(h * g + b * g_conj) * inv_h_det
         u_conj *= lam_u
         n_w = total(u_conj.real, axis=-2) + (g_conj * t).real
+        facing_we = facing_pair_d2 = None
+        if self.facing_turn is not None and self.facing_weight is not None:
+            e = facing_errors(self.facing_turn, z)
+            facing_we = self.facing_weight * e
+            facing_pair_d2 = facing_we * e
+            n_w += total(facing_pair_d2, axis=-2)
         # The translation of the uncentred problem: R l_i + T − l'_i = u_i + (T + R l̄ − l̄').
         z_problem = z[..., 0, :]
         T = t - z_problem * self.l_bar + self.lp_bar
-        return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, u, turned, m_w, a_w, lam_u, h, b, inv_h_det)
+        return _Optimum(np.maximum(n_w, 0.0) / self.n, T, t, zp, u, turned, m_w, a_w, lam_u, h, b, inv_h_det,
+                        facing_we, facing_pair_d2)
 
     def fit(self, theta_rad: np.ndarray, T_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per pair, pairs-first (k, B), at θ (B,) and T (B,) (m, as x + iy): the residual x_i of
-        eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs."""
+        eq. 2 (m, as x + iy), x_iᵀ Σ_i⁻¹ x_i and log det Σ_i (m⁴); the last two zero off the pairs.
+        Where the facing is known, d² has e_φ² / v_φ added and log det log v_φ (rad²)."""
         z = np.exp(1j * np.asarray(theta_rad, dtype=float))
         aniso, det = self._combined(z)
         x = self.residuals(z, T_m)
         log_det: np.ndarray = np.log(det)  # off the pairs det = 1: log det 0
-        return x, self._mahalanobis2(x, aniso, det), log_det
+        d2 = self._mahalanobis2(x, aniso, det)
+        if self.facing_turn is not None and self.facing_weight is not None:
+            d2 += facing_d2(self.facing_turn, self.facing_weight, z)
+            log_det += facing_log_var(self.facing_weight)
+        return x, d2, log_det
 
     def residuals(self, z: np.ndarray, T_m: np.ndarray) -> np.ndarray:
         """x_i = R l_i + T − l'_i (k, B) for e^{iθ} z (B,) and T (B,), from the centred points."""
@@ -677,10 +766,14 @@ def batch_from_maps(current: LandmarkMap, stored: LandmarkMap) -> tuple[PairBatc
     pairs = [(i, stored_index[lid]) for i, lid in enumerate(current.ids) if lid in stored_index]
     i_cur = np.array([i for i, _ in pairs], dtype=int)
     i_sto = np.array([j for _, j in pairs], dtype=int)
+    gap = var = None
+    if current.has_facing.any() and stored.has_facing.any():  # NaN wherever either map lacks the facing
+        gap = (current.facing_rad[i_cur] - stored.facing_rad[i_sto])[None]
+        var = (current.facing_var_rad2[i_cur] + stored.facing_var_rad2[i_sto])[None]
     batch = PairBatch(
         current.means_m[i_cur][None], stored.means_m[i_sto][None],
         cov_triples(current.covs_m2[i_cur])[None], cov_triples(stored.covs_m2[i_sto])[None],
-        np.ones((1, len(pairs)), dtype=bool),
+        np.ones((1, len(pairs)), dtype=bool), gap, var,
     )
     return batch, tuple(current.ids[i] for i in i_cur)
 

@@ -28,6 +28,8 @@ class PackedMaps:
     means_m: (N, 2) positions, m; cov_triples_m2: (N, 3) covariances as (xx, xy, yy), m².
     class_codes: (N,) int64, each row's class as an index into vocabulary; None (the default):
     every landmark's class is its id (codes), as in every map without repeated classes.
+    facings: (N, 2) each row's facing_rad and facing_var_rad2 (rad, rad²; NaN, NaN where none is
+    known, as in LandmarkMap); None (the default): no landmark's facing is known.
     """
 
     env_ids: np.ndarray
@@ -38,6 +40,7 @@ class PackedMaps:
     means_m: np.ndarray
     cov_triples_m2: np.ndarray
     class_codes: np.ndarray | None = None
+    facings: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m, n = len(self.env_ids), len(self.codes)
@@ -54,6 +57,8 @@ class PackedMaps:
         if classes is not None and (classes.shape != (n,) or (n and (classes.min() < 0
                                                                       or classes.max() >= len(self.vocabulary)))):
             raise MapError(f"packed maps: class_codes must be ({n},) codes inside the vocabulary")
+        if self.facings is not None and self.facings.shape != (n, 2):
+            raise MapError(f"packed maps: facings has shape {self.facings.shape}, expected {(n, 2)}")
 
     @property
     def classes(self) -> np.ndarray:
@@ -84,7 +89,11 @@ class PackedMaps:
         covs = np.stack([np.stack([xx, xy], -1), np.stack([xy, yy], -1)], -2)
         ids = tuple(self.vocabulary[c] for c in self.codes[rows].tolist())
         classes = () if self.class_codes is None else tuple(self.vocabulary[c] for c in self.class_codes[rows].tolist())
-        return LandmarkMap(ids, self.means_m[rows], covs, self.names[b], metadata or {}, classes)
+        if self.facings is None:
+            return LandmarkMap(ids, self.means_m[rows], covs, self.names[b], metadata or {}, classes)
+        facings = self.facings[rows]
+        return LandmarkMap(ids, self.means_m[rows], covs, self.names[b], metadata or {}, classes,
+                           facings[:, 0], facings[:, 1])
 
     @classmethod
     def from_maps(cls, entries: Sequence[tuple[int, LandmarkMap]]) -> PackedMaps:
@@ -96,6 +105,9 @@ class PackedMaps:
         with_classes = any(m.classes != m.ids for m in maps)
         classes = [vocabulary.setdefault(c, len(vocabulary)) for m in maps for c in m.classes] if with_classes else None
         covs = np.concatenate([m.covs_m2 for m in maps] + [np.zeros((0, 2, 2))])
+        with_facings = any(m.has_facing.any() for m in maps)
+        facings = np.concatenate([np.stack(np.broadcast_arrays(m.facing_rad, m.facing_var_rad2), axis=-1)
+                                  for m in maps]) if with_facings else None
         return cls(
             env_ids=np.array([env_id for env_id, _ in entries], dtype=np.int64),
             names=tuple(m.name for m in maps),
@@ -105,4 +117,5 @@ class PackedMaps:
             means_m=np.concatenate([m.means_m for m in maps] + [np.zeros((0, 2))]),
             cov_triples_m2=np.stack([covs[:, 0, 0], covs[:, 0, 1], covs[:, 1, 1]], axis=-1),
             class_codes=None if classes is None else np.array(classes, dtype=np.int64),
+            facings=facings,
         )

@@ -187,16 +187,21 @@ class EnvDatabase:
     def packed(self) -> PackedMaps:
         """Every stored map within the limits, packed (without metadata), in id order: one query
         over the maps and one numpy pass over their BLOBs; the others are left out and listed in
-        `refused`. What the identification index is built from: with the classes where a map
-        stores them (facings are checked but not returned: identification does not use them yet)."""
+        `refused`. What the identification index is built from: with the classes and the facings
+        where a map stores them."""
         _, packed, optional, self.refused = self._read("", {}, "")
-        classes = optional.classes
-        if not classes.has.any():
-            return packed
-        class_codes = packed.codes.copy()
-        # The class rows are the rows of the maps that store classes, in map order, as the mask's.
-        class_codes[np.repeat(classes.has, packed.sizes)] = classes.values[:, 0]
-        return dataclasses.replace(packed, class_codes=class_codes)
+        classes, facings = optional.classes, optional.facings
+        extra: dict[str, Any] = {}
+        if classes.has.any():
+            class_codes = packed.codes.copy()
+            # The class rows are the rows of the maps that store classes, in map order, as the mask's.
+            class_codes[np.repeat(classes.has, packed.sizes)] = classes.values[:, 0]
+            extra["class_codes"] = class_codes
+        if facings.has.any():  # the others' landmarks know no facing: NaN, NaN
+            rows = np.full((len(packed.codes), 2), np.nan)
+            rows[np.repeat(facings.has, packed.sizes)] = facings.values
+            extra["facings"] = rows
+        return dataclasses.replace(packed, **extra) if extra else packed
 
     def _read(self, where: str, params: dict[str, Any], columns: str
               ) -> tuple[list[tuple], PackedMaps, _OptionalColumns, list[tuple[int, str, str]]]:
