@@ -12,6 +12,12 @@ weighted least-squares solution in closed form, so W is "profiled" down to a fun
 alone, W*(θ) = min_T W(θ, T); W* is then minimised by safeguarded Newton steps seeded with the
 closed-form θ of eq. 6, its derivatives in closed form too (_Profile.newton_terms). Every accepted
 step lowers W*, so the result is never worse than the seed.
+
+Where both maps know a pair's facing φ (the direction its face points), the pair's d² gains
+e_φ² / v_φ with e_φ = wrap(φ_l + θ − φ'_l) and v_φ the sum of both variances (facing_columns): the
+alignment turns the facing too, so a map that fits by positions only after a half turn (landmarks
+nearly on a line, spaced alike in both directions) does not fit by its facings. T does not enter
+that term. Where no pair knows a facing, it is left out: not a single operation more.
 """
 
 from __future__ import annotations
