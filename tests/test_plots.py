@@ -7,13 +7,14 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from matplotlib.patches import Ellipse
+from matplotlib.patches import Ellipse, Wedge
 
 from agent.commands.figures import plots_available
 from agent.models.landmark_map import LandmarkMap
 from agent.offline.calibration_metrics import reliability_bins
 from agent.offline.plots import (
     MapPanel,
+    cone_radius_for,
     ellipse_scale_for,
     entry_marks,
     map_figure,
@@ -69,6 +70,21 @@ def test_the_ellipses_are_scaled_and_the_legend_says_by_how_much(tmp_path):
     assert "2σ ellipses" in [t.get_text() for t in plain.axes[0].get_legend().get_texts()]
     big, small = ellipse_pixels(saved(scaled, tmp_path, "a.png")), ellipse_pixels(saved(plain, tmp_path, "b.png"))
     assert big > 2 * small and big - small > 300  # the landmarks' dots are in both
+
+
+def test_a_facing_cone_is_drawn_where_the_facing_is_known():
+    base = panel(path=False).current
+    facing = LandmarkMap(base.ids, base.means_m, base.covs_m2, "learned", {}, (), np.array([0.5, np.nan, -2.0]),
+                         np.array([0.01, np.nan, 4.0]))
+    fig = map_figure([MapPanel(facing, "place x")])
+    cones = [p for p in fig.axes[0].patches if isinstance(p, Wedge)]
+    assert len(cones) == 2  # none for B, whose facing is unknown
+    assert cones[0].r == pytest.approx(cone_radius_for([facing])) and cone_radius_for([facing]) == pytest.approx(
+        np.hypot(1.5, 1.5))  # A to C, the nearest two
+    assert (cones[0].theta1, cones[0].theta2) == pytest.approx((np.degrees(0.5 - 0.2), np.degrees(0.5 + 0.2)))
+    assert cones[1].theta2 - cones[1].theta1 == pytest.approx(360.0)  # ±2σ = ±4 rad: all round
+    assert "2σ facing cones" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert not [p for p in map_figure([panel()]).axes[0].patches if isinstance(p, Wedge)]
 
 
 def test_the_derived_scale_keeps_neighbouring_ellipses_apart():

@@ -4,8 +4,9 @@ Figures are `matplotlib.figure.Figure` objects made without pyplot (no global st
 backend); `figure.savefig(path)` writes a PNG. Sizes are given in pixels at `DPI`.
 - `map_figure`: one panel per map (the paper's Fig. 3): landmarks with their error ellipses drawn
   larger than they are (by the factor `ellipse_scale_for` derives, stated in the legend) so that
-  centimetres show on a room-sized axis, a reference map (e.g. the true layout) as crosses, and
-  the robot's estimated and true paths.
+  centimetres show on a room-sized axis, the error cone of each landmark's facing where the map
+  knows it (its facing ± the same number of σ, as the paper's Fig. 3 draws the orientation), a
+  reference map (e.g. the true layout) as crosses, and the robot's estimated and true paths.
 - `series_figure`: curves over time on a log or linear axis (the paper's Fig. 4: the mean
   residual error of every stored map over time, with circles where a landmark entered the map;
   its Fig. 7 with one named tick per world).
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from matplotlib.patches import Ellipse
+from matplotlib.patches import Ellipse, Wedge
 
 from agent.models.landmark_map import LandmarkMap
 from agent.offline.calibration_metrics import ReliabilityBin
@@ -38,6 +39,7 @@ REFERENCE_COLOUR = "tab:red"
 PATH_COLOUR = "tab:orange"
 TRUE_PATH_COLOUR = "0.35"
 MARK_COLOUR = "black"
+CONE_COLOUR = "tab:green"
 
 
 @dataclass(frozen=True)
@@ -61,18 +63,41 @@ def _figure(size: tuple[int, int]) -> Figure:
 
 
 def map_figure(panels: Sequence[MapPanel], size: tuple[int, int] | None = None, sigmas: float = 2.0,
-               ellipse_scale: float | None = None) -> Figure:
+               ellipse_scale: float | None = None, cone_radius_m: float | None = None) -> Figure:
     """The panels side by side (default 480 × 440 px each), each with equal axes in metres.
 
     Each landmark of `current` gets its `sigmas`-σ ellipse magnified `ellipse_scale` times about
     its mean, the same in every panel and stated in the legend (None: `ellipse_scale_for` the
-    panels' maps; 1 draws the ellipses as they are).
+    panels' maps; 1 draws the ellipses as they are); each landmark whose facing is known, its
+    facing cone (facing ± `sigmas` σ) of radius cone_radius_m (None: `cone_radius_for` the maps).
     """
-    scale = ellipse_scale if ellipse_scale is not None else ellipse_scale_for([p.current for p in panels], sigmas)
+    maps = [p.current for p in panels]
+    scale = ellipse_scale if ellipse_scale is not None else ellipse_scale_for(maps, sigmas)
+    radius_m = cone_radius_m if cone_radius_m is not None else cone_radius_for(maps)
     fig = _figure(size or (480 * max(1, len(panels)), 440))
     for k, panel in enumerate(panels):
-        _draw_map(fig.add_subplot(1, len(panels), k + 1), panel, sigmas, scale)
+        _draw_map(fig.add_subplot(1, len(panels), k + 1), panel, sigmas, scale, radius_m)
     return fig
+
+
+#: The facing cones' radius where no map has two landmarks to derive it from (cone_radius_for).
+LONE_CONE_RADIUS_M = 0.5
+
+
+def _nearest_gap_m(m: LandmarkMap) -> float:
+    """The smallest distance between two landmarks of m (m); inf with fewer than two."""
+    if len(m.ids) < 2:
+        return math.inf
+    gaps_m = np.linalg.norm(m.means_m[:, None, :] - m.means_m[None, :, :], axis=-1)
+    return float(gaps_m[~np.eye(len(m.ids), dtype=bool)].min())
+
+
+def cone_radius_for(maps: Sequence[LandmarkMap]) -> float:
+    """The smallest distance between two landmarks of any of the maps (m): each cone reaches past the
+    ellipses (ellipse_scale_for keeps those within half of it) but no farther than the nearest
+    neighbour; LONE_CONE_RADIUS_M when no map has two landmarks."""
+    nearest_m = min((_nearest_gap_m(m) for m in maps), default=math.inf)
+    return nearest_m if math.isfinite(nearest_m) and nearest_m > 0 else LONE_CONE_RADIUS_M
 
 
 def ellipse_scale_for(maps: Sequence[LandmarkMap], sigmas: float = 2.0) -> float:
@@ -81,10 +106,9 @@ def ellipse_scale_for(maps: Sequence[LandmarkMap], sigmas: float = 2.0) -> float
     of that map. 1 when no map has two landmarks or its ellipses already reach that far."""
     limit = math.inf
     for m in maps:
-        if len(m.ids) < 2:
+        nearest_m = _nearest_gap_m(m)
+        if not math.isfinite(nearest_m):
             continue
-        gaps_m = np.linalg.norm(m.means_m[:, None, :] - m.means_m[None, :, :], axis=-1)
-        nearest_m = float(gaps_m[~np.eye(len(m.ids), dtype=bool)].min())
         semi_axis_m = sigmas * math.sqrt(max(float(np.linalg.eigvalsh(m.covs_m2).max()), 0.0))
         if semi_axis_m > 0:
             limit = min(limit, nearest_m / 2 / semi_axis_m)
@@ -94,7 +118,7 @@ def ellipse_scale_for(maps: Sequence[LandmarkMap], sigmas: float = 2.0) -> float
     return max(step * decade for step in (1, 2, 5) if step * decade <= limit)
 
 
-def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float) -> None:
+def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float, cone_radius_m: float) -> None:
     if panel.true_path_m is not None and len(panel.true_path_m):
         ax.plot(panel.true_path_m[:, 0], panel.true_path_m[:, 1], color=TRUE_PATH_COLOUR, lw=1.0, ls="--",
                 label="true path")
@@ -117,6 +141,7 @@ def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float) ->
                              facecolor=MAP_COLOUR, edgecolor=MAP_COLOUR, alpha=0.35, lw=1.0,
                              label=f"{sigmas:g}σ ellipses{scale_text}" if i == 0 else None))
         ax.annotate(lid, (mean[0], mean[1]), xytext=(5, 5), textcoords="offset points", fontsize=8)
+    _draw_facing_cones(ax, cur, sigmas, cone_radius_m)
     if len(cur.ids):
         ax.plot(cur.means_m[:, 0], cur.means_m[:, 1], ".", color=MAP_COLOUR, ms=5, label=cur.name or "map")
     ax.set_aspect("equal", adjustable="datalim")
@@ -125,6 +150,18 @@ def _draw_map(ax: Axes, panel: MapPanel, sigmas: float, ellipse_scale: float) ->
     ax.set(title=panel.title, xlabel="x [m]", ylabel="y [m]")
     ax.title.set_fontsize(10)
     ax.legend(fontsize=7, loc="best")
+
+
+def _draw_facing_cones(ax: Axes, m: LandmarkMap, sigmas: float, radius_m: float) -> None:
+    """A wedge from each landmark whose facing is known, spanning its facing ± sigmas σ (a full disc
+    where that reaches all round)."""
+    known = np.flatnonzero(m.has_facing)
+    for n, i in enumerate(known.tolist()):
+        half_deg = min(math.degrees(sigmas * math.sqrt(float(m.facing_var_rad2[i]))), 180.0)
+        facing_deg = math.degrees(float(m.facing_rad[i]))
+        ax.add_patch(Wedge((float(m.means_m[i, 0]), float(m.means_m[i, 1])), radius_m, facing_deg - half_deg,
+                           facing_deg + half_deg, facecolor=CONE_COLOUR, edgecolor=CONE_COLOUR, alpha=0.3, lw=0.8,
+                           label=f"{sigmas:g}σ facing cones" if n == 0 else None))
 
 
 def series_figure(times_s: np.ndarray, series: Mapping[str, np.ndarray], title: str, y_label: str,
