@@ -26,6 +26,13 @@ where the TRUE odometry error differs from the robot profile's model (a scale on
 drifting scale and heading-rate biases, slip bursts; drivers/emulator/odometry_faults.py).
 Every seed is visited under every condition (the same draws, so conditions compare in pairs).
 
+Suite `collinear` (agent/offline/evaluation.py, `collinear_worlds`) is rows of posts along one
+wall, each room with a reversed-spacing twin that only the landmarks' facings tell apart; it
+runs with facings by default: the stored maps carry each landmark's facing (sd FACING_SD_DEG, as
+`envid db import-world`) and the emulator's smart camera reports facings (EMULATED_FACING_SIGMA_DEG).
+`--facings` runs any other emulated suite so, `--no-facings` runs this one without (the failure
+the facings fix: a held-out room taken for its twin by a half turn).
+
 Every report has the calibration of the final confidence (ECE, Brier score, wrong answers at
 confidence >= 0.99; agent.offline.evaluation.calibration says what is scored in each state),
 the share of observations the map's gate refused, and a reliability diagram in `--out`. The
@@ -36,6 +43,7 @@ need the `plots` extra (matplotlib); without it they are skipped with one line o
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import tempfile
 import time
@@ -45,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.commands.calibrate import fit_database
+from agent.commands.db import FACING_SD_DEG
 from agent.commands.figures import plots_available
 from agent.commands.parallel import map_jobs
 from agent.config_files import CONFIG_DIR, Section, load_yaml
@@ -63,14 +72,22 @@ from agent.types import EnvEstimate
 from drivers.emulator.odometry_faults import OdometryFaults
 from drivers.emulator.scenario import EmulatorConfig, Mode, load_odometry_faults
 
+#: Noise of the facings the emulated smart camera reports with facings on (σ_f of a face seen
+#: squarely, degrees; drivers/emulator/sensors.py): the median facing error the detector is held to
+#: on rendered frames, so that the smart camera measures no better than the camera it stands for.
+EMULATED_FACING_SIGMA_DEG = 5.0
+#: Suites run with facings unless --no-facings: those whose rooms only the facings tell apart.
+FACING_SUITES = ("collinear",)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate identification against the emulator", description=__doc__)
     p.add_argument("suite", metavar="SUITE",
-                   help="paper-aibo, paper-sdr4x, random, overlap, a folder of world files, mrclam (real data), "
-                        "robust (odometry faults, see --conditions) or alike (the random rooms with unique ids, "
-                        "6, 3, 2 classes and all alike)")
-    p.add_argument("--worlds", type=int, default=100, metavar="N", help="number of worlds of the random suite")
+                   help="paper-aibo, paper-sdr4x, random, overlap, collinear (rows of posts with reversed-spacing "
+                        "twins), a folder of world files, mrclam (real data), robust (odometry faults, see "
+                        "--conditions) or alike (the random rooms with unique ids, 6, 3, 2 classes and all alike)")
+    p.add_argument("--worlds", type=int, default=100, metavar="N",
+                   help="number of worlds of the random, overlap and collinear suites")
     p.add_argument("--seeds", type=int, metavar="K",
                    help="visits per world (and condition); default 3, suite robust: the conditions file's")
     p.add_argument("--classes", type=int, metavar="K",
@@ -80,6 +97,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--colour-classes", action="store_true",
                    help="suites paper-aibo, paper-sdr4x: every landmark shows its colour class (its colours, "
                         "in no order)")
+    p.add_argument("--facings", action=argparse.BooleanOptionalAction,
+                   help="stored maps carry the landmarks' facings and the emulator reports them (default: on for "
+                        "suite collinear, off for the others; not for mrclam)")
     p.add_argument("--holdout", action="store_true",
                    help="also visit each world with its own map removed (the right answer is unknown)")
     p.add_argument("--method", choices=METHODS, help="matching method (default from the config)")
@@ -147,7 +167,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(args.suite, "", "--classes, --duplicates and --colour-classes are for the "
                                           "random and paper suites")
     if args.suite == "mrclam":
+        if args.facings:
+            raise ConfigError("--facings", "", "the MRCLAM runs carry no facings")
         return run_mrclam(args, config)
+    facings = args.facings if args.facings is not None else args.suite in FACING_SUITES
     started = time.monotonic()
     if args.suite == "robust":
         groups, file_seeds, faults = robust_groups(args.conditions, args.worlds, args.mode)
@@ -159,8 +182,11 @@ def run(args: argparse.Namespace) -> int:
         groups, file_seeds, faults = [Group(None, suite_worlds(args.suite, args.worlds, looks=looks),
                                             EmulatorConfig(mode=args.mode))], DEFAULT_SEEDS, {}
     seeds = args.seeds or file_seeds
+    if facings:
+        groups = [replace(g, emulator=with_facings(g.emulator)) for g in groups]
+    facing_sd_rad = math.radians(FACING_SD_DEG) if facings else None
     groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
-                      [w.as_map(0.05) for w in g.worlds]) for g in groups]
+                      [w.as_map(0.05, facing_sd_rad=facing_sd_rad) for w in g.worlds]) for g in groups]
     groups = _calibrated(groups, args, config)
     timelines = args.suite not in GROUPED_SUITES
     jobs = [Job(i, s, False, timelines and s == 0, k)
@@ -174,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
               "seeds": seeds, "worlds": len(worlds), "classes": looks.classes, "duplicates": looks.duplicates,
-              "colour_classes": looks.colour_classes, "runs": [run_json(r) for r in runs], **summary(runs),
+              "colour_classes": looks.colour_classes, "facings": facings, "runs": [run_json(r) for r in runs], **summary(runs),
               "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
     out = Path(args.out)
     if args.suite == "robust":
@@ -192,6 +218,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         print_report(report)
     return 0
+
+
+def with_facings(emulator: EmulatorConfig) -> EmulatorConfig:
+    """`emulator` with its smart camera reporting facings (EMULATED_FACING_SIGMA_DEG)."""
+    return replace(emulator, sensor=replace(emulator.sensor, facing_sigma_rad=math.radians(EMULATED_FACING_SIGMA_DEG)))
 
 
 def robust_groups(path: str, n_worlds: int, mode: Mode) -> tuple[list[Group], int, dict[str, dict]]:
@@ -403,7 +434,8 @@ def print_report(report: dict) -> None:
     k = report.get("classes")
     looks = ", ".join(part for part, on in ((f"{k} class{'' if k == 1 else 'es'}", k),
                                             ("duplicate codes", report.get("duplicates")),
-                                            ("colour classes", report.get("colour_classes"))) if on)
+                                            ("colour classes", report.get("colour_classes")),
+                                            ("facings", report.get("facings"))) if on)
     print(f"suite {report['suite']}{f' ({looks})' if looks else ''}, method {report['method']}, maps from "
           f"{report['db_from']}, {report['worlds']} worlds x {report['seeds']} seeds, {report['wall_s']} s")
     print(f"accuracy {pct(report['accuracy'])} (known worlds {pct(report['accuracy_known'])}), "

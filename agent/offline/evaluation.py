@@ -3,8 +3,9 @@
 Suites: `paper-aibo` (three places, the same four landmarks), `paper-sdr4x` (the ten maps a–j),
 `random` (generated worlds drawn from a shared pool of landmark ids, with near-duplicates that
 differ by two exchanged or one moved landmark), `overlap` (rooms that share part of their layout:
-a room, its left half as a room of its own, and a copy with half its landmarks replaced), or any
-folder of world files. The robustness
+a room, its left half as a room of its own, and a copy with half its landmarks replaced),
+`collinear` (rows of posts along one wall, each room with a reversed-spacing twin: the same room
+turned by a half turn but for the facings, `collinear_worlds`), or any folder of world files. The robustness
 suite (`envid eval robust`) visits the paper suites' worlds under odometry faults; its runs
 carry the name of their condition.
 
@@ -91,13 +92,15 @@ def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0, looks: Looks = 
         return random_worlds(n_worlds, seed, _class_draw(looks, seed))
     if suite == "overlap":
         return overlap_worlds(n_worlds, seed)
+    if suite == "collinear":
+        return collinear_worlds(n_worlds, seed)
     folder = Path(suite)
     if folder.is_dir():
         files = sorted(folder.glob("*.yaml"))
         if not files:
             raise ConfigError(suite, "", "no world files (*.yaml) in this folder")
         return [load_world(f) for f in files]
-    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random, overlap or a folder of world files")
+    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random, overlap, collinear or a folder of world files")
 
 
 def id_pool(rng: np.random.Generator, size: int = POOL_SIZE) -> list[str]:
@@ -191,6 +194,58 @@ def overlap_worlds(n: int, seed: int = 0) -> list[World]:
         worlds += [large, _left_half(large, f"overlap-{k:03d}-small"),
                    _partial_copy(large, f"overlap-{k:03d}-partial", pool, rng)]
     return worlds[:n]
+
+
+#: Posts of a collinear room: how many, the gap between neighbours (m), how far each stands off
+#: the row's line to either side (m: a row set up by eye, not ruler-straight; the stored maps'
+#: 0.05 m σ, so that the row is a line to the matcher), and the floor beyond the row's ends (m).
+ROW_POSTS = (5, 8)
+ROW_GAP_M = (0.5, 1.2)
+ROW_OFF_LINE_M = 0.05
+ROW_END_MARGIN_M = 0.5
+
+
+def collinear_worlds(n: int, seed: int = 0) -> list[World]:
+    """Rooms whose landmarks stand almost on a line along one wall (a row of posts), in pairs: a
+    room (`collinear-NNN`) and its reversed-spacing twin (`collinear-NNN-twin`). The row stands
+    ROW_OFF_LINE_M from the lower wall, its posts up to that far off its line; every face points
+    out of the wall, into the room (+y). The twin's posts stand where the room's stand after a half
+    turn about the row's middle, each with the id of the post it came from (the same ids in
+    mirrored order, so the same spacings read from the other end), but face out of the wall as
+    well: by positions and ids the twin is the room seen after a half turn, and only the facings,
+    which that turn would reverse, tell them apart. n worlds in all (the last pair may be cut
+    short); both rooms of a pair share their walls and start pose."""
+    rng = np.random.default_rng(seed)
+    pool = id_pool(rng)
+    worlds: list[World] = []
+    while len(worlds) < n:
+        room = _row_room(f"collinear-{len(worlds) // 2:03d}", pool, rng)
+        worlds += [room, _reversed_twin(room)]
+    return worlds[:n]
+
+
+def _row_room(name: str, pool: list[str], rng: np.random.Generator) -> World:
+    """A room with a row of posts along its lower wall, centred on x = 0 (see collinear_worlds)."""
+    n = int(rng.integers(ROW_POSTS[0], ROW_POSTS[1] + 1))
+    ids = [pool[j] for j in rng.choice(len(pool), n, replace=False)]
+    x = np.concatenate([[0.0], np.cumsum(rng.uniform(*ROW_GAP_M, n - 1))])
+    x -= 0.5 * x[-1]
+    w, h = float(x[-1] - x[0]) + 2 * ROW_END_MARGIN_M, float(rng.uniform(2.5, 3.5))
+    row_y = -h / 2 + ROW_OFF_LINE_M
+    y = row_y + rng.uniform(-ROW_OFF_LINE_M, ROW_OFF_LINE_M, n)
+    landmarks = tuple(WorldLandmark(lid, float(px), float(py), math.pi / 2, 0.3)
+                      for lid, px, py in zip(ids, x, y, strict=True))
+    return World(name, "sdr4x", (-w / 2, -h / 2, w / 2, h / 2), (0.0, 0.0, 0.0), landmarks, (),
+                 "a row of posts along one wall")
+
+
+def _reversed_twin(room: World) -> World:
+    """`room` with every post moved by a half turn about the row's middle (x = 0, the row's line),
+    keeping its id and its facing (see collinear_worlds)."""
+    row_y = room.bounds_m[1] + ROW_OFF_LINE_M
+    landmarks = tuple(replace(lm, x_m=-lm.x_m, y_m=2 * row_y - lm.y_m) for lm in reversed(room.landmarks))
+    return replace(room, name=f"{room.name}-twin", landmarks=landmarks,
+                   description=f"{room.name} with its row's spacings reversed, facing as before")
 
 
 def _left_half(room: World, name: str) -> World:
