@@ -159,3 +159,28 @@ def test_a_simulated_visit_of_look_alike_landmarks_sees_classes_only_and_is_matc
     assert all("#" in lid for lid in visit_map.ids)
     estimate = identify(visit_map, MapIndex.from_maps(rooms))
     assert (estimate.state, estimate.env_id) == ("identified", 3)
+
+
+def test_a_simulated_visit_sees_the_facings_the_stored_map_knows_and_none_it_does_not():
+    """Calibration's visits measure what the robot would: a stored map with facings gives a visit
+    map whose facings are the stored ones (in the map's frame), so twins that only the facings
+    tell apart are not calibrated as one place; a map without facings gives a visit without any,
+    built from the very same random draws as before."""
+    from agent.offline.calibration import VisitModel, simulate_visit
+
+    plain = site(np.random.default_rng(8))[0][1]
+    facing = np.arctan2(-plain.means_m[:, 1], -plain.means_m[:, 0])  # every face turned to the middle
+    faced = LandmarkMap(plain.ids, plain.means_m, plain.covs_m2, plain.name, {}, (), facing,
+                        np.full(len(plain), np.radians(5.0) ** 2))
+    profile, mapping = load_robot_profile("sdr4x"), load_agent_config().mapping
+    seen, _ = simulate_visit(faced, profile, mapping, VisitModel(), np.random.default_rng(3))
+    blind, _ = simulate_visit(plain, profile, mapping, VisitModel(), np.random.default_rng(3))
+    order = [seen.ids.index(i) for i in plain.ids]
+    assert np.isfinite(seen.facing_rad).all()
+    # The visit's frame is the robot's start: its facings are the stored ones turned as its positions are.
+    a, b = seen.means_m[order] - seen.means_m[order].mean(axis=0), plain.means_m - plain.means_m.mean(axis=0)
+    turn_rad = np.arctan2(np.sum(a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]), np.sum(a * b))
+    assert np.abs(np.angle(np.exp(1j * (seen.facing_rad[order] - facing - turn_rad)))).max() < np.radians(10.0)
+    assert np.isnan(blind.facing_rad).all()
+    again, _ = simulate_visit(plain, profile, mapping, VisitModel(), np.random.default_rng(3))
+    assert np.array_equal(again.means_m, blind.means_m)

@@ -15,6 +15,7 @@ from agent.offline.evaluation import (
     RunScore,
     by_condition,
     calibration,
+    collinear_worlds,
     gated_share,
     identify_time,
     random_worlds,
@@ -308,6 +309,50 @@ def test_the_overlap_suite_holds_subsets_and_partial_copies():
         kept = sum((lm.landmark_id, lm.x_m, lm.y_m) in placed for lm in partial.landmarks)
         assert kept == len(large.landmarks) // 2 and len(partial.landmarks) == len(large.landmarks)
         assert small.bounds_m[2] < large.bounds_m[2] and partial.bounds_m == large.bounds_m
+
+
+def test_collinear_rooms_come_with_twins_of_reversed_spacings_and_unreversed_facings():
+    """Each room's posts stand almost on a line; its twin shows the same ids in mirrored order at
+    the same spacings read from the other end (the room turned by a half turn), facing out of the
+    wall as the room's do, where the half turn would have reversed them."""
+    worlds = collinear_worlds(6, seed=4)
+    assert [w.landmarks for w in worlds] == [w.landmarks for w in collinear_worlds(6, seed=4)]
+    assert [w.name for w in worlds[:2]] == ["collinear-000", "collinear-000-twin"]
+    for room, twin in zip(worlds[::2], worlds[1::2], strict=True):
+        assert twin.name == f"{room.name}-twin" and twin.bounds_m == room.bounds_m
+        p, q = room.positions_m(), twin.positions_m()
+        assert np.ptp(p[:, 1]) <= 0.1 and np.ptp(p[:, 0]) > 2.0  # a row: long and thin
+        x0, y0, x1, _ = room.bounds_m
+        assert (p[:, 0] > x0).all() and (p[:, 0] < x1).all() and (p[:, 1] >= y0).all() and (q[:, 1] >= y0).all()
+        assert twin.ids() == room.ids()[::-1]
+        gaps = np.diff(p[:, 0])
+        assert np.allclose(np.diff(q[:, 0]), gaps[::-1]) and not np.allclose(gaps, gaps[::-1], atol=0.05)
+        # The twin's landmark of each id is the room's turned by π about a point (the row's middle).
+        own = {lid: k for k, lid in enumerate(room.ids())}
+        turned = -np.array([p[own[lid]] for lid in twin.ids()])
+        assert np.allclose(q - turned, (q - turned)[0])
+        assert np.allclose(room.facings_rad(), np.pi / 2) and np.allclose(twin.facings_rad(), np.pi / 2)
+    assert len(suite_worlds("collinear", 5)) == 5
+
+
+@pytest.mark.parametrize("facings", [True, False])
+def test_eval_collinear_tells_a_held_out_room_from_its_twin_by_the_facings(tmp_path, facings):
+    """With facings (the suite's default) no held-out room is taken for its reversed twin, and the
+    stored rooms are named; without them the half turn fits, and held-out rooms are taken for it."""
+    out = subprocess.run([sys.executable, "-m", "agent", "eval", "collinear", "--worlds", "2", "--seeds", "1",
+                          "--holdout", "--json", "--out", str(tmp_path), "--duration-s", "30", "--jobs", "2",
+                          *([] if facings else ["--no-facings"])],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-800:]
+    report = check("eval", json.loads(out.stdout))
+    assert report["facings"] is facings and report["suite"] == "collinear"
+    held_out = [r for r in report["runs"] if r["holdout"]]
+    taken_for_twin = [r for r in held_out if r["env"] is not None]
+    if facings:
+        assert not taken_for_twin and report["accuracy"] == 1.0 and report["false_accept"] == 0.0
+    else:
+        assert taken_for_twin and all(r["env"].removesuffix("-twin") == r["world"].removesuffix("-twin")
+                                      for r in taken_for_twin)
 
 
 def test_report_without_a_right_answer_says_so_rather_than_none(capsys) -> None:

@@ -200,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
               "seeds": seeds, "worlds": len(worlds), "classes": looks.classes, "duplicates": looks.duplicates,
-              "colour_classes": looks.colour_classes, "facings": facings, "runs": [run_json(r) for r in runs], **summary(runs),
+              "colour_classes": looks.colour_classes, "facings": facings, "runs": [run_json(r) for r in runs],
+              **summary(runs),
               "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
     out = Path(args.out)
     if args.suite == "robust":

@@ -37,10 +37,10 @@ camera's own view covers, with range σ = range_floor_m + range_frac · r and be
 σ = bearing_rad, and where the stored map knows the landmark's facing, that facing relative to
 the line of sight (as the emulator's smart camera reports it) with σ = facing_rad / cos v, at most
 facing_max_rad, v the view angle off the face's normal (where no facing is known, none is reported
-and no random number is drawn: such databases calibrate as before); where the camera looked is recorded as the agent records it
-(agent/method/views.py), and at the end of the tour the place counts as explored, as the robot's
-status says at the end of its exploration. The same visits serve both identifications and both
-scorings (before and after the twin structure is known).
+and no random number is drawn: such databases calibrate as before); where the camera looked is
+recorded as the agent records it (agent/method/views.py), and at the end of the tour the place
+counts as explored, as the robot's status says at the end of its exploration. The same visits
+serve both identifications and both scorings (before and after the twin structure is known).
 """
 
 from __future__ import annotations
@@ -197,22 +197,23 @@ def _sightings(stored: LandmarkMap, pose: np.ndarray, camera: _SweptCamera, mode
         # sees the class only (an ambiguous observation) and its map must associate it.
         lid, cls = stored.ids[i], stored.classes[i]
         label, class_id = (cls, cls) if cls != lid else (lid, "")
+        facing_rad, facing_var_rad2 = _facing_sighting(stored, int(i), d[i], model, rng)
         out.append(Observation(label, z[0], math.remainder(z[1], 2.0 * math.pi),
                                np.diag([sr * sr, model.bearing_rad**2]), stamp, class_id=class_id,
-                               **_facing_sighting(stored, i, d[i], model, rng)))
+                               facing_rad=facing_rad, facing_var_rad2=facing_var_rad2))
     return out
 
 
 def _facing_sighting(stored: LandmarkMap, i: int, d_m: np.ndarray, model: VisitModel,
-                     rng: np.random.Generator) -> dict[str, float]:
-    """The Observation fields of landmark i's facing seen along d_m (robot → landmark, map frame,
-    m): none where the stored map knows no facing (module docstring)."""
+                     rng: np.random.Generator) -> tuple[float, float]:
+    """Landmark i's facing seen along d_m (robot → landmark, map frame, m), relative to the line
+    of sight, and its variance (rad, rad²); NaN, NaN where the stored map knows no facing (module
+    docstring)."""
     if not math.isfinite(stored.facing_rad[i]):
-        return {}
+        return math.nan, math.nan
     view = math.remainder(math.atan2(-d_m[1], -d_m[0]) - stored.facing_rad[i], 2.0 * math.pi)
     sigma = model.facing_rad / max(math.cos(view), model.facing_rad / model.facing_max_rad)
-    return {"facing_rad": math.remainder(-view + sigma * rng.standard_normal(), 2.0 * math.pi),
-            "facing_var_rad2": sigma * sigma}
+    return math.remainder(-view + sigma * rng.standard_normal(), 2.0 * math.pi), sigma * sigma
 
 
 def _record(truth: frozenset[int], estimate: EnvEstimate, index: MapIndex) -> VisitRecord:

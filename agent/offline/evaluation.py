@@ -100,7 +100,8 @@ def suite_worlds(suite: str, n_worlds: int = 100, seed: int = 0, looks: Looks = 
         if not files:
             raise ConfigError(suite, "", "no world files (*.yaml) in this folder")
         return [load_world(f) for f in files]
-    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random, overlap, collinear or a folder of world files")
+    raise ConfigError(suite, "", "expected paper-aibo, paper-sdr4x, random, overlap, collinear or a folder of "
+                                 "world files")
 
 
 def id_pool(rng: np.random.Generator, size: int = POOL_SIZE) -> list[str]:
