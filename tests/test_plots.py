@@ -20,6 +20,7 @@ from agent.offline.plots import (
     map_figure,
     reliability_figure,
     series_figure,
+    tradeoff_figure,
 )
 
 SIGMA_M = 0.004  # a learned map's few millimetres
@@ -167,3 +168,18 @@ def test_without_matplotlib_the_figures_are_skipped_in_one_line(monkeypatch, cap
     assert err.count("\n") == 1 and "fig7_scores.png" in err and "'.[plots]'" in err
     monkeypatch.undo()
     assert plots_available("fig7_scores.png") is True and capsys.readouterr().err == ""
+
+
+def test_tradeoff_figure_draws_landmarks_and_time_per_look():
+    groups = [{"condition": name, "accuracy": acc, "median_landmarks_at_first_correct": first,
+               "median_landmarks_at_correct": lasting, "identify_cpu_ms": ms}
+              for name, acc, first, lasting, ms in (("unique ids", 1.0, 3.0, 3.0, 2.2),
+                                                    ("all alike", 0.9, 4.0, 5.5, 15.0),
+                                                    ("none right", 0.0, None, None, 3.0))]
+    fig = tradeoff_figure(groups, "looks")
+    left, right = fig.axes
+    heights = [p.get_height() for p in left.patches]
+    assert heights[:2] == [3.0, 4.0] and np.isnan(heights[2]) and heights[3:5] == [3.0, 5.5]
+    assert [p.get_height() for p in right.patches] == [2.2, 15.0, 3.0]
+    assert [t.get_text() for t in right.get_xticklabels()] == ["unique ids", "all alike", "none right"]
+    assert [t.get_text() for t in right.texts] == ["100 %", "90 %", "0 %"]

@@ -265,20 +265,29 @@ def reliability_figure(bins: Sequence[ReliabilityBin], title: str,
 
 def tradeoff_figure(groups: Sequence[Mapping[str, Any]], title: str, size: tuple[int, int] = (760, 360)) -> Figure:
     """Two panels over the groups of an `envid eval alike` report (its `conditions`, in order): the
-    median landmarks mapped at the first right answer, and the mean CPU time of one identification
-    (ms, log scale), each bar labelled with the share of visits answered right."""
+    median landmarks mapped at the first right answer and at the lasting one, and the mean CPU time
+    of one identification (ms), labelled with the share of visits answered right."""
     fig = _figure(size)
     names = [str(g["condition"]) for g in groups]
+    x = np.arange(len(groups))
     right = [f"{100 * g['accuracy']:.0f} %" if g["accuracy"] is not None else "-" for g in groups]
-    panels = ((fig.add_subplot(1, 2, 1), "median_landmarks_at_first_correct", "landmarks at the first right answer"),
-              (fig.add_subplot(1, 2, 2), "identify_cpu_ms", "CPU per identification (ms)"))
-    for ax, key, label in panels:
-        values = [np.nan if g[key] is None else float(g[key]) for g in groups]
-        bars = ax.bar(names, values, color=MAP_COLOUR, alpha=0.85)
-        ax.bar_label(bars, labels=right, fontsize=7)
-        ax.set(ylabel=label)
-        ax.tick_params(axis="x", labelsize=7, rotation=20)
+
+    def column(key: str) -> list[float]:
+        return [np.nan if g[key] is None else float(g[key]) for g in groups]
+
+    left = fig.add_subplot(1, 2, 1)
+    left.bar(x - 0.2, column("median_landmarks_at_first_correct"), 0.4, color=MAP_COLOUR, label="first right answer")
+    bars = left.bar(x + 0.2, column("median_landmarks_at_correct"), 0.4, color=REFERENCE_COLOUR, alpha=0.8,
+                    label="lasting right answer")
+    left.bar_label(bars, labels=right, fontsize=7)
+    left.set(ylabel="landmarks mapped (median)")
+    left.legend(fontsize=7, loc="lower right")
+    right_ax = fig.add_subplot(1, 2, 2)
+    bars = right_ax.bar(x, column("identify_cpu_ms"), 0.6, color=MAP_COLOUR, alpha=0.85)
+    right_ax.bar_label(bars, labels=right, fontsize=7)
+    right_ax.set(ylabel="CPU per identification (ms, mean)")
+    for ax in (left, right_ax):
+        ax.set_xticks(x, names, fontsize=7, rotation=20)
         ax.grid(True, axis="y", lw=0.4, alpha=0.5)
-    panels[1][0].set_yscale("log")
     fig.suptitle(f"{title} (labels: visits right)", fontsize=10)
     return fig
