@@ -1,6 +1,7 @@
 """The evaluation: suites, scoring, and a small run of every suite through `envid eval`."""
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -9,7 +10,9 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from agent.bench.identify_classes import alike_room
 from agent.errors import ConfigError
+from agent.models.landmark_map import LandmarkMap
 from agent.offline.evaluation import (
     Looks,
     RunScore,
@@ -17,6 +20,7 @@ from agent.offline.evaluation import (
     calibration,
     gated_share,
     identify_time,
+    map_errors,
     random_worlds,
     suite_worlds,
     summary,
@@ -320,3 +324,20 @@ def test_report_without_a_right_answer_says_so_rather_than_none(capsys) -> None:
     print_report(report)
     out = capsys.readouterr().out
     assert "no visit reached a lasting right answer" in out and "None s" not in out and "None landmarks" not in out
+
+
+def test_map_errors_count_the_landmarks_the_true_layout_does_not_explain():
+    rng = np.random.default_rng(3)
+    truth = alike_room(rng, 8, 2, "room", 0.05)
+    c, s = math.cos(0.6), math.sin(0.6)
+    moved = truth.means_m @ np.array([[c, s], [-s, c]]) + [1.0, -2.0]
+
+    def built(means: np.ndarray, classes: tuple[str, ...]) -> LandmarkMap:
+        ids = tuple(f"{k}#{i}" for i, k in enumerate(classes))
+        return LandmarkMap(ids, means, np.broadcast_to(np.eye(2) * 0.05**2, (len(ids), 2, 2)), classes=classes)
+
+    assert map_errors(built(moved, truth.classes), truth) == 0
+    # One landmark mapped twice (0.6 m apart) and one placed where none of its class stands.
+    twice = np.vstack([moved, moved[:1] + np.array([0.6, 0.0]), [[9.0, 9.0]]])
+    assert map_errors(built(twice, (*truth.classes, truth.classes[0], truth.classes[1])), truth) == 2
+    assert map_errors(built(moved[:2], truth.classes[:2]), truth) == 2  # too few to match: unexplained

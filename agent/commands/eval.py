@@ -54,7 +54,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
 from agent.offline.calibration_metrics import ReliabilityBin
-from agent.offline.evaluation import ALIKE_LOOKS, Looks, RunScore, by_condition, suite_worlds, summary
+from agent.offline.evaluation import ALIKE_LOOKS, Looks, RunScore, by_condition, map_errors, suite_worlds, summary
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text, versioned
 from agent.runtime.operating_point import OperatingPoint
@@ -307,7 +307,8 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
                      _finite(final.score), _finite(final.second_score),
                      health.rejected if health else None, health.updates if health else None, group.condition,
                      health.inflated if health else None, first.n_landmarks if first else None,
-                     **_cpu_ms(result.identify_cpu_ms))
+                     **_cpu_ms(result.identify_cpu_ms), map_landmarks=len(result.final_map),
+                     map_errors=map_errors(result.final_map, world.as_map(0.05)))
     timeline = None
     if job.keep_timeline:
         names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})
@@ -417,6 +418,8 @@ def print_report(report: dict) -> None:
     cpu = report["identify_cpu_ms"]
     timing = "not timed" if cpu is None else f"{cpu:.3f} ms CPU (mean), {report['identify_cpu_ms_max']:.3f} ms longest"
     print(f"first right answer at {'-' if first is None else first} landmarks (median); identification {timing}")
+    if report.get("map_error_share") is not None:
+        print(f"map errors (landmarks the true layout does not explain): {pct(report['map_error_share'])}")
     if report["false_accept"] is not None:
         print("operating points: " + ", ".join(
             f"max_score {p['max_score']:g}: FA {pct(p['false_accept'])} FR {pct(p['false_reject'])}"

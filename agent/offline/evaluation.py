@@ -28,6 +28,8 @@ import numpy as np
 
 from agent.config_files import world_file
 from agent.errors import ConfigError
+from agent.method.identify import MapIndex, identify
+from agent.models.landmark_map import LandmarkMap
 from agent.models.world import World, WorldLandmark, load_world
 from agent.offline.calibration_metrics import (
     brier_score,
@@ -282,7 +284,8 @@ class RunScore:
     elsewhere). landmarks_at_first_correct: landmarks mapped at
     the first identification that named the right environment, lasting or not (None if none);
     identifications: how many the agent ran; identify_cpu_ms / identify_cpu_ms_max: their mean /
-    longest CPU time, ms (None where not measured).
+    longest CPU time, ms (None where not measured). map_landmarks / map_errors: landmarks in the
+    visit's final map, and how many of them the true layout does not explain (`map_errors`).
     """
 
     world: str
@@ -304,6 +307,23 @@ class RunScore:
     identifications: int | None = None
     identify_cpu_ms: float | None = None
     identify_cpu_ms_max: float | None = None
+    map_landmarks: int | None = None
+    map_errors: int | None = None
+
+
+def map_errors(built: LandmarkMap, truth: LandmarkMap) -> int:
+    """Landmarks of a visit's map that the world's true layout does not explain: matched against
+    it as identification matches (by id, or by class and geometry where the landmarks look alike),
+    those left without a partner or paired but disagreeing. A landmark mapped twice (a sighting
+    associated to a new instance instead of its own), two merged into one, or one placed where no
+    landmark of its class stands each count; so the share of map errors bounds what wrong
+    associations did to the map."""
+    if len(built) < 3:
+        return len(built)
+    best = identify(built, MapIndex.from_maps([(0, truth)])).ranking
+    if not best or not math.isfinite(best[0].score):
+        return len(built)
+    return len(built) - best[0].n_matched + len(best[0].outliers)
 
 
 def summary(runs: list[RunScore]) -> dict:
@@ -334,9 +354,15 @@ def summary(runs: list[RunScore]) -> dict:
         "min_gap": _min_gap(known),
         "operating_points": operating_points(runs),
         **identify_time(runs),
+        "map_error_share": _share(sum(r.map_errors for r in runs if r.map_errors is not None),
+                                  sum(r.map_landmarks for r in runs if r.map_errors is not None and r.map_landmarks)),
         **gated_share(runs),
         **calibration(runs),
     }
+
+
+def _share(part: int, whole: int) -> float | None:
+    return part / whole if whole else None
 
 
 def by_condition(runs: list[RunScore]) -> list[dict]:
