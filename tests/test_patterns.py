@@ -201,3 +201,22 @@ def test_a_large_room_of_look_alike_landmarks_is_indexed_by_local_patterns_and_f
     current, _ = visit(rng, part, 16, 1.1, np.array([2.0, -1.0]))
     estimate = identify(current, index)
     assert (estimate.state, estimate.env_id) == ("identified", 0) and estimate.n_matched >= 14
+
+
+@pytest.mark.parametrize("n_classes", [1, 2])
+def test_verifying_only_the_maps_that_could_come_close_changes_no_answer(n_classes, monkeypatch):
+    """The search verifies first the maps whose hits allow the most pairs, then those within
+    _SLACK_PAIRS of the best: the answers are those of verifying every map with a hit."""
+    import agent.method.patterns as patterns
+
+    rng = np.random.default_rng(20 + n_classes)
+    maps = database(rng, 60, n_classes)
+    index = MapIndex.from_maps(maps[:40])
+    queries = [visit(rng, maps[j][1], n_seen, rng.uniform(-math.pi, math.pi), rng.uniform(-2, 2, 2))[0]
+               for j, n_seen in ((3, 7), (17, 5), (45, 7), (52, 9), (28, 4))]
+    pruned = [identify(q, index) for q in queries]
+    monkeypatch.setattr(patterns, "_SLACK_PAIRS", 100)
+    everything = [identify(q, MapIndex.from_maps(maps[:40])) for q in queries]
+    for a, b in zip(pruned, everything, strict=True):
+        assert (a.state, a.env_id, a.reason, a.n_matched) == (b.state, b.env_id, b.reason, b.n_matched)
+        assert a.confidence == pytest.approx(b.confidence, abs=1e-6) and a.p_new == pytest.approx(b.p_new, abs=1e-6)
