@@ -76,6 +76,20 @@ def test_a_sighting_just_beyond_the_gate_is_doubtful_not_new() -> None:
     assert associate(z, Rs, ["Y"], h, H, P, ["Y"] * 2, 0.999, 1000).landmark == (DOUBTFUL,)
 
 
+def test_a_sighting_through_a_vague_pose_is_not_taken_for_a_mapped_landmark_a_new_one_explains_better() -> None:
+    """A single sighting 3 m away, 3 σ off the predicted bearing of the only mapped landmark of its
+    class, the robot's pose vague (heading σ 6°, position σ 15 cm): inside the gate (D² = 9), but a
+    landmark not yet mapped explains it better, so it is doubtful; 1 σ off, it is still paired."""
+    z, Rs, h, H, P = heading_frame(math.radians(6.0), [0.0], [0.0])
+    P[0, 0] = P[1, 1] = 0.15**2
+    S = H[0] @ P @ H[0].T + Rs[0]
+    for k_sigma, expected in ((3.0, DOUBTFUL), (1.0, 0)):
+        z[0, 1] = k_sigma * math.sqrt(S[1, 1])
+        d2 = individual_d2(z[:, None] - h[None], (H[0] @ P @ H[0].T)[None], Rs)[0, 0]
+        assert d2 == pytest.approx(k_sigma**2) and d2 <= MappingParams().gate_chi2
+        assert associate(z, Rs, ["Y"], h, H, P, ["Y"], 0.999, 1000).landmark == (expected,)
+
+
 def test_the_node_budget_caps_the_search_and_the_best_so_far_wins() -> None:
     """Eight observations, each compatible with all ten landmarks (the heading is unknown to 60°)."""
     bearings = [6.0 * k for k in range(10)]

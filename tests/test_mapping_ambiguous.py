@@ -111,7 +111,9 @@ def test_a_room_of_repeated_classes_is_mapped_whole_right_and_consistent(classes
 def test_right_associations_give_the_unique_id_map_bit_for_bit() -> None:
     """Where every sighting is associated right, the map is the one unique ids build, state and
     covariance exactly: same updates, same order (landmarks named <class>#<k> instead)."""
-    rng = np.random.default_rng(1)  # a run without a sighting beyond the gate (one in 10³ is)
+    # A run without a sighting beyond the gate (one in 10³ is) or less likely than a new landmark
+    # (one in 500 of these is: association.py, 2).
+    rng = np.random.default_rng(2)
     lm = sim.room_landmarks(rng, 12)
     unique, classed = StochasticMap(sim.NOISE), StochasticMap(sim.NOISE)
     for step in sim.run(rng, lm, steps=STEPS, max_range_m=RANGE_M):

@@ -21,7 +21,21 @@ with one landmark of its class or with none:
    1.2 m apart kept a quarter of its landmarks doubtful for the whole run.)
 2. Gated nearest neighbour where it is unambiguous: when every observation of the frame has at
    most one compatible landmark and no landmark is compatible with two observations, each is
-   paired with its landmark, or is new (or doubtful) when it has none.
+   paired with its landmark, or is new (or doubtful) when it has none. A pairing must also be
+   likelier than a landmark not yet mapped: a gate cannot tell "this landmark seen through a
+   vague pose" (S large, so a sighting far from h_c still passes) from "another landmark of its
+   class, not mapped yet". The pairing's likelihood is N(ν_ic; 0, S_ic) (per m·rad); a landmark
+   not yet mapped that is seen at range r lies anywhere within r of the robot, uniform over the
+   disc of area π r², whose density in (range, bearing) at range r is r / (π r²) = 1 / (π r).
+   With the two hypotheses equally likely before the sighting, the pairing stands when
+   D²_ic < −2 ln(2π √det S_ic / (π r)) = −2 ln(2 √det S_ic / r); otherwise the observation is
+   DOUBTFUL (neither applied nor new: it may well be its landmark). A camera sees a sector
+   narrower than the whole disc, so its density of a new landmark is higher: the disc is the
+   most lenient view, needs no camera model, and already refuses the pairing of a sighting
+   3 m away 0.33 m (3 σ) off a landmark's predicted bearing through a heading σ of 6°, where
+   the unmapped landmark it was lay 1.35 m from the mapped one. A well-localised sighting near
+   its landmark (√det S ≪ r) keeps nearly all of the gate: at r = 1 m, σ 5 cm and 2°, the
+   likelihood test cuts D² at 11.3 against the gate's 13.8.
 3. Otherwise joint compatibility branch and bound (JCBB; Neira & Tardós, "Data association in
    stochastic mapping using the joint compatibility test", IEEE Trans. Robotics and Automation
    17(6), 2001) over the frame's observations that have a compatible landmark. A hypothesis
@@ -149,8 +163,20 @@ def associate(z: np.ndarray, R: np.ndarray, classes: Sequence[str], h: np.ndarra
     alone = np.where((same_class & (d2 <= 2.0 * gate)).any(axis=1), DOUBTFUL, NEW)
     candidates = [[int(c) for c in np.argsort(d2[i], kind="stable") if compatible[i, c]] for i in range(m)]
     if all(len(c) <= 1 for c in candidates) and compatible.sum(axis=0).max() <= 1:
-        return Association(tuple(c[0] if c else int(alone[i]) for i, c in enumerate(candidates)), False)
+        likelier = d2 < new_landmark_d2(z[:, 0][:, None], HPH[None, :, :, :] + R[:, None, :, :])
+        return Association(tuple((c[0] if likelier[i, c[0]] else DOUBTFUL) if c else int(alone[i])
+                                 for i, c in enumerate(candidates)), False)
     return _JointSearch(nu, G, R, candidates, alone, gate_probability, node_budget).run()
+
+
+def new_landmark_d2(range_m: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """The D² below which a pairing with innovation covariance S (..., 2, 2) (m², m·rad, rad²)
+    is likelier than a landmark not yet mapped seen at range_m (broadcast against S's leading
+    shape): −2 ln(2 √det S / r) (module docstring, 2); −inf where det S or r is not positive."""
+    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = 2.0 * np.sqrt(det) / range_m
+        return np.where((det > 0.0) & (range_m > 0.0), -2.0 * np.log(ratio), -np.inf)
 
 
 def individual_d2(nu: np.ndarray, HPH: np.ndarray, R: np.ndarray) -> np.ndarray:
