@@ -104,7 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also visit each world with its own map removed (the right answer is unknown)")
     p.add_argument("--method", choices=METHODS, help="matching method (default from the config)")
     p.add_argument("--db-from", choices=("truth", "learned"), default="truth",
-                   help="stored maps: the true layouts (sigma 0.05 m) or maps learned on a first visit")
+                   help=f"stored maps: the true layouts (sigma {TRUTH_SIGMA_M} m) or maps learned on a first visit")
     p.add_argument("--mode", choices=("observations", "frames"), default="observations",
                    help="the emulator's smart camera (default, fast) or rendered camera frames")
     p.add_argument("--duration-s", type=float, default=150.0,
@@ -127,6 +127,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 DEFAULT_SEEDS = 3
+#: σ (m) of the stored maps made from the worlds' true layouts (--db-from truth), and of the truth
+#: a visit's map errors are counted against.
+TRUTH_SIGMA_M = 0.05
 #: Suites whose visits come in named groups (report key `conditions`): odometry conditions, looks.
 GROUPED_SUITES = ("robust", "alike")
 
@@ -186,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
         groups = [replace(g, emulator=with_facings(g.emulator)) for g in groups]
     facing_sd_rad = math.radians(FACING_SD_DEG) if facings else None
     groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
-                      [w.as_map(0.05, facing_sd_rad=facing_sd_rad) for w in g.worlds]) for g in groups]
+                      [w.as_map(TRUTH_SIGMA_M, facing_sd_rad=facing_sd_rad) for w in g.worlds]) for g in groups]
     groups = _calibrated(groups, args, config)
     timelines = args.suite not in GROUPED_SUITES
     jobs = [Job(i, s, False, timelines and s == 0, k)
@@ -340,7 +343,7 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
                      health.rejected if health else None, health.updates if health else None, group.condition,
                      health.inflated if health else None, first.n_landmarks if first else None,
                      **_cpu_ms(result.identify_cpu_ms), map_landmarks=len(result.final_map),
-                     map_errors=map_errors(result.final_map, world.as_map(0.05)))
+                     map_errors=map_errors(result.final_map, world.as_map(TRUTH_SIGMA_M)))
     timeline = None
     if job.keep_timeline:
         names = sorted({r.env_name for e in result.timeline for r in e.estimate.ranking})

@@ -207,8 +207,8 @@ class MapIndex:
         return found.maps, found.slots
 
     def patterns(self, every_map: bool, gate_d2: float) -> TriangleIndex:
-        """The triangle index of every map (every_map) or of the maps with repeated classes, for the
-        pairing gate gate_d2 (χ²(2)); built at the first call, then kept."""
+        """The triangle index of every map (every_map) or of the maps with repeated classes; built at
+        the first call, then kept (gate_d2, χ²(2), sizes its bins: a later gate finds the same hits)."""
         patterns = self._patterns.get(every_map)
         if patterns is None:
             maps = np.arange(len(self)) if every_map else np.flatnonzero(self.repeated)

@@ -48,6 +48,8 @@ from statistics import NormalDist
 
 import numpy as np
 
+from agent.method.matching import weighted_procrustes
+
 # (proposal, current landmark, stored landmark) entries per verification pass: bounds temporaries.
 _VERIFY_ENTRIES = 1 << 22
 # A landmark's triangles are with two of this many nearest neighbours (all triangles of a map of
@@ -362,15 +364,10 @@ def _nearest_per(h: np.ndarray, group: np.ndarray, d2: np.ndarray) -> np.ndarray
 
 def _alignment(cur: np.ndarray, sto: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rigid motion (unit complex rotation, shift as x + iy, both (H,)) that best maps the points
-    cur (H, k) onto sto (H, k) where mask (H, k) holds, in least squares (the paper's closed form,
-    eq. 6–7, unweighted)."""
-    n = np.maximum(mask.sum(axis=1), 1)
-    cur_bar = np.where(mask, cur, 0.0).sum(axis=1) / n
-    sto_bar = np.where(mask, sto, 0.0).sum(axis=1) / n
-    s = np.where(mask, (cur - cur_bar[:, None]).conj() * (sto - sto_bar[:, None]), 0.0).sum(axis=1)
-    size = np.abs(s)
-    rotation = np.where(size > 0, s / np.where(size > 0, size, 1.0), 1.0)
-    return rotation, sto_bar - rotation * cur_bar
+    cur (H, k) onto sto (H, k) (x + iy) where mask (H, k) holds: the paper's closed form (eq. 6–7,
+    unweighted), matching.weighted_procrustes with the pairs last."""
+    theta, T, _, _ = weighted_procrustes(mask.astype(float), cur.real, cur.imag, sto.real, sto.imag, axis=-1)
+    return np.exp(1j * theta), T[..., 0] + 1j * T[..., 1]
 
 
 def assignment_log_count(slots: np.ndarray, classes: np.ndarray, multiplicity: np.ndarray) -> np.ndarray:
