@@ -14,7 +14,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.method.matching import PairBatch, _Profile, closed_form_alignment, cov_triples, profiled_error, refine
+from agent.method.matching import (
+    _W_TOLERANCE,
+    PairBatch,
+    _Profile,
+    closed_form_alignment,
+    cov_triples,
+    profiled_error,
+    refine,
+)
 from tests.map_generators import rotation
 
 PROPERTY = settings(max_examples=25, deadline=None, derandomize=True)
@@ -120,8 +128,12 @@ def test_refinement_of_adversarial_maps_ends_at_a_stationary_point_never_above_t
         assert w_ref - 1e-9 * scale <= W[b] <= seed_w[b] + 1e-12
         h = 1e-5
         w_minus, w_at, w_plus = profiled_error(one.take(np.zeros(3, dtype=int)), theta[b] + np.array([-h, 0.0, h]))[0]
-        assert abs(w_plus - w_minus) / (2 * h) < 1e-5 * scale  # no slope left
-        assert (w_plus - 2 * w_at + w_minus) / h**2 > -1e-3 * scale  # not a maximum
+        slope, curvature = (w_plus - w_minus) / (2 * h), (w_plus - 2 * w_at + w_minus) / h**2
+        assert curvature > -1e-3 * scale  # not a maximum
+        # No descent left beyond the refinement's tolerance: the decrease a Newton step from here
+        # would still bring, slope² / (2 · curvature), is a few times _W_TOLERANCE of W at most
+        # (the last term: the finite difference's own rounding, 1e-15 of W over h).
+        assert slope**2 <= 4.0 * _W_TOLERANCE * W[b] * max(curvature, 0.0) + (1e-15 * scale / h) ** 2
         # T is the optimal translation at θ, and W its error (up to the rounding of the padding).
         w_one, T_one = profiled_error(one, theta[b:b + 1])
         assert W[b] == pytest.approx(w_one[0], rel=1e-9, abs=1e-12)

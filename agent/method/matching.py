@@ -32,9 +32,13 @@ from agent.models.landmark_map import LandmarkMap
 _DEGENERATE_SPREAD_M2 = 1e-12  # below this Σ|p_i|², the points coincide and θ is not observable
 _NEWTON_MAX_STEP_RAD = 0.5
 _NEWTON_TOL_RAD = 1e-10
-# Relative rounding error of one evaluation of W* (a few dozen ulps: sums over the pairs); a Newton
-# step that promises less than this cannot be confirmed by comparing values, so refinement stops.
-_W_ROUNDING = 1e-14
+# Refinement stops where a Newton step promises to lower W* by less than this share of it: W* to
+# twelve digits, a thousand times finer than any result is compared (1e-9) and far finer than a
+# decision reads it. One evaluation's rounding is about 1e-15 of W* (measured near the optimum of
+# near-duplicate and random maps), so a promise above the tolerance can still be confirmed by
+# comparing values. (At 1e-14 the last few maps of a batch took one more evaluation for the last
+# two digits: a fifth of the refinement's time on the near-duplicate benchmark.)
+_W_TOLERANCE = 1e-12
 _NEWTON_MAX_ITER = 30
 _BACKTRACK_HALVINGS = 12
 
@@ -621,7 +625,7 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
     value at the new θ and the derivatives for the next step, `_newton_probe`). A step is kept
     only where it lowers W*, else it is halved (up to _BACKTRACK_HALVINGS times in a row), so
     the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
-    is below _NEWTON_TOL_RAD or promises a decrease below the rounding of W* (_W_ROUNDING), after
+    is below _NEWTON_TOL_RAD or promises a decrease below _W_TOLERANCE of W*, after
     _NEWTON_MAX_ITER steps, or when no halving lowers W*.
     """
     theta, T, W = _refine(_Profile.of(batch), theta0_rad)
@@ -659,13 +663,13 @@ def _newton_probe(problems: _Profile, theta_rad: np.ndarray) -> tuple[np.ndarray
     """W*(θ), T* and the next Newton step (rad) at θ (B,), from one evaluation of W* and its derivatives.
 
     Where W* is not convex the step goes downhill by the largest step allowed; where the Newton
-    step promises less than the rounding of W*, it is 0.
+    step promises less than _W_TOLERANCE of W*, it is 0.
     """
     most = _NEWTON_MAX_STEP_RAD
     f, T, grad, curv = problems.newton_terms(np.exp(1j * theta_rad))
     convex = curv > 0
     newton = -grad / np.where(convex, curv, 1.0)
-    newton = np.where(-0.5 * grad * newton > _W_ROUNDING * f, np.minimum(np.maximum(newton, -most), most), 0.0)
+    newton = np.where(-0.5 * grad * newton > _W_TOLERANCE * f, np.minimum(np.maximum(newton, -most), most), 0.0)
     return f, T, np.where(convex, newton, -np.sign(grad) * most)
 
 
