@@ -48,6 +48,12 @@ def is_covariance(cov: ArrayLike) -> bool:
         return False
     entries: list[list[float]] = c.astype(np.float64, copy=False).tolist()
     (a, b), (d, e) = entries
+    return is_covariance_entries(a, b, d, e)
+
+
+def is_covariance_entries(a: float, b: float, d: float, e: float) -> bool:
+    """`is_covariance` of [[a, b], [d, e]] given as four Python floats: for a caller that holds
+    them already (the per-observation check of the stochastic map), without the array calls."""
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(d) and math.isfinite(e)):
         return False
     scale = max(1.0, abs(a), abs(b), abs(d), abs(e))

@@ -109,7 +109,7 @@ from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_variances
 from agent.models.robot_profile import MotionNoise
-from agent.types import Observation, OdometryDelta, is_covariance
+from agent.types import Observation, OdometryDelta, is_covariance_entries
 
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
@@ -401,6 +401,8 @@ class StochasticMap:
             else:
                 self._add(obs, R)
             taken[k] = obs.landmark_id
+        if not ambiguous:
+            return tuple(taken)
         frame = [observations[k] for k in ambiguous]
         for k, obs, landmark_id in zip(ambiguous, frame, self.associate(frame), strict=True):
             if landmark_id is None:
@@ -1048,4 +1050,4 @@ def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
     f, v = obs.facing_rad, obs.facing_var_rad2
     if (f == f or v == v) and not (math.isfinite(f) and 0.0 < v < math.inf):  # x == x: not NaN (and cheap)
         return False
-    return is_covariance(R)
+    return R.shape == (2, 2) and is_covariance_entries(*R.ravel().tolist())
