@@ -288,6 +288,10 @@ class StochasticMap:
         self._association = AssociationCounters()
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
+        # slot → the indices (3 + stride,) of the states a sighting of the landmark measures: the pose's
+        # and the landmark's (`_update_known` reads P's rows by them; an index array made once, as
+        # converting the list at each sighting costs more than the rows' copy)
+        self._measured: dict[int, np.ndarray] = {}
         # slot → the state index of the landmark's facing φ, for the landmarks whose facing was observed
         self._facing: dict[int, int] = {}
         self._back_facing = 0
@@ -358,7 +362,7 @@ class StochasticMap:
         # F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ. The pose block, on nine floats: F P_rr Fᵀ + G Q Gᵀ, where
         # G Q Gᵀ is Q's (along, across, heading) variances with the direction of travel turned into the
         # map frame (G rotates by θ).
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = P[:3, :3].tolist()
+        p00, p01, p02, _, p11, p12, _, _, p22 = self._buf[self._pose_flat].tolist()
         scale = self._monitor.noise_scale
         var_along, var_across, var_rot = increment_variances(delta, self.motion_noise)
         d = math.hypot(dxw, dyw)
@@ -507,9 +511,9 @@ class StochasticMap:
         N = self._n
         P, x = self._Pv, self._x
         fresh_error = self._propagate_error(j) if self.coloured is not None else (0.0, 0.0)
-        idx = [0, 1, 2, *range(j, j + self._stride)]
+        idx = self._measured[j]
         D, G = _relative_rows(P, idx)
-        y0 = _relative(x[:3].tolist() + x[j : j + self._stride].tolist())
+        y0 = _relative(x.take(idx).tolist())
         yi = y0
         z = (float(obs.range_m), float(obs.bearing_rad))  # numpy scalars would make every step below slow
         (r00, r01), (_, r11) = R.tolist()
@@ -731,6 +735,7 @@ class StochasticMap:
             x[N + 2 : N + 4] = 0.0
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
         self._slots[obs.landmark_id] = N
+        self._measured[N] = np.array([0, 1, 2, *range(N, N + self._stride)])
 
     def _add_facing(self, j: int, obs: Observation) -> None:
         """Add the facing φ of the landmark at slot j from its first observed facing: O(N).
@@ -845,7 +850,7 @@ def _relative(v: Sequence[float]) -> list[float]:
     return [v[2], v[3] - v[0], v[4] - v[1], *v[5:]]
 
 
-def _relative_rows(P: np.ndarray, idx: list[int]) -> tuple[np.ndarray, list[list[float]]]:
+def _relative_rows(P: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, list[list[float]]]:
     """D = T P[idx] ((k − 2, N), contiguous) and G = T P_mm Tᵀ ((k − 2) rows of k − 2 floats) for
     the measured states idx = (x, y, θ, lx, ly[, c_rel, c_b]) of P (N, N)."""
     rows = P.take(idx, axis=0)
@@ -970,7 +975,8 @@ def _sym3(m: list[list[float]]) -> Sym3:
 
 def _pose_block_flat(N: int) -> np.ndarray:
     """Indices (9,) of the pose block P[:3, :3], row by row, in the flat buffer of an (N, N) P: one
-    indexed store writes it (nine floats through a nested sequence cost twice as much)."""
+    indexed load reads it and one indexed store writes it (nine floats through a nested sequence
+    cost half as much again to read and twice as much to write)."""
     return (np.arange(3)[:, None] * N + np.arange(3)).ravel()
 
 
