@@ -52,6 +52,21 @@ def test_gate_counts_and_never_applies_an_outlier() -> None:
     assert h.rejection_rate == pytest.approx(1 / 6)
 
 
+def test_new_params_move_the_gate() -> None:
+    """Parameters set on a running map (a reloaded configuration) gate the next observation as a
+    map made with them does: the χ² gate follows the new gate_probability."""
+    R = sim.COV_RB
+    strict = MappingParams(gate_probability=0.9, max_inflation=0.0)
+    reloaded, fresh = StochasticMap(sim.NOISE), StochasticMap(sim.NOISE, strict)
+    reloaded.params = strict
+    for m in (reloaded, fresh):
+        for k in range(6):
+            m.update([Observation("A", 2.0 + 0.01 * (k % 2), 0.0, R, k)])
+        m.update([Observation("A", 2.15, 0.0, R, 9)])  # about 2.7 σ: beyond the 90 % gate, within 99.9 %
+        assert (m.health().updates, m.health().rejected) == (5, 1)
+    np.testing.assert_array_equal(reloaded.P, fresh.P)
+
+
 def test_invalid_observations_and_odometry_are_counted_and_skipped() -> None:
     m = StochasticMap(sim.NOISE)
     R = sim.COV_RB

@@ -13,7 +13,14 @@ import firmware_proto
 from agent.config_files import Section
 from agent.errors import ConfigError
 from agent.models.angles import wrap_angle
-from agent.types import COVARIANCE_FLAWS, LinkCounters, LinkHealth, covariance_flaws, is_covariance
+from agent.types import (
+    COVARIANCE_FLAWS,
+    LinkCounters,
+    LinkHealth,
+    covariance_flaws,
+    is_covariance,
+    is_covariance_entries,
+)
 
 angles = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
 
@@ -76,6 +83,7 @@ def test_is_covariance_is_the_array_rule_for_one_matrix(values, symmetric):
     with np.errstate(all="ignore"):
         assert is_covariance(cov) == (covariance_flaws(cov) == 0)
     assert is_covariance(cov.tolist()) == is_covariance(cov)
+    assert is_covariance_entries(*values) == is_covariance(cov)
 
 
 def test_huge_but_finite_covariances_are_judged_without_overflow():

@@ -256,12 +256,22 @@ class StochasticMap:
         docstring); None when the sightings' errors are white (then each landmark is 2 states)."""
         self.motion_noise = motion_noise
         self.params = params or MappingParams()
-        self._gate_chi2 = self.params.gate_chi2  # a logarithm: computed once, read per observation
-        self._facing_gate_chi2 = self.params.facing_gate_chi2
         self.coloured = coloured
         # States per landmark: its position, and with a coloured error also that error's (rel, rad).
         self._stride = 2 if coloured is None else 4
         self.reset()
+
+    @property
+    def params(self) -> MappingParams:
+        return self._params
+
+    @params.setter
+    def params(self, params: MappingParams) -> None:
+        """New parameters apply from the next step (a running agent's reloaded configuration); the
+        gates derived from them are computed here, once, not at every observation."""
+        self._params = params
+        self._gate_chi2 = params.gate_chi2
+        self._facing_gate_chi2 = params.facing_gate_chi2
 
     # -- state -----------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -519,7 +529,7 @@ class StochasticMap:
         (r00, r01), (_, r11) = R.tolist()
         ks = self._monitor.sighting_scale
         r_cov = (r00 * ks, r01 * ks, r11 * ks)
-        last = self.params.relinearisations
+        last = self._params.relinearisations
         for i in range(last + 1):
             lin = _linearise(G, yi, y0, z, r_cov)
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
@@ -532,7 +542,7 @@ class StochasticMap:
                 beta = 0.0
                 if not nis <= self._gate_chi2:  # beyond the gate (or NaN): how much pose inflation would explain it
                     beta = self._inflation(_congruence(W, _sym3(P[:3, :3].tolist())), w, nis)
-                refused = not beta <= self.params.max_inflation
+                refused = not beta <= self._params.max_inflation
                 sighting = _NO_PART
                 if self._monitor.adapts_sighting:
                     # The coloured error's fresh variance enters S through ∂range/∂c_rel = r and ∂bearing/∂c_b = 1.
