@@ -122,6 +122,7 @@ _MAX_STEP = 100.0
 _MAX_RANGE_M = 1000.0
 # Below this range (m) an observation of a known landmark is refused: its Jacobian is singular.
 _MIN_RANGE_M = 1e-6
+_MIN_RANGE_M2 = _MIN_RANGE_M**2  # its square (m²): the guards compare squared ranges, at every linearisation
 # Elements of one block of the rank-2 covariance update (32768 doubles = 256 KiB, a typical L2).
 _BLOCK_ELEMENTS = 32768
 
@@ -482,7 +483,7 @@ class StochasticMap:
         x = self._x
         dx, dy = x[slots] - x[0], x[slots + 1] - x[1]
         q = dx * dx + dy * dy
-        q = np.where(q > _MIN_RANGE_M**2, q, np.nan)
+        q = np.where(q > _MIN_RANGE_M2, q, np.nan)
         r = np.sqrt(q)
         bearing = np.arctan2(dy, dx) - x[2]
         coloured = self.coloured is not None
@@ -758,7 +759,7 @@ class StochasticMap:
         x, old = self._x, self._Pv
         dx, dy = float(x[j] - x[0]), float(x[j + 1] - x[1])
         q = dx * dx + dy * dy
-        if not q > _MIN_RANGE_M**2:  # the robot on the landmark: no line of sight
+        if not q > _MIN_RANGE_M2:  # the robot on the landmark: no line of sight
             self._invalid += 1
             return
         u0, u1 = dy / q, -dx / q
@@ -885,7 +886,7 @@ def _linearise(G: list[list[float]], yi: list[float], y0: list[float], z: tuple[
     """
     th, dx, dy = yi[:3]
     q = dx * dx + dy * dy
-    if not q > _MIN_RANGE_M**2:
+    if not q > _MIN_RANGE_M2:
         return None
     r = math.sqrt(q)
     a, b, e, f = dx / r, dy / r, dy / q, dx / q
@@ -968,7 +969,7 @@ def _linearise_facing(G: list[list[float]], yi: list[float], y0: list[float], z:
     (angles wrapped). None when the robot is on the landmark."""
     dx, dy, phi = yi
     q = dx * dx + dy * dy
-    if not q > _MIN_RANGE_M**2:
+    if not q > _MIN_RANGE_M2:
         return None
     h = (dy / q, -dx / q, 1.0)
     hg = [h[0] * a + h[1] * b + c for a, b, c in zip(*G, strict=True)]
