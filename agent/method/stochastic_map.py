@@ -109,7 +109,7 @@ from agent.models.angles import wrap_angle
 from agent.models.landmark_map import LandmarkMap
 from agent.models.motion_model import increment_variances
 from agent.models.robot_profile import MotionNoise
-from agent.types import Observation, OdometryDelta, is_covariance
+from agent.types import Observation, OdometryDelta, is_covariance_entries
 
 # Smallest eigenvalue (m²) of an exported landmark covariance: round-off in long runs can make
 # a marginal slightly indefinite; LandmarkMap requires positive definite.
@@ -122,6 +122,7 @@ _MAX_STEP = 100.0
 _MAX_RANGE_M = 1000.0
 # Below this range (m) an observation of a known landmark is refused: its Jacobian is singular.
 _MIN_RANGE_M = 1e-6
+_MIN_RANGE_M2 = _MIN_RANGE_M**2  # its square (m²): the guards compare squared ranges, at every linearisation
 # Elements of one block of the rank-2 covariance update (32768 doubles = 256 KiB, a typical L2).
 _BLOCK_ELEMENTS = 32768
 
@@ -256,12 +257,22 @@ class StochasticMap:
         docstring); None when the sightings' errors are white (then each landmark is 2 states)."""
         self.motion_noise = motion_noise
         self.params = params or MappingParams()
-        self._gate_chi2 = self.params.gate_chi2  # a logarithm: computed once, read per observation
-        self._facing_gate_chi2 = self.params.facing_gate_chi2
         self.coloured = coloured
         # States per landmark: its position, and with a coloured error also that error's (rel, rad).
         self._stride = 2 if coloured is None else 4
         self.reset()
+
+    @property
+    def params(self) -> MappingParams:
+        return self._params
+
+    @params.setter
+    def params(self, params: MappingParams) -> None:
+        """New parameters apply from the next step (a running agent's reloaded configuration); the
+        gates derived from them are computed here, once, not at every observation."""
+        self._params = params
+        self._gate_chi2 = params.gate_chi2
+        self._facing_gate_chi2 = params.facing_gate_chi2
 
     # -- state -----------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -288,6 +299,10 @@ class StochasticMap:
         self._association = AssociationCounters()
         # slot → the landmark's position (2,) in the robot frame when its coloured error was last propagated
         self._viewpoint: dict[int, np.ndarray] = {}
+        # slot → the indices (3 + stride,) of the states a sighting of the landmark measures: the pose's
+        # and the landmark's (`_update_known` reads P's rows by them; an index array made once, as
+        # converting the list at each sighting costs more than the rows' copy)
+        self._measured: dict[int, np.ndarray] = {}
         # slot → the state index of the landmark's facing φ, for the landmarks whose facing was observed
         self._facing: dict[int, int] = {}
         self._back_facing = 0
@@ -358,7 +373,7 @@ class StochasticMap:
         # F = I + e0 (−dyw) e2ᵀ + e1 (dxw) e2ᵀ. The pose block, on nine floats: F P_rr Fᵀ + G Q Gᵀ, where
         # G Q Gᵀ is Q's (along, across, heading) variances with the direction of travel turned into the
         # map frame (G rotates by θ).
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = P[:3, :3].tolist()
+        p00, p01, p02, _, p11, p12, _, _, p22 = self._buf[self._pose_flat].tolist()
         scale = self._monitor.noise_scale
         var_along, var_across, var_rot = increment_variances(delta, self.motion_noise)
         d = math.hypot(dxw, dyw)
@@ -401,6 +416,8 @@ class StochasticMap:
             else:
                 self._add(obs, R)
             taken[k] = obs.landmark_id
+        if not ambiguous:
+            return tuple(taken)
         frame = [observations[k] for k in ambiguous]
         for k, obs, landmark_id in zip(ambiguous, frame, self.associate(frame), strict=True):
             if landmark_id is None:
@@ -466,7 +483,7 @@ class StochasticMap:
         x = self._x
         dx, dy = x[slots] - x[0], x[slots + 1] - x[1]
         q = dx * dx + dy * dy
-        q = np.where(q > _MIN_RANGE_M**2, q, np.nan)
+        q = np.where(q > _MIN_RANGE_M2, q, np.nan)
         r = np.sqrt(q)
         bearing = np.arctan2(dy, dx) - x[2]
         coloured = self.coloured is not None
@@ -505,15 +522,15 @@ class StochasticMap:
         N = self._n
         P, x = self._Pv, self._x
         fresh_error = self._propagate_error(j) if self.coloured is not None else (0.0, 0.0)
-        idx = [0, 1, 2, *range(j, j + self._stride)]
+        idx = self._measured[j]
         D, G = _relative_rows(P, idx)
-        y0 = _relative(x[:3].tolist() + x[j : j + self._stride].tolist())
+        y0 = _relative(x.take(idx).tolist())
         yi = y0
         z = (float(obs.range_m), float(obs.bearing_rad))  # numpy scalars would make every step below slow
         (r00, r01), (_, r11) = R.tolist()
         ks = self._monitor.sighting_scale
         r_cov = (r00 * ks, r01 * ks, r11 * ks)
-        last = self.params.relinearisations
+        last = self._params.relinearisations
         for i in range(last + 1):
             lin = _linearise(G, yi, y0, z, r_cov)
             if lin is None:  # robot on the landmark, or S not positive definite (round-off)
@@ -526,7 +543,7 @@ class StochasticMap:
                 beta = 0.0
                 if not nis <= self._gate_chi2:  # beyond the gate (or NaN): how much pose inflation would explain it
                     beta = self._inflation(_congruence(W, _sym3(P[:3, :3].tolist())), w, nis)
-                refused = not beta <= self.params.max_inflation
+                refused = not beta <= self._params.max_inflation
                 sighting = _NO_PART
                 if self._monitor.adapts_sighting:
                     # The coloured error's fresh variance enters S through ∂range/∂c_rel = r and ∂bearing/∂c_b = 1.
@@ -729,6 +746,7 @@ class StochasticMap:
             x[N + 2 : N + 4] = 0.0
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
         self._slots[obs.landmark_id] = N
+        self._measured[N] = np.array([0, 1, 2, *range(N, N + self._stride)])
 
     def _add_facing(self, j: int, obs: Observation) -> None:
         """Add the facing φ of the landmark at slot j from its first observed facing: O(N).
@@ -741,7 +759,7 @@ class StochasticMap:
         x, old = self._x, self._Pv
         dx, dy = float(x[j] - x[0]), float(x[j + 1] - x[1])
         q = dx * dx + dy * dy
-        if not q > _MIN_RANGE_M**2:  # the robot on the landmark: no line of sight
+        if not q > _MIN_RANGE_M2:  # the robot on the landmark: no line of sight
             self._invalid += 1
             return
         u0, u1 = dy / q, -dx / q
@@ -843,7 +861,7 @@ def _relative(v: Sequence[float]) -> list[float]:
     return [v[2], v[3] - v[0], v[4] - v[1], *v[5:]]
 
 
-def _relative_rows(P: np.ndarray, idx: list[int]) -> tuple[np.ndarray, list[list[float]]]:
+def _relative_rows(P: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, list[list[float]]]:
     """D = T P[idx] ((k − 2, N), contiguous) and G = T P_mm Tᵀ ((k − 2) rows of k − 2 floats) for
     the measured states idx = (x, y, θ, lx, ly[, c_rel, c_b]) of P (N, N)."""
     rows = P.take(idx, axis=0)
@@ -868,7 +886,7 @@ def _linearise(G: list[list[float]], yi: list[float], y0: list[float], z: tuple[
     """
     th, dx, dy = yi[:3]
     q = dx * dx + dy * dy
-    if not q > _MIN_RANGE_M**2:
+    if not q > _MIN_RANGE_M2:
         return None
     r = math.sqrt(q)
     a, b, e, f = dx / r, dy / r, dy / q, dx / q
@@ -951,7 +969,7 @@ def _linearise_facing(G: list[list[float]], yi: list[float], y0: list[float], z:
     (angles wrapped). None when the robot is on the landmark."""
     dx, dy, phi = yi
     q = dx * dx + dy * dy
-    if not q > _MIN_RANGE_M**2:
+    if not q > _MIN_RANGE_M2:
         return None
     h = (dy / q, -dx / q, 1.0)
     hg = [h[0] * a + h[1] * b + c for a, b, c in zip(*G, strict=True)]
@@ -968,7 +986,8 @@ def _sym3(m: list[list[float]]) -> Sym3:
 
 def _pose_block_flat(N: int) -> np.ndarray:
     """Indices (9,) of the pose block P[:3, :3], row by row, in the flat buffer of an (N, N) P: one
-    indexed store writes it (nine floats through a nested sequence cost twice as much)."""
+    indexed load reads it and one indexed store writes it (nine floats through a nested sequence
+    cost half as much again to read and twice as much to write)."""
     return (np.arange(3)[:, None] * N + np.arange(3)).ravel()
 
 
@@ -1048,4 +1067,4 @@ def _valid_observation(obs: Observation, R: np.ndarray) -> bool:
     f, v = obs.facing_rad, obs.facing_var_rad2
     if (f == f or v == v) and not (math.isfinite(f) and 0.0 < v < math.inf):  # x == x: not NaN (and cheap)
         return False
-    return is_covariance(R)
+    return R.shape == (2, 2) and is_covariance_entries(*R.ravel().tolist())
