@@ -31,7 +31,9 @@ from __future__ import annotations
 import itertools
 import math
 import operator
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import NamedTuple, cast
 
 import cv2
@@ -80,35 +82,50 @@ class DetectorParams:
     mask_scan_px: int = 262_144
 
 
+Row = tuple[int, int, int, int, int, int]  # one region: cls, x, y, w, h, area
+Box = tuple[int, int, int, int]  # x, y, w, h px
+
+
 @dataclass(frozen=True, eq=False)
 class Regions:
-    """n single-colour regions of one frame.
+    """n single-colour regions of one frame, as rows (cls, x, y, w, h, area).
 
-    cls (n,) class index (palette.classes[cls - 1]); box (n, 4) int x, y, w, h px (the
-    pixels x … x+w−1, y … y+h−1); area (n,) pixel count.
+    cls: class index (palette.classes[cls - 1]); x, y, w, h: box, px (the pixels x … x+w−1,
+    y … y+h−1); area: pixel count. The detector reads the rows: a frame has a few dozen, where
+    numpy's per-call cost would exceed the work on them. The arrays are built on first use.
     """
 
-    cls: NDArray[np.int64]
-    box: NDArray[np.int64]
-    area: NDArray[np.int64]
+    rows: tuple[Row, ...]
 
     def __len__(self) -> int:
-        return len(self.cls)
+        return len(self.rows)
 
     @staticmethod
-    def from_rows(rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
+    def from_rows(rows: Iterable[Row]) -> Regions:
         """From rows (cls, x, y, w, h, area)."""
+        return Regions(tuple(rows))
+
+    @cached_property
+    def _array(self) -> NDArray[np.int64]:
+        """(n, 6) int64, the rows."""
         # fromiter over the flattened rows: a third cheaper than np.array on a list of tuples.
-        a = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.int64, count=6 * len(rows)).reshape(-1, 6)
-        return Regions(a[:, 0], a[:, 1:5], a[:, 5])
+        return np.fromiter(itertools.chain.from_iterable(self.rows), dtype=np.int64,
+                           count=6 * len(self.rows)).reshape(-1, 6)
 
     @property
-    def centre(self) -> NDArray[np.float64]:
-        """(n, 2) box centres, px (pixel centres are at whole coordinates)."""
-        return self.box[:, :2] + 0.5 * (self.box[:, 2:] - 1)
+    def cls(self) -> NDArray[np.int64]:
+        """(n,) class index."""
+        return self._array[:, 0]
 
-    def subset(self, keep: NDArray[np.bool_]) -> Regions:
-        return Regions(self.cls[keep], self.box[keep], self.area[keep])
+    @property
+    def box(self) -> NDArray[np.int64]:
+        """(n, 4) x, y, w, h px."""
+        return self._array[:, 1:5]
+
+    @property
+    def area(self) -> NDArray[np.int64]:
+        """(n,) pixel count."""
+        return self._array[:, 5]
 
 
 @dataclass(frozen=True)
@@ -192,7 +209,7 @@ class LandmarkDetector:
         """The filtered single-colour regions of an image, and its label image (0 = no class)."""
         label = self.classify(image)
         min_area = self.params.min_area_px
-        rows: list[tuple[int, int, int, int, int, int]] = []
+        rows: list[Row] = []
         # The masks need no more than the box of all classified pixels: a frame is mostly
         # background, so each colour's passes cover a fraction of it (one pass to find the box).
         x0, y0, w0, h0 = cv2.boundingRect(label)
@@ -205,6 +222,7 @@ class LandmarkDetector:
         pitch = h0 + 1
         per_scan = max(1, self.params.mask_scan_px // (pitch * max(w0, 1)))
         n_classes = len(self._class_values) if window.size else 0  # nothing classified: no masks
+        several_scans = per_scan < n_classes
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
         for first in range(0, n_classes, per_scan):
             values = self._class_values[first:first + per_scan]
@@ -212,8 +230,8 @@ class LandmarkDetector:
             np.equal(window, values, out=tiles[:, :h0])
             tiles[:, h0] = False  # the blank row under each tile
             masks = tiles.view(np.uint8).reshape(-1, w0)  # 0/1 bytes: OpenCV takes non-zero as set
-            if count(masks) < min_area:
-                continue  # these colours are absent: skip the contour scan
+            if several_scans and count(masks) < min_area:
+                continue  # these colours are absent: skip the contour scan (one scan has pixels to find)
             contours, _ = cv2.findContours(masks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             for x, y, w, h in map(bounding_rect, contours):  # boxes in the stack of tiles
                 if w * h >= min_area and w > 1 and h > 1:
@@ -223,7 +241,7 @@ class LandmarkDetector:
         rows.sort(key=_first)
         return self.filter_regions(rows), label
 
-    def filter_regions(self, rows: list[tuple[int, int, int, int, int, int]]) -> Regions:
+    def filter_regions(self, rows: list[Row]) -> Regions:
         """The regions of primitive-like area, fill and aspect among rows (cls, x, y, w, h, area).
 
         On the rows, before any array: a frame has a few dozen, where numpy's per-call cost would
@@ -240,8 +258,8 @@ class LandmarkDetector:
         k = self.palette.layout.primitives
         if len(regions) < k:
             return []
-        boxes: list[list[int]] = regions.box.tolist()
-        cls: list[int] = regions.cls.tolist()
+        boxes = [r[1:5] for r in regions.rows]
+        cls = [r[0] for r in regions.rows]
         stacked = self.palette.layout.stacked
         axes = _AxisBoxes.of(boxes, stacked)
         follower, distance = self._nearest_followers(axes)
@@ -261,7 +279,7 @@ class LandmarkDetector:
                 candidates.append(Candidate(code, tuple([kept[m] for m in chain]), box))
         return candidates
 
-    def _blend_strips(self, boxes: list[list[int]], cls: list[int], axes: _AxisBoxes,
+    def _blend_strips(self, boxes: list[Box], cls: list[int], axes: _AxisBoxes,
                       follower: list[int]) -> set[int]:
         """The followers that are not primitives but the strip where two colours blend.
 
@@ -420,7 +438,7 @@ class LandmarkDetector:
         # Variance of the rows of K bands of height h at pitch ρ·h: h²(1 + ρ²(K²−1))/12 (stacked).
         pitch = 1.0 + layout.gap_m / layout.height_m
         spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
-        boxes: list[list[int]] = regions.box.tolist()
+        rows = regions.rows
         moments = cv2.moments
         pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
         heights = []
@@ -429,7 +447,7 @@ class LandmarkDetector:
             m = moments(label[y:y + h, x:x + w], binaryImage=True)
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
-            u = sum([boxes[j][0] + 0.5 * (boxes[j][2] - 1) for j in c.members]) / k
+            u = sum([rows[j][1] + 0.5 * (rows[j][3] - 1) for j in c.members]) / k
             m00, mu11 = m["m00"], m["mu11"]
             u0, v0 = x + m["m10"] / m00, y + m["m01"] / m00
             slope = mu11 / max(m["mu20"], 1e-9)
@@ -525,13 +543,22 @@ class _AxisBoxes(NamedTuple):
     size_across: list[float]
 
     @staticmethod
-    def of(boxes: list[list[int]], stacked: bool) -> _AxisBoxes:
+    def of(boxes: list[Box], stacked: bool) -> _AxisBoxes:
         """From (x, y, w, h) boxes; the reading axis is x, or y when the layout is stacked."""
-        along, across = (1, 0) if stacked else (0, 1)
-        return _AxisBoxes([b[along] + 0.5 * (b[2 + along] - 1) for b in boxes],
-                          [b[across] + 0.5 * (b[2 + across] - 1) for b in boxes],
-                          [float(b[2 + along]) for b in boxes],
-                          [float(b[2 + across]) for b in boxes])
+        centre_along: list[float] = []
+        centre_across: list[float] = []
+        size_along: list[float] = []
+        size_across: list[float] = []
+        # One loop appending to four lists: half the time of four list comprehensions at a frame's
+        # dozen regions.
+        for x, y, w, h in boxes:
+            if stacked:
+                x, y, w, h = y, x, h, w
+            centre_along.append(x + 0.5 * (w - 1))
+            centre_across.append(y + 0.5 * (h - 1))
+            size_along.append(float(w))
+            size_across.append(float(h))
+        return _AxisBoxes(centre_along, centre_across, size_along, size_across)
 
 
 def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int]]:
@@ -560,11 +587,21 @@ def _chains(follower: list[int], distance: list[float], k: int) -> list[list[int
     return chains
 
 
-def _union_box(boxes: list[list[int]]) -> tuple[int, int, int, int]:
+def _union_box(boxes: list[Box]) -> tuple[int, int, int, int]:
     """(x, y, w, h) px of the smallest box that holds all (x, y, w, h) `boxes`."""
-    xs, ys, ws, hs = zip(*boxes, strict=True)
-    x0, y0 = min(xs), min(ys)
-    return (x0, y0, max(map(operator.add, xs, ws)) - x0, max(map(operator.add, ys, hs)) - y0)
+    # Comparisons in a loop: a fifth of the time of zip, min and max over a landmark's few boxes.
+    x0, y0, w, h = boxes[0]
+    x1, y1 = x0 + w, y0 + h
+    for x, y, w, h in boxes[1:]:
+        if x < x0:
+            x0 = x
+        if y < y0:
+            y0 = y
+        if x + w > x1:
+            x1 = x + w
+        if y + h > y1:
+            y1 = y + h
+    return (x0, y0, x1 - x0, y1 - y0)
 
 
 def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m: float) -> float | None:
