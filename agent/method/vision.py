@@ -154,6 +154,10 @@ class LandmarkDetector:
         self.blends = self._blend_table()
         # (leader class, follower class) pairs where the follower may be a blend strip.
         self._strip_pairs = frozenset((a, c) for (a, _), c in self.blends.items())
+        # The codes a landmark may read: K distinct colours that make one of the palette's ids.
+        self._landmark_codes = frozenset(
+            code for code in map("".join, itertools.permutations(set(palette.letters), palette.layout.primitives))
+            if palette.is_valid_id(code))
 
     # -- 1. classification ----------------------------------------------------------------
 
@@ -362,7 +366,7 @@ class LandmarkDetector:
         """
         p = self.params
         height, width = shape
-        if len(set(code)) != len(code) or not self.palette.is_valid_id(code):
+        if code not in self._landmark_codes:
             return False  # a colour repeats, or the code is none of the palette's
         x, y, w, h = box
         if not (x > 0 and y > 0 and x + w < width and y + h < height):
@@ -447,7 +451,10 @@ class LandmarkDetector:
             m = moments(label[y:y + h, x:x + w], binaryImage=True)
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
-            u = sum([rows[j][1] + 0.5 * (rows[j][3] - 1) for j in c.members]) / k
+            u = 0.0
+            for j in c.members:
+                u += rows[j][1] + 0.5 * (rows[j][3] - 1)
+            u /= k
             m00, mu11 = m["m00"], m["mu11"]
             u0, v0 = x + m["m10"] / m00, y + m["m01"] / m00
             slope = mu11 / max(m["mu20"], 1e-9)
