@@ -1,10 +1,14 @@
 """The detector's shortcuts give what the plain definitions give: the follower sweep that stops
-early, the region filter written without max/min, regions read from an empty list."""
+early, the region filter written without max/min, regions read from an empty list, the codes a
+landmark may read listed once."""
+
+import itertools
 
 import cv2
 import numpy as np
 import pytest
 
+from agent.config_files import CONFIG_DIR
 from agent.method.vision import DetectorParams, LandmarkDetector, Regions, _AxisBoxes
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
@@ -61,6 +65,28 @@ def test_no_rows_give_empty_regions_of_the_documented_shapes():
     regions = Regions.from_rows([])
     assert len(regions) == 0 and regions.box.shape == (0, 4) and regions.area.shape == (0,)
     assert regions.box.dtype == np.int64
+
+
+def test_regions_arrays_are_their_rows_columns_in_row_order():
+    rows = [(2, 5, 6, 7, 8, 40), (1, 0, 3, 4, 5, 18), (2, 9, 9, 3, 3, 9)]
+    regions = Regions.from_rows(rows)
+    assert regions.rows == tuple(rows) and len(regions) == 3
+    assert regions.cls.tolist() == [2, 1, 2] and regions.area.tolist() == [40, 18, 9]
+    assert regions.box.tolist() == [[5, 6, 7, 8], [0, 3, 4, 5], [9, 9, 3, 3]]
+    assert regions.cls.dtype == regions.box.dtype == regions.area.dtype == np.int64
+
+
+@pytest.mark.parametrize("palette", [load_palette(robot="aibo"), load_palette(CONFIG_DIR / "landmarks_beacons.yaml")],
+                         ids=["any-code", "listed-ids"])
+def test_a_chain_is_a_landmark_exactly_when_its_code_has_distinct_colours_and_is_a_palette_id(palette):
+    detector = LandmarkDetector(load_robot_profile("aibo"), palette)
+    k = palette.layout.primitives
+    inside, sizes = (10, 10, 20 * k, 20), [20.0] * k  # well inside a 176×144 frame, even sizes
+    accepted = {"".join(code) for code in itertools.product(palette.letters, repeat=k)
+                if detector._is_landmark(inside, sizes, "".join(code), (144, 176))}
+    expected = {"".join(code) for code in itertools.product(palette.letters, repeat=k)
+                if len(set(code)) == k and palette.is_valid_id("".join(code))}
+    assert accepted == expected and accepted
 
 
 @pytest.mark.parametrize("bins", [8, 32, 64])
