@@ -36,6 +36,28 @@ def test_sparse_filter_equals_dense_textbook_ekf(relinearisations: int) -> None:
     np.testing.assert_allclose(sparse.P, dense.P[np.ix_(order, order)], rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("block_elements", [1, 7])
+def test_covariance_update_in_blocks_smaller_than_a_row_is_the_same(monkeypatch, block_elements: int) -> None:
+    """A map whose state outgrows one block row (32 768 states and more) still updates, a row per block."""
+    import agent.method.stochastic_map as stochastic_map
+
+    def run() -> StochasticMap:
+        rng = np.random.default_rng(11)
+        lm = sim.landmarks(rng, 6)
+        m = StochasticMap(sim.NOISE, MappingParams(initial_landmarks=1))
+        for step in sim.run(rng, lm, steps=40):
+            m.predict(step.delta)
+            m.update(step.observations)
+        return m
+
+    whole = run()
+    monkeypatch.setattr(stochastic_map, "_BLOCK_ELEMENTS", block_elements)
+    blocked = run()
+    assert len(blocked.landmark_ids) >= 4
+    np.testing.assert_allclose(blocked.P, whole.P, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(blocked.x, whole.x, rtol=0, atol=1e-12)
+
+
 def test_gate_counts_and_never_applies_an_outlier() -> None:
     m = StochasticMap(sim.NOISE)
     R = sim.COV_RB

@@ -587,7 +587,7 @@ class StochasticMap:
         if facing >= 0:
             LT = self._update_facing(j, facing, obs, LT)
         L = np.ascontiguousarray(LT.T)  # (N, 2); with LT (2, N) both contiguous: BLAS's fast path
-        step = _BLOCK_ELEMENTS // N
+        step = max(_BLOCK_ELEMENTS // N, 1)  # at least a row per block, however large the map
         if step >= N:  # one block: no loop, the whole of P at once
             P -= L @ LT
         else:
