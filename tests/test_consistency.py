@@ -8,8 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from agent.config_files import Section
 from agent.method.consistency import NoiseAdaptation, chi2_quantile, nis_band
 from agent.method.stochastic_map import MappingParams, StochasticMap
+from agent.runtime.settings import mapping_params_from
 from agent.types import Observation, OdometryDelta
 from tests import mapping_sim as sim
 
@@ -67,6 +69,28 @@ def test_process_and_sighting_scales_are_told_apart_by_where_the_innovations_fal
     assert report.in_band_share > 0.8, report
 
 
+def test_a_short_memory_follows_a_noise_level_that_changes_within_the_monitors_window():
+    """The odometry turns 4× worse (variance) after a long consistent stretch: a memory of 10
+    innovations has the scale near 4 within 40 innovations, a memory of the whole window (100,
+    the monitor's) is still far below; the monitor's window and band are the same for both."""
+    scales = {}
+    for memory in (10, None):
+        rng = np.random.default_rng(8)
+        monitor = NoiseAdaptation(100, (0.25, 16.0), cap=13.8, memory=memory)
+        _feed(monitor, 1.0, 1000, rng)
+        _feed(monitor, 4.0, 40, rng)
+        scales[memory] = monitor.noise_scale
+        assert (monitor.report().nis_low, monitor.report().nis_high) == nis_band(100)
+    assert scales[10] > 2.5 and scales[None] < 2.0, scales
+
+
+def test_the_adaptation_memory_is_a_mapping_setting():
+    params = mapping_params_from(Section({"adaptation_window": 10}, "agent.yaml", "mapping"))
+    monitor = StochasticMap(sim.NOISE, params)._monitor
+    assert (monitor.memory, monitor.window) == (10, params.nis_window)
+    assert StochasticMap(sim.NOISE, MappingParams(adaptation_window=0))._monitor.memory == params.nis_window
+
+
 def test_an_overconfident_stream_is_named_and_a_frozen_monitor_only_watches():
     rng = np.random.default_rng(4)
     frozen = NoiseAdaptation(100, (0.25, 16.0), cap=13.8, adapt=False)
@@ -78,6 +102,8 @@ def test_an_overconfident_stream_is_named_and_a_frozen_monitor_only_watches():
 def test_scale_limits_must_hold_one():
     with pytest.raises(ValueError, match="scale limits"):
         NoiseAdaptation(100, (2.0, 16.0), cap=13.8)
+    with pytest.raises(ValueError, match="memory"):
+        NoiseAdaptation(100, (0.5, 16.0), cap=13.8, memory=0)
 
 
 def _anees(noise_factor: float, params: MappingParams, runs: int = 40, steps: int = 120) -> float:

@@ -22,13 +22,22 @@ cross-covariances cancel in S (on the MRCLAM runs tr(S⁻¹ H_r P_rr H_rᵀ) ave
 share of S is at most 2), so an estimate weighed by it hardly moves (λ 2.6 where the truth was
 16 on emulated 4× odometry noise; with the fresh part, 11.7).
 
-The scales are estimated by maximum likelihood, a scoring step per innovation on the window
+The scales are estimated by maximum likelihood, a scoring step per innovation
 (Mehra, "On the identification of variances and adaptive Kalman filtering", IEEE TAC 1970).
 With M_k = C⁻¹ B_k C⁻ᵀ and w = C⁻¹ ν (S = C Cᵀ), the log-likelihood of S + (κ_k − 1) B_k has at
 κ_k = 1 the slope u_k = ½ Σ (wᵀ M_k w − tr M_k) and the information F_kk = ½ Σ tr(M_k M_k)
-over the window; Δ_k = u_k / F_kk is the relative change of that scale that makes the window's
-innovations most likely, the other held. Each log λ_k moves by log(1 + Δ_k) / window per
-innovation (κ clipped to the scale's limits), so it settles within about a window. Each scale
+over the adaptation's memory (its last `memory` innovations); Δ_k = u_k / F_kk is the relative
+change of that scale that makes those innovations most likely, the other held. Each log λ_k moves
+by log(1 + Δ_k) / memory per innovation (κ clipped to the scale's limits), so it settles within
+about a memory. The memory is the estimator's window of Mehra's method (a fading-memory estimate,
+Sage & Husa 1969, weighs the past the same way with a forgetting factor b, memory ≈ 1 / (1 − b)),
+and it need not be the monitor's window: the monitor's window sets how surely it can call a
+mean NIS out of band, the memory how fast the scales follow a noise level that changes (on real
+odometry and sensors the level moves with the turning rate and where a landmark is in the image,
+faster than a window of 100). A short memory trades precision for that: with m innovations of a
+scale acting on all of S (information 1 per 2-D innovation) the estimate's relative σ is about
+1 / √m, and the plug-in feeds that noise back (E[1 / λ̂] > 1 / λ: the adapted NIS mean runs a
+little above 2). Each scale
 takes its own step rather than both one joint step (F⁻¹ u): the fixed point is the same — both
 slopes zero, the maximum of the likelihood — and a window that cannot tell the two apart (both
 parts of S alike, as when the robot stands still) makes no ill-conditioned solve, the scales
@@ -104,18 +113,20 @@ class Consistency:
 class NoiseAdaptation:
     """Windowed NIS and gated share, and the noise scales λ_Q and λ_R that keep E[NIS] at 2 (see module).
 
-    window: innovations in the window; process_limits: (λ_min, λ_max) of λ_Q (λ_max = 16: the
+    window: innovations in the monitor's window; process_limits: (λ_min, λ_max) of λ_Q (λ_max = 16: the
     odometry's σ may be up to 4× the profile's); sighting_limits: the same for λ_R; cap: the NIS
-    cap (the gate threshold); adapt: False freezes both scales at 1 (monitor only).
+    cap (the gate threshold); adapt: False freezes both scales at 1 (monitor only); memory:
+    innovations the scales' estimate remembers (module docstring; None: the monitor's window).
     """
 
     def __init__(self, window: int, process_limits: tuple[float, float], cap: float, adapt: bool = True,
-                 sighting_limits: tuple[float, float] = (1.0, 1.0)):
-        if window < 1:
-            raise ValueError("window must be at least 1")
+                 sighting_limits: tuple[float, float] = (1.0, 1.0), memory: int | None = None):
+        if window < 1 or (memory is not None and memory < 1):
+            raise ValueError("window and memory must be at least 1")
         if not all(0.0 < low <= 1.0 <= high < math.inf for low, high in (process_limits, sighting_limits)):
             raise ValueError("scale limits must be (low, high) with 0 < low <= 1 <= high")
         self.window = window
+        self.memory = window if memory is None else memory
         self._log_limits = ((math.log(process_limits[0]), math.log(process_limits[1])),
                             (math.log(sighting_limits[0]), math.log(sighting_limits[1])))
         self.cap = cap
@@ -129,7 +140,7 @@ class NoiseAdaptation:
         # The window's innovations as (NIS, gated), oldest first.
         self._recent: deque[tuple[float, bool]] = deque()
         self._sum = 0.0
-        # Per scale (λ_Q, λ_R): the window's (slope, information) terms and their sums (module docstring).
+        # Per scale (λ_Q, λ_R): the memory's (slope, information) terms and their sums (module docstring).
         self._terms: tuple[deque[tuple[float, float]], ...] = (deque(), deque())
         self._slopes = [0.0, 0.0]
         self._information = [0.0, 0.0]
@@ -179,14 +190,14 @@ class NoiseAdaptation:
                 self._step(1, w, sighting)
 
     def _step(self, k: int, w: tuple[float, float], m: Sym2) -> None:
-        """Add one innovation to scale k's window of slope and information terms, then take a
-        window's share of the scoring step u / F (module docstring)."""
+        """Add one innovation to scale k's memory of slope and information terms, then take a
+        memory's share of the scoring step u / F (module docstring)."""
         (w0, w1), (m00, m01, m11) = w, m
         slope = 0.5 * (m00 * (w0 * w0 - 1.0) + 2.0 * m01 * w0 * w1 + m11 * (w1 * w1 - 1.0))
         information = 0.5 * (m00 * m00 + 2.0 * m01 * m01 + m11 * m11)
-        terms, window = self._terms[k], self.window
+        terms, memory = self._terms[k], self.memory
         u, f = self._slopes[k] + slope, self._information[k] + information
-        if len(terms) == window:
+        if len(terms) == memory:
             old_slope, old_information = terms.popleft()
             u, f = u - old_slope, f - old_information
         terms.append((slope, information))
@@ -198,7 +209,7 @@ class NoiseAdaptation:
         # Clipped to [low, high] by comparisons (min and max calls cost more than the rest of the step).
         log_kappa = math.log(1.0 + step) if step > -1.0 else low
         log_kappa = low if log_kappa < low else high if log_kappa > high else log_kappa
-        log_scale = self._log_scales[k] + log_kappa / window
+        log_scale = self._log_scales[k] + log_kappa / memory
         log_scale = low if log_scale < low else high if log_scale > high else log_scale
         self._log_scales[k] = log_scale
         self._scales[k] = math.exp(log_scale)

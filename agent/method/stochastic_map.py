@@ -133,7 +133,7 @@ class MappingParams:
     relinearisations: extra iterated-EKF linearisations per observation (0 = plain EKF).
     gate_probability: probability mass of the χ² (2 dof) innovation gate; larger accepts more.
     initial_landmarks: landmark capacity of the first covariance buffer (it doubles when full).
-    nis_window: innovations in the consistency monitor's window (and the adaptation's memory).
+    nis_window: innovations in the consistency monitor's window.
     adapt_noise: scale the process and sighting noise online to keep the NIS consistent (False:
     monitor only).
     noise_scale_limits: (λ_min, λ_max) of that scale of the variances. λ_max = 16 covers an
@@ -153,6 +153,8 @@ class MappingParams:
     about 20 µs (17–23 µs measured on frames of 8 observations among 10 landmarks of one class),
     so 1000 bound a frame's search near 20 ms, within one period of the loop's 30 Hz; the
     `association_ms` frame (6 observations, 2 classes, 30 landmarks, a 10° heading error) needs 7.
+    adaptation_window: innovations the noise adaptation's estimate of the scales remembers
+    (agent/method/consistency.py); 0, the default, is the monitor's `nis_window`.
     """
 
     relinearisations: int = 1
@@ -164,6 +166,7 @@ class MappingParams:
     max_inflation: float = 15.0
     sighting_scale_limits: tuple[float, float] = (1.0, 1.0)
     association_node_budget: int = 1000
+    adaptation_window: int = 0
 
     @property
     def gate_chi2(self) -> float:
@@ -298,7 +301,7 @@ class StochasticMap:
         self._rejected: dict[str, int] = {}
         p = self.params
         self._monitor = NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise,
-                                        p.sighting_scale_limits)
+                                        p.sighting_scale_limits, p.adaptation_window or None)
         # The process noise added to the pose since the sightings last saw it, (p00, p01, p02, p11,
         # p12, p22): the part of the next innovation's S that the process-noise scale acts on now.
         self._fresh = (0.0,) * 6

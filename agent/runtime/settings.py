@@ -87,6 +87,7 @@ def mapping_params_from(section: Section) -> MappingParams:
         section.float("max_inflation", d.max_inflation, min=0.0, max=1e6),
         _scale_limits(section, "sighting_scale_limits", d.sighting_scale_limits),
         section.int("association_node_budget", d.association_node_budget, min=1, max=10_000_000),
+        section.int("adaptation_window", d.adaptation_window, min=0, max=100_000),
     )
     section.done()
     return params
