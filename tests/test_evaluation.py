@@ -386,3 +386,14 @@ def test_map_errors_count_the_landmarks_the_true_layout_does_not_explain():
     twice = np.vstack([moved, moved[:1] + np.array([0.6, 0.0]), [[9.0, 9.0]]])
     assert map_errors(built(twice, (*truth.classes, truth.classes[0], truth.classes[1])), truth) == 2
     assert map_errors(built(moved[:2], truth.classes[:2]), truth) == 2  # too few to match: unexplained
+
+
+def test_eval_mrclam_maps_with_the_configs_mapping_section(shared_data):
+    """`envid eval mrclam --config` reaches the stochastic maps of the runs, not only identification."""
+    from agent.commands.eval import _mrclam_learn_job
+    from agent.method.stochastic_map import MappingParams
+
+    job = (str(shared_data / "mrclam" / "Dataset6"), 1)
+    default, frozen = (_mrclam_learn_job(job, params) for params in (MappingParams(), MappingParams(adapt_noise=False)))
+    assert default.ids == frozen.ids
+    assert not np.allclose(default.covs_m2, frozen.covs_m2)  # the noise scales moved in one, not in the other

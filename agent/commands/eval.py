@@ -59,6 +59,7 @@ from agent.commands.parallel import map_jobs
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS
+from agent.method.stochastic_map import MappingParams
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import World
@@ -490,14 +491,14 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
         raise ConfigError(args.data, "", "no MRCLAM Dataset* folders here")
     datasets = {f.name: mrclam.read_dataset(f) for f in folders}
     jobs = [(str(f), k) for f in folders for k in range(1, 6)]
-    learned = dict(zip(jobs, map_jobs(_mrclam_learn_job, jobs, (), args.jobs, "learning"), strict=True))
+    learned = dict(zip(jobs, map_jobs(_mrclam_learn_job, jobs, config.mapping, args.jobs, "learning"), strict=True))
     params = {}
     for name in datasets:
         stored = _mrclam_stored(datasets, learned, name)
         params[name] = config.identify if args.no_calibrate else fit_database(
             stored, load_robot_profile("mrclam"), config, args.target_fa, seed=7, n_jobs=args.jobs
         ).apply(config.identify)[0]
-    context = (datasets, learned, params, args.minutes)
+    context = (datasets, learned, params, args.minutes, config.mapping)
     runs = map_jobs(_mrclam_identify_job, jobs, context, args.jobs, "eval")
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
               "minutes": args.minutes, "runs": [run_json(r) for r in runs], **summary(runs),
@@ -519,13 +520,13 @@ def _mrclam_stored(datasets: dict, learned: dict, name: str) -> list[tuple[int, 
     return list(enumerate(stored, start=1))
 
 
-def _mrclam_learn_job(job: tuple[str, int], context: tuple) -> LandmarkMap:
+def _mrclam_learn_job(job: tuple[str, int], mapping: MappingParams) -> LandmarkMap:
     from agent.offline import mrclam
 
     folder, robot = job
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), mrclam.read_dataset(folder),
                               mrclam.SightingNoise())
-    smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise())
+    smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise(), mapping)
     for _ in mrclam.replay(plan, smap):
         pass
     return smap.landmark_map(f"learned-{Path(folder).name}-r{robot}")
@@ -535,12 +536,12 @@ def _mrclam_identify_job(job: tuple[str, int], context: tuple) -> RunScore:
     from agent.method.identify import MapIndex, identify
     from agent.offline import mrclam
 
-    datasets, learned, params, minutes = context
+    datasets, learned, params, minutes, mapping = context
     folder, robot = job
     name = Path(folder).name
     index = MapIndex.from_maps(_mrclam_stored(datasets, learned, name))
     plan = mrclam.plan_replay(mrclam.read_robot_run(folder, robot), datasets[name], mrclam.SightingNoise(), minutes)
-    smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise())
+    smap = mrclam.new_map(load_robot_profile("mrclam").motion_noise, mrclam.SightingNoise(), mapping)
     timeline, cpu_ms = [], []
     for t_s, _ in mrclam.replay(plan, smap):
         started = time.thread_time()
