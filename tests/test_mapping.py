@@ -89,6 +89,25 @@ def test_new_params_move_the_gate() -> None:
     np.testing.assert_array_equal(reloaded.P, fresh.P)
 
 
+def test_new_monitor_settings_on_a_running_map_start_the_monitor_afresh() -> None:
+    """A reloaded window or adaptation setting is the monitor's from the next step (a fresh one, as a
+    map made with it has); other new parameters leave the monitor's estimate as it was."""
+    rng = np.random.default_rng(5)
+    lm = sim.landmarks(rng, 6)
+    m = StochasticMap(sim.NOISE)
+    for step in sim.run(rng, lm, steps=30):
+        m.predict(step.delta)
+        m.update(step.observations)
+    seen = m.consistency().nis_samples
+    assert seen > 20
+    m.params = MappingParams(relinearisations=0)  # not a monitor setting: the estimate stays
+    assert m.consistency().nis_samples == seen
+    m.params = MappingParams(nis_window=20, adapt_noise=False)
+    c = m.consistency()
+    assert (c.nis_samples, c.noise_scale, c.state) == (0, 1.0, "warming-up")
+    assert c.nis_high - c.nis_low > 1.0  # the band of a 20-innovation window (100: about 0.8 wide)
+
+
 def test_invalid_observations_and_odometry_are_counted_and_skipped() -> None:
     m = StochasticMap(sim.NOISE)
     R = sim.COV_RB

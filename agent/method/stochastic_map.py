@@ -272,10 +272,15 @@ class StochasticMap:
     @params.setter
     def params(self, params: MappingParams) -> None:
         """New parameters apply from the next step (a running agent's reloaded configuration); the
-        gates derived from them are computed here, once, not at every observation."""
+        gates derived from them are computed here, once, not at every observation. New monitor or
+        adaptation settings (window, memory, limits, the NIS cap at the gate) start the monitor
+        and the noise scales afresh: an estimate made under the old settings does not carry over."""
+        old = getattr(self, "_params", None)
         self._params = params
         self._gate_chi2 = params.gate_chi2
         self._facing_gate_chi2 = params.facing_gate_chi2
+        if old is not None and _monitor_settings(old) != _monitor_settings(params):
+            self._monitor = _new_monitor(params)
 
     # -- state -----------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -314,9 +319,7 @@ class StochasticMap:
         self._invalid = 0
         self._inflated = 0
         self._rejected: dict[str, int] = {}
-        p = self.params
-        self._monitor = NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise,
-                                        p.sighting_scale_limits, p.adaptation_window or None)
+        self._monitor = _new_monitor(self.params)
         # The process noise added to the pose since the sightings last saw it, (p00, p01, p02, p11,
         # p12, p22): the part of the next innovation's S that the process-noise scale acts on now.
         self._fresh = (0.0,) * 6
@@ -857,6 +860,17 @@ Jacobian = tuple[float, float, float, float, float]  # (a, b, e, f, r): H_y, see
 # innovation C⁻¹ ν. A plain tuple: a named one costs a Python-level constructor call per linearisation.
 _Linearisation = tuple[Jacobian, tuple[Sequence[float], Sequence[float]], tuple[float, float, float],
                        tuple[float, float]]
+
+
+def _monitor_settings(p: MappingParams) -> tuple[object, ...]:
+    """What of the parameters the consistency monitor and the noise adaptation are made from."""
+    return p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise, p.sighting_scale_limits, p.adaptation_window
+
+
+def _new_monitor(p: MappingParams) -> NoiseAdaptation:
+    """A fresh consistency monitor and noise adaptation for parameters p."""
+    return NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise, p.sighting_scale_limits,
+                           p.adaptation_window or None)
 
 
 def _relative(v: Sequence[float]) -> list[float]:
