@@ -26,6 +26,7 @@ rate.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -120,8 +121,9 @@ class IdentifyParams:
     temperature: float = 1.0
     accept_posterior: float = 0.95
 
-    @property
+    @functools.cached_property
     def evidence(self) -> EvidenceParams:
+        """The visit model's parameters, made at the first use (the fields are frozen)."""
         return EvidenceParams(self.change_probability, self.miss_probability, self.new_place_prior,
                               self.temperature)
 
@@ -131,7 +133,7 @@ class MapIndex:
 
     Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
-    padded slots (index −1) point at: x_m, y_m (N+1,) m; the covariances as the refinement
+    padded slots (index −1) point at: x_m, y_m (N+1,) m, and pos_m (N+1,) the same as x + iy (m); the covariances as the refinement
     models them (matching.complex_covs), var_m2 (N+1,) their mean variances and aniso_m2 (N+1,)
     their anisotropies (complex), m²; and lam_max (N+1,) their largest eigenvalues; facing_rad,
     facing_var_rad2 (N+1,) each landmark's facing (rad) and its variance (rad²), NaN where unknown
@@ -147,6 +149,7 @@ class MapIndex:
         # Contiguous columns: the screen gathers each over every candidate's pairs.
         self.x_m = np.append(stored.means_m[:, 0], 0.0)
         self.y_m = np.append(stored.means_m[:, 1], 0.0)
+        self.pos_m = self.x_m + 1j * self.y_m  # the refinement's complex form: one gather per pair, not two
         self.var_m2, self.aniso_m2 = complex_covs(np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))]))
         self.lam_max = self.var_m2 + np.abs(self.aniso_m2)
         self.facing_rad: np.ndarray | None = None
@@ -212,7 +215,7 @@ class MapIndex:
         patterns = self._patterns.get(every_map)
         if patterns is None:
             maps = np.arange(len(self)) if every_map else np.flatnonzero(self.repeated)
-            stored = Landmarks(self.x_m[:-1] + 1j * self.y_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
+            stored = Landmarks(self.pos_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
                                self.class_codes[:-1])
             patterns = self._patterns[every_map] = TriangleIndex(stored, self.starts, maps,
                                                                  side_tolerance_sigmas(gate_d2))
@@ -270,7 +273,7 @@ class _Candidates:
         index = self.index
         gaps = self.facing_gaps(slots)
         turn, weight = (None, None) if gaps is None else facing_columns(*gaps)
-        return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.x_m[slots] + 1j * index.y_m[slots],
+        return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.pos_m[slots],
                            np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0),
                            np.where(keep, self.aniso_l[:, None], 0.0), index.aniso_m2[slots], keep, turn, weight)
 

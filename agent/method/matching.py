@@ -127,6 +127,12 @@ def rotate_covs(cov: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
     return np.stack([xx, xy, 2.0 * mean - xx], axis=-1)
 
 
+# einsum subscripts of a sum over the pairs of a product of n factors (n = 1 to 3), per pairs axis
+# (weighted_procrustes): made once, not joined again on every call.
+_PAIR_SUM_SUBSCRIPTS = {axis: {n: ",".join([term] * n) + "->..." for n in (1, 2, 3)}
+                        for axis, term in ((0, "k..."), (-1, "...k"))}
+
+
 def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.ndarray, lpy: np.ndarray,
                         axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Minimiser of Σ w_i |R(θ) l_i + T − l'_i|² (eq. 6–11; the paper's case is w_i = 1).
@@ -143,10 +149,10 @@ def weighted_procrustes(w: np.ndarray, lx: np.ndarray, ly: np.ndarray, lpx: np.n
     # 100 000 stored maps costs more than the arithmetic (memory traffic, not flops).
     if axis not in (0, -1):
         raise ValueError(f"weighted_procrustes: pairs run along axis 0 or -1, not {axis}")
-    term = "k..." if axis == 0 else "...k"
+    subscripts = _PAIR_SUM_SUBSCRIPTS[axis]
 
     def total(*factors: np.ndarray) -> np.ndarray:
-        summed: np.ndarray = np.einsum(",".join([term] * len(factors)) + "->...", *factors)
+        summed: np.ndarray = np.einsum(subscripts[len(factors)], *factors)
         return summed
 
     def spread(a: np.ndarray) -> np.ndarray:
@@ -428,7 +434,7 @@ class _Profile(NamedTuple):
         n = np.maximum(c.n_pairs, 1.0)
         l_bar, lp_bar = total(c.cur_m, axis=0) / n, total(c.sto_m, axis=0) / n
         a_l, a_lp = c.aniso_l, c.aniso_lp
-        det_fixed = c.var_m2 * c.var_m2 - (a_l.real**2 + a_l.imag**2) - (a_lp.real**2 + a_lp.imag**2)
+        det_fixed = c.var_m2 * c.var_m2 - _abs2(a_l) - _abs2(a_lp)
         return cls(np.where(c.mask, c.cur_m - l_bar, 0.0), np.where(c.mask, c.sto_m - lp_bar, 0.0), c.var_m2,
                    a_l, a_lp, np.where(c.mask, det_fixed, 1.0), -2.0 * a_l * a_lp.conj(), l_bar, lp_bar, n,
                    c.facing_turn, c.facing_weight)
@@ -442,7 +448,7 @@ class _Profile(NamedTuple):
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
         total = np.add.reduce
-        spread = np.minimum(total(np.abs(self.p) ** 2, axis=0), total(np.abs(self.q) ** 2, axis=0))
+        spread = np.minimum(total(_abs2(self.p), axis=0), total(_abs2(self.q), axis=0))
         theta: np.ndarray = np.where(spread <= _DEGENERATE_SPREAD_M2 * self.n, 0.0,
                                      np.angle(total(self.p.conj() * self.q, axis=0)))
         return theta
@@ -581,6 +587,12 @@ class _Profile(NamedTuple):
         return aniso, det
 
 
+def _abs2(z: np.ndarray) -> np.ndarray:
+    """|z|² of complex z as x² + y²: no square root, as np.abs(z) ** 2 would take."""
+    sq: np.ndarray = z.real**2 + z.imag**2
+    return sq
+
+
 def profiled_error(batch: PairBatch, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """W*(θ) = min_T W(θ, T) and the minimising T (B, 2), per problem (see _Profile.error)."""
     W, T = _Profile.of(batch).error(theta_rad)
@@ -635,7 +647,9 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
 def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     theta = np.array(theta0_rad, dtype=float)
     f, T, step = _newton_probe(problems, theta)
-    rows = np.arange(theta.size)
+    # The problems still moving are `rows` of the result; their θ, W* and T* are kept packed beside
+    # the profile (at, f_at, T_at) and written back at a re-pack and at the end: a step costs no scatter.
+    rows, at, f_at, T_at = np.arange(theta.size), theta, f, T
     steps, halvings = np.zeros(theta.size, dtype=int), np.zeros(theta.size, dtype=int)
     while True:
         live = (np.abs(step) >= _NEWTON_TOL_RAD) & (steps < _NEWTON_MAX_ITER) & (halvings < _BACKTRACK_HALVINGS)
@@ -644,18 +658,19 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
             break
         if 2 * n_live <= live.size:
             # Re-pack once at most half still move: the copy costs less than the half of a step it saves.
+            theta[rows], f[rows], T[rows] = at, f_at, T_at
             moving = np.flatnonzero(live)
             problems = problems.take(moving)
-            rows, step, steps, halvings = rows[moving], step[moving], steps[moving], halvings[moving]
-            live = live[moving]
+            rows, at, f_at, T_at = rows[moving], at[moving], f_at[moving], T_at[moving]
+            step, steps, halvings, live = step[moving], steps[moving], halvings[moving], live[moving]
         step = np.where(live, step, 0.0)  # the stopped ones stand still until the next re-pack
-        trial = theta[rows] + step
+        trial = at + step
         f_trial, T_trial, step_trial = _newton_probe(problems, trial)
-        better = live & (f_trial < f[rows])
-        kept = rows[better]
-        theta[kept], f[kept], T[kept] = trial[better], f_trial[better], T_trial[better]
+        better = live & (f_trial < f_at)
+        at, f_at, T_at = np.where(better, trial, at), np.where(better, f_trial, f_at), np.where(better, T_trial, T_at)
         step = np.where(better, step_trial, 0.5 * step)
         steps, halvings = steps + better, np.where(better, 0, halvings + live)
+    theta[rows], f[rows], T[rows] = at, f_at, T_at
     return theta, T, f
 
 
@@ -707,30 +722,40 @@ def robust_refine(pairs: PairBatch | PairColumns, outlier_d2: float, max_fractio
     theta, T, _ = _refine(problems, problems.closed_form_theta() if theta0_rad is None else theta0_rad)
     # Pairs first (k, B) from here on, as the profile keeps them.
     x, d2, log_det = problems.fit(theta, T)
-    inlier_d2 = d2  # d² of the pairs kept (0 where dropped): d2 itself until a pair is dropped
     n = columns.n_pairs
-    budget = _outlier_budget(n, max_fraction, min_inliers)
-    kept = columns.mask.copy()
-    n_dropped = np.zeros_like(n)
-    problem_ids = np.arange(n.size)
-    for _ in range(int(budget.max(initial=0)) if outlier_d2 > 0 else 0):
-        # d² ≥ 0, and 0 on padding and on the pairs dropped: those never exceed outlier_d2 > 0.
-        worst = inlier_d2.argmax(axis=0)
-        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (n_dropped < budget))
-        if rows.size == 0:
-            break
-        inlier_d2 = inlier_d2.copy() if inlier_d2 is d2 else inlier_d2
-        kept[worst[rows], rows] = False
-        n_dropped[rows] += 1
-        sub = _Profile.of_columns(columns.take(rows).with_mask(kept[:, rows]))
-        theta[rows], T[rows], _ = _refine(sub, theta[rows])
-        inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
+    # d² of the pairs kept (0 where dropped), the pairs kept and how many were dropped, per problem.
+    inlier_d2, kept, n_dropped = d2, columns.mask, np.zeros_like(n)
+    if outlier_d2 > 0 and (d2 > outlier_d2).any():  # else there is nothing to drop
+        inlier_d2, kept, n_dropped = _drop_outliers(columns, theta, T, d2, outlier_d2,
+                                                    _outlier_budget(n, max_fraction, min_inliers))
     W = (np.add.reduce(inlier_d2, axis=0) + n_dropped * max(outlier_d2, 0.0)) / np.maximum(n, 1)
     moved = np.flatnonzero(n_dropped)
     if moved.size:  # re-aligned without their dropped pairs: every pair's fit at the new alignment
         x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
     residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(n - n_dropped, 1)
     return RobustFit(theta, _xy(T), W, (columns.mask != kept).T, d2.T, log_det.T, residual_m)
+
+
+def _drop_outliers(columns: PairColumns, theta: np.ndarray, T: np.ndarray, d2: np.ndarray, outlier_d2: float,
+                   budget: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """robust_refine's rounds: drop each problem's worst pair while its d² exceeds outlier_d2 > 0 and
+    its budget (B,) allows, re-aligning θ (B,) and T (B,) in place without it. From the fit d2 (k, B)
+    of every pair, returns the d² of the pairs kept (0 where dropped), the pairs kept (k, B) and
+    the number dropped (B,)."""
+    inlier_d2, kept, n_dropped = d2.copy(), columns.mask.copy(), np.zeros_like(budget)
+    problem_ids = np.arange(budget.size)
+    for _ in range(int(budget.max(initial=0))):
+        # d² ≥ 0, and 0 on padding and on the pairs dropped: those never exceed outlier_d2 > 0.
+        worst = inlier_d2.argmax(axis=0)
+        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (n_dropped < budget))
+        if rows.size == 0:
+            break
+        kept[worst[rows], rows] = False
+        n_dropped[rows] += 1
+        sub = _Profile.of_columns(columns.take(rows).with_mask(kept[:, rows]))
+        theta[rows], T[rows], _ = _refine(sub, theta[rows])
+        inlier_d2[:, rows] = sub.fit(theta[rows], T[rows])[1]
+    return inlier_d2, kept, n_dropped
 
 
 def mean_residuals_m(pairs: PairColumns, theta_rad: np.ndarray, T_m: np.ndarray, kept: np.ndarray) -> np.ndarray:
