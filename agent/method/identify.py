@@ -373,7 +373,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     cov_l = cov_triples(current.covs_m2)
     if params.model_sigma_m > 0:
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
-        cov_l = cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0])
+        cov_l[:, ::2] += params.model_sigma_m**2  # xx and yy of a new array
     rows, slots = _candidate_slots(current, cov_l, index, params)
     cand = _Candidates.of(current, cov_l, index, rows, slots)
     mask = slots >= 0
@@ -471,7 +471,7 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     params = params or IdentifyParams()
     s = score_candidates(current, index, params)
     eligible = s.n >= params.min_landmarks
-    llr, llr_twin = np.full(s.W.size, -np.inf), np.full(s.W.size, -np.inf)
+    llr, llr_twin = np.full((2, s.W.size), -np.inf)
     changed = np.zeros((s.W.size, len(current)), dtype=bool)
     todo = np.flatnonzero(eligible & s.exact)
     # The screen bounds W, but the decision reads the evidence: a map screened out for its W that

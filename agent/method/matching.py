@@ -780,12 +780,13 @@ def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outli
     after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
     """
     columns = pairs if isinstance(pairs, PairColumns) else PairColumns.of(pairs)
-    d2 = _Profile.of_columns(columns).optimum(theta_rad).pair_mahalanobis2()  # (k, B)
-    n = columns.n_pairs
-    largest_first = -np.sort(-d2, axis=0)
-    droppable = np.arange(d2.shape[0])[:, None] < _outlier_budget(n, max_fraction, min_inliers)
-    excess = np.where(droppable & (outlier_d2 > 0), np.maximum(largest_first - outlier_d2, 0.0), 0.0)
-    W: np.ndarray = np.add.reduce(d2 - excess, axis=0) / np.maximum(n, 1)
+    problems = _Profile.of_columns(columns)
+    d2 = problems.optimum(theta_rad).pair_mahalanobis2()  # (k, B)
+    if outlier_d2 > 0 and (d2 > outlier_d2).any():  # else no pair costs less than its d²
+        largest_first = -np.sort(-d2, axis=0)
+        droppable = np.arange(d2.shape[0])[:, None] < _outlier_budget(columns.n_pairs, max_fraction, min_inliers)
+        d2 = d2 - np.where(droppable, np.maximum(largest_first - outlier_d2, 0.0), 0.0)
+    W: np.ndarray = np.add.reduce(d2, axis=0) / problems.n
     return W
 
 
