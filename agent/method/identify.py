@@ -192,7 +192,7 @@ class MapIndex:
             posting = self.postings.get(lid)
             if posting is not None:
                 slots[j, posting[0]] = posting[1]
-        rows = np.flatnonzero((slots >= 0).sum(axis=0) >= max(n_min, 1))
+        rows = ((slots >= 0).sum(axis=0) >= max(n_min, 1)).nonzero()[0]
         # Every map a candidate (a site whose rooms share their landmark ids): no copy to make.
         return rows, slots if rows.size == len(self) else np.ascontiguousarray(slots[:, rows])
 
@@ -407,14 +407,14 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
                               params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
     first_round = eligible & (bound <= ceiling)
     first_round[first] = True
-    refine(scores, np.flatnonzero(first_round), params)
+    refine(scores, first_round.nonzero()[0], params)
     best_two = np.sort(W[first])
     cutoff = best_two[1] if best_two.size == 2 else np.inf
     needed = eligible & (bound <= cutoff)
     needed[first] = True
     if np.any(needed & ~exact):
-        refine(scores, np.flatnonzero(needed & ~exact), params)
-    spare = np.flatnonzero(exact & ~needed)
+        refine(scores, (needed & ~exact).nonzero()[0], params)
+    spare = (exact & ~needed).nonzero()[0]
     if spare.size:
         W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
         scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
@@ -455,7 +455,7 @@ def _min_inliers(params: IdentifyParams) -> int:
 
 def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
     """Indices of the `count` lowest values where `where` holds."""
-    among = np.flatnonzero(where)
+    among = where.nonzero()[0]
     return among[np.argsort(values[among])[:count]]
 
 
@@ -473,17 +473,17 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     eligible = s.n >= params.min_landmarks
     llr, llr_twin = np.full((2, s.W.size), -np.inf)
     changed = np.zeros((s.W.size, len(current)), dtype=bool)
-    todo = np.flatnonzero(eligible & s.exact)
+    todo = (eligible & s.exact).nonzero()[0]
     # The screen bounds W, but the decision reads the evidence: a map screened out for its W that
     # pairs more landmarks than the best judged one (a larger room explaining more of them less
     # tightly, which a mean ranks down) is refined too when the bound of its evidence says it
     # could matter. A map with no more pairs and a higher bound of W is taken not to.
     while todo.size:
         llr[todo], llr_twin[todo], changed[todo] = _evidence(s, todo, params, views)
-        best_pairs = s.n[int(np.argmax(np.maximum(llr, llr_twin)))]
+        either_lr = np.maximum(llr, llr_twin)
+        best_pairs = s.n[int(np.argmax(either_lr))]
         # W averages the pairs: a map it ranks down may explain more landmarks than the best judged.
-        todo = _could_matter(s, np.flatnonzero(eligible & ~s.exact & (s.n > best_pairs)),
-                             np.maximum(llr, llr_twin), params)
+        todo = _could_matter(s, (eligible & ~s.exact & (s.n > best_pairs)).nonzero()[0], either_lr, params)
         if todo.size:
             refine(s, todo, params)
     order = np.lexsort((-s.n, s.W, -llr))
@@ -597,10 +597,11 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
     """log A_j of candidates `sub` (B,) and log A₀ of the current map (agent/method/evidence.py)."""
-    log_area = log_area_m2(cand.index.extent_m[cand.rows[sub]], params.area_margin_m)
     means = cand.current.means_m
     current_extent = means.max(axis=0) - means.min(axis=0) if len(means) else np.zeros(2)
-    return log_area, float(log_area_m2(current_extent[None, :], params.area_margin_m)[0])
+    # Both in one pass: the current map's extent as one more row.
+    log_area = log_area_m2(np.vstack([cand.index.extent_m[cand.rows[sub]], current_extent]), params.area_margin_m)
+    return log_area[:-1], float(log_area[-1])
 
 
 def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params: IdentifyParams) -> np.ndarray:

@@ -659,7 +659,7 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
         if 2 * n_live <= live.size:
             # Re-pack once at most half still move: the copy costs less than the half of a step it saves.
             theta[rows], f[rows], T[rows] = at, f_at, T_at
-            moving = np.flatnonzero(live)
+            moving = live.nonzero()[0]
             problems = problems.take(moving)
             rows, at, f_at, T_at = rows[moving], at[moving], f_at[moving], T_at[moving]
             step, steps, halvings, live = step[moving], steps[moving], halvings[moving], live[moving]
@@ -729,7 +729,7 @@ def robust_refine(pairs: PairBatch | PairColumns, outlier_d2: float, max_fractio
         inlier_d2, kept, n_dropped = _drop_outliers(columns, theta, T, d2, outlier_d2,
                                                     _outlier_budget(n, max_fraction, min_inliers))
     W = (np.add.reduce(inlier_d2, axis=0) + n_dropped * max(outlier_d2, 0.0)) / np.maximum(n, 1)
-    moved = np.flatnonzero(n_dropped)
+    moved = n_dropped.nonzero()[0]
     if moved.size:  # re-aligned without their dropped pairs: every pair's fit at the new alignment
         x[:, moved], d2[:, moved], log_det[:, moved] = problems.take(moved).fit(theta[moved], T[moved])
     residual_m = np.add.reduce(np.abs(x) * kept, axis=0) / np.maximum(n - n_dropped, 1)
@@ -747,7 +747,7 @@ def _drop_outliers(columns: PairColumns, theta: np.ndarray, T: np.ndarray, d2: n
     for _ in range(int(budget.max(initial=0))):
         # d² ≥ 0, and 0 on padding and on the pairs dropped: those never exceed outlier_d2 > 0.
         worst = inlier_d2.argmax(axis=0)
-        rows = np.flatnonzero((inlier_d2[worst, problem_ids] > outlier_d2) & (n_dropped < budget))
+        rows = ((inlier_d2[worst, problem_ids] > outlier_d2) & (n_dropped < budget)).nonzero()[0]
         if rows.size == 0:
             break
         kept[worst[rows], rows] = False
