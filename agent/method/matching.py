@@ -22,6 +22,7 @@ that term. Where no pair knows a facing, it is left out: not a single operation 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -325,9 +326,10 @@ class PairColumns:
                    None if turn is None else np.ascontiguousarray(turn),
                    None if weight is None else np.ascontiguousarray(weight))
 
-    @property
+    @functools.cached_property
     def n_pairs(self) -> np.ndarray:
-        """(B,) number of associated pairs per problem."""
+        """(B,) number of associated pairs per problem (counted at the first use: the profile, the
+        refinement and its outlier budget all read it)."""
         n: np.ndarray = np.add.reduce(self.mask, axis=0)  # count_nonzero along an axis costs several calls
         return n
 
