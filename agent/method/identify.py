@@ -134,10 +134,11 @@ class MapIndex:
     Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
     padded slots (index −1) point at: x_m, y_m (N+1,) m, and pos_m (N+1,) the same as x + iy (m);
-    the covariances as the refinement models them (matching.complex_covs), var_m2 (N+1,) their mean
-    variances and aniso_m2 (N+1,) their anisotropies (complex), m²; and lam_max (N+1,) their
-    largest eigenvalues; facing_rad, facing_var_rad2 (N+1,) each landmark's facing (rad) and its variance (rad²), NaN where unknown
-    (and on the sentinel), or both None where no stored landmark knows its facing.
+    the covariances as the refinement models them (matching.complex_covs), var_m2 (N+1,) their
+    mean variances and aniso_m2 (N+1,) their anisotropies (complex), m²; and lam_max (N+1,) their
+    largest eigenvalues; facing_rad, facing_var_rad2 (N+1,) each landmark's facing (rad) and its
+    variance (rad²), NaN where unknown (and on the sentinel), or both None where no stored
+    landmark knows its facing.
     postings[id] = (map rows, landmark rows).
     Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
     of its landmarks' bounding box.
