@@ -133,7 +133,8 @@ def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np
     candidate (B,), or several per candidate (..., B): the ratios of each at once).
     """
     d = _rates(difference, log_area)
-    pairs = np.where(mask, pair_terms(log_density, log_area, log_area_new, d), 0.0).sum(axis=-1)
+    # np.add.reduce rather than .sum: a Python call less, on arrays this small.
+    pairs = np.add.reduce(np.where(mask, pair_terms(log_density, log_area, log_area_new, d), 0.0), axis=-1)
     unseen = np.log(d + (1.0 - d) * miss_probability)
     llr: np.ndarray = pairs + n_added * (np.log(d) + log_area_new - log_area) + n_unseen * unseen
     return llr
@@ -167,7 +168,7 @@ def posteriors(llr: np.ndarray, llr_twin: np.ndarray, rho: np.ndarray, rho_total
     # log 0 = −inf: a map without a twin gives that form no weight.
     log_prior_twin = log_new + np.log(rho, out=np.full(rho.shape, -np.inf), where=rho > 0)
     logits = np.concatenate([tau * llr + log_prior_map, tau * llr_twin + log_prior_twin, [log_new]])
-    weights = np.exp(logits - logits.max())
-    weights /= weights.sum()
+    weights = np.exp(logits - np.maximum.reduce(logits))
+    weights /= np.add.reduce(weights)
     m = llr.size
-    return weights[:m], float(weights[m:].sum())
+    return weights[:m], float(np.add.reduce(weights[m:]))

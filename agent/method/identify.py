@@ -193,7 +193,7 @@ class MapIndex:
             posting = self.postings.get(lid)
             if posting is not None:
                 slots[j, posting[0]] = posting[1]
-        rows = ((slots >= 0).sum(axis=0) >= max(n_min, 1)).nonzero()[0]
+        rows = (np.add.reduce(slots >= 0, axis=0) >= max(n_min, 1)).nonzero()[0]
         # Every map a candidate (a site whose rooms share their landmark ids): no copy to make.
         return rows, slots if rows.size == len(self) else np.ascontiguousarray(slots[:, rows])
 
@@ -378,7 +378,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     rows, slots = _candidate_slots(current, cov_l, index, params)
     cand = _Candidates.of(current, cov_l, index, rows, slots)
     mask = slots >= 0
-    n = mask.sum(axis=0)
+    n = np.add.reduce(mask, axis=0)
     lx, ly = current.means_m[:, :1], current.means_m[:, 1:]
     lpx, lpy = index.x_m[slots], index.y_m[slots]
     if params.method == "closed-form":
@@ -548,7 +548,7 @@ def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -
 def _twin_priors(index: MapIndex, maps: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
     """ρ_j of the maps `maps` (rows of the index) and their sum over the whole index."""
     every = twin_prior_of(index.env_ids, params)
-    return every[maps], float(every.sum())
+    return every[maps], float(np.add.reduce(every))
 
 
 def _doubt(best: MatchScore, second: MatchScore | None, p_new: float) -> str:
