@@ -269,7 +269,7 @@ class _Candidates:
     def pair_columns(self, sub: np.ndarray) -> PairColumns:
         """The pairs of candidates `sub`, pairs-first as the refinement takes them (the sentinel row
         of the index is zero, so a stored map's side needs no masking)."""
-        slots = np.take(self.slots, sub, axis=1)  # C order, so is every gather by it (slots[:, sub] is not)
+        slots = self.slots.take(sub, axis=1)  # C order, so is every gather by it (slots[:, sub] is not)
         keep = slots >= 0
         index = self.index
         gaps = self.facing_gaps(slots)

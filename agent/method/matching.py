@@ -100,9 +100,15 @@ class MatchResult:
     method: str
 
 
+_TRIPLE_ENTRIES = np.array([0, 1, 3])  # xx, xy, yy of a 2×2 matrix read row by row
+
+
 def cov_triples(covs_m2: np.ndarray) -> np.ndarray:
-    """(..., 2, 2) covariances → (..., 3) triples (xx, xy, yy)."""
-    return np.stack([covs_m2[..., 0, 0], covs_m2[..., 0, 1], covs_m2[..., 1, 1]], axis=-1)
+    """(..., 2, 2) covariances → (..., 3) triples (xx, xy, yy) (a new array)."""
+    covs = np.asarray(covs_m2)
+    # Each matrix as (xx, xy, yx, yy), of which one gather takes three: no stack of three views.
+    triples: np.ndarray = covs.reshape(*covs.shape[:-2], 4).take(_TRIPLE_ENTRIES, axis=-1)
+    return triples
 
 
 def rotation(theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -336,7 +342,7 @@ class PairColumns:
     def take(self, rows: np.ndarray) -> PairColumns:
         """The problems `rows` (indices), in C order as the profile wants them (a[:, rows] is not)."""
         def pick(a: np.ndarray) -> np.ndarray:
-            return np.take(a, rows, axis=1)
+            return a.take(rows, axis=1)  # the method: np.take is a Python wrapper around it
 
         turn, weight = self.facing_turn, self.facing_weight
         return PairColumns(pick(self.cur_m), pick(self.sto_m), pick(self.var_m2), pick(self.aniso_l),
@@ -445,7 +451,7 @@ class _Profile(NamedTuple):
         """The problems `rows` (indices), per pair in C order (a[:, rows] is not: every later op would stride)."""
         per_problem = {"l_bar", "lp_bar", "n"}
         return _Profile._make(value if value is None else value[rows] if name in per_problem
-                              else np.take(value, rows, axis=1) for name, value in zip(self._fields, self, strict=True))
+                              else value.take(rows, axis=1) for name, value in zip(self._fields, self, strict=True))
 
     def closed_form_theta(self) -> np.ndarray:
         """(B,) θ of the paper's closed form (eq. 6), arg Σ p̄_i q_i; 0 where the points coincide."""
