@@ -374,7 +374,7 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     cov_l = cov_triples(current.covs_m2)
     if params.model_sigma_m > 0:
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
-        cov_l[:, ::2] += params.model_sigma_m**2  # xx and yy of a new array
+        cov_l[:, ::2] += params.model_sigma_m**2  # xx and yy, in place: cov_triples made a new array
     rows, slots = _candidate_slots(current, cov_l, index, params)
     cand = _Candidates.of(current, cov_l, index, rows, slots)
     mask = slots >= 0
