@@ -26,6 +26,7 @@ rate.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -120,8 +121,9 @@ class IdentifyParams:
     temperature: float = 1.0
     accept_posterior: float = 0.95
 
-    @property
+    @functools.cached_property
     def evidence(self) -> EvidenceParams:
+        """The visit model's parameters, made at the first use (the fields are frozen)."""
         return EvidenceParams(self.change_probability, self.miss_probability, self.new_place_prior,
                               self.temperature)
 
@@ -131,11 +133,12 @@ class MapIndex:
 
     Built from PackedMaps with array operations only (from_maps packs LandmarkMaps first).
     Landmark rows of all maps are concatenated, followed by one all-zero sentinel row that
-    padded slots (index −1) point at: x_m, y_m (N+1,) m; the covariances as the refinement
-    models them (matching.complex_covs), var_m2 (N+1,) their mean variances and aniso_m2 (N+1,)
-    their anisotropies (complex), m²; and lam_max (N+1,) their largest eigenvalues; facing_rad,
-    facing_var_rad2 (N+1,) each landmark's facing (rad) and its variance (rad²), NaN where unknown
-    (and on the sentinel), or both None where no stored landmark knows its facing.
+    padded slots (index −1) point at: x_m, y_m (N+1,) m, and pos_m (N+1,) the same as x + iy (m);
+    the covariances as the refinement models them (matching.complex_covs), var_m2 (N+1,) their
+    mean variances and aniso_m2 (N+1,) their anisotropies (complex), m²; and lam_max (N+1,) their
+    largest eigenvalues; facing_rad, facing_var_rad2 (N+1,) each landmark's facing (rad) and its
+    variance (rad²), NaN where unknown (and on the sentinel), or both None where no stored
+    landmark knows its facing.
     postings[id] = (map rows, landmark rows).
     Map b owns landmark rows starts[b]:starts[b + 1]; extent_m (M, 2) is the width and height (m)
     of its landmarks' bounding box.
@@ -147,6 +150,7 @@ class MapIndex:
         # Contiguous columns: the screen gathers each over every candidate's pairs.
         self.x_m = np.append(stored.means_m[:, 0], 0.0)
         self.y_m = np.append(stored.means_m[:, 1], 0.0)
+        self.pos_m = self.x_m + 1j * self.y_m  # the refinement's complex form: one gather per pair, not two
         self.var_m2, self.aniso_m2 = complex_covs(np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))]))
         self.lam_max = self.var_m2 + np.abs(self.aniso_m2)
         self.facing_rad: np.ndarray | None = None
@@ -189,7 +193,7 @@ class MapIndex:
             posting = self.postings.get(lid)
             if posting is not None:
                 slots[j, posting[0]] = posting[1]
-        rows = np.flatnonzero((slots >= 0).sum(axis=0) >= max(n_min, 1))
+        rows = (np.add.reduce(slots >= 0, axis=0) >= max(n_min, 1)).nonzero()[0]
         # Every map a candidate (a site whose rooms share their landmark ids): no copy to make.
         return rows, slots if rows.size == len(self) else np.ascontiguousarray(slots[:, rows])
 
@@ -212,7 +216,7 @@ class MapIndex:
         patterns = self._patterns.get(every_map)
         if patterns is None:
             maps = np.arange(len(self)) if every_map else np.flatnonzero(self.repeated)
-            stored = Landmarks(self.x_m[:-1] + 1j * self.y_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
+            stored = Landmarks(self.pos_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
                                self.class_codes[:-1])
             patterns = self._patterns[every_map] = TriangleIndex(stored, self.starts, maps,
                                                                  side_tolerance_sigmas(gate_d2))
@@ -265,12 +269,12 @@ class _Candidates:
     def pair_columns(self, sub: np.ndarray) -> PairColumns:
         """The pairs of candidates `sub`, pairs-first as the refinement takes them (the sentinel row
         of the index is zero, so a stored map's side needs no masking)."""
-        slots = np.take(self.slots, sub, axis=1)  # C order, so is every gather by it (slots[:, sub] is not)
+        slots = self.slots.take(sub, axis=1)  # C order, so is every gather by it (slots[:, sub] is not)
         keep = slots >= 0
         index = self.index
         gaps = self.facing_gaps(slots)
         turn, weight = (None, None) if gaps is None else facing_columns(*gaps)
-        return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.x_m[slots] + 1j * index.y_m[slots],
+        return PairColumns(np.where(keep, self.cur_m[:, None], 0.0), index.pos_m[slots],
                            np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0),
                            np.where(keep, self.aniso_l[:, None], 0.0), index.aniso_m2[slots], keep, turn, weight)
 
@@ -370,11 +374,11 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     cov_l = cov_triples(current.covs_m2)
     if params.model_sigma_m > 0:
         # R (Σ_l + σ²I) Rᵀ + Σ' = R Σ_l Rᵀ + Σ' + σ²I: inflating one side inflates every Σ_i.
-        cov_l = cov_l + params.model_sigma_m**2 * np.array([1.0, 0.0, 1.0])
+        cov_l[:, ::2] += params.model_sigma_m**2  # xx and yy, in place: cov_triples made a new array
     rows, slots = _candidate_slots(current, cov_l, index, params)
     cand = _Candidates.of(current, cov_l, index, rows, slots)
     mask = slots >= 0
-    n = mask.sum(axis=0)
+    n = np.add.reduce(mask, axis=0)
     lx, ly = current.means_m[:, :1], current.means_m[:, 1:]
     lpx, lpy = index.x_m[slots], index.y_m[slots]
     if params.method == "closed-form":
@@ -404,14 +408,14 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
                               params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
     first_round = eligible & (bound <= ceiling)
     first_round[first] = True
-    refine(scores, np.flatnonzero(first_round), params)
+    refine(scores, first_round.nonzero()[0], params)
     best_two = np.sort(W[first])
     cutoff = best_two[1] if best_two.size == 2 else np.inf
     needed = eligible & (bound <= cutoff)
     needed[first] = True
     if np.any(needed & ~exact):
-        refine(scores, np.flatnonzero(needed & ~exact), params)
-    spare = np.flatnonzero(exact & ~needed)
+        refine(scores, (needed & ~exact).nonzero()[0], params)
+    spare = (exact & ~needed).nonzero()[0]
     if spare.size:
         W[spare], theta[spare], T[spare], outliers[spare], exact[spare] = bound[spare], np.nan, np.nan, False, False
         scores.d2[:, spare], scores.log_det[:, spare], scores.residual_m[spare] = np.nan, np.nan, np.nan
@@ -452,7 +456,7 @@ def _min_inliers(params: IdentifyParams) -> int:
 
 def _lowest(values: np.ndarray, where: np.ndarray, count: int) -> np.ndarray:
     """Indices of the `count` lowest values where `where` holds."""
-    among = np.flatnonzero(where)
+    among = where.nonzero()[0]
     return among[np.argsort(values[among])[:count]]
 
 
@@ -468,19 +472,19 @@ def identify(current: LandmarkMap, index: MapIndex, params: IdentifyParams | Non
     params = params or IdentifyParams()
     s = score_candidates(current, index, params)
     eligible = s.n >= params.min_landmarks
-    llr, llr_twin = np.full(s.W.size, -np.inf), np.full(s.W.size, -np.inf)
+    llr, llr_twin = np.full((2, s.W.size), -np.inf)
     changed = np.zeros((s.W.size, len(current)), dtype=bool)
-    todo = np.flatnonzero(eligible & s.exact)
+    todo = (eligible & s.exact).nonzero()[0]
     # The screen bounds W, but the decision reads the evidence: a map screened out for its W that
     # pairs more landmarks than the best judged one (a larger room explaining more of them less
     # tightly, which a mean ranks down) is refined too when the bound of its evidence says it
     # could matter. A map with no more pairs and a higher bound of W is taken not to.
     while todo.size:
         llr[todo], llr_twin[todo], changed[todo] = _evidence(s, todo, params, views)
-        best_pairs = s.n[int(np.argmax(np.maximum(llr, llr_twin)))]
+        either_lr = np.maximum(llr, llr_twin)
+        best_pairs = s.n[int(np.argmax(either_lr))]
         # W averages the pairs: a map it ranks down may explain more landmarks than the best judged.
-        todo = _could_matter(s, np.flatnonzero(eligible & ~s.exact & (s.n > best_pairs)),
-                             np.maximum(llr, llr_twin), params)
+        todo = _could_matter(s, (eligible & ~s.exact & (s.n > best_pairs)).nonzero()[0], either_lr, params)
         if todo.size:
             refine(s, todo, params)
     order = np.lexsort((-s.n, s.W, -llr))
@@ -544,7 +548,7 @@ def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -
 def _twin_priors(index: MapIndex, maps: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
     """ρ_j of the maps `maps` (rows of the index) and their sum over the whole index."""
     every = twin_prior_of(index.env_ids, params)
-    return every[maps], float(every.sum())
+    return every[maps], float(np.add.reduce(every))
 
 
 def _doubt(best: MatchScore, second: MatchScore | None, p_new: float) -> str:
@@ -594,10 +598,11 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
     """log A_j of candidates `sub` (B,) and log A₀ of the current map (agent/method/evidence.py)."""
-    log_area = log_area_m2(cand.index.extent_m[cand.rows[sub]], params.area_margin_m)
     means = cand.current.means_m
     current_extent = means.max(axis=0) - means.min(axis=0) if len(means) else np.zeros(2)
-    return log_area, float(log_area_m2(current_extent[None, :], params.area_margin_m)[0])
+    # Both in one pass: the current map's extent as one more row.
+    log_area = log_area_m2(np.vstack([cand.index.extent_m[cand.rows[sub]], current_extent]), params.area_margin_m)
+    return log_area[:-1], float(log_area[-1])
 
 
 def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params: IdentifyParams) -> np.ndarray:
