@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.method.stochastic_map import MappingParams, StochasticMap
 from agent.models.motion_model import increment_covariance
 from agent.models.robot_profile import MotionNoise
 from agent.types import Observation, OdometryDelta
@@ -102,3 +103,14 @@ def run(rng: np.random.Generator, lm: np.ndarray, steps: int = 150, dt_s: float 
                                    facing_var_rad2=sigma * sigma))
         out.append(Step(OdometryDelta(k, *map(float, u), dt_s), obs, pose.copy()))
     return out
+
+
+def mapped(seed: int, n_landmarks: int, steps: int, params: MappingParams | None = None) -> StochasticMap:
+    """The stochastic map of a seeded `run` among `n_landmarks` landmarks (`landmarks`)."""
+    rng = np.random.default_rng(seed)
+    lm = landmarks(rng, n_landmarks)
+    m = StochasticMap(NOISE, params)
+    for step in run(rng, lm, steps=steps):
+        m.predict(step.delta)
+        m.update(step.observations)
+    return m

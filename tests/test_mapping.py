@@ -41,18 +41,9 @@ def test_covariance_update_in_blocks_smaller_than_a_row_is_the_same(monkeypatch,
     """A map whose state outgrows one block row (32 768 states and more) still updates, a row per block."""
     import agent.method.stochastic_map as stochastic_map
 
-    def run() -> StochasticMap:
-        rng = np.random.default_rng(11)
-        lm = sim.landmarks(rng, 6)
-        m = StochasticMap(sim.NOISE, MappingParams(initial_landmarks=1))
-        for step in sim.run(rng, lm, steps=40):
-            m.predict(step.delta)
-            m.update(step.observations)
-        return m
-
-    whole = run()
+    whole = sim.mapped(11, 6, 40, MappingParams(initial_landmarks=1))
     monkeypatch.setattr(stochastic_map, "_BLOCK_ELEMENTS", block_elements)
-    blocked = run()
+    blocked = sim.mapped(11, 6, 40, MappingParams(initial_landmarks=1))
     assert len(blocked.landmark_ids) >= 4
     np.testing.assert_allclose(blocked.P, whole.P, rtol=0, atol=1e-12)
     np.testing.assert_allclose(blocked.x, whole.x, rtol=0, atol=1e-12)
@@ -92,12 +83,7 @@ def test_new_params_move_the_gate() -> None:
 def test_new_monitor_settings_on_a_running_map_start_the_monitor_afresh() -> None:
     """A reloaded window or adaptation setting is the monitor's from the next step (a fresh one, as a
     map made with it has); other new parameters leave the monitor's estimate as it was."""
-    rng = np.random.default_rng(5)
-    lm = sim.landmarks(rng, 6)
-    m = StochasticMap(sim.NOISE)
-    for step in sim.run(rng, lm, steps=30):
-        m.predict(step.delta)
-        m.update(step.observations)
+    m = sim.mapped(5, 6, 30)
     seen = m.consistency().nis_samples
     assert seen > 20
     m.params = MappingParams(relinearisations=0)  # not a monitor setting: the estimate stays
@@ -134,12 +120,7 @@ def test_new_landmark_is_correlated_with_the_robot() -> None:
 
 
 def test_landmark_map_exports_means_and_symmetric_pd_marginals() -> None:
-    rng = np.random.default_rng(3)
-    lm = sim.landmarks(rng, 8)
-    m = StochasticMap(sim.NOISE)
-    for step in sim.run(rng, lm, steps=80):
-        m.predict(step.delta)
-        m.update(step.observations)
+    m = sim.mapped(3, 8, 80)
     out = m.landmark_map("sim", {"robot": "test"})
     assert out.name == "sim" and out.metadata["robot"] == "test"
     assert out.ids == m.landmark_ids
