@@ -616,3 +616,12 @@ def test_damaged_classes_or_facings_are_refused_with_their_reason(tmp_path, sql,
         with pytest.raises(DatabaseError, match=re.escape(expected)):
             db.get(ids[1])
         assert same_landmarks(db.get(ids[2]), with_classes_and_facings(sample("c", seed=2)))
+
+
+def test_sqlites_in_memory_name_is_refused_and_makes_no_file(tmp_path, monkeypatch) -> None:
+    """`--db :memory:` would otherwise leave a database file named `:memory:` in the current folder."""
+    monkeypatch.chdir(tmp_path)
+    for path in (":memory:", Path(":memory:")):
+        with pytest.raises(DatabaseError, match="in-memory"):
+            EnvDatabase(path)
+    assert list(tmp_path.iterdir()) == []

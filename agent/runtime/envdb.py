@@ -140,6 +140,9 @@ class EnvDatabase:
 
     def __init__(self, path: str | Path, create: bool = True, *, read_only: bool = False,
                  limits: InputLimits = DEFAULT_LIMITS):
+        if str(path) == ":memory:":  # SQLite's name for a database in memory, a file here: say so
+            raise DatabaseError(":memory: names an in-memory database; envid keeps its maps in a file: "
+                                "give a file path (e.g. a temporary one)")
         self.path = Path(path)
         self.limits = limits
         self.read_only = read_only
