@@ -148,9 +148,10 @@ class MapIndex:
         self.env_ids = stored.env_ids
         self.names = stored.names
         # Contiguous columns: the screen gathers each over every candidate's pairs.
-        self.x_m = np.append(stored.means_m[:, 0], 0.0)
-        self.y_m = np.append(stored.means_m[:, 1], 0.0)
-        self.pos_m = self.x_m + 1j * self.y_m  # the refinement's complex form: one gather per pair, not two
+        # Positions held once, as x + iy (the refinement's form: one gather per pair, not two); x_m
+        # and y_m are views of its parts, for the screen's real arithmetic.
+        self.pos_m = np.append(stored.means_m[:, 0] + 1j * stored.means_m[:, 1], 0.0)
+        self.x_m, self.y_m = self.pos_m.real, self.pos_m.imag
         self.var_m2, self.aniso_m2 = complex_covs(np.concatenate([stored.cov_triples_m2, np.zeros((1, 3))]))
         self.lam_max = self.var_m2 + np.abs(self.aniso_m2)
         self.facing_rad: np.ndarray | None = None
