@@ -655,7 +655,7 @@ class StochasticMap:
         D, G, y0 = _facing_rows(P, x, j, k, LT)
         z, var = obs.facing_rad, obs.facing_var_rad2
         yi = y0
-        last = self.params.relinearisations
+        last = self._params.relinearisations
         for i in range(last + 1):
             lin = _linearise_facing(G, yi, y0, z, var)
             if lin is None:  # the robot on the landmark
@@ -862,15 +862,17 @@ _Linearisation = tuple[Jacobian, tuple[Sequence[float], Sequence[float]], tuple[
                        tuple[float, float]]
 
 
-def _monitor_settings(p: MappingParams) -> tuple[object, ...]:
-    """What of the parameters the consistency monitor and the noise adaptation are made from."""
-    return p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise, p.sighting_scale_limits, p.adaptation_window
+def _monitor_settings(p: MappingParams
+                      ) -> tuple[int, tuple[float, float], float, bool, tuple[float, float], int | None]:
+    """What of the parameters the consistency monitor and the noise adaptation are made from, as
+    NoiseAdaptation takes them (a memory of 0 is the monitor's window: None)."""
+    return (p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise, p.sighting_scale_limits,
+            p.adaptation_window or None)
 
 
 def _new_monitor(p: MappingParams) -> NoiseAdaptation:
     """A fresh consistency monitor and noise adaptation for parameters p."""
-    return NoiseAdaptation(p.nis_window, p.noise_scale_limits, p.gate_chi2, p.adapt_noise, p.sighting_scale_limits,
-                           p.adaptation_window or None)
+    return NoiseAdaptation(*_monitor_settings(p))
 
 
 def _relative(v: Sequence[float]) -> list[float]:
