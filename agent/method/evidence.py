@@ -53,6 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _LOG_2PI = math.log(2.0 * math.pi)
+_LOG_DENSITY_AREA_CAP = 700.0  # below log of the largest float64 (709.8)
 
 
 @dataclass(frozen=True)
@@ -98,18 +99,18 @@ def pair_terms(log_density: np.ndarray, log_area: np.ndarray, log_area_new: floa
     from log N(x_i) (B, k), log A_j (B,) and the difference rate d (a number, one per candidate (B,),
     or several rates per candidate (..., B) at once)."""
     d = _rates(difference, log_area)[..., None]
-    agree = np.log1p(-d) + log_density + log_area[:, None]
+    # (1 − d) N(x_i) A_j + d in the linear domain: one exp per pair serves every rate. Above e^700,
+    # N(x_i) A_j is taken out as a factor (of no other term's size: d is nothing beside it), so it
+    # never overflows; a pair of no density (log N = −∞) has none to take out.
+    fit = log_density + log_area[:, None]
+    excess = np.maximum(fit - _LOG_DENSITY_AREA_CAP, 0.0)
+    fit -= excess
+    np.exp(fit, out=fit)
     # Against room j's own changed-landmark density ε / A_j, referred to the new place's 1 / A₀.
-    terms: np.ndarray = _log_add_exp(agree, np.log(d)) + (log_area_new - log_area)[:, None]
+    terms: np.ndarray = np.log((1.0 - d) * fit + d)
+    excess += (log_area_new - log_area)[:, None]
+    terms += excess
     return terms
-
-
-def _log_add_exp(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """log(eᵃ + eᵇ) without overflow, as np.logaddexp computes it (max + log1p(e^−|a − b|)), in whole-array
-    passes: np.logaddexp takes a scalar path per element, several times slower on these arrays.
-    a may be −∞; b must be finite (here the log of a rate in (0, 1))."""
-    total: np.ndarray = np.maximum(a, b) + np.log1p(np.exp(-np.abs(a - b)))
-    return total
 
 
 def _rates(difference: float | np.ndarray, log_area: np.ndarray) -> np.ndarray:
