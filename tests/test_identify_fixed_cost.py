@@ -1,24 +1,29 @@
-"""The shortcuts of identification's fixed cost keep every value: the outlier rounds and the
-truncation skipped where no pair exceeds the threshold, the refinement's problems kept packed,
-the stored positions gathered in complex form, the evidence parameters made once."""
+"""The shortcuts of identification's fixed cost keep every value: the outlier rounds skipped where
+no pair exceeds the threshold, the first round's ceiling computed straight from the slots, the
+refinement's problems kept packed, the stored positions gathered in complex form, the evidence
+parameters made once."""
 
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
+import pytest
 
 from agent.bench.identify import database, seen_copy
 from agent.method.evidence import EvidenceParams
 from agent.method.identify import IdentifyParams, MapIndex, score_candidates
-from agent.method.matching import robust_refine, truncated_error
+from agent.method.matching import robust_refine
+
+
+def _query(size: int = 30):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(size)
+    maps = database(rng, size, "near_duplicate")
+    return seen_copy(rng, maps[size // 2][1]), MapIndex.from_maps(maps)
 
 
 def _candidates(size: int = 30):  # type: ignore[no-untyped-def]
-    rng = np.random.default_rng(size)
-    maps = database(rng, size, "near_duplicate")
-    current = seen_copy(rng, maps[size // 2][1])
-    return score_candidates(current, MapIndex.from_maps(maps), IdentifyParams()).candidates
+    return score_candidates(*_query(size), IdentifyParams()).candidates
 
 
 def test_the_evidence_parameters_are_made_once_and_follow_a_replaced_field():
@@ -54,11 +59,19 @@ def test_each_problem_refines_alike_alone_and_beside_problems_that_drop_outliers
                                        atol=1e-15, err_msg=name)
 
 
-def test_the_truncated_error_without_a_pair_above_the_threshold_is_the_mean_d2():
-    cand = _candidates()
-    columns = cand.pair_columns(np.arange(cand.rows.size))
-    fit = robust_refine(columns, 0.0, 0.25, 3)
-    threshold = float(fit.d2.max()) * 2.0  # above every pair's d²: nothing is truncated
-    np.testing.assert_allclose(truncated_error(columns, fit.theta, threshold, 0.25, 3), fit.W, rtol=1e-9)
-    # A threshold some pairs exceed lowers the estimate by their excess.
-    assert np.all(truncated_error(columns, fit.theta, threshold / 50, 0.25, 3) <= fit.W * (1 + 1e-12))
+def test_the_screen_ceiling_at_the_optimum_is_the_score_with_each_pair_capped():
+    scores = score_candidates(*_query(), dataclasses.replace(IdentifyParams(), exact_below=10**6))
+    cand = scores.candidates
+    d2 = scores.d2  # (k, B) at each map's optimum, no pair dropped (near-duplicates)
+    assert not scores.outliers.any()
+    for b in range(cand.rows.size):
+        one = np.array([b])
+        uncapped = cand.screen_ceiling(one, scores.theta[one], float(d2.max()) * 2.0)
+        assert uncapped == pytest.approx(scores.W[b], rel=1e-9)  # the optimal translation, the same d²
+        cap = float(np.median(d2[:, b][cand.slots[:, b] >= 0]))
+        capped = np.minimum(d2[:, b], cap)[cand.slots[:, b] >= 0].mean()
+        assert cand.screen_ceiling(one, scores.theta[one], cap) == pytest.approx(capped, rel=1e-9)
+    # Of several maps, the largest; a rotation off the optimum only raises the uncapped one.
+    every = np.arange(cand.rows.size)
+    assert cand.screen_ceiling(every, scores.theta, 1e9) == pytest.approx(scores.W.max(), rel=1e-9)
+    assert cand.screen_ceiling(every[:1], scores.theta[:1] + 0.05, 1e9) > scores.W[0]

@@ -18,7 +18,6 @@ from agent.method.matching import (
     pair_fit,
     pair_mahalanobis2,
     profiled_error,
-    truncated_error,
     weighted_procrustes,
 )
 from agent.models.landmark_map import LandmarkMap
@@ -166,23 +165,6 @@ def _random_batch(rng: np.random.Generator, b: int, k: int) -> PairBatch:
     mask[:, :3] = True
     cov_l, cov_lp = (cov_triples(random_covs(rng, b * k)).reshape(b, k, 3) * mask[..., None] for _ in range(2))
     return PairBatch(current * mask[..., None], stored * mask[..., None], cov_l, cov_lp, mask)
-
-
-def test_the_truncated_error_is_the_profiled_error_with_the_worst_pairs_capped():
-    rng = np.random.default_rng(3)
-    batch = _random_batch(rng, 40, 10)
-    theta = rng.uniform(-np.pi, np.pi, 40)
-    W_star, T = profiled_error(batch, theta)
-    d2 = pair_mahalanobis2(batch, theta, T)
-    truncated = truncated_error(batch, theta, 13.8, 0.25, 3)
-    for b in range(40):  # per map: the budget's largest d² above the cap cost the cap
-        n = int(batch.mask[b].sum())
-        budget = min(int(n * 0.25), n - 3)
-        worst = np.sort(d2[b][batch.mask[b]])[::-1][:budget]
-        expected = (d2[b].sum() - np.maximum(worst - 13.8, 0.0).sum()) / n
-        assert truncated[b] == pytest.approx(expected, rel=1e-9)
-        assert truncated[b] <= W_star[b] * (1 + 1e-12)
-    np.testing.assert_allclose(truncated_error(batch, theta, 0.0, 0.25, 3), W_star, rtol=1e-9)
 
 
 def test_pair_fit_agrees_with_the_complex_form_of_the_profile():

@@ -48,6 +48,7 @@ from agent.method.matching import (
     PairColumns,
     bound_weights,
     complex_covs,
+    complex_mahalanobis2,
     cov_triples,
     facing_columns,
     isotropic,
@@ -55,7 +56,6 @@ from agent.method.matching import (
     mean_residuals_m,
     pair_fit,
     robust_refine,
-    truncated_error,
     weighted_procrustes,
 )
 from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count, side_tolerance_sigmas
@@ -279,6 +279,28 @@ class _Candidates:
                            np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0),
                            np.where(keep, self.aniso_l[:, None], 0.0), index.aniso_m2[slots], keep, turn, weight)
 
+    def screen_ceiling(self, sub: np.ndarray, theta_rad: np.ndarray, outlier_d2: float) -> float:
+        """The largest, over candidates `sub`, of their W at the rotation θ (J,) and its best
+        translation, each pair's d² capped at outlier_d2: an estimate of their robust score from
+        above where no more pairs disagree than it may leave out (re-aligning only lowers it),
+        without the facing term; for scheduling, not for answers. Straight from the slots: for the
+        two maps it is made for, their PairColumns and profile would cost twice as much."""
+        slots = self.slots.take(sub, axis=1)
+        keep = slots >= 0
+        index = self.index
+        z = np.exp(1j * theta_rad)
+        u = np.where(keep, z * self.cur_m[:, None] - index.pos_m[slots], 0.0)
+        aniso = np.where(keep, (z * z) * self.aniso_l[:, None] + index.aniso_m2[slots], 0.0)
+        var = np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0)
+        det = np.where(keep, var * var - (aniso.real**2 + aniso.imag**2), 1.0)
+        # The best translation for this rotation: t = −H⁻¹ Σ Λ_i u_i (as in matching._Profile); zero off the pairs.
+        lam_m, lam_a = var / det, aniso / det
+        g = np.add.reduce(lam_m * u - lam_a * u.conj(), axis=0)
+        h, b = np.add.reduce(lam_m, axis=0), np.add.reduce(lam_a, axis=0)
+        x = u - (h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
+        d2 = np.minimum(complex_mahalanobis2(x, var, aniso, det), outlier_d2)
+        return float((np.add.reduce(d2, axis=0) / np.maximum(np.add.reduce(keep, axis=0), 1)).max(initial=-np.inf))
+
     def facing_gaps(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """φ_l − φ'_l (rad) and v_φ = var φ_l + var φ'_l (rad²) of the pairs `slots` (k, J), NaN where
         either map does not know the facing (the sentinel row knows none); None where the index or
@@ -401,12 +423,12 @@ def score_candidates(current: LandmarkMap, index: MapIndex, params: IdentifyPara
     bound = W.copy()
     first = _lowest(bound, eligible, 2)
     # One round refines the first two with the maps whose bound is below an estimate of the
-    # cutoff (the robust score of the first two at the screen's rotation, which is near their
-    # optimum): nearly always all that are needed, so a second round is rare. The estimate only
-    # schedules: maps refined but not needed are reported as if never refined, and a second round
-    # refines whatever the exact cutoff adds, so the answer is the same either way.
-    ceiling = truncated_error(cand.pair_columns(first), screen_theta[first], params.outlier_chi2,
-                              params.max_outlier_fraction, _min_inliers(params)).max(initial=-np.inf)
+    # cutoff (the score of the first two at the screen's rotation, which is near their optimum,
+    # each pair's d² capped as the robust score caps it): nearly always all that are needed, so a
+    # second round is rare. The estimate only schedules: maps refined but not needed are reported
+    # as if never refined, and a second round refines whatever the exact cutoff adds, so the
+    # answer is the same either way.
+    ceiling = cand.screen_ceiling(first, screen_theta[first], params.outlier_chi2)
     first_round = eligible & (bound <= ceiling)
     first_round[first] = True
     refine(scores, first_round.nonzero()[0], params)

@@ -40,8 +40,7 @@ _NEWTON_TOL_RAD = 1e-10
 # comparing values. (At 1e-14 the last few maps of a batch took one more evaluation for the last
 # two digits: a fifth of the refinement's time on the near-duplicate benchmark.)
 _W_TOLERANCE = 1e-12
-_NEWTON_MAX_ITER = 30
-_BACKTRACK_HALVINGS = 12
+_NEWTON_MAX_PROBES = 40  # Newton converges in a handful; a rejected step is halved to below _NEWTON_TOL_RAD in 33
 
 
 @dataclass(frozen=True)
@@ -582,9 +581,7 @@ class _Profile(NamedTuple):
         return x
 
     def _mahalanobis2(self, x: np.ndarray, aniso: np.ndarray, det: np.ndarray) -> np.ndarray:
-        x_conj = x.conj()
-        d2: np.ndarray = (x_conj * (self.m * x - aniso * x_conj)).real / det
-        return d2
+        return complex_mahalanobis2(x, self.m, aniso, det)
 
     def _combined(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The anisotropy and the determinant of Σ_i = R Σ_l Rᵀ + Σ' (1 off the pairs), for
@@ -593,6 +590,14 @@ class _Profile(NamedTuple):
         aniso = z_sq * self.a_l + self.a_lp
         det: np.ndarray = self.det_fixed + (z_sq * self.cross).real
         return aniso, det
+
+
+def complex_mahalanobis2(x: np.ndarray, m: np.ndarray, aniso: np.ndarray, det: np.ndarray) -> np.ndarray:
+    """xᵀ Σ⁻¹ x of residuals x (m, as x + iy) under Σ = m·I + [[α, β], [β, −α]] of mean variance m,
+    anisotropy α + iβ and determinant det (m², m², m⁴; see _Profile), elementwise."""
+    x_conj = x.conj()
+    d2: np.ndarray = (x_conj * (m * x - aniso * x_conj)).real / det
+    return d2
 
 
 def _abs2(z: np.ndarray) -> np.ndarray:
@@ -643,10 +648,10 @@ def refine(batch: PairBatch, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.nda
 
     All problems still moving take their step together, one evaluation of W* per step (the
     value at the new θ and the derivatives for the next step, `_newton_probe`). A step is kept
-    only where it lowers W*, else it is halved (up to _BACKTRACK_HALVINGS times in a row), so
-    the result is never above W*(θ0) ≤ W(θ0, T0) for any T0. A problem stops when its next step
-    is below _NEWTON_TOL_RAD or promises a decrease below _W_TOLERANCE of W*, after
-    _NEWTON_MAX_ITER steps, or when no halving lowers W*.
+    only where it lowers W*, else it is halved, so the result is never above W*(θ0) ≤ W(θ0, T0)
+    for any T0. A problem stops when its next step is below _NEWTON_TOL_RAD (halved so far
+    without lowering W*, or promising a decrease below _W_TOLERANCE of W*); every problem stops
+    after _NEWTON_MAX_PROBES evaluations.
     """
     theta, T, W = _refine(_Profile.of(batch), theta0_rad)
     return theta, _xy(T), W
@@ -658,9 +663,8 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
     # The problems still moving are `rows` of the result; their θ, W* and T* are kept packed beside
     # the profile (at, f_at, T_at) and written back at a re-pack and at the end: a step costs no scatter.
     rows, at, f_at, T_at = np.arange(theta.size), theta, f, T
-    steps, halvings = np.zeros(theta.size, dtype=int), np.zeros(theta.size, dtype=int)
-    while True:
-        live = (np.abs(step) >= _NEWTON_TOL_RAD) & (steps < _NEWTON_MAX_ITER) & (halvings < _BACKTRACK_HALVINGS)
+    for _ in range(_NEWTON_MAX_PROBES):
+        live = np.abs(step) >= _NEWTON_TOL_RAD
         n_live = np.count_nonzero(live)
         if n_live == 0:
             break
@@ -669,15 +673,19 @@ def _refine(problems: _Profile, theta0_rad: np.ndarray) -> tuple[np.ndarray, np.
             theta[rows], f[rows], T[rows] = at, f_at, T_at
             moving = live.nonzero()[0]
             problems = problems.take(moving)
-            rows, at, f_at, T_at = rows[moving], at[moving], f_at[moving], T_at[moving]
-            step, steps, halvings, live = step[moving], steps[moving], halvings[moving], live[moving]
-        step = np.where(live, step, 0.0)  # the stopped ones stand still until the next re-pack
+            rows, at, f_at, T_at, step, live = (rows[moving], at[moving], f_at[moving], T_at[moving], step[moving],
+                                                live[moving])
+        elif n_live < live.size:
+            step = step * live  # the stopped ones stand still until the next re-pack
         trial = at + step
         f_trial, T_trial, step_trial = _newton_probe(problems, trial)
-        better = live & (f_trial < f_at)
-        at, f_at, T_at = np.where(better, trial, at), np.where(better, f_trial, f_at), np.where(better, T_trial, T_at)
-        step = np.where(better, step_trial, 0.5 * step)
-        steps, halvings = steps + better, np.where(better, 0, halvings + live)
+        better = f_trial < f_at
+        if better.all():  # the common case, every problem one Newton step further: no selection
+            at, f_at, T_at, step = trial, f_trial, T_trial, step_trial
+        else:
+            at, f_at = np.where(better, trial, at), np.where(better, f_trial, f_at)
+            T_at = np.where(better, T_trial, T_at)
+            step = np.where(better, step_trial, 0.5 * step)
     theta[rows], f[rows], T[rows] = at, f_at, T_at
     return theta, T, f
 
@@ -777,25 +785,6 @@ def mean_residuals_m(pairs: PairColumns, theta_rad: np.ndarray, T_m: np.ndarray,
     mean_m: np.ndarray = np.add.reduce(np.abs(problems.residuals(z, T)) * kept, axis=0) / np.maximum(
         np.add.reduce(kept, axis=0), 1)
     return mean_m
-
-
-def truncated_error(pairs: PairBatch | PairColumns, theta_rad: np.ndarray, outlier_d2: float,
-                    max_fraction: float, min_inliers: int) -> np.ndarray:
-    """(B,) the score of `robust_refine` at θ (B,) without re-aligning: W*(θ) with the optimal T,
-    the pairs of largest d² above outlier_d2 (as many as its budget lets go) costing outlier_d2.
-
-    An estimate from above of the robust score, good where θ is near the optimum (re-aligning
-    after each drop, as robust_refine does, only lowers it); for scheduling, not for answers.
-    """
-    columns = pairs if isinstance(pairs, PairColumns) else PairColumns.of(pairs)
-    problems = _Profile.of_columns(columns)
-    d2 = problems.optimum(theta_rad).pair_mahalanobis2()  # (k, B)
-    if outlier_d2 > 0 and (d2 > outlier_d2).any():  # else no pair costs less than its d²
-        largest_first = -np.sort(-d2, axis=0)
-        droppable = np.arange(d2.shape[0])[:, None] < _outlier_budget(columns.n_pairs, max_fraction, min_inliers)
-        d2 = d2 - np.where(droppable, np.maximum(largest_first - outlier_d2, 0.0), 0.0)
-    W: np.ndarray = np.add.reduce(d2, axis=0) / problems.n
-    return W
 
 
 def _outlier_budget(n_pairs: np.ndarray, max_fraction: float, min_inliers: int) -> np.ndarray:
