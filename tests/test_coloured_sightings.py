@@ -165,7 +165,7 @@ class DenseColouredEKF(DenseEKF):
 def test_the_coloured_map_equals_a_dense_textbook_ekf_of_the_augmented_state(relinearisations: int) -> None:
     steps, _ = _coloured_run(relinearisations)
     params = MappingParams(relinearisations=relinearisations, initial_landmarks=1, adapt_noise=False,
-                           max_inflation=0.0)
+                           max_inflation=0.0, relinearisation_tolerance=0.0)
     sparse, dense = StochasticMap(sim.NOISE, params, COLOURED), DenseColouredEKF(relinearisations)
     for step in steps[:80]:
         sparse.predict(step.delta)

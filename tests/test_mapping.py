@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -22,7 +23,7 @@ def test_sparse_filter_equals_dense_textbook_ekf(relinearisations: int) -> None:
     lm = sim.landmarks(rng, 6)
     # initial_landmarks=1 forces growth; the textbook filter has neither adaptation nor inflation.
     params = MappingParams(relinearisations=relinearisations, initial_landmarks=1, adapt_noise=False,
-                           max_inflation=0.0)
+                           max_inflation=0.0, relinearisation_tolerance=0.0)
     sparse, dense = StochasticMap(sim.NOISE, params), DenseEKF(relinearisations)
     for step in sim.run(rng, lm, steps=60):
         sparse.predict(step.delta)
@@ -34,6 +35,34 @@ def test_sparse_filter_equals_dense_textbook_ekf(relinearisations: int) -> None:
     assert len(sparse.landmark_ids) == len(dense.slots) >= 4
     np.testing.assert_allclose(sparse.x, dense.x[order], rtol=0, atol=1e-9)
     np.testing.assert_allclose(sparse.P, dense.P[np.ix_(order, order)], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("relinearisations", [1, 3])
+def test_iterations_stop_early_only_where_the_next_would_move_the_estimate_by_under_the_tolerance(
+        relinearisations: int) -> None:
+    """The early stop against every iteration: the estimate moves by at most a few hundredths of a σ
+    of the landmark, and the first sightings (large steps) still iterate as before."""
+    import agent.method.stochastic_map as stochastic_map
+
+    stops = []
+    linear_enough = stochastic_map._linear_enough
+
+    def counted(*args):  # type: ignore[no-untyped-def]
+        stops.append(linear_enough(*args))
+        return stops[-1]
+
+    rng_seed, base = 17 + relinearisations, MappingParams(relinearisations=relinearisations)
+    every = sim.mapped(rng_seed, 6, 80, dataclasses.replace(base, relinearisation_tolerance=0.0))
+    stochastic_map._linear_enough = counted
+    try:
+        early = sim.mapped(rng_seed, 6, 80, base)
+    finally:
+        stochastic_map._linear_enough = linear_enough
+    assert 0 < sum(stops) < len(stops)  # some steps are final at once, some iterate
+    assert early.landmark_ids == every.landmark_ids
+    sigma = np.sqrt(np.diag(every.P))
+    assert np.max(np.abs(early.x - every.x) / sigma) <= 0.05
+    np.testing.assert_allclose(early.P, every.P, rtol=0.02, atol=1e-9)  # measured: 0.9 % and 1.2 %
 
 
 @pytest.mark.parametrize("block_elements", [1, 7])

@@ -84,7 +84,7 @@ def test_sparse_facing_update_equals_dense_textbook_ekf(relinearisations: int) -
     _, _, steps = facing_run(rng, 10, 80)
     # No gate (p = 1 − 1e-12) and neither adaptation nor inflation: the textbook filter has none.
     params = MappingParams(relinearisations=relinearisations, initial_landmarks=1, adapt_noise=False,
-                           max_inflation=0.0, gate_probability=1.0 - 1e-12)
+                           max_inflation=0.0, gate_probability=1.0 - 1e-12, relinearisation_tolerance=0.0)
     sparse, dense = StochasticMap(sim.NOISE, params), DenseFacingEKF(relinearisations)
     for k, step in enumerate(steps):
         sparse.predict(step.delta)
@@ -151,12 +151,14 @@ def _digest(m: StochasticMap, h: hashlib._Hash) -> None:
 def test_runs_without_facings_are_bit_identical_to_the_map_before_facings() -> None:
     """x, P and the map of runs without facing (white and coloured sighting errors, ambiguous
     observations, buffer growth) hash as the stochastic map gave them before facings joined the
-    state (the digest recorded with that version, on IEEE doubles)."""
+    state (the digest recorded with that version, on IEEE doubles; every iteration taken, as
+    then: the iterations' early stop came later)."""
+    every_iteration = MappingParams(relinearisation_tolerance=0.0)
     h = hashlib.sha256()
     for seed, coloured in ((3, None), (4, ColouredSightingError(0.03, 0.02, 1.0, 1.0))):
         rng = np.random.default_rng(seed)
         lm = sim.room_landmarks(rng, 30)
-        m = StochasticMap(sim.NOISE, MappingParams(initial_landmarks=2), coloured)
+        m = StochasticMap(sim.NOISE, dataclasses.replace(every_iteration, initial_landmarks=2), coloured)
         for step in sim.run(rng, lm, steps=300):
             m.predict(step.delta)
             m.update(step.observations)
@@ -166,7 +168,7 @@ def test_runs_without_facings_are_bit_identical_to_the_map_before_facings() -> N
     h = hashlib.sha256()
     rng = np.random.default_rng(6)
     lm = sim.room_landmarks(rng, 24)
-    m = StochasticMap(sim.NOISE)
+    m = StochasticMap(sim.NOISE, every_iteration)
     for step in sim.run(rng, lm, steps=300):
         m.predict(step.delta)
         m.update([dataclasses.replace(o, landmark_id="C#?", class_id="C") if int(o.landmark_id[1:]) % 4 == 0 else o

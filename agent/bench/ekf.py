@@ -1,5 +1,9 @@
 """Benchmark `ekf_step_ms`: median ms of one predict plus one update of a known landmark.
 
+The sighting errs as its covariance says (seeded Gaussian noise on range and bearing), so the
+update does what a robot's does: the iterated filter stops where the step was linear enough, as
+it does for a known landmark in the field, and iterates where it was not.
+
 With n landmarks in the state, n in {10, 50, 100, 200, 400}: key "n" is the median wall time,
 "cpu_ms" holds the median CPU time (process_time) per n. BLAS must run on one thread, which can
 only be chosen before numpy loads, so `run` measures in a child interpreter with
@@ -42,18 +46,19 @@ def measure(n: int, repeats: int = REPEATS) -> tuple[float, float]:
         smap.update([Observation(f"L{i}", float(rng.uniform(1.0, 5.0)), float(rng.uniform(-3.0, 3.0)), R, 0)])
     delta = OdometryDelta(0, 0.01, 0.0, 0.005, 0.02)
     lid = f"L{n // 2}"
+    errors = np.random.default_rng(1).normal(size=(repeats, 2)) * np.sqrt(np.diag(R))
     walls, cpus = [], []
-    for _ in range(repeats):
+    for error_r, error_b in errors.tolist():
         j = 3 + 2 * (n // 2)
         x = smap.x
         dx, dy = x[j] - x[0], x[j + 1] - x[1]
-        obs = Observation(lid, math.hypot(dx, dy), math.atan2(dy, dx) - x[2], R, 0)  # always passes the gate
+        obs = Observation(lid, math.hypot(dx, dy) + error_r, math.atan2(dy, dx) - x[2] + error_b, R, 0)
         wall, cpu = time.perf_counter(), time.process_time()
         smap.predict(delta)
         smap.update([obs])
         walls.append(time.perf_counter() - wall)
         cpus.append(time.process_time() - cpu)
-    assert smap.health().rejected == 0
+    assert smap.health().rejected == 0  # every update applied: the timed work is the update's
     return float(np.median(walls) * 1e3), float(np.median(cpus) * 1e3)
 
 

@@ -14,8 +14,10 @@ iterations on the measured states) runs on Python floats; the numpy calls left (
 predict and update) each move whole rows of P or read and write a few entries at once.
 
 Update: iterated EKF (Bell & Cathey's Gauss–Newton form), re-linearising the range-bearing
-measurement around the updated estimate `relinearisations` times (the paper used an iterated
-filter; 0 gives the plain EKF).
+measurement around the updated estimate up to `relinearisations` times (the paper used an iterated
+filter; 0 gives the plain EKF), and no more once a step was linear enough that the next
+linearisation could move the estimate by only `relinearisation_tolerance` of a σ (the usual
+stopping rule of Gauss–Newton iterations: a known landmark's small step is final at once).
 
 Staying consistent when the odometry is worse than its model. The robot profile's random walk
 does not describe real odometry: its error is larger than modelled on one robot, correlated in
@@ -131,7 +133,11 @@ _BLOCK_ELEMENTS = 32768
 class MappingParams:
     """Parameters of the stochastic map (`mapping:` section of configs/agent.yaml).
 
-    relinearisations: extra iterated-EKF linearisations per observation (0 = plain EKF).
+    relinearisations: extra iterated-EKF linearisations per observation (0 = plain EKF), at most.
+    relinearisation_tolerance: the iterations stop early where the measurement is that linear over
+    the step just taken: its second-order change, whitened by S, at most this many standard
+    deviations (the next linearisation would move the estimate by no more). 0.01, the default, is
+    far below what the consistency monitor can see; 0 always iterates `relinearisations` times.
     gate_probability: probability mass of the χ² (2 dof) innovation gate; larger accepts more.
     initial_landmarks: landmark capacity of the first covariance buffer (it doubles when full).
     nis_window: innovations in the consistency monitor's window.
@@ -168,6 +174,7 @@ class MappingParams:
     sighting_scale_limits: tuple[float, float] = (1.0, 1.0)
     association_node_budget: int = 1000
     adaptation_window: int = 0
+    relinearisation_tolerance: float = 0.01
 
     @property
     def gate_chi2(self) -> float:
@@ -572,7 +579,10 @@ class StochasticMap:
             (w0, w1), (i00, i10, i11) = w, cinv
             g0, g1 = w0 * i00 + w1 * i10, w1 * i11
             if i < last:
-                yi = _iterated(y0, g0, g1, HG)
+                y_next = _iterated(y0, g0, g1, HG)
+                if _linear_enough(yi, y_next, jac, cinv, self._params.relinearisation_tolerance):
+                    break  # relinearising at y_next would move the estimate by less than the tolerance
+                yi = y_next
         # One product gives Lᵀ = C⁻¹ H_y D (rows 0, 1) and the state's step K ν = g H_y D (row 2).
         self._gain_flat[:] = _gain_rows(cinv, (g0, g1), jac, len(idx) == 7)
         LT_step = self._gain_matrix @ D  # (3, N)
@@ -951,6 +961,28 @@ def _iterated(y0: list[float], g0: float, g1: float, HG: tuple[Sequence[float], 
     if len(y0) == 5:
         y += [y0[3] + g0 * hg0[3] + g1 * hg1[3], y0[4] + g0 * hg0[4] + g1 * hg1[4]]
     return y
+
+
+def _linear_enough(yi: list[float], y_next: list[float], jac: Jacobian, cinv: tuple[float, float, float],
+                   tolerance: float) -> bool:
+    """Whether h is linear enough between yi and y_next that relinearising at y_next is not needed:
+    its second-order change over the step, whitened, is at most `tolerance` (MappingParams).
+
+    The range's Hessian in (dx, dy) is (I − d̂ d̂ᵀ) / r and the bearing's has eigenvalues ±1/r²
+    (the heading and a coloured bearing error enter linearly), so over a step Δ of the landmark's
+    offset the linearisation errs by at most (1 + c_rel) |Δ|² / 2r in range (c_rel: the coloured
+    relative range error, 0 without it; 1 + c_rel = |(a, b)| of jac), plus |Δ| |Δc_rel| from the
+    product r (1 + c_rel), and by |Δ|² / 2r² in bearing; whitened by C⁻¹ (cinv: i00, i10, i11)."""
+    r = jac[4]
+    d_dx, d_dy = y_next[1] - yi[1], y_next[2] - yi[2]
+    step2 = d_dx * d_dx + d_dy * d_dy
+    e_range = 0.5 * step2 / r * math.hypot(jac[0], jac[1])  # |(a, b)| = 1 + c_rel (1 without it)
+    if len(yi) == 5:
+        e_range += math.sqrt(step2) * abs(y_next[3] - yi[3])
+    e_bearing = 0.5 * step2 / (r * r)
+    i00, i10, i11 = cinv
+    w0, w1 = i00 * e_range, abs(i10) * e_range + abs(i11) * e_bearing
+    return w0 * w0 + w1 * w1 <= tolerance * tolerance
 
 
 def _gain_rows(cinv: tuple[float, float, float], g: tuple[float, float], jac: Jacobian,
