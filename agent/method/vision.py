@@ -24,6 +24,9 @@ Pipeline (pure; no clock, no file):
    inverse-variance weighting, unless they disagree by more than `gate_sigma` (then the
    mounting height is not trusted and the size estimate stands alone). Range and bearing
    are those of the fused point in the robot base frame (REP-103).
+5. Facing (side by side layouts): the face's turn from the line of sight, from the perspective
+   of its centre line (sign and size, where the landmark is not level with the camera) and the
+   foreshortening of its primitives' spacing at the measured range (size only); see `_facing`.
 """
 
 from __future__ import annotations
@@ -398,9 +401,11 @@ class LandmarkDetector:
         if not candidates:
             return []
         p, layout = self.params, self.palette.layout
-        pixels, heights = self._image_points(candidates, regions, label)
-        rays, origin = model.rays(np.array(pixels).reshape(-1, 2), pan_rad, tilt_rad)
+        pixels, heights, facing_pixels, slopes = self._image_points(candidates, regions, label)
+        rays, origin = model.rays(np.array(pixels + facing_pixels).reshape(-1, 2), pan_rad, tilt_rad)
         rays_l: list[list[float]] = rays.tolist()
+        facing_rays = rays_l[len(pixels) // 2:]
+        var_tan = (p.pixel_sigma_px / model.camera.fx_px) ** 2
         ox, oy, oz = origin.tolist()
         # Height noise: two edges, averaged over the K members, plus where the mask edges sit
         # (each colour's blend level against the background), which does not average out.
@@ -423,49 +428,110 @@ class LandmarkDetector:
             if not (range_m > 0 and math.isfinite(range_m)):
                 continue
             var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
-            out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
-                                   np.array([[var_r, 0.0], [0.0, var_b]]), stamp_us, c.box_px,
-                                   c.landmark_id if codes_are_classes else ""))
+            bearing = math.atan2(py, px)
+            facing, var_facing = math.nan, math.nan
+            if slopes:
+                facing, var_facing = self._facing(facing_rays[_FACING_POINTS * i:_FACING_POINTS * (i + 1)],
+                                                  *slopes[i], d_c, t, var_t, bearing, var_tan)
+            out.append(Observation(c.landmark_id, range_m, bearing, np.array([[var_r, 0.0], [0.0, var_b]]),
+                                   stamp_us, c.box_px, c.landmark_id if codes_are_classes else "",
+                                   facing_rad=facing, facing_var_rad2=var_facing))
         return out
 
+    def _facing(self, rays: list[list[float]], var_slope: float, span_px: float, d_c: list[float],
+                t: float, var_t: float, bearing_rad: float, var_tan: float) -> tuple[float, float]:
+        """(facing_rad, facing_var_rad2) of one landmark from the rays through its facing points
+        (`_image_points`: C₁, C₃ on its centre line at the first and last primitives' centres,
+        C₃ 1 px lower).
+
+        Two cues. Perspective: the face's centre line is horizontal; the plane through the camera
+        and its image holds its 3-D direction, which gives the signed facing (`_line_facing`).
+        It is weak for a small landmark and blind where the landmark is level with the camera;
+        its variance propagates the line's slope variance var_slope (px/px)² over
+        span_px = u₃ − u₁ through the 1 px finite difference. Foreshortening: the angle between
+        C₁ and C₃ at range t (var_t; var_tan: each centre's tangent variance) gives |cos φ|
+        (`_foreshortened_facing`), precise where the face is turned, blind to the sign.
+        The two sign hypotheses ±|φ|, each fused with the perspective's signed φ, are weighed by
+        how well that agrees with each; the facing reported is the mixture's mean and its
+        variance the mixture's: where the sign is unknown the facing is near 0 with a variance
+        that covers ±|φ|; where it is known, the variance of the fused estimate.
+        Relative to the line of sight from the robot origin (the observation's bearing).
+        """
+        lx, ly = d_c[0], d_c[1]
+        norm = math.hypot(lx, ly)
+        if norm <= 1e-9:
+            return math.nan, math.nan
+        lx, ly = lx / norm, ly / norm
+        phi_v, var_v = _line_facing(rays[0], rays[1], rays[2], lx, ly, var_slope * span_px * span_px)
+        w_v = 1.0 / var_v if var_v > 0 else 0.0
+        layout = self.palette.layout
+        half_span_m = 0.5 * (layout.primitives - 1) * (layout.width_m + layout.gap_m)
+        phi_f, var_f = _foreshortened_facing(rays[0], rays[1], lx, ly, t * norm, var_t * norm * norm,
+                                             half_span_m, var_tan)
+        w_f = 1.0 / var_f if var_f > 0 else 0.0
+        if not (w_v > 0 or w_f > 0) or not math.isfinite(w_v + w_f):
+            return math.nan, math.nan
+        var = 1.0 / (w_f + w_v)
+        plus, minus = (phi_f * w_f + phi_v * w_v) * var, (-phi_f * w_f + phi_v * w_v) * var
+        if w_v and w_f:
+            p_plus = 1.0 / (1.0 + math.exp(min(-2.0 * phi_f * phi_v / (1.0 / w_v + 1.0 / w_f), 700.0)))
+        else:  # no perspective: either sign alike; no foreshortening: the perspective's facing alone
+            p_plus = 0.5 if w_f else 1.0
+        phi = p_plus * plus + (1.0 - p_plus) * minus
+        var += p_plus * (1.0 - p_plus) * (plus - minus) ** 2
+        return math.remainder(phi + math.atan2(ly, lx) - bearing_rad, 2 * math.pi), var
+
     def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]
-                      ) -> tuple[list[float], list[float]]:
-        """The centre, top and bottom (u, v) of each candidate's primitives (u, v, u, v, … flat:
-        three points per candidate, px) and each candidate's primitive height, px, to a fraction
-        of a pixel.
+                      ) -> tuple[list[float], list[float], list[float], list[tuple[float, float]]]:
+        """Per candidate, to a fraction of a pixel: the centre, top and bottom (u, v) of its
+        primitives (u, v, u, v, … flat: three points per candidate, px) and its primitive height,
+        px; and, side by side, its _FACING_POINTS facing points (flat, px) with (var_slope, span_px)
+        for `_facing`.
 
         One binary-moments call over each candidate's box (all classified pixels, seams included)
-        gives its centre row and its primitive height.
+        gives its centre line and its primitive height. The facing points lie on the centre line
+        at the columns u₁, u₃ of the first and last members' centres (C₁, C₃, and C₃ 1 px lower).
         """
-        layout = self.palette.layout
+        p, layout = self.params, self.palette.layout
         k = layout.primitives
         # Variance of the rows of K bands of height h at pitch ρ·h: h²(1 + ρ²(K²−1))/12 (stacked).
         pitch = 1.0 + layout.gap_m / layout.height_m
-        spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
+        stacked = layout.stacked
+        spread = 1.0 + pitch ** 2 * (k * k - 1) if stacked else 1.0
+        sigma2 = p.pixel_sigma_px ** 2
         rows = regions.rows
         moments = cv2.moments
         pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
+        facing_pixels: list[float] = []
+        slopes: list[tuple[float, float]] = []
         heights = []
         for c in candidates:
             x, y, w, h = c.box_px
             m = moments(label[y:y + h, x:x + w], binaryImage=True)
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
-            u = 0.0
-            for j in c.members:
-                u += rows[j][1] + 0.5 * (rows[j][3] - 1)
-            u /= k
-            m00, mu11 = m["m00"], m["mu11"]
+            centres = [rows[j][1] + 0.5 * (rows[j][3] - 1) for j in c.members]
+            u = sum(centres) / k
+            m00, mu11, mu20 = m["m00"], m["mu11"], max(m["mu20"], 1e-9)
             u0, v0 = x + m["m10"] / m00, y + m["m01"] / m00
-            slope = mu11 / max(m["mu20"], 1e-9)
+            slope = mu11 / mu20
             v = v0 + slope * (u - u0)
             # Row variance about that line: a slanted landmark off the eye level shears its
             # columns, and the shear is not height.
-            height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * mu11) / m00 / spread, 1e-12))
+            row_var = max(m["mu02"] - slope * mu11, 1e-9)
+            height_px = math.sqrt(max(12.0 * row_var / m00 / spread, 1e-12))
             half_px = height_px / 2
             pixels += (u, v, u, v - half_px, u, v + half_px)
             heights.append(height_px)
-        return pixels, heights
+            if stacked:
+                continue
+            u1, u3 = centres[0], centres[-1]
+            v3 = v0 + slope * (u3 - u0)
+            facing_pixels += (u1, v0 + slope * (u1 - u0), u3, v3, u3, v3 + 1.0)
+            # The centre line's slope: each of the Σdᵢ² = mu20/h columns has its centre from two
+            # edges (the blend offsets of a colour's top and bottom edges cancel in it).
+            slopes.append((0.5 * sigma2 * height_px / mu20, u3 - u1))
+        return pixels, heights, facing_pixels, slopes
 
     def _fuse_ground_plane(self, t: float, var_t: float, dz: float, rise_m: float, var_e: float
                            ) -> tuple[float, float]:
@@ -625,6 +691,53 @@ def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m:
         return None
     return 0.5 * ((a * d_t[0] + b * d_b[0]) * d_c[0] + (a * d_t[1] + b * d_b[1]) * d_c[1]
                   + (a * d_t[2] + b * d_b[2]) * d_c[2])
+
+
+_FACING_POINTS = 3  # image points per candidate that `_facing` reads (see `_image_points`)
+
+
+def _line_facing(r1: list[float], r3: list[float], r3_down: list[float], lx: float, ly: float,
+                 var_end_px2: float) -> tuple[float, float]:
+    """(φ, var) from a horizontal line across the face, imaged through the unit rays r1, r3 at its
+    two ends (r3_down: 1 px lower), seen along the unit horizontal line of sight (lx, ly);
+    var_end_px2: variance of the far end's row against the near end's.
+
+    The line's direction lies in the plane through the camera and its image (normal r1 × r3) and
+    is horizontal: ẑ × (r1 × r3), the face's reading axis, which is (sin φ, cos φ) in (along the
+    sight, to its right). Where the line is level with the camera that plane is horizontal, the
+    direction undefined and the variance large; (0, inf) where none is defined."""
+    nx, ny = r1[1] * r3[2] - r1[2] * r3[1], r1[2] * r3[0] - r1[0] * r3[2]
+    mx, my = r1[1] * r3_down[2] - r1[2] * r3_down[1], r1[2] * r3_down[0] - r1[0] * r3_down[2]
+    # Direction (−n_y, n_x): along the sight −n_y·lx + n_x·ly, to its right −n_y·ly − n_x·lx.
+    right, right_down = -ny * ly - nx * lx, -my * ly - mx * lx
+    if right == 0 or right_down == 0:
+        return 0.0, math.inf
+    phi = math.atan((nx * ly - ny * lx) / right)
+    slope = math.remainder(math.atan((mx * ly - my * lx) / right_down) - phi, math.pi)
+    return phi, slope * slope * var_end_px2
+
+
+def _foreshortened_facing(r1: list[float], r3: list[float], lx: float, ly: float, rho_m: float,
+                          var_rho_m2: float, half_span_m: float, var_tan: float) -> tuple[float, float]:
+    """(|φ|, var) from the unit rays through the first and last primitives' centres, the horizontal
+    range rho_m to the landmark's centre (variance var_rho_m2) and the distance half_span_m from
+    the centre to either; var_tan: variance of one centre's tangent about the line of sight.
+
+    Points at ±a along a face turned by φ, seen from ρ, have tan θ₁ − tan θ₃ = D = 2kc/(1 − k²s²)
+    about the line of sight (k = a/ρ, c = cos φ, s = sin φ): c solves D k² c² − 2kc + D(1 − k²) = 0.
+    Var of c from the centres' noise and the range; var of φ = var_c/sin²φ, bounded near φ = 0
+    where c ≈ 1 − φ²/2 (an error σ_c in c moves φ by about √(2σ_c) there). (0, inf) where the
+    first primitive is not left of the last.
+    """
+    d = ((lx * r1[1] - ly * r1[0]) / (lx * r1[0] + ly * r1[1])
+         - (lx * r3[1] - ly * r3[0]) / (lx * r3[0] + ly * r3[1]))
+    if not (d > 0 and rho_m > half_span_m):
+        return 0.0, math.inf
+    k = half_span_m / rho_m
+    c = min((1.0 - math.sqrt(max(1.0 - d * d * (1.0 - k * k), 0.0))) / (d * k), 1.0)
+    var_c = c * c * (2.0 * var_tan / (d * d) + var_rho_m2 / (rho_m * rho_m))
+    phi = math.acos(c)
+    return phi, var_c / max(1.0 - c * c, 0.5 * math.sqrt(var_c))
 
 
 # -- encoded frames --------------------------------------------------------------------------
