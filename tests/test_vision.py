@@ -230,3 +230,48 @@ def test_the_regions_do_not_depend_on_how_many_colours_share_a_contour_scan(monk
         assert other[1] == one_each[1]
         assert [(o.landmark_id, o.range_m, o.bearing_rad) for o in other[2]] == \
             [(o.landmark_id, o.range_m, o.bearing_rad) for o in one_each[2]]
+
+
+# -- facing (issue 17) ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("range_m", [1.0, 1.5, 2.5])
+@pytest.mark.parametrize("slant_deg", [40.0, -40.0, 25.0])
+def test_a_landmark_nearly_level_with_the_camera_gets_no_confidently_wrong_facing(range_m, slant_deg):
+    """Clean frames, the landmark's centre 0-3 cm above the camera: its centre line's own facing
+    bunches towards edge-on with a tiny linearised variance, and the mask's staircase along the
+    nearly level edges errs by up to half a pixel in their rise. Reported facings lie within
+    3 σ; where the sign stays open, none is reported."""
+    camera_height = PROFILE.head.neck_height_m + PROFILE.head.camera_offset_m[2]
+    for rise_m in (0.0, 0.01, 0.03):
+        landmark = facing_robot("RGB", range_m, 0.0, height_m=camera_height + rise_m, slant_deg=slant_deg)
+        (o,) = see(world_of(landmark), tilt_deg=0.0)
+        assert math.isnan(o.facing_rad) == math.isnan(o.facing_var_rad2)
+        if not math.isnan(o.facing_rad):
+            assert abs(o.facing_rad - math.radians(slant_deg)) <= 3.0 * math.sqrt(o.facing_var_rad2), rise_m
+
+
+@pytest.mark.parametrize("steps_px", [0.3, 0.6, 1.0, 2.5, 6.0])
+def test_the_staircase_rise_variance_is_that_of_a_line_fitted_to_a_rounded_edge(steps_px):
+    from agent.method.vision import _staircase_rise_var
+
+    # 240 columns: many per step, the continuous limit the closed form is (with a few columns
+    # per step the sampled sawtooth aliases, but the variance there is small beside the noise's).
+    rng = np.random.default_rng(17)
+    columns = np.arange(240) - 119.5
+    slope = steps_px / 240
+    rises = []
+    for offset in rng.uniform(0.0, 1.0, 4000):
+        error = np.round(offset + slope * columns) - (offset + slope * columns)
+        rises.append(240 * np.sum(error * columns) / np.sum(columns * columns))
+    assert np.mean(np.square(rises)) == pytest.approx(_staircase_rise_var(steps_px), rel=0.1)
+
+
+@pytest.mark.parametrize("separation_sigma", [1.5, 2.0, 2.5, 3.0, 4.0, 6.0])
+@pytest.mark.parametrize("weight", [0.5, 0.3, 0.2, 0.15, 0.05, 0.01, 1e-4])
+def test_a_two_gaussian_mixture_is_unimodal_where_its_density_has_one_peak(separation_sigma, weight):
+    from agent.method.vision import _is_unimodal
+
+    x = np.linspace(-4.0, separation_sigma + 4.0, 200_001)
+    density = weight * np.exp(-0.5 * x ** 2) + (1 - weight) * np.exp(-0.5 * (x - separation_sigma) ** 2)
+    peaks = np.count_nonzero((density[1:-1] > density[:-2]) & (density[1:-1] >= density[2:]))
+    assert _is_unimodal(weight, 0.0, 1.0, separation_sigma, 1.0) == (peaks == 1)

@@ -401,11 +401,11 @@ class LandmarkDetector:
         if not candidates:
             return []
         p, layout = self.params, self.palette.layout
-        pixels, heights, facing_pixels, slopes = self._image_points(candidates, regions, label)
+        pixels, heights, facing_pixels, var_rises = self._image_points(candidates, regions, label)
         rays, origin = model.rays(np.array(pixels + facing_pixels).reshape(-1, 2), pan_rad, tilt_rad)
         rays_l: list[list[float]] = rays.tolist()
         facing_rays = rays_l[len(pixels) // 2:]
-        var_tan = (p.pixel_sigma_px / model.camera.fx_px) ** 2
+        var_tan = 0.5 * (p.pixel_sigma_px / model.camera.fx_px) ** 2  # a member centre: two edges
         ox, oy, oz = origin.tolist()
         # Height noise: two edges, averaged over the K members, plus where the mask edges sit
         # (each colour's blend level against the background), which does not average out.
@@ -430,67 +430,66 @@ class LandmarkDetector:
             var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
             bearing = math.atan2(py, px)
             facing, var_facing = math.nan, math.nan
-            if slopes:
+            if var_rises:
                 facing, var_facing = self._facing(facing_rays[_FACING_POINTS * i:_FACING_POINTS * (i + 1)],
-                                                  *slopes[i], d_c, t, var_t, bearing, var_tan)
+                                                  var_rises[i], d_c, t, var_t, bearing, var_tan)
             out.append(Observation(c.landmark_id, range_m, bearing, np.array([[var_r, 0.0], [0.0, var_b]]),
                                    stamp_us, c.box_px, c.landmark_id if codes_are_classes else "",
                                    facing_rad=facing, facing_var_rad2=var_facing))
         return out
 
-    def _facing(self, rays: list[list[float]], var_slope: float, span_px: float, d_c: list[float],
+    def _facing(self, rays: list[list[float]], var_rise_px2: float, d_c: list[float],
                 t: float, var_t: float, bearing_rad: float, var_tan: float) -> tuple[float, float]:
         """(facing_rad, facing_var_rad2) of one landmark from the rays through its facing points
         (`_image_points`: C₁, C₃ on its centre line at the first and last primitives' centres,
-        C₃ 1 px lower).
+        C₃ 1 px lower); (NaN, NaN) where neither cue measures it.
 
-        Two cues. Perspective: the face's centre line is horizontal; the plane through the camera
-        and its image holds its 3-D direction, which gives the signed facing (`_line_facing`).
-        It is weak for a small landmark and blind where the landmark is level with the camera;
-        its variance propagates the line's slope variance var_slope (px/px)² over
-        span_px = u₃ − u₁ through the 1 px finite difference. Foreshortening: the angle between
-        C₁ and C₃ at range t (var_t; var_tan: each centre's tangent variance) gives |cos φ|
-        (`_foreshortened_facing`), precise where the face is turned, blind to the sign.
-        The two sign hypotheses ±|φ|, each fused with the perspective's signed φ, are weighed by
-        how well that agrees with each; the facing reported is the mixture's mean and its
-        variance the mixture's: where the sign is unknown the facing is near 0 with a variance
-        that covers ±|φ|; where it is known, the variance of the fused estimate.
-        Relative to the line of sight from the robot origin (the observation's bearing).
+        Two cues. Foreshortening: the angle between C₁ and C₃ at range t (var_t; var_tan: each
+        centre's tangent variance) gives |φ| (`_foreshortened_facing`), precise where the face is
+        turned, blind to the sign. Perspective: the face's centre line is horizontal and the plane
+        through the camera and its image holds its 3-D direction (`_CentreLine`); it is measured
+        by the rise of C₃ over C₁ (variance var_rise_px2), weak for a small landmark and blind
+        where the landmark is level with the camera. Each sign hypothesis ±|φ| is updated with
+        the rise it predicts, linearised in pixels (where the rise is Gaussian; the facing the
+        line alone gives is not, it bunches up towards edge-on as the line levels out), and
+        weighed by the likelihood of the measured rise. The facing reported is the two
+        hypotheses' mixture, its mean and its variance: where the sign is unknown, near 0 with
+        a variance that covers ±|φ|. Relative to the line of sight from the robot origin (the
+        observation's bearing).
         """
         lx, ly = d_c[0], d_c[1]
         norm = math.hypot(lx, ly)
         if norm <= 1e-9:
             return math.nan, math.nan
         lx, ly = lx / norm, ly / norm
-        phi_v, var_v = _line_facing(rays[0], rays[1], rays[2], lx, ly, var_slope * span_px * span_px)
-        w_v = 1.0 / var_v if var_v > 0 else 0.0
+        line = _CentreLine.of(rays[0], rays[1], rays[2], lx, ly)
         layout = self.palette.layout
         half_span_m = 0.5 * (layout.primitives - 1) * (layout.width_m + layout.gap_m)
         phi_f, var_f = _foreshortened_facing(rays[0], rays[1], lx, ly, t * norm, var_t * norm * norm,
                                              half_span_m, var_tan)
-        w_f = 1.0 / var_f if var_f > 0 else 0.0
-        if not (w_v > 0 or w_f > 0) or not math.isfinite(w_v + w_f):
+        if math.isfinite(var_f):
+            phi, var = _sign_mixture(line, phi_f, var_f, var_rise_px2, self.params.gate_sigma)
+        else:  # no foreshortening: the perspective alone
+            phi, var = line.facing(var_rise_px2)
+        if not math.isfinite(var):
             return math.nan, math.nan
-        var = 1.0 / (w_f + w_v)
-        plus, minus = (phi_f * w_f + phi_v * w_v) * var, (-phi_f * w_f + phi_v * w_v) * var
-        if w_v and w_f:
-            p_plus = 1.0 / (1.0 + math.exp(min(-2.0 * phi_f * phi_v / (1.0 / w_v + 1.0 / w_f), 700.0)))
-        else:  # no perspective: either sign alike; no foreshortening: the perspective's facing alone
-            p_plus = 0.5 if w_f else 1.0
-        phi = p_plus * plus + (1.0 - p_plus) * minus
-        var += p_plus * (1.0 - p_plus) * (plus - minus) ** 2
         return math.remainder(phi + math.atan2(ly, lx) - bearing_rad, 2 * math.pi), var
 
     def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]
-                      ) -> tuple[list[float], list[float], list[float], list[tuple[float, float]]]:
+                      ) -> tuple[list[float], list[float], list[float], list[float]]:
         """Per candidate, to a fraction of a pixel: the centre, top and bottom (u, v) of its
         primitives (u, v, u, v, … flat: three points per candidate, px) and its primitive height,
-        px; and, side by side, its _FACING_POINTS facing points (flat, px) with (var_slope, span_px)
-        for `_facing`.
+        px; and, side by side, its _FACING_POINTS facing points (flat, px) with the variance of
+        C₃'s row against C₁'s along the fitted line, px², for `_facing`.
 
         One binary-moments call over each candidate's box (all classified pixels, seams included)
         gives its centre line and its primitive height. The facing points lie on the centre line
         at the columns u₁, u₃ of the first and last members' centres (C₁, C₃, and C₃ 1 px lower).
+
+        That variance is the pixel noise of the line's slope over the span u₃ − u₁: each of the
+        Σdᵢ² = mu20/h columns of the fit has its centre from two edges (pixel_sigma_px each); the
+        blend level of a colour's mask edge (edge_sigma_px) moves its top and bottom edges apart
+        or together, which a centre does not see.
         """
         p, layout = self.params, self.palette.layout
         k = layout.primitives
@@ -503,7 +502,7 @@ class LandmarkDetector:
         moments = cv2.moments
         pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
         facing_pixels: list[float] = []
-        slopes: list[tuple[float, float]] = []
+        var_rises: list[float] = []
         heights = []
         for c in candidates:
             x, y, w, h = c.box_px
@@ -525,13 +524,28 @@ class LandmarkDetector:
             heights.append(height_px)
             if stacked:
                 continue
+            # The centre line from the columns between the first and last members' centres only:
+            # off the eye level and off the image centre the landmark's sides slant, and the
+            # partial columns they leave at its ends have centres off the line (by up to half
+            # the height), which would tilt a fit over the whole box.
             u1, u3 = centres[0], centres[-1]
+            i1, i3 = math.ceil(u1) - x, math.floor(u3) - x + 1
+            inner = moments(label[y:y + h, x + i1:x + i3], binaryImage=True) if i3 - i1 >= 2 else m
+            if inner["m00"] > 0 and inner is not m:
+                n00, n20 = inner["m00"], max(inner["mu20"], 1e-9)
+                u0, v0, slope = x + i1 + inner["m10"] / n00, y + inner["m01"] / n00, inner["mu11"] / n20
+            else:
+                n20 = mu20
             v3 = v0 + slope * (u3 - u0)
             facing_pixels += (u1, v0 + slope * (u1 - u0), u3, v3, u3, v3 + 1.0)
-            # The centre line's slope: each of the Σdᵢ² = mu20/h columns has its centre from two
-            # edges (the blend offsets of a colour's top and bottom edges cancel in it).
-            slopes.append((0.5 * sigma2 * height_px / mu20, u3 - u1))
-        return pixels, heights, facing_pixels, slopes
+            span_px = u3 - u1
+            # The top and bottom edges rise by the centre's rise ∓ half the growth of the height
+            # from the first member to the last (perspective: the nearer end is taller).
+            rise_px, growth_px = slope * span_px, rows[c.members[-1]][4] - rows[c.members[0]][4]
+            var_rises.append(max(0.5 * sigma2 * height_px / n20 * span_px * span_px,
+                                 0.25 * (_staircase_rise_var(abs(rise_px - 0.5 * growth_px))
+                                         + _staircase_rise_var(abs(rise_px + 0.5 * growth_px)))))
+        return pixels, heights, facing_pixels, var_rises
 
     def _fuse_ground_plane(self, t: float, var_t: float, dz: float, rise_m: float, var_e: float
                            ) -> tuple[float, float]:
@@ -693,28 +707,122 @@ def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m:
                   + (a * d_t[2] + b * d_b[2]) * d_c[2])
 
 
+def _staircase_rise_var(steps_px: float) -> float:
+    """Variance, px², of the rise that a least-squares line fitted to a straight edge's binary
+    mask gets wrong where the edge climbs steps_px rows over the fit (its sub-pixel offset
+    uniform): the mask rounds the edge to a staircase whose error, round(y) − y, is a sawtooth
+    along it, correlated from column to column, so it averages out only over many steps.
+
+    The error's Fourier series projected on the fit's ramp sums (Bernoulli polynomials of the
+    fractional part x of the steps n) to (1/105 − 2B₆(x)/5)/n⁴ + 12B₅(x)/(5n³) + (1/10 − 3B₄(x))/n²,
+    which is 6n/5 − n² for n <= 1 (0 for a level edge, at most 0.36 near n = 0.6) and falls as
+    about 1/(5n²) beyond: 0.2 at one step, 0.05 at two.
+    """
+    n = steps_px
+    if n <= 1.0:
+        return n * (1.2 - n)
+    x = n - math.floor(n)
+    x2 = x * x
+    b4 = x2 * (x2 - 2.0 * x + 1.0) - 1.0 / 30.0
+    b5 = x * (x2 * (x2 - 2.5 * x + 5.0 / 3.0) - 1.0 / 6.0)
+    b6 = x2 * (x2 * (x2 - 3.0 * x + 2.5) - 0.5) + 1.0 / 42.0
+    return ((1.0 / 105.0 - 0.4 * b6) / n + 2.4 * b5) / (n * n * n) + (0.1 - 3.0 * b4) / (n * n)
+
+
 _FACING_POINTS = 3  # image points per candidate that `_facing` reads (see `_image_points`)
 
 
-def _line_facing(r1: list[float], r3: list[float], r3_down: list[float], lx: float, ly: float,
-                 var_end_px2: float) -> tuple[float, float]:
-    """(φ, var) from a horizontal line across the face, imaged through the unit rays r1, r3 at its
-    two ends (r3_down: 1 px lower), seen along the unit horizontal line of sight (lx, ly);
-    var_end_px2: variance of the far end's row against the near end's.
+class _CentreLine(NamedTuple):
+    """The plane through the camera and a landmark's imaged centre line, seen along the unit
+    horizontal line of sight: the line's horizontal direction at facing φ, (sin φ, cos φ) in
+    (along the sight, to its right), lies in the plane where a·sin φ + b·cos φ = 0; (a_px, b_px):
+    how a and b change per px that the far end of the line moves down."""
 
-    The line's direction lies in the plane through the camera and its image (normal r1 × r3) and
-    is horizontal: ẑ × (r1 × r3), the face's reading axis, which is (sin φ, cos φ) in (along the
-    sight, to its right). Where the line is level with the camera that plane is horizontal, the
-    direction undefined and the variance large; (0, inf) where none is defined."""
-    nx, ny = r1[1] * r3[2] - r1[2] * r3[1], r1[2] * r3[0] - r1[0] * r3[2]
-    mx, my = r1[1] * r3_down[2] - r1[2] * r3_down[1], r1[2] * r3_down[0] - r1[0] * r3_down[2]
-    # Direction (−n_y, n_x): along the sight −n_y·lx + n_x·ly, to its right −n_y·ly − n_x·lx.
-    right, right_down = -ny * ly - nx * lx, -my * ly - mx * lx
-    if right == 0 or right_down == 0:
-        return 0.0, math.inf
-    phi = math.atan((nx * ly - ny * lx) / right)
-    slope = math.remainder(math.atan((mx * ly - my * lx) / right_down) - phi, math.pi)
-    return phi, slope * slope * var_end_px2
+    a: float
+    b: float
+    a_px: float
+    b_px: float
+
+    @staticmethod
+    def of(r1: list[float], r3: list[float], r3_down: list[float], lx: float, ly: float) -> _CentreLine:
+        """From the unit rays r1, r3 through the line's two ends (r3_down: 1 px lower) and the
+        line of sight (lx, ly): the plane's normal r1 × r3 dotted with the two directions."""
+        nx, ny = r1[1] * r3[2] - r1[2] * r3[1], r1[2] * r3[0] - r1[0] * r3[2]
+        mx, my = r1[1] * r3_down[2] - r1[2] * r3_down[1], r1[2] * r3_down[0] - r1[0] * r3_down[2]
+        a, b = nx * lx + ny * ly, nx * ly - ny * lx  # along the sight (lx, ly), to its right (ly, −lx)
+        return _CentreLine(a, b, mx * lx + my * ly - a, mx * ly - my * lx - b)
+
+    def rise_residual(self, phi: float) -> tuple[float, float]:
+        """(px the far end must move down for the line to have facing φ, its derivative in φ,
+        px/rad); (inf, 0) where no move of the far end gives it."""
+        s, c = math.sin(phi), math.cos(phi)
+        per_px = self.a_px * s + self.b_px * c
+        if per_px == 0:
+            return math.inf, 0.0
+        return (-(self.a * s + self.b * c) / per_px,
+                -(self.a * self.b_px - self.b * self.a_px) / (per_px * per_px))
+
+    def facing(self, var_rise_px2: float) -> tuple[float, float]:
+        """(φ, var) from the line alone, its rise of variance var_rise_px2 linearised at the φ it
+        gives; (0, inf) where the line is level with the camera."""
+        if self.a == 0:
+            return 0.0, math.inf
+        phi = math.atan(-self.b / self.a)
+        _, slope = self.rise_residual(phi)
+        return phi, var_rise_px2 / (slope * slope) if slope else math.inf
+
+
+def _sign_mixture(line: _CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
+                  gate_sigma: float) -> tuple[float, float]:
+    """(φ, var): the mixture of the foreshortening's two sign hypotheses ±phi_f (variance var_f)
+    each updated with the centre line's rise (variance var_rise_px2) and weighed by its
+    likelihood there; either sign alike where the line cannot tell them apart.
+
+    One Gaussian or none: a hypothesis less probable than a Gaussian's own mass beyond
+    ±gate_sigma is rejected (the other stands alone), as the detector's other gates reject a
+    measurement that far out; where both remain and their mixture has two modes, the facing is
+    one of two values, not one Gaussian: (NaN, NaN).
+    """
+    components = []
+    for h in (phi_f, -phi_f):
+        residual, slope = line.rise_residual(h)
+        if not math.isfinite(residual):
+            components.append((h, var_f, -math.inf))
+            continue
+        s = slope * slope * var_f + var_rise_px2  # the residual's variance, px²
+        components.append((h - var_f * slope * residual / s, var_f * var_rise_px2 / s,
+                           -0.5 * residual * residual / s - 0.5 * math.log(s)))
+    (plus, var_plus, ll_plus), (minus, var_minus, ll_minus) = components
+    # Equal likelihoods (or neither has one): either sign alike.
+    p_plus = 0.5 if ll_plus == ll_minus else 1.0 / (1.0 + math.exp(min(ll_minus - ll_plus, 700.0)))
+    rejected = math.erfc(gate_sigma / math.sqrt(2.0))
+    if p_plus < rejected:
+        return minus, var_minus
+    if 1.0 - p_plus < rejected:
+        return plus, var_plus
+    if not _is_unimodal(p_plus, plus, var_plus, minus, var_minus):
+        return math.nan, math.nan
+    phi = p_plus * plus + (1.0 - p_plus) * minus
+    var = p_plus * var_plus + (1.0 - p_plus) * var_minus + p_plus * (1.0 - p_plus) * (plus - minus) ** 2
+    return phi, var
+
+
+def _is_unimodal(p: float, m1: float, v1: float, m2: float, v2: float) -> bool:
+    """Whether p·N(m1, v1) + (1 − p)·N(m2, v2) has one mode, its two variances taken at their
+    mean v (the sign hypotheses' posteriors share the foreshortening's variance and the line's
+    and differ only in the line's slope at ±|φ|).
+
+    With d = |m1 − m2|/√v the separation in σ: one mode for d <= 2 whatever the weights; beyond,
+    two where the weights' log-ratio is below d·r − 2·arccosh(d/2), r = √(d²/4 − 1) (the
+    stationary points of the density sit where t(d − t) = 1, t the distance from m1 in σ).
+    """
+    if not 0.0 < p < 1.0:
+        return True
+    d = abs(m1 - m2) / math.sqrt(0.5 * (v1 + v2))
+    if d <= 2.0:
+        return True
+    r = math.sqrt(0.25 * d * d - 1.0)
+    return abs(math.log(p / (1.0 - p))) >= d * r - 2.0 * math.acosh(0.5 * d)
 
 
 def _foreshortened_facing(r1: list[float], r3: list[float], lx: float, ly: float, rho_m: float,
