@@ -148,6 +148,8 @@ class LandmarkDetector:
         self.palette = palette
         self.params = params or DetectorParams()
         self._models: dict[tuple[int, int], CameraModel] = {}
+        # A facing's sign hypothesis less probable than a Gaussian's mass beyond gate_sigma is dropped.
+        self._sign_rejected = math.erfc(self.params.gate_sigma / math.sqrt(2.0))
         bins = self.params.lut_bins
         self._table = self._class_table(bins)
         # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
@@ -468,7 +470,7 @@ class LandmarkDetector:
         phi_f, var_f = _foreshortened_facing(rays[0], rays[1], lx, ly, t * norm, var_t * norm * norm,
                                              half_span_m, var_tan)
         if math.isfinite(var_f):
-            phi, var = _sign_mixture(line, phi_f, var_f, var_rise_px2, self.params.gate_sigma)
+            phi, var = _sign_mixture(line, phi_f, var_f, var_rise_px2, self._sign_rejected)
         else:  # no foreshortening: the perspective alone
             phi, var = line.facing(var_rise_px2)
         if not math.isfinite(var):
@@ -773,29 +775,33 @@ class _CentreLine(NamedTuple):
 
 
 def _sign_mixture(line: _CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
-                  gate_sigma: float) -> tuple[float, float]:
+                  rejected: float) -> tuple[float, float]:
     """(φ, var): the mixture of the foreshortening's two sign hypotheses ±phi_f (variance var_f)
     each updated with the centre line's rise (variance var_rise_px2) and weighed by its
     likelihood there; either sign alike where the line cannot tell them apart.
 
-    One Gaussian or none: a hypothesis less probable than a Gaussian's own mass beyond
-    ±gate_sigma is rejected (the other stands alone), as the detector's other gates reject a
-    measurement that far out; where both remain and their mixture has two modes, the facing is
+    One Gaussian or none: a hypothesis less probable than `rejected` (a Gaussian's own mass
+    beyond ±gate_sigma, where the detector's other gates reject a measurement) is dropped and
+    the other stands alone; where both remain and their mixture has two modes, the facing is
     one of two values, not one Gaussian: (NaN, NaN).
     """
-    components = []
-    for h in (phi_f, -phi_f):
-        residual, slope = line.rise_residual(h)
-        if not math.isfinite(residual):
-            components.append((h, var_f, -math.inf))
+    a, b, a_px, b_px = line
+    sin_f, cos_f = math.sin(phi_f), math.cos(phi_f)
+    cross = a * b_px - b * a_px
+    posteriors = []  # per hypothesis h: (φ, var, the rise residual's variance s px², residual²/s)
+    for h, sin_h in ((phi_f, sin_f), (-phi_f, -sin_f)):
+        per_px = a_px * sin_h + b_px * cos_f
+        if per_px == 0:  # no move of the far end gives this facing (`_CentreLine.rise_residual`)
+            posteriors.append((h, var_f, 1.0, math.inf))
             continue
-        s = slope * slope * var_f + var_rise_px2  # the residual's variance, px²
-        components.append((h - var_f * slope * residual / s, var_f * var_rise_px2 / s,
-                           -0.5 * residual * residual / s - 0.5 * math.log(s)))
-    (plus, var_plus, ll_plus), (minus, var_minus, ll_minus) = components
-    # Equal likelihoods (or neither has one): either sign alike.
-    p_plus = 0.5 if ll_plus == ll_minus else 1.0 / (1.0 + math.exp(min(ll_minus - ll_plus, 700.0)))
-    rejected = math.erfc(gate_sigma / math.sqrt(2.0))
+        residual, slope = -(a * sin_h + b * cos_f) / per_px, -cross / (per_px * per_px)
+        s = slope * slope * var_f + var_rise_px2
+        posteriors.append((h - var_f * slope * residual / s, var_f * var_rise_px2 / s, s, residual * residual / s))
+    (plus, var_plus, s_plus, chi2_plus), (minus, var_minus, s_minus, chi2_minus) = posteriors
+    if chi2_plus == chi2_minus == math.inf:
+        p_plus = 0.5  # the line tells neither
+    else:  # log-likelihood ratio, minus against plus
+        p_plus = 1.0 / (1.0 + math.exp(min(0.5 * (chi2_plus - chi2_minus + math.log(s_plus / s_minus)), 700.0)))
     if p_plus < rejected:
         return minus, var_minus
     if 1.0 - p_plus < rejected:
