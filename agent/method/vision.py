@@ -26,7 +26,8 @@ Pipeline (pure; no clock, no file):
    are those of the fused point in the robot base frame (REP-103).
 5. Facing (side by side layouts): the face's turn from the line of sight, from the perspective
    of its centre line (sign and size, where the landmark is not level with the camera) and the
-   foreshortening of its primitives' spacing at the measured range (size only); see `_facing`.
+   foreshortening of its primitives' spacing at the measured range (size only); none (NaN)
+   where the sign stays open between two distinct facings; see `_facing`.
 """
 
 from __future__ import annotations
@@ -63,7 +64,8 @@ class DetectorParams:
     same unit. max_size_ratio: between neighbours. max_mid_deviation: an inner member's size
     vs the mean of its neighbours', relative. size_tol_px: added to both size tests (each
     colour's mask edge sits at its own blend level, so small regions differ by up to a pixel
-    whatever their true size). gate_sigma: consistency gate of the two range estimates.
+    whatever their true size). gate_sigma: consistency gate of the two range estimates, and the
+    improbability (a Gaussian's mass beyond it) at which a facing's sign hypothesis is dropped.
     lut_bins: cells per BGR axis of the classification table. mask_scan_px: most colour-mask
     pixels one contour scan covers (speed only, the regions do not depend on it): colours share
     a scan while their masks fit, so small frames pay a call's fixed cost once and large ones
