@@ -150,8 +150,11 @@ class LandmarkDetector:
         self.palette = palette
         self.params = params or DetectorParams()
         self._models: dict[tuple[int, int], CameraModel] = {}
+        self._powers: dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         # A facing's sign hypothesis less probable than a Gaussian's mass beyond gate_sigma is dropped.
         self._sign_rejected = math.erfc(self.params.gate_sigma / math.sqrt(2.0))
+        layout = palette.layout  # the distance from a landmark's centre to its first and last primitives' centres
+        self._half_span_m = 0.5 * (layout.primitives - 1) * (layout.width_m + layout.gap_m)
         bins = self.params.lut_bins
         self._table = self._class_table(bins)
         # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
@@ -435,23 +438,24 @@ class LandmarkDetector:
             bearing = math.atan2(py, px)
             facing, var_facing = math.nan, math.nan
             if var_rises:
-                facing, var_facing = self._facing(facing_rays[_FACING_POINTS * i:_FACING_POINTS * (i + 1)],
-                                                  var_rises[i], d_c, t, var_t, bearing, var_tan)
+                r1, r3, r3_down = facing_rays[3 * i:3 * i + 3]
+                facing, var_facing = self._facing(r1, r3, r3_down, var_rises[i], d_c, t, var_t, bearing, var_tan)
             out.append(Observation(c.landmark_id, range_m, bearing, np.array([[var_r, 0.0], [0.0, var_b]]),
                                    stamp_us, c.box_px, c.landmark_id if codes_are_classes else "",
                                    facing_rad=facing, facing_var_rad2=var_facing))
         return out
 
-    def _facing(self, rays: list[list[float]], var_rise_px2: float, d_c: list[float],
-                t: float, var_t: float, bearing_rad: float, var_tan: float) -> tuple[float, float]:
-        """(facing_rad, facing_var_rad2) of one landmark from the rays through its facing points
-        (`_image_points`: C₁, C₃ on its centre line at the first and last primitives' centres,
-        C₃ 1 px lower); (NaN, NaN) where neither cue measures it.
+    def _facing(self, r1: list[float], r3: list[float], r3_down: list[float], var_rise_px2: float,
+                d_c: list[float], t: float, var_t: float, bearing_rad: float, var_tan: float
+                ) -> tuple[float, float]:
+        """(facing_rad, facing_var_rad2) of one landmark from the unit rays r1, r3, r3_down through
+        its facing points (`_image_points`: C₁, C₃ on its centre line at the first and last
+        primitives' centres, C₃ 1 px lower); (NaN, NaN) where neither cue measures it.
 
         Two cues. Foreshortening: the angle between C₁ and C₃ at range t (var_t; var_tan: each
         centre's tangent variance) gives |φ| (`_foreshortened_facing`), precise where the face is
         turned, blind to the sign. Perspective: the face's centre line is horizontal and the plane
-        through the camera and its image holds its 3-D direction (`_CentreLine`); it is measured
+        through the camera and its image holds its 3-D direction (`_centre_line`); it is measured
         by the rise of C₃ over C₁ (variance var_rise_px2), weak for a small landmark and blind
         where the landmark is level with the camera. Each sign hypothesis ±|φ| is updated with
         the rise it predicts, linearised in pixels (where the rise is Gaussian; the facing the
@@ -466,16 +470,23 @@ class LandmarkDetector:
         if norm <= 1e-9:
             return math.nan, math.nan
         lx, ly = lx / norm, ly / norm
-        line = _CentreLine.of(rays[0], rays[1], rays[2], lx, ly)
-        layout = self.palette.layout
-        half_span_m = 0.5 * (layout.primitives - 1) * (layout.width_m + layout.gap_m)
-        phi_f, var_f = _foreshortened_facing(rays[0], rays[1], lx, ly, t * norm, var_t * norm * norm,
-                                             half_span_m, var_tan)
-        if math.isfinite(var_f):
+        # The rays' components along the line of sight and to its right (the vertical as it is):
+        # the centre line's plane (`CentreLine`: the normal r1 × r3 dotted with the two directions,
+        # and the change of those per px that C₃ moves down, from r3_down) and the centres'
+        # tangents about the sight.
+        along_1, right_1 = lx * r1[0] + ly * r1[1], ly * r1[0] - lx * r1[1]
+        along_3, right_3 = lx * r3[0] + ly * r3[1], ly * r3[0] - lx * r3[1]
+        along_d, right_d = lx * r3_down[0] + ly * r3_down[1], ly * r3_down[0] - lx * r3_down[1]
+        z_1, z_3, z_d = r1[2], r3[2], r3_down[2]
+        a, b = z_1 * right_3 - z_3 * right_1, z_3 * along_1 - z_1 * along_3
+        line = (a, b, z_1 * right_d - z_d * right_1 - a, z_d * along_1 - z_1 * along_d - b)
+        phi_f, var_f = _foreshortened_facing(right_3 / along_3 - right_1 / along_1, t * norm,
+                                             var_t * norm * norm, self._half_span_m, var_tan)
+        if var_f < math.inf:
             phi, var = _sign_mixture(line, phi_f, var_f, var_rise_px2, self._sign_rejected)
         else:  # no foreshortening: the perspective alone
-            phi, var = line.facing(var_rise_px2)
-        if not math.isfinite(var):
+            phi, var = _line_facing(line, var_rise_px2)
+        if not var < math.inf:  # NaN (two modes) or inf (neither cue)
             return math.nan, math.nan
         return math.remainder(phi + math.atan2(ly, lx) - bearing_rad, 2 * math.pi), var
 
@@ -503,25 +514,34 @@ class LandmarkDetector:
         spread = 1.0 + pitch ** 2 * (k * k - 1) if stacked else 1.0
         sigma2 = p.pixel_sigma_px ** 2
         rows = regions.rows
-        moments = cv2.moments
+        rows_pow, cols_pow = self._pixel_powers(label.shape)
         pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
         facing_pixels: list[float] = []
         var_rises: list[float] = []
         heights = []
+        dot = np.dot  # a little cheaper than the @ operator on these small products
         for c in candidates:
             x, y, w, h = c.box_px
-            m = moments(label[y:y + h, x:x + w], binaryImage=True)
+            # Per column of the box, its classified pixels' count, row sum and squared-row sum
+            # (rows from the box's top): the box's moments, and the inner columns' below, are sums
+            # of them over columns. The same numbers as OpenCV's binary moments, at one call for both.
+            sums = dot(rows_pow[:, :h], label[y:y + h, x:x + w] != 0)
+            (m00, m10, m20), (m01, m11, _), (m02, _, _) = dot(sums, cols_pow[:w]).tolist()
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
-            centres = [rows[j][1] + 0.5 * (rows[j][3] - 1) for j in c.members]
-            u = sum(centres) / k
-            m00, mu11, mu20 = m["m00"], m["mu11"], max(m["mu20"], 1e-9)
-            u0, v0 = x + m["m10"] / m00, y + m["m01"] / m00
+            members = c.members
+            u = 0.0
+            for j in members:
+                u += rows[j][1] + 0.5 * (rows[j][3] - 1)
+            u /= k
+            mu20, mu11, mu02 = _central_moments(m00, m10, m01, m20, m11, m02)
+            mu20 = max(mu20, 1e-9)
+            u0, v0 = x + m10 / m00, y + m01 / m00
             slope = mu11 / mu20
             v = v0 + slope * (u - u0)
             # Row variance about that line: a slanted landmark off the eye level shears its
             # columns, and the shear is not height.
-            row_var = max(m["mu02"] - slope * mu11, 1e-9)
+            row_var = max(mu02 - slope * mu11, 1e-9)
             height_px = math.sqrt(max(12.0 * row_var / m00 / spread, 1e-12))
             half_px = height_px / 2
             pixels += (u, v, u, v - half_px, u, v + half_px)
@@ -531,25 +551,37 @@ class LandmarkDetector:
             # The centre line from the columns between the first and last members' centres only:
             # off the eye level and off the image centre the landmark's sides slant, and the
             # partial columns they leave at its ends have centres off the line (by up to half
-            # the height), which would tilt a fit over the whole box.
-            u1, u3 = centres[0], centres[-1]
+            # the height), which would tilt a fit over the whole box. The box's line where those
+            # columns are fewer than two or empty.
+            first, last = rows[members[0]], rows[members[-1]]
+            u1, u3 = first[1] + 0.5 * (first[3] - 1), last[1] + 0.5 * (last[3] - 1)
             i1, i3 = math.ceil(u1) - x, math.floor(u3) - x + 1
-            inner = moments(label[y:y + h, x + i1:x + i3], binaryImage=True) if i3 - i1 >= 2 else m
-            if inner["m00"] > 0 and inner is not m:
-                n00, n20 = inner["m00"], max(inner["mu20"], 1e-9)
-                u0, v0, slope = x + i1 + inner["m10"] / n00, y + inner["m01"] / n00, inner["mu11"] / n20
-            else:
-                n20 = mu20
+            n20 = mu20
+            if i3 - i1 >= 2:  # column indices from the inner window's left edge, as its own moments
+                (n00, n10, n20_raw), (n01, n11, _) = dot(sums[:2, i1:i3], cols_pow[:i3 - i1]).tolist()
+                if n00 > 0:
+                    n20, n11, _ = _central_moments(n00, n10, n01, n20_raw, n11, 0.0)
+                    n20 = max(n20, 1e-9)
+                    u0, v0, slope = x + i1 + n10 / n00, y + n01 / n00, n11 / n20
             v3 = v0 + slope * (u3 - u0)
             facing_pixels += (u1, v0 + slope * (u1 - u0), u3, v3, u3, v3 + 1.0)
             span_px = u3 - u1
             # The top and bottom edges rise by the centre's rise ∓ half the growth of the height
             # from the first member to the last (perspective: the nearer end is taller).
-            rise_px, growth_px = slope * span_px, rows[c.members[-1]][4] - rows[c.members[0]][4]
+            rise_px, growth_px = slope * span_px, last[4] - first[4]
             var_rises.append(max(0.5 * sigma2 * height_px / n20 * span_px * span_px,
                                  0.25 * (_staircase_rise_var(abs(rise_px - 0.5 * growth_px))
                                          + _staircase_rise_var(abs(rise_px + 0.5 * growth_px)))))
         return pixels, heights, facing_pixels, var_rises
+
+    def _pixel_powers(self, shape: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """For frames of `shape` (H, W): (3, H) rows 1, i, i² of the row indices i, and (W, 3)
+        columns 1, j, j² of the column indices j: a window's moments as two matrix products."""
+        if shape not in self._powers:
+            rows, cols = (np.arange(n, dtype=np.float64) for n in shape)
+            self._powers[shape] = (np.stack([np.ones_like(rows), rows, rows * rows]),
+                                   np.stack([np.ones_like(cols), cols, cols * cols], axis=1))
+        return self._powers[shape]
 
     def _fuse_ground_plane(self, t: float, var_t: float, dz: float, rise_m: float, var_e: float
                            ) -> tuple[float, float]:
@@ -711,6 +743,15 @@ def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m:
                   + (a * d_t[2] + b * d_b[2]) * d_c[2])
 
 
+def _central_moments(m00: float, m10: float, m01: float, m20: float, m11: float, m02: float
+                     ) -> tuple[float, float, float]:
+    """(mu20, mu11, mu02) of a window from its raw moments (m00 > 0), in the order of operations
+    of OpenCV's `moments`, so that both give the same bits."""
+    inv_m00 = 1.0 / m00
+    cx, cy = m10 * inv_m00, m01 * inv_m00
+    return m20 - m10 * cx, m11 - m10 * cy, m02 - m01 * cy
+
+
 def _staircase_rise_var(steps_px: float) -> float:
     """Variance, px², of the rise that a least-squares line fitted to a straight edge's binary
     mask gets wrong where the edge climbs steps_px rows over the fit (its sub-pixel offset
@@ -736,47 +777,28 @@ def _staircase_rise_var(steps_px: float) -> float:
 _FACING_POINTS = 3  # image points per candidate that `_facing` reads (see `_image_points`)
 
 
-class _CentreLine(NamedTuple):
-    """The plane through the camera and a landmark's imaged centre line, seen along the unit
-    horizontal line of sight: the line's horizontal direction at facing φ, (sin φ, cos φ) in
-    (along the sight, to its right), lies in the plane where a·sin φ + b·cos φ = 0; (a_px, b_px):
-    how a and b change per px that the far end of the line moves down."""
-
-    a: float
-    b: float
-    a_px: float
-    b_px: float
-
-    @staticmethod
-    def of(r1: list[float], r3: list[float], r3_down: list[float], lx: float, ly: float) -> _CentreLine:
-        """From the unit rays r1, r3 through the line's two ends (r3_down: 1 px lower) and the
-        line of sight (lx, ly): the plane's normal r1 × r3 dotted with the two directions."""
-        nx, ny = r1[1] * r3[2] - r1[2] * r3[1], r1[2] * r3[0] - r1[0] * r3[2]
-        mx, my = r1[1] * r3_down[2] - r1[2] * r3_down[1], r1[2] * r3_down[0] - r1[0] * r3_down[2]
-        a, b = nx * lx + ny * ly, nx * ly - ny * lx  # along the sight (lx, ly), to its right (ly, −lx)
-        return _CentreLine(a, b, mx * lx + my * ly - a, mx * ly - my * lx - b)
-
-    def rise_residual(self, phi: float) -> tuple[float, float]:
-        """(px the far end must move down for the line to have facing φ, its derivative in φ,
-        px/rad); (inf, 0) where no move of the far end gives it."""
-        s, c = math.sin(phi), math.cos(phi)
-        per_px = self.a_px * s + self.b_px * c
-        if per_px == 0:
-            return math.inf, 0.0
-        return (-(self.a * s + self.b * c) / per_px,
-                -(self.a * self.b_px - self.b * self.a_px) / (per_px * per_px))
-
-    def facing(self, var_rise_px2: float) -> tuple[float, float]:
-        """(φ, var) from the line alone, its rise of variance var_rise_px2 linearised at the φ it
-        gives; (0, inf) where the line is level with the camera."""
-        if self.a == 0:
-            return 0.0, math.inf
-        phi = math.atan(-self.b / self.a)
-        _, slope = self.rise_residual(phi)
-        return phi, var_rise_px2 / (slope * slope) if slope else math.inf
+# (a, b, a_px, b_px): the plane through the camera and a landmark's imaged centre line, seen along
+# the unit horizontal line of sight. The line's horizontal direction at facing φ, (sin φ, cos φ) in
+# (along the sight, to its right), lies in the plane where a·sin φ + b·cos φ = 0; (a_px, b_px): how
+# a and b change per px that the far end of the line moves down.
+CentreLine = tuple[float, float, float, float]
 
 
-def _sign_mixture(line: _CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
+def _line_facing(line: CentreLine, var_rise_px2: float) -> tuple[float, float]:
+    """(φ, var) from the centre line alone, its rise of variance var_rise_px2 linearised at the φ
+    it gives; (0, inf) where the line is level with the camera. The rise's derivative in φ is
+    that of the px the far end must move down for the line to have facing φ, −(a·s + b·c)/(a_px·s
+    + b_px·c) (s = sin φ, c = cos φ)."""
+    a, b, a_px, b_px = line
+    if a == 0:
+        return 0.0, math.inf
+    phi = math.atan(-b / a)
+    per_px = a_px * math.sin(phi) + b_px * math.cos(phi)
+    slope = -(a * b_px - b * a_px) / (per_px * per_px) if per_px != 0 else 0.0
+    return phi, var_rise_px2 / (slope * slope) if slope else math.inf
+
+
+def _sign_mixture(line: CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
                   rejected: float) -> tuple[float, float]:
     """(φ, var): the mixture of the foreshortening's two sign hypotheses ±phi_f (variance var_f)
     each updated with the centre line's rise (variance var_rise_px2) and weighed by its
@@ -790,13 +812,15 @@ def _sign_mixture(line: _CentreLine, phi_f: float, var_f: float, var_rise_px2: f
     a, b, a_px, b_px = line
     sin_f, cos_f = math.sin(phi_f), math.cos(phi_f)
     cross = a * b_px - b * a_px
+    # a·sin h + b·cos h and a_px·sin h + b_px·cos h at h = ±phi_f: the sine terms change sign.
+    odd, odd_px, even, even_px = a * sin_f, a_px * sin_f, b * cos_f, b_px * cos_f
     posteriors = []  # per hypothesis h: (φ, var, the rise residual's variance s px², residual²/s)
-    for h, sin_h in ((phi_f, sin_f), (-phi_f, -sin_f)):
-        per_px = a_px * sin_h + b_px * cos_f
-        if per_px == 0:  # no move of the far end gives this facing (`_CentreLine.rise_residual`)
+    for h, sign in ((phi_f, 1.0), (-phi_f, -1.0)):
+        per_px = even_px + sign * odd_px
+        if per_px == 0:  # no move of the far end gives this facing
             posteriors.append((h, var_f, 1.0, math.inf))
             continue
-        residual, slope = -(a * sin_h + b * cos_f) / per_px, -cross / (per_px * per_px)
+        residual, slope = -(even + sign * odd) / per_px, -cross / (per_px * per_px)
         s = slope * slope * var_f + var_rise_px2
         posteriors.append((h - var_f * slope * residual / s, var_f * var_rise_px2 / s, s, residual * residual / s))
     (plus, var_plus, s_plus, chi2_plus), (minus, var_minus, s_minus, chi2_minus) = posteriors
@@ -833,11 +857,11 @@ def _is_unimodal(p: float, m1: float, v1: float, m2: float, v2: float) -> bool:
     return abs(math.log(p / (1.0 - p))) >= d * r - 2.0 * math.acosh(0.5 * d)
 
 
-def _foreshortened_facing(r1: list[float], r3: list[float], lx: float, ly: float, rho_m: float,
-                          var_rho_m2: float, half_span_m: float, var_tan: float) -> tuple[float, float]:
-    """(|φ|, var) from the unit rays through the first and last primitives' centres, the horizontal
-    range rho_m to the landmark's centre (variance var_rho_m2) and the distance half_span_m from
-    the centre to either; var_tan: variance of one centre's tangent about the line of sight.
+def _foreshortened_facing(d: float, rho_m: float, var_rho_m2: float, half_span_m: float, var_tan: float
+                          ) -> tuple[float, float]:
+    """(|φ|, var) from d = tan θ₁ − tan θ₃, the tangents about the line of sight of the first and
+    last primitives' centres (each of variance var_tan), the horizontal range rho_m to the
+    landmark's centre (variance var_rho_m2) and the distance half_span_m from the centre to either.
 
     Points at ±a along a face turned by φ, seen from ρ, have tan θ₁ − tan θ₃ = D = 2kc/(1 − k²s²)
     about the line of sight (k = a/ρ, c = cos φ, s = sin φ): c solves D k² c² − 2kc + D(1 − k²) = 0.
@@ -845,8 +869,6 @@ def _foreshortened_facing(r1: list[float], r3: list[float], lx: float, ly: float
     where c ≈ 1 − φ²/2 (an error σ_c in c moves φ by about √(2σ_c) there). (0, inf) where the
     first primitive is not left of the last.
     """
-    d = ((lx * r1[1] - ly * r1[0]) / (lx * r1[0] + ly * r1[1])
-         - (lx * r3[1] - ly * r3[0]) / (lx * r3[0] + ly * r3[1]))
     if not (d > 0 and rho_m > half_span_m):
         return 0.0, math.inf
     k = half_span_m / rho_m
