@@ -13,7 +13,7 @@ Pipeline (pure; no clock, no file):
    touches the frame border, the inner members' sizes follow their neighbours' (perspective
    changes sizes smoothly; a mixed-size set does not), colours do not repeat and the code
    is a valid id of the palette.
-4. Geometry (`agent.models.camera_model`): one binary-moments call over each landmark's box gives
+4. Geometry (`agent.models.camera_model`): the binary moments of each landmark's box give
    its centre and primitive height to a fraction of a pixel; then the rays through the
    centre and through the
    top and bottom of its primitives. Range from the known size: the two edge rays must be
@@ -455,7 +455,7 @@ class LandmarkDetector:
         Two cues. Foreshortening: the angle between C₁ and C₃ at range t (var_t; var_tan: each
         centre's tangent variance) gives |φ| (`_foreshortened_facing`), precise where the face is
         turned, blind to the sign. Perspective: the face's centre line is horizontal and the plane
-        through the camera and its image holds its 3-D direction (`_centre_line`); it is measured
+        through the camera and its image holds its 3-D direction (`CentreLine`); it is measured
         by the rise of C₃ over C₁ (variance var_rise_px2), weak for a small landmark and blind
         where the landmark is level with the camera. Each sign hypothesis ±|φ| is updated with
         the rise it predicts, linearised in pixels (where the rise is Gaussian; the facing the
@@ -494,11 +494,11 @@ class LandmarkDetector:
                       ) -> tuple[list[float], list[float], list[float], list[float]]:
         """Per candidate, to a fraction of a pixel: the centre, top and bottom (u, v) of its
         primitives (u, v, u, v, … flat: three points per candidate, px) and its primitive height,
-        px; and, side by side, its _FACING_POINTS facing points (flat, px) with the variance of
+        px; and, side by side, its three facing points (flat, px) with the variance of
         C₃'s row against C₁'s along the fitted line, px², for `_facing`.
 
-        One binary-moments call over each candidate's box (all classified pixels, seams included)
-        gives its centre line and its primitive height. The facing points lie on the centre line
+        The binary moments of each candidate's box (all classified pixels, seams included) give
+        its centre line and its primitive height. The facing points lie on the centre line
         at the columns u₁, u₃ of the first and last members' centres (C₁, C₃, and C₃ 1 px lower).
 
         That variance is the pixel noise of the line's slope over the span u₃ − u₁: each of the
@@ -772,9 +772,6 @@ def _staircase_rise_var(steps_px: float) -> float:
     b5 = x * (x2 * (x2 - 2.5 * x + 5.0 / 3.0) - 1.0 / 6.0)
     b6 = x2 * (x2 * (x2 - 3.0 * x + 2.5) - 0.5) + 1.0 / 42.0
     return ((1.0 / 105.0 - 0.4 * b6) / n + 2.4 * b5) / (n * n * n) + (0.1 - 3.0 * b4) / (n * n)
-
-
-_FACING_POINTS = 3  # image points per candidate that `_facing` reads (see `_image_points`)
 
 
 # (a, b, a_px, b_px): the plane through the camera and a landmark's imaged centre line, seen along
