@@ -275,3 +275,34 @@ def test_a_two_gaussian_mixture_is_unimodal_where_its_density_has_one_peak(separ
     density = weight * np.exp(-0.5 * x ** 2) + (1 - weight) * np.exp(-0.5 * (x - separation_sigma) ** 2)
     peaks = np.count_nonzero((density[1:-1] > density[:-2]) & (density[1:-1] >= density[2:]))
     assert _is_unimodal(weight, 0.0, 1.0, separation_sigma, 1.0) == (peaks == 1)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_image_points_are_those_of_opencvs_binary_moments_of_the_box_and_its_inner_columns(seed):
+    """The box's moments and the inner columns' come from per-column sums of the classified pixels;
+    they must be OpenCV's binary moments to the bit (ragged, holed masks of several classes)."""
+    from agent.method.vision import Candidate, Regions
+
+    rng = np.random.default_rng(seed)
+    detector = LandmarkDetector(PROFILE, PALETTE)
+    k = PALETTE.layout.primitives
+    h, member_w = int(rng.integers(6, 30)), int(rng.integers(5, 25))
+    x, y, w = 7, 5, k * member_w
+    label = np.zeros((y + h + 9, x + w + 11), np.uint8)
+    label[y:y + h, x:x + w] = rng.integers(0, 4, (h, w)) * (rng.random((h, w)) < 0.9)
+    rows = [(1 + m, x + m * member_w, y, member_w, h, member_w * h) for m in range(k)]
+    candidate = Candidate("RGB", tuple(range(k)), (x, y, w, h))
+    pixels, heights, facing_pixels, _ = detector._image_points([candidate], Regions.from_rows(rows), label)
+
+    def line(m, x0, y0):  # centroid and regression slope of rows on columns, as the detector reads them
+        return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"], m["mu11"] / max(m["mu20"], 1e-9)
+
+    box = cv2.moments(label[y:y + h, x:x + w], binaryImage=True)
+    u0, v0, slope = line(box, x, y)
+    u = sum(r[1] + 0.5 * (r[3] - 1) for r in rows) / k
+    height = math.sqrt(max(12.0 * max(box["mu02"] - slope * box["mu11"], 1e-9) / box["m00"], 1e-12))
+    assert pixels[:2] == [u, v0 + slope * (u - u0)] and heights == [height]
+    u1, u3 = rows[0][1] + 0.5 * (rows[0][3] - 1), rows[-1][1] + 0.5 * (rows[-1][3] - 1)
+    i1, i3 = math.ceil(u1), math.floor(u3) + 1
+    u0, v0, slope = line(cv2.moments(label[y:y + h, i1:i3], binaryImage=True), i1, y)
+    assert facing_pixels[:4] == [u1, v0 + slope * (u1 - u0), u3, v0 + slope * (u3 - u0)]
