@@ -455,7 +455,7 @@ class LandmarkDetector:
         Two cues. Foreshortening: the angle between C₁ and C₃ at range t (var_t; var_tan: each
         centre's tangent variance) gives |φ| (`_foreshortened_facing`), precise where the face is
         turned, blind to the sign. Perspective: the face's centre line is horizontal and the plane
-        through the camera and its image holds its 3-D direction (`CentreLine`); it is measured
+        through the camera and its image holds its 3-D direction (`_CentreLine`); it is measured
         by the rise of C₃ over C₁ (variance var_rise_px2), weak for a small landmark and blind
         where the landmark is level with the camera. Each sign hypothesis ±|φ| is updated with
         the rise it predicts, linearised in pixels (where the rise is Gaussian; the facing the
@@ -471,7 +471,7 @@ class LandmarkDetector:
             return math.nan, math.nan
         lx, ly = lx / norm, ly / norm
         # The rays' components along the line of sight and to its right (the vertical as it is):
-        # the centre line's plane (`CentreLine`: the normal r1 × r3 dotted with the two directions,
+        # the centre line's plane (`_CentreLine`: the normal r1 × r3 dotted with the two directions,
         # and the change of those per px that C₃ moves down, from r3_down) and the centres'
         # tangents about the sight.
         along_1, right_1 = lx * r1[0] + ly * r1[1], ly * r1[0] - lx * r1[1]
@@ -778,10 +778,10 @@ def _staircase_rise_var(steps_px: float) -> float:
 # the unit horizontal line of sight. The line's horizontal direction at facing φ, (sin φ, cos φ) in
 # (along the sight, to its right), lies in the plane where a·sin φ + b·cos φ = 0; (a_px, b_px): how
 # a and b change per px that the far end of the line moves down.
-CentreLine = tuple[float, float, float, float]
+_CentreLine = tuple[float, float, float, float]
 
 
-def _line_facing(line: CentreLine, var_rise_px2: float) -> tuple[float, float]:
+def _line_facing(line: _CentreLine, var_rise_px2: float) -> tuple[float, float]:
     """(φ, var) from the centre line alone, its rise of variance var_rise_px2 linearised at the φ
     it gives; (0, inf) where the line is level with the camera. The rise's derivative in φ is
     that of the px the far end must move down for the line to have facing φ, −(a·s + b·c)/(a_px·s
@@ -795,7 +795,7 @@ def _line_facing(line: CentreLine, var_rise_px2: float) -> tuple[float, float]:
     return phi, var_rise_px2 / (slope * slope) if slope else math.inf
 
 
-def _sign_mixture(line: CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
+def _sign_mixture(line: _CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
                   rejected: float) -> tuple[float, float]:
     """(φ, var): the mixture of the foreshortening's two sign hypotheses ±phi_f (variance var_f)
     each updated with the centre line's rise (variance var_rise_px2) and weighed by its
