@@ -230,3 +230,79 @@ def test_the_regions_do_not_depend_on_how_many_colours_share_a_contour_scan(monk
         assert other[1] == one_each[1]
         assert [(o.landmark_id, o.range_m, o.bearing_rad) for o in other[2]] == \
             [(o.landmark_id, o.range_m, o.bearing_rad) for o in one_each[2]]
+
+
+# -- facing (issue 17) ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("range_m", [1.0, 1.5, 2.5])
+@pytest.mark.parametrize("slant_deg", [40.0, -40.0, 25.0])
+def test_a_landmark_nearly_level_with_the_camera_gets_no_confidently_wrong_facing(range_m, slant_deg):
+    """Clean frames, the landmark's centre 0-3 cm above the camera: its centre line's own facing
+    bunches towards edge-on with a tiny linearised variance, and the mask's staircase along the
+    nearly level edges errs by up to half a pixel in their rise. Reported facings lie within
+    3 σ; where the sign stays open, none is reported."""
+    camera_height = PROFILE.head.neck_height_m + PROFILE.head.camera_offset_m[2]
+    for rise_m in (0.0, 0.01, 0.03):
+        landmark = facing_robot("RGB", range_m, 0.0, height_m=camera_height + rise_m, slant_deg=slant_deg)
+        (o,) = see(world_of(landmark), tilt_deg=0.0)
+        assert math.isnan(o.facing_rad) == math.isnan(o.facing_var_rad2)
+        if not math.isnan(o.facing_rad):
+            assert abs(o.facing_rad - math.radians(slant_deg)) <= 3.0 * math.sqrt(o.facing_var_rad2), rise_m
+
+
+@pytest.mark.parametrize("steps_px", [0.3, 0.6, 1.0, 2.5, 6.0])
+def test_the_staircase_rise_variance_is_that_of_a_line_fitted_to_a_rounded_edge(steps_px):
+    from agent.method.vision import _staircase_rise_var
+
+    # 240 columns: many per step, the continuous limit the closed form is (with a few columns
+    # per step the sampled sawtooth aliases, but the variance there is small beside the noise's).
+    rng = np.random.default_rng(17)
+    columns = np.arange(240) - 119.5
+    slope = steps_px / 240
+    rises = []
+    for offset in rng.uniform(0.0, 1.0, 4000):
+        error = np.round(offset + slope * columns) - (offset + slope * columns)
+        rises.append(240 * np.sum(error * columns) / np.sum(columns * columns))
+    assert np.mean(np.square(rises)) == pytest.approx(_staircase_rise_var(steps_px), rel=0.1)
+
+
+@pytest.mark.parametrize("separation_sigma", [1.5, 2.0, 2.5, 3.0, 4.0, 6.0])
+@pytest.mark.parametrize("weight", [0.5, 0.3, 0.2, 0.15, 0.05, 0.01, 1e-4])
+def test_a_two_gaussian_mixture_is_unimodal_where_its_density_has_one_peak(separation_sigma, weight):
+    from agent.method.vision import _is_unimodal
+
+    x = np.linspace(-4.0, separation_sigma + 4.0, 200_001)
+    density = weight * np.exp(-0.5 * x ** 2) + (1 - weight) * np.exp(-0.5 * (x - separation_sigma) ** 2)
+    peaks = np.count_nonzero((density[1:-1] > density[:-2]) & (density[1:-1] >= density[2:]))
+    assert _is_unimodal(weight, 0.0, 1.0, separation_sigma, 1.0) == (peaks == 1)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_image_points_are_those_of_opencvs_binary_moments_of_the_box_and_its_inner_columns(seed):
+    """The box's moments and the inner columns' come from per-column sums of the classified pixels;
+    they must be OpenCV's binary moments to the bit (ragged, holed masks of several classes)."""
+    from agent.method.vision import Candidate, Regions
+
+    rng = np.random.default_rng(seed)
+    detector = LandmarkDetector(PROFILE, PALETTE)
+    k = PALETTE.layout.primitives
+    h, member_w = int(rng.integers(6, 30)), int(rng.integers(5, 25))
+    x, y, w = 7, 5, k * member_w
+    label = np.zeros((y + h + 9, x + w + 11), np.uint8)
+    label[y:y + h, x:x + w] = rng.integers(0, 4, (h, w)) * (rng.random((h, w)) < 0.9)
+    rows = [(1 + m, x + m * member_w, y, member_w, h, member_w * h) for m in range(k)]
+    candidate = Candidate("RGB", tuple(range(k)), (x, y, w, h))
+    pixels, heights, facing_pixels, _ = detector._image_points([candidate], Regions.from_rows(rows), label)
+
+    def line(m, x0, y0):  # centroid and regression slope of rows on columns, as the detector reads them
+        return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"], m["mu11"] / max(m["mu20"], 1e-9)
+
+    box = cv2.moments(label[y:y + h, x:x + w], binaryImage=True)
+    u0, v0, slope = line(box, x, y)
+    u = sum(r[1] + 0.5 * (r[3] - 1) for r in rows) / k
+    height = math.sqrt(max(12.0 * max(box["mu02"] - slope * box["mu11"], 1e-9) / box["m00"], 1e-12))
+    assert pixels[:2] == [u, v0 + slope * (u - u0)] and heights == [height]
+    u1, u3 = rows[0][1] + 0.5 * (rows[0][3] - 1), rows[-1][1] + 0.5 * (rows[-1][3] - 1)
+    i1, i3 = math.ceil(u1), math.floor(u3) + 1
+    u0, v0, slope = line(cv2.moments(label[y:y + h, i1:i3], binaryImage=True), i1, y)
+    assert facing_pixels[:4] == [u1, v0 + slope * (u1 - u0), u3, v0 + slope * (u3 - u0)]

@@ -124,3 +124,120 @@ def test_a_blend_strip_between_two_primitives_gives_way_to_the_primitive_beyond_
             (cls["B"], 90, 59, 6, 9, 54)]
     candidates = DETECTORS["aibo"].group(Regions.from_rows(rows), (144, 176))
     assert [(c.landmark_id, c.members) for c in candidates] == [("YBG", (0, 3, 1))]
+
+
+# -- facing (issue 17): the face's orientation relative to the line of sight ------------------
+
+N_FACING_FRAMES = 300
+
+
+def true_facing(truth, bearing_rad: float) -> float:
+    """The facing the detector should report: the face's world direction less the line of sight
+    from the robot (at the origin, heading 0) and π (0 = square to the robot, CCW positive)."""
+    return math.remainder(truth.landmark.facing_rad - bearing_rad - math.pi, 2 * math.pi)
+
+
+@pytest.fixture(scope="module")
+def facing_suite():
+    """Facing errors (rad; NaN where no facing is reported), reported variances, robots and box
+    heights (px) over frames whose faces are turned up to 60° from the line of sight, fully
+    visible landmarks found with their id."""
+    errors, variances, robots, heights = [], [], [], []
+    for i in range(N_FACING_FRAMES):
+        robot = robot_of(i)
+        scene = landmark_scene(70_000 + i, robot, max_slant_deg=60.0)
+        by_id = {o.landmark_id: o for o in DETECTORS[robot].detect(scene.image, scene.pan_rad, scene.tilt_rad)}
+        for t in scene.truths:
+            o = by_id.get(t.landmark.landmark_id)
+            if o is None or not t.fully_visible:
+                continue
+            truth = true_facing(t, scene.polar[t.landmark.landmark_id][1])
+            errors.append(math.remainder(o.facing_rad - truth, 2 * math.pi))
+            variances.append(o.facing_var_rad2)
+            robots.append(robot)
+            heights.append(o.box_px[3])
+    return np.array(errors), np.array(variances), np.array(robots), np.array(heights)
+
+
+def reported(facing_suite):
+    """The suite's errors, variances, robots and box heights where a facing is reported."""
+    errors, variances, robots, heights = facing_suite
+    kept = np.isfinite(errors)
+    return errors[kept], variances[kept], robots[kept], heights[kept]
+
+
+def test_a_facing_is_one_gaussian_or_none_and_most_detections_carry_one(facing_suite):
+    """Either a finite facing with a finite positive variance, or NaN for both (the sign mixture
+    has two modes). Measured: 77 % of the detections carry one; AIBO 59 %, SDR-4X 88 %,
+    rover 88 % (the AIBO's landmarks 3-4 m away are 5-8 px tall: the sign often stays open)."""
+    errors, variances, robots, _ = facing_suite
+    assert len(errors) >= 250
+    has = np.isfinite(errors)
+    assert np.all(np.isfinite(variances) == has) and np.all(variances[has] > 0)
+    assert has.mean() >= 0.7
+    for robot, floor in (("aibo", 0.5), ("sdr4x", 0.8), ("rover", 0.8)):
+        assert has[robots == robot].mean() >= floor, robot
+
+
+def test_a_face_turned_to_the_cameras_right_has_a_positive_facing():
+    """Sign convention (agent.types.Observation): CCW positive, so a face turned 40° counter-
+    clockwise from facing the robot (its normal towards the robot's right) reads +40°."""
+    from agent.models.world import World, WorldLandmark
+    from drivers.emulator.camera import EmulatedCamera
+
+    for sign in (1.0, -1.0):
+        for robot in ROBOTS:
+            height = PALETTES[robot].layout.mount_height_m or 0.2
+            lm = WorldLandmark("RGB", 1.2, 0.0, math.pi + sign * math.radians(40), height)
+            world = World("one", robot, (-6.0, -6.0, 6.0, 6.0), (0.0, 0.0, 0.0), (lm,))
+            head = PROFILES[robot].head
+            tilt = math.atan2(head.neck_height_m + head.camera_offset_m[2] - height, 1.2)
+            image = EmulatedCamera(world, PROFILES[robot], PALETTES[robot]).render((0.0, 0.0, 0.0), 0.0, tilt)
+            (o,) = DETECTORS[robot].detect(image, 0.0, tilt)
+            assert abs(o.facing_rad - sign * math.radians(40)) < math.radians(5), (robot, sign, o.facing_rad)
+
+
+def test_facing_error_at_the_two_larger_resolutions(facing_suite):
+    """320×240 and 640×480 frames, reported facings (measured: median 0.9°/0.7°, 95th
+    percentile 9°/4°)."""
+    errors, _, robots, _ = reported(facing_suite)
+    larger = np.abs(errors[robots != "aibo"])
+    assert np.median(larger) <= math.radians(2.0)
+
+
+def test_facing_error_target(facing_suite):
+    """Issue 17: faces within ±60° of the line of sight, median |error| <= 5°, 95th percentile
+    <= 15°, over the facings reported (measured: 1.2° and 14.0°)."""
+    errors = np.abs(reported(facing_suite)[0])
+    assert np.median(errors) <= math.radians(5.0)
+    assert np.percentile(errors, 95) <= math.radians(15.0)
+
+
+def nees_is_consistent(errors, variances) -> bool:
+    """NEES = error²/var is χ²(1) when the variance is right: mean 1, sd √2; over n landmarks the
+    mean's sd is √(2/n), so within 1 ± 4·√(2/n)."""
+    nees = errors ** 2 / variances
+    return abs(nees.mean() - 1.0) <= 4.0 * math.sqrt(2.0 / len(nees))
+
+
+def test_facing_variance_is_consistent(facing_suite):
+    errors, variances, _, _ = reported(facing_suite)
+    assert nees_is_consistent(errors, variances)
+
+
+def test_facing_variance_is_consistent_for_large_landmarks(facing_suite):
+    """Boxes 30 px tall or more, where a landmark's slanted sides leave partial columns at its
+    ends that tilt a centre line fitted over the whole box by far more than its pixel noise."""
+    errors, variances, _, heights = reported(facing_suite)
+    large = heights >= 30
+    assert large.sum() >= 30
+    assert nees_is_consistent(errors[large], variances[large])
+
+
+def test_no_facing_is_reported_confidently_wrong(facing_suite):
+    """No reported facing more than 4.5 σ off (χ²(1) gives that once in 150 000): a landmark
+    nearly level with the camera leaves its centre line's facing bunched towards edge-on with a
+    tiny linearised variance; the sign hypotheses are tested on the line's rise in pixels
+    instead."""
+    errors, variances, _, _ = reported(facing_suite)
+    assert np.max(np.abs(errors) / np.sqrt(variances)) <= 4.5

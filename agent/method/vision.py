@@ -13,7 +13,7 @@ Pipeline (pure; no clock, no file):
    touches the frame border, the inner members' sizes follow their neighbours' (perspective
    changes sizes smoothly; a mixed-size set does not), colours do not repeat and the code
    is a valid id of the palette.
-4. Geometry (`agent.models.camera_model`): one binary-moments call over each landmark's box gives
+4. Geometry (`agent.models.camera_model`): the binary moments of each landmark's box give
    its centre and primitive height to a fraction of a pixel; then the rays through the
    centre and through the
    top and bottom of its primitives. Range from the known size: the two edge rays must be
@@ -24,6 +24,10 @@ Pipeline (pure; no clock, no file):
    inverse-variance weighting, unless they disagree by more than `gate_sigma` (then the
    mounting height is not trusted and the size estimate stands alone). Range and bearing
    are those of the fused point in the robot base frame (REP-103).
+5. Facing (side by side layouts): the face's turn from the line of sight, from the perspective
+   of its centre line (sign and size, where the landmark is not level with the camera) and the
+   foreshortening of its primitives' spacing at the measured range (size only); none (NaN)
+   where the sign stays open between two distinct facings; see `_facing`.
 """
 
 from __future__ import annotations
@@ -60,7 +64,8 @@ class DetectorParams:
     same unit. max_size_ratio: between neighbours. max_mid_deviation: an inner member's size
     vs the mean of its neighbours', relative. size_tol_px: added to both size tests (each
     colour's mask edge sits at its own blend level, so small regions differ by up to a pixel
-    whatever their true size). gate_sigma: consistency gate of the two range estimates.
+    whatever their true size). gate_sigma: consistency gate of the two range estimates, and the
+    improbability (a Gaussian's mass beyond it) at which a facing's sign hypothesis is dropped.
     lut_bins: cells per BGR axis of the classification table. mask_scan_px: most colour-mask
     pixels one contour scan covers (speed only, the regions do not depend on it): colours share
     a scan while their masks fit, so small frames pay a call's fixed cost once and large ones
@@ -145,6 +150,11 @@ class LandmarkDetector:
         self.palette = palette
         self.params = params or DetectorParams()
         self._models: dict[tuple[int, int], CameraModel] = {}
+        self._powers: dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+        # A facing's sign hypothesis less probable than a Gaussian's mass beyond gate_sigma is dropped.
+        self._sign_rejected = math.erfc(self.params.gate_sigma / math.sqrt(2.0))
+        layout = palette.layout  # the distance from a landmark's centre to its first and last primitives' centres
+        self._half_span_m = 0.5 * (layout.primitives - 1) * (layout.width_m + layout.gap_m)
         bins = self.params.lut_bins
         self._table = self._class_table(bins)
         # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
@@ -398,9 +408,11 @@ class LandmarkDetector:
         if not candidates:
             return []
         p, layout = self.params, self.palette.layout
-        pixels, heights = self._image_points(candidates, regions, label)
-        rays, origin = model.rays(np.array(pixels).reshape(-1, 2), pan_rad, tilt_rad)
+        pixels, heights, facing_pixels, var_rises = self._image_points(candidates, regions, label)
+        rays, origin = model.rays(np.array(pixels + facing_pixels).reshape(-1, 2), pan_rad, tilt_rad)
         rays_l: list[list[float]] = rays.tolist()
+        facing_rays = rays_l[len(pixels) // 2:]
+        var_tan = 0.5 * (p.pixel_sigma_px / model.camera.fx_px) ** 2  # a member centre: two edges
         ox, oy, oz = origin.tolist()
         # Height noise: two edges, averaged over the K members, plus where the mask edges sit
         # (each colour's blend level against the background), which does not average out.
@@ -423,49 +435,153 @@ class LandmarkDetector:
             if not (range_m > 0 and math.isfinite(range_m)):
                 continue
             var_r = var_t * (d_c[0] ** 2 + d_c[1] ** 2)
-            out.append(Observation(c.landmark_id, range_m, math.atan2(py, px),
-                                   np.array([[var_r, 0.0], [0.0, var_b]]), stamp_us, c.box_px,
-                                   c.landmark_id if codes_are_classes else ""))
+            bearing = math.atan2(py, px)
+            facing, var_facing = math.nan, math.nan
+            if var_rises:
+                r1, r3, r3_down = facing_rays[3 * i:3 * i + 3]
+                facing, var_facing = self._facing(r1, r3, r3_down, var_rises[i], d_c, t, var_t, bearing, var_tan)
+            out.append(Observation(c.landmark_id, range_m, bearing, np.array([[var_r, 0.0], [0.0, var_b]]),
+                                   stamp_us, c.box_px, c.landmark_id if codes_are_classes else "",
+                                   facing_rad=facing, facing_var_rad2=var_facing))
         return out
 
-    def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]
-                      ) -> tuple[list[float], list[float]]:
-        """The centre, top and bottom (u, v) of each candidate's primitives (u, v, u, v, … flat:
-        three points per candidate, px) and each candidate's primitive height, px, to a fraction
-        of a pixel.
+    def _facing(self, r1: list[float], r3: list[float], r3_down: list[float], var_rise_px2: float,
+                d_c: list[float], t: float, var_t: float, bearing_rad: float, var_tan: float
+                ) -> tuple[float, float]:
+        """(facing_rad, facing_var_rad2) of one landmark from the unit rays r1, r3, r3_down through
+        its facing points (`_image_points`: C₁, C₃ on its centre line at the first and last
+        primitives' centres, C₃ 1 px lower); (NaN, NaN) where neither cue measures it.
 
-        One binary-moments call over each candidate's box (all classified pixels, seams included)
-        gives its centre row and its primitive height.
+        Two cues. Foreshortening: the angle between C₁ and C₃ at range t (var_t; var_tan: each
+        centre's tangent variance) gives |φ| (`_foreshortened_facing`), precise where the face is
+        turned, blind to the sign. Perspective: the face's centre line is horizontal and the plane
+        through the camera and its image holds its 3-D direction (`_CentreLine`); it is measured
+        by the rise of C₃ over C₁ (variance var_rise_px2), weak for a small landmark and blind
+        where the landmark is level with the camera. Each sign hypothesis ±|φ| is updated with
+        the rise it predicts, linearised in pixels (where the rise is Gaussian; the facing the
+        line alone gives is not, it bunches up towards edge-on as the line levels out), and
+        weighed by the likelihood of the measured rise. The facing reported is the two
+        hypotheses' mixture, its mean and its variance: where the sign is unknown, near 0 with
+        a variance that covers ±|φ|. Relative to the line of sight from the robot origin (the
+        observation's bearing).
         """
-        layout = self.palette.layout
+        lx, ly = d_c[0], d_c[1]
+        norm = math.hypot(lx, ly)
+        if norm <= 1e-9:
+            return math.nan, math.nan
+        lx, ly = lx / norm, ly / norm
+        # The rays' components along the line of sight and to its right (the vertical as it is):
+        # the centre line's plane (`_CentreLine`: the normal r1 × r3 dotted with the two directions,
+        # and the change of those per px that C₃ moves down, from r3_down) and the centres'
+        # tangents about the sight.
+        along_1, right_1 = lx * r1[0] + ly * r1[1], ly * r1[0] - lx * r1[1]
+        along_3, right_3 = lx * r3[0] + ly * r3[1], ly * r3[0] - lx * r3[1]
+        along_d, right_d = lx * r3_down[0] + ly * r3_down[1], ly * r3_down[0] - lx * r3_down[1]
+        z_1, z_3, z_d = r1[2], r3[2], r3_down[2]
+        a, b = z_1 * right_3 - z_3 * right_1, z_3 * along_1 - z_1 * along_3
+        line = (a, b, z_1 * right_d - z_d * right_1 - a, z_d * along_1 - z_1 * along_d - b)
+        phi_f, var_f = _foreshortened_facing(right_3 / along_3 - right_1 / along_1, t * norm,
+                                             var_t * norm * norm, self._half_span_m, var_tan)
+        if var_f < math.inf:
+            phi, var = _sign_mixture(line, phi_f, var_f, var_rise_px2, self._sign_rejected)
+        else:  # no foreshortening: the perspective alone
+            phi, var = _line_facing(line, var_rise_px2)
+        if not var < math.inf:  # NaN (two modes) or inf (neither cue)
+            return math.nan, math.nan
+        return math.remainder(phi + math.atan2(ly, lx) - bearing_rad, 2 * math.pi), var
+
+    def _image_points(self, candidates: list[Candidate], regions: Regions, label: NDArray[np.uint8]
+                      ) -> tuple[list[float], list[float], list[float], list[float]]:
+        """Per candidate, to a fraction of a pixel: the centre, top and bottom (u, v) of its
+        primitives (u, v, u, v, … flat: three points per candidate, px) and its primitive height,
+        px; and, side by side, its three facing points (flat, px) with the variance of
+        C₃'s row against C₁'s along the fitted line, px², for `_facing`.
+
+        The binary moments of each candidate's box (all classified pixels, seams included) give
+        its centre line and its primitive height. The facing points lie on the centre line
+        at the columns u₁, u₃ of the first and last members' centres (C₁, C₃, and C₃ 1 px lower).
+
+        That variance is the pixel noise of the line's slope over the span u₃ − u₁: each of the
+        Σdᵢ² = mu20/h columns of the fit has its centre from two edges (pixel_sigma_px each); the
+        blend level of a colour's mask edge (edge_sigma_px) moves its top and bottom edges apart
+        or together, which a centre does not see.
+        """
+        p, layout = self.params, self.palette.layout
         k = layout.primitives
         # Variance of the rows of K bands of height h at pitch ρ·h: h²(1 + ρ²(K²−1))/12 (stacked).
         pitch = 1.0 + layout.gap_m / layout.height_m
-        spread = 1.0 + pitch ** 2 * (k * k - 1) if layout.stacked else 1.0
+        stacked = layout.stacked
+        spread = 1.0 + pitch ** 2 * (k * k - 1) if stacked else 1.0
+        sigma2 = p.pixel_sigma_px ** 2
         rows = regions.rows
-        moments = cv2.moments
+        rows_pow, cols_pow = self._pixel_powers(label.shape)
         pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
+        facing_pixels: list[float] = []
+        var_rises: list[float] = []
         heights = []
+        dot = np.dot  # a little cheaper than the @ operator on these small products
         for c in candidates:
             x, y, w, h = c.box_px
-            m = moments(label[y:y + h, x:x + w], binaryImage=True)
+            # Per column of the box, its classified pixels' count, row sum and squared-row sum
+            # (rows from the box's top): the box's moments, and the inner columns' below, are sums
+            # of them over columns. The same numbers as OpenCV's binary moments, at one call for both.
+            sums = dot(rows_pow[:, :h], label[y:y + h, x:x + w] != 0)
+            (m00, m10, m20), (m01, m11, _), (m02, _, _) = dot(sums, cols_pow[:w]).tolist()
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
+            members = c.members
             u = 0.0
-            for j in c.members:
+            for j in members:
                 u += rows[j][1] + 0.5 * (rows[j][3] - 1)
             u /= k
-            m00, mu11 = m["m00"], m["mu11"]
-            u0, v0 = x + m["m10"] / m00, y + m["m01"] / m00
-            slope = mu11 / max(m["mu20"], 1e-9)
+            mu20, mu11, mu02 = _central_moments(m00, m10, m01, m20, m11, m02)
+            mu20 = max(mu20, 1e-9)
+            u0, v0 = x + m10 / m00, y + m01 / m00
+            slope = mu11 / mu20
             v = v0 + slope * (u - u0)
             # Row variance about that line: a slanted landmark off the eye level shears its
             # columns, and the shear is not height.
-            height_px = math.sqrt(max(12.0 * (m["mu02"] - slope * mu11) / m00 / spread, 1e-12))
+            row_var = max(mu02 - slope * mu11, 1e-9)
+            height_px = math.sqrt(max(12.0 * row_var / m00 / spread, 1e-12))
             half_px = height_px / 2
             pixels += (u, v, u, v - half_px, u, v + half_px)
             heights.append(height_px)
-        return pixels, heights
+            if stacked:
+                continue
+            # The centre line from the columns between the first and last members' centres only:
+            # off the eye level and off the image centre the landmark's sides slant, and the
+            # partial columns they leave at its ends have centres off the line (by up to half
+            # the height), which would tilt a fit over the whole box. The box's line where those
+            # columns are fewer than two or empty.
+            first, last = rows[members[0]], rows[members[-1]]
+            u1, u3 = first[1] + 0.5 * (first[3] - 1), last[1] + 0.5 * (last[3] - 1)
+            i1, i3 = math.ceil(u1) - x, math.floor(u3) - x + 1
+            n20 = mu20
+            if i3 - i1 >= 2:  # column indices from the inner window's left edge, as its own moments
+                (n00, n10, n20_raw), (n01, n11, _) = dot(sums[:2, i1:i3], cols_pow[:i3 - i1]).tolist()
+                if n00 > 0:
+                    n20, n11, _ = _central_moments(n00, n10, n01, n20_raw, n11, 0.0)
+                    n20 = max(n20, 1e-9)
+                    u0, v0, slope = x + i1 + n10 / n00, y + n01 / n00, n11 / n20
+            v3 = v0 + slope * (u3 - u0)
+            facing_pixels += (u1, v0 + slope * (u1 - u0), u3, v3, u3, v3 + 1.0)
+            span_px = u3 - u1
+            # The top and bottom edges rise by the centre's rise ∓ half the growth of the height
+            # from the first member to the last (perspective: the nearer end is taller).
+            rise_px, growth_px = slope * span_px, last[4] - first[4]
+            var_rises.append(max(0.5 * sigma2 * height_px / n20 * span_px * span_px,
+                                 0.25 * (_staircase_rise_var(abs(rise_px - 0.5 * growth_px))
+                                         + _staircase_rise_var(abs(rise_px + 0.5 * growth_px)))))
+        return pixels, heights, facing_pixels, var_rises
+
+    def _pixel_powers(self, shape: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """For frames of `shape` (H, W): (3, H) rows 1, i, i² of the row indices i, and (W, 3)
+        columns 1, j, j² of the column indices j: a window's moments as two matrix products."""
+        if shape not in self._powers:
+            rows, cols = (np.arange(n, dtype=np.float64) for n in shape)
+            self._powers[shape] = (np.stack([np.ones_like(rows), rows, rows * rows]),
+                                   np.stack([np.ones_like(cols), cols, cols * cols], axis=1))
+        return self._powers[shape]
 
     def _fuse_ground_plane(self, t: float, var_t: float, dz: float, rise_m: float, var_e: float
                            ) -> tuple[float, float]:
@@ -625,6 +741,138 @@ def _size_distance(d_c: list[float], d_t: list[float], d_b: list[float], size_m:
         return None
     return 0.5 * ((a * d_t[0] + b * d_b[0]) * d_c[0] + (a * d_t[1] + b * d_b[1]) * d_c[1]
                   + (a * d_t[2] + b * d_b[2]) * d_c[2])
+
+
+def _central_moments(m00: float, m10: float, m01: float, m20: float, m11: float, m02: float
+                     ) -> tuple[float, float, float]:
+    """(mu20, mu11, mu02) of a window from its raw moments (m00 > 0), in the order of operations
+    of OpenCV's `moments`, so that both give the same bits."""
+    inv_m00 = 1.0 / m00
+    cx, cy = m10 * inv_m00, m01 * inv_m00
+    return m20 - m10 * cx, m11 - m10 * cy, m02 - m01 * cy
+
+
+def _staircase_rise_var(steps_px: float) -> float:
+    """Variance, px², of the rise that a least-squares line fitted to a straight edge's binary
+    mask gets wrong where the edge climbs steps_px rows over the fit (its sub-pixel offset
+    uniform): the mask rounds the edge to a staircase whose error, round(y) − y, is a sawtooth
+    along it, correlated from column to column, so it averages out only over many steps.
+
+    The error's Fourier series projected on the fit's ramp sums (Bernoulli polynomials of the
+    fractional part x of the steps n) to (1/105 − 2B₆(x)/5)/n⁴ + 12B₅(x)/(5n³) + (1/10 − 3B₄(x))/n²,
+    which is 6n/5 − n² for n <= 1 (0 for a level edge, at most 0.36 near n = 0.6) and falls as
+    about 1/(5n²) beyond: 0.2 at one step, 0.05 at two.
+    """
+    n = steps_px
+    if n <= 1.0:
+        return n * (1.2 - n)
+    x = n - math.floor(n)
+    x2 = x * x
+    b4 = x2 * (x2 - 2.0 * x + 1.0) - 1.0 / 30.0
+    b5 = x * (x2 * (x2 - 2.5 * x + 5.0 / 3.0) - 1.0 / 6.0)
+    b6 = x2 * (x2 * (x2 - 3.0 * x + 2.5) - 0.5) + 1.0 / 42.0
+    return ((1.0 / 105.0 - 0.4 * b6) / n + 2.4 * b5) / (n * n * n) + (0.1 - 3.0 * b4) / (n * n)
+
+
+# (a, b, a_px, b_px): the plane through the camera and a landmark's imaged centre line, seen along
+# the unit horizontal line of sight. The line's horizontal direction at facing φ, (sin φ, cos φ) in
+# (along the sight, to its right), lies in the plane where a·sin φ + b·cos φ = 0; (a_px, b_px): how
+# a and b change per px that the far end of the line moves down.
+_CentreLine = tuple[float, float, float, float]
+
+
+def _line_facing(line: _CentreLine, var_rise_px2: float) -> tuple[float, float]:
+    """(φ, var) from the centre line alone, its rise of variance var_rise_px2 linearised at the φ
+    it gives; (0, inf) where the line is level with the camera. The rise's derivative in φ is
+    that of the px the far end must move down for the line to have facing φ, −(a·s + b·c)/(a_px·s
+    + b_px·c) (s = sin φ, c = cos φ)."""
+    a, b, a_px, b_px = line
+    if a == 0:
+        return 0.0, math.inf
+    phi = math.atan(-b / a)
+    per_px = a_px * math.sin(phi) + b_px * math.cos(phi)
+    slope = -(a * b_px - b * a_px) / (per_px * per_px) if per_px != 0 else 0.0
+    return phi, var_rise_px2 / (slope * slope) if slope else math.inf
+
+
+def _sign_mixture(line: _CentreLine, phi_f: float, var_f: float, var_rise_px2: float,
+                  rejected: float) -> tuple[float, float]:
+    """(φ, var): the mixture of the foreshortening's two sign hypotheses ±phi_f (variance var_f)
+    each updated with the centre line's rise (variance var_rise_px2) and weighed by its
+    likelihood there; either sign alike where the line cannot tell them apart.
+
+    One Gaussian or none: a hypothesis less probable than `rejected` (a Gaussian's own mass
+    beyond ±gate_sigma, where the detector's other gates reject a measurement) is dropped and
+    the other stands alone; where both remain and their mixture has two modes, the facing is
+    one of two values, not one Gaussian: (NaN, NaN).
+    """
+    a, b, a_px, b_px = line
+    sin_f, cos_f = math.sin(phi_f), math.cos(phi_f)
+    cross = a * b_px - b * a_px
+    # a·sin h + b·cos h and a_px·sin h + b_px·cos h at h = ±phi_f: the sine terms change sign.
+    odd, odd_px, even, even_px = a * sin_f, a_px * sin_f, b * cos_f, b_px * cos_f
+    posteriors = []  # per hypothesis h: (φ, var, the rise residual's variance s px², residual²/s)
+    for h, sign in ((phi_f, 1.0), (-phi_f, -1.0)):
+        per_px = even_px + sign * odd_px
+        if per_px == 0:  # no move of the far end gives this facing
+            posteriors.append((h, var_f, 1.0, math.inf))
+            continue
+        residual, slope = -(even + sign * odd) / per_px, -cross / (per_px * per_px)
+        s = slope * slope * var_f + var_rise_px2
+        posteriors.append((h - var_f * slope * residual / s, var_f * var_rise_px2 / s, s, residual * residual / s))
+    (plus, var_plus, s_plus, chi2_plus), (minus, var_minus, s_minus, chi2_minus) = posteriors
+    if chi2_plus == chi2_minus == math.inf:
+        p_plus = 0.5  # the line tells neither
+    else:  # log-likelihood ratio, minus against plus
+        p_plus = 1.0 / (1.0 + math.exp(min(0.5 * (chi2_plus - chi2_minus + math.log(s_plus / s_minus)), 700.0)))
+    if p_plus < rejected:
+        return minus, var_minus
+    if 1.0 - p_plus < rejected:
+        return plus, var_plus
+    if not _is_unimodal(p_plus, plus, var_plus, minus, var_minus):
+        return math.nan, math.nan
+    phi = p_plus * plus + (1.0 - p_plus) * minus
+    var = p_plus * var_plus + (1.0 - p_plus) * var_minus + p_plus * (1.0 - p_plus) * (plus - minus) ** 2
+    return phi, var
+
+
+def _is_unimodal(p: float, m1: float, v1: float, m2: float, v2: float) -> bool:
+    """Whether p·N(m1, v1) + (1 − p)·N(m2, v2) has one mode, its two variances taken at their
+    mean v (the sign hypotheses' posteriors share the foreshortening's variance and the line's
+    and differ only in the line's slope at ±|φ|).
+
+    With d = |m1 − m2|/√v the separation in σ: one mode for d <= 2 whatever the weights; beyond,
+    two where the weights' log-ratio is below d·r − 2·arccosh(d/2), r = √(d²/4 − 1) (the
+    stationary points of the density sit where t(d − t) = 1, t the distance from m1 in σ).
+    """
+    if not 0.0 < p < 1.0:
+        return True
+    d = abs(m1 - m2) / math.sqrt(0.5 * (v1 + v2))
+    if d <= 2.0:
+        return True
+    r = math.sqrt(0.25 * d * d - 1.0)
+    return abs(math.log(p / (1.0 - p))) >= d * r - 2.0 * math.acosh(0.5 * d)
+
+
+def _foreshortened_facing(d: float, rho_m: float, var_rho_m2: float, half_span_m: float, var_tan: float
+                          ) -> tuple[float, float]:
+    """(|φ|, var) from d = tan θ₁ − tan θ₃, the tangents about the line of sight of the first and
+    last primitives' centres (each of variance var_tan), the horizontal range rho_m to the
+    landmark's centre (variance var_rho_m2) and the distance half_span_m from the centre to either.
+
+    Points at ±a along a face turned by φ, seen from ρ, have tan θ₁ − tan θ₃ = D = 2kc/(1 − k²s²)
+    about the line of sight (k = a/ρ, c = cos φ, s = sin φ): c solves D k² c² − 2kc + D(1 − k²) = 0.
+    Var of c from the centres' noise and the range; var of φ = var_c/sin²φ, bounded near φ = 0
+    where c ≈ 1 − φ²/2 (an error σ_c in c moves φ by about √(2σ_c) there). (0, inf) where the
+    first primitive is not left of the last.
+    """
+    if not (d > 0 and rho_m > half_span_m):
+        return 0.0, math.inf
+    k = half_span_m / rho_m
+    c = min((1.0 - math.sqrt(max(1.0 - d * d * (1.0 - k * k), 0.0))) / (d * k), 1.0)
+    var_c = c * c * (2.0 * var_tan / (d * d) + var_rho_m2 / (rho_m * rho_m))
+    phi = math.acos(c)
+    return phi, var_c / max(1.0 - c * c, 0.5 * math.sqrt(var_c))
 
 
 # -- encoded frames --------------------------------------------------------------------------
