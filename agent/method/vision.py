@@ -32,6 +32,7 @@ Pipeline (pure; no clock, no file):
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 import operator
@@ -236,21 +237,30 @@ class LandmarkDetector:
         pitch = h0 + 1
         per_scan = max(1, self.params.mask_scan_px // (pitch * max(w0, 1)))
         n_classes = len(self._class_values) if window.size else 0  # nothing classified: no masks
-        several_scans = per_scan < n_classes
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
         for first in range(0, n_classes, per_scan):
             values = self._class_values[first:first + per_scan]
             tiles = np.empty((len(values), pitch, w0), np.bool_)
             np.equal(window, values, out=tiles[:, :h0])
             tiles[:, h0] = False  # the blank row under each tile
-            masks = tiles.view(np.uint8).reshape(-1, w0)  # 0/1 bytes: OpenCV takes non-zero as set
-            if several_scans and count(masks) < min_area:
-                continue  # these colours are absent: skip the contour scan (one scan has pixels to find)
+            # Each colour's tile cut to its rows with pixels and one blank row below: a colour
+            # covers a band of the window, and the scan's time goes with its pixels.
+            occupied = tiles[:, :h0].any(axis=2)  # (colours, h0)
+            tops = occupied.argmax(axis=1).tolist()
+            ends = (h0 - occupied[:, ::-1].argmax(axis=1)).tolist()  # one past each colour's last row
+            bands = [(tile, top, end) for tile, (top, end, present)
+                     in enumerate(zip(tops, ends, occupied.any(axis=1).tolist(), strict=True)) if present]
+            if not bands:
+                continue  # these colours are absent: no contour scan
+            starts = list(itertools.accumulate([end - top + 1 for _, top, end in bands[:-1]], initial=0))
+            masks = np.concatenate([tiles[tile, top:end + 1] for tile, top, end in bands]).view(np.uint8)
             contours, _ = cv2.findContours(masks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            for x, y, w, h in map(bounding_rect, contours):  # boxes in the stack of tiles
+            for x, y, w, h in map(bounding_rect, contours):  # boxes in the stack of bands
                 if w * h >= min_area and w > 1 and h > 1:
-                    tile, y_in_tile = divmod(y, pitch)
-                    rows.append((first + tile + 1, x0 + x, y0 + y_in_tile, w, h, count(masks[y:y + h, x:x + w])))
+                    band = bisect.bisect_right(starts, y) - 1
+                    tile, top, _ = bands[band]
+                    rows.append((first + tile + 1, x0 + x, y0 + top + y - starts[band], w, h,
+                                 count(masks[y:y + h, x:x + w])))
         # By class, each class's regions in the order of its own contour scan (a stable sort).
         rows.sort(key=_first)
         return self.filter_regions(rows), label
