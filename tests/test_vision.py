@@ -171,7 +171,8 @@ def test_designed_gaps_between_primitives_are_expected():
 
 
 def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_whole_frames_regions(monkeypatch):
-    """Each colour's mask and contour scan ran over the whole frame, mostly background."""
+    """Each colour's mask and contour scan ran over the whole frame, mostly background; then over
+    the whole box of classified pixels for every colour, where each colour covers only a band."""
     world = world_of(facing_robot("RGB", 1.5, 10.0), facing_robot("CYM", 1.8, -8.0))
     image = EmulatedCamera(world, PROFILE, PALETTE, RenderEffects(noise_sigma=2.0, blur_sigma_px=0.6)).render(
         (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
@@ -188,9 +189,11 @@ def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_
     in_window = set(scanned)
     scanned.clear()
     reference, _ = detector.segment(wide)
-    # A scan covers a stack of colour tiles, each the box's rows and one blank row, the box's columns.
-    tiles = stacked_tiles(in_window, ys.max() - ys.min() + 1, xs.max() - xs.min() + 1)
-    assert tiles and stacked_tiles(scanned, *image.shape[:2])
+    # A scan covers the box's columns and, per colour present, the rows from its first to its last
+    # pixel and one blank row.
+    bands = sum(int(np.ptp(np.nonzero(label == c)[0])) + 2 for c in np.unique(label[label > 0]))
+    assert in_window == {(bands, xs.max() - xs.min() + 1)}
+    assert scanned and all(w == image.shape[1] for _, w in scanned)
     assert len(regions) >= 6
     for a, b in ((regions.cls, reference.cls), (regions.box, reference.box), (regions.area, reference.area)):
         assert np.array_equal(a, b)

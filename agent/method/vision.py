@@ -245,11 +245,12 @@ class LandmarkDetector:
             tiles[:, h0] = False  # the blank row under each tile
             # Each colour's tile cut to its rows with pixels and one blank row below: a colour
             # covers a band of the window, and the scan's time goes with its pixels.
-            occupied = tiles[:, :h0].any(axis=2)  # (colours, h0)
+            occupied: NDArray[np.bool_] = np.any(tiles[:, :h0], axis=2)  # (colours, h0)
             tops = occupied.argmax(axis=1).tolist()
             ends = (h0 - occupied[:, ::-1].argmax(axis=1)).tolist()  # one past each colour's last row
             bands = [(tile, top, end) for tile, (top, end, present)
-                     in enumerate(zip(tops, ends, occupied.any(axis=1).tolist(), strict=True)) if present]
+                     in enumerate(zip(tops, ends, cast("list[bool]", occupied.any(axis=1).tolist()), strict=True))
+                     if present]
             if not bands:
                 continue  # these colours are absent: no contour scan
             starts = list(itertools.accumulate([end - top + 1 for _, top, end in bands[:-1]], initial=0))
