@@ -199,12 +199,6 @@ def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_
         assert np.array_equal(a, b)
 
 
-def stacked_tiles(shapes, height: int, width: int) -> list[int]:
-    """The number of colour tiles in each scanned mask shape, each tile `height` + 1 rows by `width`."""
-    assert shapes and all(w == width and h % (height + 1) == 0 for h, w in shapes), (shapes, height, width)
-    return [h // (height + 1) for h, _ in shapes]
-
-
 def test_the_regions_do_not_depend_on_how_many_colours_share_a_contour_scan(monkeypatch):
     """Stacked into one scan, the colours' contours come out in the scan's order; the regions must be
     those of one scan per colour, class by class and in each colour's own contour order."""
