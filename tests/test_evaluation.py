@@ -222,8 +222,9 @@ def test_eval_end_to_end(tmp_path, args):
     assert re.search(rf"^eval: {total}/{total}, [0-9.]+/s, in \d+ s$", out.stderr, re.MULTILINE)
     assert report["calibrated_operating_points"][0]["target_fa"] == 0.1 and report["operating_points"]
     assert report["identify_cpu_ms"] > 0 and report["identify_cpu_ms_max"] >= report["identify_cpu_ms"]
-    for r in report["runs"]:
-        assert r["identifications"] > 0 and 0 < r["identify_cpu_ms"] <= r["identify_cpu_ms_max"]
+    assert len(report["runs_cpu"]) == total
+    for r, cpu in zip(report["runs"], report["runs_cpu"], strict=True):
+        assert r["identifications"] > 0 and 0 < cpu["identify_cpu_ms"] <= cpu["identify_cpu_ms_max"]
         assert r["holdout"] or r["landmarks_at_correct"] is None or \
             r["landmarks_at_first_correct"] <= r["landmarks_at_correct"]
 

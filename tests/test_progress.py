@@ -88,9 +88,10 @@ def _double(job: range, context: int) -> int:
 
 
 def test_jobs_of_several_visits_count_visits_in_order_whatever_the_processes(capsys) -> None:
-    from agent.commands.parallel import map_jobs
+    from agent.commands.executors import InProcess, LocalProcesses
+    from agent.commands.parallel import JobRunner
 
     jobs = [range(0, 3), range(3, 5), range(5, 10)]
-    for n_jobs in (1, 2):
-        assert map_jobs(_double, jobs, 2, n_jobs, "visits", units=len) == [6, 4, 10]
+    for executor in (InProcess(), LocalProcesses(2)):
+        assert JobRunner(executor).map(_double, jobs, 2, "visits", units=len) == [6, 4, 10]
         assert capsys.readouterr().err.splitlines()[-1].startswith("visits: 10/10, ")

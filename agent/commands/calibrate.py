@@ -10,16 +10,23 @@ stores them in the database with the false-accept and false-reject rates they re
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
-from dataclasses import replace
+from dataclasses import asdict, replace
 
-from agent.commands.parallel import map_jobs
+import numpy as np
+
+from agent.commands.executors import InProcess, add_executor_arguments, executor_from_args
+from agent.commands.journal import Journal
+from agent.commands.parallel import JobCodec, JobRunner
 from agent.errors import EnvidError
+from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import RobotProfile, load_robot_profile
 from agent.offline.calibration import Visit, VisitModel, calibrate, simulate_environment
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text, versioned
+from agent.runtime.map_yaml import map_from_data, map_to_data
 from agent.runtime.operating_point import OperatingPoint
 from agent.runtime.settings import AgentConfig, load_agent_config
 
@@ -39,7 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated visits (default 0)")
     p.add_argument("--max-range-m", type=float, default=VisitModel.max_range_m,
                    help="how far the robot sees landmarks on a simulated visit (default %(default)g m)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="local processes (default 1)")
+    add_executor_arguments(p, default_jobs=1)
+    p.add_argument("--results", metavar="FILE.jsonl",
+                   help="stream the simulated visits to FILE as they finish (default DB.visits.jsonl)")
+    p.add_argument("--resume", action="store_true",
+                   help="take the visits the results file holds from an earlier, stopped run of the same calibration")
     p.add_argument("--dry-run", action="store_true", help="report the operating point without storing it")
     p.add_argument("--json", action="store_true", help="print the operating point as one JSON object")
     p.set_defaults(run=run)
@@ -58,9 +69,16 @@ def run(args: argparse.Namespace) -> int:
         entries, revision = db.maps(), db.revision
     if len(entries) < 2:
         raise EnvidError(f"{args.db}: calibration needs at least two stored environments, found {len(entries)}")
-    point = fit_database(entries, profile, config, args.target_fa, visits=args.visits, seed=args.seed,
-                         model=replace(VisitModel(), max_range_m=args.max_range_m), n_jobs=args.jobs,
-                         revision=revision)
+    model = replace(VisitModel(), max_range_m=args.max_range_m)
+    setting = {"db_maps": maps_digest(entries), "robot": profile.name, "config": config_digest(config),
+               "target_fa": args.target_fa, "visits": args.visits, "seed": args.seed, "visit_model": asdict(model)}
+    executor = executor_from_args(args)
+    try:
+        with Journal(args.results or f"{args.db}.visits.jsonl", "calibrate", setting, args.resume) as journal:
+            point = fit_database(entries, profile, config, args.target_fa, visits=args.visits, seed=args.seed,
+                                 model=model, runner=JobRunner(executor, journal), revision=revision)
+    finally:
+        executor.close()
     if not args.dry_run:
         with EnvDatabase(args.db, create=False) as db:
             if db.revision != revision:
@@ -83,21 +101,26 @@ def run(args: argparse.Namespace) -> int:
 
 def fit_database(entries: list[tuple[int, LandmarkMap]], profile: RobotProfile, config: AgentConfig,
                  target_fa: float, *, visits: int | None = None, seed: int = 0, model: VisitModel | None = None,
-                 n_jobs: int = 1, revision: int = 0) -> OperatingPoint:
+                 runner: JobRunner | None = None, revision: int = 0, journal_as: str = "calibrate") -> OperatingPoint:
     """The operating point of a database of `entries` (agent/offline/calibration.py), its visits
-    simulated over `n_jobs` processes; `visits` per environment by default enough for 3 / target_fa
-    leave-one-out visits in all, at least 10."""
+    simulated by `runner` (default: here, journalled nowhere), journalled as `journal_as`/... ;
+    `visits` per environment by default enough for 3 / target_fa leave-one-out visits in all, at
+    least 10."""
     per_env = visits or max(10, math.ceil(3.0 / target_fa / len(entries)))
     model = model or VisitModel()
+    runner = runner or JobRunner(InProcess())
     maps = dict(entries)
+    codec: JobCodec[tuple[int, range], list[Visit]] = JobCodec(
+        lambda job: f"{journal_as}/env{job[0]}/visits{job[1].start}-{job[1].stop}",
+        lambda visits: [visit_to_data(v) for v in visits], lambda data: [visit_from_data(v) for v in data])
 
     def simulate_all(ids: list[int]) -> list[list[Visit]]:
         # Jobs of a few visits each, so that progress moves and processes share the work evenly;
-        # the same visits whatever n_jobs (each is seeded by its own number).
+        # the same visits whatever runs them (each is seeded by its own number).
         jobs = [(k, range(i, min(i + _VISITS_PER_JOB, per_env))) for k in ids
                 for i in range(0, per_env, _VISITS_PER_JOB)]
-        done = map_jobs(_simulate_job, jobs, (maps, seed, profile, config.mapping, model), n_jobs,
-                        "calibrate: simulated visits", units=lambda job: len(job[1]))
+        done = runner.map(_simulate_job, jobs, (maps, seed, profile, config.mapping, model),
+                          "calibrate: simulated visits", units=lambda job: len(job[1]), codec=codec)
         return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
 
     return calibrate(entries, profile, config.mapping, config.identify, per_env, target_fa, seed, revision,
@@ -108,3 +131,29 @@ def _simulate_job(job: tuple[int, range], context: tuple) -> list:
     env_id, numbers = job
     maps, seed, profile, mapping, model = context
     return simulate_environment(maps[env_id], env_id, numbers, seed, profile, mapping, model)
+
+
+def visit_to_data(visit: Visit) -> dict:
+    """A simulated visit as plain data (its map as a map file holds it, its camera's views)."""
+    built, views = visit
+    return {"map": map_to_data(built), "views": views.as_data()}
+
+
+def visit_from_data(data: dict) -> Visit:
+    """The visit `visit_to_data` wrote."""
+    return map_from_data(data["map"], "a journalled visit"), CameraViews.from_data(data["views"])
+
+
+def maps_digest(entries: list[tuple[int, LandmarkMap]]) -> str:
+    """SHA-256 of a database's maps (ids, classes, numbers): whether two runs calibrate the same maps."""
+    digest = hashlib.sha256()
+    for env_id, m in entries:
+        digest.update(json_text([env_id, m.ids, m.classes]).encode())
+        for numbers in (m.means_m, m.covs_m2, m.facing_rad, m.facing_var_rad2):
+            digest.update(np.ascontiguousarray(numbers, dtype="<f8").tobytes())
+    return digest.hexdigest()
+
+
+def config_digest(config: AgentConfig) -> str:
+    """SHA-256 of the agent's configuration as its dataclasses hold it."""
+    return hashlib.sha256(json_text(asdict(config), default=str).encode()).hexdigest()

@@ -43,6 +43,7 @@ need the `plots` extra (matplotlib); without it they are skipped with one line o
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import os
 import tempfile
@@ -52,10 +53,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.commands.calibrate import fit_database
+from agent.commands.calibrate import config_digest, fit_database
 from agent.commands.db import FACING_SD_DEG
+from agent.commands.executors import Executor, add_executor_arguments, executor_from_args
 from agent.commands.figures import plots_available
-from agent.commands.parallel import map_jobs
+from agent.commands.journal import Journal
+from agent.commands.parallel import JobCodec, JobRunner
 from agent.config_files import CONFIG_DIR, Section, load_yaml
 from agent.errors import ConfigError
 from agent.method.identify import METHODS
@@ -67,6 +70,7 @@ from agent.offline.calibration_metrics import ReliabilityBin
 from agent.offline.evaluation import ALIKE_LOOKS, Looks, RunScore, by_condition, map_errors, suite_worlds, summary
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text, versioned
+from agent.runtime.map_yaml import map_from_data, map_to_data
 from agent.runtime.operating_point import OperatingPoint
 from agent.runtime.settings import AgentConfig, load_agent_config
 from agent.types import EnvEstimate
@@ -111,7 +115,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-s", type=float, default=150.0,
                    help="longest visit in simulated seconds (default 150); a visit ends 2 s after the "
                         "agent took exploration as finished, as the paper's robot walked until all were seen")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    add_executor_arguments(p, default_jobs=os.cpu_count() or 1)
+    p.add_argument("--results", metavar="FILE.jsonl",
+                   help="stream every finished visit (and learned map, calibration visit) to FILE (default "
+                        "DIR/visits.jsonl of --out)")
+    p.add_argument("--resume", action="store_true",
+                   help="take what the results file holds from an earlier, stopped run with the same arguments; "
+                        "run only the rest")
     p.add_argument("--config", help="agent config (default configs/agent.yaml)")
     p.add_argument("--out", default="envid-eval", metavar="DIR", help="folder for the plots (default envid-eval)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
@@ -160,6 +170,10 @@ class Job:
     group: int = 0
 
 
+#: Arguments that do not change a run's results: where it runs, where it writes, how it prints.
+_NOT_SETTING = frozenset({"jobs", "ray", "results", "resume", "out", "json"})
+
+
 def run(args: argparse.Namespace) -> int:
     config = load_agent_config(args.config)
     if args.method:
@@ -170,10 +184,25 @@ def run(args: argparse.Namespace) -> int:
     if args.suite in ("mrclam", "robust", "alike") and not looks.unique:
         raise ConfigError(args.suite, "", "--classes, --duplicates and --colour-classes are for the "
                                           "random and paper suites")
-    if args.suite == "mrclam":
-        if args.facings:
-            raise ConfigError("--facings", "", "the MRCLAM runs carry no facings")
-        return run_mrclam(args, config)
+    if args.suite == "mrclam" and args.facings:
+        raise ConfigError("--facings", "", "the MRCLAM runs carry no facings")
+    setting = {k: v for k, v in sorted(vars(args).items())
+               if k not in _NOT_SETTING and isinstance(v, (str, int, float, bool, type(None)))}
+    setting["config"] = config_digest(config)
+    if args.suite == "robust" and Path(args.conditions).is_file():  # (a missing one is robust_groups' error)
+        setting["conditions_sha256"] = hashlib.sha256(Path(args.conditions).read_bytes()).hexdigest()
+    executor = executor_from_args(args)
+    try:
+        with Journal(args.results or Path(args.out) / "visits.jsonl", "eval", setting, args.resume) as journal:
+            runner = JobRunner(executor, journal)
+            return run_mrclam(args, config, runner) if args.suite == "mrclam" else run_emulated(args, config, runner)
+    finally:
+        executor.close()
+
+
+def run_emulated(args: argparse.Namespace, config: AgentConfig, runner: JobRunner) -> int:
+    """The report of `run` over emulated visits (see the module docstring)."""
+    looks = Looks(args.classes, args.duplicates, args.colour_classes)
     facings = args.facings if args.facings is not None else args.suite in FACING_SUITES
     started = time.monotonic()
     if args.suite == "robust":
@@ -189,24 +218,25 @@ def run(args: argparse.Namespace) -> int:
     if facings:
         groups = [replace(g, emulator=with_facings(g.emulator)) for g in groups]
     facing_sd_rad = math.radians(FACING_SD_DEG) if facings else None
-    groups = [replace(g, stored=learned_maps(g, args, config) if args.db_from == "learned" else
-                      [w.as_map(TRUTH_SIGMA_M, facing_sd_rad=facing_sd_rad) for w in g.worlds]) for g in groups]
-    groups = _calibrated(groups, args, config)
+    groups = [replace(g, stored=learned_maps(g, k, args, config, runner) if args.db_from == "learned" else
+                      [w.as_map(TRUTH_SIGMA_M, facing_sd_rad=facing_sd_rad) for w in g.worlds])
+              for k, g in enumerate(groups)]
+    groups = _calibrated(groups, args, config, runner)
     timelines = args.suite not in GROUPED_SUITES
     jobs = [Job(i, s, False, timelines and s == 0, k)
             for k, g in enumerate(groups) for i in range(len(g.worlds)) for s in range(seeds)]
     if args.holdout:
         jobs += [Job(i, s, True, False, k) for k, g in enumerate(groups) for i in range(len(g.worlds))
                  for s in range(seeds)]
-    with tempfile.TemporaryDirectory() as tmp:
-        results = map_jobs(_visit_job, jobs, (groups, config, args.duration_s, tmp), args.jobs, "eval")
+    results = runner.map(_visit_job, jobs, (groups, config, args.duration_s), "eval", codec=VISIT_CODEC)
+    executed = executor_report(runner.executor)
     runs = [r for r, _ in results]
     worlds = sorted({w.name for g in groups for w in g.worlds})
     report = {"suite": args.suite, "method": config.identify.method, "db_from": args.db_from, "mode": args.mode,
               "seeds": seeds, "worlds": len(worlds), "classes": looks.classes, "duplicates": looks.duplicates,
-              "colour_classes": looks.colour_classes, "facings": facings, "runs": [run_json(r) for r in runs],
-              **summary(runs),
-              "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1)}
+              "colour_classes": looks.colour_classes, "facings": facings, **runs_json(runs), **summary(runs),
+              "calibrated_operating_points": _points_report(groups), "wall_s": round(time.monotonic() - started, 1),
+              "executor": executed}
     out = Path(args.out)
     if args.suite == "robust":
         report["conditions"] = [{**c, "odometry_faults": faults[c["condition"]]} for c in by_condition(runs)]
@@ -258,7 +288,7 @@ def robust_groups(path: str, n_worlds: int, mode: Mode) -> tuple[list[Group], in
     return groups, seeds, {name: asdict(f) for name, f in conditions.items()}
 
 
-def _calibrated(groups: list[Group], args: argparse.Namespace, config: AgentConfig) -> list[Group]:
+def _calibrated(groups: list[Group], args: argparse.Namespace, config: AgentConfig, runner: JobRunner) -> list[Group]:
     """Each group with the operating point `envid calibrate` gives its database (groups with the
     same maps and robot share one fit), unless --no-calibrate."""
     if args.no_calibrate:
@@ -271,7 +301,7 @@ def _calibrated(groups: list[Group], args: argparse.Namespace, config: AgentConf
         key = (robot, tuple((m.ids, m.means_m.tobytes()) for m in stored))
         if key not in fitted and len(stored) >= 2:
             fitted[key] = fit_database(list(enumerate(stored, start=1)), load_robot_profile(robot), config,
-                                       args.target_fa, seed=7, n_jobs=args.jobs)
+                                       args.target_fa, seed=7, runner=runner, journal_as=f"calibrate{len(fitted)}")
         out.append(replace(g, point=fitted.get(key)))
     return out
 
@@ -280,12 +310,20 @@ def _points_report(groups: list[Group]) -> list[dict]:
     return [{"condition": g.condition, **g.point.as_dict()} for g in groups if g.point is not None]
 
 
-def learned_maps(group: Group, args: argparse.Namespace, config) -> list[LandmarkMap]:
-    """One first visit per world (seeds of their own, the group's emulator setting) whose final
-    map becomes the stored map."""
-    jobs = [Job(i, 1000 + i, False, False) for i in range(len(group.worlds))]
-    maps = map_jobs(_learn_job, jobs, (group, config, args.duration_s), args.jobs, "learning")
+def learned_maps(group: Group, k: int, args: argparse.Namespace, config: AgentConfig,
+                 runner: JobRunner) -> list[LandmarkMap]:
+    """One first visit per world of group k (seeds of their own, the group's emulator setting)
+    whose final map becomes the stored map."""
+    jobs = [Job(i, 1000 + i, False, False, k) for i in range(len(group.worlds))]
+    codec: JobCodec[Job, LandmarkMap] = JobCodec(lambda job: f"learn/{job.group}/{job.world}", map_to_data,
+                     lambda data: map_from_data(data, "a journalled learned map"))
+    maps = runner.map(_learn_job, jobs, (group, config, args.duration_s), "learning", codec=codec)
     return [m.with_name(w.name) for m, w in zip(maps, group.worlds, strict=True)]
+
+
+#: The measurements of the machine in a RunScore: reported beside the runs (`runs_cpu`), not in
+#: them, so that the runs are the same bytes whichever executor ran them and however busy it was.
+CPU_FIELDS = ("identify_cpu_ms", "identify_cpu_ms_max")
 
 
 def run_json(run: RunScore) -> dict:
@@ -293,7 +331,43 @@ def run_json(run: RunScore) -> dict:
     named, null unless `state` is identified (the score's `answer` is that name or the state)."""
     data = asdict(run)
     answer = data.pop("answer")
+    for name in CPU_FIELDS:
+        del data[name]
     return {**data, "env": answer if run.state == "identified" else None}
+
+
+def runs_json(runs: list[RunScore]) -> dict:
+    """The report's `runs`, and `runs_cpu`: each run's identification CPU times, in the same order."""
+    return {"runs": [run_json(r) for r in runs],
+            "runs_cpu": [{name: getattr(r, name) for name in CPU_FIELDS} for r in runs]}
+
+
+def executor_report(executor: Executor) -> dict:
+    """What ran the visits (docs/schema/eval.json `executor`): its kind and workers, and the
+    books of its last run (the visits; those a resumed run took from the results file excluded)."""
+    books = executor.accounts
+    overhead = books.overhead_ms_per_job()
+    return {"kind": executor.kind, "workers": executor.workers, "visits_run": books.jobs,
+            "wall_s": round(books.wall_s, 3), "busy_s": round(sum(books.busy_s.values()), 3),
+            "visits_per_s": round(books.jobs / books.wall_s, 3) if books.wall_s > 0 else None,
+            "overhead_ms_per_visit": round(overhead, 2) if overhead is not None else None,
+            "start_s": round(getattr(executor, "start_s", 0.0), 3)}
+
+
+def _encode_visit(result: tuple[RunScore, dict | None]) -> dict:
+    score, timeline = result
+    return {"run": asdict(score), "timeline": timeline}
+
+
+def _decode_visit(data: dict) -> tuple[RunScore, dict | None]:
+    return RunScore(**data["run"]), data["timeline"]
+
+
+def _visit_key(job: Job) -> str:
+    return f"visit/{job.group}/{job.world}/{job.seed}/{'holdout' if job.holdout else 'own'}"
+
+
+VISIT_CODEC: JobCodec[Job, tuple[RunScore, dict | None]] = JobCodec(_visit_key, _encode_visit, _decode_visit)
 
 
 def _answer(estimate: EnvEstimate) -> str:
@@ -317,12 +391,12 @@ def _learn_job(job: Job, context: tuple) -> LandmarkMap:
 def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
     from agent.commands.simulated_run import visit
 
-    groups, config, duration_s, tmp = context
+    groups, config, duration_s = context
     group: Group = groups[job.group]
     world = group.worlds[job.world]
     stored = group.stored or []
-    path = Path(tmp) / f"visit-{os.getpid()}-{job.group}-{job.world}-{job.seed}-{job.holdout}.db"
-    with EnvDatabase(path) as db:
+    # A database of the worker's own, on its own machine's disk (a cluster's workers share none).
+    with tempfile.TemporaryDirectory(prefix="envid-visit-") as tmp, EnvDatabase(Path(tmp) / "visit.db") as db:
         ids = db.store_many(stored)  # every map, then the held-out one removed: ids stay the site's
         if group.point is not None:
             db.store_operating_point(replace(group.point, revision=db.revision))
@@ -330,8 +404,6 @@ def _visit_job(job: Job, context: tuple) -> tuple[RunScore, dict | None]:
             db.delete(ids[job.world])
         result = visit(world, load_robot_profile(world.robot), config, db, job.seed, duration_s,
                        group.emulator, stop_after_finish_s=2.0)
-    for suffix in ("", "-wal", "-shm"):
-        Path(f"{path}{suffix}").unlink(missing_ok=True)
     final = result.final
     lasting = None if job.holdout else result.first_lasting(world.name)
     first = None if job.holdout else result.first_right(world.name)
@@ -481,7 +553,7 @@ def print_report(report: dict) -> None:
               f"{r['env'] or r['state']} (confidence {r['confidence']})")
 
 
-def run_mrclam(args: argparse.Namespace, config) -> int:
+def run_mrclam(args: argparse.Namespace, config: AgentConfig, runner: JobRunner) -> int:
     """The report of `run` over real MRCLAM runs (see the module docstring)."""
     from agent.offline import mrclam
 
@@ -491,18 +563,24 @@ def run_mrclam(args: argparse.Namespace, config) -> int:
         raise ConfigError(args.data, "", "no MRCLAM Dataset* folders here")
     datasets = {f.name: mrclam.read_dataset(f) for f in folders}
     jobs = [(str(f), k) for f in folders for k in range(1, 6)]
-    learned = dict(zip(jobs, map_jobs(_mrclam_learn_job, jobs, config.mapping, args.jobs, "learning"), strict=True))
+    learn_codec: JobCodec[tuple[str, int], LandmarkMap] = JobCodec(
+        lambda job: f"learn/{Path(job[0]).name}/{job[1]}", map_to_data,
+        lambda data: map_from_data(data, "a journalled learned map"))
+    learned = dict(zip(jobs, runner.map(_mrclam_learn_job, jobs, config.mapping, "learning", codec=learn_codec),
+                       strict=True))
     params = {}
     for name in datasets:
         stored = _mrclam_stored(datasets, learned, name)
         params[name] = config.identify if args.no_calibrate else fit_database(
-            stored, load_robot_profile("mrclam"), config, args.target_fa, seed=7, n_jobs=args.jobs
-        ).apply(config.identify)[0]
+            stored, load_robot_profile("mrclam"), config, args.target_fa, seed=7, runner=runner,
+            journal_as=f"calibrate/{name}").apply(config.identify)[0]
     context = (datasets, learned, params, args.minutes, config.mapping)
-    runs = map_jobs(_mrclam_identify_job, jobs, context, args.jobs, "eval")
+    codec: JobCodec[tuple[str, int], RunScore] = JobCodec(lambda job: f"visit/{Path(job[0]).name}/{job[1]}", asdict,
+                                                          lambda data: RunScore(**data))
+    runs = runner.map(_mrclam_identify_job, jobs, context, "eval", codec=codec)
     report = {"suite": "mrclam", "method": config.identify.method, "db_from": "truth+learned-other",
-              "minutes": args.minutes, "runs": [run_json(r) for r in runs], **summary(runs),
-              "wall_s": round(time.monotonic() - started, 1)}
+              "minutes": args.minutes, **runs_json(runs), **summary(runs),
+              "wall_s": round(time.monotonic() - started, 1), "executor": executor_report(runner.executor)}
     if plots_available("reliability.png"):
         draw_reliability(report, Path(args.out))
     if args.json:

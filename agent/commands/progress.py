@@ -43,10 +43,19 @@ class Progress:
         self.clock = clock
         self.redraw_s, self.line_s = redraw_s, line_s
         self.done = 0
+        self._resumed = 0  # done before this run: not in the rate
         self._tty = self.stream.isatty()
         self._started = clock()
         self._shown_at = -float("inf")
         self._next_count = 0
+
+    def resumed(self, n: int) -> None:
+        """n jobs were done by an earlier run: counted as done, not in the rate (a line says so)."""
+        self.done += n
+        self._resumed += n
+        if n:
+            self._write(f"{self.what}: {n}/{self.total} done by an earlier run", final=True)
+            self._next_count = self.done
 
     def advance(self, n: int = 1) -> None:
         """n more jobs done."""
@@ -67,7 +76,7 @@ class Progress:
 
     def _counted_text(self) -> str:
         elapsed = self.clock() - self._started
-        rate = self.done / elapsed if elapsed > 0 else 0.0
+        rate = (self.done - self._resumed) / elapsed if elapsed > 0 else 0.0
         parts = [f"{self.done}/{self.total}" if self.total is not None else str(self.done)]
         if rate > 0:
             parts.append(f"{rate:.3g}/s")

@@ -32,6 +32,7 @@ once the robot has explored the whole place and not found the rest.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -88,6 +89,34 @@ class CameraViews:
         copy.explored = self.explored
         copy.sighted = set(self.sighted)
         return copy
+
+    def as_data(self) -> dict[str, Any]:
+        """The whole state as plain data (JSON-ready; `from_data` gives it back exactly): the
+        settings, the path points (P, 2) m, the covered bins packed into hex text, the range
+        histogram, the ids sighted (sorted) and `explored`."""
+        return {"step_m": self.step_m, "bins": self.bins, "capacity": self.capacity,
+                "range_quantile": self.range_quantile, "min_sightings": self.min_sightings,
+                "max_range_m": self.max_range_m, "max_ids": self.max_ids, "explored": self.explored,
+                "sighted": sorted(self.sighted), "points_m": self.points_m.tolist(),
+                "covered": np.packbits(self.covered).tobytes().hex(), "ranges": self._ranges.tolist()}
+
+    @classmethod
+    def from_data(cls, data: dict[str, Any]) -> CameraViews:
+        """The views `as_data` wrote; ValueError (or KeyError, TypeError) where the data is not such."""
+        ranges = np.asarray(data["ranges"], dtype=np.int64)
+        views = cls(float(data["step_m"]), int(data["bins"]), int(data["capacity"]), float(data["range_quantile"]),
+                    int(data["min_sightings"]), float(data["max_range_m"]), len(ranges), int(data["max_ids"]))
+        points = np.asarray(data["points_m"], dtype=float).reshape(-1, 2)
+        count = len(points)
+        if count > views.capacity or ranges.ndim != 1 or len(ranges) == 0 or (ranges < 0).any():
+            raise ValueError("camera views: more points than capacity, or a bad range histogram")
+        covered = np.unpackbits(np.frombuffer(bytes.fromhex(data["covered"]), np.uint8),
+                                count=count * views.bins).reshape(count, views.bins)
+        views._points[:count], views._covered[:count], views._count = points, covered.astype(bool), count
+        views._ranges[:] = ranges
+        views.explored = bool(data["explored"])
+        views.sighted = {str(lid) for lid in data["sighted"]}
+        return views
 
     def look(self, x_m: float, y_m: float, direction_rad: float, half_fov_rad: float) -> None:
         """The camera, at (x_m, y_m), looked along `direction_rad` (map frame) with half-width `half_fov_rad`."""
