@@ -162,3 +162,26 @@ def test_the_schedulings_hand_answers_out_when_they_say(tmp_path):
     assert lockstep.take(999) is None and lockstep.take(1000).map_time_us == 7 and not lockstep.busy
     realtime._job[0].result(HANG_S)
     assert realtime.take(0).map_time_us == 7
+
+
+def test_every_snapshot_submitted_is_identified_even_when_dropped_before_it_starts():
+    """A dropped snapshot still runs (its answer unused), and close waits for it: how many
+    identifications a run made never depends on how fast the worker got to them."""
+    answer = EnvEstimate("undefined", None, None, 0.0, float("inf"), None, None, float("inf"), 0, 0, "x")
+    release = threading.Event()
+    calls = []
+
+    def held(*args):
+        assert release.wait(HANG_S)
+        calls.append(args)
+        return answer
+
+    snapshot = Snapshot(None, None, None, None, 7)
+    lockstep = Identifier("lockstep", held)
+    lockstep.submit(snapshot, due_us=0)
+    lockstep.drop()  # the first is still running
+    lockstep.submit(snapshot, due_us=0)
+    lockstep.drop()  # the second has not started: it is not cancelled either
+    release.set()
+    lockstep.close()
+    assert len(calls) == 2 and not lockstep.busy

@@ -194,7 +194,7 @@ class RayCluster:
         except ConnectionError as exc:
             raise EnvidError(f"--ray {address}: no Ray cluster there ({exc})") from exc
         self.workers = max(int(ray.cluster_resources().get("CPU", 1)), 1)
-        self._actors = [ray.remote(_RayWorker).options(num_cpus=1).remote() for _ in range(self.workers)]
+        self._actors: list[Any] = [ray.remote(_RayWorker).options(num_cpus=1).remote() for _ in range(self.workers)]
         #: Seconds to start or join the cluster and its workers, and to hand them each run's task.
         self.start_s = time.perf_counter() - started
         self.accounts = Accounts()

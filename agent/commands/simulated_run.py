@@ -91,8 +91,9 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
             palette = replace(palette, unique_ids=False)
         detector = LandmarkDetector(profile, palette)
     cpu_ms: list[float] = []
+    identifier = Identifier("lockstep", _timed(identify, cpu_ms))
     loop = AgentLoop(config, profile, link, clock, db, detector=detector, stopwatch=lambda: 0.0,
-                     identifier=Identifier("lockstep", _timed(identify, cpu_ms)))
+                     identifier=identifier)
     loop.auto_learn = learn
     result = VisitResult(world.name, seed, loop.estimate, loop.pipeline.current_map(), identify_cpu_ms=cpu_ms)
     period_us = int(1e6 / config.loop.rate_hz)
@@ -123,6 +124,7 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     result.learned = list(loop.events.learned)
     result.map_health = loop.pipeline.mapper.health()
     link.close()
+    identifier.close()  # the identification in work at the end, if any, is in cpu_ms whatever the machine's speed
     return result
 
 

@@ -114,7 +114,12 @@ class Identifier:
 
     def drop(self) -> None:
         """Forget the snapshot in work: the map or the stored maps it was taken of were replaced.
-        (A running identification finishes on the worker; its answer is never used.)"""
-        if self._job is not None:
-            self._job[0].cancel()
-            self._job = None
+        (Its identification still runs to its end on the worker, its answer never used: every
+        snapshot submitted is identified, however fast the worker was, so what a simulated run
+        counts of them is the same on any machine.)"""
+        self._job = None
+
+    def close(self) -> None:
+        """Stop the worker once the identification in work, if any, has finished."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
