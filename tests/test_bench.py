@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 
 from agent.bench import envdb as envdb_bench
 from agent.bench import identify as identify_bench
@@ -176,3 +177,19 @@ def test_the_class_identify_bench_times_identifications_of_maps_named_by_class_o
     assert timed == [("seen", 10, True)] * len(bench.CLASS_COUNTS) * 23  # 2 warm-up and 21 timed each
     assert set(out) == {"index_build_ms", "K1", "K2", "K1_wall", "K2_wall"} and set(out["K2"]) == {"10"}
     assert set(out["index_build_ms"]) == {"K1", "K2"}
+
+
+def test_the_executors_bench_runs_the_same_visits_on_every_executor_and_reports_their_books(monkeypatch) -> None:
+    from agent.bench import executors
+
+    monkeypatch.setattr(executors, "SUITE", ["paper-aibo", "--seeds", "1", "--duration-s", "10", "--no-calibrate"])
+    out = executors.run()
+    assert out["same_runs"] is True
+    for name, workers in (("in_process", 1), ("jobs_2", 2), ("ray_2", 2)):
+        books = out[name]
+        assert books["visits_run"] == 3 and books["workers"] == workers  # three worlds, one seed
+        assert books["visits_per_s"] == pytest.approx(3 / books["wall_s"], rel=0.01)
+        assert 0 < books["busy_s"] <= workers * books["wall_s"] + 1e-3 and books["busy_cpu_s"] > 0
+        assert books["command_wall_s"] >= books["wall_s"] + books["start_s"]
+    assert out["speedup_jobs_2"] == pytest.approx(out["jobs_2"]["visits_per_s"] / out["in_process"]["visits_per_s"],
+                                                  rel=0.01)

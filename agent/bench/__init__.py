@@ -16,4 +16,5 @@ GROUPS: dict[str, str] = {
     "detect_ms": "agent.bench.detect:run",
     "detect_plain_ms": "agent.bench.detect_plain:run",
     "flood": "agent.bench.flood:run",
+    "executors": "agent.bench.executors:run",
 }

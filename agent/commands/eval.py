@@ -349,6 +349,7 @@ def executor_report(executor: Executor) -> dict:
     overhead = books.overhead_ms_per_job()
     return {"kind": executor.kind, "workers": executor.workers, "visits_run": books.jobs,
             "wall_s": round(books.wall_s, 3), "busy_s": round(sum(books.busy_s.values()), 3),
+            "busy_cpu_s": round(books.cpu_s, 3),
             "visits_per_s": round(books.jobs / books.wall_s, 3) if books.wall_s > 0 else None,
             "overhead_ms_per_visit": round(overhead, 2) if overhead is not None else None,
             "start_s": round(getattr(executor, "start_s", 0.0), 3)}

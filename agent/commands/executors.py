@@ -39,13 +39,14 @@ RAY_MISSING = "--ray needs Ray, an optional extra: pip install 'envid[cluster]' 
 @dataclass
 class Accounts:
     """The books of one run: the workers it had, the jobs run, the wall time from the first job
-    sent to the last result back, and per worker the seconds its jobs took (measured around fn,
-    in the worker)."""
+    sent to the last result back, and per worker the wall seconds its jobs took (measured around
+    fn, in the worker), and their CPU seconds in all (of the worker's process)."""
 
     workers: int = 1
     jobs: int = 0
     wall_s: float = 0.0
     busy_s: dict[str, float] = field(default_factory=dict)
+    cpu_s: float = 0.0
 
     def overhead_ms_per_job(self) -> float | None:
         """Wall time the executor's workers were not running a job, per job, ms: the cost of
@@ -72,11 +73,15 @@ class Executor(Protocol):
         ...
 
 
-def timed_call(fn: JobFunction, job: Any, context: Any) -> tuple[Any, str, float]:
-    """(fn(job, context), the worker's name, the seconds the call took): what a worker runs."""
-    started = time.perf_counter()
+#: What a worker sends back for a job: its result, the worker's name, the job's wall and CPU seconds.
+Timed = tuple[Any, str, float, float]
+
+
+def timed_call(fn: JobFunction, job: Any, context: Any) -> Timed:
+    """fn(job, context), timed where it runs (`Timed`): what a worker runs."""
+    wall, cpu = time.perf_counter(), time.process_time()
     result = fn(job, context)
-    return result, f"{os.uname().nodename}:{os.getpid()}", time.perf_counter() - started
+    return result, f"{os.uname().nodename}:{os.getpid()}", time.perf_counter() - wall, time.process_time() - cpu
 
 
 class InProcess:
@@ -91,8 +96,8 @@ class InProcess:
         books = self.accounts = Accounts()
         started = time.perf_counter()
         for i, job in enumerate(jobs):
-            result, worker, seconds = timed_call(fn, job, context)
-            _book(books, worker, seconds, started)
+            result, *timing = timed_call(fn, job, context)
+            _book(books, timing, started)
             yield i, result
 
     def close(self) -> None:
@@ -109,7 +114,7 @@ def _start_worker(fn: JobFunction, context: Any) -> None:
     _WORKER_TASK = (fn, context)
 
 
-def _run_in_worker(job: Any) -> tuple[Any, str, float]:
+def _run_in_worker(job: Any) -> Timed:
     assert _WORKER_TASK is not None, "the pool starts every worker with its task"
     return timed_call(_WORKER_TASK[0], job, _WORKER_TASK[1])
 
@@ -135,7 +140,7 @@ class LocalProcesses:
             # As many jobs in flight as workers, and one more each, so that no worker waits for
             # the parent between jobs; not all at once, so that stopping the command stops them.
             queue = iter(enumerate(jobs))
-            pending: dict[Future[tuple[Any, str, float]], int] = {}
+            pending: dict[Future[Timed], int] = {}
 
             def submit(n: int) -> None:
                 for i, job in _take(queue, n):
@@ -146,8 +151,8 @@ class LocalProcesses:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     i = pending.pop(future)
-                    result, worker, seconds = future.result()
-                    _book(books, worker, seconds, started)
+                    result, *timing = future.result()
+                    _book(books, timing, started)
                     yield i, result
                 submit(len(done))
 
@@ -166,7 +171,7 @@ class _RayWorker:
     def take(self, fn: JobFunction, context: Any) -> None:
         self._task = (fn, context)
 
-    def run(self, job: Any) -> tuple[Any, str, float]:
+    def run(self, job: Any) -> Timed:
         assert self._task is not None, "a run gives every worker its task first"
         return timed_call(self._task[0], job, self._task[1])
 
@@ -223,8 +228,8 @@ class RayCluster:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 i, actor = pending.pop(ref)
-                result, worker, seconds = ray.get(ref)
-                _book(books, worker, seconds, started)
+                result, *timing = ray.get(ref)
+                _book(books, timing, started)
                 yield i, result
                 submit(actor, 1)
 
@@ -241,9 +246,12 @@ def _take(queue: Iterator[tuple[int, Any]], n: int) -> list[tuple[int, Any]]:
     return out
 
 
-def _book(books: Accounts, worker: str, seconds: float, started: float) -> None:
+def _book(books: Accounts, timing: list[Any], started: float) -> None:
+    """One job more in the books: timing is (worker, wall s, CPU s) of `Timed`."""
+    worker, wall_s, cpu_s = timing
     books.jobs += 1
-    books.busy_s[worker] = books.busy_s.get(worker, 0.0) + seconds
+    books.busy_s[worker] = books.busy_s.get(worker, 0.0) + wall_s
+    books.cpu_s += cpu_s
     books.wall_s = time.perf_counter() - started
 
 
