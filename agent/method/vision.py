@@ -160,8 +160,15 @@ class LandmarkDetector:
         self._table = self._class_table(bins)
         # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
         self._cell_shift, self._cell_mask = 9 - bins.bit_length(), (bins - 1) * 0x010101
+        n_classes = len(palette.classes)
         # (classes, 1, 1): one comparison gives every class's mask of a window.
-        self._class_values = np.arange(1, len(palette.classes) + 1, dtype=np.uint8).reshape(-1, 1, 1)
+        self._class_values = np.arange(1, n_classes + 1, dtype=np.uint8).reshape(-1, 1, 1)
+        # Each class index's bit (0 for no class), in the narrowest type OpenCV's table lookup
+        # writes that holds them all; and (classes, 1) each class's bit, to test a row's bits.
+        bit_type = np.uint8 if n_classes <= 8 else np.uint16 if n_classes <= 16 else np.int32
+        self._class_bits = np.zeros(256, bit_type)
+        self._class_bits[1:n_classes + 1] = 1 << np.arange(n_classes)
+        self._class_bit_rows = self._class_bits[1:n_classes + 1, None]
         self.blends = self._blend_table()
         # (leader class, follower class) pairs where the follower may be a blend strip.
         self._strip_pairs = frozenset((a, c) for (a, _), c in self.blends.items())
@@ -230,29 +237,33 @@ class LandmarkDetector:
         x0, y0, w0, h0 = cv2.boundingRect(label)
         # Copied once: numpy compares a contiguous array in half the time of a strided view, per colour.
         window = np.ascontiguousarray(label[y0:y0 + h0, x0:x0 + w0])
+        if not window.size:
+            return self.filter_regions(rows), label  # nothing classified: no masks
         # The colours' masks are stacked into one image per contour scan, one tile of h0 + 1 rows per
         # colour (the window, then a row of zeros that keeps a tile's regions from touching the
         # next tile's): at small frames a call's fixed cost outweighs its pixels, so as many colours
         # share a scan as fit in `mask_scan_px`, which keeps a scan's masks within a core's cache.
         pitch = h0 + 1
-        per_scan = max(1, self.params.mask_scan_px // (pitch * max(w0, 1)))
-        n_classes = len(self._class_values) if window.size else 0  # nothing classified: no masks
+        per_scan = max(1, self.params.mask_scan_px // (pitch * w0))
+        # Each colour's tile is cut to its rows with pixels and one blank row below: a colour covers
+        # a band of the window, and a scan's time goes with its pixels. The rows each colour occupies,
+        # for all colours at once: each pixel's class bit (`_class_bits`) OR-ed along its row gives
+        # the colours in that row, at a third of the time of a pass over each colour's mask.
+        row_bits = np.bitwise_or.reduce(cv2.LUT(window, self._class_bits), axis=1)  # (h0,)
+        occupied = (row_bits & self._class_bit_rows) != 0  # (classes, h0)
+        tops = occupied.argmax(axis=1).tolist()
+        ends = (h0 - occupied[:, ::-1].argmax(axis=1)).tolist()  # one past each colour's last row
+        present = cast("list[bool]", occupied.any(axis=1).tolist())
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
-        for first in range(0, n_classes, per_scan):
+        for first in range(0, len(present), per_scan):
             values = self._class_values[first:first + per_scan]
+            bands = [(tile, tops[first + tile], ends[first + tile]) for tile in range(len(values))
+                     if present[first + tile]]
+            if not bands:
+                continue  # these colours are absent: no contour scan
             tiles = np.empty((len(values), pitch, w0), np.bool_)
             np.equal(window, values, out=tiles[:, :h0])
             tiles[:, h0] = False  # the blank row under each tile
-            # Each colour's tile cut to its rows with pixels and one blank row below: a colour
-            # covers a band of the window, and the scan's time goes with its pixels.
-            occupied: NDArray[np.bool_] = np.any(tiles[:, :h0], axis=2)  # (colours, h0)
-            tops = occupied.argmax(axis=1).tolist()
-            ends = (h0 - occupied[:, ::-1].argmax(axis=1)).tolist()  # one past each colour's last row
-            bands = [(tile, top, end) for tile, (top, end, present)
-                     in enumerate(zip(tops, ends, cast("list[bool]", occupied.any(axis=1).tolist()), strict=True))
-                     if present]
-            if not bands:
-                continue  # these colours are absent: no contour scan
             starts = list(itertools.accumulate([end - top + 1 for _, top, end in bands[:-1]], initial=0))
             masks = np.concatenate([tiles[tile, top:end + 1] for tile, top, end in bands]).view(np.uint8)
             contours, _ = cv2.findContours(masks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
