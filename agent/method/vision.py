@@ -161,8 +161,6 @@ class LandmarkDetector:
         # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
         self._cell_shift, self._cell_mask = 9 - bins.bit_length(), (bins - 1) * 0x010101
         n_classes = len(palette.classes)
-        # (classes, 1, 1): one comparison gives every class's mask of a window.
-        self._class_values = np.arange(1, n_classes + 1, dtype=np.uint8).reshape(-1, 1, 1)
         # Each class index's bit (0 for no class), in the narrowest type OpenCV's table lookup
         # writes that holds them all; and (classes, 1) each class's bit, to test a row's bits.
         bit_type = np.uint8 if n_classes <= 8 else np.uint16 if n_classes <= 16 else np.int32
@@ -235,43 +233,43 @@ class LandmarkDetector:
         # The masks need no more than the box of all classified pixels: a frame is mostly
         # background, so each colour's passes cover a fraction of it (one pass to find the box).
         x0, y0, w0, h0 = cv2.boundingRect(label)
-        # Copied once: numpy compares a contiguous array in half the time of a strided view, per colour.
+        # Copied once: numpy compares a contiguous array in half the time of a strided view, per band.
         window = np.ascontiguousarray(label[y0:y0 + h0, x0:x0 + w0])
         if not window.size:
             return self.filter_regions(rows), label  # nothing classified: no masks
-        # The colours' masks are stacked into one image per contour scan, one tile of h0 + 1 rows per
-        # colour (the window, then a row of zeros that keeps a tile's regions from touching the
-        # next tile's): at small frames a call's fixed cost outweighs its pixels, so as many colours
-        # share a scan as fit in `mask_scan_px`, which keeps a scan's masks within a core's cache.
-        pitch = h0 + 1
-        per_scan = max(1, self.params.mask_scan_px // (pitch * w0))
-        # Each colour's tile is cut to its rows with pixels and one blank row below: a colour covers
-        # a band of the window, and a scan's time goes with its pixels. The rows each colour occupies,
-        # for all colours at once: each pixel's class bit (`_class_bits`) OR-ed along its row gives
-        # the colours in that row, at a third of the time of a pass over each colour's mask.
+        # Each colour's mask is cut to its band of the window, the rows from its first pixel to its
+        # last (a colour covers a band, and a scan's time goes with its pixels), and the bands are
+        # stacked into one image per contour scan, each followed by a row of zeros that keeps its
+        # regions from touching the next band's: at small frames a call's fixed cost outweighs its
+        # pixels, so as many colours share a scan as their whole-window masks would fit in
+        # `mask_scan_px`, which keeps a scan's masks within a core's cache.
+        per_scan = max(1, self.params.mask_scan_px // ((h0 + 1) * w0))
+        # The rows each colour occupies, for all colours at once: each pixel's class bit
+        # (`_class_bits`) OR-ed along its row gives the colours in that row, at a third of the time
+        # of a pass over each colour's mask.
         row_bits = np.bitwise_or.reduce(cv2.LUT(window, self._class_bits), axis=1)  # (h0,)
         occupied = (row_bits & self._class_bit_rows) != 0  # (classes, h0)
         tops = occupied.argmax(axis=1).tolist()
         ends = (h0 - occupied[:, ::-1].argmax(axis=1)).tolist()  # one past each colour's last row
         present = cast("list[bool]", occupied.any(axis=1).tolist())
         count, bounding_rect = cv2.countNonZero, cv2.boundingRect
-        for first in range(0, len(present), per_scan):
-            values = self._class_values[first:first + per_scan]
-            bands = [(tile, tops[first + tile], ends[first + tile]) for tile in range(len(values))
-                     if present[first + tile]]
+        n_classes = len(present)
+        for first in range(1, n_classes + 1, per_scan):  # the first class index of each scan
+            bands = [(cls, tops[cls - 1], ends[cls - 1]) for cls in range(first, min(first + per_scan, n_classes + 1))
+                     if present[cls - 1]]
             if not bands:
                 continue  # these colours are absent: no contour scan
-            tiles = np.empty((len(values), pitch, w0), np.bool_)
-            np.equal(window, values, out=tiles[:, :h0])
-            tiles[:, h0] = False  # the blank row under each tile
-            starts = list(itertools.accumulate([end - top + 1 for _, top, end in bands[:-1]], initial=0))
-            masks = np.concatenate([tiles[tile, top:end + 1] for tile, top, end in bands]).view(np.uint8)
+            starts = list(itertools.accumulate([end - top + 1 for _, top, end in bands], initial=0))
+            stack = np.zeros((starts[-1], w0), np.bool_)  # the blank rows stay zero
+            for (cls, top, end), start in zip(bands, starts, strict=False):
+                np.equal(window[top:end], cls, out=stack[start:start + end - top])
+            masks = stack.view(np.uint8)
             contours, _ = cv2.findContours(masks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             for x, y, w, h in map(bounding_rect, contours):  # boxes in the stack of bands
                 if w * h >= min_area and w > 1 and h > 1:
                     band = bisect.bisect_right(starts, y) - 1
-                    tile, top, _ = bands[band]
-                    rows.append((first + tile + 1, x0 + x, y0 + top + y - starts[band], w, h,
+                    cls, top, _ = bands[band]
+                    rows.append((cls, x0 + x, y0 + top + y - starts[band], w, h,
                                  count(masks[y:y + h, x:x + w])))
         # By class, each class's regions in the order of its own contour scan (a stable sort).
         rows.sort(key=_first)
