@@ -199,6 +199,49 @@ def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_
         assert np.array_equal(a, b)
 
 
+def test_each_colour_is_compared_over_its_own_band_of_rows_only(monkeypatch):
+    """The colours' masks were every colour compared over the whole box of classified pixels, then
+    cut to their bands; a comparison now covers one colour's band, its rows from first pixel to last."""
+    world = world_of(facing_robot("RGB", 1.5, 10.0), facing_robot("CYM", 1.8, -8.0))
+    image = EmulatedCamera(world, PROFILE, PALETTE, RenderEffects(noise_sigma=2.0, blur_sigma_px=0.6)).render(
+        (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
+    detector = LandmarkDetector(PROFILE, PALETTE)
+    label = detector.classify(image)
+    _, xs = np.nonzero(label)
+    compared = []
+    equal = np.equal
+    monkeypatch.setattr(np, "equal", lambda a, b, out: compared.append(out.size) or equal(a, b, out=out))
+    regions, _ = detector.segment(image)
+    band_rows = sum(int(np.ptp(np.nonzero(label == c)[0])) + 1 for c in np.unique(label[label > 0]))
+    assert sum(compared) == band_rows * (xs.max() - xs.min() + 1)
+    assert len(regions) >= 6
+
+
+@pytest.mark.parametrize("copies", [2, 3])  # 12 and 18 colours: more than a byte's, then 16 bits' worth
+def test_the_regions_of_palettes_with_more_colours_than_a_byte_has_bits(monkeypatch, copies):
+    """Each colour's rows come from one bit per colour: with more colours than 8 (or 16) the bits are
+    wider, and every colour's regions are those of its own mask over the whole frame."""
+    palette = replace(PALETTE, classes=PALETTE.classes * copies)
+    detector = LandmarkDetector(PROFILE, palette)
+    n = len(palette.classes)
+    rng = np.random.default_rng(copies)
+    label = np.zeros((120, 160), np.uint8)
+    for cls in range(1, n + 1):  # two blobs of every colour, the last colours' on top
+        for _ in range(2):
+            x, y = int(rng.integers(0, 150)), int(rng.integers(0, 110))
+            label[y:y + int(rng.integers(3, 10)), x:x + int(rng.integers(3, 10))] = cls
+    monkeypatch.setattr(detector, "classify", lambda image: label)
+    regions, _ = detector.segment(np.zeros((120, 160, 3), np.uint8))
+    expected = []
+    for cls in range(1, n + 1):
+        mask = (label == cls).astype(np.uint8)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        expected += [(cls, x, y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w]))
+                     for x, y, w, h in map(cv2.boundingRect, contours) if w * h >= 6 and w > 1 and h > 1]
+    assert regions.rows == detector.filter_regions(expected).rows
+    assert len({r[0] for r in regions.rows}) > 8 * (copies - 1)
+
+
 def test_the_regions_do_not_depend_on_how_many_colours_share_a_contour_scan(monkeypatch):
     """Stacked into one scan, the colours' contours come out in the scan's order; the regions must be
     those of one scan per colour, class by class and in each colour's own contour order."""

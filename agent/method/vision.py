@@ -164,7 +164,7 @@ class LandmarkDetector:
         # Each class index's bit (0 for no class), in the narrowest type OpenCV's table lookup
         # writes that holds them all; and (classes, 1) each class's bit, to test a row's bits.
         bit_type = np.uint8 if n_classes <= 8 else np.uint16 if n_classes <= 16 else np.int32
-        self._class_bits = np.zeros(256, bit_type)
+        self._class_bits: NDArray[np.integer] = np.zeros(256, bit_type)
         self._class_bits[1:n_classes + 1] = 1 << np.arange(n_classes)
         self._class_bit_rows = self._class_bits[1:n_classes + 1, None]
         self.blends = self._blend_table()
