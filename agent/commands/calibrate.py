@@ -20,10 +20,18 @@ from agent.commands.executors import InProcess, add_executor_arguments, executor
 from agent.commands.journal import Journal
 from agent.commands.parallel import JobCodec, JobRunner
 from agent.errors import EnvidError
+from agent.method.identify import IdentifyParams
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import RobotProfile, load_robot_profile
-from agent.offline.calibration import Visit, VisitModel, calibrate, simulate_environment
+from agent.offline.calibration import (
+    ScoredVisit,
+    Visit,
+    VisitModel,
+    calibrate,
+    score_environment,
+    simulate_environment,
+)
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.json_text import json_text, versioned
 from agent.runtime.map_yaml import map_from_data, map_to_data
@@ -123,14 +131,29 @@ def fit_database(entries: list[tuple[int, LandmarkMap]], profile: RobotProfile, 
                           "calibrate: simulated visits", units=lambda job: len(job[1]), codec=codec)
         return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
 
+    def score_all(visits: dict[int, list[Visit]], params: IdentifyParams, places: dict[int, frozenset[int]]
+                  ) -> list[ScoredVisit]:
+        # Spread as the simulation is: each worker scores a few visits of one environment.
+        jobs = [(k, env_visits[i:i + _VISITS_PER_JOB]) for k, env_visits in visits.items()
+                for i in range(0, len(env_visits), _VISITS_PER_JOB)]
+        done = runner.map(_score_job, jobs, (entries, params, places), "calibrate: scored visits",
+                          units=lambda job: len(job[1]))
+        return [scored for part in done for scored in part]
+
     return calibrate(entries, profile, config.mapping, config.identify, per_env, target_fa, seed, revision,
-                     model, simulate_all)
+                     model, simulate_all, score_all)
 
 
 def _simulate_job(job: tuple[int, range], context: tuple) -> list:
     env_id, numbers = job
     maps, seed, profile, mapping, model = context
     return simulate_environment(maps[env_id], env_id, numbers, seed, profile, mapping, model)
+
+
+def _score_job(job: tuple[int, list[Visit]], context: tuple) -> list[ScoredVisit]:
+    env_id, visits = job
+    entries, params, places = context
+    return score_environment(entries, visits, params, places[env_id])
 
 
 def visit_to_data(visit: Visit) -> dict:

@@ -255,24 +255,32 @@ def same_places(entries: Sequence[tuple[int, LandmarkMap]], params: IdentifyPara
     return {k: frozenset(groups[root(k)]) for k in parent}
 
 
+ScoredVisit = tuple[VisitRecord, VisitRecord, float]
+
+
 def score_visits(entries: Sequence[tuple[int, LandmarkMap]], visits: dict[int, list[Visit]],
-                 params: IdentifyParams, places: dict[int, frozenset[int]]
-                 ) -> list[tuple[VisitRecord, VisitRecord, float]]:
-    """For each visit: its record against the whole database, against the database without the
-    place visited (all its maps), and the share of its landmarks in which the best other map
-    differed."""
+                 params: IdentifyParams, places: dict[int, frozenset[int]]) -> list[ScoredVisit]:
+    """For each visit, in the order of `visits`: its record against the whole database, against
+    the database without the place visited (all its maps), and the share of its landmarks in
+    which the best other map differed."""
+    return [scored for env_id, env_visits in visits.items()
+            for scored in score_environment(entries, env_visits, params, places[env_id])]
+
+
+def score_environment(entries: Sequence[tuple[int, LandmarkMap]], env_visits: Sequence[Visit],
+                      params: IdentifyParams, place: frozenset[int]) -> list[ScoredVisit]:
+    """`score_visits` of some visits of one environment, whose place is `place` (any share of
+    its visits: the parts of a calibration spread over workers)."""
     full = MapIndex.from_maps(list(entries))
+    others = MapIndex.from_maps([(k, m) for k, m in entries if k not in place])
     out = []
-    for env_id, env_visits in visits.items():
-        place = places[env_id]
-        others = MapIndex.from_maps([(k, m) for k, m in entries if k not in place])
-        for current, views in env_visits:
-            own = identify(current, full, params, views)
-            new = identify(current, others, params, views)
-            best = new.ranking[0] if new.ranking else None
-            differ = ((len(best.outliers) + len(current) - best.n_matched) / max(len(current), 1)
-                      if best is not None else 1.0)
-            out.append((_record(place, own, full), _record(frozenset(), new, others), differ))
+    for current, views in env_visits:
+        own = identify(current, full, params, views)
+        new = identify(current, others, params, views)
+        best = new.ranking[0] if new.ranking else None
+        differ = ((len(best.outliers) + len(current) - best.n_matched) / max(len(current), 1)
+                  if best is not None else 1.0)
+        out.append((_record(place, own, full), _record(frozenset(), new, others), differ))
     return out
 
 
@@ -365,28 +373,36 @@ def fit_operating_point(records: Sequence[VisitRecord], params: IdentifyParams, 
 
 
 Simulator = Callable[[list[int]], list[list[Visit]]]  # env ids → their visits
+# (visits by env id, params, places) → score_visits of them
+Scorer = Callable[[dict[int, list[Visit]], IdentifyParams, dict[int, frozenset[int]]], list[ScoredVisit]]
 
 
 def calibrate(entries: Sequence[tuple[int, LandmarkMap]], profile: RobotProfile, mapping: MappingParams,
               params: IdentifyParams, visits: int, target_fa: float, seed: int, revision: int,
-              model: VisitModel = VisitModel(), simulate_all: Simulator | None = None) -> OperatingPoint:
+              model: VisitModel = VisitModel(), simulate_all: Simulator | None = None,
+              score_all: Scorer | None = None) -> OperatingPoint:
     """The operating point of a database (module docstring). simulate_all maps env ids to their
-    visits (e.g. over processes, with simulate_environment); by default they run here."""
+    visits (e.g. over processes, with simulate_environment), score_all scores them (e.g. with
+    score_environment); by default both run here."""
     maps = dict(entries)
     if len(maps) < 2:
         raise ValueError("calibration needs at least two stored environments (leave-one-out)")
     if simulate_all is None:
         def simulate_all(ids: list[int]) -> list[list[Visit]]:
             return [simulate_environment(maps[k], k, range(visits), seed, profile, mapping, model) for k in ids]
+    if score_all is None:
+        def score_all(visits: dict[int, list[Visit]], params: IdentifyParams, places: dict[int, frozenset[int]]
+                      ) -> list[ScoredVisit]:
+            return score_visits(entries, visits, params, places)
     ids = list(maps)
     simulated = dict(zip(ids, simulate_all(ids), strict=True))
     places = same_places(entries, params)
-    first = score_visits(entries, simulated, params, places)
+    first = score_all(simulated, params, places)
     rho, deltas, delta = twin_structure([(new, differ) for _, new, differ in first], ids, params.change_probability)
     structured = replace(params, twin_prior=sum(rho.values()), twin_priors=tuple(rho.items()),
                          twin_difference=delta, twin_differences=tuple(deltas.items()))
     # The twin ratios depend on δ: score the same visits again with the structure found.
-    records = [r for own, new, _ in score_visits(entries, simulated, structured, places) for r in (own, new)]
+    records = [r for own, new, _ in score_all(simulated, structured, places) for r in (own, new)]
     tau, accept, fa, fr = fit_operating_point(records, structured, target_fa)
     n_new = sum(not r.truth for r in records)
     return OperatingPoint(structured.twin_prior, delta, tau, accept, target_fa, fa, fr, len(records) - n_new,
