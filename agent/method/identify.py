@@ -46,6 +46,7 @@ from agent.method.evidence import (
 from agent.method.matching import (
     PairBatch,
     PairColumns,
+    best_translation,
     bound_weights,
     complex_covs,
     complex_mahalanobis2,
@@ -293,11 +294,9 @@ class _Candidates:
         aniso = np.where(keep, (z * z) * self.aniso_l[:, None] + index.aniso_m2[slots], 0.0)
         var = np.where(keep, self.var_l[:, None] + index.var_m2[slots], 0.0)
         det = np.where(keep, var * var - (aniso.real**2 + aniso.imag**2), 1.0)
-        # The best translation for this rotation: t = −H⁻¹ Σ Λ_i u_i (as in matching._Profile); zero off the pairs.
+        # The best translation for this rotation (as in matching._Profile); Λ_i zero off the pairs.
         lam_m, lam_a = var / det, aniso / det
-        g = np.add.reduce(lam_m * u - lam_a * u.conj(), axis=0)
-        h, b = np.add.reduce(lam_m, axis=0), np.add.reduce(lam_a, axis=0)
-        x = u - (h * g + b * g.conj()) / (h * h - (b.real**2 + b.imag**2))
+        x = u + best_translation(lam_m * u - lam_a * u.conj(), lam_m, lam_a)[4]
         d2 = np.minimum(complex_mahalanobis2(x, var, aniso, det), outlier_d2)
         return float((np.add.reduce(d2, axis=0) / np.maximum(np.add.reduce(keep, axis=0), 1)).max(initial=-np.inf))
 

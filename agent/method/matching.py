@@ -541,12 +541,8 @@ class _Profile(NamedTuple):
         u_conj = u.conj()
         lam_u = m_w * u
         lam_u -= a_w * u_conj
-        g = total(lam_u, axis=-2)
-        # H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²).
-        h, b = total(m_w, axis=-2), total(a_w, axis=-2)
+        g, h, b, inv_h_det, t = best_translation(lam_u, m_w, a_w)
         g_conj = g.conj()
-        inv_h_det = 1.0 / (h * h - (b.real**2 + b.imag**2))
-        t = -(h * g + b * g_conj) * inv_h_det
         u_conj *= lam_u
         n_w = total(u_conj.real, axis=-2) + (g_conj * t).real
         facing_we = facing_pair_d2 = None
@@ -590,6 +586,20 @@ class _Profile(NamedTuple):
         aniso = z_sq * self.a_l + self.a_lp
         det: np.ndarray = self.det_fixed + (z_sq * self.cross).real
         return aniso, det
+
+
+def best_translation(lam_u: np.ndarray, m_w: np.ndarray, a_w: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The translation t* = −H⁻¹ g that minimises Σ (u_i + t)ᵀ Λ_i (u_i + t), from the pairs' Λ_i u_i
+    (lam_u, m⁻¹, as x + iy) and Λ_i = m_w·I − A_i (A_i v = a_w v̄; m⁻²), pairs along axis −2 (zero
+    off the pairs): (g = Σ Λ_i u_i, h and b of H = Σ Λ_i, 1 / det H, t*), reduced along that axis.
+
+    H = h·I − [[Re b, Im b], [Im b, −Re b]], so H⁻¹ = (h·I + that) / (h² − |b|²)."""
+    total = np.add.reduce  # rather than .sum: these arrays are small, and every call's overhead counts
+    g, h, b = total(lam_u, axis=-2), total(m_w, axis=-2), total(a_w, axis=-2)
+    inv_h_det = 1.0 / (h * h - (b.real**2 + b.imag**2))
+    t = -(h * g + b * g.conj()) * inv_h_det
+    return g, h, b, inv_h_det, t
 
 
 def complex_mahalanobis2(x: np.ndarray, m: np.ndarray, aniso: np.ndarray, det: np.ndarray) -> np.ndarray:
