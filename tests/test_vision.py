@@ -170,14 +170,19 @@ def test_designed_gaps_between_primitives_are_expected():
     assert LandmarkDetector(PROFILE, PALETTE).detect(img, 0.0, math.radians(10.0)) == []
 
 
-def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_whole_frames_regions(monkeypatch):
-    """Each colour's mask and contour scan ran over the whole frame, mostly background; then over
-    the whole box of classified pixels for every colour, where each colour covers only a band."""
+def two_landmark_frame() -> tuple[np.ndarray, LandmarkDetector, np.ndarray]:
+    """A rendered frame of two landmarks, a detector, and the frame's class labels."""
     world = world_of(facing_robot("RGB", 1.5, 10.0), facing_robot("CYM", 1.8, -8.0))
     image = EmulatedCamera(world, PROFILE, PALETTE, RenderEffects(noise_sigma=2.0, blur_sigma_px=0.6)).render(
         (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
     detector = LandmarkDetector(PROFILE, PALETTE)
-    label = detector.classify(image)
+    return image, detector, detector.classify(image)
+
+
+def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_whole_frames_regions(monkeypatch):
+    """Each colour's mask and contour scan ran over the whole frame, mostly background; then over
+    the whole box of classified pixels for every colour, where each colour covers only a band."""
+    image, detector, label = two_landmark_frame()
     ys, xs = np.nonzero(label)
     wide = image.copy()  # one classified pixel in two corners: the box of classified pixels is the frame
     wide[0, 0] = wide[-1, -1] = image[ys[0], xs[0]]
@@ -202,11 +207,7 @@ def test_the_colour_passes_cover_only_the_box_of_classified_pixels_and_find_the_
 def test_each_colour_is_compared_over_its_own_band_of_rows_only(monkeypatch):
     """The colours' masks were every colour compared over the whole box of classified pixels, then
     cut to their bands; a comparison now covers one colour's band, its rows from first pixel to last."""
-    world = world_of(facing_robot("RGB", 1.5, 10.0), facing_robot("CYM", 1.8, -8.0))
-    image = EmulatedCamera(world, PROFILE, PALETTE, RenderEffects(noise_sigma=2.0, blur_sigma_px=0.6)).render(
-        (0.0, 0.0, 0.0), 0.0, math.radians(5.0))
-    detector = LandmarkDetector(PROFILE, PALETTE)
-    label = detector.classify(image)
+    image, detector, label = two_landmark_frame()
     _, xs = np.nonzero(label)
     compared = []
     equal = np.equal
