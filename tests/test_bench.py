@@ -183,9 +183,11 @@ def test_the_executors_bench_runs_the_same_visits_on_every_executor_and_reports_
     from agent.bench import executors
 
     monkeypatch.setattr(executors, "SUITE", ["paper-aibo", "--seeds", "1", "--duration-s", "10", "--no-calibrate"])
+    # Ray's own run is the executor tests' (tests/test_executors.py); here what the bench makes of a run.
+    monkeypatch.setattr(executors, "EXECUTORS", {k: v for k, v in executors.EXECUTORS.items() if k != "ray_2"})
     out = executors.run()
-    assert out["same_runs"] is True
-    for name, workers in (("in_process", 1), ("jobs_2", 2), ("ray_2", 2)):
+    assert out["same_runs"] is True and "ray_2" not in out and "speedup_ray_2" not in out
+    for name, workers in (("in_process", 1), ("jobs_2", 2)):
         books = out[name]
         assert books["visits_run"] == 3 and books["workers"] == workers  # three worlds, one seed
         assert books["visits_per_s"] == pytest.approx(3 / books["wall_s"], rel=0.01)

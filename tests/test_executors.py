@@ -188,3 +188,13 @@ def test_camera_views_come_back_from_their_data_exactly(seed, steps, explored):
     probe = rng.uniform(-5, 5, (50, 2))
     assert np.array_equal(back.in_view(probe, 2.0), views.in_view(probe, 2.0))
     assert back.view_range_m(3.0) == views.view_range_m(3.0) and back.sighted == views.sighted
+
+
+def test_a_ray_address_where_no_cluster_listens_is_a_clear_error_not_a_wait(tmp_path):
+    import socket
+
+    with socket.socket() as free:
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]  # closed again: nothing listens there
+    out = envid(*SMALL_EVAL, "--out", tmp_path, "--ray", f"127.0.0.1:{port}", timeout=120)
+    assert out.returncode == 2 and f"--ray 127.0.0.1:{port}: no Ray cluster answers there" in out.stderr

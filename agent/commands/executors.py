@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import socket
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -190,6 +191,8 @@ class RayCluster:
             raise EnvidError(RAY_MISSING) from exc
         self._ray = ray
         started = time.perf_counter()
+        if address:
+            _check_reachable(address)
         try:
             if address:
                 ray.init(address=address, log_to_driver=False, configure_logging=False)
@@ -235,6 +238,24 @@ class RayCluster:
 
     def close(self) -> None:
         self._ray.shutdown()
+
+
+#: How long a cluster's head may take to accept a connection before `--ray ADDRESS` gives up, s.
+CONNECT_TIMEOUT_S = 10.0
+
+
+def _check_reachable(address: str) -> None:
+    """EnvidError unless a HOST:PORT address accepts a connection within CONNECT_TIMEOUT_S (Ray
+    itself retries an address where nothing listens for minutes); other forms (`auto`, `ray://`)
+    are Ray's to resolve."""
+    host, colon, port = address.rpartition(":")
+    if not colon or not port.isdigit() or "/" in host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise EnvidError(f"--ray {address}: no Ray cluster answers there ({exc.strerror or exc}); start one "
+                         "with `ray start --head` and give the address it prints") from exc
 
 
 def _take(queue: Iterator[tuple[int, Any]], n: int) -> list[tuple[int, Any]]:
