@@ -185,3 +185,25 @@ def test_every_snapshot_submitted_is_identified_even_when_dropped_before_it_star
     release.set()
     lockstep.close()
     assert len(calls) == 2 and not lockstep.busy
+
+
+def test_lockstep_without_a_worker_thread_hands_the_same_answers_out_at_the_same_loop_times():
+    """An evaluation's visit identifies on its own thread: handing each snapshot to a worker on
+    another core and back cost a visit a third of its time, for the same answers."""
+    answer = EnvEstimate("undefined", None, None, 0.0, float("inf"), None, None, float("inf"), 0, 0, "x")
+    threads = []
+
+    def recorded(*args):
+        threads.append(threading.get_ident())
+        return answer
+
+    handed = []
+    for worker_thread in (True, False):
+        lockstep = Identifier("lockstep", recorded, worker_thread=worker_thread)
+        for k in range(3):
+            lockstep.submit(Snapshot(None, None, None, None, k), due_us=1000 * (k + 1))
+            handed.append((worker_thread, lockstep.take(1000 * (k + 1) - 1), lockstep.take(1000 * (k + 1))))
+        lockstep.close()
+    assert [h[1:] for h in handed[:3]] == [h[1:] for h in handed[3:]]
+    assert all(early is None and late.map_time_us == k for k, (_, early, late) in enumerate(handed[:3]))
+    assert threading.get_ident() not in threads[:3] and threads[3:] == [threading.get_ident()] * 3

@@ -91,7 +91,7 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
             palette = replace(palette, unique_ids=False)
         detector = LandmarkDetector(profile, palette)
     cpu_ms: list[float] = []
-    identifier = Identifier("lockstep", _timed(identify, cpu_ms))
+    identifier = Identifier("lockstep", _timed(identify, cpu_ms), worker_thread=False)
     loop = AgentLoop(config, profile, link, clock, db, detector=detector, stopwatch=lambda: 0.0,
                      identifier=identifier)
     loop.auto_learn = learn

@@ -66,13 +66,20 @@ class Snapshot:
 
 class Identifier:
     """Identifies one snapshot at a time and hands its answer out when the scheduling says (module
-    docstring). identify_fn: the identification to run (agent.method.identify.identify)."""
+    docstring). identify_fn: the identification to run (agent.method.identify.identify).
 
-    def __init__(self, scheduling: Scheduling = "inline", identify_fn: IdentifyFunction = identify):
+    worker_thread: identify on the worker thread (the default of `realtime` and `lockstep`), or
+    in the step that submits (`inline` always). A lockstep run on simulated time that nothing
+    else waits for (an evaluation's visit) is better off without one: its answers are the same
+    by construction (used one period of loop time after the snapshot either way), and handing
+    every snapshot to another thread and back, on another core, costs a visit a third of its time."""
+
+    def __init__(self, scheduling: Scheduling = "inline", identify_fn: IdentifyFunction = identify,
+                 worker_thread: bool = True):
         self.scheduling = scheduling
         self.identify_fn = identify_fn
         self._worker = (ThreadPoolExecutor(1, thread_name_prefix="envid-identify")
-                        if scheduling != "inline" else None)
+                        if scheduling != "inline" and worker_thread else None)
         self._job: tuple[Future[EnvEstimate], float] | None = None  # the answer, and the loop time (µs) due
 
     @property
