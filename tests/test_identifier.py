@@ -83,7 +83,10 @@ def test_a_slow_identification_never_holds_a_tick_up_on_the_wall_clock(tmp_path)
     release = threading.Event()
 
     def blocked(*args):
-        release.wait(HANG_S)
+        # The worker's identifications only: the pipeline answers the empty map it starts with on
+        # the loop's own thread, and a wait there would only hold the test up until HANG_S.
+        if threading.current_thread() is not threading.main_thread():
+            assert release.wait(HANG_S)
         return identify(*args)
 
     recording = Recording("realtime", blocked)
