@@ -198,3 +198,17 @@ def test_a_ray_address_where_no_cluster_listens_is_a_clear_error_not_a_wait(tmp_
         port = free.getsockname()[1]  # closed again: nothing listens there
     out = envid(*SMALL_EVAL, "--out", tmp_path, "--ray", f"127.0.0.1:{port}", timeout=120)
     assert out.returncode == 2 and f"--ray 127.0.0.1:{port}: no Ray cluster answers there" in out.stderr
+
+
+def test_a_ray_worker_running_other_envid_code_is_refused_before_any_job():
+    """Workers on a node with another envid would answer otherwise, silently. Here this process
+    claims other code than its local Ray workers load."""
+    script = ("import agent.commands.executors as e\n"
+              "e._CODE_DIGEST = 'another envid'\n"
+              "try:\n"
+              "    e.RayCluster(None)\n"
+              "except e.EnvidError as exc:\n"
+              "    print(exc)\n")
+    out = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-1500:]
+    assert "runs other envid code or configs than this machine" in out.stdout

@@ -20,6 +20,7 @@ cluster, whose workers need envid installed in the same version.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import logging
 import os
 import socket
@@ -27,6 +28,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from agent.errors import EnvidError
@@ -161,6 +163,32 @@ class LocalProcesses:
         pass
 
 
+def code_digest() -> str:
+    """SHA-256 of this envid's code and configuration files (the packages agent, drivers and
+    firmware_proto, and the config folder), path and bytes: whether two machines run the same
+    envid. Read once per process."""
+    global _CODE_DIGEST
+    if _CODE_DIGEST is None:
+        import agent
+        import drivers
+        import firmware_proto
+        from agent.config_files import CONFIG_DIR
+
+        digest = hashlib.sha256()
+        roots = [(m.__name__, Path(next(iter(m.__path__)))) for m in (agent, drivers, firmware_proto)]
+        # The configs by one name wherever they lie (a checkout's configs/, an install's agent/configs/).
+        for name, root in [*roots, ("configs", CONFIG_DIR)]:
+            for path in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+                               and (name == "configs" or not p.is_relative_to(CONFIG_DIR))):
+                digest.update(f"{name}/{path.relative_to(root).as_posix()}\0".encode())
+                digest.update(path.read_bytes())
+        _CODE_DIGEST = digest.hexdigest()
+    return _CODE_DIGEST
+
+
+_CODE_DIGEST: str | None = None
+
+
 class _RayWorker:
     """One worker of a Ray run (a Ray actor: a process of its own on some node of the cluster),
     holding the run's job function and context, sent to it once per run."""
@@ -168,6 +196,10 @@ class _RayWorker:
     def __init__(self) -> None:
         logging.disable(logging.WARNING)
         self._task: tuple[JobFunction, Any] | None = None
+
+    def identity(self) -> tuple[str, str]:
+        """(the worker's node, the digest of the envid it runs)."""
+        return os.uname().nodename, code_digest()
 
     def take(self, fn: JobFunction, context: Any) -> None:
         self._task = (fn, context)
@@ -203,6 +235,12 @@ class RayCluster:
             raise EnvidError(f"--ray {address}: no Ray cluster there ({exc})") from exc
         self.workers = max(int(ray.cluster_resources().get("CPU", 1)), 1)
         self._actors: list[Any] = [ray.remote(_RayWorker).options(num_cpus=1).remote() for _ in range(self.workers)]
+        # A node with another envid would give other answers, silently: refused before any job.
+        for node, digest in ray.get([actor.identity.remote() for actor in self._actors]):
+            if digest != code_digest():
+                self.close()
+                raise EnvidError(f"--ray {address or '(local)'}: a worker on {node} runs other envid code or "
+                                 "configs than this machine; install the same envid on every node")
         #: Seconds to start or join the cluster and its workers, and to hand them each run's task.
         self.start_s = time.perf_counter() - started
         self.accounts = Accounts()
