@@ -320,7 +320,8 @@ def add_executor_arguments(parser: argparse.ArgumentParser, default_jobs: int) -
                         help=f"local worker processes (default {default_jobs}; 1: in this process)")
     parser.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                         help="run the jobs on the Ray cluster at ADDRESS (HOST:PORT), or on a local Ray "
-                             "instance started for the run if no address is given (pip install '.[cluster]')")
+                             "instance started for the run if no address is given, one worker per core "
+                             "(instead of --jobs; pip install '.[cluster]')")
 
 
 def executor_from_args(args: argparse.Namespace) -> Executor:
