@@ -212,3 +212,23 @@ def test_a_ray_worker_running_other_envid_code_is_refused_before_any_job():
     out = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-1500:]
     assert "runs other envid code or configs than this machine" in out.stdout
+
+
+def test_a_result_no_run_of_this_envid_wrote_is_refused_with_the_job_named(tmp_path):
+    from agent.commands.eval import VISIT_CODEC, Job
+    from agent.commands.executors import InProcess
+    from agent.commands.parallel import JobRunner
+
+    path = tmp_path / "r.jsonl"
+    with Journal(path, "eval", {}, resume=False) as journal:
+        journal.record("visit/0/0/0/own", {"run": {"world": "a", "colour": "green"}, "timeline": None})
+    with Journal(path, "eval", {}, resume=True) as journal, \
+            pytest.raises(EnvidError, match=r"the result of job visit/0/0/0/own is not one this run can use"):
+        JobRunner(InProcess(), journal).map(lambda job, context: None, [Job(0, 0, False, False)], None, "eval",
+                                            codec=VISIT_CODEC)
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs a device that is always full")
+def test_a_full_disk_is_a_clear_error_not_a_traceback():
+    with pytest.raises(EnvidError, match="cannot write the results file"):
+        Journal("/dev/full", "eval", {}, resume=False)

@@ -74,9 +74,13 @@ class Journal:
         self.close()
 
     def _append(self, data: dict[str, Any]) -> None:
-        self._file.write(json_text(data) + "\n")
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        try:
+            self._file.write(json_text(data) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:  # a full disk, a lost mount: the results so far stay in the file
+            raise EnvidError(f"{self.path}: cannot write the results file ({exc.strerror or exc}); the jobs "
+                             "recorded so far are kept (--resume)") from exc
 
     def _read(self, header: dict[str, Any]) -> int:
         """Load the finished jobs; the byte offset after the last whole line."""

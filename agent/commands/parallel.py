@@ -11,6 +11,7 @@ from typing import Any, Generic, TypeVar
 from agent.commands.executors import Executor, JobFunction
 from agent.commands.journal import Journal
 from agent.commands.progress import Progress
+from agent.errors import EnvidError
 
 _Job = TypeVar("_Job")
 _Result = TypeVar("_Result")
@@ -48,7 +49,7 @@ class JobRunner:
             for i, job in enumerate(jobs):
                 stored = journal.result(codec.key(job))
                 if stored is not None:  # no job's result is null
-                    results[i] = codec.decode(stored)
+                    results[i] = _decoded(codec, stored, journal, codec.key(job))
             progress.resumed(sum(count(jobs[i]) for i in results))
         todo = [i for i in range(len(jobs)) if i not in results]
         for k, result in self.executor.run(fn, [jobs[i] for i in todo], context):
@@ -60,3 +61,13 @@ class JobRunner:
         return [results[i] for i in range(len(jobs))]
 
 
+
+
+def _decoded(codec: JobCodec, stored: Any, journal: Journal, key: str) -> Any:
+    """codec.decode(stored), or EnvidError naming the file and the job where a line holds what no
+    run of this envid wrote (a decoder's own errors differ: a missing key, a bad map, ...)."""
+    try:
+        return codec.decode(stored)
+    except Exception as exc:
+        raise EnvidError(f"{journal.path}: the result of job {key} is not one this run can use ({exc}); "
+                         "not resumed (remove the file to start again)") from exc
