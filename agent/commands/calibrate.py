@@ -16,7 +16,7 @@ from dataclasses import asdict, replace
 
 import numpy as np
 
-from agent.commands.executors import InProcess, add_executor_arguments, executor_from_args
+from agent.commands.executors import InProcess, add_executor_arguments, code_digest, executor_from_args
 from agent.commands.journal import Journal
 from agent.commands.parallel import JobCodec, JobRunner
 from agent.errors import EnvidError
@@ -79,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         raise EnvidError(f"{args.db}: calibration needs at least two stored environments, found {len(entries)}")
     model = replace(VisitModel(), max_range_m=args.max_range_m)
     setting = {"db_maps": maps_digest(entries), "robot": profile.name, "config": config_digest(config),
+               "envid_code": code_digest(),
                "target_fa": args.target_fa, "visits": args.visits, "seed": args.seed, "visit_model": asdict(model)}
     executor = executor_from_args(args)
     try:

@@ -55,7 +55,7 @@ import numpy as np
 
 from agent.commands.calibrate import config_digest, fit_database
 from agent.commands.db import FACING_SD_DEG
-from agent.commands.executors import Executor, add_executor_arguments, executor_from_args
+from agent.commands.executors import Executor, add_executor_arguments, code_digest, executor_from_args
 from agent.commands.figures import plots_available
 from agent.commands.journal import Journal
 from agent.commands.parallel import JobCodec, JobRunner
@@ -189,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     setting = {k: v for k, v in sorted(vars(args).items())
                if k not in _NOT_SETTING and isinstance(v, (str, int, float, bool, type(None)))}
     setting["config"] = config_digest(config)
+    setting["envid_code"] = code_digest()  # results of other code are not this run's
     if args.suite == "robust" and Path(args.conditions).is_file():  # (a missing one is robust_groups' error)
         setting["conditions_sha256"] = hashlib.sha256(Path(args.conditions).read_bytes()).hexdigest()
     executor = executor_from_args(args)

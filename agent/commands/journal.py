@@ -4,7 +4,7 @@ back and runs only the jobs the file lacks.
 
 The file's first line names what it holds: `{"envid_results": 1, "command": ..., "setting": ...}`,
 the setting being everything that decides the jobs' results (suite, seeds, the agent's
-configuration, the stored maps' digest, ...). Each further line is one finished job:
+configuration, the stored maps' digest, the envid code's digest, ...). Each further line is one finished job:
 `{"job": KEY, "result": ...}`, KEY naming the job (its part of the command and its world, seed,
 ...), written whole, flushed and synced before the next. A resumed run refuses a file whose
 setting differs (its results would not be this run's), and a line that is not a job's result;
