@@ -20,7 +20,7 @@ from agent.commands.executors import InProcess, add_executor_arguments, code_dig
 from agent.commands.journal import Journal
 from agent.commands.parallel import JobCodec, JobRunner
 from agent.errors import EnvidError
-from agent.method.identify import IdentifyParams
+from agent.method.identify import IdentifyParams, MapIndex
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import RobotProfile, load_robot_profile
@@ -132,12 +132,14 @@ def fit_database(entries: list[tuple[int, LandmarkMap]], profile: RobotProfile, 
                           "calibrate: simulated visits", units=lambda job: len(job[1]), codec=codec)
         return [[v for (k2, _), part in zip(jobs, done, strict=True) if k2 == k for v in part] for k in ids]
 
+    full = MapIndex.from_maps(list(entries))  # built once, sent to each worker once per pass
+
     def score_all(visits: dict[int, list[Visit]], params: IdentifyParams, places: dict[int, frozenset[int]]
                   ) -> list[ScoredVisit]:
         # Spread as the simulation is: each worker scores a few visits of one environment.
         jobs = [(k, env_visits[i:i + _VISITS_PER_JOB]) for k, env_visits in visits.items()
                 for i in range(0, len(env_visits), _VISITS_PER_JOB)]
-        done = runner.map(_score_job, jobs, (entries, params, places), "calibrate: scored visits",
+        done = runner.map(_score_job, jobs, (entries, full, params, places), "calibrate: scored visits",
                           units=lambda job: len(job[1]))
         return [scored for part in done for scored in part]
 
@@ -153,8 +155,8 @@ def _simulate_job(job: tuple[int, range], context: tuple) -> list:
 
 def _score_job(job: tuple[int, list[Visit]], context: tuple) -> list[ScoredVisit]:
     env_id, visits = job
-    entries, params, places = context
-    return score_environment(entries, visits, params, places[env_id])
+    entries, full, params, places = context
+    return score_environment(entries, full, visits, params, places[env_id])
 
 
 def visit_to_data(visit: Visit) -> dict:

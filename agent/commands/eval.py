@@ -48,8 +48,10 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -83,6 +85,8 @@ from drivers.emulator.scenario import EmulatorConfig, Mode, load_odometry_faults
 EMULATED_FACING_SIGMA_DEG = 5.0
 #: Suites run with facings unless --no-facings: those whose rooms only the facings tell apart.
 FACING_SUITES = ("collinear",)
+
+_Job = TypeVar("_Job")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -316,10 +320,14 @@ def learned_maps(group: Group, k: int, args: argparse.Namespace, config: AgentCo
     """One first visit per world of group k (seeds of their own, the group's emulator setting)
     whose final map becomes the stored map."""
     jobs = [Job(i, 1000 + i, False, False, k) for i in range(len(group.worlds))]
-    codec: JobCodec[Job, LandmarkMap] = JobCodec(lambda job: f"learn/{job.group}/{job.world}", map_to_data,
-                     lambda data: map_from_data(data, "a journalled learned map"))
+    codec: JobCodec[Job, LandmarkMap] = learned_map_codec(lambda job: f"learn/{job.group}/{job.world}")
     maps = runner.map(_learn_job, jobs, (group, config, args.duration_s), "learning", codec=codec)
     return [m.with_name(w.name) for m, w in zip(maps, group.worlds, strict=True)]
+
+
+def learned_map_codec(key: Callable[[_Job], str]) -> JobCodec[_Job, LandmarkMap]:
+    """The results file's codec of jobs that learn a map (keyed by `key`): the map as a map file holds it."""
+    return JobCodec(key, map_to_data, lambda data: map_from_data(data, "a journalled learned map"))
 
 
 #: The measurements of the machine in a RunScore: reported beside the runs (`runs_cpu`), not in
@@ -353,7 +361,7 @@ def executor_report(executor: Executor) -> dict:
             "busy_cpu_s": round(books.cpu_s, 3),
             "visits_per_s": round(books.jobs / books.wall_s, 3) if books.wall_s > 0 else None,
             "overhead_ms_per_visit": round(overhead, 2) if overhead is not None else None,
-            "start_s": round(getattr(executor, "start_s", 0.0), 3)}
+            "start_s": round(executor.start_s, 3)}
 
 
 def _encode_visit(result: tuple[RunScore, dict | None]) -> dict:
@@ -565,9 +573,8 @@ def run_mrclam(args: argparse.Namespace, config: AgentConfig, runner: JobRunner)
         raise ConfigError(args.data, "", "no MRCLAM Dataset* folders here")
     datasets = {f.name: mrclam.read_dataset(f) for f in folders}
     jobs = [(str(f), k) for f in folders for k in range(1, 6)]
-    learn_codec: JobCodec[tuple[str, int], LandmarkMap] = JobCodec(
-        lambda job: f"learn/{Path(job[0]).name}/{job[1]}", map_to_data,
-        lambda data: map_from_data(data, "a journalled learned map"))
+    learn_codec: JobCodec[tuple[str, int], LandmarkMap] = learned_map_codec(
+        lambda job: f"learn/{Path(job[0]).name}/{job[1]}")
     learned = dict(zip(jobs, runner.map(_mrclam_learn_job, jobs, config.mapping, "learning", codec=learn_codec),
                        strict=True))
     params = {}

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import logging
 import os
 import socket
@@ -66,6 +67,8 @@ class Executor(Protocol):
     kind: str
     workers: int
     accounts: Accounts
+    #: Seconds spent starting or joining the workers, outside the books (0 but for Ray).
+    start_s: float
 
     def run(self, fn: JobFunction, jobs: Sequence[Any], context: Any) -> Iterator[tuple[int, Any]]:
         """(index, fn(jobs[index], context)) for every job, as the jobs finish."""
@@ -90,7 +93,7 @@ def timed_call(fn: JobFunction, job: Any, context: Any) -> Timed:
 class InProcess:
     """Every job in this process, one after the other (the default of `envid calibrate`)."""
 
-    kind, workers = "in-process", 1
+    kind, workers, start_s = "in-process", 1, 0.0
 
     def __init__(self) -> None:
         self.accounts = Accounts()
@@ -125,7 +128,7 @@ def _run_in_worker(job: Any) -> Timed:
 class LocalProcesses:
     """The jobs over `workers` processes of this machine (`--jobs N`); a pool per run."""
 
-    kind = "processes"
+    kind, start_s = "processes", 0.0
 
     def __init__(self, workers: int):
         if workers < 1:
@@ -146,7 +149,7 @@ class LocalProcesses:
             pending: dict[Future[Timed], int] = {}
 
             def submit(n: int) -> None:
-                for i, job in _take(queue, n):
+                for i, job in itertools.islice(queue, n):
                     pending[pool.submit(_run_in_worker, job)] = i
 
             submit(2 * self.workers)
@@ -259,7 +262,7 @@ class RayCluster:
         pending: dict[Any, tuple[int, Any]] = {}  # in flight: (job index, its worker)
 
         def submit(actor: Any, n: int) -> None:
-            for i, job in _take(queue, n):
+            for i, job in itertools.islice(queue, n):
                 pending[actor.run.remote(job)] = (i, actor)
 
         # Two jobs queued at each worker, so that none waits for this process between jobs.
@@ -296,15 +299,6 @@ def _check_reachable(address: str) -> None:
                          "with `ray start --head` and give the address it prints") from exc
 
 
-def _take(queue: Iterator[tuple[int, Any]], n: int) -> list[tuple[int, Any]]:
-    out = []
-    for item in queue:
-        out.append(item)
-        if len(out) >= n:
-            break
-    return out
-
-
 def _book(books: Accounts, timing: list[Any], started: float) -> None:
     """One job more in the books: timing is (worker, wall s, CPU s) of `Timed`."""
     worker, wall_s, cpu_s = timing
@@ -328,6 +322,4 @@ def executor_from_args(args: argparse.Namespace) -> Executor:
     """The executor `--jobs` and `--ray` ask for; EnvidError for a bad count or a missing Ray."""
     if args.ray is not None:
         return RayCluster(args.ray or None)
-    if args.jobs < 1:
-        raise EnvidError(f"--jobs must be at least 1, got {args.jobs}")
     return InProcess() if args.jobs == 1 else LocalProcesses(args.jobs)

@@ -61,8 +61,6 @@ class JobRunner:
         return [results[i] for i in range(len(jobs))]
 
 
-
-
 def _decoded(codec: JobCodec, stored: Any, journal: Journal, key: str) -> Any:
     """codec.decode(stored), or EnvidError naming the file and the job where a line holds what no
     run of this envid wrote (a decoder's own errors differ: a missing key, a bad map, ...)."""

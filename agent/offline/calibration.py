@@ -263,15 +263,15 @@ def score_visits(entries: Sequence[tuple[int, LandmarkMap]], visits: dict[int, l
     """For each visit, in the order of `visits`: its record against the whole database, against
     the database without the place visited (all its maps), and the share of its landmarks in
     which the best other map differed."""
+    full = MapIndex.from_maps(list(entries))
     return [scored for env_id, env_visits in visits.items()
-            for scored in score_environment(entries, env_visits, params, places[env_id])]
+            for scored in score_environment(entries, full, env_visits, params, places[env_id])]
 
 
-def score_environment(entries: Sequence[tuple[int, LandmarkMap]], env_visits: Sequence[Visit],
+def score_environment(entries: Sequence[tuple[int, LandmarkMap]], full: MapIndex, env_visits: Sequence[Visit],
                       params: IdentifyParams, place: frozenset[int]) -> list[ScoredVisit]:
     """`score_visits` of some visits of one environment, whose place is `place` (any share of
-    its visits: the parts of a calibration spread over workers)."""
-    full = MapIndex.from_maps(list(entries))
+    its visits: the parts of a calibration spread over workers); full: the index of `entries`."""
     others = MapIndex.from_maps([(k, m) for k, m in entries if k not in place])
     out = []
     for current, views in env_visits:
