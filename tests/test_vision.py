@@ -218,7 +218,7 @@ def test_each_colour_is_compared_over_its_own_band_of_rows_only(monkeypatch):
     assert len(regions) >= 6
 
 
-@pytest.mark.parametrize("copies", [2, 3])  # 12 and 18 colours: more than a byte's, then 16 bits' worth
+@pytest.mark.parametrize("copies", [2, 3, 4])  # 12, 18 and 24 colours: more than a byte's, then 16 bits' worth
 def test_the_regions_of_palettes_with_more_colours_than_a_byte_has_bits(monkeypatch, copies):
     """Each colour's rows come from one bit per colour: with more colours than 8 (or 16) the bits are
     wider, and every colour's regions are those of its own mask over the whole frame."""
@@ -240,7 +240,7 @@ def test_the_regions_of_palettes_with_more_colours_than_a_byte_has_bits(monkeypa
         expected += [(cls, x, y, w, h, cv2.countNonZero(mask[y:y + h, x:x + w]))
                      for x, y, w, h in map(cv2.boundingRect, contours) if w * h >= 6 and w > 1 and h > 1]
     assert regions.rows == detector.filter_regions(expected).rows
-    assert len({r[0] for r in regions.rows}) > 8 * (copies - 1)
+    assert len({r[0] for r in regions.rows}) > 8 * min(copies - 1, 2)
 
 
 def test_the_regions_do_not_depend_on_how_many_colours_share_a_contour_scan(monkeypatch):
@@ -347,3 +347,24 @@ def test_the_image_points_are_those_of_opencvs_binary_moments_of_the_box_and_its
     i1, i3 = math.ceil(u1), math.floor(u3) + 1
     u0, v0, slope = line(cv2.moments(label[y:y + h, i1:i3], binaryImage=True), i1, y)
     assert facing_pixels[:4] == [u1, v0 + slope * (u1 - u0), u3, v0 + slope * (u3 - u0)]
+
+
+def test_the_image_points_of_landmarks_measured_together_are_those_of_each_alone():
+    """The candidates' boxes share one zero-padded stack: a box smaller than the others, or one
+    whose neighbour's pixels lie beyond its edge, must give the numbers it gives alone."""
+    from agent.method.vision import Candidate, Regions
+
+    rng = np.random.default_rng(7)
+    detector = LandmarkDetector(PROFILE, PALETTE)
+    k = PALETTE.layout.primitives
+    label = (rng.integers(1, 4, (60, 120)) * (rng.random((60, 120)) < 0.85)).astype(np.uint8)
+    rows, candidates = [], []
+    for x, y, member_w, h in ((3, 4, 6, 9), (30, 2, 11, 20), (70, 30, 5, 7)):
+        members = tuple(range(len(rows), len(rows) + k))
+        rows += [(1 + m, x + m * member_w, y, member_w, h, member_w * h) for m in range(k)]
+        candidates.append(Candidate("RGB", members, (x, y, k * member_w, h)))
+    regions = Regions.from_rows(rows)
+    together = detector._image_points(candidates, regions, label)
+    alone = [detector._image_points([c], regions, label) for c in candidates]
+    for part, per_candidate in zip(together, zip(*alone, strict=True), strict=True):
+        assert part == [value for values in per_candidate for value in values]

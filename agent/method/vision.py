@@ -134,8 +134,7 @@ class Regions:
         return self._array[:, 5]
 
 
-@dataclass(frozen=True)
-class Candidate:
+class Candidate(NamedTuple):
     """A landmark found in the image: its id, its member regions in reading order, its box."""
 
     landmark_id: str
@@ -161,12 +160,11 @@ class LandmarkDetector:
         # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
         self._cell_shift, self._cell_mask = 9 - bins.bit_length(), (bins - 1) * 0x010101
         n_classes = len(palette.classes)
-        # Each class index's bit (0 for no class), in the narrowest type OpenCV's table lookup
-        # writes that holds them all; and (classes, 1) each class's bit, to test a row's bits.
-        bit_type = np.uint8 if n_classes <= 8 else np.uint16 if n_classes <= 16 else np.int32
-        self._class_bits: NDArray[np.integer] = np.zeros(256, bit_type)
-        self._class_bits[1:n_classes + 1] = 1 << np.arange(n_classes)
-        self._class_bit_rows = self._class_bits[1:n_classes + 1, None]
+        # Class index c's bit is 1 << c (bit 0: no class), in the narrowest unsigned type that
+        # holds them all (26 letters at most); (classes, 1) each class's bit, to test a row's bits.
+        bit_type = next(t for t in (np.uint8, np.uint16, np.uint32) if n_classes < 8 * np.dtype(t).itemsize)
+        self._unit_bit = bit_type(1)
+        self._class_bit_rows = np.left_shift(self._unit_bit, np.arange(1, n_classes + 1, dtype=bit_type))[:, None]
         self.blends = self._blend_table()
         # (leader class, follower class) pairs where the follower may be a blend strip.
         self._strip_pairs = frozenset((a, c) for (a, _), c in self.blends.items())
@@ -245,9 +243,9 @@ class LandmarkDetector:
         # `mask_scan_px`, which keeps a scan's masks within a core's cache.
         per_scan = max(1, self.params.mask_scan_px // ((h0 + 1) * w0))
         # The rows each colour occupies, for all colours at once: each pixel's class bit
-        # (`_class_bits`) OR-ed along its row gives the colours in that row, at a third of the time
+        # (`_class_bit_rows`) OR-ed along its row gives the colours in that row, at a third of the time
         # of a pass over each colour's mask.
-        row_bits = np.bitwise_or.reduce(cv2.LUT(window, self._class_bits), axis=1)  # (h0,)
+        row_bits = np.bitwise_or.reduce(np.left_shift(self._unit_bit, window), axis=1)  # (h0,)
         occupied = (row_bits & self._class_bit_rows) != 0  # (classes, h0)
         tops = occupied.argmax(axis=1).tolist()
         ends = (h0 - occupied[:, ::-1].argmax(axis=1)).tolist()  # one past each colour's last row
@@ -534,24 +532,37 @@ class LandmarkDetector:
         spread = 1.0 + pitch ** 2 * (k * k - 1) if stacked else 1.0
         sigma2 = p.pixel_sigma_px ** 2
         rows = regions.rows
-        rows_pow, cols_pow = self._pixel_powers(label.shape)
+        # The windows whose moments are measured: each candidate's box and, side by side, its inner
+        # columns, those between its first and last members' centres u1, u3 (off the eye level and
+        # off the image centre the landmark's sides slant, and the partial columns they leave at
+        # its ends have centres off the line, by up to half the height, which would tilt a fit over
+        # the whole box); none where they are fewer than two.
+        windows: list[Box] = [c.box_px for c in candidates]
+        ends: list[tuple[float, float, int, int]] = []
+        inner: list[int | None] = []  # per candidate, the index of its inner columns' window
+        for c in candidates:
+            first, last = rows[c.members[0]], rows[c.members[-1]]
+            u1, u3 = first[1] + 0.5 * (first[3] - 1), last[1] + 0.5 * (last[3] - 1)
+            ends.append((u1, u3, first[4], last[4]))
+            i1, i3 = math.ceil(u1), math.floor(u3) + 1
+            if stacked or i3 - i1 < 2:
+                inner.append(None)
+            else:
+                inner.append(len(windows))
+                windows.append((i1, c.box_px[1], i3 - i1, c.box_px[3]))
+        moments = self._window_moments(label, windows)
         pixels: list[float] = []  # flat: numpy reads a flat list of floats faster than one of pairs
         facing_pixels: list[float] = []
         var_rises: list[float] = []
         heights = []
-        dot = np.dot  # a little cheaper than the @ operator on these small products
-        for c in candidates:
-            x, y, w, h = c.box_px
-            # Per column of the box, its classified pixels' count, row sum and squared-row sum
-            # (rows from the box's top): the box's moments, and the inner columns' below, are sums
-            # of them over columns. The same numbers as OpenCV's binary moments, at one call for both.
-            sums = dot(rows_pow[:, :h], label[y:y + h, x:x + w] != 0)
-            (m00, m10, m20), (m01, m11, _), (m02, _, _) = dot(sums, cols_pow[:w]).tolist()
+        for c, (u1, u3, h1, h3), inner_index, box in zip(candidates, ends, inner, moments[:len(candidates)],
+                                                           strict=True):
+            x, y, _, _ = c.box_px
+            (m00, m10, m20), (m01, m11, _), (m02, _, _) = box
             # Column: the mean of the members' box centres (the area centroid would lean towards
             # the nearer, larger end of a slanted landmark); row: the pixels' regression line there.
-            members = c.members
             u = 0.0
-            for j in members:
+            for j in c.members:
                 u += rows[j][1] + 0.5 * (rows[j][3] - 1)
             u /= k
             mu20, mu11, mu02 = _central_moments(m00, m10, m01, m20, m11, m02)
@@ -568,31 +579,41 @@ class LandmarkDetector:
             heights.append(height_px)
             if stacked:
                 continue
-            # The centre line from the columns between the first and last members' centres only:
-            # off the eye level and off the image centre the landmark's sides slant, and the
-            # partial columns they leave at its ends have centres off the line (by up to half
-            # the height), which would tilt a fit over the whole box. The box's line where those
-            # columns are fewer than two or empty.
-            first, last = rows[members[0]], rows[members[-1]]
-            u1, u3 = first[1] + 0.5 * (first[3] - 1), last[1] + 0.5 * (last[3] - 1)
-            i1, i3 = math.ceil(u1) - x, math.floor(u3) - x + 1
+            # The centre line from the inner columns only; the box's line where they are fewer
+            # than two or empty.
             n20 = mu20
-            if i3 - i1 >= 2:  # column indices from the inner window's left edge, as its own moments
-                (n00, n10, n20_raw), (n01, n11, _) = dot(sums[:2, i1:i3], cols_pow[:i3 - i1]).tolist()
+            if inner_index is not None:  # its own moments, columns from its left edge i1
+                (n00, n10, n20_raw), (n01, n11, _), _ = moments[inner_index]
                 if n00 > 0:
                     n20, n11, _ = _central_moments(n00, n10, n01, n20_raw, n11, 0.0)
                     n20 = max(n20, 1e-9)
-                    u0, v0, slope = x + i1 + n10 / n00, y + n01 / n00, n11 / n20
+                    u0, v0, slope = windows[inner_index][0] + n10 / n00, y + n01 / n00, n11 / n20
             v3 = v0 + slope * (u3 - u0)
             facing_pixels += (u1, v0 + slope * (u1 - u0), u3, v3, u3, v3 + 1.0)
             span_px = u3 - u1
             # The top and bottom edges rise by the centre's rise ∓ half the growth of the height
             # from the first member to the last (perspective: the nearer end is taller).
-            rise_px, growth_px = slope * span_px, last[4] - first[4]
+            rise_px, growth_px = slope * span_px, h3 - h1
             var_rises.append(max(0.5 * sigma2 * height_px / n20 * span_px * span_px,
                                  0.25 * (_staircase_rise_var(abs(rise_px - 0.5 * growth_px))
                                          + _staircase_rise_var(abs(rise_px + 0.5 * growth_px)))))
         return pixels, heights, facing_pixels, var_rises
+
+    def _window_moments(self, label: NDArray[np.uint8], windows: list[Box]) -> list[list[list[float]]]:
+        """Per (x, y, w, h) window of `label`, the binary moments of its classified pixels (label
+        != 0), rows and columns from its top left: [[m00, m10, m20], [m01, m11, m21], [m02, m12,
+        m22]] (row a, column b: Σ rowᵃ·columnᵇ). Exact integer sums: OpenCV's binary moments.
+
+        The windows are copied into one zero-padded stack (zeros beyond a window add nothing): two
+        matrix products a frame instead of two per window.
+        """
+        rows_pow, cols_pow = self._pixel_powers(label.shape)
+        height, width = max(h for _, _, _, h in windows), max(w for _, _, w, _ in windows)
+        stack = np.zeros((len(windows), height, width), np.uint8)
+        for i, (x, y, w, h) in enumerate(windows):
+            stack[i, :h, :w] = label[y:y + h, x:x + w]
+        moments: list[list[list[float]]] = (rows_pow[:, :height] @ (stack != 0) @ cols_pow[:width]).tolist()
+        return moments
 
     def _pixel_powers(self, shape: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """For frames of `shape` (H, W): (3, H) rows 1, i, i² of the row indices i, and (W, 3)

@@ -111,7 +111,7 @@ class CameraModel:
         xy = self.pixels_to_normalised(uv_px)
         d = np.ones((len(xy), 3))
         d[:, :2] = xy
-        d /= np.sqrt((d * d).sum(axis=1))[:, None]
+        d /= np.sqrt((d * d).sum(axis=1, keepdims=True))
         rot, centre = self.camera_pose(pan_rad, tilt_rad)
         return d @ rot.T, centre
 
