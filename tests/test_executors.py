@@ -190,6 +190,14 @@ def test_camera_views_come_back_from_their_data_exactly(seed, steps, explored):
     assert back.view_range_m(3.0) == views.view_range_m(3.0) and back.sighted == views.sighted
 
 
+@pytest.mark.parametrize("field, value", [("capacity", 10**12), ("bins", 10**9), ("capacity", 0), ("bins", -1)])
+def test_camera_views_data_asking_for_an_absurd_size_is_refused_before_any_allocation(field, value):
+    """A tampered results file once made `from_data` allocate capacity × bins flags first: a MemoryError."""
+    data = {**CameraViews().as_data(), field: value}
+    with pytest.raises(ValueError, match="is not a size these views have"):
+        CameraViews.from_data(data)
+
+
 def test_a_ray_address_where_no_cluster_listens_is_a_clear_error_not_a_wait(tmp_path):
     import socket
 

@@ -36,6 +36,10 @@ from typing import Any
 
 import numpy as np
 
+# The most path points × bearing bins one CameraViews restored from data may hold (16 MB of flags;
+# the defaults hold 256 × 72).
+MAX_VIEW_CELLS = 1 << 24
+
 
 class CameraViews:
     """The directions the camera covered along the path, and the ranges it saw landmarks at (module docstring).
@@ -104,7 +108,11 @@ class CameraViews:
     def from_data(cls, data: dict[str, Any]) -> CameraViews:
         """The views `as_data` wrote; ValueError (or KeyError, TypeError) where the data is not such."""
         ranges = np.asarray(data["ranges"], dtype=np.int64)
-        views = cls(float(data["step_m"]), int(data["bins"]), int(data["capacity"]), float(data["range_quantile"]),
+        bins, capacity = int(data["bins"]), int(data["capacity"])
+        # Checked before anything is allocated: a few bytes of data must not ask for gigabytes.
+        if not (1 <= bins and 1 <= capacity and capacity * bins <= MAX_VIEW_CELLS):
+            raise ValueError(f"camera views: {capacity} points of {bins} bins is not a size these views have")
+        views = cls(float(data["step_m"]), bins, capacity, float(data["range_quantile"]),
                     int(data["min_sightings"]), float(data["max_range_m"]), len(ranges), int(data["max_ids"]))
         points = np.asarray(data["points_m"], dtype=float).reshape(-1, 2)
         count = len(points)
