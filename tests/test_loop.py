@@ -83,6 +83,22 @@ def test_publishes_at_the_configured_rate_and_on_every_change(tmp_path):
     assert any("identified sdr4x-c" in text for _, text in link.statuses)
 
 
+def test_close_stops_the_identification_worker_after_its_last_identification(tmp_path):
+    """The loop's identifications run on a worker thread; it was left running after the loop
+    ended, one thread per loop a process made."""
+    import threading
+
+    def workers():
+        return [t for t in threading.enumerate() if t.name.startswith("envid-identify")]
+
+    before = len(workers())
+    loop, link, clock, _ = make_loop(tmp_path, [WORLDS["c"]])
+    drive(loop, link, clock, WORLDS["c"], seed=1, duration_s=4.0)
+    assert loop.pipeline.counters.identifications > 0 and len(workers()) == before + 1
+    loop.close()
+    assert len(workers()) == before
+
+
 def test_the_env_message_carries_the_robots_time_not_the_loops(tmp_path):
     """ENV_IDENTIFICATION.time_usec is the robot's time (the newest odometry stamp taken in), also
     when the loop runs on the companion computer's clock, here 5000 s ahead of the robot's; and

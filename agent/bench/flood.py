@@ -72,6 +72,7 @@ def measure() -> dict[str, float | int | str | None]:
         stats = loop.stats.summary()
         status = loop.status()
         admission = loop.pipeline.admission
+        loop.close()
         db.close()
     link.close()
     return {

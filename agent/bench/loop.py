@@ -127,6 +127,7 @@ def measure(log: str) -> dict[str, float | str | None]:
             work = timed_run(loop, link)
         identify_cpu_s = (time.process_time() - process_s) - (time.thread_time() - thread_s)
         counters = loop.pipeline.counters
+        loop.close()
     return {
         **tick_summary(work, 1e3 / loop.config.loop.rate_hz),
         "identify_cpu_s": round(identify_cpu_s, 3), "rss_mb": peak_rss_mb(),

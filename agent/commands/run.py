@@ -226,6 +226,7 @@ def finish(args: argparse.Namespace, loop: AgentLoop, ticks: int) -> int:
         e = loop.estimate
         print(f"final: {e.state} {e.env_name or '-'} confidence {e.confidence:.3f}; "
               f"{len(loop.pipeline.mapper.landmark_ids)} landmarks; {ticks} ticks", file=sys.stderr)
+    loop.close()
     loop.link.close()
     loop.db.close()
     return 0

@@ -124,7 +124,7 @@ def visit(world: World, profile: RobotProfile, config: AgentConfig, db: EnvDatab
     result.learned = list(loop.events.learned)
     result.map_health = loop.pipeline.mapper.health()
     link.close()
-    identifier.close()  # the identification in work at the end, if any, is in cpu_ms whatever the machine's speed
+    loop.close()  # the identification in work at the end, if any, is in cpu_ms whatever the machine's speed
     return result
 
 

@@ -110,7 +110,7 @@ class CameraViews:
         ranges = np.asarray(data["ranges"], dtype=np.int64)
         bins, capacity = int(data["bins"]), int(data["capacity"])
         # Checked before anything is allocated: a few bytes of data must not ask for gigabytes.
-        if not (1 <= bins and 1 <= capacity and capacity * bins <= MAX_VIEW_CELLS):
+        if not (bins >= 1 and capacity >= 1 and capacity * bins <= MAX_VIEW_CELLS):
             raise ValueError(f"camera views: {capacity} points of {bins} bins is not a size these views have")
         views = cls(float(data["step_m"]), bins, capacity, float(data["range_quantile"]),
                     int(data["min_sightings"]), float(data["max_range_m"]), len(ranges), int(data["max_ids"]))

@@ -152,6 +152,11 @@ class AgentLoop:
     def request_stop(self) -> None:
         self._stop = True
 
+    def close(self) -> None:
+        """Stop the identification worker, once the identification in work has ended (the link and
+        the database are the caller's to close)."""
+        self.pipeline.identifier.close()
+
     def tick(self) -> None:
         """One step of the loop; never raises for bad input or a faulty link."""
         started = self.stopwatch()
