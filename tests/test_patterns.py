@@ -220,3 +220,35 @@ def test_verifying_only_the_maps_that_could_come_close_changes_no_answer(n_class
     for a, b in zip(pruned, everything, strict=True):
         assert (a.state, a.env_id, a.reason, a.n_matched) == (b.state, b.env_id, b.reason, b.n_matched)
         assert a.confidence == pytest.approx(b.confidence, abs=1e-6) and a.p_new == pytest.approx(b.p_new, abs=1e-6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.integers(0, 3)), max_size=60), st.integers(0, 2**32 - 1))
+def test_the_least_of_each_run_is_the_least_of_its_group_first_among_equals(entries, seed):
+    """`_least_per_run` against a sort: per run of equal keys, the entry of least d² (ties: the
+    first), as the lexicographic sort it replaced picked it."""
+    from agent.method.patterns import _least_per_run
+
+    keys = np.array(sorted(k for k, _ in entries), dtype=np.int64)
+    d2 = np.random.default_rng(seed).choice([0.5, 1.0, 2.0], size=len(keys))  # ties are common
+    expected = []
+    for key in np.unique(keys).tolist():
+        members = np.flatnonzero(keys == key)
+        expected.append(int(members[np.argmin(d2[members])]))  # argmin: the first of equals
+    assert _least_per_run(keys, d2).tolist() == expected
+
+
+def test_the_pairing_is_the_same_far_from_the_origin():
+    """The Euclidean pre-test is written in the expanded form |m|² + |s|² − 2 m·s, whose rounding
+    grows with the coordinates: a database and a visit moved 10 km away pair as they do at home."""
+    rng = np.random.default_rng(5)
+    maps = database(rng, 30, 2)
+    far = np.array([7_000.0, -7_000.0])
+    moved = [(j, LandmarkMap(m.ids, m.means_m + far, m.covs_m2, m.name, classes=m.classes)) for j, m in maps]
+    for j in (3, 11, 29):
+        current, _ = visit(rng, maps[j][1], 8, rng.uniform(-math.pi, math.pi), rng.uniform(-2, 2, 2))
+        current_far = LandmarkMap(current.ids, current.means_m + far, current.covs_m2, current.name,
+                                  classes=current.classes)
+        home = score_candidates(current, MapIndex.from_maps(maps), IdentifyParams()).candidates
+        away = score_candidates(current_far, MapIndex.from_maps(moved), IdentifyParams()).candidates
+        assert np.array_equal(home.rows, away.rows) and np.array_equal(home.slots, away.slots)

@@ -322,32 +322,46 @@ class TriangleIndex:
 
         Most pairs of a proposal are far apart: a Euclidean test first keeps only those that can
         pass the gate (d² ≥ |x|² / λ_max(Σ_i), λ_max(Σ_i) ≤ λ_max(Σ_l) + λ_max(Σ')), and the
-        exact d² of eq. 3 is computed for those alone."""
+        exact d² of eq. 3 is computed for those alone. The test runs over every (proposal, current,
+        stored) entry, so it is written as |m|² − g·λ_l + |s|² − g·λ' ≤ 2 m·s, m the moved current
+        landmark and s the stored one: one batched matrix product and two in-place subtractions
+        over the entries, no difference x materialised (it is taken for the few that pass). It keeps
+        a few rounding units more than the direct form (`slack_m2`), never fewer; the exact d²
+        decides."""
         marks = self.marks
         sizes = self.starts[maps + 1] - self.starts[maps]
         column = np.arange(int(sizes.max(initial=0)))
         stored = np.where(column < sizes[:, None], self.starts[maps][:, None] + column, -1)  # (H, n)
         safe = np.maximum(stored, 0)
         moved = rotation[:, None] * current.xy[None, :] + shift[:, None]  # (H, k)
-        x = moved[:, :, None] - marks.xy[safe][:, None, :]  # (H, k, n)
+        stored_xy = marks.xy[safe]  # (H, n)
         lam_cur = current.var_m2 + np.abs(current.aniso_m2)
         lam_sto = np.where(stored >= 0, marks.var_m2[safe] + np.abs(marks.aniso_m2[safe]), -np.inf)
-        near = x.real**2 + x.imag**2 <= gate_d2 * (lam_cur[None, :, None] + lam_sto[:, None, :])
-        h, i, c = np.nonzero(near)
+        moved_r2, stored_r2 = moved.real**2 + moved.imag**2, stored_xy.real**2 + stored_xy.imag**2
+        # The expanded form's rounding: a few units of the largest squared radius of the pass.
+        slack_m2 = 16.0 * np.finfo(float).eps * (moved_r2.max(initial=0.0) + stored_r2.max(initial=0.0))
+        margin = np.matmul(np.stack([2.0 * moved.real, 2.0 * moved.imag], axis=-1),
+                           np.stack([stored_xy.real, stored_xy.imag], axis=1))  # (H, k, n): 2 m·s
+        margin -= (moved_r2 - gate_d2 * lam_cur - slack_m2)[:, :, None]
+        margin -= (stored_r2 - gate_d2 * lam_sto)[:, None, :]
+        h, i, c = np.nonzero(margin >= 0.0)  # in (h, i, c) order, which every selection below keeps
         rows = stored[h, c]
         same = current.classes[i] == marks.classes[rows]
-        h, i, rows, x = h[same], i[same], rows[same], x[h[same], i[same], c[same]]
+        h, i, c, rows = h[same], i[same], c[same], rows[same]
+        x = moved[h, i] - marks.xy[rows]
         z = rotation[h]
         var = current.var_m2[i] + marks.var_m2[rows]
         aniso = z * z * current.aniso_m2[i] + marks.aniso_m2[rows]
         x_conj = x.conj()
         d2 = (x_conj * (var * x - aniso * x_conj)).real / (var * var - (aniso.real**2 + aniso.imag**2))
         inside = d2 <= gate_d2
-        h, i, rows, d2 = h[inside], i[inside], rows[inside], d2[inside]
-        # Each current landmark takes its nearest; then each stored one keeps its nearest claimant.
-        first = _nearest_per(h, i, d2)
-        h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
-        first = _nearest_per(h, rows, d2)
+        h, i, c, rows, d2 = h[inside], i[inside], c[inside], rows[inside], d2[inside]
+        # Each current landmark takes its nearest (its entries are one run already); then each
+        # stored one keeps its nearest claimant (its entries made one run by a stable sort).
+        first = _least_per_run(h * len(current.xy) + i, d2)
+        h, i, c, rows, d2 = h[first], i[first], c[first], rows[first], d2[first]
+        by_stored = np.argsort(h * len(column) + c, kind="stable")
+        first = by_stored[_least_per_run((h * len(column) + c)[by_stored], d2[by_stored])]
         h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
         slots = np.full((len(maps), len(current.xy)), -1, dtype=np.int64)
         best = np.full(slots.shape, np.inf)
@@ -355,11 +369,19 @@ class TriangleIndex:
         return slots, best
 
 
-def _nearest_per(h: np.ndarray, group: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    """Indices of the entry of least d2 of each (h, group) pair (entries as flat arrays)."""
-    order = np.lexsort((d2, group, h))
-    h, group = h[order], group[order]
-    return order[np.r_[True, (h[1:] != h[:-1]) | (group[1:] != group[:-1])]] if order.size else order
+def _least_per_run(key: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Indices of the entry of least d2 in each run of equal `key` (flat arrays; the first of equals),
+    in run order: one pass, no sort."""
+    if key.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    new_run = np.r_[True, key[1:] != key[:-1]]
+    starts = np.flatnonzero(new_run)
+    if starts.size == key.size:  # every run a single entry: the common case
+        return starts
+    run = np.cumsum(new_run) - 1
+    at_least = np.flatnonzero(d2 == np.minimum.reduceat(d2, starts)[run])
+    first: np.ndarray = at_least[np.r_[True, run[at_least][1:] != run[at_least][:-1]]]
+    return first
 
 
 def _alignment(cur: np.ndarray, sto: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
