@@ -244,6 +244,11 @@ class TriangleIndex:
         counts = hi - lo
         query = np.repeat(by_bin, counts)
         stored = np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+        # The shortest side is not in the sort, and most of the range fails on it: tested first at
+        # the widest tolerance any stored triangle allows (one column, its rows read in order), then all
+        # three sides exactly on what is left.
+        short = np.abs(sides[query, 0] - self.sides_m[stored, 0]) <= tolerance[query, 0]
+        query, stored = query[short], stored[short]
         agree = (np.abs(sides[query] - self.sides_m[stored])
                  <= z * np.sqrt(variances[query] + self.side_vars_m2[stored])).all(axis=1)
         return rows[query[agree]], stored[agree]
@@ -323,11 +328,11 @@ class TriangleIndex:
         Most pairs of a proposal are far apart: a Euclidean test first keeps only those that can
         pass the gate (d² ≥ |x|² / λ_max(Σ_i), λ_max(Σ_i) ≤ λ_max(Σ_l) + λ_max(Σ')), and the
         exact d² of eq. 3 is computed for those alone. The test runs over every (proposal, current,
-        stored) entry, so it is written as |m|² − g·λ_l + |s|² − g·λ' ≤ 2 m·s, m the moved current
-        landmark and s the stored one: one batched matrix product and two in-place subtractions
-        over the entries, no difference x materialised (it is taken for the few that pass). It keeps
-        a few rounding units more than the direct form (`slack_m2`), never fewer; the exact d²
-        decides."""
+        stored) entry, so it is written as 2 m·s − (|m|² − g·λ_l) − (|s|² − g·λ') ≥ 0, m the moved
+        current landmark and s the stored one: one batched product of the vectors (2m, g·λ_l − |m|²,
+        −1) and (s, 1, |s|² − g·λ'), no difference x materialised (it is taken for the few that
+        pass). It keeps a few rounding units more than the direct form (`slack_m2`), never fewer;
+        the exact d² decides."""
         marks = self.marks
         sizes = self.starts[maps + 1] - self.starts[maps]
         column = np.arange(int(sizes.max(initial=0)))
@@ -340,11 +345,13 @@ class TriangleIndex:
         moved_r2, stored_r2 = moved.real**2 + moved.imag**2, stored_xy.real**2 + stored_xy.imag**2
         # The expanded form's rounding: a few units of the largest squared radius of the pass.
         slack_m2 = 16.0 * np.finfo(float).eps * (moved_r2.max(initial=0.0) + stored_r2.max(initial=0.0))
-        margin = np.matmul(np.stack([2.0 * moved.real, 2.0 * moved.imag], axis=-1),
-                           np.stack([stored_xy.real, stored_xy.imag], axis=1))  # (H, k, n): 2 m·s
-        margin -= (moved_r2 - gate_d2 * lam_cur - slack_m2)[:, :, None]
-        margin -= (stored_r2 - gate_d2 * lam_sto)[:, None, :]
-        h, i, c = np.nonzero(margin >= 0.0)  # in (h, i, c) order, which every selection below keeps
+        u = np.stack([2.0 * moved.real, 2.0 * moved.imag, gate_d2 * lam_cur + slack_m2 - moved_r2,
+                      np.full(moved.shape, -1.0)], axis=-1)  # (H, k, 4)
+        v = np.stack([stored_xy.real, stored_xy.imag, np.ones(stored.shape), stored_r2 - gate_d2 * lam_sto],
+                     axis=1)  # (H, 4, n)
+        # The entries that pass, in (h, i, c) order, which every selection below keeps.
+        h, i_c = np.divmod(np.flatnonzero(np.matmul(u, v) >= 0.0), len(current.xy) * len(column))
+        i, c = np.divmod(i_c, len(column))
         rows = stored[h, c]
         same = current.classes[i] == marks.classes[rows]
         h, i, c, rows = h[same], i[same], c[same], rows[same]
