@@ -11,7 +11,7 @@ from agent.bench import envdb as envdb_bench
 from agent.bench import identify as identify_bench
 from agent.bench import loop as loop_bench
 from agent.bench.timing import interleaved_timings, median_timing
-from agent.method.identify import IdentifyParams
+from agent.method.identify import IdentifyParams, identify
 from agent.runtime.envdb import EnvDatabase
 
 
@@ -169,13 +169,18 @@ def test_the_class_identify_bench_times_identifications_of_maps_named_by_class_o
     d_seen = np.linalg.norm(seen.means_m[:, None] - seen.means_m[None], axis=-1)
     d_stored = np.linalg.norm(stored.means_m[truth][:, None] - stored.means_m[truth][None], axis=-1)
     assert 0 < np.abs(d_seen - d_stored).max() < 10 * bench.NOISE_M
-    timed = []
+    timed, queries = [], []
     monkeypatch.setattr(bench, "SIZES", (10,))
     monkeypatch.setattr(bench, "identify", lambda current, index, params: timed.append(
-        (current.name, len(index), current.classes != current.ids)))
+        (current.name, len(index), current.classes != current.ids)) or queries.append((current, index)))
     out = bench.run()
-    assert timed == [("seen", 10, True)] * len(bench.CLASS_COUNTS) * 23  # 2 warm-up and 21 timed each
-    assert set(out) == {"index_build_ms", "K1", "K2", "K1_wall", "K2_wall"} and set(out["K2"]) == {"10"}
+    # A stored room's map, then one of a room not stored, per K: 2 warm-up and 21 timed calls each.
+    assert timed == [("seen", 10, True)] * len(bench.CLASS_COUNTS) * 2 * 23
+    answers = [identify(*queries[23 * n]).state for n in range(2 * len(bench.CLASS_COUNTS))]
+    assert answers == ["identified", "unknown"] * len(bench.CLASS_COUNTS)
+    assert set(out) == {"index_build_ms", *(f"K{k}{case}{clock}" for k in (1, 2) for case in ("", "_new")
+                                            for clock in ("", "_wall"))}
+    assert set(out["K2"]) == set(out["K2_new"]) == {"10"}
     assert set(out["index_build_ms"]) == {"K1", "K2"}
 
 

@@ -6,7 +6,9 @@ of them, moved (1.5 m, −2 m), rotated (40°), with σ 3 cm noise and named by 
 the pattern index (agent/method/patterns.py) must find correspondence and alignment together.
 Keys "K1", "K2": CPU ms per identification at N = 10, 100, 1000 (median of 21 after 2 untimed
 calls, the first of which builds the pattern index); "K1_wall", "K2_wall": the wall ms of the
-same calls; "index_build_ms": CPU ms to build the index of the 1000-map database of each K.
+same calls; "K1_new", "K2_new" (and their "_wall"): the same for a room that is not stored, drawn
+as the stored ones are (the costlier case: no stored map stands out, so every map a pattern
+matches is verified); "index_build_ms": CPU ms to build the index of the 1000-map database of each K.
 """
 
 from __future__ import annotations
@@ -61,17 +63,20 @@ def run() -> dict[str, dict[str, float]]:
     params = IdentifyParams()
     out: dict[str, dict[str, float]] = {"index_build_ms": {}}
     for n_classes in CLASS_COUNTS:
-        cpu, wall = {}, {}
+        for key in (f"K{n_classes}", f"K{n_classes}_wall", f"K{n_classes}_new", f"K{n_classes}_new_wall"):
+            out[key] = {}
         for size in SIZES:
             rng = np.random.default_rng(size + n_classes)
             maps = [(j, alike_room(rng, N_LANDMARKS, n_classes, f"room-{j}")) for j in range(size)]
             index = MapIndex.from_maps(maps)
             current, _ = seen_by_class(rng, maps[size // 2][1], N_LANDMARKS, TURN_RAD, MOVE_M)
+            new_place, _ = seen_by_class(rng, alike_room(rng, N_LANDMARKS, n_classes, "not-stored"), N_LANDMARKS,
+                                         TURN_RAD, MOVE_M)
             if size == max(SIZES):
                 start = time.process_time()
                 index.patterns(True, params.outlier_chi2)
                 out["index_build_ms"][f"K{n_classes}"] = round((time.process_time() - start) * 1e3, 3)
-            timing = median_timing(functools.partial(identify, current, index, params), repeats=21)
-            cpu[str(size)], wall[str(size)] = round(timing.cpu_ms, 3), round(timing.wall_ms, 3)
-        out[f"K{n_classes}"], out[f"K{n_classes}_wall"] = cpu, wall
+            for key, query in ((f"K{n_classes}", current), (f"K{n_classes}_new", new_place)):
+                timing = median_timing(functools.partial(identify, query, index, params), repeats=21)
+                out[key][str(size)], out[f"{key}_wall"][str(size)] = round(timing.cpu_ms, 3), round(timing.wall_ms, 3)
     return out
