@@ -345,10 +345,14 @@ class TriangleIndex:
         moved_r2, stored_r2 = moved.real**2 + moved.imag**2, stored_xy.real**2 + stored_xy.imag**2
         # The expanded form's rounding: a few units of the largest squared radius of the pass.
         slack_m2 = 16.0 * np.finfo(float).eps * (moved_r2.max(initial=0.0) + stored_r2.max(initial=0.0))
-        u = np.stack([2.0 * moved.real, 2.0 * moved.imag, gate_d2 * lam_cur + slack_m2 - moved_r2,
-                      np.full(moved.shape, -1.0)], axis=-1)  # (H, k, 4)
-        v = np.stack([stored_xy.real, stored_xy.imag, np.ones(stored.shape), stored_r2 - gate_d2 * lam_sto],
-                     axis=1)  # (H, 4, n)
+        u = np.empty((*moved.shape, 4))  # (H, k, 4), each column written in place
+        np.multiply(moved.real, 2.0, out=u[..., 0])
+        np.multiply(moved.imag, 2.0, out=u[..., 1])
+        np.subtract(gate_d2 * lam_cur + slack_m2, moved_r2, out=u[..., 2])
+        u[..., 3] = -1.0
+        v = np.empty((len(maps), 4, len(column)))  # (H, 4, n)
+        v[:, 0], v[:, 1], v[:, 2] = stored_xy.real, stored_xy.imag, 1.0
+        np.subtract(stored_r2, gate_d2 * lam_sto, out=v[:, 3])
         # The entries that pass, in (h, i, c) order, which every selection below keeps.
         h, i_c = np.divmod(np.flatnonzero(np.matmul(u, v) >= 0.0), len(current.xy) * len(column))
         i, c = np.divmod(i_c, len(column))
@@ -394,8 +398,10 @@ def _least_per_run(key: np.ndarray, d2: np.ndarray) -> np.ndarray:
 def _alignment(cur: np.ndarray, sto: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rigid motion (unit complex rotation, shift as x + iy, both (H,)) that best maps the points
     cur (H, k) onto sto (H, k) (x + iy) where mask (H, k) holds: the paper's closed form (eq. 6–7,
-    unweighted), matching.weighted_procrustes with the pairs last."""
-    theta, T, _, _ = weighted_procrustes(mask.astype(float), cur.real, cur.imag, sto.real, sto.imag, axis=-1)
+    unweighted), matching.weighted_procrustes in its fast layout, pairs first (the same numbers,
+    in half the time of pairs last at thousands of proposals)."""
+    cur, sto, weights = (np.ascontiguousarray(a.T) for a in (cur, sto, mask.astype(float)))
+    theta, T, _, _ = weighted_procrustes(weights, cur.real, cur.imag, sto.real, sto.imag, axis=0)
     return np.exp(1j * theta), T[..., 0] + 1j * T[..., 1]
 
 
