@@ -202,6 +202,11 @@ class TriangleIndex:
         self.rows, self.sides_m, self.side_vars_m2 = rows[order], sides[order], variances[order]
         self.max_side_var_m2 = float(variances.max(initial=0.0))
         self.owner = np.searchsorted(starts, self.rows[:, 0], side="right") - 1
+        # Per stored landmark, what the pairing's pre-test reads (`_pair`): the largest eigenvalue of
+        # its covariance and its squared distance from the origin; a last entry for "no landmark"
+        # (row −1), which no current landmark comes near.
+        self._reach_m2 = np.append(marks.var_m2 + np.abs(marks.aniso_m2), -np.inf)
+        self._radius2_m2 = np.append(np.abs(marks.xy) ** 2, 0.0)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -337,12 +342,10 @@ class TriangleIndex:
         sizes = self.starts[maps + 1] - self.starts[maps]
         column = np.arange(int(sizes.max(initial=0)))
         stored = np.where(column < sizes[:, None], self.starts[maps][:, None] + column, -1)  # (H, n)
-        safe = np.maximum(stored, 0)
         moved = rotation[:, None] * current.xy[None, :] + shift[:, None]  # (H, k)
-        stored_xy = marks.xy[safe]  # (H, n)
+        stored_xy = marks.xy[np.maximum(stored, 0)]  # (H, n)
         lam_cur = current.var_m2 + np.abs(current.aniso_m2)
-        lam_sto = np.where(stored >= 0, marks.var_m2[safe] + np.abs(marks.aniso_m2[safe]), -np.inf)
-        moved_r2, stored_r2 = moved.real**2 + moved.imag**2, stored_xy.real**2 + stored_xy.imag**2
+        moved_r2, stored_r2 = moved.real**2 + moved.imag**2, self._radius2_m2[stored]
         # The expanded form's rounding: a few units of the largest squared radius of the pass.
         slack_m2 = 16.0 * np.finfo(float).eps * (moved_r2.max(initial=0.0) + stored_r2.max(initial=0.0))
         u = np.empty((*moved.shape, 4))  # (H, k, 4), each column written in place
@@ -352,7 +355,7 @@ class TriangleIndex:
         u[..., 3] = -1.0
         v = np.empty((len(maps), 4, len(column)))  # (H, 4, n)
         v[:, 0], v[:, 1], v[:, 2] = stored_xy.real, stored_xy.imag, 1.0
-        np.subtract(stored_r2, gate_d2 * lam_sto, out=v[:, 3])
+        np.subtract(stored_r2, gate_d2 * self._reach_m2[stored], out=v[:, 3])
         # The entries that pass, in (h, i, c) order, which every selection below keeps.
         h, i_c = np.divmod(np.flatnonzero(np.matmul(u, v) >= 0.0), len(current.xy) * len(column))
         i, c = np.divmod(i_c, len(column))
@@ -368,11 +371,15 @@ class TriangleIndex:
         inside = d2 <= gate_d2
         h, i, c, rows, d2 = h[inside], i[inside], c[inside], rows[inside], d2[inside]
         # Each current landmark takes its nearest (its entries are one run already); then each
-        # stored one keeps its nearest claimant (its entries made one run by a stable sort).
+        # stored one keeps its nearest claimant: most have one, the others' claims are made one
+        # run by a stable sort.
         first = _least_per_run(h * len(current.xy) + i, d2)
         h, i, c, rows, d2 = h[first], i[first], c[first], rows[first], d2[first]
-        by_stored = np.argsort(h * len(column) + c, kind="stable")
-        first = by_stored[_least_per_run((h * len(column) + c)[by_stored], d2[by_stored])]
+        claimed = h * len(column) + c
+        contested = np.bincount(claimed, minlength=len(maps) * len(column))[claimed] > 1
+        by_stored = np.flatnonzero(contested)[np.argsort(claimed[contested], kind="stable")]
+        first = np.concatenate([np.flatnonzero(~contested),
+                                by_stored[_least_per_run(claimed[by_stored], d2[by_stored])]])
         h, i, rows, d2 = h[first], i[first], rows[first], d2[first]
         slots = np.full((len(maps), len(current.xy)), -1, dtype=np.int64)
         best = np.full(slots.shape, np.inf)
