@@ -252,3 +252,20 @@ def test_the_pairing_is_the_same_far_from_the_origin():
         home = score_candidates(current, MapIndex.from_maps(maps), IdentifyParams()).candidates
         away = score_candidates(current_far, MapIndex.from_maps(moved), IdentifyParams()).candidates
         assert np.array_equal(home.rows, away.rows) and np.array_equal(home.slots, away.slots)
+
+
+def test_a_stored_landmark_claimed_by_two_current_ones_pairs_with_the_nearer_only():
+    """One current landmark per stored one: where two come within the gate of the same stored
+    landmark, the nearer keeps it and the other stays unpaired (it is not passed to another)."""
+    stored = LandmarkMap(("C#1", "C#2", "C#3"), np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]]),
+                         np.broadcast_to(np.eye(2) * SIGMA_M**2, (3, 2, 2)), "room", classes=("C",) * 3)
+    index = MapIndex.from_maps([(0, stored)])
+    gate_d2 = IdentifyParams().outlier_chi2  # the gate identification pairs with
+    triangles = index.patterns(True, gate_d2)
+    xy = np.array([0.05 + 0.0j, 0.02j, 3.01 + 0.0j, 9.0 + 9.0j])  # two near C#1, one at C#2, one far
+    var, aniso = complex_covs(cov_triples(np.broadcast_to(np.eye(2) * SIGMA_M**2, (4, 2, 2))))
+    current = Landmarks(xy, var, aniso, np.full(4, triangles.marks.classes[0]))
+    slots, d2 = triangles._pair(current, np.array([0]), np.array([1.0 + 0.0j]), np.array([0.0j]),
+                                gate_d2)
+    assert slots[0].tolist() == [-1, 0, 1, -1]
+    assert np.isfinite(d2[0]).tolist() == [False, True, True, False]
