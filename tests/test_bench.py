@@ -169,12 +169,12 @@ def test_the_class_identify_bench_times_identifications_of_maps_named_by_class_o
     d_seen = np.linalg.norm(seen.means_m[:, None] - seen.means_m[None], axis=-1)
     d_stored = np.linalg.norm(stored.means_m[truth][:, None] - stored.means_m[truth][None], axis=-1)
     assert 0 < np.abs(d_seen - d_stored).max() < 10 * bench.NOISE_M
-    timed, queries = [], []
+    queries = []
     monkeypatch.setattr(bench, "SIZES", (10,))
-    monkeypatch.setattr(bench, "identify", lambda current, index, params: timed.append(
-        (current.name, len(index), current.classes != current.ids)) or queries.append((current, index)))
+    monkeypatch.setattr(bench, "identify", lambda current, index, params: queries.append((current, index)))
     out = bench.run()
     # A stored room's map, then one of a room not stored, per K: 2 warm-up and 21 timed calls each.
+    timed = [(current.name, len(index), current.classes != current.ids) for current, index in queries]
     assert timed == [("seen", 10, True)] * len(bench.CLASS_COUNTS) * 2 * 23
     answers = [identify(*queries[23 * n]).state for n in range(2 * len(bench.CLASS_COUNTS))]
     assert answers == ["identified", "unknown"] * len(bench.CLASS_COUNTS)
