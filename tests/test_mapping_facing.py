@@ -1,11 +1,12 @@
 """Landmark facings in the stochastic map: the (x, y, φ) state against a dense textbook EKF, its
-consistency (NEES), maps without facings unchanged bit for bit, and faces seen from behind refused."""
+consistency (NEES), maps without facings unchanged, and faces seen from behind refused."""
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,19 +143,21 @@ def test_landmark_pose_nees_with_facings_inside_the_95_percent_band() -> None:
         assert lo <= np.mean(values) <= hi, (dof, lo, hi, np.mean(values))
 
 
-def _digest(m: StochasticMap, h: hashlib._Hash) -> None:
-    out = m.landmark_map()
-    for a in (m.x, m.P, out.means_m, out.covs_m2):
-        h.update(np.ascontiguousarray(a).tobytes())
+#: x, P and the exported map of the runs of `runs_without_facings`, as the stochastic map gave them
+#: before facings joined the state. Recorded where this code gave that version's sha256 of the same
+#: arrays bit for bit; a digest holds on one kind of CPU only (numpy picks its kernels by the
+#: CPU's instruction sets, and they round differently), so they are compared to 1e-9 here, the
+#: discrete outcomes exactly.
+BEFORE_FACINGS = Path(__file__).with_name("data") / "map_before_facings.json"
+#: Random directions v of the quadratic forms vᵀPv that stand for the whole of P.
+_N_FORMS = 4
 
 
-def test_runs_without_facings_are_bit_identical_to_the_map_before_facings() -> None:
-    """x, P and the map of runs without facing (white and coloured sighting errors, ambiguous
-    observations, buffer growth) hash as the stochastic map gave them before facings joined the
-    state (the digest recorded with that version, on IEEE doubles; every iteration taken, as
-    then: the iterations' early stop came later)."""
+def runs_without_facings() -> list[StochasticMap]:
+    """Runs without facing: white and coloured sighting errors, ambiguous observations, buffer
+    growth; every iteration taken, as then (the iterations' early stop came later)."""
     every_iteration = MappingParams(relinearisation_tolerance=0.0)
-    h = hashlib.sha256()
+    maps = []
     for seed, coloured in ((3, None), (4, ColouredSightingError(0.03, 0.02, 1.0, 1.0))):
         rng = np.random.default_rng(seed)
         lm = sim.room_landmarks(rng, 30)
@@ -162,10 +165,7 @@ def test_runs_without_facings_are_bit_identical_to_the_map_before_facings() -> N
         for step in sim.run(rng, lm, steps=300):
             m.predict(step.delta)
             m.update(step.observations)
-        _digest(m, h)
-        h.update(repr((m.landmark_ids, m.health().rejected, m.health().inflated)).encode())
-    assert h.hexdigest() == "702ce2067cf173fc7eb60b047cbba91241fe6fb1846588c6f5812d3592246a8f"
-    h = hashlib.sha256()
+        maps.append(m)
     rng = np.random.default_rng(6)
     lm = sim.room_landmarks(rng, 24)
     m = StochasticMap(sim.NOISE, every_iteration)
@@ -173,11 +173,30 @@ def test_runs_without_facings_are_bit_identical_to_the_map_before_facings() -> N
         m.predict(step.delta)
         m.update([dataclasses.replace(o, landmark_id="C#?", class_id="C") if int(o.landmark_id[1:]) % 4 == 0 else o
                   for o in step.observations])
-    _digest(m, h)
+    return [*maps, m]
+
+
+def fingerprint(m: StochasticMap) -> dict[str, object]:
+    """What a run left: its landmarks, counters and classes exactly; x, the diagonal of P, vᵀPv
+    for seeded directions v, the exported means and covariances as numbers."""
     out = m.landmark_map()
-    h.update(repr((out.ids, out.classes)).encode())
-    assert h.hexdigest() == "2f926ad502ef238234fc8080d56bf67c95de57e9577a4bc64cd5595445d57cf3"
-    assert not out.has_facing.any()
+    forms = np.random.default_rng(0).normal(size=(_N_FORMS, m.x.size))
+    return {"ids": list(out.ids), "classes": list(out.classes), "rejected": m.health().rejected,
+            "inflated": m.health().inflated, "has_facing": bool(out.has_facing.any()),
+            "x": m.x.tolist(), "p_diagonal": np.diag(m.P).tolist(),
+            "p_forms": np.einsum("ki,ij,kj->k", forms, m.P, forms).tolist(),
+            "means": out.means_m.ravel().tolist(), "covs": out.covs_m2.ravel().tolist()}
+
+
+def test_runs_without_facings_are_the_map_before_facings() -> None:
+    recorded = json.loads(BEFORE_FACINGS.read_text())
+    runs = [fingerprint(m) for m in runs_without_facings()]
+    assert len(runs) == len(recorded)
+    for run, before in zip(runs, recorded, strict=True):
+        for key in ("ids", "classes", "rejected", "inflated", "has_facing"):
+            assert run[key] == before[key], key
+        for key in ("x", "p_diagonal", "p_forms", "means", "covs"):
+            np.testing.assert_allclose(run[key], before[key], rtol=1e-9, atol=1e-15, err_msg=key)
 
 
 def mapped_facing_ahead() -> StochasticMap:
