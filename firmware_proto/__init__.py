@@ -15,6 +15,7 @@ import hashlib
 import importlib.util
 import io
 import os
+import py_compile
 import re
 import shutil
 import sys
@@ -106,12 +107,30 @@ def generated_path() -> Path:
     return cache_dir() / "mavlink" / xml_hash()[:16] / "envid.py"
 
 
+def compile_generated(path: Path) -> None:
+    """Compile the generated module at `path` to its bytecode file beside it, unless one newer
+    than the source is there.
+
+    The import reads a valid bytecode file even where the environment turns writing them off
+    (PYTHONDONTWRITEBYTECODE), and the generated module is 1.8 MB of source: compiling it is
+    half a second of every start of an agent or an emulator on a desktop core. A cache folder
+    that cannot be written only costs that time.
+    """
+    compiled = Path(importlib.util.cache_from_source(str(path)))
+    if compiled.exists() and compiled.stat().st_mtime >= path.stat().st_mtime:
+        return  # compiled after the source was written
+    with contextlib.suppress(OSError, py_compile.PyCompileError):  # the import then compiles, or says why not
+        py_compile.compile(str(path), cfile=str(compiled), doraise=True,
+                           invalidation_mode=py_compile.PycInvalidationMode.TIMESTAMP)
+
+
 @functools.cache
 def dialect() -> ModuleType:
-    """The generated pymavlink dialect module for envid.xml (generated on first use)."""
+    """The generated pymavlink dialect module for envid.xml (generated and compiled on first use)."""
     path = generated_path()
     if not path.exists():
         generate_python(path)
+    compile_generated(path)
     spec = importlib.util.spec_from_file_location(MODULE_NAME, path)
     if spec is None or spec.loader is None:
         raise ImportError(f"cannot load the generated bindings {path}")

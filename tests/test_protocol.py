@@ -95,3 +95,32 @@ def test_an_empty_database_is_undefined_in_the_code_on_the_wire_and_in_the_docs(
     protocol = (Path(firmware_proto.__file__).parent / "PROTOCOL.md").read_text(encoding="utf-8")
     states = protocol[protocol.index("- `state` (ENV_ID_STATE)"):protocol.index("1 UNKNOWN")]
     assert "empty database" in states and "`empty-database`" in states
+
+
+def test_the_generated_module_is_compiled_even_where_bytecode_writing_is_off(tmp_path, monkeypatch):
+    """The bytecode file beside the generated module is one the import accepts: this Python's
+    magic number, and the source's modification time and size (pyc header, PEP 552)."""
+    import importlib.util
+    import struct
+    import sys
+
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    source = firmware_proto.generate_python(tmp_path / "envid.py")
+    firmware_proto.compile_generated(source)
+    header = Path(importlib.util.cache_from_source(str(source))).read_bytes()[:16]
+    magic, flags, mtime, size = struct.unpack("<4sIII", header)
+    stat = source.stat()
+    assert (magic, flags, mtime, size) == (importlib.util.MAGIC_NUMBER, 0, int(stat.st_mtime) & 0xFFFFFFFF,
+                                           stat.st_size & 0xFFFFFFFF)
+
+
+def test_a_cache_folder_that_cannot_be_written_only_costs_time(tmp_path, monkeypatch):
+    import py_compile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError("read-only cache folder")
+
+    source = firmware_proto.generate_python(tmp_path / "envid.py")
+    monkeypatch.setattr(py_compile, "compile", refuse)
+    firmware_proto.compile_generated(source)  # no error
+    assert not Path(tmp_path / "__pycache__").exists()
