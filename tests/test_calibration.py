@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from agent.bench.identify_classes import alike_room
 from agent.method.identify import MapIndex, identify
@@ -58,6 +60,10 @@ def test_the_twins_of_the_site_get_the_twin_prior(fitted):
     rho = {int(k): v for k, v in point.twin_priors.items()}
     assert min(rho[3], rho[4]) > 10 * max(rho[1], rho[2], rho[5])
     assert point.twin_difference == pytest.approx(2 / 8, abs=0.13)  # two of eight exchanged
+    for twin in ("3", "4"):  # the twin visits of each are the other's: one kind of twin
+        forms = point.twin_differences[twin]
+        assert sum(w for _, w in forms) == pytest.approx(1.0)
+        assert sum(d * w for d, w in forms) == pytest.approx(2 / 8, abs=0.13)
     assert point.false_accept <= point.target_fa and point.visits_new == point.visits_own == 40
     assert 0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= max(TEMPERATURES)
     assert point.revision == 5 and point.robot == "sdr4x"
@@ -184,3 +190,58 @@ def test_a_simulated_visit_sees_the_facings_the_stored_map_knows_and_none_it_doe
     assert np.isnan(blind.facing_rad).all()
     again, _ = simulate_visit(plain, profile, mapping, VisitModel(), np.random.default_rng(3))
     assert np.array_equal(again.means_m, blind.means_m)
+
+
+@given(st.lists(st.sampled_from([0.1, 0.125, 0.2, 0.25, 0.5, 0.6, 0.625, 0.7, 0.75, 0.9]), min_size=1, max_size=40))
+def test_twin_forms_are_the_shares_seen_with_their_frequencies(shares):
+    forms = calibration.twin_forms_of(shares)
+    deltas, weights = zip(*forms, strict=True)
+    assert 1 <= len(forms) <= calibration.MAX_TWIN_FORMS and list(deltas) == sorted(deltas)
+    assert sum(weights) == pytest.approx(1.0) and min(shares) <= min(deltas) <= max(deltas) <= max(shares)
+    assert sum(d * w for d, w in forms) == pytest.approx(np.mean(shares), abs=0.2)
+    if len(set(shares)) <= calibration.MAX_TWIN_FORMS:  # each share its own form, weighed by its count
+        assert dict(forms) == pytest.approx({s: shares.count(s) / len(shares) for s in set(shares)})
+
+
+def _near_copy_visit() -> tuple[MapIndex, LandmarkMap]:
+    """A site of three rooms of eight beacons and 60 rooms of other beacons (as many maps as a
+    site of that many rooms gives each its prior), and a visit of a near-copy of room 1 (one
+    landmark moved) that never saw the moved landmark: its map is room 1's other seven."""
+    rng = np.random.default_rng(8)
+    entries = site(rng)[:3] + [(4 + k, LandmarkMap.isotropic([f"X{k}-{i}" for i in range(8)],
+                                                            rng.uniform(-2.5, 2.5, (8, 2)), 0.05, f"other-{k}"))
+                               for k in range(60)]
+    room = entries[0][1]
+    seen = [i for i in room.ids if i != room.ids[0]]
+    visit = LandmarkMap.isotropic(seen, room.means_m[1:] + np.random.default_rng(4).normal(scale=0.02, size=(7, 2)),
+                                  0.05, "visit")
+    return MapIndex.from_maps(entries), visit
+
+
+def test_a_twin_is_the_mixture_of_its_forms():
+    index, visit = _near_copy_visit()
+    base = replace(load_agent_config().identify, twin_priors=((1, 0.05),), temperature=2.8)
+
+    def room_1(forms):
+        estimate = identify(visit, index, replace(base, twin_differences=((1, forms),)))
+        return next(r for r in estimate.ranking if r.env_id == 1)
+
+    near, far, both = room_1(((0.125, 1.0),)), room_1(((0.625, 1.0),)), room_1(((0.125, 0.4), (0.625, 0.6)))
+    assert near.log_lr == far.log_lr == both.log_lr  # the room itself is as before
+    assert both.log_lr_twin == pytest.approx(np.logaddexp(np.log(0.4) + near.log_lr_twin,
+                                                          np.log(0.6) + far.log_lr_twin), rel=1e-12)
+    # A visit that matches room 1 in every landmark it saw: a near-copy of room 1 explains it
+    # almost as well as room 1 itself, a room two thirds different hardly at all.
+    assert near.log_lr_twin > far.log_lr_twin + 3.0
+    assert far.posterior > 0.99 > both.posterior
+
+
+def test_an_operating_point_of_single_twin_differences_reads_as_one_form_each(fitted):
+    _, point = fitted
+    old = {**point.as_dict(), "twin_differences": {"3": 0.25, "4": 0.3}}  # as stored before twin forms
+    assert OperatingPoint.from_dict(old).twin_differences == {"3": [[0.25, 1.0]], "4": [[0.3, 1.0]]}
+    params = OperatingPoint.from_dict(old).apply(load_agent_config().identify)[0]
+    assert params.twin_differences == ((3, ((0.25, 1.0),)), (4, ((0.3, 1.0),)))
+    for bad in ([[0.2, 0.5]], [[1.2, 1.0]], [], [[0.2, 1.0, 3]], [[0.2, -0.5], [0.4, 1.5]], "0.2"):
+        with pytest.raises(ValueError, match="twin forms"):
+            OperatingPoint.from_dict({**point.as_dict(), "twin_differences": {"3": bad}})

@@ -28,10 +28,13 @@ Rooms that are twins. A new place is not always unlike every stored one: a site 
 laid out alike (the same beacon plan, a copied layout), and one visit cannot tell "stored room j,
 changed since" from "another room laid out like j". So a new place has two forms: unlike every
 stored map (landmarks anywhere, the reference of the ratios), or a twin of stored map j — the
-same model with a larger difference rate δ_j (twins differ in a good share of their landmarks,
-a room changes in few), with prior weight ρ_j relative to a place unlike any. Both are per map
-from `envid calibrate` (a room that another room of the site resembles gets a larger ρ_j), else
-`twin_difference` and `twin_prior` shared evenly by the stored maps.
+same model with a larger difference rate δ (twins differ in a good share of their landmarks,
+a room changes in few), with prior weight ρ_j relative to a place unlike any. How much j's
+twins differ is a distribution over δ, its twin forms (δ_c, w_c): the twin's likelihood is the
+mixture Σ_c w_c p(visit | δ_c), since the rooms that resemble j may be a near-copy beside
+rooms that share part of its layout by chance. Both are per map from `envid calibrate` (a room
+that another room of the site resembles gets a larger ρ_j), else `twin_prior` shared evenly by
+the stored maps and one form, `twin_difference`.
 A visit that matches j in every landmark favours j over its twin by log((1 − ε)/(1 − δ)) per
 landmark; each differing landmark favours the twin by log(δ/ε).
 

@@ -65,6 +65,9 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
+#: A map's twin forms: (δ, weight) pairs, weights summing to 1 (IdentifyParams.twin_differences).
+TwinForms = tuple[tuple[float, float], ...]
+
 METHODS = ("closed-form", "mahalanobis")
 # Landmarks per CameraViews.in_view call: bounds its temporaries (landmarks × path points).
 _IN_VIEW_BLOCK = 1024
@@ -93,8 +96,10 @@ class IdentifyParams:
     ranking_size: how many of the best candidates the estimate lists.
     change_probability, twin_difference, twin_prior, miss_probability, view_range_m,
     area_margin_m, new_place_prior, temperature: the visit model of agent/method/evidence.py (EvidenceParams).
-    twin_priors, twin_differences: (env_id, ρ_j) and (env_id, δ_j) of the maps `envid calibrate`
-    gave one (the others share twin_prior and use twin_difference).
+    twin_priors, twin_differences: (env_id, ρ_j) and (env_id, twin forms) of the maps `envid
+    calibrate` gave them (the others share twin_prior and have one form, twin_difference); a map's
+    twin forms are (δ, weight) pairs, weights summing to 1: its twins differ from it in a share δ
+    of their landmarks with that probability (agent/method/evidence.py).
     accept_posterior: smallest posterior of the best map to answer `identified`.
     """
 
@@ -114,7 +119,7 @@ class IdentifyParams:
     twin_difference: float = 0.3
     twin_prior: float = 0.1
     twin_priors: tuple[tuple[int, float], ...] = ()
-    twin_differences: tuple[tuple[int, float], ...] = ()
+    twin_differences: tuple[tuple[int, TwinForms], ...] = ()
     miss_probability: float = 0.1
     view_range_m: float = 1.5
     area_margin_m: float = 1.0
@@ -127,6 +132,23 @@ class IdentifyParams:
         """The visit model's parameters, made at the first use (the fields are frozen)."""
         return EvidenceParams(self.change_probability, self.miss_probability, self.new_place_prior,
                               self.temperature)
+
+    @functools.cached_property
+    def twin_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """twin_differences as arrays, made at the first use: the env ids (K,) in increasing order,
+        and their forms' δ (C, K) and log weights (C, K), C the most forms of any; a map with fewer
+        forms has weight 0 (log −inf) in the rows beyond them, where δ repeats its first form's."""
+        table = dict(self.twin_differences)  # a repeated env_id: its last forms count
+        keys = np.array(sorted(table), dtype=np.int64)
+        rows = max((len(table[k]) for k in table), default=1)
+        deltas = np.full((rows, keys.size), self.twin_difference)
+        log_weights = np.full((rows, keys.size), -np.inf)
+        for column, key in enumerate(keys.tolist()):
+            forms = np.array(table[key], dtype=float).reshape(-1, 2)
+            deltas[:, column] = forms[0, 0]
+            deltas[:len(forms), column] = forms[:, 0]
+            log_weights[:len(forms), column] = np.log(forms[:, 1])
+        return keys, deltas, log_weights
 
 
 class MapIndex:
@@ -561,6 +583,22 @@ def per_map(table: Sequence[tuple[int, float]], env_ids: Sequence[int] | np.ndar
     return values
 
 
+def twin_forms(params: IdentifyParams, env_ids: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The twin forms of maps `env_ids` (B,): δ (C, B) and log weights (C, B) (IdentifyParams.twin_table);
+    a map without calibrated forms has one, twin_difference, of weight 1."""
+    ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+    keys, table_deltas, table_log_weights = params.twin_table
+    deltas = np.full((table_deltas.shape[0], ids.size), params.twin_difference)
+    log_weights = np.full(deltas.shape, -np.inf)
+    log_weights[0] = 0.0
+    if keys.size:
+        at = np.minimum(np.searchsorted(keys, ids), keys.size - 1)
+        hit = keys[at] == ids
+        deltas[:, hit] = table_deltas[:, at[hit]]
+        log_weights[:, hit] = table_log_weights[:, at[hit]]
+    return deltas, log_weights
+
+
 def twin_prior_of(env_ids: Sequence[int] | np.ndarray, params: IdentifyParams) -> np.ndarray:
     """ρ_j of the stored maps `env_ids` (the whole database): per map from params.twin_priors,
     else twin_prior shared evenly."""
@@ -604,18 +642,28 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     else:
         n_unseen = _unseen_in_view(cand, judged, theta, T, views, views.view_range_m(params.view_range_m))
     ev = params.evidence
-    # The room itself (ε) and its twin (δ_j) in one pass: (2, J) rates.
-    rates = np.empty((2, judged.size))
-    rates[0] = ev.change_probability
-    rates[1] = per_map(params.twin_differences, cand.index.env_ids[cand.rows[judged]], params.twin_difference)
-    llr, llr_twin = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
-                                         ev.miss_probability)
+    # The room itself (ε) and each form of its twin (δ_j) in one pass: (1 + C, J) rates; the twin's
+    # ratio is the mixture of its forms'.
+    twin_deltas, twin_log_weights = twin_forms(params, cand.index.env_ids[cand.rows[judged]])
+    rates = np.vstack([np.full((1, judged.size), ev.change_probability), twin_deltas])
+    ratios = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
+                                  ev.miss_probability)
+    llr, llr_twin = ratios[0], _log_sum_exp(ratios[1:] + twin_log_weights)
     if cand.index.classes_repeat(cand.rows[judged]):
         # The correspondence was searched among each class's instances: a random layout matches
         # that many pairs so well that many times more often (agent/method/patterns.py).
         choices = assignment_log_count(cand.slots[:, judged], cand.index.class_codes, cand.index.class_multiplicity())
         llr, llr_twin = llr - choices, llr_twin - choices
     return llr, llr_twin, changed_pairs(log_density, mask, log_area, ev)
+
+
+def _log_sum_exp(x: np.ndarray) -> np.ndarray:
+    """log Σ exp over the first axis of (C, B), exact where all terms are −inf (−inf)."""
+    top = np.max(x, axis=0)
+    safe = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):  # log 0 = −inf where every term is
+        total: np.ndarray = safe + np.log(np.add.reduce(np.exp(x - safe), axis=0))
+    return total
 
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
@@ -661,7 +709,7 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
     log_area, log_area_new = _log_areas(cand, screened, params)
     n_added = len(cand.current) - s.n[screened]
     ev = params.evidence
-    twin = per_map(params.twin_differences, cand.index.env_ids[cand.rows[screened]], params.twin_difference)
+    twin_deltas, twin_log_weights = twin_forms(params, cand.index.env_ids[cand.rows[screened]])
 
     def bound(difference: float | np.ndarray) -> np.ndarray:
         best = pair_terms(pair_log_density(np.zeros_like(smallest), smallest, facing), log_area, log_area_new,
@@ -673,7 +721,10 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
                           + n_added * (np.log(d) + log_area_new - log_area))
         return ub
 
-    upper = np.maximum(bound(ev.change_probability), bound(twin))
+    # A mixture of the twin's forms is at most its best form.
+    upper = bound(ev.change_probability)
+    for deltas, log_weights in zip(twin_deltas, twin_log_weights, strict=True):
+        upper = np.maximum(upper, np.where(np.isfinite(log_weights), bound(deltas), -np.inf))
     # Left out, each has at most e⁻¹⁴ / len(screened) of the best's weight: together 10⁻⁶ of it.
     margin = 14.0 + float(np.log(screened.size))
     could: np.ndarray = screened[ev.temperature * upper >= ev.temperature * best_lr - margin]

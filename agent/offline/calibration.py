@@ -13,10 +13,15 @@ such as a learned map beside a survey, are left out together: `same_places`). Th
    hypothesis such a visit supports, and counting it as "unlike" would leave the posterior
    without the alternative that explains it). ρ_j, the twin prior of map j, is the number of twin visits of j
    over the number of unlike visits (Laplace's rule: one pseudo-visit shared by the maps, one
-   unlike), so a room that no other room resembles keeps a small one; δ_j, its twin difference,
-   the median share of landmarks in which its twin visits differed from it (the median: a visit
-   that shares only part of a layout also passes as a twin, and should not set how alike twins
-   are), and δ the same over all twin visits, for maps without twin visits.
+   unlike), so a room that no other room resembles keeps a small one. How its twins differ from
+   it is the distribution of the shares of landmarks in which its twin visits differed: its twin
+   forms, each share δ seen with the fraction of its twin visits that showed it (at most
+   `MAX_TWIN_FORMS`, else the medians of as many equal-count groups). One number would not do:
+   the twin visits of a map mix rooms that share part of its layout by chance (two thirds of the
+   landmarks differ) with a near-copy (one landmark moved), and a median of 0.6 scores a visit of
+   that near-copy as if only a room two thirds different could look like it, so a visit that
+   missed the moved landmark is taken for the stored room at confidence 1. δ, the median share
+   over all twin visits, serves the maps without twin visits.
 2. The temperature τ that minimises the log loss of the posterior of the truth over all visits
    (the truth is the environment visited, or "new" for leave-one-out), on a grid: τ < 1 where the
    landmarks are less independent than the model treats them, τ > 1 where the visits are decided
@@ -52,7 +57,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agent.method.evidence import posteriors
-from agent.method.identify import IdentifyParams, MapIndex, identify, twin_prior_of
+from agent.method.identify import IdentifyParams, MapIndex, TwinForms, identify, twin_prior_of
 from agent.method.stochastic_map import MappingParams, StochasticMap
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
@@ -61,6 +66,8 @@ from agent.models.robot_profile import RobotProfile
 from agent.runtime.operating_point import OperatingPoint
 from agent.types import EnvEstimate, Observation, OdometryDelta
 
+#: Most twin forms one map keeps: identification scores each candidate once per form.
+MAX_TWIN_FORMS = 4
 TEMPERATURES = (4.0, 2.8, 2.0, 1.4, 1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08, 0.05)
 _MAX_LOG_LOSS = 30.0  # −log of a posterior below e⁻³⁰ counts as 30: one absurd visit cannot rule
 
@@ -285,26 +292,35 @@ def score_environment(entries: Sequence[tuple[int, LandmarkMap]], full: MapIndex
 
 
 def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Sequence[int], epsilon: float
-                   ) -> tuple[dict[int, float], dict[int, float], float]:
-    """(ρ_j, δ_j per environment that has twin visits, δ of all) from leave-one-out visits and
-    their differing shares (module docstring, step 1). δ is kept at least 2ε, so that a twin stays
-    a hypothesis apart from the room changed."""
+                   ) -> tuple[dict[int, float], dict[int, TwinForms], float]:
+    """(ρ_j, the twin forms of each environment that has twin visits, δ of all) from leave-one-out
+    visits and their differing shares (module docstring, step 1). Each share is kept within
+    [2ε, 0.9], so that a twin stays a hypothesis apart from the room changed."""
     shares: dict[int, list[float]] = {k: [] for k in env_ids}
     for record, differ in new_visits:
         best = max(record.candidates, key=lambda c: c[2], default=None)
         # Better told as a twin of that map than as a place unlike any.
         if best is not None and best[2] > 0.0:
-            shares[best[0]].append(differ)
+            shares[best[0]].append(float(np.clip(differ, 2.0 * epsilon, 0.9)))
     n_twin = sum(len(v) for v in shares.values())
     unlike = len(new_visits) - n_twin
     rho = {k: (len(v) + 1.0 / len(shares)) / (unlike + 1.0) for k, v in shares.items()}
-
-    def typical(values: list[float]) -> float:
-        return float(np.clip(np.median(values), 2.0 * epsilon, 0.9))
-
-    delta = {k: typical(v) for k, v in shares.items() if v}
+    forms = {k: twin_forms_of(v) for k, v in shares.items() if v}
     everyone = [x for v in shares.values() for x in v]
-    return rho, delta, typical(everyone) if everyone else 0.3
+    return rho, forms, float(np.median(everyone)) if everyone else 0.3
+
+
+def twin_forms_of(shares: Sequence[float]) -> TwinForms:
+    """The twin forms (δ, weight) of one map from its twin visits' differing shares: each distinct
+    share with the fraction of the visits that showed it, in increasing δ; beyond MAX_TWIN_FORMS
+    distinct shares, the medians of MAX_TWIN_FORMS groups of about equal count (each weighing its
+    group's fraction), which bounds the evidence's work per candidate."""
+    values = np.sort(np.asarray(shares, dtype=float))
+    distinct, counts = np.unique(values, return_counts=True)
+    if distinct.size <= MAX_TWIN_FORMS:
+        return tuple(zip(distinct.tolist(), (counts / values.size).tolist(), strict=True))
+    groups = np.array_split(values, MAX_TWIN_FORMS)
+    return tuple((float(np.median(g)), g.size / values.size) for g in groups)
 
 
 def twin_priors_of(record: VisitRecord, params: IdentifyParams) -> dict[int, float]:
@@ -398,13 +414,13 @@ def calibrate(entries: Sequence[tuple[int, LandmarkMap]], profile: RobotProfile,
     simulated = dict(zip(ids, simulate_all(ids), strict=True))
     places = same_places(entries, params)
     first = score_all(simulated, params, places)
-    rho, deltas, delta = twin_structure([(new, differ) for _, new, differ in first], ids, params.change_probability)
+    rho, forms, delta = twin_structure([(new, differ) for _, new, differ in first], ids, params.change_probability)
     structured = replace(params, twin_prior=sum(rho.values()), twin_priors=tuple(rho.items()),
-                         twin_difference=delta, twin_differences=tuple(deltas.items()))
+                         twin_difference=delta, twin_differences=tuple(forms.items()))
     # The twin ratios depend on δ: score the same visits again with the structure found.
     records = [r for own, new, _ in score_all(simulated, structured, places) for r in (own, new)]
     tau, accept, fa, fr = fit_operating_point(records, structured, target_fa)
     n_new = sum(not r.truth for r in records)
     return OperatingPoint(structured.twin_prior, delta, tau, accept, target_fa, fa, fr, len(records) - n_new,
                           n_new, revision, profile.name, {str(k): v for k, v in rho.items()},
-                          {str(k): v for k, v in deltas.items()})
+                          {str(k): [list(form) for form in v] for k, v in forms.items()})

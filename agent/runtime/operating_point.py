@@ -9,7 +9,7 @@ override is reported.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
@@ -26,7 +26,10 @@ class OperatingPoint:
     target_fa: the false-accept rate asked for; false_accept, false_reject: the rates reached on
     the simulated visits (visits_own of the database's environments, visits_new of environments
     it lacks, leave-one-out); revision: the database revision the fit was made on (a later
-    change to the maps makes it stale); robot: the profile whose noise the visits had.
+    change to the maps makes it stale); robot: the profile whose noise the visits had;
+    twin_priors: ρ_j per environment id (as text); twin_differences: the twin forms per
+    environment id, [δ, weight] pairs (IdentifyParams.twin_differences). An operating point stored
+    before twins had forms holds one number per environment: read as one form of weight 1.
     """
 
     twin_prior: float
@@ -41,7 +44,7 @@ class OperatingPoint:
     revision: int
     robot: str
     twin_priors: dict[str, float]
-    twin_differences: dict[str, float]
+    twin_differences: dict[str, list[list[float]]]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -53,21 +56,22 @@ class OperatingPoint:
         missing = [n for n in names if n not in data]
         if missing:
             raise ValueError(f"operating point lacks {', '.join(missing)}")
-        point = cls(**{n: data[n] for n in names})
+        values = {n: data[n] for n in names}
+        if isinstance(values["twin_differences"], dict):
+            values["twin_differences"] = {k: [[v, 1.0]] if _is_number(v) else v
+                                          for k, v in values["twin_differences"].items()}
+        point = cls(**values)
         numbers = [getattr(point, k) for k in (*CALIBRATED_KEYS, "target_fa", "false_accept", "false_reject")]
         if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in numbers):
             raise ValueError("operating point holds a value that is not a finite number >= 0")
         if not (0.5 <= point.accept_posterior <= 1.0 and 0.0 < point.temperature <= 100.0
                 and 0.0 < point.twin_difference < 1.0):
             raise ValueError("operating point outside its ranges")
-        for table in (point.twin_priors, point.twin_differences):
-            if not isinstance(table, dict) or not all(
-                    isinstance(k, str) and k.isdigit() and isinstance(v, (int, float)) and math.isfinite(v)
-                    and v >= 0 for k, v in table.items()):
-                raise ValueError("operating point: twin_priors and twin_differences must map environment "
-                                 "ids to numbers >= 0")
-        if not all(0 < v < 1 for v in point.twin_differences.values()):
-            raise ValueError("operating point: a twin difference outside (0, 1)")
+        if not _is_table(point.twin_priors, lambda v: _is_number(v) and v >= 0):
+            raise ValueError("operating point: twin_priors must map environment ids to numbers >= 0")
+        if not _is_table(point.twin_differences, _are_twin_forms):
+            raise ValueError("operating point: twin_differences must map environment ids to twin forms, "
+                             "[difference in (0, 1), weight > 0] pairs whose weights sum to 1")
         return point
 
     def apply(self, params: IdentifyParams, explicit: Iterable[str] = ()) -> tuple[IdentifyParams, list[str]]:
@@ -80,8 +84,27 @@ class OperatingPoint:
         if "twin_prior" not in kept:
             chosen["twin_priors"] = tuple(sorted((int(k), float(v)) for k, v in self.twin_priors.items()))
         if "twin_difference" not in kept:
-            chosen["twin_differences"] = tuple(sorted((int(k), float(v)) for k, v in self.twin_differences.items()))
+            chosen["twin_differences"] = tuple(sorted(
+                (int(k), tuple((float(d), float(w)) for d, w in forms)) for k, forms in self.twin_differences.items()))
         return replace(params, **chosen), kept
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_table(table: object, valid: Callable[[Any], bool]) -> bool:
+    """Whether `table` maps environment ids (as text) to values that are `valid`."""
+    return isinstance(table, dict) and all(isinstance(k, str) and k.isdigit() and valid(v) for k, v in table.items())
+
+
+def _are_twin_forms(forms: object) -> bool:
+    """Whether `forms` is a non-empty list of [δ in (0, 1), weight > 0] pairs whose weights sum to 1."""
+    if not (isinstance(forms, list) and forms and all(isinstance(f, list) and len(f) == 2 for f in forms)):
+        return False
+    if not all(_is_number(d) and 0 < d < 1 and _is_number(w) and w > 0 for d, w in forms):
+        return False
+    return abs(sum(w for _, w in forms) - 1.0) <= 1e-9
 
 
 @dataclass(frozen=True)
