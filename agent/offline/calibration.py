@@ -19,9 +19,10 @@ such as a learned map beside a survey, are left out together: `same_places`). Th
    `MAX_TWIN_FORMS`, else the medians of as many equal-count groups). One number would not do:
    the twin visits of a map mix rooms that share part of its layout by chance (two thirds of the
    landmarks differ) with a near-copy (one landmark moved), and a median of 0.6 scores a visit of
-   that near-copy as if only a room two thirds different could look like it, so a visit that
-   missed the moved landmark is taken for the stored room at confidence 1. δ, the median share
-   over all twin visits, serves the maps without twin visits.
+   that near-copy as if only a room two thirds different could look like it: agreeing in seven
+   landmarks of eight then makes "the stored room, one landmark changed" far likelier than its
+   twin, and the near-copy, held out, is taken for the stored room at confidence 1 (random suite,
+   110 rooms). δ, the median share over all twin visits, serves the maps without twin visits.
 2. The temperature τ that minimises the log loss of the posterior of the truth over all visits
    (the truth is the environment visited, or "new" for leave-one-out), on a grid: τ < 1 where the
    landmarks are less independent than the model treats them, τ > 1 where the visits are decided
