@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from agent.bench.identify_classes import alike_room
 from agent.method.identify import MapIndex, identify
+from agent.types import MatchScore
 from agent.method.stochastic_map import MappingParams
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
@@ -203,37 +204,73 @@ def test_twin_forms_are_the_shares_seen_with_their_frequencies(shares):
         assert dict(forms) == pytest.approx({s: shares.count(s) / len(shares) for s in set(shares)})
 
 
-def _near_copy_visit() -> tuple[MapIndex, LandmarkMap]:
+def _site_and_visits() -> tuple[MapIndex, LandmarkMap, LandmarkMap]:
     """A site of three rooms of eight beacons and 60 rooms of other beacons (as many maps as a
-    site of that many rooms gives each its prior), and a visit of a near-copy of room 1 (one
-    landmark moved) that never saw the moved landmark: its map is room 1's other seven."""
+    site of that many rooms gives each its prior); the map of a visit of room 1 that saw all its
+    landmarks, and of a visit of a near-copy of room 1 that is not stored: its first landmark
+    moved 0.9 m."""
     rng = np.random.default_rng(8)
     entries = site(rng)[:3] + [(4 + k, LandmarkMap.isotropic([f"X{k}-{i}" for i in range(8)],
                                                             rng.uniform(-2.5, 2.5, (8, 2)), 0.05, f"other-{k}"))
                                for k in range(60)]
     room = entries[0][1]
-    seen = [i for i in room.ids if i != room.ids[0]]
-    visit = LandmarkMap.isotropic(seen, room.means_m[1:] + np.random.default_rng(4).normal(scale=0.02, size=(7, 2)),
-                                  0.05, "visit")
-    return MapIndex.from_maps(entries), visit
+    seen = room.means_m + np.random.default_rng(4).normal(scale=0.02, size=(8, 2))
+    moved = seen.copy()
+    moved[0] += (0.9, 0.0)
+    return (MapIndex.from_maps(entries), LandmarkMap.isotropic(room.ids, seen, 0.05, "room-1 visit"),
+            LandmarkMap.isotropic(room.ids, moved, 0.05, "near-copy visit"))
+
+
+def _room_1(visit: LandmarkMap, index: MapIndex, forms) -> tuple[MatchScore, str]:
+    """Room 1's score and the answer for `visit` where room 1's twins have `forms` (ρ 0.05, τ 2.8:
+    what calibration gave a room with a near-copy in the random suite)."""
+    params = replace(load_agent_config().identify, twin_priors=((1, 0.05),), temperature=2.8,
+                     twin_differences=((1, forms),))
+    estimate = identify(visit, index, params)
+    return next(r for r in estimate.ranking if r.env_id == 1), estimate.state
+
+
+NEAR, FAR = (0.125, 1.0), (0.625, 1.0)
+MIXED = ((0.125, 0.4), (0.625, 0.6))
 
 
 def test_a_twin_is_the_mixture_of_its_forms():
-    index, visit = _near_copy_visit()
-    base = replace(load_agent_config().identify, twin_priors=((1, 0.05),), temperature=2.8)
-
-    def room_1(forms):
-        estimate = identify(visit, index, replace(base, twin_differences=((1, forms),)))
-        return next(r for r in estimate.ranking if r.env_id == 1)
-
-    near, far, both = room_1(((0.125, 1.0),)), room_1(((0.625, 1.0),)), room_1(((0.125, 0.4), (0.625, 0.6)))
+    index, _, visit = _site_and_visits()
+    (near, _), (far, _), (both, _) = (_room_1(visit, index, forms) for forms in ((NEAR,), (FAR,), MIXED))
     assert near.log_lr == far.log_lr == both.log_lr  # the room itself is as before
     assert both.log_lr_twin == pytest.approx(np.logaddexp(np.log(0.4) + near.log_lr_twin,
                                                           np.log(0.6) + far.log_lr_twin), rel=1e-12)
-    # A visit that matches room 1 in every landmark it saw: a near-copy of room 1 explains it
-    # almost as well as room 1 itself, a room two thirds different hardly at all.
-    assert near.log_lr_twin > far.log_lr_twin + 3.0
-    assert far.posterior > 0.99 > both.posterior
+
+
+def test_a_near_copy_is_not_taken_for_its_room_where_some_twin_visits_were_near_copies():
+    """The random suite's confident wrong answer: a held-out near-copy of a room whose twin visits
+    were partly near-copies (δ 1/8), partly rooms sharing a third of its layout (δ 5/8). Their
+    median, 5/8, leaves the twin nothing and takes the near-copy for the room; the mixture does not."""
+    index, _, visit = _site_and_visits()
+    (far, far_state), (mixed, mixed_state) = _room_1(visit, index, (FAR,)), _room_1(visit, index, MIXED)
+    assert far.outliers and far_state == "identified" and far.posterior > 0.99
+    assert mixed_state != "identified" and mixed.posterior < 0.5
+
+
+def test_a_twin_differs_somewhere_so_a_visit_that_saw_every_landmark_is_the_room():
+    """A twin differs in at least one of the room's landmarks: a visit that saw all eight where
+    room 1 has them leaves its near-copy twin (δ 1/8) nothing, where the per-landmark model alone
+    kept (7/8)⁸ of it and the room at a posterior below 0.9 (the random suite's known near-copy
+    rooms answered unknown)."""
+    from agent.method import evidence
+
+    index, visit, _ = _site_and_visits()
+    score, state = _room_1(visit, index, (NEAR,))
+    assert state == "identified" and score.posterior > 0.99
+    # The correction itself: log P(some landmark differs | all agree) − log P(some landmark differs).
+    eight = np.full((1, 8), -1.0)  # a log density where each fits well: N·A = e^(−1 + log A)
+    none_differ = evidence.differs_somewhere(eight, np.ones((1, 8), bool), np.array([np.log(30.0)]), np.zeros(1),
+                                             np.array([8]), np.array([0.125]), 0.1)
+    q = 0.875 * 30 * np.exp(-1.0) / (0.875 * 30 * np.exp(-1.0) + 0.125)
+    assert none_differ == pytest.approx(np.log1p(-q ** 8) - np.log1p(-0.875 ** 8), rel=1e-12)
+    nowhere = evidence.differs_somewhere(np.array([[-np.inf, -1.0]]), np.ones((1, 2), bool), np.array([0.0]),
+                                         np.zeros(1), np.array([2]), np.array([0.125]), 0.1)
+    assert nowhere == pytest.approx(-np.log1p(-0.875 ** 2))  # one pair fits nowhere: it differs, surely
 
 
 def test_an_operating_point_of_single_twin_differences_reads_as_one_form_each(fitted):

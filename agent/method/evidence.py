@@ -36,7 +36,13 @@ rooms that share part of its layout by chance. Both are per map from `envid cali
 that another room of the site resembles gets a larger ρ_j), else `twin_prior` shared evenly by
 the stored maps and one form, `twin_difference`.
 A visit that matches j in every landmark favours j over its twin by log((1 − ε)/(1 − δ)) per
-landmark; each differing landmark favours the twin by log(δ/ε).
+landmark; each differing landmark favours the twin by log(δ/ε). A twin is another room: it
+differs from j in at least one of j's landmarks, so its likelihood is the per-landmark model's
+conditioned on that (`differs_somewhere`); a visit that saw every landmark of j where j has it
+then leaves the twin almost nothing, where the unconditioned model gave it (1 − δ)^n of its
+weight — with a near-copy's δ of 1/8 and eight landmarks, a third, enough to keep a stored room
+from being accepted on a perfect visit. (A room that no landmark tells from j is j as far as any
+visit can tell: such maps are one place, `agent.offline.calibration.same_places`.)
 
 The posterior over {stored maps} ∪ {new place (unlike, or any twin)} uses the prior
 `new_place_prior` for a new place, shared by the stored maps otherwise; `temperature` τ scales
@@ -142,6 +148,35 @@ def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np
     unseen = np.log(d + (1.0 - d) * miss_probability)
     llr: np.ndarray = pairs + n_added * (np.log(d) + log_area_new - log_area) + n_unseen * unseen
     return llr
+
+
+def differs_somewhere(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray, n_unseen: np.ndarray,
+                      n_stored: np.ndarray, difference: np.ndarray, miss_probability: float) -> np.ndarray:
+    """What conditioning a twin on differing in at least one of its room's landmarks adds to its
+    log-likelihood ratio (`log_likelihood_ratio` at rate δ = `difference`), per candidate (B,) or
+    (..., B) for several rates: log P(some landmark differs | the visit) − log P(some landmark
+    differs) under the per-landmark model (module docstring, "Rooms that are twins").
+
+    Each of room j's n_stored landmarks differs in the twin with probability δ; the visit's
+    likelihood is a product of one factor per landmark, (1 − δ)·a + δ·c (agrees: a, differs: c).
+    The part of it where none differs is the product of (1 − δ)·a alone, so the share of the
+    likelihood where one does is 1 − Π q_i, q_i = (1 − δ) a_i / ((1 − δ) a_i + δ c_i): for a pair
+    a/c = N(x_i)·A_j, for a landmark in view but unseen p_miss/1, for one never in view 1/1; and
+    P(some landmark differs) = 1 − (1 − δ)^n_stored. All in logs: a pair that fits costs little,
+    a pair that fits nowhere (N = 0) makes its q 0 and the correction nothing.
+    """
+    d = _rates(difference, log_area)
+    fit = log_density + log_area[:, None]  # log N(x_i) A_j, (B, k)
+    # log q_i = −log(1 + δ / ((1 − δ) e^fit)); e^(−fit) overflows to inf where the pair fits nowhere.
+    with np.errstate(over="ignore"):
+        log_q = -np.log1p((d / (1.0 - d))[..., None] * np.exp(-fit))
+    n_pairs = np.add.reduce(mask, axis=-1)
+    log_none = (np.add.reduce(np.where(mask, log_q, 0.0), axis=-1)
+                + n_unseen * np.log((1.0 - d) * miss_probability / (d + (1.0 - d) * miss_probability))
+                + (n_stored - n_pairs - n_unseen) * np.log1p(-d))
+    with np.errstate(divide="ignore"):  # every landmark agreeing beyond double precision: log 0
+        correction: np.ndarray = np.log(-np.expm1(log_none)) - np.log(-np.expm1(n_stored * np.log1p(-d)))
+    return correction
 
 
 def changed_pairs(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray,

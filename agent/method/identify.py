@@ -37,6 +37,7 @@ import numpy as np
 from agent.method.evidence import (
     EvidenceParams,
     changed_pairs,
+    differs_somewhere,
     log_area_m2,
     log_likelihood_ratio,
     pair_log_density,
@@ -648,7 +649,10 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     rates = np.vstack([np.full((1, judged.size), ev.change_probability), twin_deltas])
     ratios = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                   ev.miss_probability)
-    llr, llr_twin = ratios[0], _log_sum_exp(ratios[1:] + twin_log_weights)
+    n_stored = cand.index.starts[cand.rows[judged] + 1] - cand.index.starts[cand.rows[judged]]
+    twin_ratios = ratios[1:] + differs_somewhere(log_density, mask, log_area, n_unseen, n_stored, twin_deltas,
+                                                 ev.miss_probability)
+    llr, llr_twin = ratios[0], _log_sum_exp(twin_ratios + twin_log_weights)
     if cand.index.classes_repeat(cand.rows[judged]):
         # The correspondence was searched among each class's instances: a random layout matches
         # that many pairs so well that many times more often (agent/method/patterns.py).
@@ -721,10 +725,13 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
                           + n_added * (np.log(d) + log_area_new - log_area))
         return ub
 
-    # A mixture of the twin's forms is at most its best form.
+    # A mixture of the twin's forms is at most its best form, and the condition that a twin differs
+    # somewhere adds at most −log P(some landmark differs) to a form (evidence.differs_somewhere).
+    n_stored = cand.index.starts[cand.rows[screened] + 1] - cand.index.starts[cand.rows[screened]]
     upper = bound(ev.change_probability)
     for deltas, log_weights in zip(twin_deltas, twin_log_weights, strict=True):
-        upper = np.maximum(upper, np.where(np.isfinite(log_weights), bound(deltas), -np.inf))
+        differs = -np.log(-np.expm1(n_stored * np.log1p(-deltas)))
+        upper = np.maximum(upper, np.where(np.isfinite(log_weights), bound(deltas) + differs, -np.inf))
     # Left out, each has at most e⁻¹⁴ / len(screened) of the best's weight: together 10⁻⁶ of it.
     margin = 14.0 + float(np.log(screened.size))
     could: np.ndarray = screened[ev.temperature * upper >= ev.temperature * best_lr - margin]
