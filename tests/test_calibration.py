@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from agent.bench.identify_classes import alike_room
 from agent.method.identify import MapIndex, identify
-from agent.types import MatchScore
 from agent.method.stochastic_map import MappingParams
 from agent.models.landmark_map import LandmarkMap
 from agent.models.robot_profile import load_robot_profile
@@ -22,6 +21,7 @@ from agent.runtime.envdb import EnvDatabase
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.operating_point import OperatingPoint, with_operating_point
 from agent.runtime.settings import load_agent_config
+from agent.types import MatchScore
 from tests.schemas import check
 from tests.test_cli_db import fails, ok
 
