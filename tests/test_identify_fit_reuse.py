@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.bench.identify import database, seen_copy
-from agent.method.evidence import log_likelihood_ratio, pair_log_density
+from agent.method.evidence import differs_somewhere, log_likelihood_ratio, pair_log_density
 from agent.method.identify import IdentifyParams, MapIndex, _evidence, score_candidates
 from agent.method.matching import PairBatch, batch_from_maps, pair_fit, robust_refine, rotate_points
 from tests.test_matching_exact import problem, reference_minimum, stack
@@ -87,11 +87,15 @@ def test_the_evidence_of_each_refined_map_is_that_of_its_own_fit(kind, size):
         ev = params.evidence
         ref = log_likelihood_ratio(log_density, one.mask, log_area, log_area_new, n_added, np.zeros(1),
                                    ev.change_probability, ev.miss_probability)
-        ref_twin = log_likelihood_ratio(log_density, one.mask, log_area, log_area_new, n_added, np.zeros(1),
-                                        params.twin_difference, ev.miss_probability)
+        stored = maps[int(s.candidates.rows[b])][1]
+        twin = np.array([params.twin_difference])
+        ref_twin = (log_likelihood_ratio(log_density, one.mask, log_area, log_area_new, n_added, np.zeros(1),
+                                         twin, ev.miss_probability)
+                    + differs_somewhere(log_density, one.mask, log_area, np.zeros(1), np.array([len(stored)]), twin,
+                                        ev.miss_probability))
         assert llr[j] == pytest.approx(ref[0], rel=1e-9, abs=1e-9)
         assert llr_twin[j] == pytest.approx(ref_twin[0], rel=1e-9, abs=1e-9)
         agree = np.log1p(-ev.change_probability) + log_density[0] + log_area[0]
-        in_current = np.isin(current.ids, maps[int(s.candidates.rows[b])][1].ids)
+        in_current = np.isin(current.ids, stored.ids)
         np.testing.assert_array_equal(changed[j][in_current], agree < np.log(ev.change_probability))
         assert not changed[j][~in_current].any()

@@ -184,8 +184,9 @@ class MapIndex:
             facings = np.concatenate([stored.facings, np.full((1, 2), np.nan)])
             self.facing_rad, self.facing_var_rad2 = facings[:, 0].copy(), facings[:, 1].copy()
         self.starts = stored.starts
+        self.sizes = stored.sizes  # (M,) landmarks per map
         self.extent_m = stored.extents_m()
-        owner = np.repeat(np.arange(len(stored)), stored.sizes)
+        owner = np.repeat(np.arange(len(stored)), self.sizes)
         # Landmark rows grouped by id with one stable sort: a Python step per distinct id, not per row.
         by_code = np.argsort(stored.codes, kind="stable")
         bounds = np.searchsorted(stored.codes[by_code], np.arange(len(stored.vocabulary) + 1))
@@ -649,7 +650,7 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     rates = np.vstack([np.full((1, judged.size), ev.change_probability), twin_deltas])
     ratios = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                   ev.miss_probability)
-    n_stored = cand.index.starts[cand.rows[judged] + 1] - cand.index.starts[cand.rows[judged]]
+    n_stored = cand.index.sizes[cand.rows[judged]]
     twin_ratios = ratios[1:] + differs_somewhere(log_density, mask, log_area, n_unseen, n_stored, twin_deltas,
                                                  ev.miss_probability)
     llr, llr_twin = ratios[0], _log_sum_exp(twin_ratios + twin_log_weights)
@@ -727,7 +728,7 @@ def _could_matter(s: Scores, screened: np.ndarray, judged_lr: np.ndarray, params
 
     # A mixture of the twin's forms is at most its best form, and the condition that a twin differs
     # somewhere adds at most −log P(some landmark differs) to a form (evidence.differs_somewhere).
-    n_stored = cand.index.starts[cand.rows[screened] + 1] - cand.index.starts[cand.rows[screened]]
+    n_stored = cand.index.sizes[cand.rows[screened]]
     upper = bound(ev.change_probability)
     for deltas, log_weights in zip(twin_deltas, twin_log_weights, strict=True):
         differs = -np.log(-np.expm1(n_stored * np.log1p(-deltas)))
@@ -745,7 +746,7 @@ def _unseen_in_view(cand: _Candidates, judged: np.ndarray, theta: np.ndarray, T:
     (l = R(θ)ᵀ (l' − T))."""
     index = cand.index
     maps = cand.rows[judged]
-    sizes = index.starts[maps + 1] - index.starts[maps]
+    sizes = index.sizes[maps]
     owner = np.repeat(np.arange(judged.size), sizes)  # the candidate of each landmark row below
     rows = np.arange(owner.size) + np.repeat(index.starts[maps] - (np.cumsum(sizes) - sizes), sizes)
     # Each landmark row belongs to one map, so one table marks the paired rows of every candidate
