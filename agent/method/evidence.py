@@ -63,6 +63,7 @@ import numpy as np
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _LOG_DENSITY_AREA_CAP = 700.0  # below log of the largest float64 (709.8)
+_TINY = float(np.finfo(float).tiny)
 
 
 @dataclass(frozen=True)
@@ -166,16 +167,17 @@ def differs_somewhere(log_density: np.ndarray, mask: np.ndarray, log_area: np.nd
     a pair that fits nowhere (N = 0) makes its q 0 and the correction nothing.
     """
     d = _rates(difference, log_area)
-    fit = log_density + log_area[:, None]  # log N(x_i) A_j, (B, k)
-    # log q_i = −log(1 + δ / ((1 − δ) e^fit)); e^(−fit) overflows to inf where the pair fits nowhere.
-    with np.errstate(over="ignore"):
-        log_q = -np.log1p((d / (1.0 - d))[..., None] * np.exp(-fit))
-    n_pairs = np.add.reduce(mask, axis=-1)
+    # log q_i = −log(1 + δ/(1 − δ) · e^(−log N(x_i) A_j)), e^(−…) capped at e^700: there a pair's q
+    # is 0 to double precision either way (it fits nowhere: it differs, surely).
+    inverse_fit = np.exp(np.minimum(-(log_density + log_area[:, None]), 700.0))  # (B, k)
+    log_q = -np.log1p((d / (1.0 - d))[..., None] * inverse_fit)
+    log_agree = np.log1p(-d)
     log_none = (np.add.reduce(np.where(mask, log_q, 0.0), axis=-1)
-                + n_unseen * np.log((1.0 - d) * miss_probability / (d + (1.0 - d) * miss_probability))
-                + (n_stored - n_pairs - n_unseen) * np.log1p(-d))
-    with np.errstate(divide="ignore"):  # every landmark agreeing beyond double precision: log 0
-        correction: np.ndarray = np.log(-np.expm1(log_none)) - np.log(-np.expm1(n_stored * np.log1p(-d)))
+                + n_unseen * (log_agree + math.log(miss_probability) - np.log(d + (1.0 - d) * miss_probability))
+                + (n_stored - np.add.reduce(mask, axis=-1) - n_unseen) * log_agree)
+    # Every landmark agreeing beyond double precision leaves the twin the smallest positive share.
+    correction: np.ndarray = (np.log(np.maximum(-np.expm1(log_none), _TINY))
+                              - np.log(-np.expm1(n_stored * log_agree)))
     return correction
 
 
