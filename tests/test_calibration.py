@@ -62,7 +62,7 @@ def test_the_twins_of_the_site_get_the_twin_prior(fitted):
     assert min(rho[3], rho[4]) > 10 * max(rho[1], rho[2], rho[5])
     assert point.twin_difference == pytest.approx(2 / 8, abs=0.13)  # two of eight exchanged
     for twin in ("3", "4"):  # the twin visits of each are the other's: one kind of twin
-        forms = point.twin_differences[twin]
+        forms = point.twin_forms[twin]
         assert sum(w for _, w in forms) == pytest.approx(1.0)
         assert sum(d * w for d, w in forms) == pytest.approx(2 / 8, abs=0.13)
     assert point.false_accept <= point.target_fa and point.visits_new == point.visits_own == 40
@@ -225,7 +225,7 @@ def _room_1(visit: LandmarkMap, index: MapIndex, forms) -> tuple[MatchScore, str
     """Room 1's score and the answer for `visit` where room 1's twins have `forms` (ρ 0.05, τ 2.8:
     what calibration gave a room with a near-copy in the random suite)."""
     params = replace(load_agent_config().identify, twin_priors=((1, 0.05),), temperature=2.8,
-                     twin_differences=((1, forms),))
+                     twin_forms=((1, forms),))
     estimate = identify(visit, index, params)
     return next(r for r in estimate.ranking if r.env_id == 1), estimate.state
 
@@ -273,12 +273,16 @@ def test_a_twin_differs_somewhere_so_a_visit_that_saw_every_landmark_is_the_room
     assert nowhere == pytest.approx(-np.log1p(-0.875 ** 2))  # one pair fits nowhere: it differs, surely
 
 
-def test_an_operating_point_of_single_twin_differences_reads_as_one_form_each(fitted):
+def test_an_operating_point_stored_before_twin_forms_reads_its_differences_as_one_form_each(fitted):
     _, point = fitted
-    old = {**point.as_dict(), "twin_differences": {"3": 0.25, "4": 0.3}}  # as stored before twin forms
-    assert OperatingPoint.from_dict(old).twin_differences == {"3": [[0.25, 1.0]], "4": [[0.3, 1.0]]}
+    assert all(point.twin_differences[k] == calibration.median_form(tuple(map(tuple, forms)))
+               for k, forms in point.twin_forms.items())
+    old = {k: v for k, v in point.as_dict().items() if k != "twin_forms"} | {"twin_differences": {"3": 0.25, "4": 0.3}}
+    assert OperatingPoint.from_dict(old).twin_forms == {"3": [[0.25, 1.0]], "4": [[0.3, 1.0]]}
     params = OperatingPoint.from_dict(old).apply(load_agent_config().identify)[0]
-    assert params.twin_differences == ((3, ((0.25, 1.0),)), (4, ((0.3, 1.0),)))
+    assert params.twin_forms == ((3, ((0.25, 1.0),)), (4, ((0.3, 1.0),)))
     for bad in ([[0.2, 0.5]], [[1.2, 1.0]], [], [[0.2, 1.0, 3]], [[0.2, -0.5], [0.4, 1.5]], "0.2"):
         with pytest.raises(ValueError, match="twin forms"):
-            OperatingPoint.from_dict({**point.as_dict(), "twin_differences": {"3": bad}})
+            OperatingPoint.from_dict({**point.as_dict(), "twin_forms": {"3": bad}})
+    with pytest.raises(ValueError, match="twin_differences"):
+        OperatingPoint.from_dict({**point.as_dict(), "twin_differences": {"3": 1.5}})

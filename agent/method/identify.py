@@ -66,7 +66,7 @@ from agent.models.landmark_map import LandmarkMap
 from agent.models.packed_maps import PackedMaps
 from agent.types import EnvEstimate, EnvState, MatchScore
 
-#: A map's twin forms: (δ, weight) pairs, weights summing to 1 (IdentifyParams.twin_differences).
+#: A map's twin forms: (δ, weight) pairs, weights summing to 1 (IdentifyParams.twin_forms).
 TwinForms = tuple[tuple[float, float], ...]
 
 METHODS = ("closed-form", "mahalanobis")
@@ -97,10 +97,10 @@ class IdentifyParams:
     ranking_size: how many of the best candidates the estimate lists.
     change_probability, twin_difference, twin_prior, miss_probability, view_range_m,
     area_margin_m, new_place_prior, temperature: the visit model of agent/method/evidence.py (EvidenceParams).
-    twin_priors, twin_differences: (env_id, ρ_j) and (env_id, twin forms) of the maps `envid
-    calibrate` gave them (the others share twin_prior and have one form, twin_difference); a map's
-    twin forms are (δ, weight) pairs, weights summing to 1: its twins differ from it in a share δ
-    of their landmarks with that probability (agent/method/evidence.py).
+    twin_priors, twin_forms: (env_id, ρ_j) and (env_id, twin forms) of the maps `envid calibrate`
+    gave them (the others share twin_prior and have one form, twin_difference); a map's twin
+    forms are (δ, weight) pairs, weights summing to 1: its twins differ from it in a share δ of
+    their landmarks with that probability (agent/method/evidence.py).
     accept_posterior: smallest posterior of the best map to answer `identified`.
     """
 
@@ -120,7 +120,7 @@ class IdentifyParams:
     twin_difference: float = 0.3
     twin_prior: float = 0.1
     twin_priors: tuple[tuple[int, float], ...] = ()
-    twin_differences: tuple[tuple[int, TwinForms], ...] = ()
+    twin_forms: tuple[tuple[int, TwinForms], ...] = ()
     miss_probability: float = 0.1
     view_range_m: float = 1.5
     area_margin_m: float = 1.0
@@ -136,10 +136,10 @@ class IdentifyParams:
 
     @functools.cached_property
     def twin_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """twin_differences as arrays, made at the first use: the env ids (K,) in increasing order,
+        """twin_forms as arrays, made at the first use: the env ids (K,) in increasing order,
         and their forms' δ (C, K) and log weights (C, K), C the most forms of any; a map with fewer
         forms has weight 0 (log −inf) in the rows beyond them, where δ repeats its first form's."""
-        table = dict(self.twin_differences)  # a repeated env_id: its last forms count
+        table = dict(self.twin_forms)  # a repeated env_id: its last forms count
         keys = np.array(sorted(table), dtype=np.int64)
         rows = max((len(table[k]) for k in table), default=1)
         deltas = np.full((rows, keys.size), self.twin_difference)

@@ -296,7 +296,8 @@ def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Seq
                    ) -> tuple[dict[int, float], dict[int, TwinForms], float]:
     """(ρ_j, the twin forms of each environment that has twin visits, δ of all) from leave-one-out
     visits and their differing shares (module docstring, step 1). Each share is kept within
-    [2ε, 0.9], so that a twin stays a hypothesis apart from the room changed."""
+    [2ε, 0.9], so that a twin stays a hypothesis apart from the room changed. (A map's median
+    share, as the operating point also reports it, is `median_form`.)"""
     shares: dict[int, list[float]] = {k: [] for k in env_ids}
     for record, differ in new_visits:
         best = max(record.candidates, key=lambda c: c[2], default=None)
@@ -309,6 +310,12 @@ def twin_structure(new_visits: Sequence[tuple[VisitRecord, float]], env_ids: Seq
     forms = {k: twin_forms_of(v) for k, v in shares.items() if v}
     everyone = [x for v in shares.values() for x in v]
     return rho, forms, float(np.median(everyone)) if everyone else 0.3
+
+
+def median_form(forms: TwinForms) -> float:
+    """The median δ of a map's twin forms (the smallest δ with at least half the weight up to it)."""
+    deltas, weights = zip(*forms, strict=True)
+    return float(deltas[int(np.searchsorted(np.cumsum(weights), 0.5 - 1e-12))])
 
 
 def twin_forms_of(shares: Sequence[float]) -> TwinForms:
@@ -417,11 +424,12 @@ def calibrate(entries: Sequence[tuple[int, LandmarkMap]], profile: RobotProfile,
     first = score_all(simulated, params, places)
     rho, forms, delta = twin_structure([(new, differ) for _, new, differ in first], ids, params.change_probability)
     structured = replace(params, twin_prior=sum(rho.values()), twin_priors=tuple(rho.items()),
-                         twin_difference=delta, twin_differences=tuple(forms.items()))
+                         twin_difference=delta, twin_forms=tuple(forms.items()))
     # The twin ratios depend on δ: score the same visits again with the structure found.
     records = [r for own, new, _ in score_all(simulated, structured, places) for r in (own, new)]
     tau, accept, fa, fr = fit_operating_point(records, structured, target_fa)
     n_new = sum(not r.truth for r in records)
     return OperatingPoint(structured.twin_prior, delta, tau, accept, target_fa, fa, fr, len(records) - n_new,
                           n_new, revision, profile.name, {str(k): v for k, v in rho.items()},
+                          {str(k): median_form(v) for k, v in forms.items()},
                           {str(k): [list(form) for form in v] for k, v in forms.items()})

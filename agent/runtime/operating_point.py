@@ -27,9 +27,10 @@ class OperatingPoint:
     the simulated visits (visits_own of the database's environments, visits_new of environments
     it lacks, leave-one-out); revision: the database revision the fit was made on (a later
     change to the maps makes it stale); robot: the profile whose noise the visits had;
-    twin_priors: ρ_j per environment id (as text); twin_differences: the twin forms per
-    environment id, [δ, weight] pairs (IdentifyParams.twin_differences). An operating point stored
-    before twins had forms holds one number per environment: read as one form of weight 1.
+    twin_priors: ρ_j per environment id (as text); twin_differences: the median δ of each one's
+    twin forms; twin_forms: the forms, [δ, weight] pairs (IdentifyParams.twin_forms), which the
+    agent uses. An operating point stored before twins had forms lacks them: each map's twin
+    difference is then its one form, of weight 1.
     """
 
     twin_prior: float
@@ -44,7 +45,8 @@ class OperatingPoint:
     revision: int
     robot: str
     twin_priors: dict[str, float]
-    twin_differences: dict[str, list[list[float]]]
+    twin_differences: dict[str, float]
+    twin_forms: dict[str, list[list[float]]]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -53,13 +55,12 @@ class OperatingPoint:
     def from_dict(cls, data: Mapping[str, Any]) -> OperatingPoint:
         """ValueError unless `data` holds every field with a plausible value."""
         names = [f.name for f in fields(cls)]
-        missing = [n for n in names if n not in data]
+        missing = [n for n in names if n not in data and n != "twin_forms"]
         if missing:
             raise ValueError(f"operating point lacks {', '.join(missing)}")
-        values = {n: data[n] for n in names}
-        if isinstance(values["twin_differences"], dict):
-            values["twin_differences"] = {k: [[v, 1.0]] if _is_number(v) else v
-                                          for k, v in values["twin_differences"].items()}
+        values = {n: data[n] for n in names if n in data}
+        if "twin_forms" not in values and isinstance(values["twin_differences"], dict):  # stored before forms
+            values["twin_forms"] = {k: [[v, 1.0]] for k, v in values["twin_differences"].items()}
         point = cls(**values)
         numbers = [getattr(point, k) for k in (*CALIBRATED_KEYS, "target_fa", "false_accept", "false_reject")]
         if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in numbers):
@@ -69,8 +70,10 @@ class OperatingPoint:
             raise ValueError("operating point outside its ranges")
         if not _is_table(point.twin_priors, lambda v: _is_number(v) and v >= 0):
             raise ValueError("operating point: twin_priors must map environment ids to numbers >= 0")
-        if not _is_table(point.twin_differences, _are_twin_forms):
-            raise ValueError("operating point: twin_differences must map environment ids to twin forms, "
+        if not _is_table(point.twin_differences, lambda v: _is_number(v) and 0 < v < 1):
+            raise ValueError("operating point: twin_differences must map environment ids to numbers in (0, 1)")
+        if not _is_table(point.twin_forms, _are_twin_forms):
+            raise ValueError("operating point: twin_forms must map environment ids to twin forms, "
                              "[difference in (0, 1), weight > 0] pairs whose weights sum to 1")
         return point
 
@@ -84,8 +87,8 @@ class OperatingPoint:
         if "twin_prior" not in kept:
             chosen["twin_priors"] = tuple(sorted((int(k), float(v)) for k, v in self.twin_priors.items()))
         if "twin_difference" not in kept:
-            chosen["twin_differences"] = tuple(sorted(
-                (int(k), tuple((float(d), float(w)) for d, w in forms)) for k, forms in self.twin_differences.items()))
+            chosen["twin_forms"] = tuple(sorted(
+                (int(k), tuple((float(d), float(w)) for d, w in forms)) for k, forms in self.twin_forms.items()))
         return replace(params, **chosen), kept
 
 
