@@ -579,10 +579,16 @@ def per_map(table: Sequence[tuple[int, float]], env_ids: Sequence[int] | np.ndar
         keys = np.fromiter(known, dtype=np.int64, count=len(known))
         order = np.argsort(keys)
         keys, table_values = keys[order], np.fromiter(known.values(), dtype=float, count=len(known))[order]
-        at = np.minimum(np.searchsorted(keys, ids), keys.size - 1)
-        hit = keys[at] == ids
+        at, hit = _find(keys, ids)
         values[hit] = table_values[at[hit]]
     return values
+
+
+def _find(keys: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each of `ids` (B,) is among the increasing, non-empty `keys` (K,): (positions (B,),
+    whether it is there (B,)); a position is valid only where it is."""
+    at = np.minimum(np.searchsorted(keys, ids), keys.size - 1)
+    return at, keys[at] == ids
 
 
 def twin_forms(params: IdentifyParams, env_ids: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -594,8 +600,7 @@ def twin_forms(params: IdentifyParams, env_ids: Sequence[int] | np.ndarray) -> t
     log_weights = np.full(deltas.shape, -np.inf)
     log_weights[0] = 0.0
     if keys.size:
-        at = np.minimum(np.searchsorted(keys, ids), keys.size - 1)
-        hit = keys[at] == ids
+        at, hit = _find(keys, ids)
         deltas[:, hit] = table_deltas[:, at[hit]]
         log_weights[:, hit] = table_log_weights[:, at[hit]]
     return deltas, log_weights
@@ -653,22 +658,13 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     n_stored = cand.index.sizes[cand.rows[judged]]
     twin_ratios = ratios[1:] + differs_somewhere(log_density, mask, log_area, n_unseen, n_stored, twin_deltas,
                                                  ev.miss_probability)
-    llr, llr_twin = ratios[0], _log_sum_exp(twin_ratios + twin_log_weights)
+    llr, llr_twin = ratios[0], np.logaddexp.reduce(twin_ratios + twin_log_weights, axis=0)
     if cand.index.classes_repeat(cand.rows[judged]):
         # The correspondence was searched among each class's instances: a random layout matches
         # that many pairs so well that many times more often (agent/method/patterns.py).
         choices = assignment_log_count(cand.slots[:, judged], cand.index.class_codes, cand.index.class_multiplicity())
         llr, llr_twin = llr - choices, llr_twin - choices
     return llr, llr_twin, changed_pairs(log_density, mask, log_area, ev)
-
-
-def _log_sum_exp(x: np.ndarray) -> np.ndarray:
-    """log Σ exp over the first axis of (C, B), exact where all terms are −inf (−inf)."""
-    top = np.max(x, axis=0)
-    safe = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):  # log 0 = −inf where every term is
-        total: np.ndarray = safe + np.log(np.add.reduce(np.exp(x - safe), axis=0))
-    return total
 
 
 def _log_areas(cand: _Candidates, sub: np.ndarray, params: IdentifyParams) -> tuple[np.ndarray, float]:
