@@ -265,12 +265,32 @@ def test_a_twin_differs_somewhere_so_a_visit_that_saw_every_landmark_is_the_room
     # The correction itself: log P(some landmark differs | all agree) − log P(some landmark differs).
     eight = np.full((1, 8), -1.0)  # a log density where each fits well: N·A = e^(−1 + log A)
     none_differ = evidence.differs_somewhere(eight, np.ones((1, 8), bool), np.array([np.log(30.0)]), np.zeros(1),
-                                             np.array([8]), np.array([0.125]), 0.1)
+                                             np.zeros(1), np.array([8]), np.array([0.125]), 0.1)
     q = 0.875 * 30 * np.exp(-1.0) / (0.875 * 30 * np.exp(-1.0) + 0.125)
     assert none_differ == pytest.approx(np.log1p(-q ** 8) - np.log1p(-0.875 ** 8), rel=1e-12)
     nowhere = evidence.differs_somewhere(np.array([[-np.inf, -1.0]]), np.ones((1, 2), bool), np.array([0.0]),
-                                         np.zeros(1), np.array([2]), np.array([0.125]), 0.1)
+                                         np.zeros(1), np.zeros(1), np.array([2]), np.array([0.125]), 0.1)
     assert nowhere == pytest.approx(-np.log1p(-0.875 ** 2))  # one pair fits nowhere: it differs, surely
+
+
+def test_a_landmark_the_room_lacks_is_a_difference_seen():
+    """A near-copy of room 1 whose moved landmark shows only as one room 1 lacks (where landmarks
+    look alike it pairs with no stored instance), its old place never in view: the twin is surely
+    different, so the visit is not taken for room 1 (before: posterior 0.93)."""
+    from agent.method import evidence
+
+    index, visit, _ = _site_and_visits()
+    moved = LandmarkMap.isotropic([*visit.ids[1:], "NEW"], np.vstack([visit.means_m[1:], [[3.5, 3.5]]]), 0.05,
+                                  "near-copy visit")
+    score, state = _room_1(moved, index, (NEAR,))
+    assert state != "identified" and score.posterior < 0.5
+    fits = np.full((1, 7), -1.0)
+    seen = evidence.differs_somewhere(fits, np.ones((1, 7), bool), np.array([np.log(30.0)]), np.ones(1), np.zeros(1),
+                                      np.array([8]), np.array([0.125]), 0.1)
+    assert seen == pytest.approx(-np.log1p(-0.875 ** 8), rel=1e-12)  # the whole gain: it differs, surely
+    unseen = evidence.differs_somewhere(fits, np.ones((1, 7), bool), np.array([np.log(30.0)]), np.zeros(1),
+                                        np.zeros(1), np.array([8]), np.array([0.125]), 0.1)
+    assert unseen < seen - 1.0
 
 
 def test_an_operating_point_stored_before_twin_forms_reads_its_differences_as_one_form_each(fitted):

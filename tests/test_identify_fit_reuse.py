@@ -91,8 +91,8 @@ def test_the_evidence_of_each_refined_map_is_that_of_its_own_fit(kind, size):
         twin = np.array([params.twin_difference])
         ref_twin = (log_likelihood_ratio(log_density, one.mask, log_area, log_area_new, n_added, np.zeros(1),
                                          twin, ev.miss_probability)
-                    + differs_somewhere(log_density, one.mask, log_area, np.zeros(1), np.array([len(stored)]), twin,
-                                        ev.miss_probability))
+                    + differs_somewhere(log_density, one.mask, log_area, n_added, np.zeros(1), np.array([len(stored)]),
+                                        twin, ev.miss_probability))
         assert llr[j] == pytest.approx(ref[0], rel=1e-9, abs=1e-9)
         assert llr_twin[j] == pytest.approx(ref_twin[0], rel=1e-9, abs=1e-9)
         agree = np.log1p(-ev.change_probability) + log_density[0] + log_area[0]

@@ -41,8 +41,12 @@ differs from j in at least one of j's landmarks, so its likelihood is the per-la
 conditioned on that (`differs_somewhere`); a visit that saw every landmark of j where j has it
 then leaves the twin almost nothing, where the unconditioned model gave it (1 − δ)^n of its
 weight — with a near-copy's δ of 1/8 and eight landmarks, a third, enough to keep a stored room
-from being accepted on a perfect visit. (A room that no landmark tells from j is j as far as any
-visit can tell: such maps are one place, `agent.offline.calibration.same_places`.)
+from being accepted on a perfect visit. A current landmark that j lacks is a difference seen, and
+leaves "none differs" nothing: where landmarks look alike, a near-copy's moved landmark shows only
+so (it pairs with no stored instance), and without this a held-out near-copy whose old place was
+never in view was taken for its room (three classes, 40 rooms: 10 % false accepts). (A room that no
+landmark tells from j is j as far as any visit can tell: such maps are one place,
+`agent.offline.calibration.same_places`.)
 
 The posterior over {stored maps} ∪ {new place (unlike, or any twin)} uses the prior
 `new_place_prior` for a new place, shared by the stored maps otherwise; `temperature` τ scales
@@ -151,8 +155,9 @@ def log_likelihood_ratio(log_density: np.ndarray, mask: np.ndarray, log_area: np
     return llr
 
 
-def differs_somewhere(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray, n_unseen: np.ndarray,
-                      n_stored: np.ndarray, difference: np.ndarray, miss_probability: float) -> np.ndarray:
+def differs_somewhere(log_density: np.ndarray, mask: np.ndarray, log_area: np.ndarray, n_added: np.ndarray,
+                      n_unseen: np.ndarray, n_stored: np.ndarray, difference: np.ndarray, miss_probability: float
+                      ) -> np.ndarray:
     """What conditioning a twin on differing in at least one of its room's landmarks adds to its
     log-likelihood ratio (`log_likelihood_ratio` at rate δ = `difference`), per candidate (B,) or
     (..., B) for several rates: log P(some landmark differs | the visit) − log P(some landmark
@@ -164,7 +169,10 @@ def differs_somewhere(log_density: np.ndarray, mask: np.ndarray, log_area: np.nd
     likelihood where one does is 1 − Π q_i, q_i = (1 − δ) a_i / ((1 − δ) a_i + δ c_i): for a pair
     a/c = N(x_i)·A_j, for a landmark in view but unseen p_miss/1, for one never in view 1/1; and
     P(some landmark differs) = 1 − (1 − δ)^n_stored. All in logs: a pair that fits costs little,
-    a pair that fits nowhere (N = 0) makes its q 0 and the correction nothing.
+    a pair that fits nowhere (N = 0) makes its q 0 and the correction nothing. A current landmark
+    that room j lacks (n_added (B,) > 0) is a difference seen: where landmarks look alike, a moved
+    one shows as such (it pairs with no stored instance), so "none differs" has no share of the
+    likelihood there and the correction is the whole −log P(some landmark differs).
     """
     d = _rates(difference, log_area)
     # log q_i = −log(1 + δ/(1 − δ) · e^(−log N(x_i) A_j)), e^(−…) capped at e^700: there a pair's q
@@ -175,6 +183,7 @@ def differs_somewhere(log_density: np.ndarray, mask: np.ndarray, log_area: np.nd
     log_none = (np.add.reduce(np.where(mask, log_q, 0.0), axis=-1)
                 + n_unseen * (log_agree + math.log(miss_probability) - np.log(d + (1.0 - d) * miss_probability))
                 + (n_stored - np.add.reduce(mask, axis=-1) - n_unseen) * log_agree)
+    log_none = np.where(n_added > 0, -np.inf, log_none)
     # Every landmark agreeing beyond double precision leaves the twin the smallest positive share.
     correction: np.ndarray = (np.log(np.maximum(-np.expm1(log_none), _TINY))
                               - np.log(-np.expm1(n_stored * log_agree)))

@@ -656,7 +656,7 @@ def _evidence(s: Scores, judged: np.ndarray, params: IdentifyParams, views: Came
     ratios = log_likelihood_ratio(log_density, mask, log_area, log_area_new, n_added, n_unseen, rates,
                                   ev.miss_probability)
     n_stored = cand.index.sizes[cand.rows[judged]]
-    twin_ratios = ratios[1:] + differs_somewhere(log_density, mask, log_area, n_unseen, n_stored, twin_deltas,
+    twin_ratios = ratios[1:] + differs_somewhere(log_density, mask, log_area, n_added, n_unseen, n_stored, twin_deltas,
                                                  ev.miss_probability)
     llr, llr_twin = ratios[0], np.logaddexp.reduce(twin_ratios + twin_log_weights, axis=0)
     if cand.index.classes_repeat(cand.rows[judged]):
