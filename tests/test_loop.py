@@ -89,14 +89,16 @@ def test_close_stops_the_identification_worker_after_its_last_identification(tmp
     import threading
 
     def workers():
-        return [t for t in threading.enumerate() if t.name.startswith("envid-identify")]
+        return {t for t in threading.enumerate() if t.name.startswith("envid-identify")}
 
-    before = len(workers())
+    # Sets, not counts: a worker another test left behind may end while this one runs.
+    before = workers()
     loop, link, clock, _ = make_loop(tmp_path, [WORLDS["c"]])
     drive(loop, link, clock, WORLDS["c"], seed=1, duration_s=4.0)
-    assert loop.pipeline.counters.identifications > 0 and len(workers()) == before + 1
+    ours = workers() - before
+    assert loop.pipeline.counters.identifications > 0 and len(ours) == 1
     loop.close()
-    assert len(workers()) == before
+    assert not any(t.is_alive() for t in ours)
 
 
 def test_the_env_message_carries_the_robots_time_not_the_loops(tmp_path):
