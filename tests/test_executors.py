@@ -23,6 +23,9 @@ from tests.schemas import check
 from tests.test_calibration import site
 from tests.test_cli_db import ok
 
+# Under pytest-xdist these tests share one worker: each starts a local Ray instance of its own.
+pytestmark = pytest.mark.xdist_group("ray")
+
 # The smallest suite: the AIBO worlds, short visits, the config's own decision parameters.
 SMALL_EVAL = ["eval", "paper-aibo", "--seeds", "2", "--duration-s", "15", "--no-calibrate", "--json"]
 
