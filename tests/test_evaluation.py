@@ -230,7 +230,8 @@ def test_eval_end_to_end(tmp_path, args):
 
 
 @pytest.mark.parametrize("args", [
-    ["random", "--worlds", "2", "--classes", "1", "--holdout"],
+    # A calibration for a 10 % false-accept rate: 30 simulated visits, not the 300 of 1 %.
+    ["random", "--worlds", "2", "--classes", "1", "--holdout", "--target-fa", "0.1"],
     ["paper-aibo", "--colour-classes", "--no-calibrate"],
 ])
 def test_eval_of_landmarks_that_look_alike_reports_its_setting_and_timing(tmp_path, args):
