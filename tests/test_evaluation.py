@@ -344,10 +344,11 @@ def test_collinear_rooms_come_with_twins_of_reversed_spacings_and_unreversed_fac
 @pytest.mark.parametrize("facings", [True, False])
 def test_eval_collinear_tells_a_held_out_room_from_its_twin_by_the_facings(tmp_path, facings):
     """With facings (the suite's default) no held-out room is taken for its reversed twin, and the
-    stored rooms are named; without them the half turn fits, and held-out rooms are taken for it."""
+    stored rooms are named; without them the half turn fits, and held-out rooms are taken for it.
+    (Calibrated for 10 % false accepts: 30 simulated visits where 1 % takes 300.)"""
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "collinear", "--worlds", "2", "--seeds", "1",
                           "--holdout", "--json", "--out", str(tmp_path), "--duration-s", "30", "--jobs", "2",
-                          *([] if facings else ["--no-facings"])],
+                          "--target-fa", "0.1", *([] if facings else ["--no-facings"])],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
     report = check("eval", json.loads(out.stdout))
