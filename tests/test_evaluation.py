@@ -270,7 +270,7 @@ def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):
     conditions.write_text("suites: [paper-aibo]\nseeds: 1\nconditions:\n  nominal:\n"
                           "  lying: {noise_scale: 3.0, heading_drift_deg_s_per_sqrt_min: 1.0, slips_per_min: 6}\n")
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "robust", "--conditions", str(conditions),
-                          "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2"],
+                          "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2", "--target-fa", "0.1"],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
     report = check("eval", json.loads(out.stdout))
