@@ -168,7 +168,12 @@ def test_with_signing_no_unsigned_or_forged_frame_is_acted_on(n, tmp_path):
     now = int((time.time() - SIGNING_EPOCH_S) * 1e5)  # a genuine sender's clock: the wall clock
     forger = mc.MavlinkCodec(1, 1, mc.SigningConfig(bytes(32), initial_timestamp=now + 10**12))
     genuine = mc.MavlinkCodec(1, 1, mc.SigningConfig(KEY, initial_timestamp=now))
-    pieces, n_genuine = [], 0
+    # The genuine stream opens now, on time (a new stream's first stamp must be within a minute of
+    # the receiver's clock); its later frames need only newer stamps, so they may arrive after a
+    # build of the rest that takes minutes on a busy machine.
+    opening = genuine.encode(mc.encode_odometry(genuine.mav, OdometrySample(0, 0.0, 0.0, 0.0)))
+    got = feed(link, replay, opening, rng)
+    pieces, n_genuine = [], 1
     for i in range(n):
         kind = i % 4
         if kind == 3:
@@ -179,7 +184,7 @@ def test_with_signing_no_unsigned_or_forged_frame_is_acted_on(n, tmp_path):
             pieces.append(sender.encode(mc.encode_odometry(sender.mav, OdometrySample(10**9, 9.0, 9.0, 0.0))))
             if kind == 2:
                 pieces.append(rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes())
-    got = feed(link, replay, b"".join(pieces) + bytes(300), rng)
+    got += feed(link, replay, b"".join(pieces) + bytes(300), rng)
     assert all(isinstance(m, OdometrySample) and m.x_m == 0.0 for m in got)
     assert len(got) >= 0.99 * n_genuine
     assert link.health().rejected_signature >= (n - n_genuine) * 0.99
