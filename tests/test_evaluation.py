@@ -29,6 +29,9 @@ from agent.offline.evaluation import (
 from tests.conftest import REPO
 from tests.schemas import check
 
+# Calibration for a 10 % false-accept rate: with two rooms, 30 simulated visits where 1 % takes 300.
+QUICK_CALIBRATION = ["--target-fa", "0.1"]
+
 
 def test_every_two_random_worlds_differ_by_more_than_a_map_can_blur():
     """A near-duplicate is another room: a moved landmark moves 0.6–1 m along its wall even next
@@ -203,7 +206,7 @@ def test_summary_by_condition_keeps_their_order():
 ])
 def test_eval_end_to_end(tmp_path, args):
     out = subprocess.run([sys.executable, "-m", "agent", "eval", *args, "--json", "--out", str(tmp_path),
-                          "--duration-s", "20", "--target-fa", "0.1"], cwd=REPO, capture_output=True, text=True,
+                          "--duration-s", "20", *QUICK_CALIBRATION], cwd=REPO, capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
     report = check("eval", json.loads(out.stdout))
@@ -230,8 +233,7 @@ def test_eval_end_to_end(tmp_path, args):
 
 
 @pytest.mark.parametrize("args", [
-    # A calibration for a 10 % false-accept rate: 30 simulated visits, not the 300 of 1 %.
-    ["random", "--worlds", "2", "--classes", "1", "--holdout", "--target-fa", "0.1"],
+    ["random", "--worlds", "2", "--classes", "1", "--holdout", *QUICK_CALIBRATION],
     ["paper-aibo", "--colour-classes", "--no-calibrate"],
 ])
 def test_eval_of_landmarks_that_look_alike_reports_its_setting_and_timing(tmp_path, args):
@@ -270,7 +272,7 @@ def test_eval_robust_sweeps_the_conditions_of_its_file(tmp_path):
     conditions.write_text("suites: [paper-aibo]\nseeds: 1\nconditions:\n  nominal:\n"
                           "  lying: {noise_scale: 3.0, heading_drift_deg_s_per_sqrt_min: 1.0, slips_per_min: 6}\n")
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "robust", "--conditions", str(conditions),
-                          "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2", "--target-fa", "0.1"],
+                          "--json", "--out", str(tmp_path), "--duration-s", "20", "--jobs", "2", *QUICK_CALIBRATION],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
     report = check("eval", json.loads(out.stdout))
@@ -344,11 +346,10 @@ def test_collinear_rooms_come_with_twins_of_reversed_spacings_and_unreversed_fac
 @pytest.mark.parametrize("facings", [True, False])
 def test_eval_collinear_tells_a_held_out_room_from_its_twin_by_the_facings(tmp_path, facings):
     """With facings (the suite's default) no held-out room is taken for its reversed twin, and the
-    stored rooms are named; without them the half turn fits, and held-out rooms are taken for it.
-    (Calibrated for 10 % false accepts: 30 simulated visits where 1 % takes 300.)"""
+    stored rooms are named; without them the half turn fits, and held-out rooms are taken for it."""
     out = subprocess.run([sys.executable, "-m", "agent", "eval", "collinear", "--worlds", "2", "--seeds", "1",
                           "--holdout", "--json", "--out", str(tmp_path), "--duration-s", "30", "--jobs", "2",
-                          "--target-fa", "0.1", *([] if facings else ["--no-facings"])],
+                          *QUICK_CALIBRATION, *([] if facings else ["--no-facings"])],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-800:]
     report = check("eval", json.loads(out.stdout))
