@@ -189,3 +189,49 @@ def test_an_emulated_visit_with_odometry_four_times_noisier_than_modelled_gets_t
         nis.append(result.map_health.consistency.nis_mean)
     assert float(np.median(scales)) > 8.0, scales
     assert float(np.median(nis)) < nis_band(100)[1], nis
+
+
+SLIP_A, SLIP_B = np.array([3.0, 0.0]), np.array([1.0, 2.5])  # the landmarks of the slip below (m)
+
+
+def _slip_then_new_landmark(params: MappingParams) -> tuple[StochasticMap, dict[str, np.ndarray]]:
+    """The robot maps A from its start, slips 12° that odometry does not report, drives 1 m, maps B,
+    and sees A again beyond the gate. Returns the map and the covariances of A and B before that."""
+    def sighting(pose: np.ndarray, point: np.ndarray, landmark_id: str, stamp: int) -> Observation:
+        d = point - pose[:2]
+        return Observation(landmark_id, float(np.hypot(*d)), float(math.atan2(d[1], d[0]) - pose[2]), sim.COV_RB,
+                           stamp)
+
+    m = StochasticMap(sim.NOISE, params)
+    pose = np.zeros(3)
+    m.update([sighting(pose, SLIP_A, "A", 0)])
+    pose[2] = math.radians(12.0)
+    for k in range(100):  # 1 m ahead as odometry says, along the slipped heading in truth
+        m.predict(OdometryDelta(k, 0.01, 0.0, 0.0, 0.05))
+        pose[:2] += 0.01 * np.array([math.cos(pose[2]), math.sin(pose[2])])
+    m.update([sighting(pose, SLIP_B, "B", 100)])
+    before = {lid: m.landmark_state(lid)[1] for lid in ("A", "B")}
+    m.update([sighting(pose, SLIP_A, "A", 101)])
+    assert (m.health().inflated, m.health().rejected) == (1, 0)
+    return m, before
+
+
+
+def test_a_landmark_first_seen_after_an_unreported_slip_is_inflated_with_the_pose():
+    """B, mapped after the noise accrued since the pose was last tied to A, takes the pose's
+    inflation too, and its error stays near the gate; inflating the pose alone (`inflate_recent`
+    off) leaves B's covariance as it was (an update only shrinks it) and its error at NEES 31.
+    A, mapped before any noise accrued, is not inflated."""
+    nees = {}
+    for inflate_recent in (True, False):
+        m, before = _slip_then_new_landmark(MappingParams(inflate_recent=inflate_recent))
+        mean_b, cov_b = m.landmark_state("B")
+        error = mean_b - SLIP_B
+        nees[inflate_recent] = float(error @ np.linalg.solve(cov_b, error))
+        grew = np.diag(cov_b) > 1.5 * np.diag(before["B"])
+        assert grew.all() if inflate_recent else not grew.any()
+        assert np.all(np.diag(m.landmark_state("A")[1]) <= np.diag(before["A"]))
+        assert np.linalg.eigvalsh(m.P).min() >= -1e-12
+    assert nees[True] <= 1.1 * MappingParams().gate_chi2 < 25.0 <= nees[False], nees
+    read = mapping_params_from(Section({"inflate_recent": False}, "agent.yaml", "mapping"))
+    assert read.inflate_recent is False and MappingParams().inflate_recent

@@ -101,11 +101,14 @@ def test_a_room_of_repeated_classes_is_mapped_whole_right_and_consistent(classes
     inside = (lo <= mean_nees) & (mean_nees <= hi)
     assert inside.mean() >= 0.85, (lo, hi, inside.mean())
     assert lo <= mean_nees[-10:].mean() <= hi
-    # ... and the final map's landmarks: as consistent as the map unique ids build from the same
-    # runs (mean NEES ≈ 2.2 there: the EKF's linearisation; the landmarks of a run share its pose error).
+    # ... and the final map's landmarks: no more overconfident than the map unique ids build from
+    # the same runs, or than a consistent filter (mean NEES 2; the landmarks of a run share its pose
+    # error). The unique-id map inflates the landmarks a pose error beyond the gate may have moved
+    # (mean NEES ≈ 1.8 here), which the ambiguous map never does: it takes such a sighting for a new
+    # landmark or leaves it unpaired.
     landmark_nees = np.mean(np.concatenate([r.landmark_nees for r in runs]))
     unique_nees = np.mean(np.concatenate([r.unique_landmark_nees for r in runs]))
-    assert 1.5 <= landmark_nees <= 1.1 * unique_nees, (landmark_nees, unique_nees)
+    assert 1.5 <= landmark_nees <= 1.1 * max(unique_nees, 2.0), (landmark_nees, unique_nees)
 
 
 def test_right_associations_give_the_unique_id_map_bit_for_bit() -> None:

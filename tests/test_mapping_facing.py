@@ -155,8 +155,9 @@ _N_FORMS = 4
 
 def runs_without_facings() -> list[StochasticMap]:
     """Runs without facing: white and coloured sighting errors, ambiguous observations, buffer
-    growth; every iteration taken, as then (the iterations' early stop came later)."""
-    every_iteration = MappingParams(relinearisation_tolerance=0.0)
+    growth; every iteration taken and the pose inflated alone, as then (the iterations' early stop
+    and the recent landmarks' share of an inflation came later)."""
+    every_iteration = MappingParams(relinearisation_tolerance=0.0, inflate_recent=False)
     maps = []
     for seed, coloured in ((3, None), (4, ColouredSightingError(0.03, 0.02, 1.0, 1.0))):
         rng = np.random.default_rng(seed)

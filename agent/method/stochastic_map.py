@@ -40,10 +40,15 @@ chosen for one dataset:
   and the observation is applied: a drift that built up since the last sighting is absorbed
   where it shows, as robust filters do with a pose error the model missed (cf. the fading-memory
   filter, Sorenson & Sacks 1971, applied here to the pose block only, so the map is not
-  forgotten). Beyond it, no plausible pose error explains the observation: it is rejected and
-  counted per landmark. State augmentation with an odometry scale and a heading-rate bias was
-  the alternative; it models only the error shapes it names and changes the state layout, while
-  the two mechanisms above keep the state (3 + 2n) and the O(n²) update.
+  forgotten). The error came some time since the pose was last tied to a landmark mapped before,
+  and the landmarks first seen in between inherited the part that came before them (a slip
+  before a landmark's first sighting puts it off by as much, and no later sighting says so):
+  each takes the share of the pose's inflation that had accrued, as the modelled noise accrues,
+  when it was added (`_inflate_recent`). Beyond `max_inflation`, no plausible pose error explains
+  the observation: it is rejected and counted per landmark. State augmentation with an odometry
+  scale and a heading-rate bias was the alternative; it models only the error shapes it names
+  and changes the state layout, while the two mechanisms above keep the state (3 + 2n) and the
+  O(n²) update.
 
 Coloured sighting error. A real sensor's error of one landmark is not independent from one
 sighting to the next: the MRCLAM camera's range error, seen from a robot standing still, keeps a
@@ -149,6 +154,9 @@ class MappingParams:
     let the noise of the estimate make a right model overconfident at times).
     max_inflation: largest β of the inflate-before-reject update (P_rr ← (1 + β) P_rr); 15 lets
     the pose σ grow 4× at one observation, as large as the adaptation's range; 0 turns it off.
+    inflate_recent: an inflation of the pose also inflates the landmarks mapped since the pose was
+    last tied to an older one, each by the share of the pose error that may have come before it
+    (`_inflate_recent`); False inflates the pose alone (the filter before that).
     sighting_scale_limits: (λ_min, λ_max) of the scale of the sighting noise (each observation's
     cov_rb and the coloured error's variance); (1, 1), the default, keeps the sensor model as
     given. E.g. (0.25, 4) lets its σ be half to twice the model's: on the MRCLAM runs that brings
@@ -175,6 +183,7 @@ class MappingParams:
     association_node_budget: int = 1000
     adaptation_window: int = 0
     relinearisation_tolerance: float = 0.01
+    inflate_recent: bool = True
 
     @property
     def gate_chi2(self) -> float:
@@ -330,6 +339,11 @@ class StochasticMap:
         # The process noise added to the pose since the sightings last saw it, (p00, p01, p02, p11,
         # p12, p22): the part of the next innovation's S that the process-noise scale acts on now.
         self._fresh = (0.0,) * 6
+        # The process noise added since the pose was last tied to a landmark mapped before the recent
+        # ones (as _fresh, but summed, not carried), and each recent landmark's slot → that sum when
+        # it was added (`_inflate_recent`).
+        self._noise_since_tie = (0.0,) * 6
+        self._recent: dict[int, tuple[float, ...]] = {}
 
     @property
     def x(self) -> np.ndarray:
@@ -395,6 +409,8 @@ class StochasticMap:
         var_across *= scale
         q = (var_across + diff * cw * cw, diff * cw * sw, 0.0, var_across + diff * sw * sw, 0.0, var_rot * scale)
         self._fresh = _moved(self._fresh, dxw, dyw, q)
+        n00, n01, n02, n11, n12, n22 = self._noise_since_tie
+        self._noise_since_tie = (n00 + q[0], n01 + q[1], n02, n11 + q[3], n12, n22 + q[5])  # q[2] = q[4] = 0
         p00, p01, p02, p11, p12, p22 = _moved((p00, p01, p02, p11, p12, p22), dxw, dyw, q)
         # Robot–landmark rows: F P_rl, one (2, 3) × (3, N) product (row 2 is unchanged); the columns
         # mirror them (P symmetric); then the pose block computed above.
@@ -568,6 +584,8 @@ class StochasticMap:
                     self._rejected[obs.landmark_id] = self._rejected.get(obs.landmark_id, 0) + 1
                     return False
                 if beta > 0.0:
+                    if self._params.inflate_recent:
+                        self._inflate_recent(beta)
                     P[:3, :3] *= 1.0 + beta
                     self._inflated += 1
                     D, G = _relative_rows(P, idx)
@@ -610,7 +628,41 @@ class StochasticMap:
             for r0 in range(0, N, step):  # row blocks keep each L Lᵀ block in cache: one pass over P
                 P[r0 : r0 + step] -= L[r0 : r0 + step] @ LT
         self._updates += 1
+        if j not in self._recent:  # the pose is tied to a landmark older than the recent ones again
+            self._recent.clear()
+            self._noise_since_tie = (0.0,) * 6
         return True
+
+    def _inflate_recent(self, beta: float) -> None:
+        """The landmarks mapped since the pose was last tied to an older landmark, inflated for the
+        share of the pose error β P_rr that may have come before them.
+
+        Inflating the pose alone says the error came just now. It came some time since the tie, and
+        a landmark first seen after part of it inherited that part in full (a slip before a
+        landmark was first seen puts it off by as much, and no later sighting tells it otherwise).
+        The error is taken to have accrued as the modelled process noise did: a landmark gets the
+        share of it that had accrued when it was added, a = tr(J Q_a Jᵀ) / tr(J Q Jᵀ) (Q_a, Q the
+        process noise summed from the tie to its addition and to now; J = ∂l/∂(x, y, θ) of a point
+        moved rigidly with the robot, [[1, 0, −(l_y − y)], [0, 1, l_x − x]]), and its covariance grows
+        by a J β P_rr Jᵀ (its facing's, where it has one, with the heading's). The growth is
+        block-diagonal, so P stays positive semi-definite; a landmark mapped before any noise had
+        accrued since the tie is never inflated so.
+        """
+        P, x = self._Pv, self._x
+        pose_cov = P[:3, :3] * beta
+        now = _sym3_array(self._noise_since_tie)
+        for i, at_add in self._recent.items():
+            J = np.array([[1.0, 0.0, x[1] - x[i + 1]], [0.0, 1.0, x[i] - x[0]]])
+            total = float(np.trace(J @ now @ J.T))
+            if not total > 0.0:
+                continue
+            share = float(np.trace(J @ _sym3_array(at_add) @ J.T)) / total
+            P[i : i + 2, i : i + 2] += share * (J @ pose_cov @ J.T)
+            k = self._facing.get(i, -1)
+            if k >= 0:  # its facing turns with the heading
+                P[k, k] += share * pose_cov[2, 2]
+                P[i : i + 2, k] += share * (J @ pose_cov[:, 2])
+                P[k, i : i + 2] = P[i : i + 2, k]
 
     def _observe_known(self, j: int, obs: Observation, R: np.ndarray) -> None:
         """A valid sighting of the mapped landmark at slot j: its range and bearing (`_update_known`),
@@ -763,6 +815,8 @@ class StochasticMap:
             self._viewpoint[N] = _in_robot_frame(x[:3], x[N : N + 2])
         self._slots[obs.landmark_id] = N
         self._measured[N] = np.array([0, 1, 2, *range(N, N + self._stride)])
+        if any(self._noise_since_tie):  # some noise accrued since the tie: the pose may have erred before it
+            self._recent[N] = self._noise_since_tie
 
     def _add_facing(self, j: int, obs: Observation) -> None:
         """Add the facing φ of the landmark at slot j from its first observed facing: O(N).
@@ -1029,6 +1083,12 @@ def _linearise_facing(G: list[list[float]], yi: list[float], y0: list[float], z:
     if yi is not y0:
         nu -= h[0] * (y0[0] - dx) + h[1] * (y0[1] - dy) + wrap_angle(y0[2] - phi)
     return h, hg, s, nu
+
+
+def _sym3_array(p: Sequence[float]) -> np.ndarray:
+    """(3, 3) symmetric matrix of (p00, p01, p02, p11, p12, p22)."""
+    p00, p01, p02, p11, p12, p22 = p
+    return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
 
 
 def _sym3(m: list[list[float]]) -> Sym3:

@@ -89,6 +89,7 @@ def mapping_params_from(section: Section) -> MappingParams:
         section.int("association_node_budget", d.association_node_budget, min=1, max=10_000_000),
         section.int("adaptation_window", d.adaptation_window, min=0, max=100_000),
         section.float("relinearisation_tolerance", d.relinearisation_tolerance, min=0.0, max=1e6),
+        section.bool("inflate_recent", d.inflate_recent),
     )
     section.done()
     return params
