@@ -309,8 +309,13 @@ class TriangleIndex:
         slots, d2 = self._pair_in_passes(current, maps, rotation, shift, gate_d2)
         paired = slots >= 0
         n, d2_sum = paired.sum(axis=1), np.where(paired, d2, 0.0).sum(axis=1)
-        order = np.lexsort((d2_sum, -n, maps))
-        best = order[np.r_[True, maps[order][1:] != maps[order][:-1]]]
+        # Per map the most pairs, then the least summed d² (ties: the first hit): one stable sort
+        # of an integer key (map, then fewest missing), then the least d² of each run.
+        k = len(current.xy)
+        group = maps * (k + 1) + (k - n)
+        order = np.argsort(group, kind="stable")
+        runs = order[_least_per_run(group[order], d2_sum[order])]
+        best = runs[np.r_[True, maps[runs][1:] != maps[runs][:-1]]]
         return maps[best], slots[best], n[best]
 
     def _pair_in_passes(self, current: Landmarks, maps: np.ndarray, rotation: np.ndarray, shift: np.ndarray,
