@@ -194,13 +194,16 @@ def test_an_emulated_visit_with_odometry_four_times_noisier_than_modelled_gets_t
 SLIP_A, SLIP_B = np.array([3.0, 0.0]), np.array([1.0, 2.5])  # the landmarks of the slip below (m)
 
 
-def _slip_then_new_landmark(params: MappingParams) -> tuple[StochasticMap, dict[str, np.ndarray]]:
-    """The robot maps A from its start, slips 12° that odometry does not report, drives 1 m, maps B,
-    and sees A again beyond the gate. Returns the map and the covariances of A and B before that."""
+def _slip_then_new_landmark(params: MappingParams, facing_var_rad2: float = math.nan
+                            ) -> tuple[StochasticMap, dict[str, np.ndarray]]:
+    """The robot maps A from its start, slips 12° that odometry does not report, drives 1 m, maps B
+    (with a facing of that variance, unless NaN), and sees A again beyond the gate. Returns the map
+    and the covariances of A and B before that."""
     def sighting(pose: np.ndarray, point: np.ndarray, landmark_id: str, stamp: int) -> Observation:
         d = point - pose[:2]
         return Observation(landmark_id, float(np.hypot(*d)), float(math.atan2(d[1], d[0]) - pose[2]), sim.COV_RB,
-                           stamp)
+                           stamp, facing_rad=0.0 if landmark_id == "B" and facing_var_rad2 == facing_var_rad2
+                           else math.nan, facing_var_rad2=facing_var_rad2 if landmark_id == "B" else math.nan)
 
     m = StochasticMap(sim.NOISE, params)
     pose = np.zeros(3)
@@ -214,7 +217,6 @@ def _slip_then_new_landmark(params: MappingParams) -> tuple[StochasticMap, dict[
     m.update([sighting(pose, SLIP_A, "A", 101)])
     assert (m.health().inflated, m.health().rejected) == (1, 0)
     return m, before
-
 
 
 def test_a_landmark_first_seen_after_an_unreported_slip_is_inflated_with_the_pose():
@@ -235,3 +237,15 @@ def test_a_landmark_first_seen_after_an_unreported_slip_is_inflated_with_the_pos
     assert nees[True] <= 1.1 * MappingParams().gate_chi2 < 25.0 <= nees[False], nees
     read = mapping_params_from(Section({"inflate_recent": False}, "agent.yaml", "mapping"))
     assert read.inflate_recent is False and MappingParams().inflate_recent
+
+
+def test_the_facing_of_a_landmark_inflated_with_the_pose_turns_with_the_heading():
+    """B seen with a facing: its facing's variance grows with the heading's share, and P stays
+    positive semi-definite; without `inflate_recent` it does not grow."""
+    var = math.radians(3.0) ** 2
+    grown = {}
+    for inflate_recent in (True, False):
+        m, before = _slip_then_new_landmark(MappingParams(inflate_recent=inflate_recent), facing_var_rad2=var)
+        grown[inflate_recent] = m.landmark_state("B")[1][2, 2] / before["B"][2, 2]
+        assert np.linalg.eigvalsh(m.P).min() >= -1e-12
+    assert grown[True] > 1.2 and grown[False] <= 1.0, grown  # 1.33 and 0.99 here
