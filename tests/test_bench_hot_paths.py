@@ -23,6 +23,25 @@ def test_the_link_bench_puts_the_agent_receive_path_and_pymavlink_on_one_stream(
     assert all(v > 0 for v in rates.values())
 
 
+def test_the_link_bench_times_the_agent_and_pymavlink_in_turn(monkeypatch) -> None:
+    """A burst of load falls on both parsers alike: the rounds alternate them, each a whole stream."""
+    calls: list[str] = []
+    receive_all, parse_buffer_all = link_bench.receive_all, link_bench.parse_buffer_all
+
+    def receive(stream: bytes) -> int:
+        calls.append("receive")
+        return receive_all(stream)
+
+    def parse(stream: bytes) -> int:
+        calls.append("parse_buffer")
+        return parse_buffer_all(stream)
+
+    monkeypatch.setattr(link_bench, "receive_all", receive)
+    monkeypatch.setattr(link_bench, "parse_buffer_all", parse)
+    link_bench.decode_rates(40)
+    assert calls == ["receive", "parse_buffer"] * link_bench.REPEATS
+
+
 def test_the_association_bench_times_one_frame_of_six_ambiguous_observations_among_thirty_landmarks(
         monkeypatch) -> None:
     import agent.bench.timing as timing

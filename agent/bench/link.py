@@ -4,9 +4,10 @@ decode_msgs_per_s: mixed robot messages (odometry, head, observations, heartbeat
     AgentLink.receive (framing, CRC, typed translation), fed in 4 KiB reads; wall time.
 decode_cpu_msgs_per_s, parse_buffer_cpu_msgs_per_s: the same byte stream through
     AgentLink.receive and through pymavlink's own `MAVLink.parse_buffer` (framing, CRC,
-    message objects; no typed translation), CPU time, the best of REPEATS runs each;
-    decode_vs_parse_buffer is their ratio (≥ 1: the agent's receive path keeps up with
-    pymavlink's bare parser).
+    message objects; no typed translation), CPU time; decode_vs_parse_buffer is their ratio (≥ 1:
+    the agent's receive path keeps up with pymavlink's bare parser). Each is the best of REPEATS
+    rounds that run the two in turn, wall and CPU time read around the same call, so that a burst
+    of load on a shared machine falls on both alike rather than on whichever ran at the time.
 image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene of ≈ 2.6 kB, a
     little larger than the emulator's renders) sent by image transfer over a real pty whose
     writer is paced at 921600 baud, reassembled by the agent. The line, not the code, is the
@@ -18,7 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from drivers.link import AGENT_COMPONENT_ID, open_firmware_link, open_link
 from drivers.transport import PacedTransport
 
 N_DECODE_MESSAGES = 20_000
-REPEATS = 3
+REPEATS = 5
 N_FRAMES = 40
 BAUD = 921600
 
@@ -94,15 +95,19 @@ def parse_buffer_all(stream: bytes) -> int:
     return n
 
 
-def best_seconds(run: Callable[[], int], expected: int, clock_s: Callable[[], float]) -> float:
-    """The shortest of REPEATS runs on clock_s, s; each must give `expected` messages."""
-    best = math.inf
-    for _ in range(REPEATS):
-        start = clock_s()
-        n = run()
-        best = min(best, clock_s() - start)
-        if n != expected:
-            raise RuntimeError(f"the bench stream decoded {n} of {expected} messages")
+def best_seconds(runs: Mapping[str, tuple[Callable[[], int], int]], repeats: int = REPEATS
+                 ) -> dict[str, tuple[float, float]]:
+    """Per named (run, messages expected): its shortest wall and CPU seconds over `repeats` rounds
+    that call every run once, in turn; each call must give the messages expected."""
+    best = {name: (math.inf, math.inf) for name in runs}
+    for _ in range(repeats):
+        for name, (run, expected) in runs.items():
+            wall, cpu = time.perf_counter(), time.process_time()
+            n = run()
+            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+            if n != expected:
+                raise RuntimeError(f"the bench stream decoded {n} of {expected} messages")
+            best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
     return best
 
 
@@ -110,9 +115,9 @@ def decode_rates(n_messages: int = N_DECODE_MESSAGES) -> dict[str, float]:
     """The decode keys of this group (module docstring) for a stream of n_messages."""
     stream = robot_stream(n_messages)
     typed = n_messages - n_messages // 4  # all but the heartbeats
-    wall_s = best_seconds(lambda: receive_all(stream), typed, time.perf_counter)
-    cpu_s = best_seconds(lambda: receive_all(stream), typed, time.process_time)
-    parse_cpu_s = best_seconds(lambda: parse_buffer_all(stream), n_messages, time.process_time)
+    best = best_seconds({"receive": (lambda: receive_all(stream), typed),
+                         "parse_buffer": (lambda: parse_buffer_all(stream), n_messages)})
+    (wall_s, cpu_s), (_, parse_cpu_s) = best["receive"], best["parse_buffer"]
     return {"decode_msgs_per_s": round(n_messages / wall_s, 1), "decode_cpu_msgs_per_s": round(n_messages / cpu_s, 1),
             "parse_buffer_cpu_msgs_per_s": round(n_messages / parse_cpu_s, 1),
             "decode_vs_parse_buffer": round(parse_cpu_s / cpu_s, 3)}
