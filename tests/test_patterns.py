@@ -127,7 +127,7 @@ def test_every_triangle_of_a_seen_subset_is_found():
     index = MapIndex.from_maps(maps)
     stored = index.x_m[:-1] + 1j * index.y_m[:-1]
     marks = Landmarks(stored, index.var_m2[:-1], index.aniso_m2[:-1], index.class_codes[:-1])
-    z = side_tolerance_sigmas(13.8)
+    z = side_tolerance_sigmas(13.8, 6)
     patterns = TriangleIndex(marks, index.starts, np.arange(len(maps)), z)
     j = 11
     keep = np.array([0, 2, 3, 5, 8, 9])
@@ -145,10 +145,30 @@ def test_every_triangle_of_a_seen_subset_is_found():
     assert agree and all(agree)
 
 
-def test_the_side_tolerance_has_the_tail_of_the_gate():
-    """z with P(|N(0,1)| > z) = P(χ²(2) > gate) = exp(−gate/2): 3.29 σ at the χ²(2) 0.999 gate."""
-    z = side_tolerance_sigmas(-2.0 * math.log(1e-3))
-    assert z == pytest.approx(3.2905, abs=1e-4)
+def test_the_side_tolerance_misses_a_map_sharing_all_but_one_landmark_with_the_tail_of_the_gate():
+    """A stored map sharing m = 3 or 4 landmarks with the current map (which holds one more) has
+    every one of its triangles missed by the side test with the probability that a χ²(2) distance
+    exceeds the gate (0.1 % at the default), no more and not far less; sharing 5, never here."""
+    gate = -2.0 * math.log(1e-3)
+    rng = np.random.default_rng(7)
+    trials, sigma_stored_m, sigma_current_m = 200_000, 0.05, 0.03
+    sd = math.sqrt(2.0 * sigma_stored_m**2 + 2.0 * sigma_current_m**2)  # of a difference of two sides
+    for shared, (low, high) in ((3, (0.8, 1.2)), (4, (0.5, 1.2)), (5, (0.0, 0.05))):
+        z = side_tolerance_sigmas(gate, shared + 1)
+        truth = rng.uniform(-4.0, 4.0, (trials, shared, 2))
+        current = truth + rng.normal(scale=sigma_current_m, size=truth.shape)
+        stored = truth + rng.normal(scale=sigma_stored_m, size=truth.shape)
+        missed = np.ones(trials, dtype=bool)
+        for triangle in itertools.combinations(range(shared), 3):
+            whole = np.ones(trials, dtype=bool)
+            for a, b in itertools.combinations(triangle, 2):
+                side_current = np.linalg.norm(current[:, a] - current[:, b], axis=1)
+                side_stored = np.linalg.norm(stored[:, a] - stored[:, b], axis=1)
+                whole &= np.abs(side_current - side_stored) <= z * sd
+            missed &= ~whole
+        assert low * 1e-3 <= missed.mean() <= high * 1e-3, (shared, missed.mean())
+    # 3.59 σ for 3 or 4 landmarks, 2.36 σ from 5 on (module docstring of agent/method/patterns.py).
+    assert [round(side_tolerance_sigmas(gate, k), 2) for k in (3, 4, 5, 10)] == [3.59, 3.59, 2.36, 2.36]
 
 
 def test_classes_survive_the_database_and_identify_from_it(tmp_path):

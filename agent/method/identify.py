@@ -60,7 +60,7 @@ from agent.method.matching import (
     robust_refine,
     weighted_procrustes,
 )
-from agent.method.patterns import Landmarks, TriangleIndex, assignment_log_count, side_tolerance_sigmas
+from agent.method.patterns import FULL_PATTERNS, Landmarks, TriangleIndex, assignment_log_count, side_tolerance_sigmas
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.models.packed_maps import PackedMaps
@@ -238,14 +238,15 @@ class MapIndex:
 
     def patterns(self, every_map: bool, gate_d2: float) -> TriangleIndex:
         """The triangle index of every map (every_map) or of the maps with repeated classes; built at
-        the first call, then kept (gate_d2, χ²(2), sizes its bins: a later gate finds the same hits)."""
+        the first call, then kept (gate_d2, χ²(2), sizes its bins at the tolerance of a map of many
+        landmarks: a later gate, or a map of few, finds the same hits)."""
         patterns = self._patterns.get(every_map)
         if patterns is None:
             maps = np.arange(len(self)) if every_map else np.flatnonzero(self.repeated)
             stored = Landmarks(self.pos_m[:-1], self.var_m2[:-1], self.aniso_m2[:-1],
                                self.class_codes[:-1])
             patterns = self._patterns[every_map] = TriangleIndex(stored, self.starts, maps,
-                                                                 side_tolerance_sigmas(gate_d2))
+                                                                 side_tolerance_sigmas(gate_d2, FULL_PATTERNS))
         return patterns
 
     def _code_of(self) -> dict[str, int]:

@@ -15,8 +15,9 @@ the open tetra3 solver's pattern catalogue), then verify the alignment a pattern
   tolerance (a near-isosceles triangle can sort either way), looks up the stored triangles of the
   same key whose three sides agree within z·σ, σ² the variance of the difference of the two side
   lengths (each side's variance along its direction, from both landmarks' covariances and the
-  unmodelled error σ_model), z the normal quantile of the same tail probability as the
-  Mahalanobis gate (χ²(2) ≤ gate_d2). Each hit proposes three pairs and so an alignment.
+  unmodelled error σ_model), z such that a stored map sharing all but one of the current
+  landmarks goes unproposed with at most the Mahalanobis gate's tail probability (χ²(2) >
+  gate_d2; `side_tolerance_sigmas`). Each hit proposes three pairs and so an alignment.
 - Verification, all proposals in one vectorised pass: every current landmark is moved into the
   proposal's stored map and paired with the nearest stored landmark of its class inside the gate
   (d² of eq. 3 ≤ gate_d2), one current landmark per stored one (the nearer wins). Each stored map
@@ -55,6 +56,8 @@ _VERIFY_ENTRIES = 1 << 22
 # A landmark's triangles are with two of this many nearest neighbours (all triangles of a map of
 # up to _NEIGHBOURS + 1 landmarks: every room of the suites and the paper).
 _NEIGHBOURS = 9
+# Maps of up to this many landmarks have every triangle indexed.
+FULL_PATTERNS = _NEIGHBOURS + 1
 # Maps that could pair this many fewer landmarks than the best verified one are verified too.
 _SLACK_PAIRS = 2
 # Bins of the longest side, in typical tolerances: a lookup spans two or three (speed only).
@@ -63,11 +66,31 @@ _BIN_TOLERANCES = 2.0
 _ORDERS = np.array(list(itertools.permutations(range(3))), dtype=np.int64)
 
 
-def side_tolerance_sigmas(gate_d2: float) -> float:
-    """z such that a normal difference exceeds z·σ with the probability a 2-D Mahalanobis
-    distance exceeds gate_d2 (χ²(2): P(d² > g) = exp(−g/2))."""
+def side_tolerance_sigmas(gate_d2: float, landmarks: int) -> float:
+    """z of the side test for a current map of `landmarks` landmarks: a stored map that shares all
+    but one of them (m = landmarks − 1, at least 3 and counted as at most 4) has every one of its
+    triangles missed with at most the probability that a 2-D Mahalanobis distance exceeds the gate,
+    tail = P(χ²(2) > gate_d2) = exp(−gate_d2 / 2); each side falls outside z·σ independently, with
+    q = P(|N(0, 1)| > z).
+
+    - m = 3: one triangle, missed when any of its three sides is: 1 − (1 − q)³ = tail.
+    - m ≥ 4: every triangle of m landmarks is missed only when the sides outside their tolerance
+      leave none whole. Among 4 landmarks that takes two disjoint sides at least (each of the 4
+      triangles holds one of them: 3 pairs of sides), so 3q² = tail to leading order; more
+      landmarks need more sides out (5 need 4 of their 10), which is rarer still.
+
+    All but one: a room in which one landmark changed, or a current map holding one landmark the
+    stored map lacks, is still proposed. A stored map that pairs fewer (2 or more landmarks it does
+    not explain) pays several nats for each (agent/method/evidence.py), and its share of the
+    posterior with it. At the default gate z is 3.59 for 3 or 4 landmarks and 2.36 from 5 on. The
+    tolerance sets how many chance matches are verified (they grow as z³): a 10-landmark room not
+    stored, among 1000 rooms of 2 classes, meets 4 000 stored triangles by chance, where each side
+    at the gate's own tail (3.29, the rule before) met 10 300.
+    """
     tail = math.exp(-0.5 * gate_d2)
-    return NormalDist().inv_cdf(1.0 - 0.5 * tail)
+    # m = 3 up to 4 landmarks: 1 − (1 − q)³ = tail; m ≥ 4 from 5 on: 3q² = tail.
+    side_miss = -math.expm1(math.log1p(-tail) / 3.0) if landmarks <= 4 else math.sqrt(tail / 3.0)
+    return NormalDist().inv_cdf(1.0 - 0.5 * side_miss)
 
 
 @dataclass(frozen=True)
@@ -109,7 +132,7 @@ def patterns_of(xy: np.ndarray) -> np.ndarray:
     """(T, 3) the vertex triples (indices, increasing) of the points xy (n,) (x + iy) that are
     indexed: every one for n ≤ _NEIGHBOURS + 1, else each point with two of its _NEIGHBOURS nearest."""
     n = len(xy)
-    if n <= _NEIGHBOURS + 1:
+    if n <= FULL_PATTERNS:
         return _triangles_of(n)
     near = np.empty((n, _NEIGHBOURS), dtype=np.int64)
     rows = max(1, _VERIFY_ENTRIES // n)
@@ -171,13 +194,13 @@ class TriangleIndex:
         self.dense_classes = dense.astype(np.int64)
         sizes = starts[maps + 1] - starts[maps]
         parts = []
-        small = (sizes >= 3) & (sizes <= _NEIGHBOURS + 1)
+        small = (sizes >= 3) & (sizes <= FULL_PATTERNS)
         for n in np.unique(sizes[small]).tolist():
             of_size = maps[sizes == n]
             parts.append((starts[of_size][:, None, None] + _triangles_of(n)[None]).reshape(-1, 3))
         # A larger map's local patterns, one map at a time (they are few, and each is large).
         self.local = np.zeros(len(starts) - 1, dtype=bool)
-        self.local[maps[sizes > _NEIGHBOURS + 1]] = True
+        self.local[maps[sizes > FULL_PATTERNS]] = True
         for b in np.flatnonzero(self.local).tolist():
             parts.append(starts[b] + patterns_of(marks.xy[starts[b]:starts[b + 1]]))
         tri = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
@@ -269,7 +292,7 @@ class TriangleIndex:
         _SLACK_PAIRS of the best verified count: each pair short costs a map the gain of a pair
         plus the cost of an unexplained landmark (agent/method/evidence.py), several nats, so
         their share of the posterior is negligible (and they are never the answer)."""
-        z = side_tolerance_sigmas(gate_d2)
+        z = side_tolerance_sigmas(gate_d2, len(current.xy))
         cur_rows, stored = self.lookup(current, z)
         k = len(current.xy)
         if stored.size == 0:
@@ -278,7 +301,7 @@ class TriangleIndex:
         hits = np.bincount(maps, minlength=len(self.starts) - 1)
         half_triangles = np.array([math.comb(m, 3) / 2 for m in range(k + 1)])
         reach = np.searchsorted(half_triangles, hits, side="right") - 1  # (M,) the most pairs possible
-        if k > _NEIGHBOURS + 1:  # local patterns: m pairs need not give C(m, 3) hits
+        if k > FULL_PATTERNS:  # local patterns: m pairs need not give C(m, 3) hits
             reach[:] = k
         reach[self.local] = k
         first = self._best_per_map(current, cur_rows, stored, reach[maps] == reach.max(), gate_d2)
