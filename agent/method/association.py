@@ -161,7 +161,10 @@ def associate(z: np.ndarray, R: np.ndarray, classes: Sequence[str], h: np.ndarra
     compatible = same_class & (d2 <= gate)  # NaN: never
     # The decision for an observation compatible with none (the χ²(2) quantile at 1 − (1 − p)² is 2 × gate).
     alone = np.where((same_class & (d2 <= 2.0 * gate)).any(axis=1), DOUBTFUL, NEW)
-    candidates = [[int(c) for c in np.argsort(d2[i], kind="stable") if compatible[i, c]] for i in range(m)]
+    # Each observation's compatible landmarks, nearest first: one sort of all rows, then each row's
+    # compatible entries in that order.
+    by_d2 = np.argsort(d2, axis=1, kind="stable")
+    candidates: list[list[int]] = [row[compatible[i, row]].tolist() for i, row in enumerate(by_d2)]
     if all(len(c) <= 1 for c in candidates) and compatible.sum(axis=0).max() <= 1:
         likelier = d2 < new_landmark_d2(z[:, 0][:, None], HPH[None, :, :, :] + R[:, None, :, :])
         return Association(tuple((c[0] if likelier[i, c[0]] else DOUBTFUL) if c else int(alone[i])
