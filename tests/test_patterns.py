@@ -158,14 +158,12 @@ def test_the_side_tolerance_misses_a_map_sharing_all_but_one_landmark_with_the_t
         truth = rng.uniform(-4.0, 4.0, (trials, shared, 2))
         current = truth + rng.normal(scale=sigma_current_m, size=truth.shape)
         stored = truth + rng.normal(scale=sigma_stored_m, size=truth.shape)
+        side_ok = {(a, b): np.abs(np.linalg.norm(current[:, a] - current[:, b], axis=1)
+                                  - np.linalg.norm(stored[:, a] - stored[:, b], axis=1)) <= z * sd
+                   for a, b in itertools.combinations(range(shared), 2)}
         missed = np.ones(trials, dtype=bool)
-        for triangle in itertools.combinations(range(shared), 3):
-            whole = np.ones(trials, dtype=bool)
-            for a, b in itertools.combinations(triangle, 2):
-                side_current = np.linalg.norm(current[:, a] - current[:, b], axis=1)
-                side_stored = np.linalg.norm(stored[:, a] - stored[:, b], axis=1)
-                whole &= np.abs(side_current - side_stored) <= z * sd
-            missed &= ~whole
+        for a, b, c in itertools.combinations(range(shared), 3):
+            missed &= ~(side_ok[a, b] & side_ok[a, c] & side_ok[b, c])
         assert low * 1e-3 <= missed.mean() <= high * 1e-3, (shared, missed.mean())
     # 3.59 σ for 3 or 4 landmarks, 2.36 σ from 5 on (module docstring of agent/method/patterns.py).
     assert [round(side_tolerance_sigmas(gate, k), 2) for k in (3, 4, 5, 10)] == [3.59, 3.59, 2.36, 2.36]

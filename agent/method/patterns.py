@@ -130,7 +130,7 @@ def _pairs_of(n: int) -> np.ndarray:
 
 def patterns_of(xy: np.ndarray) -> np.ndarray:
     """(T, 3) the vertex triples (indices, increasing) of the points xy (n,) (x + iy) that are
-    indexed: every one for n ≤ _NEIGHBOURS + 1, else each point with two of its _NEIGHBOURS nearest."""
+    indexed: every one for n ≤ FULL_PATTERNS, else each point with two of its _NEIGHBOURS nearest."""
     n = len(xy)
     if n <= FULL_PATTERNS:
         return _triangles_of(n)
@@ -292,9 +292,8 @@ class TriangleIndex:
         _SLACK_PAIRS of the best verified count: each pair short costs a map the gain of a pair
         plus the cost of an unexplained landmark (agent/method/evidence.py), several nats, so
         their share of the posterior is negligible (and they are never the answer)."""
-        z = side_tolerance_sigmas(gate_d2, len(current.xy))
-        cur_rows, stored = self.lookup(current, z)
         k = len(current.xy)
+        cur_rows, stored = self.lookup(current, side_tolerance_sigmas(gate_d2, k))
         if stored.size == 0:
             return Proposals(np.zeros(0, dtype=np.int64), np.zeros((k, 0), dtype=np.int64))
         maps = self.owner[stored]
