@@ -14,6 +14,7 @@ from typing import Any
 
 import firmware_proto
 from agent.types import CameraFrame
+from drivers.mavlink_codec import TypedFrame
 
 CHUNK_BYTES = 253  # the data field of ENCAPSULATED_DATA
 MAX_PACKETS = 0xFFFF  # seqnr is 16 bits
@@ -76,8 +77,9 @@ class FrameReassembler:
             self._stamp_us = int(msg.time_usec)
         elif kind == "DATA_TRANSMISSION_HANDSHAKE":
             self._start(msg, now_us)
-        elif kind == "ENCAPSULATED_DATA":
-            return self._add(msg, now_us)
+        elif kind == "ENCAPSULATED_DATA":  # a typed frame holds the chunk (an ImageChunk) as its record
+            chunk = msg.record if isinstance(msg, TypedFrame) else msg
+            return self._add(int(chunk.seqnr), chunk.data, now_us)
         return None
 
     def expire(self, now_us: int) -> None:
@@ -105,12 +107,11 @@ class FrameReassembler:
         self._frame_stamp_us = now_us if stamp_us is None else stamp_us
         self._last_chunk_us = now_us
 
-    def _add(self, msg: Any, now_us: int) -> CameraFrame | None:
-        seq = int(msg.seqnr)
+    def _add(self, seq: int, data: bytes | list[int], now_us: int) -> CameraFrame | None:
         if self._chunks is None or seq >= self._packets or seq in self._chunks:
             self.counters.chunks_ignored += 1
             return None
-        self._chunks[seq] = bytes(msg.data[:self._payload])
+        self._chunks[seq] = bytes(data[:self._payload])
         self._last_chunk_us = now_us
         if len(self._chunks) < self._packets:
             return None

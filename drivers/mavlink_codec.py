@@ -25,7 +25,7 @@ import math
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.generator.mavcrc import x25crc
@@ -166,22 +166,36 @@ class TypedFrame:
 class _PayloadReader:
     """Reads a record straight from the payload of one message type, as pymavlink's decoder reads it.
 
-    From the dialect's message class: the struct of the payload in wire order (fields sorted by
-    size), crc_extra, and for each field the record needs its position in the unpacked tuple,
-    its length (arrays become lists) and whether it is a char array (a string cut at its first
-    NUL, ASCII with replacement, as the generated message classes store it).
+    From the dialect's message class: the fields in wire order (sorted by size), each one's struct
+    code and array length, crc_extra, and for each field the record needs its position in the
+    unpacked tuple, its length (arrays become lists) and whether it is a char array (a string cut
+    at its first NUL, ASCII with replacement, as the generated message classes store it). A
+    uint8_t array comes as bytes, which pymavlink gives as a list of ints: one slice instead of
+    253 ints per image chunk, and `bytes()` of either is the same.
     """
 
     def __init__(self, msgtype: Any, decoder: RecordDecoder):
         self.name: str = msgtype.msgname
         self.crc_extra: int = msgtype.crc_extra
-        self.unpacker: struct.Struct = msgtype.unpacker
+        codes = msgtype.native_format.decode("ascii")[1:]  # one struct code per field, wire order
+        kinds: list[tuple[str, int]] = []  # (struct code, items in the unpacked tuple) per wire field
+        for order, code in enumerate(codes):
+            length = msgtype.array_lengths[order]
+            if length and code in "cB":  # char and uint8_t arrays: one bytes item
+                kinds.append((f"{length}s", 1))
+            else:
+                kinds.append((f"{length}{code}" if length else code, length or 1))
+        self.unpacker = struct.Struct("<" + "".join(code for code, _ in kinds))
+        if self.unpacker.size != msgtype.unpacker.size:
+            raise ValueError(f"{self.name}: payload layout of {self.unpacker.size} bytes, "
+                             f"pymavlink's is {msgtype.unpacker.size}")
         self.decoder = decoder
         self.picks: list[tuple[int, int, bool]] = []
         for name in decoder.fields:
             i = msgtype.fieldnames.index(name)
             order = msgtype.orders[i]
-            self.picks.append((sum(msgtype.lengths[:order]), msgtype.lengths[order], msgtype.fieldtypes[i] == "char"))
+            self.picks.append((sum(items for _, items in kinds[:order]), kinds[order][1],
+                               msgtype.fieldtypes[i] == "char"))
 
     def read(self, payload: bytearray) -> Any:
         """The record of a payload (MAVLink 2 drops trailing zero bytes: they are put back)."""
@@ -543,12 +557,27 @@ def decode_exploration(msg: Any) -> ExplorationStatus:
     return EXPLORATION.from_message(msg)
 
 
+class ImageChunk(NamedTuple):
+    """ENCAPSULATED_DATA: the chunk's number within its frame and its bytes (drivers/image_transfer.py)."""
+
+    seqnr: int
+    data: bytes
+
+
+def _image_chunk(seqnr: int, data: bytes | list[int]) -> ImageChunk:
+    return ImageChunk(seqnr, bytes(data))  # pymavlink's message holds a list of ints
+
+
+#: An image chunk's record: about 35 of them carry each 640×480 JPEG frame.
+IMAGE_CHUNK = RecordDecoder(("seqnr", "data"), _image_chunk)
+
 #: The typed records the agent reads from the robot, by message name (`MavlinkCodec(records=...)`).
 AGENT_RECORDS: dict[str, RecordDecoder] = {
     "ODOMETRY": ODOMETRY,
     "GIMBAL_DEVICE_ATTITUDE_STATUS": HEAD,
     "ENV_LANDMARK_OBSERVATION": OBSERVATION,
     "ENV_EXPLORATION_STATUS": EXPLORATION,
+    "ENCAPSULATED_DATA": IMAGE_CHUNK,
 }
 
 

@@ -17,9 +17,14 @@ def test_the_link_bench_puts_the_agent_receive_path_and_pymavlink_on_one_stream(
     stream = link_bench.robot_stream(40)
     assert link_bench.receive_all(stream) == 30  # every message but the ten heartbeats, typed
     assert link_bench.parse_buffer_all(stream) == 40
-    rates = link_bench.decode_rates(40)
+    frames, n_messages = link_bench.camera_stream(3)
+    chunks = -(-link_bench.FRAME_BYTES // 253)
+    assert n_messages == 3 * (2 + chunks)  # a stamp, a handshake and the chunks of each frame
+    assert link_bench.receive_all(frames) == 3 and link_bench.parse_buffer_all(frames) == n_messages
+    rates = link_bench.decode_rates(40, 3)
     assert set(rates) == {"decode_msgs_per_s", "decode_cpu_msgs_per_s", "parse_buffer_cpu_msgs_per_s",
-                          "decode_vs_parse_buffer"}
+                          "decode_vs_parse_buffer", "camera_decode_cpu_msgs_per_s",
+                          "camera_parse_buffer_cpu_msgs_per_s", "camera_decode_vs_parse_buffer"}
     assert all(v > 0 for v in rates.values())
 
 
@@ -38,8 +43,8 @@ def test_the_link_bench_times_the_agent_and_pymavlink_in_turn(monkeypatch) -> No
 
     monkeypatch.setattr(link_bench, "receive_all", receive)
     monkeypatch.setattr(link_bench, "parse_buffer_all", parse)
-    link_bench.decode_rates(40)
-    assert calls == ["receive", "parse_buffer"] * link_bench.REPEATS
+    link_bench.decode_rates(40, 3)
+    assert calls == ["receive", "parse_buffer"] * 2 * link_bench.REPEATS  # robot messages, then camera frames
 
 
 def test_the_association_bench_times_one_frame_of_six_ambiguous_observations_among_thirty_landmarks(

@@ -11,9 +11,10 @@ from drivers import mavlink_codec as mc
 from drivers.image_transfer import CHUNK_BYTES, FrameReassembler, TransferLimits, frame_messages
 
 
-def wire(msgs):
-    """The messages as the receiver sees them: encoded and decoded again."""
-    tx, rx = mc.MavlinkCodec(1, 1), mc.MavlinkCodec(1, 191)
+def wire(msgs, records=None):
+    """The messages as the receiver sees them: encoded and decoded again (chunks as typed frames
+    given the agent's `records`, as AgentLink reads them; pymavlink's messages without)."""
+    tx, rx = mc.MavlinkCodec(1, 1), mc.MavlinkCodec(1, 191, records=records)
     return rx.decode(b"".join(tx.encode(m) for m in msgs))
 
 
@@ -21,16 +22,19 @@ def payload(n: int, seed: int = 0) -> bytes:
     return np.random.default_rng(seed).integers(0, 256, n, dtype=np.uint8).tobytes()
 
 
-def make(n: int, stamp_us: int = 777, seed: int = 0):
+def make(n: int, stamp_us: int = 777, seed: int = 0, records=None):
     mav = mc.MavlinkCodec(1, 1).mav
     data = payload(n, seed)
-    return data, wire(frame_messages(mav, data, stamp_us, 3, 176, 144, 80))
+    return data, wire(frame_messages(mav, data, stamp_us, 3, 176, 144, 80), records)
 
 
+@pytest.mark.parametrize("records", [None, mc.AGENT_RECORDS], ids=["pymavlink", "typed"])
 @pytest.mark.parametrize("n", [1, CHUNK_BYTES - 1, CHUNK_BYTES, CHUNK_BYTES + 1, 5000])
-def test_round_trip_keeps_bytes_and_the_capture_stamp(n):
-    data, msgs = make(n)
+def test_round_trip_keeps_bytes_and_the_capture_stamp(n, records):
+    data, msgs = make(n, records=records)
     assert len(msgs) == 2 + -(-n // CHUNK_BYTES)
+    chunk_type = mc.TypedFrame if records else object
+    assert all(isinstance(m, chunk_type) for m in msgs if m.get_type() == "ENCAPSULATED_DATA")
     r = FrameReassembler()
     frames = [f for m in msgs if (f := r.accept(m, now_us=10)) is not None]
     assert len(frames) == 1

@@ -8,6 +8,10 @@ decode_cpu_msgs_per_s, parse_buffer_cpu_msgs_per_s: the same byte stream through
     the agent's receive path keeps up with pymavlink's bare parser). Each is the best of REPEATS
     rounds that run the two in turn, wall and CPU time read around the same call, so that a burst
     of load on a shared machine falls on both alike rather than on whichever ran at the time.
+camera_decode_cpu_msgs_per_s, camera_parse_buffer_cpu_msgs_per_s, camera_decode_vs_parse_buffer:
+    the same, on a stream of camera frames by image transfer (a stamp, a handshake and the
+    chunks of a 9 kB JPEG-sized payload each, as a 640×480 rover frame): the bulk of a camera
+    robot's bytes, reassembled into frames by AgentLink.receive (not decoded as JPEG).
 image_fps_176x144: 176×144 JPEG frames (quality 80, a textured synthetic scene of ≈ 2.6 kB, a
     little larger than the emulator's renders) sent by image transfer over a real pty whose
     writer is paced at 921600 baud, reassembled by the agent. The line, not the code, is the
@@ -28,10 +32,13 @@ from agent.types import CameraFrame, HeadState, Observation, OdometrySample
 from drivers import mavlink_codec as mc
 from drivers.address import open_transport, parse_address
 from drivers.clock import MonotonicClock
+from drivers.image_transfer import frame_messages
 from drivers.link import AGENT_COMPONENT_ID, open_firmware_link, open_link
 from drivers.transport import PacedTransport
 
 N_DECODE_MESSAGES = 20_000
+N_CAMERA_FRAMES = 300
+FRAME_BYTES = 9_000  # the emulator's 640×480 JPEG frames are 8-10 kB
 REPEATS = 5
 N_FRAMES = 40
 BAUD = 921600
@@ -76,8 +83,18 @@ def robot_stream(n_messages: int = N_DECODE_MESSAGES) -> bytes:
     return b"".join(tx.encode(m) for m in msgs)
 
 
+def camera_stream(n_frames: int = N_CAMERA_FRAMES) -> tuple[bytes, int]:
+    """(bytes, messages) of n_frames frames by image transfer, each FRAME_BYTES of seeded noise."""
+    tx = mc.MavlinkCodec(1, 1)
+    rng = np.random.default_rng(0)
+    msgs = []
+    for i in range(n_frames):
+        msgs += frame_messages(tx.mav, rng.bytes(FRAME_BYTES), i * 33_333, i, 640, 480, 80)
+    return b"".join(tx.encode(m) for m in msgs), len(msgs)
+
+
 def receive_all(stream: bytes) -> int:
-    """Typed records AgentLink.receive gives for the stream (heartbeats give none)."""
+    """Typed records and frames AgentLink.receive gives for the stream (heartbeats give none)."""
     replay = _Replay(stream)
     link = open_link(lambda: replay)
     n = 0
@@ -111,16 +128,24 @@ def best_seconds(runs: Mapping[str, tuple[Callable[[], int], int]], repeats: int
     return best
 
 
-def decode_rates(n_messages: int = N_DECODE_MESSAGES) -> dict[str, float]:
-    """The decode keys of this group (module docstring) for a stream of n_messages."""
+def decode_rates(n_messages: int = N_DECODE_MESSAGES, n_frames: int = N_CAMERA_FRAMES) -> dict[str, float]:
+    """The decode keys of this group (module docstring) for a stream of n_messages robot messages
+    and one of n_frames camera frames."""
     stream = robot_stream(n_messages)
     typed = n_messages - n_messages // 4  # all but the heartbeats
+    frames, n_frame_messages = camera_stream(n_frames)
     best = best_seconds({"receive": (lambda: receive_all(stream), typed),
-                         "parse_buffer": (lambda: parse_buffer_all(stream), n_messages)})
+                         "parse_buffer": (lambda: parse_buffer_all(stream), n_messages),
+                         "camera_receive": (lambda: receive_all(frames), n_frames),
+                         "camera_parse_buffer": (lambda: parse_buffer_all(frames), n_frame_messages)})
     (wall_s, cpu_s), (_, parse_cpu_s) = best["receive"], best["parse_buffer"]
+    camera_cpu_s, camera_parse_cpu_s = best["camera_receive"][1], best["camera_parse_buffer"][1]
     return {"decode_msgs_per_s": round(n_messages / wall_s, 1), "decode_cpu_msgs_per_s": round(n_messages / cpu_s, 1),
             "parse_buffer_cpu_msgs_per_s": round(n_messages / parse_cpu_s, 1),
-            "decode_vs_parse_buffer": round(parse_cpu_s / cpu_s, 3)}
+            "decode_vs_parse_buffer": round(parse_cpu_s / cpu_s, 3),
+            "camera_decode_cpu_msgs_per_s": round(n_frame_messages / camera_cpu_s, 1),
+            "camera_parse_buffer_cpu_msgs_per_s": round(n_frame_messages / camera_parse_cpu_s, 1),
+            "camera_decode_vs_parse_buffer": round(camera_parse_cpu_s / camera_cpu_s, 3)}
 
 
 def scene_176x144(seed: int = 0) -> np.ndarray:
