@@ -5,9 +5,11 @@ import itertools
 import threading
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from agent.method.identify import identify
+from agent.method.stochastic_map import LandmarkExport
 from agent.runtime.identifier import Identifier, Snapshot
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import load_agent_config
@@ -15,6 +17,8 @@ from agent.types import EnvEstimate
 from tests.fake_link import FakeLink, SteppedClock
 from tests.test_loop import PROFILE, WORLDS, Stopwatch, drive, make_loop
 
+# What the fakes' snapshots hold: what identify reads is the fake's business, the map is made all the same.
+NO_LANDMARKS = LandmarkExport((), np.zeros((0, 2)), np.zeros((0, 2, 2)), ())
 # Generous: only reached when a test fails (a worker that never finishes), never a timing assertion.
 HANG_S = 60.0
 
@@ -48,7 +52,7 @@ def test_the_loop_answers_what_a_synchronous_identification_of_its_snapshot_answ
     answers = [e for _, e in recording.answered[1:]]  # the first: the empty map, at the start
     assert len(answers) > 20 and loop.estimate in answers and published <= {*answers, recording.answered[0][1]}
     for snapshot, estimate in recording.answered[1:]:
-        alone = identify(snapshot.current, snapshot.index, snapshot.params, snapshot.views)
+        alone = identify(snapshot.landmarks.landmark_map(), snapshot.index, snapshot.params, snapshot.views)
         assert estimate.map_time_us == snapshot.map_time_us is not None
         assert estimate == replace(alone, map_time_us=snapshot.map_time_us)
     # the map times are those of the robot's stream (odometry from loop time 0 on), in order
@@ -149,7 +153,7 @@ def test_the_schedulings_hand_answers_out_when_they_say(tmp_path):
         assert release.wait(HANG_S)
         return answer
 
-    snapshot = Snapshot(None, None, None, None, 7)  # what identify reads is the fake's business
+    snapshot = Snapshot(NO_LANDMARKS, None, None, None, 7)  # what identify reads is the fake's business
     inline = Identifier("inline", lambda *a: answer)
     inline.submit(snapshot, due_us=1e9)
     assert inline.take(0) == replace(answer, map_time_us=7)
@@ -179,7 +183,7 @@ def test_every_snapshot_submitted_is_identified_even_when_dropped_before_it_star
         calls.append(args)
         return answer
 
-    snapshot = Snapshot(None, None, None, None, 7)
+    snapshot = Snapshot(NO_LANDMARKS, None, None, None, 7)
     lockstep = Identifier("lockstep", held)
     lockstep.submit(snapshot, due_us=0)
     lockstep.drop()  # the first is still running
@@ -204,7 +208,7 @@ def test_lockstep_without_a_worker_thread_hands_the_same_answers_out_at_the_same
     for worker_thread in (True, False):
         lockstep = Identifier("lockstep", recorded, worker_thread=worker_thread)
         for k in range(3):
-            lockstep.submit(Snapshot(None, None, None, None, k), due_us=1000 * (k + 1))
+            lockstep.submit(Snapshot(NO_LANDMARKS, None, None, None, k), due_us=1000 * (k + 1))
             handed.append((worker_thread, lockstep.take(1000 * (k + 1) - 1), lockstep.take(1000 * (k + 1))))
         lockstep.close()
     assert [h[1:] for h in handed[:3]] == [h[1:] for h in handed[3:]]

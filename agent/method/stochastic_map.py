@@ -267,6 +267,37 @@ class MapHealth:
                 "facing_updates": self.facing_updates}
 
 
+@dataclass(frozen=True)
+class LandmarkExport:
+    """A stochastic map's landmarks as copied out of its state (`StochasticMap.landmark_export`):
+    ids, means (n, 2) m, marginal covariances (n, 2, 2) m² as the filter holds them, classes
+    (empty: the ids), and facing (n,) rad with its variance (n,) rad², NaN where none was
+    observed (None: no landmark has one)."""
+
+    ids: tuple[str, ...]
+    means_m: np.ndarray
+    covs_m2: np.ndarray
+    classes: tuple[str, ...]
+    facing_rad: np.ndarray | None = None
+    facing_var_rad2: np.ndarray | None = None
+
+    def landmark_map(self, name: str = "", metadata: Mapping[str, Any] | None = None) -> LandmarkMap:
+        """The LandmarkMap of these landmarks: covariances made positive definite (round-off in long
+        runs can leave a marginal slightly indefinite), facings wrapped and their variances positive."""
+        covs = self.covs_m2
+        if len(self.ids):
+            w, V = np.linalg.eigh(covs)
+            if w.min() < _MIN_EIG_M2:
+                w = np.maximum(w, _MIN_EIG_M2)
+                covs = np.einsum("nij,nj,nkj->nik", V, w, V)
+                covs = 0.5 * (covs + covs.transpose(0, 2, 1))
+        if self.facing_rad is None or self.facing_var_rad2 is None:
+            return LandmarkMap(self.ids, self.means_m, covs, name, metadata or {}, self.classes)
+        facing = wrap_angle(self.facing_rad)  # NaN stays NaN in both
+        facing_var = np.maximum(self.facing_var_rad2, _MIN_VAR_RAD2)
+        return LandmarkMap(self.ids, self.means_m, covs, name, metadata or {}, self.classes, facing, facing_var)
+
+
 class StochasticMap:
     """EKF SLAM over a 2-D robot pose and point landmarks observed by range and bearing."""
 
@@ -870,6 +901,12 @@ class StochasticMap:
     def landmark_map(self, name: str = "", metadata: Mapping[str, Any] | None = None) -> LandmarkMap:
         """The current map: landmark means (n, 2) and marginal covariances (n, 2, 2), and the facing
         (wrapped) with its marginal variance where one was observed (NaN elsewhere)."""
+        return self.landmark_export().landmark_map(name, metadata)
+
+    def landmark_export(self) -> LandmarkExport:
+        """The landmarks' means, marginal covariances and facings, copied out of the state: what
+        `landmark_map` is made of, without the eigen-decompositions and checks that make it one
+        (a snapshot for a worker thread, which does those itself)."""
         ids = tuple(self._slots)
         rows = np.fromiter(self._slots.values(), dtype=int, count=len(ids))
         means = np.column_stack([self._x[rows], self._x[rows + 1]]) if len(ids) else np.zeros((0, 2))
@@ -878,22 +915,16 @@ class StochasticMap:
         covs[:, 0, 0] = P[rows, rows]
         covs[:, 1, 1] = P[rows + 1, rows + 1]
         covs[:, 0, 1] = covs[:, 1, 0] = 0.5 * (P[rows, rows + 1] + P[rows + 1, rows])
-        if len(ids):
-            w, V = np.linalg.eigh(covs)
-            if w.min() < _MIN_EIG_M2:
-                w = np.maximum(w, _MIN_EIG_M2)
-                covs = np.einsum("nij,nj,nkj->nik", V, w, V)
-                covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         classes = tuple(map(self.class_of, ids)) if self._class_of else ()
         if not self._facing:
-            return LandmarkMap(ids, means, covs, name, metadata or {}, classes)
+            return LandmarkExport(ids, means, covs, classes)
         facing, facing_var = np.full(len(ids), math.nan), np.full(len(ids), math.nan)
         for i, j in enumerate(rows.tolist()):
             if j in self._facing:
                 k = self._facing[j]
-                facing[i] = wrap_angle(float(self._x[k]))
-                facing_var[i] = max(float(P[k, k]), _MIN_VAR_RAD2)
-        return LandmarkMap(ids, means, covs, name, metadata or {}, classes, facing, facing_var)
+                facing[i] = float(self._x[k])
+                facing_var[i] = float(P[k, k])
+        return LandmarkExport(ids, means, covs, classes, facing, facing_var)
 
     def consistency(self) -> Consistency:
         """The consistency monitor's figures (cheaper than the whole health)."""

@@ -3,8 +3,9 @@
 Identifying a map costs from well under a millisecond (ten stored maps) to a hundred and more
 (a hundred thousand), while a tick has 33 ms, and a third of that on a three times slower core.
 So the tick does not identify: the pipeline takes a `Snapshot` of what identification reads (the
-current map, a copy of where the camera looked, the stored maps, the parameters, and the robot
-time the map stands at) and a worker thread identifies it while the loop goes on ticking. One
+current map's arrays, a copy of where the camera looked, the stored maps, the parameters, and the
+robot time the map stands at) and a worker thread makes the map and identifies it while the loop
+goes on ticking. One
 snapshot is in work at a time; the next is taken once the last one's answer was used and the
 identification period (`loop.identify_rate_hz`) has passed since it was taken. Every answer
 carries the robot time of the map it answers (`EnvEstimate.map_time_us`, on the wire
@@ -38,6 +39,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 from agent.method.identify import IdentifyParams, MapIndex, identify
+from agent.method.stochastic_map import LandmarkExport
 from agent.method.views import CameraViews
 from agent.models.landmark_map import LandmarkMap
 from agent.types import EnvEstimate
@@ -49,19 +51,21 @@ IdentifyFunction = Callable[[LandmarkMap, MapIndex, IdentifyParams, CameraViews 
 
 @dataclass(frozen=True)
 class Snapshot:
-    """What one identification reads, frozen at one step. views: a copy, so that the loop's own
-    goes on changing; map_time_us: the robot time (µs) the map stands at, None before any odometry."""
+    """What one identification reads, frozen at one step. landmarks: the current map's arrays as
+    copied out of the filter, made a LandmarkMap (eigen-decompositions, checks) by whoever
+    identifies, off the loop's thread; views: a copy, so that the loop's own goes on changing;
+    map_time_us: the robot time (µs) the map stands at, None before any odometry."""
 
-    current: LandmarkMap
+    landmarks: LandmarkExport
     views: CameraViews | None
     index: MapIndex
     params: IdentifyParams
     map_time_us: int | None
 
     @classmethod
-    def of(cls, current: LandmarkMap, views: CameraViews | None, index: MapIndex, params: IdentifyParams,
+    def of(cls, landmarks: LandmarkExport, views: CameraViews | None, index: MapIndex, params: IdentifyParams,
            map_time_us: int | None) -> Snapshot:
-        return cls(current, views.snapshot() if views is not None else None, index, params, map_time_us)
+        return cls(landmarks, views.snapshot() if views is not None else None, index, params, map_time_us)
 
 
 class Identifier:
@@ -104,7 +108,8 @@ class Identifier:
 
     def answer(self, snapshot: Snapshot) -> EnvEstimate:
         """The identification of `snapshot`, stamped with its map time."""
-        estimate = self.identify_fn(snapshot.current, snapshot.index, snapshot.params, snapshot.views)
+        current = snapshot.landmarks.landmark_map()
+        estimate = self.identify_fn(current, snapshot.index, snapshot.params, snapshot.views)
         return replace(estimate, map_time_us=snapshot.map_time_us)
 
     def take(self, now_us: int) -> EnvEstimate | None:

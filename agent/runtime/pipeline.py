@@ -427,7 +427,7 @@ class Pipeline:
         """What identification reads now; the map stands at the filter's time (every measurement it
         took in is stamped at or before it)."""
         map_time_us = self._filter_pose.stamp_us if self._filter_pose is not None else None
-        return Snapshot.of(self.current_map(), self.views, self.index, self.config.identify, map_time_us)
+        return Snapshot.of(self.mapper.landmark_export(), self.views, self.index, self.config.identify, map_time_us)
 
 
 def _decision(estimate: EnvEstimate) -> tuple[str, int | None]:
