@@ -94,7 +94,9 @@ def test_a_run_stopped_half_way_resumes_and_ends_as_one_run_would(tmp_path):
     results = tmp_path / "stopped.jsonl"
     args = [sys.executable, "-m", "agent", *SMALL_EVAL, "--out", str(tmp_path / "stopped"), "--jobs", "1",
             "--results", str(results)]
-    proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # A killed run leaves its visit's temporary database behind: in this test's folder, not the machine's.
+    proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "TMPDIR": str(tmp_path)})
     try:
         deadline = time.monotonic() + 300
         while _lines(results) < 1 + 3 and proc.poll() is None and time.monotonic() < deadline:
