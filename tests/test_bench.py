@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import cv2
 import numpy as np
 import pytest
 
@@ -114,7 +115,7 @@ def _heartbeats(n: int) -> list[bytes]:
     return [codec.encode(codec.mav.heartbeat_encode(0, 0, 0, 0, 0)) for _ in range(n)]
 
 
-def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it() -> None:
+def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it_and_opencv_on_one_thread() -> None:
     """The live loop runs with the start-up heap frozen (AgentLoop.run); so must the timed ticks."""
     import gc
     from types import SimpleNamespace
@@ -124,9 +125,11 @@ def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it() -> None:
 
         def __init__(self) -> None:
             self.frozen: list[int] = []
+            self.opencv_threads: list[int] = []
 
         def tick(self) -> None:
             self.frozen.append(gc.get_freeze_count())
+            self.opencv_threads.append(cv2.getNumThreads())
 
         def sleep_until_us(self, until_us: int) -> None:
             pass
@@ -139,9 +142,12 @@ def test_the_loop_bench_ticks_with_the_heap_as_the_live_loop_has_it() -> None:
             return len(self.frozen) >= 3
 
     fake = ThreeTicks()  # the loop and its robot-time link in one
+    threads = cv2.getNumThreads()
     work = loop_bench.timed_run(fake, fake)  # type: ignore[arg-type]
     assert len(work["work"]) == 3 and min(fake.frozen) > 1000
     assert gc.get_freeze_count() == 0
+    # OpenCV on one thread while timed: no share of a frame's work off the loop thread's clock.
+    assert fake.opencv_threads == [1, 1, 1] and cv2.getNumThreads() == threads
 
 
 def test_the_loop_bench_counts_the_collectors_passes_on_the_loop_thread_alone() -> None:

@@ -18,19 +18,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 
+from agent.bench.timing import one_thread_env
+
 REPEATS = 200
-_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 GRID_M = (6, 5)  # landmarks along x and y, 1 m apart
 HEADING_ERROR_RAD = math.radians(10.0)
 
 
 def run() -> dict[str, object]:
-    env = {**os.environ, **dict.fromkeys(_THREAD_VARS, "1")}
-    out = subprocess.run([sys.executable, "-m", "agent.bench.association"], env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "agent.bench.association"], env=one_thread_env(), capture_output=True,
                          text=True, check=True)
     return json.loads(out.stdout)
 

@@ -16,10 +16,9 @@ import functools
 import math
 from collections.abc import Callable
 
-import cv2
 import numpy as np
 
-from agent.bench.timing import interleaved_timings
+from agent.bench.timing import interleaved_timings, one_opencv_thread
 from agent.method.vision import LandmarkDetector
 from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
@@ -73,12 +72,8 @@ def timings(detector_class: type[LandmarkDetector]) -> dict[str, object]:
         runs[key] = functools.partial(detect_all, detector_class(load_robot_profile(robot),
                                                                  load_palette(robot=robot)).detect, frames)
         n_frames[key] = len(frames)
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
+    with one_opencv_thread():
         timed = interleaved_timings(runs, REPEATS, warmup=1)
-    finally:
-        cv2.setNumThreads(threads)
     out: dict[str, object] = {key: round(t.wall_ms / n_frames[key], 4) for key, t in timed.items()}
     out["cpu_ms"] = {key: round(t.cpu_ms / n_frames[key], 4) for key, t in timed.items()}
     return out

@@ -14,19 +14,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 import time
 
+from agent.bench.timing import one_thread_env
+
 SIZES = (10, 50, 100, 200, 400)
 REPEATS = 400
-_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def run() -> dict[str, object]:
-    env = {**os.environ, **dict.fromkeys(_THREAD_VARS, "1")}
-    out = subprocess.run([sys.executable, "-m", "agent.bench.ekf"], env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "agent.bench.ekf"], env=one_thread_env(), capture_output=True,
                          text=True, check=True)
     return json.loads(out.stdout)
 

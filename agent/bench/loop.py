@@ -19,6 +19,10 @@ due, and identify_cpu_s is the CPU the process spent outside the loop's thread (
 over the whole run, so that no work goes unreported. The ticks run with the objects alive at
 start-up out of the garbage collector's reach, as `AgentLoop.run` runs them (start_up_heap_frozen);
 gc_passes and gc_max_ms count the collector's passes on the loop's thread and the longest (CPU).
+OpenCV and BLAS run on one thread, as the targets are one thread's CPU: so all of a tick's work is
+on the loop thread's clock, and the rest of the process's CPU is the worker's. (With OpenCV's
+own pool, its share of each frame's detection ran on threads the loop thread's clock does not see:
+1.6-1.9 s of a 60 s run, which identify_cpu_s took for identification's.)
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agent.bench.timing import one_opencv_thread, one_thread_env
+
 if TYPE_CHECKING:
     from agent.runtime.loop import AgentLoop
     from drivers.robot_time import RobotTimeLink
@@ -49,7 +55,7 @@ def run() -> dict[str, float | str | None]:
         log = str(Path(tmp) / "run.tlog")
         for step in ("record", "replay"):
             out = subprocess.run([sys.executable, "-m", "agent.bench.loop", step, log], capture_output=True,
-                                 text=True, timeout=900)
+                                 text=True, timeout=900, env=one_thread_env())
             if out.returncode != 0:
                 raise RuntimeError(f"loop benchmark ({step}) failed: {out.stderr[-500:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -139,10 +145,10 @@ def measure(log: str) -> dict[str, float | str | None]:
 
 def timed_run(loop: AgentLoop, link: RobotTimeLink) -> dict[str, np.ndarray]:
     """timed_ticks of the loop on the robot's time until the robot's stream is over, with the heap
-    as `AgentLoop.run` has it (start_up_heap_frozen)."""
+    as `AgentLoop.run` has it (start_up_heap_frozen) and OpenCV on one thread (module docstring)."""
     from agent.runtime.loop import start_up_heap_frozen
 
-    with start_up_heap_frozen():
+    with start_up_heap_frozen(), one_opencv_thread():
         return timed_ticks(link.sleep_until_us, loop.tick, link.now_us(), int(1e6 / loop.config.loop.rate_hz),
                            lambda: link.finished)
 

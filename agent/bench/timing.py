@@ -2,10 +2,35 @@
 
 from __future__ import annotations
 
+import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from statistics import median
+
+#: The variables that put BLAS (numpy's matrix products) on one thread; read once, when numpy loads.
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def one_thread_env() -> dict[str, str]:
+    """This process's environment with BLAS on one thread: for a benchmark's child interpreter,
+    since a running interpreter's numpy cannot be switched."""
+    return {**os.environ, **dict.fromkeys(BLAS_THREAD_VARS, "1")}
+
+
+@contextmanager
+def one_opencv_thread() -> Iterator[None]:
+    """OpenCV on one thread inside the block (its own pool otherwise takes part of a frame's work
+    onto threads whose CPU the caller's thread clock does not see), as it was after."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(threads)
 
 
 @dataclass(frozen=True)
