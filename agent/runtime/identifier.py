@@ -5,11 +5,10 @@ Identifying a map costs from well under a millisecond (ten stored maps) to a hun
 So the tick does not identify: the pipeline takes a `Snapshot` of what identification reads (the
 current map's arrays, a copy of where the camera looked, the stored maps, the parameters, and the
 robot time the map stands at) and a worker thread makes the map and identifies it while the loop
-goes on ticking. One
-snapshot is in work at a time; the next is taken once the last one's answer was used and the
-identification period (`loop.identify_rate_hz`) has passed since it was taken. Every answer
-carries the robot time of the map it answers (`EnvEstimate.map_time_us`, on the wire
-`map_time_usec`), so a receiver knows how old it is.
+goes on ticking. One snapshot is in work at a time; the next is taken once the last one's answer
+was used and the identification period (`loop.identify_rate_hz`) has passed since it was taken.
+Every answer carries the robot time of the map it answers (`EnvEstimate.map_time_us`, on the
+wire `map_time_usec`), so a receiver knows how old it is.
 
 When the answer is used is the `Scheduling`:
 - `realtime` (a live run on the wall clock): at the first step that finds it ready. A step never
