@@ -89,14 +89,15 @@ def test_a_chain_is_a_landmark_exactly_when_its_code_has_distinct_colours_and_is
     assert accepted == expected and accepted
 
 
-@pytest.mark.parametrize("bins", [8, 32, 64])
+@pytest.mark.parametrize("bins", [8, 16, 32])
 def test_the_class_lookup_reads_the_cell_an_opencv_back_projection_reads(bins):
-    """classify() reads each pixel's cell from a table addressed by its bytes; the plain reading of a
-    3-D table of cells, OpenCV's back projection, must give every pixel the same class."""
+    """classify() reads each pixel's cell from a table addressed by its BGR565 word; the plain reading
+    of a 3-D table of cells, OpenCV's back projection, must give every pixel the same class."""
     detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
-    cell = np.arange(bins)  # the table holds cell (b, g, r) at row r, column b + 256·g
-    cells = detector._table[cell.reshape(1, 1, -1), cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8)]
-    cells = np.ascontiguousarray(cells.astype(np.float32))  # (b, g, r) → class
+    levels = (np.arange(bins) * (256 // bins)).astype(np.int64)  # each cell's first level
+    b, g, r = np.meshgrid(levels, levels, levels, indexing="ij")
+    cells = detector._table[(b >> 3) + ((g >> 2) << 5) + ((r >> 3) << 11)]  # (b, g, r) cell → class
+    cells = np.ascontiguousarray(cells.astype(np.float32))
     assert len(np.unique(cells)) == len(detector.palette.classes) + 1
     # Every level where a cell starts and the one before it (where the previous cell ends), and random colours.
     edges = np.unique(np.clip(np.concatenate([np.arange(0, 256, 256 // bins) + d for d in (-1, 0)]), 0, 255))
@@ -110,17 +111,18 @@ def test_the_class_lookup_reads_the_cell_an_opencv_back_projection_reads(bins):
         assert np.array_equal(detector.classify(image), reference)
 
 
-@pytest.mark.parametrize("bins", [24, 256])
-def test_a_table_resolution_other_than_a_power_of_two_up_to_128_is_refused(bins):
+@pytest.mark.parametrize("bins", [24, 64])
+def test_a_table_resolution_other_than_a_power_of_two_up_to_32_is_refused(bins):
     with pytest.raises(ValueError, match="power of two"):
         LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"), DetectorParams(lut_bins=bins))
 
 
-def test_an_image_with_a_side_the_classification_cannot_read_is_a_frame_error():
-    from agent.errors import FrameError
-    from agent.method.vision import MAX_SIDE_PX
-
+def test_a_long_image_is_classified_pixel_by_pixel_as_its_pieces_are():
+    """No side limit of the lookup: a strip longer than 2**15 px reads each pixel as a small image does."""
     detector = LandmarkDetector(load_robot_profile("aibo"), load_palette(robot="aibo"))
-    assert detector.detect(np.zeros((1, MAX_SIDE_PX, 3), np.uint8)) == []
-    with pytest.raises(FrameError, match="side over"):
-        detector.detect(np.zeros((MAX_SIDE_PX + 1, 1, 3), np.uint8))
+    strip = np.random.default_rng(3).integers(0, 256, (1, 40_000, 3), dtype=np.uint8)
+    pieces = [detector.classify(strip[:, i:i + 1000]) for i in range(0, 40_000, 1000)]
+    labels = detector.classify(strip)
+    assert labels.shape == (1, 40_000) and labels.any()
+    assert np.array_equal(labels, np.concatenate(pieces, axis=1))
+    assert detector.detect(np.zeros((1, 40_000, 3), np.uint8)) == []

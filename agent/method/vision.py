@@ -3,7 +3,7 @@
 Pipeline (pure; no clock, no file):
 1. Classification: ONE lookup pass, each pixel's BGR cell (32³ cells of 8 grey levels) read
    from a table that holds each cell's colour class, built once from the palette's HSV boxes.
-   HSV thresholds at the cost of a table read: no per-pixel colour conversion, no per-class
+   HSV thresholds at the cost of a table read: no per-pixel HSV conversion, no per-class
    thresholding pass.
 2. Regions: per colour class present in the frame, the outer contours of its mask, each
    kept as its box and pixel count. Filters: area, fill of the box, aspect.
@@ -67,10 +67,10 @@ class DetectorParams:
     colour's mask edge sits at its own blend level, so small regions differ by up to a pixel
     whatever their true size). gate_sigma: consistency gate of the two range estimates, and the
     improbability (a Gaussian's mass beyond it) at which a facing's sign hypothesis is dropped.
-    lut_bins: cells per BGR axis of the classification table. mask_scan_px: most colour-mask
-    pixels one contour scan covers (speed only, the regions do not depend on it): colours share
-    a scan while their masks fit, so small frames pay a call's fixed cost once and large ones
-    keep each scan within a core's cache (256 KiB).
+    lut_bins: cells per BGR axis of the classification table, a power of two up to 32.
+    mask_scan_px: most colour-mask pixels one contour scan covers (speed only, the regions do not
+    depend on it): colours share a scan while their masks fit, so small frames pay a call's fixed
+    cost once and large ones keep each scan within a core's cache (256 KiB).
     """
 
     pixel_sigma_px: float = 0.5
@@ -155,10 +155,7 @@ class LandmarkDetector:
         self._sign_rejected = math.erfc(self.params.gate_sigma / math.sqrt(2.0))
         layout = palette.layout  # the distance from a landmark's centre to its first and last primitives' centres
         self._half_span_m = 0.5 * (layout.primitives - 1) * (layout.width_m + layout.gap_m)
-        bins = self.params.lut_bins
-        self._table = self._class_table(bins)
-        # A channel's cell is its value >> (8 − log2 bins); the mask keeps each byte's cell bits.
-        self._cell_shift, self._cell_mask = 9 - bins.bit_length(), (bins - 1) * 0x010101
+        self._table = self._class_table(self.params.lut_bins)
         n_classes = len(palette.classes)
         # Class index c's bit is 1 << c (bit 0: no class), in the narrowest unsigned type that
         # holds them all (26 letters at most); (classes, 1) each class's bit, to test a row's bits.
@@ -176,24 +173,25 @@ class LandmarkDetector:
     # -- 1. classification ----------------------------------------------------------------
 
     def _class_table(self, bins: int) -> NDArray[np.uint8]:
-        """The class index of each BGR cell (from the cell centre's HSV), laid out for `classify`:
-        (bins, (bins − 1)·257 + 1), cell (b, g, r) at row r, column b + 256·g.
+        """The class index of each 16-bit BGR565 word w = b5 + 32·g6 + 2048·r5 (b5 = b >> 3,
+        g6 = g >> 2, r5 = r >> 3), (65536,) uint8: the class of the cell (b, g, r) its levels fall
+        in, from the cell centre's HSV.
 
-        A pixel's cells, read as the bytes of one word, are that row and column as two 16-bit
-        integers, so `cv2.remap` does the lookup. Only the bins³ cells are read, in runs of `bins`
-        bytes, one per (g, r): a frame's reads stay within a few hundred cache lines of its 0.5 MB.
+        A channel's cell is its level >> (8 − log2 bins), so the word's 5 (green 6) bits hold it
+        for bins up to 32: the table reads each pixel's cell exactly, and at 64 KiB it stays in a
+        core's cache.
         """
-        if not (1 <= bins <= 128 and bins & (bins - 1) == 0):  # columns up to 127·257 fit 16 bits
-            raise ValueError(f"lut_bins must be a power of two from 1 to 128, got {bins}")
+        if not (1 <= bins <= 32 and bins & (bins - 1) == 0):
+            raise ValueError(f"lut_bins must be a power of two from 1 to 32, got {bins}")
         levels = (np.arange(bins) + 0.5) * (256.0 / bins)
         b, g, r = np.meshgrid(levels, levels, levels, indexing="ij")
         bgr = np.stack([b, g, r], axis=-1).reshape(bins * bins, bins, 3).astype(np.float32) / 255.0
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)  # float input: H in degrees, S and V in 0..1
-        cls = self.palette.classify_hsv(hsv[..., 0], hsv[..., 1] * 255.0, hsv[..., 2] * 255.0)
-        cell = np.arange(bins)
-        table = np.zeros((bins, (bins - 1) * 257 + 1), np.uint8)
-        table[cell.reshape(1, 1, -1), cell.reshape(-1, 1, 1) + (cell.reshape(1, -1, 1) << 8)] = \
-            cls.reshape(bins, bins, bins)  # [r, b + 256·g] ← class of (b, g, r)
+        cells = self.palette.classify_hsv(hsv[..., 0], hsv[..., 1] * 255.0, hsv[..., 2] * 255.0)
+        cells = cells.astype(np.uint8).reshape(bins, bins, bins)  # [b, g, r] cell → class
+        word = np.arange(1 << 16)
+        drop = 6 - bins.bit_length()  # the word's low bits of a channel below its cell
+        table: NDArray[np.uint8] = cells[(word & 31) >> drop, ((word >> 5) & 63) >> (drop + 1), (word >> 11) >> drop]
         return table
 
     def _blend_table(self) -> dict[tuple[int, int], int]:
@@ -209,17 +207,11 @@ class LandmarkDetector:
         return blends
 
     def classify(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image, sides
-        up to MAX_SIDE_PX."""
-        # Each pixel as one little-endian word B + 256·G + 65536·R (alpha above), shifted and masked
-        # in place down to its cells b + 256·g + 65536·r: as two 16-bit halves, the column and row
-        # of its class in the table (`_class_table`). One nearest-pixel remap reads them all.
-        words = cv2.cvtColor(image, cv2.COLOR_BGR2BGRA).view("<u4")[..., 0]
-        np.right_shift(words, self._cell_shift, out=words)
-        np.bitwise_and(words, self._cell_mask, out=words)
-        column_row = words.view("<i2").reshape(*words.shape, 2)
-        # OpenCV's stubs give every result as MatLike; a remap has the depth of its source.
-        return cast("NDArray[np.uint8]", cv2.remap(self._table, column_row, None, cv2.INTER_NEAREST))
+        """(H, W) uint8 class index per pixel (0 = no class) of an (H, W, 3) uint8 BGR image."""
+        # One vectorised colour conversion packs each pixel into its BGR565 word, the table's
+        # index (`_class_table`); one gather reads the classes.
+        words = cv2.cvtColor(image, cv2.COLOR_BGR2BGR565).view(np.uint16)[..., 0]
+        return self._table.take(words)
 
     # -- 2. regions -----------------------------------------------------------------------
 
@@ -675,10 +667,6 @@ class LandmarkDetector:
         return self.detect(image, head.pan_rad, head.tilt_rad, frame.stamp_us)
 
 
-# The longest image side classification reads (OpenCV's remap takes sides below 2**15 − 1).
-MAX_SIDE_PX = 32_766
-
-
 def check_image(image: object) -> NDArray[np.uint8]:
     """The image as a C-contiguous (H, W, 3) uint8 array, or FrameError saying what it is instead."""
     if not isinstance(image, np.ndarray):
@@ -689,8 +677,6 @@ def check_image(image: object) -> NDArray[np.uint8]:
         raise FrameError(f"expected a uint8 image, got {image.dtype}")
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise FrameError(f"empty image of shape {image.shape}")
-    if max(image.shape[:2]) > MAX_SIDE_PX:
-        raise FrameError(f"image of shape {image.shape} has a side over {MAX_SIDE_PX} px")
     return np.ascontiguousarray(image)
 
 
