@@ -22,7 +22,7 @@ def one_thread_env() -> dict[str, str]:
 @contextmanager
 def one_opencv_thread() -> Iterator[None]:
     """OpenCV on one thread inside the block (its own pool otherwise takes part of a frame's work
-    onto threads whose CPU the caller's thread clock does not see), as it was after."""
+    onto threads whose CPU the caller's thread clock does not see); its thread count restored after."""
     import cv2
 
     threads = cv2.getNumThreads()

@@ -191,7 +191,8 @@ class LandmarkDetector:
         cells = cells.astype(np.uint8).reshape(bins, bins, bins)  # [b, g, r] cell → class
         word = np.arange(1 << 16)
         drop = 6 - bins.bit_length()  # the word's low bits of a channel below its cell
-        table: NDArray[np.uint8] = cells[(word & 31) >> drop, ((word >> 5) & 63) >> (drop + 1), (word >> 11) >> drop]
+        b5, g6, r5 = word & 31, (word >> 5) & 63, word >> 11
+        table: NDArray[np.uint8] = cells[b5 >> drop, g6 >> (drop + 1), r5 >> drop]
         return table
 
     def _blend_table(self) -> dict[tuple[int, int], int]:
