@@ -12,7 +12,7 @@ from agent.bench import envdb as envdb_bench
 from agent.bench import identify as identify_bench
 from agent.bench import loop as loop_bench
 from agent.bench.timing import interleaved_timings, median_timing
-from agent.method.identify import IdentifyParams, identify
+from agent.method.identify import IdentifyParams, MapIndex, identify
 from agent.runtime.envdb import EnvDatabase
 
 
@@ -70,9 +70,32 @@ def test_the_identify_bench_targets_a_moved_rotated_noisy_copy_in_both_kinds_of_
     monkeypatch.setattr(identify_bench, "SIZES", (10,))
     monkeypatch.setattr(identify_bench, "identify", lambda current, index, params: timed.append(
         (current.name, len(index), isinstance(params, IdentifyParams))))
+    monkeypatch.setattr(identify_bench, "closed_form_pass", lambda current, index: timed.append(("floor", len(index))))
     out = identify_bench.run()
-    assert timed == [("seen", 10, True)] * 2 * 23  # each kind: 2 warm-up and 21 timed identifications
-    assert set(out) == {"10", "cpu", "near_duplicate", "near_duplicate_cpu"}
+    # Each kind: 2 warm-up and 21 timed rounds, the identification and its floor taking turns.
+    assert timed == [("seen", 10, True), ("floor", 10)] * 2 * 23
+    assert set(out) == {"10", "cpu", "closed_form_cpu", "near_duplicate", "near_duplicate_cpu",
+                        "near_duplicate_closed_form_cpu"}
+
+
+def test_the_identify_floor_is_the_closed_form_against_every_stored_map() -> None:
+    """One pass gives each stored map the paper's closed-form error over the landmarks it shares: the
+    error of the single-map closed form, least for the map the current one is a moved copy of where
+    the others are random (near-duplicates are as near as the robot's noise)."""
+    from agent.method.matching import batch_from_maps, batch_procrustes
+
+    rng = np.random.default_rng(3)
+    for kind in identify_bench.KINDS:
+        maps = identify_bench.database(rng, 30, kind)
+        seen = identify_bench.seen_copy(rng, maps[15][1])
+        error_m2 = identify_bench.closed_form_pass(seen, MapIndex.from_maps(maps))
+        assert error_m2.shape == (30,)
+        assert error_m2[15] < 10 * 10 * identify_bench.NOISE_M**2  # ten pairs, each about the noise off
+        if kind == "random":
+            assert int(error_m2.argmin()) == 15 and np.sort(error_m2)[1] > 10 * error_m2[15]
+        for row in (0, 15, 29):
+            batch, _ = batch_from_maps(seen, maps[row][1])
+            assert error_m2[row] == pytest.approx(batch_procrustes(batch, batch.mask.astype(float))[2][0], rel=1e-9)
 
 
 def test_the_loop_bench_times_each_ticks_decoding_inside_its_work() -> None:

@@ -45,8 +45,9 @@ def test_the_detect_bench_times_the_resolutions_in_turn_after_an_untimed_round(m
     out = detect_bench.timings(Counting)
     one_round = [key for key in RESOLUTIONS for _ in range(2)]
     assert calls == one_round * (1 + 3)  # the warm-up round, then three timed rounds
-    assert set(out) == {*RESOLUTIONS, "cpu_ms"} and set(out["cpu_ms"]) == set(RESOLUTIONS)
-    assert all(out[key] >= 0 and out["cpu_ms"][key] >= 0 for key in RESOLUTIONS)
+    assert set(out) == {*RESOLUTIONS, "cpu_ms", "cvtcolor_cpu_ms"}
+    assert set(out["cpu_ms"]) == set(out["cvtcolor_cpu_ms"]) == set(RESOLUTIONS)
+    assert all(out[key] >= 0 and out["cpu_ms"][key] >= 0 and out["cvtcolor_cpu_ms"][key] >= 0 for key in RESOLUTIONS)
 
 
 def test_the_detect_groups_are_registered():

@@ -1,9 +1,11 @@
 """Benchmark `detect_ms`: median milliseconds per frame of the landmark detector, one thread.
 
 Keys "WxH" give the wall time, "cpu_ms" the CPU time (process_time) of the same calls, per
-resolution. The resolutions are timed in turns, after a warm-up, and the median of the rounds is
-reported (`timings`): a burst of load on a shared machine, or a first call's costs, no longer land
-on one resolution.
+resolution; "cvtcolor_cpu_ms" the CPU time of one OpenCV colour conversion (BGR to HSV) of the
+same frames, timed in the same turns: the floor of any colour detector, and a same-run yardstick
+of this machine's speed for pixel work. The resolutions are timed in turns, after a warm-up, and
+the median of the rounds is reported (`timings`): a burst of load on a shared machine, or a first
+call's costs, no longer land on one resolution.
 
 Frames are rendered by the emulator's camera: four landmarks in view 1.8-2.6 m away, with
 sensor noise and blur, at the three profile resolutions (AIBO-like 176×144, SDR-4X-like
@@ -16,6 +18,7 @@ import functools
 import math
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 
 from agent.bench.timing import interleaved_timings, one_opencv_thread
@@ -60,22 +63,31 @@ def detect_all(detect: Callable[[np.ndarray, float, float], list],
         detect(image, pan, tilt)
 
 
+def convert_all(frames: list[tuple[np.ndarray, float, float]]) -> None:
+    """One BGR-to-HSV conversion per frame: the yardstick beside the detector."""
+    for image, _, _ in frames:
+        cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+
+
 def timings(detector_class: type[LandmarkDetector]) -> dict[str, object]:
-    """Per resolution "WxH": the median wall ms per frame of `detector_class`, and "cpu_ms": the
-    CPU ms of the same calls. One round detects each resolution's frames once, the resolutions
-    taking turns (agent.bench.timing.interleaved_timings), after one untimed round; the figure is
-    the median over REPEATS rounds of a round's mean per frame, on one OpenCV thread."""
+    """Per resolution "WxH": the median wall ms per frame of `detector_class`, "cpu_ms": the CPU
+    ms of the same calls, and "cvtcolor_cpu_ms": that of a colour conversion of each frame. One
+    round detects each resolution's frames once and converts them once, the resolutions taking
+    turns (agent.bench.timing.interleaved_timings), after one untimed round; the figure is the
+    median over REPEATS rounds of a round's mean per frame, on one OpenCV thread."""
     runs = {}
     n_frames = {}
     for key, robot in RESOLUTIONS.items():
         frames = bench_frames(robot)
         runs[key] = functools.partial(detect_all, detector_class(load_robot_profile(robot),
                                                                  load_palette(robot=robot)).detect, frames)
+        runs[f"{key} cvtColor"] = functools.partial(convert_all, frames)
         n_frames[key] = len(frames)
     with one_opencv_thread():
         timed = interleaved_timings(runs, REPEATS, warmup=1)
-    out: dict[str, object] = {key: round(t.wall_ms / n_frames[key], 4) for key, t in timed.items()}
-    out["cpu_ms"] = {key: round(t.cpu_ms / n_frames[key], 4) for key, t in timed.items()}
+    out: dict[str, object] = {key: round(timed[key].wall_ms / n, 4) for key, n in n_frames.items()}
+    out["cpu_ms"] = {key: round(timed[key].cpu_ms / n, 4) for key, n in n_frames.items()}
+    out["cvtcolor_cpu_ms"] = {key: round(timed[f"{key} cvtColor"].cpu_ms / n, 4) for key, n in n_frames.items()}
     return out
 
 

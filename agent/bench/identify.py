@@ -8,6 +8,10 @@ map, in two kinds of database:
 - near_duplicate (wall ms; CPU ms under "near_duplicate_cpu"): every other stored map is a copy
   of the target with its landmarks moved by σ 3 cm (as much as the current map's noise), so the
   screen can prune few.
+Beside each identification, taking turns with it, the floor it is measured against: the paper's
+closed form (eq. 6–7) of the current map against every stored map in one numpy pass, from the
+stored positions gathered by the id index to the N alignments and their errors (CPU ms under
+"closed_form_cpu" for the random database, "near_duplicate_closed_form_cpu" for the other).
 """
 
 from __future__ import annotations
@@ -16,8 +20,9 @@ import functools
 
 import numpy as np
 
-from agent.bench.timing import median_timing
+from agent.bench.timing import interleaved_timings
 from agent.method.identify import IdentifyParams, MapIndex, identify
+from agent.method.matching import weighted_procrustes
 from agent.models.landmark_map import LandmarkMap
 
 SIZES = (10, 100, 1000, 10000, 100000)
@@ -57,21 +62,36 @@ def seen_copy(rng: np.random.Generator, stored: LandmarkMap) -> LandmarkMap:
     return LandmarkMap(stored.ids, means, rotation @ stored.covs_m2 @ rotation.T, "seen")
 
 
+def closed_form_pass(current: LandmarkMap, index: MapIndex) -> np.ndarray:
+    """The closed form of `current` against every map of `index` (one numpy pass, pairs first):
+    each map's least-squares error (m²) over the landmarks it shares with `current`, (N,)."""
+    _, slots = index.candidate_slots(current, 0)
+    x, y = current.means_m[:, 0, None], current.means_m[:, 1, None]  # (k, 1): shared by every map
+    # The index's sentinel row (no partner) is 0, and weighs 0.
+    error_m2: np.ndarray = weighted_procrustes((slots >= 0).astype(float), x, y, index.x_m[slots],
+                                               index.y_m[slots], axis=0)[2]
+    return error_m2
+
+
 def run() -> dict[str, float | dict[str, float]]:
     params = IdentifyParams()
     out: dict[str, float | dict[str, float]] = {}
     for kind in KINDS:
-        wall, cpu = {}, {}
+        wall, cpu, floor_cpu = {}, {}, {}
         for size in SIZES:
             rng = np.random.default_rng(size)
             maps = database(rng, size, kind)
             index = MapIndex.from_maps(maps)
             current = seen_copy(rng, maps[size // 2][1])
-            timing = median_timing(functools.partial(identify, current, index, params), repeats=21)
+            timed = interleaved_timings({"identify": functools.partial(identify, current, index, params),
+                                         "closed_form": functools.partial(closed_form_pass, current, index)},
+                                        repeats=21)
+            timing = timed["identify"]
             wall[str(size)], cpu[str(size)] = round(timing.wall_ms, 3), round(timing.cpu_ms, 3)
+            floor_cpu[str(size)] = round(timed["closed_form"].cpu_ms, 3)
         if kind == "random":
             out.update(wall)
-            out["cpu"] = cpu
+            out["cpu"], out["closed_form_cpu"] = cpu, floor_cpu
         else:
-            out[kind], out[f"{kind}_cpu"] = wall, cpu
+            out[kind], out[f"{kind}_cpu"], out[f"{kind}_closed_form_cpu"] = wall, cpu, floor_cpu
     return out
