@@ -1,8 +1,9 @@
-"""Camera sources (`agent.ports.FrameSource`): OpenCV capture, a folder of images, MAVLink frames.
+"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. (Frames that
+come over the link stay encoded until the detector decodes them, within the camera's size:
+agent.method.vision.LandmarkDetector.detect_frame.)
 
 Every frame carries a time stamp: the source's own when it has one (video position, a file
-named by its stamp in µs, the robot's capture stamp of a MAVLink frame), else the arrival time
-on the injected clock.
+named by its stamp in µs), else the arrival time on the injected clock.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from agent.errors import EnvidError
 from agent.ports import Clock, FrameSource
@@ -82,35 +82,6 @@ class ImageFolder:
 
     def close(self) -> None:
         self._files = []
-
-
-class MavlinkFrames:
-    """Frames that arrived over the link: `offer` each CameraFrame `receive()` returned; `latest`
-    decodes only the newest JPEG (older ones are dropped and counted, as a camera overruns).
-    Frames that do not decode are counted in `corrupt`."""
-
-    def __init__(self) -> None:
-        self._pending: CameraFrame | None = None
-        self.dropped = 0
-        self.corrupt = 0
-
-    def offer(self, frame: CameraFrame) -> None:
-        if self._pending is not None:
-            self.dropped += 1
-        self._pending = frame
-
-    def latest(self) -> CameraFrame | None:
-        frame, self._pending = self._pending, None
-        if frame is None or frame.encoded is None:
-            return frame
-        image = cv2.imdecode(np.frombuffer(frame.encoded, np.uint8), cv2.IMREAD_COLOR)
-        if image is None:
-            self.corrupt += 1
-            return None
-        return CameraFrame(stamp_us=frame.stamp_us, image=image, encoded=frame.encoded, source=frame.source)
-
-    def close(self) -> None:
-        self._pending = None
 
 
 def open_camera(spec: str, clock: Clock | None = None) -> FrameSource:

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from agent.errors import EnvidError
-from agent.types import CameraFrame
-from drivers.camera_sources import ImageFolder, MavlinkFrames, OpenCvCapture, open_camera
+from drivers.camera_sources import ImageFolder, OpenCvCapture, open_camera
 from tests.link_fakes import ManualClock
 
 
@@ -53,19 +52,6 @@ def test_image_folder_in_name_order_with_stamps_from_names(tmp_path):
     assert [f.stamp_us for f in frames] == [1000, 2000, 7]
     assert [int(f.image[40, 50, 0]) for f in frames[:2]] == [10, 20]
     assert cam.skipped == 1
-
-
-def test_mavlink_frames_decode_the_newest_and_count_the_rest():
-    src = MavlinkFrames()
-    assert src.latest() is None
-    _, jpg = cv2.imencode(".jpg", image(90))
-    src.offer(CameraFrame(1, encoded=jpg.tobytes(), source="mavlink"))
-    src.offer(CameraFrame(2, encoded=jpg.tobytes(), source="mavlink"))
-    frame = src.latest()
-    assert frame.stamp_us == 2 and frame.image.shape == (48, 64, 3) and src.dropped == 1
-    assert abs(int(frame.image[40, 50, 0]) - 90) <= 3
-    src.offer(CameraFrame(3, encoded=b"\xff\xd8garbage", source="mavlink"))
-    assert src.latest() is None and src.corrupt == 1
 
 
 @pytest.mark.parametrize("spec", ["/no/such/clip.avi", "99", "no-such-folder"])
