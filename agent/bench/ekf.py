@@ -91,11 +91,11 @@ def report(sizes: tuple[int, ...] = SIZES, repeats: int = REPEATS,
     filter's median CPU ms, ...}, "vs_dense": {"n": CPU ms over the dense filter's, ...}} (the last two
     for the sizes in both `sizes` and `dense_sizes`)."""
     timings = {str(n): measure(n, repeats, dense=n in dense_sizes) for n in sizes}
-    dense = {n: t for n, t in timings.items() if t[2] is not None}
+    dense_ms = {n: t[2] for n, t in timings.items() if t[2] is not None}
     return {**{n: round(t[0], 4) for n, t in timings.items()},
             "cpu_ms": {n: round(t[1], 4) for n, t in timings.items()},
-            "dense_cpu_ms": {n: round(t[2], 4) for n, t in dense.items() if t[2] is not None},
-            "vs_dense": {n: round(t[1] / t[2], 3) for n, t in dense.items() if t[2] is not None}}
+            "dense_cpu_ms": {n: round(ms, 4) for n, ms in dense_ms.items()},
+            "vs_dense": {n: round(timings[n][1] / ms, 3) for n, ms in dense_ms.items()}}
 
 
 if __name__ == "__main__":
