@@ -1,6 +1,8 @@
-"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. (Frames that
-come over the link stay encoded until the detector decodes them, within the camera's size:
-agent.method.vision.LandmarkDetector.detect_frame.)
+"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. Frames that
+come over the link, and the stills of a folder, stay encoded until the detector decodes them,
+within the camera's size (agent.method.vision.LandmarkDetector.detect_frame): a file whose header
+declares a larger image is refused before any pixel is decoded, and a file larger than
+`MAX_IMAGE_FILE_BYTES` is not read at all.
 
 Every frame carries a time stamp: the source's own when it has one (video position, a file
 named by its stamp in µs), else the arrival time on the injected clock.
@@ -8,16 +10,40 @@ named by its stamp in µs), else the arrival time on the injected clock.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
 
-from agent.errors import EnvidError
+from agent.errors import EnvidError, FrameError
+from agent.method.vision import encoded_size
 from agent.ports import Clock, FrameSource
 from agent.types import CameraFrame
 from drivers.clock import MonotonicClock
+from drivers.image_transfer import TransferLimits
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
+#: The stills a folder may hold: the encodings whose header declares the image's size, so that it
+#: is checked before decoding (agent.method.vision.decode_frame).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+#: The largest image file read: as much as a frame over the link may carry.
+MAX_IMAGE_FILE_BYTES = TransferLimits().max_size_bytes
+
+
+def read_image_file(path: Path, max_bytes: int) -> bytes:
+    """The bytes of an image file; FrameError where it cannot be read or holds more than
+    `max_bytes` (its size is looked at before reading, and no more than that is ever read: a file
+    that grows, or a device, cannot make it read on)."""
+    try:
+        with path.open("rb") as file:
+            size = os.fstat(file.fileno()).st_size
+            if size > max_bytes:
+                raise FrameError(f"file of {size} bytes, more than {max_bytes}; not read")
+            data = file.read(max_bytes + 1)
+    except OSError as exc:
+        raise FrameError(f"cannot read ({exc.strerror or exc})") from exc
+    if len(data) > max_bytes:
+        raise FrameError(f"file of more than {max_bytes} bytes; not read further")
+    return data
 
 
 class OpenCvCapture:
@@ -53,31 +79,36 @@ class OpenCvCapture:
 
 
 class ImageFolder:
-    """The images of a folder in name order, one per `latest()` call; None when all were shown.
+    """The PNG and JPEG stills of a folder in name order, one per `latest()` call, still encoded
+    (module docstring); None when all were shown.
 
     A file whose name is an integer (`1500000.png`) is stamped with it (µs); others get the
-    arrival time. Unreadable files are skipped and counted in `skipped`.
+    arrival time. Files that cannot be read, are larger than `max_bytes` or have no image header
+    are skipped and counted in `skipped`.
     """
 
-    def __init__(self, folder: str | Path, clock: Clock | None = None):
+    def __init__(self, folder: str | Path, clock: Clock | None = None, max_bytes: int = MAX_IMAGE_FILE_BYTES):
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise EnvidError(f"cannot open image folder {folder}: not a directory")
         self.clock = clock or MonotonicClock()
         self._files = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         self._next = 0
+        self.max_bytes = max_bytes
         self.skipped = 0
 
     def latest(self) -> CameraFrame | None:
         while self._next < len(self._files):
             path = self._files[self._next]
             self._next += 1
-            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if image is None:
+            try:
+                encoded = read_image_file(path, self.max_bytes)
+                encoded_size(encoded)  # a header that declares a size, or it is no still
+            except FrameError:
                 self.skipped += 1
                 continue
             stamp_us = int(path.stem) if path.stem.isdigit() else self.clock.now_us()
-            return CameraFrame(stamp_us=stamp_us, image=image, source=str(path))
+            return CameraFrame(stamp_us=stamp_us, encoded=encoded, source=str(path))
         return None
 
     def close(self) -> None:

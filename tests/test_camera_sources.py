@@ -1,13 +1,19 @@
-"""Camera sources: video file, image folder, MAVLink frames; stamps and bad input."""
+"""Camera sources: video file, image folder; stamps and bad input."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from agent.errors import EnvidError
-from drivers.camera_sources import ImageFolder, OpenCvCapture, open_camera
+from agent.errors import EnvidError, FrameError
+from agent.method.vision import LandmarkDetector, decode_frame
+from agent.models.palette import load_palette
+from agent.models.robot_profile import load_robot_profile
+from agent.types import HeadState
+from drivers.camera_sources import ImageFolder, OpenCvCapture, open_camera, read_image_file
 from tests.link_fakes import ManualClock
 
 
@@ -50,8 +56,43 @@ def test_image_folder_in_name_order_with_stamps_from_names(tmp_path):
     while (f := cam.latest()) is not None:
         frames.append(f)
     assert [f.stamp_us for f in frames] == [1000, 2000, 7]
-    assert [int(f.image[40, 50, 0]) for f in frames[:2]] == [10, 20]
+    assert all(f.image is None for f in frames)  # still encoded: the detector decodes them
+    decoded = [decode_frame(f.encoded, 64, 48) for f in frames[:2]]
+    assert [int(d[40, 50, 0]) for d in decoded] == [10, 20]
     assert cam.skipped == 1
+
+
+def test_an_image_folder_reads_no_oversized_file_and_its_forged_headers_are_refused_before_decoding(tmp_path):
+    """A file beyond the byte limit is skipped unread (a sparse file of 2 MiB here); a small PNG whose
+    header declares 100 000 × 100 000 px reaches the detector still encoded, which refuses it
+    against the camera's size before decoding; BMP and TIFF files are not stills of a folder."""
+    with open(tmp_path / "0001.png", "wb") as f:
+        f.truncate(2 << 20)
+    forged = bytearray(cv2.imencode(".png", image(50))[1].tobytes())
+    forged[16:24] = (100_000).to_bytes(4, "big") * 2
+    (tmp_path / "0002.png").write_bytes(bytes(forged))
+    cv2.imwrite(str(tmp_path / "0003.bmp"), image(60))
+    cv2.imwrite(str(tmp_path / "0004.tif"), image(70))
+    cam = ImageFolder(tmp_path, ManualClock(0))
+    frame = cam.latest()
+    assert frame is not None and frame.stamp_us == 2 and cam.latest() is None
+    assert cam.skipped == 1  # the oversized file; the others are not images of the folder
+    profile = load_robot_profile("aibo")
+    with pytest.raises(FrameError, match="refused before decoding"):
+        LandmarkDetector(profile, load_palette(robot=profile.name)).detect_frame(frame, HeadState(0, 0.0, 0.0))
+
+
+def test_reading_an_image_file_stops_at_its_limit(tmp_path):
+    path = tmp_path / "a.png"
+    path.write_bytes(b"x" * 100)
+    assert read_image_file(path, 100) == b"x" * 100
+    with pytest.raises(FrameError, match="more than 99"):
+        read_image_file(path, 99)
+    with pytest.raises(FrameError, match="cannot read"):
+        read_image_file(tmp_path / "missing.png", 100)
+    if Path("/dev/zero").exists():  # a device: no size to look at, and never read past the limit
+        with pytest.raises(FrameError, match="more than 1000 bytes"):
+            read_image_file(Path("/dev/zero"), 1000)
 
 
 @pytest.mark.parametrize("spec", ["/no/such/clip.avi", "99", "no-such-folder"])

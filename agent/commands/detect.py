@@ -4,8 +4,9 @@ Prints the landmarks found in each image (range, bearing and box); with --draw, 
 image with its colour regions (thin boxes in the region's colour), its landmarks (thick
 boxes) and their ids, to check and calibrate a palette on a new robot.
 
-An image that cannot be read or decoded (missing, corrupt, larger than --max-size) is reported
-on stderr (and in --json as an entry with "error") and skipped; the others are still analysed.
+An image that cannot be read or decoded (missing, corrupt, larger than --max-size, or a file of
+more than 4 bytes per pixel of that size, at least 1 MiB: not read) is reported on stderr (and in
+--json as an entry with "error") and skipped; the others are still analysed.
 Exit status: 0, every image analysed; 1, some skipped; 2, none could be analysed. Stills may be larger than the camera's
 frames (a photo from another camera, a full-resolution capture): --max-size sets the largest
 size decoded (default: the robot's camera, the limit a live frame has); the camera model is
@@ -28,6 +29,7 @@ from agent.models.palette import Palette, load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.runtime.json_text import json_text, versioned
 from agent.types import Observation
+from drivers.camera_sources import MAX_IMAGE_FILE_BYTES, read_image_file
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -89,12 +91,15 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ConfigError(str(out_dir), "", f"cannot create the output folder ({exc.strerror})") from exc
     max_width, max_height = args.max_size or (profile.camera.width_px, profile.camera.height_px)
+    # An encoded still is smaller than its pixels (3 bytes each; a PNG or JPEG of noise at most a
+    # little more): a larger file is not read.
+    max_bytes = max(MAX_IMAGE_FILE_BYTES, 4 * max_width * max_height)
     results: list[dict] = []
     skipped = 0
     for index, name in enumerate(args.images):
         path = Path(name)
         try:
-            image = decode_frame(_read(path), max_width, max_height)
+            image = decode_frame(read_image_file(path, max_bytes), max_width, max_height)
         except FrameError as exc:
             skipped += 1
             print(f"envid detect: {name}: skipped: {exc}", file=sys.stderr)
@@ -120,10 +125,3 @@ def run(args: argparse.Namespace) -> int:
     if skipped:
         print(f"envid detect: {skipped} of {len(args.images)} image(s) skipped", file=sys.stderr)
     return 1 if skipped else 0
-
-
-def _read(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except OSError as exc:
-        raise FrameError(f"cannot read ({exc.strerror or exc})") from exc
