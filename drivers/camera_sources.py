@@ -16,7 +16,6 @@ from pathlib import Path
 import cv2
 
 from agent.errors import EnvidError, FrameError
-from agent.method.vision import encoded_size
 from agent.ports import Clock, FrameSource
 from agent.types import CameraFrame
 from drivers.clock import MonotonicClock
@@ -27,6 +26,8 @@ from drivers.image_transfer import TransferLimits
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 #: The largest image file read: as much as a frame over the link may carry.
 MAX_IMAGE_FILE_BYTES = TransferLimits().max_size_bytes
+#: How a PNG and a JPEG file begin: a file that does not is no still.
+_IMAGE_SIGNATURES = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8")
 
 
 def read_image_file(path: Path, max_bytes: int) -> bytes:
@@ -83,8 +84,9 @@ class ImageFolder:
     (module docstring); None when all were shown.
 
     A file whose name is an integer (`1500000.png`) is stamped with it (µs); others get the
-    arrival time. Files that cannot be read, are larger than `max_bytes` or have no image header
-    are skipped and counted in `skipped`.
+    arrival time. Files that cannot be read, are larger than `max_bytes` or do not begin as a PNG
+    or a JPEG does are skipped and counted in `skipped`; the detector refuses the rest that are
+    not a whole image of at most the camera's size, as it does a link's frame.
     """
 
     def __init__(self, folder: str | Path, clock: Clock | None = None, max_bytes: int = MAX_IMAGE_FILE_BYTES):
@@ -103,8 +105,10 @@ class ImageFolder:
             self._next += 1
             try:
                 encoded = read_image_file(path, self.max_bytes)
-                encoded_size(encoded)  # a header that declares a size, or it is no still
             except FrameError:
+                self.skipped += 1
+                continue
+            if not encoded.startswith(_IMAGE_SIGNATURES):
                 self.skipped += 1
                 continue
             stamp_us = int(path.stem) if path.stem.isdigit() else self.clock.now_us()
