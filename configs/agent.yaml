@@ -54,6 +54,7 @@ loop:
   measurement_wait_ms: 500.0 # a measurement waits this long for odometry to cover its stamp
   robot: aibo                # robot profile (configs/robots/NAME.yaml)
   learn_retry_s: 30.0        # after a failed store of a learned map, wait this long before trying again
+  opencv_threads: 1          # OpenCV's threads for a frame's pixel work (1: the loop's own; 0: OpenCV's choice, every core)
 console:                     # read at start only: `set` refuses these keys
   token: null                # when set, `auth TOKEN` must precede state-changing console commands (never shown)
   max_clients: 4             # TCP console clients served at once; one more is told so and closed

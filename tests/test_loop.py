@@ -3,9 +3,10 @@
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from agent.config_files import CONFIG_DIR
-from agent.errors import DatabaseError, MapError
+from agent.errors import ConfigError, DatabaseError, MapError
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
 from agent.runtime.envdb import EnvDatabase
@@ -346,3 +347,23 @@ def test_no_pace_warning_for_a_real_time_robot_or_a_fast_clock_that_drops_nothin
         _paced(loop, link, clock, pace=pace, frames_per_tick=frames, seconds=16.0)
         assert (loop.pipeline.counters.frames_dropped > 0) == (frames > 1)
         assert not any("robot clock" in t for _, t in link.statuses)
+
+
+def test_opencv_keeps_to_the_configured_threads_at_start_and_after_a_set(tmp_path):
+    """The loop's pixel work stays on its own thread by default (configs/README.md,
+    `loop.opencv_threads`); `set` changes it at once, and 0 hands the number back to OpenCV."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(-1)
+        loop, *_ = make_loop(tmp_path)
+        assert loop.config.loop.opencv_threads == 1 and cv2.getNumThreads() == 1
+        loop.set_config(with_setting(loop.config, "loop.opencv_threads", "2"))
+        assert cv2.getNumThreads() == 2
+        loop.set_config(with_setting(loop.config, "loop.opencv_threads", "0"))
+        assert cv2.getNumThreads() == cv2.getNumberOfCPUs()
+        with pytest.raises(ConfigError, match="opencv_threads"):
+            with_setting(loop.config, "loop.opencv_threads", "-1")
+    finally:
+        cv2.setNumThreads(before)

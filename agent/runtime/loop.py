@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
+import cv2
 import numpy as np
 
 import firmware_proto
@@ -115,6 +116,7 @@ class AgentLoop:
         self.events = LoopEvents()
         self.base_config = config  # as configured; `config` adds the database's operating point
         self.config, self.calibration = self._with_operating_point(config)
+        _use_opencv_threads(config.loop.opencv_threads)
         self.pipeline = Pipeline(self.config, profile, detector, MapIndex(db.packed()),
                                  identifier=identifier or Identifier("lockstep"))
         self.stats = TickStats(1e3 / config.loop.rate_hz)
@@ -351,6 +353,7 @@ class AgentLoop:
         self.config, self.calibration = self._with_operating_point(config)
         self.pipeline.set_config(self.config)
         self.stats.period_ms = 1e3 / config.loop.rate_hz
+        _use_opencv_threads(config.loop.opencv_threads)
 
     def _with_operating_point(self, config: AgentConfig) -> tuple[AgentConfig, Calibration]:
         """`config` with the database's operating point (keys the config file sets win)."""
@@ -395,3 +398,7 @@ def start_up_heap_frozen() -> Iterator[None]:
     finally:
         gc.unfreeze()
 
+
+def _use_opencv_threads(threads: int) -> None:
+    """OpenCV's thread count for the process (LoopParams.opencv_threads; 0: OpenCV's default, its -1)."""
+    cv2.setNumThreads(threads if threads > 0 else -1)

@@ -122,7 +122,10 @@ class LoopParams:
     time. measurement_wait_ms: how long a measurement waits for odometry to cover its stamp
     before it is applied at the filter's time. robot: the robot profile to use.
     learn_retry_s: after a failed store of a learned map (a full disk, a read-only database), how
-    long the loop waits before it tries again.
+    long the loop waits before it tries again. opencv_threads: threads OpenCV may use for a frame's
+    pixel work; 1 keeps it on the loop's thread (at 640×480 on two cores its pool of two took 40 %
+    more CPU for the same wall time: CPU that the robot's firmware beside the agent needs, and that
+    the loop thread's clock would not see); 0 leaves the number to OpenCV (every core).
     """
 
     rate_hz: float = 30.0
@@ -132,6 +135,7 @@ class LoopParams:
     measurement_wait_ms: float = 500.0
     robot: str = "aibo"
     learn_retry_s: float = 30.0
+    opencv_threads: int = 1
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,7 @@ def _loop(s: Section) -> LoopParams:
         measurement_wait_ms=s.float("measurement_wait_ms", d.measurement_wait_ms, min=0.0, max=60000.0),
         robot=s.str("robot", d.robot),
         learn_retry_s=s.float("learn_retry_s", d.learn_retry_s, positive=True),
+        opencv_threads=s.int("opencv_threads", d.opencv_threads, min=0, max=256),
     )
     s.done()
     return p
