@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="link to the firmware: /dev/ttyUSB0:921600, pty, udpin:HOST:PORT, tcp:HOST:PORT, loop://")
     p.add_argument("--camera", metavar="SPEC",
                    help="camera source when frames do not come over the link: device index, video file, "
-                        "stream URL or a folder of images")
+                        "stream URL or a folder of PNG and JPEG stills (each at most 1 MiB and the camera's size)")
     p.add_argument("--console", metavar="ADDR", help="serve the line console here (e.g. tcpin:127.0.0.1:5770, pty)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
     p.add_argument("--record", metavar="LOG.tlog",
