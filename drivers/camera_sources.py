@@ -103,17 +103,21 @@ class ImageFolder:
         while self._next < len(self._files):
             path = self._files[self._next]
             self._next += 1
-            try:
-                encoded = read_image_file(path, self.max_bytes)
-            except FrameError:
-                self.skipped += 1
-                continue
-            if not encoded.startswith(_IMAGE_SIGNATURES):
+            encoded = self._still(path)
+            if encoded is None:
                 self.skipped += 1
                 continue
             stamp_us = int(path.stem) if path.stem.isdigit() else self.clock.now_us()
             return CameraFrame(stamp_us=stamp_us, encoded=encoded, source=str(path))
         return None
+
+    def _still(self, path: Path) -> bytes | None:
+        """The file's bytes, or None where it cannot be read, is too large or is no PNG or JPEG."""
+        try:
+            encoded = read_image_file(path, self.max_bytes)
+        except FrameError:
+            return None
+        return encoded if encoded.startswith(_IMAGE_SIGNATURES) else None
 
     def close(self) -> None:
         self._files = []

@@ -28,6 +28,7 @@ from agent.runtime.loop import AgentLoop
 from agent.runtime.map_yaml import save_map_yaml
 from agent.runtime.settings import load_agent_config
 from agent.runtime.trace import trace_line
+from drivers.camera_sources import MAX_IMAGE_FILE_BYTES, open_camera
 from drivers.clock import MonotonicClock
 from drivers.console import ConsolePort
 from drivers.link import LinkOptions, open_link
@@ -43,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="link to the firmware: /dev/ttyUSB0:921600, pty, udpin:HOST:PORT, tcp:HOST:PORT, loop://")
     p.add_argument("--camera", metavar="SPEC",
                    help="camera source when frames do not come over the link: device index, video file, "
-                        "stream URL or a folder of PNG and JPEG stills (each at most 1 MiB and the camera's size)")
+                        f"stream URL or a folder of PNG and JPEG stills (each at most {MAX_IMAGE_FILE_BYTES >> 20} MiB "
+                        "and the camera's size)")
     p.add_argument("--console", metavar="ADDR", help="serve the line console here (e.g. tcpin:127.0.0.1:5770, pty)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
     p.add_argument("--record", metavar="LOG.tlog",
@@ -113,8 +115,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"link on pty {link_path}", flush=True)
     frames = None
     if args.camera:
-        from drivers.camera_sources import open_camera  # OpenCV capture only when asked for
-
         frames = open_camera(args.camera)
     loop = build_loop(args, link, clock, frames, scheduling="lockstep" if robot_time is not None else "realtime")
     try:
