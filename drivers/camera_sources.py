@@ -1,8 +1,13 @@
-"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. Frames that
-come over the link, and the stills of a folder, stay encoded until the detector decodes them,
-within the camera's size (agent.method.vision.LandmarkDetector.detect_frame): a file whose header
-declares a larger image is refused before any pixel is decoded, and a file larger than
-`MAX_IMAGE_FILE_BYTES` is not read at all.
+"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. No source
+hands on a frame larger than the camera's size (the robot profile's), so that a crafted file
+cannot make the agent allocate more than one camera frame:
+- frames that come over the link, and the stills of a folder, stay encoded until the detector
+  decodes them (agent.method.vision.LandmarkDetector.detect_frame): a file whose header declares
+  a larger image is refused before any pixel is decoded, and a file larger than
+  `MAX_IMAGE_FILE_BYTES` is not read at all;
+- a capture (device, video file, stream) is refused at opening when it declares a larger frame
+  (a device is first asked for the camera's size), and a larger frame that arrives all the same
+  (a stream that changes its size) is dropped and counted.
 
 Every frame carries a time stamp: the source's own when it has one (video position, a file
 named by its stamp in µs), else the arrival time on the injected clock.
@@ -48,24 +53,40 @@ def read_image_file(path: Path, max_bytes: int) -> bytes:
 
 
 class OpenCvCapture:
-    """cv2.VideoCapture of a device index, a video file or a stream URL.
+    """cv2.VideoCapture of a device index, a video file or a stream URL, whose frames are at most
+    max_size_px = (width, height) (module docstring); frames dropped for their size are counted
+    in `skipped`.
 
     Video files stamp frames with their position (ms → µs, from the first frame's arrival);
     devices and streams, which have no usable position, with the arrival time.
     """
 
-    def __init__(self, source: int | str, clock: Clock | None = None):
+    def __init__(self, source: int | str, max_size_px: tuple[int, int], clock: Clock | None = None):
         self.clock = clock or MonotonicClock()
         self.name = str(source)
+        self.max_width_px, self.max_height_px = max_size_px
         self.capture = cv2.VideoCapture(source)
         if not self.capture.isOpened():
             raise EnvidError(f"cannot open camera {source!r}: no such device, file or stream")
+        if isinstance(source, int):
+            self.capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.max_width_px)
+            self.capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.max_height_px)
+        # 0 where the source does not say (some streams): then only each frame's size is checked.
+        width, height = (int(self.capture.get(p)) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+        if width > self.max_width_px or height > self.max_height_px:
+            self.capture.release()
+            raise EnvidError(f"camera {source!r} gives frames of {width}x{height} px, more than the camera's "
+                             f"{self.max_width_px}x{self.max_height_px} (the robot profile's camera size)")
         self._is_file = isinstance(source, str) and Path(source).is_file()
         self._origin_us: int | None = None
+        self.skipped = 0
 
     def latest(self) -> CameraFrame | None:
         ok, image = self.capture.read()
         if not ok or image is None:
+            return None
+        if image.shape[1] > self.max_width_px or image.shape[0] > self.max_height_px:
+            self.skipped += 1
             return None
         now_us = self.clock.now_us()
         stamp_us = now_us
@@ -123,13 +144,14 @@ class ImageFolder:
         self._files = []
 
 
-def open_camera(spec: str, clock: Clock | None = None) -> FrameSource:
-    """A camera from text: a device index ("0"), a folder of images, a video file or a URL."""
+def open_camera(spec: str, max_size_px: tuple[int, int], clock: Clock | None = None) -> FrameSource:
+    """A camera from text: a device index ("0"), a folder of images, a video file or a URL, whose
+    frames are at most max_size_px = (width, height), the camera's size (module docstring)."""
     if spec.isdigit():
-        return OpenCvCapture(int(spec), clock)
+        return OpenCvCapture(int(spec), max_size_px, clock)
     path = Path(spec)
     if path.is_dir():
         return ImageFolder(path, clock)
     if "://" not in spec and not path.exists():
         raise EnvidError(f"cannot open camera {spec!r}: no such file, folder or device index")
-    return OpenCvCapture(spec, clock)
+    return OpenCvCapture(spec, max_size_px, clock)

@@ -31,7 +31,7 @@ def test_video_file_frames_carry_the_file_position(tmp_path):
         writer.write(image(v))
     writer.release()
     clock = ManualClock(5_000_000)
-    cam = open_camera(str(path), clock)
+    cam = open_camera(str(path), (64, 48), clock)
     assert isinstance(cam, OpenCvCapture)
     frames = []
     while (f := cam.latest()) is not None:
@@ -50,7 +50,7 @@ def test_image_folder_in_name_order_with_stamps_from_names(tmp_path):
     cv2.imwrite(str(tmp_path / "later.jpg"), image(30))
     (tmp_path / "broken.png").write_bytes(b"not an image")
     (tmp_path / "notes.txt").write_text("ignored")
-    cam = open_camera(str(tmp_path), ManualClock(7))
+    cam = open_camera(str(tmp_path), (64, 48), ManualClock(7))
     assert isinstance(cam, ImageFolder)
     frames = []
     while (f := cam.latest()) is not None:
@@ -98,9 +98,32 @@ def test_reading_an_image_file_stops_at_its_limit(tmp_path):
 @pytest.mark.parametrize("spec", ["/no/such/clip.avi", "99", "no-such-folder"])
 def test_missing_cameras_raise_one_clear_error(spec):
     with pytest.raises(EnvidError, match="cannot open camera"):
-        open_camera(spec)
+        open_camera(spec, (64, 48))
 
 
 def test_image_folder_that_is_not_a_folder(tmp_path):
     with pytest.raises(EnvidError, match="not a directory"):
         ImageFolder(tmp_path / "missing")
+
+
+def test_a_capture_larger_than_the_camera_is_refused_at_opening_and_larger_frames_are_dropped(tmp_path):
+    """A video that declares frames beyond the camera's size is refused before a frame is read;
+    one that arrives all the same (a stream changing its size) is dropped and counted."""
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    writer.write(image(40))
+    writer.release()
+    with pytest.raises(EnvidError, match="64x48 px, more than the camera's 63x48"):
+        open_camera(str(path), (63, 48))
+    with pytest.raises(EnvidError, match="more than the camera's 64x47"):
+        open_camera(str(path), (64, 47))
+    cam = open_camera(str(path), (64, 48))
+    assert isinstance(cam, OpenCvCapture)
+
+    class Stream:  # a source whose frames grow after it opened
+        def read(self):
+            return True, np.zeros((96, 128, 3), np.uint8)
+
+    cam.capture.release()
+    cam.capture = Stream()
+    assert cam.latest() is None and cam.skipped == 1

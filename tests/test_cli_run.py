@@ -34,6 +34,20 @@ def test_start_up_errors(tmp_path, make, args, message):
     assert message in out.stderr and out.stderr.count("\n") == 1, out.stderr
 
 
+def test_a_camera_larger_than_the_profiles_is_refused_before_the_database_is_made(tmp_path):
+    import cv2
+    import numpy as np
+    path = tmp_path / "big.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (352, 288))
+    writer.write(np.zeros((288, 352, 3), np.uint8))
+    writer.release()
+    out = envid("run", "--link", "loop://", "--db", str(tmp_path / "envs.db"), "--robot", "aibo",
+                "--camera", str(path), "--duration-s", "1")
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    assert "352x288 px, more than the camera's 176x144" in out.stderr and out.stderr.count("\n") == 1, out.stderr
+    assert not (tmp_path / "envs.db").exists()
+
+
 def test_bad_link_address_is_one_line(tmp_path):
     out = envid("run", "--link", "carrier-pigeon", "--db", str(tmp_path / "envs.db"))
     assert out.returncode == 2 and "unknown link address" in out.stderr and out.stderr.count("\n") == 1

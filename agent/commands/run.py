@@ -44,8 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="link to the firmware: /dev/ttyUSB0:921600, pty, udpin:HOST:PORT, tcp:HOST:PORT, loop://")
     p.add_argument("--camera", metavar="SPEC",
                    help="camera source when frames do not come over the link: device index, video file, "
-                        f"stream URL or a folder of PNG and JPEG stills (each at most {MAX_IMAGE_FILE_BYTES >> 20} MiB "
-                        "and the camera's size)")
+                        "stream URL or a folder of PNG and JPEG stills (each at most "
+                        f"{MAX_IMAGE_FILE_BYTES >> 20} MiB); frames at most the robot profile's camera size")
     p.add_argument("--console", metavar="ADDR", help="serve the line console here (e.g. tcpin:127.0.0.1:5770, pty)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
     p.add_argument("--record", metavar="LOG.tlog",
@@ -71,16 +71,19 @@ def add_agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
 
 
-def build_loop(args: argparse.Namespace, link, clock, frames=None, *, learn: bool = True,
+def build_loop(args: argparse.Namespace, link, clock, camera: str | None = None, *, learn: bool = True,
                scheduling: Scheduling = "lockstep") -> AgentLoop:
     """The loop on the database `args.db`: created if missing and learned into when `learn`,
-    else opened read-only (it must exist) and never written. scheduling: of the identifications
-    (agent/runtime/identifier.py): `realtime` on the wall clock, `lockstep` on the robot's time."""
+    else opened read-only (it must exist) and never written; its frames from `camera`
+    (open_camera's text, within the profile's camera size), if any. scheduling: of the
+    identifications (agent/runtime/identifier.py): `realtime` on the wall clock, `lockstep` on
+    the robot's time."""
     config = load_agent_config(args.config)
     if args.learn_name is not None and (problem := name_problem(args.learn_name)):
         raise EnvidError(f"--learn-name {args.learn_name!r}: {problem}")
     profile = load_robot_profile(args.robot or config.loop.robot)
     detector = LandmarkDetector(profile, load_palette(robot=profile.name))
+    frames = open_camera(camera, (profile.camera.width_px, profile.camera.height_px)) if camera else None
     db = EnvDatabase(args.db, create=learn, read_only=not learn, limits=config.limits)
     loop = AgentLoop(config, profile, link, clock, db, frames=frames, detector=detector,
                      stopwatch=time.perf_counter, notify=SystemdNotifier(), identifier=Identifier(scheduling))
@@ -113,10 +116,7 @@ def run(args: argparse.Namespace) -> int:
         link = open_link(args.link, clock, signing_key=args.signing_key, recorder=recorder)
     if link_path := getattr(link, "peer_path", None):
         print(f"link on pty {link_path}", flush=True)
-    frames = None
-    if args.camera:
-        frames = open_camera(args.camera)
-    loop = build_loop(args, link, clock, frames, scheduling="lockstep" if robot_time is not None else "realtime")
+    loop = build_loop(args, link, clock, args.camera, scheduling="lockstep" if robot_time is not None else "realtime")
     try:
         console = _open_console(args.console, loop) if args.console else None
     except BaseException:
