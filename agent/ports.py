@@ -84,7 +84,10 @@ class RobotLink(Protocol):
 
 
 class FrameSource(Protocol):
-    """A camera: the newest frame, or None when nothing new arrived."""
+    """A camera: the newest frame, or None when nothing new arrived. skipped: the frames it
+    dropped itself since it opened (unreadable, too large), never handed on."""
+
+    skipped: int
 
     def latest(self) -> CameraFrame | None: ...
 

@@ -1,18 +1,25 @@
 """The fixed-rate loop against an in-memory link: publishing, learning, deadlines, faults."""
 
+import json
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
 from agent.config_files import CONFIG_DIR
 from agent.errors import ConfigError, DatabaseError, MapError
+from agent.method.vision import LandmarkDetector
+from agent.models.palette import load_palette
 from agent.models.robot_profile import load_robot_profile
 from agent.models.world import load_world
+from agent.ports import ConsoleSession
+from agent.runtime.console_commands import ConsoleCommands
 from agent.runtime.envdb import EnvDatabase
 from agent.runtime.loop import AgentLoop
 from agent.runtime.settings import load_agent_config, with_setting
 from agent.types import ExplorationStatus, Observation, OdometrySample
+from drivers.camera_sources import ImageFolder
 from tests.calibrated import calibrate_database
 from tests.fake_link import FakeLink, SteppedClock
 from tests.robot_stream import stream
@@ -367,3 +374,26 @@ def test_opencv_keeps_to_the_configured_threads_at_start_and_after_a_set(tmp_pat
             with_setting(loop.config, "loop.opencv_threads", "-1")
     finally:
         cv2.setNumThreads(before)
+
+
+def test_frames_the_camera_drops_and_frames_the_detector_refuses_are_counted_apart(tmp_path):
+    """A folder camera with a good still, one that is no image (dropped by the source) and a
+    truncated one (refused by the decoder): the loop ticks through all and `stats` tells them apart."""
+    folder = tmp_path / "stills"
+    folder.mkdir()
+    good = cv2.imencode(".png", np.zeros((PROFILE.camera.height_px, PROFILE.camera.width_px, 3), np.uint8))[1]
+    (folder / "1000.png").write_bytes(good.tobytes())
+    (folder / "2000.png").write_bytes(b"no image at all")
+    (folder / "3000.png").write_bytes(good.tobytes()[:-20])
+    db = EnvDatabase(tmp_path / "envs.db")
+    link, clock = FakeLink(), SteppedClock()
+    loop = AgentLoop(load_agent_config(), PROFILE, link, clock, db, frames=ImageFolder(folder, clock),
+                     detector=LandmarkDetector(PROFILE, load_palette(robot=PROFILE.name)), stopwatch=Stopwatch())
+    for _ in range(4):
+        loop.tick()
+        clock.sleep_until_us(clock.now_us() + 33_333)
+    stats = json.loads(ConsoleCommands(loop).handle("stats", ConsoleSession())[0])
+    assert stats["events"]["camera_skipped"] == 1
+    pipeline = stats["pipeline"]
+    assert (pipeline["frames"], pipeline["frames_detected"], pipeline["frames_bad"]) == (2, 1, 1)
+    assert "truncated" in pipeline["last_frame_error"]

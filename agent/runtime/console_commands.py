@@ -137,7 +137,8 @@ class ConsoleCommands:
                   "learned": len(loop.events.learned), "published": loop.events.published,
                   "database_errors": loop.events.database_errors,
                   "last_database_error": loop.events.last_database_error,
-                  "step_errors": loop.events.step_errors, "last_step_error": loop.events.last_step_error}
+                  "step_errors": loop.events.step_errors, "last_step_error": loop.events.last_step_error,
+                  "camera_skipped": loop.events.camera_skipped}
         admission = {"tentative": loop.pipeline.admission.tentative, **vars(loop.pipeline.admission.counters)}
         return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
                             "events": events, "map": loop.pipeline.mapper.health().as_dict(),
