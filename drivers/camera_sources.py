@@ -1,13 +1,14 @@
-"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. No source
-hands on a frame larger than the camera's size (the robot profile's), so that a crafted file
-cannot make the agent allocate more than one camera frame:
+"""Camera sources (`agent.ports.FrameSource`): OpenCV capture and a folder of images. No frame
+larger than the camera's size (the robot profile's) reaches the detector:
 - frames that come over the link, and the stills of a folder, stay encoded until the detector
   decodes them (agent.method.vision.LandmarkDetector.detect_frame): a file whose header declares
   a larger image is refused before any pixel is decoded, and a file larger than
-  `MAX_IMAGE_FILE_BYTES` is not read at all;
+  `MAX_IMAGE_FILE_BYTES` is not read at all, so a crafted still cannot make the agent allocate
+  more than one camera frame;
 - a capture (device, video file, stream) is refused at opening when it declares a larger frame
-  (a device is first asked for the camera's size), and a larger frame that arrives all the same
-  (a stream that changes its size) is dropped and counted.
+  (a device is first asked for the camera's size). A larger frame that arrives all the same (a
+  stream that changes its size) is dropped and counted; OpenCV decodes a capture's frames
+  itself, so that one was decoded before it is dropped.
 
 Every frame carries a time stamp: the source's own when it has one (video position, a file
 named by its stamp in µs), else the arrival time on the injected clock.
