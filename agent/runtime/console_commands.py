@@ -138,7 +138,7 @@ class ConsoleCommands:
                   "database_errors": loop.events.database_errors,
                   "last_database_error": loop.events.last_database_error,
                   "step_errors": loop.events.step_errors, "last_step_error": loop.events.last_step_error,
-                  "camera_skipped": loop.events.camera_skipped}
+                  "camera_skipped": loop.frames.skipped if loop.frames is not None else 0}
         admission = {"tentative": loop.pipeline.admission.tentative, **vars(loop.pipeline.admission.counters)}
         return [json.dumps({"loop": loop.stats.summary(), "link": vars(health), "pipeline": counters,
                             "events": events, "map": loop.pipeline.mapper.health().as_dict(),

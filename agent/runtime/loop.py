@@ -96,7 +96,6 @@ class LoopEvents:
     published: int = 0
     step_errors: int = 0  # faults raised while processing the robot's messages, caught and counted
     last_step_error: str = ""
-    camera_skipped: int = 0  # frames the camera source dropped itself (FrameSource.skipped)
 
 
 class AgentLoop:
@@ -167,7 +166,6 @@ class AgentLoop:
         messages = self._receive()
         if self.frames is not None:
             frame = self.frames.latest()
-            self.events.camera_skipped = self.frames.skipped
             if frame is not None:
                 messages.append(frame)
         result = self._step(messages, now)
